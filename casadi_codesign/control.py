@@ -1,0 +1,123 @@
+r"""LQR (H2) synthesis and closed-loop covariance: paper eqs. (5)–(8).
+
+:func:`lqr` solves the continuous algebraic Riccati equation
+
+.. math:: A^T S_1 + S_1 A - S_1 B R^{-1} B^T S_1 + Q = 0, \quad K = R^{-1}(B^T S_1 + N^T)
+
+with :math:`Q = C^T C`, :math:`R = D^T D`, :math:`N = C^T D`; :func:`closed_loop_covariance`
+solves the Lyapunov equation :math:`A_f S_2 + S_2 A_f^T + B_d W B_d^T = 0` with
+:math:`A_f = A - B K`.  Both results carry their relative residuals, so a caller can
+check them the way qpsolvers' ``Solution`` is checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import RiccatiError
+
+__all__ = ["LQRSolution", "CovarianceSolution", "lqr", "closed_loop_covariance", "controllability_defect"]
+
+
+@dataclass(frozen=True)
+class LQRSolution:
+    """Stabilizing solution of the control Riccati equation.
+
+    Attributes
+    ----------
+    S1 : ndarray, shape (n, n)
+        Riccati solution (symmetric positive semidefinite).
+    K : ndarray, shape (m, n)
+        Optimal gain, ``u' = -K x'``.
+    closed_loop_eigenvalues : ndarray, shape (n,)
+        Eigenvalues of ``A - B K``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    S1: np.ndarray
+    K: np.ndarray
+    closed_loop_eigenvalues: np.ndarray
+
+    def residual(self) -> float:
+        r"""Relative CARE residual :math:`\|A^TS+SA-SBR^{-1}B^TS+Q\|_F / (\|A^TS\|_F+\|SBR^{-1}B^TS\|_F+\|Q\|_F)`."""
+        A, B, S, Q, R = self.A, self.B, self.S1, self.Q, self.R
+        AS = A.T @ S
+        SBRBS = S @ B @ np.linalg.solve(R, B.T @ S)
+        res = AS + AS.T - SBRBS + Q
+        return float(np.linalg.norm(res) / (2 * np.linalg.norm(AS) + np.linalg.norm(SBRBS) + np.linalg.norm(Q)))
+
+    @property
+    def stability_margin(self) -> float:
+        """``-max Re(eig(A - B K))``: positive for a stabilizing gain, 1/s."""
+        return float(-np.max(self.closed_loop_eigenvalues.real))
+
+
+@dataclass(frozen=True)
+class CovarianceSolution:
+    """Stationary state covariance of ``dx = A_f x dt + B_d dw`` (unit-intensity white noise)."""
+
+    Af: np.ndarray
+    BdBdT: np.ndarray
+    S2: np.ndarray
+
+    def residual(self) -> float:
+        r"""Relative Lyapunov residual :math:`\|A_fS_2+S_2A_f^T+B_dB_d^T\|_F/(2\|A_fS_2\|_F+\|B_dB_d^T\|_F)`."""
+        AS = self.Af @ self.S2
+        res = AS + AS.T + self.BdBdT
+        return float(np.linalg.norm(res) / (2 * np.linalg.norm(AS) + np.linalg.norm(self.BdBdT)))
+
+
+def controllability_defect(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Eigenvalues ``λ`` with ``Re λ >= 0`` that fail the PBH test ``rank [A - λI, B] = n``.
+
+    Returns an empty array when ``(A, B)`` is stabilizable.
+    """
+    n = A.shape[0]
+    bad = []
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -tol:
+            continue
+        s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+        if s[-1] <= tol * max(1.0, s[0]):
+            bad.append(lam)
+    return np.array(bad)
+
+
+def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> LQRSolution:
+    """Continuous-time LQR by scipy's Schur-method CARE solver.
+
+    Raises
+    ------
+    RiccatiError
+        When ``(A, B)`` is not stabilizable or scipy finds no stabilizing solution;
+        the message names the uncontrollable direction when it can.
+    """
+    try:
+        S1 = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise RiccatiError(f"the control Riccati equation has no stabilizing solution ({exc})") from exc
+    S1 = 0.5 * (S1 + S1.T)
+    K = np.linalg.solve(R, B.T @ S1)
+    eig = np.linalg.eigvals(A - B @ K)
+    if not np.all(np.isfinite(S1)) or np.max(eig.real) >= 0:
+        raise RiccatiError(
+            f"the Riccati solution does not stabilize the system (max Re eig(A-BK) = {np.max(eig.real):.3g})"
+        )
+    return LQRSolution(A, B, Q, R, S1, K, eig)
+
+
+def closed_loop_covariance(Af: np.ndarray, Bd: np.ndarray, intensity: np.ndarray | None = None) -> CovarianceSolution:
+    """Solve ``Af S2 + S2 Afᵀ + Bd W Bdᵀ = 0`` (paper eq. 8); ``W`` defaults to the identity."""
+    W = np.eye(Bd.shape[1]) if intensity is None else intensity
+    BdBdT = Bd @ W @ Bd.T
+    S2 = scipy.linalg.solve_continuous_lyapunov(Af, -BdBdT)
+    S2 = 0.5 * (S2 + S2.T)
+    if not np.all(np.isfinite(S2)):
+        raise RiccatiError("the closed-loop Lyapunov equation returned non-finite values")
+    return CovarianceSolution(Af, BdBdT, S2)

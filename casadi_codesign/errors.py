@@ -1,0 +1,41 @@
+"""Exception hierarchy of casadi-codesign.
+
+Every error the package raises on purpose is a :class:`CodesignError`.  The
+concrete classes also subclass the matching builtin, so ``except ValueError``
+keeps working for callers that do not know this package.  Messages name the
+offending value, what was expected, and how to fix it.
+"""
+
+from __future__ import annotations
+
+
+class CodesignError(Exception):
+    """Base class of every error raised by casadi-codesign."""
+
+
+class ParameterError(CodesignError, ValueError):
+    """A parameter has the wrong value, type or shape."""
+
+
+class GeometryError(CodesignError, ValueError):
+    """A payload outline or mesh cannot be used (self-intersecting, open, ...)."""
+
+
+class PayloadFileError(CodesignError, ValueError):
+    """A payload TOML or mesh file cannot be read or has unknown keys."""
+
+
+class InfeasibleHover(CodesignError):
+    """No thrust vector inside the rotor limits holds the assembly in hover."""
+
+
+class RiccatiError(CodesignError, ArithmeticError):
+    """The control Riccati/Lyapunov equations have no stabilizing solution."""
+
+
+class SolverError(CodesignError, RuntimeError):
+    """A numerical solver (QP, NLP, ...) failed; the message names its status."""
+
+
+class BackendError(CodesignError, RuntimeError):
+    """A cost backend is unknown or cannot run on this machine."""

@@ -1,0 +1,245 @@
+r"""Symbolic rigid-body model of the payload–module assembly (CasADi).
+
+The assembly is one rigid body (paper eq. 1).  Everything that depends on the
+layout — attachment points, mass, centre of mass, inertia, rotor positions — is a
+CasADi ``SX`` expression of the symbolic angles :math:`\theta \in \mathbb{R}^N`.
+The linear matrices of paper eq. 2 are ``casadi.jacobian`` of the nonlinear
+dynamics at hover; none is written by hand.
+
+State, input, disturbance
+-------------------------
+``x = [p (3), v (3), (roll, pitch, yaw) (3), omega (3)]``
+
+* ``p`` is the world position of the **reference point** ``O`` (the centroid of the
+  payload outline, the origin of the payload frame), ``v = dp/dt``;
+* roll–pitch–yaw are Z-Y-X Euler angles, ``R = Rz(yaw) Ry(pitch) Rx(roll)`` maps body
+  to world;
+* ``omega`` is the body angular velocity in body axes.
+
+``u`` (4N): rotor thrusts in newtons, module by module, rotors in the order of
+:attr:`ThrustModule.rotor_angles`.  ``d = [f_d (3), t_d (3)]``: disturbance wrench at ``O``.
+
+Offset centre of mass
+---------------------
+The centre of mass ``c(θ)`` (body frame, relative to ``O``) moves with the layout.
+The equations are written at the centre of mass and mapped back to ``O``:
+
+.. math::
+
+    J_c \dot\omega = \tau_O - c \times F_b - \omega \times J_c \omega, \qquad
+    \ddot p = R\,(F_b/m + \Delta) - R(\dot\omega \times c + \omega \times (\omega \times c)),
+
+where :math:`F_b = (0, 0, \sum u) + R^T f_d` is the body-frame force on the body
+except gravity, :math:`\Delta = R^T g` brings gravity in, :math:`\tau_O` is the torque
+of thrusts, rotor drag and ``t_d`` about ``O``, and :math:`J_c` the inertia about the
+centre of mass.  Gravity acts at ``c``, so at hover the rotor torques about ``O``
+must balance :math:`c \times m g`; the hover wrench is
+:math:`b(\theta) = m g\,[1, c_y, -c_x, 0]`.  With ``c ≠ 0``, ``A`` depends on ``θ``
+through the gravity coupling (the paper's ``A`` is θ-free because it takes
+``c = 0``).
+
+Disturbance models
+------------------
+``"unit"`` (paper default): ``f_d`` and ``t_d`` enter directly as accelerations,
+:math:`\ddot p \mathrel{+}= f_d`, :math:`\dot\omega \mathrel{+}= t_d`, giving the paper's
+``B_d(4,1)=B_d(5,2)=B_d(6,3)=B_d(10,4)=B_d(11,5)=B_d(12,6)=1``.
+
+``"physical"``: ``f_d`` is a world-frame force (N) and ``t_d`` a body-frame torque
+(N·m) applied at ``O``, entering through mass and inertia as above.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .errors import ParameterError
+from .geometry import Payload
+from .vehicle import GRAVITY, ThrustModule
+
+__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "rotation_matrix"]
+
+DISTURBANCE_MODELS = ("unit", "physical")
+NX, ND = 12, 6
+
+
+def rotation_matrix(rpy):
+    """Body-to-world rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` for a CasADi or numpy triple."""
+    phi, th, psi = rpy[0], rpy[1], rpy[2]
+    cf, sf, ct, st, cp, sp = ca.cos(phi), ca.sin(phi), ca.cos(th), ca.sin(th), ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        ca.horzcat(sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        ca.horzcat(-st, ct * sf, ct * cf),
+    )
+
+
+def _euler_rates(rpy, omega):
+    """Roll–pitch–yaw rates from the body angular velocity (Z-Y-X convention)."""
+    phi, th = rpy[0], rpy[1]
+    cf, sf, ct, tt = ca.cos(phi), ca.sin(phi), ca.cos(th), ca.tan(th)
+    return ca.vertcat(
+        omega[0] + sf * tt * omega[1] + cf * tt * omega[2],
+        cf * omega[1] - sf * omega[2],
+        (sf * omega[1] + cf * omega[2]) / ct,
+    )
+
+
+def _skew_outer(v):
+    """``|v|² I - v vᵀ`` (parallel-axis term) for a CasADi 3-vector."""
+    return ca.dot(v, v) * ca.SX.eye(3) - ca.mtimes(v, v.T)
+
+
+def _exit_distance_sx(theta_i, outline: np.ndarray):
+    """Symbolic outermost ray–outline crossing distance (see :func:`geometry.ray_exit_distance`)."""
+    dx, dy = ca.cos(theta_i), ca.sin(theta_i)
+    best = ca.SX(-1.0)
+    nxt = np.roll(outline, -1, axis=0)
+    for (ax, ay), (bx, by) in zip(outline, nxt):
+        ex, ey = bx - ax, by - ay
+        denom = dx * ey - dy * ex
+        ok = ca.fabs(denom) > 1e-12
+        safe = ca.if_else(ok, denom, 1.0)
+        t = (ax * ey - ay * ex) / safe
+        s = (ax * dy - ay * dx) / safe
+        valid = ca.logic_and(ok, ca.logic_and(ca.logic_and(s >= -1e-12, s <= 1 + 1e-12), t > 0))
+        best = ca.if_else(valid, ca.fmax(best, t), best)
+    return best
+
+
+@dataclass(eq=False)
+class RigidBodyModel:
+    """CasADi model of ``payload`` carried by ``n_modules`` copies of ``module``.
+
+    Attributes (CasADi functions, all built once)
+    ---------------------------------------------
+    geometry : Function ``theta -> (module_centres 3xN, rotor_positions 3x4N, com 3x1, inertia_com 3x3, mass)``
+    wrench_map : Function ``theta -> (M 4x4N, b 4x1)``: ``M u`` is [total thrust; torque about O], ``b`` the hover wrench.
+    linearization : Function ``(theta, u) -> (A 12x12, B 12x4N, Bd 12x6)`` at ``x = 0, d = 0``.
+    dynamics : Function ``(x, u, d, theta) -> xdot``: the nonlinear model.
+    """
+
+    payload: Payload
+    module: ThrustModule
+    n_modules: int
+    disturbance: str = "unit"
+    gravity: float = GRAVITY
+    theta: ca.SX = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_modules, bool) or not isinstance(self.n_modules, (int, np.integer)):
+            raise ParameterError(f"the number of modules must be an integer, got {self.n_modules!r}")
+        if self.n_modules < 1:
+            raise ParameterError(f"the number of modules must be at least 1, got {self.n_modules}")
+        self.n_modules = int(self.n_modules)
+        if self.disturbance not in DISTURBANCE_MODELS:
+            raise ParameterError(
+                f"disturbance model must be one of {DISTURBANCE_MODELS}, got {self.disturbance!r}"
+            )
+        self._build()
+
+    @property
+    def n_inputs(self) -> int:
+        return 4 * self.n_modules
+
+    # ------------------------------------------------------------------ build
+    def _build(self) -> None:
+        N, mod, pay = self.n_modules, self.module, self.payload
+        theta = ca.SX.sym("theta", N)
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", 4 * N)
+        d = ca.SX.sym("d", ND)
+        self.theta = theta
+
+        centres, rotors, spins, inertias = [], [], [], []
+        Iq = ca.SX(np.diag(mod.inertia))
+        for i in range(N):
+            th = theta[i]
+            reach = _exit_distance_sx(th, pay.outline) + mod.rod_length
+            centre = ca.vertcat(reach * ca.cos(th), reach * ca.sin(th), mod.mount_height)
+            yaw = (th if mod.orientation == "radial" else 0.0) + mod.yaw_offset
+            cy, sy = ca.cos(yaw), ca.sin(yaw)
+            Rz = ca.vertcat(ca.horzcat(cy, -sy, 0), ca.horzcat(sy, cy, 0), ca.horzcat(0, 0, 1))
+            inertias.append(ca.mtimes([Rz, Iq, Rz.T]))
+            centres.append(centre)
+            for alpha, s in zip(mod.rotor_angles, mod.spin):
+                rotors.append(
+                    centre
+                    + ca.vertcat(mod.arm_length * ca.cos(yaw + alpha), mod.arm_length * ca.sin(yaw + alpha), 0)
+                )
+                spins.append(s)
+        centres_m = ca.horzcat(*centres)
+        rotors_m = ca.horzcat(*rotors)
+
+        m_q, m_p = mod.mass, pay.mass
+        mass = m_p + N * m_q
+        com = (m_p * ca.DM(pay.com) + m_q * ca.sum2(centres_m)) / mass
+        dp = ca.DM(pay.com) - com
+        J_c = ca.SX(pay.inertia) + m_p * _skew_outer(dp)
+        for centre, Ii in zip(centres, inertias):
+            J_c = J_c + Ii + m_q * _skew_outer(centre - com)
+
+        spins_v = ca.DM(spins).T
+        M = ca.vertcat(ca.DM.ones(1, 4 * N), rotors_m[1, :], -rotors_m[0, :], mod.yaw_drag * spins_v)
+        hover_wrench = mass * self.gravity * ca.vertcat(1, com[1], -com[0], 0)
+
+        # Nonlinear dynamics (module docstring).
+        v, rpy, omega = x[3:6], x[6:9], x[9:12]
+        R = rotation_matrix(rpy)
+        wrench = ca.mtimes(M, u)
+        f_d, t_d = d[0:3], d[3:6]
+        F_b = ca.vertcat(0, 0, wrench[0])
+        tau_O = wrench[1:4]
+        if self.disturbance == "physical":
+            F_b = F_b + ca.mtimes(R.T, f_d)
+            tau_O = tau_O + t_d
+        gravity_b = ca.mtimes(R.T, ca.DM([0, 0, -self.gravity]))
+        omega_dot = ca.solve(J_c, tau_O - ca.cross(com, F_b) - ca.cross(omega, ca.mtimes(J_c, omega)))
+        acc_b = F_b / mass + gravity_b - ca.cross(omega_dot, com) - ca.cross(omega, ca.cross(omega, com))
+        p_ddot = ca.mtimes(R, acc_b)
+        if self.disturbance == "unit":
+            p_ddot = p_ddot + f_d
+            omega_dot = omega_dot + t_d
+        xdot = ca.vertcat(v, p_ddot, _euler_rates(rpy, omega), omega_dot)
+
+        self.dynamics = ca.Function("dynamics", [x, u, d, theta], [xdot], ["x", "u", "d", "theta"], ["xdot"])
+        A = ca.substitute(ca.jacobian(xdot, x), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
+        B = ca.substitute(ca.jacobian(xdot, u), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
+        Bd = ca.substitute(ca.jacobian(xdot, d), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
+        self.linearization = ca.Function(
+            "linearization", [theta, u], [A, B, Bd], ["theta", "u"], ["A", "B", "Bd"]
+        )
+        self.wrench_map = ca.Function("wrench_map", [theta], [M, hover_wrench], ["theta"], ["M", "b"])
+        self.geometry = ca.Function(
+            "geometry",
+            [theta],
+            [centres_m, rotors_m, com, J_c, ca.SX(mass)],
+            ["theta"],
+            ["module_centres", "rotor_positions", "com", "inertia_com", "mass"],
+        )
+        self.total_mass = float(mass)
+        self.spins = np.array(spins, dtype=float)
+        # Symbolic pieces kept for formulations that stay symbolic (IPOPT, codegen).
+        self.symbols = {"x": x, "u": u, "d": d, "theta": theta}
+        self.expressions = {
+            "xdot": xdot, "A": A, "B": B, "Bd": Bd, "M": M, "b": hover_wrench,
+            "com": com, "inertia_com": J_c, "mass": ca.SX(mass),
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def check_theta(self, theta) -> np.ndarray:
+        """Return ``theta`` as a float array of length N or raise :class:`ParameterError`."""
+        try:
+            th = np.asarray(theta, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ParameterError(f"theta must be {self.n_modules} angles in radians, got {theta!r}") from None
+        if th.size != self.n_modules:
+            raise ParameterError(
+                f"theta has {th.size} angle(s) but the problem has {self.n_modules} module(s); "
+                f"give exactly {self.n_modules} comma-separated radians"
+            )
+        if not np.all(np.isfinite(th)):
+            raise ParameterError(f"theta must be finite, got {th.tolist()}")
+        return th

@@ -1,0 +1,587 @@
+r"""The numeric co-design pipeline: problem definition, cost backends, evaluation, Callback.
+
+For a layout :math:`\theta` (Algorithm 1 of the paper, one pass of the loop):
+
+1. mass properties and rotor positions of the assembly (CasADi, :mod:`.model`);
+2. ``A``, ``B(θ)``, ``B_d(θ)`` by ``casadi.jacobian`` at hover, and the hover thrust
+   :math:`\bar u(\theta)`, the **minimum-norm** solution of :math:`M(\theta)\bar u = b(\theta)`
+   (all rotors share the load as evenly as the torque balance allows);
+3. LQR: ``S1``, ``K*`` from the CARE, :math:`J^* = \mathrm{tr}(B_d^T S_1 B_d)`;
+4. ``S2`` from the Lyapunov equation of :math:`A - BK^*`, :math:`\Sigma_u = K^* S_2 K^{*T}`;
+5. the saturation margin (:mod:`.margin`), by a registered **cost backend**:
+   ``"python"`` (closed form) or ``"qp"`` (the paper's 8N QPs, qpsolvers + Clarabel).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .control import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
+from .errors import BackendError, CodesignError, InfeasibleHover, ParameterError, RiccatiError
+from .geometry import Payload
+from .margin import MarginResult, closed_form_margin, input_covariance_factor, qp_margin
+from .model import RigidBodyModel
+from .vehicle import ThrustModule
+
+__all__ = [
+    "Weights",
+    "Problem",
+    "Evaluation",
+    "Design",
+    "StartResult",
+    "CostCallback",
+    "COST_BACKENDS",
+    "register_backend",
+    "canonical_theta",
+]
+
+_WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
+
+
+@dataclass(frozen=True)
+class Weights:
+    r"""Weights of the H2 output :math:`z = C x' + D u'` (paper Sec. II-C).
+
+    Defaults are the paper's: :math:`C(1,1)=C(2,2)=0.5`, :math:`C(3,3)=10`,
+    :math:`C(4,9)=50`, :math:`D = [0_{4N\times 4};\; I_{4N}]^T`.
+
+    Attributes
+    ----------
+    position_xy : float
+        Weight on horizontal position of ``O`` (1/m).
+    position_z : float
+        Weight on height (1/m).
+    yaw : float
+        Weight on yaw (1/rad).
+    input : float
+        Scale ``r`` of the input block, ``D = [0; r I]`` so ``R = DᵀD = r² I`` (1/N).
+    state_output : tuple of tuples, optional
+        Replace the state block of ``C`` with these rows (each 12 entries, state
+        order of :mod:`.model`).  The four scalar weights are then ignored.
+    """
+
+    position_xy: float = 0.5
+    position_z: float = 10.0
+    yaw: float = 50.0
+    input: float = 1.0
+    state_output: tuple | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("position_xy", "position_z", "yaw"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ParameterError(f"Weights.{name} must be a non-negative number, got {v!r}")
+        if not (isinstance(self.input, (int, float)) and math.isfinite(self.input) and self.input > 0):
+            raise ParameterError(f"Weights.input must be positive (R = input² I must be invertible), got {self.input!r}")
+        if self.state_output is not None:
+            rows = np.asarray(self.state_output, dtype=float)
+            if rows.ndim != 2 or rows.shape[1] != 12 or not np.all(np.isfinite(rows)):
+                raise ParameterError(
+                    f"Weights.state_output must be rows of 12 finite numbers; got shape {rows.shape}"
+                )
+            object.__setattr__(self, "state_output", tuple(map(tuple, rows.tolist())))
+
+    def state_block(self) -> np.ndarray:
+        """State rows of ``C`` (p × 12)."""
+        if self.state_output is not None:
+            return np.asarray(self.state_output, dtype=float)
+        C = np.zeros((4, 12))
+        C[0, 0] = C[1, 1] = self.position_xy
+        C[2, 2] = self.position_z
+        C[3, 8] = self.yaw
+        return C
+
+    def C(self, n_inputs: int) -> np.ndarray:
+        """Full ``C``, shape (p + 4N, 12)."""
+        Cs = self.state_block()
+        return np.vstack([Cs, np.zeros((n_inputs, 12))])
+
+    def D(self, n_inputs: int) -> np.ndarray:
+        """Full ``D``, shape (p + 4N, 4N)."""
+        p = self.state_block().shape[0]
+        return np.vstack([np.zeros((p, n_inputs)), self.input * np.eye(n_inputs)])
+
+
+def canonical_theta(theta) -> np.ndarray:
+    """Angles wrapped to ``[0, 2π)`` and sorted: one representative per permutation class."""
+    return np.sort(np.mod(np.asarray(theta, dtype=float), 2 * np.pi))
+
+
+@dataclass(eq=False)
+class Evaluation:
+    """Every intermediate of one pass of the pipeline for one layout (SI units).
+
+    ``margin`` is the backend's value; ``margin_closed_form`` is always present and
+    ``margin_qp`` when the QP backend ran.  ``feasible`` is ``False`` when the hover
+    thrust leaves the box (the margin is then negative, never clipped).
+    """
+
+    problem: Problem
+    theta: np.ndarray
+    backend: str
+    ubar: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Bd: np.ndarray
+    lqr: LQRSolution
+    covariance: CovarianceSolution
+    Sigma_u: np.ndarray
+    closed_form: MarginResult
+    qp: MarginResult | None
+    module_centres: np.ndarray
+    rotor_positions: np.ndarray
+    com: np.ndarray
+    inertia: np.ndarray
+    hover_residual: float
+    seconds: float = 0.0
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.lqr.K
+
+    @property
+    def S1(self) -> np.ndarray:
+        return self.lqr.S1
+
+    @property
+    def S2(self) -> np.ndarray:
+        return self.covariance.S2
+
+    @property
+    def h2_cost(self) -> float:
+        r""":math:`J^* = \mathrm{tr}(B_d^T S_1 B_d)`."""
+        return float(np.trace(self.Bd.T @ self.lqr.S1 @ self.Bd))
+
+    @property
+    def margin_closed_form(self) -> float:
+        return self.closed_form.margin
+
+    @property
+    def margin_qp(self) -> float | None:
+        return None if self.qp is None else self.qp.margin
+
+    @property
+    def margin(self) -> float:
+        return self.qp.margin if self.backend == "qp" and self.qp is not None else self.closed_form.margin
+
+    @property
+    def feasible(self) -> bool:
+        m = self.problem.module
+        return bool(np.all(self.ubar >= m.thrust_min) and np.all(self.ubar <= m.thrust_max))
+
+    @property
+    def mass(self) -> float:
+        return self.problem.model.total_mass
+
+    def residuals(self) -> dict:
+        """Relative residuals of every equation solved for this layout."""
+        out = {
+            "care": self.lqr.residual(),
+            "lyapunov": self.covariance.residual(),
+            "hover": self.hover_residual,
+        }
+        if self.qp is not None:
+            out["qp_max_primal"] = self.qp.max_primal_residual
+            out["qp_vs_closed_form"] = (
+                abs(self.qp.margin - self.closed_form.margin) / max(abs(self.closed_form.margin), 1e-300)
+                if math.isfinite(self.qp.margin) else float("nan")
+            )
+        return out
+
+    def to_dict(self, matrices: bool = True) -> dict:
+        """JSON-ready record; matrices as nested lists in the state order of :mod:`.model`."""
+        prob = self.problem
+        n_u = prob.n_inputs
+        d = {
+            "payload": prob.payload.name,
+            "modules": prob.n_modules,
+            "theta": self.theta.tolist(),
+            "theta_deg": np.degrees(self.theta).tolist(),
+            "backend": self.backend,
+            "margin": self.margin,
+            "margin_closed_form": self.margin_closed_form,
+            "margin_qp": self.margin_qp,
+            "h2_cost": self.h2_cost,
+            "mass": self.mass,
+            "feasible": self.feasible,
+            "binding_rotor": self.closed_form.rotor,
+            "binding_bound": self.closed_form.bound,
+            "hover_thrust": self.ubar.tolist(),
+            "com": self.com.tolist(),
+            "module_centres": self.module_centres[:2].T.tolist(),
+            "clearance": prob.clearance,
+            "spacing_violation": prob.spacing_violation(self.theta),
+            "closed_loop_stability_margin": self.lqr.stability_margin,
+            "residuals": self.residuals(),
+            "seconds": self.seconds,
+        }
+        if self.qp is not None:
+            d["qp_statuses"] = sorted(set(self.qp.statuses))
+        if matrices:
+            d["matrices"] = {
+                "A": self.A.tolist(),
+                "B": self.B.tolist(),
+                "Bd": self.Bd.tolist(),
+                "C": prob.weights.C(n_u).tolist(),
+                "D": prob.weights.D(n_u).tolist(),
+                "K": self.K.tolist(),
+                "S1": self.S1.tolist(),
+                "S2": self.S2.tolist(),
+                "Sigma_u": self.Sigma_u.tolist(),
+                "ubar": self.ubar.tolist(),
+                "u_min": [prob.module.thrust_min] * n_u,
+                "u_max": [prob.module.thrust_max] * n_u,
+            }
+        return d
+
+
+@dataclass(eq=False)
+class Problem:
+    """One co-design problem: a payload, N modules of one type, weights, a disturbance model.
+
+    Raises
+    ------
+    InfeasibleHover
+        When the total weight exceeds ``4N·u_h`` (or is below ``4N·u_l``): no layout
+        can hover, whatever ``θ``.
+    """
+
+    payload: Payload
+    n_modules: int
+    module: ThrustModule = field(default_factory=ThrustModule)
+    weights: Weights = field(default_factory=Weights)
+    disturbance: str = "unit"
+    clearance: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.payload, Payload):
+            raise ParameterError(f"payload must be a Payload, got {type(self.payload).__name__}")
+        self.model = RigidBodyModel(self.payload, self.module, self.n_modules, self.disturbance)
+        self.n_modules = self.model.n_modules
+        if self.clearance is None:
+            self.clearance = 2.0 * self.module.footprint_radius
+        if not (isinstance(self.clearance, (int, float)) and math.isfinite(self.clearance) and self.clearance >= 0):
+            raise ParameterError(
+                f"module clearance must be a non-negative distance in metres, got {self.clearance!r}"
+            )
+        self.clearance = float(self.clearance)
+        self._check_room()
+        weight = self.model.total_mass * self.model.gravity
+        n_u = self.n_inputs
+        cap_hi, cap_lo = n_u * self.module.thrust_max, n_u * self.module.thrust_min
+        if weight > cap_hi:
+            need = math.ceil(
+                (self.payload.mass * self.model.gravity)
+                / (4 * self.module.thrust_max - self.module.mass * self.model.gravity)
+            ) if 4 * self.module.thrust_max > self.module.mass * self.model.gravity else None
+            hint = f"use at least {need} modules" if need else "the modules cannot even lift themselves"
+            raise InfeasibleHover(
+                f"no layout can hover: the total weight {weight:.2f} N ({self.model.total_mass:.3f} kg) "
+                f"exceeds the thrust of {n_u} rotors at u_h={self.module.thrust_max} N ({cap_hi:.2f} N); "
+                f"{hint}, a lighter payload, or stronger rotors"
+            )
+        if weight < cap_lo:
+            raise InfeasibleHover(
+                f"no layout can hover: the total weight {weight:.2f} N is below the minimum thrust of "
+                f"{n_u} rotors at u_l={self.module.thrust_min} N ({cap_lo:.2f} N); lower thrust_min"
+            )
+        self._C = self.weights.C(n_u)
+        self._D = self.weights.D(n_u)
+        self._Q = self._C.T @ self._C
+        self._R = self._D.T @ self._D
+        self._N = self._C.T @ self._D
+        if np.linalg.norm(self._N) > 0:
+            raise ParameterError("C and D must have orthogonal column blocks (CᵀD = 0)")
+
+    @property
+    def n_inputs(self) -> int:
+        return 4 * self.n_modules
+
+    def module_centre_curve(self, samples: int = 2048) -> np.ndarray:
+        """Points the module centres can occupy (outline pushed out by the rod), shape (samples, 2)."""
+        from .geometry import ray_exit_distance
+
+        phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+        reach = ray_exit_distance(phi, self.payload.outline) + self.module.rod_length
+        return np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
+
+    def _check_room(self) -> None:
+        """Refuse N modules that cannot all be ``clearance`` apart on the module-centre curve.
+
+        Consecutive modules along the closed curve are joined by arcs at least as long
+        as their chords, so ``N * clearance <= perimeter`` is necessary.
+        """
+        if self.n_modules < 2 or self.clearance == 0:
+            return
+        pts = self.module_centre_curve()
+        perimeter = float(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1).sum())
+        if self.n_modules * self.clearance > perimeter:
+            raise ParameterError(
+                f"payload {self.payload.name!r} is too small for {self.n_modules} modules: the module "
+                f"centres' curve is {perimeter:.3f} m long but {self.n_modules} modules need "
+                f"{self.n_modules * self.clearance:.3f} m at clearance {self.clearance:.3f} m; "
+                f"use at most {int(perimeter // self.clearance)} modules, a longer rod, or a smaller clearance"
+            )
+
+    def module_distances(self, theta) -> np.ndarray:
+        """Distances between module centres (m) for every pair ``i < j``, shape (N(N-1)/2,)."""
+        th = self.model.check_theta(theta)
+        centres = self.model.geometry(th)[0].full()[:2].T
+        i, j = np.triu_indices(self.n_modules, 1)
+        return np.linalg.norm(centres[i] - centres[j], axis=1)
+
+    def spacing_violation(self, theta) -> float:
+        """``sum_ij max(0, clearance - |c_i - c_j|)`` in metres: zero when no modules overlap."""
+        if self.n_modules < 2:
+            return 0.0
+        return float(np.clip(self.clearance - self.module_distances(theta), 0.0, None).sum())
+
+    @property
+    def u_min(self) -> float:
+        return self.module.thrust_min
+
+    @property
+    def u_max(self) -> float:
+        return self.module.thrust_max
+
+    def describe(self) -> dict:
+        """Everything that defines the problem, JSON-ready (used for hashing and records)."""
+        return {
+            "payload": self.payload.describe(),
+            "modules": self.n_modules,
+            "module": self.module.describe(),
+            "weights": asdict(self.weights),
+            "disturbance": self.disturbance,
+            "clearance": self.clearance,
+        }
+
+    # ------------------------------------------------------------------ pipeline
+    def hover_thrust(self, theta) -> tuple[np.ndarray, float]:
+        """Minimum-norm hover thrust ``ū`` (N) and its relative wrench residual."""
+        th = self.model.check_theta(theta)
+        M, b = self.model.wrench_map(th)
+        M, b = M.full(), b.full().ravel()
+        ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
+        res = float(np.linalg.norm(M @ ubar - b) / np.linalg.norm(b))
+        if res > 1e-8:
+            raise InfeasibleHover(
+                f"the rotors of layout theta={th.tolist()} cannot balance gravity about the centre of mass "
+                f"(wrench residual {res:.2g}); move modules apart"
+            )
+        return ubar, res
+
+    def _diagnose_uncontrollable(self, th: np.ndarray) -> str:
+        M = self.model.wrench_map(th)[0].full()
+        U, s, _ = np.linalg.svd(M)
+        if s[-1] <= 1e-9 * s[0]:
+            axis = _WRENCH_AXES[int(np.argmax(np.abs(U[:, -1])))]
+            hint = (
+                "; the yaw-drag coefficient is 0, so rotors make no yaw torque: set ThrustModule.yaw_drag > 0"
+                if axis == "yaw torque" and self.module.yaw_drag == 0 else ""
+            )
+            return f"the rotors cannot produce {axis} (wrench map rank {int((s > 1e-9 * s[0]).sum())} < 4){hint}"
+        return "(A, B) is not stabilizable"
+
+    def evaluate(self, theta, backend: str = "python") -> Evaluation:
+        """Run the pipeline for one layout ``theta`` (radians, length N) with a cost backend."""
+        t0 = time.perf_counter()
+        if backend not in COST_BACKENDS:
+            raise BackendError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
+        th = self.model.check_theta(theta)
+        ubar, hover_res = self.hover_thrust(th)
+        A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
+        if controllability_defect(A, B).size:
+            raise RiccatiError(
+                f"the control Riccati equation has no stabilizing solution: {self._diagnose_uncontrollable(th)}"
+            )
+        sol = lqr(A, B, self._Q, self._R)
+        cov = closed_loop_covariance(A - B @ sol.K, Bd)
+        Sigma_u = sol.K @ cov.S2 @ sol.K.T
+        Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
+        closed = closed_form_margin(ubar, Sigma_u, self.u_min, self.u_max)
+        qp = COST_BACKENDS[backend](ubar, sol.K, cov.S2, self.u_min, self.u_max)
+        centres, rotors, com, J_c, _ = self.model.geometry(th)
+        return Evaluation(
+            problem=self,
+            theta=th,
+            backend=backend,
+            ubar=ubar,
+            A=A,
+            B=B,
+            Bd=Bd,
+            lqr=sol,
+            covariance=cov,
+            Sigma_u=Sigma_u,
+            closed_form=closed,
+            qp=qp,
+            module_centres=centres.full(),
+            rotor_positions=rotors.full(),
+            com=com.full().ravel(),
+            inertia=J_c.full(),
+            hover_residual=hover_res,
+            seconds=time.perf_counter() - t0,
+        )
+
+    def cost(self, theta, backend: str = "python") -> tuple[float, float]:
+        """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`."""
+        ev = self.evaluate(theta, backend)
+        return ev.margin, ev.h2_cost
+
+    def evenly_spaced(self, offset: float = math.pi / 4) -> np.ndarray:
+        """Modules at equal angles starting at ``offset`` rad: a simple reference layout."""
+        return offset + 2 * np.pi * np.arange(self.n_modules) / self.n_modules
+
+
+def _no_qp(ubar, K, S2, u_min, u_max):
+    return None
+
+
+def _literal_qp(ubar, K, S2, u_min, u_max):
+    return qp_margin(ubar, input_covariance_factor(K, S2), u_min, u_max)
+
+
+#: Cost backends by name: ``f(ubar, K, S2, u_min, u_max) -> MarginResult | None``.  The
+#: closed form is always computed; a backend may add another margin computation.
+COST_BACKENDS: dict[str, Callable] = {"python": _no_qp, "qp": _literal_qp}
+
+
+def register_backend(name: str, margin_fn: Callable) -> None:
+    """Register a margin backend under ``name`` (see :data:`COST_BACKENDS`)."""
+    COST_BACKENDS[name] = margin_fn
+
+
+class CostCallback(ca.Callback):
+    """The numeric pipeline as a CasADi function ``theta (N×1) -> (margin, J*)``.
+
+    Formulations call it through CasADi (``cb(theta)`` or inside an ``MX`` graph).
+    Package errors raised inside are kept in :attr:`last_error`; :meth:`__call__`
+    re-raises them with their own type instead of CasADi's generic ``RuntimeError``.
+
+    Attributes
+    ----------
+    n_evaluations : int
+        Number of pipeline evaluations so far.
+    """
+
+    def __init__(self, problem: Problem, backend: str = "python", name: str = "codesign_cost", opts=None):
+        ca.Callback.__init__(self)
+        if backend not in COST_BACKENDS:
+            raise BackendError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
+        self.problem = problem
+        self.backend = backend
+        self.n_evaluations = 0
+        self.last_error: CodesignError | None = None
+        self.construct(name, dict(opts or {}))
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 2
+
+    def get_name_in(self, i):
+        return "theta"
+
+    def get_name_out(self, i):
+        return ("margin", "h2_cost")[i]
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.problem.n_modules, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        self.n_evaluations += 1
+        theta = np.asarray(arg[0]).ravel()
+        try:
+            margin, h2 = self.problem.cost(theta, self.backend)
+        except CodesignError as exc:
+            self.last_error = exc
+            raise
+        return [margin, h2]
+
+    def __call__(self, *args, **kwargs):
+        self.last_error = None
+        try:
+            return super().__call__(*args, **kwargs)
+        except RuntimeError:
+            if self.last_error is not None:
+                raise self.last_error from None
+            raise
+
+
+@dataclass
+class StartResult:
+    """One local search of a multi-start formulation."""
+
+    theta0: np.ndarray
+    theta: np.ndarray
+    margin: float
+    evaluations: int
+    iterations: int
+    success: bool
+    message: str
+
+    def to_dict(self) -> dict:
+        return {
+            "theta0": self.theta0.tolist(),
+            "theta": self.theta.tolist(),
+            "margin": self.margin,
+            "evaluations": self.evaluations,
+            "iterations": self.iterations,
+            "success": self.success,
+            "message": self.message,
+        }
+
+
+@dataclass
+class Design:
+    """Result of a formulation: the best layout with every intermediate of its evaluation.
+
+    ``theta`` is canonical (wrapped to [0, 2π), sorted); ``evaluation`` was recomputed
+    at ``theta`` with the QP backend, so ``evaluation.margin_qp`` checks the closed form.
+    """
+
+    problem: Problem
+    theta: np.ndarray
+    evaluation: Evaluation
+    formulation: str
+    backend: str
+    evaluations: int
+    wall_time: float
+    seed: int | None
+    starts: list[StartResult] = field(default_factory=list)
+    status: str = "ok"
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def margin(self) -> float:
+        return self.evaluation.margin_closed_form
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.evaluation.K
+
+    def to_dict(self, matrices: bool = True) -> dict:
+        d = self.evaluation.to_dict(matrices=matrices)
+        d["margin"] = self.margin
+        d.update(
+            {
+                "formulation": self.formulation,
+                "backend": self.backend,
+                "evaluations": self.evaluations,
+                "wall_time": self.wall_time,
+                "seed": self.seed,
+                "status": self.status,
+                "starts": [s.to_dict() for s in self.starts],
+            }
+        )
+        d.update(self.extras)
+        return d

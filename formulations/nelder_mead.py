@@ -1,0 +1,157 @@
+r"""Derivative-free formulation: multi-start Nelder–Mead on the saturation margin (paper, Alg. 1).
+
+The objective is :math:`-\text{margin}(\theta)` evaluated through the
+:class:`~casadi_codesign.pipeline.CostCallback` (by default on the closed-form
+backend; the best layout is re-evaluated with the paper's literal QP backend as a
+check).  Angles are unconstrained reals; the cost is :math:`2\pi`-periodic in each.
+
+Module spacing: overlapping modules (centres closer than ``problem.clearance``) are
+penalized by ``SPACING_PENALTY * problem.spacing_violation(theta)`` (an exact L1
+penalty), so the search returns layouts that respect the clearance.
+
+Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
+cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
+:math:`[0, 2\pi)`), starts equal up to permutation are skipped, and every returned
+layout is canonical.  Start 0 is the evenly spaced layout, the others are drawn
+uniformly with ``numpy.random.default_rng(seed)``, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import scipy.optimize
+
+from casadi_codesign.errors import InfeasibleHover, ParameterError
+from casadi_codesign.pipeline import CostCallback, Design, Problem, StartResult, canonical_theta
+
+__all__ = ["solve"]
+
+#: Objective value for a layout where the rotors cannot hold hover at all.
+_HOVER_PENALTY = 1e6
+#: Exact (L1) penalty on module overlap, margin units per metre of violation.  It
+#: exceeds the margin's sensitivity to module positions (well below 10 per metre for
+#: the presets), so constrained optima of the penalized cost are those of the
+#: constrained problem.
+SPACING_PENALTY = 100.0
+
+
+def _draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
+    out = [canonical_theta(first)]
+    tries = 0
+    while len(out) < starts and tries < 100 * starts:
+        tries += 1
+        cand = canonical_theta(rng.uniform(0.0, 2 * np.pi, n))
+        if all(np.max(np.abs(np.angle(np.exp(1j * (cand - o))))) > 1e-3 for o in out):
+            out.append(cand)
+    return out
+
+
+def solve(
+    problem: Problem,
+    starts: int = 8,
+    seed: int = 0,
+    backend: str = "python",
+    initial_step: float = 0.4,
+    xatol: float = 1e-7,
+    fatol: float = 1e-10,
+    max_evaluations: int | None = None,
+    progress: bool = False,
+    check_backend: str | None = "qp",
+    objective_wrapper=None,
+) -> Design:
+    """Multi-start Nelder–Mead.
+
+    Parameters
+    ----------
+    problem : Problem
+    starts : int
+        Number of local searches (>= 1).
+    seed : int
+        Seed of ``numpy.random.default_rng`` for the random starts.
+    backend : str
+        Cost backend used during the search (``"python"``: closed form).
+    initial_step : float
+        Edge of the initial simplex, rad.
+    xatol, fatol : float
+        Simplex size (rad) and objective spread at which a search stops.
+    max_evaluations : int, optional
+        Per-start evaluation budget (default ``400 N``).
+    progress : bool
+        Show a progress bar over starts on stderr.
+    check_backend : str or None
+        Backend used to re-evaluate the best layout (``"qp"`` by default).
+    objective_wrapper : callable, optional
+        ``f(theta, margin) -> objective`` to add penalties (used by the spacing
+        constraints); defaults to ``-margin``.
+    """
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
+        raise ParameterError(f"starts must be a positive integer, got {starts!r}")
+    n = problem.n_modules
+    budget = max_evaluations or 400 * n
+    rng = np.random.default_rng(seed)
+    cb = CostCallback(problem, backend=backend)
+    t0 = time.perf_counter()
+
+    def objective(theta: np.ndarray) -> float:
+        try:
+            margin = float(cb(theta)[0])
+        except InfeasibleHover:
+            return _HOVER_PENALTY
+        if objective_wrapper is not None:
+            return float(objective_wrapper(theta, margin))
+        return -margin + SPACING_PENALTY * problem.spacing_violation(theta)
+
+    results: list[StartResult] = []
+    iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
+    for theta0 in iterator:
+        before = cb.n_evaluations
+        simplex = np.vstack([theta0, theta0 + initial_step * np.eye(n)])
+        res = scipy.optimize.minimize(
+            objective,
+            theta0,
+            method="Nelder-Mead",
+            options={
+                "initial_simplex": simplex,
+                "xatol": xatol,
+                "fatol": fatol,
+                "maxfev": budget,
+                "adaptive": n >= 4,
+            },
+        )
+        results.append(
+            StartResult(
+                theta0=theta0,
+                theta=canonical_theta(res.x),
+                margin=float(problem.cost(res.x, backend)[0]),
+                evaluations=cb.n_evaluations - before,
+                iterations=int(res.nit),
+                success=bool(res.success),
+                message=str(res.message),
+            )
+        )
+    feasible = [r for r in results if problem.spacing_violation(r.theta) <= 1e-6] or results
+    best = max(feasible, key=lambda r: r.margin)
+    wall = time.perf_counter() - t0
+    evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
+    status = "ok" if any(r.success for r in results) else "max evaluations reached"
+    if not math.isfinite(best.margin):
+        status = "failed"
+    return Design(
+        problem=problem,
+        theta=best.theta,
+        evaluation=evaluation,
+        formulation="nelder-mead",
+        backend=backend,
+        evaluations=cb.n_evaluations,
+        wall_time=wall,
+        seed=seed,
+        starts=results,
+        status=status,
+    )
