@@ -140,6 +140,8 @@ class Evaluation:
     inertia: np.ndarray
     hover_residual: float
     seconds: float = 0.0
+    #: Result of a generated-cost backend (``"casadi"``, ``"c"``; :class:`.codegen.CostResult`).
+    generated: object | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -168,6 +170,8 @@ class Evaluation:
 
     @property
     def margin(self) -> float:
+        if self.generated is not None:
+            return self.generated.margin
         return self.qp.margin if self.backend == "qp" and self.qp is not None else self.closed_form.margin
 
     @property
@@ -191,6 +195,12 @@ class Evaluation:
             out["qp_vs_closed_form"] = (
                 abs(self.qp.margin - self.closed_form.margin) / max(abs(self.closed_form.margin), 1e-300)
                 if math.isfinite(self.qp.margin) else float("nan")
+            )
+        if self.generated is not None:
+            for key, value in self.generated.residuals().items():
+                out[f"generated_{key}"] = value
+            out["generated_vs_closed_form"] = abs(self.generated.margin - self.closed_form.margin) / max(
+                abs(self.closed_form.margin), 1e-300
             )
         return out
 
@@ -223,6 +233,8 @@ class Evaluation:
         }
         if self.qp is not None:
             d["qp_statuses"] = sorted(set(self.qp.statuses))
+        if self.generated is not None:
+            d["generated"] = self.generated.to_dict()
         if matrices:
             d["matrices"] = {
                 "A": self.A.tolist(),
@@ -405,7 +417,10 @@ class Problem:
         Sigma_u = sol.K @ cov.S2 @ sol.K.T
         Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
         closed = closed_form_margin(ubar, Sigma_u, self.u_min, self.u_max)
-        qp = COST_BACKENDS[backend](ubar, sol.K, cov.S2, self.u_min, self.u_max)
+        backend_fn = COST_BACKENDS[backend]
+        qp = backend_fn(ubar, sol.K, cov.S2, self.u_min, self.u_max)
+        # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
+        generated = backend_fn.evaluate(self, th) if hasattr(backend_fn, "evaluate") else None
         centres, rotors, com, J_c, _ = self.model.geometry(th)
         return Evaluation(
             problem=self,
@@ -426,10 +441,18 @@ class Problem:
             inertia=J_c.full(),
             hover_residual=hover_res,
             seconds=time.perf_counter() - t0,
+            generated=generated,
         )
 
     def cost(self, theta, backend: str = "python") -> tuple[float, float]:
-        """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`."""
+        """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`.
+
+        Backends with a fast path (the generated ``"casadi"`` and ``"c"`` costs) skip the
+        scipy pipeline here.
+        """
+        fast = getattr(COST_BACKENDS.get(backend), "cost", None)
+        if fast is not None:
+            return fast(self, theta)
         ev = self.evaluate(theta, backend)
         return ev.margin, ev.h2_cost
 
@@ -452,7 +475,12 @@ COST_BACKENDS: dict[str, Callable] = {"python": _no_qp, "qp": _literal_qp}
 
 
 def register_backend(name: str, margin_fn: Callable) -> None:
-    """Register a margin backend under ``name`` (see :data:`COST_BACKENDS`)."""
+    """Register a margin backend under ``name`` (see :data:`COST_BACKENDS`).
+
+    ``margin_fn`` may also have ``cost(problem, theta) -> (margin, J*)`` (a fast path
+    used by :meth:`Problem.cost`) and ``evaluate(problem, theta)`` (a result stored in
+    :attr:`Evaluation.generated`, whose margin is then the evaluation's margin).
+    """
     COST_BACKENDS[name] = margin_fn
 
 
@@ -585,3 +613,12 @@ class Design:
         )
         d.update(self.extras)
         return d
+
+
+def _register_generated_backends() -> None:
+    from . import codegen
+
+    codegen.register()
+
+
+_register_generated_backends()

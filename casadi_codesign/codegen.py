@@ -1,0 +1,825 @@
+r"""A code-generatable cost: the whole map θ → (margin, J*, residuals[, gradient]) in CasADi.
+
+The scipy pipeline (:meth:`.Problem.evaluate`) cannot be turned into C: the Riccati
+and Lyapunov solvers are LAPACK Schur methods.  This module writes the same map with
+CasADi operations only (products, sums, divisions, square roots, ``fmin``), so that
+``casadi.CodeGenerator`` emits plain C for it, which is compiled into a shared library,
+cached by a hash of the problem and loaded back with ``casadi.external`` (staged like
+acados: make consistent → generate → write metadata → compile → load).
+
+Structure that is exploited
+---------------------------
+With :math:`R = D^TD = r^2 I` the Riccati equation sees :math:`B(\theta)` only through
+:math:`G = B R^{-1} B^T` (12×12, rank ≤ 4), so the Riccati and Lyapunov solves are the
+same size for every N.  After them, per rotor ``k`` (column :math:`b_k` of ``B``)
+
+.. math:: \sigma_k^2 = \Sigma_u[k,k] = b_k^T\,(S_1 S_2 S_1)\,b_k / r^4, \qquad
+          J^* = \mathrm{tr}(B_d^T S_1 B_d),
+
+and the margin is the closed form :math:`\min_k \min(\bar u_k - u_l, u_h - \bar u_k)/\sigma_k`
+(see :mod:`.margin`), a minimum over 8N terms.  Only the hover thrust
+:math:`\bar u = M^T (M M^T)^{-1} b` (a 4×4 solve), ``B`` and the 8N distances grow with N.
+
+Riccati: structure-preserving doubling (SDA)
+--------------------------------------------
+For :math:`A^TX + XA - XGX + Q = 0` and a shift :math:`\gamma > 0`, with
+:math:`A_\gamma = A - \gamma I` and :math:`W = A_\gamma^T + Q A_\gamma^{-1} G`
+(Chu, Fan & Lin, *Linear Algebra Appl.* 396, 2005):
+
+.. math:: E_0 = I + 2\gamma W^{-T},\quad G_0 = 2\gamma A_\gamma^{-1} G W^{-1},\quad
+          H_0 = 2\gamma W^{-1} Q A_\gamma^{-1},
+
+.. math:: E_{k+1} = E_k (I + G_kH_k)^{-1} E_k,\quad
+          G_{k+1} = G_k + E_k (I + G_kH_k)^{-1} G_k E_k^T,\quad
+          H_{k+1} = H_k + E_k^T H_k (I + G_kH_k)^{-1} E_k,
+
+and :math:`H_k \to S_1` with error :math:`O(\rho^{2^{k+1}})`, where
+:math:`\rho = \max_\lambda |(\lambda+\gamma)/(\lambda-\gamma)| < 1` over the closed-loop
+eigenvalues.  Every step inverts one 12×12 matrix with eigenvalues ≥ 1
+(:math:`G_k, H_k \succeq 0`), by Gaussian elimination written out in CasADi operations.
+
+Lyapunov: Cayley transform and Smith doubling
+---------------------------------------------
+:math:`A_f S_2 + S_2 A_f^T + C = 0` (:math:`C = B_d B_d^T`, :math:`A_f = A - G S_1`) is,
+with :math:`M_\gamma = (A_f - \gamma I)^{-1}`, the Stein equation
+:math:`S_2 = \Phi S_2 \Phi^T + \Psi`, :math:`\Phi = I + 2\gamma M_\gamma`,
+:math:`\Psi = 2\gamma M_\gamma C M_\gamma^T`, solved by
+:math:`Y_{k+1} = Y_k + \Phi_k Y_k \Phi_k^T`, :math:`\Phi_{k+1} = \Phi_k^2`.  The
+spectral radius of :math:`\Phi` is the same ρ.  :math:`\|\Phi_k\|_F \to 0` if and only if
+:math:`A_f` is Hurwitz, so its final value is returned as a stability certificate.
+
+Choices
+-------
+``γ`` and the iteration counts are fixed when the function is built (they are part of
+the cache key): by default γ is the geometric mean of the smallest and largest
+closed-loop eigenvalue magnitudes at the evenly spaced reference layout (computed with
+scipy), and the iteration count is the least ``k`` (at least 3) with
+:math:`\bar\rho^{\,2^{k+1}} \le 10^{-12}` for :math:`\bar\rho = \rho_\text{ref} +
+(1-\rho_\text{ref})/3`, a safety margin for layouts whose closed loop is slower than the
+reference (``panel-a``: γ ≈ 2.2 /s, ρ ≈ 0.67, 6 iterations each).
+
+Never a silent wrong number
+---------------------------
+The function outputs the relative CARE and Lyapunov residuals (same definitions as
+:mod:`.control`), the stability certificate and the hover residual.
+:class:`CompiledCost` checks them on every call; a layout whose residuals exceed
+:attr:`CodegenOptions.tolerance` (or are not finite) is re-evaluated on the scipy path
+(``"python"`` backend), which either returns the right number or raises the package
+error (uncontrollable layout, hover impossible).  Such fallbacks are counted in
+:attr:`CompiledCost.fallbacks` and warned about once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import subprocess
+import time
+import warnings
+import weakref
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .errors import BackendError, CodesignError, ParameterError
+from .io import atomic_write_bytes, write_json_atomic
+from .margin import MarginResult
+
+__all__ = [
+    "CodegenOptions",
+    "CostFunctions",
+    "CostResult",
+    "CompiledCost",
+    "CodegenArtifact",
+    "build_cost_functions",
+    "generate_library",
+    "find_compiler",
+    "cache_root",
+    "compiled_cost",
+    "problem_hash",
+]
+
+#: Bump when the generated function changes meaning (part of the cache key).
+CODEGEN_FORMAT = 1
+_NX = 12
+#: Names of the scalar outputs of the cost function, in order.
+SCALAR_OUTPUTS = (
+    "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
+)
+_SIGMA_FLOOR = 1e-14  # same as margin._SIGMA_FLOOR
+_HOVER_TOLERANCE = 1e-8  # same as Problem.hover_thrust
+
+
+# --------------------------------------------------------------------------- options
+def _default_flags() -> tuple:
+    import platform
+
+    return ("-O3", "-march=native") if platform.machine().lower() in ("x86_64", "amd64") else ("-O3",)
+
+
+@dataclass(frozen=True)
+class CodegenOptions:
+    """How the code-generatable cost is built and compiled.
+
+    Attributes
+    ----------
+    shift : float or None
+        Cayley shift γ (1/s) of the doubling iterations; ``None``: from the reference
+        layout (module docstring).
+    riccati_iterations : int or None
+        Number of SDA steps; ``None``: from the reference layout.
+    lyapunov_iterations : int or None
+        Number of Smith doubling steps; ``None``: same rule as the Riccati.
+    gradient : bool
+        Also build ``<name>_grad``: θ → margin, J*, ∂margin/∂θ, ∂J*/∂θ (reverse-mode AD
+        through the iterations; the margin gradient is that of the active term of the min).
+    tolerance : float
+        Largest accepted relative CARE / Lyapunov residual (and √tolerance for the
+        stability defect, whose square bounds the Smith truncation error); above it, or
+        not finite, the layout is re-evaluated on the scipy path.
+    compiler_flags : tuple of str
+        Flags passed to the C compiler besides ``-shared -fPIC``; default ``-O3`` and, on
+        x86-64, ``-march=native`` (about 25 % faster here through fused multiply-adds;
+        the library is cached per machine).  Tests use ``("-O0",)`` to compile quickly.
+    name : str
+        Name of the generated C function (and file stem).
+    """
+
+    shift: float | None = None
+    riccati_iterations: int | None = None
+    lyapunov_iterations: int | None = None
+    gradient: bool = False
+    tolerance: float = 1e-9
+    compiler_flags: tuple = field(default_factory=lambda: _default_flags())
+    name: str = "codesign_cost"
+
+    def __post_init__(self) -> None:
+        if self.shift is not None and not (
+            isinstance(self.shift, (int, float)) and math.isfinite(self.shift) and self.shift > 0
+        ):
+            raise ParameterError(f"CodegenOptions.shift must be a positive number (1/s) or None, got {self.shift!r}")
+        for key in ("riccati_iterations", "lyapunov_iterations"):
+            v = getattr(self, key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 40):
+                raise ParameterError(f"CodegenOptions.{key} must be an integer in 1..40 or None, got {v!r}")
+        if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
+            raise ParameterError(f"CodegenOptions.tolerance must be in (0, 1), got {self.tolerance!r}")
+        flags = tuple(self.compiler_flags)
+        if not all(isinstance(f, str) for f in flags):
+            raise ParameterError(f"CodegenOptions.compiler_flags must be strings, got {self.compiler_flags!r}")
+        object.__setattr__(self, "compiler_flags", flags)
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise ParameterError(f"CodegenOptions.name must be a C identifier, got {self.name!r}")
+
+    @property
+    def resolved(self) -> bool:
+        return None not in (self.shift, self.riccati_iterations, self.lyapunov_iterations)
+
+    def resolve(self, problem) -> CodegenOptions:
+        """Fill ``None`` fields from the reference layout of ``problem`` (module docstring)."""
+        if self.resolved:
+            return self
+        gamma, rho = _reference_shift(problem, self.shift)
+        rho_bar = rho + (1.0 - rho) / 3.0
+        k = max(3, math.ceil(math.log2(math.log(1e-12) / math.log(rho_bar))) - 1)
+        return replace(
+            self,
+            shift=float(gamma),
+            riccati_iterations=self.riccati_iterations or min(k, 40),
+            lyapunov_iterations=self.lyapunov_iterations or min(k, 40),
+        )
+
+
+def _reference_shift(problem, shift: float | None) -> tuple[float, float]:
+    """``(γ, ρ)`` from the closed loop at the evenly spaced layout (scipy pipeline)."""
+    try:
+        ev = problem.evaluate(problem.evenly_spaced(), backend="python")
+        lam = ev.lqr.closed_loop_eigenvalues
+    except CodesignError:
+        # No usable reference: a moderate default; the residual checks guard the result.
+        g = shift or 2.0
+        return g, 0.9
+    mags = np.abs(lam)
+    g = shift or float(np.sqrt(mags.min() * mags.max()))
+    rho = float(np.max(np.abs((lam + g) / (lam - g))))
+    return g, min(rho, 0.99)
+
+
+# --------------------------------------------------------------------------- SX kernels
+def _solve_sx(M: ca.SX, R: ca.SX) -> ca.SX:
+    """``M⁻¹ R`` by Gaussian elimination without pivoting, written out in SX.
+
+    Used on ``I + G H`` (eigenvalues ≥ 1) and shifted stable matrices; a failure shows
+    up in the residual outputs, never silently.
+    """
+    n = M.shape[0]
+    a = [[M[i, j] for j in range(n)] for i in range(n)]
+    b = [[R[i, j] for j in range(R.shape[1])] for i in range(n)]
+    m = R.shape[1]
+    for k in range(n):
+        inv_p = 1.0 / a[k][k]
+        for i in range(k + 1, n):
+            f = a[i][k] * inv_p
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - f * a[k][j]
+            for j in range(m):
+                b[i][j] = b[i][j] - f * b[k][j]
+    x = [[None] * m for _ in range(n)]
+    for i in reversed(range(n)):
+        inv_d = 1.0 / a[i][i]
+        for j in range(m):
+            s = b[i][j]
+            for c in range(i + 1, n):
+                s = s - a[i][c] * x[c][j]
+            x[i][j] = s * inv_d
+    return ca.vertcat(*[ca.horzcat(*row) for row in x])
+
+
+def _sym(X):
+    return 0.5 * (X + X.T)
+
+
+def _fro(X):
+    return ca.sqrt(ca.sumsqr(X))
+
+
+def _kernels() -> dict[str, ca.Function]:
+    """Small fixed-size (12-state) SX kernels called many times by the top-level MX graph.
+
+    Keeping each kernel small keeps the generated C compact (it is emitted once and
+    called in a loop-free sequence), fast to compile, and cache-resident when run.
+    """
+    n = _NX
+    a = ca.SX.sym("a", n, n)
+    b = ca.SX.sym("b", n, n)
+    b2 = ca.SX.sym("b", n, 2 * n)
+
+    def upper_mirrored(L, R):
+        # L @ R when the product is symmetric in exact arithmetic: only i <= j is computed.
+        out = ca.SX(n, n)
+        for i in range(n):
+            for j in range(i, n):
+                v = ca.dot(L[i, :].T, R[:, j])
+                out[i, j] = v
+                out[j, i] = v
+        return out
+
+    return {
+        "mm": ca.Function("k_mm", [a, b], [ca.mtimes(a, b)]),
+        "mtm": ca.Function("k_mtm", [a, b], [ca.mtimes(a.T, b)]),
+        "sym_mmt": ca.Function("k_sym_mmt", [a, b], [upper_mirrored(a, b.T)]),
+        "sym_mtm": ca.Function("k_sym_mtm", [a, b], [upper_mirrored(a.T, b)]),
+        "solve": ca.Function("k_solve", [a, b], [_solve_sx(a, b)]),
+        "solve2": ca.Function("k_solve2", [a, b2], [_solve_sx(a, b2)]),
+    }
+
+
+def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
+    """SDA (module docstring): returns the Riccati solution X and the relative CARE residual."""
+    n = _NX
+    eye = ca.DM.eye(n)
+    Ag = A - gamma * eye
+    AgiG = k["solve"](Ag, G)
+    W = Ag.T + k["mm"](Q, AgiG)
+    Wi = k["solve"](W, eye)
+    AgiT_Q = k["solve"](Ag.T, Q)  # A_γ^{-T} Q, so Q A_γ^{-1} = (A_γ^{-T} Q)^T
+    E = eye + 2 * gamma * Wi.T
+    Gk = _sym(2 * gamma * k["mm"](AgiG, Wi))
+    Hk = _sym(2 * gamma * k["mtm"](Wi.T, AgiT_Q.T))
+    for _ in range(iterations):
+        T = k["solve2"](eye + k["mm"](Gk, Hk), ca.horzcat(E, Gk))
+        TE, TG = T[:, :n], T[:, n:]
+        E, Gk, Hk = k["mm"](E, TE), Gk + k["sym_mmt"](k["mm"](E, TG), E), Hk + k["sym_mtm"](E, k["mm"](Hk, TE))
+    X = Hk
+    AtX = k["mtm"](A, X)
+    XGX = k["sym_mtm"](X, k["mm"](G, X))
+    care = _fro(AtX + AtX.T - XGX + Q) / (2 * _fro(AtX) + _fro(XGX) + _fro(Q))
+    return X, care
+
+
+def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
+    """Cayley + Smith doubling (module docstring): S2, relative residual, stability defect."""
+    eye = ca.DM.eye(_NX)
+    Mg = k["solve"](Af - gamma * eye, eye)
+    Phi = eye + 2 * gamma * Mg
+    Y = 2 * gamma * k["sym_mmt"](k["mm"](Mg, C), Mg)
+    for _ in range(iterations):
+        Phi, Y = k["mm"](Phi, Phi), Y + k["sym_mmt"](k["mm"](Phi, Y), Phi)
+    AS = k["mm"](Af, Y)
+    lyap = _fro(AS + AS.T + C) / (2 * _fro(AS) + _fro(C))
+    return Y, lyap, _fro(Phi)
+
+
+def _problem_sx(problem) -> ca.Function:
+    """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX)."""
+    model = problem.model
+    theta = model.symbols["theta"]
+    u = model.symbols["u"]
+    ex = model.expressions
+    M, b = ex["M"], ex["b"]
+    ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
+    hover = _fro(ca.mtimes(M, ubar) - b) / _fro(b)
+    A = ca.substitute(ex["A"], u, ubar)
+    B = ca.substitute(ex["B"], u, ubar)
+    Bd = ca.substitute(ex["Bd"], u, ubar)
+    r2 = problem.weights.input ** 2
+    G = _sym(ca.mtimes(B, B.T) / r2)
+    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"],
+                       ["A", "G", "Bd", "B", "ubar", "hover"])
+
+
+def _margin_sx(problem) -> ca.Function:
+    """(P = S1 S2 S1 / r⁴, S1, Bd, B, ū) → facet distances, margin, J*, σ (SX, size O(N))."""
+    n_u = problem.n_inputs
+    P = ca.SX.sym("P", _NX, _NX)
+    X = ca.SX.sym("X", _NX, _NX)
+    Bd = ca.SX.sym("Bd", _NX, 6)
+    B = ca.SX.sym("B", _NX, n_u)
+    ubar = ca.SX.sym("ubar", n_u)
+    sigma2 = ca.sum1(B * ca.mtimes(P, B)).T
+    sigma = ca.sqrt(ca.fmax(sigma2, 0))
+    lower = ubar - problem.u_min
+    upper = problem.u_max - ubar
+    dist = []
+    for j in range(n_u):
+        for slack in (lower[j], upper[j]):
+            dist.append(ca.if_else(sigma[j] > _SIGMA_FLOOR, slack / sigma[j],
+                                   ca.if_else(slack >= 0, ca.inf, -ca.inf)))
+    dist = ca.vertcat(*dist)
+    margin = ca.mmin(dist)
+    h2 = ca.trace(ca.mtimes([Bd.T, X, Bd]))
+    return ca.Function("margin_terms", [P, X, Bd, B, ubar], [dist, margin, h2, sigma],
+                       ["P", "X", "Bd", "B", "ubar"], ["dist", "margin", "h2", "sigma"])
+
+
+@dataclass
+class CostFunctions:
+    """The CasADi functions of the code-generatable cost.
+
+    ``cost``: θ (N) → margin, h2_cost, care_residual, lyapunov_residual,
+    stability_defect, hover_residual, facet_distances (8N, ordered like
+    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N).
+    ``gradient`` (optional): θ → margin, h2_cost, margin_gradient (N), h2_gradient (N).
+    """
+
+    cost: ca.Function
+    gradient: ca.Function | None
+    options: CodegenOptions
+    build_seconds: float = 0.0
+
+    def functions(self) -> list[ca.Function]:
+        return [f for f in (self.cost, self.gradient) if f is not None]
+
+
+def build_cost_functions(problem, options: CodegenOptions | None = None) -> CostFunctions:
+    """Build the symbolic θ → (margin, J*, residuals[, gradient]) functions of ``problem``."""
+    t0 = time.perf_counter()
+    opts = (options or CodegenOptions()).resolve(problem)
+    N = problem.n_modules
+    k = _kernels()
+    front = _problem_sx(problem)
+    post = _margin_sx(problem)
+    Q = ca.DM(problem._Q)
+    theta = ca.MX.sym("theta", N)
+    A, G, Bd, B, ubar, hover = front(theta)
+    X, care = _riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
+    Af = A - k["mm"](G, X)
+    C = ca.mtimes(Bd, Bd.T)
+    S2, lyap, stability = _lyapunov_mx(k, Af, C, opts.shift, opts.lyapunov_iterations)
+    P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input ** 4
+    dist, margin, h2, sigma = post(P, X, Bd, B, ubar)
+    name = opts.name
+    cost = ca.Function(
+        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
+        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+    )
+    grad = None
+    if opts.gradient:
+        grad = ca.Function(
+            f"{name}_grad", [theta],
+            [margin, h2, ca.gradient(margin, theta), ca.gradient(h2, theta), care, lyap, stability, hover],
+            ["theta"],
+            ["margin", "h2_cost", "margin_gradient", "h2_gradient", "care_residual", "lyapunov_residual",
+             "stability_defect", "hover_residual"],
+        )
+    return CostFunctions(cost, grad, opts, time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class CostResult:
+    """One evaluation of the generated cost (SI units; margin in standard deviations).
+
+    ``fallback`` is ``True`` when the residual checks failed and the numbers come from
+    the scipy path instead.
+    """
+
+    margin: float
+    h2_cost: float
+    care_residual: float
+    lyapunov_residual: float
+    stability_defect: float
+    hover_residual: float
+    facet_distances: np.ndarray
+    ubar: np.ndarray
+    sigma: np.ndarray
+    backend: str
+    fallback: bool = False
+    margin_gradient: np.ndarray | None = None
+    h2_gradient: np.ndarray | None = None
+
+    def residuals(self) -> dict:
+        return {
+            "care": self.care_residual,
+            "lyapunov": self.lyapunov_residual,
+            "stability_defect": self.stability_defect,
+            "hover": self.hover_residual,
+        }
+
+    def margin_result(self) -> MarginResult:
+        j = int(np.argmin(self.facet_distances))
+        return MarginResult(self.margin, j // 2, ("lower", "upper")[j % 2], self.facet_distances,
+                            f"codegen-{self.backend}")
+
+    def to_dict(self) -> dict:
+        d = {
+            "backend": self.backend,
+            "margin": self.margin,
+            "h2_cost": self.h2_cost,
+            "fallback": self.fallback,
+            "residuals": self.residuals(),
+        }
+        if self.margin_gradient is not None:
+            d["margin_gradient"] = self.margin_gradient.tolist()
+            d["h2_gradient"] = self.h2_gradient.tolist()
+        return d
+
+
+class CompiledCost:
+    """A problem's generated cost, callable from Python (the ``casadi`` or ``c`` backend).
+
+    Parameters
+    ----------
+    problem : Problem
+    cost, gradient : casadi.Function
+        Either the symbolic functions (``backend="casadi"``, CasADi's virtual machine)
+        or the ones loaded from the compiled library (``backend="c"``).
+    options : CodegenOptions
+        Resolved options (the tolerance is read from here).
+
+    Attributes
+    ----------
+    calls, fallbacks : int
+        Evaluations so far and how many of them fell back to the scipy path.
+    """
+
+    def __init__(self, problem, cost: ca.Function, gradient: ca.Function | None, options: CodegenOptions,
+                 backend: str, artifact: CodegenArtifact | None = None):
+        self._problem_ref = weakref.ref(problem)
+        self.n_modules = problem.n_modules
+        self.cost_function = cost
+        self.gradient_function = gradient
+        self.options = options
+        self.backend = backend
+        self.artifact = artifact
+        self.calls = 0
+        self.fallbacks = 0
+        self._tol = options.tolerance
+        self._warned = False
+
+    @property
+    def problem(self):
+        p = self._problem_ref()
+        if p is None:
+            raise BackendError("the problem of this compiled cost no longer exists")
+        return p
+
+    @staticmethod
+    def _outputs(fn, th) -> list[np.ndarray]:
+        out = fn(th)
+        if isinstance(out, (list, tuple)) and out and isinstance(out[0], np.ndarray):
+            return out  # GeneratedFunction: flat numpy buffers
+        if not isinstance(out, (list, tuple)):
+            out = [out]
+        return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).ravel(order="F") for v in out]
+
+    def _converged(self, care, lyap, stab, hover) -> bool:
+        # The Lyapunov error is about stability_defect², so the defect is held to √tol.
+        tol = self._tol
+        return bool(care <= tol and lyap <= tol and stab <= math.sqrt(tol) and hover <= _HOVER_TOLERANCE)
+
+    def _fallback(self, th: np.ndarray, why: str):
+        self.fallbacks += 1
+        if not self._warned:
+            self._warned = True
+            warnings.warn(
+                f"generated cost ({self.backend}) did not converge at theta={th.tolist()} ({why}); "
+                f"using the scipy pipeline for such layouts (counted in CompiledCost.fallbacks)",
+                RuntimeWarning, stacklevel=3,
+            )
+        return self.problem.evaluate(th, backend="python")
+
+    def cost(self, theta) -> tuple[float, float]:
+        """``(margin, J*)``: the fast path used by :meth:`.Problem.cost`."""
+        self.calls += 1
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.size != self.n_modules or not np.all(np.isfinite(th)):
+            th = self.problem.model.check_theta(th)
+        out = self._outputs(self.cost_function, th)
+        margin, h2, care, lyap, stab, hover = (float(v[0]) for v in out[:6])
+        if self._converged(care, lyap, stab, hover):
+            return margin, h2
+        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
+                                f"hover {hover:.1e}")
+        return ev.margin, ev.h2_cost
+
+    def evaluate(self, theta) -> CostResult:
+        """Every output of the generated function for one layout (residual-checked)."""
+        self.calls += 1
+        th = self.problem.model.check_theta(theta)
+        out = self._outputs(self.cost_function, th)
+        scal = [float(v[0]) for v in out[:6]]
+        dist, ubar, sigma = (np.array(v) for v in out[6:9])
+        res = CostResult(*scal, dist, ubar, sigma, self.backend)
+        if self._converged(*scal[2:6]):
+            return res
+        ev = self._fallback(th, ", ".join(f"{k} {v:.1e}" for k, v in res.residuals().items()))
+        cf = ev.closed_form
+        return CostResult(
+            ev.margin_closed_form, ev.h2_cost, ev.lqr.residual(), ev.covariance.residual(), 0.0,
+            ev.hover_residual, cf.facet_distances, ev.ubar, np.sqrt(np.clip(np.diag(ev.Sigma_u), 0, None)),
+            self.backend, fallback=True,
+        )
+
+    def gradient(self, theta) -> CostResult:
+        """Margin, J* and their gradients in θ (1/rad); raises if not converged.
+
+        The margin gradient is the gradient of the active term of the minimum over the
+        8N facets (the margin is not differentiable where two terms tie).
+        """
+        if self.gradient_function is None:
+            raise BackendError("this compiled cost was built without a gradient: use CodegenOptions(gradient=True)")
+        self.calls += 1
+        th = self.problem.model.check_theta(theta)
+        out = self._outputs(self.gradient_function, th)
+        margin, h2 = float(out[0][0]), float(out[1][0])
+        gm, gh = (np.array(v) for v in out[2:4])
+        care, lyap, stab, hover = (float(v[0]) for v in out[4:8])
+        if not self._converged(care, lyap, stab, hover):
+            raise BackendError(
+                f"generated gradient did not converge at theta={th.tolist()} (care {care:.1e}, lyapunov "
+                f"{lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}); use the scipy pipeline or more iterations"
+            )
+        return CostResult(margin, h2, care, lyap, stab, hover, np.empty(0), np.empty(0), np.empty(0),
+                          self.backend, margin_gradient=gm, h2_gradient=gh)
+
+    # The pipeline's margin-backend signature: no extra margin computation.
+    def __call__(self, ubar, K, S2, u_min, u_max):
+        return None
+
+
+# --------------------------------------------------------------------------- hashing, cache
+def problem_hash(problem, options: CodegenOptions) -> str:
+    """SHA-256 of everything that defines the generated code."""
+    key = {
+        "problem": problem.describe(),
+        "options": asdict(options),
+        "casadi": ca.__version__,
+        "format": CODEGEN_FORMAT,
+    }
+    text = json.dumps(key, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def cache_root() -> Path:
+    """Root of the library cache: ``$CASADI_CODESIGN_CACHE`` or ``~/.cache/casadi-codesign``."""
+    env = os.environ.get("CASADI_CODESIGN_CACHE")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "casadi-codesign"
+
+
+def find_compiler() -> str:
+    """Path of the C compiler: ``$CC``, else the first of ``cc``, ``gcc``, ``clang`` on PATH.
+
+    Raises
+    ------
+    BackendError
+        When none is found (the message names what to install).
+    """
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else []
+    candidates += ["cc", "gcc", "clang"]
+    for c in candidates:
+        path = shutil.which(c)
+        if path:
+            return path
+    raise BackendError(
+        f"no C compiler found (looked for {', '.join(candidates)} on PATH): install one, e.g. "
+        "'apt-get install gcc' (Debian/Ubuntu), 'dnf install gcc' (Fedora), 'xcode-select --install' "
+        "(macOS), or set CC to the compiler's path; or use the 'casadi' backend, which needs no compiler"
+    )
+
+
+#: Number of compilations done by this process (tests check the cache with it).
+COMPILE_COUNT = 0
+
+
+@dataclass
+class CodegenArtifact:
+    """Files of one generated and compiled cost."""
+
+    directory: Path
+    source: Path
+    header: Path
+    library: Path
+    metadata: Path
+    hash: str
+    options: CodegenOptions
+    reused: bool
+    generate_seconds: float = 0.0
+    compile_seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def load_direct(self):
+        """Load the compiled functions for direct calls through ctypes (see :mod:`._ctypes_call`)."""
+        import ctypes
+
+        from ._ctypes_call import GeneratedFunction
+
+        try:
+            lib = ctypes.CDLL(str(self.library))
+        except OSError as exc:
+            raise BackendError(f"cannot load the compiled cost {self.library}: {exc}; delete {self.directory} "
+                               "to rebuild") from exc
+        name = self.options.name
+        return GeneratedFunction(lib, name), GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
+
+    def load(self) -> tuple[ca.Function, ca.Function | None]:
+        """Load the compiled functions with ``casadi.external``."""
+        name = self.options.name
+        lib = str(self.library)
+        try:
+            cost = ca.external(name, lib)
+            grad = ca.external(f"{name}_grad", lib) if self.options.gradient else None
+        except RuntimeError as exc:
+            raise BackendError(f"cannot load the compiled cost {lib}: {exc}; delete {self.directory} to rebuild") from exc
+        return cost, grad
+
+    def to_dict(self) -> dict:
+        return {
+            "directory": str(self.directory),
+            "source": str(self.source),
+            "header": str(self.header),
+            "library": str(self.library),
+            "metadata": str(self.metadata),
+            "hash": self.hash,
+            "reused": self.reused,
+            "generate_seconds": self.generate_seconds,
+            "compile_seconds": self.compile_seconds,
+            "options": asdict(self.options),
+        }
+
+
+def _library_suffix() -> str:
+    import sys
+
+    return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
+
+
+def generate_library(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
+                     force: bool = False) -> CodegenArtifact:
+    """Generate C for the cost of ``problem``, compile it, and return the files.
+
+    Stages (acados-style): resolve the options → hash → if ``out_dir`` already holds a
+    library with this hash, reuse it → generate ``<name>.c``/``<name>.h`` → write
+    ``metadata.json`` → compile ``lib<name>`` with the system C compiler → record the
+    compile in the metadata.
+
+    Parameters
+    ----------
+    out_dir : path, optional
+        Directory of the artifacts; default ``cache_root()/<first 16 hex of the hash>``.
+    force : bool
+        Regenerate and recompile even when the cache matches.
+
+    Raises
+    ------
+    BackendError
+        No C compiler, or the compiler failed (its output is in the message).
+    """
+    global COMPILE_COUNT
+    opts = (options or CodegenOptions()).resolve(problem)
+    digest = problem_hash(problem, opts)
+    directory = Path(out_dir) if out_dir is not None else cache_root() / digest[:16]
+    name = opts.name
+    source, header = directory / f"{name}.c", directory / f"{name}.h"
+    library = directory / f"lib{name}{_library_suffix()}"
+    meta_path = directory / "metadata.json"
+    art = CodegenArtifact(directory, source, header, library, meta_path, digest, opts, reused=False)
+    if not force and meta_path.exists() and library.exists():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            meta = {}
+        if meta.get("hash") == digest and meta.get("compiled"):
+            art.reused = True
+            return art
+    compiler = find_compiler()  # fail before spending time on generation
+    directory.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    fns = build_cost_functions(problem, opts)
+    tmp_dir = directory / ".gen"
+    tmp_dir.mkdir(exist_ok=True)
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
+    for f in fns.functions():
+        cg.add(f)
+    cg.generate(str(tmp_dir) + os.sep)
+    for path in (source, header):
+        atomic_write_bytes(path, (tmp_dir / path.name).read_bytes())
+        (tmp_dir / path.name).unlink()
+    tmp_dir.rmdir()
+    art.generate_seconds = time.perf_counter() - t0
+    meta = {
+        "hash": digest,
+        "casadi": ca.__version__,
+        "format": CODEGEN_FORMAT,
+        "options": asdict(opts),
+        "problem": problem.describe(),
+        "functions": [f.name() for f in fns.functions()],
+        "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
+        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+        "compiled": False,
+        "generate_seconds": art.generate_seconds,
+    }
+    write_json_atomic(meta_path, meta)
+    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(library) + ".tmp", str(source), "-lm"]
+    t1 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BackendError(
+            f"compiling the generated cost failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}"
+        )
+    os.replace(str(library) + ".tmp", library)
+    COMPILE_COUNT += 1
+    art.compile_seconds = time.perf_counter() - t1
+    meta.update({"compiled": True, "compiler": cmd, "compile_seconds": art.compile_seconds,
+                 "library": library.name})
+    write_json_atomic(meta_path, meta)
+    return art
+
+
+# --------------------------------------------------------------------------- backends
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = None,
+                  out_dir: str | Path | None = None) -> CompiledCost:
+    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem."""
+    if backend not in ("casadi", "c"):
+        raise BackendError(f"generated costs run on the 'casadi' or 'c' backend, not {backend!r}")
+    per_problem = _COMPILED.setdefault(problem, {})
+    key = (backend, options, None if out_dir is None else str(out_dir))
+    if key in per_problem:
+        return per_problem[key]
+    if backend == "casadi":
+        fns = build_cost_functions(problem, options)
+        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi")
+    else:
+        art = generate_library(problem, out_dir=out_dir, options=options)
+        cost, grad = art.load_direct()
+        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art)
+    per_problem[key] = cc
+    return cc
+
+
+class _GeneratedBackend:
+    """Entry of :data:`.pipeline.COST_BACKENDS` for a generated cost."""
+
+    def __init__(self, backend: str):
+        self.backend = backend
+
+    def __call__(self, ubar, K, S2, u_min, u_max):  # pipeline margin-backend signature
+        return None
+
+    def compiled(self, problem) -> CompiledCost:
+        return compiled_cost(problem, self.backend)
+
+    def cost(self, problem, theta) -> tuple[float, float]:
+        return compiled_cost(problem, self.backend).cost(theta)
+
+    def evaluate(self, problem, theta) -> CostResult:
+        return compiled_cost(problem, self.backend).evaluate(theta)
+
+
+def register() -> None:
+    """Register the ``casadi`` and ``c`` cost backends."""
+    from .pipeline import register_backend
+
+    for name in ("casadi", "c"):
+        register_backend(name, _GeneratedBackend(name))
