@@ -316,7 +316,7 @@ def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
 
 
 def _problem_sx(problem) -> ca.Function:
-    """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX)."""
+    """θ → (A, G, Bd, B, ū, hover residual, spacing violation): the N-dependent front (SX)."""
     model = problem.model
     theta = model.symbols["theta"]
     u = model.symbols["u"]
@@ -329,8 +329,14 @@ def _problem_sx(problem) -> ca.Function:
     Bd = ca.substitute(ex["Bd"], u, ubar)
     r2 = problem.weights.input ** 2
     G = _sym(ca.mtimes(B, B.T) / r2)
-    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"],
-                       ["A", "G", "Bd", "B", "ubar", "hover"])
+    centres = model.geometry(theta)[0]
+    spacing = ca.SX(0)
+    for i in range(problem.n_modules):
+        for j in range(i + 1, problem.n_modules):
+            dist = ca.sqrt((centres[0, i] - centres[0, j]) ** 2 + (centres[1, i] - centres[1, j]) ** 2)
+            spacing = spacing + ca.fmax(0, problem.clearance - dist)
+    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover, spacing], ["theta"],
+                       ["A", "G", "Bd", "B", "ubar", "hover", "spacing_violation"])
 
 
 def _margin_sx(problem) -> ca.Function:
@@ -363,7 +369,8 @@ class CostFunctions:
 
     ``cost``: θ (N) → margin, h2_cost, care_residual, lyapunov_residual,
     stability_defect, hover_residual, facet_distances (8N, ordered like
-    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N).
+    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N),
+    spacing_violation (m, :meth:`.Problem.spacing_violation`).
     ``gradient`` (optional): θ → margin, h2_cost, margin_gradient (N), h2_gradient (N).
     """
 
@@ -386,7 +393,7 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
     post = _margin_sx(problem)
     Q = ca.DM(problem._Q)
     theta = ca.MX.sym("theta", N)
-    A, G, Bd, B, ubar, hover = front(theta)
+    A, G, Bd, B, ubar, hover, spacing = front(theta)
     X, care = _riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
@@ -395,8 +402,8 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
     dist, margin, h2, sigma = post(P, X, Bd, B, ubar)
     name = opts.name
     cost = ca.Function(
-        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
-        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma, spacing],
+        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma", "spacing_violation"],
     )
     grad = None
     if opts.gradient:
@@ -537,6 +544,20 @@ class CompiledCost:
         ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
                                 f"hover {hover:.1e}")
         return ev.margin, ev.h2_cost
+
+    def objective_terms(self, theta) -> tuple[float, float]:
+        """``(margin, spacing violation in m)`` from one call: what Nelder–Mead needs per step."""
+        self.calls += 1
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.size != self.n_modules or not np.all(np.isfinite(th)):
+            th = self.problem.model.check_theta(th)
+        out = self._outputs(self.cost_function, th)
+        care, lyap, stab, hover = (float(v[0]) for v in out[2:6])
+        if self._converged(care, lyap, stab, hover):
+            return float(out[0][0]), float(out[9][0])
+        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
+                                f"hover {hover:.1e}")
+        return ev.margin, self.problem.spacing_violation(th)
 
     def evaluate(self, theta) -> CostResult:
         """Every output of the generated function for one layout (residual-checked)."""
@@ -753,7 +774,7 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         "problem": problem.describe(),
         "functions": [f.name() for f in fns.functions()],
         "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
-        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma", "spacing_violation"],
         "compiled": False,
         "generate_seconds": art.generate_seconds,
     }
@@ -778,11 +799,20 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+#: Options used when none are given (``Problem.evaluate(theta, backend="c")`` and friends).
+DEFAULT_OPTIONS = CodegenOptions()
+
+
 def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = None,
                   out_dir: str | Path | None = None) -> CompiledCost:
-    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem."""
+    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem.
+
+    ``options`` default to :data:`DEFAULT_OPTIONS`; the C library is taken from the
+    cache when it holds one for this problem and these options.
+    """
     if backend not in ("casadi", "c"):
         raise BackendError(f"generated costs run on the 'casadi' or 'c' backend, not {backend!r}")
+    options = options or DEFAULT_OPTIONS
     per_problem = _COMPILED.setdefault(problem, {})
     key = (backend, options, None if out_dir is None else str(out_dir))
     if key in per_problem:
@@ -815,6 +845,9 @@ class _GeneratedBackend:
 
     def evaluate(self, problem, theta) -> CostResult:
         return compiled_cost(problem, self.backend).evaluate(theta)
+
+    def objective_terms(self, problem, theta) -> tuple[float, float]:
+        return compiled_cost(problem, self.backend).objective_terms(theta)
 
 
 def register() -> None:

@@ -40,6 +40,10 @@ def summary_lines(ev, header: str) -> list[str]:
     lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
     lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
                  + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
+    gen = getattr(ev, "generated", None)
+    if gen is not None:
+        lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
+                     + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
     lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
     lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
                  f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")

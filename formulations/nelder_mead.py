@@ -25,7 +25,7 @@ import numpy as np
 import scipy.optimize
 
 from casadi_codesign.errors import InfeasibleHover, ParameterError
-from casadi_codesign.pipeline import CostCallback, Design, Problem, StartResult, canonical_theta
+from casadi_codesign.pipeline import COST_BACKENDS, CostCallback, Design, Problem, StartResult, canonical_theta
 
 __all__ = ["solve"]
 
@@ -93,16 +93,28 @@ def solve(
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
+    # Generated-cost backends give margin and spacing violation in one call (no Callback).
+    terms = getattr(COST_BACKENDS[backend], "objective_terms", None)
+    fast_calls = [0]
     t0 = time.perf_counter()
+
+    def n_evaluations() -> int:
+        return cb.n_evaluations + fast_calls[0]
 
     def objective(theta: np.ndarray) -> float:
         try:
-            margin = float(cb(theta)[0])
+            if terms is not None:
+                fast_calls[0] += 1
+                margin, spacing = terms(problem, theta)
+            else:
+                margin, spacing = float(cb(theta)[0]), None
         except InfeasibleHover:
             return _HOVER_PENALTY
         if objective_wrapper is not None:
             return float(objective_wrapper(theta, margin))
-        return -margin + SPACING_PENALTY * problem.spacing_violation(theta)
+        if spacing is None:
+            spacing = problem.spacing_violation(theta)
+        return -margin + SPACING_PENALTY * spacing
 
     results: list[StartResult] = []
     iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
@@ -111,7 +123,7 @@ def solve(
 
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
     for theta0 in iterator:
-        before = cb.n_evaluations
+        before = n_evaluations()
         simplex = np.vstack([theta0, theta0 + initial_step * np.eye(n)])
         res = scipy.optimize.minimize(
             objective,
@@ -130,7 +142,7 @@ def solve(
                 theta0=theta0,
                 theta=canonical_theta(res.x),
                 margin=float(problem.cost(res.x, backend)[0]),
-                evaluations=cb.n_evaluations - before,
+                evaluations=n_evaluations() - before,
                 iterations=int(res.nit),
                 success=bool(res.success),
                 message=str(res.message),
@@ -149,7 +161,7 @@ def solve(
         evaluation=evaluation,
         formulation="nelder-mead",
         backend=backend,
-        evaluations=cb.n_evaluations,
+        evaluations=n_evaluations(),
         wall_time=wall,
         seed=seed,
         starts=results,

@@ -1,0 +1,327 @@
+"""Performance suite: time per cost evaluation per backend and N, and whole optimizations.
+
+Run by ``casadi-codesign bench [--quick] [--json PATH] [--out DIR]`` (or
+``benchmarks/run_benchmarks.py``).  Every number of one report is measured in one run
+on one machine, and ratios are taken against the paper's literal QP backend of that
+run.  Nothing here is asserted in tests: the targets of the issue are evaluated and
+reported as met or not.
+
+The evaluation problems are ``panel-a`` with N modules and clearance 0 (64 modules do
+not fit around the panel at the default clearance, and the cost does not depend on the
+clearance); layouts are the evenly spaced one plus seeded perturbations.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CodesignError, ParameterError
+
+__all__ = ["run_benchmark", "write_report", "FULL_NS", "QUICK_NS", "BACKENDS"]
+
+FULL_NS = (2, 3, 4, 8, 16, 32, 64)
+QUICK_NS = (2, 4, 16, 64)
+BACKENDS = ("qp", "python", "casadi", "c")
+
+
+def _layouts(problem, count: int, rng: np.random.Generator) -> list[np.ndarray]:
+    base = problem.evenly_spaced()
+    return [base] + [base + rng.normal(0.0, 0.15, base.size) for _ in range(count - 1)]
+
+
+def _time_backend(problem, backend: str, layouts, min_seconds: float, max_repeats: int) -> tuple[float, int]:
+    """Seconds per ``problem.cost`` call (best of repeated passes over ``layouts``)."""
+    for th in layouts:  # warm-up (and lazy builds) outside the timing
+        problem.cost(th, backend)
+    best, calls, spent, reps = math.inf, 0, 0.0, 0
+    while reps < max_repeats and (reps == 0 or spent < min_seconds):
+        t0 = time.perf_counter()
+        for th in layouts:
+            problem.cost(th, backend)
+        dt = time.perf_counter() - t0
+        best = min(best, dt / len(layouts))
+        spent += dt
+        calls += len(layouts)
+        reps += 1
+    return best, calls
+
+
+def _check_agreement(problem, layouts, backends) -> dict:
+    """Largest relative margin / J* difference of each backend against ``python``."""
+    ref = [problem.cost(th, "python") for th in layouts]
+    out = {}
+    for b in backends:
+        if b == "python":
+            continue
+        vals = [problem.cost(th, b) for th in layouts]
+        out[b] = {
+            "margin": max(abs(v[0] - r[0]) / max(abs(r[0]), 1e-300) for v, r in zip(vals, ref)),
+            "h2_cost": max(abs(v[1] - r[1]) / abs(r[1]) for v, r in zip(vals, ref)),
+        }
+    return out
+
+
+def run_benchmark(
+    quick: bool = False,
+    ns=None,
+    backends=BACKENDS,
+    optimization: bool = True,
+    seed: int = 0,
+    progress: bool = True,
+    payload: str = "panel-a",
+) -> dict:
+    """Measure and return the report (JSON-ready dict; see module docstring).
+
+    Parameters
+    ----------
+    quick : bool
+        Fewer N values (:data:`QUICK_NS`), the QP backend only up to N = 8, shorter
+        timing windows, and only the C backend for the optimization (about a minute).
+    ns : sequence of int, optional
+        Module counts (default :data:`FULL_NS` or :data:`QUICK_NS`).
+    backends : sequence of str
+        Backends to time (subset of :data:`BACKENDS`).
+    optimization : bool
+        Also run the whole optimizations (``panel-a``, 16 Nelder–Mead starts).
+    """
+    import formulations
+
+    from . import codegen
+    from .io import load_payload
+    from .pipeline import COST_BACKENDS, Problem
+
+    unknown = [b for b in backends if b not in COST_BACKENDS]
+    if unknown:
+        raise ParameterError(f"unknown backend(s) {unknown}; valid: {sorted(COST_BACKENDS)}")
+    ns = tuple(ns or (QUICK_NS if quick else FULL_NS))
+    rng = np.random.default_rng(seed)
+    pay, default_n = load_payload(payload)
+    n_layouts = 4 if quick else 8
+    min_seconds = 0.3 if quick else 1.0
+    max_repeats = 3 if quick else 20
+    qp_max_n = 8 if quick else max(ns)
+
+    report: dict = {
+        "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                    "processor": platform.processor() or platform.machine()},
+        "quick": quick,
+        "payload": payload,
+        "ns": list(ns),
+        "backends": list(backends),
+        "evaluation": {b: {} for b in backends},
+        "evaluations_timed": {b: {} for b in backends},
+        "build": {},
+        "agreement": {},
+        "optimization": [],
+    }
+    tasks = [(n, b) for n in ns for b in backends]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks) + (1 if optimization else 0), desc="bench", unit="case", leave=False)
+    for n in ns:
+        problem = Problem(pay, n, clearance=0.0)
+        layouts = _layouts(problem, n_layouts, rng)
+        if "c" in backends:
+            t0 = time.perf_counter()
+            cc = codegen.compiled_cost(problem, "c")
+            art = cc.artifact
+            report["build"][str(n)] = {
+                "seconds": time.perf_counter() - t0, "reused": art.reused,
+                "generate_seconds": art.generate_seconds, "compile_seconds": art.compile_seconds,
+                "riccati_iterations": art.options.riccati_iterations,
+                "lyapunov_iterations": art.options.lyapunov_iterations, "shift": art.options.shift,
+            }
+        for b in backends:
+            if bar is not None:
+                bar.set_postfix_str(f"N={n} {b}")
+            if b == "qp" and n > qp_max_n:
+                if bar is not None:
+                    bar.update()
+                continue
+            reps = 1 if b == "qp" else max_repeats
+            lay = layouts[:2] if b == "qp" and n > 8 else layouts
+            sec, calls = _time_backend(problem, b, lay, 0.0 if b == "qp" else min_seconds, reps)
+            report["evaluation"][b][str(n)] = sec
+            report["evaluations_timed"][b][str(n)] = calls
+            if bar is not None:
+                bar.update()
+        report["agreement"][str(n)] = _check_agreement(problem, layouts[:3], [b for b in backends if b != "qp"])
+    report["ratios_vs_qp"] = _ratios(report["evaluation"], "qp")
+    report["ratios_vs_python"] = _ratios(report["evaluation"], "python")
+
+    if optimization:
+        payload_opt, n_opt = load_payload("panel-a")
+        problem = Problem(payload_opt, n_opt)
+        opt_backends = [b for b in (("c",) if quick else ("c", "casadi", "python")) if b in backends]
+        for name in formulations.names():
+            for b in opt_backends:
+                if bar is not None:
+                    bar.set_postfix_str(f"{name} {b}")
+                report["optimization"].append(_optimize_row(problem, name, b, seed))
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    report["targets"] = evaluate_targets(report)
+    return report
+
+
+def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
+    import formulations
+
+    from . import codegen
+
+    row = {"formulation": formulation, "backend": backend, "payload": problem.payload.name,
+           "modules": problem.n_modules, "starts": 16}
+    cc = codegen.compiled_cost(problem, backend) if backend in ("c", "casadi") else None
+    before = cc.fallbacks if cc else 0
+    t0 = time.perf_counter()
+    try:
+        design = formulations.solve(problem, formulation, starts=16, seed=seed, backend=backend)
+    except (CodesignError, TypeError) as exc:
+        row.update({"status": "error", "message": str(exc)})
+        return row
+    row.update({
+        "status": design.status,
+        "wall_time": time.perf_counter() - t0,
+        "optimizer_seconds": design.wall_time,
+        "evaluations": design.evaluations,
+        "seconds_per_evaluation": design.wall_time / max(design.evaluations, 1),
+        "best_margin": design.margin,
+        "best_margin_qp": design.evaluation.margin_qp,
+        "theta": design.theta.tolist(),
+        "fallbacks": (cc.fallbacks - before) if cc else None,
+    })
+    return row
+
+
+def _ratios(evaluation: dict, ref: str) -> dict:
+    base = evaluation.get(ref, {})
+    out = {}
+    for b, per_n in evaluation.items():
+        out[b] = {n: (base[n] / s if n in base and s > 0 else None) for n, s in per_n.items()}
+    return out
+
+
+def evaluate_targets(report: dict) -> list[dict]:
+    """The issue's targets, each with the measured value and ``met`` (None if not measured)."""
+    ev = report["evaluation"]
+    t = []
+
+    def get(b, n):
+        return ev.get(b, {}).get(str(n))
+
+    c4, qp4, py4 = get("c", 4), get("qp", 4), get("python", 4)
+    t.append({"target": "C at N=4 at least 300x faster than qp", "value": (qp4 / c4) if c4 and qp4 else None,
+              "threshold": 300})
+    t.append({"target": "C at N=4 at least 10x faster than python", "value": (py4 / c4) if c4 and py4 else None,
+              "threshold": 10})
+    rows = [r for r in report["optimization"] if r.get("backend") == "c" and r.get("formulation") == "nelder-mead"
+            and "optimizer_seconds" in r]
+    t.append({"target": "panel-a, 16 Nelder-Mead starts on C: optimizer time under 1 s",
+              "value": rows[0]["optimizer_seconds"] if rows else None, "threshold": 1.0, "below": True})
+    for b in ("python", "c"):
+        v4, v64 = get(b, 4), get(b, 64)
+        t.append({"target": f"{b} at N=64 under 3x its time at N=4", "value": (v64 / v4) if v4 and v64 else None,
+                  "threshold": 3.0, "below": True})
+    for row in t:
+        v = row["value"]
+        row["met"] = None if v is None else (v < row["threshold"] if row.get("below") else v >= row["threshold"])
+    return t
+
+
+def _fmt_seconds(s) -> str:
+    if s is None:
+        return "–"
+    if s >= 1:
+        return f"{s:.2f} s"
+    if s >= 1e-3:
+        return f"{s * 1e3:.2f} ms"
+    return f"{s * 1e6:.0f} µs"
+
+
+def markdown(report: dict) -> str:
+    """The report as markdown tables."""
+    ns = [str(n) for n in report["ns"]]
+    backends = report["backends"]
+    lines = ["## Time per cost evaluation", "",
+             "| N | " + " | ".join(backends) + " | " + " | ".join(f"{b} vs qp" for b in backends if b != "qp") + " |",
+             "|---" * (1 + len(backends) + len([b for b in backends if b != "qp"])) + "|"]
+    for n in ns:
+        cells = [_fmt_seconds(report["evaluation"][b].get(n)) for b in backends]
+        rat = []
+        for b in backends:
+            if b == "qp":
+                continue
+            r = report["ratios_vs_qp"].get(b, {}).get(n)
+            rat.append("–" if r is None else f"{r:.0f}×")
+        lines.append(f"| {n} | " + " | ".join(cells) + " | " + " | ".join(rat) + " |")
+    if report["optimization"]:
+        lines += ["", "## Whole optimizations (panel-a, 16 starts)", "",
+                  "| formulation | backend | optimizer time | wall time | evaluations | per evaluation | best margin "
+                  "| fallbacks |", "|---|---|---|---|---|---|---|---|"]
+        for r in report["optimization"]:
+            if "optimizer_seconds" not in r:
+                lines.append(f"| {r['formulation']} | {r['backend']} | {r.get('status')}: {r.get('message', '')} "
+                             "| | | | | |")
+                continue
+            lines.append(
+                f"| {r['formulation']} | {r['backend']} | {r['optimizer_seconds']:.2f} s | {r['wall_time']:.2f} s "
+                f"| {r['evaluations']} | {_fmt_seconds(r['seconds_per_evaluation'])} | {r['best_margin']:.6f} "
+                f"| {r['fallbacks'] if r['fallbacks'] is not None else '–'} |")
+    lines += ["", "## Targets", "", "| target | measured | met |", "|---|---|---|"]
+    for t in report["targets"]:
+        v = t["value"]
+        lines.append(f"| {t['target']} | {'not measured' if v is None else f'{v:.3g}'} | "
+                     f"{'–' if t['met'] is None else ('yes' if t['met'] else 'no')} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(report: dict, path: str | Path) -> Path:
+    """PNG of seconds per evaluation against N (log–log), one line per backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_write_bytes
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for b in report["backends"]:
+        pts = sorted((int(n), s) for n, s in report["evaluation"][b].items())
+        if pts:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=b)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("modules N")
+    ax.set_ylabel("seconds per cost evaluation")
+    ax.set_title(f"cost backends ({report['payload']})")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    import io as _io
+
+    buf = _io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def write_report(report: dict, out_dir: str | Path, json_path: str | Path | None = None) -> dict:
+    """Write ``bench.json``, ``bench.md`` and ``bench.png`` to ``out_dir``; returns the paths."""
+    from .io import atomic_write_bytes, write_json_atomic
+
+    out = Path(out_dir)
+    paths = {
+        "json": write_json_atomic(json_path or out / "bench.json", report),
+        "markdown": atomic_write_bytes(out / "bench.md", markdown(report).encode()),
+        "plot": plot(report, out / "bench.png"),
+    }
+    return paths

@@ -1,0 +1,108 @@
+"""Sub-commands ``codegen`` (generated C for the cost) and ``bench`` (performance suite)."""
+
+from __future__ import annotations
+
+from .cli import add_problem_options, build_problem
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "codegen", help="generate and compile C for the cost theta -> margin, J*",
+        description="Write C source and header for the cost of one problem (theta -> margin, J*, residuals"
+                    "[, gradient]) and compile it into a shared library with the system C compiler. "
+                    "An unchanged problem (same hash) is not recompiled.",
+    )
+    add_problem_options(p, with_backend=False)
+    p.add_argument("--out", metavar="DIR",
+                   help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
+                        "~/.cache/casadi-codesign/<hash>)")
+    p.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
+    p.add_argument("--shift", type=float, default=None, help="Cayley shift gamma in 1/s (default: automatic)")
+    p.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
+    p.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
+    p.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
+    p.add_argument("--json", metavar="PATH", help="write the artifact record (paths, hash, timings) as JSON")
+    p.set_defaults(func=cmd_codegen)
+
+    b = sub.add_parser(
+        "bench", help="time the cost backends and whole optimizations",
+        description="Performance suite: seconds per cost evaluation for each backend (qp, python, casadi, c) "
+                    "at N = 2, 3, 4, 8, 16, 32, 64 and whole optimizations (panel-a, 16 Nelder-Mead starts); "
+                    "writes bench.json, bench.md and bench.png.",
+    )
+    b.add_argument("--quick", action="store_true",
+                   help="N = 2, 4, 16, 64, qp only up to N = 8, optimization on C only (about a minute)")
+    b.add_argument("--json", metavar="PATH", help="JSON report path (default DIR/bench.json)")
+    b.add_argument("--out", metavar="DIR", default="out/benchmarks", help="output directory (default out/benchmarks)")
+    b.add_argument("--modules", default=None, help="comma-separated N values (default by mode)")
+    b.add_argument("--backends", default=None, help="comma-separated backends (default qp,python,casadi,c)")
+    b.add_argument("--no-optimization", action="store_true", help="skip the whole-optimization rows")
+    b.add_argument("--seed", type=int, default=0, help="seed of the perturbed layouts (default 0)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_bench)
+
+
+def cmd_codegen(args) -> int:
+    from . import codegen
+    from .io import write_json_atomic
+
+    problem = build_problem(args)
+    opts = codegen.CodegenOptions(
+        shift=args.shift,
+        riccati_iterations=args.iterations,
+        lyapunov_iterations=args.iterations,
+        gradient=args.gradient,
+        name=args.name,
+        **({"compiler_flags": tuple(args.cflags.split())} if args.cflags else {}),
+    )
+    art = codegen.generate_library(problem, out_dir=args.out, options=opts, force=args.force)
+    cost = codegen.CompiledCost(problem, *art.load_direct(), art.options, "c", artifact=art)
+    check = cost.evaluate(problem.evenly_spaced())
+    ref = problem.evaluate(problem.evenly_spaced(), backend="python")
+    o = art.options
+    lines = [
+        f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
+        f"({'reused, unchanged problem' if art.reused else f'generated in {art.generate_seconds:.2f} s, compiled in {art.compile_seconds:.2f} s'})",
+        f"  source         {art.source}",
+        f"  header         {art.header}",
+        f"  library        {art.library}",
+        f"  metadata       {art.metadata}",
+        f"  hash           {art.hash[:16]}",
+        f"  method         SDA Riccati {o.riccati_iterations} steps, Smith Lyapunov {o.lyapunov_iterations} steps, "
+        f"shift {o.shift:.4g} 1/s, flags {' '.join(o.compiler_flags)}",
+        f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at the evenly "
+        f"spaced layout; residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+    ]
+    print("\n".join(lines))
+    if args.json:
+        rec = art.to_dict()
+        rec["check"] = {"margin_c": check.margin, "margin_python": ref.margin_closed_form,
+                        "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
+        print(f"  json           {write_json_atomic(args.json, rec)}")
+    return 0
+
+
+def _int_list(text: str | None):
+    from .errors import ParameterError
+
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ParameterError(f"--modules must be comma-separated integers like 2,4,8; got {text!r}") from None
+
+
+def cmd_bench(args) -> int:
+    from .benchmark import BACKENDS, markdown, run_benchmark, write_report
+
+    backends = tuple(b.strip() for b in args.backends.split(",")) if args.backends else BACKENDS
+    report = run_benchmark(quick=args.quick, ns=_int_list(args.modules), backends=backends,
+                           optimization=not args.no_optimization, seed=args.seed, progress=not args.quiet)
+    paths = write_report(report, args.out, args.json)
+    print(markdown(report))
+    for k, v in paths.items():
+        print(f"{k:<10} {v}")
+    return 0

@@ -1,0 +1,290 @@
+"""The generated cost (casadi and c backends) against the scipy pipeline, the cache, the errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from casadi_codesign import (
+    COST_BACKENDS,
+    BackendError,
+    CostCallback,
+    InfeasibleHover,
+    Problem,
+    RiccatiError,
+    codegen,
+    load_payload,
+)
+from casadi_codesign.codegen import CodegenOptions
+
+#: Fast compiles for tests (speed of the library is measured in benchmarks/, not here).
+FAST = {"compiler_flags": ("-O0",)}
+RTOL = 1e-9
+
+
+def rel(a, b):
+    return abs(a - b) / abs(b)
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path_factory.getbasetemp() / "codegen-cache"))
+    monkeypatch.setattr(codegen, "DEFAULT_OPTIONS", CodegenOptions(**FAST))
+
+
+@pytest.fixture(scope="module")
+def panel():
+    return load_payload("panel-a")[0]
+
+
+def _random_layouts(n: int, count: int, rng: np.random.Generator) -> list[np.ndarray]:
+    return [rng.uniform(0.0, 2 * np.pi, n) for _ in range(count)]
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6, 7, 8])
+def test_generated_c_equals_python_backend(panel, n, tmp_path):
+    """Margin, J*, hover thrust and every facet distance of the C library match scipy to 1e-9."""
+    problem = Problem(panel, n, clearance=0.0)
+    cc = codegen.compiled_cost(problem, "c", options=CodegenOptions(**FAST), out_dir=tmp_path / f"n{n}")
+    rng = np.random.default_rng(100 + n)
+    checked = 0
+    for theta in _random_layouts(n, 4, rng):
+        try:
+            ev = problem.evaluate(theta, backend="python")
+        except (InfeasibleHover, RiccatiError) as exc:
+            with pytest.raises(type(exc)), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                cc.cost(theta)
+            continue
+        res = cc.evaluate(theta)
+        assert not res.fallback
+        assert rel(res.margin, ev.margin_closed_form) <= RTOL
+        assert rel(res.h2_cost, ev.h2_cost) <= RTOL
+        np.testing.assert_allclose(res.ubar, ev.ubar, rtol=RTOL, atol=0)
+        sig = np.sqrt(np.diag(ev.Sigma_u))
+        np.testing.assert_allclose(res.sigma, sig, rtol=RTOL, atol=0)
+        finite = np.isfinite(ev.closed_form.facet_distances)
+        np.testing.assert_allclose(res.facet_distances[finite], ev.closed_form.facet_distances[finite], rtol=RTOL)
+        assert res.margin_result().rotor == ev.closed_form.rotor
+        assert res.care_residual < 1e-12 and res.lyapunov_residual < 1e-12
+        # The fast path returns the same numbers.
+        m, h2 = cc.cost(theta)
+        assert (m, h2) == (res.margin, res.h2_cost)
+        checked += 1
+    assert checked >= 2
+    assert cc.fallbacks == 0
+
+
+def test_casadi_backend_and_gradient_match_finite_differences(panel):
+    """The symbolic function (CasADi VM) equals scipy; its gradient equals central differences."""
+    problem = Problem(panel, 4, clearance=0.0)
+    cc = codegen.compiled_cost(problem, "casadi", options=CodegenOptions(gradient=True))
+    rng = np.random.default_rng(7)
+    for theta in _random_layouts(4, 3, rng):
+        ev = problem.evaluate(theta, backend="python")
+        g = cc.gradient(theta)
+        assert rel(g.margin, ev.margin_closed_form) <= RTOL
+        assert rel(g.h2_cost, ev.h2_cost) <= RTOL
+        h = 1e-6
+        fd_m = np.empty(4)
+        fd_j = np.empty(4)
+        for i, e in enumerate(np.eye(4)):
+            plus, minus = problem.evaluate(theta + h * e), problem.evaluate(theta - h * e)
+            fd_m[i] = (plus.margin_closed_form - minus.margin_closed_form) / (2 * h)
+            fd_j[i] = (plus.h2_cost - minus.h2_cost) / (2 * h)
+        # Finite differences of the scipy pipeline are good to about 1e-7 relative.
+        np.testing.assert_allclose(g.margin_gradient, fd_m, rtol=1e-5, atol=1e-7 * np.abs(fd_m).max())
+        np.testing.assert_allclose(g.h2_gradient, fd_j, rtol=1e-5, atol=1e-7 * np.abs(fd_j).max())
+
+
+def test_generated_c_gradient(panel, tmp_path):
+    """The compiled gradient equals the symbolic one (same graph, generated as C)."""
+    problem = Problem(panel, 3, clearance=0.0)
+    opts = CodegenOptions(gradient=True, **FAST)
+    c = codegen.compiled_cost(problem, "c", options=opts, out_dir=tmp_path / "grad")
+    sym = codegen.compiled_cost(problem, "casadi", options=opts)
+    theta = np.array([0.3, 2.2, 4.4])
+    gc, gs = c.gradient(theta), sym.gradient(theta)
+    np.testing.assert_allclose(gc.margin_gradient, gs.margin_gradient, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(gc.h2_gradient, gs.h2_gradient, rtol=1e-9, atol=0)
+    h = 1e-6
+    fd = [(problem.cost(theta + h * e)[0] - problem.cost(theta - h * e)[0]) / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(gc.margin_gradient, fd, rtol=1e-5)
+    # ctypes path and casadi.external path of the same library agree exactly.
+    ext_cost, _ = c.artifact.load()
+    out = ext_cost(theta)
+    assert float(out[0]) == c.evaluate(theta).margin
+
+
+def test_cache_reuses_unchanged_and_rebuilds_changed(panel, tmp_path):
+    problem = Problem(panel, 2, clearance=0.0)
+    opts = CodegenOptions(**FAST)
+    out = tmp_path / "lib"
+    first = codegen.generate_library(problem, out_dir=out, options=opts)
+    assert not first.reused and first.library.exists()
+    meta = json.loads(first.metadata.read_text())
+    assert meta["hash"] == first.hash and meta["compiled"] is True
+    mtime = first.library.stat().st_mtime_ns
+    count = codegen.COMPILE_COUNT
+
+    again = codegen.generate_library(Problem(panel, 2, clearance=0.0), out_dir=out, options=opts)
+    assert again.reused and again.hash == first.hash
+    assert codegen.COMPILE_COUNT == count
+    assert again.library.stat().st_mtime_ns == mtime
+
+    heavier = Problem(panel.with_mass(1.5), 2, clearance=0.0)
+    changed = codegen.generate_library(heavier, out_dir=out, options=opts)
+    assert not changed.reused and changed.hash != first.hash
+    assert codegen.COMPILE_COUNT == count + 1
+    assert json.loads(changed.metadata.read_text())["hash"] == changed.hash
+    # The rebuilt library computes the changed problem.
+    cc = codegen.CompiledCost(heavier, *changed.load_direct(), changed.options, "c", artifact=changed)
+    theta = np.array([0.5, 3.9])
+    assert rel(cc.cost(theta)[0], heavier.evaluate(theta).margin_closed_form) <= RTOL
+
+    # Options are part of the key.
+    assert codegen.problem_hash(problem, CodegenOptions(riccati_iterations=8, **FAST).resolve(problem)) != first.hash
+
+
+def test_missing_compiler_is_a_clear_error(panel, tmp_path, monkeypatch):
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path / "empty-bin"))
+    with pytest.raises(BackendError, match="no C compiler found.*install"):
+        codegen.find_compiler()
+    problem = Problem(panel, 2, clearance=0.0)
+    with pytest.raises(BackendError, match="apt-get install gcc"):
+        codegen.generate_library(problem, out_dir=tmp_path / "nocc", options=CodegenOptions(**FAST))
+    assert not (tmp_path / "nocc" / "codesign_cost.c").exists()
+    # The symbolic backend needs no compiler.
+    assert math.isfinite(codegen.compiled_cost(problem, "casadi").cost([0.5, 3.9])[0])
+
+
+def test_non_converged_solve_falls_back_to_scipy(panel):
+    """Too few doubling steps: the residual check rejects the number and scipy's is returned."""
+    problem = Problem(panel, 3, clearance=0.0)
+    cc = codegen.compiled_cost(problem, "casadi", options=CodegenOptions(riccati_iterations=1, lyapunov_iterations=1))
+    theta = np.array([0.2, 2.3, 4.1])
+    raw = cc.cost_function(theta)
+    assert float(raw[2]) > 1e-6  # the CARE residual exposes the truncation
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        m, h2 = cc.cost(theta)
+    ev = problem.evaluate(theta)
+    assert (m, h2) == (ev.margin_closed_form, ev.h2_cost)
+    assert cc.fallbacks == 1
+    res = cc.evaluate(theta)
+    assert res.fallback and res.margin == ev.margin_closed_form
+    with pytest.raises(BackendError, match="built without a gradient"):
+        cc.gradient(theta)
+
+
+def test_uncontrollable_problem_raises_the_scipy_error(panel):
+    """Rotors without yaw drag cannot control yaw: the generated path defers to scipy's RiccatiError."""
+    from dataclasses import replace
+
+    from casadi_codesign import ThrustModule
+
+    problem = Problem(panel, 2, module=replace(ThrustModule(), yaw_drag=0.0), clearance=0.0)
+    theta = np.array([0.5, 3.9])
+    with pytest.raises(RiccatiError, match="yaw"):
+        problem.evaluate(theta)
+    cc = codegen.compiled_cost(problem, "casadi")
+    raw = cc.cost_function(theta)
+    assert not float(raw[2]) <= 1e-9  # not converged (large or NaN), so never returned as a number
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(RiccatiError, match="yaw"):
+            cc.cost(theta)
+
+
+def test_problem_backends_and_callback(panel):
+    """evaluate/cost/CostCallback with backend='casadi' and 'c' keep the Evaluation semantics."""
+    problem = Problem(panel, 4)
+    theta = problem.evenly_spaced() + np.array([0.0, 0.1, -0.05, 0.02])
+    art = codegen.compiled_cost(problem, "c").artifact  # default options, default cache directory (tmp)
+    assert art.directory == codegen.cache_root() / art.hash[:16]
+    ref = problem.evaluate(theta, backend="python")
+    for backend in ("casadi", "c"):
+        ev = problem.evaluate(theta, backend=backend)
+        assert ev.backend == backend and ev.generated is not None
+        assert rel(ev.margin, ref.margin) <= RTOL and ev.margin == ev.generated.margin
+        assert ev.margin_closed_form == ref.margin_closed_form
+        res = ev.residuals()
+        assert res["generated_care"] < 1e-12 and res["generated_vs_closed_form"] <= RTOL
+        d = ev.to_dict(matrices=False)
+        assert d["generated"]["backend"] == backend and d["margin"] == ev.margin
+        m, h2 = problem.cost(theta, backend)
+        assert rel(m, ref.margin) <= RTOL and rel(h2, ref.h2_cost) <= RTOL
+        cb = CostCallback(problem, backend=backend)
+        out = cb(theta)
+        assert rel(float(out[0]), ref.margin) <= RTOL and rel(float(out[1]), ref.h2_cost) <= RTOL
+        # Nelder–Mead's one-call objective terms: margin and the module spacing violation.
+        crowded = np.array([0.0, 0.3, 2.0, 4.0])
+        m, spacing = COST_BACKENDS[backend].objective_terms(problem, crowded)
+        expected = problem.spacing_violation(crowded)
+        assert expected > 0.1 and rel(spacing, expected) <= 1e-12
+        assert rel(m, problem.evaluate(crowded).margin_closed_form) <= RTOL
+
+
+def test_nelder_mead_on_c_backend_matches_python(panel):
+    """Same search, same evaluations, same best layout on the C and python backends (2 starts)."""
+    import formulations
+
+    problem = Problem(panel, 3)
+    kw = {"starts": 2, "seed": 1, "max_evaluations": 150, "check_backend": "python"}
+    dc = formulations.solve(problem, "nelder-mead", backend="c", **kw)
+    dp = formulations.solve(problem, "nelder-mead", backend="python", **kw)
+    assert dc.evaluations == dp.evaluations
+    np.testing.assert_allclose(dc.theta, dp.theta, rtol=0, atol=1e-6)
+    assert rel(dc.margin, dp.margin) <= 1e-8
+
+
+def _cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "casadi_codesign.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=600)
+
+
+def test_codegen_command_writes_and_reuses(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    out = tmp_path / "gen"
+    r = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", "--json", str(tmp_path / "c.json"),
+             env=env)
+    assert r.returncode == 0, r.stderr
+    for name in ("codesign_cost.c", "codesign_cost.h", "metadata.json", "libcodesign_cost.so"):
+        assert (out / name).exists()
+    rec = json.loads((tmp_path / "c.json").read_text())
+    assert rec["reused"] is False
+    assert rel(rec["check"]["margin_c"], rec["check"]["margin_python"]) <= RTOL
+    r2 = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", env=env)
+    assert r2.returncode == 0 and "reused" in r2.stdout
+    r3 = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "casadi", env=env)
+    assert r3.returncode == 0 and "margin (casadi)" in r3.stdout
+    bad = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "fortran", env=env)
+    assert bad.returncode == 2 and "unknown cost backend 'fortran'" in bad.stderr
+    nocc = dict(env, PATH=str(tmp_path / "nothing"), CC="")
+    r4 = _cli("codegen", "--payload", "panel-a", "--modules", "2", "--out", str(tmp_path / "x"), env=nocc)
+    assert r4.returncode == 2 and "no C compiler found" in r4.stderr and "Traceback" not in r4.stderr
+
+
+def test_bench_command_smoke(tmp_path):
+    """The benchmark machinery writes JSON (evaluation {backend: {N: s}}, optimization rows), markdown, PNG."""
+    from casadi_codesign.benchmark import run_benchmark, write_report
+
+    report = run_benchmark(quick=True, ns=[2, 3], backends=("qp", "python", "c"), optimization=False,
+                           progress=False)
+    paths = write_report(report, tmp_path)
+    data = json.loads(paths["json"].read_text())
+    assert set(data["evaluation"]) == {"qp", "python", "c"}
+    assert set(data["evaluation"]["c"]) == {"2", "3"}
+    assert all(v > 0 for per_n in data["evaluation"].values() for v in per_n.values())
+    assert data["optimization"] == []
+    assert data["agreement"]["2"]["c"]["margin"] <= RTOL
+    assert paths["plot"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| N |" in paths["markdown"].read_text()
+    assert {t["target"] for t in data["targets"]}  # targets are reported, not asserted
