@@ -77,6 +77,7 @@ import math
 import os
 import shutil
 import subprocess
+import tempfile
 import time
 import warnings
 import weakref
@@ -105,12 +106,14 @@ __all__ = [
 ]
 
 #: Bump when the generated function changes meaning (part of the cache key).
-CODEGEN_FORMAT = 1
+CODEGEN_FORMAT = 2
 _NX = 12
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
 )
+_N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 4
+_N_GRAD_OUTPUTS = 8
 _SIGMA_FLOOR = 1e-14  # same as margin._SIGMA_FLOOR
 _HOVER_TOLERANCE = 1e-8  # same as Problem.hover_thrust
 
@@ -679,7 +682,13 @@ class CodegenArtifact:
             raise BackendError(f"cannot load the compiled cost {self.library}: {exc}; delete {self.directory} "
                                "to rebuild") from exc
         name = self.options.name
-        return GeneratedFunction(lib, name), GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
+        cost = GeneratedFunction(lib, name)
+        grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
+        for f, n_out in ((cost, _N_COST_OUTPUTS), (grad, _N_GRAD_OUTPUTS)):
+            if f is not None and f.n_out != n_out:
+                raise BackendError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out}); "
+                                   f"delete {self.directory} or run codegen with --force")
+        return cost, grad
 
     def load(self) -> tuple[ca.Function, ca.Function | None]:
         """Load the compiled functions with ``casadi.external``."""
@@ -755,16 +764,18 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     directory.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     fns = build_cost_functions(problem, opts)
-    tmp_dir = directory / ".gen"
-    tmp_dir.mkdir(exist_ok=True)
-    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
-    for f in fns.functions():
-        cg.add(f)
-    cg.generate(str(tmp_dir) + os.sep)
-    for path in (source, header):
-        atomic_write_bytes(path, (tmp_dir / path.name).read_bytes())
-        (tmp_dir / path.name).unlink()
-    tmp_dir.rmdir()
+    # Private staging directory and library name: concurrent builds (processes of a
+    # study) never see each other's half-written files.
+    tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
+    try:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
+        for f in fns.functions():
+            cg.add(f)
+        cg.generate(str(tmp_dir) + os.sep)
+        for path in (source, header):
+            atomic_write_bytes(path, (tmp_dir / path.name).read_bytes())
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
     art.generate_seconds = time.perf_counter() - t0
     meta = {
         "hash": digest,
@@ -779,14 +790,19 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         "generate_seconds": art.generate_seconds,
     }
     write_json_atomic(meta_path, meta)
-    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(library) + ".tmp", str(source), "-lm"]
+    tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
+    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(tmp_lib), str(source), "-lm"]
     t1 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
     if proc.returncode != 0:
+        tmp_lib.unlink(missing_ok=True)
         raise BackendError(
             f"compiling the generated cost failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}"
         )
-    os.replace(str(library) + ".tmp", library)
+    os.replace(tmp_lib, library)
     COMPILE_COUNT += 1
     art.compile_seconds = time.perf_counter() - t1
     meta.update({"compiled": True, "compiler": cmd, "compile_seconds": art.compile_seconds,

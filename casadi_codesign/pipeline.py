@@ -9,7 +9,9 @@ For a layout :math:`\theta` (Algorithm 1 of the paper, one pass of the loop):
 3. LQR: ``S1``, ``K*`` from the CARE, :math:`J^* = \mathrm{tr}(B_d^T S_1 B_d)`;
 4. ``S2`` from the Lyapunov equation of :math:`A - BK^*`, :math:`\Sigma_u = K^* S_2 K^{*T}`;
 5. the saturation margin (:mod:`.margin`), by a registered **cost backend**:
-   ``"python"`` (closed form) or ``"qp"`` (the paper's 8N QPs, qpsolvers + Clarabel).
+   ``"python"`` (closed form) or ``"qp"`` (the paper's 8N QPs, qpsolvers + Clarabel);
+   ``"casadi"`` and ``"c"`` run the whole map θ → (margin, J*) as one generated
+   function instead (:mod:`.codegen`), the scipy values kept alongside in ``evaluate``.
 """
 
 from __future__ import annotations

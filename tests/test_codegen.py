@@ -288,3 +288,20 @@ def test_bench_command_smoke(tmp_path):
     assert paths["plot"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| N |" in paths["markdown"].read_text()
     assert {t["target"] for t in data["targets"]}  # targets are reported, not asserted
+
+
+def test_compiler_failure_is_a_clear_error(panel, tmp_path):
+    problem = Problem(panel, 2, clearance=0.0)
+    with pytest.raises(BackendError, match="compiling the generated cost failed.*no-such-flag"):
+        codegen.generate_library(problem, out_dir=tmp_path / "bad",
+                                 options=CodegenOptions(compiler_flags=("-fno-such-flag",)))
+    assert not list((tmp_path / "bad").glob("*.so")) and not list((tmp_path / "bad").glob(".*tmp"))
+
+
+def test_options_validate_themselves():
+    with pytest.raises(ValueError, match="riccati_iterations"):
+        CodegenOptions(riccati_iterations=0)
+    with pytest.raises(ValueError, match="shift"):
+        CodegenOptions(shift=-1.0)
+    with pytest.raises(ValueError, match="C identifier"):
+        CodegenOptions(name="my-cost")
