@@ -35,7 +35,11 @@ def _layouts(problem, count: int, rng: np.random.Generator) -> list[np.ndarray]:
 
 
 def _time_backend(problem, backend: str, layouts, min_seconds: float, max_repeats: int) -> tuple[float, int]:
-    """Seconds per ``problem.cost`` call (best of repeated passes over ``layouts``)."""
+    """Seconds per ``problem.cost`` call: the best pass over ``layouts`` (like ``timeit``).
+
+    Passes repeat until ``min_seconds`` have been spent (at least one pass), so short
+    evaluations are timed over many passes and a busy machine disturbs the minimum least.
+    """
     for th in layouts:  # warm-up (and lazy builds) outside the timing
         problem.cost(th, backend)
     best, calls, spent, reps = math.inf, 0, 0.0, 0
@@ -103,7 +107,7 @@ def run_benchmark(
     pay, default_n = load_payload(payload)
     n_layouts = 4 if quick else 8
     min_seconds = 0.3 if quick else 1.0
-    max_repeats = 3 if quick else 20
+    max_repeats = 100_000  # time-bound: passes repeat until min_seconds have been spent
     qp_max_n = 8 if quick else max(ns)
 
     report: dict = {

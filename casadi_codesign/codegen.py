@@ -106,13 +106,13 @@ __all__ = [
 ]
 
 #: Bump when the generated function changes meaning (part of the cache key).
-CODEGEN_FORMAT = 2
+CODEGEN_FORMAT = 3
 _NX = 12
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
 )
-_N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 4
+_N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 3
 _N_GRAD_OUTPUTS = 8
 _SIGMA_FLOOR = 1e-14  # same as margin._SIGMA_FLOOR
 _HOVER_TOLERANCE = 1e-8  # same as Problem.hover_thrust
@@ -319,7 +319,7 @@ def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
 
 
 def _problem_sx(problem) -> ca.Function:
-    """θ → (A, G, Bd, B, ū, hover residual, spacing violation): the N-dependent front (SX)."""
+    """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX)."""
     model = problem.model
     theta = model.symbols["theta"]
     u = model.symbols["u"]
@@ -332,14 +332,24 @@ def _problem_sx(problem) -> ca.Function:
     Bd = ca.substitute(ex["Bd"], u, ubar)
     r2 = problem.weights.input ** 2
     G = _sym(ca.mtimes(B, B.T) / r2)
+    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"],
+                       ["A", "G", "Bd", "B", "ubar", "hover"])
+
+
+def _spacing_sx(problem, name: str) -> ca.Function:
+    """θ → Σ_{i<j} max(0, clearance − |c_i − c_j|), as :meth:`.Problem.spacing_violation` (m).
+
+    A separate function: its N(N−1)/2 pairs would otherwise dominate the cost at large N.
+    """
+    model = problem.model
+    theta = ca.SX.sym("theta", problem.n_modules)
     centres = model.geometry(theta)[0]
     spacing = ca.SX(0)
     for i in range(problem.n_modules):
         for j in range(i + 1, problem.n_modules):
             dist = ca.sqrt((centres[0, i] - centres[0, j]) ** 2 + (centres[1, i] - centres[1, j]) ** 2)
             spacing = spacing + ca.fmax(0, problem.clearance - dist)
-    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover, spacing], ["theta"],
-                       ["A", "G", "Bd", "B", "ubar", "hover", "spacing_violation"])
+    return ca.Function(f"{name}_spacing", [theta], [spacing], ["theta"], ["spacing_violation"])
 
 
 def _margin_sx(problem) -> ca.Function:
@@ -372,18 +382,19 @@ class CostFunctions:
 
     ``cost``: θ (N) → margin, h2_cost, care_residual, lyapunov_residual,
     stability_defect, hover_residual, facet_distances (8N, ordered like
-    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N),
-    spacing_violation (m, :meth:`.Problem.spacing_violation`).
+    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N).
+    ``spacing``: θ → spacing violation (m, :meth:`.Problem.spacing_violation`).
     ``gradient`` (optional): θ → margin, h2_cost, margin_gradient (N), h2_gradient (N).
     """
 
     cost: ca.Function
     gradient: ca.Function | None
+    spacing: ca.Function
     options: CodegenOptions
     build_seconds: float = 0.0
 
     def functions(self) -> list[ca.Function]:
-        return [f for f in (self.cost, self.gradient) if f is not None]
+        return [f for f in (self.cost, self.gradient, self.spacing) if f is not None]
 
 
 def build_cost_functions(problem, options: CodegenOptions | None = None) -> CostFunctions:
@@ -396,7 +407,7 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
     post = _margin_sx(problem)
     Q = ca.DM(problem._Q)
     theta = ca.MX.sym("theta", N)
-    A, G, Bd, B, ubar, hover, spacing = front(theta)
+    A, G, Bd, B, ubar, hover = front(theta)
     X, care = _riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
@@ -405,8 +416,8 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
     dist, margin, h2, sigma = post(P, X, Bd, B, ubar)
     name = opts.name
     cost = ca.Function(
-        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma, spacing],
-        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma", "spacing_violation"],
+        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
+        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
     )
     grad = None
     if opts.gradient:
@@ -417,7 +428,7 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
             ["margin", "h2_cost", "margin_gradient", "h2_gradient", "care_residual", "lyapunov_residual",
              "stability_defect", "hover_residual"],
         )
-    return CostFunctions(cost, grad, opts, time.perf_counter() - t0)
+    return CostFunctions(cost, grad, _spacing_sx(problem, name), opts, time.perf_counter() - t0)
 
 
 # --------------------------------------------------------------------------- results
@@ -489,11 +500,12 @@ class CompiledCost:
     """
 
     def __init__(self, problem, cost: ca.Function, gradient: ca.Function | None, options: CodegenOptions,
-                 backend: str, artifact: CodegenArtifact | None = None):
+                 backend: str, artifact: CodegenArtifact | None = None, spacing: ca.Function | None = None):
         self._problem_ref = weakref.ref(problem)
         self.n_modules = problem.n_modules
         self.cost_function = cost
         self.gradient_function = gradient
+        self.spacing_function = spacing
         self.options = options
         self.backend = backend
         self.artifact = artifact
@@ -549,7 +561,7 @@ class CompiledCost:
         return ev.margin, ev.h2_cost
 
     def objective_terms(self, theta) -> tuple[float, float]:
-        """``(margin, spacing violation in m)`` from one call: what Nelder–Mead needs per step."""
+        """``(margin, spacing violation in m)``: what Nelder–Mead needs per step."""
         self.calls += 1
         th = np.asarray(theta, dtype=float).reshape(-1)
         if th.size != self.n_modules or not np.all(np.isfinite(th)):
@@ -557,7 +569,10 @@ class CompiledCost:
         out = self._outputs(self.cost_function, th)
         care, lyap, stab, hover = (float(v[0]) for v in out[2:6])
         if self._converged(care, lyap, stab, hover):
-            return float(out[0][0]), float(out[9][0])
+            margin = float(out[0][0])
+            if self.spacing_function is None:
+                return margin, self.problem.spacing_violation(th)
+            return margin, float(self._outputs(self.spacing_function, th)[0][0])
         ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
                                 f"hover {hover:.1e}")
         return ev.margin, self.problem.spacing_violation(th)
@@ -684,22 +699,24 @@ class CodegenArtifact:
         name = self.options.name
         cost = GeneratedFunction(lib, name)
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
-        for f, n_out in ((cost, _N_COST_OUTPUTS), (grad, _N_GRAD_OUTPUTS)):
+        spacing = GeneratedFunction(lib, f"{name}_spacing")
+        for f, n_out in ((cost, _N_COST_OUTPUTS), (grad, _N_GRAD_OUTPUTS), (spacing, 1)):
             if f is not None and f.n_out != n_out:
                 raise BackendError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out}); "
                                    f"delete {self.directory} or run codegen with --force")
-        return cost, grad
+        return cost, grad, spacing
 
-    def load(self) -> tuple[ca.Function, ca.Function | None]:
-        """Load the compiled functions with ``casadi.external``."""
+    def load(self) -> tuple[ca.Function, ca.Function | None, ca.Function]:
+        """Load the compiled functions (cost, gradient or None, spacing) with ``casadi.external``."""
         name = self.options.name
         lib = str(self.library)
         try:
             cost = ca.external(name, lib)
             grad = ca.external(f"{name}_grad", lib) if self.options.gradient else None
+            spacing = ca.external(f"{name}_spacing", lib)
         except RuntimeError as exc:
             raise BackendError(f"cannot load the compiled cost {lib}: {exc}; delete {self.directory} to rebuild") from exc
-        return cost, grad
+        return cost, grad, spacing
 
     def to_dict(self) -> dict:
         return {
@@ -785,7 +802,7 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         "problem": problem.describe(),
         "functions": [f.name() for f in fns.functions()],
         "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
-        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma", "spacing_violation"],
+        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
         "compiled": False,
         "generate_seconds": art.generate_seconds,
     }
@@ -835,11 +852,11 @@ def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = 
         return per_problem[key]
     if backend == "casadi":
         fns = build_cost_functions(problem, options)
-        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi")
+        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing)
     else:
         art = generate_library(problem, out_dir=out_dir, options=options)
-        cost, grad = art.load_direct()
-        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art)
+        cost, grad, spacing = art.load_direct()
+        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art, spacing=spacing)
     per_problem[key] = cc
     return cc
 

@@ -58,7 +58,8 @@ def cmd_codegen(args) -> int:
         **({"compiler_flags": tuple(args.cflags.split())} if args.cflags else {}),
     )
     art = codegen.generate_library(problem, out_dir=args.out, options=opts, force=args.force)
-    cost = codegen.CompiledCost(problem, *art.load_direct(), art.options, "c", artifact=art)
+    fn, grad, spacing = art.load_direct()
+    cost = codegen.CompiledCost(problem, fn, grad, art.options, "c", artifact=art, spacing=spacing)
     check = cost.evaluate(problem.evenly_spaced())
     ref = problem.evaluate(problem.evenly_spaced(), backend="python")
     o = art.options

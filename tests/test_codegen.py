@@ -118,7 +118,7 @@ def test_generated_c_gradient(panel, tmp_path):
     fd = [(problem.cost(theta + h * e)[0] - problem.cost(theta - h * e)[0]) / (2 * h) for e in np.eye(3)]
     np.testing.assert_allclose(gc.margin_gradient, fd, rtol=1e-5)
     # ctypes path and casadi.external path of the same library agree exactly.
-    ext_cost, _ = c.artifact.load()
+    ext_cost, _, _ = c.artifact.load()
     out = ext_cost(theta)
     assert float(out[0]) == c.evaluate(theta).margin
 
@@ -145,7 +145,8 @@ def test_cache_reuses_unchanged_and_rebuilds_changed(panel, tmp_path):
     assert codegen.COMPILE_COUNT == count + 1
     assert json.loads(changed.metadata.read_text())["hash"] == changed.hash
     # The rebuilt library computes the changed problem.
-    cc = codegen.CompiledCost(heavier, *changed.load_direct(), changed.options, "c", artifact=changed)
+    fn, grad, spacing = changed.load_direct()
+    cc = codegen.CompiledCost(heavier, fn, grad, changed.options, "c", artifact=changed, spacing=spacing)
     theta = np.array([0.5, 3.9])
     assert rel(cc.cost(theta)[0], heavier.evaluate(theta).margin_closed_form) <= RTOL
 
