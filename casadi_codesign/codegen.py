@@ -624,13 +624,24 @@ class CompiledCost:
 
 # --------------------------------------------------------------------------- hashing, cache
 def problem_hash(problem, options: CodegenOptions) -> str:
-    """SHA-256 of everything that defines the generated code."""
+    """SHA-256 of everything that defines the generated code.
+
+    The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
+    included), the CasADi version, the format of this module and the machine
+    architecture (and the host name for ``-march=native`` builds).
+    """
+    import platform
+
     key = {
         "problem": problem.describe(),
         "options": asdict(options),
         "casadi": ca.__version__,
         "format": CODEGEN_FORMAT,
+        "machine": platform.machine(),
     }
+    if any("native" in f for f in options.compiler_flags):
+        # A library tuned for this CPU must not be loaded on another host sharing the cache.
+        key["host"] = platform.node()
     text = json.dumps(key, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
