@@ -19,11 +19,11 @@ Conventions
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from .errors import GeometryError, ParameterError, PayloadFileError
 
@@ -281,8 +281,10 @@ class Payload:
         com = np.asarray(mesh.center_mass, dtype=float)
         inertia = np.asarray(mesh.moment_inertia, dtype=float)
         lines = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=com)
-        segments = [shapely.LineString(seg[:, :2]) for seg in lines]
-        polygons = list(shapely.ops.polygonize(segments))
+        # Adjacent faces interpolate their shared edge separately: snap to 1 nm so the
+        # segments join, and node them with a union before polygonizing.
+        segments = [shapely.LineString(np.round(seg[:, :2], 9)) for seg in lines]
+        polygons = list(shapely.ops.polygonize(shapely.union_all(segments))) if segments else []
         if not polygons:
             raise GeometryError(f"mesh {str(path)!r}: the mid-plane section is empty")
         poly = max(polygons, key=lambda p: p.area)

@@ -41,9 +41,8 @@ as a margin, so the QP backend reports the signed closed form in that case.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -167,7 +166,6 @@ def qp_margin(
         When a QP solver returns neither a solution nor a certificate of infeasibility.
     """
     import qpsolvers
-
     import scipy.sparse as sp
 
     m, r = L.shape
