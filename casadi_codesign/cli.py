@@ -106,8 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from threadpoolctl import threadpool_limits
+
     try:
-        return int(args.func(args) or 0)
+        # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
+        # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return int(args.func(args) or 0)
     except CodesignError as exc:
         print(f"casadi-codesign {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -73,6 +73,12 @@ class CovarianceSolution:
         return float(np.linalg.norm(res) / (2 * np.linalg.norm(AS) + np.linalg.norm(self.BdBdT)))
 
 
+def _care_residual(A, G, Q, S) -> float:
+    AS = A.T @ S
+    SGS = S @ G @ S
+    return float(np.linalg.norm(AS + AS.T - SGS + Q) / (2 * np.linalg.norm(AS) + np.linalg.norm(SGS) + np.linalg.norm(Q)))
+
+
 def controllability_defect(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Eigenvalues ``λ`` with ``Re λ >= 0`` that fail the PBH test ``rank [A - λI, B] = n``.
 
@@ -89,19 +95,57 @@ def controllability_defect(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> n
     return np.array(bad)
 
 
+def hamiltonian_care(A: np.ndarray, G: np.ndarray, Q: np.ndarray) -> np.ndarray | None:
+    r"""Stabilizing solution of :math:`A^TS + SA - SGS + Q = 0` from the Hamiltonian's stable subspace.
+
+    The ordered real Schur form of :math:`H = [[A, -G], [-Q, -A^T]]` (2n × 2n, whatever
+    the number of inputs) puts the n stable eigenvalues first; with
+    :math:`[U_{11}; U_{21}]` the first n Schur vectors, :math:`S = U_{21} U_{11}^{-1}`
+    (Laub's method).  Returns ``None`` when H does not have exactly n stable
+    eigenvalues (no stabilizing solution) or :math:`U_{11}` is singular.
+    """
+    n = A.shape[0]
+    H = np.block([[A, -G], [-Q, -A.T]])
+    T, U, sdim = scipy.linalg.schur(H, output="real", sort="lhp")
+    if sdim != n:
+        return None
+    U11, U21 = U[:n, :n], U[n:, :n]
+    if np.linalg.cond(U11) > 1e12:
+        return None
+    S = np.linalg.solve(U11.T, U21.T).T
+    S = 0.5 * (S + S.T)
+    # One Newton–Kleinman step, (A - G S)ᵀ X + X (A - G S) + Q + S G S = 0, takes the
+    # residual of Laub's method (~1e-12 relative) to near machine precision.
+    Acl = A - G @ S
+    X = scipy.linalg.solve_continuous_lyapunov(Acl.T, -(Q + S @ G @ S))
+    return 0.5 * (X + X.T)
+
+
+#: Relative CARE residual above which the Hamiltonian solution is replaced by scipy's.
+_CARE_FALLBACK = 1e-13
+
+
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> LQRSolution:
-    """Continuous-time LQR by scipy's Schur-method CARE solver.
+    """Continuous-time LQR.
+
+    The Riccati equation sees ``B`` only through :math:`G = B R^{-1} B^T` (12 × 12 here,
+    whatever the number of rotors), so it is solved on the 2n × 2n Hamiltonian
+    (:func:`hamiltonian_care`).  If that solution's relative residual exceeds
+    ``1e-13`` the result of scipy's ``solve_continuous_are`` (balanced extended
+    pencil, slower) is used instead.
 
     Raises
     ------
     RiccatiError
-        When ``(A, B)`` is not stabilizable or scipy finds no stabilizing solution;
-        the message names the uncontrollable direction when it can.
+        When no stabilizing solution exists.
     """
-    try:
-        S1 = scipy.linalg.solve_continuous_are(A, B, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise RiccatiError(f"the control Riccati equation has no stabilizing solution ({exc})") from exc
+    G = B @ np.linalg.solve(R, B.T)
+    S1 = hamiltonian_care(A, G, Q)
+    if S1 is None or _care_residual(A, G, Q, S1) > _CARE_FALLBACK:
+        try:
+            S1 = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise RiccatiError(f"the control Riccati equation has no stabilizing solution ({exc})") from exc
     S1 = 0.5 * (S1 + S1.T)
     K = np.linalg.solve(R, B.T @ S1)
     eig = np.linalg.eigvals(A - B @ K)

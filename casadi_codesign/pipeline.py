@@ -396,11 +396,14 @@ class Problem:
         th = self.model.check_theta(theta)
         ubar, hover_res = self.hover_thrust(th)
         A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
-        if controllability_defect(A, B).size:
-            raise RiccatiError(
-                f"the control Riccati equation has no stabilizing solution: {self._diagnose_uncontrollable(th)}"
-            )
-        sol = lqr(A, B, self._Q, self._R)
+        try:
+            sol = lqr(A, B, self._Q, self._R)
+        except RiccatiError as exc:
+            if controllability_defect(A, B).size:
+                raise RiccatiError(
+                    f"the control Riccati equation has no stabilizing solution: {self._diagnose_uncontrollable(th)}"
+                ) from exc
+            raise
         cov = closed_loop_covariance(A - B @ sol.K, Bd)
         Sigma_u = sol.K @ cov.S2 @ sol.K.T
         Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 import scipy.optimize
+from threadpoolctl import threadpool_limits
 
 from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.pipeline import CostCallback, Design, Problem, StartResult, canonical_theta
@@ -81,6 +82,11 @@ def solve(
         Per-start evaluation budget (default ``400 N``).
     progress : bool
         Show a progress bar over starts on stderr.
+
+    Notes
+    -----
+    BLAS runs on one thread during the search (``threadpoolctl``): the matrices are
+    small and threading only adds overhead.
     check_backend : str or None
         Backend used to re-evaluate the best layout (``"qp"`` by default).
     objective_wrapper : callable, optional
@@ -93,6 +99,13 @@ def solve(
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _search(problem, cb, starts, seed, rng, n, budget, backend, initial_step, xatol, fatol,
+                       progress, check_backend, objective_wrapper)
+
+
+def _search(problem, cb, starts, seed, rng, n, budget, backend, initial_step, xatol, fatol, progress,
+            check_backend, objective_wrapper) -> Design:
     t0 = time.perf_counter()
 
     def objective(theta: np.ndarray) -> float:

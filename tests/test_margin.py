@@ -66,7 +66,7 @@ def test_margin_is_signed_when_hover_leaves_the_box():
     ev = prob.evaluate([0.0, 0.9, 5.4, 4.6], backend="qp")
     assert not ev.feasible
     assert ev.margin_closed_form < 0
-    assert ev.margin_qp == ev.margin_closed_form
+    assert rel_close(ev.margin_qp, ev.margin_closed_form, 1e-12)  # signed closed form, from the factor
     worst = np.max(ev.ubar) - prob.u_max
     k = int(np.argmax(ev.ubar))
     assert worst > 0
