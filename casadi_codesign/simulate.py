@@ -99,6 +99,11 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q"
 RMSE_CHANNELS = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
 #: Standard air density at sea level and 15 °C, kg/m³ (ISA).
 AIR_DENSITY = 1.225
+#: Nominal noise intensity ``W = 0.01 I`` (standard deviation 0.1 of the unit model per
+#: √s).  A modelling choice, not a fit to flight data: at this level the optimal layouts
+#: of the presets sit about three standard deviations from saturation (their margins at
+#: unit intensity are 0.30–0.35; the margin scales with ``1/√W``).
+NOMINAL_INTENSITY = 0.01
 
 
 def _finite(name: str, value, unit: str, low: float | None = None, strict: bool = False) -> float:
@@ -368,6 +373,11 @@ class SimulationOptions:
     chunk : int
         Controller periods integrated per CasADi call (``mapaccum``); divergence is
         detected sample by sample inside each chunk.
+    mahalanobis_intensity : float
+        Intensity ``s`` (``W = s I``) whose predicted rotor standard deviations measure
+        the recorded distance to saturation (default :data:`NOMINAL_INTENSITY`, for
+        every run, so runs with different noise are on one scale; at hover the distance
+        is then the design margin divided by ``√s``).
     """
 
     duration: float = 15.0
@@ -381,8 +391,10 @@ class SimulationOptions:
     max_attitude: float = math.radians(80.0)
     max_position_error: float = 10.0
     chunk: int = 400
+    mahalanobis_intensity: float = NOMINAL_INTENSITY
 
     def __post_init__(self) -> None:
+        _finite("SimulationOptions.mahalanobis_intensity", self.mahalanobis_intensity, "", 0.0, strict=True)
         _finite("SimulationOptions.duration", self.duration, "s", 0.0, strict=True)
         _finite("SimulationOptions.control_period", self.control_period, "s", 0.0, strict=True)
         if self.control_period > self.duration:
@@ -439,7 +451,12 @@ def intensity_matrix(value) -> np.ndarray:
 
 
 def noise_factor(W: np.ndarray) -> np.ndarray:
-    """A factor ``L`` with ``L Lᵀ = W`` that also works for singular ``W`` (symmetric eigendecomposition)."""
+    """A factor ``L`` with ``L Lᵀ = W``: Cholesky (unique, so scaling ``W`` scales the noise
+    exactly), or a symmetric eigenvalue factor when ``W`` is singular."""
+    try:
+        return np.linalg.cholesky(W)
+    except np.linalg.LinAlgError:
+        pass
     w, V = np.linalg.eigh(W)
     return V * np.sqrt(np.clip(w, 0.0, None))
 
@@ -497,8 +514,9 @@ class SimulationResult:
         period, N.
     mahalanobis : ndarray, shape (n,)
         :func:`mahalanobis_to_saturation` of the commanded thrust with the controller's
-        predicted per-rotor standard deviations at **unit** intensity (the design's
-        :math:`\Sigma_u`), so at hover it equals the design margin.
+        predicted per-rotor standard deviations at intensity
+        ``options.mahalanobis_intensity`` (``W = s I``, default the nominal 0.01), so at
+        hover it equals the design margin divided by ``√s``.
     status : str
         ``"ok"`` or ``"diverged"``.
     message : str
@@ -801,7 +819,9 @@ class ClosedLoop:
             reference=ref[:done],
             thrust_command=cmd,
             thrust_applied=Ua[:done],
-            mahalanobis=mahalanobis_to_saturation(cmd, self.sigma_unit, self.problem.u_min, self.problem.u_max),
+            mahalanobis=mahalanobis_to_saturation(
+                cmd, self.sigma_unit * math.sqrt(opt.mahalanobis_intensity), self.problem.u_min, self.problem.u_max
+            ),
             status=status,
             message=message,
             options=opt,
@@ -900,11 +920,6 @@ def simulate_linear(evaluation, duration: float, step: float = 0.05, intensity=1
 # ---------------------------------------------------------------------- scenarios and metrics
 #: Scenario names of :func:`scenario_options` (and of ``casadi-codesign simulate``).
 SCENARIOS = ("hover", "wind", "step", "added-mass", "circle")
-#: Nominal noise intensity ``W = 0.01 I`` (standard deviation 0.1 of the unit model per
-#: √s).  A modelling choice, not a fit to flight data: at this level the optimal layouts
-#: of the presets sit about three standard deviations from saturation (their margins at
-#: unit intensity are 0.30–0.35; the margin scales with ``1/√W``).
-NOMINAL_INTENSITY = 0.01
 _DEFAULT_DURATION = {"hover": 60.0, "wind": 60.0, "step": 10.0, "added-mass": 12.0}
 
 

@@ -1,0 +1,59 @@
+"""``casadi-codesign simulate``: JSON keys, seeded reproducibility, errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from casadi_codesign.cli import main
+
+THETA_A = "0,1.5707963,3.1415927,4.712389"
+
+
+def _run(tmp_path, name, *extra):
+    path = tmp_path / f"{name}.json"
+    code = main(["simulate", "--payload", "panel-a", "--theta", THETA_A, "--quiet", "--json", str(path), *extra])
+    assert code == 0
+    return json.loads(path.read_text())
+
+
+def test_hover_json_keys_and_reproducibility(tmp_path, capsys):
+    a = _run(tmp_path, "a", "--duration", "8", "--seed", "3", "--burn-in", "2")
+    b = _run(tmp_path, "b", "--duration", "8", "--seed", "3", "--burn-in", "2")
+    c = _run(tmp_path, "c", "--duration", "8", "--seed", "4", "--burn-in", "2")
+    for key in ("status", "rmse", "saturation_fraction", "min_mahalanobis", "empirical_covariance",
+                "predicted_covariance"):
+        assert key in a
+    assert set(a["rmse"]) == {"x", "y", "z", "roll", "pitch", "yaw"}
+    assert np.asarray(a["empirical_covariance"]).shape == (12, 12)
+    assert np.asarray(a["predicted_covariance"]).shape == (12, 12)
+    assert a == b
+    assert a["rmse"] != c["rmse"]
+    assert a["status"] == "ok"
+    out = capsys.readouterr().out
+    assert "RMSE" in out and "saturation" in out
+
+
+@pytest.mark.parametrize("scenario,key", [("step", "step"), ("added-mass", "added_mass"), ("circle", "tracking")])
+def test_scenarios_write_their_metrics(tmp_path, scenario, key):
+    rec = _run(tmp_path, scenario, "--scenario", scenario, "--duration", "4", "--noise-intensity", "0")
+    assert rec["scenario"] == scenario and key in rec and rec["status"] == "ok"
+    assert "empirical_covariance" not in rec
+
+
+def test_wind_hinf_and_csv_plot(tmp_path):
+    csv = tmp_path / "run.csv"
+    png = tmp_path / "run.png"
+    rec = _run(tmp_path, "w", "--scenario", "wind", "--duration", "3", "--controller", "hinf",
+               "--csv", str(csv), "--plot", str(png), "--burn-in", "1")
+    assert rec["controller"] == "hinf" and rec["hinf"]["gamma_used"] > rec["hinf"]["gamma_least"]
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert data.shape == (600, 1 + 12 + 12 + 16 + 16 + 1)
+    assert png.stat().st_size > 1000
+
+
+def test_bad_theta_exits_2(capsys):
+    assert main(["simulate", "--payload", "panel-a", "--theta", "0,1", "--quiet"]) == 2
+    assert "theta" in capsys.readouterr().err
