@@ -7,7 +7,9 @@ r"""Checks of the linear-Gaussian prediction against simulation.
   hold control, rotor clipping).  Runs start at hover and a burn-in of several
   closed-loop time constants is discarded, so the estimate does not use ``S_2``.
   Its standard error comes from the spread of the per-run estimates (runs are
-  independent), so a reported error can be judged against it.
+  independent), so a reported error can be judged against it.  The nonlinear check
+  also counts the controller steps in which any rotor command leaves its limits
+  (per run, so the fraction has a standard error too).
 * :func:`predicted_saturation` — what the Gaussian prediction
   :math:`u \sim \mathcal N(\bar u, \Sigma_u)` says about the fraction of time any
   rotor saturates: the per-facet lower bound :math:`\max_{k,a} \Phi(-\delta_{k,a})`
@@ -61,6 +63,7 @@ class CovarianceCheck:
     runs: int
     duration: float
     saturation_fraction: float | None = None
+    saturation_standard_error: float | None = None
 
     @property
     def max_relative_diagonal(self) -> float:
@@ -77,13 +80,14 @@ class CovarianceCheck:
             "relative_diagonal": self.relative_diagonal.tolist(),
             "diagonal_standard_error": self.diagonal_standard_error.tolist(),
             "saturation_fraction": self.saturation_fraction,
+            "saturation_standard_error": self.saturation_standard_error,
             "empirical_covariance": self.empirical.tolist(),
             "predicted_covariance": self.predicted.tolist(),
         }
 
 
 def _compare(per_run: np.ndarray, predicted: np.ndarray, samples: int, simulator: str, runs: int,
-             duration: float, saturation: float | None = None) -> CovarianceCheck:
+             duration: float, saturation: np.ndarray | None = None) -> CovarianceCheck:
     empirical = per_run.mean(axis=0)
     empirical = 0.5 * (empirical + empirical.T)
     d = np.diag(predicted)
@@ -99,7 +103,10 @@ def _compare(per_run: np.ndarray, predicted: np.ndarray, samples: int, simulator
         simulator=simulator,
         runs=runs,
         duration=duration,
-        saturation_fraction=saturation,
+        saturation_fraction=None if saturation is None else float(saturation.mean()),
+        saturation_standard_error=(
+            None if saturation is None or runs < 2 else float(saturation.std(ddof=1) / math.sqrt(runs))
+        ),
     )
 
 
@@ -153,7 +160,7 @@ def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs:
     sums = np.zeros((runs, NX))
     outer = np.zeros((runs, NX, NX))
     count = 0
-    saturated = 0
+    saturated = np.zeros(runs)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -177,7 +184,7 @@ def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs:
         outer += np.einsum("irt,jrt->rij", Xs, Xs)
         count += int(sel.sum())
         out = (Uc < evaluation.problem.u_min) | (Uc > evaluation.problem.u_max)
-        saturated += int(np.any(out, axis=0).sum())
+        saturated += np.any(out, axis=0).sum(axis=1)
         x = X[:, :, -1]
         k += m
         if bar is not None:
@@ -186,8 +193,7 @@ def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs:
         bar.close()
     mean = sums / count
     per_run = outer / count - np.einsum("ri,rj->rij", mean, mean)
-    return _compare(per_run, predicted, count * runs, "nonlinear", runs, duration,
-                    saturation=saturated / (k * runs))
+    return _compare(per_run, predicted, count * runs, "nonlinear", runs, duration, saturation=saturated / k)
 
 
 @dataclass(frozen=True)

@@ -143,7 +143,8 @@ def designs(args, report):
         payload, n = load_payload(name)
         problem = Problem(payload, n)
         t0 = time.perf_counter()
-        design = formulations.solve(problem, "nelder-mead", starts=args.starts, seed=args.seed)
+        design = formulations.solve(problem, "nelder-mead", starts=args.starts, seed=args.seed,
+                                    max_evaluations=args.max_evaluations)
         wall = time.perf_counter() - t0
         opt = design.evaluation
         sub = problem.evaluate(np.radians(SUBOPTIMAL_DEG[name]), backend="qp")
@@ -326,7 +327,7 @@ def circle_experiment(args, report, d):
         loop = ClosedLoop(ev)
         ms, stat = [], []
         for seed in range(args.runs):
-            r = loop.run(scenario_options("circle", ev, seed=seed))
+            r = loop.run(scenario_options("circle", ev, seed=seed, duration=args.circle_duration))
             stat.append(r.status)
             if seed == 0:
                 examples[label] = r
@@ -404,7 +405,7 @@ def validation(args, report, d):
                            ("nonlinear", 1e-4, dict(runs=args.cov_runs_nonlinear, duration=args.cov_duration,
                                                     step=0.01))):
             t0 = time.perf_counter()
-            c = covariance_check(ev, sim, intensity=W, burn_in=10.0, seed=11, **kw)
+            c = covariance_check(ev, sim, intensity=W, burn_in=min(10.0, kw["duration"] / 2), seed=11, **kw)
             wall = time.perf_counter() - t0
             rows.append([name, sim, W, c.runs, c.duration, c.samples, c.relative_frobenius, c.max_relative_diagonal,
                          float(np.max(c.diagonal_standard_error)), c.saturation_fraction, round(wall, 2)])
@@ -429,28 +430,67 @@ def validation(args, report, d):
                                 "max rel. diagonal error", "max diagonal std. error", "saturation fraction",
                                 "wall [s]"], rows)
     report.figure("covariance.png", "Diagonal of the empirical vs predicted stationary covariance (12 states).")
+    rows = []
+    for name in ("panel-a", "panel-b"):
+        for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
+            ev = d[name][key]
+            c = covariance_check(ev, "nonlinear", intensity=NOMINAL_INTENSITY, runs=args.sat_runs,
+                                 duration=args.sat_duration, burn_in=min(10.0, args.sat_duration / 2), step=0.005,
+                                 seed=12)
+            pred = predicted_saturation(ev.ubar, ev.K, NOMINAL_INTENSITY * ev.S2, ev.problem.u_min,
+                                        ev.problem.u_max, seed=0)
+            rows.append([name, label, round(ev.margin_closed_form / math.sqrt(NOMINAL_INTENSITY), 3),
+                         c.saturation_fraction, c.saturation_standard_error, pred.lower_bound, pred.monte_carlo,
+                         pred.union_bound, c.relative_frobenius, c.max_relative_diagonal])
+            report.data.setdefault("saturation_long", {})[f"{name} {key}"] = {
+                "check": {k: v for k, v in c.to_dict().items() if "covariance" not in k},
+                "prediction": pred.to_dict()}
+        log(f"saturation check {name}: done")
+    report.section("Saturation in long nominal hovers",
+                   f"{args.sat_runs} independent nonlinear hovers of {args.sat_duration:g} s at the nominal "
+                   f"intensity (200 Hz, 10 s burn-in): observed fraction of steps with any rotor command outside "
+                   "its limits (standard error from the spread across runs) against the Gaussian prediction, and "
+                   "how far the empirical covariance is from S2 at this noise level.")
+    report.table("saturation_long", ["payload", "layout", "nominal margin", "observed", "std. error",
+                                     "pred. lower", "pred. MC", "pred. union", "cov. rel. Frobenius",
+                                     "cov. max rel. diagonal"], rows)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="paper-results", help="output folder (default ./paper-results)")
     p.add_argument("--quick", action="store_true", help="one Nelder-Mead start and shorter runs (about a minute)")
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny budgets and seconds-long runs: checks that everything runs (numbers meaningless)")
     p.add_argument("--starts", type=int, default=None, help="Nelder-Mead starts per payload (default 6, quick 1)")
     p.add_argument("--seed", type=int, default=0, help="Nelder-Mead seed (default 0)")
+    p.add_argument("--max-evaluations", type=int, default=None,
+                   help="Nelder-Mead evaluation budget per start (default: the formulation's, 400 N)")
     p.add_argument("--runs", type=int, default=None, help="runs per hover/circle configuration (default 5, quick 2)")
     p.add_argument("--hover-duration", type=float, default=None, help="s per hover run (default 60, quick 15)")
     p.add_argument("--hinf-duration", type=float, default=None, help="s per H2/H∞ run (default 600, quick 60)")
     args = p.parse_args(argv)
-    q = args.quick
+    q = args.quick or args.smoke
     args.starts = args.starts or (1 if q else 6)
     args.runs = args.runs or (2 if q else 5)
     args.hover_duration = args.hover_duration or (15.0 if q else 60.0)
     args.hinf_duration = args.hinf_duration or (60.0 if q else 600.0)
     args.step_duration = 10.0
     args.mass_duration = 12.0
+    if args.max_evaluations is not None and args.max_evaluations < 1:
+        p.error("--max-evaluations must be a positive integer")
     args.cov_runs_linear = 50 if q else 200
     args.cov_runs_nonlinear = 10 if q else 40
     args.cov_duration = 40.0 if q else 100.0
+    args.sat_runs = 4 if q else 20
+    args.sat_duration = 30.0 if q else 100.0
+    args.circle_duration = None
+    if args.smoke:
+        args.max_evaluations = args.max_evaluations or 30
+        args.runs, args.hover_duration, args.hinf_duration = 1, 3.0, 3.0
+        args.step_duration, args.mass_duration, args.circle_duration = 4.0, 4.0, 4.0
+        args.cov_runs_linear, args.cov_runs_nonlinear, args.cov_duration = 10, 2, 12.0
+        args.sat_runs, args.sat_duration = 2, 12.0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = Report(out)
@@ -471,7 +511,7 @@ def main(argv=None) -> int:
     report.data["timings_seconds"] = timings
     report.data["settings"] = {k: v for k, v in vars(args).items()}
     header = (f"# The paper's experiments in silico\n\nGenerated by `scripts/reproduce_paper.py"
-              f"{' --quick' if q else ''}` in {total:.0f} s "
+              f"{' --smoke' if args.smoke else ' --quick' if args.quick else ''}` in {total:.0f} s "
               f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}). Nominal noise W = "
               f"{NOMINAL_INTENSITY} I (unit disturbance model), controller 200 Hz. Wind: {Wind()}.\n")
     report.write(header)
