@@ -214,13 +214,15 @@ class Wind:
         The gust process starts in its stationary distribution and is sampled exactly:
         :math:`g_{k+1} = a g_k + \\sigma\\sqrt{1-a^2}\\,\\xi_k`, :math:`a = e^{-\\Delta/\\tau}`.
         """
+        from scipy.signal import lfilter
+
         a = math.exp(-period / self.gust_time_constant)
         xi = rng.standard_normal((n, 3))
-        g = np.empty((n, 3))
-        g[0] = self.gust_std * xi[0]
         b = self.gust_std * math.sqrt(1.0 - a * a)
-        for k in range(1, n):
-            g[k] = a * g[k - 1] + b * xi[k]
+        if b == 0.0:  # no gusts
+            return np.tile(self.mean_velocity(), (n, 1))
+        xi[0] *= self.gust_std / b  # so that g_0 = gust_std * xi_0 (stationary start)
+        g = lfilter([b], [1.0, -a], xi, axis=0)
         return self.mean_velocity() + g
 
 

@@ -206,6 +206,20 @@ def test_drag_wrench_at_hover_matches_hand_computation(panel_a):
     np.testing.assert_allclose(t, ref, atol=1e-12)
 
 
+def test_gusts_have_the_stated_statistics():
+    """Stationary std ``gust_std`` and autocorrelation exp(-lag/τ) of the sampled gusts."""
+    w = Wind(speed=1.0, direction=0.5, gust_std=0.3, gust_time_constant=0.5)
+    v = w.sample(2_000_000, 0.005, np.random.default_rng(0))  # ~10 000 correlation times
+    g = v - w.mean_velocity()
+    np.testing.assert_allclose(v.mean(axis=0), w.mean_velocity(), atol=0.02)
+    np.testing.assert_allclose(g.std(axis=0), 0.3, rtol=0.03)
+    lag = 100  # 0.5 s
+    rho = np.mean([np.corrcoef(g[:-lag, i], g[lag:, i])[0, 1] for i in range(3)])
+    assert abs(rho - math.exp(-1.0)) <= 0.03
+    assert np.array_equal(Wind(gust_std=0.0).sample(4, 0.01, np.random.default_rng(0)),
+                          np.tile([1.0, 0.0, 0.0], (4, 1)))
+
+
 def test_added_mass_plant_properties_and_thrust_balance(panel_a):
     payload = panel_a.problem.payload
     am = AddedMass(0.5, (0.15, 0.1, -0.03), 1.0)
