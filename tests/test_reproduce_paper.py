@@ -9,7 +9,7 @@ from pathlib import Path
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
 
 
-def test_reproduce_paper_quick_writes_every_table_and_figure(tmp_path):
+def test_reproduce_paper_smoke_writes_every_table_and_figure(tmp_path):
     spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
