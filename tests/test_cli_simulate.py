@@ -6,8 +6,10 @@ import json
 
 import numpy as np
 import pytest
+import scipy.linalg
 
-from casadi_codesign.cli import main
+from casadi_codesign import Problem, load_payload
+from casadi_codesign.cli import main, parse_theta
 
 THETA_A = "0,1.5707963,3.1415927,4.712389"
 
@@ -31,6 +33,12 @@ def test_hover_json_keys_and_reproducibility(tmp_path, capsys):
     assert np.asarray(a["predicted_covariance"]).shape == (12, 12)
     assert a == b
     assert a["rmse"] != c["rmse"]
+    # The predicted covariance is the Lyapunov solution at the run's intensity (checked with scipy directly).
+    payload, n = load_payload("panel-a")
+    ev = Problem(payload, n).evaluate(parse_theta(THETA_A))
+    ref = scipy.linalg.solve_continuous_lyapunov(ev.A - ev.B @ ev.K, -0.01 * ev.Bd @ ev.Bd.T)
+    pred = np.asarray(a["predicted_covariance"])
+    assert np.linalg.norm(pred - ref) <= 1e-9 * np.linalg.norm(ref)
     assert a["status"] == "ok"
     out = capsys.readouterr().out
     assert "RMSE" in out and "saturation" in out
@@ -54,6 +62,8 @@ def test_wind_hinf_and_csv_plot(tmp_path):
     assert png.stat().st_size > 1000
 
 
-def test_bad_theta_exits_2(capsys):
+def test_bad_input_exits_2(capsys):
     assert main(["simulate", "--payload", "panel-a", "--theta", "0,1", "--quiet"]) == 2
     assert "theta" in capsys.readouterr().err
+    assert main(["simulate", "--payload", "panel-a", "--theta", THETA_A, "--noise-intensity", "-1", "--quiet"]) == 2
+    assert "noise intensity" in capsys.readouterr().err
