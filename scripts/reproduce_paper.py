@@ -3,7 +3,7 @@
 
 Writes to ``--out`` (default ``./paper-results``): ``report.md`` (every table, with the
 paper's Tables II/III beside the simulated ones), one CSV per table, PNG figures and
-``results.json``.  Runs in a few minutes on two cores; ``--quick`` in about one.
+``results.json``.  Runs in a few minutes on two cores; ``--quick`` in one to two.
 
 Choices (see ``report.md`` for the numbers):
 
@@ -459,10 +459,10 @@ def validation(args, report, d):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="paper-results", help="output folder (default ./paper-results)")
-    p.add_argument("--quick", action="store_true", help="one Nelder-Mead start and shorter runs (about a minute)")
+    p.add_argument("--quick", action="store_true", help="two Nelder-Mead starts and shorter runs (one to two minutes)")
     p.add_argument("--smoke", action="store_true",
                    help="tiny budgets and seconds-long runs: checks that everything runs (numbers meaningless)")
-    p.add_argument("--starts", type=int, default=None, help="Nelder-Mead starts per payload (default 6, quick 1)")
+    p.add_argument("--starts", type=int, default=None, help="Nelder-Mead starts per payload (default 6, quick 2; fewer may stop at a local optimum)")
     p.add_argument("--seed", type=int, default=0, help="Nelder-Mead seed (default 0)")
     p.add_argument("--max-evaluations", type=int, default=None,
                    help="Nelder-Mead evaluation budget per start (default: the formulation's, 400 N)")
@@ -471,7 +471,7 @@ def main(argv=None) -> int:
     p.add_argument("--hinf-duration", type=float, default=None, help="s per H2/H∞ run (default 600, quick 60)")
     args = p.parse_args(argv)
     q = args.quick or args.smoke
-    args.starts = args.starts or (1 if q else 6)
+    args.starts = args.starts or (1 if args.smoke else 2 if q else 6)
     args.runs = args.runs or (2 if q else 5)
     args.hover_duration = args.hover_duration or (15.0 if q else 60.0)
     args.hinf_duration = args.hinf_duration or (60.0 if q else 600.0)
