@@ -65,7 +65,7 @@ import scipy.linalg
 from .control import closed_loop_covariance
 from .errors import ParameterError
 from .geometry import Payload
-from .model import NX, RigidBodyModel
+from .model import NX, RigidBodyModel, rotation_matrix
 
 __all__ = [
     "Wind",
@@ -99,8 +99,8 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q"
 RMSE_CHANNELS = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
 #: Standard air density at sea level and 15 °C, kg/m³ (ISA).
 AIR_DENSITY = 1.225
-#: Nominal noise intensity ``W = 0.01 I`` (standard deviation 0.1 of the unit model per
-#: √s).  A modelling choice, not a fit to flight data: at this level the optimal layouts
+#: Nominal noise intensity ``W = 0.01 I`` (per channel 0.1² (m/s²)²·s in the unit
+#: model, (rad/s²)²·s for the torque channels).  A modelling choice, not a fit to flight data: at this level the optimal layouts
 #: of the presets sit about three standard deviations from saturation (their margins at
 #: unit intensity are 0.30–0.35; the margin scales with ``1/√W``).
 NOMINAL_INTENSITY = 0.01
@@ -606,7 +606,7 @@ def _drag_wrench(model: RigidBodyModel, theta: np.ndarray, wind: Wind, x, u, v_w
     """Symbolic drag force (world, N) at ``O`` and torque (body, N·m) about ``O``."""
     pay = model.payload
     centres, rotors = (z.full() for z in model.geometry(theta)[:2])
-    R = _rotation(x[6:9])
+    R = rotation_matrix(x[6:9])
     v_body = ca.mtimes(R.T, x[3:6])
     w_body = ca.mtimes(R.T, v_wind)
     omega = x[9:12]
@@ -632,12 +632,6 @@ def _drag_wrench(model: RigidBodyModel, theta: np.ndarray, wind: Wind, x, u, v_w
         f = wind.rotor_drag * u[k] * ca.vertcat(rel[0], rel[1], 0)
         force, torque = force + f, torque + ca.cross(ca.DM(point), f)
     return ca.mtimes(R, force), torque
-
-
-def _rotation(rpy):
-    from .model import rotation_matrix
-
-    return rotation_matrix(rpy)
 
 
 @dataclass(eq=False)
