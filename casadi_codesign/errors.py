@@ -39,3 +39,15 @@ class SolverError(CodesignError, RuntimeError):
 
 class BackendError(CodesignError, RuntimeError):
     """A cost backend is unknown or cannot run on this machine."""
+
+
+class StudyFileError(CodesignError, ValueError):
+    """A study file has an unknown key, a wrong type, or cannot be read (message names file, table, line)."""
+
+
+class StudyDatabaseError(CodesignError, OSError):
+    """A study database cannot be created, written, or belongs to another study definition."""
+
+
+class ExecutorError(CodesignError, RuntimeError):
+    """A study executor cannot start (unknown name, unreachable Dask scheduler, ...)."""

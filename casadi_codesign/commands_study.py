@@ -1,0 +1,156 @@
+"""``casadi-codesign study run|status|export|report``: scripted optimization studies."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def _target_help() -> str:
+    return "study TOML file, or its SQLite database (status/export/report only)"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "study", help="run and inspect optimization studies (sweeps in a TOML file)",
+        description="Declarative sweeps of co-design problems with resumable SQLite results. "
+                    "See the README section 'Studies' for the file format.",
+    )
+    ssub = p.add_subparsers(dest="study_command", metavar="ACTION")
+
+    r = ssub.add_parser("run", help="run the missing cases of a study",
+                        description="Run every case of the study that is not yet in its database. Killing the "
+                                    "runner loses no finished case; running the command again resumes.")
+    r.add_argument("file", help="study TOML file")
+    r.add_argument("--executor", default="processes", choices=("serial", "processes", "dask"),
+                   help="where cases run (default processes); results are identical on all")
+    r.add_argument("--workers", type=int, default=None, help="worker processes (default: available CPUs)")
+    r.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (with --executor dask; "
+                        "default: a LocalCluster)")
+    r.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to reach the scheduler (default 5)")
+    r.add_argument("--database", metavar="PATH", default=None,
+                   help="SQLite file (default: [study] database, else the study file with .sqlite)")
+    r.add_argument("--retry-failed", action="store_true", help="also rerun cases recorded as failed")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    r.set_defaults(func=cmd_run)
+
+    s = ssub.add_parser("status", help="count the cases by status", description="Count the cases by status.")
+    s.add_argument("file", help=_target_help())
+    s.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    s.add_argument("--json", metavar="PATH", help="write the counts as JSON")
+    s.set_defaults(func=cmd_status)
+
+    e = ssub.add_parser("export", help="write one row per case as CSV or Parquet",
+                        description="Write one row per case (key, status, margin, J*, theta, K, definition, ...).")
+    e.add_argument("file", help=_target_help())
+    e.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    fmt = e.add_mutually_exclusive_group(required=True)
+    fmt.add_argument("--csv", metavar="PATH", help="CSV file to write")
+    fmt.add_argument("--parquet", metavar="PATH", help="Parquet file to write (needs pandas and pyarrow)")
+    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON")
+    e.set_defaults(func=cmd_export)
+
+    rp = ssub.add_parser("report", help="plots and a markdown summary of a study",
+                         description="Write margin-vs-mass and margin-vs-module-count plots, a gallery of the best "
+                                     "layouts and summary.md to a folder.")
+    rp.add_argument("file", help=_target_help())
+    rp.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    rp.add_argument("--out", metavar="DIR", default=None, help="report folder (default: <study>-report next to it)")
+    rp.add_argument("--json", metavar="PATH", help="write the report summary as JSON")
+    rp.set_defaults(func=cmd_report)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _is_database(path: str) -> bool:
+    return Path(path).suffix.lower() in (".sqlite", ".sqlite3", ".db")
+
+
+def _open(args):
+    """``(StudyResults, default report folder)`` for a study file or a database path."""
+    from .study import Study, load_results
+
+    if _is_database(args.file) and args.database is None:
+        db = Path(args.file)
+        return load_results(db), db.with_name(db.stem + "-report")
+    study = Study.from_file(args.file, database=args.database)
+    base = Path(args.file)
+    return study.results(), base.with_name(base.stem + "-report")
+
+
+def _write_json(path, data) -> None:
+    from .io import write_json_atomic
+
+    print(f"  json           {write_json_atomic(path, data)}")
+
+
+def cmd_run(args) -> int:
+    from .study import Study, load_results
+
+    study = Study.from_file(args.file, database=args.database)
+    n = len(study.cases)
+    extra = f" ({study.spec.duplicates} duplicate definitions merged)" if study.spec.duplicates else ""
+    print(f"study {study.name}: {n} cases{extra}, database {study.database}")
+    try:
+        summary = study.run(executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                            retry_failed=args.retry_failed, progress=not args.quiet,
+                            connect_timeout=args.connect_timeout)
+    except KeyboardInterrupt:
+        try:
+            counts = load_results(study.database).counts()
+            saved = f"{counts['done'] + counts['failed']} of {counts['total']} cases are saved"
+        except Exception:  # the message below must still be printed
+            saved = "the cases finished so far are saved"
+        print(f"casadi-codesign study run: interrupted; {saved}: run the same command to resume", file=sys.stderr)
+        return 130
+    c = summary.counts
+    print(f"  ran {summary.ran} case(s) on {summary.executor} in {summary.wall_time:.1f} s "
+          f"({summary.done} done, {summary.failed} failed); skipped {summary.skipped} already saved")
+    print(f"  status         {c['done']} done, {c['failed']} failed, {c['pending']} pending of {c['total']}")
+    if args.json:
+        _write_json(args.json, summary.to_dict())
+    return 0
+
+
+def cmd_status(args) -> int:
+    results, _ = _open(args)
+    try:
+        c = results.counts()
+        print(f"study {results.name}: {c['total']} cases, {c['done']} done, {c['failed']} failed, "
+              f"{c['pending']} pending (database {results.path})")
+        if args.json:
+            _write_json(args.json, {"study": results.name, "database": str(results.path), **c})
+    finally:
+        results.close()
+    return 0
+
+
+def cmd_export(args) -> int:
+    results, _ = _open(args)
+    try:
+        target = args.csv or args.parquet
+        path = results.export(target, "csv" if args.csv else "parquet")
+        c = results.counts()
+        print(f"exported {c['total']} cases of study {results.name} to {path}")
+        if args.json:
+            _write_json(args.json, {"study": results.name, "path": str(path), "rows": c["total"], **c})
+    finally:
+        results.close()
+    return 0
+
+
+def cmd_report(args) -> int:
+    results, default_out = _open(args)
+    try:
+        summary = results.report(args.out or default_out)
+        print(f"report of study {results.name} in {Path(summary['files']['summary']).parent}")
+        for name, path in summary["files"].items():
+            print(f"  {name:<17s}{path}")
+        for note in summary["notes"]:
+            print(f"  note: {note}")
+        if args.json:
+            _write_json(args.json, summary)
+    finally:
+        results.close()
+    return 0

@@ -1,0 +1,201 @@
+"""Study report: PNG plots and a markdown summary written to one folder.
+
+Files
+-----
+``margin_vs_mass.png``
+    One panel per payload: margin of every finished case against payload mass, one
+    series per combination of the other swept fields (module count first); the line
+    joins the best margin at each mass (over seeds or repeats).
+``margin_vs_modules.png``
+    The same against the module count, one series per mass (and other swept fields).
+``layouts.png``
+    Gallery of the best layout of each (payload, module count), redrawn from θ with
+    :func:`casadi_codesign.plot.draw_layout` after re-evaluating the case's problem.
+``summary.md``
+    Counts, timings, the best case per payload and module count, and every failure
+    with its message.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import StudyDatabaseError
+
+__all__ = ["write_report", "SWEEP_FIELDS"]
+
+#: Fields that may distinguish series in the plots, besides the x axis.
+SWEEP_FIELDS = ("modules", "mass", "thrust_min", "thrust_max", "formulation", "backend", "starts")
+_GALLERY_MAX = 16
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _series_label(row: dict, fields: list[str]) -> str:
+    parts = []
+    for f in fields:
+        v = row[f]
+        parts.append(f"N={v}" if f == "modules" else f"{f}={v:.4g}" if isinstance(v, float) else f"{f}={v}")
+    return ", ".join(parts) or "all cases"
+
+
+def _varying(rows: list[dict], exclude: str) -> list[str]:
+    return [f for f in SWEEP_FIELDS if f != exclude and len({r[f] for r in rows}) > 1]
+
+
+def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path):
+    from ..plot import save_figure
+
+    by_payload: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        by_payload[r["payload"]].append(r)
+    n = max(1, len(by_payload))
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.0), squeeze=False)
+    for ax, (payload, prs) in zip(axes[0], sorted(by_payload.items())):
+        fields = _varying(prs, x_field)
+        series: dict[str, list[dict]] = defaultdict(list)
+        for r in prs:
+            series[_series_label(r, fields)].append(r)
+        for label, srs in sorted(series.items()):
+            xs = np.array([r[x_field] for r in srs], dtype=float)
+            ys = np.array([r["margin"] for r in srs], dtype=float)
+            (line,) = ax.plot(xs, ys, "o", alpha=0.45, ms=4)
+            ux = np.unique(xs)
+            best = [ys[xs == x].max() for x in ux]
+            ax.plot(ux, best, "-", color=line.get_color(), label=label)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("saturation margin (closed form)")
+        ax.set_title(payload)
+        ax.grid(alpha=0.3)
+        if len(series) > 1 or fields:
+            ax.legend(fontsize=7)
+    if not by_payload:
+        axes[0][0].text(0.5, 0.5, "no finished case", ha="center", va="center")
+    return save_figure(fig, path)
+
+
+def _best_per_group(rows: list[dict]) -> list[dict]:
+    best: dict[tuple, dict] = {}
+    for r in rows:
+        k = (r["payload"], r["modules"])
+        if k not in best or r["margin"] > best[k]["margin"]:
+            best[k] = r
+    return [best[k] for k in sorted(best)]
+
+
+def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str]]:
+    from ..plot import draw_layout, save_figure
+    from .execute import build_case_problem
+    from .spec import load_base_payload
+
+    shown = best[:_GALLERY_MAX]
+    cols = min(4, max(1, len(shown)))
+    nrows = max(1, math.ceil(len(shown) / cols))
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.2 * nrows), squeeze=False)
+    notes = []
+    for ax in axes.ravel()[len(shown):]:
+        ax.axis("off")
+    for ax, row in zip(axes.ravel(), shown):
+        d = row["definition"]
+        try:
+            payload, _ = load_base_payload(d["payload"], row.get("payload_path"))
+            ev = build_case_problem(d, payload).evaluate(row["theta"])
+        except Exception as exc:  # the report goes on without this panel, and says why
+            notes.append(f"layout of case {row['key']} not drawn: {type(exc).__name__}: {exc}")
+            ax.axis("off")
+            continue
+        if abs(ev.margin_closed_form - row["margin"]) > 1e-6 * max(1.0, abs(row["margin"])):
+            notes.append(
+                f"case {row['key']}: re-evaluated margin {ev.margin_closed_form:.6g} differs from the stored "
+                f"{row['margin']:.6g} (payload file or package changed since the run?)"
+            )
+        draw_layout(ax, ev, title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
+                                  f"margin {row['margin']:.4f}, key {row['key']}")
+    if not shown:
+        axes[0][0].text(0.5, 0.5, "no finished case", ha="center", va="center")
+        axes[0][0].axis("off")
+    return save_figure(fig, path), notes
+
+
+def write_report(results, folder: Path) -> dict:
+    """Write the report of a study database (a :class:`~casadi_codesign.study.StudyResults`) to ``folder``."""
+    from ..plot import _pyplot
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StudyDatabaseError(f"cannot create report folder {str(folder)!r}: {exc}") from None
+    rows = results.rows()
+    plan_paths = {r["key"]: r for r in results.definition.get("cases", [])}
+    for r in rows:
+        r["payload_path"] = plan_paths.get(r["key"], {}).get("payload_path")
+    counts = results.counts()
+    done = [r for r in rows if r["status"] == "done" and _finite(r["margin"])]
+    failed = [r for r in rows if r["status"] == "failed"]
+    plt = _pyplot()
+    files = {
+        "margin_vs_mass": _plot_against(plt, done, "mass", "payload mass [kg]", folder / "margin_vs_mass.png"),
+        "margin_vs_modules": _plot_against(plt, done, "modules", "number of modules N",
+                                           folder / "margin_vs_modules.png"),
+    }
+    best = _best_per_group(done)
+    files["layouts"], notes = _gallery(plt, results, best, folder / "layouts.png")
+    wall = sum(r["wall_time"] or 0.0 for r in rows if r["status"] != "pending")
+    lines = [
+        f"# Study `{results.name}`",
+        "",
+        f"Database `{results.path}`: {counts['total']} cases, {counts['done']} done, {counts['failed']} failed, "
+        f"{counts['pending']} pending. Compute time of the finished cases {wall:.1f} s "
+        f"(mean {wall / max(1, counts['done'] + counts['failed']):.2f} s per case).",
+        "",
+        "![margin against mass](margin_vs_mass.png)",
+        "",
+        "![margin against module count](margin_vs_modules.png)",
+        "",
+        "![best layouts](layouts.png)",
+        "",
+        "## Best case per payload and module count",
+        "",
+        "| payload | N | mass [kg] | margin | margin (8N QPs) | J* | θ [deg] | solver status | key |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in best:
+        theta = ", ".join(f"{t:.1f}" for t in np.degrees(r["theta"]))
+        qp = f"{r['margin_qp']:.5f}" if _finite(r["margin_qp"]) else "-"
+        lines.append(f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
+                     f"{r['h2_cost']:.4g} | {theta} | {r['solver_status']} | `{r['key']}` |")
+    if not best:
+        lines.append("| (no finished case) | | | | | | | | |")
+    lines += ["", f"## Failures ({len(failed)})", ""]
+    if failed:
+        lines += ["| key | payload | N | mass [kg] | error |", "|---|---|---|---|---|"]
+        for r in failed:
+            msg = (r["error"] or "").replace("|", "\\|").replace("\n", " ")
+            lines.append(f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {msg} |")
+    else:
+        lines.append("None.")
+    if notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+    from ..io import atomic_write_bytes
+
+    files["summary"] = atomic_write_bytes(folder / "summary.md", ("\n".join(lines) + "\n").encode())
+    return {
+        "study": results.name,
+        "database": str(results.path),
+        "counts": counts,
+        "compute_time": wall,
+        "files": {k: str(v) for k, v in files.items()},
+        "best": [
+            {k: r[k] for k in ("key", "payload", "modules", "mass", "margin", "margin_qp", "h2_cost", "theta")}
+            for r in best
+        ],
+        "failures": [{"key": r["key"], "error": r["error"]} for r in failed],
+        "notes": notes,
+    }

@@ -1,0 +1,551 @@
+"""Study files: parsing, validation and expansion into cases with stable keys.
+
+A study file is TOML with four tables (all optional but ``[study]``)::
+
+    [study]                      # name, seed, database, description
+    [defaults]                   # case fields every case starts from
+    [grid]  or  [[grid]]         # case fields mapped to lists: the Cartesian product
+    [[cases]]                    # explicit cases, each merged over [defaults]
+
+Every expanded case is a *definition*: a dict holding everything that decides its
+result (payload and the hash of the payload file, module count, payload mass, every
+:class:`~casadi_codesign.vehicle.ThrustModule` parameter, weights, disturbance model,
+clearance, formulation, backend, starts, formulation options and seed), with the
+package defaults filled in.  Its key is the first 16 hex digits of the SHA-256 of its
+canonical JSON (sorted keys, no spaces).
+
+The package version is deliberately **not** part of the key: upgrading the package does
+not invalidate finished cases (each row records the version that computed it).  Because
+defaults are written into the definition, a change of a package default does change
+the keys of the cases that relied on it.
+
+Seeds: a case with an explicit ``seed`` uses it; otherwise its seed is derived from the
+study seed and the SHA-256 of the rest of its definition, so it is the same in every
+process, on every executor, and does not depend on the order of the cases.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import inspect
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import CodesignError, PayloadFileError, StudyFileError
+
+__all__ = [
+    "CASE_FIELDS",
+    "Case",
+    "StudySpec",
+    "canonical_json",
+    "case_key",
+    "parse_study",
+    "load_study_file",
+]
+
+_TOP_LEVEL = ("study", "defaults", "grid", "cases")
+_STUDY_KEYS = ("name", "seed", "database", "description")
+_WEIGHT_KEYS = ("position_xy", "position_z", "yaw", "input", "state_output")
+_DISTURBANCES = ("unit", "physical")
+
+
+def canonical_json(obj: Any) -> str:
+    """JSON with sorted keys and no whitespace: the text that is hashed."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def case_key(definition: dict) -> str:
+    """Stable key of a case: 16 hex digits of the SHA-256 of its canonical JSON."""
+    return _sha256(canonical_json(definition))[:16]
+
+
+def derived_seed(study_seed: int, definition_without_seed: dict) -> int:
+    """Seed of a case without an explicit one: from the study seed and its definition (31 bits)."""
+    digest = hashlib.sha256(f"{study_seed}:{canonical_json(definition_without_seed)}".encode()).digest()
+    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
+
+
+# ---------------------------------------------------------------------- locations
+class _Source:
+    """The study file's text, to point errors at a line."""
+
+    def __init__(self, path: Path | None, text: str):
+        self.path = path
+        self.lines = text.splitlines()
+
+    @property
+    def name(self) -> str:
+        return str(self.path) if self.path else "<study>"
+
+    def line_of(self, table: str, index: int | None, key: str | None) -> int | None:
+        """1-based line of ``key =`` inside ``[table]`` (or the ``index``-th ``[[table]]``), else of the header."""
+        header_re = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+        key_re = re.compile(rf"^\s*[\"']?{re.escape(key)}[\"']?\s*=") if key else None
+        current, occurrence, header_line = None, -1, None
+        counts: dict[str, int] = {}
+        for no, line in enumerate(self.lines, start=1):
+            m = header_re.match(line)
+            if m:
+                current = m.group(2)
+                counts[current] = counts.get(current, -1) + 1
+                occurrence = counts[current]
+                if current == table and (index is None or occurrence == index):
+                    header_line = no
+                    if key_re is None:
+                        return no
+                continue
+            if current == table and (index is None or occurrence == index) and key_re and key_re.match(line):
+                return no
+        return header_line
+
+    def error(self, message: str, table: str, index: int | None = None, key: str | None = None) -> StudyFileError:
+        where = f"[[{table}]] #{index + 1}" if index is not None else f"[{table}]"
+        line = self.line_of(table, index, key)
+        loc = f"{self.name}, line {line}, {where}" if line else f"{self.name}, {where}"
+        return StudyFileError(f"study file {loc}: {message}")
+
+
+# ---------------------------------------------------------------------- field checks
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_str(v, what):
+    if not isinstance(v, str) or not v:
+        raise ValueError(f"{what} must be a non-empty string, got {v!r} ({type(v).__name__})")
+    return v
+
+
+def _check_int(v, what, low=None):
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ValueError(f"{what} must be an integer, got {v!r} ({type(v).__name__})")
+    if low is not None and v < low:
+        raise ValueError(f"{what} must be >= {low}, got {v}")
+    return v
+
+
+def _check_float(v, what, positive=False, nonneg=False):
+    if not _is_number(v):
+        raise ValueError(f"{what} must be a finite number, got {v!r} ({type(v).__name__})")
+    if positive and v <= 0:
+        raise ValueError(f"{what} must be positive, got {v}")
+    if nonneg and v < 0:
+        raise ValueError(f"{what} must be non-negative, got {v}")
+    return float(v)
+
+
+def _module_fields() -> dict[str, Any]:
+    from ..vehicle import ThrustModule
+
+    return {f.name: f.default for f in dataclasses.fields(ThrustModule)}
+
+
+def _check_module(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table of ThrustModule parameters, got {v!r}")
+    valid = _module_fields()
+    out = {}
+    for k, x in v.items():
+        if k not in valid:
+            raise ValueError(f"unknown key {k!r} in {what}; valid keys: {', '.join(valid)}")
+        default = valid[k]
+        if isinstance(default, str):
+            out[k] = _check_str(x, f"{what}.{k}")
+        elif isinstance(default, tuple):
+            if not isinstance(x, list) or len(x) != len(default) or not all(_is_number(e) for e in x):
+                raise ValueError(f"{what}.{k} must be a list of {len(default)} numbers, got {x!r}")
+            out[k] = [type(d)(e) for d, e in zip(default, x)]
+        else:
+            out[k] = _check_float(x, f"{what}.{k}")
+    return out
+
+
+def _check_weights(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table like {{ position_xy = 0.5, yaw = 50 }}, got {v!r}")
+    out = {}
+    for k, x in v.items():
+        if k not in _WEIGHT_KEYS:
+            raise ValueError(f"unknown key {k!r} in {what}; valid keys: {', '.join(_WEIGHT_KEYS)}")
+        if k == "state_output":
+            if not isinstance(x, list) or not all(isinstance(r, list) and all(_is_number(e) for e in r) for r in x):
+                raise ValueError(f"{what}.state_output must be a list of rows of 12 numbers, got {x!r}")
+            out[k] = [[float(e) for e in r] for r in x]
+        else:
+            out[k] = _check_float(x, f"{what}.{k}")
+    return out
+
+
+def _check_disturbance(v, what):
+    if v not in _DISTURBANCES:
+        raise ValueError(f"{what} must be one of {', '.join(_DISTURBANCES)}, got {v!r}")
+    return v
+
+
+def _check_formulation(v, what):
+    import formulations
+
+    _check_str(v, what)
+    if v not in formulations.FORMULATIONS:
+        raise ValueError(f"unknown {what} {v!r}; valid formulations: {', '.join(formulations.names())}")
+    return v
+
+
+def _check_backend(v, what):
+    from ..pipeline import COST_BACKENDS
+
+    _check_str(v, what)
+    if v not in COST_BACKENDS:
+        raise ValueError(f"unknown {what} {v!r}; valid backends: {', '.join(sorted(COST_BACKENDS))}")
+    return v
+
+
+def _check_options(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table of formulation options, got {v!r}")
+    for k in ("starts", "seed", "backend", "progress"):
+        if k in v:
+            raise ValueError(f"{what}.{k} is a case field, not a formulation option: set {k} = ... directly")
+    return copy.deepcopy(v)
+
+
+#: Case fields: name -> (checker, description).  Used for validation and for the README.
+CASE_FIELDS: dict[str, tuple] = {
+    "payload": (_check_str, "preset name (panel-a, ...) or payload file (.toml, mesh) relative to the study file"),
+    "modules": (lambda v, w: _check_int(v, w, 1), "number of modules N (default: the payload's, else 4)"),
+    "mass": (lambda v, w: _check_float(v, w, positive=True), "payload mass, kg (default: the payload's)"),
+    "thrust_min": (lambda v, w: _check_float(v, w), "lower rotor thrust u_l, N"),
+    "thrust_max": (lambda v, w: _check_float(v, w), "upper rotor thrust u_h, N"),
+    "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
+    "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
+    "disturbance": (_check_disturbance, "unit or physical"),
+    "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
+    "formulation": (_check_formulation, "name in formulations.FORMULATIONS"),
+    "backend": (_check_backend, "cost backend in COST_BACKENDS"),
+    "starts": (lambda v, w: _check_int(v, w, 1), "multi-start count"),
+    "seed": (lambda v, w: _check_int(v, w, 0), "seed of the starts (default: derived from the study seed)"),
+    "options": (_check_options, "extra keyword options of the formulation, e.g. { xatol = 1e-4 }"),
+}
+
+#: Values used when neither [defaults] nor a case sets a field.
+FIELD_DEFAULTS = {
+    "payload": "panel-a",
+    "disturbance": "unit",
+    "formulation": "nelder-mead",
+    "backend": "python",
+    "starts": 4,
+    "options": {},
+}
+
+
+# ---------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class Case:
+    """One expanded case of a study.
+
+    Attributes
+    ----------
+    key : str
+        16 hex digits of the SHA-256 of ``definition``'s canonical JSON.
+    definition : dict
+        Everything that decides the result (see the module docstring).
+    payload_path : str or None
+        Absolute path of the payload file (``None`` for a preset).
+    """
+
+    key: str
+    index: int
+    definition: dict
+    payload_path: str | None = None
+
+    @property
+    def label(self) -> str:
+        d = self.definition
+        return f"{d['payload']} N={d['modules']} m={d['mass']:.3g} kg {d['formulation']}"
+
+
+@dataclass
+class StudySpec:
+    """A parsed study file: its settings and its expanded cases (in file order, no duplicates)."""
+
+    name: str
+    seed: int
+    cases: list[Case]
+    source: dict
+    path: Path | None = None
+    database: Path | None = None
+    description: str = ""
+    duplicates: int = 0
+    payloads: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent if self.path else Path.cwd()
+
+    @property
+    def keys(self) -> list[str]:
+        return [c.key for c in self.cases]
+
+    @property
+    def definition_hash(self) -> str:
+        """SHA-256 of the sorted case keys: a study *is* its set of cases."""
+        return _sha256(canonical_json(sorted(self.keys)))
+
+    def stored_definition(self) -> dict:
+        """What the database keeps to recognise this study and rebuild its cases."""
+        return {
+            "name": self.name,
+            "seed": self.seed,
+            "source": self.source,
+            "base_dir": str(self.base_dir.resolve()),
+            "cases": [{"key": c.key, "definition": c.definition, "payload_path": c.payload_path} for c in self.cases],
+        }
+
+
+# ---------------------------------------------------------------------- parsing
+def _check_fields(src: _Source, table: dict, where: str, index: int | None, grid: bool) -> dict:
+    out = {}
+    if not isinstance(table, dict):
+        raise src.error(f"must be a table, got {type(table).__name__}", where, index)
+    for key, value in table.items():
+        if key not in CASE_FIELDS:
+            raise src.error(
+                f"unknown key {key!r}; valid keys: {', '.join(CASE_FIELDS)}", where, index, key
+            )
+        check = CASE_FIELDS[key][0]
+        values = value
+        if grid:
+            if not isinstance(value, list) or not value:
+                raise src.error(
+                    f"grid value of {key!r} must be a non-empty array of values to sweep, got {value!r}",
+                    where, index, key,
+                )
+        else:
+            values = [value]
+        checked = []
+        for v in values:
+            try:
+                checked.append(check(v, key))
+            except ValueError as exc:
+                raise src.error(str(exc), where, index, key) from None
+        out[key] = checked if grid else checked[0]
+    return out
+
+
+def load_base_payload(spec: str, path: str | None):
+    """The payload of a case before its mass is applied: ``(Payload, default modules)``.
+
+    ``path`` is the absolute payload file (``None`` for a preset).  A mesh is read at
+    1 kg; :meth:`Payload.with_mass` then scales it to the case's mass.
+    """
+    from ..io import load_payload
+
+    if path is None:
+        return load_payload(spec)
+    return load_payload(path, None if Path(path).suffix.lower() == ".toml" else 1.0)
+
+
+def _resolve_payload(spec: str, base_dir: Path, cache: dict):
+    """``(Payload, default modules, absolute path or None, sha256 or None)`` for a payload spec."""
+    from ..presets import PRESETS
+
+    if spec in cache:
+        return cache[spec]
+    if spec in PRESETS:
+        payload, modules = load_base_payload(spec, None)
+        out = (payload, modules, None, None)
+    else:
+        path = (base_dir / spec).resolve()
+        if not path.is_file():
+            raise FileNotFoundError(f"payload {spec!r} is neither a preset nor a file ({path} does not exist)")
+        payload, modules = load_base_payload(spec, str(path))
+        out = (payload, modules, str(path), hashlib.sha256(path.read_bytes()).hexdigest())
+    cache[spec] = out
+    return out
+
+
+def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> tuple[dict, str | None]:
+    from ..pipeline import Weights
+    from ..vehicle import ThrustModule
+
+    merged = {**FIELD_DEFAULTS, **fields}
+    payload, default_n, path, digest = _resolve_payload(merged["payload"], base_dir, cache)
+    if path is not None and Path(path).suffix.lower() != ".toml" and "mass" not in merged:
+        raise PayloadFileError(f"mesh payload {merged['payload']!r} needs a mass: set mass = <kg> for its cases")
+    module = {f.name: getattr(ThrustModule(), f.name) for f in dataclasses.fields(ThrustModule)}
+    module = {k: list(v) if isinstance(v, tuple) else v for k, v in module.items()}
+    module.update(merged.get("module", {}))
+    for k in ("thrust_min", "thrust_max"):
+        if k in merged:
+            module[k] = merged[k]
+    weights = dataclasses.asdict(Weights())
+    weights.update(merged.get("weights", {}))
+    clearance = merged.get("clearance")
+    if clearance is None:
+        try:  # the Problem's default, written out so the definition is complete
+            clearance = 2.0 * ThrustModule(**module).footprint_radius
+        except CodesignError:
+            clearance = None  # an invalid module: the case fails with ThrustModule's message
+    definition = {
+        "payload": merged["payload"],
+        "payload_sha256": digest,
+        "modules": merged.get("modules", default_n or 4),
+        "mass": float(merged.get("mass", payload.mass)),
+        "module": module,
+        "weights": weights,
+        "disturbance": merged["disturbance"],
+        "clearance": clearance,
+        "formulation": merged["formulation"],
+        "backend": merged["backend"],
+        "starts": merged["starts"],
+        "options": merged["options"],
+    }
+    definition["seed"] = merged["seed"] if "seed" in merged else derived_seed(study_seed, definition)
+    return definition, path
+
+
+def _check_options_signature(src: _Source, definition: dict, where: str, index: int | None) -> None:
+    import formulations
+
+    fn = formulations.FORMULATIONS[definition["formulation"]]
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    unknown = sorted(set(definition["options"]) - set(params))
+    if unknown:
+        valid = [p for p in params if p not in ("problem", "starts", "seed", "backend", "progress")]
+        raise src.error(
+            f"formulation {definition['formulation']!r} has no option(s) {unknown}; valid options: {valid}",
+            where, index, "options",
+        )
+
+
+def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySpec:
+    """Validate a study (parsed TOML as a dict) and expand it into cases.
+
+    Parameters
+    ----------
+    data : dict
+        The study's tables (``study``, ``defaults``, ``grid``, ``cases``).
+    path : Path, optional
+        The study file: relative payload paths and the default database are next to it.
+    text : str
+        The file's text, to name lines in error messages.
+    """
+    src = _Source(path, text)
+    if not isinstance(data, dict):
+        raise StudyFileError(f"study {src.name}: expected a table at top level, got {type(data).__name__}")
+    for key in data:
+        if key not in _TOP_LEVEL:
+            line = next((i for i, s in enumerate(src.lines, 1) if re.match(rf"^\s*\[*\s*{re.escape(key)}\b", s)), None)
+            raise StudyFileError(
+                f"study file {src.name}{f', line {line}' if line else ''}: unknown top-level key {key!r}; "
+                f"valid tables: {', '.join('[' + t + ']' for t in _TOP_LEVEL)}"
+            )
+    study = data.get("study", {})
+    if not isinstance(study, dict):
+        raise src.error("must be a table", "study")
+    for key in study:
+        if key not in _STUDY_KEYS:
+            raise src.error(f"unknown key {key!r}; valid keys: {', '.join(_STUDY_KEYS)}", "study", None, key)
+    try:
+        name = _check_str(study.get("name", path.stem if path else "study"), "name")
+        seed = _check_int(study.get("seed", 0), "seed", 0)
+        description = study.get("description", "")
+        if not isinstance(description, str):
+            raise ValueError(f"description must be a string, got {description!r}")
+        database = study.get("database")
+        if database is not None:
+            _check_str(database, "database")
+    except ValueError as exc:
+        bad = next((k for k in _STUDY_KEYS if k in str(exc).split()[0]), None)
+        raise src.error(str(exc), "study", None, bad) from None
+
+    defaults = _check_fields(src, data.get("defaults", {}), "defaults", None, grid=False)
+    grids_raw = data.get("grid", [])
+    grid_is_array = isinstance(grids_raw, list)
+    grids_raw = grids_raw if grid_is_array else [grids_raw]
+    grids = [_check_fields(src, g, "grid", i if grid_is_array else None, grid=True) for i, g in enumerate(grids_raw)]
+    cases_raw = data.get("cases", [])
+    if not isinstance(cases_raw, list):
+        raise src.error("must be an array of tables: write [[cases]] once per case", "cases")
+    explicit = [_check_fields(src, c, "cases", i, grid=False) for i, c in enumerate(cases_raw)]
+
+    # (fields, where, index) of every case before expansion
+    raw: list[tuple[dict, str, int | None]] = []
+    for gi, g in enumerate(grids):
+        names = list(g)
+        for combo in itertools.product(*(g[n] for n in names)):
+            raw.append(({**defaults, **dict(zip(names, combo))}, "grid", gi if grid_is_array else None))
+    for ci, c in enumerate(explicit):
+        raw.append(({**defaults, **c}, "cases", ci))
+    if not grids and not explicit:
+        raw.append((dict(defaults), "defaults", None))
+
+    base_dir = path.parent if path else Path.cwd()
+    cache: dict = {}
+    cases: list[Case] = []
+    seen: set[str] = set()
+    duplicates = 0
+    for fields, where, index in raw:
+        try:
+            definition, payload_path = _expand_one(fields, base_dir, seed, cache)
+        except (CodesignError, OSError) as exc:
+            raise src.error(str(exc), where, index, "payload") from None
+        _check_options_signature(src, definition, where, index)
+        key = case_key(definition)
+        if key in seen:
+            duplicates += 1
+            continue
+        seen.add(key)
+        cases.append(Case(key=key, index=len(cases), definition=definition, payload_path=payload_path))
+
+    db_path = None
+    if database is not None:
+        db_path = Path(database)
+        if not db_path.is_absolute():
+            db_path = base_dir / db_path
+    elif path is not None:
+        db_path = path.with_suffix(".sqlite")
+    source = {
+        "defaults": defaults,
+        "grid": grids if grid_is_array else (grids[0] if grids else {}),
+        "cases": explicit,
+        "seed": seed,
+    }
+    return StudySpec(
+        name=name, seed=seed, cases=cases, source=json.loads(canonical_json(source)), path=path,
+        database=db_path, description=description, duplicates=duplicates,
+        payloads={k: v[0] for k, v in cache.items()},
+    )
+
+
+def load_study_file(path: str | Path) -> StudySpec:
+    """Read, validate and expand a study TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise StudyFileError(f"study file {str(path)!r} does not exist") from None
+    except OSError as exc:
+        raise StudyFileError(f"cannot read study file {str(path)!r}: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyFileError(f"study file {path} is not valid TOML: {exc}") from None
+    return parse_study(data, path=path, text=text)

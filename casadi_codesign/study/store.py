@@ -1,0 +1,305 @@
+"""SQLite result store of a study: one file per study, WAL journal, one transaction per case.
+
+Tables
+------
+``study``
+    ``name -> value``: ``definition_hash`` (SHA-256 of the sorted case keys),
+    ``definition`` (JSON of the study's tables and every expanded case), ``schema``,
+    ``created``, ``package_version``.
+``plan``
+    One row per case of the study: key, position, definition (JSON) and its main
+    fields as columns.  Written once, in one transaction, when the database is created.
+``results``
+    One row per *finished* case (``status`` ``done`` or ``failed``), written by the
+    coordinating process in one transaction each.  A case that is not there is pending;
+    a killed runner therefore leaves either a whole row or none.
+
+A database is bound to one study definition: opening it for a study whose set of
+cases differs is refused with a message listing what changed.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any, Iterable
+
+from ..errors import StudyDatabaseError
+from .spec import StudySpec, canonical_json
+
+__all__ = ["ResultStore", "RESULT_COLUMNS", "PLAN_COLUMNS"]
+
+SCHEMA_VERSION = "1"
+
+#: Columns of ``plan`` (besides the JSON definition): copied from the definition for SQL queries.
+PLAN_COLUMNS = ("payload", "modules", "mass", "thrust_min", "thrust_max", "formulation", "backend", "starts", "seed")
+
+#: Columns of ``results`` written from a worker's record (JSON-encoded where marked).
+RESULT_COLUMNS = (
+    "status", "theta", "margin", "margin_qp", "h2_cost", "K", "feasible", "spacing_violation", "total_mass",
+    "evaluations", "wall_time", "solver_status", "error", "package_version", "worker", "finished_at",
+)
+_JSON_COLUMNS = ("theta", "K")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS study (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS plan (
+    key TEXT PRIMARY KEY, idx INTEGER NOT NULL, definition TEXT NOT NULL, payload_path TEXT,
+    payload TEXT, modules INTEGER, mass REAL, thrust_min REAL, thrust_max REAL,
+    formulation TEXT, backend TEXT, starts INTEGER, seed INTEGER
+);
+CREATE TABLE IF NOT EXISTS results (
+    key TEXT PRIMARY KEY REFERENCES plan(key),
+    status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
+    theta TEXT, margin REAL, margin_qp REAL, h2_cost REAL, K TEXT,
+    feasible INTEGER, spacing_violation REAL, total_mass REAL,
+    evaluations INTEGER, wall_time REAL, solver_status TEXT, error TEXT,
+    package_version TEXT, worker TEXT, finished_at TEXT
+);
+"""
+
+
+def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(obj, dict):
+        out: dict[str, Any] = {}
+        for k, v in obj.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out or {prefix: {}}
+    return {prefix: obj}
+
+
+def describe_difference(stored: dict, current: dict, limit: int = 8) -> list[str]:
+    """Human-readable differences between two stored study definitions."""
+    a, b = _flatten(stored.get("source", {})), _flatten(current.get("source", {}))
+    lines = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k, "<unset>") != b.get(k, "<unset>"):
+            lines.append(f"{k}: database has {json.dumps(a.get(k, '<unset>'))}, "
+                         f"study file has {json.dumps(b.get(k, '<unset>'))}")
+    old = {c["key"] for c in stored.get("cases", [])}
+    new = {c["key"] for c in current.get("cases", [])}
+    if old != new:
+        lines.append(f"{len(new - old)} case(s) only in the study file, {len(old - new)} only in the database")
+    if len(lines) > limit:
+        lines = lines[:limit] + [f"... and {len(lines) - limit} more"]
+    return lines
+
+
+class ResultStore:
+    """A study's SQLite database.
+
+    Use :meth:`create_or_check` for running (creates the file or checks it belongs to
+    the study) and :meth:`open_existing` for reading.
+    """
+
+    def __init__(self, path: Path, connection: sqlite3.Connection):
+        self.path = Path(path)
+        self.connection = connection
+
+    # ------------------------------------------------------------ opening
+    @staticmethod
+    def _connect(path: Path) -> sqlite3.Connection:
+        con = sqlite3.connect(str(path), timeout=30.0, isolation_level=None)
+        con.row_factory = sqlite3.Row
+        return con
+
+    @classmethod
+    def _wrap(cls, path: Path, exc: BaseException, doing: str) -> StudyDatabaseError:
+        return StudyDatabaseError(
+            f"cannot {doing} study database {str(path)!r}: {exc}; check that the directory exists, is writable "
+            "and has free space, or pass --database PATH elsewhere"
+        )
+
+    @classmethod
+    def open_existing(cls, path: str | Path) -> ResultStore:
+        """Open a study database for reading (it must exist and be a study database)."""
+        path = Path(path)
+        if not path.is_file():
+            raise StudyDatabaseError(
+                f"study database {str(path)!r} does not exist: run `casadi-codesign study run STUDY.toml` first"
+            )
+        try:
+            con = cls._connect(path)
+            store = cls(path, con)
+            store.definition()
+        except sqlite3.DatabaseError as exc:
+            raise StudyDatabaseError(f"{str(path)!r} is not a casadi-codesign study database ({exc})") from None
+        return store
+
+    @classmethod
+    def create_or_check(cls, path: str | Path, spec: StudySpec) -> ResultStore:
+        """Create the database of ``spec`` at ``path``, or open it and check it is ``spec``'s.
+
+        Raises
+        ------
+        StudyDatabaseError
+            The file cannot be created or written, is not a study database, or was
+            written by a different study definition (the message lists what differs).
+        """
+        from .. import __version__
+
+        path = Path(path)
+        if path.exists():
+            store = cls.open_existing(path)
+            stored = store.definition()
+            if store.meta("definition_hash") != spec.definition_hash:
+                diff = describe_difference(stored, spec.stored_definition())
+                store.close()
+                raise StudyDatabaseError(
+                    f"study database {str(path)!r} was written by a different definition of study "
+                    f"{stored.get('name')!r}: " + "; ".join(diff)
+                    + ". Use another --database PATH for the changed study, or delete the file to start over"
+                )
+            try:  # a write now, so an unwritable database fails before any case is computed
+                con = store.connection
+                con.execute("PRAGMA journal_mode=WAL")
+                con.execute("PRAGMA synchronous=FULL")
+                con.execute("BEGIN IMMEDIATE")
+                con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
+                            (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
+                con.execute("COMMIT")
+            except sqlite3.Error as exc:
+                store.close()
+                raise cls._wrap(path, exc, "open") from None
+            return store
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            con = cls._connect(path)
+        except (OSError, sqlite3.Error) as exc:
+            raise cls._wrap(path, exc, "create") from None
+        store = cls(path, con)
+        try:
+            con.execute("PRAGMA journal_mode=WAL")
+            con.execute("PRAGMA synchronous=FULL")
+            con.execute("BEGIN IMMEDIATE")
+            for statement in _SCHEMA.strip().split(";"):
+                if statement.strip():
+                    con.execute(statement)
+            now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            meta = {
+                "schema": SCHEMA_VERSION,
+                "definition_hash": spec.definition_hash,
+                "definition": canonical_json(spec.stored_definition()),
+                "created": now,
+                "package_version": __version__,
+            }
+            con.executemany("INSERT INTO study (name, value) VALUES (?, ?)", meta.items())
+            con.executemany(
+                f"INSERT INTO plan (key, idx, definition, payload_path, {', '.join(PLAN_COLUMNS)}) "
+                f"VALUES ({', '.join('?' * (4 + len(PLAN_COLUMNS)))})",
+                [
+                    (c.key, c.index, canonical_json(c.definition), c.payload_path,
+                     *(_plan_value(c.definition, k) for k in PLAN_COLUMNS))
+                    for c in spec.cases
+                ],
+            )
+            con.execute("COMMIT")
+        except (OSError, sqlite3.Error) as exc:
+            try:
+                con.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
+            con.close()
+            _remove_quietly(path)
+            raise cls._wrap(path, exc, "create") from None
+        return store
+
+    def close(self) -> None:
+        self.connection.close()
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ reading
+    def meta(self, name: str) -> str | None:
+        row = self.connection.execute("SELECT value FROM study WHERE name = ?", (name,)).fetchone()
+        return None if row is None else row[0]
+
+    def definition(self) -> dict:
+        text = self.meta("definition")
+        if text is None:
+            raise sqlite3.DatabaseError("no study definition table")
+        return json.loads(text)
+
+    def finished_keys(self, statuses: Iterable[str] = ("done", "failed")) -> set[str]:
+        statuses = tuple(statuses)
+        q = f"SELECT key FROM results WHERE status IN ({', '.join('?' * len(statuses))})"
+        return {r[0] for r in self.connection.execute(q, statuses)}
+
+    def counts(self) -> dict[str, int]:
+        """Cases by status: ``done``, ``failed``, ``pending`` and ``total``."""
+        total = self.connection.execute("SELECT COUNT(*) FROM plan").fetchone()[0]
+        out = {"done": 0, "failed": 0}
+        for status, n in self.connection.execute("SELECT status, COUNT(*) FROM results GROUP BY status"):
+            out[status] = n
+        out["pending"] = total - out["done"] - out["failed"]
+        out["total"] = total
+        return out
+
+    def rows(self) -> list[dict]:
+        """One dict per case of the plan (pending cases have ``status`` ``"pending"``), in study order."""
+        cols = ", ".join(f"r.{c}" for c in RESULT_COLUMNS if c != "status")
+        q = (
+            f"SELECT p.key, p.idx, COALESCE(r.status, 'pending') AS status, "
+            f"{', '.join('p.' + c for c in PLAN_COLUMNS)}, {cols}, p.definition "
+            "FROM plan p LEFT JOIN results r ON r.key = p.key ORDER BY p.idx"
+        )
+        out = []
+        for row in self.connection.execute(q):
+            d = dict(row)
+            for c in _JSON_COLUMNS:
+                d[c] = None if d[c] is None else json.loads(d[c])
+            d["definition"] = json.loads(d["definition"])
+            if d["feasible"] is not None:
+                d["feasible"] = bool(d["feasible"])
+            out.append(d)
+        return out
+
+    # ------------------------------------------------------------ writing
+    def save(self, record: dict) -> None:
+        """Write one finished case in one transaction (replacing a failed row on retry)."""
+        values = [record["key"]]
+        for c in RESULT_COLUMNS:
+            v = record.get(c)
+            if c in _JSON_COLUMNS and v is not None:
+                v = canonical_json(v)
+            if c == "feasible" and v is not None:
+                v = int(bool(v))
+            values.append(v)
+        con = self.connection
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute(
+                f"INSERT OR REPLACE INTO results (key, {', '.join(RESULT_COLUMNS)}) "
+                f"VALUES ({', '.join('?' * (1 + len(RESULT_COLUMNS)))})",
+                values,
+            )
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            try:
+                con.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
+            raise StudyDatabaseError(
+                f"cannot write case {record['key']} to study database {str(self.path)!r}: {exc}. Every case "
+                "saved before is intact; free space or make the file writable and run the same command to resume"
+            ) from None
+
+
+def _plan_value(definition: dict, column: str):
+    if column in ("thrust_min", "thrust_max"):
+        return definition["module"][column]
+    return definition[column]
+
+
+def _remove_quietly(path: Path) -> None:
+    for p in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+        try:
+            p.unlink()
+        except OSError:
+            pass
