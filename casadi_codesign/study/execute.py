@@ -15,7 +15,7 @@ import signal
 import socket
 import time
 import traceback
-from typing import Iterable, Iterator
+from collections.abc import Iterable, Iterator
 
 from threadpoolctl import threadpool_limits
 

@@ -34,10 +34,11 @@ import itertools
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from ..errors import CodesignError, PayloadFileError, StudyFileError
 

@@ -23,8 +23,9 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import sqlite3
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from ..errors import StudyDatabaseError
 from .spec import StudySpec, canonical_json
