@@ -487,28 +487,32 @@ def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySp
         raise src.error("must be an array of tables: write [[cases]] once per case", "cases")
     explicit = [_check_fields(src, c, "cases", i, grid=False) for i, c in enumerate(cases_raw)]
 
-    # (fields, where, index) of every case before expansion
-    raw: list[tuple[dict, str, int | None]] = []
+    # (fields, where, index, own keys) of every case before expansion
+    raw: list[tuple[dict, str, int | None, set]] = []
     for gi, g in enumerate(grids):
         names = list(g)
         for combo in itertools.product(*(g[n] for n in names)):
-            raw.append(({**defaults, **dict(zip(names, combo))}, "grid", gi if grid_is_array else None))
+            raw.append(({**defaults, **dict(zip(names, combo))}, "grid", gi if grid_is_array else None, set(names)))
     for ci, c in enumerate(explicit):
-        raw.append(({**defaults, **c}, "cases", ci))
+        raw.append(({**defaults, **c}, "cases", ci, set(c)))
     if not grids and not explicit:
-        raw.append((dict(defaults), "defaults", None))
+        raw.append((dict(defaults), "defaults", None, set(defaults)))
+
+    def origin(key: str, where: str, index: int | None, own: set) -> tuple[str, int | None]:
+        """The table that set ``key`` for this case (its own, else [defaults])."""
+        return (where, index) if key in own or key not in defaults else ("defaults", None)
 
     base_dir = path.parent if path else Path.cwd()
     cache: dict = {}
     cases: list[Case] = []
     seen: set[str] = set()
     duplicates = 0
-    for fields, where, index in raw:
+    for fields, where, index, own in raw:
         try:
             definition, payload_path = _expand_one(fields, base_dir, seed, cache)
         except (CodesignError, OSError) as exc:
-            raise src.error(str(exc), where, index, "payload") from None
-        _check_options_signature(src, definition, where, index)
+            raise src.error(str(exc), *origin("payload", where, index, own), "payload") from None
+        _check_options_signature(src, definition, *origin("options", where, index, own))
         key = case_key(definition)
         if key in seen:
             duplicates += 1
