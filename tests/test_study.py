@@ -252,6 +252,43 @@ def test_sigkill_midway_then_resume(tmp_path):
             assert r["finished_at"] == first[r["key"]]["finished_at"]
 
 
+def test_ctrl_c_stops_workers_and_resumes(tmp_path):
+    import psutil
+
+    text = SMALL_STUDY.replace("mass = [0.5, 0.9]", "mass = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]")
+    study_file = write_study(tmp_path, text)
+    db = study_file.with_suffix(".sqlite")
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    cmd = [sys.executable, "-m", "casadi_codesign.cli", "study", "run", str(study_file), "--workers", "2", "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if db.exists():
+            try:
+                with sqlite3.connect(db) as con:
+                    if con.execute("SELECT COUNT(*) FROM results").fetchone()[0] >= 1:
+                        break
+            except sqlite3.OperationalError:
+                pass
+        time.sleep(0.05)
+    assert proc.poll() is None, f"runner ended before the interrupt: {proc.communicate()}"
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    assert workers, "the processes executor started no worker process"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted;" in err and "cases are saved: run the same command to resume" in err
+    gone, alive = psutil.wait_procs(workers, timeout=30)
+    assert not alive, f"worker processes left running: {alive}"
+    saved = load_results(db).counts()
+    assert saved["pending"] >= 1
+    rerun = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    with sqlite3.connect(db) as con:
+        total = len(Study.from_file(study_file).cases)
+        assert con.execute("SELECT COUNT(*), COUNT(DISTINCT key) FROM results").fetchone() == (total, total)
+
+
 def test_other_definition_refused_and_database_untouched(tmp_path):
     study_file = write_study(tmp_path)
     study = Study.from_file(study_file)
@@ -315,8 +352,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     import pandas as pd
 
     study_file = write_study(tmp_path)
-    assert main(["study", "run", str(study_file), "--executor", "serial", "--quiet",
+    assert main(["study", "run", str(study_file), "--executor", "serial",
                  "--json", str(tmp_path / "run.json")]) == 0
+    bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
+    assert "5/5" in bar and "failed 2" in bar and "case/s" in bar
     assert json.loads((tmp_path / "run.json").read_text())["counts"] == {"done": 3, "failed": 2, "pending": 0,
                                                                          "total": 5}
     assert main(["study", "status", str(study_file)]) == 0
