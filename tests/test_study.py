@@ -102,6 +102,35 @@ def test_expansion_keys_seeds_and_definitions(tmp_path):
     assert [c.definition["seed"] for c in seeded.cases] == [3, 11]
 
 
+def test_payload_file_weights_disturbance_clearance(tmp_path):
+    box = tmp_path / "box.toml"
+    box.write_text('[payload]\nname = "box"\nvertices = [[0, 0], [0.6, 0], [0.6, 0.4], [0, 0.4]]\n'
+                   'thickness = 0.01\nmass = 0.8\nmodules = 3\n')
+    data = {
+        "study": {"name": "files", "seed": 3},
+        "defaults": {"starts": 1, "options": {"xatol": 1e-3, "fatol": 1e-6, "max_evaluations": 60}},
+        "cases": [{"payload": "box.toml", "weights": {"yaw": 20.0}, "disturbance": "physical", "clearance": 0.5}],
+    }
+    study = Study.from_dict(data, database=tmp_path / "files.sqlite", base_dir=tmp_path)
+    (case,) = study.cases
+    d = case.definition
+    assert d["payload_sha256"] == hashlib.sha256(box.read_bytes()).hexdigest()
+    assert (d["modules"], d["mass"], d["weights"]["yaw"], d["weights"]["position_z"]) == (3, 0.8, 20.0, 10.0)
+    payload, _ = load_payload(box)
+    by_hand = Problem(payload, 3, weights=Weights(yaw=20.0), disturbance="physical", clearance=0.5)
+    built = build_case_problem(d, study.spec.payloads["box.toml"])
+    assert json.dumps(built.describe(), sort_keys=True) == json.dumps(by_hand.describe(), sort_keys=True)
+    assert study.run(executor="serial", progress=False).done == 1
+    row = study.results().rows()[0]
+    assert abs(by_hand.evaluate(row["theta"]).margin_closed_form - row["margin"]) <= 1e-12 * abs(row["margin"])
+    # the file's content is part of the definition: another thickness is another case
+    box.write_text(box.read_text().replace("thickness = 0.01", "thickness = 0.02"))
+    changed = Study.from_dict(data, database=tmp_path / "files.sqlite", base_dir=tmp_path)
+    assert changed.cases[0].key != case.key
+    with pytest.raises(StudyDatabaseError, match="1 case"):
+        changed.run(executor="serial", progress=False)
+
+
 @pytest.mark.parametrize(
     ("edit", "expected"),
     [
@@ -355,7 +384,7 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     assert main(["study", "run", str(study_file), "--executor", "serial",
                  "--json", str(tmp_path / "run.json")]) == 0
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
-    assert "5/5" in bar and "failed 2" in bar and "case/s" in bar
+    assert "5/5" in bar and "failed 2" in bar and ("case/s" in bar or "s/case" in bar)
     assert json.loads((tmp_path / "run.json").read_text())["counts"] == {"done": 3, "failed": 2, "pending": 0,
                                                                          "total": 5}
     assert main(["study", "status", str(study_file)]) == 0

@@ -28,7 +28,7 @@ from pathlib import Path
 from ..errors import StudyDatabaseError, StudyFileError
 from .execute import EXECUTORS, make_executor, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
-from .store import ResultStore, describe_difference
+from .store import ResultStore
 
 __all__ = [
     "CASE_FIELDS",
@@ -98,11 +98,7 @@ class Study:
     @classmethod
     def from_dict(cls, data: dict, database: str | Path | None = None, base_dir: str | Path | None = None) -> Study:
         """A study from the tables of a study file given as a dict (payload paths relative to ``base_dir``)."""
-        path = Path(base_dir or Path.cwd()) / "<study>.toml"
-        spec = parse_study(data, path=path)
-        spec.database = Path(database) if database is not None else None
-        if database is None and "database" in data.get("study", {}):
-            spec.database = path.parent / data["study"]["database"]
+        spec = parse_study(data, base_dir=Path(base_dir) if base_dir is not None else None)
         return cls(spec, database)
 
     @property
@@ -121,17 +117,12 @@ class Study:
         return self.database
 
     def _check_existing(self) -> None:
+        """Refuse (before anything starts or is written) a database of another study definition."""
         path = self._database()
         if path.exists():
             store = ResultStore.open_existing(path)
             try:
-                if store.meta("definition_hash") != self.spec.definition_hash:
-                    diff = describe_difference(store.definition(), self.spec.stored_definition())
-                    raise StudyDatabaseError(
-                        f"study database {str(path)!r} was written by a different definition of study "
-                        f"{store.definition().get('name')!r}: " + "; ".join(diff)
-                        + ". Use another --database PATH for the changed study, or delete the file to start over"
-                    )
+                store.check_definition(self.spec)
             finally:
                 store.close()
 

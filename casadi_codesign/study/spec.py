@@ -290,10 +290,12 @@ class StudySpec:
     description: str = ""
     duplicates: int = 0
     payloads: dict = field(default_factory=dict, repr=False)
+    base: Path | None = None
 
     @property
     def base_dir(self) -> Path:
-        return self.path.parent if self.path else Path.cwd()
+        """Directory of relative payload paths."""
+        return self.base or (self.path.parent if self.path else Path.cwd())
 
     @property
     def keys(self) -> list[str]:
@@ -436,7 +438,7 @@ def _check_options_signature(src: _Source, definition: dict, where: str, index: 
         )
 
 
-def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySpec:
+def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: Path | None = None) -> StudySpec:
     """Validate a study (parsed TOML as a dict) and expand it into cases.
 
     Parameters
@@ -447,6 +449,9 @@ def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySp
         The study file: relative payload paths and the default database are next to it.
     text : str
         The file's text, to name lines in error messages.
+    base_dir : Path, optional
+        Directory of relative payload and database paths when there is no file
+        (default: the file's directory, else the working directory).
     """
     src = _Source(path, text)
     if not isinstance(data, dict):
@@ -502,7 +507,7 @@ def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySp
         """The table that set ``key`` for this case (its own, else [defaults])."""
         return (where, index) if key in own or key not in defaults else ("defaults", None)
 
-    base_dir = path.parent if path else Path.cwd()
+    base_dir = Path(base_dir) if base_dir is not None else (path.parent if path else Path.cwd())
     cache: dict = {}
     cases: list[Case] = []
     seen: set[str] = set()
@@ -534,7 +539,7 @@ def parse_study(data: dict, path: Path | None = None, text: str = "") -> StudySp
         "seed": seed,
     }
     return StudySpec(
-        name=name, seed=seed, cases=cases, source=json.loads(canonical_json(source)), path=path,
+        name=name, seed=seed, cases=cases, source=json.loads(canonical_json(source)), path=path, base=base_dir,
         database=db_path, description=description, duplicates=duplicates,
         payloads={k: v[0] for k, v in cache.items()},
     )

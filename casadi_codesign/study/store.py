@@ -121,11 +121,14 @@ class ResultStore:
             raise StudyDatabaseError(
                 f"study database {str(path)!r} does not exist: run `casadi-codesign study run STUDY.toml` first"
             )
+        con = None
         try:
             con = cls._connect(path)
             store = cls(path, con)
             store.definition()
         except sqlite3.DatabaseError as exc:
+            if con is not None:
+                con.close()
             raise StudyDatabaseError(f"{str(path)!r} is not a casadi-codesign study database ({exc})") from None
         return store
 
@@ -144,15 +147,11 @@ class ResultStore:
         path = Path(path)
         if path.exists():
             store = cls.open_existing(path)
-            stored = store.definition()
-            if store.meta("definition_hash") != spec.definition_hash:
-                diff = describe_difference(stored, spec.stored_definition())
+            try:
+                store.check_definition(spec)
+            except StudyDatabaseError:
                 store.close()
-                raise StudyDatabaseError(
-                    f"study database {str(path)!r} was written by a different definition of study "
-                    f"{stored.get('name')!r}: " + "; ".join(diff)
-                    + ". Use another --database PATH for the changed study, or delete the file to start over"
-                )
+                raise
             try:  # a write now, so an unwritable database fails before any case is computed
                 con = store.connection
                 con.execute("PRAGMA journal_mode=WAL")
@@ -206,6 +205,18 @@ class ResultStore:
             _remove_quietly(path)
             raise cls._wrap(path, exc, "create") from None
         return store
+
+    def check_definition(self, spec: StudySpec) -> None:
+        """Refuse a database written by another study definition, saying what differs."""
+        if self.meta("definition_hash") == spec.definition_hash:
+            return
+        stored = self.definition()
+        diff = describe_difference(stored, spec.stored_definition())
+        raise StudyDatabaseError(
+            f"study database {str(self.path)!r} was written by a different definition of study "
+            f"{stored.get('name')!r}: " + "; ".join(diff)
+            + ". Use another --database PATH for the changed study, or delete the file to start over"
+        )
 
     def close(self) -> None:
         self.connection.close()
