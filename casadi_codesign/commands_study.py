@@ -119,6 +119,11 @@ def cmd_status(args) -> int:
         c = results.counts()
         print(f"study {results.name}: {c['total']} cases, {c['done']} done, {c['failed']} failed, "
               f"{c['pending']} pending (database {results.path})")
+        failed = [r for r in results.rows() if r["status"] == "failed"]
+        for r in failed[:10]:
+            print(f"  failed {r['key']}  {r['payload']} N={r['modules']} m={r['mass']:.4g} kg: {r['error']}")
+        if len(failed) > 10:
+            print(f"  ... and {len(failed) - 10} more failed cases (study export lists all)")
         if args.json:
             _write_json(args.json, {"study": results.name, "database": str(results.path), **c})
     finally:

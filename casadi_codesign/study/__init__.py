@@ -168,6 +168,15 @@ class Study:
         t0 = time.perf_counter()
         if store is None:
             self._check_existing()
+            if self._database().exists():  # nothing left to do: do not start workers or a cluster
+                with ResultStore.open_existing(self._database()) as existing:
+                    skip = existing.finished_keys(("done",) if retry_failed else ("done", "failed"))
+                    if all(c.key in skip for c in self.spec.cases):
+                        make_executor(executor, workers=workers, scheduler=scheduler)  # still validate options
+                        n = len(self.spec.cases)
+                        return RunSummary(database=self._database(), executor=executor, total=n, skipped=n, ran=0,
+                                          done=0, failed=0, wall_time=time.perf_counter() - t0,
+                                          counts=existing.counts())
         runner = make_executor(executor, workers=workers, scheduler=scheduler, connect_timeout=connect_timeout)
         runner.start()
         own_store = store is None
