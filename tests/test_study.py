@@ -232,15 +232,17 @@ def test_unreachable_scheduler_writes_nothing(tmp_path):
 
 # ---------------------------------------------------------------------- interruption and resume
 def test_sigkill_midway_then_resume(tmp_path):
+    import psutil
+
     text = SMALL_STUDY.replace("mass = [0.5, 0.9]", "mass = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]")
     study_file = write_study(tmp_path, text)
     db = study_file.with_suffix(".sqlite")
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    cmd = [sys.executable, "-m", "casadi_codesign.cli", "study", "run", str(study_file), "--executor", "serial",
-           "--quiet"]
+    cmd = [sys.executable, "-m", "casadi_codesign.cli", "study", "run", str(study_file), "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     finished = 0
+    workers = []
     try:
         while time.monotonic() < deadline and proc.poll() is None:
             if db.exists():
@@ -253,10 +255,15 @@ def test_sigkill_midway_then_resume(tmp_path):
                     break
             time.sleep(0.05)
         assert proc.poll() is None, f"runner ended before it could be killed: {proc.communicate()}"
+        workers = psutil.Process(proc.pid).children(recursive=True)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
+    # orphaned worker processes notice the lost coordinator and exit
+    assert workers
+    gone, alive = psutil.wait_procs(workers, timeout=30)
+    assert not alive, f"worker processes left running after kill -9 of the runner: {alive}"
     with sqlite3.connect(db) as con:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     first = {r["key"]: r for r in load_results(db).rows() if r["status"] != "pending"}

@@ -128,9 +128,23 @@ class SerialExecutor:
         return "serial (this process)"
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group; the coordinator decides and stops the workers.
+def _worker_init(parent_pid: int) -> None:
+    """Set up a worker process: ignore Ctrl-C, and exit when the coordinator is gone.
+
+    Ctrl-C reaches the whole process group; the coordinator decides and stops the
+    workers.  If the coordinator is killed (``kill -9``), nothing tells idle workers,
+    which would wait for work forever: a daemon thread notices the lost parent and exits.
+    """
+    import threading
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="casadi-codesign-parent-watch", daemon=True).start()
 
 
 class ProcessExecutor:
@@ -149,7 +163,8 @@ class ProcessExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         self.pool = ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init, initargs=(os.getpid(),),
         )
 
     def map_unordered(self, tasks: Iterable[dict]) -> Iterator[dict]:
