@@ -151,7 +151,7 @@ def cmd_report(args) -> int:
         summary = results.report(args.out or default_out)
         print(f"report of study {results.name} in {Path(summary['files']['summary']).parent}")
         for name, path in summary["files"].items():
-            print(f"  {name:<17s}{path}")
+            print(f"  {name:<18s} {path}")
         for note in summary["notes"]:
             print(f"  note: {note}")
         if args.json:

@@ -38,10 +38,16 @@ def _finite(v) -> bool:
 
 
 def _series_label(row: dict, fields: list[str]) -> str:
+    units = {"mass": ("m", "kg"), "thrust_min": ("u_l", "N"), "thrust_max": ("u_h", "N")}
     parts = []
     for f in fields:
         v = row[f]
-        parts.append(f"N={v}" if f == "modules" else f"{f}={v:.4g}" if isinstance(v, float) else f"{f}={v}")
+        if f == "modules":
+            parts.append(f"N={v}")
+        elif f in units:
+            parts.append(f"{units[f][0]}={v:.4g} {units[f][1]}")
+        else:
+            parts.append(f"{f}={v}")
     return ", ".join(parts) or "all cases"
 
 
@@ -70,6 +76,10 @@ def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path)
             best = [ys[xs == x].max() for x in ux]
             ax.plot(ux, best, "-", color=line.get_color(), label=label)
         ax.axhline(0.0, color="k", lw=0.6)
+        if x_field == "modules":
+            from matplotlib.ticker import MaxNLocator
+
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel(x_label)
         ax.set_ylabel("saturation margin (closed form)")
         ax.set_title(payload)
