@@ -302,6 +302,12 @@ class StudyResults:
     def close(self) -> None:
         self.store.close()
 
+    def __enter__(self) -> StudyResults:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
 
 def _csv_value(v):
     if v is None:
