@@ -365,6 +365,29 @@ def test_unwritable_database_fails_before_any_case(tmp_path):
         Study.from_file(write_study(tmp_path), database=not_a_db).run(executor="serial", progress=False)
 
 
+def test_read_only_database_refused_before_any_case(tmp_path, monkeypatch):
+    """SQLITE_READONLY through ``PRAGMA query_only`` (chmod does not stop root, who runs these tests)."""
+    import casadi_codesign.study.execute as execute
+
+    study = Study.from_file(write_study(tmp_path))
+    study.run(executor="serial", progress=False)
+    before = study.database.read_bytes()
+    store = ResultStore.open_existing(study.database)
+    store.connection.execute("PRAGMA query_only = ON")
+    computed = []
+    monkeypatch.setattr(execute, "run_case", lambda task: computed.append(task) or pytest.fail("case computed"))
+    with pytest.raises(StudyDatabaseError, match="readonly"):
+        study.run(executor="serial", progress=False, retry_failed=True, store=store)
+    store.close()
+    assert computed == [] and study.database.read_bytes() == before
+    monkeypatch.undo()
+    # an empty file left by a creation killed before its transaction committed is taken over
+    empty = tmp_path / "empty.sqlite"
+    sqlite3.connect(empty).close()
+    assert empty.exists()
+    assert Study.from_file(write_study(tmp_path), database=empty).run(executor="serial", progress=False).ran == 5
+
+
 def test_full_disk_stops_cleanly_and_keeps_saved_cases(tmp_path):
     """SQLITE_FULL from a page limit: the same error path as a full disk, without filling one."""
     study = Study.from_file(write_study(tmp_path))

@@ -28,7 +28,7 @@ from pathlib import Path
 from ..errors import StudyDatabaseError, StudyFileError
 from .execute import EXECUTORS, make_executor, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
-from .store import ResultStore
+from .store import ResultStore, _is_empty_database
 
 __all__ = [
     "CASE_FIELDS",
@@ -119,7 +119,7 @@ class Study:
     def _check_existing(self) -> None:
         """Refuse (before anything starts or is written) a database of another study definition."""
         path = self._database()
-        if path.exists():
+        if path.exists() and not _is_empty_database(path):
             store = ResultStore.open_existing(path)
             try:
                 store.check_definition(self.spec)
@@ -168,7 +168,8 @@ class Study:
         t0 = time.perf_counter()
         if store is None:
             self._check_existing()
-            if self._database().exists():  # nothing left to do: do not start workers or a cluster
+            if self._database().exists() and not _is_empty_database(self._database()):
+                # nothing left to do: do not start workers or a cluster
                 with ResultStore.open_existing(self._database()) as existing:
                     skip = existing.finished_keys(("done",) if retry_failed else ("done", "failed"))
                     if all(c.key in skip for c in self.spec.cases):
@@ -185,6 +186,9 @@ class Study:
         try:
             if store is None:
                 store = ResultStore.create_or_check(self._database(), self.spec)
+            else:
+                store.check_definition(self.spec)
+                store.check_writable()
             skip = store.finished_keys(("done",) if retry_failed else ("done", "failed"))
             todo = [c for c in self.spec.cases if c.key not in skip]
             tasks = (

@@ -145,24 +145,20 @@ class ResultStore:
         from .. import __version__
 
         path = Path(path)
-        if path.exists():
+        if path.exists() and not _is_empty_database(path):
             store = cls.open_existing(path)
             try:
                 store.check_definition(spec)
             except StudyDatabaseError:
                 store.close()
                 raise
-            try:  # a write now, so an unwritable database fails before any case is computed
-                con = store.connection
-                con.execute("PRAGMA journal_mode=WAL")
-                con.execute("PRAGMA synchronous=FULL")
-                con.execute("BEGIN IMMEDIATE")
-                con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
-                            (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
-                con.execute("COMMIT")
-            except sqlite3.Error as exc:
+            try:
+                store.connection.execute("PRAGMA journal_mode=WAL")
+                store.connection.execute("PRAGMA synchronous=FULL")
+                store.check_writable()
+            except (sqlite3.Error, StudyDatabaseError) as exc:
                 store.close()
-                raise cls._wrap(path, exc, "open") from None
+                raise exc if isinstance(exc, StudyDatabaseError) else cls._wrap(path, exc, "open") from None
             return store
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -217,6 +213,21 @@ class ResultStore:
             f"{stored.get('name')!r}: " + "; ".join(diff)
             + ". Use another --database PATH for the changed study, or delete the file to start over"
         )
+
+    def check_writable(self) -> None:
+        """Write one small row now, so an unwritable database fails before any case is computed."""
+        con = self.connection
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
+                        (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            try:
+                con.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
+            raise self._wrap(self.path, exc, "write") from None
 
     def close(self) -> None:
         self.connection.close()
@@ -301,6 +312,18 @@ class ResultStore:
                 f"cannot write case {record['key']} to study database {str(self.path)!r}: {exc}. Every case "
                 "saved before is intact; free space or make the file writable and run the same command to resume"
             ) from None
+
+
+def _is_empty_database(path: Path) -> bool:
+    """An SQLite file without tables: a creation that was killed before its one transaction committed."""
+    try:
+        con = sqlite3.connect(str(path))
+        try:
+            return con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0
+        finally:
+            con.close()
+    except sqlite3.DatabaseError:
+        return False
 
 
 def _plan_value(definition: dict, column: str):
