@@ -114,6 +114,18 @@ def cmd_run(args) -> int:
 
 
 def cmd_status(args) -> int:
+    from .study import Study
+
+    if not (_is_database(args.file) and args.database is None):
+        study = Study.from_file(args.file, database=args.database)
+        if not study.database.exists():
+            n = len(study.cases)
+            print(f"study {study.name}: {n} cases, 0 done, 0 failed, {n} pending (no database yet at "
+                  f"{study.database}: `casadi-codesign study run {args.file}` creates it)")
+            if args.json:
+                _write_json(args.json, {"study": study.name, "database": str(study.database), "done": 0,
+                                        "failed": 0, "pending": n, "total": n})
+            return 0
     results, _ = _open(args)
     try:
         c = results.counts()

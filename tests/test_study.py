@@ -223,7 +223,7 @@ def test_unreachable_scheduler_writes_nothing(tmp_path):
         study.run(executor="dask", scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=1.0, progress=False)
     assert f"tcp://127.0.0.1:{port}" in str(err.value) and "Nothing was written" in str(err.value)
     assert time.perf_counter() - t0 < 60
-    assert not study.database.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["small.toml"]
     with pytest.raises(ExecutorError, match="only used by the dask executor"):
         study.run(executor="processes", scheduler=f"tcp://127.0.0.1:{port}", progress=False)
     with pytest.raises(ExecutorError, match="unknown executor 'threads'"):
@@ -342,6 +342,20 @@ def test_other_definition_refused_and_database_untouched(tmp_path):
     assert Study.from_file(study_file).run(executor="serial", progress=False).ran == 0
 
 
+def test_second_runner_on_one_database_refused(tmp_path):
+    import fcntl
+
+    study = Study.from_file(write_study(tmp_path))
+    lock_path = Path(f"{study.database}.lock")
+    with open(lock_path, "w") as held:  # what a running runner holds
+        held.write("pid 12345 on elsewhere")
+        held.flush()
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(StudyDatabaseError, match="being written by another runner .pid 12345 on elsewhere."):
+            study.run(executor="serial", progress=False)
+    assert study.run(executor="serial", progress=False).ran == 5  # released: runs
+
+
 def test_retry_failed_reruns_only_failures(tmp_path):
     study = Study.from_file(write_study(tmp_path))
     study.run(executor="serial", progress=False)
@@ -411,6 +425,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     import pandas as pd
 
     study_file = write_study(tmp_path)
+    assert main(["study", "status", str(study_file)]) == 0
+    assert "5 cases, 0 done, 0 failed, 5 pending (no database yet" in capsys.readouterr().out
+    assert main(["study", "export", str(study_file), "--csv", str(tmp_path / "early.csv")]) == 2
+    assert "does not exist: run `casadi-codesign study run" in capsys.readouterr().err
     assert main(["study", "run", str(study_file), "--executor", "serial",
                  "--json", str(tmp_path / "run.json")]) == 0
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA

@@ -28,7 +28,7 @@ from pathlib import Path
 from ..errors import StudyDatabaseError, StudyFileError
 from .execute import EXECUTORS, make_executor, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
-from .store import ResultStore, _is_empty_database
+from .store import ResultStore, RunnerLock, _is_empty_database
 
 __all__ = [
     "CASE_FIELDS",
@@ -179,7 +179,12 @@ class Study:
                                           done=0, failed=0, wall_time=time.perf_counter() - t0,
                                           counts=existing.counts())
         runner = make_executor(executor, workers=workers, scheduler=scheduler, connect_timeout=connect_timeout)
-        runner.start()
+        runner.start()  # first: an unreachable scheduler leaves no file behind
+        try:
+            lock = RunnerLock(self._database() if store is None else store.path).acquire()
+        except BaseException:
+            runner.close(cancel=True)
+            raise
         own_store = store is None
         bar = None
         cancel = True
@@ -216,9 +221,12 @@ class Study:
         finally:
             if bar is not None:
                 bar.close()
-            runner.close(cancel=cancel)
-            if own_store and store is not None:
-                store.close()
+            try:
+                runner.close(cancel=cancel)
+            finally:
+                if own_store and store is not None:
+                    store.close()
+                lock.release()
         return RunSummary(
             database=self._database(), executor=runner.describe(), total=len(self.spec.cases),
             skipped=len(self.spec.cases) - len(todo), ran=done + failed, done=done, failed=failed,

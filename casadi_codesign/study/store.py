@@ -30,7 +30,7 @@ from typing import Any
 from ..errors import StudyDatabaseError
 from .spec import StudySpec, canonical_json
 
-__all__ = ["ResultStore", "RESULT_COLUMNS", "PLAN_COLUMNS"]
+__all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS"]
 
 SCHEMA_VERSION = "1"
 
@@ -312,6 +312,58 @@ class ResultStore:
                 f"cannot write case {record['key']} to study database {str(self.path)!r}: {exc}. Every case "
                 "saved before is intact; free space or make the file writable and run the same command to resume"
             ) from None
+
+
+class RunnerLock:
+    """An exclusive ``flock`` on ``<database>.lock`` held while a runner writes the database.
+
+    Two runners on one database would compute the same cases twice; the second is
+    refused.  The operating system releases the lock when the runner dies, even by
+    ``kill -9``, so a stale lock cannot block a resume.  (No lock where ``fcntl`` is
+    missing, i.e. on Windows.)
+    """
+
+    def __init__(self, database: Path):
+        self.path = Path(f"{database}.lock")
+        self.handle = None
+
+    def acquire(self) -> RunnerLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            return self
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(self.path, "a+")
+        except OSError as exc:
+            raise StudyDatabaseError(
+                f"cannot create the runner lock {str(self.path)!r}: {exc}; check that the directory is writable "
+                "or pass --database PATH elsewhere"
+            ) from None
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.seek(0)
+            owner = handle.read().strip() or "another process"
+            handle.close()
+            raise StudyDatabaseError(
+                f"study database {str(self.path)[:-5]!r} is being written by another runner ({owner}); wait for it "
+                "to finish, or stop it, then run again"
+            ) from None
+        import os
+        import socket
+
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {socket.gethostname()}")
+        handle.flush()
+        self.handle = handle
+        return self
+
+    def release(self) -> None:
+        if self.handle is not None:
+            self.handle.close()  # closing the descriptor releases the flock
+            self.handle = None
 
 
 def _is_empty_database(path: Path) -> bool:
