@@ -438,6 +438,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     assert main(["study", "status", str(study_file)]) == 0
     assert "5 cases, 3 done, 2 failed, 0 pending" in capsys.readouterr().out
     rows = load_results(study_file.with_suffix(".sqlite")).rows()
+    with sqlite3.connect(study_file.with_suffix(".sqlite")) as con:  # the SQL view has the same rows
+        view = con.execute("SELECT key, status, margin, definition FROM cases ORDER BY idx").fetchall()
+    assert view == [(r["key"], r["status"], r["margin"], json.dumps(r["definition"], sort_keys=True,
+                                                                    separators=(",", ":"))) for r in rows]
 
     assert main(["study", "export", str(study_file), "--csv", str(tmp_path / "out.csv")]) == 0
     with open(tmp_path / "out.csv", newline="") as fh:

@@ -13,6 +13,9 @@ Tables
     One row per *finished* case (``status`` ``done`` or ``failed``), written by the
     coordinating process in one transaction each.  A case that is not there is pending;
     a killed runner therefore leaves either a whole row or none.
+``cases`` (view)
+    One row per case of the plan with its results (``status`` ``pending`` when it
+    has none): ``SELECT key, status, margin FROM cases``.
 
 A database is bound to one study definition: opening it for a study whose set of
 cases differs is refused with a message listing what changed.
@@ -59,6 +62,12 @@ CREATE TABLE IF NOT EXISTS results (
     evaluations INTEGER, wall_time REAL, solver_status TEXT, error TEXT,
     package_version TEXT, worker TEXT, finished_at TEXT
 );
+CREATE VIEW IF NOT EXISTS cases AS
+    SELECT p.key, p.idx, COALESCE(r.status, 'pending') AS status, p.payload, p.modules, p.mass, p.thrust_min,
+           p.thrust_max, p.formulation, p.backend, p.starts, p.seed, r.theta, r.margin, r.margin_qp, r.h2_cost, r.K,
+           r.feasible, r.spacing_violation, r.total_mass, r.evaluations, r.wall_time, r.solver_status, r.error,
+           r.package_version, r.worker, r.finished_at, p.definition
+    FROM plan p LEFT JOIN results r ON r.key = p.key;
 """
 
 
