@@ -162,8 +162,8 @@ def write_report(results, folder: Path) -> dict:
         f"# Study `{results.name}`",
         "",
         f"Database `{results.path}`: {counts['total']} cases, {counts['done']} done, {counts['failed']} failed, "
-        f"{counts['pending']} pending. Compute time of the finished cases {wall:.1f} s "
-        f"(mean {wall / max(1, counts['done'] + counts['failed']):.2f} s per case).",
+        f"{counts['pending']} pending. Compute time of the finished cases {wall:.3g} s "
+        f"(mean {wall / max(1, counts['done'] + counts['failed']):.3g} s per case).",
         "",
         "![margin against mass](margin_vs_mass.png)",
         "",
