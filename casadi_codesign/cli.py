@@ -16,7 +16,12 @@ import numpy as np
 from .errors import CodesignError, ParameterError
 
 #: Modules that add sub-commands: each has ``register(subparsers)``.
-COMMAND_MODULES = ("casadi_codesign.commands_core", "casadi_codesign.commands_codegen")
+COMMAND_MODULES = (
+    "casadi_codesign.commands_core",
+    "casadi_codesign.commands_simulate",
+    "casadi_codesign.commands_study",
+    "casadi_codesign.commands_codegen",
+)
 
 
 def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -> None:
@@ -106,8 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from threadpoolctl import threadpool_limits
+
     try:
-        return int(args.func(args) or 0)
+        # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
+        # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return int(args.func(args) or 0)
     except CodesignError as exc:
         print(f"casadi-codesign {args.command}: error: {exc}", file=sys.stderr)
         return 2
