@@ -16,7 +16,7 @@ import numpy as np
 from .errors import CodesignError, ParameterError
 
 #: Modules that add sub-commands: each has ``register(subparsers)``.
-COMMAND_MODULES = ("casadi_codesign.commands_core",)
+COMMAND_MODULES = ("casadi_codesign.commands_core", "casadi_codesign.commands_compare")
 
 
 def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -> None:

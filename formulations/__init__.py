@@ -13,13 +13,15 @@ from typing import Callable
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.pipeline import Design, Problem
 
-from . import nelder_mead
+from . import ipopt_epigraph, nelder_mead
 
 __all__ = ["FORMULATIONS", "solve", "names"]
 
 #: Formulations by name.
 FORMULATIONS: dict[str, Callable[..., Design]] = {
     "nelder-mead": nelder_mead.solve,
+    "ipopt-closed-form": ipopt_epigraph.solve_closed_form,
+    "ipopt-kkt": ipopt_epigraph.solve_kkt,
 }
 
 DEFAULT = "nelder-mead"

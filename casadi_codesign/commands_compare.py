@@ -1,0 +1,56 @@
+"""Sub-command ``compare``: every formulation on one problem, and whether they agree."""
+
+from __future__ import annotations
+
+from .cli import add_problem_options, build_problem
+from .errors import ParameterError
+
+
+def register(sub) -> None:
+    import formulations
+
+    p = sub.add_parser(
+        "compare",
+        help="run every formulation on one problem and check that they agree",
+        description=(
+            "Run every formulation (" + ", ".join(formulations.names()) + ") on the same problem and starts, "
+            "print best margin, angles, cost evaluations, wall time and status, and check agreement: best margins "
+            "within 1e-6 relative and, at each optimum, every cost backend within 1e-9 relative. "
+            "Exit status 1 when they disagree."
+        ),
+    )
+    add_problem_options(p, with_backend=False)
+    p.add_argument("--formulations", default=None,
+                   help=f"comma-separated subset (default all: {','.join(formulations.names())})")
+    p.add_argument("--starts", type=int, default=4, help="multi-start local searches per formulation (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_compare)
+
+
+def cmd_compare(args) -> int:
+    import formulations
+    from formulations.comparison import compare_formulations
+
+    from .io import write_json_atomic
+
+    names = None
+    if args.formulations:
+        names = [s.strip() for s in args.formulations.split(",") if s.strip()]
+        unknown = [s for s in names if s not in formulations.FORMULATIONS]
+        if unknown or not names:
+            raise ParameterError(
+                f"unknown formulation(s) {', '.join(unknown) or repr(args.formulations)}; "
+                f"valid formulations: {', '.join(formulations.names())}"
+            )
+    if args.starts < 1:
+        raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
+    problem = build_problem(args)
+    result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
+    print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
+          f"{args.starts} starts, seed {args.seed}")
+    print(result.table())
+    if args.json:
+        print(f"json: {write_json_atomic(args.json, result.to_dict())}")
+    return 0 if result.agree else 1

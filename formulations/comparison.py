@@ -1,0 +1,191 @@
+"""Run every formulation on one problem and check that they agree.
+
+Agreement (issue "every formulation checking the others") means both:
+
+* the best margins of all formulations agree within ``MARGIN_RTOL`` (1e-6) relative,
+  ``|a - b| <= rtol * max(|a|, |b|)`` for every pair;
+* at each formulation's optimum, every registered cost backend
+  (:data:`casadi_codesign.pipeline.COST_BACKENDS`, so backends added later join
+  automatically) gives the same margin within ``BACKEND_RTOL`` (1e-9) relative.
+
+A formulation that raises, returns an overlapping layout, or reports a non-"ok"
+status counts as disagreeing.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casadi_codesign.errors import CodesignError
+from casadi_codesign.pipeline import COST_BACKENDS, Design, Problem
+from casadi_codesign.threads import single_threaded_blas
+
+from . import FORMULATIONS, solve
+
+__all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff"]
+
+MARGIN_RTOL = 1e-6
+BACKEND_RTOL = 1e-9
+SPACING_TOL = 1e-6
+
+
+def rel_diff(values) -> float:
+    """Largest pairwise ``|a - b| / max(|a|, |b|)`` of ``values`` (0 for fewer than two)."""
+    v = np.asarray([x for x in values], dtype=float)
+    if v.size < 2:
+        return 0.0
+    if not np.all(np.isfinite(v)):
+        return float("inf")
+    spread = float(v.max() - v.min())
+    scale = float(np.max(np.abs(v)))
+    return spread / scale if scale > 0 else (0.0 if spread == 0 else float("inf"))
+
+
+@dataclass
+class FormulationRun:
+    """One formulation's result in a comparison."""
+
+    formulation: str
+    design: Design | None
+    error: str | None
+    wall_time: float
+    backend_margins: dict = field(default_factory=dict)
+
+    @property
+    def margin(self) -> float:
+        return self.design.margin if self.design is not None else float("nan")
+
+    @property
+    def backend_spread(self) -> float:
+        return rel_diff(self.backend_margins.values()) if self.backend_margins else float("inf")
+
+    @property
+    def ok(self) -> bool:
+        d = self.design
+        return (d is not None and d.status.startswith("ok")
+                and d.problem.spacing_violation(d.theta) <= SPACING_TOL and self.backend_spread <= BACKEND_RTOL)
+
+    @property
+    def status(self) -> str:
+        if self.design is None:
+            return f"error: {self.error}"
+        return self.design.status
+
+    def to_dict(self) -> dict:
+        d = self.design
+        return {
+            "formulation": self.formulation,
+            "margin": self.margin,
+            "theta": None if d is None else d.theta.tolist(),
+            "theta_deg": None if d is None else np.degrees(d.theta).tolist(),
+            "evaluations": None if d is None else d.evaluations,
+            "wall_time": self.wall_time,
+            "status": self.status,
+            "spacing_violation": None if d is None else d.problem.spacing_violation(d.theta),
+            "module_centres": None if d is None else d.evaluation.module_centres[:2].T.tolist(),
+            "backend_margins": self.backend_margins,
+            "backend_spread": self.backend_spread,
+            "extras": {} if d is None else d.extras,
+        }
+
+
+@dataclass
+class Comparison:
+    problem: Problem
+    runs: list[FormulationRun]
+
+    @property
+    def margin_spread(self) -> float:
+        return rel_diff([r.margin for r in self.runs])
+
+    @property
+    def agree(self) -> bool:
+        return bool(self.runs) and all(r.ok for r in self.runs) and self.margin_spread <= MARGIN_RTOL
+
+    def reasons(self) -> list[str]:
+        out = []
+        for r in self.runs:
+            if r.design is None:
+                out.append(f"{r.formulation} failed: {r.error}")
+                continue
+            if not r.design.status.startswith("ok"):
+                out.append(f"{r.formulation} status {r.design.status!r}")
+            if r.design.problem.spacing_violation(r.design.theta) > SPACING_TOL:
+                out.append(f"{r.formulation} returned overlapping modules")
+            if r.backend_spread > BACKEND_RTOL:
+                out.append(f"{r.formulation}: backends differ by {r.backend_spread:.2e} relative (> {BACKEND_RTOL:g})")
+        if self.margin_spread > MARGIN_RTOL:
+            out.append(f"best margins differ by {self.margin_spread:.2e} relative (> {MARGIN_RTOL:g})")
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "problem": self.problem.describe(),
+            "agree": self.agree,
+            "margin_rtol": MARGIN_RTOL,
+            "backend_rtol": BACKEND_RTOL,
+            "margin_spread": self.margin_spread,
+            "backends": sorted(COST_BACKENDS),
+            "reasons": self.reasons(),
+            "runs": [r.to_dict() for r in self.runs],
+        }
+
+    def table(self) -> str:
+        head = f"{'formulation':<18} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  status / θ [deg]"
+        lines = [head, "-" * len(head)]
+        for r in self.runs:
+            d = r.design
+            theta = "" if d is None else ", ".join(f"{a:.3f}" for a in np.degrees(d.theta))
+            lines.append(
+                f"{r.formulation:<18} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
+                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {r.status}"
+            )
+            if theta:
+                lines.append(f"{'':<18}   θ = [{theta}]")
+        verdict = "YES" if self.agree else "NO"
+        lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
+                     f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(COST_BACKENDS))} within {BACKEND_RTOL:g} "
+                     f"at every optimum)")
+        lines.extend(f"  - {why}" for why in self.reasons())
+        return "\n".join(lines)
+
+
+def compare_formulations(
+    problem: Problem,
+    formulations: list[str] | None = None,
+    starts: int = 4,
+    seed: int = 0,
+    progress: bool = False,
+    options: dict | None = None,
+) -> Comparison:
+    """Run ``formulations`` (default: all registered) on ``problem`` with the same starts.
+
+    ``options`` maps a formulation name to extra keyword arguments for it.
+    """
+    names = list(FORMULATIONS) if formulations is None else list(formulations)
+    runs = []
+    for name in names:
+        t0 = time.perf_counter()
+        try:
+            with single_threaded_blas():
+                design = solve(problem, name, starts=starts, seed=seed, progress=progress,
+                               **(options or {}).get(name, {}))
+            error = None
+        except CodesignError as exc:
+            if name not in FORMULATIONS:
+                raise
+            design, error = None, str(exc)
+        run = FormulationRun(name, design, error, time.perf_counter() - t0)
+        if design is not None:
+            with single_threaded_blas():
+                for backend in sorted(COST_BACKENDS):
+                    try:
+                        run.backend_margins[backend] = float(problem.cost(design.theta, backend)[0])
+                    except CodesignError as exc:
+                        run.backend_margins[backend] = float("nan")
+                        run.error = f"backend {backend}: {exc}"
+        runs.append(run)
+    return Comparison(problem, runs)
