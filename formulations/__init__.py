@@ -8,7 +8,7 @@ they can be run on the same problem and compared.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.pipeline import Design, Problem

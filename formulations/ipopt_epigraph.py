@@ -2,8 +2,8 @@ r"""Gradient-based formulations: IPOPT on the epigraph of the saturation margin.
 
 Both maximize ``t`` over the layout θ and ``t`` with exact first derivatives of the
 pipeline (:class:`casadi_codesign.derivatives.SensitivityCallback`: CasADi AD through
-the model, implicit differentiation through the Riccati and Lyapunov equations) and
-IPOPT's limited-memory Hessian approximation.  Both keep modules apart with the
+the model, implicit differentiation through the Riccati and Lyapunov equations);
+``ipopt-closed-form`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.  Both keep modules apart with the
 smooth constraints :math:`\|c_i(\theta) - c_j(\theta)\|^2 \ge \text{clearance}^2`
 for every pair (module centres ``c`` from ``problem.model.geometry``).
 
@@ -35,7 +35,9 @@ for every pair (module centres ``c`` from ``problem.model.geometry``).
     The NLP variables are θ, ``t`` and, per facet, the primal ``x_j`` (12) and the
     duals :math:`\mu^{lo}_j, \mu^{hi}_j` (4N each, bounded below by 0) and
     :math:`\nu_j`; the constraints are stationarity (12 per facet), dual feasibility
-    (the bounds) and :math:`t^2 \le q_j` with ``t ≥ 0``.
+    (the bounds), :math:`t^2 \le q_j` with ``t ≥ 0``, and the hover thrust inside the
+    box, :math:`u_l \le \bar u(\theta) \le u_h` (the facet distances are a margin only
+    from inside).
 
     *Complementarity is handled by weak duality, not imposed.*  For any θ and any
     :math:`\mu \ge 0, \nu`, weak duality gives :math:`q_j \le d_j^2` (when the facet is
@@ -70,13 +72,18 @@ for every pair (module centres ``c`` from ``problem.model.geometry``).
     start outside is first moved
     (IPOPT on the least-slack epigraph, capped at a slack of 2 % of the thrust range,
     with a small proximal term) to a nearby layout inside; if that fails the start is
-    reported as skipped.  IPOPT uses an exact-Hessian Newton step here (L-BFGS stalls
-    on the many flat dual directions): the Lagrangian is bilinear in the facet
-    variables, so its facet block and facet–θ cross block are exact; the θθ curvature
-    of ``K(θ)``, ``S_2(θ)``, ``ū(θ)`` is omitted (a Gauss–Newton-like block; differencing
-    the exact Jacobians instead, ``second_order="fd"``, costs N pipeline passes per
-    iteration and converged no better).  Convergence is still IPOPT's first-order
-    test with exact gradients, so a converged point is a KKT point of the NLP.
+    reported as skipped.  IPOPT takes Newton steps (L-BFGS stalls on the many flat
+    dual directions): the Lagrangian is bilinear in the facet variables, so its facet
+    block and facet–θ cross block are exact.  The θθ block (curvature of ``K(θ)``,
+    ``S_2(θ)``, ``ū(θ)``) is omitted in the free phase (below; capped at 60
+    iterations, it only has to reach the right cell, and differencing across kinks
+    is meaningless) and formed by forward differences of the exact Jacobians in the
+    boxed phase.  Neither free phase reaches the best cell reliably on its own (the
+    Newton one missed panel-b's optimum from two starts, L-BFGS a random polygon's),
+    so each start runs both, an L-BFGS free phase capped at 200 iterations too, each
+    followed by the boxed phase, and keeps the better (N extra pipeline passes per Hessian; without it Newton stalls at
+    optima fixed by curvature rather than by N+1 active constraints).  Convergence is IPOPT's first-order test with exact
+    gradients, so a converged point is a KKT point of the NLP.
 
 Kinks
     The module centre moves along the outline pushed out by the rod, so the pipeline
@@ -183,13 +190,14 @@ class _Builder:
     name = ""
     ipopt_defaults: dict = {}
     needs_hover_feasible_start = False
-    free_phase_max_iter: int | None = None
+    #: Free phases ``(second_order, max_iter, ipopt options)``; empty: one free phase with the main solver.
+    free_phases: tuple = ()
 
     def __init__(self, problem: Problem, engine: SensitivityEngine):
         self.problem = problem
         self.engine = engine
 
-    def build(self):  # -> (w MX, f, g, lbg, ubg, lbw, ubw)
+    def build(self, second_order=None):  # -> (w MX, f, g, lbg, ubg, lbw, ubw)
         raise NotImplementedError
 
     def initial(self, theta0: np.ndarray):  # -> w0 or str (reason the start is skipped)
@@ -205,7 +213,7 @@ class _Builder:
 class _ClosedForm(_Builder):
     name = "ipopt-closed-form"
 
-    def build(self):
+    def build(self, second_order=None):
         n = self.problem.n_modules
         theta = ca.MX.sym("theta", n)
         t = ca.MX.sym("t")
@@ -226,17 +234,18 @@ class _ClosedForm(_Builder):
 
 class _KKT(_Builder):
     name = "ipopt-kkt"
-    # The Lagrangian is bilinear in the facet variables, so its Hessian is exact there;
-    # the θθ block comes from forward differences of the exact Jacobians.  L-BFGS
-    # stalls on the many flat dual directions.
-    ipopt_defaults = {"hessian_approximation": "exact"}
+    # Newton steps: exact Hessian of the bilinear facet part, θθ block by forward
+    # differences of the exact Jacobians (module docstring).  L-BFGS stalls here.
+    # Duals start at 0 (hyperplane values): push them off their bounds only slightly.
+    ipopt_defaults = {"hessian_approximation": "exact", "bound_push": 1e-6, "bound_frac": 1e-6, "mu_init": 1e-4}
     needs_hover_feasible_start = True
-    second_order = "zero"
-    # Across kinks and jumps the differenced θθ Hessian is meaningless: the free phase
-    # only has to reach the right cell, the boxed phase converges.
-    free_phase_max_iter = 300
+    second_order = "fd"
+    # Two free phases per start (across kinks, where a differenced Hessian is meaningless;
+    # they only have to reach the right cell): Newton steps without the θθ block, and
+    # L-BFGS; each is followed by the boxed phase with the differenced θθ block.
+    free_phases = (("zero", 60, {}), (None, 200, {"hessian_approximation": "limited-memory"}))
 
-    def build(self):
+    def build(self, second_order=None):
         n = self.problem.n_modules
         m = 4 * n
         nf = 2 * m
@@ -247,8 +256,18 @@ class _KKT(_Builder):
         mu_lo = ca.MX.sym("mu_lo", m, nf)
         mu_hi = ca.MX.sym("mu_hi", m, nf)
         nu = ca.MX.sym("nu", 1, nf)
+        # Duals are NLP variables in units of the hyperplane dual 2 (u_h - u_l) / σ_min² of the
+        # evenly spaced layout, so they are O(1) whatever the payload.
+        try:
+            sigma_ref = float(np.min(self.engine(self.problem.evenly_spaced()).sigma))
+        except CodesignError:
+            sigma_ref = 1.0
+        self.dual_scale = 2.0 * (self.problem.u_max - self.problem.u_min) / sigma_ref**2
+        mu_lo_s, mu_hi_s, nu_s = mu_lo, mu_hi, nu
+        mu_lo, mu_hi, nu = self.dual_scale * mu_lo_s, self.dual_scale * mu_hi_s, self.dual_scale * nu_s
         self.cb = SensitivityCallback(self.problem, ("ubar", "K", "P"), engine=self.engine, name="ubar_K_P",
-                                      second_order=self.second_order)
+                                      second_order=second_order or self.second_order)
+        self._callbacks = [*getattr(self, "_callbacks", []), self.cb]  # keep every NLP's Callback alive
         ubar, K, P = self.cb(theta)
         # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper.
         E = np.zeros((m, nf))
@@ -264,9 +283,11 @@ class _KKT(_Builder):
             + nu * (ca.DM(bound).T - ubar_k.T)
         )
         bound_rows = q.T - t**2
+        # Hover thrust inside the box: the facet QPs measure a margin only from inside.
+        hover_rows = ca.vertcat(ubar - self.problem.u_min, self.problem.u_max - ubar)
         spacing = _spacing(self.problem, theta)
-        g = ca.vertcat(ca.vec(stationarity), bound_rows, spacing)
-        w = ca.vertcat(theta, t, ca.vec(X), ca.vec(mu_lo), ca.vec(mu_hi), nu.T)
+        g = ca.vertcat(ca.vec(stationarity), bound_rows, hover_rows, spacing)
+        w = ca.vertcat(theta, t, ca.vec(X), ca.vec(mu_lo_s), ca.vec(mu_hi_s), nu_s.T)
         nw = w.shape[0]
         lbw = np.full(nw, -np.inf)
         ubw = np.full(nw, np.inf)
@@ -274,16 +295,12 @@ class _KKT(_Builder):
         off = n + 1 + 12 * nf
         lbw[off : off + 2 * m * nf] = 0.0  # mu_lo, mu_hi >= 0
         # Dual box (see module docstring): any box keeps q_j a valid lower bound.
-        try:
-            sigma_ref = float(np.min(self.engine(self.problem.evenly_spaced()).sigma))
-        except CodesignError:
-            sigma_ref = 1.0
-        self.dual_box = DUAL_BOX * 2.0 * (self.problem.u_max - self.problem.u_min) / sigma_ref**2
-        ubw[off:] = self.dual_box
-        lbw[off + 2 * m * nf :] = -self.dual_box
+        ubw[off:] = DUAL_BOX
+        lbw[off + 2 * m * nf :] = -DUAL_BOX
         n_eq = 12 * nf
-        lbg = np.concatenate([np.zeros(n_eq), np.zeros(nf), np.zeros(spacing.shape[0])])
-        ubg = np.concatenate([np.zeros(n_eq), np.full(nf + spacing.shape[0], np.inf)])
+        n_ineq = nf + 2 * m + spacing.shape[0]
+        lbg = np.zeros(n_eq + n_ineq)
+        ubg = np.concatenate([np.zeros(n_eq), np.full(n_ineq, np.inf)])
         self._E, self._bound = E, bound
         return w, -t, g, lbg, ubg, lbw, ubw
 
@@ -296,15 +313,16 @@ class _KKT(_Builder):
         nu = 2.0 * (self._bound - self._E.T @ s.ubar) / np.repeat(s.sigma, 2) ** 2
         X = -0.5 * s.P @ (self._E * nu)
         zeros = np.zeros(m * nf)
-        return np.concatenate([theta0, [0.999 * s.margin], X.ravel(order="F"), zeros, zeros, nu])
+        return np.concatenate([theta0, [0.999 * s.margin], X.ravel(order="F"), zeros, zeros, nu / self.dual_scale])
 
     def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
         """Certified lower bound ``min_j sqrt(q_j)`` recomputed exactly at θ, and the duality gap at the binding facet."""
         n, m, nf = self.sizes
         off = n + 1 + 12 * nf
-        mu_lo = np.clip(w[off : off + m * nf].reshape(m, nf, order="F"), 0.0, None)
-        mu_hi = np.clip(w[off + m * nf : off + 2 * m * nf].reshape(m, nf, order="F"), 0.0, None)
-        nu = w[off + 2 * m * nf :]
+        ds = self.dual_scale
+        mu_lo = ds * np.clip(w[off : off + m * nf].reshape(m, nf, order="F"), 0.0, None)
+        mu_hi = ds * np.clip(w[off + m * nf : off + 2 * m * nf].reshape(m, nf, order="F"), 0.0, None)
+        nu = ds * w[off + 2 * m * nf :]
         s = self.engine(self.theta_of(w))
         Sigma = s.K @ s.P
         Lam = mu_lo - mu_hi + self._E * nu
@@ -387,13 +405,16 @@ def _solve_starts(
 
     free = np.column_stack([np.full(n, -np.inf), np.full(n, np.inf)])
 
-    free_solver = solver
-    if builder.free_phase_max_iter is not None:
-        free_solver = ca.nlpsol(kind.replace("-", "_") + "_free", "ipopt", {"x": w, "f": f, "g": g},
-                                _nlp_options(min(max_iter or 10**9, builder.free_phase_max_iter), ipopt_options,
-                                             builder.ipopt_defaults))
+    free_solvers = [solver]
+    if builder.free_phases:
+        free_solvers = []
+        for k, (second_order, iters, phase_opts) in enumerate(builder.free_phases):
+            wf, ff, gf = builder.build(second_order)[:3]
+            free_solvers.append(ca.nlpsol(f"{kind.replace('-', '_')}_free{k}", "ipopt", {"x": wf, "f": ff, "g": gf},
+                                          _nlp_options(min(max_iter or 10**9, iters), ipopt_options,
+                                                       {**builder.ipopt_defaults, **phase_opts})))
 
-    def run(theta_start, cell_bounds, w_init=None):
+    def run(theta_start, cell_bounds, w_init=None, use=solver):
         """One IPOPT solve from ``theta_start`` inside ``cell_bounds``: (status, iterations, w or None)."""
         if w_init is None:
             w0 = builder.initial(np.asarray(theta_start, dtype=float))
@@ -405,7 +426,6 @@ def _solve_starts(
         lo, hi = lbw.copy(), ubw.copy()
         lo[:n], hi[:n] = cell_bounds[:, 0], cell_bounds[:, 1]
         try:
-            use = free_solver if np.all(np.isinf(cell_bounds)) else solver
             sol = use(x0=w0, lbx=lo, ubx=hi, lbg=lbg, ubg=ubg)
         except RuntimeError as exc:  # an evaluation error IPOPT could not recover from
             return f"error: {str(exc).splitlines()[0][:200]}", 0, None
@@ -432,6 +452,7 @@ def _solve_starts(
         return th
 
     repair = None
+    repaired_starts: list[bool] = []
 
     def repaired(th0):
         """A nearby layout whose hover thrust keeps 2 % of the thrust range from every limit.
@@ -465,12 +486,21 @@ def _solve_starts(
     def local_search(th0):
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
         th0 = np.asarray(th0, dtype=float)
+        repaired_starts.append(False)
         if builder.needs_hover_feasible_start and (
                 not margin_at(th0) > 0 or problem.spacing_violation(th0) > SPACING_TOL):
             th0, st = repaired(th0)
+            repaired_starts[-1] = th0 is not None
             if th0 is None:
                 return f"start infeasible (hover or spacing) and its repair failed (IPOPT: {st})", 0, None, 0
-        status, total_iters, w_free = run(th0, free)
+        outcomes = [descend(th0, fs) for fs in free_solvers]
+        good = [o for o in outcomes if acceptable(o[0], o[2])]
+        best = max(good, key=lambda o: margin_at(builder.theta_of(o[2]))) if good else outcomes[0]
+        return best[0], sum(o[1] for o in outcomes), best[2], sum(o[3] for o in outcomes)
+
+    def descend(th0, free_solver):
+        """One free phase, then the boxed phase and kink moves (module docstring)."""
+        status, total_iters, w_free = run(th0, free, use=free_solver)
         if w_free is None:
             return status, total_iters, None, 0
         theta = builder.theta_of(w_free)
@@ -538,7 +568,8 @@ def _solve_starts(
             continue
         theta = builder.theta_of(w_opt)
         margin = margin_at(theta)
-        info = {"t": builder.t_of(w_opt), "return_status": status, "iterations": iters, "cell_moves": moves}
+        info = {"t": builder.t_of(w_opt), "return_status": status, "iterations": iters, "cell_moves": moves,
+                "start_repaired": repaired_starts[-1]}
         if isinstance(builder, _KKT) and np.isfinite(margin):
             info["kkt_dual_bound"], info["kkt_duality_gap"] = builder.dual_bound(w_opt)
         results.append(StartResult(np.asarray(th0), canonical_theta(theta), float(margin),

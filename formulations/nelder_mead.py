@@ -61,6 +61,7 @@ def solve(
     progress: bool = False,
     check_backend: str | None = "qp",
     objective_wrapper=None,
+    restarts: int = 4,
 ) -> Design:
     """Multi-start Nelder–Mead.
 
@@ -86,9 +87,18 @@ def solve(
     objective_wrapper : callable, optional
         ``f(theta, margin) -> objective`` to add penalties (used by the spacing
         constraints); defaults to ``-margin``.
+    restarts : int
+        After a search stops, restart it from its best point with a fresh simplex of
+        edge ``initial_step``, up to ``restarts`` times, while the objective improves
+        by more than ``fatol``.  Nelder–Mead can stall at non-stationary points of a
+        nonsmooth max–min (the margin is a minimum of 8N smooth terms, with kinks at
+        the outline's corners); fresh simplices restore progress (e.g. panel-a: a
+        start that stalled at 0.2933 reaches the optimum 0.29696).
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise ParameterError(f"starts must be a positive integer, got {starts!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+        raise ParameterError(f"restarts must be a non-negative integer, got {restarts!r}")
     n = problem.n_modules
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
@@ -112,19 +122,28 @@ def solve(
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
     for theta0 in iterator:
         before = cb.n_evaluations
-        simplex = np.vstack([theta0, theta0 + initial_step * np.eye(n)])
-        res = scipy.optimize.minimize(
-            objective,
-            theta0,
-            method="Nelder-Mead",
-            options={
-                "initial_simplex": simplex,
-                "xatol": xatol,
-                "fatol": fatol,
-                "maxfev": budget,
-                "adaptive": n >= 4,
-            },
-        )
+        x, best_fun, nit = theta0, math.inf, 0
+        for _ in range(1 + restarts):
+            simplex = np.vstack([x, x + initial_step * np.eye(n)])
+            res = scipy.optimize.minimize(
+                objective,
+                x,
+                method="Nelder-Mead",
+                options={
+                    "initial_simplex": simplex,
+                    "xatol": xatol,
+                    "fatol": fatol,
+                    "maxfev": budget,
+                    "adaptive": n >= 4,
+                },
+            )
+            nit += int(res.nit)
+            improved = res.fun < best_fun - fatol
+            if res.fun < best_fun:
+                x, best_fun = res.x, float(res.fun)
+            if not improved:
+                break
+        res.x, res.nit = x, nit
         results.append(
             StartResult(
                 theta0=theta0,

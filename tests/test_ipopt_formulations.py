@@ -1,0 +1,115 @@
+"""Formulations checking one another: Nelder–Mead, IPOPT closed-form epigraph, IPOPT with embedded facet KKT."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import formulations
+from casadi_codesign import ParameterError, Problem, load_payload
+from casadi_codesign.threads import single_threaded_blas
+from formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
+from formulations.ipopt_epigraph import SPACING_TOL
+from tests._polygons import random_polygon
+
+ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt")
+
+
+def _check_comparison(comp):
+    assert [r.formulation for r in comp.runs] == list(ALL)
+    for r in comp.runs:
+        assert r.design is not None, r.error
+        assert r.design.status.startswith("ok"), (r.formulation, r.design.status)
+        # No returned layout lets modules overlap.
+        assert comp.problem.spacing_violation(r.design.theta) <= SPACING_TOL
+        assert r.backend_spread <= BACKEND_RTOL, (r.formulation, r.backend_margins)
+        # The re-check of the design with the literal facet QPs.
+        qp = r.design.evaluation.margin_qp
+        assert abs(qp - r.margin) <= BACKEND_RTOL * abs(r.margin)
+    margins = [r.margin for r in comp.runs]
+    assert rel_diff(margins) <= MARGIN_RTOL, margins
+    assert comp.agree, comp.reasons()
+    kkt = comp.runs[2].design
+    # Weak duality: the KKT formulation's certified bound never exceeds the margin, and is tight.
+    bound = kkt.extras["kkt_dual_bound"]
+    assert bound <= kkt.margin * (1 + 1e-9)
+    assert bound >= kkt.margin * (1 - MARGIN_RTOL)
+
+
+@pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
+def test_formulations_agree_on_presets(name):
+    payload, n = load_payload(name)
+    comp = compare_formulations(Problem(payload, n), starts=2, seed=0)
+    _check_comparison(comp)
+
+
+def test_formulations_agree_on_a_random_polygon():
+    payload = random_polygon(np.random.default_rng(7))
+    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1)
+    _check_comparison(comp)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_formulations_agree_on_more_random_polygons(seed):
+    rng = np.random.default_rng(seed)
+    payload = random_polygon(rng, vertices=int(rng.integers(5, 8)))
+    comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed)
+    _check_comparison(comp)
+
+
+def test_spacing_constraint_binds_and_is_respected():
+    # Square panel, 4 modules: unconstrained optimum has neighbours 0.60 m apart; ask for 0.70 m.
+    payload, _ = load_payload("panel-a")
+    problem = Problem(payload, 4, clearance=0.70)
+    with single_threaded_blas():
+        free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1)
+        d = formulations.solve(problem, "ipopt-closed-form", starts=3, seed=2)
+        nm = formulations.solve(problem, "nelder-mead", starts=3, seed=2)
+    assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum
+    for design in (d, nm):
+        dist = problem.module_distances(design.theta)
+        assert dist.min() >= problem.clearance - 1e-6
+        assert abs(dist.min() - problem.clearance) <= 1e-4  # and binds at the constrained one
+        assert design.margin < free.margin
+    assert rel_diff([d.margin, nm.margin]) <= MARGIN_RTOL
+
+
+def test_ipopt_not_converging_is_reported_with_a_warning():
+    payload, n = load_payload("panel-a")
+    problem = Problem(payload, n)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2)
+    assert d.status.startswith("not converged")
+    assert "Maximum_Iterations_Exceeded" in d.status
+    assert not any(s.success for s in d.starts)
+    assert problem.spacing_violation(d.theta) <= SPACING_TOL
+
+
+def test_kkt_repairs_a_start_infeasible_for_hover():
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    theta0 = np.array([3.3, 3.9, 4.5])  # all modules on one side: hover thrust leaves the box
+    assert problem.evaluate(theta0).margin < 0
+    with single_threaded_blas(), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = formulations.solve(problem, "ipopt-kkt", starts=1, theta0=theta0)
+    assert d.extras["ipopt"]["start_repaired"] is True
+    assert d.starts[0].success
+    assert d.margin > 0 and d.evaluation.feasible
+
+
+def test_bad_options_are_refused():
+    payload, n = load_payload("panel-a")
+    problem = Problem(payload, n)
+    for name in ("ipopt-closed-form", "ipopt-kkt"):
+        with pytest.raises(ParameterError, match="starts"):
+            formulations.solve(problem, name, starts=0)
+        with pytest.raises(ParameterError, match="max_iter"):
+            formulations.solve(problem, name, max_iter=-1)
+    with pytest.raises(ParameterError, match="valid formulations: nelder-mead, ipopt-closed-form, ipopt-kkt"):
+        formulations.solve(problem, "simplex")
+    with pytest.raises(ParameterError, match="clearance"):
+        Problem(payload, n, clearance=-0.1)
