@@ -36,6 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--clearance", type=float, default=0.30)
+    ap.add_argument("--formulations", default=None, help="comma-separated subset (default all)")
     ap.add_argument("--kkt-max-modules", type=int, default=8, help="run ipopt-kkt only up to this N (it has 8N QPs)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     args = ap.parse_args(argv)
@@ -43,7 +44,7 @@ def main(argv=None) -> int:
     rows = []
     for n in [int(v) for v in args.modules.split(",")]:
         problem = Problem(payload, n, clearance=args.clearance)
-        for name in formulations.names():
+        for name in args.formulations.split(",") if args.formulations else formulations.names():
             if name == "ipopt-kkt" and n > args.kkt_max_modules:
                 continue
             t0 = time.perf_counter()

@@ -66,8 +66,8 @@ def test_spacing_constraint_binds_and_is_respected():
     problem = Problem(payload, 4, clearance=0.70)
     with single_threaded_blas():
         free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1)
-        d = formulations.solve(problem, "ipopt-closed-form", starts=3, seed=2)
-        nm = formulations.solve(problem, "nelder-mead", starts=3, seed=2)
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
+        nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum
     for design in (d, nm):
         dist = problem.module_distances(design.theta)
@@ -95,10 +95,11 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
     assert problem.evaluate(theta0).margin < 0
     with single_threaded_blas(), warnings.catch_warnings():
         warnings.simplefilter("error")
-        d = formulations.solve(problem, "ipopt-kkt", starts=1, theta0=theta0)
+        d = formulations.solve(problem, "ipopt-kkt", starts=1, theta0=theta0, max_iter=150)
     assert d.extras["ipopt"]["start_repaired"] is True
     assert d.starts[0].success
     assert d.margin > 0 and d.evaluation.feasible
+    assert problem.spacing_violation(d.theta) <= SPACING_TOL
 
 
 def test_bad_options_are_refused():
