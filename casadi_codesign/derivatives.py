@@ -241,8 +241,6 @@ class SensitivityEngine:
         )
 
 
-#: Outputs a :class:`SensitivityCallback` can expose: name -> (shape(N), value, Jacobian (numel, N)).
-#: Matrices are vectorized column-major, as CasADi does.
 def _col(x):
     return np.asarray(x).reshape(-1, order="F")
 
@@ -251,6 +249,8 @@ def _jcol(d):
     return d.reshape(-1, d.shape[-1], order="F")
 
 
+#: Outputs a :class:`SensitivityCallback` can expose: name -> (shape(N), value, Jacobian (numel, N)).
+#: Matrices are vectorized column-major, as CasADi does.
 OUTPUTS = {
     "ubar": (lambda n: (4 * n, 1), lambda s: s.ubar, lambda s: s.dubar),
     "sigma": (lambda n: (4 * n, 1), lambda s: s.sigma, lambda s: s.dsigma),
