@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "casadi_codesign.commands_simulate",
     "casadi_codesign.commands_study",
     "casadi_codesign.commands_codegen",
+    "casadi_codesign.commands_compare",
 )
 
 
@@ -111,12 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from threadpoolctl import threadpool_limits
+    from .threads import single_threaded_blas
 
     try:
         # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
         # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_threaded_blas():
             return int(args.func(args) or 0)
     except CodesignError as exc:
         print(f"casadi-codesign {args.command}: error: {exc}", file=sys.stderr)

@@ -23,10 +23,10 @@ import time
 
 import numpy as np
 import scipy.optimize
-from threadpoolctl import threadpool_limits
 
 from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.pipeline import COST_BACKENDS, CostCallback, Design, Problem, StartResult, canonical_theta
+from casadi_codesign.threads import single_threaded_blas
 
 __all__ = ["solve"]
 
@@ -62,6 +62,7 @@ def solve(
     progress: bool = False,
     check_backend: str | None = "qp",
     objective_wrapper=None,
+    restarts: int = 4,
 ) -> Design:
     """Multi-start Nelder–Mead.
 
@@ -92,20 +93,30 @@ def solve(
     objective_wrapper : callable, optional
         ``f(theta, margin) -> objective`` to add penalties (used by the spacing
         constraints); defaults to ``-margin``.
+    restarts : int
+        After a search stops, restart it from its best point with a fresh simplex of
+        edge ``initial_step``, up to ``restarts`` times, while the objective improves
+        by more than ``fatol``.  Nelder–Mead can stall at non-stationary points of a
+        nonsmooth max–min (the margin is a minimum of 8N smooth terms, with kinks at
+        the outline's corners); fresh simplices restore progress (e.g. panel-a: a
+        start that stalled at 0.2933 reaches the optimum 0.29696).
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise ParameterError(f"starts must be a positive integer, got {starts!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+        raise ParameterError(f"restarts must be a non-negative integer, got {restarts!r}")
     n = problem.n_modules
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _search(problem, cb, starts, seed, rng, n, budget, backend, initial_step, xatol, fatol,
-                       progress, check_backend, objective_wrapper)
+    with single_threaded_blas():
+        return _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
+                       initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
+                       progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper)
 
 
-def _search(problem, cb, starts, seed, rng, n, budget, backend, initial_step, xatol, fatol, progress,
-            check_backend, objective_wrapper) -> Design:
+def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
+            progress, check_backend, objective_wrapper) -> Design:
     # Generated-cost backends give margin and spacing violation in one call (no Callback).
     terms = getattr(COST_BACKENDS[backend], "objective_terms", None)
     fast_calls = [0]
@@ -137,19 +148,28 @@ def _search(problem, cb, starts, seed, rng, n, budget, backend, initial_step, xa
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
     for theta0 in iterator:
         before = n_evaluations()
-        simplex = np.vstack([theta0, theta0 + initial_step * np.eye(n)])
-        res = scipy.optimize.minimize(
-            objective,
-            theta0,
-            method="Nelder-Mead",
-            options={
-                "initial_simplex": simplex,
-                "xatol": xatol,
-                "fatol": fatol,
-                "maxfev": budget,
-                "adaptive": n >= 4,
-            },
-        )
+        x, best_fun, nit = theta0, math.inf, 0
+        for _ in range(1 + restarts):
+            simplex = np.vstack([x, x + initial_step * np.eye(n)])
+            res = scipy.optimize.minimize(
+                objective,
+                x,
+                method="Nelder-Mead",
+                options={
+                    "initial_simplex": simplex,
+                    "xatol": xatol,
+                    "fatol": fatol,
+                    "maxfev": budget,
+                    "adaptive": n >= 4,
+                },
+            )
+            nit += int(res.nit)
+            improved = res.fun < best_fun - fatol
+            if res.fun < best_fun:
+                x, best_fun = res.x, float(res.fun)
+            if not improved:
+                break
+        res.x, res.nit = x, nit
         results.append(
             StartResult(
                 theta0=theta0,
