@@ -52,6 +52,7 @@ import scipy.linalg
 from .control import closed_loop_covariance, controllability_defect, lqr
 from .errors import CodesignError, RiccatiError
 from .margin import _SIGMA_FLOOR
+from .pipeline import ErrorForwardingCallback
 
 __all__ = ["Sensitivity", "SensitivityEngine", "SensitivityCallback", "OUTPUTS"]
 
@@ -307,7 +308,7 @@ class _JacobianCallback(ca.Callback):
         return ca.Function(name, ins, outs, inames, onames)
 
 
-class SensitivityCallback(ca.Callback):
+class SensitivityCallback(ErrorForwardingCallback):
     """The pipeline as a CasADi function of θ with exact Jacobians (implicit differentiation).
 
     ``SensitivityCallback(problem, ("ubar", "sigma"))`` is a Function ``theta (N×1) ->
@@ -389,11 +390,3 @@ class SensitivityCallback(ca.Callback):
         self._jac = _JacobianCallback(self, name, inames, onames, opts)
         return self._jac
 
-    def __call__(self, *args, **kwargs):
-        self.last_error = None
-        try:
-            return super().__call__(*args, **kwargs)
-        except RuntimeError:
-            if self.last_error is not None:
-                raise self.last_error from None
-            raise

@@ -489,7 +489,27 @@ def register_backend(name: str, margin_fn: Callable) -> None:
     COST_BACKENDS[name] = margin_fn
 
 
-class CostCallback(ca.Callback):
+class ErrorForwardingCallback(ca.Callback):
+    """A ``casadi.Callback`` whose calls re-raise the package error kept in ``last_error``.
+
+    CasADi turns an exception raised inside ``eval`` into a generic ``RuntimeError``;
+    subclasses store the package error in :attr:`last_error` before raising, and
+    :meth:`__call__` re-raises it with its own type.
+    """
+
+    last_error: CodesignError | None = None
+
+    def __call__(self, *args, **kwargs):
+        self.last_error = None
+        try:
+            return super().__call__(*args, **kwargs)
+        except RuntimeError:
+            if self.last_error is not None:
+                raise self.last_error from None
+            raise
+
+
+class CostCallback(ErrorForwardingCallback):
     """The numeric pipeline as a CasADi function ``theta (N×1) -> (margin, J*)``.
 
     Formulations call it through CasADi (``cb(theta)`` or inside an ``MX`` graph).
@@ -539,15 +559,6 @@ class CostCallback(ca.Callback):
             self.last_error = exc
             raise
         return [margin, h2]
-
-    def __call__(self, *args, **kwargs):
-        self.last_error = None
-        try:
-            return super().__call__(*args, **kwargs)
-        except RuntimeError:
-            if self.last_error is not None:
-                raise self.last_error from None
-            raise
 
 
 @dataclass

@@ -111,3 +111,13 @@ def test_cli_prints_one_line_and_exits_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert match in err and "Traceback" not in err and len(err.strip().splitlines()) <= 2
+
+
+def test_callback_reraises_package_errors_with_their_type():
+    from casadi_codesign import CostCallback
+
+    payload, _ = load_payload("panel-a")
+    prob = Problem(payload, 4, module=ThrustModule(yaw_drag=0.0))
+    cb = CostCallback(prob)
+    with pytest.raises(RiccatiError, match="yaw"):
+        cb(prob.evenly_spaced())
