@@ -139,7 +139,16 @@ def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> LQRSoluti
     RiccatiError
         When no stabilizing solution exists.
     """
-    G = B @ np.linalg.solve(R, B.T)
+    r_diag = np.diagonal(R)
+    if np.array_equal(R, np.diag(r_diag)):
+        # Diagonal R (the default R = DᵀD = input² I): no m × m solve, which would
+        # dominate the cost for many rotors (m = 4N).
+        def r_solve(X):
+            return X / r_diag[:, None]
+    else:
+        def r_solve(X):
+            return np.linalg.solve(R, X)
+    G = B @ r_solve(B.T)
     S1 = hamiltonian_care(A, G, Q)
     if S1 is None or _care_residual(A, G, Q, S1) > _CARE_FALLBACK:
         try:
@@ -147,7 +156,7 @@ def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> LQRSoluti
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise RiccatiError(f"the control Riccati equation has no stabilizing solution ({exc})") from exc
     S1 = 0.5 * (S1 + S1.T)
-    K = np.linalg.solve(R, B.T @ S1)
+    K = r_solve(B.T @ S1)
     eig = np.linalg.eigvals(A - B @ K)
     if not np.all(np.isfinite(S1)) or np.max(eig.real) >= 0:
         raise RiccatiError(
