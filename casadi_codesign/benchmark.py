@@ -165,7 +165,9 @@ def run_benchmark(
         problem = Problem(payload_opt, n_opt)
         opt_backends = [b for b in (("c",) if quick else ("c", "casadi", "python")) if b in backends]
         for name in formulations.names():
-            for b in opt_backends:
+            if quick and name in SLOW_FORMULATIONS:
+                continue
+            for b in (opt_backends[:1] if name in SLOW_FORMULATIONS else opt_backends):
                 if bar is not None:
                     bar.set_postfix_str(f"{name} {b}")
                 report["optimization"].append(_optimize_row(problem, name, b, seed))
@@ -175,6 +177,11 @@ def run_benchmark(
         bar.close()
     report["targets"] = evaluate_targets(report)
     return report
+
+
+#: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt: ~4 min, 56k
+#: evaluations): left out of ``--quick`` and run on the first backend only otherwise.
+SLOW_FORMULATIONS = ("ipopt-kkt",)
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
