@@ -23,15 +23,31 @@ cases differs is refused with a message listing what changed.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import sqlite3
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 from ..errors import StudyDatabaseError
 from .spec import StudySpec, canonical_json
+
+
+@contextlib.contextmanager
+def _transaction(con: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
+    """One write transaction: ``BEGIN IMMEDIATE`` ... ``COMMIT``, rolled back on any error."""
+    con.execute("BEGIN IMMEDIATE")
+    try:
+        yield con
+        con.execute("COMMIT")
+    except BaseException:
+        try:
+            con.execute("ROLLBACK")
+        except sqlite3.Error:
+            pass
+        raise
 
 __all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS"]
 
@@ -178,34 +194,29 @@ class ResultStore:
         try:
             con.execute("PRAGMA journal_mode=WAL")
             con.execute("PRAGMA synchronous=FULL")
-            con.execute("BEGIN IMMEDIATE")
-            for statement in _SCHEMA.strip().split(";"):
-                if statement.strip():
-                    con.execute(statement)
-            now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-            meta = {
-                "schema": SCHEMA_VERSION,
-                "definition_hash": spec.definition_hash,
-                "definition": canonical_json(spec.stored_definition()),
-                "created": now,
-                "package_version": __version__,
-            }
-            con.executemany("INSERT INTO study (name, value) VALUES (?, ?)", meta.items())
-            con.executemany(
-                f"INSERT INTO plan (key, idx, definition, payload_path, {', '.join(PLAN_COLUMNS)}) "
-                f"VALUES ({', '.join('?' * (4 + len(PLAN_COLUMNS)))})",
-                [
-                    (c.key, c.index, canonical_json(c.definition), c.payload_path,
-                     *(_plan_value(c.definition, k) for k in PLAN_COLUMNS))
-                    for c in spec.cases
-                ],
-            )
-            con.execute("COMMIT")
+            with _transaction(con):
+                for statement in _SCHEMA.strip().split(";"):
+                    if statement.strip():
+                        con.execute(statement)
+                now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+                meta = {
+                    "schema": SCHEMA_VERSION,
+                    "definition_hash": spec.definition_hash,
+                    "definition": canonical_json(spec.stored_definition()),
+                    "created": now,
+                    "package_version": __version__,
+                }
+                con.executemany("INSERT INTO study (name, value) VALUES (?, ?)", meta.items())
+                con.executemany(
+                    f"INSERT INTO plan (key, idx, definition, payload_path, {', '.join(PLAN_COLUMNS)}) "
+                    f"VALUES ({', '.join('?' * (4 + len(PLAN_COLUMNS)))})",
+                    [
+                        (c.key, c.index, canonical_json(c.definition), c.payload_path,
+                         *(_plan_value(c.definition, k) for k in PLAN_COLUMNS))
+                        for c in spec.cases
+                    ],
+                )
         except (OSError, sqlite3.Error) as exc:
-            try:
-                con.execute("ROLLBACK")
-            except sqlite3.Error:
-                pass
             con.close()
             _remove_quietly(path)
             raise cls._wrap(path, exc, "create") from None
@@ -227,15 +238,10 @@ class ResultStore:
         """Write one small row now, so an unwritable database fails before any case is computed."""
         con = self.connection
         try:
-            con.execute("BEGIN IMMEDIATE")
-            con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
-                        (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
-            con.execute("COMMIT")
+            with _transaction(con):
+                con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
+                            (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
         except sqlite3.Error as exc:
-            try:
-                con.execute("ROLLBACK")
-            except sqlite3.Error:
-                pass
             raise self._wrap(self.path, exc, "write") from None
 
     def close(self) -> None:
@@ -305,18 +311,13 @@ class ResultStore:
             values.append(v)
         con = self.connection
         try:
-            con.execute("BEGIN IMMEDIATE")
-            con.execute(
-                f"INSERT OR REPLACE INTO results (key, {', '.join(RESULT_COLUMNS)}) "
-                f"VALUES ({', '.join('?' * (1 + len(RESULT_COLUMNS)))})",
-                values,
-            )
-            con.execute("COMMIT")
+            with _transaction(con):
+                con.execute(
+                    f"INSERT OR REPLACE INTO results (key, {', '.join(RESULT_COLUMNS)}) "
+                    f"VALUES ({', '.join('?' * (1 + len(RESULT_COLUMNS)))})",
+                    values,
+                )
         except sqlite3.Error as exc:
-            try:
-                con.execute("ROLLBACK")
-            except sqlite3.Error:
-                pass
             raise StudyDatabaseError(
                 f"cannot write case {record['key']} to study database {str(self.path)!r}: {exc}. Every case "
                 "saved before is intact; free space or make the file writable and run the same command to resume"
