@@ -19,6 +19,7 @@ Quick use::
 from .errors import (
     BackendError,
     CodesignError,
+    DesignFileError,
     GeometryError,
     InfeasibleHover,
     ParameterError,
@@ -41,6 +42,7 @@ __all__ = [
     "COST_BACKENDS",
     "CostCallback",
     "Design",
+    "DesignFileError",
     "Evaluation",
     "GeometryError",
     "InfeasibleHover",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .cli import add_problem_options, build_problem
+from .cli import add_problem_options, design_lines, problem_and_theta
 
 
 def register(sub) -> None:
@@ -48,7 +48,7 @@ def cmd_codegen(args) -> int:
     from . import codegen
     from .io import write_json_atomic
 
-    problem = build_problem(args)
+    problem, _, loaded = problem_and_theta(args, need_theta=False)
     opts = codegen.CodegenOptions(
         shift=args.shift,
         riccati_iterations=args.iterations,
@@ -60,8 +60,10 @@ def cmd_codegen(args) -> int:
     art = codegen.generate_library(problem, out_dir=args.out, options=opts, force=args.force)
     fn, grad, spacing = art.load_direct()
     cost = codegen.CompiledCost(problem, fn, grad, art.options, "c", artifact=art, spacing=spacing)
-    check = cost.evaluate(problem.evenly_spaced())
-    ref = problem.evaluate(problem.evenly_spaced(), backend="python")
+    at = loaded.theta if loaded is not None else problem.evenly_spaced()
+    where = "the design file's layout" if loaded is not None else "the evenly spaced layout"
+    check = cost.evaluate(at)
+    ref = problem.evaluate(at, backend="python")
     o = art.options
     lines = [
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
@@ -73,13 +75,14 @@ def cmd_codegen(args) -> int:
         f"  hash           {art.hash[:16]}",
         f"  method         SDA Riccati {o.riccati_iterations} steps, Smith Lyapunov {o.lyapunov_iterations} steps, "
         f"shift {o.shift:.4g} 1/s, flags {' '.join(o.compiler_flags)}",
-        f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at the evenly "
-        f"spaced layout; residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+        f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at {where}; "
+        "residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+        *design_lines(loaded, at, ref.margin_closed_form),
     ]
     print("\n".join(lines))
     if args.json:
         rec = art.to_dict()
-        rec["check"] = {"margin_c": check.margin, "margin_python": ref.margin_closed_form,
+        rec["check"] = {"theta": at.tolist(), "margin_c": check.margin, "margin_python": ref.margin_closed_form,
                         "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
         print(f"  json           {write_json_atomic(args.json, rec)}")
     return 0

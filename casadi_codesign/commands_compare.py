@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .cli import add_problem_options, build_problem
+from .cli import add_problem_options, design_lines, problem_and_theta
 from .errors import ParameterError
 
 
@@ -46,11 +46,19 @@ def cmd_compare(args) -> int:
             )
     if args.starts < 1:
         raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
-    problem = build_problem(args)
+    problem, _, loaded = problem_and_theta(args, need_theta=False)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
     print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
           f"{args.starts} starts, seed {args.seed}")
     print(result.table())
+    record = result.to_dict()
+    if loaded is not None:
+        ref = problem.evaluate(loaded.theta)
+        record["design_file"] = {"path": str(loaded.path), "theta": loaded.theta.tolist(),
+                                 "margin": ref.margin_closed_form, "recorded_margin": loaded.recorded_margin}
+        best = max((r.design.margin for r in result.runs if r.design is not None), default=float("nan"))
+        print("\n".join(design_lines(loaded, loaded.theta, ref.margin_closed_form)))
+        print(f"  design margin  {ref.margin_closed_form:.9g} at the design file's theta; best found here {best:.9g}")
     if args.json:
-        print(f"json: {write_json_atomic(args.json, result.to_dict())}")
+        print(f"json: {write_json_atomic(args.json, record)}")
     return 0 if result.agree else 1

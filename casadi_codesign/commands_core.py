@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cli import add_problem_options, build_problem, default_plot_path, parse_theta
+from .cli import (
+    add_problem_options,
+    add_theta_options,
+    build_problem,
+    default_plot_path,
+    design_lines,
+    problem_and_theta,
+)
 
 
 def register(sub) -> None:
     p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
                        description="Optimize the attachment angles of the modules and the LQR controller.")
-    add_problem_options(p)
+    add_problem_options(p, with_design=False)
     import formulations
 
     p.add_argument("--formulation", default=formulations.DEFAULT,
@@ -23,9 +30,11 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_optimize)
 
-    e = sub.add_parser("evaluate", help="score one layout", description="Evaluate one layout theta (radians).")
+    e = sub.add_parser("evaluate", help="score one layout",
+                       description="Evaluate one layout: --theta (radians), --theta-deg (degrees), or the problem "
+                                   "and theta of a design file written by optimize --json (--design FILE.json).")
     add_problem_options(e)
-    e.add_argument("--theta", required=True, help="comma-separated attachment angles in radians, e.g. 0.1,1.7,3.2")
+    add_theta_options(e)
     e.add_argument("--json", metavar="PATH", help="write the full result as JSON")
     e.add_argument("--plot", metavar="PATH", help="also draw the layout to this PNG")
     e.set_defaults(func=cmd_evaluate)
@@ -83,9 +92,9 @@ def cmd_evaluate(args) -> int:
     from .io import write_json_atomic
     from .plot import plot_layout
 
-    problem = build_problem(args)
-    ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")
-    print("\n".join(summary_lines(ev, "layout evaluation")))
+    problem, theta, loaded = problem_and_theta(args)
+    ev = problem.evaluate(theta, backend=args.backend if args.backend != "python" else "qp")
+    print("\n".join(summary_lines(ev, "layout evaluation") + design_lines(loaded, theta, ev.margin_closed_form)))
     if args.plot:
         print(f"  layout plot    {plot_layout(ev, args.plot)}")
     if args.json:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .cli import add_problem_options, build_problem, parse_theta
+from .cli import add_problem_options, add_theta_options, design_lines, problem_and_theta
 from .errors import ParameterError
 
 
@@ -25,12 +25,13 @@ def register(sub) -> None:
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
-        description="Simulate one layout theta (radians) in closed loop: full nonlinear rigid-body model, "
+        description="Simulate one layout (--theta radians, --theta-deg degrees, or --design FILE.json from "
+                    "optimize --json) in closed loop: full nonlinear rigid-body model, "
                     "per-rotor thrust saturation, LQR (or H-infinity) gain plus hover feedforward, seeded "
                     "white-noise disturbances, optional wind, added mass, reference step or circle.",
     )
     add_problem_options(p, with_backend=False)
-    p.add_argument("--theta", required=True, help="comma-separated attachment angles in radians")
+    add_theta_options(p)
     p.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
@@ -45,7 +46,7 @@ def register(sub) -> None:
                    help="H-infinity: gamma as a multiple of the least feasible gamma (default 1.1)")
     w = p.add_argument_group("wind (scenario wind, or any scenario with --wind-speed)")
     w.add_argument("--wind-speed", type=float, default=None, help="mean wind speed, m/s (wind scenario: 1)")
-    w.add_argument("--wind-direction", type=float, default=0.0, help="direction the wind blows to, degrees from x")
+    w.add_argument("--wind-direction", type=float, default=0.0, help="direction the wind blows to, degrees from the payload x axis (default 0)")
     w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (0.3)")
     s = p.add_argument_group("step, added mass, circle")
     s.add_argument("--step", type=float, default=1.0, help="step size along x, m (default 1)")
@@ -85,8 +86,11 @@ def run_from_args(args):
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
-    problem = build_problem(args)
-    evaluation = problem.evaluate(parse_theta(args.theta))
+    from .angles import check_degrees
+
+    check_degrees([args.wind_direction], "--wind-direction")
+    problem, theta, loaded = problem_and_theta(args)
+    evaluation = problem.evaluate(theta)
     wind = None
     if args.scenario == "wind" or args.wind_speed is not None:
         wind = Wind(speed=1.0 if args.wind_speed is None else args.wind_speed,
@@ -130,6 +134,9 @@ def run_from_args(args):
         **result.summary(),
         **record_extra,
     }
+    if loaded is not None:
+        record["design_file"] = str(loaded.path)
+        record["design_note"] = design_lines(loaded, theta, evaluation.margin_closed_form)[1:]
     W = opts.noise_intensity
     S2 = result.predicted_covariance
     pred = predicted_saturation(evaluation.ubar, loop.K, S2, problem.u_min, problem.u_max, seed=args.seed)
@@ -183,6 +190,8 @@ def cmd_simulate(args) -> int:
         f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {args.controller}, "
         f"seed {args.seed}",
         "  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(evaluation.theta)),
+        *([f"  design file    {record['design_file']}"] + record["design_note"] if "design_file" in record else []),
+        f"  design margin  {record['design_margin']:.6f} (closed form)",
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),
         f"  simulated      {record['duration']:.2f} s, {record['samples']} controller steps",
         "  RMSE           " + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))

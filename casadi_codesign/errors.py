@@ -51,3 +51,7 @@ class StudyDatabaseError(CodesignError, OSError):
 
 class ExecutorError(CodesignError, RuntimeError):
     """A study executor cannot start (unknown name, unreachable Dask scheduler, ...)."""
+
+
+class DesignFileError(CodesignError, ValueError):
+    """A design file cannot be read, or no longer matches the problem it was computed for."""

@@ -110,6 +110,13 @@ class Weights:
         return np.vstack([np.zeros((p, n_inputs)), self.input * np.eye(n_inputs)])
 
 
+def problem_record(problem) -> dict:
+    """The ``problem`` entry of a design file (see :mod:`.design_file`)."""
+    from .design_file import problem_record as record
+
+    return record(problem)
+
+
 def canonical_theta(theta) -> np.ndarray:
     """Angles wrapped to ``[0, 2π)`` and sorted: one representative per permutation class."""
     return np.sort(np.mod(np.asarray(theta, dtype=float), 2 * np.pi))
@@ -232,6 +239,7 @@ class Evaluation:
             "closed_loop_stability_margin": self.lqr.stability_margin,
             "residuals": self.residuals(),
             "seconds": self.seconds,
+            "problem": problem_record(prob),
         }
         if self.qp is not None:
             d["qp_statuses"] = sorted(set(self.qp.statuses))

@@ -1,0 +1,255 @@
+"""Design files: a JSON record of a layout that rebuilds the problem it was computed for.
+
+``optimize --json`` and ``evaluate --json`` (and :meth:`Design.to_dict`,
+:meth:`Evaluation.to_dict`) write a ``problem`` entry next to ``theta``; that entry is
+everything needed to rebuild the :class:`~casadi_codesign.pipeline.Problem`:
+
+``payload``
+    ``{"preset": NAME}``, ``{"path": ABSOLUTE PATH, "sha256": HEX}`` (payload TOML or
+    mesh file, hashed by content), or ``{"polygon": [[x, y], ...], "thickness": m,
+    "name": ...}`` for a payload built in Python from its outline.
+``payload_mass``
+    kg, applied with :meth:`Payload.with_mass` (so a mass override is kept).
+``modules``, ``module`` (every :class:`ThrustModule` field, SI units), ``weights``
+(every :class:`Weights` field), ``disturbance``, ``clearance`` (m).
+``problem_sha256``
+    SHA-256 of the canonical JSON of :meth:`Problem.describe` (payload outline, mass
+    and inertia included).
+
+:func:`load_design` rebuilds the problem and refuses (:class:`DesignFileError`) a
+payload file whose content changed since the design was written, or a rebuilt problem
+whose description differs from the recorded one (e.g. a preset changed between package
+versions), naming what differs.  It also recomputes the margin at the recorded θ and
+reports any disagreement with the recorded margin.
+
+Quick use::
+
+    from casadi_codesign.design_file import load_design
+
+    loaded = load_design("b.json")          # written by `casadi-codesign optimize --json b.json`
+    ev = loaded.problem.evaluate(loaded.theta)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CodesignError, DesignFileError
+
+__all__ = ["DESIGN_FORMAT", "LoadedDesign", "problem_record", "problem_sha256", "load_design", "rebuild_problem"]
+
+#: Value of ``problem["format"]``; a newer format is refused with the version found.
+DESIGN_FORMAT = "casadi-codesign problem 1"
+
+#: Relative difference between the recorded and the recomputed margin above which
+#: :class:`LoadedDesign` reports a disagreement (both come from the same closed form).
+MARGIN_RTOL = 1e-9
+
+
+def _canonical(obj) -> str:
+    from .io import to_jsonable
+
+    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"))
+
+
+def problem_sha256(problem) -> str:
+    """SHA-256 (hex) of the canonical JSON of ``problem.describe()``."""
+    return hashlib.sha256(_canonical(problem.describe()).encode()).hexdigest()
+
+
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _payload_entry(payload) -> dict:
+    source = str(payload.source)
+    if source.startswith("preset:"):
+        return {"preset": source.split(":", 1)[1]}
+    if source == "polygon":
+        return {"polygon": payload.outline.tolist(), "thickness": payload.thickness, "name": payload.name}
+    path = Path(source).resolve()
+    try:
+        digest = _file_sha256(path)
+    except OSError:
+        digest = None  # the file is gone: the record says so and load_design refuses it
+    return {"path": str(path), "sha256": digest}
+
+
+def problem_record(problem) -> dict:
+    """The ``problem`` entry of a design file (see the module docstring), JSON-ready."""
+    return {
+        "format": DESIGN_FORMAT,
+        "payload": _payload_entry(problem.payload),
+        "payload_mass": problem.payload.mass,
+        "modules": problem.n_modules,
+        "module": dataclasses.asdict(problem.module),
+        "weights": dataclasses.asdict(problem.weights),
+        "disturbance": problem.disturbance,
+        "clearance": problem.clearance,
+        "problem_sha256": problem_sha256(problem),
+        "description": problem.describe(),
+    }
+
+
+def _tuples(v):
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _flat(obj, prefix: str = "") -> dict:
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: obj}
+
+
+def _differences(recorded: dict, current: dict, limit: int = 6) -> str:
+    a, b = _flat(json.loads(_canonical(recorded))), _flat(json.loads(_canonical(current)))
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    shown = []
+    for k in keys[:limit]:
+        ra, rb = json.dumps(a.get(k)), json.dumps(b.get(k))
+        shown.append(f"{k}: recorded {ra[:60]}, now {rb[:60]}")
+    more = f"; and {len(keys) - limit} more" if len(keys) > limit else ""
+    return "; ".join(shown) + more
+
+
+def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str = "design file"):
+    """The :class:`Problem` of a ``problem`` entry; raises :class:`DesignFileError` if it changed.
+
+    Parameters
+    ----------
+    record : dict
+        The ``problem`` entry written by :func:`problem_record`.
+    base_dir : path, optional
+        Directory against which a relative payload path is resolved (the design
+        file's directory).
+    where : str
+        Name of the file in messages.
+    """
+    from .geometry import Payload
+    from .io import load_payload
+    from .pipeline import Problem, Weights
+    from .vehicle import ThrustModule
+
+    if not isinstance(record, dict):
+        raise DesignFileError(f"{where}: 'problem' must be a table, got {type(record).__name__}")
+    fmt = record.get("format")
+    if fmt != DESIGN_FORMAT:
+        raise DesignFileError(
+            f"{where}: problem format {fmt!r} is not {DESIGN_FORMAT!r}; write the design again with this "
+            "version of casadi-codesign (optimize --json, evaluate --json)"
+        )
+    missing = [k for k in ("payload", "payload_mass", "modules", "module", "weights", "disturbance", "clearance",
+                           "problem_sha256") if k not in record]
+    if missing:
+        raise DesignFileError(f"{where}: the problem entry lacks {', '.join(missing)}")
+    entry = record["payload"]
+    mass = record["payload_mass"]
+    try:
+        if "preset" in entry:
+            payload, _ = load_payload(entry["preset"], mass)
+        elif "polygon" in entry:
+            payload = Payload.from_polygon(entry["polygon"], entry["thickness"], mass, name=entry.get("name", "polygon"))
+        elif "path" in entry:
+            path = Path(entry["path"])
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            if not path.is_file():
+                raise DesignFileError(
+                    f"{where}: payload file {str(path)!r} does not exist; the design was computed for that file "
+                    "(restore it, or optimize again with the payload you have)"
+                )
+            digest = _file_sha256(path)
+            if digest != entry.get("sha256"):
+                raise DesignFileError(
+                    f"{where}: payload file {str(path)!r} changed since the design was written (SHA-256 "
+                    f"{digest[:12]}…, recorded {str(entry.get('sha256'))[:12]}…); the recorded θ is not a design "
+                    "for the new payload: optimize again (casadi-codesign optimize --payload ... --json)"
+                )
+            payload, _ = load_payload(path, mass)
+        else:
+            raise DesignFileError(f"{where}: payload entry needs 'preset', 'path' or 'polygon', got {sorted(entry)}")
+        module = ThrustModule(**{k: _tuples(v) for k, v in record["module"].items()})
+        weights = Weights(**{k: _tuples(v) for k, v in record["weights"].items()})
+        problem = Problem(payload, int(record["modules"]), module=module, weights=weights,
+                          disturbance=record["disturbance"], clearance=record["clearance"])
+    except DesignFileError:
+        raise
+    except CodesignError as exc:
+        raise DesignFileError(f"{where}: cannot rebuild the problem: {exc}") from None
+    except (TypeError, KeyError, AttributeError) as exc:
+        raise DesignFileError(f"{where}: malformed problem entry ({type(exc).__name__}: {exc})") from None
+    digest = problem_sha256(problem)
+    if digest != record["problem_sha256"]:
+        raise DesignFileError(
+            f"{where}: the rebuilt problem differs from the one the design was computed for "
+            f"({_differences(record.get('description') or {}, problem.describe()) or 'problem hash differs'}); "
+            "optimize again with this version of casadi-codesign"
+        )
+    return problem
+
+
+@dataclass
+class LoadedDesign:
+    """A design file read back: the rebuilt problem, θ (rad) and what the file recorded."""
+
+    path: Path
+    problem: object
+    theta: np.ndarray
+    recorded_margin: float | None
+    record: dict
+
+    def check_margin(self, margin: float) -> str | None:
+        """A sentence when ``margin`` (recomputed at θ) disagrees with the recorded margin, else ``None``."""
+        rec = self.recorded_margin
+        if rec is None or not math.isfinite(rec):
+            return None
+        if abs(margin - rec) <= MARGIN_RTOL * max(abs(rec), 1e-300):
+            return None
+        return (f"recomputed margin {margin:.9g} differs from the recorded {rec:.9g} "
+                f"(relative {abs(margin - rec) / max(abs(rec), 1e-300):.1e} > {MARGIN_RTOL:g})")
+
+
+def load_design(path: str | Path) -> LoadedDesign:
+    """Read a design file written by ``optimize --json`` or ``evaluate --json``.
+
+    Raises
+    ------
+    DesignFileError
+        Unreadable or malformed file, θ missing or not finite, a changed payload file,
+        or a rebuilt problem that differs from the recorded one.
+    """
+    from .angles import check_radians
+
+    path = Path(path)
+    where = f"design file {str(path)!r}"
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise DesignFileError(f"cannot read {where}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise DesignFileError(f"{where} is not JSON ({exc})") from None
+    if not isinstance(data, dict) or "problem" not in data or "theta" not in data:
+        raise DesignFileError(
+            f"{where} has no 'problem' and 'theta' entries: give the JSON written by "
+            "`casadi-codesign optimize --json FILE` (or evaluate --json)"
+        )
+    problem = rebuild_problem(data["problem"], base_dir=path.parent, where=where)
+    try:
+        theta = check_radians(data["theta"], f"{where}: theta")
+    except CodesignError as exc:
+        raise DesignFileError(str(exc)) from None
+    if theta.size != problem.n_modules:
+        raise DesignFileError(f"{where}: theta has {theta.size} angles for {problem.n_modules} modules")
+    margin = data.get("margin_closed_form", data.get("margin"))
+    recorded = float(margin) if isinstance(margin, (int, float)) and not isinstance(margin, bool) else None
+    return LoadedDesign(path=path, problem=problem, theta=theta, recorded_margin=recorded, record=data)
