@@ -77,8 +77,12 @@ def cmd_optimize(args) -> int:
                                 backend=args.backend, progress=not args.quiet)
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
-    lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, "
-                 f"status {design.status}")
+    compiled = (f" (plus {design.compile_time:.1f} s generating and compiling the {design.backend} cost "
+                "before it)" if design.compile_time > 0 else "")
+    lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s{compiled}")
+    lines.append(f"  status         {design.status}")
+    if design.budget_stopped:
+        lines.append("  WARNING        the search ran out of its budget: this layout may fall short of the best one")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))

@@ -85,6 +85,13 @@ def _write_json(path, data) -> None:
     print(f"  json           {write_json_atomic(path, data)}")
 
 
+def _counts_text(c: dict) -> str:
+    stopped = c.get("budget_stopped", 0)
+    done = (f"{c['done']} done ({c.get('converged', c['done'])} converged, {stopped} stopped by their evaluation "
+            "budget)" if stopped else f"{c['done']} done")
+    return f"{done}, {c['failed']} failed, {c['pending']} pending"
+
+
 def cmd_run(args) -> int:
     from .study import Study, load_results
 
@@ -107,7 +114,11 @@ def cmd_run(args) -> int:
     c = summary.counts
     print(f"  ran {summary.ran} case(s) on {summary.executor} in {summary.wall_time:.1f} s "
           f"({summary.done} done, {summary.failed} failed); skipped {summary.skipped} already saved")
-    print(f"  status         {c['done']} done, {c['failed']} failed, {c['pending']} pending of {c['total']}")
+    print(f"  status         {_counts_text(c)} of {c['total']}")
+    if c.get("budget_stopped"):
+        print(f"  WARNING        {c['budget_stopped']} done case(s) stopped at their evaluation budget before "
+              "converging (solver_status 'budget reached ...'): raise max_evaluations / max_iter in the study's "
+              "options (a new definition: run it with another --database)")
     if args.json:
         _write_json(args.json, summary.to_dict())
     return 0
@@ -129,8 +140,13 @@ def cmd_status(args) -> int:
     results, _ = _open(args)
     try:
         c = results.counts()
-        print(f"study {results.name}: {c['total']} cases, {c['done']} done, {c['failed']} failed, "
-              f"{c['pending']} pending (database {results.path})")
+        print(f"study {results.name}: {c['total']} cases, {_counts_text(c)} (database {results.path})")
+        stopped = [r for r in results.rows() if r["budget_stopped"]]
+        for r in stopped[:10]:
+            print(f"  budget-stopped {r['key']}  {r['payload']} N={r['modules']} m={r['mass']:.4g} kg: "
+                  f"margin {r['margin']:.6g}, {r['solver_status']}")
+        if len(stopped) > 10:
+            print(f"  ... and {len(stopped) - 10} more budget-stopped cases (study export lists all)")
         failed = [r for r in results.rows() if r["status"] == "failed"]
         for r in failed[:10]:
             print(f"  failed {r['key']}  {r['payload']} N={r['modules']} m={r['mass']:.4g} kg: {r['error']}")

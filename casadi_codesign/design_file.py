@@ -148,8 +148,20 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
             f"{where}: problem format {fmt!r} is not {DESIGN_FORMAT!r}; write the design again with this "
             "version of casadi-codesign (optimize --json, evaluate --json)"
         )
-    missing = [k for k in ("payload", "payload_mass", "modules", "module", "weights", "disturbance", "clearance",
-                           "problem_sha256") if k not in record]
+    missing = [
+        k
+        for k in (
+            "payload",
+            "payload_mass",
+            "modules",
+            "module",
+            "weights",
+            "disturbance",
+            "clearance",
+            "problem_sha256",
+        )
+        if k not in record
+    ]
     if missing:
         raise DesignFileError(f"{where}: the problem entry lacks {', '.join(missing)}")
     entry = record["payload"]
@@ -158,7 +170,9 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
         if "preset" in entry:
             payload, _ = load_payload(entry["preset"], mass)
         elif "polygon" in entry:
-            payload = Payload.from_polygon(entry["polygon"], entry["thickness"], mass, name=entry.get("name", "polygon"))
+            payload = Payload.from_polygon(
+                entry["polygon"], entry["thickness"], mass, name=entry.get("name", "polygon")
+            )
         elif "path" in entry:
             path = Path(entry["path"])
             if not path.is_absolute() and base_dir is not None:
@@ -180,8 +194,14 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
             raise DesignFileError(f"{where}: payload entry needs 'preset', 'path' or 'polygon', got {sorted(entry)}")
         module = ThrustModule(**{k: _tuples(v) for k, v in record["module"].items()})
         weights = Weights(**{k: _tuples(v) for k, v in record["weights"].items()})
-        problem = Problem(payload, int(record["modules"]), module=module, weights=weights,
-                          disturbance=record["disturbance"], clearance=record["clearance"])
+        problem = Problem(
+            payload,
+            int(record["modules"]),
+            module=module,
+            weights=weights,
+            disturbance=record["disturbance"],
+            clearance=record["clearance"],
+        )
     except DesignFileError:
         raise
     except CodesignError as exc:
@@ -215,8 +235,10 @@ class LoadedDesign:
             return None
         if abs(margin - rec) <= MARGIN_RTOL * max(abs(rec), 1e-300):
             return None
-        return (f"recomputed margin {margin:.9g} differs from the recorded {rec:.9g} "
-                f"(relative {abs(margin - rec) / max(abs(rec), 1e-300):.1e} > {MARGIN_RTOL:g})")
+        return (
+            f"recomputed margin {margin:.9g} differs from the recorded {rec:.9g} "
+            f"(relative {abs(margin - rec) / max(abs(rec), 1e-300):.1e} > {MARGIN_RTOL:g})"
+        )
 
 
 def load_design(path: str | Path) -> LoadedDesign:

@@ -29,6 +29,7 @@ from .errors import BackendError, CodesignError, InfeasibleHover, ParameterError
 from .geometry import Payload
 from .margin import MarginResult, closed_form_margin, input_covariance_factor, qp_margin
 from .model import RigidBodyModel
+from .search_status import budget_status, is_budget_status
 from .vehicle import ThrustModule
 
 __all__ = [
@@ -41,6 +42,9 @@ __all__ = [
     "COST_BACKENDS",
     "register_backend",
     "canonical_theta",
+    "budget_status",
+    "is_budget_status",
+    "prepare_backend",
 ]
 
 _WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
@@ -580,6 +584,9 @@ class StartResult:
     iterations: int
     success: bool
     message: str
+    #: The search stopped because its evaluation or iteration budget ran out, not
+    #: because it met its convergence test.
+    budget_stopped: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -590,7 +597,26 @@ class StartResult:
             "iterations": self.iterations,
             "success": self.success,
             "message": self.message,
+            "budget_stopped": self.budget_stopped,
         }
+
+
+def prepare_backend(problem: Problem, backend: str) -> float:
+    """Build what ``backend`` needs for ``problem`` before a search (the generated C is compiled here).
+
+    Returns the seconds spent generating and compiling code (0 when nothing was built
+    or the library came from the cache), so that searches report it apart from their
+    own time.
+    """
+    fn = COST_BACKENDS.get(backend)
+    compiled = getattr(fn, "compiled", None)
+    if compiled is None:
+        return 0.0
+    cost = compiled(problem)
+    art = getattr(cost, "artifact", None)
+    if art is None or art.reused:
+        return float(getattr(cost, "build_seconds", 0.0))
+    return float(art.generate_seconds + art.compile_seconds)
 
 
 @dataclass
@@ -612,10 +638,18 @@ class Design:
     starts: list[StartResult] = field(default_factory=list)
     status: str = "ok"
     extras: dict = field(default_factory=dict)
+    #: Seconds spent generating and compiling code for the cost backend before the
+    #: search (not part of :attr:`wall_time`); 0 when nothing was built.
+    compile_time: float = 0.0
 
     @property
     def margin(self) -> float:
         return self.evaluation.margin_closed_form
+
+    @property
+    def budget_stopped(self) -> bool:
+        """Whether the search ran out of its evaluation budget (see :func:`budget_status`)."""
+        return is_budget_status(self.status)
 
     @property
     def K(self) -> np.ndarray:
@@ -632,6 +666,8 @@ class Design:
                 "wall_time": self.wall_time,
                 "seed": self.seed,
                 "status": self.status,
+                "budget_stopped": self.budget_stopped,
+                "compile_time": self.compile_time,
                 "starts": [s.to_dict() for s in self.starts],
             }
         )

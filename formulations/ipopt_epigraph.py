@@ -103,6 +103,8 @@ Multi-start and status
     When none converges, the best spacing-feasible point is returned with a
     ``RuntimeWarning`` and ``Design.status`` naming the statuses; when there is not
     even a feasible point, :class:`~casadi_codesign.errors.SolverError` is raised.
+    A start that ends with ``Maximum_Iterations_Exceeded`` (or a time limit) is
+    ``budget_stopped``, and the status then starts with ``"budget reached"``.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ import numpy as np
 
 from casadi_codesign.derivatives import SensitivityCallback, SensitivityEngine
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
-from casadi_codesign.pipeline import Design, Problem, StartResult, canonical_theta
+from casadi_codesign.pipeline import Design, Problem, StartResult, budget_status, canonical_theta
 from casadi_codesign.threads import single_threaded_blas
 
 from .nelder_mead import _draw_starts
@@ -123,6 +125,8 @@ from .nelder_mead import _draw_starts
 __all__ = ["solve_closed_form", "solve_kkt", "SUCCESS_STATUSES"]
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: IPOPT return statuses that mean a start ran out of its budget (iterations or time).
+BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 #: Default IPOPT options (first derivatives exact, Hessian by L-BFGS).
 IPOPT_OPTIONS = {
@@ -573,7 +577,8 @@ def _solve_starts(
         if isinstance(builder, _KKT) and np.isfinite(margin):
             info["kkt_dual_bound"], info["kkt_duality_gap"] = builder.dual_bound(w_opt)
         results.append(StartResult(np.asarray(th0), canonical_theta(theta), float(margin),
-                                   engine.n_evaluations - before, iters, status in SUCCESS_STATUSES, status))
+                                   engine.n_evaluations - before, iters, status in SUCCESS_STATUSES, status,
+                                   budget_stopped=status in BUDGET_STATUSES))
         extras_per_start.append(info)
 
     def feasible(r):
@@ -598,6 +603,9 @@ def _solve_starts(
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":
         status = f"ok ({best.message})"
+    budget = budget_status(results, best, f"max_iter={_nlp_options(max_iter, ipopt_options, builder.ipopt_defaults)['ipopt']['max_iter']}")
+    if budget:
+        status = budget if status.startswith("ok") else f"{budget}; {status}"
     wall = time.perf_counter() - t_start
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}

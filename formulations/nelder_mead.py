@@ -25,7 +25,16 @@ import numpy as np
 import scipy.optimize
 
 from casadi_codesign.errors import InfeasibleHover, ParameterError
-from casadi_codesign.pipeline import COST_BACKENDS, CostCallback, Design, Problem, StartResult, canonical_theta
+from casadi_codesign.pipeline import (
+    COST_BACKENDS,
+    CostCallback,
+    Design,
+    Problem,
+    StartResult,
+    budget_status,
+    canonical_theta,
+    prepare_backend,
+)
 from casadi_codesign.threads import single_threaded_blas
 
 __all__ = ["solve"]
@@ -80,7 +89,9 @@ def solve(
     xatol, fatol : float
         Simplex size (rad) and objective spread at which a search stops.
     max_evaluations : int, optional
-        Per-start evaluation budget (default ``400 N``).
+        Evaluation budget of each local search (each restart of a start gets it anew;
+        default ``400 N``).  A search that runs out of it is marked ``budget_stopped``
+        and the design's status then starts with ``"budget reached"``.
     progress : bool
         Show a progress bar over starts on stderr.
 
@@ -109,10 +120,14 @@ def solve(
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
+    # Build the backend's generated code first, so that the search time is the search's own.
+    compile_time = prepare_backend(problem, backend)
     with single_threaded_blas():
-        return _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
+        design = _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
                        initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
                        progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper)
+    design.compile_time = compile_time
+    return design
 
 
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
@@ -148,7 +163,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
     for theta0 in iterator:
         before = n_evaluations()
-        x, best_fun, nit = theta0, math.inf, 0
+        x, best_fun, nit, stopped = theta0, math.inf, 0, False
         for _ in range(1 + restarts):
             simplex = np.vstack([x, x + initial_step * np.eye(n)])
             res = scipy.optimize.minimize(
@@ -164,6 +179,8 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 },
             )
             nit += int(res.nit)
+            # scipy's status 1: the evaluation budget (maxfev) ran out before xatol/fatol were met.
+            stopped = int(res.status) == 1
             improved = res.fun < best_fun - fatol
             if res.fun < best_fun:
                 x, best_fun = res.x, float(res.fun)
@@ -177,15 +194,17 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 margin=float(problem.cost(res.x, backend)[0]),
                 evaluations=n_evaluations() - before,
                 iterations=int(res.nit),
-                success=bool(res.success),
+                success=bool(res.success) and not stopped,
                 message=str(res.message),
+                budget_stopped=stopped,
             )
         )
     feasible = [r for r in results if problem.spacing_violation(r.theta) <= 1e-6] or results
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
-    status = "ok" if any(r.success for r in results) else "max evaluations reached"
+    status = budget_status(results, best, f"max_evaluations={budget}") or (
+        "ok" if any(r.success for r in results) else "not converged")
     if not math.isfinite(best.margin):
         status = "failed"
     return Design(

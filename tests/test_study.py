@@ -433,10 +433,13 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
                  "--json", str(tmp_path / "run.json")]) == 0
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
     assert "5/5" in bar and "failed 2" in bar and ("case/s" in bar or "s/case" in bar)
-    assert json.loads((tmp_path / "run.json").read_text())["counts"] == {"done": 3, "failed": 2, "pending": 0,
-                                                                         "total": 5}
+    counts = json.loads((tmp_path / "run.json").read_text())["counts"]
+    stopped = counts.pop("budget_stopped")
+    assert counts.pop("converged") == 3 - stopped
+    assert counts == {"done": 3, "failed": 2, "pending": 0, "total": 5}
     assert main(["study", "status", str(study_file)]) == 0
-    assert "5 cases, 3 done, 2 failed, 0 pending" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "5 cases, 3 done" in out and "2 failed, 0 pending" in out
     rows = load_results(study_file.with_suffix(".sqlite")).rows()
     with sqlite3.connect(study_file.with_suffix(".sqlite")) as con:  # the SQL view has the same rows
         view = con.execute("SELECT key, status, margin, definition FROM cases ORDER BY idx").fetchall()

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import StudyDatabaseError, StudyFileError
+from ..search_status import is_budget_status
 from .execute import EXECUTORS, make_executor, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
 from .store import ResultStore, RunnerLock, _is_empty_database
@@ -47,7 +48,7 @@ __all__ = [
 EXPORT_COLUMNS = (
     "key", "idx", "status", "payload", "modules", "mass", "thrust_min", "thrust_max", "formulation", "backend",
     "starts", "seed", "margin", "margin_qp", "h2_cost", "feasible", "spacing_violation", "total_mass",
-    "evaluations", "wall_time", "solver_status", "error", "theta", "K", "package_version", "worker",
+    "evaluations", "wall_time", "solver_status", "budget_stopped", "error", "theta", "K", "package_version", "worker",
     "finished_at", "definition",
 )
 _JSON_EXPORT = ("theta", "K", "definition")
@@ -66,12 +67,14 @@ class RunSummary:
     failed: int
     wall_time: float
     counts: dict
+    #: Cases of this run (among ``done``) whose search ran out of its evaluation budget.
+    budget_stopped: int = 0
 
     def to_dict(self) -> dict:
         return {
             "database": str(self.database), "executor": self.executor, "total": self.total,
             "skipped": self.skipped, "ran": self.ran, "done": self.done, "failed": self.failed,
-            "wall_time": self.wall_time, "counts": self.counts,
+            "budget_stopped": self.budget_stopped, "wall_time": self.wall_time, "counts": self.counts,
         }
 
 
@@ -206,16 +209,17 @@ class Study:
             bar = tqdm(total=total, initial=total - len(todo), desc=self.name, unit="case",
                        disable=not progress, dynamic_ncols=True)
             failed_before = store.counts()["failed"] if not retry_failed else 0
-            done = failed = 0
+            done = failed = stopped = 0
             bar.set_postfix_str(f"failed {failed_before}")
             for record in runner.map_unordered(tasks):
                 store.save(record)
                 if record["status"] == "done":
                     done += 1
+                    stopped += is_budget_status(record.get("solver_status"))
                 else:
                     failed += 1
                 bar.update(1)
-                bar.set_postfix_str(f"failed {failed_before + failed}")
+                bar.set_postfix_str(f"failed {failed_before + failed}" + (f", budget-stopped {stopped}" if stopped else ""))
             cancel = False
             counts = store.counts()
         finally:
@@ -230,7 +234,7 @@ class Study:
         return RunSummary(
             database=self._database(), executor=runner.describe(), total=len(self.spec.cases),
             skipped=len(self.spec.cases) - len(todo), ran=done + failed, done=done, failed=failed,
-            wall_time=time.perf_counter() - t0, counts=counts,
+            wall_time=time.perf_counter() - t0, counts=counts, budget_stopped=stopped,
         )
 
     def results(self) -> StudyResults:
@@ -255,7 +259,8 @@ class StudyResults:
         return self.store.path
 
     def counts(self) -> dict:
-        """Cases by status: ``done``, ``failed``, ``pending``, ``total``."""
+        """Cases by status: ``done``, ``failed``, ``pending``, ``total``; and ``done`` split into
+        ``converged`` and ``budget_stopped`` (the search ran out of its evaluation budget)."""
         return self.store.counts()
 
     def rows(self) -> list[dict]:

@@ -161,8 +161,9 @@ def write_report(results, folder: Path) -> dict:
     lines = [
         f"# Study `{results.name}`",
         "",
-        f"Database `{results.path}`: {counts['total']} cases, {counts['done']} done, {counts['failed']} failed, "
-        f"{counts['pending']} pending. Compute time of the finished cases {wall:.3g} s "
+        f"Database `{results.path}`: {counts['total']} cases, {counts['done']} done "
+        f"({counts['converged']} converged, {counts['budget_stopped']} stopped by their evaluation budget), "
+        f"{counts['failed']} failed, {counts['pending']} pending. Compute time of the finished cases {wall:.3g} s "
         f"(mean {wall / max(1, counts['done'] + counts['failed']):.3g} s per case).",
         "",
         "![margin against mass](margin_vs_mass.png)",
@@ -179,10 +180,24 @@ def write_report(results, folder: Path) -> dict:
     for r in best:
         theta = ", ".join(f"{t:.1f}" for t in np.degrees(r["theta"]))
         qp = f"{r['margin_qp']:.5f}" if _finite(r["margin_qp"]) else "-"
+        status = ("**budget reached** (may fall short of the best layout)" if r["budget_stopped"]
+                  else r["solver_status"])
         lines.append(f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
-                     f"{r['h2_cost']:.4g} | {theta} | {r['solver_status']} | `{r['key']}` |")
+                     f"{r['h2_cost']:.4g} | {theta} | {status} | `{r['key']}` |")
     if not best:
         lines.append("| (no finished case) | | | | | | | | |")
+    stopped = [r for r in done if r["budget_stopped"]]
+    lines += ["", f"## Stopped by the evaluation budget ({len(stopped)})", ""]
+    if stopped:
+        lines += ["These searches ran out of their evaluation budget before converging: their margins are lower "
+                  "bounds of what the formulation would reach. Raise `max_evaluations` (Nelder-Mead) or "
+                  "`max_iter` (IPOPT) in the study's options.", "",
+                  "| key | payload | N | mass [kg] | margin | solver status |", "|---|---|---|---|---|---|"]
+        for r in stopped:
+            lines.append(f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
+                         f"{r['solver_status']} |")
+    else:
+        lines.append("None: every finished search converged.")
     lines += ["", f"## Failures ({len(failed)})", ""]
     if failed:
         lines += ["| key | payload | N | mass [kg] | error |", "|---|---|---|---|---|"]
@@ -203,9 +218,12 @@ def write_report(results, folder: Path) -> dict:
         "compute_time": wall,
         "files": {k: str(v) for k, v in files.items()},
         "best": [
-            {k: r[k] for k in ("key", "payload", "modules", "mass", "margin", "margin_qp", "h2_cost", "theta")}
+            {k: r[k] for k in ("key", "payload", "modules", "mass", "margin", "margin_qp", "h2_cost", "theta",
+                               "solver_status", "budget_stopped")}
             for r in best
         ],
         "failures": [{"key": r["key"], "error": r["error"]} for r in failed],
+        "budget_stopped": [{"key": r["key"], "margin": r["margin"], "solver_status": r["solver_status"]}
+                           for r in stopped],
         "notes": notes,
     }

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import StudyDatabaseError
+from ..search_status import is_budget_status
 from .spec import StudySpec, canonical_json
 
 
@@ -277,6 +278,12 @@ class ResultStore:
             out[status] = n
         out["pending"] = total - out["done"] - out["failed"]
         out["total"] = total
+        # Done cases whose search ran out of its evaluation budget, counted apart from converged ones.
+        out["budget_stopped"] = sum(
+            is_budget_status(s) for (s,) in self.connection.execute(
+                "SELECT solver_status FROM results WHERE status = 'done'")
+        )
+        out["converged"] = out["done"] - out["budget_stopped"]
         return out
 
     def rows(self) -> list[dict]:
@@ -295,6 +302,7 @@ class ResultStore:
             d["definition"] = json.loads(d["definition"])
             if d["feasible"] is not None:
                 d["feasible"] = bool(d["feasible"])
+            d["budget_stopped"] = is_budget_status(d["solver_status"]) if d["status"] == "done" else None
             out.append(d)
         return out
 
