@@ -77,6 +77,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -744,6 +745,41 @@ class CodegenArtifact:
         }
 
 
+#: Seconds to generate and compile the cost of N modules when the cache holds no earlier
+#: build to go by: ``a + b N``, fitted to builds at -O3 on a 2-core x86-64 machine
+#: (about 10 s at N = 4, a minute and a half at N = 64).
+BUILD_SECONDS_FALLBACK = (8.0, 1.2)
+
+
+def estimate_build_seconds(n_modules: int, root: Path | None = None) -> float:
+    """Rough seconds to generate and compile the cost of ``n_modules`` modules on this machine.
+
+    Taken from the earlier build in the cache (``root``, default :func:`cache_root`)
+    whose module count is closest, scaled by the affine model
+    :data:`BUILD_SECONDS_FALLBACK` (a fixed part plus one growing with N); the model
+    alone when there is none.
+    """
+    best = None
+    root = cache_root() if root is None else root
+    try:
+        metas = sorted(root.glob("*/metadata.json"))[:500]
+    except OSError:
+        metas = []
+    for path in metas:
+        try:
+            meta = json.loads(path.read_text())
+            n = int(meta["problem"]["modules"])
+            seconds = float(meta["generate_seconds"]) + float(meta["compile_seconds"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if n > 0 and math.isfinite(seconds) and (best is None or abs(n - n_modules) < abs(best[0] - n_modules)):
+            best = (n, seconds)
+    a, b = BUILD_SECONDS_FALLBACK
+    if best is None:
+        return a + b * n_modules
+    return best[1] * (a + b * n_modules) / (a + b * best[0])
+
+
 def _library_suffix() -> str:
     import sys
 
@@ -790,6 +826,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             return art
     compiler = find_compiler()  # fail before spending time on generation
     directory.mkdir(parents=True, exist_ok=True)
+    print(f"casadi-codesign: compiling the generated cost for {problem.payload.name}, {problem.n_modules} modules "
+          f"(first use of this problem and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
+          f"then cached in {directory})", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     fns = build_cost_functions(problem, opts)
     # Private staging directory and library name: concurrent builds (processes of a

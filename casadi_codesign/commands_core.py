@@ -12,6 +12,7 @@ from .cli import (
     design_lines,
     problem_and_theta,
 )
+from .errors import ParameterError
 
 
 def register(sub) -> None:
@@ -23,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--formulation", default=formulations.DEFAULT,
                    help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
     p.add_argument("--starts", type=int, default=8, help="number of multi-start local searches (default 8)")
+    p.add_argument("--budget", type=int, default=None, metavar="N",
+                   help="budget of each local search: cost evaluations for nelder-mead (default 400 x modules), "
+                        "IPOPT iterations for ipopt-* (default 500); a search that runs out says so in its status")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     p.add_argument("--json", metavar="PATH", help="write the full result as JSON")
     p.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
@@ -73,8 +77,13 @@ def cmd_optimize(args) -> int:
     from .plot import plot_layout
 
     problem = build_problem(args)
+    budget = {}
+    if args.budget is not None:
+        if args.budget < 1:
+            raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
+        budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
     design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
-                                backend=args.backend, progress=not args.quiet)
+                                backend=args.backend, progress=not args.quiet, **budget)
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     compiled = (f" (plus {design.compile_time:.1f} s generating and compiling the {design.backend} cost "

@@ -12,14 +12,14 @@ everything needed to rebuild the :class:`~casadi_codesign.pipeline.Problem`:
     kg, applied with :meth:`Payload.with_mass` (so a mass override is kept).
 ``modules``, ``module`` (every :class:`ThrustModule` field, SI units), ``weights``
 (every :class:`Weights` field), ``disturbance``, ``clearance`` (m).
-``problem_sha256``
-    SHA-256 of the canonical JSON of :meth:`Problem.describe` (payload outline, mass
-    and inertia included).
+``problem_sha256``, ``description``
+    :meth:`Problem.describe` (payload outline, mass and inertia included) and the
+    SHA-256 of its canonical JSON.
 
 :func:`load_design` rebuilds the problem and refuses (:class:`DesignFileError`) a
 payload file whose content changed since the design was written, or a rebuilt problem
-whose description differs from the recorded one (e.g. a preset changed between package
-versions), naming what differs.  It also recomputes the margin at the recorded θ and
+whose description differs from the recorded one beyond :data:`DESCRIPTION_RTOL` (e.g.
+a preset changed between package versions), naming what differs.  It also recomputes the margin at the recorded θ and
 reports any disagreement with the recorded margin.
 
 Quick use::
@@ -111,15 +111,34 @@ def _flat(obj, prefix: str = "") -> dict:
     return {prefix: obj}
 
 
-def _differences(recorded: dict, current: dict, limit: int = 6) -> str:
+#: Relative tolerance of the comparison between the recorded and the rebuilt problem
+#: description (payload outline, mass, inertia, module parameters): rebuilding an
+#: outline re-centres it, which may change the last bits.
+DESCRIPTION_RTOL = 1e-12
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or not (isinstance(a, (int, float)) and isinstance(b, (int, float))):
+        return a == b
+    return abs(a - b) <= DESCRIPTION_RTOL * max(abs(a), abs(b), 1e-300) or a == b
+
+
+def _differences(recorded: dict, current: dict, limit: int = 6) -> list[str]:
+    """``"key: recorded X, now Y"`` for every leaf that differs beyond :data:`DESCRIPTION_RTOL`."""
     a, b = _flat(json.loads(_canonical(recorded))), _flat(json.loads(_canonical(current)))
-    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-    shown = []
-    for k in keys[:limit]:
-        ra, rb = json.dumps(a.get(k)), json.dumps(b.get(k))
-        shown.append(f"{k}: recorded {ra[:60]}, now {rb[:60]}")
-    more = f"; and {len(keys) - limit} more" if len(keys) > limit else ""
-    return "; ".join(shown) + more
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, list) and isinstance(vb, list):
+            fa, fb = np.ravel(np.asarray(va, dtype=object)), np.ravel(np.asarray(vb, dtype=object))
+            if fa.shape == fb.shape and all(_same(x, y) for x, y in zip(fa.tolist(), fb.tolist())):
+                continue
+        elif _same(va, vb):
+            continue
+        out.append(f"{k}: recorded {json.dumps(va)[:60]}, now {json.dumps(vb)[:60]}")
+    if len(out) > limit:
+        out = out[:limit] + [f"and {len(out) - limit} more"]
+    return out
 
 
 def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str = "design file"):
@@ -208,12 +227,14 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
         raise DesignFileError(f"{where}: cannot rebuild the problem: {exc}") from None
     except (TypeError, KeyError, AttributeError) as exc:
         raise DesignFileError(f"{where}: malformed problem entry ({type(exc).__name__}: {exc})") from None
-    digest = problem_sha256(problem)
-    if digest != record["problem_sha256"]:
+    if "description" in record:
+        diff = _differences(record["description"], problem.describe())
+    else:
+        diff = [] if problem_sha256(problem) == record["problem_sha256"] else ["problem hash differs"]
+    if diff:
         raise DesignFileError(
             f"{where}: the rebuilt problem differs from the one the design was computed for "
-            f"({_differences(record.get('description') or {}, problem.describe()) or 'problem hash differs'}); "
-            "optimize again with this version of casadi-codesign"
+            f"({'; '.join(diff)}); optimize again with this version of casadi-codesign"
         )
     return problem
 

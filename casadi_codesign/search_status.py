@@ -23,8 +23,10 @@ def budget_status(starts: list, best, budget: str) -> str | None:
     if not stopped:
         return None
     which = "a budget-stopped start" if best.budget_stopped else "a converged start"
-    return (f"{BUDGET_STATUS}: {len(stopped)} of {len(starts)} starts stopped at {budget} before converging "
-            f"(best layout from {which}); raise the budget or use another formulation")
+    return (
+        f"{BUDGET_STATUS}: {len(stopped)} of {len(starts)} starts stopped at {budget} before converging "
+        f"(best layout from {which}); raise the budget or use another formulation"
+    )
 
 
 def is_budget_status(status: str | None) -> bool:

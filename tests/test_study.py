@@ -489,3 +489,45 @@ def test_quick_example_from_readme(tmp_path):
     assert counts["pending"] == 0 and counts["failed"] == 1 and counts["done"] == counts["total"] - 1
     assert main(["study", "report", str(db), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "summary.md").exists()
+
+
+# ---------------------------------------------------------------------- scripts without the main guard
+UNGUARDED_SCRIPT = """\
+{prelude}
+from casadi_codesign.study import Study
+
+with open("runs.txt", "a") as fh:  # one line per execution of this script's top level
+    fh.write("ran\\n")
+study = Study.from_dict({{"study": {{"name": "u", "seed": 1}},
+                         "defaults": {{"starts": 1, "options": {{"max_evaluations": 30, "restarts": 0}}}},
+                         "grid": {{"payload": ["panel-b"], "mass": [0.6, 0.8]}}}}, database="u.sqlite")
+summary = study.run(executor="processes", workers=2, progress=False)
+print("done", summary.done, "failed", summary.failed)
+"""
+
+
+def _run_script(tmp_path, prelude=""):
+    script = tmp_path / "unguarded.py"
+    script.write_text(UNGUARDED_SCRIPT.format(prelude=prelude))
+    return subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+
+
+def test_study_at_the_top_level_of_a_script_runs_without_the_main_guard(tmp_path):
+    proc = _run_script(tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "done 2 failed 0" in proc.stdout
+    # the workers did not re-run the script: its top level ran once, in the parent
+    assert (tmp_path / "runs.txt").read_text().splitlines() == ["ran"]
+    rows = load_results(tmp_path / "u.sqlite").rows()
+    assert [r["status"] for r in rows] == ["done", "done"]
+
+
+def test_workers_that_import_the_script_get_the_guard_explained(tmp_path):
+    # Without the stand-in main module, spawn re-runs the script in each worker: the study call
+    # there is refused with the fix instead of the runner-lock and dead-worker errors.
+    proc = _run_script(tmp_path, "import contextlib\nimport casadi_codesign.study.execute as execute\n"
+                                 "execute.workers_without_main = contextlib.nullcontext")
+    assert proc.returncode == 1
+    assert "Study.run was called while a worker process was importing" in proc.stderr
+    assert 'Put the code that runs the study under `if __name__ == "__main__":`' in proc.stderr
+    assert "being written by another runner" not in proc.stderr

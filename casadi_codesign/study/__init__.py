@@ -27,7 +27,7 @@ from pathlib import Path
 
 from ..errors import StudyDatabaseError, StudyFileError
 from ..search_status import is_budget_status
-from .execute import EXECUTORS, make_executor, run_case
+from .execute import EXECUTORS, make_executor, refuse_start_while_importing_main, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
 from .store import ResultStore, RunnerLock, _is_empty_database
 
@@ -166,8 +166,15 @@ class Study:
             The database belongs to another definition or cannot be written; every
             case saved before the error is kept.
         ExecutorError
-            Unknown executor, unreachable scheduler (raised before anything is written).
+            Unknown executor, unreachable scheduler (raised before anything is written),
+            or a call made while a worker process of the calling script imports it.
+
+        Notes
+        -----
+        Worker processes import only the package, not the calling script, so a script
+        may run a study at its top level without ``if __name__ == "__main__":``.
         """
+        refuse_start_while_importing_main()
         t0 = time.perf_counter()
         if store is None:
             self._check_existing()

@@ -9,19 +9,23 @@ the seed is part of the definition, so results do not depend on the executor.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import os
 import signal
 import socket
+import sys
 import time
 import traceback
+import types
 from collections.abc import Iterable, Iterator
 
 from threadpoolctl import threadpool_limits
 
 from ..errors import CodesignError, ExecutorError
 
-__all__ = ["EXECUTORS", "build_case_problem", "make_executor", "run_case"]
+__all__ = ["EXECUTORS", "build_case_problem", "make_executor", "refuse_start_while_importing_main", "run_case",
+           "workers_without_main"]
 
 
 def build_case_problem(definition: dict, payload):
@@ -103,6 +107,54 @@ def run_case(task: dict) -> dict:
     return record
 
 
+# ---------------------------------------------------------------------- worker start-up
+@contextlib.contextmanager
+def workers_without_main() -> Iterator[None]:
+    """Start worker processes that do not import the calling script.
+
+    ``spawn`` workers are fresh interpreters, and by default :mod:`multiprocessing`
+    (and Dask's nannies, which use it) re-run the main script in each of them so that
+    objects defined there can be unpickled.  A script that starts a study at its top
+    level, without ``if __name__ == "__main__":``, would then start the study again in
+    every worker.  Workers here only need the package (:func:`run_case` and plain
+    data), so while they start, ``sys.modules["__main__"]`` is a stand-in without
+    ``__file__`` or ``__spec__``, which :mod:`multiprocessing` does not re-import: a
+    study runs the same with or without the guard.
+    """
+    main = sys.modules.get("__main__")
+    if main is None or (getattr(main, "__file__", None) is None and getattr(main, "__spec__", None) is None):
+        yield
+        return
+    stand_in = types.ModuleType("__main__")
+    stand_in.__spec__ = None
+    sys.modules["__main__"] = stand_in
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
+
+
+def refuse_start_while_importing_main(what: str = "Study.run") -> None:
+    """Raise :class:`ExecutorError` when called while a spawned worker imports the main script.
+
+    That happens when a script that starts worker processes itself (or through a
+    library) runs a study at its top level: every worker re-runs the script and would
+    start the study again (and then fail on the runner lock of the first).
+    """
+    # A "<module>" frame of "__mp_main__" exists only while multiprocessing's spawn
+    # start-up re-runs the main script in a new process (before its parent is even known).
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name == "<module>" and frame.f_globals.get("__name__") == "__mp_main__":
+            script = frame.f_globals.get("__file__", "your script")
+            raise ExecutorError(
+                f"{what} was called while a worker process was importing {script} (line {frame.f_lineno}): "
+                "worker processes are fresh interpreters that import the main script, so the study would start "
+                "again in each of them. Put the code that runs the study under `if __name__ == \"__main__\":`"
+            )
+        frame = frame.f_back
+
+
 # ---------------------------------------------------------------------- executors
 class SerialExecutor:
     """Every case in the calling process, in study order."""
@@ -171,13 +223,15 @@ class ProcessExecutor:
         from concurrent.futures import as_completed
         from concurrent.futures.process import BrokenProcessPool
 
-        futures = [self.pool.submit(run_case, t) for t in tasks]
+        with workers_without_main():  # processes are spawned on submit
+            futures = [self.pool.submit(run_case, t) for t in tasks]
         try:
             for fut in as_completed(futures):
                 yield fut.result()
         except BrokenProcessPool as exc:
             raise ExecutorError(
-                f"a worker process died ({exc}); the cases saved so far are kept: run the same command to resume"
+                f"a worker process died ({exc}; its own error, if it printed one, is above); the cases saved so far "
+                "are kept: run the same command to resume"
             ) from None
 
     def close(self, cancel: bool = False) -> None:
@@ -226,9 +280,10 @@ class DaskExecutor:
                     "`dask scheduler` is running there. Nothing was written"
                 ) from None
         else:
-            self.cluster = LocalCluster(
-                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
-            )
+            with workers_without_main():
+                self.cluster = LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
+                )
             self.client = Client(self.cluster)
 
     def map_unordered(self, tasks: Iterable[dict]) -> Iterator[dict]:

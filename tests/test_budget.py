@@ -1,0 +1,76 @@
+"""A search stopped by its evaluation budget says so: in its status, the CLI summary and study rows."""
+
+from __future__ import annotations
+
+import json
+
+import formulations
+from casadi_codesign.cli import main
+from casadi_codesign.study import Study
+
+
+def test_nelder_mead_budget_stopped_starts_are_reported(panel_problems):
+    problem = panel_problems["panel-b"]
+    cut = formulations.solve(problem, "nelder-mead", starts=2, seed=0, max_evaluations=25, restarts=0)
+    full = formulations.solve(problem, "nelder-mead", starts=2, seed=0, restarts=0)
+    assert cut.budget_stopped and cut.status.startswith("budget reached: 2 of 2 starts stopped at max_evaluations=25")
+    # each cut start used its whole budget (scipy may overshoot by up to a simplex of N + 1 points)
+    assert all(s.budget_stopped and 25 <= s.evaluations <= 25 + problem.n_modules + 2 for s in cut.starts)
+    # the full searches converged, needed more than the budget, and the cut search fell short of them
+    assert not full.budget_stopped and full.status == "ok"
+    assert all(not s.budget_stopped and s.evaluations > 25 for s in full.starts)
+    assert cut.margin < full.margin
+    assert cut.to_dict(matrices=False)["budget_stopped"] is True
+
+
+def test_cli_summary_and_json_say_budget_reached(tmp_path, capsys):
+    out = tmp_path / "o.json"
+    assert (
+        main(
+            [
+                "optimize",
+                "--payload",
+                "panel-b",
+                "--starts",
+                "1",
+                "--budget",
+                "20",
+                "--no-plot",
+                "--quiet",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert "status         budget reached: 1 of 1 starts stopped at max_evaluations=20" in text
+    assert "WARNING        the search ran out of its budget" in text
+    data = json.loads(out.read_text())
+    assert data["budget_stopped"] is True and data["starts"][0]["budget_stopped"] is True
+
+
+def test_study_rows_counts_and_report_separate_budget_stopped_cases(tmp_path, capsys):
+    study = Study.from_dict(
+        {
+            "study": {"name": "budget", "seed": 3},
+            "defaults": {"payload": "panel-b", "modules": 3, "starts": 1, "options": {"restarts": 0}},
+            "cases": [{"options": {"restarts": 0, "max_evaluations": 20}}, {"mass": 0.8}],
+        },
+        database=tmp_path / "b.sqlite",
+    )
+    summary = study.run(executor="serial", progress=False)
+    assert summary.done == 2 and summary.budget_stopped == 1
+    rows = study.results().rows()
+    assert [r["budget_stopped"] for r in rows] == [True, False]
+    assert rows[0]["solver_status"].startswith("budget reached") and rows[1]["solver_status"] == "ok"
+    assert rows[0]["evaluations"] >= 20 and rows[1]["evaluations"] > 20
+    counts = study.results().counts()
+    assert (counts["done"], counts["converged"], counts["budget_stopped"]) == (2, 1, 1)
+    report = study.results().report(tmp_path / "report")
+    text = (tmp_path / "report" / "summary.md").read_text()
+    assert "1 converged, 1 stopped by their evaluation budget" in text
+    assert "## Stopped by the evaluation budget (1)" in text and rows[0]["key"] in text
+    assert [r["key"] for r in report["budget_stopped"]] == [rows[0]["key"]]
+    assert main(["study", "status", str(tmp_path / "b.sqlite")]) == 0
+    assert f"budget-stopped {rows[0]['key']}" in capsys.readouterr().out
