@@ -210,7 +210,8 @@ def cmd_simulate(args) -> int:
     if args.plot:
         from .plot_simulation import plot_run
 
-        title = f"{record['payload']}: {args.scenario}"
+        title = (f"{record['payload']}, {record['modules']} modules: {args.scenario} scenario, "
+                 f"{args.controller} controller, seed {args.seed}")
         print(f"  plot           {plot_run(result, args.plot, title)}")
     if args.csv:
         print(f"  csv            {_write_csv(args.csv, result)}")

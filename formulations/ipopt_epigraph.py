@@ -115,6 +115,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
+from casadi_codesign.angles import check_radians
 from casadi_codesign.derivatives import SensitivityCallback, SensitivityEngine
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.pipeline import Design, Problem, StartResult, budget_status, canonical_theta
@@ -547,6 +548,9 @@ def _solve_starts(
         status, w_opt = max(good, key=lambda c: margin_at(builder.theta_of(c[1]))) if good else candidates[0]
         return status, total_iters, w_opt, moves
 
+    if theta0 is not None:
+        # a user-given start: refuse values that look like degrees (any |θ| > 2π)
+        check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
     first = problem.evenly_spaced() if theta0 is None else problem.model.check_theta(theta0)
     rng = np.random.default_rng(seed)
     start_points = _draw_starts(n, starts, rng, first)
