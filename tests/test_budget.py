@@ -72,5 +72,9 @@ def test_study_rows_counts_and_report_separate_budget_stopped_cases(tmp_path, ca
     assert "1 converged, 1 stopped by their evaluation budget" in text
     assert "## Stopped by the evaluation budget (1)" in text and rows[0]["key"] in text
     assert [r["key"] for r in report["budget_stopped"]] == [rows[0]["key"]]
+    # both cases have N = 3: no margin-against-modules plot, and the summary says why
+    assert "margin_vs_modules" not in report["files"] and not (tmp_path / "report" / "margin_vs_modules.png").exists()
+    assert "](margin_vs_modules.png)" not in text and any("values of modules" in n for n in report["notes"])
+    assert (tmp_path / "report" / "margin_vs_mass.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["study", "status", str(tmp_path / "b.sqlite")]) == 0
     assert f"budget-stopped {rows[0]['key']}" in capsys.readouterr().out

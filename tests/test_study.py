@@ -472,13 +472,20 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
 
     out = tmp_path / "report"
     assert main(["study", "report", str(study_file), "--out", str(out), "--json", str(tmp_path / "r.json")]) == 0
-    for name in ("margin_vs_mass.png", "margin_vs_modules.png", "layouts.png"):
+    for name in ("margin_vs_mass.png", "layouts.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # every finished case has N = 3: a plot against the module count would show one x value
+    assert not (out / "margin_vs_modules.png").exists()
     summary = (out / "summary.md").read_text()
+    assert "](margin_vs_modules.png)" not in summary and "](margin_vs_mass.png)" in summary
     failed_keys = [r["key"] for r in rows if r["status"] == "failed"]
     assert all(k in summary for k in failed_keys) and "InfeasibleHover" in summary
     report = json.loads((tmp_path / "r.json").read_text())
-    assert report["notes"] == [] and {b["payload"] for b in report["best"]} == {"panel-b", "panel-c"}
+    # panel-b has one finished case: no panel of its own against the mass
+    assert report["notes"] == ["margin_vs_mass.png: payload(s) panel-b left out (one value of mass each)",
+                               "margin_vs_modules.png not drawn: no payload has cases at two or more values of "
+                               "modules (all at 3)"]
+    assert {b["payload"] for b in report["best"]} == {"panel-b", "panel-c"}
 
 
 def test_quick_example_from_readme(tmp_path):

@@ -55,12 +55,25 @@ def _varying(rows: list[dict], exclude: str) -> list[str]:
     return [f for f in SWEEP_FIELDS if f != exclude and len({r[f] for r in rows}) > 1]
 
 
-def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path):
+def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path) -> tuple[Path | None, str | None]:
+    """The plot of margin against ``x_field``, one panel per payload whose cases span two or more values.
+
+    Returns ``(path, None)``, or ``(None, reason)`` when no payload has two values of
+    ``x_field`` (a plot of one x value per panel shows nothing a table does not).
+    """
     from ..plot import save_figure
 
     by_payload: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
         by_payload[r["payload"]].append(r)
+    single = {p: prs[0][x_field] for p, prs in by_payload.items() if len({r[x_field] for r in prs}) < 2}
+    if single:
+        by_payload = {p: prs for p, prs in by_payload.items() if p not in single}
+    if not by_payload:
+        path.unlink(missing_ok=True)  # an earlier report's plot would no longer match the summary
+        values = sorted({str(v) for v in single.values()})
+        return None, (f"{path.name} not drawn: no payload has cases at two or more values of {x_field} "
+                      f"(all at {', '.join(values)})" if single else f"{path.name} not drawn: no finished case")
     n = max(1, len(by_payload))
     fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.0), squeeze=False)
     for ax, (payload, prs) in zip(axes[0], sorted(by_payload.items())):
@@ -86,9 +99,10 @@ def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path)
         ax.grid(alpha=0.3)
         if len(series) > 1 or fields:
             ax.legend(fontsize=7)
-    if not by_payload:
-        axes[0][0].text(0.5, 0.5, "no finished case", ha="center", va="center")
-    return save_figure(fig, path)
+    note = None
+    if single:
+        note = (f"{path.name}: payload(s) {', '.join(sorted(single))} left out (one value of {x_field} each)")
+    return save_figure(fig, path), note
 
 
 def _best_per_group(rows: list[dict]) -> list[dict]:
@@ -108,8 +122,11 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
     shown = best[:_GALLERY_MAX]
     cols = min(4, max(1, len(shown)))
     nrows = max(1, math.ceil(len(shown) / cols))
-    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.2 * nrows), squeeze=False)
+    # constrained layout keeps titles, tick labels and axis labels of neighbouring panels apart
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.6 * cols, 4.9 * nrows), squeeze=False, layout="constrained")
     notes = []
+    if len(best) > len(shown):
+        notes.append(f"layouts.png shows the first {len(shown)} of {len(best)} payload and module-count groups")
     for ax in axes.ravel()[len(shown):]:
         ax.axis("off")
     for ax, row in zip(axes.ravel(), shown):
@@ -126,8 +143,16 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
                 f"case {row['key']}: re-evaluated margin {ev.margin_closed_form:.6g} differs from the stored "
                 f"{row['margin']:.6g} (payload file or package changed since the run?)"
             )
+        stopped = "  [budget reached]" if row.get("budget_stopped") else ""
         draw_layout(ax, ev, title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
-                                  f"margin {row['margin']:.4f}, key {row['key']}")
+                                  f"margin {row['margin']:.4f}{stopped}\ncase {row['key'][:8]}")
+        if stopped:
+            ax.title.set_color("#b00000")
+        index = int(np.flatnonzero(axes.ravel() == ax)[0])
+        if index // cols != nrows - 1 and index + cols < len(shown):
+            ax.set_xlabel("")  # the panel below carries the x label
+        if index % cols:
+            ax.set_ylabel("")
     if not shown:
         axes[0][0].text(0.5, 0.5, "no finished case", ha="center", va="center")
         axes[0][0].axis("off")
@@ -150,13 +175,17 @@ def write_report(results, folder: Path) -> dict:
     done = [r for r in rows if r["status"] == "done" and _finite(r["margin"])]
     failed = [r for r in rows if r["status"] == "failed"]
     plt = _pyplot()
-    files = {
-        "margin_vs_mass": _plot_against(plt, done, "mass", "payload mass [kg]", folder / "margin_vs_mass.png"),
-        "margin_vs_modules": _plot_against(plt, done, "modules", "number of modules N",
-                                           folder / "margin_vs_modules.png"),
-    }
+    files, notes = {}, []
+    for key, field_name, label in (("margin_vs_mass", "mass", "payload mass [kg]"),
+                                   ("margin_vs_modules", "modules", "number of modules N")):
+        path, note = _plot_against(plt, done, field_name, label, folder / f"{key}.png")
+        if path is not None:
+            files[key] = path
+        if note:
+            notes.append(note)
     best = _best_per_group(done)
-    files["layouts"], notes = _gallery(plt, results, best, folder / "layouts.png")
+    files["layouts"], gallery_notes = _gallery(plt, results, best, folder / "layouts.png")
+    notes += gallery_notes
     wall = sum(r["wall_time"] or 0.0 for r in rows if r["status"] != "pending")
     lines = [
         f"# Study `{results.name}`",
@@ -166,10 +195,8 @@ def write_report(results, folder: Path) -> dict:
         f"{counts['failed']} failed, {counts['pending']} pending. Compute time of the finished cases {wall:.3g} s "
         f"(mean {wall / max(1, counts['done'] + counts['failed']):.3g} s per case).",
         "",
-        "![margin against mass](margin_vs_mass.png)",
-        "",
-        "![margin against module count](margin_vs_modules.png)",
-        "",
+        *(["![margin against mass](margin_vs_mass.png)", ""] if "margin_vs_mass" in files else []),
+        *(["![margin against module count](margin_vs_modules.png)", ""] if "margin_vs_modules" in files else []),
         "![best layouts](layouts.png)",
         "",
         "## Best case per payload and module count",
