@@ -494,6 +494,7 @@ def test_quick_example_from_readme(tmp_path):
     assert main(["study", "run", str(ROOT / "studies" / "quick.toml"), "--database", str(db), "--quiet"]) == 0
     counts = load_results(db).counts()
     assert counts["pending"] == 0 and counts["failed"] == 1 and counts["done"] == counts["total"] - 1
+    assert counts["budget_stopped"] == 0  # the example's budget is enough for every search to converge
     assert main(["study", "report", str(db), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "summary.md").exists()
 
