@@ -128,6 +128,8 @@ def _differences(recorded: dict, current: dict, limit: int = 6) -> list[str]:
     a, b = _flat(json.loads(_canonical(recorded))), _flat(json.loads(_canonical(current)))
     out = []
     for k in sorted(set(a) | set(b)):
+        if k == "payload.source":  # where the file was read from: its content is checked by SHA-256
+            continue
         va, vb = a.get(k), b.get(k)
         if isinstance(va, list) and isinstance(vb, list):
             fa, fb = np.ravel(np.asarray(va, dtype=object)), np.ravel(np.asarray(vb, dtype=object))

@@ -96,13 +96,15 @@ def test_optimize_design_drives_evaluate_simulate_codegen(tmp_path, capsys):
     )
 
 
-def test_design_refuses_changed_or_missing_payload_file(tmp_path, capsys):
+def test_design_refuses_changed_or_missing_payload_file(tmp_path, capsys, monkeypatch):
     toml = tmp_path / "crate.toml"
     toml.write_text(PALLET)
     e = tmp_path / "e.json"
-    assert main(["evaluate", "--payload", str(toml), "--theta-deg", "45,135,225,315", "--json", str(e)]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--payload", "crate.toml", "--theta-deg", "45,135,225,315", "--json", str(e)]) == 0
     rec = _json(e)["problem"]["payload"]
     assert rec["path"] == str(toml.resolve()) and len(rec["sha256"]) == 64
+    monkeypatch.chdir(tmp_path.parent)  # read back from elsewhere: the file is found by its recorded path
     assert main(["evaluate", "--design", str(e)]) == 0
     capsys.readouterr()
 
