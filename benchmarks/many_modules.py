@@ -24,9 +24,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-import formulations  # noqa: E402
-from casadi_codesign import Problem, load_payload  # noqa: E402
-from casadi_codesign.io import atomic_write_bytes, write_json_atomic  # noqa: E402
+from casadi_codesign import (  # noqa: E402
+    Problem,
+    formulations,  # noqa: E402
+    load_payload,
+)
+from casadi_codesign.files import atomic_write_bytes, write_json_atomic  # noqa: E402
 from casadi_codesign.threads import single_threaded_blas  # noqa: E402
 
 

@@ -9,7 +9,7 @@ All ratios come from one run on one machine; see ``casadi_codesign/benchmark.py`
 
 import sys
 
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", *sys.argv[1:]]))

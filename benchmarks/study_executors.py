@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from casadi_codesign.io import atomic_write_bytes, write_json_atomic
+from casadi_codesign.files import atomic_write_bytes, write_json_atomic
 from casadi_codesign.study import Study
 
 FIELDS = ("status", "theta", "margin", "h2_cost", "K", "evaluations", "error")

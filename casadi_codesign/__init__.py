@@ -9,13 +9,14 @@ transportation systems").
 Quick use::
 
     from casadi_codesign import Problem, load_payload
-    import formulations
+    from casadi_codesign import formulations
 
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
     design = formulations.solve(problem, "nelder-mead", starts=8, seed=0)
 """
 
+from .cost import COST_BACKENDS, CostCallback, Design, Evaluation, Problem, Weights, canonical_theta
 from .errors import (
     BackendError,
     CodesignError,
@@ -26,12 +27,8 @@ from .errors import (
     RiccatiError,
     SolverError,
 )
-from .geometry import Payload
-from .io import load_payload
-from .model import RigidBodyModel
-from .pipeline import COST_BACKENDS, CostCallback, Design, Evaluation, Problem, Weights, canonical_theta
-from .presets import preset, preset_names
-from .vehicle import ThrustModule
+from .payload import Payload, load_payload, preset, preset_names
+from .vehicle import RigidBodyModel, ThrustModule
 
 __version__ = "0.1.0"
 

@@ -1,4 +1,4 @@
-"""Loading payloads by name or path, and writing results atomically."""
+"""Writing results atomically (JSON and bytes), with numpy values made JSON-safe."""
 
 from __future__ import annotations
 
@@ -10,48 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PayloadFileError
-from .geometry import Payload, load_payload_file
-from .presets import PRESETS, preset
-
-__all__ = ["load_payload", "write_json_atomic", "atomic_write_bytes", "to_jsonable"]
-
-MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
-
-
-def load_payload(spec: str | Path, mass: float | None = None) -> tuple[Payload, int | None]:
-    """A payload from a preset name, a payload TOML file or a mesh file.
-
-    Parameters
-    ----------
-    spec : str or Path
-        ``"panel-a"`` (see :mod:`.presets`), ``"pallet.toml"``, or ``"part.stl"``.
-    mass : float, optional
-        Payload mass in kg: required for a mesh, overrides a preset's or file's mass.
-
-    Returns
-    -------
-    payload : Payload
-    modules : int or None
-        The default module count of the preset or file, if it has one.
-    """
-    spec_s = str(spec)
-    if spec_s in PRESETS:
-        payload, modules = preset(spec_s)
-        return (payload if mass is None else payload.with_mass(mass)), modules
-    path = Path(spec_s)
-    suffix = path.suffix.lower()
-    if suffix == ".toml":
-        return load_payload_file(path, mass)
-    if suffix in MESH_SUFFIXES:
-        if mass is None:
-            raise PayloadFileError(f"mesh payload {spec_s!r} needs a mass: pass --mass KG (or mass=...)")
-        return Payload.from_mesh(path, mass), None
-    raise PayloadFileError(
-        f"cannot load payload {spec_s!r}: give a preset ({', '.join(PRESETS)}), a .toml file, "
-        f"or a mesh ({', '.join(sorted(MESH_SUFFIXES))})"
-    )
-
+__all__ = ["write_json_atomic", "atomic_write_bytes", "to_jsonable"]
 
 def to_jsonable(obj):
     """Recursively convert numpy types; non-finite floats become strings ("inf", "nan")."""

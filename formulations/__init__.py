@@ -1,42 +1,63 @@
-"""Solver formulations of the layout co-design problem.
+"""Solver formulations of the layout co-design problem (installed as ``casadi_codesign.formulations``).
 
-Each formulation is a module with a ``solve(problem, **options) -> Design`` function
-and registers itself in :data:`FORMULATIONS`.  All share one
-:class:`casadi_codesign.Problem` and return one :class:`casadi_codesign.Design`, so
-they can be run on the same problem and compared.
+Each formulation is a function ``solve(problem, **options) -> Design`` registered in
+:data:`FORMULATIONS`; :func:`get_formulation` is the one lookup (it raises
+:class:`~casadi_codesign.errors.ParameterError` naming the valid formulations).  All
+share one :class:`casadi_codesign.cost.Problem` and return one
+:class:`casadi_codesign.cost.Design`, so they can be run on the same problem and
+compared (:mod:`.comparison`).  :mod:`.nelder_mead` is the paper's derivative-free
+multi-start search, :mod:`.ipopt_epigraph` the two IPOPT epigraph formulations and
+:mod:`.starts` the seeded start layouts they share.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from typing import Protocol
 
+from casadi_codesign.cost.design import Design
+from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import ParameterError
-from casadi_codesign.pipeline import Design, Problem
 
 from . import ipopt_epigraph, nelder_mead
 
-__all__ = ["FORMULATIONS", "solve", "names"]
+__all__ = ["DEFAULT", "FORMULATIONS", "Formulation", "get_formulation", "names", "register_formulation", "solve"]
+
+
+class Formulation(Protocol):
+    """What every formulation is: a function of a problem and keyword options returning a Design."""
+
+    def __call__(self, problem: Problem, **options) -> Design: ...
+
 
 #: Formulations by name.
-FORMULATIONS: dict[str, Callable[..., Design]] = {
+FORMULATIONS: dict[str, Formulation] = {
     "nelder-mead": nelder_mead.solve,
     "ipopt-closed-form": ipopt_epigraph.solve_closed_form,
     "ipopt-kkt": ipopt_epigraph.solve_kkt,
 }
 
+#: The formulation used when none is named.
 DEFAULT = "nelder-mead"
 
 
 def names() -> list[str]:
+    """Names of the registered formulations, in registration order."""
     return list(FORMULATIONS)
+
+
+def register_formulation(name: str, solve_fn: Formulation) -> None:
+    """Register ``solve_fn(problem, **options) -> Design`` under ``name``."""
+    FORMULATIONS[name] = solve_fn
+
+
+def get_formulation(name: str) -> Formulation:
+    """The formulation registered as ``name``; :class:`ParameterError` listing the valid names otherwise."""
+    try:
+        return FORMULATIONS[name]
+    except KeyError:
+        raise ParameterError(f"unknown formulation {name!r}; valid formulations: {', '.join(names())}") from None
 
 
 def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
     """Run formulation ``formulation`` on ``problem``."""
-    try:
-        fn = FORMULATIONS[formulation]
-    except KeyError:
-        raise ParameterError(
-            f"unknown formulation {formulation!r}; valid formulations: {', '.join(names())}"
-        ) from None
-    return fn(problem, **options)
+    return get_formulation(formulation)(problem, **options)

@@ -5,7 +5,7 @@ Agreement (issue "every formulation checking the others") means both:
 * the best margins of all formulations agree within ``MARGIN_RTOL`` (1e-6) relative,
   ``|a - b| <= rtol * max(|a|, |b|)`` for every pair;
 * at each formulation's optimum, every registered cost backend
-  (:data:`casadi_codesign.pipeline.COST_BACKENDS`, so backends added later join
+  (:data:`casadi_codesign.cost.COST_BACKENDS`, so backends added later join
   automatically) gives the same margin within ``BACKEND_RTOL`` (1e-9) relative.
 
 A formulation that raises, returns an overlapping layout, or reports a non-"ok"
@@ -19,8 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from casadi_codesign.cost.backends import backend_names
+from casadi_codesign.cost.design import Design
+from casadi_codesign.cost.problem import Problem
+from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import CodesignError
-from casadi_codesign.pipeline import COST_BACKENDS, Design, Problem
 from casadi_codesign.threads import single_threaded_blas
 
 from . import FORMULATIONS, solve
@@ -29,7 +32,6 @@ __all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compa
 
 MARGIN_RTOL = 1e-6
 BACKEND_RTOL = 1e-9
-SPACING_TOL = 1e-6
 
 
 def rel_diff(values) -> float:
@@ -66,7 +68,7 @@ class FormulationRun:
     def ok(self) -> bool:
         d = self.design
         return (d is not None and d.status.startswith("ok")
-                and d.problem.spacing_violation(d.theta) <= SPACING_TOL and self.backend_spread <= BACKEND_RTOL)
+                and d.problem.spacing_violation(d.theta) <= SPACING_TOLERANCE and self.backend_spread <= BACKEND_RTOL)
 
     @property
     def status(self) -> str:
@@ -113,7 +115,7 @@ class Comparison:
                 continue
             if not r.design.status.startswith("ok"):
                 out.append(f"{r.formulation} status {r.design.status!r}")
-            if r.design.problem.spacing_violation(r.design.theta) > SPACING_TOL:
+            if r.design.problem.spacing_violation(r.design.theta) > SPACING_TOLERANCE:
                 out.append(f"{r.formulation} returned overlapping modules")
             if r.backend_spread > BACKEND_RTOL:
                 out.append(f"{r.formulation}: backends differ by {r.backend_spread:.2e} relative (> {BACKEND_RTOL:g})")
@@ -128,7 +130,7 @@ class Comparison:
             "margin_rtol": MARGIN_RTOL,
             "backend_rtol": BACKEND_RTOL,
             "margin_spread": self.margin_spread,
-            "backends": sorted(COST_BACKENDS),
+            "backends": sorted(backend_names()),
             "reasons": self.reasons(),
             "runs": [r.to_dict() for r in self.runs],
         }
@@ -147,7 +149,7 @@ class Comparison:
                 lines.append(f"{'':<18}   θ = [{theta}]")
         verdict = "YES" if self.agree else "NO"
         lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
-                     f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(COST_BACKENDS))} within {BACKEND_RTOL:g} "
+                     f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
                      f"at every optimum)")
         lines.extend(f"  - {why}" for why in self.reasons())
         return "\n".join(lines)
@@ -181,7 +183,7 @@ def compare_formulations(
         run = FormulationRun(name, design, error, time.perf_counter() - t0)
         if design is not None:
             with single_threaded_blas():
-                for backend in sorted(COST_BACKENDS):
+                for backend in sorted(backend_names()):
                     try:
                         run.backend_margins[backend] = float(problem.cost(design.theta, backend)[0])
                     except CodesignError as exc:

@@ -113,12 +113,14 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from casadi_codesign.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.design import Design, StartResult
+from casadi_codesign.cost.problem import Problem, canonical_theta
+from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
-from casadi_codesign.pipeline import Design, Problem, StartResult, canonical_theta
 from casadi_codesign.threads import single_threaded_blas
 
-from .nelder_mead import _draw_starts
+from .starts import draw_starts
 
 __all__ = ["solve_closed_form", "solve_kkt", "SUCCESS_STATUSES"]
 
@@ -147,9 +149,6 @@ IPOPT_OPTIONS = {
 #: Box on the facet duals of ``ipopt-kkt``, in units of the hyperplane dual
 #: ``2 (u_h - u_l) / σ_min²`` of the evenly spaced layout.
 DUAL_BOX = 100.0
-
-#: Spacing violation (m, summed over pairs) above which a returned layout counts as overlapping.
-SPACING_TOL = 1e-6
 
 
 def _spacing(problem: Problem, theta):
@@ -442,7 +441,7 @@ def _solve_starts(
 
     def acceptable(status, w_opt):
         return (w_opt is not None and status in SUCCESS_STATUSES
-                and problem.spacing_violation(builder.theta_of(w_opt)) <= SPACING_TOL
+                and problem.spacing_violation(builder.theta_of(w_opt)) <= SPACING_TOLERANCE
                 and np.isfinite(margin_at(builder.theta_of(w_opt))))
 
     def off_kinks(theta):
@@ -479,7 +478,7 @@ def _solve_starts(
                      ubg=np.full(repair.ng, np.inf))
         status = str(repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[:n]
-        if not margin_at(th1) > 0 or problem.spacing_violation(th1) > SPACING_TOL:
+        if not margin_at(th1) > 0 or problem.spacing_violation(th1) > SPACING_TOLERANCE:
             return None, status
         return th1, status
 
@@ -488,7 +487,7 @@ def _solve_starts(
         th0 = np.asarray(th0, dtype=float)
         repaired_starts.append(False)
         if builder.needs_hover_feasible_start and (
-                not margin_at(th0) > 0 or problem.spacing_violation(th0) > SPACING_TOL):
+                not margin_at(th0) > 0 or problem.spacing_violation(th0) > SPACING_TOLERANCE):
             th0, st = repaired(th0)
             repaired_starts[-1] = th0 is not None
             if th0 is None:
@@ -545,7 +544,7 @@ def _solve_starts(
 
     first = problem.evenly_spaced() if theta0 is None else problem.model.check_theta(theta0)
     rng = np.random.default_rng(seed)
-    start_points = _draw_starts(n, starts, rng, first)
+    start_points = draw_starts(n, starts, rng, first)
     if theta0 is not None:
         start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
     iterator = start_points
@@ -577,7 +576,7 @@ def _solve_starts(
         extras_per_start.append(info)
 
     def feasible(r):
-        return np.isfinite(r.margin) and problem.spacing_violation(r.theta) <= SPACING_TOL
+        return np.isfinite(r.margin) and problem.spacing_violation(r.theta) <= SPACING_TOLERANCE
 
     converged = [i for i, r in enumerate(results) if r.success and feasible(r)]
     status = "ok"

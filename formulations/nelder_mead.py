@@ -24,9 +24,15 @@ import time
 import numpy as np
 import scipy.optimize
 
+from casadi_codesign.cost.backends import DEFAULT_BACKEND, get_backend
+from casadi_codesign.cost.callbacks import CostCallback
+from casadi_codesign.cost.design import Design, StartResult
+from casadi_codesign.cost.problem import Problem, canonical_theta
+from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import InfeasibleHover, ParameterError
-from casadi_codesign.pipeline import COST_BACKENDS, CostCallback, Design, Problem, StartResult, canonical_theta
 from casadi_codesign.threads import single_threaded_blas
+
+from .starts import draw_starts
 
 __all__ = ["solve"]
 
@@ -39,22 +45,11 @@ _HOVER_PENALTY = 1e6
 SPACING_PENALTY = 100.0
 
 
-def _draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
-    out = [canonical_theta(first)]
-    tries = 0
-    while len(out) < starts and tries < 100 * starts:
-        tries += 1
-        cand = canonical_theta(rng.uniform(0.0, 2 * np.pi, n))
-        if all(np.max(np.abs(np.angle(np.exp(1j * (cand - o))))) > 1e-3 for o in out):
-            out.append(cand)
-    return out
-
-
 def solve(
     problem: Problem,
     starts: int = 8,
     seed: int = 0,
-    backend: str = "python",
+    backend: str = DEFAULT_BACKEND,
     initial_step: float = 0.4,
     xatol: float = 1e-7,
     fatol: float = 1e-10,
@@ -118,7 +113,7 @@ def solve(
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
             progress, check_backend, objective_wrapper) -> Design:
     # Generated-cost backends give margin and spacing violation in one call (no Callback).
-    terms = getattr(COST_BACKENDS[backend], "objective_terms", None)
+    backend_impl = get_backend(backend)
     fast_calls = [0]
     t0 = time.perf_counter()
 
@@ -127,9 +122,10 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
 
     def objective(theta: np.ndarray) -> float:
         try:
+            terms = backend_impl.objective_terms(problem, theta)
             if terms is not None:
                 fast_calls[0] += 1
-                margin, spacing = terms(problem, theta)
+                margin, spacing = terms
             else:
                 margin, spacing = float(cb(theta)[0]), None
         except InfeasibleHover:
@@ -141,7 +137,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         return -margin + SPACING_PENALTY * spacing
 
     results: list[StartResult] = []
-    iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
+    iterator = draw_starts(n, starts, rng, problem.evenly_spaced())
     if progress:
         from tqdm import tqdm
 
@@ -181,7 +177,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 message=str(res.message),
             )
         )
-    feasible = [r for r in results if problem.spacing_violation(r.theta) <= 1e-6] or results
+    feasible = [r for r in results if problem.spacing_violation(r.theta) <= SPACING_TOLERANCE] or results
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)

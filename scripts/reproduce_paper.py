@@ -42,13 +42,17 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import formulations  # noqa: E402
-from casadi_codesign import Problem, load_payload  # noqa: E402
-from casadi_codesign.hinf import hinf_design_gain, hinf_norm  # noqa: E402
-from casadi_codesign.io import atomic_write_bytes, write_json_atomic  # noqa: E402
-from casadi_codesign.plot import _pyplot, draw_layout, save_figure  # noqa: E402
-from casadi_codesign.plot_simulation import plot_runs  # noqa: E402
-from casadi_codesign.simulate import (  # noqa: E402
+from casadi_codesign import (  # noqa: E402
+    Problem,
+    formulations,  # noqa: E402
+    load_payload,
+)
+from casadi_codesign.control.hinf import hinf_design_gain, hinf_norm  # noqa: E402
+from casadi_codesign.files import atomic_write_bytes, write_json_atomic  # noqa: E402
+from casadi_codesign.plots.layout import draw_layout, pyplot, save_figure  # noqa: E402
+from casadi_codesign.plots.simulation import plot_runs  # noqa: E402
+from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation  # noqa: E402
+from casadi_codesign.simulation.simulators import (  # noqa: E402
     NOMINAL_INTENSITY,
     ClosedLoop,
     Wind,
@@ -57,7 +61,6 @@ from casadi_codesign.simulate import (  # noqa: E402
     step_metrics,
     tracking_metrics,
 )
-from casadi_codesign.validation import covariance_check, predicted_saturation  # noqa: E402
 
 CHANNELS = ("x", "y", "z", "yaw", "pitch", "roll")  # the paper's row order
 UNITS = {"x": "m", "y": "m", "z": "m", "yaw": "rad", "pitch": "rad", "roll": "rad"}
@@ -170,7 +173,7 @@ def designs(args, report):
     report.table("designs", ["payload", "layout", "theta [deg]", "margin (unit)", "margin QP", "margin (nominal W)",
                              "J*", "spacing violation [m]", "pred. x [m]", "pred. y [m]", "pred. z [m]",
                              "pred. yaw [rad]", "pred. pitch [rad]", "pred. roll [rad]"], rows)
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 9))
     for j, name in enumerate(("panel-a", "panel-b", "panel-c")):
         for i, key in enumerate(("opt", "sub")):
@@ -267,7 +270,7 @@ def step_experiment(args, report, d):
                    "entry into the ±5 % band; rise: 10–90 %.")
     report.table("step", ["layout", "overshoot [%]", "settling time [s]", "rise time [s]", "peak |z error| [m]",
                           "peak |pitch| [deg]", "saturation fraction", "min Mahalanobis", "status"], rows)
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for label, r in runs.items():
         axes[0].plot(r.time, r.state[:, 0], label=f"x {label}")
@@ -341,7 +344,7 @@ def circle_experiment(args, report, d):
                    f"reference, no acceleration feedforward), nominal noise, mean over {args.runs} seeds.")
     report.table("circle", ["layout", "RMS error after ramp [m]", "RMS horizontal error [m]", "max error [m]",
                             "mean radius [m]", "diverged runs"], rows)
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
     ref = examples["Opt."].reference
     ax.plot(ref[:, 0], ref[:, 1], "k:", label="reference")
@@ -397,7 +400,7 @@ def hinf_experiment(args, report, d):
 
 def validation(args, report, d):
     rows = []
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 5))
     for name in ("panel-a", "panel-b"):
         ev = d[name]["opt"]

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
 
 
 def test_compare_prints_the_table_and_writes_json(tmp_path, capsys):

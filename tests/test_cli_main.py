@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from casadi_codesign.cli import build_parser, main
+from casadi_codesign.cli.main import build_parser, main
 
 MATRIX_KEYS = {"A", "B", "Bd", "C", "D", "K", "S1", "S2", "Sigma_u", "ubar", "u_min", "u_max"}
 

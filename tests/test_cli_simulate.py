@@ -9,7 +9,8 @@ import pytest
 import scipy.linalg
 
 from casadi_codesign import Problem, load_payload
-from casadi_codesign.cli import main, parse_theta
+from casadi_codesign.cli.common import parse_theta
+from casadi_codesign.cli.main import main
 
 THETA_A = "0,1.5707963,3.1415927,4.712389"
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Problem, load_payload
+from casadi_codesign.control.hinf import hinf_design_gain, hinf_norm, hinf_riccati, hinf_state_feedback
 from casadi_codesign.errors import RiccatiError
-from casadi_codesign.hinf import hinf_design_gain, hinf_norm, hinf_riccati, hinf_state_feedback
 
 RTOL = 1e-4
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import RiccatiError
-from casadi_codesign.control import closed_loop_covariance, controllability_defect, lqr
+from casadi_codesign.control.lqr import closed_loop_covariance, controllability_defect, lqr
 
 
 def test_scalar_lqr_is_sqrt_qr():

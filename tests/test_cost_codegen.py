@@ -19,10 +19,10 @@ from casadi_codesign import (
     InfeasibleHover,
     Problem,
     RiccatiError,
-    codegen,
     load_payload,
 )
-from casadi_codesign.codegen import CodegenOptions
+from casadi_codesign.cost import codegen
+from casadi_codesign.cost.codegen import CodegenOptions, build, runtime
 
 #: Fast compiles for tests (speed of the library is measured in benchmarks/, not here).
 FAST = {"compiler_flags": ("-O0",)}
@@ -36,7 +36,7 @@ def rel(a, b):
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path_factory.getbasetemp() / "codegen-cache"))
-    monkeypatch.setattr(codegen, "DEFAULT_OPTIONS", CodegenOptions(**FAST))
+    monkeypatch.setattr(runtime, "DEFAULT_OPTIONS", CodegenOptions(**FAST))
 
 
 @pytest.fixture(scope="module")
@@ -132,17 +132,17 @@ def test_cache_reuses_unchanged_and_rebuilds_changed(panel, tmp_path):
     meta = json.loads(first.metadata.read_text())
     assert meta["hash"] == first.hash and meta["compiled"] is True
     mtime = first.library.stat().st_mtime_ns
-    count = codegen.COMPILE_COUNT
+    count = build.COMPILE_COUNT
 
     again = codegen.generate_library(Problem(panel, 2, clearance=0.0), out_dir=out, options=opts)
     assert again.reused and again.hash == first.hash
-    assert codegen.COMPILE_COUNT == count
+    assert build.COMPILE_COUNT == count
     assert again.library.stat().st_mtime_ns == mtime
 
     heavier = Problem(panel.with_mass(1.5), 2, clearance=0.0)
     changed = codegen.generate_library(heavier, out_dir=out, options=opts)
     assert not changed.reused and changed.hash != first.hash
-    assert codegen.COMPILE_COUNT == count + 1
+    assert build.COMPILE_COUNT == count + 1
     assert json.loads(changed.metadata.read_text())["hash"] == changed.hash
     # The rebuilt library computes the changed problem.
     fn, grad, spacing = changed.load_direct()
@@ -235,7 +235,7 @@ def test_problem_backends_and_callback(panel):
 
 def test_nelder_mead_on_c_backend_matches_python(panel):
     """Same search, same evaluations, same best layout on the C and python backends (2 starts)."""
-    import formulations
+    from casadi_codesign import formulations
 
     problem = Problem(panel, 3)
     kw = {"starts": 2, "seed": 1, "max_evaluations": 150, "check_backend": "python"}

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import ParameterError, Problem, load_payload
-from casadi_codesign.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
 from tests._polygons import away_from_vertices, random_polygon
 
 RTOL = 1e-6

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Problem, load_payload
-from casadi_codesign.margin import closed_form_margin, input_covariance_factor, qp_margin
+from casadi_codesign.cost.margin import closed_form_margin, input_covariance_factor, qp_margin
 
 from conftest import rel_close
 

@@ -15,7 +15,7 @@ from casadi_codesign import (
     ThrustModule,
     load_payload,
 )
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
 
 
 def test_self_intersecting_polygon():

@@ -7,11 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-import formulations
-from casadi_codesign import ParameterError, Problem, load_payload
+from casadi_codesign import ParameterError, Problem, formulations, load_payload
+from casadi_codesign.cost import SPACING_TOLERANCE
+from casadi_codesign.formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
 from casadi_codesign.threads import single_threaded_blas
-from formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
-from formulations.ipopt_epigraph import SPACING_TOL
 from tests._polygons import random_polygon
 
 ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt")
@@ -23,7 +22,7 @@ def _check_comparison(comp):
         assert r.design is not None, r.error
         assert r.design.status.startswith("ok"), (r.formulation, r.design.status)
         # No returned layout lets modules overlap.
-        assert comp.problem.spacing_violation(r.design.theta) <= SPACING_TOL
+        assert comp.problem.spacing_violation(r.design.theta) <= SPACING_TOLERANCE
         assert r.backend_spread <= BACKEND_RTOL, (r.formulation, r.backend_margins)
         # The re-check of the design with the literal facet QPs.
         qp = r.design.evaluation.margin_qp
@@ -85,7 +84,7 @@ def test_ipopt_not_converging_is_reported_with_a_warning():
     assert d.status.startswith("not converged")
     assert "Maximum_Iterations_Exceeded" in d.status
     assert not any(s.success for s in d.starts)
-    assert problem.spacing_violation(d.theta) <= SPACING_TOL
+    assert problem.spacing_violation(d.theta) <= SPACING_TOLERANCE
 
 
 def test_kkt_repairs_a_start_infeasible_for_hover():
@@ -99,7 +98,7 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
     assert d.extras["ipopt"]["start_repaired"] is True
     assert d.starts[0].success
     assert d.margin > 0 and d.evaluation.feasible
-    assert problem.spacing_violation(d.theta) <= SPACING_TOL
+    assert problem.spacing_violation(d.theta) <= SPACING_TOLERANCE
 
 
 def test_bad_options_are_refused():

@@ -2,8 +2,7 @@
 
 import numpy as np
 
-import formulations
-from casadi_codesign import canonical_theta
+from casadi_codesign import canonical_theta, formulations
 
 from conftest import random_feasible_theta
 

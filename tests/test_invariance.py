@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from casadi_codesign import Payload, Problem
-from casadi_codesign.presets import PRESETS
+from casadi_codesign.payload.presets import PRESETS
 
 from conftest import rel_close
 

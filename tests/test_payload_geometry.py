@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from casadi_codesign import Payload, load_payload
-from casadi_codesign.geometry import polygon_area_moments, ray_exit_distance
+from casadi_codesign.payload.geometry import polygon_area_moments, ray_exit_distance
 
 
 def test_winding_does_not_matter():

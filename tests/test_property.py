@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from casadi_codesign import CodesignError, Problem, load_payload
-from casadi_codesign.presets import PRESETS
+from casadi_codesign.payload.presets import PRESETS
 
 _cache: dict = {}
 

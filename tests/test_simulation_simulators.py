@@ -11,7 +11,8 @@ import scipy.linalg
 
 from casadi_codesign import Problem, load_payload
 from casadi_codesign.errors import ParameterError
-from casadi_codesign.simulate import (
+from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation
+from casadi_codesign.simulation.simulators import (
     AddedMass,
     Circle,
     ClosedLoop,
@@ -27,7 +28,6 @@ from casadi_codesign.simulate import (
     step_metrics,
     van_loan,
 )
-from casadi_codesign.validation import covariance_check, predicted_saturation
 
 PANEL_A_OPT = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
 

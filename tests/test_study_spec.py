@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Problem, ThrustModule, Weights, load_payload
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
 from casadi_codesign.errors import ExecutorError, StudyDatabaseError, StudyFileError
 from casadi_codesign.study import EXPORT_COLUMNS, Study, load_results
 from casadi_codesign.study.execute import build_case_problem

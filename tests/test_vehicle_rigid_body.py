@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Payload, Problem, ThrustModule, load_payload
-from casadi_codesign.model import RigidBodyModel, rotation_matrix
+from casadi_codesign.vehicle.rigid_body import RigidBodyModel, rotation_matrix
 
 
 def _fd_jacobian(f, x0, h=1e-6):

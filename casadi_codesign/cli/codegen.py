@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .cli import add_problem_options, build_problem
+from .common import add_problem_options, build_problem
 
 
 def register(sub) -> None:
@@ -45,8 +45,8 @@ def register(sub) -> None:
 
 
 def cmd_codegen(args) -> int:
-    from . import codegen
-    from .io import write_json_atomic
+    from ..cost import codegen
+    from ..files import write_json_atomic
 
     problem = build_problem(args)
     opts = codegen.CodegenOptions(
@@ -86,7 +86,7 @@ def cmd_codegen(args) -> int:
 
 
 def _int_list(text: str | None):
-    from .errors import ParameterError
+    from ..errors import ParameterError
 
     if text is None:
         return None
@@ -97,7 +97,7 @@ def _int_list(text: str | None):
 
 
 def cmd_bench(args) -> int:
-    from .benchmark import BACKENDS, markdown, run_benchmark, write_report
+    from ..benchmark import BACKENDS, markdown, run_benchmark, write_report
 
     backends = tuple(b.strip() for b in args.backends.split(",")) if args.backends else BACKENDS
     report = run_benchmark(quick=args.quick, ns=_int_list(args.modules), backends=backends,

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from .cli import add_problem_options, build_problem
-from .errors import ParameterError
+from ..errors import ParameterError
+from .common import add_problem_options, build_problem
 
 
 def register(sub) -> None:
-    import formulations
+    from .. import formulations
 
     p = sub.add_parser(
         "compare",
@@ -30,10 +30,10 @@ def register(sub) -> None:
 
 
 def cmd_compare(args) -> int:
-    import formulations
-    from formulations.comparison import compare_formulations
+    from casadi_codesign.formulations.comparison import compare_formulations
 
-    from .io import write_json_atomic
+    from .. import formulations
+    from ..files import write_json_atomic
 
     names = None
     if args.formulations:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cli import add_problem_options, build_problem, default_plot_path, parse_theta
+from .common import add_problem_options, build_problem, default_plot_path, parse_theta
 
 
 def register(sub) -> None:
     p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
                        description="Optimize the attachment angles of the modules and the LQR controller.")
     add_problem_options(p)
-    import formulations
+    from .. import formulations
 
     p.add_argument("--formulation", default=formulations.DEFAULT,
                    help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
@@ -58,10 +58,9 @@ def summary_lines(ev, header: str) -> list[str]:
 
 
 def cmd_optimize(args) -> int:
-    import formulations
-
-    from .io import write_json_atomic
-    from .plot import plot_layout
+    from .. import formulations
+    from ..files import write_json_atomic
+    from ..plots.layout import plot_layout
 
     problem = build_problem(args)
     design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
@@ -80,8 +79,8 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from .io import write_json_atomic
-    from .plot import plot_layout
+    from ..files import write_json_atomic
+    from ..plots.layout import plot_layout
 
     problem = build_problem(args)
     ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from .cli import add_problem_options, build_problem, parse_theta
-from .errors import ParameterError
+from ..errors import ParameterError
+from .common import add_problem_options, build_problem, parse_theta
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -21,7 +21,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 
 def register(sub) -> None:
-    from .simulate import NOMINAL_INTENSITY, SCENARIOS
+    from ..simulation.simulators import NOMINAL_INTENSITY, SCENARIOS
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
@@ -70,8 +70,9 @@ def register(sub) -> None:
 
 def run_from_args(args):
     """``(evaluation, result, record)`` for parsed ``simulate`` options (used by the CLI and tests)."""
-    from .hinf import hinf_design_gain
-    from .simulate import (
+    from ..control.hinf import hinf_design_gain
+    from ..simulation.monte_carlo import predicted_saturation
+    from ..simulation.simulators import (
         Circle,
         ClosedLoop,
         Wind,
@@ -81,7 +82,6 @@ def run_from_args(args):
         step_metrics,
         tracking_metrics,
     )
-    from .validation import predicted_saturation
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
@@ -161,8 +161,8 @@ def run_from_args(args):
 def _write_csv(path, result) -> str:
     import io
 
-    from .io import atomic_write_bytes
-    from .simulate import STATE_NAMES
+    from ..files import atomic_write_bytes
+    from ..simulation.simulators import STATE_NAMES
 
     n_u = result.thrust_command.shape[1]
     header = (["t"] + list(STATE_NAMES) + [f"ref_{s}" for s in STATE_NAMES]
@@ -175,7 +175,7 @@ def _write_csv(path, result) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from .io import write_json_atomic
+    from ..files import write_json_atomic
 
     evaluation, result, record = run_from_args(args)
     rm = record["rmse"]
@@ -199,7 +199,7 @@ def cmd_simulate(args) -> int:
                 if not isinstance(v, list)))
     print("\n".join(lines))
     if args.plot:
-        from .plot_simulation import plot_run
+        from ..plots.simulation import plot_run
 
         title = f"{record['payload']}: {args.scenario}"
         print(f"  plot           {plot_run(result, args.plot, title)}")

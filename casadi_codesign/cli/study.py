@@ -69,7 +69,7 @@ def _is_database(path: str) -> bool:
 
 def _open(args):
     """``(StudyResults, default report folder)`` for a study file or a database path."""
-    from .study import Study, load_results
+    from ..study import Study, load_results
 
     if _is_database(args.file) and args.database is None:
         db = Path(args.file)
@@ -80,13 +80,13 @@ def _open(args):
 
 
 def _write_json(path, data) -> None:
-    from .io import write_json_atomic
+    from ..files import write_json_atomic
 
     print(f"  json           {write_json_atomic(path, data)}")
 
 
 def cmd_run(args) -> int:
-    from .study import Study, load_results
+    from ..study import Study, load_results
 
     study = Study.from_file(args.file, database=args.database)
     n = len(study.cases)
@@ -114,7 +114,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_status(args) -> int:
-    from .study import Study
+    from ..study import Study
 
     if not (_is_database(args.file) and args.database is None):
         study = Study.from_file(args.file, database=args.database)

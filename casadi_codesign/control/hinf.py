@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import ParameterError, RiccatiError
+from ..errors import ParameterError, RiccatiError
 
 __all__ = ["HinfSolution", "hinf_riccati", "hinf_state_feedback", "hinf_norm", "hinf_design_gain"]
 

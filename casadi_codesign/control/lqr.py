@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import RiccatiError
+from ..errors import RiccatiError
 
 __all__ = ["LQRSolution", "CovarianceSolution", "lqr", "closed_loop_covariance", "controllability_defect"]
 

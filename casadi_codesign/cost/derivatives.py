@@ -49,10 +49,10 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .control import closed_loop_covariance, controllability_defect, lqr
-from .errors import CodesignError, RiccatiError
-from .margin import _SIGMA_FLOOR
-from .pipeline import ErrorForwardingCallback
+from ..control.lqr import closed_loop_covariance, controllability_defect, lqr
+from ..errors import CodesignError, RiccatiError
+from .callbacks import ErrorForwardingCallback
+from .margin import SIGMA_FLOOR
 
 __all__ = ["Sensitivity", "SensitivityEngine", "SensitivityCallback", "OUTPUTS"]
 
@@ -221,7 +221,7 @@ class SensitivityEngine:
         var = np.einsum("kb,kb->k", KS2, K)
         dvar = 2.0 * np.einsum("kbi,kb->ki", dK, KS2) + np.einsum("ka,abi,kb->ki", K, dS2, K)
         sigma = np.sqrt(np.clip(var, 0.0, None))
-        if np.any(sigma <= _SIGMA_FLOOR):
+        if np.any(sigma <= SIGMA_FLOOR):
             raise CodesignError(
                 f"rotor thrust standard deviation vanishes at theta={th.tolist()}: the margin is not differentiable"
             )
@@ -326,7 +326,7 @@ class SensitivityCallback(ErrorForwardingCallback):
         ca.Callback.__init__(self)
         unknown = [o for o in outputs if o not in OUTPUTS]
         if unknown or not outputs:
-            from .errors import ParameterError
+            from ..errors import ParameterError
 
             raise ParameterError(f"unknown sensitivity output(s) {unknown or outputs!r}; valid: {sorted(OUTPUTS)}")
         self.problem = problem
@@ -336,7 +336,7 @@ class SensitivityCallback(ErrorForwardingCallback):
         self.last_error: CodesignError | None = None
         self._jac = None
         if second_order not in (None, "fd", "zero"):
-            from .errors import ParameterError
+            from ..errors import ParameterError
 
             raise ParameterError(f"second_order must be None, 'fd' or 'zero', got {second_order!r}")
         self.second_order = second_order

@@ -46,12 +46,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SolverError
+from ..errors import SolverError
 
 __all__ = ["MarginResult", "closed_form_margin", "qp_margin", "input_covariance_factor"]
 
 #: A rotor whose thrust standard deviation is below this (N) never reaches a facet.
-_SIGMA_FLOOR = 1e-14
+SIGMA_FLOOR = 1e-14
 
 #: Tight tolerances so the QP distances agree with the closed form to ~1e-9.
 _SOLVER_TOLERANCES = {
@@ -122,7 +122,7 @@ def _hyperplane_distances(ubar, sigma, u_min, u_max) -> np.ndarray:
     slack = np.column_stack([lower, upper]).ravel()
     sig = np.repeat(sigma, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        dist = np.where(sig > _SIGMA_FLOOR, slack / sig, np.where(slack >= 0, np.inf, -np.inf))
+        dist = np.where(sig > SIGMA_FLOOR, slack / sig, np.where(slack >= 0, np.inf, -np.inf))
     return dist
 
 

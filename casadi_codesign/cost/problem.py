@@ -1,4 +1,4 @@
-r"""The numeric co-design pipeline: problem definition, cost backends, evaluation, Callback.
+r"""The co-design problem and the evaluation of one layout: Weights, Problem, Evaluation.
 
 For a layout :math:`\theta` (Algorithm 1 of the paper, one pass of the loop):
 
@@ -8,40 +8,31 @@ For a layout :math:`\theta` (Algorithm 1 of the paper, one pass of the loop):
    (all rotors share the load as evenly as the torque balance allows);
 3. LQR: ``S1``, ``K*`` from the CARE, :math:`J^* = \mathrm{tr}(B_d^T S_1 B_d)`;
 4. ``S2`` from the Lyapunov equation of :math:`A - BK^*`, :math:`\Sigma_u = K^* S_2 K^{*T}`;
-5. the saturation margin (:mod:`.margin`), by a registered **cost backend**:
-   ``"python"`` (closed form) or ``"qp"`` (the paper's 8N QPs, qpsolvers + Clarabel);
-   ``"casadi"`` and ``"c"`` run the whole map θ → (margin, J*) as one generated
-   function instead (:mod:`.codegen`), the scipy values kept alongside in ``evaluate``.
+5. the saturation margin (:mod:`.margin`), by a registered **cost backend**
+   (:mod:`.backends`): ``"python"`` (closed form) or ``"qp"`` (the paper's 8N QPs,
+   qpsolvers + Clarabel); ``"casadi"`` and ``"c"`` run the whole map θ → (margin, J*) as
+   one generated function instead (:mod:`.codegen`), the scipy values kept alongside in
+   ``evaluate``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-import casadi as ca
 import numpy as np
 
-from .control import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
-from .errors import BackendError, CodesignError, InfeasibleHover, ParameterError, RiccatiError
-from .geometry import Payload
-from .margin import MarginResult, closed_form_margin, input_covariance_factor, qp_margin
-from .model import RigidBodyModel
-from .vehicle import ThrustModule
+from ..control.lqr import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
+from ..errors import InfeasibleHover, ParameterError, RiccatiError
+from ..payload.geometry import Payload
+from ..vehicle.rigid_body import RigidBodyModel
+from ..vehicle.thrust_module import ThrustModule
+from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
+from .margin import MarginResult, closed_form_margin
+from .tolerances import HOVER_TOLERANCE
 
-__all__ = [
-    "Weights",
-    "Problem",
-    "Evaluation",
-    "Design",
-    "StartResult",
-    "CostCallback",
-    "COST_BACKENDS",
-    "register_backend",
-    "canonical_theta",
-]
+__all__ = ["Weights", "Problem", "Evaluation", "canonical_theta"]
 
 _WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
 
@@ -143,7 +134,7 @@ class Evaluation:
     hover_residual: float
     seconds: float = 0.0
     #: Result of a generated-cost backend (``"casadi"``, ``"c"``; :class:`.codegen.CostResult`).
-    generated: object | None = None
+    generated: GeneratedResult | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -319,7 +310,7 @@ class Problem:
 
     def module_centre_curve(self, samples: int = 2048) -> np.ndarray:
         """Points the module centres can occupy (outline pushed out by the rod), shape (samples, 2)."""
-        from .geometry import ray_exit_distance
+        from ..payload.geometry import ray_exit_distance
 
         phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
         reach = ray_exit_distance(phi, self.payload.outline) + self.module.rod_length
@@ -383,7 +374,7 @@ class Problem:
         M, b = M.full(), b.full().ravel()
         ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
         res = float(np.linalg.norm(M @ ubar - b) / np.linalg.norm(b))
-        if res > 1e-8:
+        if res > HOVER_TOLERANCE:
             raise InfeasibleHover(
                 f"the rotors of layout theta={th.tolist()} cannot balance gravity about the centre of mass "
                 f"(wrench residual {res:.2g}); move modules apart"
@@ -402,11 +393,10 @@ class Problem:
             return f"the rotors cannot produce {axis} (wrench map rank {int((s > 1e-9 * s[0]).sum())} < 4){hint}"
         return "(A, B) is not stabilizable"
 
-    def evaluate(self, theta, backend: str = "python") -> Evaluation:
+    def evaluate(self, theta, backend: str = DEFAULT_BACKEND) -> Evaluation:
         """Run the pipeline for one layout ``theta`` (radians, length N) with a cost backend."""
         t0 = time.perf_counter()
-        if backend not in COST_BACKENDS:
-            raise BackendError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
+        backend_impl = get_backend(backend)
         th = self.model.check_theta(theta)
         ubar, hover_res = self.hover_thrust(th)
         A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
@@ -422,10 +412,9 @@ class Problem:
         Sigma_u = sol.K @ cov.S2 @ sol.K.T
         Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
         closed = closed_form_margin(ubar, Sigma_u, self.u_min, self.u_max)
-        backend_fn = COST_BACKENDS[backend]
-        qp = backend_fn(ubar, sol.K, cov.S2, self.u_min, self.u_max)
+        qp = backend_impl.margin(ubar, sol.K, cov.S2, self.u_min, self.u_max)
         # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
-        generated = backend_fn.evaluate(self, th) if hasattr(backend_fn, "evaluate") else None
+        generated = backend_impl.evaluate(self, th)
         centres, rotors, com, J_c, _ = self.model.geometry(th)
         return Evaluation(
             problem=self,
@@ -449,192 +438,18 @@ class Problem:
             generated=generated,
         )
 
-    def cost(self, theta, backend: str = "python") -> tuple[float, float]:
+    def cost(self, theta, backend: str = DEFAULT_BACKEND) -> tuple[float, float]:
         """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`.
 
         Backends with a fast path (the generated ``"casadi"`` and ``"c"`` costs) skip the
         scipy pipeline here.
         """
-        fast = getattr(COST_BACKENDS.get(backend), "cost", None)
+        fast = get_backend(backend).cost(self, theta)
         if fast is not None:
-            return fast(self, theta)
+            return fast
         ev = self.evaluate(theta, backend)
         return ev.margin, ev.h2_cost
 
     def evenly_spaced(self, offset: float = math.pi / 4) -> np.ndarray:
         """Modules at equal angles starting at ``offset`` rad: a simple reference layout."""
         return offset + 2 * np.pi * np.arange(self.n_modules) / self.n_modules
-
-
-def _no_qp(ubar, K, S2, u_min, u_max):
-    return None
-
-
-def _literal_qp(ubar, K, S2, u_min, u_max):
-    return qp_margin(ubar, input_covariance_factor(K, S2), u_min, u_max)
-
-
-#: Cost backends by name: ``f(ubar, K, S2, u_min, u_max) -> MarginResult | None``.  The
-#: closed form is always computed; a backend may add another margin computation.
-COST_BACKENDS: dict[str, Callable] = {"python": _no_qp, "qp": _literal_qp}
-
-
-def register_backend(name: str, margin_fn: Callable) -> None:
-    """Register a margin backend under ``name`` (see :data:`COST_BACKENDS`).
-
-    ``margin_fn`` may also have ``cost(problem, theta) -> (margin, J*)`` (a fast path
-    used by :meth:`Problem.cost`) and ``evaluate(problem, theta)`` (a result stored in
-    :attr:`Evaluation.generated`, whose margin is then the evaluation's margin).
-    """
-    COST_BACKENDS[name] = margin_fn
-
-
-class ErrorForwardingCallback(ca.Callback):
-    """A ``casadi.Callback`` whose calls re-raise the package error kept in ``last_error``.
-
-    CasADi turns an exception raised inside ``eval`` into a generic ``RuntimeError``;
-    subclasses store the package error in :attr:`last_error` before raising, and
-    :meth:`__call__` re-raises it with its own type.
-    """
-
-    last_error: CodesignError | None = None
-
-    def __call__(self, *args, **kwargs):
-        self.last_error = None
-        try:
-            return super().__call__(*args, **kwargs)
-        except RuntimeError:
-            if self.last_error is not None:
-                raise self.last_error from None
-            raise
-
-
-class CostCallback(ErrorForwardingCallback):
-    """The numeric pipeline as a CasADi function ``theta (N×1) -> (margin, J*)``.
-
-    Formulations call it through CasADi (``cb(theta)`` or inside an ``MX`` graph).
-    Package errors raised inside are kept in :attr:`last_error`; :meth:`__call__`
-    re-raises them with their own type instead of CasADi's generic ``RuntimeError``.
-
-    Attributes
-    ----------
-    n_evaluations : int
-        Number of pipeline evaluations so far.
-    """
-
-    def __init__(self, problem: Problem, backend: str = "python", name: str = "codesign_cost", opts=None):
-        ca.Callback.__init__(self)
-        if backend not in COST_BACKENDS:
-            raise BackendError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
-        self.problem = problem
-        self.backend = backend
-        self.n_evaluations = 0
-        self.last_error: CodesignError | None = None
-        self.construct(name, dict(opts or {}))
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 2
-
-    def get_name_in(self, i):
-        return "theta"
-
-    def get_name_out(self, i):
-        return ("margin", "h2_cost")[i]
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.problem.n_modules, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(1, 1)
-
-    def eval(self, arg):
-        self.n_evaluations += 1
-        theta = np.asarray(arg[0]).ravel()
-        try:
-            margin, h2 = self.problem.cost(theta, self.backend)
-        except CodesignError as exc:
-            self.last_error = exc
-            raise
-        return [margin, h2]
-
-
-@dataclass
-class StartResult:
-    """One local search of a multi-start formulation."""
-
-    theta0: np.ndarray
-    theta: np.ndarray
-    margin: float
-    evaluations: int
-    iterations: int
-    success: bool
-    message: str
-
-    def to_dict(self) -> dict:
-        return {
-            "theta0": self.theta0.tolist(),
-            "theta": self.theta.tolist(),
-            "margin": self.margin,
-            "evaluations": self.evaluations,
-            "iterations": self.iterations,
-            "success": self.success,
-            "message": self.message,
-        }
-
-
-@dataclass
-class Design:
-    """Result of a formulation: the best layout with every intermediate of its evaluation.
-
-    ``theta`` is canonical (wrapped to [0, 2π), sorted); ``evaluation`` was recomputed
-    at ``theta`` with the QP backend, so ``evaluation.margin_qp`` checks the closed form.
-    """
-
-    problem: Problem
-    theta: np.ndarray
-    evaluation: Evaluation
-    formulation: str
-    backend: str
-    evaluations: int
-    wall_time: float
-    seed: int | None
-    starts: list[StartResult] = field(default_factory=list)
-    status: str = "ok"
-    extras: dict = field(default_factory=dict)
-
-    @property
-    def margin(self) -> float:
-        return self.evaluation.margin_closed_form
-
-    @property
-    def K(self) -> np.ndarray:
-        return self.evaluation.K
-
-    def to_dict(self, matrices: bool = True) -> dict:
-        d = self.evaluation.to_dict(matrices=matrices)
-        d["margin"] = self.margin
-        d.update(
-            {
-                "formulation": self.formulation,
-                "backend": self.backend,
-                "evaluations": self.evaluations,
-                "wall_time": self.wall_time,
-                "seed": self.seed,
-                "status": self.status,
-                "starts": [s.to_dict() for s in self.starts],
-            }
-        )
-        d.update(self.extras)
-        return d
-
-
-def _register_generated_backends() -> None:
-    from . import codegen
-
-    codegen.register()
-
-
-_register_generated_backends()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from .errors import GeometryError, ParameterError, PayloadFileError
+from ..errors import GeometryError, ParameterError, PayloadFileError
 
 __all__ = [
     "Payload",

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import ParameterError
+from ..errors import ParameterError
 from .geometry import Payload
 
 __all__ = ["PRESETS", "preset", "preset_names"]

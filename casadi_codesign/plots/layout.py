@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_layout", "save_figure"]
+__all__ = ["draw_layout", "plot_layout", "pyplot", "save_figure"]
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (files only, no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -22,11 +23,11 @@ def save_figure(fig, path: str | Path) -> Path:
     """Save a matplotlib figure atomically as PNG and close it."""
     import io as _io
 
-    from .io import atomic_write_bytes
+    from ..files import atomic_write_bytes
 
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=130, bbox_inches="tight")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -69,7 +70,7 @@ def draw_layout(ax, evaluation, title: str | None = None) -> None:
 
 def plot_layout(evaluation, path: str | Path, title: str | None = None) -> Path:
     """Write a PNG of the layout: payload, rods, rotors (blue/red by spin, hover thrust in N), centre of mass."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
     draw_layout(ax, evaluation, title)
     ax.legend(loc="lower right", fontsize=7)

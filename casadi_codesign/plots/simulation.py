@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plot import _pyplot, save_figure
+from .layout import pyplot, save_figure
 
 __all__ = ["plot_run", "plot_runs"]
 
@@ -14,7 +14,7 @@ __all__ = ["plot_run", "plot_runs"]
 def plot_runs(results: dict, path: str | Path, title: str = "") -> Path:
     """Several runs (``{label: SimulationResult}``) on shared axes: position error, attitude,
     per-module applied thrust, and the least Mahalanobis distance to saturation."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     styles = ["-", "--", ":", "-."]
     for i, (label, r) in enumerate(results.items()):

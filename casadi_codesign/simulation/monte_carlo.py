@@ -26,10 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from .errors import ParameterError
-from .margin import input_covariance_factor
-from .model import NX
-from .simulate import ClosedLoop, intensity_matrix, noise_factor, simulate_linear
+from ..cost.margin import input_covariance_factor
+from ..errors import ParameterError
+from ..vehicle.rigid_body import NX
+from .simulators import ClosedLoop, intensity_matrix, noise_factor, simulate_linear
 
 __all__ = ["CovarianceCheck", "covariance_check", "SaturationPrediction", "predicted_saturation"]
 

@@ -62,10 +62,10 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .control import closed_loop_covariance
-from .errors import ParameterError
-from .geometry import Payload
-from .model import NX, RigidBodyModel, rotation_matrix
+from ..control.lqr import closed_loop_covariance
+from ..errors import ParameterError
+from ..payload.geometry import Payload
+from ..vehicle.rigid_body import NX, RigidBodyModel, rotation_matrix
 
 __all__ = [
     "Wind",
@@ -921,7 +921,7 @@ _DEFAULT_DURATION = {"hover": 60.0, "wind": 60.0, "step": 10.0, "added-mass": 12
 
 def default_added_mass_position(payload: Payload) -> tuple[float, float, float]:
     """Two thirds of the way from ``O`` to the outline along 45°, 2 cm under the panel (m)."""
-    from .geometry import ray_exit_distance
+    from ..payload.geometry import ray_exit_distance
 
     r = float(ray_exit_distance(math.pi / 4, payload.outline)[0]) * 2.0 / 3.0
     c = r / math.sqrt(2.0)

@@ -28,7 +28,7 @@ from pathlib import Path
 from ..errors import StudyDatabaseError, StudyFileError
 from .execute import EXECUTORS, make_executor, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
-from .store import ResultStore, RunnerLock, _is_empty_database
+from .store import ResultStore, RunnerLock, is_empty_database
 
 __all__ = [
     "CASE_FIELDS",
@@ -119,7 +119,7 @@ class Study:
     def _check_existing(self) -> None:
         """Refuse (before anything starts or is written) a database of another study definition."""
         path = self._database()
-        if path.exists() and not _is_empty_database(path):
+        if path.exists() and not is_empty_database(path):
             store = ResultStore.open_existing(path)
             try:
                 store.check_definition(self.spec)
@@ -168,7 +168,7 @@ class Study:
         t0 = time.perf_counter()
         if store is None:
             self._check_existing()
-            if self._database().exists() and not _is_empty_database(self._database()):
+            if self._database().exists() and not is_empty_database(self._database()):
                 # nothing left to do: do not start workers or a cluster
                 with ResultStore.open_existing(self._database()) as existing:
                     skip = existing.finished_keys(("done",) if retry_failed else ("done", "failed"))
@@ -272,7 +272,7 @@ class StudyResults:
 
     def export(self, path: str | Path, format: str | None = None) -> Path:
         """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically."""
-        from ..io import atomic_write_bytes
+        from ..files import atomic_write_bytes
 
         path = Path(path)
         fmt = format or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(path.suffix.lower())

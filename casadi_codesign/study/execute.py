@@ -26,8 +26,8 @@ __all__ = ["EXECUTORS", "build_case_problem", "make_executor", "run_case"]
 
 def build_case_problem(definition: dict, payload):
     """The :class:`~casadi_codesign.pipeline.Problem` of a case (``payload`` before its mass is applied)."""
-    from ..pipeline import Problem, Weights
-    from ..vehicle import ThrustModule
+    from ..cost.problem import Problem, Weights
+    from ..vehicle.thrust_module import ThrustModule
 
     module = ThrustModule(**{k: tuple(v) if isinstance(v, list) else v for k, v in definition["module"].items()})
     weights = dict(definition["weights"])
@@ -66,9 +66,7 @@ def run_case(task: dict) -> dict:
     dict
         The columns of the ``results`` table (see :mod:`.store`).
     """
-    import formulations
-
-    from .. import __version__
+    from .. import __version__, formulations
 
     definition = task["definition"]
     record = {"key": task["key"], "worker": f"{socket.gethostname()}:{os.getpid()}", "package_version": __version__}

@@ -56,7 +56,7 @@ def _varying(rows: list[dict], exclude: str) -> list[str]:
 
 
 def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path):
-    from ..plot import save_figure
+    from ..plots.layout import save_figure
 
     by_payload: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
@@ -101,7 +101,7 @@ def _best_per_group(rows: list[dict]) -> list[dict]:
 
 
 def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str]]:
-    from ..plot import draw_layout, save_figure
+    from ..plots.layout import draw_layout, save_figure
     from .execute import build_case_problem
     from .spec import load_base_payload
 
@@ -136,7 +136,7 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
 
 def write_report(results, folder: Path) -> dict:
     """Write the report of a study database (a :class:`~casadi_codesign.study.StudyResults`) to ``folder``."""
-    from ..plot import _pyplot
+    from ..plots.layout import pyplot
 
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -149,7 +149,7 @@ def write_report(results, folder: Path) -> dict:
     counts = results.counts()
     done = [r for r in rows if r["status"] == "done" and _finite(r["margin"])]
     failed = [r for r in rows if r["status"] == "failed"]
-    plt = _pyplot()
+    plt = pyplot()
     files = {
         "margin_vs_mass": _plot_against(plt, done, "mass", "payload mass [kg]", folder / "margin_vs_mass.png"),
         "margin_vs_modules": _plot_against(plt, done, "modules", "number of modules N",
@@ -193,7 +193,7 @@ def write_report(results, folder: Path) -> dict:
         lines.append("None.")
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
-    from ..io import atomic_write_bytes
+    from ..files import atomic_write_bytes
 
     files["summary"] = atomic_write_bytes(folder / "summary.md", ("\n".join(lines) + "\n").encode())
     return {

@@ -41,6 +41,7 @@ from typing import Any
 import tomllib
 
 from ..errors import CodesignError, PayloadFileError, StudyFileError
+from ..vehicle.rigid_body import DISTURBANCE_MODELS
 
 __all__ = [
     "CASE_FIELDS",
@@ -55,7 +56,6 @@ __all__ = [
 _TOP_LEVEL = ("study", "defaults", "grid", "cases")
 _STUDY_KEYS = ("name", "seed", "database", "description")
 _WEIGHT_KEYS = ("position_xy", "position_z", "yaw", "input", "state_output")
-_DISTURBANCES = ("unit", "physical")
 
 
 def canonical_json(obj: Any) -> str:
@@ -148,7 +148,7 @@ def _check_float(v, what, positive=False, nonneg=False):
 
 
 def _module_fields() -> dict[str, Any]:
-    from ..vehicle import ThrustModule
+    from ..vehicle.thrust_module import ThrustModule
 
     return {f.name: f.default for f in dataclasses.fields(ThrustModule)}
 
@@ -190,13 +190,13 @@ def _check_weights(v, what):
 
 
 def _check_disturbance(v, what):
-    if v not in _DISTURBANCES:
-        raise ValueError(f"{what} must be one of {', '.join(_DISTURBANCES)}, got {v!r}")
+    if v not in DISTURBANCE_MODELS:
+        raise ValueError(f"{what} must be one of {', '.join(DISTURBANCE_MODELS)}, got {v!r}")
     return v
 
 
 def _check_formulation(v, what):
-    import formulations
+    from .. import formulations
 
     _check_str(v, what)
     if v not in formulations.FORMULATIONS:
@@ -205,11 +205,11 @@ def _check_formulation(v, what):
 
 
 def _check_backend(v, what):
-    from ..pipeline import COST_BACKENDS
+    from ..cost.backends import backend_names
 
     _check_str(v, what)
-    if v not in COST_BACKENDS:
-        raise ValueError(f"unknown {what} {v!r}; valid backends: {', '.join(sorted(COST_BACKENDS))}")
+    if v not in backend_names():
+        raise ValueError(f"unknown {what} {v!r}; valid backends: {', '.join(sorted(backend_names()))}")
     return v
 
 
@@ -233,8 +233,8 @@ CASE_FIELDS: dict[str, tuple] = {
     "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
     "disturbance": (_check_disturbance, "unit or physical"),
     "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
-    "formulation": (_check_formulation, "name in formulations.FORMULATIONS"),
-    "backend": (_check_backend, "cost backend in COST_BACKENDS"),
+    "formulation": (_check_formulation, "name in casadi_codesign.formulations.FORMULATIONS"),
+    "backend": (_check_backend, "cost backend in casadi_codesign.cost.COST_BACKENDS"),
     "starts": (lambda v, w: _check_int(v, w, 1), "multi-start count"),
     "seed": (lambda v, w: _check_int(v, w, 0), "seed of the starts (default: derived from the study seed)"),
     "options": (_check_options, "extra keyword options of the formulation, e.g. { xatol = 1e-4 }"),
@@ -353,7 +353,7 @@ def load_base_payload(spec: str, path: str | None):
     ``path`` is the absolute payload file (``None`` for a preset).  A mesh is read at
     1 kg; :meth:`Payload.with_mass` then scales it to the case's mass.
     """
-    from ..io import load_payload
+    from ..payload.loading import load_payload
 
     if path is None:
         return load_payload(spec)
@@ -362,7 +362,7 @@ def load_base_payload(spec: str, path: str | None):
 
 def _resolve_payload(spec: str, base_dir: Path, cache: dict):
     """``(Payload, default modules, absolute path or None, sha256 or None)`` for a payload spec."""
-    from ..presets import PRESETS
+    from ..payload.presets import PRESETS
 
     if spec in cache:
         return cache[spec]
@@ -380,8 +380,8 @@ def _resolve_payload(spec: str, base_dir: Path, cache: dict):
 
 
 def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> tuple[dict, str | None]:
-    from ..pipeline import Weights
-    from ..vehicle import ThrustModule
+    from ..cost.problem import Weights
+    from ..vehicle.thrust_module import ThrustModule
 
     merged = {**FIELD_DEFAULTS, **fields}
     payload, default_n, path, digest = _resolve_payload(merged["payload"], base_dir, cache)
@@ -420,7 +420,7 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
 
 
 def _check_options_signature(src: _Source, definition: dict, where: str, index: int | None) -> None:
-    import formulations
+    from .. import formulations
 
     fn = formulations.FORMULATIONS[definition["formulation"]]
     try:

@@ -49,7 +49,7 @@ def _transaction(con: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
             pass
         raise
 
-__all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS"]
+__all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS", "is_empty_database"]
 
 SCHEMA_VERSION = "1"
 
@@ -170,7 +170,7 @@ class ResultStore:
         from .. import __version__
 
         path = Path(path)
-        if path.exists() and not _is_empty_database(path):
+        if path.exists() and not is_empty_database(path):
             store = cls.open_existing(path)
             try:
                 store.check_definition(spec)
@@ -376,7 +376,7 @@ class RunnerLock:
             self.handle = None
 
 
-def _is_empty_database(path: Path) -> bool:
+def is_empty_database(path: Path) -> bool:
     """An SQLite file without tables: a creation that was killed before its one transaction committed."""
     try:
         con = sqlite3.connect(str(path))

@@ -55,11 +55,11 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError
-from .geometry import Payload
-from .vehicle import GRAVITY, ThrustModule
+from ..errors import ParameterError
+from ..payload.geometry import Payload
+from .thrust_module import GRAVITY, ThrustModule
 
-__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "rotation_matrix"]
+__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "rotation_matrix"]
 
 DISTURBANCE_MODELS = ("unit", "physical")
 NX, ND = 12, 6

@@ -28,14 +28,15 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
-__all__ = ["ThrustModule", "GRAVITY"]
+__all__ = ["ThrustModule", "GRAVITY", "ORIENTATIONS"]
 
 #: Standard gravity, m/s² (the paper's g = [0, 0, -9.81]).
 GRAVITY = 9.81
 
-_ORIENTATIONS = ("aligned", "radial")
+#: Orientations of a module frame relative to the payload (see ``ThrustModule.orientation``).
+ORIENTATIONS = ("aligned", "radial")
 
 
 @dataclass(frozen=True)
@@ -130,9 +131,9 @@ class ThrustModule:
                 f"ThrustModule.inertia must be three positive principal inertias (kg·m²), got {self.inertia!r}"
             )
         object.__setattr__(self, "inertia", inertia)
-        if self.orientation not in _ORIENTATIONS:
+        if self.orientation not in ORIENTATIONS:
             raise ParameterError(
-                f"ThrustModule.orientation must be one of {_ORIENTATIONS}, got {self.orientation!r}"
+                f"ThrustModule.orientation must be one of {ORIENTATIONS}, got {self.orientation!r}"
             )
         spin = tuple(int(s) for s in self.spin)
         if len(spin) != 4 or any(s not in (-1, 1) for s in spin) or sum(spin) != 0:

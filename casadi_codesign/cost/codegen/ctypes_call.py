@@ -12,7 +12,7 @@ import ctypes
 
 import numpy as np
 
-from .errors import BackendError
+from ...errors import BackendError
 
 __all__ = ["GeneratedFunction"]
 

@@ -71,55 +71,31 @@ error (uncontrollable layout, hover impossible).  Such fallbacks are counted in
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 import time
-import warnings
-import weakref
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
 
-from .errors import BackendError, CodesignError, ParameterError
-from .io import atomic_write_bytes, write_json_atomic
-from .margin import MarginResult
+from ...errors import CodesignError, ParameterError
+from ...vehicle.rigid_body import NX
+from ..margin import SIGMA_FLOOR
 
-__all__ = [
-    "CodegenOptions",
-    "CostFunctions",
-    "CostResult",
-    "CompiledCost",
-    "CodegenArtifact",
-    "build_cost_functions",
-    "generate_library",
-    "find_compiler",
-    "cache_root",
-    "compiled_cost",
-    "problem_hash",
-]
+__all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
 
 #: Bump when the generated function changes meaning (part of the cache key).
 CODEGEN_FORMAT = 3
-_NX = 12
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
 )
-_N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 3
-_N_GRAD_OUTPUTS = 8
-_SIGMA_FLOOR = 1e-14  # same as margin._SIGMA_FLOOR
-_HOVER_TOLERANCE = 1e-8  # same as Problem.hover_thrust
+N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 3
+N_GRAD_OUTPUTS = 8
 
 
 # --------------------------------------------------------------------------- options
-def _default_flags() -> tuple:
+def default_compiler_flags() -> tuple:
     import platform
 
     return ("-O3", "-march=native") if platform.machine().lower() in ("x86_64", "amd64") else ("-O3",)
@@ -158,7 +134,7 @@ class CodegenOptions:
     lyapunov_iterations: int | None = None
     gradient: bool = False
     tolerance: float = 1e-9
-    compiler_flags: tuple = field(default_factory=lambda: _default_flags())
+    compiler_flags: tuple = field(default_factory=lambda: default_compiler_flags())
     name: str = "codesign_cost"
 
     def __post_init__(self) -> None:
@@ -257,7 +233,7 @@ def _kernels() -> dict[str, ca.Function]:
     Keeping each kernel small keeps the generated C compact (it is emitted once and
     called in a loop-free sequence), fast to compile, and cache-resident when run.
     """
-    n = _NX
+    n = NX
     a = ca.SX.sym("a", n, n)
     b = ca.SX.sym("b", n, n)
     b2 = ca.SX.sym("b", n, 2 * n)
@@ -284,7 +260,7 @@ def _kernels() -> dict[str, ca.Function]:
 
 def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
     """SDA (module docstring): returns the Riccati solution X and the relative CARE residual."""
-    n = _NX
+    n = NX
     eye = ca.DM.eye(n)
     Ag = A - gamma * eye
     AgiG = k["solve"](Ag, G)
@@ -307,7 +283,7 @@ def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
 
 def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
     """Cayley + Smith doubling (module docstring): S2, relative residual, stability defect."""
-    eye = ca.DM.eye(_NX)
+    eye = ca.DM.eye(NX)
     Mg = k["solve"](Af - gamma * eye, eye)
     Phi = eye + 2 * gamma * Mg
     Y = 2 * gamma * k["sym_mmt"](k["mm"](Mg, C), Mg)
@@ -355,10 +331,10 @@ def _spacing_sx(problem, name: str) -> ca.Function:
 def _margin_sx(problem) -> ca.Function:
     """(P = S1 S2 S1 / r⁴, S1, Bd, B, ū) → facet distances, margin, J*, σ (SX, size O(N))."""
     n_u = problem.n_inputs
-    P = ca.SX.sym("P", _NX, _NX)
-    X = ca.SX.sym("X", _NX, _NX)
-    Bd = ca.SX.sym("Bd", _NX, 6)
-    B = ca.SX.sym("B", _NX, n_u)
+    P = ca.SX.sym("P", NX, NX)
+    X = ca.SX.sym("X", NX, NX)
+    Bd = ca.SX.sym("Bd", NX, 6)
+    B = ca.SX.sym("B", NX, n_u)
     ubar = ca.SX.sym("ubar", n_u)
     sigma2 = ca.sum1(B * ca.mtimes(P, B)).T
     sigma = ca.sqrt(ca.fmax(sigma2, 0))
@@ -367,7 +343,7 @@ def _margin_sx(problem) -> ca.Function:
     dist = []
     for j in range(n_u):
         for slack in (lower[j], upper[j]):
-            dist.append(ca.if_else(sigma[j] > _SIGMA_FLOOR, slack / sigma[j],
+            dist.append(ca.if_else(sigma[j] > SIGMA_FLOOR, slack / sigma[j],
                                    ca.if_else(slack >= 0, ca.inf, -ca.inf)))
     dist = ca.vertcat(*dist)
     margin = ca.mmin(dist)
@@ -429,474 +405,3 @@ def build_cost_functions(problem, options: CodegenOptions | None = None) -> Cost
              "stability_defect", "hover_residual"],
         )
     return CostFunctions(cost, grad, _spacing_sx(problem, name), opts, time.perf_counter() - t0)
-
-
-# --------------------------------------------------------------------------- results
-@dataclass
-class CostResult:
-    """One evaluation of the generated cost (SI units; margin in standard deviations).
-
-    ``fallback`` is ``True`` when the residual checks failed and the numbers come from
-    the scipy path instead.
-    """
-
-    margin: float
-    h2_cost: float
-    care_residual: float
-    lyapunov_residual: float
-    stability_defect: float
-    hover_residual: float
-    facet_distances: np.ndarray
-    ubar: np.ndarray
-    sigma: np.ndarray
-    backend: str
-    fallback: bool = False
-    margin_gradient: np.ndarray | None = None
-    h2_gradient: np.ndarray | None = None
-
-    def residuals(self) -> dict:
-        return {
-            "care": self.care_residual,
-            "lyapunov": self.lyapunov_residual,
-            "stability_defect": self.stability_defect,
-            "hover": self.hover_residual,
-        }
-
-    def margin_result(self) -> MarginResult:
-        j = int(np.argmin(self.facet_distances))
-        return MarginResult(self.margin, j // 2, ("lower", "upper")[j % 2], self.facet_distances,
-                            f"codegen-{self.backend}")
-
-    def to_dict(self) -> dict:
-        d = {
-            "backend": self.backend,
-            "margin": self.margin,
-            "h2_cost": self.h2_cost,
-            "fallback": self.fallback,
-            "residuals": self.residuals(),
-        }
-        if self.margin_gradient is not None:
-            d["margin_gradient"] = self.margin_gradient.tolist()
-            d["h2_gradient"] = self.h2_gradient.tolist()
-        return d
-
-
-class CompiledCost:
-    """A problem's generated cost, callable from Python (the ``casadi`` or ``c`` backend).
-
-    Parameters
-    ----------
-    problem : Problem
-    cost, gradient : casadi.Function
-        Either the symbolic functions (``backend="casadi"``, CasADi's virtual machine)
-        or the ones loaded from the compiled library (``backend="c"``).
-    options : CodegenOptions
-        Resolved options (the tolerance is read from here).
-
-    Attributes
-    ----------
-    calls, fallbacks : int
-        Evaluations so far and how many of them fell back to the scipy path.
-    """
-
-    def __init__(self, problem, cost: ca.Function, gradient: ca.Function | None, options: CodegenOptions,
-                 backend: str, artifact: CodegenArtifact | None = None, spacing: ca.Function | None = None):
-        self._problem_ref = weakref.ref(problem)
-        self.n_modules = problem.n_modules
-        self.cost_function = cost
-        self.gradient_function = gradient
-        self.spacing_function = spacing
-        self.options = options
-        self.backend = backend
-        self.artifact = artifact
-        self.calls = 0
-        self.fallbacks = 0
-        self._tol = options.tolerance
-        self._warned = False
-
-    @property
-    def problem(self):
-        p = self._problem_ref()
-        if p is None:
-            raise BackendError("the problem of this compiled cost no longer exists")
-        return p
-
-    @staticmethod
-    def _outputs(fn, th) -> list[np.ndarray]:
-        out = fn(th)
-        if isinstance(out, (list, tuple)) and out and isinstance(out[0], np.ndarray):
-            return out  # GeneratedFunction: flat numpy buffers
-        if not isinstance(out, (list, tuple)):
-            out = [out]
-        return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).ravel(order="F") for v in out]
-
-    def _converged(self, care, lyap, stab, hover) -> bool:
-        # The Lyapunov error is about stability_defect², so the defect is held to √tol.
-        tol = self._tol
-        return bool(care <= tol and lyap <= tol and stab <= math.sqrt(tol) and hover <= _HOVER_TOLERANCE)
-
-    def _fallback(self, th: np.ndarray, why: str):
-        self.fallbacks += 1
-        if not self._warned:
-            self._warned = True
-            warnings.warn(
-                f"generated cost ({self.backend}) did not converge at theta={th.tolist()} ({why}); "
-                f"using the scipy pipeline for such layouts (counted in CompiledCost.fallbacks)",
-                RuntimeWarning, stacklevel=3,
-            )
-        return self.problem.evaluate(th, backend="python")
-
-    def cost(self, theta) -> tuple[float, float]:
-        """``(margin, J*)``: the fast path used by :meth:`.Problem.cost`."""
-        self.calls += 1
-        th = np.asarray(theta, dtype=float).reshape(-1)
-        if th.size != self.n_modules or not np.all(np.isfinite(th)):
-            th = self.problem.model.check_theta(th)
-        out = self._outputs(self.cost_function, th)
-        margin, h2, care, lyap, stab, hover = (float(v[0]) for v in out[:6])
-        if self._converged(care, lyap, stab, hover):
-            return margin, h2
-        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
-                                f"hover {hover:.1e}")
-        return ev.margin, ev.h2_cost
-
-    def objective_terms(self, theta) -> tuple[float, float]:
-        """``(margin, spacing violation in m)``: what Nelder–Mead needs per step."""
-        self.calls += 1
-        th = np.asarray(theta, dtype=float).reshape(-1)
-        if th.size != self.n_modules or not np.all(np.isfinite(th)):
-            th = self.problem.model.check_theta(th)
-        out = self._outputs(self.cost_function, th)
-        care, lyap, stab, hover = (float(v[0]) for v in out[2:6])
-        if self._converged(care, lyap, stab, hover):
-            margin = float(out[0][0])
-            if self.spacing_function is None:
-                return margin, self.problem.spacing_violation(th)
-            return margin, float(self._outputs(self.spacing_function, th)[0][0])
-        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
-                                f"hover {hover:.1e}")
-        return ev.margin, self.problem.spacing_violation(th)
-
-    def evaluate(self, theta) -> CostResult:
-        """Every output of the generated function for one layout (residual-checked)."""
-        self.calls += 1
-        th = self.problem.model.check_theta(theta)
-        out = self._outputs(self.cost_function, th)
-        scal = [float(v[0]) for v in out[:6]]
-        dist, ubar, sigma = (np.array(v) for v in out[6:9])
-        res = CostResult(*scal, dist, ubar, sigma, self.backend)
-        if self._converged(*scal[2:6]):
-            return res
-        ev = self._fallback(th, ", ".join(f"{k} {v:.1e}" for k, v in res.residuals().items()))
-        cf = ev.closed_form
-        return CostResult(
-            ev.margin_closed_form, ev.h2_cost, ev.lqr.residual(), ev.covariance.residual(), 0.0,
-            ev.hover_residual, cf.facet_distances, ev.ubar, np.sqrt(np.clip(np.diag(ev.Sigma_u), 0, None)),
-            self.backend, fallback=True,
-        )
-
-    def gradient(self, theta) -> CostResult:
-        """Margin, J* and their gradients in θ (1/rad); raises if not converged.
-
-        The margin gradient is the gradient of the active term of the minimum over the
-        8N facets (the margin is not differentiable where two terms tie).
-        """
-        if self.gradient_function is None:
-            raise BackendError("this compiled cost was built without a gradient: use CodegenOptions(gradient=True)")
-        self.calls += 1
-        th = self.problem.model.check_theta(theta)
-        out = self._outputs(self.gradient_function, th)
-        margin, h2 = float(out[0][0]), float(out[1][0])
-        gm, gh = (np.array(v) for v in out[2:4])
-        care, lyap, stab, hover = (float(v[0]) for v in out[4:8])
-        if not self._converged(care, lyap, stab, hover):
-            raise BackendError(
-                f"generated gradient did not converge at theta={th.tolist()} (care {care:.1e}, lyapunov "
-                f"{lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}); use the scipy pipeline or more iterations"
-            )
-        return CostResult(margin, h2, care, lyap, stab, hover, np.empty(0), np.empty(0), np.empty(0),
-                          self.backend, margin_gradient=gm, h2_gradient=gh)
-
-    # The pipeline's margin-backend signature: no extra margin computation.
-    def __call__(self, ubar, K, S2, u_min, u_max):
-        return None
-
-
-# --------------------------------------------------------------------------- hashing, cache
-def problem_hash(problem, options: CodegenOptions) -> str:
-    """SHA-256 of everything that defines the generated code.
-
-    The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
-    included), the CasADi version, the format of this module and the machine
-    architecture (and the host name for ``-march=native`` builds).
-    """
-    import platform
-
-    key = {
-        "problem": problem.describe(),
-        "options": asdict(options),
-        "casadi": ca.__version__,
-        "format": CODEGEN_FORMAT,
-        "machine": platform.machine(),
-    }
-    if any("native" in f for f in options.compiler_flags):
-        # A library tuned for this CPU must not be loaded on another host sharing the cache.
-        key["host"] = platform.node()
-    text = json.dumps(key, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def cache_root() -> Path:
-    """Root of the library cache: ``$CASADI_CODESIGN_CACHE`` or ``~/.cache/casadi-codesign``."""
-    env = os.environ.get("CASADI_CODESIGN_CACHE")
-    if env:
-        return Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "casadi-codesign"
-
-
-def find_compiler() -> str:
-    """Path of the C compiler: ``$CC``, else the first of ``cc``, ``gcc``, ``clang`` on PATH.
-
-    Raises
-    ------
-    BackendError
-        When none is found (the message names what to install).
-    """
-    candidates = [os.environ["CC"]] if os.environ.get("CC") else []
-    candidates += ["cc", "gcc", "clang"]
-    for c in candidates:
-        path = shutil.which(c)
-        if path:
-            return path
-    raise BackendError(
-        f"no C compiler found (looked for {', '.join(candidates)} on PATH): install one, e.g. "
-        "'apt-get install gcc' (Debian/Ubuntu), 'dnf install gcc' (Fedora), 'xcode-select --install' "
-        "(macOS), or set CC to the compiler's path; or use the 'casadi' backend, which needs no compiler"
-    )
-
-
-#: Number of compilations done by this process (tests check the cache with it).
-COMPILE_COUNT = 0
-
-
-@dataclass
-class CodegenArtifact:
-    """Files of one generated and compiled cost."""
-
-    directory: Path
-    source: Path
-    header: Path
-    library: Path
-    metadata: Path
-    hash: str
-    options: CodegenOptions
-    reused: bool
-    generate_seconds: float = 0.0
-    compile_seconds: float = 0.0
-    extra: dict = field(default_factory=dict)
-
-    def load_direct(self):
-        """Load the compiled functions for direct calls through ctypes (see :mod:`._ctypes_call`)."""
-        import ctypes
-
-        from ._ctypes_call import GeneratedFunction
-
-        try:
-            lib = ctypes.CDLL(str(self.library))
-        except OSError as exc:
-            raise BackendError(f"cannot load the compiled cost {self.library}: {exc}; delete {self.directory} "
-                               "to rebuild") from exc
-        name = self.options.name
-        cost = GeneratedFunction(lib, name)
-        grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
-        spacing = GeneratedFunction(lib, f"{name}_spacing")
-        for f, n_out in ((cost, _N_COST_OUTPUTS), (grad, _N_GRAD_OUTPUTS), (spacing, 1)):
-            if f is not None and f.n_out != n_out:
-                raise BackendError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out}); "
-                                   f"delete {self.directory} or run codegen with --force")
-        return cost, grad, spacing
-
-    def load(self) -> tuple[ca.Function, ca.Function | None, ca.Function]:
-        """Load the compiled functions (cost, gradient or None, spacing) with ``casadi.external``."""
-        name = self.options.name
-        lib = str(self.library)
-        try:
-            cost = ca.external(name, lib)
-            grad = ca.external(f"{name}_grad", lib) if self.options.gradient else None
-            spacing = ca.external(f"{name}_spacing", lib)
-        except RuntimeError as exc:
-            raise BackendError(f"cannot load the compiled cost {lib}: {exc}; delete {self.directory} to rebuild") from exc
-        return cost, grad, spacing
-
-    def to_dict(self) -> dict:
-        return {
-            "directory": str(self.directory),
-            "source": str(self.source),
-            "header": str(self.header),
-            "library": str(self.library),
-            "metadata": str(self.metadata),
-            "hash": self.hash,
-            "reused": self.reused,
-            "generate_seconds": self.generate_seconds,
-            "compile_seconds": self.compile_seconds,
-            "options": asdict(self.options),
-        }
-
-
-def _library_suffix() -> str:
-    import sys
-
-    return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
-
-
-def generate_library(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
-                     force: bool = False) -> CodegenArtifact:
-    """Generate C for the cost of ``problem``, compile it, and return the files.
-
-    Stages (acados-style): resolve the options → hash → if ``out_dir`` already holds a
-    library with this hash, reuse it → generate ``<name>.c``/``<name>.h`` → write
-    ``metadata.json`` → compile ``lib<name>`` with the system C compiler → record the
-    compile in the metadata.
-
-    Parameters
-    ----------
-    out_dir : path, optional
-        Directory of the artifacts; default ``cache_root()/<first 16 hex of the hash>``.
-    force : bool
-        Regenerate and recompile even when the cache matches.
-
-    Raises
-    ------
-    BackendError
-        No C compiler, or the compiler failed (its output is in the message).
-    """
-    global COMPILE_COUNT
-    opts = (options or CodegenOptions()).resolve(problem)
-    digest = problem_hash(problem, opts)
-    directory = Path(out_dir) if out_dir is not None else cache_root() / digest[:16]
-    name = opts.name
-    source, header = directory / f"{name}.c", directory / f"{name}.h"
-    library = directory / f"lib{name}{_library_suffix()}"
-    meta_path = directory / "metadata.json"
-    art = CodegenArtifact(directory, source, header, library, meta_path, digest, opts, reused=False)
-    if not force and meta_path.exists() and library.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
-            meta = {}
-        if meta.get("hash") == digest and meta.get("compiled"):
-            art.reused = True
-            return art
-    compiler = find_compiler()  # fail before spending time on generation
-    directory.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    fns = build_cost_functions(problem, opts)
-    # Private staging directory and library name: concurrent builds (processes of a
-    # study) never see each other's half-written files.
-    tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
-    try:
-        cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
-        for f in fns.functions():
-            cg.add(f)
-        cg.generate(str(tmp_dir) + os.sep)
-        for path in (source, header):
-            atomic_write_bytes(path, (tmp_dir / path.name).read_bytes())
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    art.generate_seconds = time.perf_counter() - t0
-    meta = {
-        "hash": digest,
-        "casadi": ca.__version__,
-        "format": CODEGEN_FORMAT,
-        "options": asdict(opts),
-        "problem": problem.describe(),
-        "functions": [f.name() for f in fns.functions()],
-        "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
-        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
-        "compiled": False,
-        "generate_seconds": art.generate_seconds,
-    }
-    write_json_atomic(meta_path, meta)
-    tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
-    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(tmp_lib), str(source), "-lm"]
-    t1 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError as exc:
-        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-    if proc.returncode != 0:
-        tmp_lib.unlink(missing_ok=True)
-        raise BackendError(
-            f"compiling the generated cost failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}"
-        )
-    os.replace(tmp_lib, library)
-    COMPILE_COUNT += 1
-    art.compile_seconds = time.perf_counter() - t1
-    meta.update({"compiled": True, "compiler": cmd, "compile_seconds": art.compile_seconds,
-                 "library": library.name})
-    write_json_atomic(meta_path, meta)
-    return art
-
-
-# --------------------------------------------------------------------------- backends
-_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-#: Options used when none are given (``Problem.evaluate(theta, backend="c")`` and friends).
-DEFAULT_OPTIONS = CodegenOptions()
-
-
-def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = None,
-                  out_dir: str | Path | None = None) -> CompiledCost:
-    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem.
-
-    ``options`` default to :data:`DEFAULT_OPTIONS`; the C library is taken from the
-    cache when it holds one for this problem and these options.
-    """
-    if backend not in ("casadi", "c"):
-        raise BackendError(f"generated costs run on the 'casadi' or 'c' backend, not {backend!r}")
-    options = options or DEFAULT_OPTIONS
-    per_problem = _COMPILED.setdefault(problem, {})
-    key = (backend, options, None if out_dir is None else str(out_dir))
-    if key in per_problem:
-        return per_problem[key]
-    if backend == "casadi":
-        fns = build_cost_functions(problem, options)
-        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing)
-    else:
-        art = generate_library(problem, out_dir=out_dir, options=options)
-        cost, grad, spacing = art.load_direct()
-        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art, spacing=spacing)
-    per_problem[key] = cc
-    return cc
-
-
-class _GeneratedBackend:
-    """Entry of :data:`.pipeline.COST_BACKENDS` for a generated cost."""
-
-    def __init__(self, backend: str):
-        self.backend = backend
-
-    def __call__(self, ubar, K, S2, u_min, u_max):  # pipeline margin-backend signature
-        return None
-
-    def compiled(self, problem) -> CompiledCost:
-        return compiled_cost(problem, self.backend)
-
-    def cost(self, problem, theta) -> tuple[float, float]:
-        return compiled_cost(problem, self.backend).cost(theta)
-
-    def evaluate(self, problem, theta) -> CostResult:
-        return compiled_cost(problem, self.backend).evaluate(theta)
-
-    def objective_terms(self, problem, theta) -> tuple[float, float]:
-        return compiled_cost(problem, self.backend).objective_terms(theta)
-
-
-def register() -> None:
-    """Register the ``casadi`` and ``c`` cost backends."""
-    from .pipeline import register_backend
-
-    for name in ("casadi", "c"):
-        register_backend(name, _GeneratedBackend(name))

@@ -20,13 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CodesignError, ParameterError
+from .cost.backends import backend_names, get_backend
+from .errors import CodesignError
 
 __all__ = ["run_benchmark", "write_report", "FULL_NS", "QUICK_NS", "BACKENDS"]
 
 FULL_NS = (2, 3, 4, 8, 16, 32, 64)
 QUICK_NS = (2, 4, 16, 64)
-BACKENDS = ("qp", "python", "casadi", "c")
+#: Backends timed by default: every registered cost backend.
+BACKENDS = tuple(backend_names())
 
 
 def _layouts(problem, count: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -93,15 +95,13 @@ def run_benchmark(
     optimization : bool
         Also run the whole optimizations (``panel-a``, 16 Nelder–Mead starts).
     """
-    import formulations
+    from . import formulations
+    from .cost.codegen import runtime as codegen
+    from .cost.problem import Problem
+    from .payload.loading import load_payload
 
-    from . import codegen
-    from .io import load_payload
-    from .pipeline import COST_BACKENDS, Problem
-
-    unknown = [b for b in backends if b not in COST_BACKENDS]
-    if unknown:
-        raise ParameterError(f"unknown backend(s) {unknown}; valid: {sorted(COST_BACKENDS)}")
+    for b in backends:
+        get_backend(b)
     ns = tuple(ns or (QUICK_NS if quick else FULL_NS))
     rng = np.random.default_rng(seed)
     pay, default_n = load_payload(payload)
@@ -185,9 +185,8 @@ SLOW_FORMULATIONS = ("ipopt-kkt",)
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
-    import formulations
-
-    from . import codegen
+    from . import formulations
+    from .cost.codegen import runtime as codegen
 
     row = {"formulation": formulation, "backend": backend, "payload": problem.payload.name,
            "modules": problem.n_modules, "starts": 16}
@@ -302,7 +301,7 @@ def plot(report: dict, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write_bytes
+    from .files import atomic_write_bytes
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for b in report["backends"]:
@@ -327,7 +326,7 @@ def plot(report: dict, path: str | Path) -> Path:
 
 def write_report(report: dict, out_dir: str | Path, json_path: str | Path | None = None) -> dict:
     """Write ``bench.json``, ``bench.md`` and ``bench.png`` to ``out_dir``; returns the paths."""
-    from .io import atomic_write_bytes, write_json_atomic
+    from .files import atomic_write_bytes, write_json_atomic
 
     out = Path(out_dir)
     paths = {

@@ -1,0 +1,28 @@
+"""The generated cost θ → (margin, J*, residuals[, gradient]) in CasADi operations, compiled to C.
+
+:mod:`.symbolic` writes the map with CasADi operations only (doubling Riccati and
+Lyapunov solvers; the maths is in its docstring); :mod:`.build` generates C, compiles
+it and caches the library by a hash of the problem; :mod:`.runtime` loads and runs it,
+checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
+:mod:`.ctypes_call` calls the compiled functions without CasADi's overhead.
+"""
+
+from .build import CodegenArtifact, cache_root, find_compiler, generate_library, problem_hash
+from .runtime import DEFAULT_OPTIONS, CompiledCost, CostResult, GeneratedBackend, compiled_cost
+from .symbolic import CodegenOptions, CostFunctions, build_cost_functions
+
+__all__ = [
+    "DEFAULT_OPTIONS",
+    "CodegenArtifact",
+    "CodegenOptions",
+    "CompiledCost",
+    "CostFunctions",
+    "CostResult",
+    "GeneratedBackend",
+    "build_cost_functions",
+    "cache_root",
+    "compiled_cost",
+    "find_compiler",
+    "generate_library",
+    "problem_hash",
+]

@@ -1,0 +1,274 @@
+"""Running the generated cost: ``CompiledCost`` (checked on every call), ``compiled_cost`` and the backends.
+
+:class:`CompiledCost` checks the CARE and Lyapunov residuals, the stability certificate
+and the hover residual of every call; a layout that fails them is re-evaluated on the
+scipy path of the problem (``"python"`` backend), counted in :attr:`CompiledCost.fallbacks`.
+:class:`GeneratedBackend` is the :class:`~casadi_codesign.cost.backends.CostBackend` of
+the ``"casadi"`` and ``"c"`` backends, which the registry creates on first lookup.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ...errors import BackendError
+from ..margin import MarginResult
+from ..tolerances import HOVER_TOLERANCE
+from .build import CodegenArtifact, generate_library
+from .symbolic import CodegenOptions, build_cost_functions
+
+__all__ = ["DEFAULT_OPTIONS", "CompiledCost", "CostResult", "GeneratedBackend", "compiled_cost"]
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class CostResult:
+    """One evaluation of the generated cost (SI units; margin in standard deviations).
+
+    ``fallback`` is ``True`` when the residual checks failed and the numbers come from
+    the scipy path instead.
+    """
+
+    margin: float
+    h2_cost: float
+    care_residual: float
+    lyapunov_residual: float
+    stability_defect: float
+    hover_residual: float
+    facet_distances: np.ndarray
+    ubar: np.ndarray
+    sigma: np.ndarray
+    backend: str
+    fallback: bool = False
+    margin_gradient: np.ndarray | None = None
+    h2_gradient: np.ndarray | None = None
+
+    def residuals(self) -> dict:
+        return {
+            "care": self.care_residual,
+            "lyapunov": self.lyapunov_residual,
+            "stability_defect": self.stability_defect,
+            "hover": self.hover_residual,
+        }
+
+    def margin_result(self) -> MarginResult:
+        j = int(np.argmin(self.facet_distances))
+        return MarginResult(self.margin, j // 2, ("lower", "upper")[j % 2], self.facet_distances,
+                            f"codegen-{self.backend}")
+
+    def to_dict(self) -> dict:
+        d = {
+            "backend": self.backend,
+            "margin": self.margin,
+            "h2_cost": self.h2_cost,
+            "fallback": self.fallback,
+            "residuals": self.residuals(),
+        }
+        if self.margin_gradient is not None:
+            d["margin_gradient"] = self.margin_gradient.tolist()
+            d["h2_gradient"] = self.h2_gradient.tolist()
+        return d
+
+
+class CompiledCost:
+    """A problem's generated cost, callable from Python (the ``casadi`` or ``c`` backend).
+
+    Parameters
+    ----------
+    problem : Problem
+    cost, gradient : casadi.Function
+        Either the symbolic functions (``backend="casadi"``, CasADi's virtual machine)
+        or the ones loaded from the compiled library (``backend="c"``).
+    options : CodegenOptions
+        Resolved options (the tolerance is read from here).
+
+    Attributes
+    ----------
+    calls, fallbacks : int
+        Evaluations so far and how many of them fell back to the scipy path.
+    """
+
+    def __init__(self, problem, cost: ca.Function, gradient: ca.Function | None, options: CodegenOptions,
+                 backend: str, artifact: CodegenArtifact | None = None, spacing: ca.Function | None = None):
+        self._problem_ref = weakref.ref(problem)
+        self.n_modules = problem.n_modules
+        self.cost_function = cost
+        self.gradient_function = gradient
+        self.spacing_function = spacing
+        self.options = options
+        self.backend = backend
+        self.artifact = artifact
+        self.calls = 0
+        self.fallbacks = 0
+        self._tol = options.tolerance
+        self._warned = False
+
+    @property
+    def problem(self):
+        p = self._problem_ref()
+        if p is None:
+            raise BackendError("the problem of this compiled cost no longer exists")
+        return p
+
+    @staticmethod
+    def _outputs(fn, th) -> list[np.ndarray]:
+        out = fn(th)
+        if isinstance(out, (list, tuple)) and out and isinstance(out[0], np.ndarray):
+            return out  # GeneratedFunction: flat numpy buffers
+        if not isinstance(out, (list, tuple)):
+            out = [out]
+        return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).ravel(order="F") for v in out]
+
+    def _converged(self, care, lyap, stab, hover) -> bool:
+        # The Lyapunov error is about stability_defect², so the defect is held to √tol.
+        tol = self._tol
+        return bool(care <= tol and lyap <= tol and stab <= math.sqrt(tol) and hover <= HOVER_TOLERANCE)
+
+    def _fallback(self, th: np.ndarray, why: str):
+        self.fallbacks += 1
+        if not self._warned:
+            self._warned = True
+            warnings.warn(
+                f"generated cost ({self.backend}) did not converge at theta={th.tolist()} ({why}); "
+                f"using the scipy pipeline for such layouts (counted in CompiledCost.fallbacks)",
+                RuntimeWarning, stacklevel=3,
+            )
+        return self.problem.evaluate(th, backend="python")
+
+    def cost(self, theta) -> tuple[float, float]:
+        """``(margin, J*)``: the fast path used by :meth:`.Problem.cost`."""
+        self.calls += 1
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.size != self.n_modules or not np.all(np.isfinite(th)):
+            th = self.problem.model.check_theta(th)
+        out = self._outputs(self.cost_function, th)
+        margin, h2, care, lyap, stab, hover = (float(v[0]) for v in out[:6])
+        if self._converged(care, lyap, stab, hover):
+            return margin, h2
+        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
+                                f"hover {hover:.1e}")
+        return ev.margin, ev.h2_cost
+
+    def objective_terms(self, theta) -> tuple[float, float]:
+        """``(margin, spacing violation in m)``: what Nelder–Mead needs per step."""
+        self.calls += 1
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.size != self.n_modules or not np.all(np.isfinite(th)):
+            th = self.problem.model.check_theta(th)
+        out = self._outputs(self.cost_function, th)
+        care, lyap, stab, hover = (float(v[0]) for v in out[2:6])
+        if self._converged(care, lyap, stab, hover):
+            margin = float(out[0][0])
+            if self.spacing_function is None:
+                return margin, self.problem.spacing_violation(th)
+            return margin, float(self._outputs(self.spacing_function, th)[0][0])
+        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
+                                f"hover {hover:.1e}")
+        return ev.margin, self.problem.spacing_violation(th)
+
+    def evaluate(self, theta) -> CostResult:
+        """Every output of the generated function for one layout (residual-checked)."""
+        self.calls += 1
+        th = self.problem.model.check_theta(theta)
+        out = self._outputs(self.cost_function, th)
+        scal = [float(v[0]) for v in out[:6]]
+        dist, ubar, sigma = (np.array(v) for v in out[6:9])
+        res = CostResult(*scal, dist, ubar, sigma, self.backend)
+        if self._converged(*scal[2:6]):
+            return res
+        ev = self._fallback(th, ", ".join(f"{k} {v:.1e}" for k, v in res.residuals().items()))
+        cf = ev.closed_form
+        return CostResult(
+            ev.margin_closed_form, ev.h2_cost, ev.lqr.residual(), ev.covariance.residual(), 0.0,
+            ev.hover_residual, cf.facet_distances, ev.ubar, np.sqrt(np.clip(np.diag(ev.Sigma_u), 0, None)),
+            self.backend, fallback=True,
+        )
+
+    def gradient(self, theta) -> CostResult:
+        """Margin, J* and their gradients in θ (1/rad); raises if not converged.
+
+        The margin gradient is the gradient of the active term of the minimum over the
+        8N facets (the margin is not differentiable where two terms tie).
+        """
+        if self.gradient_function is None:
+            raise BackendError("this compiled cost was built without a gradient: use CodegenOptions(gradient=True)")
+        self.calls += 1
+        th = self.problem.model.check_theta(theta)
+        out = self._outputs(self.gradient_function, th)
+        margin, h2 = float(out[0][0]), float(out[1][0])
+        gm, gh = (np.array(v) for v in out[2:4])
+        care, lyap, stab, hover = (float(v[0]) for v in out[4:8])
+        if not self._converged(care, lyap, stab, hover):
+            raise BackendError(
+                f"generated gradient did not converge at theta={th.tolist()} (care {care:.1e}, lyapunov "
+                f"{lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}); use the scipy pipeline or more iterations"
+            )
+        return CostResult(margin, h2, care, lyap, stab, hover, np.empty(0), np.empty(0), np.empty(0),
+                          self.backend, margin_gradient=gm, h2_gradient=gh)
+
+    # The pipeline's margin-backend signature: no extra margin computation.
+    def __call__(self, ubar, K, S2, u_min, u_max):
+        return None
+
+
+# --------------------------------------------------------------------------- backends
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+#: Options used when none are given (``Problem.evaluate(theta, backend="c")`` and friends).
+DEFAULT_OPTIONS = CodegenOptions()
+
+
+def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = None,
+                  out_dir: str | Path | None = None) -> CompiledCost:
+    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem.
+
+    ``options`` default to :data:`DEFAULT_OPTIONS`; the C library is taken from the
+    cache when it holds one for this problem and these options.
+    """
+    if backend not in ("casadi", "c"):
+        raise BackendError(f"generated costs run on the 'casadi' or 'c' backend, not {backend!r}")
+    options = options or DEFAULT_OPTIONS
+    per_problem = _COMPILED.setdefault(problem, {})
+    key = (backend, options, None if out_dir is None else str(out_dir))
+    if key in per_problem:
+        return per_problem[key]
+    if backend == "casadi":
+        fns = build_cost_functions(problem, options)
+        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing)
+    else:
+        art = generate_library(problem, out_dir=out_dir, options=options)
+        cost, grad, spacing = art.load_direct()
+        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art, spacing=spacing)
+    per_problem[key] = cc
+    return cc
+
+
+class GeneratedBackend:
+    """The :class:`~casadi_codesign.cost.backends.CostBackend` of a generated cost (``"casadi"`` or ``"c"``)."""
+
+    def __init__(self, backend: str):
+        self.backend = backend
+        self.name = backend
+
+    def margin(self, ubar, K, S2, u_min, u_max) -> MarginResult | None:
+        return None
+
+    def compiled(self, problem) -> CompiledCost:
+        return compiled_cost(problem, self.backend)
+
+    def cost(self, problem, theta) -> tuple[float, float]:
+        return compiled_cost(problem, self.backend).cost(theta)
+
+    def evaluate(self, problem, theta) -> CostResult:
+        return compiled_cost(problem, self.backend).evaluate(theta)
+
+    def objective_terms(self, problem, theta) -> tuple[float, float]:
+        return compiled_cost(problem, self.backend).objective_terms(theta)
