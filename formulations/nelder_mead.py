@@ -1,7 +1,7 @@
 r"""Derivative-free formulation: multi-start Nelder–Mead on the saturation margin (paper, Alg. 1).
 
 The objective is :math:`-\text{margin}(\theta)` evaluated through the
-:class:`~casadi_codesign.pipeline.CostCallback` (by default on the closed-form
+:class:`~casadi_codesign.cost.CostCallback` (by default on the closed-form
 backend; the best layout is re-evaluated with the paper's literal QP backend as a
 check).  Angles are unconstrained reals; the cost is :math:`2\pi`-periodic in each.
 

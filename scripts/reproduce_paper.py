@@ -14,7 +14,7 @@ Choices (see ``report.md`` for the numbers):
   notch (90°, 210°, 330°; the paper used "a symmetric layout"), panel C evenly spaced
   from 45° (``Problem.evenly_spaced()``).
 * **Noise.**  White noise of intensity ``W = 0.01 I`` in the paper's unit disturbance
-  model (:data:`casadi_codesign.simulate.NOMINAL_INTENSITY`): the optimal layouts then
+  model (:data:`casadi_codesign.simulation.NOMINAL_INTENSITY`): the optimal layouts then
   sit about 3σ from saturation.  Not fitted to the paper's RMSE.
 * **Controller** at 200 Hz, zero-order hold, rotors clipped; RK4 at the same step.
 * **Hover / wind** (Tables II/III): five runs (seeds 0–4) of ``--hover-duration``
@@ -51,8 +51,7 @@ from casadi_codesign.control.hinf import hinf_design_gain, hinf_norm  # noqa: E4
 from casadi_codesign.files import atomic_write_bytes, write_json_atomic  # noqa: E402
 from casadi_codesign.plots.layout import draw_layout, pyplot, save_figure  # noqa: E402
 from casadi_codesign.plots.simulation import plot_runs  # noqa: E402
-from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation  # noqa: E402
-from casadi_codesign.simulation.simulators import (  # noqa: E402
+from casadi_codesign.simulation import (  # noqa: E402
     NOMINAL_INTENSITY,
     ClosedLoop,
     Wind,
@@ -61,6 +60,7 @@ from casadi_codesign.simulation.simulators import (  # noqa: E402
     step_metrics,
     tracking_metrics,
 )
+from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation  # noqa: E402
 
 CHANNELS = ("x", "y", "z", "yaw", "pitch", "roll")  # the paper's row order
 UNITS = {"x": "m", "y": "m", "z": "m", "yaw": "rad", "pitch": "rad", "roll": "rad"}

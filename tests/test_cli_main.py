@@ -9,6 +9,8 @@ import pytest
 
 from casadi_codesign.cli.main import build_parser, main
 
+pytestmark = pytest.mark.wheel
+
 MATRIX_KEYS = {"A", "B", "Bd", "C", "D", "K", "S1", "S2", "Sigma_u", "ubar", "u_min", "u_max"}
 
 

@@ -17,6 +17,8 @@ from casadi_codesign import (
 )
 from casadi_codesign.cli.main import main
 
+pytestmark = pytest.mark.wheel
+
 
 def test_self_intersecting_polygon():
     with pytest.raises(GeometryError, match="not a simple polygon"):

@@ -13,7 +13,8 @@ from casadi_codesign.formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, c
 from casadi_codesign.threads import single_threaded_blas
 from tests._polygons import random_polygon
 
-ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt")
+#: Every registered formulation: a formulation added to the registry joins these checks.
+ALL = tuple(formulations.names())
 
 
 def _check_comparison(comp):

@@ -11,8 +11,7 @@ import scipy.linalg
 
 from casadi_codesign import Problem, load_payload
 from casadi_codesign.errors import ParameterError
-from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation
-from casadi_codesign.simulation.simulators import (
+from casadi_codesign.simulation import (
     AddedMass,
     Circle,
     ClosedLoop,
@@ -21,13 +20,14 @@ from casadi_codesign.simulation.simulators import (
     SimulationResult,
     Step,
     Wind,
-    _drag_wrench,
     scenario_options,
     simulate,
     simulate_linear,
     step_metrics,
     van_loan,
 )
+from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation
+from casadi_codesign.simulation.simulators import _drag_wrench
 
 PANEL_A_OPT = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
 

@@ -71,3 +71,30 @@ def parse_theta(text: str) -> np.ndarray:
 
 def default_plot_path(stem: str) -> Path:
     return Path.cwd() / f"{stem}.png"
+
+
+def summary_lines(ev, header: str) -> list[str]:
+    """The printed summary of an evaluation (``optimize`` and ``evaluate``): one line per quantity."""
+    prob = ev.problem
+    lines = [header]
+    lines.append(f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
+                 f"total mass {ev.mass:.3f} kg")
+    lines.append("  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(ev.theta)))
+    lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
+    lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
+                 + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
+    gen = getattr(ev, "generated", None)
+    if gen is not None:
+        lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
+                     + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
+    lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
+    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
+                 f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
+                 f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    for i in range(prob.n_modules):
+        u = ev.ubar[4 * i : 4 * i + 4]
+        lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
+    res = ev.residuals()
+    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
+    return lines

@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from ..errors import CodesignError
-from . import codegen, compare, optimize, simulate, study
+from . import bench, codegen, compare, evaluate, optimize, simulate, study
 
 #: Modules that add sub-commands, in ``--help`` order: each has ``register(subparsers)``.
-COMMAND_MODULES = (optimize, simulate, study, codegen, compare)
+COMMAND_MODULES = (optimize, evaluate, simulate, study, codegen, bench, compare)
 
 
 def build_parser() -> argparse.ArgumentParser:

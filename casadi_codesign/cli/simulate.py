@@ -21,7 +21,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 
 def register(sub) -> None:
-    from ..simulation.simulators import NOMINAL_INTENSITY, SCENARIOS
+    from ..simulation import NOMINAL_INTENSITY, SCENARIOS
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
@@ -71,8 +71,7 @@ def register(sub) -> None:
 def run_from_args(args):
     """``(evaluation, result, record)`` for parsed ``simulate`` options (used by the CLI and tests)."""
     from ..control.hinf import hinf_design_gain
-    from ..simulation.monte_carlo import predicted_saturation
-    from ..simulation.simulators import (
+    from ..simulation import (
         Circle,
         ClosedLoop,
         Wind,
@@ -82,6 +81,7 @@ def run_from_args(args):
         step_metrics,
         tracking_metrics,
     )
+    from ..simulation.monte_carlo import predicted_saturation
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
@@ -162,7 +162,7 @@ def _write_csv(path, result) -> str:
     import io
 
     from ..files import atomic_write_bytes
-    from ..simulation.simulators import STATE_NAMES
+    from ..vehicle.rigid_body import STATE_NAMES
 
     n_u = result.thrust_command.shape[1]
     header = (["t"] + list(STATE_NAMES) + [f"ref_{s}" for s in STATE_NAMES]

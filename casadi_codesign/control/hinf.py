@@ -233,7 +233,7 @@ def hinf_design_gain(evaluation, gamma_factor: float = 1.1, rtol: float = 1e-4) 
     """H∞ gain for a design: ``(optimal, used)`` solutions, ``used.gamma = gamma_factor · optimal.gamma``.
 
     Same plant and weights as the design's LQR (``Q = CᵀC``, ``R = DᵀD`` of the
-    problem's :class:`~casadi_codesign.pipeline.Weights`, disturbance input ``B_d``).
+    problem's :class:`~casadi_codesign.cost.Weights`, disturbance input ``B_d``).
     Gains at the least γ grow without bound, so a controller is normally taken a
     little above it; ``gamma_factor`` says how far (>= 1).
     """

@@ -22,7 +22,6 @@ imports the code generator.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -119,8 +118,9 @@ class QPBackend(ClosedFormBackend):
 
 def _generated(name: str) -> CostBackend:
     # Imported on first use: the code generator is only loaded when a generated backend is asked for.
-    runtime = importlib.import_module(".codegen.runtime", __package__)
-    return runtime.GeneratedBackend(name)
+    from .codegen.runtime import GeneratedBackend
+
+    return GeneratedBackend(name)
 
 
 class _Registry(Mapping):

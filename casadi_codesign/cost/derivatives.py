@@ -8,7 +8,7 @@ The pipeline (paper Alg. 1) is
     \sigma_k^2 = (K S_2 K^T)_{kk} \;\to\; h_j = \text{slack}_j / \sigma_k .
 
 ``A``, ``B``, ``B_d`` and the minimum-norm hover thrust :math:`\bar u` are CasADi
-``SX`` expressions of θ (:mod:`.model`), so their Jacobians come from CasADi's AD.
+``SX`` expressions of θ (:mod:`casadi_codesign.vehicle.rigid_body`), so their Jacobians come from CasADi's AD.
 The two matrix equations are differentiated implicitly.  For a direction
 :math:`\dot\theta = e_i`, with :math:`G = B R^{-1} B^T`:
 
@@ -128,7 +128,7 @@ class Sensitivity:
 
 
 class SensitivityEngine:
-    """Evaluates :class:`Sensitivity` for layouts of one :class:`~casadi_codesign.pipeline.Problem`.
+    """Evaluates :class:`Sensitivity` for layouts of one :class:`~casadi_codesign.cost.Problem`.
 
     The last few layouts are cached (an NLP solver asks for values and Jacobians at the
     same point); :attr:`n_evaluations` counts the pipeline passes actually computed.
@@ -315,7 +315,7 @@ class SensitivityCallback(ErrorForwardingCallback):
     (ubar (4N×1), sigma (4N×1))`` whose Jacobian is supplied by :class:`SensitivityEngine`
     (``has_jacobian``/``get_jacobian``), so it can sit inside an ``MX`` NLP solved by
     IPOPT with ``hessian_approximation = limited-memory``.  ``("margin", "h2_cost")``
-    gives the outputs of :class:`~casadi_codesign.pipeline.CostCallback` with a
+    gives the outputs of :class:`~casadi_codesign.cost.CostCallback` with a
     (sub)gradient.  Output names: see :data:`OUTPUTS`.
 
     Package errors raised inside are kept in :attr:`last_error`.

@@ -2,7 +2,7 @@ r"""The co-design problem and the evaluation of one layout: Weights, Problem, Ev
 
 For a layout :math:`\theta` (Algorithm 1 of the paper, one pass of the loop):
 
-1. mass properties and rotor positions of the assembly (CasADi, :mod:`.model`);
+1. mass properties and rotor positions of the assembly (CasADi, :mod:`casadi_codesign.vehicle.rigid_body`);
 2. ``A``, ``B(θ)``, ``B_d(θ)`` by ``casadi.jacobian`` at hover, and the hover thrust
    :math:`\bar u(\theta)`, the **minimum-norm** solution of :math:`M(\theta)\bar u = b(\theta)`
    (all rotors share the load as evenly as the torque balance allows);
@@ -56,7 +56,7 @@ class Weights:
         Scale ``r`` of the input block, ``D = [0; r I]`` so ``R = DᵀD = r² I`` (1/N).
     state_output : tuple of tuples, optional
         Replace the state block of ``C`` with these rows (each 12 entries, state
-        order of :mod:`.model`).  The four scalar weights are then ignored.
+        order of :mod:`casadi_codesign.vehicle.rigid_body`).  The four scalar weights are then ignored.
     """
 
     position_xy: float = 0.5
@@ -198,7 +198,7 @@ class Evaluation:
         return out
 
     def to_dict(self, matrices: bool = True) -> dict:
-        """JSON-ready record; matrices as nested lists in the state order of :mod:`.model`."""
+        """JSON-ready record; matrices as nested lists in the state order of :mod:`casadi_codesign.vehicle.rigid_body`."""
         prob = self.problem
         n_u = prob.n_inputs
         d = {

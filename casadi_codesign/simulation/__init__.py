@@ -1,41 +1,26 @@
 """Simulation of a designed closed loop: disturbance models, references, simulators, metrics, Monte Carlo checks.
 
-:mod:`.simulators` runs the nonlinear rigid-body model (RK4, optional wind and added
-mass) and the linear model (exact discretisation of the noise), both under the
-LQR (or any) gain; scenarios and their metrics are those of the paper's experiments.
+:mod:`.disturbances` models wind (through drag) and a mass added in flight;
+:mod:`.references` the tracked references and the options of a run; :mod:`.noise` the
+white-noise intensity and its exact discretisation; :mod:`.simulators` runs the
+nonlinear rigid-body model (RK4) and the linear model under the LQR (or any) gain;
+:mod:`.scenarios` and :mod:`.metrics` are the paper's experiments and their numbers;
 :mod:`.monte_carlo` checks the predicted covariance and saturation probability of a
 design against many seeded runs.
 """
 
+from .disturbances import AIR_DENSITY, AddedMass, Wind
+from .metrics import added_mass_metrics, step_metrics, tracking_metrics
 from .monte_carlo import CovarianceCheck, SaturationPrediction, covariance_check, predicted_saturation
-from .simulators import (
-    NOMINAL_INTENSITY,
-    SCENARIOS,
-    STATE_NAMES,
-    AddedMass,
-    Circle,
-    ClosedLoop,
-    Hover,
-    LinearSimulation,
-    SimulationOptions,
-    SimulationResult,
-    Step,
-    Wind,
-    added_mass_metrics,
-    default_added_mass_position,
-    intensity_matrix,
-    mahalanobis_to_saturation,
-    noise_factor,
-    scenario_options,
-    simulate,
-    simulate_linear,
-    step_metrics,
-    tracking_metrics,
-    van_loan,
-)
+from .noise import NOMINAL_INTENSITY, intensity_matrix, mahalanobis_to_saturation, noise_factor, van_loan
+from .references import Circle, Hover, SimulationOptions, Step
+from .scenarios import SCENARIOS, default_added_mass_position, scenario_options
+from .simulators import RMSE_CHANNELS, ClosedLoop, LinearSimulation, SimulationResult, simulate, simulate_linear
 
 __all__ = [
+    "AIR_DENSITY",
     "NOMINAL_INTENSITY",
+    "RMSE_CHANNELS",
     "SCENARIOS",
     "STATE_NAMES",
     "AddedMass",

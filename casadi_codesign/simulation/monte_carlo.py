@@ -3,7 +3,7 @@ r"""Checks of the linear-Gaussian prediction against simulation.
 * :func:`covariance_check` — empirical stationary state covariance of many
   independent hover runs against the Lyapunov solution ``S_2`` (scaled to the
   intensity used), with the linearised exact-discretisation simulator
-  (:func:`.simulate.simulate_linear`) or the nonlinear one (CasADi RK4, zero-order
+  (:func:`.simulators.simulate_linear`) or the nonlinear one (CasADi RK4, zero-order
   hold control, rotor clipping).  Runs start at hover and a burn-in of several
   closed-loop time constants is discarded, so the estimate does not use ``S_2``.
   Its standard error comes from the spread of the per-run estimates (runs are
@@ -29,14 +29,15 @@ from scipy.special import ndtr
 from ..cost.margin import input_covariance_factor
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX
-from .simulators import ClosedLoop, intensity_matrix, noise_factor, simulate_linear
+from .noise import intensity_matrix, noise_factor
+from .simulators import ClosedLoop, simulate_linear
 
 __all__ = ["CovarianceCheck", "covariance_check", "SaturationPrediction", "predicted_saturation"]
 
 
 @dataclass(frozen=True)
 class CovarianceCheck:
-    """Empirical vs predicted stationary covariance (12×12, state order of :mod:`.model`).
+    """Empirical vs predicted stationary covariance (12×12, state order of :mod:`casadi_codesign.vehicle.rigid_body`).
 
     Attributes
     ----------

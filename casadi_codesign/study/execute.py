@@ -25,7 +25,7 @@ __all__ = ["EXECUTORS", "build_case_problem", "make_executor", "run_case"]
 
 
 def build_case_problem(definition: dict, payload):
-    """The :class:`~casadi_codesign.pipeline.Problem` of a case (``payload`` before its mass is applied)."""
+    """The :class:`~casadi_codesign.cost.Problem` of a case (``payload`` before its mass is applied)."""
     from ..cost.problem import Problem, Weights
     from ..vehicle.thrust_module import ThrustModule
 
@@ -59,7 +59,7 @@ def run_case(task: dict) -> dict:
     ----------
     task : dict
         ``key``, ``definition`` (see :mod:`.spec`) and ``payload`` (a
-        :class:`~casadi_codesign.geometry.Payload`).
+        :class:`~casadi_codesign.payload.Payload`).
 
     Returns
     -------

@@ -10,7 +10,7 @@ Files
     The same against the module count, one series per mass (and other swept fields).
 ``layouts.png``
     Gallery of the best layout of each (payload, module count), redrawn from θ with
-    :func:`casadi_codesign.plot.draw_layout` after re-evaluating the case's problem.
+    :func:`casadi_codesign.plots.draw_layout` after re-evaluating the case's problem.
 ``summary.md``
     Counts, timings, the best case per payload and module count, and every failure
     with its message.

@@ -59,10 +59,12 @@ from ..errors import ParameterError
 from ..payload.geometry import Payload
 from .thrust_module import GRAVITY, ThrustModule
 
-__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "rotation_matrix"]
+__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "STATE_NAMES", "rotation_matrix"]
 
 DISTURBANCE_MODELS = ("unit", "physical")
 NX, ND = 12, 6
+#: Names of the 12 states in the order of :class:`RigidBodyModel`.
+STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
 
 
 def rotation_matrix(rpy):
@@ -93,7 +95,7 @@ def _skew_outer(v):
 
 
 def _exit_distance_sx(theta_i, outline: np.ndarray):
-    """Symbolic outermost ray–outline crossing distance (see :func:`geometry.ray_exit_distance`)."""
+    """Symbolic outermost ray–outline crossing distance (see :func:`~casadi_codesign.payload.geometry.ray_exit_distance`)."""
     dx, dy = ca.cos(theta_i), ca.sin(theta_i)
     best = ca.SX(-1.0)
     nxt = np.roll(outline, -1, axis=0)

@@ -17,7 +17,7 @@ same size for every N.  After them, per rotor ``k`` (column :math:`b_k` of ``B``
           J^* = \mathrm{tr}(B_d^T S_1 B_d),
 
 and the margin is the closed form :math:`\min_k \min(\bar u_k - u_l, u_h - \bar u_k)/\sigma_k`
-(see :mod:`.margin`), a minimum over 8N terms.  Only the hover thrust
+(see :mod:`casadi_codesign.cost.margin`), a minimum over 8N terms.  Only the hover thrust
 :math:`\bar u = M^T (M M^T)^{-1} b` (a 4×4 solve), ``B`` and the 8N distances grow with N.
 
 Riccati: structure-preserving doubling (SDA)
@@ -61,7 +61,7 @@ reference (``panel-a``: γ ≈ 2.2 /s, ρ ≈ 0.67, 6 iterations each).
 Never a silent wrong number
 ---------------------------
 The function outputs the relative CARE and Lyapunov residuals (same definitions as
-:mod:`.control`), the stability certificate and the hover residual.
+:mod:`casadi_codesign.control.lqr`), the stability certificate and the hover residual.
 :class:`CompiledCost` checks them on every call; a layout whose residuals exceed
 :attr:`CodegenOptions.tolerance` (or are not finite) is re-evaluated on the scipy path
 (``"python"`` backend), which either returns the right number or raises the package

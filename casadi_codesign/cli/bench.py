@@ -1,0 +1,48 @@
+"""``casadi-codesign bench``: time the cost backends and whole optimizations."""
+
+from __future__ import annotations
+
+from ..benchmark import BACKENDS
+
+
+def register(sub) -> None:
+    b = sub.add_parser(
+        "bench", help="time the cost backends and whole optimizations",
+        description=f"Performance suite: seconds per cost evaluation for each backend ({', '.join(BACKENDS)}) "
+                    "at N = 2, 3, 4, 8, 16, 32, 64 and whole optimizations (panel-a, 16 Nelder-Mead starts); "
+                    "writes bench.json, bench.md and bench.png.",
+    )
+    b.add_argument("--quick", action="store_true",
+                   help="N = 2, 4, 16, 64, qp only up to N = 8, optimization on C only (about a minute)")
+    b.add_argument("--json", metavar="PATH", help="JSON report path (default DIR/bench.json)")
+    b.add_argument("--out", metavar="DIR", default="out/benchmarks", help="output directory (default out/benchmarks)")
+    b.add_argument("--modules", default=None, help="comma-separated N values (default by mode)")
+    b.add_argument("--backends", default=None, help=f"comma-separated backends (default {','.join(BACKENDS)})")
+    b.add_argument("--no-optimization", action="store_true", help="skip the whole-optimization rows")
+    b.add_argument("--seed", type=int, default=0, help="seed of the perturbed layouts (default 0)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_bench)
+
+
+def _int_list(text: str | None):
+    from ..errors import ParameterError
+
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ParameterError(f"--modules must be comma-separated integers like 2,4,8; got {text!r}") from None
+
+
+def cmd_bench(args) -> int:
+    from ..benchmark import markdown, run_benchmark, write_report
+
+    backends = tuple(b.strip() for b in args.backends.split(",")) if args.backends else BACKENDS
+    report = run_benchmark(quick=args.quick, ns=_int_list(args.modules), backends=backends,
+                           optimization=not args.no_optimization, seed=args.seed, progress=not args.quiet)
+    paths = write_report(report, args.out, args.json)
+    print(markdown(report))
+    for k, v in paths.items():
+        print(f"{k:<10} {v}")
+    return 0

@@ -1,0 +1,149 @@
+"""Fields of a study case: the checker and description of each, and the package defaults written into a definition."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Any
+
+from ..vehicle.rigid_body import DISTURBANCE_MODELS
+
+__all__ = ["CASE_FIELDS", "FIELD_DEFAULTS", "WEIGHT_KEYS", "check_int", "check_str"]
+
+WEIGHT_KEYS = ("position_xy", "position_z", "yaw", "input", "state_output")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_str(v, what):
+    if not isinstance(v, str) or not v:
+        raise ValueError(f"{what} must be a non-empty string, got {v!r} ({type(v).__name__})")
+    return v
+
+
+def check_int(v, what, low=None):
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ValueError(f"{what} must be an integer, got {v!r} ({type(v).__name__})")
+    if low is not None and v < low:
+        raise ValueError(f"{what} must be >= {low}, got {v}")
+    return v
+
+
+def _check_float(v, what, positive=False, nonneg=False):
+    if not _is_number(v):
+        raise ValueError(f"{what} must be a finite number, got {v!r} ({type(v).__name__})")
+    if positive and v <= 0:
+        raise ValueError(f"{what} must be positive, got {v}")
+    if nonneg and v < 0:
+        raise ValueError(f"{what} must be non-negative, got {v}")
+    return float(v)
+
+
+def _module_fields() -> dict[str, Any]:
+    from ..vehicle.thrust_module import ThrustModule
+
+    return {f.name: f.default for f in dataclasses.fields(ThrustModule)}
+
+
+def _check_module(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table of ThrustModule parameters, got {v!r}")
+    valid = _module_fields()
+    out = {}
+    for k, x in v.items():
+        if k not in valid:
+            raise ValueError(f"unknown key {k!r} in {what}; valid keys: {', '.join(valid)}")
+        default = valid[k]
+        if isinstance(default, str):
+            out[k] = check_str(x, f"{what}.{k}")
+        elif isinstance(default, tuple):
+            if not isinstance(x, list) or len(x) != len(default) or not all(_is_number(e) for e in x):
+                raise ValueError(f"{what}.{k} must be a list of {len(default)} numbers, got {x!r}")
+            out[k] = [type(d)(e) for d, e in zip(default, x)]
+        else:
+            out[k] = _check_float(x, f"{what}.{k}")
+    return out
+
+
+def _check_weights(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table like {{ position_xy = 0.5, yaw = 50 }}, got {v!r}")
+    out = {}
+    for k, x in v.items():
+        if k not in WEIGHT_KEYS:
+            raise ValueError(f"unknown key {k!r} in {what}; valid keys: {', '.join(WEIGHT_KEYS)}")
+        if k == "state_output":
+            if not isinstance(x, list) or not all(isinstance(r, list) and all(_is_number(e) for e in r) for r in x):
+                raise ValueError(f"{what}.state_output must be a list of rows of 12 numbers, got {x!r}")
+            out[k] = [[float(e) for e in r] for r in x]
+        else:
+            out[k] = _check_float(x, f"{what}.{k}")
+    return out
+
+
+def _check_disturbance(v, what):
+    if v not in DISTURBANCE_MODELS:
+        raise ValueError(f"{what} must be one of {', '.join(DISTURBANCE_MODELS)}, got {v!r}")
+    return v
+
+
+def _check_formulation(v, what):
+    from .. import formulations
+
+    check_str(v, what)
+    if v not in formulations.FORMULATIONS:
+        raise ValueError(f"unknown {what} {v!r}; valid formulations: {', '.join(formulations.names())}")
+    return v
+
+
+def _check_backend(v, what):
+    from ..cost.backends import backend_names
+
+    check_str(v, what)
+    if v not in backend_names():
+        raise ValueError(f"unknown {what} {v!r}; valid backends: {', '.join(sorted(backend_names()))}")
+    return v
+
+
+def _check_options(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table of formulation options, got {v!r}")
+    for k in ("starts", "seed", "backend", "progress"):
+        if k in v:
+            raise ValueError(f"{what}.{k} is a case field, not a formulation option: set {k} = ... directly")
+    return copy.deepcopy(v)
+
+
+#: Case fields: name -> (checker, description).  Used for validation and for the README.
+CASE_FIELDS: dict[str, tuple] = {
+    "payload": (check_str, "preset name (panel-a, ...) or payload file (.toml, mesh) relative to the study file"),
+    "modules": (lambda v, w: check_int(v, w, 1), "number of modules N (default: the payload's, else 4)"),
+    "mass": (lambda v, w: _check_float(v, w, positive=True), "payload mass, kg (default: the payload's)"),
+    "thrust_min": (lambda v, w: _check_float(v, w), "lower rotor thrust u_l, N"),
+    "thrust_max": (lambda v, w: _check_float(v, w), "upper rotor thrust u_h, N"),
+    "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
+    "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
+    "disturbance": (_check_disturbance, "unit or physical"),
+    "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
+    "formulation": (_check_formulation, "name in casadi_codesign.formulations.FORMULATIONS"),
+    "backend": (_check_backend, "cost backend in casadi_codesign.cost.COST_BACKENDS"),
+    "starts": (lambda v, w: check_int(v, w, 1), "multi-start count"),
+    "seed": (lambda v, w: check_int(v, w, 0), "seed of the starts (default: derived from the study seed)"),
+    "options": (_check_options, "extra keyword options of the formulation, e.g. { xatol = 1e-4 }"),
+}
+
+#: Values used when neither [defaults] nor a case sets a field.
+FIELD_DEFAULTS = {
+    "payload": "panel-a",
+    "disturbance": "unit",
+    "formulation": "nelder-mead",
+    "backend": "python",
+    "starts": 4,
+    "options": {},
+}
+
+
+# ---------------------------------------------------------------------- data

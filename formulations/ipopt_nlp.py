@@ -1,0 +1,234 @@
+"""The NLPs of the IPOPT formulations: options, spacing constraints and one builder per formulation.
+
+See :mod:`.ipopt_epigraph` for the two formulations (reduced epigraph, embedded facet
+KKT) and why they are exact.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.problem import Problem
+from casadi_codesign.errors import CodesignError, ParameterError
+
+__all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_options", "nlp_options",
+           "spacing_constraints"]
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: Default IPOPT options (first derivatives exact, Hessian by L-BFGS).
+IPOPT_OPTIONS = {
+    "hessian_approximation": "limited-memory",
+    "tol": 1e-10,
+    "constr_viol_tol": 1e-10,
+    # L-BFGS stalls near 1e-8 on the KKT formulation's degenerate dual directions; five
+    # consecutive iterates at 1e-6 with constraints met to 1e-8 are accepted (and reported
+    # as Solved_To_Acceptable_Level).
+    "acceptable_tol": 1e-6,
+    "acceptable_constr_viol_tol": 1e-8,
+    "acceptable_iter": 5,
+    "max_iter": 500,
+    "print_level": 0,
+    "sb": "yes",
+    "mu_strategy": "adaptive",
+    # Module angles are boxed to one smooth cell (between two outline vertices); the
+    # pipeline is never evaluated outside it.
+    "bound_relax_factor": 0.0,
+}
+
+#: Box on the facet duals of ``ipopt-kkt``, in units of the hyperplane dual
+#: ``2 (u_h - u_l) / σ_min²`` of the evenly spaced layout.
+DUAL_BOX = 100.0
+
+
+def spacing_constraints(problem: Problem, theta):
+    """Squared centre distances minus clearance² for every pair (must be >= 0), MX."""
+    n = problem.n_modules
+    if n < 2 or problem.clearance == 0:
+        return ca.MX(0, 1)
+    centres = problem.model.geometry(theta)[0][:2, :]
+    rows = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            dc = centres[:, i] - centres[:, j]
+            rows.append(ca.dot(dc, dc) - problem.clearance**2)
+    return ca.vertcat(*rows)
+
+
+def check_options(starts, max_iter, ipopt_options):
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
+        raise ParameterError(f"starts must be a positive integer, got {starts!r}")
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1):
+        raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if ipopt_options is not None and not isinstance(ipopt_options, dict):
+        raise ParameterError(f"ipopt_options must be a dict of IPOPT options, got {type(ipopt_options).__name__}")
+
+
+def nlp_options(max_iter, ipopt_options, defaults=None):
+    ipopt = dict(IPOPT_OPTIONS)
+    ipopt.update(defaults or {})
+    if max_iter is not None:
+        ipopt["max_iter"] = max_iter
+    ipopt.update(ipopt_options or {})
+    return {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+
+
+class _Builder:
+    """Builds one formulation's NLP and its start points."""
+
+    name = ""
+    ipopt_defaults: dict = {}
+    #: Whether :meth:`dual_bound` gives a certified lower bound of the margin (``ipopt-kkt``).
+    has_dual_bound = False
+    needs_hover_feasible_start = False
+    #: Free phases ``(second_order, max_iter, ipopt options)``; empty: one free phase with the main solver.
+    free_phases: tuple = ()
+
+    def __init__(self, problem: Problem, engine: SensitivityEngine):
+        self.problem = problem
+        self.engine = engine
+
+    def build(self, second_order=None):  # -> (w MX, f, g, lbg, ubg, lbw, ubw)
+        raise NotImplementedError
+
+    def initial(self, theta0: np.ndarray):  # -> w0 or str (reason the start is skipped)
+        raise NotImplementedError
+
+    def theta_of(self, w: np.ndarray) -> np.ndarray:
+        return w[: self.problem.n_modules]
+
+    def t_of(self, w: np.ndarray) -> float:
+        return float(w[self.problem.n_modules])
+
+
+class _ClosedForm(_Builder):
+    name = "ipopt-closed-form"
+
+    def build(self, second_order=None):
+        n = self.problem.n_modules
+        theta = ca.MX.sym("theta", n)
+        t = ca.MX.sym("t")
+        self.cb = SensitivityCallback(self.problem, ("slack", "sigma"), engine=self.engine, name="slack_sigma")
+        slack, sigma = self.cb(theta)
+        sig2 = ca.reshape(ca.repmat(sigma.T, 2, 1), 8 * n, 1)  # [σ0, σ0, σ1, σ1, ...]
+        margin_rows = slack - t * sig2
+        spacing = spacing_constraints(self.problem, theta)
+        g = ca.vertcat(margin_rows, spacing)
+        w = ca.vertcat(theta, t)
+        ng = g.shape[0]
+        return w, -t, g, np.zeros(ng), np.full(ng, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf)
+
+    def initial(self, theta0):
+        s = self.engine(theta0)
+        return np.concatenate([theta0, [s.margin - 1e-3 * abs(s.margin)]])
+
+
+class _KKT(_Builder):
+    name = "ipopt-kkt"
+    has_dual_bound = True
+    # Newton steps: exact Hessian of the bilinear facet part, θθ block by forward
+    # differences of the exact Jacobians (module docstring).  L-BFGS stalls here.
+    # Duals start at 0 (hyperplane values): push them off their bounds only slightly.
+    ipopt_defaults = {"hessian_approximation": "exact", "bound_push": 1e-6, "bound_frac": 1e-6, "mu_init": 1e-4}
+    needs_hover_feasible_start = True
+    second_order = "fd"
+    # Two free phases per start (across kinks, where a differenced Hessian is meaningless;
+    # they only have to reach the right cell): Newton steps without the θθ block, and
+    # L-BFGS; each is followed by the boxed phase with the differenced θθ block.
+    free_phases = (("zero", 60, {}), (None, 200, {"hessian_approximation": "limited-memory"}))
+
+    def build(self, second_order=None):
+        n = self.problem.n_modules
+        m = 4 * n
+        nf = 2 * m
+        self.sizes = (n, m, nf)
+        theta = ca.MX.sym("theta", n)
+        t = ca.MX.sym("t")
+        X = ca.MX.sym("x", 12, nf)  # facet primals, one column per facet
+        mu_lo = ca.MX.sym("mu_lo", m, nf)
+        mu_hi = ca.MX.sym("mu_hi", m, nf)
+        nu = ca.MX.sym("nu", 1, nf)
+        # Duals are NLP variables in units of the hyperplane dual 2 (u_h - u_l) / σ_min² of the
+        # evenly spaced layout, so they are O(1) whatever the payload.
+        try:
+            sigma_ref = float(np.min(self.engine(self.problem.evenly_spaced()).sigma))
+        except CodesignError:
+            sigma_ref = 1.0
+        self.dual_scale = 2.0 * (self.problem.u_max - self.problem.u_min) / sigma_ref**2
+        mu_lo_s, mu_hi_s, nu_s = mu_lo, mu_hi, nu
+        mu_lo, mu_hi, nu = self.dual_scale * mu_lo_s, self.dual_scale * mu_hi_s, self.dual_scale * nu_s
+        self.cb = SensitivityCallback(self.problem, ("ubar", "K", "P"), engine=self.engine, name="ubar_K_P",
+                                      second_order=second_order or self.second_order)
+        self._callbacks = [*getattr(self, "_callbacks", []), self.cb]  # keep every NLP's Callback alive
+        ubar, K, P = self.cb(theta)
+        # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper.
+        E = np.zeros((m, nf))
+        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
+        bound = np.tile([self.problem.u_min, self.problem.u_max], m)
+        Lam = mu_lo - mu_hi + ca.repmat(nu, m, 1) * E
+        stationarity = 2 * X + ca.mtimes(P, Lam)
+        ubar_k = ca.mtimes(E.T, ubar)  # ū_k(j) per facet
+        q = (
+            0.5 * ca.sum1(Lam * ca.mtimes(K, X))
+            + ca.mtimes((ubar - self.problem.u_max).T, mu_hi)
+            + ca.mtimes((self.problem.u_min - ubar).T, mu_lo)
+            + nu * (ca.DM(bound).T - ubar_k.T)
+        )
+        bound_rows = q.T - t**2
+        # Hover thrust inside the box: the facet QPs measure a margin only from inside.
+        hover_rows = ca.vertcat(ubar - self.problem.u_min, self.problem.u_max - ubar)
+        spacing = spacing_constraints(self.problem, theta)
+        g = ca.vertcat(ca.vec(stationarity), bound_rows, hover_rows, spacing)
+        w = ca.vertcat(theta, t, ca.vec(X), ca.vec(mu_lo_s), ca.vec(mu_hi_s), nu_s.T)
+        nw = w.shape[0]
+        lbw = np.full(nw, -np.inf)
+        ubw = np.full(nw, np.inf)
+        lbw[n] = 0.0  # t >= 0
+        off = n + 1 + 12 * nf
+        lbw[off : off + 2 * m * nf] = 0.0  # mu_lo, mu_hi >= 0
+        # Dual box (see module docstring): any box keeps q_j a valid lower bound.
+        ubw[off:] = DUAL_BOX
+        lbw[off + 2 * m * nf :] = -DUAL_BOX
+        n_eq = 12 * nf
+        n_ineq = nf + 2 * m + spacing.shape[0]
+        lbg = np.zeros(n_eq + n_ineq)
+        ubg = np.concatenate([np.zeros(n_eq), np.full(n_ineq, np.inf)])
+        self._E, self._bound = E, bound
+        return w, -t, g, lbg, ubg, lbw, ubw
+
+    def initial(self, theta0):
+        n, m, nf = self.sizes
+        s = self.engine(theta0)
+        if s.margin <= 0:
+            return (f"start infeasible for hover: hover thrust outside the rotor limits "
+                    f"(closed-form margin {s.margin:.3g} <= 0)")
+        nu = 2.0 * (self._bound - self._E.T @ s.ubar) / np.repeat(s.sigma, 2) ** 2
+        X = -0.5 * s.P @ (self._E * nu)
+        zeros = np.zeros(m * nf)
+        return np.concatenate([theta0, [0.999 * s.margin], X.ravel(order="F"), zeros, zeros, nu / self.dual_scale])
+
+    def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
+        """Certified lower bound ``min_j sqrt(q_j)`` recomputed exactly at θ, and the duality gap at the binding facet."""
+        n, m, nf = self.sizes
+        off = n + 1 + 12 * nf
+        ds = self.dual_scale
+        mu_lo = ds * np.clip(w[off : off + m * nf].reshape(m, nf, order="F"), 0.0, None)
+        mu_hi = ds * np.clip(w[off + m * nf : off + 2 * m * nf].reshape(m, nf, order="F"), 0.0, None)
+        nu = ds * w[off + 2 * m * nf :]
+        s = self.engine(self.theta_of(w))
+        Sigma = s.K @ s.P
+        Lam = mu_lo - mu_hi + self._E * nu
+        quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
+        linear = (s.ubar - self.problem.u_max) @ mu_hi + (self.problem.u_min - s.ubar) @ mu_lo \
+            + nu * (self._bound - self._E.T @ s.ubar)
+        q = -0.25 * quad + linear
+        j = int(np.argmin(q))
+        # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal - dual.
+        gap = float(0.25 * quad[j] - q[j])
+        return float(np.sqrt(max(q[j], 0.0))), gap
+
+
+#: NLP builders by formulation name.
+BUILDERS = {"ipopt-closed-form": _ClosedForm, "ipopt-kkt": _KKT}

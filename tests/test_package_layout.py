@@ -1,0 +1,167 @@
+"""The package's shape: no import cycles, no private names imported across modules, small modules.
+
+The import graph is read from the source files with ``ast`` (every ``import`` statement,
+also those inside functions, except ``if TYPE_CHECKING:`` blocks), so a cycle fails
+here even when it would only bite at run time.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "casadi_codesign"
+#: Source folder of each mapped sub-package (see [tool.setuptools.package-dir] in pyproject.toml).
+MAPPED = {f"{PACKAGE}.formulations": ROOT / "formulations"}
+MAX_LINES = 520
+
+
+def _modules() -> dict[str, Path]:
+    """Dotted module name -> source file, for every module of the package."""
+    out: dict[str, Path] = {}
+    roots = {PACKAGE: ROOT / PACKAGE, **MAPPED}
+    for prefix, folder in roots.items():
+        for path in sorted(folder.rglob("*.py")):
+            parts = list(path.relative_to(folder).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join([prefix, *parts])] = path
+    return out
+
+
+MODULES = _modules()
+PACKAGES = {name for name, path in MODULES.items() if path.name == "__init__.py"}
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    t = node.test
+    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
+
+
+def _imports(name: str, path: Path) -> list[tuple[str, list[str], int]]:
+    """``(target module, imported names, line)`` for every import in a module."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = name if name in PACKAGES else name.rpartition(".")[0]
+    found = []
+
+    def visit(node):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and _is_type_checking(child):
+                for sub in child.orelse:
+                    visit(sub)
+                continue
+            if isinstance(child, ast.Import):
+                for alias in child.names:
+                    found.append((alias.name, [], child.lineno))
+            elif isinstance(child, ast.ImportFrom):
+                if child.level:
+                    base = package.split(".")
+                    base = base[: len(base) - (child.level - 1)]
+                    target = ".".join(base + ([child.module] if child.module else []))
+                else:
+                    target = child.module or ""
+                found.append((target, [a.name for a in child.names], child.lineno))
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    graph: dict[str, set[str]] = {name: set() for name in MODULES}
+    for name, path in MODULES.items():
+        for target, names, _ in _imports(name, path):
+            if target not in MODULES:
+                continue
+            # "from pkg import sub" imports the sub-module; other names come from the package itself.
+            subs = [f"{target}.{n}" for n in names if f"{target}.{n}" in MODULES]
+            graph[name].update(subs)
+            if len(subs) < len(names) or not names:
+                graph[name].add(target)
+    return graph
+
+
+def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def dfs(node):
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if nxt == node:
+                continue
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state:
+                cycle = dfs(nxt)
+                if cycle:
+                    return cycle
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state:
+            cycle = dfs(node)
+            if cycle:
+                return cycle
+    return None
+
+
+def test_the_module_list_covers_the_layers():
+    for sub in ("payload", "vehicle", "control", "cost", "cost.codegen", "formulations", "simulation", "study",
+                "cli", "plots"):
+        assert f"{PACKAGE}.{sub}" in PACKAGES
+
+
+def test_no_import_cycle_inside_the_package():
+    cycle = _find_cycle(_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_cycle_finder_finds_a_planted_cycle():
+    """The check itself can fail: a graph with a cycle three modules long is reported."""
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    cycle = _find_cycle(graph)
+    assert cycle is not None and cycle[0] == cycle[-1] and set(cycle) == {"a", "b", "c"}
+    assert _find_cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
+
+
+def test_no_private_name_imported_from_another_module():
+    bad = []
+    for name, path in MODULES.items():
+        for target, names, line in _imports(name, path):
+            if not (target == PACKAGE or target.startswith(PACKAGE + ".")) or target == name:
+                continue
+            bad += [f"{path.relative_to(ROOT)}:{line}: {n} from {target}" for n in names
+                    if n.startswith("_") and n != "__version__"]
+    assert not bad, "private names imported across modules:\n" + "\n".join(bad)
+
+
+def test_generated_backends_are_not_imported_with_the_package():
+    """Importing the package and listing backends does not load the code generator (lazy registration)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, casadi_codesign, casadi_codesign.cli; from casadi_codesign.cost import backend_names; "
+            "assert {'python', 'qp', 'casadi', 'c'} <= set(backend_names()); "
+            "print(any(m.startswith('casadi_codesign.cost.codegen') for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_module_is_small(name):
+    lines = MODULES[name].read_text().count("\n")
+    assert lines <= MAX_LINES, f"{MODULES[name].relative_to(ROOT)} has {lines} lines; split it by concept"
+
+
+@pytest.mark.parametrize("name", sorted(PACKAGES))
+def test_every_sub_package_says_what_it_owns(name):
+    doc = ast.get_docstring(ast.parse(MODULES[name].read_text()))
+    assert doc and len(doc.split()) >= 10, f"{name} needs a docstring saying what it owns"
