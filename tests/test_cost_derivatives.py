@@ -8,7 +8,8 @@ import pytest
 
 from casadi_codesign import ParameterError, Problem, load_payload
 from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
-from tests._polygons import away_from_vertices, random_polygon
+
+from _polygons import away_from_vertices, random_polygon
 
 RTOL = 1e-6
 STEP = 1e-5

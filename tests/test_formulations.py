@@ -14,7 +14,9 @@ import pytest
 from casadi_codesign import ParameterError, Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE
 
-pytestmark = pytest.mark.wheel
+#: Formulations whose single start takes a minute or more: here only under ``-m slow`` (the
+#: default run still solves them in test_formulations_ipopt_epigraph's comparisons).
+SLOW = {"ipopt-kkt"}
 
 
 @pytest.fixture(scope="module")
@@ -23,18 +25,21 @@ def problem():
     return Problem(payload, n)
 
 
+@pytest.mark.wheel
 def test_registry_lists_the_three_formulations():
     assert formulations.names()[:3] == ["nelder-mead", "ipopt-closed-form", "ipopt-kkt"]
     assert formulations.DEFAULT in formulations.FORMULATIONS
 
 
+@pytest.mark.wheel
 def test_unknown_formulation_is_one_parameter_error(problem):
     for call in (lambda: formulations.get_formulation("simplex"), lambda: formulations.solve(problem, "simplex")):
         with pytest.raises(ParameterError, match="unknown formulation 'simplex'; valid formulations: nelder-mead"):
             call()
 
 
-@pytest.mark.parametrize("name", formulations.names())
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in SLOW else [])
+                                  for n in formulations.names()])
 def test_every_formulation_returns_a_checked_design(problem, name):
     design = formulations.solve(problem, name, starts=1, seed=0)
     assert design.formulation == name and design.status.startswith("ok"), design.status

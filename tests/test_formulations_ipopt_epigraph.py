@@ -11,7 +11,8 @@ from casadi_codesign import ParameterError, Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE
 from casadi_codesign.formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
 from casadi_codesign.threads import single_threaded_blas
-from tests._polygons import random_polygon
+
+from _polygons import random_polygon
 
 #: Every registered formulation: a formulation added to the registry joins these checks.
 ALL = tuple(formulations.names())
