@@ -165,3 +165,24 @@ def test_module_is_small(name):
 def test_every_sub_package_says_what_it_owns(name):
     doc = ast.get_docstring(ast.parse(MODULES[name].read_text()))
     assert doc and len(doc.split()) >= 10, f"{name} needs a docstring saying what it owns"
+
+
+def test_wheel_lists_every_sub_package_and_maps_formulations():
+    """pyproject's explicit package list covers every package of the tree (else the wheel silently lacks one)."""
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert set(config["packages"]) == PACKAGES
+    assert config["package-dir"] == {f"{PACKAGE}.formulations": "formulations"}
+    assert all(name == PACKAGE or name.startswith(PACKAGE + ".") for name in config["packages"])
+
+
+@pytest.mark.wheel
+def test_formulations_import_under_the_package_name():
+    import casadi_codesign.formulations as formulations
+
+    assert formulations.__name__ == f"{PACKAGE}.formulations"
+    assert Path(formulations.__file__).resolve().parent in {MAPPED[formulations.__name__].resolve(),
+                                                             Path(__import__(PACKAGE).__file__).resolve().parent
+                                                             / "formulations"}
+    assert set(formulations.names()) >= {"nelder-mead", "ipopt-closed-form", "ipopt-kkt"}
