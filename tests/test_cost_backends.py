@@ -73,9 +73,12 @@ def test_backend_second_margin_is_consistent(problem, name):
 
 
 def test_one_lookup_raises_backend_error_naming_the_valid_backends(problem):
-    for call in (lambda: get_backend("fortran"), lambda: problem.evaluate(problem.evenly_spaced(), "fortran"),
-                 lambda: problem.cost(problem.evenly_spaced(), "fortran"),
-                 lambda: CostCallback(problem, backend="fortran")):
+    for call in (
+        lambda: get_backend("fortran"),
+        lambda: problem.evaluate(problem.evenly_spaced(), "fortran"),
+        lambda: problem.cost(problem.evenly_spaced(), "fortran"),
+        lambda: CostCallback(problem, backend="fortran"),
+    ):
         with pytest.raises(BackendError, match="unknown cost backend 'fortran'; valid backends:") as info:
             call()
         assert all(name in str(info.value) for name in BACKENDS)

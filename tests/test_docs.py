@@ -41,17 +41,24 @@ PRELUDE = {
 #: (page, text as written, text run in the default suite): long computations shortened.
 REDUCED = {
     "README.md": [
-        ('formulations.solve(problem, "nelder-mead", starts=8, seed=0)',
-         'formulations.solve(problem, "nelder-mead", starts=1, seed=0)'),
+        (
+            'formulations.solve(problem, "nelder-mead", starts=8, seed=0)',
+            'formulations.solve(problem, "nelder-mead", starts=1, seed=0)',
+        ),
     ],
     "generated-code.md": [
         # The same calls on the CasADi virtual machine instead of a C compile (minutes at -O3 on a loaded machine).
-        ('compiled_cost(problem, "c", options=CodegenOptions(gradient=True))',
-         'compiled_cost(problem, "casadi", options=CodegenOptions(gradient=True))'),
+        (
+            'compiled_cost(problem, "c", options=CodegenOptions(gradient=True))',
+            'compiled_cost(problem, "casadi", options=CodegenOptions(gradient=True))',
+        ),
     ],
     "simulation-and-paper.md": [
         ("SimulationOptions(duration=60,", "SimulationOptions(duration=2,"),
-        ('covariance_check(ev, "linear", runs=200, duration=200)', 'covariance_check(ev, "linear", runs=4, duration=20)'),
+        (
+            'covariance_check(ev, "linear", runs=200, duration=200)',
+            'covariance_check(ev, "linear", runs=4, duration=20)',
+        ),
     ],
     "studies.md": [
         ('Study.from_file("studies/quick.toml")', 'Study.from_file("small.toml")'),
@@ -127,8 +134,9 @@ def test_python_block_runs(page, index, code, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page,index,code", [b for b in PYTHON if b[0] in REDUCED],
-                         ids=[f"{p}-{i}" for p, i, _ in PYTHON if p in REDUCED])
+@pytest.mark.parametrize(
+    "page,index,code", [b for b in PYTHON if b[0] in REDUCED], ids=[f"{p}-{i}" for p, i, _ in PYTHON if p in REDUCED]
+)
 def test_python_block_as_written(page, index, code, tmp_path, monkeypatch):
     if page == "studies.md":
         # The block reads the repository's study file; run it on a copy so nothing is written in the tree.
@@ -146,8 +154,10 @@ def test_bash_block_commands_are_valid(page, index, text, tmp_path, monkeypatch,
             try:
                 parser.parse_args(argv[1:])
             except SystemExit as exc:
-                pytest.fail(f"{page}: `{command}` is not a valid invocation (argparse exit {exc.code}): "
-                            f"{capsys.readouterr().err.strip()}")
+                pytest.fail(
+                    f"{page}: `{command}` is not a valid invocation (argparse exit {exc.code}): "
+                    f"{capsys.readouterr().err.strip()}"
+                )
             if command in RUN:
                 monkeypatch.chdir(tmp_path)
                 monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
@@ -160,7 +170,7 @@ def test_bash_block_commands_are_valid(page, index, text, tmp_path, monkeypatch,
 
 def test_readme_set_up_commands():
     text = (ROOT / "README.md").read_text()
-    setup = text[text.index("## Set up"):text.index("## Command line")]
+    setup = text[text.index("## Set up") : text.index("## Command line")]
     blocks = [b.group(2).strip() for b in FENCE.finditer(setup) if b.group(1) == "bash"]
     assert blocks == [
         "python3 -m venv .venv && . .venv/bin/activate && pip install -e . && casadi-codesign optimize",
@@ -208,15 +218,19 @@ def test_dotted_names_in_the_pages_exist():
 
 def test_paths_in_the_pages_exist():
     for page in PAGES:
-        for path in set(re.findall(r"`((?:casadi_codesign|formulations|scripts|benchmarks|studies)/[\w/.]+\.(?:py|toml|md))`",
-                                   page.read_text())):
+        for path in set(
+            re.findall(
+                r"`((?:casadi_codesign|formulations|scripts|benchmarks|studies)/[\w/.]+\.(?:py|toml|md))`",
+                page.read_text(),
+            )
+        ):
             assert (ROOT / path).is_file(), f"{page.name} names `{path}`, which does not exist"
 
 
 def test_readme_layout_matches_the_tree():
     """Every module the layout section names exists, and every module of the package is named there."""
     text = (ROOT / "README.md").read_text()
-    layout = text[text.index("## Layout"):]
+    layout = text[text.index("## Layout") :]
     files = [*(ROOT / "casadi_codesign").rglob("*.py"), *(ROOT / "formulations").glob("*.py")]
     modules = {f.stem for f in files if not f.stem.startswith("__")}
     folders = {f.parent.name for f in files if f.name == "__init__.py"} - {"casadi_codesign"}
@@ -225,7 +239,9 @@ def test_readme_layout_matches_the_tree():
     named_folders = set(re.findall(r"`([a-z_]+)/`", layout))
     assert named <= modules | {"formulations"}, f"README layout names modules that do not exist: {named - modules}"
     assert modules <= named, f"README layout does not name: {sorted(modules - named)}"
-    assert folders <= named_folders | {"formulations"}, f"README layout does not list: {sorted(folders - named_folders)}"
+    assert folders <= named_folders | {"formulations"}, (
+        f"README layout does not list: {sorted(folders - named_folders)}"
+    )
 
 
 def test_no_machine_paths_in_pages():

@@ -38,8 +38,9 @@ def test_unknown_formulation_is_one_parameter_error(problem):
             call()
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in SLOW else [])
-                                  for n in formulations.names()])
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=[pytest.mark.slow] if n in SLOW else []) for n in formulations.names()]
+)
 def test_every_formulation_returns_a_checked_design(problem, name):
     design = formulations.solve(problem, name, starts=1, seed=0)
     assert design.formulation == name and design.status.startswith("ok"), design.status

@@ -39,7 +39,8 @@ PACKAGES = {name for name, path in MODULES.items() if path.name == "__init__.py"
 def _is_type_checking(node: ast.If) -> bool:
     t = node.test
     return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
-        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING"
+    )
 
 
 def _imports(name: str, path: Path) -> list[tuple[str, list[str], int]]:
@@ -96,7 +97,7 @@ def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
             if nxt == node:
                 continue
             if state.get(nxt) == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state:
                 cycle = dfs(nxt)
                 if cycle:
@@ -114,8 +115,18 @@ def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_the_module_list_covers_the_layers():
-    for sub in ("payload", "vehicle", "control", "cost", "cost.codegen", "formulations", "simulation", "study",
-                "cli", "plots"):
+    for sub in (
+        "payload",
+        "vehicle",
+        "control",
+        "cost",
+        "cost.codegen",
+        "formulations",
+        "simulation",
+        "study",
+        "cli",
+        "plots",
+    ):
         assert f"{PACKAGE}.{sub}" in PACKAGES
 
 
@@ -138,8 +149,11 @@ def test_no_private_name_imported_from_another_module():
         for target, names, line in _imports(name, path):
             if not (target == PACKAGE or target.startswith(PACKAGE + ".")) or target == name:
                 continue
-            bad += [f"{path.relative_to(ROOT)}:{line}: {n} from {target}" for n in names
-                    if n.startswith("_") and n != "__version__"]
+            bad += [
+                f"{path.relative_to(ROOT)}:{line}: {n} from {target}"
+                for n in names
+                if n.startswith("_") and n != "__version__"
+            ]
     assert not bad, "private names imported across modules:\n" + "\n".join(bad)
 
 
@@ -148,9 +162,11 @@ def test_generated_backends_are_not_imported_with_the_package():
     import subprocess
     import sys
 
-    code = ("import sys, casadi_codesign, casadi_codesign.cli; from casadi_codesign.cost import backend_names; "
-            "assert {'python', 'qp', 'casadi', 'c'} <= set(backend_names()); "
-            "print(any(m.startswith('casadi_codesign.cost.codegen') for m in sys.modules))")
+    code = (
+        "import sys, casadi_codesign, casadi_codesign.cli; from casadi_codesign.cost import backend_names; "
+        "assert {'python', 'qp', 'casadi', 'c'} <= set(backend_names()); "
+        "print(any(m.startswith('casadi_codesign.cost.codegen') for m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -182,7 +198,8 @@ def test_formulations_import_under_the_package_name():
     import casadi_codesign.formulations as formulations
 
     assert formulations.__name__ == f"{PACKAGE}.formulations"
-    assert Path(formulations.__file__).resolve().parent in {MAPPED[formulations.__name__].resolve(),
-                                                             Path(__import__(PACKAGE).__file__).resolve().parent
-                                                             / "formulations"}
+    assert Path(formulations.__file__).resolve().parent in {
+        MAPPED[formulations.__name__].resolve(),
+        Path(__import__(PACKAGE).__file__).resolve().parent / "formulations",
+    }
     assert set(formulations.names()) >= {"nelder-mead", "ipopt-closed-form", "ipopt-kkt"}

@@ -71,8 +71,9 @@ class CostBackend(Protocol):
 
     name: str
 
-    def margin(self, ubar: np.ndarray, K: np.ndarray, S2: np.ndarray, u_min: float,
-               u_max: float) -> MarginResult | None:
+    def margin(
+        self, ubar: np.ndarray, K: np.ndarray, S2: np.ndarray, u_min: float, u_max: float
+    ) -> MarginResult | None:
         """A margin computed besides the closed form from ``ubar`` (N·4,), ``K`` (4N×12), ``S2`` (12×12); or None."""
         ...
 
@@ -130,8 +131,9 @@ class _Registry(Mapping):
         self._backends: dict[str, CostBackend | None] = {}
         self._factories: dict[str, Callable[[str], CostBackend]] = {}
 
-    def add(self, name: str, backend: CostBackend | None = None,
-            factory: Callable[[str], CostBackend] | None = None) -> None:
+    def add(
+        self, name: str, backend: CostBackend | None = None, factory: Callable[[str], CostBackend] | None = None
+    ) -> None:
         self._backends[name] = backend
         if factory is not None:
             self._factories[name] = factory
