@@ -54,7 +54,7 @@ MARGIN_RTOL = 1e-9
 
 
 def _canonical(obj) -> str:
-    from .io import to_jsonable
+    from .files import to_jsonable
 
     return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"))
 
@@ -156,10 +156,10 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
     where : str
         Name of the file in messages.
     """
-    from .geometry import Payload
-    from .io import load_payload
-    from .pipeline import Problem, Weights
-    from .vehicle import ThrustModule
+    from .cost.problem import Problem, Weights
+    from .payload.geometry import Payload
+    from .payload.loading import load_payload
+    from .vehicle.thrust_module import ThrustModule
 
     if not isinstance(record, dict):
         raise DesignFileError(f"{where}: 'problem' must be a table, got {type(record).__name__}")

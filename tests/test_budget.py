@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-import formulations
+from casadi_codesign import formulations
 from casadi_codesign.cli import main
 from casadi_codesign.study import Study
 

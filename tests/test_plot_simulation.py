@@ -7,8 +7,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from casadi_codesign.plot_simulation import run_conditions, saturating_rotor
-from casadi_codesign.simulate import AddedMass, SimulationOptions, Wind
+from casadi_codesign.plots.simulation import run_conditions, saturating_rotor
+from casadi_codesign.simulation import AddedMass, SimulationOptions, Wind
 
 
 def _fake(u, u_min=0.0, u_max=4.0):

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from .cli import add_problem_options, design_lines, problem_and_theta
-from .errors import ParameterError
+from ..errors import ParameterError
+from .common import add_problem_options, design_lines, problem_and_theta
 
 
 def register(sub) -> None:
-    import formulations
+    from .. import formulations
 
     p = sub.add_parser(
         "compare",
@@ -20,20 +20,22 @@ def register(sub) -> None:
         ),
     )
     add_problem_options(p, with_backend=False)
-    p.add_argument("--formulations", default=None,
+    s = p.add_argument_group("search")
+    s.add_argument("--formulations", default=None,
                    help=f"comma-separated subset (default all: {','.join(formulations.names())})")
-    p.add_argument("--starts", type=int, default=4, help="multi-start local searches per formulation (default 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
-    p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--starts", type=int, default=4, help="multi-start local searches per formulation (default 4)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    o = p.add_argument_group("output")
+    o.add_argument("--json", metavar="PATH", help="write the comparison as JSON (default: not written)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
 
 
 def cmd_compare(args) -> int:
-    import formulations
-    from formulations.comparison import compare_formulations
+    from casadi_codesign.formulations.comparison import compare_formulations
 
-    from .io import write_json_atomic
+    from .. import formulations
+    from ..files import write_json_atomic
 
     names = None
     if args.formulations:

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from .cli import add_problem_options, add_theta_options, design_lines, problem_and_theta
-from .errors import ParameterError
+from ..errors import ParameterError
+from .common import add_problem_options, add_theta_options, design_lines, problem_and_theta
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -21,58 +21,71 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 
 def register(sub) -> None:
-    from .simulate import NOMINAL_INTENSITY, SCENARIOS
+    from ..simulation import NOMINAL_INTENSITY, SCENARIOS
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
         description="Simulate one layout (--theta radians, --theta-deg degrees, or --design FILE.json from "
-                    "optimize --json) in closed loop: full nonlinear rigid-body model, "
-                    "per-rotor thrust saturation, LQR (or H-infinity) gain plus hover feedforward, seeded "
-                    "white-noise disturbances, optional wind, added mass, reference step or circle.",
+                    "optimize --json) in closed loop: full nonlinear rigid-body model, per-rotor thrust "
+                    "saturation, LQR (or H-infinity) gain plus hover feedforward, seeded white-noise "
+                    "disturbances, optional wind, added mass, reference step or circle.",
     )
     add_problem_options(p, with_backend=False)
-    add_theta_options(p)
-    p.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
-    p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
-    p.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
-    p.add_argument("--noise-intensity", type=float, default=NOMINAL_INTENSITY,
-                   help=f"white-noise intensity W = s*I of the disturbance (default {NOMINAL_INTENSITY}; 0 for none)")
-    p.add_argument("--control-rate", type=float, default=200.0, help="controller rate in Hz (default 200)")
-    p.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
-    p.add_argument("--controller", choices=("h2", "hinf"), default="h2",
-                   help="feedback gain: the design's LQR (h2, default) or H-infinity state feedback")
-    p.add_argument("--gamma-factor", type=float, default=1.1,
-                   help="H-infinity: gamma as a multiple of the least feasible gamma (default 1.1)")
+    add_theta_options(p.add_argument_group("layout"))
+    f = p.add_argument_group("flight")
+    f.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
+    f.add_argument("--duration", type=float, default=None,
+                   help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
+    f.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
+    f.add_argument("--noise-intensity", type=float, default=NOMINAL_INTENSITY,
+                   help=f"white-noise intensity s of W = s I, in (disturbance unit)^2 s: (m/s^2)^2 s and "
+                        f"(rad/s^2)^2 s for the unit model, N^2 s and (N m)^2 s for the physical one "
+                        f"(default {NOMINAL_INTENSITY}; 0 for none)")
+    f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
+    f.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
+    f.add_argument("--controller", choices=("h2", "hinf"), default="h2",
+                   help="feedback gain: the design's LQR (h2) or H-infinity state feedback (default h2)")
+    f.add_argument("--gamma-factor", type=float, default=1.1,
+                   help="with --controller hinf: gamma as a multiple of the least feasible gamma (default 1.1)")
+    f.add_argument("--burn-in", type=float, default=5.0,
+                   help="hover and wind scenarios: time skipped before the empirical covariance, s (default 5)")
     w = p.add_argument_group("wind (scenario wind, or any scenario with --wind-speed)")
-    w.add_argument("--wind-speed", type=float, default=None, help="mean wind speed, m/s (wind scenario: 1)")
-    w.add_argument("--wind-direction", type=float, default=0.0, help="direction the wind blows to, degrees from the payload x axis (default 0)")
-    w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (0.3)")
+    w.add_argument("--wind-speed", type=float, default=None,
+                   help="mean wind speed, m/s (default: 1 in the wind scenario, no wind otherwise)")
+    w.add_argument("--wind-direction", type=float, default=0.0,
+                   help="direction the wind blows to, degrees from the payload x axis (default 0)")
+    w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (default 0.3)")
     s = p.add_argument_group("step, added mass, circle")
-    s.add_argument("--step", type=float, default=1.0, help="step size along x, m (default 1)")
-    s.add_argument("--step-time", type=float, default=1.0, help="step instant, s (default 1)")
-    s.add_argument("--added-mass", type=float, default=None, help="added point mass, kg (default 10%% of total)")
+    s.add_argument("--step", type=float, default=1.0, help="step scenario: step along x, m (default 1)")
+    s.add_argument("--step-time", type=float, default=1.0, help="step scenario: step instant, s (default 1)")
+    s.add_argument("--added-mass", type=float, default=None,
+                   help="added-mass scenario: added point mass, kg (default: --added-mass-fraction of the total)")
     s.add_argument("--added-mass-fraction", type=float, default=0.10,
-                   help="added mass as a fraction of the total mass when --added-mass is not given (0.10)")
+                   help="added-mass scenario: the added mass as a fraction of the total mass when --added-mass "
+                        "is not given (default 0.10)")
     s.add_argument("--added-mass-position", default=None,
-                   help="x,y,z in the payload frame, m (default: 2/3 of the way to the outline at 45°, 2 cm below)")
-    s.add_argument("--added-mass-time", type=float, default=2.0, help="attachment instant, s (default 2)")
-    s.add_argument("--circle-diameter", type=float, default=2.0, help="m (default 2)")
-    s.add_argument("--circle-speed", type=float, default=0.5, help="m/s (default 0.5)")
-    s.add_argument("--circle-height", type=float, default=2.0, help="m (default 2)")
-    p.add_argument("--burn-in", type=float, default=5.0,
-                   help="hover scenarios: seconds skipped before the empirical covariance (default 5)")
-    p.add_argument("--json", metavar="PATH", help="write the summary (and covariances) as JSON")
-    p.add_argument("--csv", metavar="PATH", help="write the time series (t, state, reference, thrusts) as CSV")
-    p.add_argument("--plot", metavar="PATH", help="time-series PNG")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+                   help="added-mass scenario: x,y,z in the payload frame, m (default: 2/3 of the way to the "
+                        "outline at 45°, 2 cm below)")
+    s.add_argument("--added-mass-time", type=float, default=2.0,
+                   help="added-mass scenario: attachment instant, s (default 2)")
+    s.add_argument("--circle-diameter", type=float, default=2.0, help="circle scenario: diameter, m (default 2)")
+    s.add_argument("--circle-speed", type=float, default=0.5, help="circle scenario: speed, m/s (default 0.5)")
+    s.add_argument("--circle-height", type=float, default=2.0, help="circle scenario: height, m (default 2)")
+    o = p.add_argument_group("output")
+    o.add_argument("--json", metavar="PATH", help="write the summary (and covariances) as JSON (default: not written)")
+    o.add_argument("--csv", metavar="PATH",
+                   help="write the time series (t, state, reference, thrusts) as CSV (default: not written)")
+    o.add_argument("--plot", metavar="PATH",
+                   help="time-series PNG: errors, every rotor's thrust against its limits, distance to saturation "
+                        "(default: no plot)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
 
 
 def run_from_args(args):
     """``(evaluation, result, record)`` for parsed ``simulate`` options (used by the CLI and tests)."""
-    from .hinf import hinf_design_gain
-    from .simulate import (
+    from ..control.hinf import hinf_design_gain
+    from ..simulation import (
         Circle,
         ClosedLoop,
         Wind,
@@ -82,11 +95,11 @@ def run_from_args(args):
         step_metrics,
         tracking_metrics,
     )
-    from .validation import predicted_saturation
+    from ..simulation.monte_carlo import predicted_saturation
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
-    from .angles import check_degrees
+    from ..angles import check_degrees
 
     check_degrees([args.wind_direction], "--wind-direction")
     problem, theta, loaded = problem_and_theta(args)
@@ -168,8 +181,8 @@ def run_from_args(args):
 def _write_csv(path, result) -> str:
     import io
 
-    from .io import atomic_write_bytes
-    from .simulate import STATE_NAMES
+    from ..files import atomic_write_bytes
+    from ..vehicle.rigid_body import STATE_NAMES
 
     n_u = result.thrust_command.shape[1]
     header = (["t"] + list(STATE_NAMES) + [f"ref_{s}" for s in STATE_NAMES]
@@ -182,7 +195,7 @@ def _write_csv(path, result) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from .io import write_json_atomic
+    from ..files import write_json_atomic
 
     evaluation, result, record = run_from_args(args)
     rm = record["rmse"]
@@ -208,7 +221,7 @@ def cmd_simulate(args) -> int:
                 if not isinstance(v, list)))
     print("\n".join(lines))
     if args.plot:
-        from .plot_simulation import plot_run
+        from ..plots.simulation import plot_run
 
         title = (f"{record['payload']}, {record['modules']} modules: {args.scenario} scenario, "
                  f"{args.controller} controller, seed {args.seed}")

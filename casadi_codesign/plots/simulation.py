@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plot import _pyplot, save_figure
+from .layout import pyplot, save_figure
 
 __all__ = ["plot_run", "plot_runs", "run_conditions", "saturating_rotor"]
 
@@ -67,7 +67,7 @@ def plot_runs(results: dict, path: str | Path, title: str = "") -> Path:
     the least Mahalanobis distance to saturation.  The title carries ``title`` and the
     wind, noise intensity and added mass of the runs; reference lines are labelled.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(11.5, 10.5), sharex=True)
     styles = ["-", "--", ":", "-."]
     run_colours = ["C0", "C1", "C2", "C4"]

@@ -1,0 +1,181 @@
+"""Options and helpers shared by the command modules: the problem options and their parsing."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..vehicle.rigid_body import DISTURBANCE_MODELS
+from ..vehicle.thrust_module import ORIENTATIONS
+
+#: ``dest`` of every option that defines the problem (refused next to ``--design``).
+PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "thrust_max",
+                   "thrust_min", "yaw_drag", "orientation")
+
+
+def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True) -> None:
+    """Options that define a problem (shared by every command), and ``--design FILE.json``."""
+    from ..vehicle.thrust_module import ThrustModule
+
+    m = ThrustModule()
+    g = p.add_argument_group("problem")
+    if with_design:
+        g.add_argument("--design", metavar="FILE.json", default=None,
+                       help="the JSON written by optimize --json (or evaluate --json): payload, modules, module "
+                            "parameters, weights, disturbance model and theta; refused if its payload file changed. "
+                            "The problem options below cannot be combined with it")
+    g.add_argument("--payload", default=None,
+                   help="preset name (panel-a, panel-b, panel-c, pallet), payload TOML, or mesh file "
+                        "(STL/OBJ/PLY, with --mass) (default: panel-a)")
+    g.add_argument("--modules", "-n", type=int, default=None,
+                   help="number of quadcopter modules (default: the preset's or file's, else 4)")
+    g.add_argument("--mass", type=float, default=None,
+                   help="payload mass, kg (default: the preset's or file's; required for a mesh)")
+    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default=None,
+                   help="disturbance model: the paper's unit B_d (accelerations, m/s^2 and rad/s^2) or physical "
+                        "(force in N, torque in N m) (default: unit)")
+    g.add_argument("--clearance", type=float, default=None,
+                   help=f"least distance between module centres, m (default: 2 x rotor footprint radius, {2 * m.footprint_radius:.3f} m)")
+    g.add_argument("--rod-length", type=float, default=None,
+                   help=f"rod length from outline to module centre, m (default: {m.rod_length:g})")
+    g.add_argument("--thrust-max", type=float, default=None, help=f"upper rotor thrust limit u_h, N (default: {m.thrust_max:g})")
+    g.add_argument("--thrust-min", type=float, default=None, help=f"lower rotor thrust limit u_l, N (default: {m.thrust_min:g})")
+    g.add_argument("--yaw-drag", type=float, default=None, help=f"rotor torque/thrust ratio, m (default: {m.yaw_drag:g})")
+    g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
+                   help=f"module frame orientation relative to the payload (default: {m.orientation})")
+    if with_backend:
+        add_backend_option(p)
+
+
+def add_backend_option(p, default_note: str | None = None) -> None:
+    """``--backend`` (the cost backend), in the group of solver options ``p`` (a parser or group)."""
+    from ..cost.backends import DEFAULT_BACKEND, backend_names
+
+    note = default_note or f"{DEFAULT_BACKEND}: the closed form on scipy"
+    p.add_argument("--backend", default=DEFAULT_BACKEND,
+                   help=f"cost backend: {', '.join(sorted(backend_names()))} (default {note}); c compiles "
+                        "generated C on first use (roughly 10 s at N = 4, cached afterwards)")
+
+
+def add_theta_options(p: argparse.ArgumentParser, what: str = "the layout") -> None:
+    """``--theta`` (radians) and ``--theta-deg`` (degrees), one of them unless ``--design`` gives theta."""
+    g = p.add_mutually_exclusive_group()  # p: a parser or an argument group
+    g.add_argument("--theta", metavar="RAD,...", default=None,
+                   help=f"attachment angles of {what}, comma-separated radians, e.g. 0.1,1.7,3.2 "
+                        "(values beyond 2 pi are refused as likely degrees); default: the --design file's theta")
+    g.add_argument("--theta-deg", metavar="DEG,...", default=None,
+                   help=f"attachment angles of {what}, comma-separated degrees, e.g. 90,195,345")
+
+
+def build_problem(args):
+    """A :class:`Problem` from parsed problem options (or from ``--design``)."""
+    return problem_and_theta(args, need_theta=False)[0]
+
+
+def _explicit_problem_options(args) -> list[str]:
+    return [f"--{k.replace('_', '-')}" for k in PROBLEM_OPTIONS if getattr(args, k, None) is not None]
+
+
+def problem_and_theta(args, need_theta: bool = True):
+    """``(problem, theta or None, loaded design or None)`` from parsed options.
+
+    ``--design FILE`` gives the problem and theta; ``--theta``/``--theta-deg`` override
+    theta.  Problem options next to ``--design`` are refused (the design fixes them).
+    """
+    from dataclasses import replace
+
+    from ..cost.problem import Problem
+    from ..payload.loading import load_payload
+    from ..vehicle.thrust_module import ThrustModule
+
+    loaded = None
+    design = getattr(args, "design", None)
+    if design is not None:
+        explicit = _explicit_problem_options(args)
+        if explicit:
+            raise ParameterError(
+                f"{', '.join(explicit)} cannot be combined with --design: the design file fixes the problem; "
+                "drop them, or leave out --design and give the whole problem"
+            )
+        from ..design_file import load_design
+
+        loaded = load_design(design)
+        problem = loaded.problem
+    else:
+        payload, modules = load_payload(args.payload or "panel-a", args.mass)
+        n = args.modules if args.modules is not None else (modules or 4)
+        overrides = {
+            k: v for k, v in {
+                "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
+                "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+            }.items() if v is not None
+        }
+        module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
+        problem = Problem(payload, n, module=module, disturbance=args.disturbance or "unit",
+                          clearance=args.clearance)
+    theta = None
+    if getattr(args, "theta", None) is not None:
+        theta = parse_theta(args.theta)
+    elif getattr(args, "theta_deg", None) is not None:
+        theta = parse_theta(args.theta_deg, degrees=True)
+    elif loaded is not None:
+        theta = loaded.theta
+    elif need_theta:
+        raise ParameterError("give the layout: --theta RAD,... (radians), --theta-deg DEG,... or --design FILE.json")
+    return problem, theta, loaded
+
+
+def parse_theta(text: str, degrees: bool = False) -> np.ndarray:
+    """``"0.1,1.7,3.2"`` -> array of radians (``degrees=True``: ``"90,195,345"`` read as degrees).
+
+    Non-finite values are refused, and so is a radian value beyond 2π (likely degrees).
+    """
+    from ..angles import parse_angle_list
+
+    return parse_angle_list(text, "--theta-deg" if degrees else "--theta", degrees=degrees)
+
+
+def design_lines(loaded, theta, margin: float) -> list[str]:
+    """Summary lines naming the design file and, at its own theta, checking its recorded margin."""
+    if loaded is None:
+        return []
+    same = theta is loaded.theta or np.array_equal(np.asarray(theta), loaded.theta)
+    lines = [f"  design file    {loaded.path}" + ("" if same else " (problem only: theta given on the command line)")]
+    note = loaded.check_margin(margin) if same else None
+    if note:
+        lines.append(f"  WARNING        {note}")
+    return lines
+
+
+def default_plot_path(stem: str) -> Path:
+    return Path.cwd() / f"{stem}.png"
+
+
+def summary_lines(ev, header: str) -> list[str]:
+    """The printed summary of an evaluation (``optimize`` and ``evaluate``): one line per quantity."""
+    prob = ev.problem
+    lines = [header]
+    lines.append(f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
+                 f"total mass {ev.mass:.3f} kg")
+    lines.append("  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(ev.theta)))
+    lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
+    lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
+                 + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
+    gen = getattr(ev, "generated", None)
+    if gen is not None:
+        lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
+                     + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
+    lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
+    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
+                 f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
+                 f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    for i in range(prob.n_modules):
+        u = ev.ubar[4 * i : 4 * i + 4]
+        lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
+    res = ev.residuals()
+    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
+    return lines
