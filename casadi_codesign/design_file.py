@@ -32,8 +32,6 @@ Quick use::
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -41,61 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .cost.record import DESIGN_FORMAT, canonical_json, file_sha256, problem_record, problem_sha256
 from .errors import CodesignError, DesignFileError
 
 __all__ = ["DESIGN_FORMAT", "LoadedDesign", "problem_record", "problem_sha256", "load_design", "rebuild_problem"]
 
-#: Value of ``problem["format"]``; a newer format is refused with the version found.
-DESIGN_FORMAT = "casadi-codesign problem 1"
-
 #: Relative difference between the recorded and the recomputed margin above which
 #: :class:`LoadedDesign` reports a disagreement (both come from the same closed form).
 MARGIN_RTOL = 1e-9
-
-
-def _canonical(obj) -> str:
-    from .files import to_jsonable
-
-    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"))
-
-
-def problem_sha256(problem) -> str:
-    """SHA-256 (hex) of the canonical JSON of ``problem.describe()``."""
-    return hashlib.sha256(_canonical(problem.describe()).encode()).hexdigest()
-
-
-def _file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _payload_entry(payload) -> dict:
-    source = str(payload.source)
-    if source.startswith("preset:"):
-        return {"preset": source.split(":", 1)[1]}
-    if source == "polygon":
-        return {"polygon": payload.outline.tolist(), "thickness": payload.thickness, "name": payload.name}
-    path = Path(source).resolve()
-    try:
-        digest = _file_sha256(path)
-    except OSError:
-        digest = None  # the file is gone: the record says so and load_design refuses it
-    return {"path": str(path), "sha256": digest}
-
-
-def problem_record(problem) -> dict:
-    """The ``problem`` entry of a design file (see the module docstring), JSON-ready."""
-    return {
-        "format": DESIGN_FORMAT,
-        "payload": _payload_entry(problem.payload),
-        "payload_mass": problem.payload.mass,
-        "modules": problem.n_modules,
-        "module": dataclasses.asdict(problem.module),
-        "weights": dataclasses.asdict(problem.weights),
-        "disturbance": problem.disturbance,
-        "clearance": problem.clearance,
-        "problem_sha256": problem_sha256(problem),
-        "description": problem.describe(),
-    }
 
 
 def _tuples(v):
@@ -125,7 +76,7 @@ def _same(a, b) -> bool:
 
 def _differences(recorded: dict, current: dict, limit: int = 6) -> list[str]:
     """``"key: recorded X, now Y"`` for every leaf that differs beyond :data:`DESCRIPTION_RTOL`."""
-    a, b = _flat(json.loads(_canonical(recorded))), _flat(json.loads(_canonical(current)))
+    a, b = _flat(json.loads(canonical_json(recorded))), _flat(json.loads(canonical_json(current)))
     out = []
     for k in sorted(set(a) | set(b)):
         if k == "payload.source":  # where the file was read from: its content is checked by SHA-256
@@ -203,7 +154,7 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
                     f"{where}: payload file {str(path)!r} does not exist; the design was computed for that file "
                     "(restore it, or optimize again with the payload you have)"
                 )
-            digest = _file_sha256(path)
+            digest = file_sha256(path)
             if digest != entry.get("sha256"):
                 raise DesignFileError(
                     f"{where}: payload file {str(path)!r} changed since the design was written (SHA-256 "

@@ -1,8 +1,7 @@
 """The README and docs/ pages: their code blocks run, their commands parse, their names exist.
 
-* Every ```python block is executed in a temporary directory, after the page's prelude
-  (names a block uses but defines earlier on the page or in the text: ``problem``,
-  ``theta``).  Blocks that take minutes as written run in the default suite with the
+* Every ```python block is executed as written in a temporary directory: it defines
+  every name it uses (no prelude from the page's text).  Blocks that take minutes as written run in the default suite with the
   reduced arguments listed in :data:`REDUCED` (the same calls, shorter durations and
   fewer runs); :func:`test_python_block_as_written` runs them as written under
   ``-m slow``.
@@ -28,15 +27,6 @@ pytestmark = pytest.mark.wheel
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
-
-#: Names a page's blocks use that the page defines in its text.
-PRELUDE = {
-    "simulation-and-paper.md": (
-        "from casadi_codesign import Problem, load_payload\n"
-        "problem = Problem(*load_payload('panel-a'))\n"
-        "theta = [0.0, 1.5708, 3.1416, 4.7124]\n"
-    ),
-}
 
 #: (page, text as written, text run in the default suite): long computations shortened.
 REDUCED = {
@@ -85,6 +75,8 @@ modules = [3, 4]
 #: casadi-codesign commands run (not only parsed) in the default suite: each takes seconds.
 RUN = {
     "casadi-codesign evaluate --payload panel-b --theta 1.5708,3.4,6.02 --json eval.json",
+    "casadi-codesign evaluate --payload panel-b --theta-deg 90,195,345",
+    "casadi-codesign evaluate --design eval.json",  # the design file the line before in the same block wrote
     "casadi-codesign simulate --payload panel-a --theta 0,1.5708,3.1416,4.7124 --scenario step --noise-intensity 0",
 }
 
@@ -120,7 +112,7 @@ def _run_block(page: str, code: str, tmp_path, monkeypatch, reduced: bool) -> No
     monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
     (tmp_path / "small.toml").write_text(SMALL_STUDY)
     namespace: dict = {"__name__": "__main__"}
-    exec(compile(PRELUDE.get(page, "") + code, f"{page}:python", "exec"), namespace)
+    exec(compile(code, f"{page}:python", "exec"), namespace)
 
 
 def test_pages_have_code_blocks():

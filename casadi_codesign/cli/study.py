@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def _target_help() -> str:
-    return "study TOML file, or its SQLite database (status/export/report only)"
+    return "study TOML file, or its SQLite database (.sqlite, .sqlite3 or .db)"
 
 
 def register(sub) -> None:
@@ -23,42 +23,42 @@ def register(sub) -> None:
                                     "runner loses no finished case; running the command again resumes.")
     r.add_argument("file", help="study TOML file")
     r.add_argument("--executor", default="processes", choices=("serial", "processes", "dask"),
-                   help="where cases run (default processes); results are identical on all")
+                   help="where cases run (default processes); results are identical on all three")
     r.add_argument("--workers", type=int, default=None, help="worker processes (default: available CPUs)")
     r.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (with --executor dask; "
                         "default: a LocalCluster)")
-    r.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to reach the scheduler (default 5)")
+    r.add_argument("--connect-timeout", type=float, default=5.0, help="with --scheduler: time to reach the scheduler, s (default 5)")
     r.add_argument("--database", metavar="PATH", default=None,
                    help="SQLite file (default: [study] database, else the study file with .sqlite)")
     r.add_argument("--retry-failed", action="store_true", help="also rerun cases recorded as failed")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    r.add_argument("--json", metavar="PATH", help="write the run summary as JSON (default: not written)")
     r.set_defaults(func=cmd_run)
 
     s = ssub.add_parser("status", help="count the cases by status", description="Count the cases by status.")
     s.add_argument("file", help=_target_help())
-    s.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
-    s.add_argument("--json", metavar="PATH", help="write the counts as JSON")
+    s.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
+    s.add_argument("--json", metavar="PATH", help="write the counts as JSON (default: not written)")
     s.set_defaults(func=cmd_status)
 
     e = ssub.add_parser("export", help="write one row per case as CSV or Parquet",
                         description="Write one row per case (key, status, margin, J*, theta, K, definition, ...).")
     e.add_argument("file", help=_target_help())
-    e.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    e.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
     fmt = e.add_mutually_exclusive_group(required=True)
     fmt.add_argument("--csv", metavar="PATH", help="CSV file to write")
     fmt.add_argument("--parquet", metavar="PATH", help="Parquet file to write (needs pandas and pyarrow)")
-    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON")
+    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON (default: not written)")
     e.set_defaults(func=cmd_export)
 
     rp = ssub.add_parser("report", help="plots and a markdown summary of a study",
                          description="Write margin-vs-mass and margin-vs-module-count plots, a gallery of the best "
                                      "layouts and summary.md to a folder.")
     rp.add_argument("file", help=_target_help())
-    rp.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    rp.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
     rp.add_argument("--out", metavar="DIR", default=None, help="report folder (default: <study>-report next to it)")
-    rp.add_argument("--json", metavar="PATH", help="write the report summary as JSON")
+    rp.add_argument("--json", metavar="PATH", help="write the report summary as JSON (default: not written)")
     rp.set_defaults(func=cmd_report)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 

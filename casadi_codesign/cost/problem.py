@@ -30,6 +30,7 @@ from ..vehicle.rigid_body import RigidBodyModel
 from ..vehicle.thrust_module import ThrustModule
 from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
 from .margin import MarginResult, closed_form_margin
+from .record import problem_record
 from .tolerances import HOVER_TOLERANCE
 
 __all__ = ["Weights", "Problem", "Evaluation", "canonical_theta"]
@@ -104,12 +105,6 @@ class Weights:
 def canonical_theta(theta) -> np.ndarray:
     """Angles wrapped to ``[0, 2π)`` and sorted: one representative per permutation class."""
     return np.sort(np.mod(np.asarray(theta, dtype=float), 2 * np.pi))
-
-
-def _problem_record(problem) -> dict:
-    from ..design_file import problem_record
-
-    return problem_record(problem)
 
 
 @dataclass(eq=False)
@@ -230,7 +225,7 @@ class Evaluation:
             "residuals": self.residuals(),
             "seconds": self.seconds,
             # everything needed to rebuild the problem: the record is a design file (--design)
-            "problem": _problem_record(prob),
+            "problem": problem_record(prob),
         }
         if self.qp is not None:
             d["qp_statuses"] = sorted(set(self.qp.statuses))

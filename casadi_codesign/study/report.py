@@ -216,8 +216,8 @@ def write_report(results, folder: Path) -> dict:
     stopped = [r for r in done if r["budget_stopped"]]
     lines += ["", f"## Stopped by the evaluation budget ({len(stopped)})", ""]
     if stopped:
-        lines += ["These searches ran out of their evaluation budget before converging: their margins are lower "
-                  "bounds of what the formulation would reach. Raise `max_evaluations` (Nelder-Mead) or "
+        lines += ["These searches ran out of their evaluation budget before converging: their margins may fall "
+                  "short of what a converged search reaches. Raise `max_evaluations` (Nelder-Mead) or "
                   "`max_iter` (IPOPT) in the study's options.", "",
                   "| key | payload | N | mass [kg] | margin | solver status |", "|---|---|---|---|---|---|"]
         for r in stopped:
