@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["draw_layout", "plot_layout", "pyplot", "save_figure"]
+__all__ = ["SPIN_COLOURS", "draw_layout", "layout_title", "plot_layout", "pyplot", "save_figure"]
 
 
 def pyplot():
@@ -31,8 +31,29 @@ def save_figure(fig, path: str | Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-def draw_layout(ax, evaluation, title: str | None = None) -> None:
-    """Draw one layout on a matplotlib axis (payload frame, metres)."""
+#: Rotor colours by spin sign (red is kept for what violates a constraint).
+SPIN_COLOURS = {1: "#1f77b4", -1: "#2ca02c"}
+#: Font size of the per-rotor hover-thrust labels, pt.
+THRUST_FONT = 8
+
+
+def layout_title(evaluation) -> str:
+    """``"panel-a, N=4: margin 0.2970 σ"``: payload, module count and margin (closed form, at W = I)."""
+    prob = evaluation.problem
+    return (f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ "
+            "(hover thrust to the nearest limit, at W = I)")
+
+
+def draw_layout(ax, evaluation, title: str | None = None) -> list:
+    """Draw one layout on a matplotlib axis (payload frame, metres).
+
+    Rotor disks coloured by spin (:data:`SPIN_COLOURS`) with their hover thrust in N,
+    module labels (index and angle) outside the module on its ray from O, the
+    reference point O and the centre of mass; the title gives the margin in σ.
+
+    Returns the legend handles (spin directions, O, centre of mass, and whatever else
+    was drawn with a label).
+    """
     import matplotlib.patches as mpatches
 
     prob = evaluation.problem
@@ -43,35 +64,47 @@ def draw_layout(ax, evaluation, title: str | None = None) -> None:
     centres = evaluation.module_centres[:2].T
     rotors = evaluation.rotor_positions[:2].T
     spins = prob.model.spins
+    reach = mod.footprint_radius + 0.02  # module labels sit just outside the rotor disks
+    label_ext = 0.0
     for i, (a, c) in enumerate(zip(attach, centres)):
         ax.plot([a[0], c[0]], [a[1], c[1]], color="#444", lw=2.5, zorder=2)
         for j in range(4):
             r = rotors[4 * i + j]
             ax.plot([c[0], r[0]], [c[1], r[1]], color="#222", lw=1.5, zorder=3)
             k = 4 * i + j
-            colour = "#1f77b4" if spins[k] > 0 else "#d62728"
+            colour = SPIN_COLOURS[1 if spins[k] > 0 else -1]
             ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=colour, alpha=0.25, ec=colour, zorder=4))
-            ax.annotate(f"{evaluation.ubar[k]:.2f}", r, ha="center", va="center", fontsize=6, zorder=6)
+            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, ha="center", va="center", fontsize=THRUST_FONT, zorder=6,
+                        bbox={"boxstyle": "square,pad=0.05", "fc": "white", "ec": "none", "alpha": 0.55})
         ax.add_patch(mpatches.Circle(c, 0.03, fc="#333", zorder=5))
-        ax.annotate(f"{i + 1}: {np.degrees(evaluation.theta[i]):.1f}°", c, xytext=(6, 6),
-                    textcoords="offset points", fontsize=8, zorder=7)
+        ray = c / max(float(np.linalg.norm(c)), 1e-12)
+        at = c + reach * ray
+        label_ext = max(label_ext, float(np.abs(at).max()) + 0.25)  # room for the text beside it
+        ax.annotate(f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°", at, fontsize=8, zorder=7,
+                    ha="left" if ray[0] > 0.35 else "right" if ray[0] < -0.35 else "center",
+                    va="bottom" if ray[1] > 0.35 else "top" if ray[1] < -0.35 else "center",
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#888", "alpha": 0.85})
+    handles = [mpatches.Patch(fc=SPIN_COLOURS[sign], alpha=0.4, ec=SPIN_COLOURS[sign],
+                              label=f"rotor turning {turn} seen from above (spin {sign:+d})")
+               for sign, turn in ((1, "clockwise"), (-1, "counter-clockwise"))]
     ax.plot(0, 0, "k+", ms=10, mew=1.5, zorder=8, label="reference point O")
     ax.plot(*evaluation.com[:2], "o", mfc="none", mec="m", ms=10, mew=2, zorder=8, label="centre of mass")
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f}",
-                 fontsize=9)
-    ext = np.abs(rotors).max() + mod.propeller_diameter
+    ax.set_title(title or layout_title(evaluation), fontsize=9)
+    ext = max(np.abs(rotors).max() + mod.propeller_diameter, label_ext)
     ax.set_xlim(-ext, ext)
     ax.set_ylim(-ext, ext)
+    return handles + ax.get_legend_handles_labels()[0]
 
 
 def plot_layout(evaluation, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG of the layout: payload, rods, rotors (blue/red by spin, hover thrust in N), centre of mass."""
+    """Write a PNG of the layout: payload, rods, rotors (blue/green by spin, hover thrust in N), centre of mass;
+    the legend (spin directions, O, centre of mass) sits below the axes."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 6))
-    draw_layout(ax, evaluation, title)
-    ax.legend(loc="lower right", fontsize=7)
+    fig, ax = plt.subplots(figsize=(7, 7.8))
+    handles = draw_layout(ax, evaluation, title)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8, frameon=False)
     return save_figure(fig, path)
