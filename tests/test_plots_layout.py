@@ -1,0 +1,35 @@
+"""The layout plot: legible thrust labels with units, a spin legend, module labels clear of the arms."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from casadi_codesign.plots.layout import draw_layout, plot_layout, pyplot
+
+
+def test_layout_labels_legend_and_title(panel_problems, tmp_path):
+    problem = panel_problems["panel-b"]
+    ev = problem.evaluate(np.radians([90, 195, 345]))
+    plt = pyplot()
+    fig, ax = plt.subplots()
+    handles = draw_layout(ax, ev)
+    texts = [t for t in ax.texts]
+    thrust = [t for t in texts if t.get_text().endswith(" N")]
+    assert len(thrust) == problem.n_inputs and all(t.get_fontsize() >= 8 for t in thrust)
+    # each label is the hover thrust of the rotor it sits on, to 2 decimals
+    rotors = ev.rotor_positions[:2].T
+    for t in thrust:
+        k = int(np.argmin(np.linalg.norm(rotors - np.asarray(t.xy), axis=1)))
+        assert t.get_text() == f"{ev.ubar[k]:.2f} N"
+    labels = [h.get_label() for h in handles]
+    assert any("clockwise" in s and "spin +1" in s for s in labels) and any("spin -1" in s for s in labels)
+    assert f"margin {ev.margin_closed_form:.4f} σ" in ax.get_title()
+    # module labels sit outside every rotor disk of their module (clear of the arms)
+    centres = ev.module_centres[:2].T
+    modules = [t for t in texts if t.get_text().startswith("module ")]
+    assert len(modules) == problem.n_modules
+    for t in modules:
+        i = int(t.get_text().split()[1].split("\n")[0]) - 1
+        assert np.linalg.norm(np.asarray(t.xy) - centres[i]) > problem.module.footprint_radius
+    plt.close(fig)
+    assert plot_layout(ev, tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
