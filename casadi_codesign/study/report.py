@@ -145,7 +145,7 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
             )
         stopped = "  [budget reached]" if row.get("budget_stopped") else ""
         draw_layout(ax, ev, title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
-                                  f"margin {row['margin']:.4f}{stopped}\ncase {row['key'][:8]}")
+                                  f"margin {row['margin']:.4f} σ{stopped}\ncase {row['key'][:8]}")
         if stopped:
             ax.title.set_color("#b00000")
         index = int(np.flatnonzero(axes.ravel() == ax)[0])
