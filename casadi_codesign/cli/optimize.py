@@ -48,8 +48,8 @@ def cmd_optimize(args) -> int:
                                 backend=args.backend, progress=not args.quiet, **budget)
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
-    compiled = (f" (plus {design.compile_time:.1f} s generating and compiling the {design.backend} cost "
-                "before it)" if design.compile_time > 0 else "")
+    compiled = (f" (plus {design.compile_time:.1f} s building the {design.backend} cost's generated code "
+                "before it)" if design.compile_time >= 0.05 else "")
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s{compiled}")
     lines.append(f"  status         {design.status}")
     if design.budget_stopped:

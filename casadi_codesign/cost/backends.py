@@ -22,6 +22,7 @@ imports the code generator.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -169,19 +170,18 @@ def backend_names() -> list[str]:
 
 
 def prepare_backend(problem: Problem, name: str) -> float:
-    """Build what backend ``name`` needs for ``problem`` before a search (generated C is compiled here).
+    """Build what backend ``name`` needs for ``problem`` before a search (generated code is built here).
 
-    Returns the seconds spent generating and compiling code (0 when nothing was built
-    or the library came from the cache), so that searches report it apart from their
-    own time.
+    Returns the seconds this took (generating and compiling C for ``"c"``, building the
+    CasADi functions for ``"casadi"``; about 0 when they were built or cached before),
+    so that searches report it apart from their own time.
     """
     compiled = getattr(get_backend(name), "compiled", None)
     if compiled is None:
         return 0.0
-    art = getattr(compiled(problem), "artifact", None)
-    if art is None or art.reused:
-        return 0.0
-    return float(art.generate_seconds + art.compile_seconds)
+    t0 = time.perf_counter()
+    compiled(problem)
+    return time.perf_counter() - t0
 
 
 def get_backend(name: str) -> CostBackend:

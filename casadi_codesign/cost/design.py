@@ -62,8 +62,8 @@ class Design:
     starts: list[StartResult] = field(default_factory=list)
     status: str = "ok"
     extras: dict = field(default_factory=dict)
-    #: Seconds spent generating and compiling code for the cost backend before the
-    #: search (not part of :attr:`wall_time`); 0 when nothing was built.
+    #: Seconds spent building the cost backend's generated code (C compiled for ``"c"``)
+    #: before the search, not part of :attr:`wall_time`; about 0 when nothing was built.
     compile_time: float = 0.0
 
     @property
