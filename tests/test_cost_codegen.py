@@ -306,3 +306,19 @@ def test_options_validate_themselves():
         CodegenOptions(shift=-1.0)
     with pytest.raises(ValueError, match="C identifier"):
         CodegenOptions(name="my-cost")
+
+
+def test_build_estimate_scales_the_nearest_earlier_build(tmp_path, capsys):
+    from casadi_codesign.cost.codegen.build import BUILD_SECONDS_FALLBACK, estimate_build_seconds
+
+    a, b = BUILD_SECONDS_FALLBACK
+    assert estimate_build_seconds(4, tmp_path) == a + b * 4  # empty cache: the model alone
+    for n, seconds in ((3, 9.0), (16, 40.0)):
+        (tmp_path / f"lib{n}").mkdir()
+        (tmp_path / f"lib{n}" / "metadata.json").write_text(json.dumps(
+            {"problem": {"modules": n}, "generate_seconds": seconds / 3, "compile_seconds": 2 * seconds / 3}))
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "metadata.json").write_text("{not json")
+    # N = 4 is nearest to the 9 s build at N = 3, scaled by the affine model
+    assert abs(estimate_build_seconds(4, tmp_path) - 9.0 * (a + 4 * b) / (a + 3 * b)) <= 1e-12
+    assert abs(estimate_build_seconds(20, tmp_path) - 40.0 * (a + 20 * b) / (a + 16 * b)) <= 1e-12
