@@ -34,16 +34,23 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -
     g.add_argument("--modules", "-n", type=int, default=None,
                    help="number of quadcopter modules (default: the preset's or file's, else 4)")
     g.add_argument("--mass", type=float, default=None, help="payload mass in kg (required for a mesh)")
-    g.add_argument("--disturbance", choices=("unit", "physical"), default="unit",
-                   help="disturbance model: paper's unit B_d (default) or physical force/torque")
+    g.add_argument("--disturbance", choices=("physical", "unit"), default="physical",
+                   help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
+                        "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
+                        "constant B_d of unit accelerations")
     g.add_argument("--clearance", type=float, default=None,
-                   help="least distance between module centres in metres (default: 2 x rotor footprint radius)")
-    g.add_argument("--rod-length", type=float, default=None, help="rod length from outline to module centre, m")
+                   help="least distance between module centres in metres "
+                        "(default: 2 x rotor footprint radius + rotor gap = 0.553 m)")
+    g.add_argument("--rod-length", type=float, default=None,
+                   help="rod length from outline to module centre, m (default 0.25)")
+    g.add_argument("--rotor-gap", type=float, default=None,
+                   help="least plan-view gap between propeller disks and the payload, m (default 0.02)")
     g.add_argument("--thrust-max", type=float, default=None, help="upper rotor thrust limit u_h, N")
     g.add_argument("--thrust-min", type=float, default=None, help="lower rotor thrust limit u_l, N")
     g.add_argument("--yaw-drag", type=float, default=None, help="rotor torque/thrust ratio, m")
-    g.add_argument("--orientation", choices=("aligned", "radial"), default=None,
-                   help="module frame orientation relative to the payload")
+    g.add_argument("--orientation", choices=("radial", "aligned"), default=None,
+                   help="module frame orientation relative to the payload (default radial: x axis along "
+                        "the attachment ray)")
     if with_backend:
         from .pipeline import COST_BACKENDS
 
@@ -65,6 +72,7 @@ def build_problem(args):
         k: v for k, v in {
             "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
             "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+            "rotor_gap": getattr(args, "rotor_gap", None),
         }.items() if v is not None
     }
     module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()

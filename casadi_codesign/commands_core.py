@@ -8,8 +8,11 @@ from .cli import add_problem_options, build_problem, default_plot_path, parse_th
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
-                       description="Optimize the attachment angles of the modules and the LQR controller.")
+    p = sub.add_parser("optimize", help="find the buildable layout with the largest saturation margin",
+                       description="Optimize the attachment angles of the modules and the LQR controller, "
+                                   "keeping every rotor off the payload and the modules apart. Exit status 0 "
+                                   "when a feasible, buildable layout was found, 1 when no start found one "
+                                   "(the result is still printed and written), 2 on bad input.")
     add_problem_options(p)
     import formulations
 
@@ -45,10 +48,19 @@ def summary_lines(ev, header: str) -> list[str]:
         lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
                      + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
     lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
-    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
+    why = [w for w, bad in (("hover thrust outside the rotor limits", not ev.hover_feasible),
+                            ("not buildable", not ev.buildable)) if bad]
+    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
                  f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    share = ev.binding_variance_share()
+    lines.append("  binding var.   " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
+                 + " (share of the binding rotor's thrust variance per disturbance axis)")
+    lines.append(f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
+                 f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)")
     lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
                  f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    for v in ev.clearance.violations:
+        lines.append(f"  violation      {v.describe()}")
     for i in range(prob.n_modules):
         u = ev.ubar[4 * i : 4 * i + 4]
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
@@ -70,12 +82,19 @@ def cmd_optimize(args) -> int:
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, "
                  f"status {design.status}")
+    if design.message:
+        lines.append(f"  message        {design.message}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")
+    if not design.ok:
+        import sys
+
+        print(f"casadi-codesign optimize: {design.status}: {design.message}", file=sys.stderr)
+        return 1
     return 0
 
 

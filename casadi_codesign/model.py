@@ -34,18 +34,23 @@ except gravity, :math:`\Delta = R^T g` brings gravity in, :math:`\tau_O` is the 
 of thrusts, rotor drag and ``t_d`` about ``O``, and :math:`J_c` the inertia about the
 centre of mass.  Gravity acts at ``c``, so at hover the rotor torques about ``O``
 must balance :math:`c \times m g`; the hover wrench is
-:math:`b(\theta) = m g\,[1, c_y, -c_x, 0]`.  With ``c ≠ 0``, ``A`` depends on ``θ``
-through the gravity coupling (the paper's ``A`` is θ-free because it takes
-``c = 0``).
+:math:`b(\theta) = m g\,[1, c_y, -c_x, 0]`.  ``A`` does not depend on ``θ``, even with
+``c ≠ 0`` (measured: equal across layouts to 1e-14): at hover the thrust and gravity
+moments about the centre of mass cancel, so the gravity coupling drops out of the
+linearization; θ enters through ``B(θ)`` and ``B_d(θ)``.
 
 Disturbance models
 ------------------
-``"unit"`` (paper default): ``f_d`` and ``t_d`` enter directly as accelerations,
-:math:`\ddot p \mathrel{+}= f_d`, :math:`\dot\omega \mathrel{+}= t_d`, giving the paper's
-``B_d(4,1)=B_d(5,2)=B_d(6,3)=B_d(10,4)=B_d(11,5)=B_d(12,6)=1``.
+``"physical"`` (default): ``f_d`` is a world-frame force (N) and ``t_d`` a body-frame
+torque (N·m) applied at ``O``, entering through mass and inertia as above.  This is the
+paper's definition of the disturbance ("a force f_d and a torque t_d applied at the
+origin of the body frame") and the only reading under which :math:`B_d(\theta)`
+depends on θ "through the inertia of the system", as the paper says it does.
 
-``"physical"``: ``f_d`` is a world-frame force (N) and ``t_d`` a body-frame torque
-(N·m) applied at ``O``, entering through mass and inertia as above.
+``"unit"``: ``f_d`` and ``t_d`` enter directly as accelerations,
+:math:`\ddot p \mathrel{+}= f_d`, :math:`\dot\omega \mathrel{+}= t_d`, giving the paper's
+literal ``B_d(4,1)=B_d(5,2)=B_d(6,3)=B_d(10,4)=B_d(11,5)=B_d(12,6)=1`` (a constant
+:math:`B_d`).
 """
 
 from __future__ import annotations
@@ -61,7 +66,7 @@ from .vehicle import GRAVITY, ThrustModule
 
 __all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "rotation_matrix"]
 
-DISTURBANCE_MODELS = ("unit", "physical")
+DISTURBANCE_MODELS = ("physical", "unit")
 NX, ND = 12, 6
 
 
@@ -124,7 +129,7 @@ class RigidBodyModel:
     payload: Payload
     module: ThrustModule
     n_modules: int
-    disturbance: str = "unit"
+    disturbance: str = "physical"
     gravity: float = GRAVITY
     theta: ca.SX = field(init=False, repr=False)
 

@@ -27,6 +27,7 @@ import numpy as np
 from .control import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
 from .errors import BackendError, CodesignError, InfeasibleHover, ParameterError, RiccatiError
 from .geometry import Payload
+from .keepout import ClearanceReport, clearance_report, keepout_penalty, part_clearances
 from .margin import MarginResult, closed_form_margin, input_covariance_factor, qp_margin
 from .model import RigidBodyModel
 from .vehicle import ThrustModule
@@ -41,7 +42,12 @@ __all__ = [
     "COST_BACKENDS",
     "register_backend",
     "canonical_theta",
+    "DISTURBANCE_AXES",
+    "buildable_status",
 ]
+
+#: Disturbance channels in the order of ``d = [f_d, t_d]`` (:mod:`.model`).
+DISTURBANCE_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 
 _WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
 
@@ -120,8 +126,10 @@ class Evaluation:
     """Every intermediate of one pass of the pipeline for one layout (SI units).
 
     ``margin`` is the backend's value; ``margin_closed_form`` is always present and
-    ``margin_qp`` when the QP backend ran.  ``feasible`` is ``False`` when the hover
-    thrust leaves the box (the margin is then negative, never clipped).
+    ``margin_qp`` when the QP backend ran.  ``hover_feasible`` is ``False`` when the
+    hover thrust leaves the box (the margin is then negative, never clipped);
+    ``buildable`` when the keep-out geometry holds (payload clearance and module
+    spacing, :mod:`.keepout`); ``feasible`` is both.
     """
 
     problem: Problem
@@ -141,6 +149,7 @@ class Evaluation:
     com: np.ndarray
     inertia: np.ndarray
     hover_residual: float
+    clearance: ClearanceReport | None = None
     seconds: float = 0.0
     #: Result of a generated-cost backend (``"casadi"``, ``"c"``; :class:`.codegen.CostResult`).
     generated: object | None = None
@@ -177,9 +186,44 @@ class Evaluation:
         return self.qp.margin if self.backend == "qp" and self.qp is not None else self.closed_form.margin
 
     @property
-    def feasible(self) -> bool:
+    def hover_feasible(self) -> bool:
+        """Hover thrust inside the rotor limits."""
         m = self.problem.module
         return bool(np.all(self.ubar >= m.thrust_min) and np.all(self.ubar <= m.thrust_max))
+
+    @property
+    def buildable(self) -> bool:
+        """Payload clearance and module spacing both hold (:mod:`.keepout`)."""
+        return self.clearance.buildable
+
+    @property
+    def payload_clearance(self) -> float:
+        """Least module-disk-to-outline distance minus the rotor gap, m (negative: overlap)."""
+        return self.clearance.payload_clearance
+
+    @property
+    def feasible(self) -> bool:
+        """Every constraint holds: hover thrust inside the limits and the layout buildable."""
+        return self.hover_feasible and self.buildable
+
+    def binding_variance_share(self) -> dict:
+        r"""Share of the binding rotor's thrust variance contributed by each disturbance axis.
+
+        The Lyapunov equation is linear in :math:`B_d B_d^T = \sum_a b_a b_a^T` (columns
+        :math:`b_a` of ``B_d``, unit intensity), so :math:`S_2 = \sum_a S_2^{(a)}` with
+        :math:`A_f S_2^{(a)} + S_2^{(a)} A_f^T + b_a b_a^T = 0`, and the binding rotor
+        ``k`` has :math:`\Sigma_u[k,k] = \sum_a (K S_2^{(a)} K^T)_{kk}`.  Returns
+        ``{fx, fy, fz, tx, ty, tz}``, summing to 1.
+        """
+        k = self.closed_form.rotor
+        Af = self.A - self.B @ self.K
+        parts = []
+        for a in range(self.Bd.shape[1]):
+            b = self.Bd[:, a : a + 1]
+            S2a = closed_loop_covariance(Af, b, np.eye(1)).S2
+            parts.append(float(self.K[k] @ S2a @ self.K[k]))
+        total = sum(parts)
+        return {ax: (p / total if total > 0 else float("nan")) for ax, p in zip(DISTURBANCE_AXES, parts)}
 
     @property
     def mass(self) -> float:
@@ -222,11 +266,22 @@ class Evaluation:
             "h2_cost": self.h2_cost,
             "mass": self.mass,
             "feasible": self.feasible,
+            "hover_feasible": self.hover_feasible,
+            "buildable": self.buildable,
+            "payload_clearance": self.payload_clearance,
+            "spacing_clearance": self.clearance.to_dict()["spacing_clearance"],
+            "violations": [v.to_dict() for v in self.clearance.violations],
             "binding_rotor": self.closed_form.rotor,
             "binding_bound": self.closed_form.bound,
+            "binding_variance_share": self.binding_variance_share(),
             "hover_thrust": self.ubar.tolist(),
             "com": self.com.tolist(),
             "module_centres": self.module_centres[:2].T.tolist(),
+            "rotor_positions": self.rotor_positions[:2].T.tolist(),
+            "payload_outline": prob.payload.outline.tolist(),
+            "propeller_radius": prob.module.propeller_radius,
+            "hub_radius": prob.module.hub_radius,
+            "rotor_gap": prob.module.rotor_gap,
             "clearance": prob.clearance,
             "spacing_violation": prob.spacing_violation(self.theta),
             "closed_loop_stability_margin": self.lqr.stability_margin,
@@ -270,7 +325,7 @@ class Problem:
     n_modules: int
     module: ThrustModule = field(default_factory=ThrustModule)
     weights: Weights = field(default_factory=Weights)
-    disturbance: str = "unit"
+    disturbance: str = "physical"
     clearance: float | None = None
 
     def __post_init__(self) -> None:
@@ -279,7 +334,7 @@ class Problem:
         self.model = RigidBodyModel(self.payload, self.module, self.n_modules, self.disturbance)
         self.n_modules = self.model.n_modules
         if self.clearance is None:
-            self.clearance = 2.0 * self.module.footprint_radius
+            self.clearance = 2.0 * self.module.footprint_radius + self.module.rotor_gap
         if not (isinstance(self.clearance, (int, float)) and math.isfinite(self.clearance) and self.clearance >= 0):
             raise ParameterError(
                 f"module clearance must be a non-negative distance in metres, got {self.clearance!r}"
@@ -326,22 +381,107 @@ class Problem:
         return np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
 
     def _check_room(self) -> None:
-        """Refuse N modules that cannot all be ``clearance`` apart on the module-centre curve.
+        """Refuse N modules that certainly cannot all be ``clearance`` apart on the module-centre curve.
 
         Consecutive modules along the closed curve are joined by arcs at least as long
-        as their chords, so ``N * clearance <= perimeter`` is necessary.
+        as their chords, so ``N * clearance <= perimeter`` is necessary (not
+        sufficient: the search reports when no buildable layout is found).  The message
+        names the most modules a greedy placement fits (:meth:`greedy_fit`), which do fit.
         """
         if self.n_modules < 2 or self.clearance == 0:
             return
         pts = self.module_centre_curve()
         perimeter = float(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1).sum())
         if self.n_modules * self.clearance > perimeter:
+            fits, _ = self.greedy_fit()
             raise ParameterError(
                 f"payload {self.payload.name!r} is too small for {self.n_modules} modules: the module "
-                f"centres' curve is {perimeter:.3f} m long but {self.n_modules} modules need "
+                f"centres' curve is {perimeter:.3f} m long but {self.n_modules} modules need at least "
                 f"{self.n_modules * self.clearance:.3f} m at clearance {self.clearance:.3f} m; "
-                f"use at most {int(perimeter // self.clearance)} modules, a longer rod, or a smaller clearance"
+                f"{self.fit_hint(fits)}"
             )
+
+    def fit_hint(self, fits: int) -> str:
+        """One sentence on how many modules are known to fit (from :meth:`greedy_fit`)."""
+        if fits == 0:
+            return ("no single module clears the payload at any angle: lengthen the rod (--rod-length) "
+                    "or shrink the rotor gap")
+        return (f"a greedy placement along the outline fits {fits} buildable module(s) (a lower bound on "
+                f"the most that fit); use at most that many, a longer rod, or a smaller clearance")
+
+    def plan_view(self, theta) -> tuple[np.ndarray, np.ndarray]:
+        """Module centres (N, 2) and rotor axes (4N, 2) in the payload frame, metres."""
+        th = self.model.check_theta(theta)
+        centres, rotors = self.model.geometry(th)[:2]
+        return centres.full()[:2].T, rotors.full()[:2].T
+
+    def keepout_penalty(self, theta, buffer: float = 0.0) -> float:
+        """Exact L1 penalty (m) of the payload keep-out and the spacing.
+
+        ``sum max(0, r_D + g + buffer - dist)`` over module disks (:mod:`.keepout`) plus
+        ``sum max(0, clearance + buffer - |c_i - c_j|)`` over module pairs: zero iff the
+        payload clearance and the spacing both hold with ``buffer`` (m) to spare.
+        """
+        centres, rotors = self.plan_view(theta)
+        pen = keepout_penalty(self.payload.outline, centres, rotors, self.module, buffer)
+        if self.n_modules > 1 and self.clearance > 0:
+            i, j = np.triu_indices(self.n_modules, 1)
+            dist = np.linalg.norm(centres[i] - centres[j], axis=1)
+            pen += float(np.clip(self.clearance + buffer - dist, 0.0, None).sum())
+        return pen
+
+    def clearance_report(self, theta) -> ClearanceReport:
+        """Exact keep-out check of a layout (payload clearance, spacing, violations; :mod:`.keepout`)."""
+        centres, rotors = self.plan_view(theta)
+        return clearance_report(self.payload.outline, centres, rotors, self.module, self.clearance)
+
+    def payload_clearance(self, theta) -> float:
+        """Least module-disk-to-outline distance minus the rotor gap, m (negative: overlap)."""
+        return self.clearance_report(theta).payload_clearance
+
+    def buildable(self, theta) -> bool:
+        """Payload clearance and spacing both hold for ``theta``."""
+        return self.clearance_report(theta).buildable
+
+    def greedy_fit(self, samples: int = 720, max_starts: int = 120) -> tuple[int, np.ndarray]:
+        """Most modules a greedy placement fits, and that layout (rad).
+
+        Angles where a single module clears the payload are sampled (``samples`` over
+        the circle); from each of up to ``max_starts`` of them, modules are placed
+        going round at every sampled angle whose centre is ``clearance`` from all
+        placed ones.  The layout found is buildable (re-checked exactly), so the count
+        is a lower bound on the most modules that fit.
+        """
+        from .geometry import ray_exit_distance
+
+        phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+        mod = self.module
+        reach = ray_exit_distance(phi, self.payload.outline) + mod.rod_length
+        centres = np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
+        yaw = (phi if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
+        rotors = np.stack([centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)])
+                           for a in mod.rotor_angles], axis=1)
+        part = part_clearances(self.payload.outline, centres, rotors.reshape(-1, 2), mod)
+        idx = np.flatnonzero(part.min(axis=1) >= 0)
+        if idx.size == 0:
+            return 0, np.zeros(0)
+        pts = centres[idx]
+        apart = np.linalg.norm(pts[:, None] - pts[None], axis=-1) >= self.clearance
+        best: list[int] = []
+        for s in range(0, idx.size, max(1, idx.size // max_starts)):
+            order = np.roll(np.arange(idx.size), -s)
+            allowed = apart[order[0], order].copy()
+            placed = [int(order[0])]
+            while True:
+                nxt = np.flatnonzero(allowed)
+                if nxt.size == 0:
+                    break
+                k = int(order[nxt[0]])
+                placed.append(k)
+                allowed &= apart[k, order]
+            if len(placed) > len(best):
+                best = placed
+        return len(best), phi[idx[best]]
 
     def module_distances(self, theta) -> np.ndarray:
         """Distances between module centres (m) for every pair ``i < j``, shape (N(N-1)/2,)."""
@@ -427,6 +567,8 @@ class Problem:
         # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
         generated = backend_fn.evaluate(self, th) if hasattr(backend_fn, "evaluate") else None
         centres, rotors, com, J_c, _ = self.model.geometry(th)
+        report = clearance_report(self.payload.outline, centres.full()[:2].T, rotors.full()[:2].T, self.module,
+                                  self.clearance)
         return Evaluation(
             problem=self,
             theta=th,
@@ -445,6 +587,7 @@ class Problem:
             com=com.full().ravel(),
             inertia=J_c.full(),
             hover_residual=hover_res,
+            clearance=report,
             seconds=time.perf_counter() - t0,
             generated=generated,
         )
@@ -585,12 +728,39 @@ class StartResult:
         }
 
 
+def buildable_status(status: str, evaluation: Evaluation) -> tuple[str, str]:
+    """``(status, message)`` of a search result, never ``ok`` while a constraint is violated.
+
+    A search whose best layout is not :attr:`Evaluation.feasible` (hover thrust inside
+    the limits, payload clearance and spacing met) gets status ``"infeasible"`` and a
+    message naming the violations and how many modules a greedy placement fits.
+    """
+    if evaluation.feasible:
+        return status, ""
+    prob = evaluation.problem
+    what = [v.describe() for v in evaluation.clearance.violations[:4]]
+    if not evaluation.hover_feasible:
+        what.insert(0, "hover thrust outside the rotor limits")
+    more = len(evaluation.clearance.violations) - 4
+    fits, _ = prob.greedy_fit()
+    message = (f"no start found a buildable layout of {prob.n_modules} modules; the best one has "
+               f"{'; '.join(what)}{f' and {more} more' if more > 0 else ''}. ")
+    if fits >= prob.n_modules:
+        message += (f"A greedy placement does fit {fits} modules: try more starts (--starts) or another seed")
+    else:
+        message += prob.fit_hint(fits)
+    return "infeasible", message
+
+
 @dataclass
 class Design:
     """Result of a formulation: the best layout with every intermediate of its evaluation.
 
     ``theta`` is canonical (wrapped to [0, 2π), sorted); ``evaluation`` was recomputed
     at ``theta`` with the QP backend, so ``evaluation.margin_qp`` checks the closed form.
+    ``status`` starts with ``"ok"`` only when the layout is feasible and buildable
+    (:func:`buildable_status`, applied on construction, whatever the formulation);
+    otherwise it is ``"infeasible"`` and ``message`` says why.
     """
 
     problem: Problem
@@ -604,6 +774,17 @@ class Design:
     starts: list[StartResult] = field(default_factory=list)
     status: str = "ok"
     extras: dict = field(default_factory=dict)
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        status, message = buildable_status(self.status, self.evaluation)
+        self.status = status
+        self.message = message or self.message
+
+    @property
+    def ok(self) -> bool:
+        """The search converged to a feasible, buildable layout."""
+        return self.status.startswith("ok")
 
     @property
     def margin(self) -> float:
@@ -624,6 +805,7 @@ class Design:
                 "wall_time": self.wall_time,
                 "seed": self.seed,
                 "status": self.status,
+                "message": self.message,
                 "starts": [s.to_dict() for s in self.starts],
             }
         )

@@ -13,12 +13,20 @@ needs to control yaw.
 
 Orientation relative to the payload (``orientation``):
 
-``"aligned"`` (default)
-    Module axes parallel to the payload axes, rotated by ``yaw_offset``.  Bolting
-    the frames square to a panel is how the paper's modules are mounted.
-``"radial"``
+``"radial"`` (default)
     Module ``x`` axis along the attachment ray, plus ``yaw_offset``: the module
-    turns with :math:`\\theta_i` (continuous in :math:`\\theta_i`).
+    turns with :math:`\\theta_i` (continuous in :math:`\\theta_i`), so two rotors
+    always point away from the payload and two back towards it at ±45° from the ray.
+``"aligned"``
+    Module axes parallel to the payload axes, rotated by ``yaw_offset``.  The paper
+    does not say how its modules are mounted; without keep-out constraints the two
+    orientations give optima within 0.1° of each other on the presets.  With them
+    they differ: at a convex corner an aligned X points one rotor straight back at
+    the corner, which then needs a rod of at least arm + propeller radius + gap
+    (0.2865 m) along the diagonal, while a radial X clears the same corner with the
+    straight-edge rod (see ``rod_length``).  ``"radial"`` is the default because it
+    makes corner layouts (the optimum of the square panel under force/torque
+    disturbances) buildable with the default rod.
 """
 
 from __future__ import annotations
@@ -52,8 +60,8 @@ class ThrustModule:
         0.165 m: motor-to-centre distance, half the 330 mm motor-to-motor size
         (paper, Table I).
     propeller_diameter : float
-        0.203 m: 8-inch propellers (paper, Table I).  Used for drawing and, in
-        spacing checks, for the rotor footprint.
+        0.203 m: 8-inch propellers (paper, Table I).  The rotor disks of the keep-out
+        geometry (:mod:`.keepout`) have this diameter.
     thrust_min : float
         0.0 N: lower thrust limit :math:`u_l` per rotor.  Estimate: fixed-pitch
         rotors cannot push down; idle thrust is neglected.
@@ -69,8 +77,9 @@ class ThrustModule:
         (0.0065, 0.0065, 0.012) kg·m²: principal inertia of the module about its
         centre, module axes.  Estimate: four 60 g motors at 0.165 m on the X plus
         battery and frame.
-    orientation : {"aligned", "radial"}
-        How the module frame is turned relative to the payload (module docstring).
+    orientation : {"radial", "aligned"}
+        ``"radial"``: how the module frame is turned relative to the payload (module
+        docstring says why radial is the default).
     yaw_offset : float
         0.0 rad: extra yaw of the module frame.
     spin : tuple of 4 ints
@@ -78,10 +87,23 @@ class ThrustModule:
     mount_height : float
         0.0 m: height of the module centre above the payload mid-plane.
     rod_length : float
-        0.20 m: length of the rigid rod from the attachment point on the payload
+        0.25 m: length of the rigid rod from the attachment point on the payload
         outline to the module centre, along the attachment ray (away from ``O``).
-        Estimate from the paper's overall system size of about 1.5 m with a
-        0.45 m panel.
+        Derived from the module geometry: a module mounted square to a straight edge
+        (ray along the edge normal) has its two inner rotor axes
+        ``arm_length·cos 45°`` = 0.1167 m nearer the edge than its centre, so its rotor
+        disks clear the edge by ``rotor_gap`` when the rod is at least
+        ``arm_length·cos 45° + propeller radius + rotor_gap`` = 0.1167 + 0.1015 + 0.02
+        = 0.2382 m (:meth:`straight_edge_rod`); rounded up to 0.25 m so that a module a
+        few degrees off the edge normal (the rod is along the ray, so the centre is
+        only ``rod·cos φ`` from the edge) still clears: about ±5° on the presets'
+        0.45 m edges.  The paper's overall system size (about 1.5 m with a 0.45 m
+        panel) is consistent with it.
+    rotor_gap : float
+        0.02 m: least plan-view distance kept between a propeller disk (or the hub)
+        and the payload outline, and added to the distance between module footprints.
+        Estimate (the paper gives none): room for blade flex and mounting tolerance,
+        about 20 % of the propeller radius; keeps the downwash off the payload's edge.
     """
 
     frame_mass: float = 0.525
@@ -92,11 +114,12 @@ class ThrustModule:
     thrust_max: float = 4.32
     yaw_drag: float = 0.016
     inertia: tuple[float, float, float] = (0.0065, 0.0065, 0.012)
-    orientation: str = "aligned"
+    orientation: str = "radial"
     yaw_offset: float = 0.0
     spin: tuple[int, int, int, int] = (1, -1, 1, -1)
     mount_height: float = 0.0
-    rod_length: float = 0.20
+    rod_length: float = 0.25
+    rotor_gap: float = 0.02
 
     def __post_init__(self) -> None:
         for name, unit in (
@@ -107,7 +130,7 @@ class ThrustModule:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ParameterError(f"ThrustModule.{name} must be positive ({unit}), got {value!r}")
-        for name, unit in (("battery_mass", "kg"), ("rod_length", "m"), ("yaw_drag", "m")):
+        for name, unit in (("battery_mass", "kg"), ("rod_length", "m"), ("yaw_drag", "m"), ("rotor_gap", "m")):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ParameterError(f"ThrustModule.{name} must be non-negative ({unit}), got {value!r}")
@@ -152,9 +175,32 @@ class ThrustModule:
         return np.pi / 4 + np.arange(4) * np.pi / 2
 
     @property
+    def propeller_radius(self) -> float:
+        """Propeller (rotor disk) radius, m."""
+        return self.propeller_diameter / 2
+
+    @property
     def footprint_radius(self) -> float:
         """Radius of the circle covering the rotor disks, m (arm + propeller radius)."""
         return self.arm_length + self.propeller_diameter / 2
+
+    @property
+    def hub_radius(self) -> float:
+        """Radius of the frame body in the keep-out geometry, m: ``max(0, arm − propeller radius)``.
+
+        Chosen so that the hub and each rotor disk together cover that arm (:mod:`.keepout`).
+        """
+        return max(0.0, self.arm_length - self.propeller_diameter / 2)
+
+    def straight_edge_rod(self) -> float:
+        """Least rod (m) with which a module square to a straight edge keeps ``rotor_gap`` from it.
+
+        ``arm_length·cos 45° + propeller radius + rotor_gap`` for the X rotor pattern
+        (``yaw_offset`` 0): the nearest rotor axes are ``arm_length·cos 45°`` closer to
+        the edge than the module centre.
+        """
+        inner = self.arm_length * max(abs(math.cos(a + self.yaw_offset)) for a in self.rotor_angles)
+        return max(inner + self.propeller_radius, self.hub_radius) + self.rotor_gap
 
     def describe(self) -> dict:
         d = asdict(self)

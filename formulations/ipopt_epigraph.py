@@ -5,7 +5,11 @@ pipeline (:class:`casadi_codesign.derivatives.SensitivityCallback`: CasADi AD th
 the model, implicit differentiation through the Riccati and Lyapunov equations);
 ``ipopt-closed-form`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.  Both keep modules apart with the
 smooth constraints :math:`\|c_i(\theta) - c_j(\theta)\|^2 \ge \text{clearance}^2`
-for every pair (module centres ``c`` from ``problem.model.geometry``).
+for every pair (module centres ``c`` from ``problem.model.geometry``), and keep every
+module disk off the payload with one continuously differentiable constraint per
+(disk, outline edge) pair, squared point-to-segment distance ≥ (radius + gap)²
+(:func:`casadi_codesign.keepout.keepout_constraints`; together they are equivalent to
+payload clearance ≥ 0).
 
 ``ipopt-closed-form`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and
@@ -115,6 +119,7 @@ import numpy as np
 
 from casadi_codesign.derivatives import SensitivityCallback, SensitivityEngine
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
+from casadi_codesign.keepout import keepout_constraints
 from casadi_codesign.pipeline import Design, Problem, StartResult, canonical_theta
 from casadi_codesign.threads import single_threaded_blas
 
@@ -153,16 +158,22 @@ SPACING_TOL = 1e-6
 
 
 def _spacing(problem: Problem, theta):
-    """Squared centre distances minus clearance² for every pair (must be >= 0), MX."""
+    """Keep-out rows (all must be >= 0), MX: module spacing, then payload clearance.
+
+    Squared centre distances minus clearance² for every pair, and squared distances
+    from every module disk centre to every outline edge minus (radius + gap)²
+    (:func:`casadi_codesign.keepout.keepout_constraints`).
+    """
     n = problem.n_modules
-    if n < 2 or problem.clearance == 0:
-        return ca.MX(0, 1)
-    centres = problem.model.geometry(theta)[0][:2, :]
+    geom = problem.model.geometry(theta)
+    centres, rotors = geom[0][:2, :], geom[1][:2, :]
     rows = []
-    for i in range(n):
-        for j in range(i + 1, n):
-            dc = centres[:, i] - centres[:, j]
-            rows.append(ca.dot(dc, dc) - problem.clearance**2)
+    if n >= 2 and problem.clearance > 0:
+        for i in range(n):
+            for j in range(i + 1, n):
+                dc = centres[:, i] - centres[:, j]
+                rows.append(ca.dot(dc, dc) - problem.clearance**2)
+    rows.append(keepout_constraints(problem.payload.outline, centres, rotors, problem.module))
     return ca.vertcat(*rows)
 
 
@@ -442,7 +453,7 @@ def _solve_starts(
 
     def acceptable(status, w_opt):
         return (w_opt is not None and status in SUCCESS_STATUSES
-                and problem.spacing_violation(builder.theta_of(w_opt)) <= SPACING_TOL
+                and problem.buildable(builder.theta_of(w_opt))
                 and np.isfinite(margin_at(builder.theta_of(w_opt))))
 
     def off_kinks(theta):
@@ -479,7 +490,7 @@ def _solve_starts(
                      ubg=np.full(repair.ng, np.inf))
         status = str(repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[:n]
-        if not margin_at(th1) > 0 or problem.spacing_violation(th1) > SPACING_TOL:
+        if not margin_at(th1) > 0 or not problem.buildable(th1):
             return None, status
         return th1, status
 
@@ -488,11 +499,11 @@ def _solve_starts(
         th0 = np.asarray(th0, dtype=float)
         repaired_starts.append(False)
         if builder.needs_hover_feasible_start and (
-                not margin_at(th0) > 0 or problem.spacing_violation(th0) > SPACING_TOL):
+                not margin_at(th0) > 0 or not problem.buildable(th0)):
             th0, st = repaired(th0)
             repaired_starts[-1] = th0 is not None
             if th0 is None:
-                return f"start infeasible (hover or spacing) and its repair failed (IPOPT: {st})", 0, None, 0
+                return f"start infeasible (hover or keep-out) and its repair failed (IPOPT: {st})", 0, None, 0
         outcomes = [descend(th0, fs) for fs in free_solvers]
         good = [o for o in outcomes if acceptable(o[0], o[2])]
         best = max(good, key=lambda o: margin_at(builder.theta_of(o[2]))) if good else outcomes[0]
@@ -577,7 +588,7 @@ def _solve_starts(
         extras_per_start.append(info)
 
     def feasible(r):
-        return np.isfinite(r.margin) and problem.spacing_violation(r.theta) <= SPACING_TOL
+        return np.isfinite(r.margin) and problem.buildable(r.theta)
 
     converged = [i for i, r in enumerate(results) if r.success and feasible(r)]
     status = "ok"
@@ -586,14 +597,18 @@ def _solve_starts(
     else:
         pool = [i for i, r in enumerate(results) if feasible(r)]
         statuses = sorted({r.message for r in results})
-        if not pool:
-            raise SolverError(
-                f"{kind}: no start reached a feasible layout; IPOPT statuses: {'; '.join(statuses)}. "
-                f"Try more starts (--starts), a larger max_iter, or check the problem with `evaluate`"
-            )
         status = f"not converged (IPOPT: {', '.join(statuses)})"
-        warnings.warn(f"{kind}: IPOPT did not converge from any start ({', '.join(statuses)}); "
-                      f"returning the best feasible point", RuntimeWarning, stacklevel=4)
+        if not pool:
+            # No buildable point: return the best finite one; Design reports it as infeasible.
+            pool = [i for i, r in enumerate(results) if np.isfinite(r.margin)]
+            if not pool:
+                raise SolverError(
+                    f"{kind}: no start reached a layout that can hover; IPOPT statuses: {'; '.join(statuses)}. "
+                    f"Try more starts (--starts), a larger max_iter, or check the problem with `evaluate`"
+                )
+        else:
+            warnings.warn(f"{kind}: IPOPT did not converge from any start ({', '.join(statuses)}); "
+                          f"returning the best feasible point", RuntimeWarning, stacklevel=4)
     best_i = max(pool, key=lambda i: results[i].margin)
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":

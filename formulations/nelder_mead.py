@@ -5,9 +5,14 @@ The objective is :math:`-\text{margin}(\theta)` evaluated through the
 backend; the best layout is re-evaluated with the paper's literal QP backend as a
 check).  Angles are unconstrained reals; the cost is :math:`2\pi`-periodic in each.
 
-Module spacing: overlapping modules (centres closer than ``problem.clearance``) are
-penalized by ``SPACING_PENALTY * problem.spacing_violation(theta)`` (an exact L1
-penalty), so the search returns layouts that respect the clearance.
+Keep-out: overlapping modules (centres closer than ``problem.clearance``) and module
+disks over the payload (payload clearance < 0, :mod:`casadi_codesign.keepout`) are
+penalized by ``SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)`` (an
+exact L1 penalty in metres), so the search returns buildable layouts.  The buffer of
+1 µm puts the penalized optimum that far inside the constraints, so the simplex's
+final tolerance cannot leave it a hair outside.  The returned layout is re-checked
+exactly (:class:`~casadi_codesign.pipeline.Design` reports ``infeasible`` when no
+start found a buildable layout).
 
 Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
 cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
@@ -37,6 +42,8 @@ _HOVER_PENALTY = 1e6
 #: the presets), so constrained optima of the penalized cost are those of the
 #: constrained problem.
 SPACING_PENALTY = 100.0
+#: Margin (m) by which the penalized search keeps inside the keep-out constraints.
+KEEPOUT_BUFFER = 1e-6
 
 
 def _draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
@@ -129,16 +136,14 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         try:
             if terms is not None:
                 fast_calls[0] += 1
-                margin, spacing = terms(problem, theta)
+                margin, _ = terms(problem, theta)
             else:
-                margin, spacing = float(cb(theta)[0]), None
+                margin = float(cb(theta)[0])
         except InfeasibleHover:
             return _HOVER_PENALTY
         if objective_wrapper is not None:
             return float(objective_wrapper(theta, margin))
-        if spacing is None:
-            spacing = problem.spacing_violation(theta)
-        return -margin + SPACING_PENALTY * spacing
+        return -margin + SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)
 
     results: list[StartResult] = []
     iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
@@ -181,7 +186,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 message=str(res.message),
             )
         )
-    feasible = [r for r in results if problem.spacing_violation(r.theta) <= 1e-6] or results
+    feasible = [r for r in results if problem.buildable(r.theta)] or results
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)

@@ -55,7 +55,7 @@ __all__ = [
 _TOP_LEVEL = ("study", "defaults", "grid", "cases")
 _STUDY_KEYS = ("name", "seed", "database", "description")
 _WEIGHT_KEYS = ("position_xy", "position_z", "yaw", "input", "state_output")
-_DISTURBANCES = ("unit", "physical")
+_DISTURBANCES = ("physical", "unit")
 
 
 def canonical_json(obj: Any) -> str:
@@ -231,7 +231,7 @@ CASE_FIELDS: dict[str, tuple] = {
     "thrust_max": (lambda v, w: _check_float(v, w), "upper rotor thrust u_h, N"),
     "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
     "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
-    "disturbance": (_check_disturbance, "unit or physical"),
+    "disturbance": (_check_disturbance, "physical or unit"),
     "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
     "formulation": (_check_formulation, "name in formulations.FORMULATIONS"),
     "backend": (_check_backend, "cost backend in COST_BACKENDS"),
@@ -243,7 +243,7 @@ CASE_FIELDS: dict[str, tuple] = {
 #: Values used when neither [defaults] nor a case sets a field.
 FIELD_DEFAULTS = {
     "payload": "panel-a",
-    "disturbance": "unit",
+    "disturbance": "physical",
     "formulation": "nelder-mead",
     "backend": "python",
     "starts": 4,
