@@ -443,6 +443,24 @@ class Problem:
         """Payload clearance and spacing both hold for ``theta``."""
         return self.clearance_report(theta).buildable
 
+    def single_module_clearance(self, phi) -> tuple[np.ndarray, np.ndarray]:
+        """Module centres (k, 2) and payload clearances (k,) of one module at each angle ``phi`` (rad).
+
+        The payload clearance of a layout is the least of its modules' (each module's
+        depends on its own angle only), so this maps where a module may go.
+        """
+        from .geometry import ray_exit_distance
+
+        phi = np.atleast_1d(np.asarray(phi, dtype=float))
+        mod = self.module
+        reach = ray_exit_distance(phi, self.payload.outline) + mod.rod_length
+        centres = np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
+        yaw = (phi if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
+        rotors = np.stack([centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)])
+                           for a in mod.rotor_angles], axis=1)
+        part = part_clearances(self.payload.outline, centres, rotors.reshape(-1, 2), mod)
+        return centres, part.min(axis=1)
+
     def greedy_fit(self, samples: int = 720, max_starts: int = 120) -> tuple[int, np.ndarray]:
         """Most modules a greedy placement fits, and that layout (rad).
 
@@ -452,17 +470,9 @@ class Problem:
         placed ones.  The layout found is buildable (re-checked exactly), so the count
         is a lower bound on the most modules that fit.
         """
-        from .geometry import ray_exit_distance
-
         phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-        mod = self.module
-        reach = ray_exit_distance(phi, self.payload.outline) + mod.rod_length
-        centres = np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
-        yaw = (phi if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
-        rotors = np.stack([centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)])
-                           for a in mod.rotor_angles], axis=1)
-        part = part_clearances(self.payload.outline, centres, rotors.reshape(-1, 2), mod)
-        idx = np.flatnonzero(part.min(axis=1) >= 0)
+        centres, clear = self.single_module_clearance(phi)
+        idx = np.flatnonzero(clear >= 0)
         if idx.size == 0:
             return 0, np.zeros(0)
         pts = centres[idx]

@@ -8,7 +8,8 @@ Agreement (issue "every formulation checking the others") means both:
   (:data:`casadi_codesign.pipeline.COST_BACKENDS`, so backends added later join
   automatically) gives the same margin within ``BACKEND_RTOL`` (1e-9) relative.
 
-A formulation that raises, returns an overlapping layout, or reports a non-"ok"
+A formulation that raises, returns a layout that is not buildable (modules overlapping
+each other or the payload, :mod:`casadi_codesign.keepout`), or reports a non-"ok"
 status counts as disagreeing.
 """
 
@@ -65,7 +66,7 @@ class FormulationRun:
     @property
     def ok(self) -> bool:
         d = self.design
-        return (d is not None and d.status.startswith("ok")
+        return (d is not None and d.ok and d.evaluation.buildable
                 and d.problem.spacing_violation(d.theta) <= SPACING_TOL and self.backend_spread <= BACKEND_RTOL)
 
     @property
@@ -85,6 +86,8 @@ class FormulationRun:
             "wall_time": self.wall_time,
             "status": self.status,
             "spacing_violation": None if d is None else d.problem.spacing_violation(d.theta),
+            "payload_clearance": None if d is None else d.evaluation.payload_clearance,
+            "buildable": None if d is None else d.evaluation.buildable,
             "module_centres": None if d is None else d.evaluation.module_centres[:2].T.tolist(),
             "backend_margins": self.backend_margins,
             "backend_spread": self.backend_spread,
@@ -115,6 +118,8 @@ class Comparison:
                 out.append(f"{r.formulation} status {r.design.status!r}")
             if r.design.problem.spacing_violation(r.design.theta) > SPACING_TOL:
                 out.append(f"{r.formulation} returned overlapping modules")
+            for v in r.design.evaluation.clearance.violations:
+                out.append(f"{r.formulation}: {v.describe()}")
             if r.backend_spread > BACKEND_RTOL:
                 out.append(f"{r.formulation}: backends differ by {r.backend_spread:.2e} relative (> {BACKEND_RTOL:g})")
         if self.margin_spread > MARGIN_RTOL:

@@ -383,6 +383,70 @@ class _Cells:
         return base + ext[k - 1], base + ext[k]
 
 
+class _Windows:
+    """Angle windows where one module clears the payload, sampled every ``2π / samples``.
+
+    The payload clearance of a layout is the least of its modules', and a module's
+    depends on its own angle only, so the keep-out splits each θ_i's circle into
+    windows.  IPOPT does not keep general constraints feasible along its path, and
+    between windows it would jump to whichever it lands in (or report the problem
+    infeasible); so every local search keeps each θ_i boxed in the window its start
+    lies in (a start outside every window is moved to the nearest sampled angle in
+    one).  The box ends at the first *infeasible* sample on each side, so the exact
+    smooth keep-out constraints, not the sampling, decide where the window ends.
+    """
+
+    def __init__(self, problem: Problem, samples: int = 3600):
+        self.step = 2 * np.pi / samples
+        phi = np.arange(samples) * self.step
+        self.ok = problem.single_module_clearance(phi)[1] >= 0
+        self.samples = samples
+
+    def _index(self, angle: float) -> int:
+        return int(np.round(np.mod(angle, 2 * np.pi) / self.step)) % self.samples
+
+    def project(self, theta: np.ndarray) -> np.ndarray:
+        """Each angle, or the nearest sampled angle inside a window when its sample is outside."""
+        th = np.array(theta, dtype=float)
+        if self.ok.all() or not self.ok.any():
+            return th
+        for i, a in enumerate(th):
+            k = self._index(a)
+            if self.ok[k]:
+                continue
+            for d in range(1, self.samples):
+                for off in (d, -d):
+                    if self.ok[(k + off) % self.samples]:
+                        th[i] = a - (np.mod(a, 2 * np.pi) - k * self.step) + off * self.step
+                        break
+                else:
+                    continue
+                break
+        return th
+
+    def boxes(self, theta: np.ndarray) -> np.ndarray:
+        """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
+        out = np.column_stack([np.full(len(theta), -np.inf), np.full(len(theta), np.inf)])
+        if self.ok.all() or not self.ok.any():
+            return out
+        for i, a in enumerate(theta):
+            k = self._index(a)
+            base = a - (np.mod(a, 2 * np.pi) - k * self.step)  # the sample's angle on a's branch
+            lo = 1
+            while self.ok[(k - lo) % self.samples]:
+                lo += 1
+            hi = 1
+            while self.ok[(k + hi) % self.samples]:
+                hi += 1
+            out[i] = base - lo * self.step, base + hi * self.step
+        return out
+
+
+def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise intersection of interval arrays (n, 2)."""
+    return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
+
+
 #: A module angle within this distance (rad) of a cell bound is "at the kink".
 _AT_BOUND = 1e-7
 #: Relative improvement that accepts a move into a neighbouring cell.
@@ -413,8 +477,7 @@ def _solve_starts(
     except RuntimeError as exc:
         raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
     cells = _Cells(problem)
-
-    free = np.column_stack([np.full(n, -np.inf), np.full(n, np.inf)])
+    windows = _Windows(problem)
 
     free_solvers = [solver]
     if builder.free_phases:
@@ -485,8 +548,9 @@ def _solve_starts(
                                 "g": g_r}, _nlp_options(max_iter, None))
             repair.ng = g_r.shape[0]
         s0 = float(np.min(engine(th0).slack))
-        sol = repair(x0=np.append(th0, s0), p=th0, lbx=np.append(np.full(n, -np.inf), -np.inf),
-                     ubx=np.append(np.full(n, np.inf), delta), lbg=np.zeros(repair.ng),
+        box = windows.boxes(th0)
+        sol = repair(x0=np.append(th0, s0), p=th0, lbx=np.append(box[:, 0], -np.inf),
+                     ubx=np.append(box[:, 1], delta), lbg=np.zeros(repair.ng),
                      ubg=np.full(repair.ng, np.inf))
         status = str(repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[:n]
@@ -496,7 +560,7 @@ def _solve_starts(
 
     def local_search(th0):
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
-        th0 = np.asarray(th0, dtype=float)
+        th0 = windows.project(np.asarray(th0, dtype=float))
         repaired_starts.append(False)
         if builder.needs_hover_feasible_start and (
                 not margin_at(th0) > 0 or not problem.buildable(th0)):
@@ -511,15 +575,16 @@ def _solve_starts(
 
     def descend(th0, free_solver):
         """One free phase, then the boxed phase and kink moves (module docstring)."""
-        status, total_iters, w_free = run(th0, free, use=free_solver)
+        window = windows.boxes(th0)
+        status, total_iters, w_free = run(th0, window, use=free_solver)
         if w_free is None:
             return status, total_iters, None, 0
         theta = builder.theta_of(w_free)
         kink_gap = min(abs(t - b) for t in theta for b in cells.bounds(t))
         if acceptable(status, w_free) and kink_gap > 1e-6:
             return status, total_iters, w_free, 0  # a smooth KKT point: nothing to polish
-        theta = off_kinks(theta)
-        cb = np.array([cells.bounds(t) for t in theta])
+        theta = np.clip(off_kinks(theta), window[:, 0], window[:, 1])
+        cb = _intersect(np.array([cells.bounds(t) for t in theta]), window)
         st, it, w_cell = run(theta, cb, w_free)
         total_iters += it
         candidates = [(status, w_free)]
@@ -537,7 +602,9 @@ def _solve_starts(
                         trial_theta = theta.copy()
                         trial_theta[i] = edge + side * 2 * _AT_BOUND
                         trial_cb = cb.copy()
-                        trial_cb[i] = cells.bounds(trial_theta[i])
+                        trial_cb[i] = _intersect(np.array([cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
+                        if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
+                            continue  # the neighbouring cell is outside this module's keep-out window
                         st, it, w_try = run(trial_theta, trial_cb, w_opt)
                         total_iters += it
                         moves += 1
