@@ -21,7 +21,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 
 def register(sub) -> None:
-    from .simulate import NOMINAL_INTENSITY, SCENARIOS
+    from .simulate import NOMINAL_INTENSITY, NOMINAL_INTENSITY_UNIT, SCENARIOS
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
@@ -35,8 +35,10 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
     p.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
-    p.add_argument("--noise-intensity", type=float, default=NOMINAL_INTENSITY,
-                   help=f"white-noise intensity W = s*I of the disturbance (default {NOMINAL_INTENSITY}; 0 for none)")
+    p.add_argument("--noise-intensity", type=float, default=None,
+                   help=f"white-noise intensity W = s*I of the disturbance, in the disturbance model's units "
+                        f"squared times s (default: nominal, {NOMINAL_INTENSITY} N^2 s for physical, "
+                        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s for unit; 0 for none)")
     p.add_argument("--control-rate", type=float, default=200.0, help="controller rate in Hz (default 200)")
     p.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
     p.add_argument("--controller", choices=("h2", "hinf"), default="h2",
@@ -119,7 +121,7 @@ def run_from_args(args):
         "modules": problem.n_modules,
         "theta": evaluation.theta.tolist(),
         "seed": args.seed,
-        "noise_intensity": args.noise_intensity,
+        "noise_intensity": float(opts.noise_intensity[0, 0]),
         "control_rate": args.control_rate,
         "design_margin": evaluation.margin_closed_form,
         "mahalanobis_intensity": opts.mahalanobis_intensity,

@@ -758,7 +758,8 @@ def buildable_status(status: str, evaluation: Evaluation) -> tuple[str, str]:
     if fits >= prob.n_modules:
         message += (f"A greedy placement does fit {fits} modules: try more starts (--starts) or another seed")
     else:
-        message += prob.fit_hint(fits)
+        hint = prob.fit_hint(fits)
+        message += hint[0].upper() + hint[1:]
     return "infeasible", message
 
 

@@ -85,6 +85,8 @@ __all__ = [
     "STATE_NAMES",
     "SCENARIOS",
     "NOMINAL_INTENSITY",
+    "NOMINAL_INTENSITY_UNIT",
+    "nominal_intensity",
     "scenario_options",
     "default_added_mass_position",
     "step_metrics",
@@ -99,11 +101,23 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q"
 RMSE_CHANNELS = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
 #: Standard air density at sea level and 15 °C, kg/m³ (ISA).
 AIR_DENSITY = 1.225
-#: Nominal noise intensity ``W = 0.01 I`` (per channel 0.1² (m/s²)²·s in the unit
-#: model, (rad/s²)²·s for the torque channels).  A modelling choice, not a fit to flight data: at this level the optimal layouts
-#: of the presets sit about three standard deviations from saturation (their margins at
-#: unit intensity are 0.30–0.35; the margin scales with ``1/√W``).
-NOMINAL_INTENSITY = 0.01
+#: Nominal noise intensity ``W = s I`` of the default ``"physical"`` disturbance model:
+#: ``s = 0.004`` N²·s for the force channels and (N·m)²·s for the torque channels.  A
+#: modelling choice, not a fit to flight data, derived so that the presets' optimal
+#: layouts sit about three standard deviations from saturation: the margin scales with
+#: ``1/√s``, so ``s = (m̃/3)²`` with ``m̃`` = 0.18, the median of the presets' optimal
+#: buildable margins at unit intensity (panel-a 0.265, panel-b 0.184, panel-c 0.180),
+#: gives 0.0036, rounded to 0.004 (the optima then sit 4.2, 2.9 and 2.8 standard
+#: deviations from saturation).
+NOMINAL_INTENSITY = 0.004
+#: Nominal intensity of the ``"unit"`` model, ``0.01`` ((m/s²)²·s and (rad/s²)²·s), by the
+#: same rule from that model's optimal margins (0.30–0.35 without keep-out constraints).
+NOMINAL_INTENSITY_UNIT = 0.01
+
+
+def nominal_intensity(disturbance: str) -> float:
+    """Nominal noise intensity ``s`` (``W = s I``) for a disturbance model (see :data:`NOMINAL_INTENSITY`)."""
+    return NOMINAL_INTENSITY_UNIT if disturbance == "unit" else NOMINAL_INTENSITY
 
 
 def _finite(name: str, value, unit: str, low: float | None = None, strict: bool = False) -> float:
@@ -360,7 +374,8 @@ class SimulationOptions:
         RK4 steps per controller period.
     noise_intensity : float or array (6, 6)
         White-noise intensity ``W`` of the disturbance ``d``; a number ``s`` means
-        ``s I``.  Units of the problem's disturbance model squared times seconds.
+        ``s I``.  Units of the problem's disturbance model squared times seconds;
+        default :data:`NOMINAL_INTENSITY` (the ``"physical"`` model's nominal value).
     seed : int
         Seed of ``numpy.random.default_rng`` streams (noise and gusts are independent
         streams spawned from it, so adding wind leaves the noise realisation unchanged).
@@ -385,7 +400,7 @@ class SimulationOptions:
     duration: float = 15.0
     control_period: float = 0.005
     substeps: int = 1
-    noise_intensity: object = 0.01
+    noise_intensity: object = NOMINAL_INTENSITY
     seed: int = 0
     reference: object = field(default_factory=Hover)
     wind: Wind | None = None
@@ -929,17 +944,23 @@ def default_added_mass_position(payload: Payload) -> tuple[float, float, float]:
 
 
 def scenario_options(name: str, evaluation, *, duration: float | None = None, seed: int = 0,
-                     noise_intensity=NOMINAL_INTENSITY, control_period: float = 0.005,
+                     noise_intensity=None, control_period: float = 0.005,
                      wind: Wind | None = None, step_offset=(1.0, 0.0, 0.0), step_time: float = 1.0,
                      added_mass: float | None = None, added_mass_fraction: float = 0.10,
                      added_mass_position=None, added_mass_time: float = 2.0,
                      circle: Circle | None = None) -> SimulationOptions:
     """Options of a named scenario: ``hover``, ``wind`` (1 m/s plus gusts), ``step`` (1 m in x),
     ``added-mass`` (``added_mass`` kg, default ``added_mass_fraction`` of the total mass) or
-    ``circle`` (2 m diameter, 0.5 m/s, z = 2 m; default duration one lap plus the ramp)."""
+    ``circle`` (2 m diameter, 0.5 m/s, z = 2 m; default duration one lap plus the ramp).
+    ``noise_intensity`` defaults to :func:`nominal_intensity` of the problem's disturbance model,
+    which also sets the Mahalanobis scale of the records."""
     if name not in SCENARIOS:
         raise ParameterError(f"unknown scenario {name!r}; scenarios are {', '.join(SCENARIOS)}")
-    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period)
+    nominal = nominal_intensity(evaluation.problem.disturbance)
+    if noise_intensity is None:
+        noise_intensity = nominal
+    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period,
+              mahalanobis_intensity=nominal)
     if name == "wind":
         kw["wind"] = wind or Wind()
     elif wind is not None:

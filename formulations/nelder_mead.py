@@ -9,8 +9,10 @@ Keep-out: overlapping modules (centres closer than ``problem.clearance``) and mo
 disks over the payload (payload clearance < 0, :mod:`casadi_codesign.keepout`) are
 penalized by ``SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)`` (an
 exact L1 penalty in metres), so the search returns buildable layouts.  The buffer of
-1 µm puts the penalized optimum that far inside the constraints, so the simplex's
-final tolerance cannot leave it a hair outside.  The returned layout is re-checked
+20 nm puts the penalized optimum that far inside the constraints, so the simplex's
+final spread (``xatol`` 1e-7 rad moves a rotor by about 3e-8 m) cannot leave it
+outside the 10 nm tolerance of the exact check; it costs about 1e-8 in margin (the
+margin changes by under 1 per metre of clearance on the presets).  The returned layout is re-checked
 exactly (:class:`~casadi_codesign.pipeline.Design` reports ``infeasible`` when no
 start found a buildable layout).
 
@@ -43,7 +45,7 @@ _HOVER_PENALTY = 1e6
 #: constrained problem.
 SPACING_PENALTY = 100.0
 #: Margin (m) by which the penalized search keeps inside the keep-out constraints.
-KEEPOUT_BUFFER = 1e-6
+KEEPOUT_BUFFER = 2e-8
 
 
 def _draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:

@@ -36,7 +36,7 @@ def test_optimize_with_ipopt_writes_formulation_centres_and_clearance(tmp_path, 
     assert rc == 0
     data = json.loads(path.read_text())
     assert data["formulation"] == "ipopt-closed-form"
-    assert data["clearance"] == pytest.approx(2 * (0.165 + 0.203 / 2))
+    assert data["clearance"] == pytest.approx(2 * (0.165 + 0.203 / 2) + 0.02)
     centres = np.array(data["module_centres"])
     assert centres.shape == (3, 2)
     d = np.linalg.norm(centres[:, None] - centres[None], axis=2)[np.triu_indices(3, 1)]

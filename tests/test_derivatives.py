@@ -28,7 +28,7 @@ def _cases():
 def _layout(problem: Problem, rng: np.random.Generator) -> np.ndarray:
     while True:
         th = np.sort(rng.uniform(0, 2 * np.pi, problem.n_modules))
-        if away_from_vertices(problem.payload, th) and problem.evaluate(th).feasible:
+        if away_from_vertices(problem.payload, th) and problem.evaluate(th).hover_feasible:
             return th
 
 

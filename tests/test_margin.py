@@ -49,7 +49,7 @@ def test_qp_equals_closed_form_on_random_layouts():
         feasible = 0
         while feasible < 20:
             ev = prob.evaluate(rng.uniform(0, 2 * np.pi, n), backend="qp")
-            if not ev.feasible:
+            if not ev.hover_feasible:
                 continue
             feasible += 1
             if n >= 4:
@@ -64,7 +64,7 @@ def test_margin_is_signed_when_hover_leaves_the_box():
     prob = Problem(payload.with_mass(2.6), 4)
     # All modules on one side: the far rotors must push harder than u_h to balance gravity.
     ev = prob.evaluate([0.0, 0.9, 5.4, 4.6], backend="qp")
-    assert not ev.feasible
+    assert not ev.hover_feasible and not ev.feasible
     assert ev.margin_closed_form < 0
     assert rel_close(ev.margin_qp, ev.margin_closed_form, 1e-12)  # signed closed form, from the factor
     worst = np.max(ev.ubar) - prob.u_max

@@ -33,7 +33,7 @@ def test_random_layouts_finite_or_infeasible(name, n, raw):
         return
     ev = prob.evaluate(np.array(raw[:n]))
     assert math.isfinite(ev.margin) and math.isfinite(ev.h2_cost)
-    if ev.feasible:
+    if ev.hover_feasible:
         assert ev.margin >= 0
     else:
         assert ev.margin < 0
