@@ -43,8 +43,9 @@ def test_jacobians_match_central_differences(name, theta, disturbance):
     assert np.linalg.norm(com[:2]) > 1e-3  # the layouts above really are asymmetric
 
 
-def test_hover_is_an_equilibrium_and_unit_disturbance_is_the_papers(panel_problems):
-    prob = panel_problems["panel-c"]
+def test_hover_is_an_equilibrium_and_unit_disturbance_is_the_papers():
+    payload, n = load_payload("panel-c")
+    prob = Problem(payload, n, disturbance="unit")
     th = np.array([0.2, 2.5, 4.4])
     ubar, res = prob.hover_thrust(th)
     xdot = prob.model.dynamics(np.zeros(12), ubar, np.zeros(6), th).full().ravel()
@@ -146,3 +147,15 @@ def test_payload_frame_origin_is_outline_centroid():
     p = Payload.from_polygon([[10, 10], [11, 10], [11, 12], [10, 12]], 0.01, 1.0)
     assert np.allclose(p.origin, [10.5, 11.0])
     assert np.allclose(p.outline.mean(axis=0), 0)
+
+
+def test_state_matrix_does_not_depend_on_the_layout(panel_problems):
+    """A is the same at every layout, offset centre of mass included (the model docstring's claim)."""
+    prob = panel_problems["panel-c"]
+    mats = []
+    for th in (np.array([0.2, 2.5, 4.4]), np.array([1.0, 1.9, 5.5]), np.array([0.7, 3.3, 3.9])):
+        ubar, _ = prob.hover_thrust(th)
+        assert np.linalg.norm(prob.model.geometry(th)[2].full()) > 1e-3  # centre of mass off O
+        mats.append(prob.model.linearization(th, ubar)[0].full())
+    for A in mats[1:]:
+        assert np.max(np.abs(A - mats[0])) <= 1e-12 * np.max(np.abs(mats[0]))
