@@ -101,8 +101,10 @@ Kinks
     improves, repeated until none does.  The best converged point of the three wins.
 
 Multi-start and status
-    Starts are those of :mod:`formulations.nelder_mead` (evenly spaced, then seeded
-    uniform draws, canonical and distinct).  Every start's IPOPT ``return_status`` is
+    Start 0 is the evenly spaced layout (or ``theta0``); every further start is the
+    best of ``screen`` (24) seeded uniform draws moved into the keep-out windows and
+    scored by the margin (:func:`_screened_starts`): a local search stays in the
+    windows of its start, so the starts choose which window combinations are searched.  Every start's IPOPT ``return_status`` is
     recorded; only ``Solve_Succeeded`` / ``Solved_To_Acceptable_Level`` starts count.
     When none converges, the best spacing-feasible point is returned with a
     ``RuntimeWarning`` and ``Design.status`` naming the statuses; when there is not
@@ -447,6 +449,47 @@ def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
 
 
+#: Candidate layouts screened per random start (:func:`_screened_starts`).
+SCREEN = 24
+
+
+def _screened_starts(problem: Problem, windows: _Windows, starts: int, rng: np.random.Generator,
+                     first: np.ndarray, screen: int) -> list[np.ndarray]:
+    """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
+
+    A local search stays in the keep-out windows of its start, so where the starts
+    fall decides which window combinations are searched.  Candidates are the seeded
+    uniform draws of :mod:`formulations.nelder_mead`, moved into windows; those that
+    are buildable are scored by the closed-form margin (one pipeline pass each) and
+    the best ones not already taken (up to permutation) become the starts.  Without
+    buildable candidates the plain draws are used.
+    """
+    draws = _draw_starts(problem.n_modules, 1 + (starts - 1) * screen, rng, first)
+    out = [draws[0]]
+    if starts == 1:
+        return out
+    scored = []
+    for cand in draws[1:]:
+        th = canonical_theta(windows.project(cand))
+        if not problem.buildable(th):
+            continue
+        try:
+            scored.append((problem.cost(th)[0], th))
+        except CodesignError:
+            continue
+    scored.sort(key=lambda c: -c[0])
+    for _, th in scored:
+        if len(out) == starts:
+            break
+        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out):
+            out.append(th)
+    for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
+        if len(out) == starts:
+            break
+        out.append(cand)
+    return out
+
+
 #: A module angle within this distance (rad) of a cell bound is "at the kink".
 _AT_BOUND = 1e-7
 #: Relative improvement that accepts a move into a neighbouring cell.
@@ -464,8 +507,11 @@ def _solve_starts(
     ipopt_options: dict | None = None,
     progress: bool = False,
     check_backend: str | None = "qp",
+    screen: int = SCREEN,
 ) -> Design:
     _check_options(starts, max_iter, ipopt_options)
+    if isinstance(screen, bool) or not isinstance(screen, int) or screen < 1:
+        raise ParameterError(f"screen must be a positive integer (candidates per start), got {screen!r}")
     t_start = time.perf_counter()
     n = problem.n_modules
     engine = SensitivityEngine(problem)
@@ -623,7 +669,7 @@ def _solve_starts(
 
     first = problem.evenly_spaced() if theta0 is None else problem.model.check_theta(theta0)
     rng = np.random.default_rng(seed)
-    start_points = _draw_starts(n, starts, rng, first)
+    start_points = _screened_starts(problem, windows, starts, rng, first, screen)
     if theta0 is not None:
         start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
     iterator = start_points
