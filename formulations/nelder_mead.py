@@ -1,20 +1,20 @@
 r"""Derivative-free formulation: multi-start Nelder–Mead on the saturation margin (paper, Alg. 1).
 
 The objective is :math:`-\text{margin}(\theta)` evaluated through the
-:class:`~casadi_codesign.pipeline.CostCallback` (by default on the closed-form
+:class:`~casadi_codesign.cost.CostCallback` (by default on the closed-form
 backend; the best layout is re-evaluated with the paper's literal QP backend as a
 check).  Angles are unconstrained reals; the cost is :math:`2\pi`-periodic in each.
 
 Keep-out: overlapping modules (centres closer than ``problem.clearance``) and module
-disks over the payload (payload clearance < 0, :mod:`casadi_codesign.keepout`) are
+disks over the payload (payload clearance < 0, :mod:`casadi_codesign.vehicle.keepout`) are
 penalized by ``SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)`` (an
 exact L1 penalty in metres), so the search returns buildable layouts.  The buffer of
 20 nm puts the penalized optimum that far inside the constraints, so the simplex's
 final spread (``xatol`` 1e-7 rad moves a rotor by about 3e-8 m) cannot leave it
 outside the 10 nm tolerance of the exact check; it costs about 1e-8 in margin (the
-margin changes by under 1 per metre of clearance on the presets).  The returned layout is re-checked
-exactly (:class:`~casadi_codesign.pipeline.Design` reports ``infeasible`` when no
-start found a buildable layout).
+margin changes by under 1 per metre of clearance on the presets).  The returned layout
+is re-checked exactly (:class:`~casadi_codesign.cost.Design` reports ``infeasible``
+when no start found a buildable layout).
 
 Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
 cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
@@ -31,9 +31,14 @@ import time
 import numpy as np
 import scipy.optimize
 
+from casadi_codesign.cost.backends import DEFAULT_BACKEND, get_backend
+from casadi_codesign.cost.callbacks import CostCallback
+from casadi_codesign.cost.design import Design, StartResult
+from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import InfeasibleHover, ParameterError
-from casadi_codesign.pipeline import COST_BACKENDS, CostCallback, Design, Problem, StartResult, canonical_theta
 from casadi_codesign.threads import single_threaded_blas
+
+from .starts import draw_starts
 
 __all__ = ["solve"]
 
@@ -48,22 +53,11 @@ SPACING_PENALTY = 100.0
 KEEPOUT_BUFFER = 2e-8
 
 
-def _draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
-    out = [canonical_theta(first)]
-    tries = 0
-    while len(out) < starts and tries < 100 * starts:
-        tries += 1
-        cand = canonical_theta(rng.uniform(0.0, 2 * np.pi, n))
-        if all(np.max(np.abs(np.angle(np.exp(1j * (cand - o))))) > 1e-3 for o in out):
-            out.append(cand)
-    return out
-
-
 def solve(
     problem: Problem,
     starts: int = 8,
     seed: int = 0,
-    backend: str = "python",
+    backend: str = DEFAULT_BACKEND,
     initial_step: float = 0.4,
     xatol: float = 1e-7,
     fatol: float = 1e-10,
@@ -127,7 +121,7 @@ def solve(
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
             progress, check_backend, objective_wrapper) -> Design:
     # Generated-cost backends give margin and spacing violation in one call (no Callback).
-    terms = getattr(COST_BACKENDS[backend], "objective_terms", None)
+    backend_impl = get_backend(backend)
     fast_calls = [0]
     t0 = time.perf_counter()
 
@@ -136,9 +130,10 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
 
     def objective(theta: np.ndarray) -> float:
         try:
+            terms = backend_impl.objective_terms(problem, theta)
             if terms is not None:
                 fast_calls[0] += 1
-                margin, _ = terms(problem, theta)
+                margin = terms[0]
             else:
                 margin = float(cb(theta)[0])
         except InfeasibleHover:
@@ -148,7 +143,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         return -margin + SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)
 
     results: list[StartResult] = []
-    iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
+    iterator = draw_starts(n, starts, rng, problem.evenly_spaced())
     if progress:
         from tqdm import tqdm
 

@@ -8,7 +8,7 @@ The pipeline (paper Alg. 1) is
     \sigma_k^2 = (K S_2 K^T)_{kk} \;\to\; h_j = \text{slack}_j / \sigma_k .
 
 ``A``, ``B``, ``B_d`` and the minimum-norm hover thrust :math:`\bar u` are CasADi
-``SX`` expressions of θ (:mod:`.model`), so their Jacobians come from CasADi's AD.
+``SX`` expressions of θ (:mod:`casadi_codesign.vehicle.rigid_body`), so their Jacobians come from CasADi's AD.
 The two matrix equations are differentiated implicitly.  For a direction
 :math:`\dot\theta = e_i`, with :math:`G = B R^{-1} B^T`:
 
@@ -49,10 +49,10 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .control import closed_loop_covariance, controllability_defect, lqr
-from .errors import CodesignError, RiccatiError
-from .margin import _SIGMA_FLOOR
-from .pipeline import ErrorForwardingCallback
+from ..control.lqr import closed_loop_covariance, controllability_defect, lqr
+from ..errors import CodesignError, RiccatiError
+from .callbacks import ErrorForwardingCallback
+from .margin import SIGMA_FLOOR
 
 __all__ = ["Sensitivity", "SensitivityEngine", "SensitivityCallback", "OUTPUTS"]
 
@@ -128,7 +128,7 @@ class Sensitivity:
 
 
 class SensitivityEngine:
-    """Evaluates :class:`Sensitivity` for layouts of one :class:`~casadi_codesign.pipeline.Problem`.
+    """Evaluates :class:`Sensitivity` for layouts of one :class:`~casadi_codesign.cost.Problem`.
 
     The last few layouts are cached (an NLP solver asks for values and Jacobians at the
     same point); :attr:`n_evaluations` counts the pipeline passes actually computed.
@@ -221,7 +221,7 @@ class SensitivityEngine:
         var = np.einsum("kb,kb->k", KS2, K)
         dvar = 2.0 * np.einsum("kbi,kb->ki", dK, KS2) + np.einsum("ka,abi,kb->ki", K, dS2, K)
         sigma = np.sqrt(np.clip(var, 0.0, None))
-        if np.any(sigma <= _SIGMA_FLOOR):
+        if np.any(sigma <= SIGMA_FLOOR):
             raise CodesignError(
                 f"rotor thrust standard deviation vanishes at theta={th.tolist()}: the margin is not differentiable"
             )
@@ -315,7 +315,7 @@ class SensitivityCallback(ErrorForwardingCallback):
     (ubar (4N×1), sigma (4N×1))`` whose Jacobian is supplied by :class:`SensitivityEngine`
     (``has_jacobian``/``get_jacobian``), so it can sit inside an ``MX`` NLP solved by
     IPOPT with ``hessian_approximation = limited-memory``.  ``("margin", "h2_cost")``
-    gives the outputs of :class:`~casadi_codesign.pipeline.CostCallback` with a
+    gives the outputs of :class:`~casadi_codesign.cost.CostCallback` with a
     (sub)gradient.  Output names: see :data:`OUTPUTS`.
 
     Package errors raised inside are kept in :attr:`last_error`.
@@ -326,7 +326,7 @@ class SensitivityCallback(ErrorForwardingCallback):
         ca.Callback.__init__(self)
         unknown = [o for o in outputs if o not in OUTPUTS]
         if unknown or not outputs:
-            from .errors import ParameterError
+            from ..errors import ParameterError
 
             raise ParameterError(f"unknown sensitivity output(s) {unknown or outputs!r}; valid: {sorted(OUTPUTS)}")
         self.problem = problem
@@ -336,7 +336,7 @@ class SensitivityCallback(ErrorForwardingCallback):
         self.last_error: CodesignError | None = None
         self._jac = None
         if second_order not in (None, "fd", "zero"):
-            from .errors import ParameterError
+            from ..errors import ParameterError
 
             raise ParameterError(f"second_order must be None, 'fd' or 'zero', got {second_order!r}")
         self.second_order = second_order
