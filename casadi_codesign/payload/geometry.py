@@ -12,8 +12,11 @@ Conventions
 * The attachment angle :math:`\theta_i` is the polar angle, about ``O``, of a ray
   from ``O``.  The attachment point is where that ray meets :math:`\Gamma`.  A ray
   can meet :math:`\Gamma` several times when the payload is not star-shaped about
-  ``O`` (a T, a U, a deep notch): the package takes the **outermost** crossing, so a
-  module is always mounted on the outer skin and never inside a notch.
+  ``O`` (a T, a U, a deep notch): the package takes the **outermost** crossing, so the
+  attachment point is always on the outer skin.  That does not keep the module out of
+  a notch: a module whose ray crosses a notch's mouth sits over it with rotors over
+  the payload.  Whether a layout's rotors clear the payload is decided by the keep-out
+  check (:mod:`casadi_codesign.vehicle.keepout`), which every formulation enforces.
 """
 
 from __future__ import annotations

@@ -17,13 +17,12 @@ import pytest
 import scipy.linalg
 import shapely
 
-import formulations
-from casadi_codesign import Payload, Problem, load_payload
-from casadi_codesign.cli import main
+from casadi_codesign import Payload, Problem, formulations, load_payload
+from casadi_codesign.cli.main import main
 from casadi_codesign.errors import ParameterError
-from casadi_codesign.io import to_jsonable
-from casadi_codesign.keepout import keepout_constraints
+from casadi_codesign.files import to_jsonable
 from casadi_codesign.vehicle import ThrustModule
+from casadi_codesign.vehicle.keepout import keepout_constraints
 
 TOL = 1e-7  # m: the independent check's tolerance (shapely's buffer polygons are exact to ~1e-9 at 1024 segments)
 
