@@ -16,6 +16,13 @@ margin changes by under 1 per metre of clearance on the presets).  The returned 
 is re-checked exactly (:class:`~casadi_codesign.cost.Design` reports ``infeasible``
 when no start found a buildable layout).
 
+Active keep-out: the simplex stalls where a module sits on the end of its keep-out
+window (the penalty's kink), short of the optimum by up to 1e-4 in margin.  A module's
+payload clearance depends on its own angle only, so after each search the modules on a
+window end are pinned there exactly (root of the clearance, ``scipy.optimize.brentq``)
+and the others are searched again by Nelder–Mead; the result is kept when the
+objective does not get worse.  Derivative-free throughout.
+
 Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
 cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
 :math:`[0, 2\pi)`), starts equal up to permutation are skipped, and every returned
@@ -51,6 +58,34 @@ _HOVER_PENALTY = 1e6
 SPACING_PENALTY = 100.0
 #: Margin (m) by which the penalized search keeps inside the keep-out constraints.
 KEEPOUT_BUFFER = 2e-8
+
+
+def _pin_active_keepout(problem: Problem, theta: np.ndarray):
+    """Modules whose payload keep-out is active at ``theta``, and their exact boundary angles.
+
+    A module's payload clearance depends on its own angle only, so an active keep-out
+    pins that angle to a window end: found by bracketing a sign change of
+    ``clearance - KEEPOUT_BUFFER`` within 1e-4 rad and ``scipy.optimize.brentq``.
+    ``None`` when no module is on a boundary.
+    """
+
+    def g(phi):
+        return float(problem.single_module_clearance([phi])[1][0]) - KEEPOUT_BUFFER
+
+    idx, values = [], []
+    for i, a in enumerate(theta):
+        g0 = g(a)
+        if abs(g0) > 1e-6:
+            continue
+        for h in (1e-4, -1e-4):
+            gh = g(a + h)
+            if (gh < 0) != (g0 < 0):
+                idx.append(i)
+                values.append(scipy.optimize.brentq(g, a, a + h, xtol=1e-14, rtol=1e-15))
+                break
+    if not idx:
+        return None
+    return np.array(idx), np.array(values)
 
 
 def solve(
@@ -148,13 +183,13 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
-    for theta0 in iterator:
-        before = n_evaluations()
-        x, best_fun, nit = theta0, math.inf, 0
+    def descend(fun, x0):
+        """Nelder–Mead from ``x0`` with fresh simplices while it improves: (x, f, iterations, last result)."""
+        x, best_fun, nit, dim = np.asarray(x0, dtype=float), math.inf, 0, len(x0)
         for _ in range(1 + restarts):
-            simplex = np.vstack([x, x + initial_step * np.eye(n)])
+            simplex = np.vstack([x, x + initial_step * np.eye(dim)])
             res = scipy.optimize.minimize(
-                objective,
+                fun,
                 x,
                 method="Nelder-Mead",
                 options={
@@ -162,7 +197,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                     "xatol": xatol,
                     "fatol": fatol,
                     "maxfev": budget,
-                    "adaptive": n >= 4,
+                    "adaptive": dim >= 4,
                 },
             )
             nit += int(res.nit)
@@ -171,6 +206,34 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 x, best_fun = res.x, float(res.fun)
             if not improved:
                 break
+        return x, best_fun, nit, res
+
+    for theta0 in iterator:
+        before = n_evaluations()
+        x, best_fun, nit, res = descend(objective, theta0)
+        pinned = _pin_active_keepout(problem, x)
+        if pinned is not None and len(pinned[0]) == n:
+            th = np.empty(n)
+            th[pinned[0]] = pinned[1]
+            fun_p = objective(th)
+            if fun_p <= best_fun:
+                x, best_fun = th, fun_p
+        elif pinned is not None:
+            # Modules on a keep-out boundary are pinned there exactly; the others are searched again.
+            idx, values = pinned
+            free = np.setdiff1d(np.arange(n), idx)
+
+            def reduced(z, idx=idx, values=values, free=free):
+                th = np.empty(n)
+                th[idx], th[free] = values, z
+                return objective(th)
+
+            z, fun_z, nit_z, res_z = descend(reduced, x[free])
+            nit += nit_z
+            if fun_z <= best_fun:
+                x = np.empty(n)
+                x[idx], x[free] = values, z
+                best_fun, res = fun_z, res_z
         res.x, res.nit = x, nit
         results.append(
             StartResult(
