@@ -11,6 +11,7 @@ import scipy.linalg
 from casadi_codesign import Problem, load_payload
 from casadi_codesign.cli.common import parse_theta
 from casadi_codesign.cli.main import main
+from casadi_codesign.simulation import nominal_intensity
 
 THETA_A = "0,1.5707963,3.1415927,4.712389"
 
@@ -37,7 +38,8 @@ def test_hover_json_keys_and_reproducibility(tmp_path, capsys):
     # The predicted covariance is the Lyapunov solution at the run's intensity (checked with scipy directly).
     payload, n = load_payload("panel-a")
     ev = Problem(payload, n).evaluate(parse_theta(THETA_A))
-    ref = scipy.linalg.solve_continuous_lyapunov(ev.A - ev.B @ ev.K, -0.01 * ev.Bd @ ev.Bd.T)
+    assert a["noise_intensity"] == nominal_intensity("physical")  # the default model's nominal intensity
+    ref = scipy.linalg.solve_continuous_lyapunov(ev.A - ev.B @ ev.K, -a["noise_intensity"] * ev.Bd @ ev.Bd.T)
     pred = np.asarray(a["predicted_covariance"])
     assert np.linalg.norm(pred - ref) <= 1e-9 * np.linalg.norm(ref)
     assert a["status"] == "ok"
