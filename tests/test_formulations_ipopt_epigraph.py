@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from casadi_codesign import ParameterError, Problem, formulations, load_payload
+from casadi_codesign import ParameterError, Problem, ThrustModule, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE
 from casadi_codesign.formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
 from casadi_codesign.threads import single_threaded_blas
@@ -62,11 +62,15 @@ def test_formulations_agree_on_more_random_polygons(seed):
 
 
 def test_spacing_constraint_binds_and_is_respected():
-    # Square panel, 4 modules: unconstrained optimum has neighbours 0.60 m apart; ask for 0.70 m.
+    # Square panel, 4 modules on 0.4 m rods (so the payload keep-out does not bind), unit model: the
+    # unconstrained optimum (edge midpoints) has neighbours 0.884 m apart; ask for 0.95 m.  (Under the
+    # force/torque model the optimum is the corners, already the most spread-out layout.)
     payload, _ = load_payload("panel-a")
-    problem = Problem(payload, 4, clearance=0.70)
+    module = ThrustModule(rod_length=0.4)
+    problem = Problem(payload, 4, module=module, clearance=0.95, disturbance="unit")
     with single_threaded_blas():
-        free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1)
+        free = formulations.solve(Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"),
+                                  "ipopt-closed-form", starts=1)
         d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
         nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum
