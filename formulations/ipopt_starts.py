@@ -255,9 +255,10 @@ class MultiStartSearch:
                                 "g": g_r}, nlp_options(self.max_iter, None))
             self.repair.ng = g_r.shape[0]
         s0 = float(np.min(self.engine(th0).slack))
-        box = self.windows.boxes(th0)
-        sol = self.repair(x0=np.append(th0, s0), p=th0, lbx=np.append(box[:, 0], -np.inf),
-                     ubx=np.append(box[:, 1], delta), lbg=np.zeros(self.repair.ng),
+        # Not boxed in keep-out windows: a repair may have to move modules into other windows (the
+        # local search that follows is boxed in the windows of the repaired start).
+        sol = self.repair(x0=np.append(th0, s0), p=th0, lbx=np.append(np.full(self.n, -np.inf), -np.inf),
+                     ubx=np.append(np.full(self.n, np.inf), delta), lbg=np.zeros(self.repair.ng),
                      ubg=np.full(self.repair.ng, np.inf))
         status = str(self.repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[:self.n]
