@@ -39,10 +39,12 @@ def _check_comparison(comp):
     assert bound >= kkt.margin * (1 - MARGIN_RTOL)
 
 
-@pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
-def test_formulations_agree_on_presets(name):
+# panel-c needs four starts: the keep-out windows leave it a local optimum (0.16982) that IPOPT's
+# second start lands in, while the third reaches the optimum (0.179663).
+@pytest.mark.parametrize("name, starts", [("panel-a", 2), ("panel-b", 2), ("panel-c", 4)])
+def test_formulations_agree_on_presets(name, starts):
     payload, n = load_payload(name)
-    comp = compare_formulations(Problem(payload, n), starts=2, seed=0)
+    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0)
     _check_comparison(comp)
 
 
