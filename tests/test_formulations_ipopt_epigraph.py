@@ -71,8 +71,9 @@ def test_spacing_constraint_binds_and_is_respected():
     module = ThrustModule(rod_length=0.4)
     problem = Problem(payload, 4, module=module, clearance=0.95, disturbance="unit")
     with single_threaded_blas():
-        free = formulations.solve(Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"),
-                                  "ipopt-closed-form", starts=1)
+        free = formulations.solve(
+            Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"), "ipopt-closed-form", starts=1
+        )
         d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
         nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum

@@ -52,10 +52,12 @@ def buildable_status(status: str, evaluation: Evaluation) -> tuple[str, str]:
         what.insert(0, "hover thrust outside the rotor limits")
     more = len(evaluation.clearance.violations) - 4
     fits, _ = prob.greedy_fit()
-    message = (f"no start found a buildable layout of {prob.n_modules} modules; the best one has "
-               f"{'; '.join(what)}{f' and {more} more' if more > 0 else ''}. ")
+    message = (
+        f"no start found a buildable layout of {prob.n_modules} modules; the best one has "
+        f"{'; '.join(what)}{f' and {more} more' if more > 0 else ''}. "
+    )
     if fits >= prob.n_modules:
-        message += (f"A greedy placement does fit {fits} modules: try more starts (--starts) or another seed")
+        message += f"A greedy placement does fit {fits} modules: try more starts (--starts) or another seed"
     else:
         hint = prob.fit_hint(fits)
         message += hint[0].upper() + hint[1:]
@@ -95,7 +97,6 @@ class Design:
     def ok(self) -> bool:
         """The search converged to a feasible, buildable layout."""
         return self.status.startswith("ok")
-
 
     @property
     def margin(self) -> float:

@@ -53,10 +53,14 @@ class LayoutChecks:
     def fit_hint(self, fits: int) -> str:
         """One sentence on how many modules are known to fit (from :meth:`greedy_fit`)."""
         if fits == 0:
-            return ("no single module clears the payload at any angle: lengthen the rod (--rod-length) "
-                    "or shrink the rotor gap")
-        return (f"a greedy placement along the outline fits {fits} buildable module(s) (a lower bound on "
-                f"the most that fit); use at most that many, a longer rod, or a smaller clearance")
+            return (
+                "no single module clears the payload at any angle: lengthen the rod (--rod-length) "
+                "or shrink the rotor gap"
+            )
+        return (
+            f"a greedy placement along the outline fits {fits} buildable module(s) (a lower bound on "
+            f"the most that fit); use at most that many, a longer rod, or a smaller clearance"
+        )
 
     def plan_view(self, theta) -> tuple[np.ndarray, np.ndarray]:
         """Module centres (N, 2) and rotor axes (4N, 2) in the payload frame, metres."""
@@ -105,8 +109,10 @@ class LayoutChecks:
         reach = ray_exit_distance(phi, self.payload.outline) + mod.rod_length
         centres = np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
         yaw = (phi if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
-        rotors = np.stack([centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)])
-                           for a in mod.rotor_angles], axis=1)
+        rotors = np.stack(
+            [centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)]) for a in mod.rotor_angles],
+            axis=1,
+        )
         part = part_clearances(self.payload.outline, centres, rotors.reshape(-1, 2), mod)
         return centres, part.min(axis=1)
 
@@ -154,4 +160,3 @@ class LayoutChecks:
         if self.n_modules < 2:
             return 0.0
         return float(np.clip(self.clearance - self.module_distances(theta), 0.0, None).sum())
-
