@@ -4,14 +4,24 @@ import numpy as np
 
 from casadi_codesign import canonical_theta, formulations
 
-from conftest import random_feasible_theta
-
 
 def test_best_beats_500_random_layouts(panel_problems):
     prob = panel_problems["panel-b"]
     design = formulations.solve(prob, "nelder-mead", starts=4, seed=0)
     rng = np.random.default_rng(7)
-    random_best = max(prob.evaluate(random_feasible_theta(prob, rng)).margin for _ in range(500))
+    # Buildable random layouts only (rotors clear of the payload and of each other), as the search's:
+    # each angle drawn among the 0.1° samples where one module clears the payload, then checked whole.
+    phi = np.radians(np.arange(0.0, 360.0, 0.1))
+    clear = phi[prob.single_module_clearance(phi)[1] >= 0]
+    buildable = []
+    for _ in range(20_000):
+        th = rng.choice(clear, prob.n_modules) + rng.uniform(-0.05, 0.05, prob.n_modules) * np.radians(1.0)
+        if prob.buildable(th):
+            buildable.append(th)
+            if len(buildable) == 500:
+                break
+    assert len(buildable) == 500
+    random_best = max(prob.evaluate(th).margin for th in buildable)
     assert design.margin > random_best
     assert design.problem.spacing_violation(design.theta) <= 1e-6
     # The check backend (literal QPs) agrees with the closed form at the optimum.

@@ -261,7 +261,8 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
     clearance = merged.get("clearance")
     if clearance is None:
         try:  # the Problem's default, written out so the definition is complete
-            clearance = 2.0 * ThrustModule(**module).footprint_radius
+            built = ThrustModule(**module)
+            clearance = 2.0 * built.footprint_radius + built.rotor_gap
         except CodesignError:
             clearance = None  # an invalid module: the case fails with ThrustModule's message
     definition = {
