@@ -12,6 +12,7 @@ import numpy as np
 from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import CodesignError, ParameterError
+from casadi_codesign.vehicle.keepout import keepout_constraints
 
 __all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_options", "nlp_options",
            "spacing_constraints"]
@@ -46,16 +47,23 @@ DUAL_BOX = 100.0
 
 
 def spacing_constraints(problem: Problem, theta):
-    """Squared centre distances minus clearance² for every pair (must be >= 0), MX."""
+    """Keep-out rows (all must be >= 0), MX: module spacing, then payload clearance.
+
+    Squared centre distances minus clearance² for every pair, and squared distances
+    from every module disk centre to every outline edge minus (radius + gap)²
+    (:func:`casadi_codesign.vehicle.keepout.keepout_constraints`; together equivalent
+    to payload clearance >= 0).
+    """
     n = problem.n_modules
-    if n < 2 or problem.clearance == 0:
-        return ca.MX(0, 1)
-    centres = problem.model.geometry(theta)[0][:2, :]
+    geom = problem.model.geometry(theta)
+    centres, rotors = geom[0][:2, :], geom[1][:2, :]
     rows = []
-    for i in range(n):
-        for j in range(i + 1, n):
-            dc = centres[:, i] - centres[:, j]
-            rows.append(ca.dot(dc, dc) - problem.clearance**2)
+    if n >= 2 and problem.clearance > 0:
+        for i in range(n):
+            for j in range(i + 1, n):
+                dc = centres[:, i] - centres[:, j]
+                rows.append(ca.dot(dc, dc) - problem.clearance**2)
+    rows.append(keepout_constraints(problem.payload.outline, centres, rotors, problem.module))
     return ca.vertcat(*rows)
 
 

@@ -41,9 +41,11 @@ def test_cli_summary_and_json_say_budget_reached(tmp_path, capsys):
                 str(out),
             ]
         )
-        == 0
+        == 1  # the result is printed and written, and the exit status says it is not final
     )
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
+    assert captured.err.strip().startswith("casadi-codesign optimize: budget reached: 1 of 1 starts")
     assert "status         budget reached: 1 of 1 starts stopped at max_evaluations=20" in text
     assert "WARNING        the search ran out of its budget" in text
     data = json.loads(out.read_text())

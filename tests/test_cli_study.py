@@ -26,8 +26,8 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
     assert "5/5" in bar and "failed 2" in bar and ("case/s" in bar or "s/case" in bar)
     counts = json.loads((tmp_path / "run.json").read_text())["counts"]
-    stopped = counts.pop("budget_stopped")
-    assert counts.pop("converged") == 3 - stopped
+    stopped, other = counts.pop("budget_stopped"), counts.pop("other_done")
+    assert counts.pop("converged") == 3 - stopped - other
     assert counts == {"done": 3, "failed": 2, "pending": 0, "total": 5}
     assert main(["study", "status", str(study_file)]) == 0
     out = capsys.readouterr().out

@@ -12,7 +12,7 @@ from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS
 
 #: ``dest`` of every option that defines the problem (refused next to ``--design``).
-PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "thrust_max",
+PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "rotor_gap", "thrust_max",
                    "thrust_min", "yaw_drag", "orientation")
 
 
@@ -35,17 +35,25 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, w
     g.add_argument("--mass", type=float, default=None,
                    help="payload mass, kg (default: the preset's or file's; required for a mesh)")
     g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default=None,
-                   help="disturbance model: the paper's unit B_d (accelerations, m/s^2 and rad/s^2) or physical "
-                        "(force in N, torque in N m) (default: unit)")
+                   help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
+                        "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
+                        "constant B_d of unit accelerations (m/s^2, rad/s^2)")
     g.add_argument("--clearance", type=float, default=None,
-                   help=f"least distance between module centres, m (default: 2 x rotor footprint radius, {2 * m.footprint_radius:.3f} m)")
+                   help="least distance between module centres, m (default: 2 x rotor footprint radius + rotor "
+                        f"gap = {2 * m.footprint_radius + m.rotor_gap:.3f} m)")
     g.add_argument("--rod-length", type=float, default=None,
-                   help=f"rod length from outline to module centre, m (default: {m.rod_length:g})")
-    g.add_argument("--thrust-max", type=float, default=None, help=f"upper rotor thrust limit u_h, N (default: {m.thrust_max:g})")
-    g.add_argument("--thrust-min", type=float, default=None, help=f"lower rotor thrust limit u_l, N (default: {m.thrust_min:g})")
-    g.add_argument("--yaw-drag", type=float, default=None, help=f"rotor torque/thrust ratio, m (default: {m.yaw_drag:g})")
+                   help=f"rod length from outline to module centre, m (default {m.rod_length:g})")
+    g.add_argument("--rotor-gap", type=float, default=None,
+                   help=f"least plan-view gap between propeller disks and the payload, m (default {m.rotor_gap:g})")
+    g.add_argument("--thrust-max", type=float, default=None,
+                   help=f"upper rotor thrust limit u_h, N (default {m.thrust_max:g})")
+    g.add_argument("--thrust-min", type=float, default=None,
+                   help=f"lower rotor thrust limit u_l, N (default {m.thrust_min:g})")
+    g.add_argument("--yaw-drag", type=float, default=None,
+                   help=f"rotor torque/thrust ratio, m (default {m.yaw_drag:g})")
     g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
-                   help=f"module frame orientation relative to the payload (default: {m.orientation})")
+                   help=f"module frame orientation relative to the payload (default {m.orientation}"
+                        + (": x axis along the attachment ray)" if m.orientation == "radial" else ")"))
     if with_backend:
         add_backend_option(p)
 
@@ -111,11 +119,12 @@ def problem_and_theta(args, need_theta: bool = True):
             k: v for k, v in {
                 "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
                 "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+                "rotor_gap": getattr(args, "rotor_gap", None),
             }.items() if v is not None
         }
         module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
-        problem = Problem(payload, n, module=module, disturbance=args.disturbance or "unit",
-                          clearance=args.clearance)
+        disturbance = {} if args.disturbance is None else {"disturbance": args.disturbance}
+        problem = Problem(payload, n, module=module, clearance=args.clearance, **disturbance)
     theta = None
     if getattr(args, "theta", None) is not None:
         theta = parse_theta(args.theta)
@@ -169,10 +178,19 @@ def summary_lines(ev, header: str) -> list[str]:
         lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
                      + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
     lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
-    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
+    why = [w for w, bad in (("hover thrust outside the rotor limits", not ev.hover_feasible),
+                            ("not buildable", not ev.buildable)) if bad]
+    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
                  f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    share = ev.binding_variance_share()
+    lines.append("  binding var.   " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
+                 + " (share of the binding rotor's thrust variance per disturbance axis)")
+    lines.append(f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
+                 f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)")
     lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
                  f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    for v in ev.clearance.violations:
+        lines.append(f"  violation      {v.describe()}")
     for i in range(prob.n_modules):
         u = ev.ubar[4 * i : 4 * i + 4]
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")

@@ -7,10 +7,13 @@ from .common import add_backend_option, add_problem_options, build_problem, defa
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
-                       description="Optimize the attachment angles of the modules and the LQR controller. "
-                                   "--json writes a design file that evaluate, simulate, codegen and compare "
-                                   "read with --design.")
+    p = sub.add_parser("optimize", help="find the buildable layout with the largest saturation margin",
+                       description="Optimize the attachment angles of the modules and the LQR controller, "
+                                   "keeping every rotor off the payload and the modules apart. Exit status 0 "
+                                   "when the search converged to a feasible, buildable layout, 1 when no start "
+                                   "found one or the search ran out of its budget (the result is still printed "
+                                   "and written), 2 on bad input. --json writes a "
+                                   "design file that evaluate, simulate, codegen and compare read with --design.")
     add_problem_options(p, with_backend=False, with_design=False)
     from .. import formulations
 
@@ -52,6 +55,8 @@ def cmd_optimize(args) -> int:
                 "before it)" if design.compile_time >= 0.05 else "")
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s{compiled}")
     lines.append(f"  status         {design.status}")
+    if design.message:
+        lines.append(f"  message        {design.message}")
     if design.budget_stopped:
         lines.append("  WARNING        the search ran out of its budget: this layout may fall short of the best one")
     print("\n".join(lines))
@@ -60,4 +65,10 @@ def cmd_optimize(args) -> int:
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")
+    if not design.ok:
+        import sys
+
+        print(f"casadi-codesign optimize: {design.status}" + (f": {design.message}" if design.message else ""),
+              file=sys.stderr)
+        return 1
     return 0

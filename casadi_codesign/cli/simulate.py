@@ -21,7 +21,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 
 def register(sub) -> None:
-    from ..simulation import NOMINAL_INTENSITY, SCENARIOS
+    from ..simulation import NOMINAL_INTENSITY, NOMINAL_INTENSITY_UNIT, SCENARIOS
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
@@ -37,10 +37,10 @@ def register(sub) -> None:
     f.add_argument("--duration", type=float, default=None,
                    help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
     f.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
-    f.add_argument("--noise-intensity", type=float, default=NOMINAL_INTENSITY,
-                   help=f"white-noise intensity s of W = s I, in (disturbance unit)^2 s: (m/s^2)^2 s and "
-                        f"(rad/s^2)^2 s for the unit model, N^2 s and (N m)^2 s for the physical one "
-                        f"(default {NOMINAL_INTENSITY}; 0 for none)")
+    f.add_argument("--noise-intensity", type=float, default=None,
+                   help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
+                        f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
+                        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)")
     f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
     f.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
     f.add_argument("--controller", choices=("h2", "hinf"), default="h2",
@@ -136,7 +136,7 @@ def run_from_args(args):
         "modules": problem.n_modules,
         "theta": evaluation.theta.tolist(),
         "seed": args.seed,
-        "noise_intensity": args.noise_intensity,
+        "noise_intensity": float(opts.noise_intensity[0, 0]),
         "control_rate": args.control_rate,
         "design_margin": evaluation.margin_closed_form,
         "mahalanobis_intensity": opts.mahalanobis_intensity,

@@ -86,9 +86,13 @@ def _write_json(path, data) -> None:
 
 
 def _counts_text(c: dict) -> str:
-    stopped = c.get("budget_stopped", 0)
-    done = (f"{c['done']} done ({c.get('converged', c['done'])} converged, {stopped} stopped by their evaluation "
-            "budget)" if stopped else f"{c['done']} done")
+    stopped, other = c.get("budget_stopped", 0), c.get("other_done", 0)
+    parts = [f"{c.get('converged', c['done'])} converged"]
+    if stopped:
+        parts.append(f"{stopped} stopped by their evaluation budget")
+    if other:
+        parts.append(f"{other} neither (infeasible or not converged)")
+    done = f"{c['done']} done ({', '.join(parts)})" if stopped or other else f"{c['done']} done"
     return f"{done}, {c['failed']} failed, {c['pending']} pending"
 
 

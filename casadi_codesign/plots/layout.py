@@ -31,17 +31,23 @@ def save_figure(fig, path: str | Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-#: Rotor colours by spin sign (red is kept for what violates a constraint).
+#: Rotor colours by spin sign (red is kept for what violates a keep-out condition).
 SPIN_COLOURS = {1: "#1f77b4", -1: "#2ca02c"}
 #: Font size of the per-rotor hover-thrust labels, pt.
 THRUST_FONT = 8
+#: Colour of keep-out violations and their values.
+VIOLATION_COLOUR = "red"
 
 
 def layout_title(evaluation) -> str:
-    """``"panel-a, N=4: margin 0.2970 σ"``: payload, module count and margin (closed form, at W = I)."""
+    """``"panel-a, N=4: margin 0.2970 σ, clearance 20 mm"``: payload, module count, margin (closed form,
+    Mahalanobis distance of the hover thrust to the nearest limit), payload clearance, and
+    ``NOT BUILDABLE`` when a keep-out condition is violated."""
     prob = evaluation.problem
-    return (f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ "
-            "(hover thrust to the nearest limit, at W = I)")
+    report = evaluation.clearance
+    status = "" if report is None else (
+        f", clearance {1000 * report.payload_clearance:.0f} mm" + ("" if report.buildable else " NOT BUILDABLE"))
+    return f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ{status}"
 
 
 def draw_layout(ax, evaluation, title: str | None = None) -> list:
@@ -49,10 +55,12 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
 
     Rotor disks coloured by spin (:data:`SPIN_COLOURS`) with their hover thrust in N,
     module labels (index and angle) outside the module on its ray from O, the
-    reference point O and the centre of mass; the title gives the margin in σ.
+    reference point O and the centre of mass; the title gives the margin in σ and the
+    payload clearance.  What violates the keep-out is drawn red with its value: rotor
+    disks or hubs over the payload (or inside its gap) hatched, with how far in (mm);
+    modules closer than the clearance joined by a dashed red line with the shortfall.
 
-    Returns the legend handles (spin directions, O, centre of mass, and whatever else
-    was drawn with a label).
+    Returns the legend handles (spin directions, O, centre of mass, violations).
     """
     import matplotlib.patches as mpatches
 
@@ -64,6 +72,18 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
     centres = evaluation.module_centres[:2].T
     rotors = evaluation.rotor_positions[:2].T
     spins = prob.model.spins
+    report = evaluation.clearance
+    bad_parts: dict[tuple[int, str], float] = {}
+    bad_pairs: list[tuple[int, int, float]] = []
+    if report is not None:
+        for v in report.violations:
+            if v.kind == "payload":
+                key = (v.module - 1, v.part)
+                bad_parts[key] = min(bad_parts.get(key, 0.0), v.clearance)
+            else:
+                bad_pairs.append((v.module - 1, v.other - 1, v.clearance))
+    violation_style = {"color": VIOLATION_COLOUR, "fontsize": 8, "fontweight": "bold", "zorder": 9,
+                       "bbox": {"boxstyle": "round,pad=0.15", "fc": "white", "ec": VIOLATION_COLOUR, "alpha": 0.9}}
     reach = mod.footprint_radius + 0.02  # module labels sit just outside the rotor disks
     label_ext = 0.0
     for i, (a, c) in enumerate(zip(attach, centres)):
@@ -74,26 +94,54 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
             k = 4 * i + j
             colour = SPIN_COLOURS[1 if spins[k] > 0 else -1]
             ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=colour, alpha=0.25, ec=colour, zorder=4))
-            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, ha="center", va="center", fontsize=THRUST_FONT, zorder=6,
+            depth = bad_parts.get((i, f"rotor {j + 1}"))
+            if depth is not None:
+                ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=VIOLATION_COLOUR, alpha=0.5,
+                                             ec=VIOLATION_COLOUR, lw=2.5, hatch="xx", zorder=6))
+                ax.annotate(f"{1000 * depth:.0f} mm", r, xytext=(0, -14), textcoords="offset points",
+                            ha="center", va="top", **violation_style)
+            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, ha="center", va="center", fontsize=THRUST_FONT, zorder=7,
                         bbox={"boxstyle": "square,pad=0.05", "fc": "white", "ec": "none", "alpha": 0.55})
         ax.add_patch(mpatches.Circle(c, 0.03, fc="#333", zorder=5))
+        depth = bad_parts.get((i, "hub"))
+        if depth is not None:
+            ax.add_patch(mpatches.Circle(c, mod.hub_radius, fc=VIOLATION_COLOUR, alpha=0.45, ec=VIOLATION_COLOUR,
+                                         lw=2.5, zorder=6))
+            ax.annotate(f"hub {1000 * depth:.0f} mm", c, xytext=(0, 10), textcoords="offset points",
+                        ha="center", va="bottom", **violation_style)
         ray = c / max(float(np.linalg.norm(c)), 1e-12)
         at = c + reach * ray
         label_ext = max(label_ext, float(np.abs(at).max()) + 0.25)  # room for the text beside it
-        ax.annotate(f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°", at, fontsize=8, zorder=7,
+        ax.annotate(f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°", at, fontsize=8, zorder=8,
                     ha="left" if ray[0] > 0.35 else "right" if ray[0] < -0.35 else "center",
                     va="bottom" if ray[1] > 0.35 else "top" if ray[1] < -0.35 else "center",
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#888", "alpha": 0.85})
+    for i, j, shortfall in bad_pairs:
+        (x0, y0), (x1, y1) = centres[i], centres[j]
+        ax.plot([x0, x1], [y0, y1], color=VIOLATION_COLOUR, ls="--", lw=2, zorder=8)
+        for m in (i, j):
+            ax.add_patch(mpatches.Circle(centres[m], prob.clearance / 2, fc="none", ec=VIOLATION_COLOUR, lw=2,
+                                         ls="--", zorder=6))
+        ax.annotate(f"{1000 * shortfall:.0f} mm", ((x0 + x1) / 2, (y0 + y1) / 2), ha="center", va="center",
+                    **violation_style)
     handles = [mpatches.Patch(fc=SPIN_COLOURS[sign], alpha=0.4, ec=SPIN_COLOURS[sign],
                               label=f"rotor turning {turn} seen from above (spin {sign:+d})")
                for sign, turn in ((1, "clockwise"), (-1, "counter-clockwise"))]
+    if bad_parts:
+        handles.append(mpatches.Patch(fc=VIOLATION_COLOUR, alpha=0.5, ec=VIOLATION_COLOUR, hatch="xx",
+                                      label="over the payload or inside its gap (mm into the keep-out)"))
+    if bad_pairs:
+        handles.append(mpatches.Patch(fc="none", ec=VIOLATION_COLOUR, ls="--", lw=2,
+                                      label=f"modules closer than the clearance {1000 * prob.clearance:.0f} mm "
+                                            "(mm short)"))
     ax.plot(0, 0, "k+", ms=10, mew=1.5, zorder=8, label="reference point O")
     ax.plot(*evaluation.com[:2], "o", mfc="none", mec="m", ms=10, mew=2, zorder=8, label="centre of mass")
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or layout_title(evaluation), fontsize=9)
+    ax.set_title(title or layout_title(evaluation), fontsize=9,
+                 color="black" if report is None or report.buildable else VIOLATION_COLOUR)
     ext = max(np.abs(rotors).max() + mod.propeller_diameter, label_ext)
     ax.set_xlim(-ext, ext)
     ax.set_ylim(-ext, ext)
@@ -101,8 +149,9 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
 
 
 def plot_layout(evaluation, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG of the layout: payload, rods, rotors (blue/green by spin, hover thrust in N), centre of mass;
-    the legend (spin directions, O, centre of mass) sits below the axes."""
+    """Write a PNG of the layout (see :func:`draw_layout`): payload, rods, rotors (blue/green by spin, hover
+    thrust in N), centre of mass, keep-out violations in red with their values; the legend sits below the axes.
+    """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 7.8))
     handles = draw_layout(ax, evaluation, title)

@@ -9,13 +9,33 @@ import scipy.linalg
 
 from ..errors import ParameterError
 
-__all__ = ["NOMINAL_INTENSITY", "intensity_matrix", "mahalanobis_to_saturation", "noise_factor", "van_loan"]
+__all__ = [
+    "NOMINAL_INTENSITY",
+    "NOMINAL_INTENSITY_UNIT",
+    "intensity_matrix",
+    "mahalanobis_to_saturation",
+    "noise_factor",
+    "nominal_intensity",
+    "van_loan",
+]
 
-#: Nominal noise intensity ``W = 0.01 I`` (per channel 0.1² (m/s²)²·s in the unit
-#: model, (rad/s²)²·s for the torque channels).  A modelling choice, not a fit to flight data: at this level the optimal layouts
-#: of the presets sit about three standard deviations from saturation (their margins at
-#: unit intensity are 0.30–0.35; the margin scales with ``1/√W``).
-NOMINAL_INTENSITY = 0.01
+#: Nominal noise intensity ``W = s I`` of the default ``"physical"`` disturbance model:
+#: ``s = 0.004`` N²·s for the force channels and (N·m)²·s for the torque channels.  A
+#: modelling choice, not a fit to flight data, derived so that the presets' optimal
+#: layouts sit about three standard deviations from saturation: the margin scales with
+#: ``1/√s``, so ``s = (m̃/3)²`` with ``m̃`` = 0.18, the median of the presets' optimal
+#: buildable margins at unit intensity (panel-a 0.265, panel-b 0.184, panel-c 0.180),
+#: gives 0.0036, rounded to 0.004 (the optima then sit 4.2, 2.9 and 2.8 standard
+#: deviations from saturation).
+NOMINAL_INTENSITY = 0.004
+#: Nominal intensity of the ``"unit"`` model, ``0.01`` ((m/s²)²·s and (rad/s²)²·s), by the
+#: same rule from that model's optimal margins (0.30–0.35 without keep-out constraints).
+NOMINAL_INTENSITY_UNIT = 0.01
+
+
+def nominal_intensity(disturbance: str) -> float:
+    """Nominal noise intensity ``s`` (``W = s I``) for a disturbance model (see :data:`NOMINAL_INTENSITY`)."""
+    return NOMINAL_INTENSITY_UNIT if disturbance == "unit" else NOMINAL_INTENSITY
 
 
 def intensity_matrix(value) -> np.ndarray:

@@ -109,7 +109,8 @@ class SimulationOptions:
         RK4 steps per controller period.
     noise_intensity : float or array (6, 6)
         White-noise intensity ``W`` of the disturbance ``d``; a number ``s`` means
-        ``s I``.  Units of the problem's disturbance model squared times seconds.
+        ``s I``.  Units of the problem's disturbance model squared times seconds;
+        default :data:`NOMINAL_INTENSITY` (the ``"physical"`` model's nominal value).
     seed : int
         Seed of ``numpy.random.default_rng`` streams (noise and gusts are independent
         streams spawned from it, so adding wind leaves the noise realisation unchanged).
@@ -134,7 +135,7 @@ class SimulationOptions:
     duration: float = 15.0
     control_period: float = 0.005
     substeps: int = 1
-    noise_intensity: object = 0.01
+    noise_intensity: object = NOMINAL_INTENSITY
     seed: int = 0
     reference: object = field(default_factory=Hover)
     wind: Wind | None = None

@@ -7,7 +7,7 @@ import math
 from ..errors import ParameterError
 from ..payload.geometry import Payload
 from .disturbances import AddedMass, Wind
-from .noise import NOMINAL_INTENSITY
+from .noise import nominal_intensity
 from .references import Circle, SimulationOptions, Step
 
 __all__ = ["SCENARIOS", "default_added_mass_position", "scenario_options"]
@@ -28,17 +28,23 @@ def default_added_mass_position(payload: Payload) -> tuple[float, float, float]:
 
 
 def scenario_options(name: str, evaluation, *, duration: float | None = None, seed: int = 0,
-                     noise_intensity=NOMINAL_INTENSITY, control_period: float = 0.005,
+                     noise_intensity=None, control_period: float = 0.005,
                      wind: Wind | None = None, step_offset=(1.0, 0.0, 0.0), step_time: float = 1.0,
                      added_mass: float | None = None, added_mass_fraction: float = 0.10,
                      added_mass_position=None, added_mass_time: float = 2.0,
                      circle: Circle | None = None) -> SimulationOptions:
     """Options of a named scenario: ``hover``, ``wind`` (1 m/s plus gusts), ``step`` (1 m in x),
     ``added-mass`` (``added_mass`` kg, default ``added_mass_fraction`` of the total mass) or
-    ``circle`` (2 m diameter, 0.5 m/s, z = 2 m; default duration one lap plus the ramp)."""
+    ``circle`` (2 m diameter, 0.5 m/s, z = 2 m; default duration one lap plus the ramp).
+    ``noise_intensity`` defaults to :func:`nominal_intensity` of the problem's disturbance model,
+    which also sets the Mahalanobis scale of the records."""
     if name not in SCENARIOS:
         raise ParameterError(f"unknown scenario {name!r}; scenarios are {', '.join(SCENARIOS)}")
-    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period)
+    nominal = nominal_intensity(evaluation.problem.disturbance)
+    if noise_intensity is None:
+        noise_intensity = nominal
+    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period,
+              mahalanobis_intensity=nominal)
     if name == "wind":
         kw["wind"] = wind or Wind()
     elif wind is not None:

@@ -267,7 +267,8 @@ class StudyResults:
 
     def counts(self) -> dict:
         """Cases by status: ``done``, ``failed``, ``pending``, ``total``; and ``done`` split into
-        ``converged`` and ``budget_stopped`` (the search ran out of its evaluation budget)."""
+        ``converged``, ``budget_stopped`` (the search ran out of its evaluation budget) and
+        ``other_done`` (e.g. ``infeasible``)."""
         return self.store.counts()
 
     def rows(self) -> list[dict]:

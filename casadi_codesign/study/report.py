@@ -191,7 +191,8 @@ def write_report(results, folder: Path) -> dict:
         f"# Study `{results.name}`",
         "",
         f"Database `{results.path}`: {counts['total']} cases, {counts['done']} done "
-        f"({counts['converged']} converged, {counts['budget_stopped']} stopped by their evaluation budget), "
+        f"({counts['converged']} converged, {counts['budget_stopped']} stopped by their evaluation budget"
+        f"{', ' + str(counts['other_done']) + ' neither' if counts['other_done'] else ''}), "
         f"{counts['failed']} failed, {counts['pending']} pending. Compute time of the finished cases {wall:.3g} s "
         f"(mean {wall / max(1, counts['done'] + counts['failed']):.3g} s per case).",
         "",

@@ -278,12 +278,13 @@ class ResultStore:
             out[status] = n
         out["pending"] = total - out["done"] - out["failed"]
         out["total"] = total
-        # Done cases whose search ran out of its evaluation budget, counted apart from converged ones.
-        out["budget_stopped"] = sum(
-            is_budget_status(s) for (s,) in self.connection.execute(
-                "SELECT solver_status FROM results WHERE status = 'done'")
-        )
-        out["converged"] = out["done"] - out["budget_stopped"]
+        # Done cases split by how their search ended: converged ("ok ..."), stopped by the
+        # evaluation budget, or otherwise (e.g. "infeasible", "not converged").
+        statuses = [str(st or "") for (st,) in self.connection.execute(
+            "SELECT solver_status FROM results WHERE status = 'done'")]
+        out["budget_stopped"] = sum(is_budget_status(st) for st in statuses)
+        out["converged"] = sum(st.startswith("ok") for st in statuses)
+        out["other_done"] = out["done"] - out["budget_stopped"] - out["converged"]
         return out
 
     def rows(self) -> list[dict]:
