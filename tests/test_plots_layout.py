@@ -33,3 +33,29 @@ def test_layout_labels_legend_and_title(panel_problems, tmp_path):
         assert np.linalg.norm(np.asarray(t.xy) - centres[i]) > problem.module.footprint_radius
     plt.close(fig)
     assert plot_layout(ev, tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_keepout_violations_are_drawn_red_with_their_values(panel_problems):
+    from dataclasses import replace
+
+    from casadi_codesign import Problem
+
+    base = panel_problems["panel-a"]
+    problem = Problem(base.payload, 4, module=replace(base.module, rod_length=0.15))  # rotors over the payload
+    ev = problem.evaluate(np.radians([0, 90, 180, 270]))
+    violations = ev.clearance.violations
+    assert violations and not ev.clearance.buildable
+    plt = pyplot()
+    fig, ax = plt.subplots()
+    handles = draw_layout(ax, ev)
+    red = sorted(t.get_text() for t in ax.texts if t.get_color() == "red")
+    # one red value per violated rotor or hub (its deepest), one per pair of modules too close
+    parts = {}
+    for v in violations:
+        key = (v.module, v.part) if v.kind == "payload" else (v.module, v.other)
+        parts[key] = min(parts.get(key, 0.0), v.clearance)
+    expected = sorted(("hub " if key[1] == "hub" else "") + f"{1000 * c:.0f} mm" for key, c in parts.items())
+    assert red == expected
+    assert "NOT BUILDABLE" in ax.get_title() and ax.title.get_color() == "red"
+    assert any("keep-out" in h.get_label() for h in handles)
+    plt.close(fig)

@@ -95,12 +95,16 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
             colour = SPIN_COLOURS[1 if spins[k] > 0 else -1]
             ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=colour, alpha=0.25, ec=colour, zorder=4))
             depth = bad_parts.get((i, f"rotor {j + 1}"))
+            thrust_at = (0, 0)
             if depth is not None:
                 ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=VIOLATION_COLOUR, alpha=0.5,
                                              ec=VIOLATION_COLOUR, lw=2.5, hatch="xx", zorder=6))
-                ax.annotate(f"{1000 * depth:.0f} mm", r, xytext=(0, -14), textcoords="offset points",
-                            ha="center", va="top", **violation_style)
-            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, ha="center", va="center", fontsize=THRUST_FONT, zorder=7,
+                # the thrust above the centre, how far the disk reaches into the keep-out below it
+                thrust_at = (0, 5)
+                ax.annotate(f"{1000 * depth:.0f} mm", r, xytext=(0, -5), textcoords="offset points",
+                            ha="center", va="center", **violation_style)
+            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, xytext=thrust_at, textcoords="offset points",
+                        ha="center", va="center", fontsize=THRUST_FONT, zorder=7,
                         bbox={"boxstyle": "square,pad=0.05", "fc": "white", "ec": "none", "alpha": 0.55})
         ax.add_patch(mpatches.Circle(c, 0.03, fc="#333", zorder=5))
         depth = bad_parts.get((i, "hub"))
@@ -122,8 +126,11 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
         for m in (i, j):
             ax.add_patch(mpatches.Circle(centres[m], prob.clearance / 2, fc="none", ec=VIOLATION_COLOUR, lw=2,
                                          ls="--", zorder=6))
-        ax.annotate(f"{1000 * shortfall:.0f} mm", ((x0 + x1) / 2, (y0 + y1) / 2), ha="center", va="center",
-                    **violation_style)
+        # the shortfall beside the pair, outside their rotors (seen from O)
+        mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        out = mid / max(float(np.linalg.norm(mid)), 1e-12)
+        ax.annotate(f"{1000 * shortfall:.0f} mm", mid + (mod.footprint_radius + 0.04) * out, ha="center",
+                    va="center", **violation_style)
     handles = [mpatches.Patch(fc=SPIN_COLOURS[sign], alpha=0.4, ec=SPIN_COLOURS[sign],
                               label=f"rotor turning {turn} seen from above (spin {sign:+d})")
                for sign, turn in ((1, "clockwise"), (-1, "counter-clockwise"))]
