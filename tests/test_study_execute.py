@@ -210,8 +210,11 @@ def test_study_at_the_top_level_of_a_script_runs_without_the_main_guard(tmp_path
 def test_workers_that_import_the_script_get_the_guard_explained(tmp_path):
     # Without the stand-in main module, spawn re-runs the script in each worker: the study call
     # there is refused with the fix instead of the runner-lock and dead-worker errors.
-    proc = _run_script(tmp_path, "import contextlib\nimport casadi_codesign.study.execute as execute\n"
-                                 "execute.workers_without_main = contextlib.nullcontext")
+    proc = _run_script(
+        tmp_path,
+        "import contextlib\nimport casadi_codesign.study.execute as execute\n"
+        "execute.workers_without_main = contextlib.nullcontext",
+    )
     assert proc.returncode == 1
     assert "Study.run was called while a worker process was importing" in proc.stderr
     assert 'Put the code that runs the study under `if __name__ == "__main__":`' in proc.stderr

@@ -13,16 +13,22 @@ from .common import (
 
 
 def register(sub) -> None:
-    e = sub.add_parser("evaluate", help="score one layout",
-                       description="Evaluate one layout: --theta (radians), --theta-deg (degrees), or the problem "
-                                   "and theta of a design file written by optimize --json (--design FILE.json).")
+    e = sub.add_parser(
+        "evaluate",
+        help="score one layout",
+        description="Evaluate one layout: --theta (radians), --theta-deg (degrees), or the problem "
+        "and theta of a design file written by optimize --json (--design FILE.json).",
+    )
     add_problem_options(e, with_backend=False)
     add_theta_options(e.add_argument_group("layout"))
     c = e.add_argument_group("cost")
     add_backend_option(c, default_note="python: the closed form, checked by the 8N QPs")
     o = e.add_argument_group("output")
-    o.add_argument("--json", metavar="PATH",
-                   help="write the full result as JSON, a design file for --design (default: not written)")
+    o.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write the full result as JSON, a design file for --design (default: not written)",
+    )
     o.add_argument("--plot", metavar="PATH", help="draw the layout to this PNG (default: no plot)")
     e.set_defaults(func=cmd_evaluate)
 
