@@ -4,15 +4,26 @@
 Lyapunov solvers; the maths is in its docstring); :mod:`.build` generates C, compiles
 it and caches the library by a hash of the problem; :mod:`.runtime` loads and runs it,
 checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
-:mod:`.ctypes_call` calls the compiled functions without CasADi's overhead.
+:mod:`.ctypes_call` calls the compiled functions without CasADi's overhead;
+:mod:`.artifacts` hashes and verifies every cached artefact and runs the compiler so
+that it never outlives its caller.
 """
 
-from .build import CodegenArtifact, cache_root, find_compiler, generate_library, problem_hash
+from .build import (
+    CacheIntegrityError,
+    CodegenArtifact,
+    cache_root,
+    find_compiler,
+    generate_library,
+    load_verified,
+    problem_hash,
+)
 from .runtime import DEFAULT_OPTIONS, CompiledCost, CostResult, GeneratedBackend, compiled_cost
 from .symbolic import CodegenOptions, CostFunctions, build_cost_functions
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "CacheIntegrityError",
     "CodegenArtifact",
     "CodegenOptions",
     "CompiledCost",
@@ -24,5 +35,6 @@ __all__ = [
     "compiled_cost",
     "find_compiler",
     "generate_library",
+    "load_verified",
     "problem_hash",
 ]

@@ -1,8 +1,10 @@
 """Building the generated cost into a shared library: cache key, cache folder, C compiler, artifact.
 
 Staged like acados: make consistent → generate C (``casadi.CodeGenerator``) → write
-metadata → compile → load; :func:`generate_library` reuses a library whose metadata
-matches :func:`problem_hash` of the problem and options.
+metadata → compile → load; :func:`generate_library` reuses a build whose every artefact
+matches the SHA-256 recorded in its metadata for :func:`problem_hash` of the problem and
+options, and :func:`load_verified` loads it only after verifying it (see
+:mod:`.artifacts`), rebuilding once on any mismatch.
 """
 
 from __future__ import annotations
@@ -11,16 +13,25 @@ import hashlib
 import json
 import os
 import shutil
-import subprocess
-import tempfile
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import casadi as ca
 
 from ...errors import BackendError
-from ...files import atomic_write_bytes, write_json_atomic
+from ...files import write_json_atomic
+from .artifacts import (
+    embedded_hash_source,
+    make_stage,
+    read_embedded_hash,
+    read_metadata,
+    record_artifacts,
+    run_compiler,
+    sha256_file,
+    verify_artifacts,
+)
 from .symbolic import (
     CODEGEN_FORMAT,
     N_COST_OUTPUTS,
@@ -30,7 +41,15 @@ from .symbolic import (
     build_cost_functions,
 )
 
-__all__ = ["CodegenArtifact", "cache_root", "find_compiler", "generate_library", "problem_hash"]
+__all__ = [
+    "CacheIntegrityError",
+    "CodegenArtifact",
+    "cache_root",
+    "find_compiler",
+    "generate_library",
+    "load_verified",
+    "problem_hash",
+]
 
 
 # --------------------------------------------------------------------------- hashing, cache
@@ -58,12 +77,30 @@ def problem_hash(problem, options: CodegenOptions) -> str:
 
 
 def cache_root() -> Path:
-    """Root of the library cache: ``$CASADI_CODESIGN_CACHE`` or ``~/.cache/casadi-codesign``."""
+    """Root of the library cache: ``$CASADI_CODESIGN_CACHE`` or ``~/.cache/casadi-codesign``.
+
+    Raises
+    ------
+    BackendError
+        When the chosen path (or one of its parents) is an existing file, naming the
+        environment variable it came from.
+    """
     env = os.environ.get("CASADI_CODESIGN_CACHE")
     if env:
-        return Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "casadi-codesign"
+        root, source = Path(env).expanduser(), "$CASADI_CODESIGN_CACHE"
+    else:
+        base = os.environ.get("XDG_CACHE_HOME")
+        root = Path(base or Path.home() / ".cache") / "casadi-codesign"
+        source = "$XDG_CACHE_HOME" if base else "the default cache (~/.cache/casadi-codesign)"
+    for p in (root, *root.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise BackendError(
+                    f"{source} points at {str(root)!r}, but {str(p)!r} is a file, not a folder: set "
+                    "CASADI_CODESIGN_CACHE to a folder (it is created if missing)"
+                )
+            break
+    return root
 
 
 def find_compiler() -> str:
@@ -72,10 +109,19 @@ def find_compiler() -> str:
     Raises
     ------
     BackendError
-        When none is found (the message names what to install).
+        When ``$CC`` is set but is not an executable (never a silent switch to another
+        compiler), or when no compiler is found (the message names what to install).
     """
-    candidates = [os.environ["CC"]] if os.environ.get("CC") else []
-    candidates += ["cc", "gcc", "clang"]
+    cc = os.environ.get("CC")
+    if cc is not None and cc.strip():
+        path = shutil.which(cc.strip())
+        if path is None:
+            raise BackendError(
+                f"the environment variable CC is set to {cc!r}, which is not an executable C compiler on "
+                "PATH: set CC to a compiler (e.g. CC=gcc or CC=/usr/bin/clang) or unset it"
+            )
+        return path
+    candidates = ["cc", "gcc", "clang"]
     for c in candidates:
         path = shutil.which(c)
         if path:
@@ -91,9 +137,18 @@ def find_compiler() -> str:
 COMPILE_COUNT = 0
 
 
+def _hash_function(options: CodegenOptions) -> str:
+    """Name of the C function that returns the problem hash the library was generated for."""
+    return f"{options.name}_problem_hash"
+
+
 @dataclass
 class CodegenArtifact:
-    """Files of one generated and compiled cost."""
+    """Files of one generated and compiled cost.
+
+    ``rebuilt`` holds the reason when a cached build failed verification and was
+    rebuilt (empty otherwise).
+    """
 
     directory: Path
     source: Path
@@ -106,39 +161,91 @@ class CodegenArtifact:
     generate_seconds: float = 0.0
     compile_seconds: float = 0.0
     extra: dict = field(default_factory=dict)
+    rebuilt: str = ""
 
-    def load_direct(self):
-        """Load the compiled functions for direct calls through ctypes (see :mod:`._ctypes_call`)."""
+    def verify(self) -> str:
+        """Why the files cannot be used (hash of every artefact in ``metadata.json``), or ``""``."""
+        return self._verified()[0]
+
+    def _verified(self) -> tuple[str, dict | None]:
+        meta, why = read_metadata(self.metadata)
+        if meta is None:
+            return why, None
+        why = verify_artifacts(self.directory, meta, self.hash,
+                               required=(self.source.name, self.header.name, self.library.name))
+        return why, meta
+
+    def _checked_cdll(self, then=None):
+        """``ctypes.CDLL`` of the library, verified before loading and checked after.
+
+        The file loaded is a private hard link (or copy) of the library whose hash is
+        checked again, so what is loaded is exactly what was verified even if the cache
+        file is replaced meanwhile, and a library rebuilt at the same path is never
+        confused with one loaded earlier in this process.  ``then(path)``, if given,
+        runs while the private path exists (``casadi.external`` loads it too).
+        Raises :class:`CacheIntegrityError` when the files do not verify or the loaded
+        library reports another problem hash.
+        """
         import ctypes
 
+        why, meta = self._verified()
+        if why:
+            raise CacheIntegrityError(f"the cached library {self.library} failed verification: {why}")
+        private = self.directory / f".load-{os.getpid()}-{os.urandom(6).hex()}{self.library.suffix}"
+        try:
+            try:
+                os.link(self.library, private)
+            except OSError:
+                shutil.copyfile(self.library, private)
+            if sha256_file(private) != meta["artifacts"][self.library.name]["sha256"]:
+                raise CacheIntegrityError(f"the cached library {self.library} changed while it was being loaded")
+            try:
+                lib = ctypes.CDLL(str(private))
+            except OSError as exc:
+                raise CacheIntegrityError(f"cannot load the compiled cost {self.library}: {exc}") from exc
+            embedded = read_embedded_hash(lib, _hash_function(self.options))
+            if embedded != self.hash:
+                raise CacheIntegrityError(
+                    f"the library {self.library} was generated for another problem "
+                    f"(it reports {str(embedded)[:16]}…, expected {self.hash[:16]}…)"
+                )
+            extra = then(str(private)) if then is not None else None
+        finally:
+            private.unlink(missing_ok=True)
+        return lib, extra
+
+    def load_direct(self):
+        """Load the compiled functions for direct calls through ctypes (see :mod:`._ctypes_call`).
+
+        Every artefact is verified before loading and the library's own problem hash
+        after (:class:`CacheIntegrityError` otherwise; :func:`compiled_cost` rebuilds).
+        """
         from .ctypes_call import GeneratedFunction
 
-        try:
-            lib = ctypes.CDLL(str(self.library))
-        except OSError as exc:
-            raise BackendError(f"cannot load the compiled cost {self.library}: {exc}; delete {self.directory} "
-                               "to rebuild") from exc
+        lib, _ = self._checked_cdll()
         name = self.options.name
         cost = GeneratedFunction(lib, name)
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
         spacing = GeneratedFunction(lib, f"{name}_spacing")
         for f, n_out in ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1)):
             if f is not None and f.n_out != n_out:
-                raise BackendError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out}); "
-                                   f"delete {self.directory} or run codegen with --force")
+                raise CacheIntegrityError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out})")
         return cost, grad, spacing
 
     def load(self) -> tuple[ca.Function, ca.Function | None, ca.Function]:
-        """Load the compiled functions (cost, gradient or None, spacing) with ``casadi.external``."""
+        """Load the compiled functions (cost, gradient or None, spacing) with ``casadi.external`` (verified)."""
         name = self.options.name
-        lib = str(self.library)
-        try:
-            cost = ca.external(name, lib)
-            grad = ca.external(f"{name}_grad", lib) if self.options.gradient else None
-            spacing = ca.external(f"{name}_spacing", lib)
-        except RuntimeError as exc:
-            raise BackendError(f"cannot load the compiled cost {lib}: {exc}; delete {self.directory} to rebuild") from exc
-        return cost, grad, spacing
+
+        def external(lib: str):
+            try:
+                cost = ca.external(name, lib)
+                grad = ca.external(f"{name}_grad", lib) if self.options.gradient else None
+                spacing = ca.external(f"{name}_spacing", lib)
+            except RuntimeError as exc:
+                raise CacheIntegrityError(f"cannot load the compiled cost {self.library}: {exc}") from exc
+            return cost, grad, spacing
+
+        return self._checked_cdll(then=external)[1]
 
     def to_dict(self) -> dict:
         return {
@@ -149,10 +256,15 @@ class CodegenArtifact:
             "metadata": str(self.metadata),
             "hash": self.hash,
             "reused": self.reused,
+            "rebuilt": self.rebuilt or None,
             "generate_seconds": self.generate_seconds,
             "compile_seconds": self.compile_seconds,
             "options": asdict(self.options),
         }
+
+
+class CacheIntegrityError(BackendError):
+    """A cached build does not verify (hash of an artefact, or the library's own problem hash)."""
 
 
 def _library_suffix() -> str:
@@ -162,13 +274,16 @@ def _library_suffix() -> str:
 
 
 def generate_library(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
-                     force: bool = False) -> CodegenArtifact:
+                     force: bool = False, _reason: str = "") -> CodegenArtifact:
     """Generate C for the cost of ``problem``, compile it, and return the files.
 
-    Stages (acados-style): resolve the options → hash → if ``out_dir`` already holds a
-    library with this hash, reuse it → generate ``<name>.c``/``<name>.h`` → write
-    ``metadata.json`` → compile ``lib<name>`` with the system C compiler → record the
-    compile in the metadata.
+    Stages (acados-style): resolve the options → hash → if ``out_dir`` holds a build
+    with this hash whose every artefact matches the SHA-256 recorded in
+    ``metadata.json``, reuse it → otherwise (saying why, when a build was there)
+    generate ``<name>.c``/``<name>.h`` with the problem hash compiled in
+    (``<name>_problem_hash()``) and compile ``lib<name>`` in a private staging folder
+    → move the files in with ``os.replace`` → write ``metadata.json`` with the hash of
+    every artefact last.
 
     Parameters
     ----------
@@ -180,71 +295,106 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     Raises
     ------
     BackendError
-        No C compiler, or the compiler failed (its output is in the message).
+        No C compiler, an invalid ``$CC``, the compiler failed (its output is in the
+        message), or the cache folder is unusable.
     """
     global COMPILE_COUNT
     opts = (options or CodegenOptions()).resolve(problem)
     digest = problem_hash(problem, opts)
     directory = Path(out_dir) if out_dir is not None else cache_root() / digest[:16]
+    if directory.exists() and not directory.is_dir():
+        raise BackendError(f"the artifact folder {str(directory)!r} is a file; give a folder (codegen --out DIR)")
     name = opts.name
     source, header = directory / f"{name}.c", directory / f"{name}.h"
     library = directory / f"lib{name}{_library_suffix()}"
     meta_path = directory / "metadata.json"
     art = CodegenArtifact(directory, source, header, library, meta_path, digest, opts, reused=False)
-    if not force and meta_path.exists() and library.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
-            meta = {}
-        if meta.get("hash") == digest and meta.get("compiled"):
+    if not force:
+        why = art.verify()
+        if not why:
             art.reused = True
             return art
+        if directory.exists() and any(p.exists() for p in (meta_path, library, source)):
+            _reason = _reason or why
+    if _reason:
+        warnings.warn(f"rebuilding the generated cost in {directory}: {_reason}", RuntimeWarning, stacklevel=2)
+        art.rebuilt = _reason
     compiler = find_compiler()  # fail before spending time on generation
-    directory.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    fns = build_cost_functions(problem, opts)
-    # Private staging directory and library name: concurrent builds (processes of a
-    # study) never see each other's half-written files.
-    tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
     try:
+        stage = make_stage(directory)
+    except OSError as exc:
+        raise BackendError(f"cannot create the artifact folder {str(directory)!r}: {exc.strerror}") from None
+    try:
+        t0 = time.perf_counter()
+        fns = build_cost_functions(problem, opts)
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
         for f in fns.functions():
             cg.add(f)
-        cg.generate(str(tmp_dir) + os.sep)
-        for path in (source, header):
-            atomic_write_bytes(path, (tmp_dir / path.name).read_bytes())
+        cg.generate(str(stage) + os.sep)
+        with open(stage / source.name, "a") as fh:
+            fh.write(embedded_hash_source(_hash_function(opts), digest))
+        with open(stage / header.name, "a") as fh:
+            fh.write(f"\nconst char *{_hash_function(opts)}(void);\n")
+        art.generate_seconds = time.perf_counter() - t0
+        cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(stage / library.name),
+               str(stage / source.name), "-lm"]
+        t1 = time.perf_counter()
+        try:
+            proc = run_compiler(cmd, stage)
+        except OSError as exc:
+            raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
+        if proc.returncode != 0:
+            via = " (from the environment variable CC)" if os.environ.get("CC") else ""
+            raise BackendError(
+                f"compiling the generated cost failed with compiler {compiler}{via} ({' '.join(cmd)}):\n"
+                f"{proc.stderr.strip()[-2000:]}"
+            )
+        COMPILE_COUNT += 1
+        art.compile_seconds = time.perf_counter() - t1
+        meta = {
+            "hash": digest,
+            "casadi": ca.__version__,
+            "format": CODEGEN_FORMAT,
+            "options": asdict(opts),
+            "problem": problem.describe(),
+            "functions": [f.name() for f in fns.functions()] + [_hash_function(opts)],
+            "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
+            "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+            "compiled": True,
+            "compiler": [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", library.name, source.name, "-lm"],
+            "generate_seconds": art.generate_seconds,
+            "compile_seconds": art.compile_seconds,
+            "library": library.name,
+        }
+        record_artifacts(meta, stage, (source.name, header.name, library.name))
+        # The metadata goes last: until it is replaced, readers see the old record and
+        # either the old files (still matching) or new ones (a mismatch: they rebuild).
+        for path in (source, header, library):
+            os.replace(stage / path.name, path)
+        write_json_atomic(meta_path, meta)
     finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    art.generate_seconds = time.perf_counter() - t0
-    meta = {
-        "hash": digest,
-        "casadi": ca.__version__,
-        "format": CODEGEN_FORMAT,
-        "options": asdict(opts),
-        "problem": problem.describe(),
-        "functions": [f.name() for f in fns.functions()],
-        "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
-        "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
-        "compiled": False,
-        "generate_seconds": art.generate_seconds,
-    }
-    write_json_atomic(meta_path, meta)
-    tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
-    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(tmp_lib), str(source), "-lm"]
-    t1 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError as exc:
-        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-    if proc.returncode != 0:
-        tmp_lib.unlink(missing_ok=True)
-        raise BackendError(
-            f"compiling the generated cost failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}"
-        )
-    os.replace(tmp_lib, library)
-    COMPILE_COUNT += 1
-    art.compile_seconds = time.perf_counter() - t1
-    meta.update({"compiled": True, "compiler": cmd, "compile_seconds": art.compile_seconds,
-                 "library": library.name})
-    write_json_atomic(meta_path, meta)
+        shutil.rmtree(stage, ignore_errors=True)
     return art
+
+
+def load_verified(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
+                  force: bool = False):
+    """``(artifact, (cost, gradient, spacing))``: the verified library of ``problem``, loaded through ctypes.
+
+    A build that fails verification (an artefact's hash, the library's own problem
+    hash) is rebuilt once, atomically, with a warning naming the reason; a second
+    failure is a :class:`BackendError`.
+    """
+    art = generate_library(problem, out_dir=out_dir, options=options, force=force)
+    try:
+        return art, art.load_direct()
+    except CacheIntegrityError as exc:
+        reason = str(exc)
+    art = generate_library(problem, out_dir=out_dir, options=options, force=True, _reason=reason)
+    try:
+        return art, art.load_direct()
+    except CacheIntegrityError as exc:
+        raise BackendError(
+            f"the generated cost in {art.directory} failed verification right after it was rebuilt ({exc}); "
+            "another process may be writing there: use another folder (--out, $CASADI_CODESIGN_CACHE)"
+        ) from None

@@ -21,7 +21,7 @@ import numpy as np
 from ...errors import BackendError
 from ..margin import MarginResult
 from ..tolerances import HOVER_TOLERANCE
-from .build import CodegenArtifact, generate_library
+from .build import CodegenArtifact, load_verified
 from .symbolic import CodegenOptions, build_cost_functions
 
 __all__ = ["DEFAULT_OPTIONS", "CompiledCost", "CostResult", "GeneratedBackend", "compiled_cost"]
@@ -244,8 +244,7 @@ def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = 
         fns = build_cost_functions(problem, options)
         cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing)
     else:
-        art = generate_library(problem, out_dir=out_dir, options=options)
-        cost, grad, spacing = art.load_direct()
+        art, (cost, grad, spacing) = load_verified(problem, out_dir=out_dir, options=options)
         cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art, spacing=spacing)
     per_problem[key] = cc
     return cc

@@ -85,7 +85,7 @@ from ..margin import SIGMA_FLOOR
 __all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
 
 #: Bump when the generated function changes meaning (part of the cache key).
-CODEGEN_FORMAT = 3
+CODEGEN_FORMAT = 4
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
