@@ -10,6 +10,7 @@ the seed is part of the definition, so results do not depend on the executor.
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import os
 import signal
 import socket
@@ -145,8 +146,50 @@ def _worker_init(parent_pid: int) -> None:
     threading.Thread(target=watch, name="casadi-codesign-parent-watch", daemon=True).start()
 
 
+def _worker_main(conn, parent_pid: int) -> None:
+    """Loop of a worker process: receive a task, run it, send the record; ``None`` ends it."""
+    _worker_init(parent_pid)
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        conn.send(run_case(task))
+
+
+def died_message(exitcode: int | None) -> str:
+    """What happened to a worker process, from its exit code (a negative code is a signal)."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            sig = signal.Signals(-exitcode)
+            name, text = sig.name, signal.strsignal(sig) or ""
+        except ValueError:
+            name, text = f"signal {-exitcode}", ""
+        return f"the worker process died from signal {name}" + (f" ({text.lower()})" if text else "")
+    return f"the worker process exited unexpectedly with status {exitcode}"
+
+
+def failed_record(task: dict, error: str, worker: str = "") -> dict:
+    """A ``status="failed"`` record for a case whose worker never returned one."""
+    from .. import __version__
+
+    return {
+        "key": task["key"], "worker": worker, "package_version": __version__, "status": "failed",
+        "error": error, "wall_time": 0.0,
+        "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
+    }
+
+
 class ProcessExecutor:
-    """Local worker processes (``spawn``: a fresh interpreter each, safe with CasADi and threads)."""
+    """Local worker processes (``spawn``: a fresh interpreter each, safe with CasADi and threads).
+
+    Each worker runs one case at a time, so when a worker dies (a signal from crashed
+    native code, the out-of-memory killer, ``kill -9``), the case it was running is
+    known: it is recorded as failed with the signal named, a fresh worker replaces the
+    dead one, and the study goes on.
+    """
 
     name = "processes"
 
@@ -154,42 +197,88 @@ class ProcessExecutor:
         if scheduler:
             raise ExecutorError("--scheduler is only used by the dask executor; add --executor dask")
         self.workers = _check_workers(workers)
-        self.pool = None
+        self._ctx = None
+        self._live: list[dict] = []
 
     def start(self) -> None:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_init, initargs=(os.getpid(),),
-        )
+        self._ctx = multiprocessing.get_context("spawn")
+
+    def _spawn(self) -> dict:
+        parent_conn, child_conn = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_worker_main, args=(child_conn, os.getpid()), daemon=True,
+                                 name="casadi-codesign-study-worker")
+        proc.start()
+        child_conn.close()
+        w = {"proc": proc, "conn": parent_conn, "task": None}
+        self._live.append(w)
+        return w
+
+    def _retire(self, w: dict) -> None:
+        w["conn"].close()
+        w["proc"].join(timeout=5)
+        self._live.remove(w)
 
     def map_unordered(self, tasks: Iterable[dict]) -> Iterator[dict]:
-        from concurrent.futures import as_completed
-        from concurrent.futures.process import BrokenProcessPool
+        from collections import deque
+        from multiprocessing.connection import wait
 
-        futures = [self.pool.submit(run_case, t) for t in tasks]
-        try:
-            for fut in as_completed(futures):
-                yield fut.result()
-        except BrokenProcessPool as exc:
-            raise ExecutorError(
-                f"a worker process died ({exc}); the cases saved so far are kept: run the same command to resume"
-            ) from None
+        pending = deque(tasks)
+        idle = [self._spawn() for _ in range(min(self.workers, len(pending)))]
+        busy: list[dict] = []
+        while pending or busy:
+            while idle and pending:
+                w = idle.pop()
+                w["task"] = pending.popleft()
+                try:
+                    w["conn"].send(w["task"])
+                except (BrokenPipeError, OSError):
+                    pass  # the worker is already dead: its sentinel reports it below
+                busy.append(w)
+            ready = set(wait([w["conn"] for w in busy] + [w["proc"].sentinel for w in busy]))
+            for w in list(busy):
+                record, lost = None, False
+                if w["conn"] in ready:
+                    try:
+                        record = w["conn"].recv()
+                    except (EOFError, OSError):
+                        lost = True
+                if record is not None:
+                    w["task"] = None
+                    busy.remove(w)
+                    idle.append(w)
+                    yield record
+                elif lost or w["proc"].sentinel in ready or not w["proc"].is_alive():
+                    w["proc"].join(timeout=5)
+                    task, worker = w["task"], f"{socket.gethostname()}:{w['proc'].pid}"
+                    busy.remove(w)
+                    self._retire(w)
+                    if pending:
+                        idle.append(self._spawn())
+                    yield failed_record(task, f"{died_message(w['proc'].exitcode)} while running this case; "
+                                              "the study went on without it (rerun with --retry-failed)", worker)
+        for w in idle:
+            try:
+                w["conn"].send(None)
+            except (BrokenPipeError, OSError):
+                pass
 
     def close(self, cancel: bool = False) -> None:
-        if self.pool is None:
-            return
-        if cancel:
-            kill = getattr(self.pool, "kill_workers", None)  # Python >= 3.14
-            if kill is not None:
-                kill()
+        for w in list(self._live):
+            if cancel:
+                w["proc"].kill()
             else:
-                for p in list(getattr(self.pool, "_processes", {}).values()):
-                    p.kill()
-        self.pool.shutdown(wait=True, cancel_futures=True)
-        self.pool = None
+                try:
+                    w["conn"].send(None)
+                except (BrokenPipeError, OSError):
+                    w["proc"].kill()
+        for w in list(self._live):
+            w["proc"].join(timeout=10)
+            if w["proc"].is_alive():
+                w["proc"].kill()
+                w["proc"].join()
+            self._retire(w)
 
     def describe(self) -> str:
         return f"{self.workers} local processes"
@@ -203,7 +292,12 @@ class DaskExecutor:
     def __init__(self, workers: int | None = None, scheduler: str | None = None, connect_timeout: float = 5.0):
         self.workers = _check_workers(workers)
         self.scheduler = scheduler
-        self.connect_timeout = float(connect_timeout)
+        try:
+            self.connect_timeout = float(connect_timeout)
+        except (TypeError, ValueError):
+            self.connect_timeout = math.nan
+        if not (math.isfinite(self.connect_timeout) and self.connect_timeout > 0):
+            raise ExecutorError(f"--connect-timeout must be a positive number of seconds, got {connect_timeout!r}")
         self.client = None
         self.cluster = None
 
@@ -223,6 +317,16 @@ class DaskExecutor:
                     f"({type(exc).__name__}: {exc}); check the address (tcp://HOST:PORT) and that "
                     "`dask scheduler` is running there. Nothing was written"
                 ) from None
+            try:
+                # A scheduler without workers would accept the cases and never run them.
+                self.client.wait_for_workers(1, timeout=self.connect_timeout)
+            except (OSError, TimeoutError) as exc:
+                self.close()
+                raise ExecutorError(
+                    f"the Dask scheduler at {self.scheduler!r} has no workers after {self.connect_timeout:g} s "
+                    f"({type(exc).__name__}); start some (`dask worker {self.scheduler}`) or raise "
+                    "--connect-timeout. Nothing was written"
+                ) from None
         else:
             self.cluster = LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
@@ -235,10 +339,19 @@ class DaskExecutor:
         tasks = list(tasks)
         if not tasks:
             return
+        from dask.distributed import KilledWorker
+
         futures = self.client.map(run_case, tasks, pure=False)
+        by_key = {f.key: t for f, t in zip(futures, tasks)}
         try:
             for fut in as_completed(futures):
-                yield fut.result()
+                try:
+                    yield fut.result()
+                except KilledWorker as exc:
+                    # The case took its workers down (a signal in native code, out of memory):
+                    # it fails alone and the study goes on.
+                    yield failed_record(by_key[fut.key], f"the Dask workers running this case died ({exc}); "
+                                                         "the study went on without it (rerun with --retry-failed)")
         except CodesignError:
             raise
         except Exception as exc:  # KilledWorker, lost connection, ...

@@ -267,7 +267,7 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
     definition = {
         "payload": merged["payload"],
         "payload_sha256": digest,
-        "modules": merged.get("modules", default_n or 4),
+        "modules": merged.get("modules", 4 if default_n is None else default_n),
         "mass": float(merged.get("mass", payload.mass)),
         "module": module,
         "weights": weights,
@@ -319,6 +319,11 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
     src = _Source(path, text)
     if not isinstance(data, dict):
         raise StudyFileError(f"study {src.name}: expected a table at top level, got {type(data).__name__}")
+    if "study" not in data:
+        raise StudyFileError(
+            f"study file {src.name}: no [study] table, so this is not a study file; a study starts with "
+            '[study] (name = "...", seed = 0) and names its cases in [grid] and/or [[cases]]'
+        )
     for key in data:
         if key not in _TOP_LEVEL:
             line = next((i for i, s in enumerate(src.lines, 1) if re.match(rf"^\s*\[*\s*{re.escape(key)}\b", s)), None)
@@ -326,7 +331,7 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
                 f"study file {src.name}{f', line {line}' if line else ''}: unknown top-level key {key!r}; "
                 f"valid tables: {', '.join('[' + t + ']' for t in _TOP_LEVEL)}"
             )
-    study = data.get("study", {})
+    study = data["study"]
     if not isinstance(study, dict):
         raise src.error("must be a table", "study")
     for key in study:
@@ -350,6 +355,10 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
     grid_is_array = isinstance(grids_raw, list)
     grids_raw = grids_raw if grid_is_array else [grids_raw]
     grids = [_check_fields(src, g, "grid", i if grid_is_array else None, grid=True) for i, g in enumerate(grids_raw)]
+    for i, g in enumerate(grids):
+        if not g:
+            raise src.error("is empty: give at least one field with a list of values to sweep, e.g. "
+                            "modules = [3, 4]", "grid", i if grid_is_array else None)
     cases_raw = data.get("cases", [])
     if not isinstance(cases_raw, list):
         raise src.error("must be an array of tables: write [[cases]] once per case", "cases")
@@ -364,7 +373,10 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
     for ci, c in enumerate(explicit):
         raw.append(({**defaults, **c}, "cases", ci, set(c)))
     if not grids and not explicit:
-        raw.append((dict(defaults), "defaults", None, set(defaults)))
+        raise StudyFileError(
+            f"study file {src.name} names no case: add a [grid] of values to sweep (e.g. modules = [3, 4]) "
+            "or [[cases]] tables ([defaults] alone is not a case)"
+        )
 
     def origin(key: str, where: str, index: int | None, own: set) -> tuple[str, int | None]:
         """The table that set ``key`` for this case (its own, else [defaults])."""
@@ -415,8 +427,12 @@ def load_study_file(path: str | Path) -> StudySpec:
         text = path.read_text()
     except FileNotFoundError:
         raise StudyFileError(f"study file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise StudyFileError(f"study file {str(path)!r} is a folder, not a file") from None
+    except UnicodeDecodeError:
+        raise StudyFileError(f"{str(path)!r} is not a study file (not UTF-8 text)") from None
     except OSError as exc:
-        raise StudyFileError(f"cannot read study file {str(path)!r}: {exc}") from None
+        raise StudyFileError(f"cannot read study file {str(path)!r}: {exc.strerror or exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
