@@ -36,6 +36,12 @@ __all__ = ["Weights", "Problem", "Evaluation", "canonical_theta"]
 
 _WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
 
+#: Relative tolerance (plus :data:`AGREEMENT_ATOL` standard deviations) within which two
+#: internal paths to one margin (closed form, 8N QPs, generated code) must agree; beyond
+#: it the evaluation says so (:meth:`Evaluation.disagreements`).
+AGREEMENT_RTOL = 1e-6
+AGREEMENT_ATOL = 1e-9
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -197,6 +203,37 @@ class Evaluation:
             )
         return out
 
+    def disagreements(self) -> list[str]:
+        """One sentence per pair of internal paths whose margins differ beyond the tolerance.
+
+        Compared with the closed form: the 8N QPs (when run) and the generated code
+        (when run); within :data:`AGREEMENT_RTOL` relative plus :data:`AGREEMENT_ATOL`.
+        Empty when everything agrees (then :attr:`consistent` is ``True``).
+        """
+        cf = self.closed_form.margin
+        out = []
+        others = []
+        if self.qp is not None:
+            others.append(("the 8N QPs", self.qp.margin))
+        if self.generated is not None and not getattr(self.generated, "fallback", False):
+            others.append((f"the generated code ({self.backend})", self.generated.margin))
+        for what, value in others:
+            if value == cf:
+                continue
+            if not (math.isfinite(value) and math.isfinite(cf)) or abs(value - cf) > (
+                AGREEMENT_RTOL * max(abs(value), abs(cf)) + AGREEMENT_ATOL
+            ):
+                out.append(
+                    f"margin from {what} {value:.9g} differs from the closed form {cf:.9g} by more than "
+                    f"{AGREEMENT_RTOL:g} relative: the result is not reliable (badly scaled problem?)"
+                )
+        return out
+
+    @property
+    def consistent(self) -> bool:
+        """Every internal path agrees on the margin (see :meth:`disagreements`)."""
+        return not self.disagreements()
+
     def to_dict(self, matrices: bool = True) -> dict:
         """JSON-ready record; matrices as nested lists in the state order of :mod:`casadi_codesign.vehicle.rigid_body`."""
         prob = self.problem
@@ -222,6 +259,9 @@ class Evaluation:
             "spacing_violation": prob.spacing_violation(self.theta),
             "closed_loop_stability_margin": self.lqr.stability_margin,
             "residuals": self.residuals(),
+            "consistent": self.consistent,
+            "disagreements": self.disagreements(),
+            "outline_cleaning": list(prob.payload.cleaning),
             "seconds": self.seconds,
         }
         if self.qp is not None:

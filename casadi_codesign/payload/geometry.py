@@ -32,6 +32,8 @@ __all__ = [
     "polygon_area_moments",
     "ray_exit_distance",
     "load_payload_file",
+    "PAYLOAD_SIZE_RANGE",
+    "PAYLOAD_MASS_RANGE",
 ]
 
 #: Two attachment rays closer than this (rad) to an edge direction are treated as parallel.
@@ -119,8 +121,40 @@ def _check_positive(name: str, value: float, unit: str) -> float:
     return v
 
 
-def _clean_outline(vertices, what: str) -> np.ndarray:
-    """Validate a polygon and return it counter-clockwise, closing vertex dropped."""
+#: Accepted payload sizes: the largest distance from the outline centroid to a vertex, m.
+#: Below 1 cm the modules (about 0.25 m across) dwarf the payload.  The facet QPs and the
+#: closed form drift apart as the payload grows (worst relative difference over random
+#: layouts, N = 3, 4, 8: 2e-13 at 2 m, 2e-8 at 10 m, 4e-7 at 14 m, 3.5e-6 at 20 m:
+#: double precision and the QP solver's tolerances), so results beyond 10 m would not
+#: be reliable.
+PAYLOAD_SIZE_RANGE = (0.01, 10.0)
+#: Accepted payload masses, kg (a gram to ten tonnes: beyond, no module count in reach hovers).
+PAYLOAD_MASS_RANGE = (1e-3, 1e4)
+#: Largest accepted payload thickness, m (same bound as the size).
+MAX_THICKNESS = 10.0
+#: Sine of the angle below which three consecutive vertices are collinear.
+_COLLINEAR_SIN = 1e-9
+
+
+def _check_range(name: str, value: float, bounds: tuple[float, float], unit: str, hint: str = "") -> float:
+    lo, hi = bounds
+    if not lo <= value <= hi:
+        raise ParameterError(
+            f"{name} {value:.6g} {unit} is outside the range this model and its solvers handle "
+            f"[{lo:g}, {hi:g}] {unit}" + (f"; {hint}" if hint else "")
+        )
+    return value
+
+
+def _clean_outline(vertices, what: str) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Validate a polygon; return it counter-clockwise, cleaned, and what was cleaned.
+
+    Dropped, and reported in the notes: a repeated closing vertex, repeated
+    consecutive vertices, and vertices on a straight edge (collinear with their
+    neighbours).  Refused with the reason: fewer than 3 distinct vertices, zero area
+    (all vertices on one line), an edge that doubles back on itself (a zero-width
+    spike), crossing or touching edges.
+    """
     import shapely
 
     try:
@@ -133,13 +167,49 @@ def _clean_outline(vertices, what: str) -> np.ndarray:
         )
     if not np.all(np.isfinite(v)):
         raise GeometryError(f"{what}: vertices contain NaN or infinity")
-    if len(v) > 1 and np.allclose(v[0], v[-1]):
+    notes: list[str] = []
+    scale = float(np.max(np.ptp(v, axis=0))) if len(v) else 0.0
+    same = 1e-12 * max(scale, 1.0)
+    if len(v) > 1 and np.linalg.norm(v[0] - v[-1]) <= same:
         v = v[:-1]
-    # Drop consecutive duplicates; they make zero-length edges.
-    keep = np.linalg.norm(v - np.roll(v, 1, axis=0), axis=1) > 1e-12
-    v = v[keep]
+        notes.append("dropped the repeated closing vertex (the outline is closed implicitly)")
+    keep = np.linalg.norm(v - np.roll(v, 1, axis=0), axis=1) > same if len(v) > 1 else np.ones(len(v), bool)
+    if len(v) > 1 and not keep.any():
+        keep[0] = True
+    if not keep.all():
+        notes.append(f"dropped {int((~keep).sum())} repeated consecutive vertex(es)")
+        v = v[keep]
     if len(v) < 3:
         raise GeometryError(f"{what}: a polygon needs at least 3 distinct vertices, got {len(v)}")
+    sv = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
+    if sv[-1] <= 1e-9 * sv[0]:  # every vertex on one line (a zero-area shoelace alone may be a bow tie)
+        raise GeometryError(
+            f"{what}: the outline is degenerate: its {len(v)} vertices lie on one line (zero area)"
+        )
+    on_edge = 0
+    while len(v) >= 3:
+        prev, nxt = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)
+        e1, e2 = v - prev, nxt - v
+        cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        dot = np.sum(e1 * e2, axis=1)
+        lens = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+        collinear = np.abs(cross) <= _COLLINEAR_SIN * lens
+        spikes = np.flatnonzero(collinear & (dot < 0))
+        if spikes.size:
+            k = int(spikes[0])
+            raise GeometryError(
+                f"{what}: the outline doubles back on itself at vertex {v[k].tolist()} (a zero-width spike); "
+                "list the vertices in order around the boundary"
+            )
+        idx = np.flatnonzero(collinear)
+        if not idx.size:
+            break
+        v = np.delete(v, idx[0], axis=0)  # one at a time: removing a vertex changes its neighbours
+        on_edge += 1
+    if on_edge:
+        notes.append(f"dropped {on_edge} vertex(es) lying on a straight edge between their neighbours")
+    if len(v) < 3:
+        raise GeometryError(f"{what}: the outline is degenerate: its vertices lie on one line (zero area)")
     poly = shapely.Polygon(v)
     if not poly.is_valid:
         reason = shapely.is_valid_reason(poly)
@@ -147,12 +217,11 @@ def _clean_outline(vertices, what: str) -> np.ndarray:
             f"{what}: the outline is not a simple polygon ({reason}); "
             "list the vertices in order around the boundary without crossing edges"
         )
-    scale = max(np.ptp(v[:, 0]), np.ptp(v[:, 1]))
     if poly.area <= 1e-9 * scale**2:
         raise GeometryError(f"{what}: the outline is degenerate (area {poly.area:.3g} m²)")
     if not poly.exterior.is_ccw:
         v = v[::-1]
-    return v
+    return v, tuple(notes)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,6 +250,9 @@ class Payload:
         Where ``O`` lies in the coordinates the user gave, metres (for the record).
     source : str
         ``"polygon"``, a preset name, or the mesh file path.
+    cleaning : tuple of str
+        What was dropped from the given outline (repeated closing vertex, repeated
+        vertices, vertices on a straight edge); empty when it was used as given.
     """
 
     name: str
@@ -191,10 +263,20 @@ class Payload:
     thickness: float
     origin: np.ndarray = field(default_factory=lambda: np.zeros(2))
     source: str = "polygon"
+    cleaning: tuple = ()
 
     def __post_init__(self) -> None:
         for arr in (self.outline, self.com, self.inertia, self.origin):
             arr.setflags(write=False)
+        object.__setattr__(self, "cleaning", tuple(self.cleaning))
+
+    def _check_ranges(self) -> None:
+        """Refuse sizes and masses outside :data:`PAYLOAD_SIZE_RANGE`, :data:`PAYLOAD_MASS_RANGE`."""
+        size = float(np.max(np.linalg.norm(self.outline, axis=1)))
+        _check_range(f"payload {self.name!r} size (largest centroid-to-vertex distance)", size,
+                     PAYLOAD_SIZE_RANGE, "m", "coordinates are metres (millimetres divided by 1000)")
+        _check_range(f"payload {self.name!r} thickness", self.thickness, (0.0, MAX_THICKNESS), "m")
+        _check_range(f"payload {self.name!r} mass", self.mass, PAYLOAD_MASS_RANGE, "kg")
 
     # ------------------------------------------------------------------ builders
     @classmethod
@@ -221,7 +303,7 @@ class Payload:
         """
         thickness = _check_positive("payload thickness", thickness, "m")
         mass = _check_positive("payload mass", mass, "kg")
-        v = _clean_outline(vertices, f"payload {name!r}")
+        v, notes = _clean_outline(vertices, f"payload {name!r}")
         area, centroid, (iy2, ix2, ixy) = polygon_area_moments(v)
         sigma = mass / area  # areal density, kg/m²
         inertia = np.array(
@@ -240,7 +322,9 @@ class Payload:
             thickness=thickness,
             origin=centroid,
             source=source,
+            cleaning=notes,
         )
+        payload._check_ranges()
         payload._check_origin_inside()
         return payload
 
@@ -289,7 +373,7 @@ class Payload:
             raise GeometryError(f"mesh {str(path)!r}: the mid-plane section is empty")
         poly = max(polygons, key=lambda p: p.area)
         poly = shapely.Polygon(poly.exterior).simplify(1e-6, preserve_topology=True)
-        v = _clean_outline(np.asarray(poly.exterior.coords), f"mesh {str(path)!r} section")
+        v, _ = _clean_outline(np.asarray(poly.exterior.coords), f"mesh {str(path)!r} section")
         area, centroid, _ = polygon_area_moments(v)
         zmin, zmax = mesh.bounds[:, 2]
         payload = cls(
@@ -302,6 +386,7 @@ class Payload:
             origin=centroid,
             source=str(path),
         )
+        payload._check_ranges()
         payload._check_origin_inside()
         return payload
 
@@ -318,10 +403,11 @@ class Payload:
     def with_mass(self, mass: float) -> Payload:
         """The same shape with another mass (inertia scaled with the density), kg."""
         mass = _check_positive("payload mass", mass, "kg")
+        _check_range(f"payload {self.name!r} mass", mass, PAYLOAD_MASS_RANGE, "kg")
         k = mass / self.mass
         return Payload(
             self.name, self.outline.copy(), mass, self.com.copy(), self.inertia * k,
-            self.thickness, self.origin.copy(), self.source,
+            self.thickness, self.origin.copy(), self.source, self.cleaning,
         )
 
     @property
@@ -346,6 +432,7 @@ class Payload:
             "outline": self.outline.tolist(),
             "com": self.com.tolist(),
             "inertia": self.inertia.tolist(),
+            "cleaning": list(self.cleaning),
         }
 
 
@@ -371,6 +458,12 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise PayloadFileError(f"payload file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise PayloadFileError(f"payload file {str(path)!r} is a folder, not a file") from None
+    except PermissionError:
+        raise PayloadFileError(f"payload file {str(path)!r} cannot be read (permission denied)") from None
+    except UnicodeDecodeError:
+        raise PayloadFileError(f"payload file {str(path)!r} is not a text (UTF-8 TOML) file") from None
     except tomllib.TOMLDecodeError as exc:
         raise PayloadFileError(f"payload file {str(path)!r} is not valid TOML: {exc}") from None
     unknown_top = set(data) - {"payload"}
@@ -380,20 +473,30 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
             + (f"; unknown top-level keys {sorted(unknown_top)}" if unknown_top else "")
         )
     table = data["payload"]
-    modules = table.pop("modules", None) if isinstance(table, dict) else None
+    if not isinstance(table, dict):
+        raise PayloadFileError(f"payload file {str(path)!r}: payload must be a [payload] table, got {table!r}")
+    modules = table.pop("modules", None)
     unknown = set(table) - _PAYLOAD_KEYS
     if unknown:
         raise PayloadFileError(
             f"payload file {str(path)!r}: unknown key(s) {sorted(unknown)} in [payload]; "
             f"valid keys are {sorted(_PAYLOAD_KEYS | {'modules'})}"
         )
-    if modules is not None and (not isinstance(modules, int) or isinstance(modules, bool)):
-        raise PayloadFileError(f"payload file {str(path)!r}: modules must be an integer, got {modules!r}")
+    if modules is not None and (not isinstance(modules, int) or isinstance(modules, bool) or modules < 1):
+        raise PayloadFileError(
+            f"payload file {str(path)!r}: modules must be a positive integer (the default number of "
+            f"modules), got {modules!r}"
+        )
     file_mass = table.get("mass", mass)
     if mass is not None:
         file_mass = mass
     if file_mass is None:
         raise PayloadFileError(f"payload file {str(path)!r}: [payload] needs mass = <kg>")
+    for key, kind, what in (("mass", (int, float), "a number of kg"), ("thickness", (int, float), "a number of m"),
+                            ("name", str, "a string"), ("mesh", str, "a file name (string)"),
+                            ("vertices", list, "a list of [x, y] pairs in metres")):
+        if key in table and (not isinstance(table[key], kind) or isinstance(table[key], bool)):
+            raise PayloadFileError(f"payload file {str(path)!r}: {key} must be {what}, got {table[key]!r}")
     name = table.get("name", path.stem)
     if "mesh" in table:
         mesh_path = (path.parent / table["mesh"]).resolve()
