@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from casadi_codesign.checks import check_count, check_seed
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import ParameterError
@@ -59,5 +60,10 @@ def get_formulation(name: str) -> Formulation:
 
 
 def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
-    """Run formulation ``formulation`` on ``problem``."""
-    return get_formulation(formulation)(problem, **options)
+    """Run formulation ``formulation`` on ``problem`` (seeds and start counts checked first)."""
+    fn = get_formulation(formulation)
+    if "seed" in options:
+        options["seed"] = check_seed(options["seed"], "seed of the random starts")
+    if "starts" in options:
+        options["starts"] = check_count(options["starts"], "starts (number of multi-start local searches)")
+    return fn(problem, **options)

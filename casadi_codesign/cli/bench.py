@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..benchmark import BACKENDS
+from .common import check_outputs, seed_arg
 
 
 def register(sub) -> None:
@@ -19,7 +20,7 @@ def register(sub) -> None:
     b.add_argument("--modules", default=None, help="comma-separated N values (default by mode)")
     b.add_argument("--backends", default=None, help=f"comma-separated backends (default {','.join(BACKENDS)})")
     b.add_argument("--no-optimization", action="store_true", help="skip the whole-optimization rows")
-    b.add_argument("--seed", type=int, default=0, help="seed of the perturbed layouts (default 0)")
+    b.add_argument("--seed", type=seed_arg, default=0, help="seed of the perturbed layouts (default 0)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_bench)
 
@@ -30,14 +31,18 @@ def _int_list(text: str | None):
     if text is None:
         return None
     try:
-        return [int(v) for v in text.split(",") if v.strip()]
+        values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ParameterError(f"--modules must be comma-separated integers like 2,4,8; got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ParameterError(f"--modules must be comma-separated positive integers like 2,4,8; got {text!r}")
+    return values
 
 
 def cmd_bench(args) -> int:
     from ..benchmark import markdown, run_benchmark, write_report
 
+    check_outputs(args, ("json",), ("out",))
     backends = tuple(b.strip() for b in args.backends.split(",")) if args.backends else BACKENDS
     report = run_benchmark(quick=args.quick, ns=_int_list(args.modules), backends=backends,
                            optimization=not args.no_optimization, seed=args.seed, progress=not args.quiet)

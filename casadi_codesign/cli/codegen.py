@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, build_problem
+from .common import add_problem_options, build_problem, check_outputs, count_arg
 
 
 def register(sub) -> None:
@@ -17,7 +17,7 @@ def register(sub) -> None:
                    help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
                         "~/.cache/casadi-codesign/<hash>)")
     p.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
-    p.add_argument("--iterations", type=int, default=None,
+    p.add_argument("--iterations", type=count_arg, default=None,
                    help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
     p.add_argument("--shift", type=float, default=None, help="Cayley shift gamma in 1/s (default: automatic)")
     p.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
@@ -31,6 +31,7 @@ def cmd_codegen(args) -> int:
     from ..cost import codegen
     from ..files import write_json_atomic
 
+    check_outputs(args, ("json",), ("out",))
     problem = build_problem(args)
     opts = codegen.CodegenOptions(
         shift=args.shift,
@@ -40,8 +41,7 @@ def cmd_codegen(args) -> int:
         name=args.name,
         **({"compiler_flags": tuple(args.cflags.split())} if args.cflags else {}),
     )
-    art = codegen.generate_library(problem, out_dir=args.out, options=opts, force=args.force)
-    fn, grad, spacing = art.load_direct()
+    art, (fn, grad, spacing) = codegen.load_verified(problem, out_dir=args.out, options=opts, force=args.force)
     cost = codegen.CompiledCost(problem, fn, grad, art.options, "c", artifact=art, spacing=spacing)
     check = cost.evaluate(problem.evenly_spaced())
     ref = problem.evaluate(problem.evenly_spaced(), backend="python")
@@ -49,6 +49,7 @@ def cmd_codegen(args) -> int:
     lines = [
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
         f"({'reused, unchanged problem' if art.reused else f'generated in {art.generate_seconds:.2f} s, compiled in {art.compile_seconds:.2f} s'})",
+        *([f"  rebuilt        {art.rebuilt}"] if art.rebuilt else []),
         f"  source         {art.source}",
         f"  header         {art.header}",
         f"  library        {art.library}",

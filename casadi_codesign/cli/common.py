@@ -7,9 +7,42 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import check_count, check_output_dir, check_output_file, check_seed, safe_slug
 from ..errors import ParameterError
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of ``--seed``: a non-negative integer."""
+    try:
+        return check_seed(int(text))
+    except (ValueError, ParameterError):
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer like 0 or 42, got {text!r}") from None
+
+
+def count_arg(text: str) -> int:
+    """argparse type of counts (``--modules``, ``--starts``, ...): an integer >= 1."""
+    try:
+        return check_count(int(text), "count")
+    except (ValueError, ParameterError):
+        raise argparse.ArgumentTypeError(f"must be a positive integer like 1 or 4, got {text!r}") from None
+
+
+def check_outputs(args, files: tuple = ("json", "plot", "csv"), dirs: tuple = ()) -> None:
+    """Check every output path given in ``args`` before any computation (plain-words errors).
+
+    ``files`` and ``dirs`` name the ``args`` attributes holding file and folder paths;
+    unset ones are skipped.
+    """
+    for key in files:
+        value = getattr(args, key, None)
+        if value:
+            check_output_file(value, f"--{key.replace('_', '-')}")
+    for key in dirs:
+        value = getattr(args, key, None)
+        if value:
+            check_output_dir(value, f"--{key.replace('_', '-')}")
 
 
 def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -> None:
@@ -18,7 +51,7 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -
     g.add_argument("--payload", default="panel-a",
                    help="preset name (panel-a, panel-b, panel-c, pallet), payload TOML, or mesh file "
                         "(STL/OBJ/PLY, with --mass); default panel-a")
-    g.add_argument("--modules", "-n", type=int, default=None,
+    g.add_argument("--modules", "-n", type=count_arg, default=None,
                    help="number of quadcopter modules (default: the preset's or file's, else 4)")
     g.add_argument("--mass", type=float, default=None, help="payload mass in kg (required for a mesh)")
     g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default="unit",
@@ -47,7 +80,7 @@ def build_problem(args):
     from ..vehicle.thrust_module import ThrustModule
 
     payload, modules = load_payload(args.payload, args.mass)
-    n = args.modules if args.modules is not None else (modules or 4)
+    n = args.modules if args.modules is not None else (4 if modules is None else modules)
     overrides = {
         k: v for k, v in {
             "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
@@ -69,8 +102,14 @@ def parse_theta(text: str) -> np.ndarray:
     return np.array(values)
 
 
-def default_plot_path(stem: str) -> Path:
-    return Path.cwd() / f"{stem}.png"
+def default_plot_path(name: str, suffix: str = "-layout.png") -> Path:
+    """``./<slug of name><suffix>``: a default output file always directly in the working directory.
+
+    ``name`` (a payload name from a file) is reduced to a safe slug
+    (:func:`~casadi_codesign.checks.safe_slug`), so ``"../x"``, ``"/etc/x"`` or ``"a/b"``
+    never leave the working directory or create folders.
+    """
+    return Path.cwd() / f"{safe_slug(name)}{suffix}"
 
 
 def summary_lines(ev, header: str) -> list[str]:
@@ -97,4 +136,8 @@ def summary_lines(ev, header: str) -> list[str]:
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
     res = ev.residuals()
     lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
+    for note in prob.payload.cleaning:
+        lines.append(f"  outline        {note}")
+    for warning in ev.disagreements():
+        lines.append(f"  WARNING        {warning}")
     return lines

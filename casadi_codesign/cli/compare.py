@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
-from .common import add_problem_options, build_problem
+from .common import add_problem_options, build_problem, check_outputs, count_arg, seed_arg
 
 
 def register(sub) -> None:
@@ -22,8 +22,8 @@ def register(sub) -> None:
     add_problem_options(p, with_backend=False)
     p.add_argument("--formulations", default=None,
                    help=f"comma-separated subset (default all: {','.join(formulations.names())})")
-    p.add_argument("--starts", type=int, default=4, help="multi-start local searches per formulation (default 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
@@ -46,6 +46,7 @@ def cmd_compare(args) -> int:
             )
     if args.starts < 1:
         raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
+    check_outputs(args, ("json",))
     problem = build_problem(args)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
     print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, build_problem, parse_theta, summary_lines
+from .common import add_problem_options, build_problem, check_outputs, parse_theta, summary_lines
 
 
 def register(sub) -> None:
@@ -18,6 +18,7 @@ def cmd_evaluate(args) -> int:
     from ..files import write_json_atomic
     from ..plots.layout import plot_layout
 
+    check_outputs(args, ("json", "plot"))
     problem = build_problem(args)
     ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")
     print("\n".join(summary_lines(ev, "layout evaluation")))

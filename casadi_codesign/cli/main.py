@@ -16,8 +16,15 @@ from . import bench, codegen, compare, evaluate, optimize, simulate, study
 COMMAND_MODULES = (optimize, evaluate, simulate, study, codegen, bench, compare)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (with a pointer to ``--help``), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="casadi-codesign",
         description="Layout and LQR co-design of N quadcopters rigidly attached around a payload.",
     )
@@ -32,11 +39,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code == 2:  # a usage error, already printed as one line
+            return 2
+        raise  # --help, --version
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    import faulthandler
+    import warnings
+
     from ..threads import single_threaded_blas
+
+    # A crash in native code (a solver, a loaded library) must not end the process silently.
+    if not faulthandler.is_enabled():
+        faulthandler.enable(all_threads=False)
+
+    # Warnings of the package (a rebuilt cache, a scipy fallback) as one plain line each.
+    warnings.formatwarning = lambda message, category, *a, **k: f"casadi-codesign: warning: {message}\n"
 
     try:
         # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
@@ -50,8 +72,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"casadi-codesign {args.command}: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:
-        print(f"casadi-codesign {args.command}: error: {exc}", file=sys.stderr)
+        print(f"casadi-codesign {args.command}: error: {_os_error_text(exc)}", file=sys.stderr)
         return 2
+
+
+def _os_error_text(exc: OSError) -> str:
+    """An operating-system error in plain words, naming the path (no ``[Errno N]``)."""
+    what = exc.strerror or str(exc)
+    if exc.filename is not None:
+        return f"cannot use {str(exc.filename)!r}: {what.lower()}"
+    return what
 
 
 if __name__ == "__main__":  # pragma: no cover

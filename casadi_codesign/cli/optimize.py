@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, build_problem, default_plot_path, summary_lines
+from ..checks import check_output_file
+from .common import (
+    add_problem_options,
+    build_problem,
+    check_outputs,
+    count_arg,
+    default_plot_path,
+    seed_arg,
+    summary_lines,
+)
 
 
 def register(sub) -> None:
@@ -13,8 +22,8 @@ def register(sub) -> None:
 
     p.add_argument("--formulation", default=formulations.DEFAULT,
                    help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
-    p.add_argument("--starts", type=int, default=8, help="number of multi-start local searches (default 8)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument("--starts", type=count_arg, default=8, help="number of multi-start local searches (default 8)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     p.add_argument("--json", metavar="PATH", help="write the full result as JSON")
     p.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the layout")
@@ -27,6 +36,9 @@ def cmd_optimize(args) -> int:
     from ..files import write_json_atomic
     from ..plots.layout import plot_layout
 
+    check_outputs(args, ("json", "plot"))
+    if not args.no_plot and not args.plot:
+        check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
     design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
                                 backend=args.backend, progress=not args.quiet)
@@ -36,7 +48,7 @@ def cmd_optimize(args) -> int:
                  f"status {design.status}")
     print("\n".join(lines))
     if not args.no_plot:
-        path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))
+        path = plot_layout(ev, args.plot or default_plot_path(problem.payload.name))
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
-from .common import add_problem_options, build_problem, parse_theta
+from .common import add_problem_options, build_problem, check_outputs, count_arg, parse_theta, seed_arg
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -34,11 +34,11 @@ def register(sub) -> None:
     p.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
-    p.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="noise and gust seed (default 0)")
     p.add_argument("--noise-intensity", type=float, default=NOMINAL_INTENSITY,
                    help=f"white-noise intensity W = s*I of the disturbance (default {NOMINAL_INTENSITY}; 0 for none)")
     p.add_argument("--control-rate", type=float, default=200.0, help="controller rate in Hz (default 200)")
-    p.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
+    p.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
     p.add_argument("--controller", choices=("h2", "hinf"), default="h2",
                    help="feedback gain: the design's LQR (h2, default) or H-infinity state feedback")
     p.add_argument("--gamma-factor", type=float, default=1.1,
@@ -85,6 +85,7 @@ def run_from_args(args):
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
+    check_outputs(args, ("json", "plot", "csv"))
     problem = build_problem(args)
     evaluation = problem.evaluate(parse_theta(args.theta))
     wind = None

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .common import check_outputs, count_arg
+
 
 def _target_help() -> str:
     return "study TOML file, or its SQLite database (status/export/report only)"
@@ -24,7 +26,7 @@ def register(sub) -> None:
     r.add_argument("file", help="study TOML file")
     r.add_argument("--executor", default="processes", choices=("serial", "processes", "dask"),
                    help="where cases run (default processes); results are identical on all")
-    r.add_argument("--workers", type=int, default=None, help="worker processes (default: available CPUs)")
+    r.add_argument("--workers", type=count_arg, default=None, help="worker processes (default: available CPUs)")
     r.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (with --executor dask; "
                         "default: a LocalCluster)")
@@ -88,6 +90,7 @@ def _write_json(path, data) -> None:
 def cmd_run(args) -> int:
     from ..study import Study, load_results
 
+    check_outputs(args, ("json", "database"))
     study = Study.from_file(args.file, database=args.database)
     n = len(study.cases)
     extra = f" ({study.spec.duplicates} duplicate definitions merged)" if study.spec.duplicates else ""
@@ -116,6 +119,7 @@ def cmd_run(args) -> int:
 def cmd_status(args) -> int:
     from ..study import Study
 
+    check_outputs(args, ("json",))
     if not (_is_database(args.file) and args.database is None):
         study = Study.from_file(args.file, database=args.database)
         if not study.database.exists():
@@ -144,6 +148,7 @@ def cmd_status(args) -> int:
 
 
 def cmd_export(args) -> int:
+    check_outputs(args, ("json", "csv", "parquet"))
     results, _ = _open(args)
     try:
         target = args.csv or args.parquet
@@ -158,6 +163,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_report(args) -> int:
+    check_outputs(args, ("json",), ("out",))
     results, default_out = _open(args)
     try:
         summary = results.report(args.out or default_out)

@@ -34,6 +34,10 @@ def load_payload(spec: str | Path, mass: float | None = None) -> tuple[Payload, 
         payload, modules = preset(spec_s)
         return (payload if mass is None else payload.with_mass(mass)), modules
     path = Path(spec_s)
+    if path.is_dir():
+        raise PayloadFileError(
+            f"payload {spec_s!r} is a folder; give a preset name, a payload .toml file or a mesh file"
+        )
     suffix = path.suffix.lower()
     if suffix == ".toml":
         return load_payload_file(path, mass)

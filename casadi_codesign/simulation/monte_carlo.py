@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from ..checks import check_seed
 from ..cost.margin import input_covariance_factor
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX
@@ -153,7 +154,7 @@ def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs:
     step_fn = loop.step_function(h, 1, None, None)
     m = min(chunk, n)
     batch = step_fn.mapaccum(m).map(runs)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     L = noise_factor(W) / math.sqrt(h)
     x = np.zeros((NX, runs))
     zeros_ref = np.zeros((NX, m * runs))
@@ -237,7 +238,7 @@ def predicted_saturation(ubar: np.ndarray, K: np.ndarray, S2: np.ndarray, u_min:
     p_low[live] = ndtr(-(ubar[live] - u_min) / sigma[live])
     p_high[live] = ndtr(-(u_max - ubar[live]) / sigma[live])
     facets = np.column_stack([p_low, p_high]).ravel()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     hits = 0
     done = 0
     while done < samples:

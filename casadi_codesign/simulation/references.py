@@ -180,3 +180,13 @@ class SimulationOptions:
     def steps(self) -> int:
         """Number of controller periods."""
         return int(round(self.duration / self.control_period))
+
+    def memory_estimate(self, n_inputs: int) -> int:
+        """Bytes a run with ``n_inputs`` rotors holds at its peak (time series and noise, doubles).
+
+        Per controller period: time, state, reference and wind samples, commanded and
+        applied thrusts, the distance to saturation, and 6 noise samples per RK4 step
+        (twice: the draw and its scaled copy).
+        """
+        per_step = 1 + 3 * NX + 3 + 3 * n_inputs + 2 + 2 * 6 * self.substeps
+        return 8 * per_step * (self.steps + 1)

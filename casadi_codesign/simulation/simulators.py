@@ -61,11 +61,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..checks import check_seed
 from ..control.lqr import closed_loop_covariance
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX, RigidBodyModel, rotation_matrix
 from .arguments import finite_number
 from .disturbances import AddedMass, Wind
+from .memory import check_memory
 from .noise import intensity_matrix, mahalanobis_to_saturation, noise_factor, van_loan
 from .references import SimulationOptions
 
@@ -322,6 +324,9 @@ class ClosedLoop:
             initial_state: np.ndarray | None = None) -> SimulationResult:
         """Simulate one run (see the module docstring)."""
         opt = options or SimulationOptions()
+        check_memory(opt.memory_estimate(self.problem.n_inputs),
+                     f"{opt.steps:,} controller steps ({opt.duration:g} s at {1 / opt.control_period:g} Hz, "
+                     f"{opt.substeps} RK4 substep(s))", "shorten --duration or lower --control-rate / --substeps")
         n, dt, sub = opt.steps, opt.control_period, opt.substeps
         h = dt / sub
         t = np.arange(n) * dt
@@ -477,7 +482,9 @@ def simulate_linear(evaluation, duration: float, step: float = 0.05, intensity=1
     Phi, Qh = van_loan(Af, Bd @ W @ Bd.T, step)
     G = noise_factor(Qh)
     n = int(round(duration / step))
-    rng = np.random.default_rng(seed)
+    check_memory(8 * (runs * (n + 1) * NX + 4 * runs * NX), f"{runs} runs of {n:,} steps",
+                 "use fewer runs or a shorter duration")
+    rng = np.random.default_rng(check_seed(seed))
     x = np.zeros((runs, NX)) if initial_state is None else np.tile(np.asarray(initial_state, float), (runs, 1))
     out = np.empty((runs, n, NX))
     for k in range(n):

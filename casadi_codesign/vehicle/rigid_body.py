@@ -65,6 +65,10 @@ DISTURBANCE_MODELS = ("unit", "physical")
 NX, ND = 12, 6
 #: Names of the 12 states in the order of :class:`RigidBodyModel`.
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
+#: Largest accepted ``|theta|`` (rad): 16 turns.  Angles are periodic, so anything
+#: beyond a few turns is a unit or input mistake (and far beyond it, cos/sin lose all
+#: precision and degrees overflow).
+MAX_ABS_ANGLE = 32 * np.pi
 
 
 def rotation_matrix(rpy):
@@ -243,5 +247,12 @@ class RigidBodyModel:
                 f"give exactly {self.n_modules} comma-separated radians"
             )
         if not np.all(np.isfinite(th)):
-            raise ParameterError(f"theta must be finite, got {th.tolist()}")
+            raise ParameterError(f"theta must be finite radians, got {th.tolist()}")
+        if np.any(np.abs(th) > MAX_ABS_ANGLE):
+            bad = float(th[np.argmax(np.abs(th))])
+            raise ParameterError(
+                f"theta = {bad:.6g} rad is {abs(bad) / (2 * np.pi):.3g} turns: attachment angles are radians "
+                f"within ±{MAX_ABS_ANGLE:.0f} rad (±{MAX_ABS_ANGLE / (2 * np.pi):.0f} turns); wrap it to [0, 2π) "
+                "or check whether it was given in degrees"
+            )
         return th
