@@ -110,3 +110,16 @@ def test_connect_timeout_must_be_a_positive_number(timeout):
 
     with pytest.raises(ExecutorError, match="--connect-timeout must be a positive number"):
         make_executor("dask", workers=1, connect_timeout=timeout)
+
+
+def test_a_case_whose_margin_paths_disagree_says_so(tmp_path, monkeypatch):
+    from casadi_codesign.cost.problem import Evaluation
+
+    monkeypatch.setattr(Evaluation, "disagreements", lambda self: ["margin from the 8N QPs differs (forced)"])
+    path = tmp_path / "faults.toml"
+    path.write_text(CHEAP.split("[[cases]]")[0] + "[[cases]]" + CHEAP.split("[[cases]]")[1])
+    study = Study.from_file(path)
+    study.run(executor="serial", progress=False)
+    with load_results(study.database) as results:
+        (row,) = results.rows()
+    assert row["status"] == "done" and "WARNING: margin from the 8N QPs differs" in row["solver_status"]

@@ -93,7 +93,9 @@ def run_case(task: dict) -> dict:
             spacing_violation=float(problem.spacing_violation(design.theta)),
             total_mass=float(ev.mass),
             evaluations=int(design.evaluations),
-            solver_status=str(design.status),
+            # Two internal margin paths that disagree are said so in the record.
+            solver_status=str(design.status)
+            + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
         )
     except Exception as exc:  # a failing case is recorded with its message; the study goes on
         record.update(status="failed", error=_error_text(exc))
