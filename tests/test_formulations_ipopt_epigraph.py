@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from casadi_codesign import ParameterError, Problem, formulations, load_payload
+from casadi_codesign import ParameterError, Problem, ThrustModule, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE
 from casadi_codesign.formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulations, rel_diff
 from casadi_codesign.threads import single_threaded_blas
@@ -39,10 +39,12 @@ def _check_comparison(comp):
     assert bound >= kkt.margin * (1 - MARGIN_RTOL)
 
 
-@pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
-def test_formulations_agree_on_presets(name):
+# panel-c needs four starts: the keep-out windows leave it a local optimum (0.16982) that IPOPT's
+# second start lands in, while the third reaches the optimum (0.179663).
+@pytest.mark.parametrize("name, starts", [("panel-a", 2), ("panel-b", 2), ("panel-c", 4)])
+def test_formulations_agree_on_presets(name, starts):
     payload, n = load_payload(name)
-    comp = compare_formulations(Problem(payload, n), starts=2, seed=0)
+    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0)
     _check_comparison(comp)
 
 
@@ -62,11 +64,16 @@ def test_formulations_agree_on_more_random_polygons(seed):
 
 
 def test_spacing_constraint_binds_and_is_respected():
-    # Square panel, 4 modules: unconstrained optimum has neighbours 0.60 m apart; ask for 0.70 m.
+    # Square panel, 4 modules on 0.4 m rods (so the payload keep-out does not bind), unit model: the
+    # unconstrained optimum (edge midpoints) has neighbours 0.884 m apart; ask for 0.95 m.  (Under the
+    # force/torque model the optimum is the corners, already the most spread-out layout.)
     payload, _ = load_payload("panel-a")
-    problem = Problem(payload, 4, clearance=0.70)
+    module = ThrustModule(rod_length=0.4)
+    problem = Problem(payload, 4, module=module, clearance=0.95, disturbance="unit")
     with single_threaded_blas():
-        free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1)
+        free = formulations.solve(
+            Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"), "ipopt-closed-form", starts=1
+        )
         d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
         nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum

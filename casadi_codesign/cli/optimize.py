@@ -15,8 +15,11 @@ from .common import (
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
-                       description="Optimize the attachment angles of the modules and the LQR controller.")
+    p = sub.add_parser("optimize", help="find the buildable layout with the largest saturation margin",
+                       description="Optimize the attachment angles of the modules and the LQR controller, "
+                                   "keeping every rotor off the payload and the modules apart. Exit status 0 "
+                                   "when a feasible, buildable layout was found, 1 when no start found one "
+                                   "(the result is still printed and written), 2 on bad input.")
     add_problem_options(p)
     from .. import formulations
 
@@ -46,10 +49,17 @@ def cmd_optimize(args) -> int:
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, "
                  f"status {design.status}")
+    if design.message:
+        lines.append(f"  message        {design.message}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(ev, args.plot or default_plot_path(problem.payload.name))
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")
+    if not design.ok:
+        import sys
+
+        print(f"casadi-codesign optimize: {design.status}: {design.message}", file=sys.stderr)
+        return 1
     return 0

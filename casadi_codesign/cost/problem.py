@@ -26,13 +26,18 @@ import numpy as np
 from ..control.lqr import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
 from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.geometry import Payload
+from ..vehicle.keepout import ClearanceReport, clearance_report
 from ..vehicle.rigid_body import RigidBodyModel
 from ..vehicle.thrust_module import ThrustModule
 from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
+from .layout_checks import LayoutChecks
 from .margin import MarginResult, closed_form_margin
 from .tolerances import HOVER_TOLERANCE
 
-__all__ = ["Weights", "Problem", "Evaluation", "canonical_theta"]
+__all__ = ["Weights", "Problem", "Evaluation", "canonical_theta", "DISTURBANCE_AXES"]
+
+#: Disturbance channels in the order of ``d = [f_d, t_d]`` (:mod:`casadi_codesign.vehicle.rigid_body`).
+DISTURBANCE_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 
 _WRENCH_AXES = ("total thrust", "roll torque", "pitch torque", "yaw torque")
 
@@ -117,8 +122,10 @@ class Evaluation:
     """Every intermediate of one pass of the pipeline for one layout (SI units).
 
     ``margin`` is the backend's value; ``margin_closed_form`` is always present and
-    ``margin_qp`` when the QP backend ran.  ``feasible`` is ``False`` when the hover
-    thrust leaves the box (the margin is then negative, never clipped).
+    ``margin_qp`` when the QP backend ran.  ``hover_feasible`` is ``False`` when the
+    hover thrust leaves the box (the margin is then negative, never clipped);
+    ``buildable`` when the keep-out geometry holds (payload clearance and module
+    spacing, :mod:`casadi_codesign.vehicle.keepout`); ``feasible`` is both.
     """
 
     problem: Problem
@@ -138,6 +145,7 @@ class Evaluation:
     com: np.ndarray
     inertia: np.ndarray
     hover_residual: float
+    clearance: ClearanceReport | None = None
     seconds: float = 0.0
     #: Result of a generated-cost backend (``"casadi"``, ``"c"``; :class:`.codegen.CostResult`).
     generated: GeneratedResult | None = None
@@ -174,9 +182,45 @@ class Evaluation:
         return self.qp.margin if self.backend == "qp" and self.qp is not None else self.closed_form.margin
 
     @property
-    def feasible(self) -> bool:
+    def hover_feasible(self) -> bool:
+        """Hover thrust inside the rotor limits."""
         m = self.problem.module
         return bool(np.all(self.ubar >= m.thrust_min) and np.all(self.ubar <= m.thrust_max))
+
+    @property
+    def buildable(self) -> bool:
+        """Payload clearance and module spacing both hold (:mod:`.keepout`)."""
+        return self.clearance.buildable
+
+    @property
+    def payload_clearance(self) -> float:
+        """Least module-disk-to-outline distance minus the rotor gap, m (negative: overlap)."""
+        return self.clearance.payload_clearance
+
+    @property
+    def feasible(self) -> bool:
+        """Every constraint holds: hover thrust inside the limits and the layout buildable."""
+        return self.hover_feasible and self.buildable
+
+    def binding_variance_share(self) -> dict:
+        r"""Share of the binding rotor's thrust variance contributed by each disturbance axis.
+
+        The Lyapunov equation is linear in :math:`B_d B_d^T = \sum_a b_a b_a^T` (columns
+        :math:`b_a` of ``B_d``, unit intensity), so :math:`S_2 = \sum_a S_2^{(a)}` with
+        :math:`A_f S_2^{(a)} + S_2^{(a)} A_f^T + b_a b_a^T = 0`, and the binding rotor
+        ``k`` has :math:`\Sigma_u[k,k] = \sum_a (K S_2^{(a)} K^T)_{kk}`.  Returns
+        ``{fx, fy, fz, tx, ty, tz}``, summing to 1.
+        """
+        k = self.closed_form.rotor
+        Af = self.A - self.B @ self.K
+        parts = []
+        for a in range(self.Bd.shape[1]):
+            b = self.Bd[:, a : a + 1]
+            S2a = closed_loop_covariance(Af, b, np.eye(1)).S2
+            parts.append(float(self.K[k] @ S2a @ self.K[k]))
+        total = sum(parts)
+        return {ax: (p / total if total > 0 else float("nan")) for ax, p in zip(DISTURBANCE_AXES, parts)}
+
 
     @property
     def mass(self) -> float:
@@ -250,11 +294,22 @@ class Evaluation:
             "h2_cost": self.h2_cost,
             "mass": self.mass,
             "feasible": self.feasible,
+            "hover_feasible": self.hover_feasible,
+            "buildable": self.buildable,
+            "payload_clearance": self.payload_clearance,
+            "spacing_clearance": self.clearance.to_dict()["spacing_clearance"],
+            "violations": [v.to_dict() for v in self.clearance.violations],
             "binding_rotor": self.closed_form.rotor,
             "binding_bound": self.closed_form.bound,
+            "binding_variance_share": self.binding_variance_share(),
             "hover_thrust": self.ubar.tolist(),
             "com": self.com.tolist(),
             "module_centres": self.module_centres[:2].T.tolist(),
+            "rotor_positions": self.rotor_positions[:2].T.tolist(),
+            "payload_outline": prob.payload.outline.tolist(),
+            "propeller_radius": prob.module.propeller_radius,
+            "hub_radius": prob.module.hub_radius,
+            "rotor_gap": prob.module.rotor_gap,
             "clearance": prob.clearance,
             "spacing_violation": prob.spacing_violation(self.theta),
             "closed_loop_stability_margin": self.lqr.stability_margin,
@@ -287,7 +342,7 @@ class Evaluation:
 
 
 @dataclass(eq=False)
-class Problem:
+class Problem(LayoutChecks):
     """One co-design problem: a payload, N modules of one type, weights, a disturbance model.
 
     Raises
@@ -301,7 +356,7 @@ class Problem:
     n_modules: int
     module: ThrustModule = field(default_factory=ThrustModule)
     weights: Weights = field(default_factory=Weights)
-    disturbance: str = "unit"
+    disturbance: str = "physical"
     clearance: float | None = None
 
     def __post_init__(self) -> None:
@@ -310,7 +365,7 @@ class Problem:
         self.model = RigidBodyModel(self.payload, self.module, self.n_modules, self.disturbance)
         self.n_modules = self.model.n_modules
         if self.clearance is None:
-            self.clearance = 2.0 * self.module.footprint_radius
+            self.clearance = 2.0 * self.module.footprint_radius + self.module.rotor_gap
         if not (isinstance(self.clearance, (int, float)) and math.isfinite(self.clearance) and self.clearance >= 0):
             raise ParameterError(
                 f"module clearance must be a non-negative distance in metres, got {self.clearance!r}"
@@ -347,45 +402,6 @@ class Problem:
     @property
     def n_inputs(self) -> int:
         return 4 * self.n_modules
-
-    def module_centre_curve(self, samples: int = 2048) -> np.ndarray:
-        """Points the module centres can occupy (outline pushed out by the rod), shape (samples, 2)."""
-        from ..payload.geometry import ray_exit_distance
-
-        phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-        reach = ray_exit_distance(phi, self.payload.outline) + self.module.rod_length
-        return np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
-
-    def _check_room(self) -> None:
-        """Refuse N modules that cannot all be ``clearance`` apart on the module-centre curve.
-
-        Consecutive modules along the closed curve are joined by arcs at least as long
-        as their chords, so ``N * clearance <= perimeter`` is necessary.
-        """
-        if self.n_modules < 2 or self.clearance == 0:
-            return
-        pts = self.module_centre_curve()
-        perimeter = float(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1).sum())
-        if self.n_modules * self.clearance > perimeter:
-            raise ParameterError(
-                f"payload {self.payload.name!r} is too small for {self.n_modules} modules: the module "
-                f"centres' curve is {perimeter:.3f} m long but {self.n_modules} modules need "
-                f"{self.n_modules * self.clearance:.3f} m at clearance {self.clearance:.3f} m; "
-                f"use at most {int(perimeter // self.clearance)} modules, a longer rod, or a smaller clearance"
-            )
-
-    def module_distances(self, theta) -> np.ndarray:
-        """Distances between module centres (m) for every pair ``i < j``, shape (N(N-1)/2,)."""
-        th = self.model.check_theta(theta)
-        centres = self.model.geometry(th)[0].full()[:2].T
-        i, j = np.triu_indices(self.n_modules, 1)
-        return np.linalg.norm(centres[i] - centres[j], axis=1)
-
-    def spacing_violation(self, theta) -> float:
-        """``sum_ij max(0, clearance - |c_i - c_j|)`` in metres: zero when no modules overlap."""
-        if self.n_modules < 2:
-            return 0.0
-        return float(np.clip(self.clearance - self.module_distances(theta), 0.0, None).sum())
 
     @property
     def u_min(self) -> float:
@@ -456,6 +472,8 @@ class Problem:
         # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
         generated = backend_impl.evaluate(self, th)
         centres, rotors, com, J_c, _ = self.model.geometry(th)
+        report = clearance_report(self.payload.outline, centres.full()[:2].T, rotors.full()[:2].T, self.module,
+                                  self.clearance)
         return Evaluation(
             problem=self,
             theta=th,
@@ -474,6 +492,7 @@ class Problem:
             com=com.full().ravel(),
             inertia=J_c.full(),
             hover_residual=hover_res,
+            clearance=report,
             seconds=time.perf_counter() - t0,
             generated=generated,
         )

@@ -126,7 +126,7 @@ CASE_FIELDS: dict[str, tuple] = {
     "thrust_max": (lambda v, w: _check_float(v, w), "upper rotor thrust u_h, N"),
     "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
     "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
-    "disturbance": (_check_disturbance, "unit or physical"),
+    "disturbance": (_check_disturbance, "physical or unit"),
     "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
     "formulation": (_check_formulation, "name in casadi_codesign.formulations.FORMULATIONS"),
     "backend": (_check_backend, "cost backend in casadi_codesign.cost.COST_BACKENDS"),
@@ -138,7 +138,7 @@ CASE_FIELDS: dict[str, tuple] = {
 #: Values used when neither [defaults] nor a case sets a field.
 FIELD_DEFAULTS = {
     "payload": "panel-a",
-    "disturbance": "unit",
+    "disturbance": "physical",
     "formulation": "nelder-mead",
     "backend": "python",
     "starts": 4,
