@@ -188,16 +188,19 @@ def test_output_file_checks_name_the_path_and_the_problem(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write into read-only folders")
-def test_output_file_in_read_only_folder(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        with pytest.raises(ParameterError, match="not writable"):
-            check_output_file(ro / "x.json", "--json")
-    finally:
-        ro.chmod(0o700)
+def test_output_file_in_unwritable_folder(tmp_path):
+    # A folder no process may create files in, root included: the probe write fails.
+    with pytest.raises(ParameterError, match="files cannot be created in the folder '/proc'"):
+        check_output_file(Path("/proc") / "x.json", "--json")
+    if os.geteuid() != 0:  # permission bits bind only non-root users
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            with pytest.raises(ParameterError, match="not writable"):
+                check_output_file(ro / "x.json", "--json")
+        finally:
+            ro.chmod(0o700)
 
 
 @pytest.mark.parametrize(
