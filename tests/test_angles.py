@@ -54,9 +54,7 @@ def test_non_finite_and_absurd_angles_are_refused(args, needle, capsys):
 
 
 def test_both_units_at_once_and_absurd_wind_direction_are_refused(capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["evaluate", "--payload", "panel-b", "--theta", "1,2,3", "--theta-deg", "10,20,30"])
-    assert exc.value.code == 2
+    assert main(["evaluate", "--payload", "panel-b", "--theta", "1,2,3", "--theta-deg", "10,20,30"]) == 2
     assert "not allowed with argument" in capsys.readouterr().err
     assert (
         main(

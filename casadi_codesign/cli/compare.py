@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
-from .common import add_problem_options, design_lines, problem_and_theta
+from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta, seed_arg
 
 
 def register(sub) -> None:
@@ -23,8 +23,8 @@ def register(sub) -> None:
     s = p.add_argument_group("search")
     s.add_argument("--formulations", default=None,
                    help=f"comma-separated subset (default all: {','.join(formulations.names())})")
-    s.add_argument("--starts", type=int, default=4, help="multi-start local searches per formulation (default 4)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    s.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
+    s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     o = p.add_argument_group("output")
     o.add_argument("--json", metavar="PATH", help="write the comparison as JSON (default: not written)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -48,6 +48,7 @@ def cmd_compare(args) -> int:
             )
     if args.starts < 1:
         raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
+    check_outputs(args, ("json",))
     problem, _, loaded = problem_and_theta(args, need_theta=False)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
     print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "

@@ -6,6 +6,7 @@ from .common import (
     add_backend_option,
     add_problem_options,
     add_theta_options,
+    check_outputs,
     design_lines,
     problem_and_theta,
     summary_lines,
@@ -37,6 +38,7 @@ def cmd_evaluate(args) -> int:
     from ..files import write_json_atomic
     from ..plots.layout import plot_layout
 
+    check_outputs(args, ("json", "plot"))
     problem, theta, loaded = problem_and_theta(args)
     ev = problem.evaluate(theta, backend=args.backend if args.backend != "python" else "qp")
     print("\n".join(summary_lines(ev, "layout evaluation") + design_lines(loaded, theta, ev.margin_closed_form)))

@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+from ..checks import check_output_file
 from ..errors import ParameterError
-from .common import add_backend_option, add_problem_options, build_problem, default_plot_path, summary_lines
+from .common import (
+    add_backend_option,
+    add_problem_options,
+    build_problem,
+    check_outputs,
+    count_arg,
+    default_plot_path,
+    seed_arg,
+    summary_lines,
+)
 
 
 def register(sub) -> None:
@@ -20,12 +30,12 @@ def register(sub) -> None:
     s = p.add_argument_group("search")
     s.add_argument("--formulation", default=formulations.DEFAULT,
                    help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
-    s.add_argument("--starts", type=int, default=8, help="number of multi-start local searches (default 8)")
-    s.add_argument("--budget", type=int, default=None, metavar="N",
+    s.add_argument("--starts", type=count_arg, default=8, help="number of multi-start local searches (default 8)")
+    s.add_argument("--budget", type=count_arg, default=None, metavar="N",
                    help="budget of each local search: cost evaluations for nelder-mead (default 400 x modules), "
                         "IPOPT iterations for the ipopt formulations (default 500); a search that runs out says "
                         "so in its status")
-    s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     add_backend_option(s)
     o = p.add_argument_group("output")
     o.add_argument("--json", metavar="PATH",
@@ -41,6 +51,9 @@ def cmd_optimize(args) -> int:
     from ..files import write_json_atomic
     from ..plots.layout import plot_layout
 
+    check_outputs(args, ("json", "plot"))
+    if not args.no_plot and not args.plot:
+        check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
     budget = {}
     if args.budget is not None:
@@ -61,7 +74,7 @@ def cmd_optimize(args) -> int:
         lines.append("  WARNING        the search ran out of its budget: this layout may fall short of the best one")
     print("\n".join(lines))
     if not args.no_plot:
-        path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))
+        path = plot_layout(ev, args.plot or default_plot_path(problem.payload.name))
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")

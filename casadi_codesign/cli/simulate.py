@@ -7,7 +7,15 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
-from .common import add_problem_options, add_theta_options, design_lines, problem_and_theta
+from .common import (
+    add_problem_options,
+    add_theta_options,
+    check_outputs,
+    count_arg,
+    design_lines,
+    problem_and_theta,
+    seed_arg,
+)
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -36,13 +44,13 @@ def register(sub) -> None:
     f.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
     f.add_argument("--duration", type=float, default=None,
                    help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
-    f.add_argument("--seed", type=int, default=0, help="noise and gust seed (default 0)")
+    f.add_argument("--seed", type=seed_arg, default=0, help="noise and gust seed (default 0)")
     f.add_argument("--noise-intensity", type=float, default=None,
                    help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
                         f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
                         f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)")
     f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
-    f.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
+    f.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
     f.add_argument("--controller", choices=("h2", "hinf"), default="h2",
                    help="feedback gain: the design's LQR (h2) or H-infinity state feedback (default h2)")
     f.add_argument("--gamma-factor", type=float, default=1.1,
@@ -99,6 +107,7 @@ def run_from_args(args):
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
+    check_outputs(args, ("json", "plot", "csv"))
     from ..angles import check_degrees
 
     check_degrees([args.wind_direction], "--wind-direction")
