@@ -39,8 +39,13 @@ def register(sub) -> None:
                    help=f"white-noise intensity W = s*I of the disturbance (default {NOMINAL_INTENSITY}; 0 for none)")
     p.add_argument("--control-rate", type=float, default=200.0, help="controller rate in Hz (default 200)")
     p.add_argument("--substeps", type=int, default=1, help="RK4 steps per controller period (default 1)")
-    p.add_argument("--controller", choices=("h2", "hinf"), default="h2",
-                   help="feedback gain: the design's LQR (h2, default) or H-infinity state feedback")
+    p.add_argument("--controller", choices=("lqr", "lqi", "hinf", "h2"), default="lqr",
+                   help="feedback: the design's LQR (lqr, default; h2 is a synonym), the LQR with "
+                        "integrators on x, y, z and yaw (lqi, same weights plus --integral-weight), "
+                        "or H-infinity state feedback (hinf)")
+    p.add_argument("--integral-weight", type=float, default=None,
+                   help="lqi: integral weight kappa in 1/s, the integrators weighted like the position "
+                        "and yaw errors times kappa (default 0.5)")
     p.add_argument("--gamma-factor", type=float, default=1.1,
                    help="H-infinity: gamma as a multiple of the least feasible gamma (default 1.1)")
     w = p.add_argument_group("wind (scenario wind, or any scenario with --wind-speed)")
@@ -70,6 +75,7 @@ def register(sub) -> None:
 
 def run_from_args(args):
     """``(evaluation, result, record)`` for parsed ``simulate`` options (used by the CLI and tests)."""
+    from .control import INTEGRAL_WEIGHT, lqi_design_gain
     from .hinf import hinf_design_gain
     from .simulate import (
         Circle,
@@ -78,6 +84,7 @@ def run_from_args(args):
         added_mass_metrics,
         mahalanobis_to_saturation,
         scenario_options,
+        steady_offset,
         step_metrics,
         tracking_metrics,
     )
@@ -103,15 +110,23 @@ def run_from_args(args):
     from dataclasses import replace
 
     opts = replace(opts, substeps=args.substeps)
-    gain, record_extra = None, {}
-    if args.controller == "hinf":
+    gain, integral, record_extra = None, None, {}
+    controller = "lqr" if args.controller == "h2" else args.controller
+    if args.integral_weight is not None and controller != "lqi":
+        raise ParameterError("--integral-weight applies to --controller lqi only")
+    if controller == "lqi":
+        kappa = INTEGRAL_WEIGHT if args.integral_weight is None else args.integral_weight
+        integral = lqi_design_gain(evaluation, kappa)
+        record_extra["lqi"] = {"integral_weight": kappa, "integrated_states": ["x", "y", "z", "yaw"],
+                               "riccati_residual": integral.residual()}
+    if controller == "hinf":
         best, used = hinf_design_gain(evaluation, args.gamma_factor)
         gain = used.K
         record_extra["hinf"] = {
             "gamma_least": best.gamma, "gamma_infeasible": best.gamma_infeasible, "gamma_used": used.gamma,
             "iterations": best.iterations, "riccati_residual": used.residual(),
         }
-    loop = ClosedLoop(evaluation, gain, args.controller)
+    loop = ClosedLoop(evaluation, gain, controller, integral=integral)
     result = loop.run(opts, progress=not args.quiet)
     record = {
         "scenario": args.scenario,
@@ -132,10 +147,11 @@ def run_from_args(args):
     }
     W = opts.noise_intensity
     S2 = result.predicted_covariance
-    pred = predicted_saturation(evaluation.ubar, loop.K, S2, problem.u_min, problem.u_max, seed=args.seed)
+    pred = predicted_saturation(evaluation.ubar, loop.augmented_gain, loop.predicted_augmented_covariance(W),
+                                problem.u_min, problem.u_max, seed=args.seed)
     record["predicted_saturation"] = pred.to_dict()
     record["predicted_margin"] = (
-        float(evaluation.margin_closed_form / math.sqrt(W[0, 0])) if W[0, 0] > 0 and args.controller == "h2" else None
+        float(evaluation.margin_closed_form / math.sqrt(W[0, 0])) if W[0, 0] > 0 and controller == "lqr" else None
     )
     if args.scenario in ("hover", "wind"):
         if result.time.size and result.time[-1] > args.burn_in:
@@ -145,6 +161,9 @@ def run_from_args(args):
         record["predicted_covariance"] = S2.tolist()
         record["covariance_burn_in"] = args.burn_in
         record["state_order"] = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"]
+        record["rmse_about_mean"] = result.rmse(remove_mean=True)
+        if args.scenario == "wind":
+            record.update(steady_offset(result))
     if result.status == "ok" or result.time.size:
         try:
             if args.scenario == "step":
@@ -180,7 +199,7 @@ def cmd_simulate(args) -> int:
     evaluation, result, record = run_from_args(args)
     rm = record["rmse"]
     lines = [
-        f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {args.controller}, "
+        f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {record['controller']}, "
         f"seed {args.seed}",
         "  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(evaluation.theta)),
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),

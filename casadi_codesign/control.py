@@ -19,7 +19,29 @@ import scipy.linalg
 
 from .errors import RiccatiError
 
-__all__ = ["LQRSolution", "CovarianceSolution", "lqr", "closed_loop_covariance", "controllability_defect"]
+__all__ = [
+    "LQRSolution",
+    "CovarianceSolution",
+    "LQISolution",
+    "lqr",
+    "lqi",
+    "lqi_design_gain",
+    "closed_loop_covariance",
+    "controllability_defect",
+    "INTEGRATED_STATES",
+    "INTEGRAL_WEIGHT",
+]
+
+#: States whose error the integral-action controller integrates: x, y, z and yaw
+#: (indices in the state order of :mod:`.model`).
+INTEGRATED_STATES = (0, 1, 2, 8)
+#: 0.5 1/s: integral weight ``κ`` of :func:`lqi_design_gain`.  The integral of each
+#: integrated error is weighted like the error itself, times ``κ``: the integrators then
+#: act over a few seconds, slower than the LQR's position loop (its slowest poles are
+#: near 0.5–1 1/s on the presets), so the noise response changes little while a
+#: constant disturbance is removed within about ten seconds.  A design choice, not a
+#: value from the paper (which uses no integral action).
+INTEGRAL_WEIGHT = 0.5
 
 
 @dataclass(frozen=True)
@@ -174,3 +196,99 @@ def closed_loop_covariance(Af: np.ndarray, Bd: np.ndarray, intensity: np.ndarray
     if not np.all(np.isfinite(S2)):
         raise RiccatiError("the closed-loop Lyapunov equation returned non-finite values")
     return CovarianceSolution(Af, BdBdT, S2)
+
+
+@dataclass(frozen=True)
+class LQISolution:
+    r"""LQR with integral action (LQI) on selected states.
+
+    The plant :math:`\dot x = A x + B u` is augmented with integrators
+    :math:`\dot\xi = E x` (``E`` selects the integrated states), and the LQR of the
+    augmented system :math:`A_a = [[A, 0], [E, 0]]`, :math:`B_a = [B; 0]` with
+    :math:`Q_a = \mathrm{blkdiag}(Q, Q_i)` and the same ``R`` gives
+    :math:`u = -K_x x - K_i \xi`.  With a Hurwitz :math:`A_a - B_a K_a`, any constant
+    disturbance leaves :math:`E x = 0` at steady state (the integrators' derivative must
+    vanish there).
+
+    Attributes
+    ----------
+    augmented : LQRSolution
+        The LQR of the augmented system (``K`` has shape (m, n + n_i)).
+    integrated : tuple of int
+        Indices of the integrated states.
+    """
+
+    augmented: LQRSolution
+    integrated: tuple
+
+    @property
+    def K_state(self) -> np.ndarray:
+        """State block ``K_x``, shape (m, n)."""
+        return self.augmented.K[:, : self.augmented.A.shape[0] - len(self.integrated)]
+
+    @property
+    def K_integral(self) -> np.ndarray:
+        """Integrator block ``K_i``, shape (m, n_i)."""
+        return self.augmented.K[:, self.augmented.A.shape[0] - len(self.integrated):]
+
+    def residual(self) -> float:
+        return self.augmented.residual()
+
+    def steady_state(self, Bd: np.ndarray, disturbance: np.ndarray) -> np.ndarray:
+        r"""Steady state :math:`[x; \xi]` of the linear closed loop under a constant disturbance.
+
+        :math:`0 = (A_a - B_a K_a) x_a + [B_d; 0] d`, so
+        :math:`x_a = -(A_a - B_a K_a)^{-1} [B_d; 0] d`.
+        """
+        sol = self.augmented
+        n_a = sol.A.shape[0]
+        Bda = np.vstack([Bd, np.zeros((len(self.integrated), Bd.shape[1]))])
+        return -np.linalg.solve(sol.A - sol.B @ sol.K, Bda @ np.asarray(disturbance, dtype=float).reshape(-1))[:n_a]
+
+
+def lqi(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Qi: np.ndarray,
+        integrated=INTEGRATED_STATES) -> LQISolution:
+    """LQR with integrators on the states ``integrated`` (see :class:`LQISolution`).
+
+    ``Qi`` (n_i × n_i) weighs the integrator states.
+
+    Raises
+    ------
+    RiccatiError
+        When the augmented system has no stabilizing solution (e.g. an integrated
+        state the inputs cannot move, or ``Qi`` not positive definite on it).
+    """
+    integrated = tuple(int(i) for i in integrated)
+    n, n_i = A.shape[0], len(integrated)
+    Qi = np.asarray(Qi, dtype=float)
+    if Qi.shape != (n_i, n_i):
+        raise RiccatiError(f"Qi must be {n_i}x{n_i} (one row per integrated state), got shape {Qi.shape}")
+    E = np.zeros((n_i, n))
+    E[np.arange(n_i), integrated] = 1.0
+    Aa = np.block([[A, np.zeros((n, n_i))], [E, np.zeros((n_i, n_i))]])
+    Ba = np.vstack([B, np.zeros((n_i, B.shape[1]))])
+    Qa = np.block([[Q, np.zeros((n, n_i))], [np.zeros((n_i, n)), Qi]])
+    return LQISolution(lqr(Aa, Ba, Qa, R), integrated)
+
+
+def lqi_design_gain(evaluation, integral_weight: float = INTEGRAL_WEIGHT) -> LQISolution:
+    r"""The integral-action controller of a design: the design's LQR weights plus integrators.
+
+    Integrators on x, y, z and yaw (:data:`INTEGRATED_STATES`); their weights are the
+    design's position and yaw weights times ``integral_weight`` ``κ`` (1/s):
+    :math:`Q_i = \kappa^2\,\mathrm{diag}(c_{xy}^2, c_{xy}^2, c_z^2, c_\psi^2)` with the
+    paper's :math:`c_{xy} = 0.5`, :math:`c_z = 10`, :math:`c_\psi = 50` by default (the
+    diagonal of ``CᵀC`` on those states), and the same ``R = DᵀD``.
+    """
+    import math
+
+    from .errors import ParameterError
+
+    if not (isinstance(integral_weight, (int, float)) and math.isfinite(integral_weight) and integral_weight > 0):
+        raise ParameterError(f"the integral weight must be a positive number (1/s), got {integral_weight!r}")
+    prob = evaluation.problem
+    n_u = prob.n_inputs
+    C, D = prob.weights.C(n_u), prob.weights.D(n_u)
+    Q, R = C.T @ C, D.T @ D
+    q = np.diag(Q)[list(INTEGRATED_STATES)]
+    return lqi(evaluation.A, evaluation.B, Q, R, integral_weight**2 * np.diag(q))

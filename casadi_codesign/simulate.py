@@ -7,7 +7,12 @@ controller the layout's gain ``K`` (H2 by default, or any gain such as the H∞ 
 .. math:: u_\text{cmd}(t_k) = \bar u - K\,(x(t_k) - x_\text{ref}(t_k)), \qquad
           u(t) = \operatorname{clip}(u_\text{cmd}(t_k), u_l, u_h),\; t \in [t_k, t_k + \Delta)
 
-(the yaw error is wrapped to :math:`(-\pi, \pi]`).  The command is computed at the
+(the yaw error is wrapped to :math:`(-\pi, \pi]`).  With integral action (``lqi``, an
+:class:`.control.LQISolution`) the command is
+:math:`\bar u - K_x (x - x_\text{ref}) - K_i \xi` with integrator states
+:math:`\xi_{k+1} = \xi_k + \Delta\,E(x(t_k) - x_\text{ref}(t_k))` over the position and
+yaw errors, frozen in any period in which a rotor command is clipped (conditional
+integration, so saturation does not wind the integrators up).  The command is computed at the
 controller rate :math:`1/\Delta` and held (zero-order hold); every rotor is clipped to
 its thrust limits separately, and both the commanded and the applied thrusts are
 recorded.  Between controller instants the state is integrated with ``substeps``
@@ -90,6 +95,7 @@ __all__ = [
     "step_metrics",
     "added_mass_metrics",
     "tracking_metrics",
+    "steady_offset",
     "intensity_matrix",
 ]
 
@@ -551,11 +557,18 @@ class SimulationResult:
     def _window(self, start_time: float) -> np.ndarray:
         return self.time >= start_time - 1e-12
 
-    def rmse(self, start_time: float = 0.0) -> dict:
-        """Root-mean-square error of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on."""
+    def rmse(self, start_time: float = 0.0, remove_mean: bool = False) -> dict:
+        """Root-mean-square error of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on.
+
+        With ``remove_mean`` the mean error of each channel over the window is
+        subtracted first (the standard deviation about the mean): what is left once a
+        constant offset, such as a steady wind's, is set aside.
+        """
         e = self.error[self._window(start_time)]
         if e.shape[0] == 0:
             return {k: float("nan") for k in RMSE_CHANNELS}
+        if remove_mean:
+            e = e - e.mean(axis=0)
         return {k: float(np.sqrt(np.mean(e[:, i] ** 2))) for k, i in RMSE_CHANNELS.items()}
 
     @property
@@ -652,33 +665,62 @@ class ClosedLoop:
     gain : ndarray (4N, 12), optional
         Feedback gain; defaults to the design's LQR (H2) gain.
     controller : str
-        Label of the gain in the results (``"h2"``, ``"hinf"``, ...).
+        Label of the gain in the results (``"lqr"``, ``"lqi"``, ``"hinf"``, ...).
+    integral : LQISolution, optional
+        Integral-action controller (:func:`.control.lqi_design_gain`); its state block
+        replaces ``gain`` and its integrator block acts on integrators of the position
+        and yaw errors (see the module docstring).
     """
 
-    def __init__(self, evaluation, gain: np.ndarray | None = None, controller: str | None = None):
+    def __init__(self, evaluation, gain: np.ndarray | None = None, controller: str | None = None,
+                 integral=None):
         self.evaluation = evaluation
         self.problem = evaluation.problem
         self.theta = np.asarray(evaluation.theta, dtype=float)
         n_u = self.problem.n_inputs
+        if integral is not None:
+            if gain is not None:
+                raise ParameterError("give either a gain or an integral-action controller, not both")
+            gain = integral.K_state
         K = evaluation.K if gain is None else np.asarray(gain, dtype=float)
         if K.shape != (n_u, NX) or not np.all(np.isfinite(K)):
             raise ParameterError(f"gain must be a finite {n_u}x{NX} matrix, got shape {K.shape}")
         self.K = K
-        self.controller = controller or ("h2" if gain is None else "custom")
+        self.integrated = () if integral is None else tuple(integral.integrated)
+        self.K_integral = np.zeros((n_u, 0)) if integral is None else np.asarray(integral.K_integral, dtype=float)
+        self.controller = controller or ("lqi" if integral is not None else "lqr" if gain is None else "custom")
         self.ubar = np.asarray(evaluation.ubar, dtype=float)
-        Af = evaluation.A - evaluation.B @ K
+        # Closed loop of the linearised plant (augmented with the integrators for LQI).
+        n_i = len(self.integrated)
+        E = np.zeros((n_i, NX))
+        E[np.arange(n_i), list(self.integrated)] = 1.0
+        A, B = evaluation.A, evaluation.B
+        Ka = np.hstack([K, self.K_integral])
+        Af = np.block([[A - B @ K, -B @ self.K_integral], [E, np.zeros((n_i, n_i))]])
         if np.max(np.linalg.eigvals(Af).real) >= 0:
             raise ParameterError("the gain does not stabilize the linearised plant (max Re eig(A - B K) >= 0)")
         self.Af = Af
-        #: Predicted closed-loop state covariance at unit intensity, and rotor σ (unit intensity).
-        self.S2_unit = closed_loop_covariance(Af, evaluation.Bd).S2
-        self.sigma_unit = np.sqrt(np.clip(np.diag(K @ self.S2_unit @ K.T), 0.0, None))
+        self._Bd = np.vstack([evaluation.Bd, np.zeros((n_i, evaluation.Bd.shape[1]))])
+        #: Predicted closed-loop state covariance at unit intensity (12×12; for LQI the
+        #: plant block of the augmented loop), and rotor σ (unit intensity).
+        S2a = closed_loop_covariance(Af, self._Bd).S2
+        self.S2_unit = S2a[:NX, :NX]
+        self.sigma_unit = np.sqrt(np.clip(np.diag(Ka @ S2a @ Ka.T), 0.0, None))
         self._plants: dict = {}
         self._steps: dict = {}
 
     def predicted_covariance(self, W) -> np.ndarray:
         """Stationary covariance of the linearised closed loop for intensity ``W`` (Lyapunov)."""
-        return closed_loop_covariance(self.Af, self.evaluation.Bd, intensity_matrix(W)).S2
+        return self.predicted_augmented_covariance(W)[:NX, :NX]
+
+    @property
+    def augmented_gain(self) -> np.ndarray:
+        """``[K_x, K_i]``: the gain on the plant state and the integrators, shape (4N, 12 + n_i)."""
+        return np.hstack([self.K, self.K_integral])
+
+    def predicted_augmented_covariance(self, W) -> np.ndarray:
+        """Stationary covariance of the plant state and the integrators, (12 + n_i) square (Lyapunov)."""
+        return closed_loop_covariance(self.Af, self._Bd, intensity_matrix(W)).S2
 
     def _plant(self, added: AddedMass | None) -> _Plant:
         key = None if added is None else (added.mass, added.position)
@@ -696,13 +738,18 @@ class ClosedLoop:
         return self._plants[key]
 
     def step_function(self, period: float, substeps: int, wind: Wind | None, added: AddedMass | None) -> ca.Function:
-        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period."""
+        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period.
+
+        With integral action ``x`` is the plant state followed by the integrator states.
+        """
         key = (period, substeps, wind, None if added is None else (added.mass, added.position))
         if key in self._steps:
             return self._steps[key]
         plant = self._plant(added)
         u_min, u_max = self.problem.u_min, self.problem.u_max
-        x = ca.SX.sym("x", NX)
+        n_i = len(self.integrated)
+        xa = ca.SX.sym("x", NX + n_i)
+        x, xi = xa[:NX], xa[NX:]
         x_ref = ca.SX.sym("x_ref", NX)
         noise = ca.SX.sym("noise", 6, substeps)
         v_wind = ca.SX.sym("v_wind", 3)
@@ -710,6 +757,8 @@ class ClosedLoop:
         yaw_err = ca.atan2(ca.sin(err[8]), ca.cos(err[8]))
         err = ca.vertcat(err[0:8], yaw_err, err[9:12])
         u_cmd = ca.DM(self.ubar) - ca.mtimes(ca.DM(self.K), err)
+        if n_i:
+            u_cmd = u_cmd - ca.mtimes(ca.DM(self.K_integral), xi)
         u = ca.fmin(ca.fmax(u_cmd, u_min), u_max)
         theta = ca.DM(self.theta)
         zero6 = ca.DM.zeros(6)
@@ -733,8 +782,13 @@ class ClosedLoop:
             k3 = rhs(xs + 0.5 * h * k2, d)
             k4 = rhs(xs + h * k3, d)
             xs = xs + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if n_i:
+            # Conditional integration: hold the integrators while any rotor is clipped.
+            clipped = ca.mmax(ca.fabs(u_cmd - u)) > 0
+            xi_next = ca.if_else(clipped, xi, xi + period * err[list(self.integrated)])
+            xs = ca.vertcat(xs, xi_next)
         fn = ca.Function(
-            "closed_loop_step", [x, x_ref, noise, v_wind], [xs, u_cmd, u],
+            "closed_loop_step", [xa, x_ref, noise, v_wind], [xs, u_cmd, u],
             ["x", "x_ref", "noise", "v_wind"], ["x_next", "u_cmd", "u"],
         )
         self._steps[key] = fn
@@ -759,11 +813,13 @@ class ClosedLoop:
         if opt.added_mass is not None:
             attach = min(n, int(math.ceil(opt.added_mass.time / dt - 1e-9)))
         x = ref[0].copy() if initial_state is None else np.asarray(initial_state, dtype=float).reshape(NX).copy()
+        n_i = len(self.integrated)
+        x = np.concatenate([x, np.zeros(n_i)])  # integrators start at zero
         n_u = self.problem.n_inputs
         X = np.empty((n + 1, NX))
         Uc = np.empty((n, n_u))
         Ua = np.empty((n, n_u))
-        X[0] = x
+        X[0] = x[:NX]
         status, message, diverged_at = "ok", "", None
         done = 0
         bounds = [(0, attach), (attach, n)]
@@ -783,6 +839,8 @@ class ClosedLoop:
                     fn = self._accum(step, m)
                     Xn, Uc_m, Ua_m = fn(x, ref[k:k + m].T, noise[:, k * sub:(k + m) * sub], wind_v[k:k + m].T)
                     Xn, Uc_m, Ua_m = np.asarray(Xn).T, np.asarray(Uc_m).T, np.asarray(Ua_m).T
+                    Xa_last = Xn[-1]
+                    Xn = Xn[:, :NX]
                     bad, why = self._first_bad(Xn, ref[k + 1:k + m + 1], opt)
                     keep = m if bad is None else bad
                     X[k + 1:k + 1 + keep] = Xn[:keep]
@@ -799,7 +857,7 @@ class ClosedLoop:
                         message = f"{why} at t={diverged_at:.3f} s"
                     else:
                         done = k + m
-                        x = Xn[-1]
+                        x = Xa_last
                     if bar is not None:
                         bar.update(m)
                     k += m
@@ -962,8 +1020,22 @@ def scenario_options(name: str, evaluation, *, duration: float | None = None, se
     return SimulationOptions(duration=default if duration is None else duration, **kw)
 
 
+def steady_offset(result: SimulationResult, fraction: float = 0.1) -> dict:
+    """Mean position error over the last ``fraction`` of the run (m): ``steady_offset`` is its
+    norm, ``steady_offset_xyz`` the vector (world axes).  Zero-mean noise averages out, so
+    what remains is the offset a constant disturbance leaves (removed by integral action)."""
+    _finite("fraction", fraction, "", 0.0, strict=True)
+    if result.time.size == 0:
+        return {"steady_offset": None, "steady_offset_xyz": None}
+    t = result.time
+    tail = t >= t[-1] - fraction * (t[-1] - t[0]) - 1e-12
+    mean = result.error[tail, 0:3].mean(axis=0)
+    return {"steady_offset": float(np.linalg.norm(mean)), "steady_offset_xyz": mean.tolist()}
+
+
 def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) -> dict:
-    """Overshoot (% of the step), settling time into ``band`` of the step (s), 10–90 % rise time (s).
+    """Overshoot (% of the step), settling time into ``band`` of the step (s), 10–90 % rise time (s),
+    and :func:`steady_offset`.
 
     ``settling_time`` is ``None`` when the response is still outside the band at the end.
     """
@@ -977,7 +1049,7 @@ def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) ->
     t = result.time[after] - ref.time
     y = (result.state[after, axis] - ref.start[axis]) / a
     if y.size == 0:
-        return {"overshoot_percent": None, "settling_time": None, "rise_time": None}
+        return {"overshoot_percent": None, "settling_time": None, "rise_time": None, **steady_offset(result)}
     outside = np.flatnonzero(np.abs(y - 1.0) > band)
     if outside.size == 0:
         settling = 0.0
@@ -992,11 +1064,13 @@ def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) ->
         "settling_time": settling,
         "rise_time": rise,
         "band": band,
+        **steady_offset(result),
     }
 
 
 def added_mass_metrics(result: SimulationResult, settle_fraction: float = 0.2) -> dict:
-    """Peak deviation, recovery time, module thrusts before/after and the Mahalanobis minimum.
+    """Peak deviation, recovery time, module thrusts before/after, the Mahalanobis minimum and
+    :func:`steady_offset` (last tenth of the run).
 
     Steady state after attachment is the mean over the last ``settle_fraction`` of the
     run; ``recovery_time`` is when the position comes (and stays) within 10 % of the peak
@@ -1035,6 +1109,7 @@ def added_mass_metrics(result: SimulationResult, settle_fraction: float = 0.2) -
         "module_thrust_spread_after": float(np.ptp(thrust[tail].mean(axis=0))),
         "peak_module_thrust": float(thrust[after].max()),
         "min_mahalanobis_after": float(result.mahalanobis[after].min()),
+        **steady_offset(result),
     }
     if np.any(before):
         out["module_thrust_before"] = thrust[before].mean(axis=0).tolist()

@@ -67,3 +67,15 @@ def test_bad_input_exits_2(capsys):
     assert "theta" in capsys.readouterr().err
     assert main(["simulate", "--payload", "panel-a", "--theta", THETA_A, "--noise-intensity", "-1", "--quiet"]) == 2
     assert "noise intensity" in capsys.readouterr().err
+
+
+def test_lqi_controller_reports_its_weight_and_the_steady_offset(tmp_path):
+    rec = _run(tmp_path, "lqi", "--scenario", "wind", "--duration", "3", "--controller", "lqi",
+               "--integral-weight", "0.7")
+    assert rec["controller"] == "lqi" and rec["lqi"]["integral_weight"] == 0.7
+    assert rec["lqi"]["integrated_states"] == ["x", "y", "z", "yaw"]
+    assert len(rec["steady_offset_xyz"]) == 3
+    assert rec["steady_offset"] == pytest.approx(np.linalg.norm(rec["steady_offset_xyz"]), rel=1e-12)
+    assert set(rec["rmse_about_mean"]) == set(rec["rmse"])
+    code = main(["simulate", "--payload", "panel-a", "--theta", THETA_A, "--integral-weight", "0.7", "--quiet"])
+    assert code == 2
