@@ -1,31 +1,48 @@
 #!/usr/bin/env python3
-"""The paper's flight experiments in silico (Bosio et al., Sec. IV), plus the validation of the prediction.
+"""The paper's flight experiments in silico (Bosio et al., Sec. IV), claim by claim.
 
-Writes to ``--out`` (default ``./paper-results``): ``report.md`` (every table, with the
-paper's Tables II/III beside the simulated ones), one CSV per table, PNG figures and
-``results.json``.  Runs in a few minutes on two cores; ``--quick`` in one to two.
+Writes to ``--out`` (default ``./paper-results``): ``report.md`` (opening with the
+findings table: every claim the paper makes about its experiments, the paper's
+statement, the value predicted by the linear model's covariance S2 where it applies,
+the simulated value with its standard error across independent seeds, and a verdict),
+one CSV per table, PNG figures and ``results.json`` (``findings``, ``sensitivity``,
+``layouts`` and every table).  The default run takes about ten minutes on two cores
+(see the timings at the top of ``report.md``); ``--quick`` about two minutes, and its
+numbers are not for comparison.
 
 Choices (see ``report.md`` for the numbers):
 
+* **Disturbance model.**  Both readings of the paper's ``B_d``: ``physical`` (a force
+  and a torque at O, through the mass and the inertia J(θ): the paper's definition of
+  d and its "B_d depends on θ through the inertia") is the main one; ``unit`` (unit
+  accelerations, the paper's literal ``B_d(4,1) = … = 1``) is reported beside it.
+  Each reading has its own optimal layouts.
 * **Layouts.**  Optimal: ``formulations.solve(problem, "nelder-mead", starts, seed)``.
-  Suboptimal (the paper's figure is not available, so these are rules, not fits):
-  panel A the modules at the corners (evenly spaced from 45°), panel B the evenly
-  spaced layout that is mirror-symmetric about the notch axis with one module at the
-  notch (90°, 210°, 330°; the paper used "a symmetric layout"), panel C evenly spaced
-  from 45° (``Problem.evenly_spaced()``).
-* **Noise.**  White noise of intensity ``W = 0.01 I`` in the paper's unit disturbance
-  model (:data:`casadi_codesign.simulate.NOMINAL_INTENSITY`): the optimal layouts then
-  sit about 3σ from saturation.  Not fitted to the paper's RMSE.
-* **Controller** at 200 Hz, zero-order hold, rotors clipped; RK4 at the same step.
-* **Hover / wind** (Tables II/III): five runs (seeds 0–4) of ``--hover-duration``
-  seconds (default 60; the paper's trials were about 15 s), RMSE averaged over runs.
-  Wind: 1 m/s along +x with 0.3 m/s gusts (``Wind()`` defaults: drag model there).
-* **Step, added mass**: noise-free runs, so the metrics are those of the response, not
-  of one noise realisation.  Added mass: 10 % (A) / 7 % (B) of the total mass, two
-  thirds of the way to the outline at 45°, 2 cm under the panel, attached at t = 2 s.
-* **Circle** (panel C): 2 m diameter, 0.5 m/s, z = 2 m, nominal noise, five seeds.
+  Sub-optimal (the paper's layout figure is empty, so these are rules, not fits):
+  panel A, of the two symmetric candidates "modules at the corners" and "modules at
+  the edge midpoints", the one with the smaller margin (the other is the optimum or
+  next to it); panel B, the paper's "symmetric layout": the evenly spaced layout that
+  is mirror-symmetric about the notch axis, one module on the axis at the notch side
+  (90°, 210°, 330°), or, if that is not buildable, on the far side (270°, 30°, 150°);
+  panel C, evenly spaced from 45°.  The sensitivity section shows how the predicted
+  improvements change with these choices.
+* **Noise.**  White noise ``W = s I`` at the package's nominal intensity for the
+  reading (``casadi_codesign.simulate.NOMINAL_INTENSITY``); not fitted to the paper's
+  RMSE.  Predicted % improvements are ratios of S2 entries, independent of ``s``.
+* **Controllers** at 200 Hz, zero-order hold, rotors clipped; RK4 at the same step.
+  ``lqr``: the design's H2 gain (hover, circle, the step).  ``lqi``: the same weights
+  plus integrators on x, y, z and yaw (``casadi_codesign.control.lqi_design_gain``),
+  for the wind and added-mass experiments, where a constant disturbance would otherwise
+  leave a layout-independent offset; the step is reported with both.
+* **Statistics.**  Each configuration is flown with seeds ``0 … runs-1`` (independent
+  noise and gust streams); the sub-optimal and optimal layouts see the same seeds, so
+  the % improvement is a paired ratio of means, ``100 (1 - mean(opt)/mean(sub))``, with
+  its standard error by the delta method from the per-seed values (stored in
+  ``results.json``).  The step and added-mass experiments are noise-free, so their
+  numbers are deterministic (standard error 0); the added mass is also flown with noise
+  over the seeds to count divergences.
 * **H2 vs H∞** (panel B, optimal layout): γ* by γ-iteration, H∞ gains at 1.01, 1.1 and
-  1.5 γ*; ten-minute nonlinear hovers at the nominal noise (``--hinf-duration``).
+  1.5 γ*; ten-minute hovers at the nominal noise, several seeds.
 """
 
 from __future__ import annotations
@@ -44,54 +61,90 @@ if str(ROOT) not in sys.path:
 
 import formulations  # noqa: E402
 from casadi_codesign import Problem, load_payload  # noqa: E402
-from casadi_codesign.hinf import hinf_design_gain, hinf_norm  # noqa: E402
+from casadi_codesign.control import INTEGRAL_WEIGHT, lqi_design_gain  # noqa: E402
+from casadi_codesign.hinf import hinf_design_gain  # noqa: E402
 from casadi_codesign.io import atomic_write_bytes, write_json_atomic  # noqa: E402
 from casadi_codesign.plot import _pyplot, draw_layout, save_figure  # noqa: E402
-from casadi_codesign.plot_simulation import plot_runs  # noqa: E402
 from casadi_codesign.simulate import (  # noqa: E402
     NOMINAL_INTENSITY,
     ClosedLoop,
     Wind,
     added_mass_metrics,
     scenario_options,
+    steady_offset,
     step_metrics,
     tracking_metrics,
 )
 from casadi_codesign.validation import covariance_check, predicted_saturation  # noqa: E402
 
+READINGS = ("physical", "unit")
+MAIN = "physical"
+PANELS = ("panel-a", "panel-b", "panel-c")
 CHANNELS = ("x", "y", "z", "yaw", "pitch", "roll")  # the paper's row order
+STATE_INDEX = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
 UNITS = {"x": "m", "y": "m", "z": "m", "yaw": "rad", "pitch": "rad", "roll": "rad"}
-SUBOPTIMAL_DEG = {"panel-a": [45.0, 135.0, 225.0, 315.0], "panel-b": [90.0, 210.0, 330.0],
-                  "panel-c": [45.0, 165.0, 285.0]}
+CORNERS = [45.0, 135.0, 225.0, 315.0]
+MIDPOINTS = [0.0, 90.0, 180.0, 270.0]
+#: Mirror-symmetric layouts of panel B (axis module angle, half-opening of the pair), degrees.
+SYMMETRIC_B = [(90.0, 120.0), (270.0, 120.0), (270.0, 100.0), (270.0, 140.0), (90.0, 140.0), (270.0, 160.0)]
+EVEN_C = [45.0, 165.0, 285.0]
 ADDED_MASS_FRACTION = {"panel-a": 0.10, "panel-b": 0.07}
-# The paper's Tables II and III (flight data, RMSE averaged over five trials): S-opt., Opt.
+# The paper's Tables II and III (flight data, RMSE averaged over five trials): S-opt., Opt., and the printed %.
 PAPER_HOVER = {
-    "panel-a": {"x": (0.284, 0.1390), "y": (0.1440, 0.0775), "z": (0.0713, 0.0674), "yaw": (0.0547, 0.0537),
-                "pitch": (0.0235, 0.0163), "roll": (0.0213, 0.0149)},
-    "panel-b": {"x": (0.320, 0.0547), "y": (0.1240, 0.0909), "z": (0.0690, 0.0619), "yaw": (0.0687, 0.0608),
-                "pitch": (0.0231, 0.0146), "roll": (0.0206, 0.0161)},
+    "panel-a": {"x": (0.284, 0.1390, 51), "y": (0.1440, 0.0775, 46), "z": (0.0713, 0.0674, 5.5),
+                "yaw": (0.0547, 0.0537, 1.8), "pitch": (0.0235, 0.0163, 31), "roll": (0.0213, 0.0149, 30)},
+    "panel-b": {"x": (0.320, 0.0547, 83), "y": (0.1240, 0.0909, 27), "z": (0.0690, 0.0619, 10),
+                "yaw": (0.0687, 0.0608, 12), "pitch": (0.0231, 0.0146, 37), "roll": (0.0206, 0.0161, 21)},
 }
 PAPER_WIND = {
-    "panel-a": {"x": (0.6374, 0.216), "y": (0.1520, 0.1373), "z": (0.5203, 0.465), "yaw": (0.1168, 0.0890),
-                "pitch": (0.0257, 0.0182), "roll": (0.0232, 0.0156)},
-    "panel-b": {"x": (None, 0.1285), "y": (None, 0.1144), "z": (None, 0.0773), "yaw": (None, 0.1031),
-                "pitch": (None, 0.0282), "roll": (None, 0.0407)},
+    "panel-a": {"x": (0.6374, 0.216, 66), "y": (0.1520, 0.1373, 9.6), "z": (0.5203, 0.465, 10.5),
+                "yaw": (0.1168, 0.0890, 24), "pitch": (0.0257, 0.0182, 29), "roll": (0.0232, 0.0156, 33)},
+    "panel-b": {"x": (None, 0.1285, None), "y": (None, 0.1144, None), "z": (None, 0.0773, None),
+                "yaw": (None, 0.1031, None), "pitch": (None, 0.0282, None), "roll": (None, 0.0407, None)},
 }
+#: A predicted improvement below this (percentage points) means the axis does not see the layout.
+DECOUPLED_PP = 0.5
 
 
-# ---------------------------------------------------------------------- small helpers
-def pct(sub, opt):
-    """Relative improvement of the optimal over the suboptimal value, % (the paper's bold column)."""
-    if sub is None or opt is None or not math.isfinite(sub) or sub == 0:
-        return None
-    return 100.0 * (sub - opt) / sub
+# ---------------------------------------------------------------------- statistics
+def mean_se(values) -> tuple[float | None, float | None]:
+    """Mean and its standard error ``std(ddof=1)/√n`` across independent runs."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return None, None
+    return float(v.mean()), (float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else None)
 
 
+def paired_improvement(sub, opt) -> tuple[float | None, float | None]:
+    r"""``100 (1 - mean(opt)/mean(sub))`` and its delta-method standard error.
+
+    ``sub[i]`` and ``opt[i]`` come from the same seed ``i``; seeds are independent, so
+    with :math:`R = \bar o/\bar s`, :math:`\mathrm{se}(R) = \mathrm{sd}(o_i - R s_i) / (\sqrt n\,\bar s)`.
+    """
+    s, o = np.asarray(sub, dtype=float), np.asarray(opt, dtype=float)
+    ok = np.isfinite(s) & np.isfinite(o)
+    s, o = s[ok], o[ok]
+    if s.size == 0 or s.mean() == 0:
+        return None, None
+    R = o.mean() / s.mean()
+    se = float(np.std(o - R * s, ddof=1) / (math.sqrt(s.size) * s.mean())) if s.size > 1 else None
+    return float(100.0 * (1.0 - R)), (None if se is None else 100.0 * se)
+
+
+def predicted_improvement(S2_sub: np.ndarray, S2_opt: np.ndarray, channel: str) -> float:
+    """``100 (1 - σ_opt/σ_sub)`` from the Lyapunov covariances (any common intensity ``s I``)."""
+    i = STATE_INDEX[channel]
+    return float(100.0 * (1.0 - math.sqrt(S2_opt[i, i] / S2_sub[i, i])))
+
+
+# ---------------------------------------------------------------------- formatting and output
 def fmt(v, digits=4):
     if v is None:
         return "N/A"
     if isinstance(v, str):
         return v
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
     if isinstance(v, (int, np.integer)):
         return str(v)
     if not math.isfinite(v):
@@ -99,14 +152,29 @@ def fmt(v, digits=4):
     return f"{v:.{digits}g}"
 
 
+def pm(value, se, digits=3, unit=""):
+    if value is None:
+        return "N/A"
+    text = f"{value:.{digits}g}{unit}"
+    if se == 0:
+        text += " (noise-free)"
+    elif se is not None:
+        text += f" ± {se:.2g}{unit}"
+    return text
+
+
 def md_table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(fmt(c) for c in row) + " |" for row in rows]
+    lines += ["| " + " | ".join(fmt(c).replace("|", "/") for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
 
 def write_csv(path: Path, header, rows) -> None:
-    text = ",".join(header) + "\n" + "\n".join(",".join("" if c is None else str(c) for c in r) for r in rows) + "\n"
+    def cell(c):
+        text = "" if c is None else str(c)
+        return f'"{text}"' if "," in text else text
+
+    text = ",".join(header) + "\n" + "\n".join(",".join(cell(c) for c in r) for r in rows) + "\n"
     atomic_write_bytes(path, text.encode())
 
 
@@ -119,6 +187,9 @@ class Report:
     def section(self, title, text=""):
         self.parts.append(f"\n## {title}\n\n{text}".rstrip() + "\n")
 
+    def text(self, text):
+        self.parts.append(text.rstrip() + "\n")
+
     def table(self, name, header, rows, caption=""):
         write_csv(self.out / f"{name}.csv", header, rows)
         self.parts.append((f"{caption}\n\n" if caption else "") + md_table(header, rows) + f"\n\n(`{name}.csv`)\n")
@@ -126,8 +197,8 @@ class Report:
     def figure(self, name, caption):
         self.parts.append(f"![{caption}]({name})\n\n*{caption}*\n")
 
-    def write(self, header):
-        atomic_write_bytes(self.out / "report.md", (header + "\n".join(self.parts)).encode())
+    def write(self, header, findings_md):
+        atomic_write_bytes(self.out / "report.md", (header + findings_md + "\n".join(self.parts)).encode())
         write_json_atomic(self.out / "results.json", self.data)
 
 
@@ -135,386 +206,1028 @@ def log(msg):
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-# ---------------------------------------------------------------------- experiments
-def designs(args, report):
+# ---------------------------------------------------------------------- layouts
+def buildability(problem, ev) -> dict:
+    """Spacing and, where the package computes it, payload clearance of a layout."""
+    out = {"spacing_violation": float(problem.spacing_violation(ev.theta))}
+    clearance = getattr(ev, "payload_clearance", None)
+    if callable(clearance):
+        clearance = clearance()
+    if clearance is not None:
+        out["payload_clearance"] = float(clearance)
+    built = getattr(ev, "buildable", None)
+    if built is None:
+        built = out["spacing_violation"] == 0.0 and out.get("payload_clearance", 0.0) >= 0.0
+    out["buildable"] = bool(built)
+    return out
+
+
+def symmetric_b(axis: float, half: float) -> list[float]:
+    return [axis, (axis + half) % 360.0, (axis - half) % 360.0]
+
+
+def choose_layouts(args, reading: str) -> dict:
+    """Optimal and sub-optimal layouts of every panel under one disturbance reading."""
     out = {}
-    rows = []
-    for name in ("panel-a", "panel-b", "panel-c"):
+    for name in PANELS:
         payload, n = load_payload(name)
-        problem = Problem(payload, n)
+        problem = Problem(payload, n, disturbance=reading)
         t0 = time.perf_counter()
         design = formulations.solve(problem, "nelder-mead", starts=args.starts, seed=args.seed,
                                     max_evaluations=args.max_evaluations)
         wall = time.perf_counter() - t0
         opt = design.evaluation
-        sub = problem.evaluate(np.radians(SUBOPTIMAL_DEG[name]), backend="qp")
-        out[name] = {"problem": problem, "opt": opt, "sub": sub}
-        for label, ev in (("Opt.", opt), ("S-opt.", sub)):
-            rms = np.sqrt(np.diag(NOMINAL_INTENSITY * ev.S2))
-            rows.append([name, label, " ".join(f"{d:.1f}" for d in np.degrees(ev.theta)), round(ev.margin_closed_form, 5),
-                         round(ev.margin_qp, 5), round(ev.margin_closed_form / math.sqrt(NOMINAL_INTENSITY), 3),
-                         round(ev.h2_cost, 2), round(problem.spacing_violation(ev.theta), 6),
-                         round(float(rms[0]), 4), round(float(rms[1]), 4), round(float(rms[2]), 4),
-                         round(float(rms[8]), 4), round(float(rms[7]), 4), round(float(rms[6]), 4)])
-        report.data.setdefault("designs", {})[name] = {
-            "optimal_theta_deg": np.degrees(opt.theta).tolist(), "suboptimal_theta_deg": SUBOPTIMAL_DEG[name],
-            "optimal_margin": opt.margin_closed_form, "suboptimal_margin": sub.margin_closed_form,
-            "nelder_mead_evaluations": design.evaluations, "nelder_mead_seconds": wall, "starts": args.starts,
+        candidates = {}
+        if name == "panel-a":
+            for label, deg in (("corners", CORNERS), ("edge midpoints", MIDPOINTS)):
+                candidates[label] = deg
+        elif name == "panel-b":
+            for axis, half in SYMMETRIC_B:
+                candidates[f"symmetric {axis:.0f}° ± {half:.0f}°"] = symmetric_b(axis, half)
+        else:
+            candidates["evenly spaced from 45°"] = EVEN_C
+        evals = {label: problem.evaluate(np.radians(deg)) for label, deg in candidates.items()}
+        built = {label: buildability(problem, ev) for label, ev in evals.items()}
+        if name == "panel-a":
+            order = sorted(evals, key=lambda k: (not built[k]["buildable"], evals[k].margin_closed_form))
+            rule = "of corners and edge midpoints, the buildable one with the smaller margin"
+        elif name == "panel-b":
+            order = sorted(["symmetric 90° ± 120°", "symmetric 270° ± 120°"], key=lambda k: not built[k]["buildable"])
+            rule = "evenly spaced mirror-symmetric layout, axis module at the notch if buildable, else opposite"
+        else:
+            order = list(evals)
+            rule = "evenly spaced from 45°"
+        sub_label = order[0]
+        out[name] = {
+            "problem": problem, "opt": opt, "sub": evals[sub_label], "sub_label": sub_label, "rule": rule,
+            "candidates": evals, "candidate_build": built, "opt_build": buildability(problem, opt),
+            "evaluations": design.evaluations, "seconds": wall,
         }
-        log(f"{name}: optimal {np.degrees(opt.theta).round(2)} deg, margin {opt.margin_closed_form:.4f} "
-            f"({design.evaluations} evaluations, {wall:.1f} s); suboptimal margin {sub.margin_closed_form:.4f}")
-    report.section("Layouts", f"Optimal layouts from multi-start Nelder–Mead ({args.starts} starts, seed "
-                   f"{args.seed}); suboptimal layouts by the rules in the script's docstring. Margin in standard "
-                   "deviations at unit intensity (closed form and the 8N QPs) and at the nominal intensity "
-                   f"W = {NOMINAL_INTENSITY} I; predicted RMS from the Lyapunov equation at the nominal intensity.")
-    report.table("designs", ["payload", "layout", "theta [deg]", "margin (unit)", "margin QP", "margin (nominal W)",
-                             "J*", "spacing violation [m]", "pred. x [m]", "pred. y [m]", "pred. z [m]",
-                             "pred. yaw [rad]", "pred. pitch [rad]", "pred. roll [rad]"], rows)
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 3, figsize=(13, 9))
-    for j, name in enumerate(("panel-a", "panel-b", "panel-c")):
-        for i, key in enumerate(("opt", "sub")):
-            ev = out[name][key]
-            draw_layout(axes[i, j], ev, f"{name} {'optimal' if key == 'opt' else 'suboptimal'}: margin "
-                                         f"{ev.margin_closed_form:.4f}")
-    save_figure(fig, report.out / "layouts.png")
-    report.figure("layouts.png", "Optimal (top) and suboptimal (bottom) layouts; hover thrust per rotor in N.")
+        log(f"{reading} {name}: optimal {np.degrees(opt.theta).round(2)} deg margin {opt.margin_closed_form:.4f}; "
+            f"sub-optimal {sub_label} margin {evals[sub_label].margin_closed_form:.4f} ({wall:.1f} s)")
     return out
 
 
-def hover_tables(args, report, d):
-    res = {}
-    examples = {}
+# ---------------------------------------------------------------------- simulations
+def loop_for(ev, controller: str) -> ClosedLoop:
+    if controller == "lqi":
+        return ClosedLoop(ev, integral=lqi_design_gain(ev, INTEGRAL_WEIGHT))
+    return ClosedLoop(ev)
+
+
+def fly(loop, ev, scenario, seeds, duration, **kw):
+    """Runs over ``seeds``: per-seed RMSE (with and without mean), status, saturation, offset, Mahalanobis."""
+    rec = {"seeds": list(seeds), "rmse": [], "rmse_about_mean": [], "status": [], "saturation": [],
+           "offset": [], "mean_mahalanobis": [], "example": None}
+    for seed in seeds:
+        r = loop.run(scenario_options(scenario, ev, duration=duration, seed=seed, **kw))
+        rec["status"].append(r.status)
+        ok = r.status == "ok"
+        rec["rmse"].append(r.rmse() if ok else None)
+        rec["rmse_about_mean"].append(r.rmse(remove_mean=True) if ok else None)
+        rec["saturation"].append(r.saturation_fraction)
+        rec["offset"].append(steady_offset(r)["steady_offset"] if ok else None)
+        rec["mean_mahalanobis"].append(float(np.mean(r.mahalanobis)) if ok else None)
+        if rec["example"] is None:
+            rec["example"] = r
+    return rec
+
+
+def channel_values(rec, channel, key="rmse"):
+    return [np.nan if v is None else v[channel] for v in rec[key]]
+
+
+def hover_and_wind(args, lay, reading):
+    """Hover (LQR) and wind (LQI and LQR) runs on panels A and B, sub-optimal and optimal."""
+    runs = {}
+    for name in ("panel-a", "panel-b"):
+        for key in ("sub", "opt"):
+            ev = lay[name][key]
+            lqr_loop, lqi_loop = loop_for(ev, "lqr"), loop_for(ev, "lqi")
+            W = nominal_intensity(reading)
+            seeds = range(args.runs)
+            runs[("hover", name, key)] = fly(lqr_loop, ev, "hover", seeds, args.hover_duration, noise_intensity=W)
+            runs[("wind", name, key)] = fly(lqi_loop, ev, "wind", seeds, args.hover_duration, noise_intensity=W)
+            runs[("wind-lqr", name, key)] = fly(lqr_loop, ev, "wind", seeds, args.hover_duration, noise_intensity=W)
+        log(f"{reading} hover/wind {name}: done")
+    return runs
+
+
+def nominal_intensity(reading: str) -> float:
+    """The package's nominal noise intensity for a disturbance reading (``W = s I``)."""
+    import casadi_codesign.simulate as sim
+
+    fn = getattr(sim, "nominal_intensity", None)
+    return float(fn(reading)) if callable(fn) else float(NOMINAL_INTENSITY)
+
+
+# ---------------------------------------------------------------------- findings
+def verdict_improvement(paper, sim, se, predicted=None):
+    """Verdict on a % improvement claim (judged on the simulation), and its reason."""
+    v, reason = _verdict_improvement(paper, sim, se)
+    if predicted is not None and abs(predicted) < DECOUPLED_PP:
+        reason += ("; the linear model cannot reproduce any effect here: the axis is decoupled from the layout "
+                   f"(predicted {predicted:+.2f} %; z does not see θ when the centre of mass is at O), so a "
+                   "simulated difference is nonlinear (thrust tilt)")
+    return v, reason
+
+
+def _verdict_improvement(paper, sim, se):
+    if sim is None:
+        return "cannot be tested", "runs diverged"
+    if se is None:
+        return "cannot be tested", "a single seed gives no standard error"
+    if abs(sim) <= 2 * se:
+        if abs(paper) < 5:
+            return "agrees", f"no significant difference ({sim:.1f} within 2 SE), the paper's is small too"
+        return "disagrees", f"no significant difference ({sim:.1f} within 2 SE) where the paper has {paper:g} %"
+    if np.sign(sim) != np.sign(paper):
+        return "disagrees", "opposite sign"
+    if abs(sim - paper) <= max(10.0, 0.5 * abs(paper)):
+        return "agrees", "same sign and size (within 10 pp or half the paper's value)"
+    return "agrees in direction only", f"same sign, {sim - paper:+.0f} pp from the paper"
+
+
+def verdict_direction(expect_positive: bool, value, se, scale=1.0, what=""):
+    """Verdict on "sub-optimal is worse by ``value``" (positive: the paper's direction).
+
+    Noisy values (``se > 0``) must be beyond 2 SE; deterministic ones (``se == 0``) beyond
+    0.5 % of ``scale`` (the size of the compared quantities), below which the two layouts
+    are the same to the accuracy of the simulation and the metric.
+    """
+    if value is None:
+        return "cannot be tested", "runs diverged or the metric is undefined"
+    bound = 2 * se if se else 5e-3 * abs(scale)
+    if abs(value) <= bound:
+        return "disagrees", f"no difference{what} ({value:.3g} within ±{bound:.2g})"
+    if (value > 0) == expect_positive:
+        return "agrees", f"difference{what} in the paper's direction"
+    return "disagrees", f"difference{what} opposite to the paper's"
+
+
+class Findings:
+    def __init__(self):
+        self.rows: list[dict] = []
+
+    def add(self, claim, paper, predicted, simulated, stderr, verdict, unit="", samples=None, seeds=None,
+            unit_reading=None):
+        v, reason = verdict
+        row = {"claim": claim, "paper": paper, "predicted": predicted, "simulated": simulated, "stderr": stderr,
+               "verdict": v, "reason": reason, "unit": unit}
+        if samples is not None:
+            row["samples"] = samples
+            row["seeds"] = list(seeds)
+        if unit_reading is not None:
+            row["unit_reading"] = unit_reading
+        if simulated is not None and stderr is not None and simulated != 0:
+            row["stderr_below_tenth_of_effect"] = bool(stderr < 0.1 * abs(simulated))
+        self.rows.append(row)
+        return row
+
+    def markdown(self):
+        header = ["#", "Claim", "Paper", "Predicted (S2)", "Simulated ± SE", "Unit reading ± SE", "Verdict", "Why"]
+        rows = []
+        for i, r in enumerate(self.rows, 1):
+            unit = r["unit"]
+            pred = "—" if r["predicted"] is None else (f"{r['predicted']:.3g}{unit}" if isinstance(r["predicted"], float)
+                                                      else str(r["predicted"]))
+            sim = r["simulated"] if isinstance(r["simulated"], str) else pm(r["simulated"], r["stderr"], 3, unit)
+            ur = r.get("unit_reading")
+            ur_text = "—" if ur is None else (ur if isinstance(ur, str) else pm(ur[0], ur[1], 3, unit))
+            rows.append([i, r["claim"], r["paper"], pred, sim, ur_text, f"**{r['verdict']}**", r["reason"]])
+        return md_table(header, rows)
+
+
+def table_findings(findings, table, scenario, paper, res, lay, reading_res, unit_lay):
+    """Table II/III rows as findings (main reading), with the unit reading beside them."""
+    for name in ("panel-a", "panel-b"):
+        for ch in CHANNELS:
+            p_sub, p_opt, p_pct = paper[name][ch]
+            if p_pct is None:
+                continue
+            sub, opt = res[(scenario, name, "sub")], res[(scenario, name, "opt")]
+            s_vals, o_vals = channel_values(sub, ch), channel_values(opt, ch)
+            sim, se = paired_improvement(s_vals, o_vals)
+            pred = predicted_improvement(lay[name]["sub"].S2, lay[name]["opt"].S2, ch)
+            u = reading_res.get("unit")
+            ur = None
+            if u is not None:
+                ur = paired_improvement(channel_values(u[(scenario, name, "sub")], ch),
+                                        channel_values(u[(scenario, name, "opt")], ch))
+            findings.add(f"{table} {name[-1].upper()} {ch}: optimal improves RMSE", f"{p_pct:g} %", pred, sim, se,
+                         verdict_improvement(p_pct, sim, se, pred), " %",
+                         samples={"sub": s_vals, "opt": o_vals}, seeds=sub["seeds"], unit_reading=ur)
+
+
+# ---------------------------------------------------------------------- experiments
+def layouts_section(args, report, lays):
+    rows = []
+    for reading in READINGS:
+        lay = lays[reading]
+        W = nominal_intensity(reading)
+        for name in PANELS:
+            for key in ("opt", "sub"):
+                ev = lay[name][key]
+                b = lay[name]["opt_build"] if key == "opt" else lay[name]["candidate_build"][lay[name]["sub_label"]]
+                rms = np.sqrt(np.diag(W * ev.S2))
+                rows.append([reading, name, "Opt." if key == "opt" else f"S-opt. ({lay[name]['sub_label']})",
+                             " ".join(f"{d:.1f}" for d in np.degrees(ev.theta)), round(ev.margin_closed_form, 5),
+                             round(ev.margin_closed_form / math.sqrt(W), 3), b["spacing_violation"],
+                             b.get("payload_clearance"), b["buildable"]]
+                            + [round(float(rms[STATE_INDEX[c]]), 4) for c in CHANNELS])
+    report.section("Layouts", "Optimal layouts from multi-start Nelder–Mead "
+                   f"({args.starts} starts, seed {args.seed}) under each disturbance reading; sub-optimal layouts by "
+                   "the rules in the script's docstring. Margin in standard deviations at unit intensity and at the "
+                   "nominal intensity; predicted RMS from the Lyapunov equation at the nominal intensity. "
+                   "`payload clearance` (m) is reported where the package computes it.")
+    report.table("designs", ["reading", "payload", "layout", "theta [deg]", "margin (unit W)", "margin (nominal W)",
+                             "spacing violation [m]", "payload clearance [m]", "buildable"]
+                 + [f"pred. {c} [{UNITS[c]}]" for c in CHANNELS], rows)
+    report.data["layouts"] = {
+        name: {"optimal": lays[MAIN][name]["opt"].theta.tolist(), "suboptimal": lays[MAIN][name]["sub"].theta.tolist(),
+               "suboptimal_rule": lays[MAIN][name]["rule"], "suboptimal_label": lays[MAIN][name]["sub_label"],
+               "disturbance": MAIN, "modules": lays[MAIN][name]["problem"].n_modules,
+               "optimal_margin": lays[MAIN][name]["opt"].margin_closed_form,
+               "suboptimal_margin": lays[MAIN][name]["sub"].margin_closed_form,
+               "optimal_build": lays[MAIN][name]["opt_build"]}
+        for name in PANELS}
+    report.data["layouts_by_reading"] = {
+        reading: {name: {"optimal": lays[reading][name]["opt"].theta.tolist(),
+                         "suboptimal": lays[reading][name]["sub"].theta.tolist(), "disturbance": reading,
+                         "suboptimal_label": lays[reading][name]["sub_label"],
+                         "nelder_mead_evaluations": lays[reading][name]["evaluations"],
+                         "nelder_mead_seconds": lays[reading][name]["seconds"]}
+                  for name in PANELS}
+        for reading in READINGS}
+    plt = _pyplot()
+    lay = lays[MAIN]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 9.5))
+    for j, name in enumerate(PANELS):
+        for i, key in enumerate(("opt", "sub")):
+            ev = lay[name][key]
+            label = "optimal" if key == "opt" else f"sub-optimal ({lay[name]['sub_label']})"
+            draw_layout(axes[i, j], ev, f"{name} {label}\nmargin {ev.margin_closed_form:.4f}")
+            if name in ADDED_MASS_FRACTION:
+                pos, _ = added_mass_position(ev.problem.payload)
+                axes[i, j].plot(pos[0], pos[1], "x", color="red", ms=14, mew=3, zorder=9, label="added mass")
+            axes[i, j].legend(loc="lower left", fontsize=6, framealpha=0.8)
+    fig.suptitle(f"Layouts under the {MAIN} disturbance reading (top: optimal, bottom: sub-optimal); rotor labels: "
+                 "hover thrust in N; red cross: where the mass is added", fontsize=10)
+    save_figure(fig, report.out / "layouts.png")
+    report.figure("layouts.png", f"Optimal (top) and sub-optimal (bottom) layouts, {MAIN} reading; the red cross "
+                                 "marks where the added mass is attached.")
+
+
+def hover_tables(args, report, lays, runs, findings):
+    """Tables II and III: paper, predicted, simulated with SE, for both readings."""
+    for scenario, paper, table_name, title in (
+        ("hover", PAPER_HOVER, "table2_hover", "Table II: hover without wind (LQR)"),
+        ("wind", PAPER_WIND, "table3_wind", "Table III: hover in a 1 m/s wind (LQI)"),
+    ):
+        rows = []
+        for reading in READINGS:
+            res, lay = runs[reading], lays[reading]
+            for name in ("panel-a", "panel-b"):
+                sub, opt = res[(scenario, name, "sub")], res[(scenario, name, "opt")]
+                for ch in CHANNELS:
+                    s_vals, o_vals = channel_values(sub, ch), channel_values(opt, ch)
+                    s_mean, s_se = mean_se(s_vals)
+                    o_mean, o_se = mean_se(o_vals)
+                    sim, se = paired_improvement(s_vals, o_vals)
+                    sim_c, se_c = paired_improvement(channel_values(sub, ch, "rmse_about_mean"),
+                                                     channel_values(opt, ch, "rmse_about_mean"))
+                    pred = predicted_improvement(lay[name]["sub"].S2, lay[name]["opt"].S2, ch)
+                    p_sub, p_opt, p_pct = paper[name][ch]
+                    rows.append([reading, name, f"{ch} [{UNITS[ch]}]", p_sub, p_opt, p_pct, round(pred, 2),
+                                 pm(s_mean, s_se, 4), pm(o_mean, o_se, 4), pm(sim, se, 3), pm(sim_c, se_c, 3),
+                                 f"{sum(s != 'ok' for s in sub['status'])}/{sum(s != 'ok' for s in opt['status'])}"])
+        div = {f"{reading} {name} {key}": sum(s != "ok" for s in runs[reading][(scenario, name, key)]["status"])
+               for reading in READINGS for name in ("panel-a", "panel-b") for key in ("sub", "opt")}
+        report.section(title, f"Simulated RMSE: mean ± standard error over {args.runs} seeds of "
+                       f"{args.hover_duration:g} s (the paper: five trials of about 15 s); % improvement "
+                       "100 (1 − Opt./S-opt.) paired by seed, ± its standard error; `% about mean`: the same with "
+                       "each run's mean error removed. Predicted: from the Lyapunov covariance S2 of each layout "
+                       "(white-noise model; for the wind table it is the model's prediction for any white "
+                       "disturbance, the wind itself is not in it). Diverged runs: S-opt./Opt.")
+        header = ["reading", "panel", "axis", "paper S-opt.", "paper Opt.", "paper %", "predicted %",
+                  "sim. S-opt.", "sim. Opt.", "sim. %", "sim. % about mean", "diverged"]
+        report.table(table_name, header, rows)
+        report.data[table_name] = {"header": header, "rows": rows, "diverged_runs": div}
+    # Wind without integral action: the offset the LQI removes.
+    rows = []
+    for reading in READINGS:
+        for name in ("panel-a", "panel-b"):
+            for key in ("sub", "opt"):
+                for label, sc in (("LQR", "wind-lqr"), ("LQI", "wind")):
+                    rec = runs[reading][(sc, name, key)]
+                    off, off_se = mean_se(rec["offset"])
+                    x, x_se = mean_se(channel_values(rec, "x"))
+                    xc, xc_se = mean_se(channel_values(rec, "x", "rmse_about_mean"))
+                    p, p_se = mean_se(channel_values(rec, "pitch"))
+                    sat, sat_se = mean_se(rec["saturation"])
+                    rows.append([reading, name, key, label, pm(off, off_se, 3), pm(x, x_se, 3), pm(xc, xc_se, 3),
+                                 pm(p, p_se, 3), pm(sat, sat_se, 3), sum(s != "ok" for s in rec["status"])])
+    report.section("Wind with and without integral action",
+                   "Steady offset (norm of the mean position error over the last tenth of each run, m), x RMSE with "
+                   "and without the mean, pitch RMSE, saturation fraction; mean ± SE over the seeds.")
+    report.table("wind_offset", ["reading", "panel", "layout", "controller", "steady offset [m]", "x RMSE [m]",
+                                 "x RMSE about mean [m]", "pitch RMSE [rad]", "saturation fraction", "diverged"], rows)
+    main = runs[MAIN]
+    unit_runs = {"unit": runs["unit"]} if "unit" in runs else {}
+    table_findings(findings, "Table II", "hover", PAPER_HOVER, main, lays[MAIN], unit_runs, lays.get("unit"))
+    table_findings(findings, "Table III", "wind", PAPER_WIND, main, lays[MAIN], unit_runs, lays.get("unit"))
+    for label, sc in (("with LQI", "wind"), ("with LQR", "wind-lqr")):
+        st = main[(sc, "panel-b", "sub")]["status"]
+        so = main[(sc, "panel-b", "opt")]["status"]
+        n_div, n_opt = sum(s != "ok" for s in st), sum(s != "ok" for s in so)
+        ustat = runs["unit"][(sc, "panel-b", "sub")]["status"] if "unit" in runs else None
+        findings.add(f"Table III B: the sub-optimal layout cannot withstand the wind ({label})",
+                     "diverged in 5 of 5 trials", None, f"{n_div} of {len(st)} runs diverged (optimal: {n_opt})",
+                     None, ("agrees", "most runs diverge") if n_div > len(st) / 2 else
+                     ("disagrees", "the sub-optimal layout survives the wind in this model"),
+                     unit_reading=None if ustat is None else f"{sum(s != 'ok' for s in ustat)} of {len(ustat)}")
+    # Mahalanobis over time in hover: the optimal keeps a larger distance.
+    for name in ("panel-a", "panel-b"):
+        s_vals = main[("hover", name, "sub")]["mean_mahalanobis"]
+        o_vals = main[("hover", name, "opt")]["mean_mahalanobis"]
+        diff = [o - s if o is not None and s is not None else np.nan for s, o in zip(s_vals, o_vals)]
+        d, d_se = mean_se(diff)
+        W = nominal_intensity(MAIN)
+        pred = (lays[MAIN][name]["opt"].margin_closed_form - lays[MAIN][name]["sub"].margin_closed_form) / math.sqrt(W)
+        findings.add(f"Hover {name[-1].upper()}: the optimal keeps a larger Mahalanobis distance to saturation "
+                     "(mean over time, Opt. − S-opt.)", "greater for the optimal", pred, d, d_se,
+                     verdict_direction(True, d, d_se), " σ", samples={"sub": s_vals, "opt": o_vals},
+                     seeds=main[("hover", name, "sub")]["seeds"])
     for scenario in ("hover", "wind"):
         for name in ("panel-a", "panel-b"):
-            for key in ("sub", "opt"):
-                ev = d[name][key]
-                loop = ClosedLoop(ev)
-                runs = []
-                for seed in range(args.runs):
-                    opts = scenario_options(scenario, ev, duration=args.hover_duration, seed=seed)
-                    runs.append(loop.run(opts))
-                res[(scenario, name, key)] = runs
-                examples[(scenario, name, key)] = runs[0]
-            log(f"{scenario} {name}: done")
-    sat_rows = []
-    for scenario, paper, table_name, title in (("hover", PAPER_HOVER, "table2_hover", "Hover without wind (Table II)"),
-                                               ("wind", PAPER_WIND, "table3_wind", "Hover in a 1 m/s wind (Table III)")):
-        rows = []
-        for ch in CHANNELS:
-            row = [f"{ch} [{UNITS[ch]}]"]
+            fn = f"{scenario}_{name}.png"
+            ex = {"S-opt.": main[(scenario, name, "sub")]["example"], "Opt.": main[(scenario, name, "opt")]["example"]}
+            side_by_side(ex, report.out / fn, f"{name}, {scenario} ({'LQI' if scenario == 'wind' else 'LQR'}), seed 0, "
+                                              f"{MAIN} reading")
+            report.figure(fn, f"{name}, {scenario}: sub-optimal (left) and optimal (right), seed 0; bottom: least "
+                              "Mahalanobis distance to saturation of both.")
+
+
+def saturation_section(args, report, lays, runs):
+    rows = []
+    for reading in READINGS:
+        W = nominal_intensity(reading)
+        for scenario in ("hover", "wind"):
             for name in ("panel-a", "panel-b"):
-                vals = []
                 for key in ("sub", "opt"):
-                    runs = res[(scenario, name, key)]
-                    ok = [r for r in runs if r.status == "ok"]
-                    vals.append(float(np.mean([r.rmse()[ch] for r in ok])) if len(ok) == len(runs) else None)
-                p_sub, p_opt = paper[name][ch]
-                row += [vals[0], vals[1], pct(*vals), p_sub, p_opt, pct(p_sub, p_opt)]
-            rows.append(row)
-        diverged = {f"{name} {key}": sum(r.status != "ok" for r in res[(scenario, name, key)])
-                    for name in ("panel-a", "panel-b") for key in ("sub", "opt")}
-        report.section(title, f"Simulated RMSE averaged over {args.runs} runs of {args.hover_duration:g} s "
-                       f"(seeds 0–{args.runs - 1}) next to the paper's flight data. N/A: at least one run "
-                       f"diverged (diverged runs per configuration: {diverged}).")
-        header = ["", "A S-opt.", "A Opt.", "A %", "A paper S-opt.", "A paper Opt.", "A paper %",
-                  "B S-opt.", "B Opt.", "B %", "B paper S-opt.", "B paper Opt.", "B paper %"]
-        report.table(table_name, header, rows)
-        report.data[table_name] = {"header": header, "rows": rows, "diverged_runs": diverged}
-        for name in ("panel-a", "panel-b"):
-            for key in ("sub", "opt"):
-                ev = d[name][key]
-                runs = res[(scenario, name, key)]
-                pred = predicted_saturation(ev.ubar, ev.K, NOMINAL_INTENSITY * ev.S2, ev.problem.u_min,
-                                            ev.problem.u_max, seed=0)
-                obs = [r.saturation_fraction for r in runs]
-                steps = [r.time.size for r in runs]
-                pooled = float(np.dot(obs, steps) / max(sum(steps), 1))
-                sat_rows.append([scenario, name, key, round(pooled, 5), round(pred.lower_bound, 5),
+                    ev = lays[reading][name][key]
+                    rec = runs[reading][(scenario, name, key)]
+                    loop = loop_for(ev, "lqr" if scenario == "hover" else "lqi")
+                    pred = predicted_saturation(ev.ubar, loop.augmented_gain, loop.predicted_augmented_covariance(W),
+                                                ev.problem.u_min, ev.problem.u_max, seed=0)
+                    obs, obs_se = mean_se(rec["saturation"])
+                    rows.append([reading, scenario, name, key, pm(obs, obs_se, 3), round(pred.lower_bound, 5),
                                  round(pred.monte_carlo, 5), round(pred.union_bound, 5),
-                                 round(min(r.min_mahalanobis for r in runs), 3),
-                                 round(ev.margin_closed_form / math.sqrt(NOMINAL_INTENSITY), 3),
-                                 sum(r.status != "ok" for r in runs)])
+                                 sum(s != "ok" for s in rec["status"])])
     report.section("Saturation: observed vs predicted",
-                   "Fraction of controller steps in which at least one rotor command left [u_l, u_h], pooled over "
-                   "the runs above, against the Gaussian prediction u ~ N(ū, Σ_u) at the nominal intensity: "
-                   "the largest facet probability (a lower bound, Φ(−margin)), a Monte Carlo estimate "
-                   "(200 000 samples) and the union bound. The prediction ignores wind. Minimum Mahalanobis "
-                   "distance over time in standard deviations at the nominal intensity; at hover it equals the "
-                   "nominal margin.")
-    report.table("saturation", ["scenario", "payload", "layout", "observed", "pred. lower", "pred. MC",
-                                "pred. union", "min Mahalanobis (runs)", "nominal margin", "diverged runs"], sat_rows)
-    for (scenario, name) in (("hover", "panel-a"), ("hover", "panel-b"), ("wind", "panel-a"), ("wind", "panel-b")):
-        fn = f"{scenario}_{name}.png"
-        plot_runs({"S-opt.": examples[(scenario, name, "sub")], "Opt.": examples[(scenario, name, "opt")]},
-                  report.out / fn, f"{name} {scenario}, seed 0")
-        report.figure(fn, f"{name}, {scenario}: one run (seed 0), suboptimal (solid) vs optimal (dashed).")
-    return res
+                   "Fraction of controller steps with any rotor command outside [u_l, u_h] (mean ± SE over seeds) "
+                   "against the Gaussian prediction u ~ N(ū, Σ_u) of the controller used (LQR in hover, LQI in "
+                   "wind; the prediction ignores the wind): the largest facet probability (lower bound), Monte "
+                   "Carlo (200 000 samples) and the union bound.")
+    report.table("saturation", ["reading", "scenario", "payload", "layout", "observed", "pred. lower", "pred. MC",
+                                "pred. union", "diverged runs"], rows)
 
 
-def step_experiment(args, report, d):
-    rows, runs = [], {}
-    for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
-        ev = d["panel-a"][key]
-        r = ClosedLoop(ev).run(scenario_options("step", ev, duration=args.step_duration, noise_intensity=0.0))
-        runs[label] = r
-        m = step_metrics(r)
-        peak_z = float(np.max(np.abs(r.error[:, 2])))
-        rows.append([label, m["overshoot_percent"], m["settling_time"], m["rise_time"], peak_z,
-                     float(np.degrees(np.max(np.abs(r.state[:, 7])))), r.saturation_fraction, r.min_mahalanobis,
-                     r.status])
-    report.section("Reference step (panel A)", "1 m step of the x reference at t = 1 s, noise-free. Settling: last "
-                   "entry into the ±5 % band; rise: 10–90 %.")
-    report.table("step", ["layout", "overshoot [%]", "settling time [s]", "rise time [s]", "peak |z error| [m]",
-                          "peak |pitch| [deg]", "saturation fraction", "min Mahalanobis", "status"], rows)
+def sensitivity(args, report, lays, runs):
+    """Predicted % improvements under alternative sub-optimal layouts and disturbance readings."""
+    rows, data = [], []
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for label, r in runs.items():
-        axes[0].plot(r.time, r.state[:, 0], label=f"x {label}")
-        axes[0].plot(r.time, r.state[:, 2], "--", label=f"z {label}")
-        axes[1].plot(r.state[:, 0], r.state[:, 2], label=label)
-    axes[0].plot(runs["Opt."].time, runs["Opt."].reference[:, 0], "k:", label="x reference")
-    axes[0].set_xlabel("time [s]")
-    axes[0].set_ylabel("position [m]")
-    axes[1].set_xlabel("x [m]")
+    fig, axes = plt.subplots(1, 2, figsize=(14, 4.8), layout="constrained")
+    for ax, name in zip(axes, ("panel-a", "panel-b")):
+        paper = np.array([PAPER_HOVER[name][c][2] for c in CHANNELS], dtype=float)
+        width = 0.8 / 7
+        ax.bar(np.arange(6) - 0.4 + width / 2, paper, width, color="k", label="paper (Table II)")
+        bars = 1
+        for reading in READINGS:
+            lay = lays[reading][name]
+            pairs = []
+            if name == "panel-a":
+                c, m = lay["candidates"]["corners"], lay["candidates"]["edge midpoints"]
+                pairs += [("corners", c, "edge midpoints", m), ("edge midpoints", m, "corners", c)]
+                pairs += [("optimum", lay["opt"], "corners", c), ("optimum", lay["opt"], "edge midpoints", m)]
+            else:
+                for label, ev in lay["candidates"].items():
+                    pairs.append(("optimum", lay["opt"], label, ev))
+            for o_label, o_ev, s_label, s_ev in pairs:
+                pred = [predicted_improvement(s_ev.S2, o_ev.S2, ch) for ch in CHANNELS]
+                mae = float(np.mean(np.abs(np.array(pred) - paper)))
+                mae_noz = float(np.mean(np.abs(np.delete(np.array(pred) - paper, 2))))
+                signs = int(sum(np.sign(p) == np.sign(q) for p, q in zip(pred, paper) if abs(p) >= DECOUPLED_PP))
+                built = lay["candidate_build"][s_label]["buildable"]
+                row = {"panel": name, "reading": reading, "optimal": o_label, "optimal_theta": o_ev.theta.tolist(),
+                       "suboptimal": s_label, "suboptimal_theta": s_ev.theta.tolist(), "disturbance": reading,
+                       "suboptimal_buildable": built, "margin_optimal": o_ev.margin_closed_form,
+                       "margin_suboptimal": s_ev.margin_closed_form,
+                       "predicted": dict(zip(CHANNELS, pred)), "mae_pp": mae, "mae_pp_without_z": mae_noz,
+                       "axes_with_paper_sign": signs}
+                data.append(row)
+                rows.append([name, reading, o_label, s_label, built, round(o_ev.margin_closed_form, 4),
+                             round(s_ev.margin_closed_form, 4)] + [round(p, 1) for p in pred]
+                            + [round(mae, 1), round(mae_noz, 1), signs])
+                if (name == "panel-a" and o_label != "optimum") or (name == "panel-b" and s_label == lay["sub_label"]):
+                    if bars < 7:
+                        ax.bar(np.arange(6) - 0.4 + width * (bars + 0.5), pred, width, color=f"C{bars - 1}",
+                               label=f"{reading}: {o_label} vs {s_label}")
+                        bars += 1
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xticks(np.arange(6), CHANNELS)
+        ax.set_ylabel("RMSE improvement of the optimal [%]")
+        ax.set_title(f"{name}: paper vs predicted (S2)", fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7, loc="upper right")
+    save_figure(fig, report.out / "sensitivity.png")
+    best = {}
+    for name in ("panel-a", "panel-b"):
+        cand = [r for r in data if r["panel"] == name]
+        best[name] = min(cand, key=lambda r: r["mae_pp"])
+    # Simulated MAE of the main tables, per reading.
+    sim_mae = {}
+    for reading in READINGS:
+        for name in ("panel-a", "panel-b"):
+            paper = np.array([PAPER_HOVER[name][c][2] for c in CHANNELS], dtype=float)
+            sim = [paired_improvement(channel_values(runs[reading][("hover", name, "sub")], c),
+                                      channel_values(runs[reading][("hover", name, "opt")], c))[0] for c in CHANNELS]
+            sim_mae[f"{reading} {name}"] = (float(np.mean(np.abs(np.array(sim, dtype=float) - paper)))
+                                            if all(s is not None for s in sim) else None)
+    text = ("Predicted improvement (S2, % per axis, Table II's order) of an 'optimal' over a 'sub-optimal' layout "
+            "for each disturbance reading and each choice of the two layouts; MAE: mean absolute error against the "
+            "paper's Table II in percentage points (all six axes, and without z). Closest to the paper: "
+            + "; ".join(f"{name}: {r['reading']} reading, {r['optimal']} vs {r['suboptimal']}, MAE "
+                        f"{r['mae_pp']:.1f} pp ({r['mae_pp_without_z']:.1f} pp without z)" for name, r in best.items())
+            + ". Simulated MAE of the main tables (hover, same axes): "
+            + ", ".join(f"{k} {fmt(v, 3)} pp" for k, v in sim_mae.items()) + ".")
+    report.section("Sensitivity to the unknowns: sub-optimal layouts and the disturbance reading", text)
+    report.table("sensitivity", ["panel", "reading", "optimal", "sub-optimal", "sub-optimal buildable",
+                                 "margin opt.", "margin sub."] + [f"pred. {c} %" for c in CHANNELS]
+                 + ["MAE [pp]", "MAE w/o z [pp]", "axes with the paper's sign"], rows)
+    report.figure("sensitivity.png", "The paper's Table II improvements (black) against those predicted from S2 "
+                                     "under the two readings and layout choices.")
+    report.data["sensitivity"] = data
+    report.data["sensitivity_best"] = best
+    report.data["sensitivity_simulated_mae_pp"] = sim_mae
+    return best, sim_mae
+
+
+def step_experiment(args, report, lays, findings):
+    rows, res = [], {}
+    for reading in READINGS:
+        for controller in ("lqr", "lqi"):
+            for key in ("sub", "opt"):
+                ev = lays[reading]["panel-a"][key]
+                r = loop_for(ev, controller).run(scenario_options("step", ev, duration=args.step_duration,
+                                                                  noise_intensity=0.0))
+                m = step_metrics(r)
+                res[(reading, controller, key)] = (r, m)
+                rows.append([reading, controller, key, m["overshoot_percent"], m["settling_time"], m["rise_time"],
+                             float(np.max(np.abs(r.error[:, 2]))), float(np.degrees(np.max(np.abs(r.state[:, 7])))),
+                             m["steady_offset"], r.saturation_fraction, r.status])
+    report.section("Reference step (panel A)", "1 m step of the x reference at t = 1 s, noise-free (deterministic: "
+                   "no seed dependence). Settling: last entry into the ±5 % band; rise: 10–90 %.")
+    report.table("step", ["reading", "controller", "layout", "overshoot [%]", "settling time [s]", "rise time [s]",
+                          "peak |z error| [m]", "peak |pitch| [deg]", "steady offset [m]", "saturation fraction",
+                          "status"], rows)
+    for controller in ("lqr", "lqi"):
+        (_, ms), (_, mo) = res[(MAIN, controller, "sub")], res[(MAIN, controller, "opt")]
+        (_, ums), (_, umo) = res[("unit", controller, "sub")], res[("unit", controller, "opt")]
+        d = ms["overshoot_percent"] - mo["overshoot_percent"]
+        findings.add(f"Step A ({controller.upper()}): the optimal has less overshoot (S-opt. − Opt.)",
+                     "lower overshoot", None, d, 0.0,
+                     verdict_direction(True, d, 0.0, max(ms["overshoot_percent"], mo["overshoot_percent"])), " pp",
+                     unit_reading=(ums["overshoot_percent"] - umo["overshoot_percent"], 0.0))
+        if ms["settling_time"] is not None and mo["settling_time"] is not None:
+            d = ms["settling_time"] - mo["settling_time"]
+            ud = (None if ums["settling_time"] is None or umo["settling_time"] is None
+                  else (ums["settling_time"] - umo["settling_time"], 0.0))
+            findings.add(f"Step A ({controller.upper()}): the optimal settles faster (S-opt. − Opt., ±5 % band)",
+                         "faster transient; S-opt. not recovered after 6 s", None, d, 0.0,
+                         verdict_direction(True, d, 0.0, max(ms["settling_time"], mo["settling_time"])), " s",
+                         unit_reading=ud)
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
+    colours = {"sub": "C3", "opt": "C0"}
+    for (reading, controller, key), (r, _) in res.items():
+        if reading != MAIN:
+            continue
+        ls = "-" if controller == "lqr" else "--"
+        lab = f"{'S-opt.' if key == 'sub' else 'Opt.'} {controller.upper()}"
+        axes[0].plot(r.time, r.state[:, 0], ls, color=colours[key], label=lab)
+        axes[1].plot(r.time, r.state[:, 2], ls, color=colours[key], label=lab)
+        axes[2].plot(r.state[:, 0], r.state[:, 2], ls, color=colours[key], label=lab)
+    axes[0].plot(r.time, r.reference[:, 0], "k:", label="reference")
+    axes[0].set_ylabel("x [m]")
     axes[1].set_ylabel("z [m]")
+    axes[2].set_xlabel("x [m]")
+    axes[2].set_ylabel("z [m]")
+    for ax in axes[:2]:
+        ax.set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Panel A, 1 m step in x, noise-free, {MAIN} reading", fontsize=10)
     save_figure(fig, report.out / "step_panel-a.png")
-    report.figure("step_panel-a.png", "Panel A, 1 m step in x: x(t), z(t) and the x–z path (paper Fig. 7).")
+    report.figure("step_panel-a.png", "Panel A, 1 m step in x: x(t), z(t) and the x–z path (paper Fig. 7); red "
+                                      "sub-optimal, blue optimal, solid LQR, dashed LQI.")
     report.data["step"] = rows
 
 
-def added_mass_experiment(args, report, d):
-    rows = []
-    for name in ("panel-a", "panel-b"):
-        runs = {}
-        for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
-            ev = d[name][key]
-            opts = scenario_options("added-mass", ev, duration=args.mass_duration, noise_intensity=0.0,
-                                    added_mass_fraction=ADDED_MASS_FRACTION[name])
-            r = ClosedLoop(ev).run(opts)
-            runs[label] = r
-            m = added_mass_metrics(r) if r.status == "ok" else {}
-            rows.append([name, label, round(opts.added_mass.mass, 4), " ".join(f"{c:.3f}" for c in opts.added_mass.position),
-                         r.status, m.get("peak_position_deviation"), m.get("peak_attitude_deviation_deg"),
-                         m.get("recovery_time"), m.get("module_thrust_spread_before"),
-                         m.get("module_thrust_spread_after"), m.get("peak_module_thrust"),
-                         " ".join(f"{v:.2f}" for v in m.get("module_thrust_after", [])),
-                         r.saturation_fraction, m.get("min_mahalanobis_after", r.min_mahalanobis)])
-        fn = f"added_mass_{name}.png"
-        plot_runs(runs, report.out / fn, f"{name}: {ADDED_MASS_FRACTION[name]:.0%} of the total mass added at t = 2 s")
-        report.figure(fn, f"{name}, added mass: suboptimal (solid) vs optimal (dashed); bottom: least Mahalanobis "
-                          "distance to saturation over time (paper Fig. 9).")
-        log(f"added mass {name}: done")
+def added_mass_position(payload) -> tuple[tuple[float, float, float], str]:
+    """Where the mass goes: the package's default (two thirds of the way to the outline at 45°, 2 cm
+    under the panel) when that point is on the panel; otherwise (panel B, whose notch it falls in) the
+    middle of the panel's nearest stretch at the same height."""
+    from matplotlib.path import Path as MplPath
+
+    from casadi_codesign.simulate import default_added_mass_position
+
+    pos = default_added_mass_position(payload)
+    outline = MplPath(payload.outline)
+    if outline.contains_point(pos[:2]):
+        return pos, "two thirds of the way to the outline at 45°"
+    xs = np.linspace(payload.outline[:, 0].min(), payload.outline[:, 0].max(), 4001)
+    inside = outline.contains_points(np.column_stack([xs, np.full_like(xs, pos[1])]))
+    edges = np.flatnonzero(np.diff(np.r_[0, inside.astype(int), 0]))
+    runs = [(xs[a], xs[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
+    lo, hi = min(runs, key=lambda r: min(abs(r[0] - pos[0]), abs(r[1] - pos[0])))
+    return (0.5 * (lo + hi), pos[1], pos[2]), ("the 45° point falls in the notch: moved to the middle of the "
+                                               "nearest part of the panel at the same height")
+
+
+def nearest_module(ev, position) -> int:
+    centres = ev.module_centres[:2].T
+    return int(np.argmin(np.linalg.norm(centres - np.asarray(position[:2]), axis=1)))
+
+
+def added_mass_experiment(args, report, lays, findings):
+    rows, res = [], {}
+    for reading in READINGS:
+        W = nominal_intensity(reading)
+        for name in ("panel-a", "panel-b"):
+            for controller in ("lqi", "lqr"):
+                for key in ("sub", "opt"):
+                    ev = lays[reading][name][key]
+                    loop = loop_for(ev, controller)
+                    pos, _ = added_mass_position(ev.problem.payload)
+                    opts = scenario_options("added-mass", ev, duration=args.mass_duration, noise_intensity=0.0,
+                                            added_mass_fraction=ADDED_MASS_FRACTION[name], added_mass_position=pos)
+                    r = loop.run(opts)
+                    m = added_mass_metrics(r) if r.status == "ok" else {}
+                    near = nearest_module(ev, opts.added_mass.position)
+                    noisy = [loop.run(scenario_options("added-mass", ev, duration=args.mass_duration, seed=s,
+                                                       noise_intensity=W, added_mass_position=pos,
+                                                       added_mass_fraction=ADDED_MASS_FRACTION[name])).status
+                             for s in range(args.mass_runs)]
+                    res[(reading, name, controller, key)] = (r, m, near, noisy)
+                    after = m.get("module_thrust_after", [])
+                    before = m.get("module_thrust_before", [])
+                    rows.append([reading, name, controller, key, round(opts.added_mass.mass, 4), r.status,
+                                 m.get("peak_position_deviation"), m.get("peak_attitude_deviation_deg"),
+                                 m.get("recovery_time"), m.get("steady_offset"), m.get("module_thrust_spread_before"),
+                                 m.get("module_thrust_spread_after"), near + 1,
+                                 after[near] - before[near] if after and before else None,
+                                 m.get("min_mahalanobis_after"), f"{sum(s != 'ok' for s in noisy)}/{len(noisy)}"])
+    where = "; ".join(f"{name}: ({', '.join(f'{c:.3f}' for c in added_mass_position(lays[MAIN][name]['opt'].problem.payload)[0])}) m, "
+                      f"{added_mass_position(lays[MAIN][name]['opt'].problem.payload)[1]}" for name in ADDED_MASS_FRACTION)
     report.section("Added mass (disturbance rejection)",
-                   "A point mass is attached at t = 2 s (noise-free run); the controller keeps its design gain and "
-                   "feedforward. Peak deviation of the position and attitude after attachment, recovery (within 10 % "
-                   "of the peak deviation from the new steady state), spread of the per-module thrusts (max − min, N) "
-                   "before and after, and the least Mahalanobis distance after attachment (nominal-intensity σ).")
-    report.table("added_mass", ["payload", "layout", "mass [kg]", "position [m]", "status", "peak deviation [m]",
-                                "peak attitude [deg]", "recovery [s]", "thrust spread before [N]",
-                                "thrust spread after [N]", "peak module thrust [N]", "module thrusts after [N]",
-                                "saturation fraction", "min Mahalanobis after"], rows)
+                   "A point mass (10 % of the total on A, 7 % on B) is attached at t = 2 s 2 cm under the panel ("
+                   f"payload frame, {where}); the controller keeps its design gain. Noise-free run "
+                   "(deterministic), plus the number of runs with nominal noise (seeds 0…) that diverge. Peak "
+                   "deviation of position and attitude after attachment; recovery: within 10 % of the peak "
+                   "deviation from the final steady state; steady offset: mean position error over the last tenth; "
+                   "thrust spread: max − min of the per-module mean thrusts; nearest module: the one closest to the "
+                   "mass, and the rise of its steady thrust.")
+    report.table("added_mass", ["reading", "payload", "controller", "layout", "mass [kg]", "status",
+                                "peak deviation [m]", "peak attitude [deg]", "recovery [s]", "steady offset [m]",
+                                "thrust spread before [N]", "thrust spread after [N]", "nearest module",
+                                "nearest module thrust rise [N]", "min Mahalanobis after", "diverged with noise"],
+                 rows)
     report.data["added_mass"] = rows
+    for name in ("panel-a", "panel-b"):
+        p = name[-1].upper()
+        (_, ms, ns, noisy_s), (_, mo, no, _) = res[(MAIN, name, "lqi", "sub")], res[(MAIN, name, "lqi", "opt")]
+        u = (res[("unit", name, "lqi", "sub")], res[("unit", name, "lqi", "opt")])
+        if ms and mo:
+            ratio = ms["peak_position_deviation"] / mo["peak_position_deviation"]
+            ur = u[0][1]["peak_position_deviation"] / u[1][1]["peak_position_deviation"] if u[0][1] and u[1][1] else None
+            ok = 1.5 <= ratio <= 2.5
+            findings.add(f"Added mass {p} (LQI): the sub-optimal's peak deviation is nearly double the optimal's "
+                         "(ratio S-opt./Opt.)", "≈ 2", None, ratio, 0.0,
+                         ("agrees", "ratio within 1.5–2.5") if ok else
+                         ("agrees in direction only", "sub-optimal larger, not double") if ratio > 1 else
+                         ("disagrees", "the optimal deviates as much or more"), "",
+                         unit_reading=None if ur is None else (ur, 0.0))
+            for metric, claim, unit in (
+                ("peak_attitude_deviation_deg", "lower attitude oscillation (peak roll/pitch, S-opt. − Opt.)", " °"),
+                ("recovery_time", "recovers more quickly (recovery time, S-opt. − Opt.)", " s"),
+                ("module_thrust_spread_after", "more even thrust (module thrust spread after, S-opt. − Opt.)", " N"),
+            ):
+                if ms.get(metric) is None or mo.get(metric) is None:
+                    findings.add(f"Added mass {p} (LQI): {claim}", "optimal better", None, None, None,
+                                 ("cannot be tested", "the metric is undefined (no recovery)"), unit)
+                    continue
+                d = ms[metric] - mo[metric]
+                findings.add(f"Added mass {p} (LQI): {claim}", "optimal better", None, d, 0.0,
+                             verdict_direction(True, d, 0.0, max(abs(ms[metric]), abs(mo[metric]))), unit)
+            rise_s = ms["module_thrust_after"][ns] - ms["module_thrust_before"][ns]
+            rise_o = mo["module_thrust_after"][no] - mo["module_thrust_before"][no]
+            findings.add(f"Added mass {p} (LQI): the module nearest the mass works harder in the sub-optimal layout "
+                         "(rise of its steady thrust, S-opt. − Opt.)", "higher in S-opt.", None, rise_s - rise_o, 0.0,
+                         verdict_direction(True, rise_s - rise_o, 0.0, max(abs(rise_s), abs(rise_o))), " N")
+            d = mo["min_mahalanobis_after"] - ms["min_mahalanobis_after"]
+            findings.add(f"Added mass {p} (LQI): the optimal keeps a larger Mahalanobis distance (min after, Opt. − "
+                         "S-opt.)", "greater for the optimal", None, d, 0.0,
+                         verdict_direction(True, d, 0.0, max(abs(ms["min_mahalanobis_after"]),
+                                                             abs(mo["min_mahalanobis_after"]))), " σ")
+        if name == "panel-b":
+            n_div = sum(s != "ok" for s in noisy_s)
+            findings.add("Added mass B: the sub-optimal layout mostly fails to re-stabilise (LQI, nominal noise)",
+                         "most of the time", None, f"{n_div} of {len(noisy_s)} runs diverged", None,
+                         ("agrees", "most runs diverge") if n_div > len(noisy_s) / 2 else
+                         ("disagrees", "the sub-optimal layout recovers in this model"))
+        ex = {"S-opt.": res[(MAIN, name, "lqi", "sub")][0], "Opt.": res[(MAIN, name, "lqi", "opt")][0]}
+        fn = f"added_mass_{name}.png"
+        side_by_side(ex, report.out / fn, f"{name}: {ADDED_MASS_FRACTION[name]:.0%} of the total mass added at t = 2 s "
+                                          f"(LQI, noise-free, {MAIN} reading)", event=2.0)
+        report.figure(fn, f"{name}, added mass: sub-optimal (left) and optimal (right); dashed line: attachment; "
+                          "thrust: mean per module with the band of its four rotors; bottom: least Mahalanobis "
+                          "distance (paper Fig. 9).")
 
 
-def circle_experiment(args, report, d):
-    rows, examples = [], {}
-    for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
-        ev = d["panel-c"][key]
-        loop = ClosedLoop(ev)
-        ms, stat = [], []
-        for seed in range(args.runs):
-            r = loop.run(scenario_options("circle", ev, seed=seed, duration=args.circle_duration))
-            stat.append(r.status)
-            if seed == 0:
-                examples[label] = r
-            if r.status == "ok":
-                ms.append(tracking_metrics(r))
-        mean = {k: float(np.mean([m[k] for m in ms])) for k in ms[0]} if ms else {}
-        rows.append([label, mean.get("rms_error_after_ramp"), mean.get("rms_horizontal_error_after_ramp"),
-                     mean.get("max_error"), mean.get("mean_radius_after_ramp"),
-                     sum(s != "ok" for s in stat)])
-    report.section("Circle tracking (panel C)", f"2 m diameter circle at 0.5 m/s and z = 2 m (position and velocity "
-                   f"reference, no acceleration feedforward), nominal noise, mean over {args.runs} seeds.")
-    report.table("circle", ["layout", "RMS error after ramp [m]", "RMS horizontal error [m]", "max error [m]",
-                            "mean radius [m]", "diverged runs"], rows)
+def circle_experiment(args, report, lays, findings):
+    rows, res = [], {}
+    for reading in READINGS:
+        W = nominal_intensity(reading)
+        for key in ("sub", "opt"):
+            ev = lays[reading]["panel-c"][key]
+            loop = loop_for(ev, "lqr")
+            vals, ex = [], None
+            for seed in range(args.runs):
+                r = loop.run(scenario_options("circle", ev, seed=seed, duration=args.circle_duration,
+                                              noise_intensity=W))
+                vals.append(tracking_metrics(r)["rms_error_after_ramp"] if r.status == "ok" else np.nan)
+                ex = ex or r
+            res[(reading, key)] = (vals, ex)
+            m, se = mean_se(vals)
+            rows.append([reading, key, pm(m, se, 4), int(np.sum(~np.isfinite(vals)))])
+    for reading in READINGS:
+        d, d_se = paired_improvement(res[(reading, "sub")][0], res[(reading, "opt")][0])
+        rows.append([reading, "improvement [%]", pm(d, d_se, 3), ""])
+    report.section("Circle tracking (panel C)", f"2 m diameter circle at 0.5 m/s and z = 2 m, LQR with position and "
+                   f"velocity reference, nominal noise; RMS position error after the ramp, mean ± SE over {args.runs} "
+                   "seeds, and the paired improvement of the optimal.")
+    report.table("circle", ["reading", "layout", "RMS error after ramp [m]", "diverged runs"], rows)
+    d, d_se = paired_improvement(res[(MAIN, "sub")][0], res[(MAIN, "opt")][0])
+    ud = paired_improvement(res[("unit", "sub")][0], res[("unit", "opt")][0])
+    pred = float(100 * (1 - math.sqrt(np.trace(lays[MAIN]["panel-c"]["opt"].S2[:3, :3])
+                                      / np.trace(lays[MAIN]["panel-c"]["sub"].S2[:3, :3]))))
+    findings.add("Circle C: substantial differences in tracking (RMS error improvement of the optimal)",
+                 "qualitative: substantial differences", pred, d, d_se,
+                 ("agrees", "significant improvement of more than 5 %") if d is not None and d_se is not None
+                 and d > 2 * d_se and d > 5 else ("disagrees", "no substantial difference in this model"), " %",
+                 samples={"sub": res[(MAIN, "sub")][0], "opt": res[(MAIN, "opt")][0]}, seeds=range(args.runs),
+                 unit_reading=ud)
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ref = examples["Opt."].reference
-    ax.plot(ref[:, 0], ref[:, 1], "k:", label="reference")
-    for label, r in examples.items():
-        ax.plot(r.state[:, 0], r.state[:, 1], label=label)
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), sharex=True, sharey=True)
+    for ax, key, colour in zip(axes, ("sub", "opt"), ("C3", "C0")):
+        r = res[(MAIN, key)][1]
+        ax.plot(r.reference[:, 0], r.reference[:, 1], "k:", label="reference")
+        ax.plot(r.state[:, 0], r.state[:, 1], color=colour, lw=1, label="flown (seed 0)")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x [m]")
+        ax.set_title(f"{'sub-optimal' if key == 'sub' else 'optimal'}: RMS error "
+                     f"{pm(*mean_se(res[(MAIN, key)][0]), 3)} m", fontsize=9)
+        ax.legend(fontsize=7, loc="lower left")
+    axes[0].set_ylabel("y [m]")
     save_figure(fig, report.out / "circle_panel-c.png")
-    report.figure("circle_panel-c.png", "Panel C, circle: horizontal paths (seed 0) (paper Fig. 8).")
+    report.figure("circle_panel-c.png", "Panel C, circle: horizontal paths of seed 0, sub-optimal (left) and optimal "
+                                        "(right) (paper Fig. 8).")
     report.data["circle"] = rows
 
 
-def hinf_experiment(args, report, d):
-    ev = d["panel-b"]["opt"]
-    prob = ev.problem
-    C, D = prob.weights.C(prob.n_inputs), prob.weights.D(prob.n_inputs)
-    rows = []
-    best = None
+def hinf_experiment(args, report, lays, findings):
+    ev = lays[MAIN]["panel-b"]["opt"]
+    W = nominal_intensity(MAIN)
     controllers = [("H2 (LQR)", None, None)]
+    best = None
     for factor in (1.01, 1.1, 1.5):
         best, used = hinf_design_gain(ev, factor)
-        controllers.append((f"H∞ γ = {factor:g} γ*", used, factor))
-    for label, sol, _factor in controllers:
-        K = ev.K if sol is None else sol.K
-        loop = ClosedLoop(ev, None if sol is None else K, "h2" if sol is None else "hinf")
-        r = loop.run(scenario_options("hover", ev, duration=args.hinf_duration, seed=0))
-        pred = np.sqrt(np.diag(loop.predicted_covariance(NOMINAL_INTENSITY)))
-        rm = r.rmse()
-        norm = hinf_norm(ev.A - ev.B @ K, ev.Bd, C - D @ K)
-        h2 = float(np.trace((C - D @ K) @ loop.S2_unit @ (C - D @ K).T))
-        rows.append([label, r.status] + [rm[c] for c in CHANNELS]
-                    + [float(pred[i]) for i in (0, 1, 2, 8, 7, 6)]
-                    + [r.saturation_fraction, float(np.linalg.norm(K, 2)), norm, h2])
+        controllers.append((f"H∞ {factor:g} γ*", used, factor))
+    seeds = range(args.hinf_runs)
+    recs = {}
+    rows = []
+    for label, sol, factor in controllers:
+        loop = ClosedLoop(ev) if sol is None else ClosedLoop(ev, sol.K, "hinf")
+        rec = fly(loop, ev, "hover", seeds, args.hinf_duration, noise_intensity=W)
+        recs[label] = rec
+        pred = np.sqrt(np.diag(loop.predicted_covariance(W)))
+        sat, sat_se = mean_se(rec["saturation"])
+        rows.append([label, factor, f"{sum(s != 'ok' for s in rec['status'])}/{len(rec['status'])}"]
+                    + [pm(*mean_se(channel_values(rec, c)), 3) for c in CHANNELS]
+                    + [round(float(pred[STATE_INDEX[c]]), 4) for c in CHANNELS]
+                    + [pm(sat, sat_se, 3), round(float(np.linalg.norm(loop.K, 2)), 1)])
+    h2 = recs["H2 (LQR)"]
+    ratio_rows = []
+    for label, _sol, _factor in controllers[1:]:
+        rec = recs[label]
+        red = []
+        for c in CHANNELS:
+            d, se = paired_improvement(channel_values(rec, c), channel_values(h2, c))
+            red.append((d, se))
+        ratio_rows.append([label] + [pm(d, se, 3) for d, se in red] + [pm(*mean_se(rec["saturation"]), 3)])
+        sat = mean_se(rec["saturation"])[0]
+        n_div = sum(s != "ok" for s in rec["status"])
+        n_div_h2 = sum(s != "ok" for s in h2["status"])
+        if n_div:
+            findings.add(f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower",
+                         "≥ 50 % on every axis", None,
+                         f"{n_div} of {len(rec['status'])} H∞ runs diverged (saturated {sat:.0%} of steps), "
+                         f"H2 {n_div_h2}", None,
+                         ("agrees", "the H∞ loop saturates and diverges, H2 does not") if n_div_h2 == 0 else
+                         ("cannot be tested", "both controllers diverge"))
+            continue
+        worst = min((d for d, _ in red if d is not None), default=None)
+        wi = [d for d, _ in red].index(worst) if worst is not None else 0
+        findings.add(f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower on every axis "
+                     f"(smallest reduction: {CHANNELS[wi]}; H∞ saturated {sat:.1%} of steps)", "≥ 50 %", None, worst,
+                     red[wi][1],
+                     ("agrees", "every axis at least 50 % lower") if worst is not None and worst >= 50 else
+                     ("disagrees", f"H2 reduction only {worst:.0f} % on {CHANNELS[wi]}") if worst is not None else
+                     ("cannot be tested", "runs diverged"), " %",
+                     samples={"hinf": channel_values(rec, CHANNELS[wi]), "h2": channel_values(h2, CHANNELS[wi])},
+                     seeds=seeds)
     report.section("H2 vs H∞ (panel B, optimal layout)",
                    f"Least γ by γ-iteration: γ* = {best.gamma:.6g} (bracket ({best.gamma_infeasible:.6g}, "
                    f"{best.gamma:.6g}], {best.iterations} Riccati solves, residual {best.residual():.1e}). "
-                   f"Nonlinear hover of {args.hinf_duration:g} s at the nominal noise (seed 0). Predicted RMS: "
-                   "Lyapunov equation of each closed loop (no saturation). ‖T_zd‖∞ by Hamiltonian bisection, "
-                   "H2 cost tr(C_z S2 C_zᵀ) at unit intensity.")
-    header = (["controller", "status"] + [f"RMSE {c}" for c in CHANNELS] + [f"pred. {c}" for c in CHANNELS]
-              + ["saturation fraction", "‖K‖₂", "‖T_zd‖∞", "H2 cost"])
-    report.table("hinf", header, rows)
+                   f"{args.hinf_runs} nonlinear hovers of {args.hinf_duration:g} s per controller at the nominal "
+                   "noise (mean ± SE); predicted RMS from each closed loop's Lyapunov equation (no saturation).")
+    report.table("hinf", ["controller", "γ/γ*", "diverged"] + [f"RMSE {c}" for c in CHANNELS]
+                 + [f"pred. {c}" for c in CHANNELS] + ["saturation fraction", "‖K‖₂"], rows)
+    report.table("hinf_reduction", ["H∞ controller"] + [f"H2 reduction {c} [%]" for c in CHANNELS]
+                 + ["H∞ saturation fraction"], ratio_rows,
+                 caption="RMSE reduction of H2 relative to each H∞ gain, 100 (1 − H2/H∞), paired by seed (the "
+                         "paper: at least 50 %).")
     report.data["hinf"] = {"gamma_star": best.gamma, "gamma_infeasible": best.gamma_infeasible,
-                           "iterations": best.iterations, "rows": rows}
-    h2 = rows[0]
-    for row in rows[1:]:
-        log(f"{row[0]}: RMSE ratio H2/H∞ " + ", ".join(
-            f"{c} {h2[2 + i] / row[2 + i]:.2f}" if row[2 + i] else f"{c} -" for i, c in enumerate(CHANNELS)))
+                           "iterations": best.iterations, "rows": rows, "reduction_rows": ratio_rows}
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": [3, 1]}, layout="constrained")
+    width = 0.8 / len(controllers)
+    for i, (label, _, _) in enumerate(controllers):
+        vals = [mean_se(channel_values(recs[label], c)) for c in CHANNELS]
+        axes[0].bar(np.arange(6) - 0.4 + width * (i + 0.5), [v[0] or 0 for v in vals], width,
+                    yerr=[v[1] or 0 for v in vals], color=f"C{i}", label=label, capsize=2)
+        axes[1].bar(i, mean_se(recs[label]["saturation"])[0], color=f"C{i}")
+    axes[0].set_xticks(np.arange(6), [f"{c} [{UNITS[c]}]" for c in CHANNELS])
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("RMSE")
+    axes[0].legend(fontsize=7)
+    axes[0].grid(alpha=0.3, axis="y")
+    axes[1].set_xticks(range(len(controllers)), [c[0].replace(" (LQR)", "") for c in controllers], rotation=30,
+                       fontsize=7)
+    axes[1].set_ylabel("saturation fraction")
+    axes[1].grid(alpha=0.3, axis="y")
+    save_figure(fig, report.out / "hinf.png")
+    report.figure("hinf.png", "Panel B optimal: RMSE per axis (mean ± SE) of H2 and the H∞ gains, and the fraction "
+                              "of steps with a saturated rotor.")
 
 
-def validation(args, report, d):
+def validation(args, report, lays):
     rows = []
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 5))
-    for name in ("panel-a", "panel-b"):
-        ev = d[name]["opt"]
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    markers = {"linear": "o", "nonlinear": "x"}
+    for ci, name in enumerate(("panel-a", "panel-b")):
+        ev = lays[MAIN][name]["opt"]
         for sim, W, kw in (("linear", 1.0, dict(runs=args.cov_runs_linear, duration=200.0)),
                            ("nonlinear", 1e-4, dict(runs=args.cov_runs_nonlinear, duration=args.cov_duration,
                                                     step=0.01))):
             t0 = time.perf_counter()
             c = covariance_check(ev, sim, intensity=W, burn_in=min(10.0, kw["duration"] / 2), seed=11, **kw)
-            wall = time.perf_counter() - t0
-            rows.append([name, sim, W, c.runs, c.duration, c.samples, c.relative_frobenius, c.max_relative_diagonal,
-                         float(np.max(c.diagonal_standard_error)), c.saturation_fraction, round(wall, 2)])
-            ax.loglog(np.diag(c.predicted) / W, np.diag(c.empirical) / W, "o" if sim == "linear" else "x",
-                      label=f"{name} {sim}")
-            report.data.setdefault("covariance", {})[f"{name} {sim}"] = c.to_dict()
-        log(f"covariance checks {name}: done")
+            rows.append([name, "Opt.", sim, W, c.runs, c.duration, c.samples, c.relative_frobenius,
+                         c.max_relative_diagonal, float(np.max(c.diagonal_standard_error)), c.saturation_fraction,
+                         round(time.perf_counter() - t0, 2)])
+            ax.loglog(np.diag(c.predicted) / W, np.diag(c.empirical) / W, markers[sim], color=f"C{ci}", mfc="none",
+                      label=f"{name} Opt. {sim}, W = {W:g}")
+            report.data.setdefault("covariance", {})[f"{name} opt {sim}"] = c.to_dict()
+    sat_rows = []
+    W = nominal_intensity(MAIN)
+    for ci, name in enumerate(("panel-a", "panel-b")):
+        for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
+            ev = lays[MAIN][name][key]
+            c = covariance_check(ev, "nonlinear", intensity=W, runs=args.sat_runs, duration=args.sat_duration,
+                                 burn_in=min(10.0, args.sat_duration / 2), step=0.005, seed=12)
+            pred = predicted_saturation(ev.ubar, ev.K, W * ev.S2, ev.problem.u_min, ev.problem.u_max, seed=0)
+            sat_rows.append([name, label, round(ev.margin_closed_form / math.sqrt(W), 3), c.saturation_fraction,
+                             c.saturation_standard_error, pred.lower_bound, pred.monte_carlo, pred.union_bound,
+                             c.relative_frobenius, c.max_relative_diagonal])
+            if key == "sub":
+                ax.loglog(np.diag(c.predicted) / W, np.diag(c.empirical) / W, "^", color=f"C{ci + 2}", mfc="none",
+                          label=f"{name} S-opt. nonlinear, nominal W = {W:g}")
+            report.data.setdefault("saturation_long", {})[f"{name} {key}"] = {
+                "check": {k: v for k, v in c.to_dict().items() if "covariance" not in k}, "prediction": pred.to_dict()}
     lim = ax.get_xlim()
-    ax.plot(lim, lim, "k:", lw=1)
+    ax.plot(lim, lim, "k:", lw=1, label="empirical = predicted")
     ax.set_xlabel("predicted variance / W (Lyapunov S2)")
     ax.set_ylabel("empirical variance / W")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left")
     save_figure(fig, report.out / "covariance.png")
     report.section("Validation of the predicted covariance",
-                   "Independent hover runs started at hover; a 10 s burn-in is discarded, so S2 is not used to "
-                   "generate the data. Linear: exact discretisation (Van Loan) of the closed loop at unit "
-                   "intensity, 0.05 s samples. Nonlinear: CasADi RK4 plant, zero-order-hold control at 100 Hz, "
-                   "rotor clipping, W = 1e-4 I so that saturation and nonlinearity are negligible. Standard error "
-                   "of each diagonal ratio from the spread across runs.")
-    report.table("validation", ["payload", "simulator", "W", "runs", "s per run", "samples", "rel. Frobenius error",
-                                "max rel. diagonal error", "max diagonal std. error", "saturation fraction",
-                                "wall [s]"], rows)
-    report.figure("covariance.png", "Diagonal of the empirical vs predicted stationary covariance (12 states).")
-    rows = []
-    for name in ("panel-a", "panel-b"):
-        for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
-            ev = d[name][key]
-            c = covariance_check(ev, "nonlinear", intensity=NOMINAL_INTENSITY, runs=args.sat_runs,
-                                 duration=args.sat_duration, burn_in=min(10.0, args.sat_duration / 2), step=0.005,
-                                 seed=12)
-            pred = predicted_saturation(ev.ubar, ev.K, NOMINAL_INTENSITY * ev.S2, ev.problem.u_min,
-                                        ev.problem.u_max, seed=0)
-            rows.append([name, label, round(ev.margin_closed_form / math.sqrt(NOMINAL_INTENSITY), 3),
-                         c.saturation_fraction, c.saturation_standard_error, pred.lower_bound, pred.monte_carlo,
-                         pred.union_bound, c.relative_frobenius, c.max_relative_diagonal])
-            report.data.setdefault("saturation_long", {})[f"{name} {key}"] = {
-                "check": {k: v for k, v in c.to_dict().items() if "covariance" not in k},
-                "prediction": pred.to_dict()}
-        log(f"saturation check {name}: done")
+                   "Independent hover runs started at hover with a burn-in discarded, so S2 is not used to generate "
+                   "the data. Linear: exact (Van Loan) discretisation at unit intensity. Nonlinear: CasADi RK4 "
+                   "plant, zero-order-hold control at 100 Hz, rotor clipping, W = 1e-4 I so that saturation and "
+                   "nonlinearity are negligible; and the sub-optimal layouts at the nominal intensity (200 Hz), "
+                   "where the nonlinearity and saturation show.")
+    report.table("validation", ["payload", "layout", "simulator", "W", "runs", "s per run", "samples",
+                                "rel. Frobenius error", "max rel. diagonal error", "max diagonal std. error",
+                                "saturation fraction", "wall [s]"], rows)
+    report.figure("covariance.png", "Diagonal of the empirical vs predicted stationary covariance (12 states), "
+                                    "optimal layouts at low noise and sub-optimal layouts at the nominal noise.")
     report.section("Saturation in long nominal hovers",
                    f"{args.sat_runs} independent nonlinear hovers of {args.sat_duration:g} s at the nominal "
-                   f"intensity (200 Hz, 10 s burn-in): observed fraction of steps with any rotor command outside "
-                   "its limits (standard error from the spread across runs) against the Gaussian prediction, and "
-                   "how far the empirical covariance is from S2 at this noise level.")
-    report.table("saturation_long", ["payload", "layout", "nominal margin", "observed", "std. error",
-                                     "pred. lower", "pred. MC", "pred. union", "cov. rel. Frobenius",
-                                     "cov. max rel. diagonal"], rows)
+                   "intensity: observed fraction of steps with any rotor command outside its limits (SE across "
+                   "runs) against the Gaussian prediction, and the covariance error at this noise level.")
+    report.table("saturation_long", ["payload", "layout", "nominal margin", "observed", "std. error", "pred. lower",
+                                     "pred. MC", "pred. union", "cov. rel. Frobenius", "cov. max rel. diagonal"],
+                 sat_rows)
 
 
-def main(argv=None) -> int:
+# ---------------------------------------------------------------------- figures
+def side_by_side(results: dict, path: Path, title: str, event: float | None = None) -> Path:
+    """Runs in columns (shared axes): position error, attitude error, module thrust (mean line with the band
+    of its rotors), and one bottom row with every run's least Mahalanobis distance in distinct colours."""
+    plt = _pyplot()
+    labels = list(results)
+    fig = plt.figure(figsize=(6.0 * len(labels), 10))
+    gs = fig.add_gridspec(4, len(labels), hspace=0.35, wspace=0.12)
+    axes = np.empty((3, len(labels)), dtype=object)
+    for j in range(len(labels)):
+        for i in range(3):
+            axes[i, j] = fig.add_subplot(gs[i, j], sharex=axes[0, 0] if (i or j) else None,
+                                         sharey=axes[i, 0] if j else None)
+    bottom = fig.add_subplot(gs[3, :], sharex=axes[0, 0])
+    run_colours = ["C3", "C0", "C2", "C4"]
+    for j, label in enumerate(labels):
+        r = results[label]
+        e = r.error
+        for k, (name, c) in enumerate(zip(("x", "y", "z"), ("C0", "C1", "C2"))):
+            axes[0, j].plot(r.time, e[:, k], color=c, lw=0.8, label=name)
+        for k, (name, c) in enumerate(zip(("roll", "pitch", "yaw"), ("C3", "C4", "C5"))):
+            axes[1, j].plot(r.time, np.degrees(e[:, 6 + k]), color=c, lw=0.8, label=name)
+        thrust = r.thrust_applied.reshape(r.time.size, -1, 4)
+        for m in range(thrust.shape[1]):
+            axes[2, j].fill_between(r.time, thrust[:, m].min(axis=1), thrust[:, m].max(axis=1), color=f"C{m}",
+                                    alpha=0.2, lw=0)
+            axes[2, j].plot(r.time, thrust[:, m].mean(axis=1), color=f"C{m}", lw=1, label=f"module {m + 1}")
+        axes[0, j].set_title(f"{label}" + ("" if r.status == "ok" else f" ({r.status}: {r.message})"), fontsize=10)
+        bottom.plot(r.time, r.mahalanobis, color=run_colours[j % len(run_colours)], lw=0.9, label=label)
+        if r.status != "ok" and r.time.size:
+            for ax in axes[:, j]:
+                ax.axvline(r.time[-1], color="r", lw=1)
+    for j in range(len(labels)):
+        if event is not None:
+            for ax in axes[:, j]:
+                ax.axvline(event, color="k", ls="--", lw=0.8)
+        for i in range(3):
+            axes[i, j].grid(alpha=0.3)
+            if j:
+                plt.setp(axes[i, j].get_yticklabels(), visible=False)
+    if event is not None:
+        bottom.axvline(event, color="k", ls="--", lw=0.8, label="mass attached")
+    axes[0, 0].set_ylabel("position error [m]")
+    axes[1, 0].set_ylabel("attitude error [deg]")
+    axes[2, 0].set_ylabel("thrust per rotor [N]\n(module mean, rotor band)")
+    for i in range(3):
+        axes[i, -1].legend(fontsize=7, loc="upper right", ncol=3)
+    bottom.set_ylabel("least Mahalanobis\ndistance to saturation")
+    bottom.axhline(0.0, color="0.4", ls=":", lw=0.8)
+    bottom.set_xlabel("time [s]")
+    bottom.grid(alpha=0.3)
+    bottom.legend(fontsize=8, loc="upper right", ncol=len(labels) + 1)
+    fig.suptitle(title, fontsize=11)
+    return save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------- main
+def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="paper-results", help="output folder (default ./paper-results)")
-    p.add_argument("--quick", action="store_true", help="two Nelder-Mead starts and shorter runs (one to two minutes)")
+    p.add_argument("--quick", action="store_true",
+                   help="two Nelder-Mead starts, 4 seeds of 30 s (about two minutes); numbers not for comparison")
     p.add_argument("--smoke", action="store_true",
                    help="tiny budgets and seconds-long runs: checks that everything runs (numbers meaningless)")
-    p.add_argument("--starts", type=int, default=None, help="Nelder-Mead starts per payload (default 6, quick 2; fewer may stop at a local optimum)")
+    p.add_argument("--starts", type=int, default=None,
+                   help="Nelder-Mead starts per payload and reading (default 6, quick 2)")
     p.add_argument("--seed", type=int, default=0, help="Nelder-Mead seed (default 0)")
     p.add_argument("--max-evaluations", type=int, default=None,
                    help="Nelder-Mead evaluation budget per start (default: the formulation's, 400 N)")
-    p.add_argument("--runs", type=int, default=None, help="runs per hover/circle configuration (default 5, quick 2)")
-    p.add_argument("--hover-duration", type=float, default=None, help="s per hover run (default 60, quick 15)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="seeds per hover/wind/circle configuration (default 24, quick 4)")
+    p.add_argument("--hover-duration", type=float, default=None, help="s per hover/wind run (default 120, quick 30)")
+    p.add_argument("--hinf-runs", type=int, default=None, help="seeds per H2/H∞ controller (default 4, quick 2)")
     p.add_argument("--hinf-duration", type=float, default=None, help="s per H2/H∞ run (default 600, quick 60)")
     args = p.parse_args(argv)
+    for name in ("starts", "runs", "hinf_runs", "max_evaluations"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            p.error(f"--{name.replace('_', '-')} must be a positive integer")
+    for name in ("hover_duration", "hinf_duration"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            p.error(f"--{name.replace('_', '-')} must be a positive number of seconds")
     q = args.quick or args.smoke
     args.starts = args.starts or (1 if args.smoke else 2 if q else 6)
-    args.runs = args.runs or (2 if q else 5)
-    args.hover_duration = args.hover_duration or (15.0 if q else 60.0)
-    args.hinf_duration = args.hinf_duration or (60.0 if q else 600.0)
-    args.step_duration = 10.0
-    args.mass_duration = 12.0
-    if args.max_evaluations is not None and args.max_evaluations < 1:
-        p.error("--max-evaluations must be a positive integer")
+    args.runs = args.runs or (2 if args.smoke else 4 if q else 24)
+    args.hover_duration = args.hover_duration or (3.0 if args.smoke else 30.0 if q else 120.0)
+    args.hinf_runs = args.hinf_runs or (2 if q else 4)
+    args.hinf_duration = args.hinf_duration or (3.0 if args.smoke else 60.0 if q else 600.0)
+    args.step_duration, args.mass_duration, args.mass_runs = 10.0, 15.0, (2 if args.smoke else 4 if q else 10)
+    args.circle_duration = None
     args.cov_runs_linear = 50 if q else 200
     args.cov_runs_nonlinear = 10 if q else 40
     args.cov_duration = 40.0 if q else 100.0
     args.sat_runs = 4 if q else 20
     args.sat_duration = 30.0 if q else 100.0
-    args.circle_duration = None
     if args.smoke:
         args.max_evaluations = args.max_evaluations or 30
-        args.runs, args.hover_duration, args.hinf_duration = 1, 3.0, 3.0
         args.step_duration, args.mass_duration, args.circle_duration = 4.0, 4.0, 4.0
         args.cov_runs_linear, args.cov_runs_nonlinear, args.cov_duration = 10, 2, 12.0
         args.sat_runs, args.sat_duration = 2, 12.0
+    return args
+
+
+def first_line(args) -> str:
+    """The report's first line: a warning for ``--quick`` and ``--smoke`` runs, empty otherwise."""
+    if args.smoke:
+        return "**SMOKE RUN: these numbers are not for comparison** (seconds-long runs; checks that everything runs).\n\n"
+    if args.quick:
+        return ("**QUICK RUN: these numbers are not for comparison** (too few seeds and too short runs for their "
+                "standard errors to be small).\n\n")
+    return ""
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    if args.quick or args.smoke:
+        print(first_line(args).strip().replace("**", ""), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = Report(out)
+    findings = Findings()
     t0 = time.perf_counter()
     timings = {}
-    for label, fn in (("designs", designs),):
+
+    def timed(label, fn, *a):
         t = time.perf_counter()
-        d = fn(args, report)
-        timings[label] = time.perf_counter() - t
-    for label, fn in (("hover and wind", hover_tables), ("step", step_experiment),
-                      ("added mass", added_mass_experiment), ("circle", circle_experiment),
-                      ("H2 vs H-infinity", hinf_experiment), ("covariance validation", validation)):
-        t = time.perf_counter()
-        fn(args, report, d)
+        value = fn(*a)
         timings[label] = time.perf_counter() - t
         log(f"{label}: {timings[label]:.1f} s")
+        return value
+
+    lays = timed("layouts", lambda: {reading: choose_layouts(args, reading) for reading in READINGS})
+    layouts_section(args, report, lays)
+    runs = timed("hover and wind", lambda: {reading: hover_and_wind(args, lays[reading], reading)
+                                            for reading in READINGS})
+    hover_tables(args, report, lays, runs, findings)
+    saturation_section(args, report, lays, runs)
+    best, sim_mae = timed("sensitivity", sensitivity, args, report, lays, runs)
+    timed("step", step_experiment, args, report, lays, findings)
+    timed("added mass", added_mass_experiment, args, report, lays, findings)
+    timed("circle", circle_experiment, args, report, lays, findings)
+    timed("H2 vs H-infinity", hinf_experiment, args, report, lays, findings)
+    timed("covariance validation", validation, args, report, lays)
     total = time.perf_counter() - t0
+    report.data["findings"] = findings.rows
     report.data["timings_seconds"] = timings
-    report.data["settings"] = {k: v for k, v in vars(args).items()}
-    header = (f"# The paper's experiments in silico\n\nGenerated by `scripts/reproduce_paper.py"
-              f"{' --smoke' if args.smoke else ' --quick' if args.quick else ''}` in {total:.0f} s "
-              f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}). Nominal noise W = "
-              f"{NOMINAL_INTENSITY} I (unit disturbance model), controller 200 Hz. Wind: {Wind()}.\n")
-    report.write(header)
+    report.data["settings"] = {**vars(args), "nominal_intensity": {r: nominal_intensity(r) for r in READINGS},
+                               "integral_weight": INTEGRAL_WEIGHT, "main_reading": MAIN}
+    counts = {}
+    for r in findings.rows:
+        counts[r["verdict"]] = counts.get(r["verdict"], 0) + 1
+    noisy = [r for r in findings.rows if "stderr_below_tenth_of_effect" in r]
+    small = [r["claim"] for r in noisy if not r["stderr_below_tenth_of_effect"]]
+    quick_line = first_line(args)
+    header = (
+        f"{quick_line}# The paper's experiments in silico, claim by claim\n\n"
+        f"Generated by `scripts/reproduce_paper.py{' --smoke' if args.smoke else ' --quick' if args.quick else ''}` "
+        f"in {total:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}). Main disturbance reading: "
+        f"`{MAIN}` (force and torque at O); the `unit` reading beside it. Nominal noise W = "
+        f"{', '.join(f'{nominal_intensity(r):g} I ({r})' for r in READINGS)}; controller 200 Hz; integral weight "
+        f"κ = {INTEGRAL_WEIGHT} 1/s. Wind: {Wind()}.\n\n"
+        "## Findings\n\n"
+        f"Verdicts: {', '.join(f'{v} {n}' for v, n in sorted(counts.items()))}. Simulated: mean ± standard error "
+        f"across {args.runs} independent seeds (hover, wind, circle; {args.hinf_runs} for H∞), paired by seed; the "
+        "step and added mass are noise-free runs, deterministic (SE 0). The standard error is below a tenth of the "
+        f"simulated effect for {len(noisy) - len(small)} of the {len(noisy)} noisy findings"
+        + (f"; not for: {'; '.join(small)} (small effects)" if small else "") + ". Predicted: from the Lyapunov "
+        "covariance S2 of the two layouts (white noise, no saturation); '—' where S2 says nothing about the claim. "
+        "A claim 'agrees' when the simulated effect has the paper's sign, is beyond 2 SE, and is within 10 pp or "
+        "half the paper's value; 'agrees in direction only' when only the sign matches.\n\n"
+    )
+    report.write(header, findings.markdown() + "\n")
     log(f"wrote {out / 'report.md'} ({total:.0f} s)")
     return 0
 
