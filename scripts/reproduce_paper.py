@@ -91,16 +91,40 @@ EVEN_C = [45.0, 165.0, 285.0]
 ADDED_MASS_FRACTION = {"panel-a": 0.10, "panel-b": 0.07}
 # The paper's Tables II and III (flight data, RMSE averaged over five trials): S-opt., Opt., and the printed %.
 PAPER_HOVER = {
-    "panel-a": {"x": (0.284, 0.1390, 51), "y": (0.1440, 0.0775, 46), "z": (0.0713, 0.0674, 5.5),
-                "yaw": (0.0547, 0.0537, 1.8), "pitch": (0.0235, 0.0163, 31), "roll": (0.0213, 0.0149, 30)},
-    "panel-b": {"x": (0.320, 0.0547, 83), "y": (0.1240, 0.0909, 27), "z": (0.0690, 0.0619, 10),
-                "yaw": (0.0687, 0.0608, 12), "pitch": (0.0231, 0.0146, 37), "roll": (0.0206, 0.0161, 21)},
+    "panel-a": {
+        "x": (0.284, 0.1390, 51),
+        "y": (0.1440, 0.0775, 46),
+        "z": (0.0713, 0.0674, 5.5),
+        "yaw": (0.0547, 0.0537, 1.8),
+        "pitch": (0.0235, 0.0163, 31),
+        "roll": (0.0213, 0.0149, 30),
+    },
+    "panel-b": {
+        "x": (0.320, 0.0547, 83),
+        "y": (0.1240, 0.0909, 27),
+        "z": (0.0690, 0.0619, 10),
+        "yaw": (0.0687, 0.0608, 12),
+        "pitch": (0.0231, 0.0146, 37),
+        "roll": (0.0206, 0.0161, 21),
+    },
 }
 PAPER_WIND = {
-    "panel-a": {"x": (0.6374, 0.216, 66), "y": (0.1520, 0.1373, 9.6), "z": (0.5203, 0.465, 10.5),
-                "yaw": (0.1168, 0.0890, 24), "pitch": (0.0257, 0.0182, 29), "roll": (0.0232, 0.0156, 33)},
-    "panel-b": {"x": (None, 0.1285, None), "y": (None, 0.1144, None), "z": (None, 0.0773, None),
-                "yaw": (None, 0.1031, None), "pitch": (None, 0.0282, None), "roll": (None, 0.0407, None)},
+    "panel-a": {
+        "x": (0.6374, 0.216, 66),
+        "y": (0.1520, 0.1373, 9.6),
+        "z": (0.5203, 0.465, 10.5),
+        "yaw": (0.1168, 0.0890, 24),
+        "pitch": (0.0257, 0.0182, 29),
+        "roll": (0.0232, 0.0156, 33),
+    },
+    "panel-b": {
+        "x": (None, 0.1285, None),
+        "y": (None, 0.1144, None),
+        "z": (None, 0.0773, None),
+        "yaw": (None, 0.1031, None),
+        "pitch": (None, 0.0282, None),
+        "roll": (None, 0.0407, None),
+    },
 }
 #: A predicted improvement below this (percentage points) means the axis does not see the layout.
 DECOUPLED_PP = 0.5
@@ -233,8 +257,9 @@ def choose_layouts(args, reading: str) -> dict:
         payload, n = load_payload(name)
         problem = Problem(payload, n, disturbance=reading)
         t0 = time.perf_counter()
-        design = formulations.solve(problem, "nelder-mead", starts=args.starts, seed=args.seed,
-                                    max_evaluations=args.max_evaluations)
+        design = formulations.solve(
+            problem, "nelder-mead", starts=args.starts, seed=args.seed, max_evaluations=args.max_evaluations
+        )
         wall = time.perf_counter() - t0
         opt = design.evaluation
         candidates = {}
@@ -259,12 +284,21 @@ def choose_layouts(args, reading: str) -> dict:
             rule = "evenly spaced from 45°"
         sub_label = order[0]
         out[name] = {
-            "problem": problem, "opt": opt, "sub": evals[sub_label], "sub_label": sub_label, "rule": rule,
-            "candidates": evals, "candidate_build": built, "opt_build": buildability(problem, opt),
-            "evaluations": design.evaluations, "seconds": wall,
+            "problem": problem,
+            "opt": opt,
+            "sub": evals[sub_label],
+            "sub_label": sub_label,
+            "rule": rule,
+            "candidates": evals,
+            "candidate_build": built,
+            "opt_build": buildability(problem, opt),
+            "evaluations": design.evaluations,
+            "seconds": wall,
         }
-        log(f"{reading} {name}: optimal {np.degrees(opt.theta).round(2)} deg margin {opt.margin_closed_form:.4f}; "
-            f"sub-optimal {sub_label} margin {evals[sub_label].margin_closed_form:.4f} ({wall:.1f} s)")
+        log(
+            f"{reading} {name}: optimal {np.degrees(opt.theta).round(2)} deg margin {opt.margin_closed_form:.4f}; "
+            f"sub-optimal {sub_label} margin {evals[sub_label].margin_closed_form:.4f} ({wall:.1f} s)"
+        )
     return out
 
 
@@ -277,8 +311,16 @@ def loop_for(ev, controller: str) -> ClosedLoop:
 
 def fly(loop, ev, scenario, seeds, duration, **kw):
     """Runs over ``seeds``: per-seed RMSE (with and without mean), status, saturation, offset, Mahalanobis."""
-    rec = {"seeds": list(seeds), "rmse": [], "rmse_about_mean": [], "status": [], "saturation": [],
-           "offset": [], "mean_mahalanobis": [], "example": None}
+    rec = {
+        "seeds": list(seeds),
+        "rmse": [],
+        "rmse_about_mean": [],
+        "status": [],
+        "saturation": [],
+        "offset": [],
+        "mean_mahalanobis": [],
+        "example": None,
+    }
     for seed in seeds:
         r = loop.run(scenario_options(scenario, ev, duration=duration, seed=seed, **kw))
         rec["status"].append(r.status)
@@ -326,9 +368,10 @@ def verdict_improvement(paper, sim, se, predicted=None):
     """Verdict on a % improvement claim (judged on the simulation), and its reason."""
     v, reason = _verdict_improvement(paper, sim, se)
     if predicted is not None and abs(predicted) < DECOUPLED_PP:
-        reason += ("; the linear model cannot reproduce any effect here: the axis is decoupled from the layout "
-                   f"(predicted {predicted:+.2f} %; z does not see θ when the centre of mass is at O), so a "
-                   "simulated difference is nonlinear (thrust tilt)")
+        reason += (
+            "; the linear model predicts no effect (z does not see θ with the centre of mass at O): the "
+            "simulated difference is nonlinear (thrust tilt)"
+        )
     return v, reason
 
 
@@ -369,11 +412,20 @@ class Findings:
     def __init__(self):
         self.rows: list[dict] = []
 
-    def add(self, claim, paper, predicted, simulated, stderr, verdict, unit="", samples=None, seeds=None,
-            unit_reading=None):
+    def add(
+        self, claim, paper, predicted, simulated, stderr, verdict, unit="", samples=None, seeds=None, unit_reading=None
+    ):
         v, reason = verdict
-        row = {"claim": claim, "paper": paper, "predicted": predicted, "simulated": simulated, "stderr": stderr,
-               "verdict": v, "reason": reason, "unit": unit}
+        row = {
+            "claim": claim,
+            "paper": paper,
+            "predicted": predicted,
+            "simulated": simulated,
+            "stderr": stderr,
+            "verdict": v,
+            "reason": reason,
+            "unit": unit,
+        }
         if samples is not None:
             row["samples"] = samples
             row["seeds"] = list(seeds)
@@ -389,8 +441,11 @@ class Findings:
         rows = []
         for i, r in enumerate(self.rows, 1):
             unit = r["unit"]
-            pred = "—" if r["predicted"] is None else (f"{r['predicted']:.3g}{unit}" if isinstance(r["predicted"], float)
-                                                      else str(r["predicted"]))
+            pred = (
+                "—"
+                if r["predicted"] is None
+                else (f"{r['predicted']:.3g}{unit}" if isinstance(r["predicted"], float) else str(r["predicted"]))
+            )
             sim = r["simulated"] if isinstance(r["simulated"], str) else pm(r["simulated"], r["stderr"], 3, unit)
             ur = r.get("unit_reading")
             ur_text = "—" if ur is None else (ur if isinstance(ur, str) else pm(ur[0], ur[1], 3, unit))
@@ -412,11 +467,21 @@ def table_findings(findings, table, scenario, paper, res, lay, reading_res, unit
             u = reading_res.get("unit")
             ur = None
             if u is not None:
-                ur = paired_improvement(channel_values(u[(scenario, name, "sub")], ch),
-                                        channel_values(u[(scenario, name, "opt")], ch))
-            findings.add(f"{table} {name[-1].upper()} {ch}: optimal improves RMSE", f"{p_pct:g} %", pred, sim, se,
-                         verdict_improvement(p_pct, sim, se, pred), " %",
-                         samples={"sub": s_vals, "opt": o_vals}, seeds=sub["seeds"], unit_reading=ur)
+                ur = paired_improvement(
+                    channel_values(u[(scenario, name, "sub")], ch), channel_values(u[(scenario, name, "opt")], ch)
+                )
+            findings.add(
+                f"{table} {name[-1].upper()} {ch}: optimal improves RMSE",
+                f"{p_pct:g} %",
+                pred,
+                sim,
+                se,
+                verdict_improvement(p_pct, sim, se, pred),
+                " %",
+                samples={"sub": s_vals, "opt": o_vals},
+                seeds=sub["seeds"],
+                unit_reading=ur,
+            )
 
 
 # ---------------------------------------------------------------------- experiments
@@ -430,35 +495,72 @@ def layouts_section(args, report, lays):
                 ev = lay[name][key]
                 b = lay[name]["opt_build"] if key == "opt" else lay[name]["candidate_build"][lay[name]["sub_label"]]
                 rms = np.sqrt(np.diag(W * ev.S2))
-                rows.append([reading, name, "Opt." if key == "opt" else f"S-opt. ({lay[name]['sub_label']})",
-                             " ".join(f"{d:.1f}" for d in np.degrees(ev.theta)), round(ev.margin_closed_form, 5),
-                             round(ev.margin_closed_form / math.sqrt(W), 3), b["spacing_violation"],
-                             b.get("payload_clearance"), b["buildable"]]
-                            + [round(float(rms[STATE_INDEX[c]]), 4) for c in CHANNELS])
-    report.section("Layouts", "Optimal layouts from multi-start Nelder–Mead "
-                   f"({args.starts} starts, seed {args.seed}) under each disturbance reading; sub-optimal layouts by "
-                   "the rules in the script's docstring. Margin in standard deviations at unit intensity and at the "
-                   "nominal intensity; predicted RMS from the Lyapunov equation at the nominal intensity. "
-                   "`payload clearance` (m) is reported where the package computes it.")
-    report.table("designs", ["reading", "payload", "layout", "theta [deg]", "margin (unit W)", "margin (nominal W)",
-                             "spacing violation [m]", "payload clearance [m]", "buildable"]
-                 + [f"pred. {c} [{UNITS[c]}]" for c in CHANNELS], rows)
+                rows.append(
+                    [
+                        reading,
+                        name,
+                        "Opt." if key == "opt" else f"S-opt. ({lay[name]['sub_label']})",
+                        " ".join(f"{d:.1f}" for d in np.degrees(ev.theta)),
+                        round(ev.margin_closed_form, 5),
+                        round(ev.margin_closed_form / math.sqrt(W), 3),
+                        b["spacing_violation"],
+                        b.get("payload_clearance"),
+                        b["buildable"],
+                    ]
+                    + [round(float(rms[STATE_INDEX[c]]), 4) for c in CHANNELS]
+                )
+    report.section(
+        "Layouts",
+        "Optimal layouts from multi-start Nelder–Mead "
+        f"({args.starts} starts, seed {args.seed}) under each disturbance reading; sub-optimal layouts by "
+        "the rules in the script's docstring. Margin in standard deviations at unit intensity and at the "
+        "nominal intensity; predicted RMS from the Lyapunov equation at the nominal intensity. "
+        "`payload clearance` (m) is reported where the package computes it.",
+    )
+    report.table(
+        "designs",
+        [
+            "reading",
+            "payload",
+            "layout",
+            "theta [deg]",
+            "margin (unit W)",
+            "margin (nominal W)",
+            "spacing violation [m]",
+            "payload clearance [m]",
+            "buildable",
+        ]
+        + [f"pred. {c} [{UNITS[c]}]" for c in CHANNELS],
+        rows,
+    )
     report.data["layouts"] = {
-        name: {"optimal": lays[MAIN][name]["opt"].theta.tolist(), "suboptimal": lays[MAIN][name]["sub"].theta.tolist(),
-               "suboptimal_rule": lays[MAIN][name]["rule"], "suboptimal_label": lays[MAIN][name]["sub_label"],
-               "disturbance": MAIN, "modules": lays[MAIN][name]["problem"].n_modules,
-               "optimal_margin": lays[MAIN][name]["opt"].margin_closed_form,
-               "suboptimal_margin": lays[MAIN][name]["sub"].margin_closed_form,
-               "optimal_build": lays[MAIN][name]["opt_build"]}
-        for name in PANELS}
+        name: {
+            "optimal": lays[MAIN][name]["opt"].theta.tolist(),
+            "suboptimal": lays[MAIN][name]["sub"].theta.tolist(),
+            "suboptimal_rule": lays[MAIN][name]["rule"],
+            "suboptimal_label": lays[MAIN][name]["sub_label"],
+            "disturbance": MAIN,
+            "modules": lays[MAIN][name]["problem"].n_modules,
+            "optimal_margin": lays[MAIN][name]["opt"].margin_closed_form,
+            "suboptimal_margin": lays[MAIN][name]["sub"].margin_closed_form,
+            "optimal_build": lays[MAIN][name]["opt_build"],
+        }
+        for name in PANELS
+    }
     report.data["layouts_by_reading"] = {
-        reading: {name: {"optimal": lays[reading][name]["opt"].theta.tolist(),
-                         "suboptimal": lays[reading][name]["sub"].theta.tolist(), "disturbance": reading,
-                         "suboptimal_label": lays[reading][name]["sub_label"],
-                         "nelder_mead_evaluations": lays[reading][name]["evaluations"],
-                         "nelder_mead_seconds": lays[reading][name]["seconds"]}
-                  for name in PANELS}
-        for reading in READINGS}
+        reading: {
+            name: {
+                "optimal": lays[reading][name]["opt"].theta.tolist(),
+                "suboptimal": lays[reading][name]["sub"].theta.tolist(),
+                "disturbance": reading,
+                "suboptimal_label": lays[reading][name]["sub_label"],
+                "nelder_mead_evaluations": lays[reading][name]["evaluations"],
+                "nelder_mead_seconds": lays[reading][name]["seconds"],
+            }
+            for name in PANELS
+        }
+        for reading in READINGS
+    }
     plt = _pyplot()
     lay = lays[MAIN]
     fig, axes = plt.subplots(2, 3, figsize=(14, 9.5))
@@ -471,11 +573,17 @@ def layouts_section(args, report, lays):
                 pos, _ = added_mass_position(ev.problem.payload)
                 axes[i, j].plot(pos[0], pos[1], "x", color="red", ms=14, mew=3, zorder=9, label="added mass")
             axes[i, j].legend(loc="lower left", fontsize=6, framealpha=0.8)
-    fig.suptitle(f"Layouts under the {MAIN} disturbance reading (top: optimal, bottom: sub-optimal); rotor labels: "
-                 "hover thrust in N; red cross: where the mass is added", fontsize=10)
+    fig.suptitle(
+        f"Layouts under the {MAIN} disturbance reading (top: optimal, bottom: sub-optimal); rotor labels: "
+        "hover thrust in N; red cross: where the mass is added",
+        fontsize=10,
+    )
     save_figure(fig, report.out / "layouts.png")
-    report.figure("layouts.png", f"Optimal (top) and sub-optimal (bottom) layouts, {MAIN} reading; the red cross "
-                                 "marks where the added mass is attached.")
+    report.figure(
+        "layouts.png",
+        f"Optimal (top) and sub-optimal (bottom) layouts, {MAIN} reading; the red cross "
+        "marks where the added mass is attached.",
+    )
 
 
 def hover_tables(args, report, lays, runs, findings):
@@ -494,23 +602,56 @@ def hover_tables(args, report, lays, runs, findings):
                     s_mean, s_se = mean_se(s_vals)
                     o_mean, o_se = mean_se(o_vals)
                     sim, se = paired_improvement(s_vals, o_vals)
-                    sim_c, se_c = paired_improvement(channel_values(sub, ch, "rmse_about_mean"),
-                                                     channel_values(opt, ch, "rmse_about_mean"))
+                    sim_c, se_c = paired_improvement(
+                        channel_values(sub, ch, "rmse_about_mean"), channel_values(opt, ch, "rmse_about_mean")
+                    )
                     pred = predicted_improvement(lay[name]["sub"].S2, lay[name]["opt"].S2, ch)
                     p_sub, p_opt, p_pct = paper[name][ch]
-                    rows.append([reading, name, f"{ch} [{UNITS[ch]}]", p_sub, p_opt, p_pct, round(pred, 2),
-                                 pm(s_mean, s_se, 4), pm(o_mean, o_se, 4), pm(sim, se, 3), pm(sim_c, se_c, 3),
-                                 f"{sum(s != 'ok' for s in sub['status'])}/{sum(s != 'ok' for s in opt['status'])}"])
-        div = {f"{reading} {name} {key}": sum(s != "ok" for s in runs[reading][(scenario, name, key)]["status"])
-               for reading in READINGS for name in ("panel-a", "panel-b") for key in ("sub", "opt")}
-        report.section(title, f"Simulated RMSE: mean ± standard error over {args.runs} seeds of "
-                       f"{args.hover_duration:g} s (the paper: five trials of about 15 s); % improvement "
-                       "100 (1 − Opt./S-opt.) paired by seed, ± its standard error; `% about mean`: the same with "
-                       "each run's mean error removed. Predicted: from the Lyapunov covariance S2 of each layout "
-                       "(white-noise model; for the wind table it is the model's prediction for any white "
-                       "disturbance, the wind itself is not in it). Diverged runs: S-opt./Opt.")
-        header = ["reading", "panel", "axis", "paper S-opt.", "paper Opt.", "paper %", "predicted %",
-                  "sim. S-opt.", "sim. Opt.", "sim. %", "sim. % about mean", "diverged"]
+                    rows.append(
+                        [
+                            reading,
+                            name,
+                            f"{ch} [{UNITS[ch]}]",
+                            p_sub,
+                            p_opt,
+                            p_pct,
+                            round(pred, 2),
+                            pm(s_mean, s_se, 4),
+                            pm(o_mean, o_se, 4),
+                            pm(sim, se, 3),
+                            pm(sim_c, se_c, 3),
+                            f"{sum(s != 'ok' for s in sub['status'])}/{sum(s != 'ok' for s in opt['status'])}",
+                        ]
+                    )
+        div = {
+            f"{reading} {name} {key}": sum(s != "ok" for s in runs[reading][(scenario, name, key)]["status"])
+            for reading in READINGS
+            for name in ("panel-a", "panel-b")
+            for key in ("sub", "opt")
+        }
+        report.section(
+            title,
+            f"Simulated RMSE: mean ± standard error over {args.runs} seeds of "
+            f"{args.hover_duration:g} s (the paper: five trials of about 15 s); % improvement "
+            "100 (1 − Opt./S-opt.) paired by seed, ± its standard error; `% about mean`: the same with "
+            "each run's mean error removed. Predicted: from the Lyapunov covariance S2 of each layout "
+            "(white-noise model; for the wind table it is the model's prediction for any white "
+            "disturbance, the wind itself is not in it). Diverged runs: S-opt./Opt.",
+        )
+        header = [
+            "reading",
+            "panel",
+            "axis",
+            "paper S-opt.",
+            "paper Opt.",
+            "paper %",
+            "predicted %",
+            "sim. S-opt.",
+            "sim. Opt.",
+            "sim. %",
+            "sim. % about mean",
+            "diverged",
+        ]
         report.table(table_name, header, rows)
         report.data[table_name] = {"header": header, "rows": rows, "diverged_runs": div}
     # Wind without integral action: the offset the LQI removes.
@@ -525,13 +666,41 @@ def hover_tables(args, report, lays, runs, findings):
                     xc, xc_se = mean_se(channel_values(rec, "x", "rmse_about_mean"))
                     p, p_se = mean_se(channel_values(rec, "pitch"))
                     sat, sat_se = mean_se(rec["saturation"])
-                    rows.append([reading, name, key, label, pm(off, off_se, 3), pm(x, x_se, 3), pm(xc, xc_se, 3),
-                                 pm(p, p_se, 3), pm(sat, sat_se, 3), sum(s != "ok" for s in rec["status"])])
-    report.section("Wind with and without integral action",
-                   "Steady offset (norm of the mean position error over the last tenth of each run, m), x RMSE with "
-                   "and without the mean, pitch RMSE, saturation fraction; mean ± SE over the seeds.")
-    report.table("wind_offset", ["reading", "panel", "layout", "controller", "steady offset [m]", "x RMSE [m]",
-                                 "x RMSE about mean [m]", "pitch RMSE [rad]", "saturation fraction", "diverged"], rows)
+                    rows.append(
+                        [
+                            reading,
+                            name,
+                            key,
+                            label,
+                            pm(off, off_se, 3),
+                            pm(x, x_se, 3),
+                            pm(xc, xc_se, 3),
+                            pm(p, p_se, 3),
+                            pm(sat, sat_se, 3),
+                            sum(s != "ok" for s in rec["status"]),
+                        ]
+                    )
+    report.section(
+        "Wind with and without integral action",
+        "Steady offset (norm of the mean position error over the last tenth of each run, m), x RMSE with "
+        "and without the mean, pitch RMSE, saturation fraction; mean ± SE over the seeds.",
+    )
+    report.table(
+        "wind_offset",
+        [
+            "reading",
+            "panel",
+            "layout",
+            "controller",
+            "steady offset [m]",
+            "x RMSE [m]",
+            "x RMSE about mean [m]",
+            "pitch RMSE [rad]",
+            "saturation fraction",
+            "diverged",
+        ],
+        rows,
+    )
     main = runs[MAIN]
     unit_runs = {"unit": runs["unit"]} if "unit" in runs else {}
     table_findings(findings, "Table II", "hover", PAPER_HOVER, main, lays[MAIN], unit_runs, lays.get("unit"))
@@ -541,11 +710,17 @@ def hover_tables(args, report, lays, runs, findings):
         so = main[(sc, "panel-b", "opt")]["status"]
         n_div, n_opt = sum(s != "ok" for s in st), sum(s != "ok" for s in so)
         ustat = runs["unit"][(sc, "panel-b", "sub")]["status"] if "unit" in runs else None
-        findings.add(f"Table III B: the sub-optimal layout cannot withstand the wind ({label})",
-                     "diverged in 5 of 5 trials", None, f"{n_div} of {len(st)} runs diverged (optimal: {n_opt})",
-                     None, ("agrees", "most runs diverge") if n_div > len(st) / 2 else
-                     ("disagrees", "the sub-optimal layout survives the wind in this model"),
-                     unit_reading=None if ustat is None else f"{sum(s != 'ok' for s in ustat)} of {len(ustat)}")
+        findings.add(
+            f"Table III B: the sub-optimal layout cannot withstand the wind ({label})",
+            "diverged in 5 of 5 trials",
+            None,
+            f"{n_div} of {len(st)} runs diverged (optimal: {n_opt})",
+            None,
+            ("agrees", "most runs diverge")
+            if n_div > len(st) / 2
+            else ("disagrees", "the sub-optimal layout survives the wind in this model"),
+            unit_reading=None if ustat is None else f"{sum(s != 'ok' for s in ustat)} of {len(ustat)}",
+        )
     # Mahalanobis over time in hover: the optimal keeps a larger distance.
     for name in ("panel-a", "panel-b"):
         s_vals = main[("hover", name, "sub")]["mean_mahalanobis"]
@@ -554,18 +729,34 @@ def hover_tables(args, report, lays, runs, findings):
         d, d_se = mean_se(diff)
         W = nominal_intensity(MAIN)
         pred = (lays[MAIN][name]["opt"].margin_closed_form - lays[MAIN][name]["sub"].margin_closed_form) / math.sqrt(W)
-        findings.add(f"Hover {name[-1].upper()}: the optimal keeps a larger Mahalanobis distance to saturation "
-                     "(mean over time, Opt. − S-opt.)", "greater for the optimal", pred, d, d_se,
-                     verdict_direction(True, d, d_se), " σ", samples={"sub": s_vals, "opt": o_vals},
-                     seeds=main[("hover", name, "sub")]["seeds"])
+        findings.add(
+            f"Hover {name[-1].upper()}: the optimal keeps a larger Mahalanobis distance to saturation "
+            "(mean over time, Opt. − S-opt.)",
+            "greater for the optimal",
+            pred,
+            d,
+            d_se,
+            verdict_direction(True, d, d_se),
+            " σ",
+            samples={"sub": s_vals, "opt": o_vals},
+            seeds=main[("hover", name, "sub")]["seeds"],
+        )
     for scenario in ("hover", "wind"):
         for name in ("panel-a", "panel-b"):
             fn = f"{scenario}_{name}.png"
             ex = {"S-opt.": main[(scenario, name, "sub")]["example"], "Opt.": main[(scenario, name, "opt")]["example"]}
-            side_by_side(ex, report.out / fn, f"{name}, {scenario} ({'LQI' if scenario == 'wind' else 'LQR'}), seed 0, "
-                                              f"{MAIN} reading")
-            report.figure(fn, f"{name}, {scenario}: sub-optimal (left) and optimal (right), seed 0; bottom: least "
-                              "Mahalanobis distance to saturation of both.")
+            side_by_side(
+                ex,
+                report.out / fn,
+                f"{name}, {scenario} ({'LQI' if scenario == 'wind' else 'LQR'}), seed 0, {MAIN} reading",
+                smooth=0.25,
+            )
+            report.figure(
+                fn,
+                f"{name}, {scenario}: sub-optimal (left) and optimal (right), seed 0 (the same noise); "
+                "thrust per module as the mean of its rotors with their band; bottom: least "
+                "Mahalanobis distance to saturation of both (thrusts and distance smoothed over 0.25 s).",
+            )
 
 
 def saturation_section(args, report, lays, runs):
@@ -578,19 +769,50 @@ def saturation_section(args, report, lays, runs):
                     ev = lays[reading][name][key]
                     rec = runs[reading][(scenario, name, key)]
                     loop = loop_for(ev, "lqr" if scenario == "hover" else "lqi")
-                    pred = predicted_saturation(ev.ubar, loop.augmented_gain, loop.predicted_augmented_covariance(W),
-                                                ev.problem.u_min, ev.problem.u_max, seed=0)
+                    pred = predicted_saturation(
+                        ev.ubar,
+                        loop.augmented_gain,
+                        loop.predicted_augmented_covariance(W),
+                        ev.problem.u_min,
+                        ev.problem.u_max,
+                        seed=0,
+                    )
                     obs, obs_se = mean_se(rec["saturation"])
-                    rows.append([reading, scenario, name, key, pm(obs, obs_se, 3), round(pred.lower_bound, 5),
-                                 round(pred.monte_carlo, 5), round(pred.union_bound, 5),
-                                 sum(s != "ok" for s in rec["status"])])
-    report.section("Saturation: observed vs predicted",
-                   "Fraction of controller steps with any rotor command outside [u_l, u_h] (mean ± SE over seeds) "
-                   "against the Gaussian prediction u ~ N(ū, Σ_u) of the controller used (LQR in hover, LQI in "
-                   "wind; the prediction ignores the wind): the largest facet probability (lower bound), Monte "
-                   "Carlo (200 000 samples) and the union bound.")
-    report.table("saturation", ["reading", "scenario", "payload", "layout", "observed", "pred. lower", "pred. MC",
-                                "pred. union", "diverged runs"], rows)
+                    rows.append(
+                        [
+                            reading,
+                            scenario,
+                            name,
+                            key,
+                            pm(obs, obs_se, 3),
+                            round(pred.lower_bound, 5),
+                            round(pred.monte_carlo, 5),
+                            round(pred.union_bound, 5),
+                            sum(s != "ok" for s in rec["status"]),
+                        ]
+                    )
+    report.section(
+        "Saturation: observed vs predicted",
+        "Fraction of controller steps with any rotor command outside [u_l, u_h] (mean ± SE over seeds) "
+        "against the Gaussian prediction u ~ N(ū, Σ_u) of the controller used (LQR in hover, LQI in "
+        "wind; the prediction ignores the wind): the largest facet probability (lower bound), Monte "
+        "Carlo (200 000 samples) and the union bound.",
+    )
+    report.table(
+        "saturation",
+        [
+            "reading",
+            "scenario",
+            "payload",
+            "layout",
+            "observed",
+            "pred. lower",
+            "pred. MC",
+            "pred. union",
+            "diverged runs",
+        ],
+        rows,
+    )
 
 
 def sensitivity(args, report, lays, runs):
@@ -619,20 +841,45 @@ def sensitivity(args, report, lays, runs):
                 mae_noz = float(np.mean(np.abs(np.delete(np.array(pred) - paper, 2))))
                 signs = int(sum(np.sign(p) == np.sign(q) for p, q in zip(pred, paper) if abs(p) >= DECOUPLED_PP))
                 built = lay["candidate_build"][s_label]["buildable"]
-                row = {"panel": name, "reading": reading, "optimal": o_label, "optimal_theta": o_ev.theta.tolist(),
-                       "suboptimal": s_label, "suboptimal_theta": s_ev.theta.tolist(), "disturbance": reading,
-                       "suboptimal_buildable": built, "margin_optimal": o_ev.margin_closed_form,
-                       "margin_suboptimal": s_ev.margin_closed_form,
-                       "predicted": dict(zip(CHANNELS, pred)), "mae_pp": mae, "mae_pp_without_z": mae_noz,
-                       "axes_with_paper_sign": signs}
+                row = {
+                    "panel": name,
+                    "reading": reading,
+                    "optimal": o_label,
+                    "optimal_theta": o_ev.theta.tolist(),
+                    "suboptimal": s_label,
+                    "suboptimal_theta": s_ev.theta.tolist(),
+                    "disturbance": reading,
+                    "suboptimal_buildable": built,
+                    "margin_optimal": o_ev.margin_closed_form,
+                    "margin_suboptimal": s_ev.margin_closed_form,
+                    "predicted": dict(zip(CHANNELS, pred)),
+                    "mae_pp": mae,
+                    "mae_pp_without_z": mae_noz,
+                    "axes_with_paper_sign": signs,
+                }
                 data.append(row)
-                rows.append([name, reading, o_label, s_label, built, round(o_ev.margin_closed_form, 4),
-                             round(s_ev.margin_closed_form, 4)] + [round(p, 1) for p in pred]
-                            + [round(mae, 1), round(mae_noz, 1), signs])
+                rows.append(
+                    [
+                        name,
+                        reading,
+                        o_label,
+                        s_label,
+                        built,
+                        round(o_ev.margin_closed_form, 4),
+                        round(s_ev.margin_closed_form, 4),
+                    ]
+                    + [round(p, 1) for p in pred]
+                    + [round(mae, 1), round(mae_noz, 1), signs]
+                )
                 if (name == "panel-a" and o_label != "optimum") or (name == "panel-b" and s_label == lay["sub_label"]):
                     if bars < 7:
-                        ax.bar(np.arange(6) - 0.4 + width * (bars + 0.5), pred, width, color=f"C{bars - 1}",
-                               label=f"{reading}: {o_label} vs {s_label}")
+                        ax.bar(
+                            np.arange(6) - 0.4 + width * (bars + 0.5),
+                            pred,
+                            width,
+                            color=f"C{bars - 1}",
+                            label=f"{reading}: {o_label} vs {s_label}",
+                        )
                         bars += 1
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xticks(np.arange(6), CHANNELS)
@@ -643,30 +890,50 @@ def sensitivity(args, report, lays, runs):
     save_figure(fig, report.out / "sensitivity.png")
     best = {}
     for name in ("panel-a", "panel-b"):
-        cand = [r for r in data if r["panel"] == name]
+        cand = [r for r in data if r["panel"] == name and r["suboptimal_buildable"]]
         best[name] = min(cand, key=lambda r: r["mae_pp"])
     # Simulated MAE of the main tables, per reading.
     sim_mae = {}
     for reading in READINGS:
         for name in ("panel-a", "panel-b"):
             paper = np.array([PAPER_HOVER[name][c][2] for c in CHANNELS], dtype=float)
-            sim = [paired_improvement(channel_values(runs[reading][("hover", name, "sub")], c),
-                                      channel_values(runs[reading][("hover", name, "opt")], c))[0] for c in CHANNELS]
-            sim_mae[f"{reading} {name}"] = (float(np.mean(np.abs(np.array(sim, dtype=float) - paper)))
-                                            if all(s is not None for s in sim) else None)
-    text = ("Predicted improvement (S2, % per axis, Table II's order) of an 'optimal' over a 'sub-optimal' layout "
-            "for each disturbance reading and each choice of the two layouts; MAE: mean absolute error against the "
-            "paper's Table II in percentage points (all six axes, and without z). Closest to the paper: "
-            + "; ".join(f"{name}: {r['reading']} reading, {r['optimal']} vs {r['suboptimal']}, MAE "
-                        f"{r['mae_pp']:.1f} pp ({r['mae_pp_without_z']:.1f} pp without z)" for name, r in best.items())
-            + ". Simulated MAE of the main tables (hover, same axes): "
-            + ", ".join(f"{k} {fmt(v, 3)} pp" for k, v in sim_mae.items()) + ".")
+            sim = [
+                paired_improvement(
+                    channel_values(runs[reading][("hover", name, "sub")], c),
+                    channel_values(runs[reading][("hover", name, "opt")], c),
+                )[0]
+                for c in CHANNELS
+            ]
+            sim_mae[f"{reading} {name}"] = (
+                float(np.mean(np.abs(np.array(sim, dtype=float) - paper))) if all(s is not None for s in sim) else None
+            )
+    text = (
+        "Predicted improvement (S2, % per axis, Table II's order) of an 'optimal' over a 'sub-optimal' layout "
+        "for each disturbance reading and each choice of the two layouts; MAE: mean absolute error against the "
+        "paper's Table II in percentage points (all six axes, and without z). Closest to the paper among "
+        "buildable layouts: "
+        + "; ".join(
+            f"{name}: {r['reading']} reading, {r['optimal']} vs {r['suboptimal']}, MAE "
+            f"{r['mae_pp']:.1f} pp ({r['mae_pp_without_z']:.1f} pp without z)"
+            for name, r in best.items()
+        )
+        + ". Simulated MAE of the main tables (hover, same axes): "
+        + ", ".join(f"{k} {fmt(v, 3)} pp" for k, v in sim_mae.items())
+        + "."
+    )
     report.section("Sensitivity to the unknowns: sub-optimal layouts and the disturbance reading", text)
-    report.table("sensitivity", ["panel", "reading", "optimal", "sub-optimal", "sub-optimal buildable",
-                                 "margin opt.", "margin sub."] + [f"pred. {c} %" for c in CHANNELS]
-                 + ["MAE [pp]", "MAE w/o z [pp]", "axes with the paper's sign"], rows)
-    report.figure("sensitivity.png", "The paper's Table II improvements (black) against those predicted from S2 "
-                                     "under the two readings and layout choices.")
+    report.table(
+        "sensitivity",
+        ["panel", "reading", "optimal", "sub-optimal", "sub-optimal buildable", "margin opt.", "margin sub."]
+        + [f"pred. {c} %" for c in CHANNELS]
+        + ["MAE [pp]", "MAE w/o z [pp]", "axes with the paper's sign"],
+        rows,
+    )
+    report.figure(
+        "sensitivity.png",
+        "The paper's Table II improvements (black) against those predicted from S2 "
+        "under the two readings and layout choices.",
+    )
     report.data["sensitivity"] = data
     report.data["sensitivity_best"] = best
     report.data["sensitivity_simulated_mae_pp"] = sim_mae
@@ -679,34 +946,79 @@ def step_experiment(args, report, lays, findings):
         for controller in ("lqr", "lqi"):
             for key in ("sub", "opt"):
                 ev = lays[reading]["panel-a"][key]
-                r = loop_for(ev, controller).run(scenario_options("step", ev, duration=args.step_duration,
-                                                                  noise_intensity=0.0))
+                r = loop_for(ev, controller).run(
+                    scenario_options("step", ev, duration=args.step_duration, noise_intensity=0.0)
+                )
                 m = step_metrics(r)
                 res[(reading, controller, key)] = (r, m)
-                rows.append([reading, controller, key, m["overshoot_percent"], m["settling_time"], m["rise_time"],
-                             float(np.max(np.abs(r.error[:, 2]))), float(np.degrees(np.max(np.abs(r.state[:, 7])))),
-                             m["steady_offset"], r.saturation_fraction, r.status])
-    report.section("Reference step (panel A)", "1 m step of the x reference at t = 1 s, noise-free (deterministic: "
-                   "no seed dependence). Settling: last entry into the ±5 % band; rise: 10–90 %.")
-    report.table("step", ["reading", "controller", "layout", "overshoot [%]", "settling time [s]", "rise time [s]",
-                          "peak |z error| [m]", "peak |pitch| [deg]", "steady offset [m]", "saturation fraction",
-                          "status"], rows)
+                rows.append(
+                    [
+                        reading,
+                        controller,
+                        key,
+                        m["overshoot_percent"],
+                        m["settling_time"],
+                        m["rise_time"],
+                        float(np.max(np.abs(r.error[:, 2]))),
+                        float(np.degrees(np.max(np.abs(r.state[:, 7])))),
+                        m["steady_offset"],
+                        r.saturation_fraction,
+                        r.status,
+                    ]
+                )
+    report.section(
+        "Reference step (panel A)",
+        "1 m step of the x reference at t = 1 s, noise-free (deterministic: "
+        "no seed dependence). Settling: last entry into the ±5 % band; rise: 10–90 %.",
+    )
+    report.table(
+        "step",
+        [
+            "reading",
+            "controller",
+            "layout",
+            "overshoot [%]",
+            "settling time [s]",
+            "rise time [s]",
+            "peak |z error| [m]",
+            "peak |pitch| [deg]",
+            "steady offset [m]",
+            "saturation fraction",
+            "status",
+        ],
+        rows,
+    )
     for controller in ("lqr", "lqi"):
         (_, ms), (_, mo) = res[(MAIN, controller, "sub")], res[(MAIN, controller, "opt")]
         (_, ums), (_, umo) = res[("unit", controller, "sub")], res[("unit", controller, "opt")]
         d = ms["overshoot_percent"] - mo["overshoot_percent"]
-        findings.add(f"Step A ({controller.upper()}): the optimal has less overshoot (S-opt. − Opt.)",
-                     "lower overshoot", None, d, 0.0,
-                     verdict_direction(True, d, 0.0, max(ms["overshoot_percent"], mo["overshoot_percent"])), " pp",
-                     unit_reading=(ums["overshoot_percent"] - umo["overshoot_percent"], 0.0))
+        findings.add(
+            f"Step A ({controller.upper()}): the optimal has less overshoot (S-opt. − Opt.)",
+            "lower overshoot",
+            None,
+            d,
+            0.0,
+            verdict_direction(True, d, 0.0, max(ms["overshoot_percent"], mo["overshoot_percent"])),
+            " pp",
+            unit_reading=(ums["overshoot_percent"] - umo["overshoot_percent"], 0.0),
+        )
         if ms["settling_time"] is not None and mo["settling_time"] is not None:
             d = ms["settling_time"] - mo["settling_time"]
-            ud = (None if ums["settling_time"] is None or umo["settling_time"] is None
-                  else (ums["settling_time"] - umo["settling_time"], 0.0))
-            findings.add(f"Step A ({controller.upper()}): the optimal settles faster (S-opt. − Opt., ±5 % band)",
-                         "faster transient; S-opt. not recovered after 6 s", None, d, 0.0,
-                         verdict_direction(True, d, 0.0, max(ms["settling_time"], mo["settling_time"])), " s",
-                         unit_reading=ud)
+            ud = (
+                None
+                if ums["settling_time"] is None or umo["settling_time"] is None
+                else (ums["settling_time"] - umo["settling_time"], 0.0)
+            )
+            findings.add(
+                f"Step A ({controller.upper()}): the optimal settles faster (S-opt. − Opt., ±5 % band)",
+                "faster transient; S-opt. not recovered after 6 s",
+                None,
+                d,
+                0.0,
+                verdict_direction(True, d, 0.0, max(ms["settling_time"], mo["settling_time"])),
+                " s",
+                unit_reading=ud,
+            )
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
     colours = {"sub": "C3", "opt": "C0"}
@@ -730,8 +1042,11 @@ def step_experiment(args, report, lays, findings):
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"Panel A, 1 m step in x, noise-free, {MAIN} reading", fontsize=10)
     save_figure(fig, report.out / "step_panel-a.png")
-    report.figure("step_panel-a.png", "Panel A, 1 m step in x: x(t), z(t) and the x–z path (paper Fig. 7); red "
-                                      "sub-optimal, blue optimal, solid LQR, dashed LQI.")
+    report.figure(
+        "step_panel-a.png",
+        "Panel A, 1 m step in x: x(t), z(t) and the x–z path (paper Fig. 7); red "
+        "sub-optimal, blue optimal, solid LQR, dashed LQI.",
+    )
     report.data["step"] = rows
 
 
@@ -752,8 +1067,9 @@ def added_mass_position(payload) -> tuple[tuple[float, float, float], str]:
     edges = np.flatnonzero(np.diff(np.r_[0, inside.astype(int), 0]))
     runs = [(xs[a], xs[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
     lo, hi = min(runs, key=lambda r: min(abs(r[0] - pos[0]), abs(r[1] - pos[0])))
-    return (0.5 * (lo + hi), pos[1], pos[2]), ("the 45° point falls in the notch: moved to the middle of the "
-                                               "nearest part of the panel at the same height")
+    return (0.5 * (lo + hi), pos[1], pos[2]), (
+        "the 45° point falls in the notch: moved to the middle of the nearest part of the panel at the same height"
+    )
 
 
 def nearest_module(ev, position) -> int:
@@ -771,39 +1087,91 @@ def added_mass_experiment(args, report, lays, findings):
                     ev = lays[reading][name][key]
                     loop = loop_for(ev, controller)
                     pos, _ = added_mass_position(ev.problem.payload)
-                    opts = scenario_options("added-mass", ev, duration=args.mass_duration, noise_intensity=0.0,
-                                            added_mass_fraction=ADDED_MASS_FRACTION[name], added_mass_position=pos)
+                    opts = scenario_options(
+                        "added-mass",
+                        ev,
+                        duration=args.mass_duration,
+                        noise_intensity=0.0,
+                        added_mass_fraction=ADDED_MASS_FRACTION[name],
+                        added_mass_position=pos,
+                    )
                     r = loop.run(opts)
                     m = added_mass_metrics(r) if r.status == "ok" else {}
                     near = nearest_module(ev, opts.added_mass.position)
-                    noisy = [loop.run(scenario_options("added-mass", ev, duration=args.mass_duration, seed=s,
-                                                       noise_intensity=W, added_mass_position=pos,
-                                                       added_mass_fraction=ADDED_MASS_FRACTION[name])).status
-                             for s in range(args.mass_runs)]
+                    noisy = [
+                        loop.run(
+                            scenario_options(
+                                "added-mass",
+                                ev,
+                                duration=args.mass_duration,
+                                seed=s,
+                                noise_intensity=W,
+                                added_mass_position=pos,
+                                added_mass_fraction=ADDED_MASS_FRACTION[name],
+                            )
+                        ).status
+                        for s in range(args.mass_runs)
+                    ]
                     res[(reading, name, controller, key)] = (r, m, near, noisy)
                     after = m.get("module_thrust_after", [])
                     before = m.get("module_thrust_before", [])
-                    rows.append([reading, name, controller, key, round(opts.added_mass.mass, 4), r.status,
-                                 m.get("peak_position_deviation"), m.get("peak_attitude_deviation_deg"),
-                                 m.get("recovery_time"), m.get("steady_offset"), m.get("module_thrust_spread_before"),
-                                 m.get("module_thrust_spread_after"), near + 1,
-                                 after[near] - before[near] if after and before else None,
-                                 m.get("min_mahalanobis_after"), f"{sum(s != 'ok' for s in noisy)}/{len(noisy)}"])
-    where = "; ".join(f"{name}: ({', '.join(f'{c:.3f}' for c in added_mass_position(lays[MAIN][name]['opt'].problem.payload)[0])}) m, "
-                      f"{added_mass_position(lays[MAIN][name]['opt'].problem.payload)[1]}" for name in ADDED_MASS_FRACTION)
-    report.section("Added mass (disturbance rejection)",
-                   "A point mass (10 % of the total on A, 7 % on B) is attached at t = 2 s 2 cm under the panel ("
-                   f"payload frame, {where}); the controller keeps its design gain. Noise-free run "
-                   "(deterministic), plus the number of runs with nominal noise (seeds 0…) that diverge. Peak "
-                   "deviation of position and attitude after attachment; recovery: within 10 % of the peak "
-                   "deviation from the final steady state; steady offset: mean position error over the last tenth; "
-                   "thrust spread: max − min of the per-module mean thrusts; nearest module: the one closest to the "
-                   "mass, and the rise of its steady thrust.")
-    report.table("added_mass", ["reading", "payload", "controller", "layout", "mass [kg]", "status",
-                                "peak deviation [m]", "peak attitude [deg]", "recovery [s]", "steady offset [m]",
-                                "thrust spread before [N]", "thrust spread after [N]", "nearest module",
-                                "nearest module thrust rise [N]", "min Mahalanobis after", "diverged with noise"],
-                 rows)
+                    rows.append(
+                        [
+                            reading,
+                            name,
+                            controller,
+                            key,
+                            round(opts.added_mass.mass, 4),
+                            r.status,
+                            m.get("peak_position_deviation"),
+                            m.get("peak_attitude_deviation_deg"),
+                            m.get("recovery_time"),
+                            m.get("steady_offset"),
+                            m.get("module_thrust_spread_before"),
+                            m.get("module_thrust_spread_after"),
+                            near + 1,
+                            after[near] - before[near] if after and before else None,
+                            m.get("min_mahalanobis_after"),
+                            f"{sum(s != 'ok' for s in noisy)}/{len(noisy)}",
+                        ]
+                    )
+    where = "; ".join(
+        f"{name}: ({', '.join(f'{c:.3f}' for c in added_mass_position(lays[MAIN][name]['opt'].problem.payload)[0])}) m, "
+        f"{added_mass_position(lays[MAIN][name]['opt'].problem.payload)[1]}"
+        for name in ADDED_MASS_FRACTION
+    )
+    report.section(
+        "Added mass (disturbance rejection)",
+        "A point mass (10 % of the total on A, 7 % on B) is attached at t = 2 s 2 cm under the panel ("
+        f"payload frame, {where}); the controller keeps its design gain. Noise-free run "
+        "(deterministic), plus the number of runs with nominal noise (seeds 0…) that diverge. Peak "
+        "deviation of position and attitude after attachment; recovery: within 10 % of the peak "
+        "deviation from the final steady state; steady offset: mean position error over the last tenth; "
+        "thrust spread: max − min of the per-module mean thrusts; nearest module: the one closest to the "
+        "mass, and the rise of its steady thrust.",
+    )
+    report.table(
+        "added_mass",
+        [
+            "reading",
+            "payload",
+            "controller",
+            "layout",
+            "mass [kg]",
+            "status",
+            "peak deviation [m]",
+            "peak attitude [deg]",
+            "recovery [s]",
+            "steady offset [m]",
+            "thrust spread before [N]",
+            "thrust spread after [N]",
+            "nearest module",
+            "nearest module thrust rise [N]",
+            "min Mahalanobis after",
+            "diverged with noise",
+        ],
+        rows,
+    )
     report.data["added_mass"] = rows
     for name in ("panel-a", "panel-b"):
         p = name[-1].upper()
@@ -811,49 +1179,102 @@ def added_mass_experiment(args, report, lays, findings):
         u = (res[("unit", name, "lqi", "sub")], res[("unit", name, "lqi", "opt")])
         if ms and mo:
             ratio = ms["peak_position_deviation"] / mo["peak_position_deviation"]
-            ur = u[0][1]["peak_position_deviation"] / u[1][1]["peak_position_deviation"] if u[0][1] and u[1][1] else None
+            ur = (
+                u[0][1]["peak_position_deviation"] / u[1][1]["peak_position_deviation"] if u[0][1] and u[1][1] else None
+            )
             ok = 1.5 <= ratio <= 2.5
-            findings.add(f"Added mass {p} (LQI): the sub-optimal's peak deviation is nearly double the optimal's "
-                         "(ratio S-opt./Opt.)", "≈ 2", None, ratio, 0.0,
-                         ("agrees", "ratio within 1.5–2.5") if ok else
-                         ("agrees in direction only", "sub-optimal larger, not double") if ratio > 1 else
-                         ("disagrees", "the optimal deviates as much or more"), "",
-                         unit_reading=None if ur is None else (ur, 0.0))
+            findings.add(
+                f"Added mass {p} (LQI): the sub-optimal's peak deviation is nearly double the optimal's "
+                "(ratio S-opt./Opt.)",
+                "≈ 2",
+                None,
+                ratio,
+                0.0,
+                ("agrees", "ratio within 1.5–2.5")
+                if ok
+                else ("agrees in direction only", "sub-optimal larger, not double")
+                if ratio > 1
+                else ("disagrees", "the optimal deviates as much or more"),
+                "",
+                unit_reading=None if ur is None else (ur, 0.0),
+            )
             for metric, claim, unit in (
                 ("peak_attitude_deviation_deg", "lower attitude oscillation (peak roll/pitch, S-opt. − Opt.)", " °"),
                 ("recovery_time", "recovers more quickly (recovery time, S-opt. − Opt.)", " s"),
                 ("module_thrust_spread_after", "more even thrust (module thrust spread after, S-opt. − Opt.)", " N"),
             ):
                 if ms.get(metric) is None or mo.get(metric) is None:
-                    findings.add(f"Added mass {p} (LQI): {claim}", "optimal better", None, None, None,
-                                 ("cannot be tested", "the metric is undefined (no recovery)"), unit)
+                    findings.add(
+                        f"Added mass {p} (LQI): {claim}",
+                        "optimal better",
+                        None,
+                        None,
+                        None,
+                        ("cannot be tested", "the metric is undefined (no recovery)"),
+                        unit,
+                    )
                     continue
                 d = ms[metric] - mo[metric]
-                findings.add(f"Added mass {p} (LQI): {claim}", "optimal better", None, d, 0.0,
-                             verdict_direction(True, d, 0.0, max(abs(ms[metric]), abs(mo[metric]))), unit)
+                findings.add(
+                    f"Added mass {p} (LQI): {claim}",
+                    "optimal better",
+                    None,
+                    d,
+                    0.0,
+                    verdict_direction(True, d, 0.0, max(abs(ms[metric]), abs(mo[metric]))),
+                    unit,
+                )
             rise_s = ms["module_thrust_after"][ns] - ms["module_thrust_before"][ns]
             rise_o = mo["module_thrust_after"][no] - mo["module_thrust_before"][no]
-            findings.add(f"Added mass {p} (LQI): the module nearest the mass works harder in the sub-optimal layout "
-                         "(rise of its steady thrust, S-opt. − Opt.)", "higher in S-opt.", None, rise_s - rise_o, 0.0,
-                         verdict_direction(True, rise_s - rise_o, 0.0, max(abs(rise_s), abs(rise_o))), " N")
+            findings.add(
+                f"Added mass {p} (LQI): the module nearest the mass works harder in the sub-optimal layout "
+                "(rise of its steady thrust, S-opt. − Opt.)",
+                "higher in S-opt.",
+                None,
+                rise_s - rise_o,
+                0.0,
+                verdict_direction(True, rise_s - rise_o, 0.0, max(abs(rise_s), abs(rise_o))),
+                " N",
+            )
             d = mo["min_mahalanobis_after"] - ms["min_mahalanobis_after"]
-            findings.add(f"Added mass {p} (LQI): the optimal keeps a larger Mahalanobis distance (min after, Opt. − "
-                         "S-opt.)", "greater for the optimal", None, d, 0.0,
-                         verdict_direction(True, d, 0.0, max(abs(ms["min_mahalanobis_after"]),
-                                                             abs(mo["min_mahalanobis_after"]))), " σ")
+            findings.add(
+                f"Added mass {p} (LQI): the optimal keeps a larger Mahalanobis distance (min after, Opt. − S-opt.)",
+                "greater for the optimal",
+                None,
+                d,
+                0.0,
+                verdict_direction(
+                    True, d, 0.0, max(abs(ms["min_mahalanobis_after"]), abs(mo["min_mahalanobis_after"]))
+                ),
+                " σ",
+            )
         if name == "panel-b":
             n_div = sum(s != "ok" for s in noisy_s)
-            findings.add("Added mass B: the sub-optimal layout mostly fails to re-stabilise (LQI, nominal noise)",
-                         "most of the time", None, f"{n_div} of {len(noisy_s)} runs diverged", None,
-                         ("agrees", "most runs diverge") if n_div > len(noisy_s) / 2 else
-                         ("disagrees", "the sub-optimal layout recovers in this model"))
+            findings.add(
+                "Added mass B: the sub-optimal layout mostly fails to re-stabilise (LQI, nominal noise)",
+                "most of the time",
+                None,
+                f"{n_div} of {len(noisy_s)} runs diverged",
+                None,
+                ("agrees", "most runs diverge")
+                if n_div > len(noisy_s) / 2
+                else ("disagrees", "the sub-optimal layout recovers in this model"),
+            )
         ex = {"S-opt.": res[(MAIN, name, "lqi", "sub")][0], "Opt.": res[(MAIN, name, "lqi", "opt")][0]}
         fn = f"added_mass_{name}.png"
-        side_by_side(ex, report.out / fn, f"{name}: {ADDED_MASS_FRACTION[name]:.0%} of the total mass added at t = 2 s "
-                                          f"(LQI, noise-free, {MAIN} reading)", event=2.0)
-        report.figure(fn, f"{name}, added mass: sub-optimal (left) and optimal (right); dashed line: attachment; "
-                          "thrust: mean per module with the band of its four rotors; bottom: least Mahalanobis "
-                          "distance (paper Fig. 9).")
+        side_by_side(
+            ex,
+            report.out / fn,
+            f"{name}: {ADDED_MASS_FRACTION[name]:.0%} of the total mass added at t = 2 s "
+            f"(LQI, noise-free, {MAIN} reading)",
+            event=2.0,
+        )
+        report.figure(
+            fn,
+            f"{name}, added mass: sub-optimal (left) and optimal (right); dashed line: attachment; "
+            "thrust: mean per module with the band of its four rotors; bottom: least Mahalanobis "
+            "distance (paper Fig. 9).",
+        )
 
 
 def circle_experiment(args, report, lays, findings):
@@ -865,8 +1286,9 @@ def circle_experiment(args, report, lays, findings):
             loop = loop_for(ev, "lqr")
             vals, ex = [], None
             for seed in range(args.runs):
-                r = loop.run(scenario_options("circle", ev, seed=seed, duration=args.circle_duration,
-                                              noise_intensity=W))
+                r = loop.run(
+                    scenario_options("circle", ev, seed=seed, duration=args.circle_duration, noise_intensity=W)
+                )
                 vals.append(tracking_metrics(r)["rms_error_after_ramp"] if r.status == "ok" else np.nan)
                 ex = ex or r
             res[(reading, key)] = (vals, ex)
@@ -875,20 +1297,38 @@ def circle_experiment(args, report, lays, findings):
     for reading in READINGS:
         d, d_se = paired_improvement(res[(reading, "sub")][0], res[(reading, "opt")][0])
         rows.append([reading, "improvement [%]", pm(d, d_se, 3), ""])
-    report.section("Circle tracking (panel C)", f"2 m diameter circle at 0.5 m/s and z = 2 m, LQR with position and "
-                   f"velocity reference, nominal noise; RMS position error after the ramp, mean ± SE over {args.runs} "
-                   "seeds, and the paired improvement of the optimal.")
+    report.section(
+        "Circle tracking (panel C)",
+        f"2 m diameter circle at 0.5 m/s and z = 2 m, LQR with position and "
+        f"velocity reference, nominal noise; RMS position error after the ramp, mean ± SE over {args.runs} "
+        "seeds, and the paired improvement of the optimal.",
+    )
     report.table("circle", ["reading", "layout", "RMS error after ramp [m]", "diverged runs"], rows)
     d, d_se = paired_improvement(res[(MAIN, "sub")][0], res[(MAIN, "opt")][0])
     ud = paired_improvement(res[("unit", "sub")][0], res[("unit", "opt")][0])
-    pred = float(100 * (1 - math.sqrt(np.trace(lays[MAIN]["panel-c"]["opt"].S2[:3, :3])
-                                      / np.trace(lays[MAIN]["panel-c"]["sub"].S2[:3, :3]))))
-    findings.add("Circle C: substantial differences in tracking (RMS error improvement of the optimal)",
-                 "qualitative: substantial differences", pred, d, d_se,
-                 ("agrees", "significant improvement of more than 5 %") if d is not None and d_se is not None
-                 and d > 2 * d_se and d > 5 else ("disagrees", "no substantial difference in this model"), " %",
-                 samples={"sub": res[(MAIN, "sub")][0], "opt": res[(MAIN, "opt")][0]}, seeds=range(args.runs),
-                 unit_reading=ud)
+    pred = float(
+        100
+        * (
+            1
+            - math.sqrt(
+                np.trace(lays[MAIN]["panel-c"]["opt"].S2[:3, :3]) / np.trace(lays[MAIN]["panel-c"]["sub"].S2[:3, :3])
+            )
+        )
+    )
+    findings.add(
+        "Circle C: substantial differences in tracking (RMS error improvement of the optimal)",
+        "qualitative: substantial differences",
+        pred,
+        d,
+        d_se,
+        ("agrees", "significant improvement of more than 5 %")
+        if d is not None and d_se is not None and d > 2 * d_se and d > 5
+        else ("disagrees", "no substantial difference in this model"),
+        " %",
+        samples={"sub": res[(MAIN, "sub")][0], "opt": res[(MAIN, "opt")][0]},
+        seeds=range(args.runs),
+        unit_reading=ud,
+    )
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), sharex=True, sharey=True)
     for ax, key, colour in zip(axes, ("sub", "opt"), ("C3", "C0")):
@@ -898,13 +1338,17 @@ def circle_experiment(args, report, lays, findings):
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
         ax.set_xlabel("x [m]")
-        ax.set_title(f"{'sub-optimal' if key == 'sub' else 'optimal'}: RMS error "
-                     f"{pm(*mean_se(res[(MAIN, key)][0]), 3)} m", fontsize=9)
+        ax.set_title(
+            f"{'sub-optimal' if key == 'sub' else 'optimal'}: RMS error {pm(*mean_se(res[(MAIN, key)][0]), 3)} m",
+            fontsize=9,
+        )
         ax.legend(fontsize=7, loc="lower left")
     axes[0].set_ylabel("y [m]")
     save_figure(fig, report.out / "circle_panel-c.png")
-    report.figure("circle_panel-c.png", "Panel C, circle: horizontal paths of seed 0, sub-optimal (left) and optimal "
-                                        "(right) (paper Fig. 8).")
+    report.figure(
+        "circle_panel-c.png",
+        "Panel C, circle: horizontal paths of seed 0, sub-optimal (left) and optimal (right) (paper Fig. 8).",
+    )
     report.data["circle"] = rows
 
 
@@ -925,10 +1369,12 @@ def hinf_experiment(args, report, lays, findings):
         recs[label] = rec
         pred = np.sqrt(np.diag(loop.predicted_covariance(W)))
         sat, sat_se = mean_se(rec["saturation"])
-        rows.append([label, factor, f"{sum(s != 'ok' for s in rec['status'])}/{len(rec['status'])}"]
-                    + [pm(*mean_se(channel_values(rec, c)), 3) for c in CHANNELS]
-                    + [round(float(pred[STATE_INDEX[c]]), 4) for c in CHANNELS]
-                    + [pm(sat, sat_se, 3), round(float(np.linalg.norm(loop.K, 2)), 1)])
+        rows.append(
+            [label, factor, f"{sum(s != 'ok' for s in rec['status'])}/{len(rec['status'])}"]
+            + [pm(*mean_se(channel_values(rec, c)), 3) for c in CHANNELS]
+            + [round(float(pred[STATE_INDEX[c]]), 4) for c in CHANNELS]
+            + [pm(sat, sat_se, 3), round(float(np.linalg.norm(loop.K, 2)), 1)]
+        )
     h2 = recs["H2 (LQR)"]
     ratio_rows = []
     for label, _sol, _factor in controllers[1:]:
@@ -942,56 +1388,110 @@ def hinf_experiment(args, report, lays, findings):
         n_div = sum(s != "ok" for s in rec["status"])
         n_div_h2 = sum(s != "ok" for s in h2["status"])
         if n_div:
-            findings.add(f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower",
-                         "≥ 50 % on every axis", None,
-                         f"{n_div} of {len(rec['status'])} H∞ runs diverged (saturated {sat:.0%} of steps), "
-                         f"H2 {n_div_h2}", None,
-                         ("agrees", "the H∞ loop saturates and diverges, H2 does not") if n_div_h2 == 0 else
-                         ("cannot be tested", "both controllers diverge"))
+            findings.add(
+                f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower",
+                "≥ 50 % on every axis",
+                None,
+                f"{n_div} of {len(rec['status'])} H∞ runs diverged (saturated {sat:.0%} of steps), "
+                f"H2: {n_div_h2} diverged",
+                None,
+                ("agrees", "the H∞ loop saturates and diverges, H2 does not")
+                if n_div_h2 == 0
+                else ("cannot be tested", "both controllers diverge"),
+            )
             continue
         worst = min((d for d, _ in red if d is not None), default=None)
         wi = [d for d, _ in red].index(worst) if worst is not None else 0
-        findings.add(f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower on every axis "
-                     f"(smallest reduction: {CHANNELS[wi]}; H∞ saturated {sat:.1%} of steps)", "≥ 50 %", None, worst,
-                     red[wi][1],
-                     ("agrees", "every axis at least 50 % lower") if worst is not None and worst >= 50 else
-                     ("disagrees", f"H2 reduction only {worst:.0f} % on {CHANNELS[wi]}") if worst is not None else
-                     ("cannot be tested", "runs diverged"), " %",
-                     samples={"hinf": channel_values(rec, CHANNELS[wi]), "h2": channel_values(h2, CHANNELS[wi])},
-                     seeds=seeds)
-    report.section("H2 vs H∞ (panel B, optimal layout)",
-                   f"Least γ by γ-iteration: γ* = {best.gamma:.6g} (bracket ({best.gamma_infeasible:.6g}, "
-                   f"{best.gamma:.6g}], {best.iterations} Riccati solves, residual {best.residual():.1e}). "
-                   f"{args.hinf_runs} nonlinear hovers of {args.hinf_duration:g} s per controller at the nominal "
-                   "noise (mean ± SE); predicted RMS from each closed loop's Lyapunov equation (no saturation).")
-    report.table("hinf", ["controller", "γ/γ*", "diverged"] + [f"RMSE {c}" for c in CHANNELS]
-                 + [f"pred. {c}" for c in CHANNELS] + ["saturation fraction", "‖K‖₂"], rows)
-    report.table("hinf_reduction", ["H∞ controller"] + [f"H2 reduction {c} [%]" for c in CHANNELS]
-                 + ["H∞ saturation fraction"], ratio_rows,
-                 caption="RMSE reduction of H2 relative to each H∞ gain, 100 (1 − H2/H∞), paired by seed (the "
-                         "paper: at least 50 %).")
-    report.data["hinf"] = {"gamma_star": best.gamma, "gamma_infeasible": best.gamma_infeasible,
-                           "iterations": best.iterations, "rows": rows, "reduction_rows": ratio_rows}
+        findings.add(
+            f"H2 vs H∞ ({label}, panel B optimal): H2 RMSE at least 50 % lower on every axis "
+            f"(smallest reduction: {CHANNELS[wi]}; H∞ saturated {sat:.1%} of steps)",
+            "≥ 50 %",
+            None,
+            worst,
+            red[wi][1],
+            ("agrees", "every axis at least 50 % lower")
+            if worst is not None and worst >= 50
+            else ("disagrees", f"H2 reduction only {worst:.0f} % on {CHANNELS[wi]}")
+            if worst is not None
+            else ("cannot be tested", "runs diverged"),
+            " %",
+            samples={"hinf": channel_values(rec, CHANNELS[wi]), "h2": channel_values(h2, CHANNELS[wi])},
+            seeds=seeds,
+        )
+    report.section(
+        "H2 vs H∞ (panel B, optimal layout)",
+        f"Least γ by γ-iteration: γ* = {best.gamma:.6g} (bracket ({best.gamma_infeasible:.6g}, "
+        f"{best.gamma:.6g}], {best.iterations} Riccati solves, residual {best.residual():.1e}). "
+        f"{args.hinf_runs} nonlinear hovers of {args.hinf_duration:g} s per controller at the nominal "
+        "noise (mean ± SE); predicted RMS from each closed loop's Lyapunov equation (no saturation).",
+    )
+    report.table(
+        "hinf",
+        ["controller", "γ/γ*", "diverged"]
+        + [f"RMSE {c}" for c in CHANNELS]
+        + [f"pred. {c}" for c in CHANNELS]
+        + ["saturation fraction", "‖K‖₂"],
+        rows,
+    )
+    report.table(
+        "hinf_reduction",
+        ["H∞ controller"] + [f"H2 reduction {c} [%]" for c in CHANNELS] + ["H∞ saturation fraction"],
+        ratio_rows,
+        caption="RMSE reduction of H2 relative to each H∞ gain, 100 (1 − H2/H∞), paired by seed (the "
+        "paper: at least 50 %).",
+    )
+    report.data["hinf"] = {
+        "gamma_star": best.gamma,
+        "gamma_infeasible": best.gamma_infeasible,
+        "iterations": best.iterations,
+        "rows": rows,
+        "reduction_rows": ratio_rows,
+    }
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": [3, 1]}, layout="constrained")
     width = 0.8 / len(controllers)
     for i, (label, _, _) in enumerate(controllers):
         vals = [mean_se(channel_values(recs[label], c)) for c in CHANNELS]
-        axes[0].bar(np.arange(6) - 0.4 + width * (i + 0.5), [v[0] or 0 for v in vals], width,
-                    yerr=[v[1] or 0 for v in vals], color=f"C{i}", label=label, capsize=2)
+        n_div = sum(st != "ok" for st in recs[label]["status"])
+        axes[0].bar(
+            np.arange(6) - 0.4 + width * (i + 0.5),
+            [v[0] or 0 for v in vals],
+            width,
+            yerr=[v[1] or 0 for v in vals],
+            color=f"C{i}",
+            capsize=2,
+            label=label + (f" ({n_div} of {len(recs[label]['status'])} runs diverged)" if n_div else ""),
+        )
+        for k, v in enumerate(vals):
+            if v[0] is None:
+                axes[0].text(
+                    k - 0.4 + width * (i + 0.5),
+                    0.02,
+                    "diverged",
+                    rotation=90,
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                    color=f"C{i}",
+                    transform=axes[0].get_xaxis_transform(),
+                )
         axes[1].bar(i, mean_se(recs[label]["saturation"])[0], color=f"C{i}")
     axes[0].set_xticks(np.arange(6), [f"{c} [{UNITS[c]}]" for c in CHANNELS])
     axes[0].set_yscale("log")
     axes[0].set_ylabel("RMSE")
     axes[0].legend(fontsize=7)
     axes[0].grid(alpha=0.3, axis="y")
-    axes[1].set_xticks(range(len(controllers)), [c[0].replace(" (LQR)", "") for c in controllers], rotation=30,
-                       fontsize=7)
+    axes[1].set_xticks(
+        range(len(controllers)), [c[0].replace(" (LQR)", "") for c in controllers], rotation=30, fontsize=7
+    )
     axes[1].set_ylabel("saturation fraction")
     axes[1].grid(alpha=0.3, axis="y")
     save_figure(fig, report.out / "hinf.png")
-    report.figure("hinf.png", "Panel B optimal: RMSE per axis (mean ± SE) of H2 and the H∞ gains, and the fraction "
-                              "of steps with a saturated rotor.")
+    report.figure(
+        "hinf.png",
+        "Panel B optimal: RMSE per axis (mean ± SE) of H2 and the H∞ gains, and the fraction "
+        "of steps with a saturated rotor.",
+    )
 
 
 def validation(args, report, lays):
@@ -1001,33 +1501,80 @@ def validation(args, report, lays):
     markers = {"linear": "o", "nonlinear": "x"}
     for ci, name in enumerate(("panel-a", "panel-b")):
         ev = lays[MAIN][name]["opt"]
-        for sim, W, kw in (("linear", 1.0, dict(runs=args.cov_runs_linear, duration=200.0)),
-                           ("nonlinear", 1e-4, dict(runs=args.cov_runs_nonlinear, duration=args.cov_duration,
-                                                    step=0.01))):
+        for sim, W, kw in (
+            ("linear", 1.0, dict(runs=args.cov_runs_linear, duration=200.0)),
+            ("nonlinear", 1e-4, dict(runs=args.cov_runs_nonlinear, duration=args.cov_duration, step=0.01)),
+        ):
             t0 = time.perf_counter()
             c = covariance_check(ev, sim, intensity=W, burn_in=min(10.0, kw["duration"] / 2), seed=11, **kw)
-            rows.append([name, "Opt.", sim, W, c.runs, c.duration, c.samples, c.relative_frobenius,
-                         c.max_relative_diagonal, float(np.max(c.diagonal_standard_error)), c.saturation_fraction,
-                         round(time.perf_counter() - t0, 2)])
-            ax.loglog(np.diag(c.predicted) / W, np.diag(c.empirical) / W, markers[sim], color=f"C{ci}", mfc="none",
-                      label=f"{name} Opt. {sim}, W = {W:g}")
+            rows.append(
+                [
+                    name,
+                    "Opt.",
+                    sim,
+                    W,
+                    c.runs,
+                    c.duration,
+                    c.samples,
+                    c.relative_frobenius,
+                    c.max_relative_diagonal,
+                    float(np.max(c.diagonal_standard_error)),
+                    c.saturation_fraction,
+                    round(time.perf_counter() - t0, 2),
+                ]
+            )
+            ax.loglog(
+                np.diag(c.predicted) / W,
+                np.diag(c.empirical) / W,
+                markers[sim],
+                color=f"C{ci}",
+                mfc="none",
+                label=f"{name} Opt. {sim}, W = {W:g}",
+            )
             report.data.setdefault("covariance", {})[f"{name} opt {sim}"] = c.to_dict()
     sat_rows = []
     W = nominal_intensity(MAIN)
     for ci, name in enumerate(("panel-a", "panel-b")):
         for key, label in (("sub", "S-opt."), ("opt", "Opt.")):
             ev = lays[MAIN][name][key]
-            c = covariance_check(ev, "nonlinear", intensity=W, runs=args.sat_runs, duration=args.sat_duration,
-                                 burn_in=min(10.0, args.sat_duration / 2), step=0.005, seed=12)
+            c = covariance_check(
+                ev,
+                "nonlinear",
+                intensity=W,
+                runs=args.sat_runs,
+                duration=args.sat_duration,
+                burn_in=min(10.0, args.sat_duration / 2),
+                step=0.005,
+                seed=12,
+            )
             pred = predicted_saturation(ev.ubar, ev.K, W * ev.S2, ev.problem.u_min, ev.problem.u_max, seed=0)
-            sat_rows.append([name, label, round(ev.margin_closed_form / math.sqrt(W), 3), c.saturation_fraction,
-                             c.saturation_standard_error, pred.lower_bound, pred.monte_carlo, pred.union_bound,
-                             c.relative_frobenius, c.max_relative_diagonal])
+            sat_rows.append(
+                [
+                    name,
+                    label,
+                    round(ev.margin_closed_form / math.sqrt(W), 3),
+                    c.saturation_fraction,
+                    c.saturation_standard_error,
+                    pred.lower_bound,
+                    pred.monte_carlo,
+                    pred.union_bound,
+                    c.relative_frobenius,
+                    c.max_relative_diagonal,
+                ]
+            )
             if key == "sub":
-                ax.loglog(np.diag(c.predicted) / W, np.diag(c.empirical) / W, "^", color=f"C{ci + 2}", mfc="none",
-                          label=f"{name} S-opt. nonlinear, nominal W = {W:g}")
+                ax.loglog(
+                    np.diag(c.predicted) / W,
+                    np.diag(c.empirical) / W,
+                    "^",
+                    color=f"C{ci + 2}",
+                    mfc="none",
+                    label=f"{name} S-opt. nonlinear, nominal W = {W:g}",
+                )
             report.data.setdefault("saturation_long", {})[f"{name} {key}"] = {
-                "check": {k: v for k, v in c.to_dict().items() if "covariance" not in k}, "prediction": pred.to_dict()}
+                "check": {k: v for k, v in c.to_dict().items() if "covariance" not in k},
+                "prediction": pred.to_dict(),
+            }
     lim = ax.get_xlim()
     ax.plot(lim, lim, "k:", lw=1, label="empirical = predicted")
     ax.set_xlabel("predicted variance / W (Lyapunov S2)")
@@ -1035,39 +1582,86 @@ def validation(args, report, lays):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="upper left")
     save_figure(fig, report.out / "covariance.png")
-    report.section("Validation of the predicted covariance",
-                   "Independent hover runs started at hover with a burn-in discarded, so S2 is not used to generate "
-                   "the data. Linear: exact (Van Loan) discretisation at unit intensity. Nonlinear: CasADi RK4 "
-                   "plant, zero-order-hold control at 100 Hz, rotor clipping, W = 1e-4 I so that saturation and "
-                   "nonlinearity are negligible; and the sub-optimal layouts at the nominal intensity (200 Hz), "
-                   "where the nonlinearity and saturation show.")
-    report.table("validation", ["payload", "layout", "simulator", "W", "runs", "s per run", "samples",
-                                "rel. Frobenius error", "max rel. diagonal error", "max diagonal std. error",
-                                "saturation fraction", "wall [s]"], rows)
-    report.figure("covariance.png", "Diagonal of the empirical vs predicted stationary covariance (12 states), "
-                                    "optimal layouts at low noise and sub-optimal layouts at the nominal noise.")
-    report.section("Saturation in long nominal hovers",
-                   f"{args.sat_runs} independent nonlinear hovers of {args.sat_duration:g} s at the nominal "
-                   "intensity: observed fraction of steps with any rotor command outside its limits (SE across "
-                   "runs) against the Gaussian prediction, and the covariance error at this noise level.")
-    report.table("saturation_long", ["payload", "layout", "nominal margin", "observed", "std. error", "pred. lower",
-                                     "pred. MC", "pred. union", "cov. rel. Frobenius", "cov. max rel. diagonal"],
-                 sat_rows)
+    report.section(
+        "Validation of the predicted covariance",
+        "Independent hover runs started at hover with a burn-in discarded, so S2 is not used to generate "
+        "the data. Linear: exact (Van Loan) discretisation at unit intensity. Nonlinear: CasADi RK4 "
+        "plant, zero-order-hold control at 100 Hz, rotor clipping, W = 1e-4 I so that saturation and "
+        "nonlinearity are negligible; and the sub-optimal layouts at the nominal intensity (200 Hz), "
+        "where the nonlinearity and saturation show.",
+    )
+    report.table(
+        "validation",
+        [
+            "payload",
+            "layout",
+            "simulator",
+            "W",
+            "runs",
+            "s per run",
+            "samples",
+            "rel. Frobenius error",
+            "max rel. diagonal error",
+            "max diagonal std. error",
+            "saturation fraction",
+            "wall [s]",
+        ],
+        rows,
+    )
+    report.figure(
+        "covariance.png",
+        "Diagonal of the empirical vs predicted stationary covariance (12 states), "
+        "optimal layouts at low noise and sub-optimal layouts at the nominal noise.",
+    )
+    report.section(
+        "Saturation in long nominal hovers",
+        f"{args.sat_runs} independent nonlinear hovers of {args.sat_duration:g} s at the nominal "
+        "intensity: observed fraction of steps with any rotor command outside its limits (SE across "
+        "runs) against the Gaussian prediction, and the covariance error at this noise level.",
+    )
+    report.table(
+        "saturation_long",
+        [
+            "payload",
+            "layout",
+            "nominal margin",
+            "observed",
+            "std. error",
+            "pred. lower",
+            "pred. MC",
+            "pred. union",
+            "cov. rel. Frobenius",
+            "cov. max rel. diagonal",
+        ],
+        sat_rows,
+    )
 
 
 # ---------------------------------------------------------------------- figures
-def side_by_side(results: dict, path: Path, title: str, event: float | None = None) -> Path:
+def side_by_side(results: dict, path: Path, title: str, event: float | None = None, smooth: float = 0.0) -> Path:
     """Runs in columns (shared axes): position error, attitude error, module thrust (mean line with the band
-    of its rotors), and one bottom row with every run's least Mahalanobis distance in distinct colours."""
+    of its rotors), and one bottom row with every run's least Mahalanobis distance in distinct colours.
+
+    ``smooth`` (s): moving-average window applied to the thrusts and the Mahalanobis distance (the raw
+    distance is drawn faintly behind), so noisy runs stay readable.
+    """
+    from scipy.ndimage import uniform_filter1d
+
     plt = _pyplot()
+
+    def filt(a, r):
+        w = int(round(smooth / r.options.control_period))
+        return uniform_filter1d(a, size=w, axis=0, mode="nearest") if w > 1 else a
+
     labels = list(results)
     fig = plt.figure(figsize=(6.0 * len(labels), 10))
     gs = fig.add_gridspec(4, len(labels), hspace=0.35, wspace=0.12)
     axes = np.empty((3, len(labels)), dtype=object)
     for j in range(len(labels)):
         for i in range(3):
-            axes[i, j] = fig.add_subplot(gs[i, j], sharex=axes[0, 0] if (i or j) else None,
-                                         sharey=axes[i, 0] if j else None)
+            axes[i, j] = fig.add_subplot(
+                gs[i, j], sharex=axes[0, 0] if (i or j) else None, sharey=axes[i, 0] if j else None
+            )
     bottom = fig.add_subplot(gs[3, :], sharex=axes[0, 0])
     run_colours = ["C3", "C0", "C2", "C4"]
     for j, label in enumerate(labels):
@@ -1077,13 +1671,23 @@ def side_by_side(results: dict, path: Path, title: str, event: float | None = No
             axes[0, j].plot(r.time, e[:, k], color=c, lw=0.8, label=name)
         for k, (name, c) in enumerate(zip(("roll", "pitch", "yaw"), ("C3", "C4", "C5"))):
             axes[1, j].plot(r.time, np.degrees(e[:, 6 + k]), color=c, lw=0.8, label=name)
-        thrust = r.thrust_applied.reshape(r.time.size, -1, 4)
+        thrust = filt(r.thrust_applied, r).reshape(r.time.size, -1, 4)
         for m in range(thrust.shape[1]):
-            axes[2, j].fill_between(r.time, thrust[:, m].min(axis=1), thrust[:, m].max(axis=1), color=f"C{m}",
-                                    alpha=0.2, lw=0)
+            axes[2, j].fill_between(
+                r.time, thrust[:, m].min(axis=1), thrust[:, m].max(axis=1), color=f"C{m}", alpha=0.2, lw=0
+            )
             axes[2, j].plot(r.time, thrust[:, m].mean(axis=1), color=f"C{m}", lw=1, label=f"module {m + 1}")
         axes[0, j].set_title(f"{label}" + ("" if r.status == "ok" else f" ({r.status}: {r.message})"), fontsize=10)
-        bottom.plot(r.time, r.mahalanobis, color=run_colours[j % len(run_colours)], lw=0.9, label=label)
+        colour = run_colours[j % len(run_colours)]
+        if smooth:
+            bottom.plot(r.time, r.mahalanobis, color=colour, lw=0.5, alpha=0.25)
+        bottom.plot(
+            r.time,
+            filt(r.mahalanobis, r),
+            color=colour,
+            lw=1.2,
+            label=label + (f" ({smooth:g} s moving average)" if smooth else ""),
+        )
         if r.status != "ok" and r.time.size:
             for ax in axes[:, j]:
                 ax.axvline(r.time[-1], color="r", lw=1)
@@ -1099,14 +1703,16 @@ def side_by_side(results: dict, path: Path, title: str, event: float | None = No
         bottom.axvline(event, color="k", ls="--", lw=0.8, label="mass attached")
     axes[0, 0].set_ylabel("position error [m]")
     axes[1, 0].set_ylabel("attitude error [deg]")
-    axes[2, 0].set_ylabel("thrust per rotor [N]\n(module mean, rotor band)")
+    axes[2, 0].set_ylabel(
+        "thrust per rotor [N]\n(module mean, rotor band)" + (f"\n{smooth:g} s moving average" if smooth else "")
+    )
     for i in range(3):
         axes[i, -1].legend(fontsize=7, loc="upper right", ncol=3)
     bottom.set_ylabel("least Mahalanobis\ndistance to saturation")
     bottom.axhline(0.0, color="0.4", ls=":", lw=0.8)
     bottom.set_xlabel("time [s]")
     bottom.grid(alpha=0.3)
-    bottom.legend(fontsize=8, loc="upper right", ncol=len(labels) + 1)
+    bottom.legend(fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=len(labels) + 1, frameon=False)
     fig.suptitle(title, fontsize=11)
     return save_figure(fig, path)
 
@@ -1115,17 +1721,29 @@ def side_by_side(results: dict, path: Path, title: str, event: float | None = No
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="paper-results", help="output folder (default ./paper-results)")
-    p.add_argument("--quick", action="store_true",
-                   help="two Nelder-Mead starts, 4 seeds of 30 s (about two minutes); numbers not for comparison")
-    p.add_argument("--smoke", action="store_true",
-                   help="tiny budgets and seconds-long runs: checks that everything runs (numbers meaningless)")
-    p.add_argument("--starts", type=int, default=None,
-                   help="Nelder-Mead starts per payload and reading (default 6, quick 2)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="two Nelder-Mead starts, 4 seeds of 30 s (about two minutes); numbers not for comparison",
+    )
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny budgets and seconds-long runs: checks that everything runs (numbers meaningless)",
+    )
+    p.add_argument(
+        "--starts", type=int, default=None, help="Nelder-Mead starts per payload and reading (default 6, quick 2)"
+    )
     p.add_argument("--seed", type=int, default=0, help="Nelder-Mead seed (default 0)")
-    p.add_argument("--max-evaluations", type=int, default=None,
-                   help="Nelder-Mead evaluation budget per start (default: the formulation's, 400 N)")
-    p.add_argument("--runs", type=int, default=None,
-                   help="seeds per hover/wind/circle configuration (default 24, quick 4)")
+    p.add_argument(
+        "--max-evaluations",
+        type=int,
+        default=None,
+        help="Nelder-Mead evaluation budget per start (default: the formulation's, 400 N)",
+    )
+    p.add_argument(
+        "--runs", type=int, default=None, help="seeds per hover/wind/circle configuration (default 24, quick 4)"
+    )
     p.add_argument("--hover-duration", type=float, default=None, help="s per hover/wind run (default 120, quick 30)")
     p.add_argument("--hinf-runs", type=int, default=None, help="seeds per H2/H∞ controller (default 4, quick 2)")
     p.add_argument("--hinf-duration", type=float, default=None, help="s per H2/H∞ run (default 600, quick 60)")
@@ -1162,10 +1780,14 @@ def parse(argv):
 def first_line(args) -> str:
     """The report's first line: a warning for ``--quick`` and ``--smoke`` runs, empty otherwise."""
     if args.smoke:
-        return "**SMOKE RUN: these numbers are not for comparison** (seconds-long runs; checks that everything runs).\n\n"
+        return (
+            "**SMOKE RUN: these numbers are not for comparison** (seconds-long runs; checks that everything runs).\n\n"
+        )
     if args.quick:
-        return ("**QUICK RUN: these numbers are not for comparison** (too few seeds and too short runs for their "
-                "standard errors to be small).\n\n")
+        return (
+            "**QUICK RUN: these numbers are not for comparison** (too few seeds and too short runs for their "
+            "standard errors to be small).\n\n"
+        )
     return ""
 
 
@@ -1189,8 +1811,9 @@ def main(argv=None) -> int:
 
     lays = timed("layouts", lambda: {reading: choose_layouts(args, reading) for reading in READINGS})
     layouts_section(args, report, lays)
-    runs = timed("hover and wind", lambda: {reading: hover_and_wind(args, lays[reading], reading)
-                                            for reading in READINGS})
+    runs = timed(
+        "hover and wind", lambda: {reading: hover_and_wind(args, lays[reading], reading) for reading in READINGS}
+    )
     hover_tables(args, report, lays, runs, findings)
     saturation_section(args, report, lays, runs)
     best, sim_mae = timed("sensitivity", sensitivity, args, report, lays, runs)
@@ -1202,8 +1825,12 @@ def main(argv=None) -> int:
     total = time.perf_counter() - t0
     report.data["findings"] = findings.rows
     report.data["timings_seconds"] = timings
-    report.data["settings"] = {**vars(args), "nominal_intensity": {r: nominal_intensity(r) for r in READINGS},
-                               "integral_weight": INTEGRAL_WEIGHT, "main_reading": MAIN}
+    report.data["settings"] = {
+        **vars(args),
+        "nominal_intensity": {r: nominal_intensity(r) for r in READINGS},
+        "integral_weight": INTEGRAL_WEIGHT,
+        "main_reading": MAIN,
+    }
     counts = {}
     for r in findings.rows:
         counts[r["verdict"]] = counts.get(r["verdict"], 0) + 1
@@ -1222,7 +1849,8 @@ def main(argv=None) -> int:
         f"across {args.runs} independent seeds (hover, wind, circle; {args.hinf_runs} for H∞), paired by seed; the "
         "step and added mass are noise-free runs, deterministic (SE 0). The standard error is below a tenth of the "
         f"simulated effect for {len(noisy) - len(small)} of the {len(noisy)} noisy findings"
-        + (f"; not for: {'; '.join(small)} (small effects)" if small else "") + ". Predicted: from the Lyapunov "
+        + (f"; not for: {'; '.join(small)} (small effects)" if small else "")
+        + ". Predicted: from the Lyapunov "
         "covariance S2 of the two layouts (white noise, no saturation); '—' where S2 says nothing about the claim. "
         "A claim 'agrees' when the simulated effect has the paper's sign, is beyond 2 SE, and is within 10 pp or "
         "half the paper's value; 'agrees in direction only' when only the sign matches.\n\n"

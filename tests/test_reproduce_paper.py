@@ -35,18 +35,50 @@ def smoke(tmp_path_factory):
 
 def test_smoke_writes_every_table_and_figure(smoke):
     out, _ = smoke
-    tables = ["designs", "table2_hover", "table3_wind", "wind_offset", "saturation", "sensitivity", "step",
-              "added_mass", "circle", "hinf", "hinf_reduction", "validation", "saturation_long"]
+    tables = [
+        "designs",
+        "table2_hover",
+        "table3_wind",
+        "wind_offset",
+        "saturation",
+        "sensitivity",
+        "step",
+        "added_mass",
+        "circle",
+        "hinf",
+        "hinf_reduction",
+        "validation",
+        "saturation_long",
+    ]
     for name in tables:
         rows = list(csv.reader((out / f"{name}.csv").open()))
         assert len(rows) >= 2, name
-    for fig in ["layouts", "hover_panel-a", "wind_panel-b", "step_panel-a", "added_mass_panel-a",
-                "added_mass_panel-b", "circle_panel-c", "covariance", "sensitivity", "hinf"]:
+    for fig in [
+        "layouts",
+        "hover_panel-a",
+        "wind_panel-b",
+        "step_panel-a",
+        "added_mass_panel-a",
+        "added_mass_panel-b",
+        "circle_panel-c",
+        "covariance",
+        "sensitivity",
+        "hinf",
+    ]:
         assert (out / f"{fig}.png").stat().st_size > 1000, fig
     report = (out / "report.md").read_text()
     assert report.splitlines()[0].startswith("**SMOKE RUN: these numbers are not for comparison**")
-    for title in ("## Findings", "Table II", "Table III", "Sensitivity", "Reference step", "Added mass", "Circle",
-                  "H2 vs H∞", "Validation"):
+    for title in (
+        "## Findings",
+        "Table II",
+        "Table III",
+        "Sensitivity",
+        "Reference step",
+        "Added mass",
+        "Circle",
+        "H2 vs H∞",
+        "Validation",
+    ):
         assert title in report
     # The findings table is in the report, one line per finding.
     _, data = smoke
@@ -117,8 +149,15 @@ def test_standard_errors_come_from_independent_seeds(smoke):
     payload, n = load_payload("panel-a")
     ev = Problem(payload, n, disturbance=lay["disturbance"]).evaluate(lay["suboptimal"])
     settings = data["settings"]
-    run = ClosedLoop(ev).run(scenario_options("hover", ev, duration=settings["hover_duration"], seed=seeds[-1],
-                                              noise_intensity=settings["nominal_intensity"][lay["disturbance"]]))
+    run = ClosedLoop(ev).run(
+        scenario_options(
+            "hover",
+            ev,
+            duration=settings["hover_duration"],
+            seed=seeds[-1],
+            noise_intensity=settings["nominal_intensity"][lay["disturbance"]],
+        )
+    )
     assert run.rmse()["x"] == pytest.approx(sub[-1], rel=1e-9)
 
 
