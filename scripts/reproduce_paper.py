@@ -27,7 +27,7 @@ Choices (see ``report.md`` for the numbers):
   panel C, evenly spaced from 45°.  The sensitivity section shows how the predicted
   improvements change with these choices.
 * **Noise.**  White noise ``W = s I`` at the package's nominal intensity for the
-  reading (``casadi_codesign.simulate.NOMINAL_INTENSITY``); not fitted to the paper's
+  reading (``casadi_codesign.simulation.NOMINAL_INTENSITY``); not fitted to the paper's
   RMSE.  Predicted % improvements are ratios of S2 entries, independent of ``s``.
 * **Controllers** at 200 Hz, zero-order hold, rotors clipped; RK4 at the same step.
   ``lqr``: the design's H2 gain (hover, circle, the step).  ``lqi``: the same weights
@@ -59,23 +59,23 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import formulations  # noqa: E402
-from casadi_codesign import Problem, load_payload  # noqa: E402
-from casadi_codesign.control import INTEGRAL_WEIGHT, lqi_design_gain  # noqa: E402
-from casadi_codesign.hinf import hinf_design_gain  # noqa: E402
-from casadi_codesign.io import atomic_write_bytes, write_json_atomic  # noqa: E402
-from casadi_codesign.plot import _pyplot, draw_layout, save_figure  # noqa: E402
-from casadi_codesign.simulate import (  # noqa: E402
+from casadi_codesign import Problem, formulations, load_payload  # noqa: E402
+from casadi_codesign.control.hinf import hinf_design_gain  # noqa: E402
+from casadi_codesign.control.lqr import INTEGRAL_WEIGHT, lqi_design_gain  # noqa: E402
+from casadi_codesign.files import atomic_write_bytes, write_json_atomic  # noqa: E402
+from casadi_codesign.plots.layout import draw_layout, pyplot, save_figure  # noqa: E402
+from casadi_codesign.simulation import (  # noqa: E402
     NOMINAL_INTENSITY,
     ClosedLoop,
     Wind,
     added_mass_metrics,
+    default_added_mass_position,
     scenario_options,
     steady_offset,
     step_metrics,
     tracking_metrics,
 )
-from casadi_codesign.validation import covariance_check, predicted_saturation  # noqa: E402
+from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation  # noqa: E402
 
 READINGS = ("physical", "unit")
 MAIN = "physical"
@@ -357,7 +357,7 @@ def hover_and_wind(args, lay, reading):
 
 def nominal_intensity(reading: str) -> float:
     """The package's nominal noise intensity for a disturbance reading (``W = s I``)."""
-    import casadi_codesign.simulate as sim
+    import casadi_codesign.simulation as sim
 
     fn = getattr(sim, "nominal_intensity", None)
     return float(fn(reading)) if callable(fn) else float(NOMINAL_INTENSITY)
@@ -561,7 +561,7 @@ def layouts_section(args, report, lays):
         }
         for reading in READINGS
     }
-    plt = _pyplot()
+    plt = pyplot()
     lay = lays[MAIN]
     fig, axes = plt.subplots(2, 3, figsize=(14, 9.5))
     for j, name in enumerate(PANELS):
@@ -818,7 +818,7 @@ def saturation_section(args, report, lays, runs):
 def sensitivity(args, report, lays, runs):
     """Predicted % improvements under alternative sub-optimal layouts and disturbance readings."""
     rows, data = [], []
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(14, 4.8), layout="constrained")
     for ax, name in zip(axes, ("panel-a", "panel-b")):
         paper = np.array([PAPER_HOVER[name][c][2] for c in CHANNELS], dtype=float)
@@ -1019,7 +1019,7 @@ def step_experiment(args, report, lays, findings):
                 " s",
                 unit_reading=ud,
             )
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
     colours = {"sub": "C3", "opt": "C0"}
     for (reading, controller, key), (r, _) in res.items():
@@ -1055,8 +1055,6 @@ def added_mass_position(payload) -> tuple[tuple[float, float, float], str]:
     under the panel) when that point is on the panel; otherwise (panel B, whose notch it falls in) the
     middle of the panel's nearest stretch at the same height."""
     from matplotlib.path import Path as MplPath
-
-    from casadi_codesign.simulate import default_added_mass_position
 
     pos = default_added_mass_position(payload)
     outline = MplPath(payload.outline)
@@ -1329,7 +1327,7 @@ def circle_experiment(args, report, lays, findings):
         seeds=range(args.runs),
         unit_reading=ud,
     )
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), sharex=True, sharey=True)
     for ax, key, colour in zip(axes, ("sub", "opt"), ("C3", "C0")):
         r = res[(MAIN, key)][1]
@@ -1447,7 +1445,7 @@ def hinf_experiment(args, report, lays, findings):
         "rows": rows,
         "reduction_rows": ratio_rows,
     }
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": [3, 1]}, layout="constrained")
     width = 0.8 / len(controllers)
     for i, (label, _, _) in enumerate(controllers):
@@ -1496,7 +1494,7 @@ def hinf_experiment(args, report, lays, findings):
 
 def validation(args, report, lays):
     rows = []
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     markers = {"linear": "o", "nonlinear": "x"}
     for ci, name in enumerate(("panel-a", "panel-b")):
@@ -1647,7 +1645,7 @@ def side_by_side(results: dict, path: Path, title: str, event: float | None = No
     """
     from scipy.ndimage import uniform_filter1d
 
-    plt = _pyplot()
+    plt = pyplot()
 
     def filt(a, r):
         w = int(round(smooth / r.options.control_period))

@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 
 from casadi_codesign import Problem, load_payload
-from casadi_codesign.simulate import ClosedLoop, scenario_options
+from casadi_codesign.simulation import ClosedLoop, scenario_options
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
 STATE_INDEX = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}

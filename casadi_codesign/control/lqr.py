@@ -12,12 +12,13 @@ check them the way qpsolvers' ``Solution`` is checked.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
-from .errors import RiccatiError
+from ..errors import ParameterError, RiccatiError
 
 __all__ = [
     "LQRSolution",
@@ -26,6 +27,7 @@ __all__ = [
     "lqr",
     "lqi",
     "lqi_design_gain",
+    "integral_closed_loop",
     "closed_loop_covariance",
     "controllability_defect",
     "INTEGRATED_STATES",
@@ -280,10 +282,6 @@ def lqi_design_gain(evaluation, integral_weight: float = INTEGRAL_WEIGHT) -> LQI
     paper's :math:`c_{xy} = 0.5`, :math:`c_z = 10`, :math:`c_\psi = 50` by default (the
     diagonal of ``CᵀC`` on those states), and the same ``R = DᵀD``.
     """
-    import math
-
-    from .errors import ParameterError
-
     if not (isinstance(integral_weight, (int, float)) and math.isfinite(integral_weight) and integral_weight > 0):
         raise ParameterError(f"the integral weight must be a positive number (1/s), got {integral_weight!r}")
     prob = evaluation.problem
@@ -292,3 +290,14 @@ def lqi_design_gain(evaluation, integral_weight: float = INTEGRAL_WEIGHT) -> LQI
     Q, R = C.T @ C, D.T @ D
     q = np.diag(Q)[list(INTEGRATED_STATES)]
     return lqi(evaluation.A, evaluation.B, Q, R, integral_weight**2 * np.diag(q))
+
+
+def integral_closed_loop(A, B, Bd, K, K_integral, integrated) -> tuple[np.ndarray, np.ndarray]:
+    r"""Closed loop of :math:`u = -K x - K_i \xi`, :math:`\dot\xi = E x`: ``(A_f, B_d)`` of the state
+    :math:`[x; \xi]`, (n + n_i) square and (n + n_i) × 6; without integrators (n_i = 0) the
+    plain :math:`A - B K` and :math:`B_d`."""
+    n, n_i = A.shape[0], len(integrated)
+    E = np.zeros((n_i, n))
+    E[np.arange(n_i), list(integrated)] = 1.0
+    Af = np.block([[A - B @ K, -B @ K_integral], [E, np.zeros((n_i, n_i))]])
+    return Af, np.vstack([Bd, np.zeros((n_i, Bd.shape[1]))])

@@ -6,7 +6,7 @@ import pytest
 from casadi_codesign import Problem, RiccatiError, load_payload
 from casadi_codesign.control import INTEGRATED_STATES, lqi, lqi_design_gain
 from casadi_codesign.errors import ParameterError
-from casadi_codesign.simulate import ClosedLoop, added_mass_metrics, scenario_options, steady_offset
+from casadi_codesign.simulation import ClosedLoop, added_mass_metrics, scenario_options, steady_offset
 
 
 def test_scalar_lqi_matches_the_double_integrator_closed_form():
