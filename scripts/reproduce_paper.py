@@ -357,9 +357,9 @@ def hover_and_wind(args, lay, reading):
 
 def nominal_intensity(reading: str) -> float:
     """The package's nominal noise intensity for a disturbance reading (``W = s I``)."""
-    import casadi_codesign.simulation as sim
+    from casadi_codesign.simulation import noise
 
-    fn = getattr(sim, "nominal_intensity", None)
+    fn = getattr(noise, "nominal_intensity", None)
     return float(fn(reading)) if callable(fn) else float(NOMINAL_INTENSITY)
 
 
