@@ -19,13 +19,15 @@ Choices (see ``report.md`` for the numbers):
   Each reading has its own optimal layouts.
 * **Layouts.**  Optimal: ``formulations.solve(problem, "nelder-mead", starts, seed)``.
   Sub-optimal (the paper's layout figure is empty, so these are rules, not fits):
-  panel A, of the two symmetric candidates "modules at the corners" and "modules at
-  the edge midpoints", the one with the smaller margin (the other is the optimum or
-  next to it); panel B, the paper's "symmetric layout": the evenly spaced layout that
-  is mirror-symmetric about the notch axis, one module on the axis at the notch side
-  (90°, 210°, 330°), or, if that is not buildable, on the far side (270°, 30°, 150°);
-  panel C, evenly spaced from 45°.  The sensitivity section shows how the predicted
-  improvements change with these choices.
+  every sub-optimal layout is buildable (rotor keep-out and spacing, where the package
+  checks them).  Panel A: of the two symmetric candidates "modules at the corners" and
+  "modules at the edge midpoints", the one with the smaller margin (the other is the
+  optimum or next to it).  Panel B, the paper's "symmetric layout": the buildable
+  layout mirror-symmetric about the notch axis (one module on the axis, at 90° or 270°,
+  the other two at ± 60°…175° from it, 5° steps) with the largest margin, i.e. the
+  best a designer restricted to symmetric layouts could do.  Panel C: the buildable
+  evenly spaced layout whose first angle is closest to 45°.  The sensitivity section
+  shows how the predicted improvements change with these choices.
 * **Noise.**  White noise ``W = s I`` at the package's nominal intensity for the
   reading (``casadi_codesign.simulation.NOMINAL_INTENSITY``); not fitted to the paper's
   RMSE.  Predicted % improvements are ratios of S2 entries, independent of ``s``.
@@ -62,6 +64,7 @@ if str(ROOT) not in sys.path:
 from casadi_codesign import Problem, formulations, load_payload  # noqa: E402
 from casadi_codesign.control.hinf import hinf_design_gain  # noqa: E402
 from casadi_codesign.control.lqr import INTEGRAL_WEIGHT, lqi_design_gain  # noqa: E402
+from casadi_codesign.errors import CodesignError  # noqa: E402
 from casadi_codesign.files import atomic_write_bytes, write_json_atomic  # noqa: E402
 from casadi_codesign.plots.layout import draw_layout, pyplot, save_figure  # noqa: E402
 from casadi_codesign.simulation import (  # noqa: E402
@@ -85,8 +88,9 @@ STATE_INDEX = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
 UNITS = {"x": "m", "y": "m", "z": "m", "yaw": "rad", "pitch": "rad", "roll": "rad"}
 CORNERS = [45.0, 135.0, 225.0, 315.0]
 MIDPOINTS = [0.0, 90.0, 180.0, 270.0]
-#: Mirror-symmetric layouts of panel B (axis module angle, half-opening of the pair), degrees.
-SYMMETRIC_B = [(90.0, 120.0), (270.0, 120.0), (270.0, 100.0), (270.0, 140.0), (90.0, 140.0), (270.0, 160.0)]
+#: Mirror-symmetric layouts of panel B searched: one module on the notch axis (at 90° or 270°), the
+#: other two at ± the half-opening (first, last, step; degrees).
+SYMMETRIC_B_HALF = (60.0, 175.0, 5.0)
 EVEN_C = [45.0, 165.0, 285.0]
 ADDED_MASS_FRACTION = {"panel-a": 0.10, "panel-b": 0.07}
 # The paper's Tables II and III (flight data, RMSE averaged over five trials): S-opt., Opt., and the printed %.
@@ -250,6 +254,37 @@ def symmetric_b(axis: float, half: float) -> list[float]:
     return [axis, (axis + half) % 360.0, (axis - half) % 360.0]
 
 
+def evaluate_candidates(problem, candidates: dict) -> tuple[dict, dict]:
+    """Evaluations and buildability of candidate layouts (degrees); layouts the pipeline rejects are left out."""
+    evals, built = {}, {}
+    for label, deg in candidates.items():
+        try:
+            ev = problem.evaluate(np.radians(deg))
+        except CodesignError:
+            continue
+        evals[label], built[label] = ev, buildability(problem, ev)
+    return evals, built
+
+
+def admissible_angles(problem) -> np.ndarray:
+    """Whole-degree angles (360,) at which a module clears the payload, from the package's per-module
+    clearances of evenly spaced layouts; all True where the package has no keep-out check."""
+    n = problem.n_modules
+    ok = np.ones(360, dtype=bool)
+    for offset in range(360 // n):
+        deg = [(offset + k * 360 // n) % 360 for k in range(n)]
+        try:
+            ev = problem.evaluate(np.radians(deg))
+        except CodesignError:
+            continue
+        parts = getattr(getattr(ev, "clearance", None), "part_clearances", None)
+        if parts is None:
+            return ok
+        for k, d in enumerate(deg):
+            ok[d] = float(np.min(parts[k])) >= 0.0
+    return ok
+
+
 def choose_layouts(args, reading: str) -> dict:
     """Optimal and sub-optimal layouts of every panel under one disturbance reading."""
     out = {}
@@ -262,27 +297,47 @@ def choose_layouts(args, reading: str) -> dict:
         )
         wall = time.perf_counter() - t0
         opt = design.evaluation
-        candidates = {}
         if name == "panel-a":
-            for label, deg in (("corners", CORNERS), ("edge midpoints", MIDPOINTS)):
-                candidates[label] = deg
-        elif name == "panel-b":
-            for axis, half in SYMMETRIC_B:
-                candidates[f"symmetric {axis:.0f}° ± {half:.0f}°"] = symmetric_b(axis, half)
-        else:
-            candidates["evenly spaced from 45°"] = EVEN_C
-        evals = {label: problem.evaluate(np.radians(deg)) for label, deg in candidates.items()}
-        built = {label: buildability(problem, ev) for label, ev in evals.items()}
-        if name == "panel-a":
+            evals, built = evaluate_candidates(problem, {"corners": CORNERS, "edge midpoints": MIDPOINTS})
             order = sorted(evals, key=lambda k: (not built[k]["buildable"], evals[k].margin_closed_form))
             rule = "of corners and edge midpoints, the buildable one with the smaller margin"
+            sub_label = order[0]
         elif name == "panel-b":
-            order = sorted(["symmetric 90° ± 120°", "symmetric 270° ± 120°"], key=lambda k: not built[k]["buildable"])
-            rule = "evenly spaced mirror-symmetric layout, axis module at the notch if buildable, else opposite"
+            grid = {
+                f"symmetric {a:.0f}° ± {h:.0f}°": symmetric_b(a, h)
+                for a in (90.0, 270.0)
+                for h in np.arange(SYMMETRIC_B_HALF[0], SYMMETRIC_B_HALF[1] + 1e-9, SYMMETRIC_B_HALF[2])
+            }
+            evals, built = evaluate_candidates(problem, grid)
+            ok = [k for k in evals if built[k]["buildable"]] or list(evals)
+            sub_label = max(ok, key=lambda k: evals[k].margin_closed_form)
+            rule = (
+                "the buildable mirror-symmetric layout (one module on the notch axis, the other two mirrored) "
+                "with the largest margin: the best a designer restricted to symmetric layouts could do"
+            )
+            # Keep, for the sensitivity table, every third buildable one, the chosen one and the evenly spaced two.
+            keep = set(ok[::3]) | {sub_label, "symmetric 90° ± 120°", "symmetric 270° ± 120°"}
+            evals = {k: v for k, v in evals.items() if k in keep}
+            built = {k: built[k] for k in evals}
         else:
-            order = list(evals)
-            rule = "evenly spaced from 45°"
-        sub_label = order[0]
+            target = np.asarray(EVEN_C)
+            ok_angle = admissible_angles(problem)
+            free = np.flatnonzero(ok_angle)
+            moved = [
+                float(free[np.argmin(np.abs((free - a + 180.0) % 360.0 - 180.0))]) if free.size else a for a in target
+            ]
+            sub_label = (
+                "evenly spaced from 45°"
+                if np.allclose(moved, target)
+                else "evenly spaced from 45°, moved to clear the payload ("
+                + ", ".join(f"{a:.0f}°" for a in moved)
+                + ")"
+            )
+            evals, built = evaluate_candidates(problem, {sub_label: moved})
+            rule = (
+                "evenly spaced from 45°, each module moved to the nearest angle (1° grid) at which it clears "
+                "the payload"
+            )
         out[name] = {
             "problem": problem,
             "opt": opt,
