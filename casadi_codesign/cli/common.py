@@ -21,16 +21,23 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -
     g.add_argument("--modules", "-n", type=int, default=None,
                    help="number of quadcopter modules (default: the preset's or file's, else 4)")
     g.add_argument("--mass", type=float, default=None, help="payload mass in kg (required for a mesh)")
-    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default="unit",
-                   help="disturbance model: paper's unit B_d (default) or physical force/torque")
+    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default="physical",
+                   help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
+                        "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
+                        "constant B_d of unit accelerations")
     g.add_argument("--clearance", type=float, default=None,
-                   help="least distance between module centres in metres (default: 2 x rotor footprint radius)")
-    g.add_argument("--rod-length", type=float, default=None, help="rod length from outline to module centre, m")
+                   help="least distance between module centres in metres "
+                        "(default: 2 x rotor footprint radius + rotor gap = 0.553 m)")
+    g.add_argument("--rod-length", type=float, default=None,
+                   help="rod length from outline to module centre, m (default 0.25)")
+    g.add_argument("--rotor-gap", type=float, default=None,
+                   help="least plan-view gap between propeller disks and the payload, m (default 0.02)")
     g.add_argument("--thrust-max", type=float, default=None, help="upper rotor thrust limit u_h, N")
     g.add_argument("--thrust-min", type=float, default=None, help="lower rotor thrust limit u_l, N")
     g.add_argument("--yaw-drag", type=float, default=None, help="rotor torque/thrust ratio, m")
     g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
-                   help="module frame orientation relative to the payload")
+                   help="module frame orientation relative to the payload (default radial: x axis along "
+                        "the attachment ray)")
     if with_backend:
         from ..cost.backends import DEFAULT_BACKEND, backend_names
 
@@ -52,6 +59,7 @@ def build_problem(args):
         k: v for k, v in {
             "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
             "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+            "rotor_gap": getattr(args, "rotor_gap", None),
         }.items() if v is not None
     }
     module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
@@ -88,10 +96,19 @@ def summary_lines(ev, header: str) -> list[str]:
         lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
                      + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
     lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
-    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
+    why = [w for w, bad in (("hover thrust outside the rotor limits", not ev.hover_feasible),
+                            ("not buildable", not ev.buildable)) if bad]
+    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
                  f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    share = ev.binding_variance_share()
+    lines.append("  binding var.   " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
+                 + " (share of the binding rotor's thrust variance per disturbance axis)")
+    lines.append(f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
+                 f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)")
     lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
                  f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    for v in ev.clearance.violations:
+        lines.append(f"  violation      {v.describe()}")
     for i in range(prob.n_modules):
         u = ev.ubar[4 * i : 4 * i + 4]
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
