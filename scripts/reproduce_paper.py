@@ -6,7 +6,7 @@ findings table: every claim the paper makes about its experiments, the paper's
 statement, the value predicted by the linear model's covariance S2 where it applies,
 the simulated value with its standard error across independent seeds, and a verdict),
 one CSV per table, PNG figures and ``results.json`` (``findings``, ``sensitivity``,
-``layouts`` and every table).  The default run takes about ten minutes on two cores
+``layouts`` and every table).  The default run takes about a quarter of an hour on two cores
 (see the timings at the top of ``report.md``); ``--quick`` about two minutes, and its
 numbers are not for comparison.
 
