@@ -419,10 +419,10 @@ def nominal_intensity(reading: str) -> float:
 
 
 # ---------------------------------------------------------------------- findings
-def verdict_improvement(paper, sim, se, predicted=None):
+def verdict_improvement(paper, sim, se, predicted=None, channel="z"):
     """Verdict on a % improvement claim (judged on the simulation), and its reason."""
     v, reason = _verdict_improvement(paper, sim, se)
-    if predicted is not None and abs(predicted) < DECOUPLED_PP:
+    if channel == "z" and predicted is not None and abs(predicted) < DECOUPLED_PP:
         reason += (
             "; the linear model predicts no effect (z does not see θ with the centre of mass at O): the "
             "simulated difference is nonlinear (thrust tilt)"
@@ -531,7 +531,7 @@ def table_findings(findings, table, scenario, paper, res, lay, reading_res, unit
                 pred,
                 sim,
                 se,
-                verdict_improvement(p_pct, sim, se, pred),
+                verdict_improvement(p_pct, sim, se, pred, ch),
                 " %",
                 samples={"sub": s_vals, "opt": o_vals},
                 seeds=sub["seeds"],
