@@ -63,11 +63,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..checks import check_seed
 from ..control.lqr import closed_loop_covariance, integral_closed_loop
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX, RigidBodyModel, rotation_matrix
 from .arguments import finite_number
 from .disturbances import AddedMass, Wind
+from .memory import check_memory
 from .noise import intensity_matrix, mahalanobis_to_saturation, noise_factor, van_loan
 from .references import SimulationOptions
 
@@ -131,11 +133,8 @@ class SimulationResult:
         return self.time >= start_time - 1e-12
 
     def rmse(self, start_time: float = 0.0, remove_mean: bool = False) -> dict:
-        """Root-mean-square error of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on.
-
-        ``remove_mean``: each channel's mean error over the window is subtracted first (what
-        is left once a constant offset, such as a steady wind's, is set aside).
-        """
+        """RMSE of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on; ``remove_mean``
+        subtracts each channel's mean error first (what is left once a constant offset is set aside)."""
         e = self.error[self._window(start_time)]
         if e.shape[0] == 0:
             return {k: float("nan") for k in RMSE_CHANNELS}
@@ -247,10 +246,9 @@ class ClosedLoop:
         self.problem = evaluation.problem
         self.theta = np.asarray(evaluation.theta, dtype=float)
         n_u = self.problem.n_inputs
-        if integral is not None:
-            if gain is not None:
-                raise ParameterError("give either a gain or an integral-action controller, not both")
-            gain = integral.K_state
+        if integral is not None and gain is not None:
+            raise ParameterError("give either a gain or an integral-action controller, not both")
+        gain = integral.K_state if integral is not None else gain
         K = evaluation.K if gain is None else np.asarray(gain, dtype=float)
         if K.shape != (n_u, NX) or not np.all(np.isfinite(K)):
             raise ParameterError(f"gain must be a finite {n_u}x{NX} matrix, got shape {K.shape}")
@@ -259,10 +257,8 @@ class ClosedLoop:
         self.K_integral = np.zeros((n_u, 0)) if integral is None else np.asarray(integral.K_integral, dtype=float)
         self.controller = controller or ("lqi" if integral is not None else "lqr" if gain is None else "custom")
         self.ubar = np.asarray(evaluation.ubar, dtype=float)
-        #: ``[K_x, K_i]``, and the linearised closed loop (with the integrators for LQI).
         self.augmented_gain = Ka = np.hstack([K, self.K_integral])
-        self.Af, self._Bd = integral_closed_loop(evaluation.A, evaluation.B, evaluation.Bd, K, self.K_integral,
-                                                 self.integrated)
+        self.Af, self._Bd = integral_closed_loop(evaluation.A, evaluation.B, evaluation.Bd, K, self.K_integral, self.integrated)
         if np.max(np.linalg.eigvals(self.Af).real) >= 0:
             raise ParameterError("the gain does not stabilize the linearised plant (max Re eig(A - B K) >= 0)")
         #: Predicted state covariance (12×12 plant block) and rotor σ at unit intensity.
@@ -297,7 +293,7 @@ class ClosedLoop:
 
     def step_function(self, period: float, substeps: int, wind: Wind | None, added: AddedMass | None) -> ca.Function:
         """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period
-        (with integral action ``x`` is followed by the integrator states)."""
+        (``x`` followed by the integrator states with integral action)."""
         key = (period, substeps, wind, None if added is None else (added.mass, added.position))
         if key in self._steps:
             return self._steps[key]
@@ -337,7 +333,6 @@ class ClosedLoop:
             k4 = rhs(xs + h * k3, d)
             xs = xs + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         if n_i:
-            # Conditional integration: hold the integrators while any rotor is clipped.
             clipped = ca.mmax(ca.fabs(u_cmd - u)) > 0
             xi_next = ca.if_else(clipped, xi, xi + period * err[list(self.integrated)])
             xs = ca.vertcat(xs, xi_next)
@@ -353,6 +348,9 @@ class ClosedLoop:
             initial_state: np.ndarray | None = None) -> SimulationResult:
         """Simulate one run (see the module docstring)."""
         opt = options or SimulationOptions()
+        check_memory(opt.memory_estimate(self.problem.n_inputs),
+                     f"{opt.steps:,} controller steps ({opt.duration:g} s at {1 / opt.control_period:g} Hz, "
+                     f"{opt.substeps} RK4 substep(s))", "shorten --duration or lower --control-rate / --substeps")
         n, dt, sub = opt.steps, opt.control_period, opt.substeps
         h = dt / sub
         t = np.arange(n) * dt
@@ -510,7 +508,9 @@ def simulate_linear(evaluation, duration: float, step: float = 0.05, intensity=1
     Phi, Qh = van_loan(Af, Bd @ W @ Bd.T, step)
     G = noise_factor(Qh)
     n = int(round(duration / step))
-    rng = np.random.default_rng(seed)
+    check_memory(8 * (runs * (n + 1) * NX + 4 * runs * NX), f"{runs} runs of {n:,} steps",
+                 "use fewer runs or a shorter duration")
+    rng = np.random.default_rng(check_seed(seed))
     x = np.zeros((runs, NX)) if initial_state is None else np.tile(np.asarray(initial_state, float), (runs, 1))
     out = np.empty((runs, n, NX))
     for k in range(n):
