@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -618,12 +619,12 @@ def layouts_section(args, report, lays):
     }
     plt = pyplot()
     lay = lays[MAIN]
-    fig, axes = plt.subplots(2, 3, figsize=(14, 9.5))
+    fig, axes = plt.subplots(2, 3, figsize=(14, 10.5), layout="constrained")
     for j, name in enumerate(PANELS):
         for i, key in enumerate(("opt", "sub")):
             ev = lay[name][key]
             label = "optimal" if key == "opt" else f"sub-optimal ({lay[name]['sub_label']})"
-            draw_layout(axes[i, j], ev, f"{name} {label}\nmargin {ev.margin_closed_form:.4f}")
+            draw_layout(axes[i, j], ev, textwrap.fill(f"{name} {label}", 40) + f"\nmargin {ev.margin_closed_form:.4f}")
             if name in ADDED_MASS_FRACTION:
                 pos, _ = added_mass_position(ev.problem.payload)
                 axes[i, j].plot(pos[0], pos[1], "x", color="red", ms=14, mew=3, zorder=9, label="added mass")
