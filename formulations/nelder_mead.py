@@ -63,6 +63,8 @@ def solve(
     check_backend: str | None = "qp",
     objective_wrapper=None,
     restarts: int = 4,
+    theta0=None,
+    margin_function=None,
 ) -> Design:
     """Multi-start Nelder–Mead.
 
@@ -100,6 +102,12 @@ def solve(
         nonsmooth max–min (the margin is a minimum of 8N smooth terms, with kinks at
         the outline's corners); fresh simplices restore progress (e.g. panel-a: a
         start that stalled at 0.2933 reaches the optimum 0.29696).
+    theta0 : array (N,), optional
+        First start (default: evenly spaced).
+    margin_function : callable, optional
+        ``f(theta) -> margin`` searched instead of the problem's margin (e.g. the least
+        margin over payload scenarios); the spacing penalty is unchanged.  ``-inf``
+        counts as a layout that cannot hover.
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise ParameterError(f"starts must be a positive integer, got {starts!r}")
@@ -109,16 +117,18 @@ def solve(
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
+    first = problem.evenly_spaced() if theta0 is None else problem.model.check_theta(theta0)
     with single_threaded_blas():
         return _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
                        initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
-                       progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper)
+                       progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper,
+                       first=first, margin_function=margin_function)
 
 
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
-            progress, check_backend, objective_wrapper) -> Design:
+            progress, check_backend, objective_wrapper, first, margin_function) -> Design:
     # Generated-cost backends give margin and spacing violation in one call (no Callback).
-    terms = getattr(COST_BACKENDS[backend], "objective_terms", None)
+    terms = None if margin_function is not None else getattr(COST_BACKENDS[backend], "objective_terms", None)
     fast_calls = [0]
     t0 = time.perf_counter()
 
@@ -127,7 +137,12 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
 
     def objective(theta: np.ndarray) -> float:
         try:
-            if terms is not None:
+            if margin_function is not None:
+                fast_calls[0] += 1
+                margin, spacing = float(margin_function(theta)), None
+                if not math.isfinite(margin):
+                    return _HOVER_PENALTY
+            elif terms is not None:
                 fast_calls[0] += 1
                 margin, spacing = terms(problem, theta)
             else:
@@ -141,7 +156,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         return -margin + SPACING_PENALTY * spacing
 
     results: list[StartResult] = []
-    iterator = _draw_starts(n, starts, rng, problem.evenly_spaced())
+    iterator = _draw_starts(n, starts, rng, first)
     if progress:
         from tqdm import tqdm
 
@@ -174,7 +189,8 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
             StartResult(
                 theta0=theta0,
                 theta=canonical_theta(res.x),
-                margin=float(problem.cost(res.x, backend)[0]),
+                margin=float(margin_function(res.x) if margin_function is not None
+                             else problem.cost(res.x, backend)[0]),
                 evaluations=n_evaluations() - before,
                 iterations=int(res.nit),
                 success=bool(res.success),

@@ -1,0 +1,328 @@
+r"""Sizing: how many modules a payload needs, and how heavy a payload N modules can carry.
+
+For every module count ``N`` (skipping counts that do not fit around the payload):
+
+* ``margin``: the best layout's saturation margin at noise intensity ``W``, in standard
+  deviations.  The margin scales as :math:`1/\sqrt{W}` (the input covariance is
+  linear in ``W``), so it is the unit-intensity margin divided by :math:`\sqrt W`;
+* ``max_mass``: the largest payload mass whose best layout still meets the target
+  margin, by bisection on the mass with the layout re-optimised at every mass;
+* ``hover_limit_mass``: the largest mass whose best layout can hover at all (margin 0:
+  the hover thrust reaches a rotor limit), by the same bisection.
+
+With an :class:`~.uncertainty.Uncertainty` the margin is the worst case over the region
+(:mod:`formulations.robust`); while the mass is bisected the mass range scales with the
+mass (the relative uncertainty is kept), the centre-of-mass region stays in metres.
+
+The bisection assumes the best margin decreases with the mass (heavier payload, less
+thrust headroom), and reports the bracket it ended with.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
+from .geometry import Payload
+from .pipeline import Problem
+from .uncertainty import Uncertainty
+from .vehicle import GRAVITY, ThrustModule
+
+__all__ = ["SizingRow", "SizingResult", "size", "best_margin", "plot_sizing"]
+
+#: Default relative bracket width at which a mass bisection stops.
+MASS_TOLERANCE = 0.01
+
+
+@dataclass
+class SizingRow:
+    """One module count of a sizing table (SI units, margins at intensity ``W``)."""
+
+    modules: int
+    theta: list | None
+    margin: float | None
+    max_mass: float | None
+    hover_limit_mass: float | None
+    status: str = "ok"
+    max_mass_bracket: list | None = None
+    hover_limit_bracket: list | None = None
+    evaluations: int = 0
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            "modules", "theta", "margin", "max_mass", "hover_limit_mass", "status",
+            "max_mass_bracket", "hover_limit_bracket", "evaluations")}
+
+
+@dataclass
+class SizingResult:
+    payload: str
+    payload_mass: float
+    target_margin: float
+    noise_intensity: float
+    rows: list[SizingRow] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    uncertainty: Uncertainty | None = None
+    gain: str | None = None
+    formulation: str = ""
+    wall_time: float = 0.0
+
+    @property
+    def smallest_modules(self) -> int | None:
+        """Smallest module count whose margin meets the target (``None``: none of those tried)."""
+        ok = [r.modules for r in self.rows if r.margin is not None and r.margin >= self.target_margin]
+        return min(ok) if ok else None
+
+    def to_dict(self) -> dict:
+        return {
+            "payload": self.payload,
+            "payload_mass": self.payload_mass,
+            "target_margin": self.target_margin,
+            "noise_intensity": self.noise_intensity,
+            "formulation": self.formulation,
+            "robust": None if self.uncertainty is None else {"gain": self.gain, **self.uncertainty.to_dict()},
+            "rows": [r.to_dict() for r in self.rows],
+            "skipped": self.skipped,
+            "smallest_modules": self.smallest_modules,
+            "wall_time": self.wall_time,
+            "note": "margins in standard deviations at noise intensity W (unit-intensity margin / sqrt(W)); "
+                    "null: no layout can hover",
+        }
+
+
+def best_margin(problem: Problem, formulation: str = "ipopt-closed-form", starts: int = 4, seed: int = 0,
+                uncertainty: Uncertainty | None = None, gain: str = "fixed", theta0=None,
+                robust_options: dict | None = None) -> tuple[float, np.ndarray | None, int]:
+    """Best (worst-case, with ``uncertainty``) unit-intensity margin of ``problem``: ``(margin, theta, evaluations)``.
+
+    ``-inf`` with ``theta = None`` when no layout can hover.
+    """
+    import formulations
+    from formulations.robust import solve_robust
+
+    try:
+        if uncertainty is None:
+            opts = {"starts": starts, "seed": seed}
+            if theta0 is not None:
+                opts["theta0"] = theta0
+            with _quiet():
+                design = formulations.solve(problem, formulation, **opts)
+            return design.margin, design.theta, design.evaluations
+        rd = solve_robust(problem, uncertainty, gain, starts=starts, seed=seed, **(robust_options or {}))
+        return rd.robust_evaluation.worst_margin, rd.robust.theta, rd.robust.evaluations
+    except (InfeasibleHover, RiccatiError, SolverError):
+        # SolverError: no start reached a feasible layout (counted as not meeting the level).
+        return -math.inf, None, 0
+
+
+class _quiet:
+    """Silence the "did not converge" RuntimeWarning of IPOPT formulations inside a bisection."""
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+def _problem(payload: Payload, n: int, base: dict) -> Problem:
+    return Problem(payload, n, **base)
+
+
+def size(
+    payload: Payload,
+    target_margin: float,
+    noise_intensity: float = 1.0,
+    max_modules: int = 8,
+    min_modules: int = 2,
+    problem_options: dict | None = None,
+    formulation: str = "ipopt-closed-form",
+    starts: int = 4,
+    seed: int = 0,
+    uncertainty: Uncertainty | None = None,
+    gain: str = "fixed",
+    mass_tolerance: float = MASS_TOLERANCE,
+    bisection_starts: int = 1,
+    robust_options: dict | None = None,
+    progress: bool = False,
+) -> SizingResult:
+    """Sizing table for ``payload`` (module docstring).
+
+    Parameters
+    ----------
+    payload : Payload
+        Nominal payload (its mass is the one the ``margin`` column refers to).
+    target_margin : float
+        Required margin, standard deviations at intensity ``noise_intensity``.
+    noise_intensity : float
+        ``W`` (``W = w I``), in the problem's disturbance units squared times seconds.
+    max_modules, min_modules : int
+        Module counts tried: ``min_modules … max_modules``.
+    problem_options : dict
+        Keyword arguments of :class:`Problem` (module, weights, disturbance, clearance).
+    formulation, starts, seed :
+        Optimiser of the best layout at the nominal mass; the bisection re-optimises with
+        ``bisection_starts`` starts, the first at the last layout found.
+    uncertainty, gain :
+        Robust sizing (worst-case margins); ``formulation`` is then Nelder–Mead.
+    mass_tolerance : float
+        Relative bracket width at which the mass bisections stop.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    for name, value, lo in (("target margin", target_margin, None), ("noise intensity", noise_intensity, 0.0),
+                            ("mass tolerance", mass_tolerance, 0.0)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value)) or (lo is not None and value <= lo):
+            raise ParameterError(f"{name} must be a finite number{'' if lo is None else ' > 0'}, got {value!r}")
+    for name, value in (("max_modules", max_modules), ("min_modules", min_modules)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
+    if max_modules < min_modules:
+        raise ParameterError(f"max_modules {max_modules} is below min_modules {min_modules}; raise --max-modules")
+    base = dict(problem_options or {})
+    scale = 1.0 / math.sqrt(noise_intensity)
+    if uncertainty is not None:
+        uncertainty.check_nominal(payload)
+        formulation = "nelder-mead"
+    result = SizingResult(payload.name, payload.mass, float(target_margin), float(noise_intensity),
+                          uncertainty=uncertainty, gain=gain if uncertainty is not None else None,
+                          formulation=formulation)
+    modules = range(min_modules, max_modules + 1)
+    if progress:
+        from tqdm import tqdm
+
+        modules = tqdm(modules, desc="size", unit="N", leave=False)
+    for n in modules:
+        try:
+            problem = _problem(payload, n, base)
+        except InfeasibleHover as exc:
+            problem, hover_error = None, str(exc)
+        except ParameterError as exc:
+            result.skipped.append({"modules": n, "reason": str(exc)})
+            continue
+        else:
+            hover_error = None
+        evaluations = 0
+        if problem is not None:
+            m, theta, ev = best_margin(problem, formulation, starts, seed, uncertainty, gain,
+                                       robust_options=robust_options)
+            evaluations += ev
+        else:
+            m, theta = -math.inf, None
+        module = base.get("module") or ThrustModule()
+        # Payload mass at which the weight equals the thrust of 4N rotors at u_h.
+        capacity = 4 * n * module.thrust_max / GRAVITY - n * module.mass
+
+        def margin_at(mass, theta_start, n=n):
+            pay = payload.with_mass(mass)
+            unc = None if uncertainty is None else uncertainty.scaled(mass / payload.mass)
+            try:
+                prob = _problem(pay, n, base)
+            except InfeasibleHover:
+                return -math.inf, None, 0
+            start = theta_start if theta_start is not None and formulation != "ipopt-kkt" else None
+            return best_margin(prob, formulation, bisection_starts, seed, unc, gain, theta0=start,
+                               robust_options=robust_options)
+
+        brackets = {}
+        for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
+            lo, hi = mass_tolerance * payload.mass, capacity
+            theta_lo = theta
+            if hi <= lo:
+                brackets[label] = (None, None)
+                continue
+            m_lo, th, ev = margin_at(lo, theta_lo)
+            evaluations += ev
+            if not m_lo * scale >= level:
+                brackets[label] = (None, [0.0, lo])
+                continue
+            theta_lo = th
+            while hi - lo > mass_tolerance * hi:
+                mid = 0.5 * (lo + hi)
+                m_mid, th, ev = margin_at(mid, theta_lo)
+                evaluations += ev
+                if m_mid * scale >= level:
+                    lo, theta_lo = mid, th
+                else:
+                    hi = mid
+            brackets[label] = (lo, [lo, hi])
+        status = "ok" if hover_error is None else f"cannot hover the nominal mass: {hover_error}"
+        result.rows.append(SizingRow(
+            modules=n,
+            theta=None if theta is None else np.asarray(theta).tolist(),
+            margin=m * scale if math.isfinite(m) else None,
+            max_mass=brackets["max_mass"][0],
+            hover_limit_mass=brackets["hover_limit_mass"][0],
+            status=status,
+            max_mass_bracket=brackets["max_mass"][1],
+            hover_limit_bracket=brackets["hover_limit_mass"][1],
+            evaluations=evaluations,
+        ))
+    result.wall_time = time.perf_counter() - t0
+    return result
+
+
+def sizing_lines(result: SizingResult) -> list[str]:
+    """The sizing table as text."""
+    robust = "" if result.uncertainty is None else f", worst case ({result.gain} gain)"
+    lines = [f"sizing {result.payload} ({result.payload_mass:.3f} kg): target margin {result.target_margin:g} "
+             f"at noise intensity {result.noise_intensity:g}{robust}, {result.formulation}"]
+    lines.append("  modules  margin     max_mass [kg]  hover_limit [kg]  angles [deg]")
+    for r in result.rows:
+        mg = f"{r.margin:9.4f}" if r.margin is not None else "     none"
+        mm = f"{r.max_mass:13.3f}" if r.max_mass is not None else "         none"
+        hl = f"{r.hover_limit_mass:16.3f}" if r.hover_limit_mass is not None else "            none"
+        ang = ", ".join(f"{a:.1f}" for a in np.degrees(r.theta)) if r.theta is not None else "-"
+        flag = "" if r.margin is None or r.margin < result.target_margin else "  meets target"
+        lines.append(f"  {r.modules:7d}  {mg}  {mm}  {hl}  {ang}{flag}")
+    for s in result.skipped:
+        lines.append(f"  {s['modules']:7d}  skipped: {s['reason'][:110]}")
+    sm = result.smallest_modules
+    lines.append(f"  smallest module count meeting the target: {sm if sm is not None else 'none in this range'}")
+    return lines
+
+
+def plot_sizing(result: SizingResult, path) -> object:
+    """PNG: margin and max mass against the module count."""
+    from .plot import _pyplot, save_figure
+
+    plt = _pyplot()
+    rows = result.rows
+    n = [r.modules for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
+    ax1.plot(n, [np.nan if r.margin is None else r.margin for r in rows], "o-", color="#1f5f8b",
+             label="best margin")
+    ax1.axhline(result.target_margin, color="#b03a2e", ls="--", lw=1, label=f"target {result.target_margin:g}")
+    sm = result.smallest_modules
+    if sm is not None:
+        ax1.axvline(sm, color="#999999", lw=0.8, ls=":")
+    ax1.set_xlabel("modules N")
+    ax1.set_ylabel(f"margin [std. dev. at W = {result.noise_intensity:g}]")
+    ax1.set_title(("worst-case " if result.uncertainty is not None else "") + "saturation margin")
+    ax1.legend(fontsize=8)
+    ax2.plot(n, [np.nan if r.max_mass is None else r.max_mass for r in rows], "s-", color="#1f5f8b",
+             label="max mass (target margin)")
+    ax2.plot(n, [np.nan if r.hover_limit_mass is None else r.hover_limit_mass for r in rows], "^--",
+             color="#7a7a7a", label="hover limit (margin 0)")
+    ax2.axhline(result.payload_mass, color="#b03a2e", ls="--", lw=1, label=f"payload {result.payload_mass:g} kg")
+    ax2.set_xlabel("modules N")
+    ax2.set_ylabel("payload mass [kg]")
+    ax2.set_title("payload capacity")
+    ax2.legend(fontsize=8)
+    for ax in (ax1, ax2):
+        ax.set_xticks(n)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{result.payload}: sizing", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+__all__ += ["sizing_lines"]

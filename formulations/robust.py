@@ -1,0 +1,189 @@
+r"""Robust layouts: maximise the worst-case saturation margin over an uncertain payload.
+
+.. math:: \max_\theta \; \min_{s \in \mathcal S} \text{margin}_s(\theta)
+          \quad\text{s.t. spacing (and every constraint of the nominal problem)},
+
+with :math:`\mathcal S` the uncertainty region and :math:`\text{margin}_s` the margin
+of layout θ under scenario ``s`` with the fixed nominal gain or a rescheduled one
+(:mod:`casadi_codesign.robust`).
+
+Exchange method (scenario set grown from the worst case)
+    The region is infinite; the search works on a finite scenario set :math:`\mathcal
+    S_k` and grows it.  Round ``k``: multi-start Nelder–Mead on
+    :math:`\min_{s \in \mathcal S_k} \text{margin}_s(\theta)` (the min over scenarios,
+    through :func:`formulations.nelder_mead.solve`'s ``margin_function``, so spacing is
+    handled by the nominal formulation's exact penalty); then the worst case over the
+    whole region at the result (corners, a local search over the region); if it is
+    below the set's value by more than ``tol``, its scenario joins the set.  The set's
+    optimal value is an upper bound on the robust optimum (a relaxation) and the
+    worst case at the returned layout a lower bound; both are reported.  Round 0 starts
+    from the nominal optimum and the set holds its binding scenario.
+
+The returned layout is the candidate (over every round, and the nominal optimum) with
+the largest worst case over the region, so the robust layout's worst case is never
+below the nominal optimum's under the same uncertainty and the same search.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError
+from casadi_codesign.pipeline import Design, Problem
+from casadi_codesign.robust import RobustEvaluation, ScenarioEvaluator
+from casadi_codesign.uncertainty import Uncertainty
+
+from . import nelder_mead
+
+__all__ = ["RobustDesign", "solve_robust", "ROBUST_FORMULATIONS"]
+
+#: Formulations that solve the robust problem.
+ROBUST_FORMULATIONS = ("nelder-mead",)
+
+
+@dataclass(eq=False)
+class RobustDesign:
+    """Robust and nominal optimum of one problem under one uncertainty.
+
+    Attributes
+    ----------
+    robust : Design
+        Best layout by worst-case margin (``robust.extras["robust"]`` holds its block).
+    robust_evaluation : RobustEvaluation
+        Worst case of the robust layout over the region.
+    nominal : Design
+        Nominal optimum (same formulation, starts and seed).
+    nominal_evaluation : RobustEvaluation
+        Worst case of the nominal optimum over the same region.
+    rounds : list of dict
+        Per exchange round: scenario set size, set value (upper bound), worst case at
+        the round's layout (lower bound).
+    upper_bound : float
+        Least set value over the rounds: no layout the search can find has a worst case
+        above it (for a converged local search).
+    """
+
+    robust: Design
+    robust_evaluation: RobustEvaluation
+    nominal: Design
+    nominal_evaluation: RobustEvaluation
+    rounds: list[dict] = field(default_factory=list)
+    upper_bound: float = math.inf
+    converged: bool = False
+    wall_time: float = 0.0
+
+    def to_dict(self, matrices: bool = False) -> dict:
+        d = self.robust.to_dict(matrices=matrices)
+        d["robust"] = self.robust_evaluation.to_dict()
+        d["nominal_optimum"] = {
+            "theta": self.nominal.theta.tolist(),
+            "theta_deg": np.degrees(self.nominal.theta).tolist(),
+            "robust": self.nominal_evaluation.to_dict(),
+        }
+        d["exchange"] = {
+            "rounds": self.rounds,
+            "upper_bound": self.upper_bound if math.isfinite(self.upper_bound) else None,
+            "converged": self.converged,
+            "wall_time": self.wall_time,
+        }
+        return d
+
+
+def solve_robust(
+    problem: Problem,
+    uncertainty: Uncertainty,
+    gain: str = "fixed",
+    formulation: str = "nelder-mead",
+    starts: int = 4,
+    seed: int = 0,
+    rounds: int = 4,
+    tol: float = 1e-4,
+    refine: bool = True,
+    samples: int = 0,
+    nominal: Design | None = None,
+    max_evaluations: int | None = None,
+    progress: bool = False,
+) -> RobustDesign:
+    """Maximise the worst-case margin over ``uncertainty`` (module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+        The nominal problem (its spacing constraint applies).
+    uncertainty : Uncertainty
+    gain : str
+        ``"fixed"`` or ``"rescheduled"``.
+    formulation : str
+        Only ``"nelder-mead"`` (the min over scenarios is nonsmooth and, for the fixed
+        gain, has no derivative engine).
+    starts, seed : int
+        Multi-start of every round's search (later rounds also start from the
+        previous round's layout).
+    rounds : int
+        Largest number of exchange rounds (>= 1).
+    tol : float
+        A round's worst case within ``tol`` (relative, at least absolute ``tol``) of the
+        set's value stops the exchange.
+    refine, samples : bool, int
+        Worst-case search options (:meth:`ScenarioEvaluator.worst_case`).
+    nominal : Design, optional
+        A nominal optimum already computed (else one is computed with ``formulation``).
+    max_evaluations : int, optional
+        Per-start budget of each Nelder–Mead search.
+    """
+    if formulation not in ROBUST_FORMULATIONS:
+        raise ParameterError(
+            f"--robust supports the formulation(s) {', '.join(ROBUST_FORMULATIONS)}, got {formulation!r}: the "
+            "min over scenarios has no exact derivatives for the fixed gain; use --formulation nelder-mead"
+        )
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+        raise ParameterError(f"rounds must be a positive integer, got {rounds!r}")
+    t0 = time.perf_counter()
+    evaluator = ScenarioEvaluator(problem, uncertainty, gain)
+    nm = {"max_evaluations": max_evaluations, "progress": progress}
+    if nominal is None:
+        nominal = nelder_mead.solve(problem, starts=starts, seed=seed, **nm)
+
+    def worst(theta):
+        return evaluator.worst_case(theta, refine=refine, samples=samples, seed=seed)
+
+    nominal_wc = worst(nominal.theta)
+    candidates = [(nominal, nominal_wc)]
+    scenario_set = [nominal_wc.worst.scenario]
+    if not nominal_wc.worst.scenario.is_nominal(problem.payload):
+        scenario_set.insert(0, evaluator.nominal_scenario)
+    theta_start = nominal.theta
+    info, upper, converged = [], math.inf, False
+
+    def margin_function(theta, scs):
+        try:
+            return evaluator.min_margin(theta, scs)
+        except (InfeasibleHover, RiccatiError):
+            return -math.inf
+
+    for k in range(rounds):
+        scs = list(scenario_set)
+        design = nelder_mead.solve(problem, starts=starts, seed=seed + k, theta0=theta_start,
+                                   margin_function=lambda th, scs=scs: margin_function(th, scs), **nm)
+        set_value = margin_function(design.theta, scs)
+        wc = worst(design.theta)
+        candidates.append((design, wc))
+        upper = min(upper, set_value)
+        info.append({"round": k, "scenarios": len(scs), "set_value": set_value if math.isfinite(set_value) else None,
+                     "worst_margin": wc.worst_margin if math.isfinite(wc.worst_margin) else None,
+                     "theta": design.theta.tolist(), "evaluations": design.evaluations})
+        if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):
+            converged = math.isfinite(set_value)
+            break
+        scenario_set.append(wc.worst.scenario)
+        theta_start = design.theta
+    best_design, best_wc = max(candidates, key=lambda c: c[1].worst_margin)
+    best_wc.extras["nominal_optimum_worst_margin"] = (
+        nominal_wc.worst_margin if math.isfinite(nominal_wc.worst_margin) else None)
+    best_design = replace(best_design, extras={**best_design.extras, "robust": best_wc.to_dict()})
+    return RobustDesign(best_design, best_wc, nominal, nominal_wc, info, upper, converged,
+                        time.perf_counter() - t0)
