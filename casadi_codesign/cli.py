@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "casadi_codesign.commands_study",
     "casadi_codesign.commands_codegen",
     "casadi_codesign.commands_compare",
+    "casadi_codesign.commands_robust",
 )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cli import add_problem_options, build_problem, default_plot_path, parse_theta
+from .commands_robust import add_uncertainty_options
 
 
 def register(sub) -> None:
@@ -21,6 +22,12 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--robust", action="store_true",
+                   help="maximise the worst-case margin over the uncertain payload (nelder-mead) and report it "
+                        "next to the nominal optimum under the same uncertainty")
+    p.add_argument("--robust-rounds", type=int, default=4,
+                   help="largest number of scenario-exchange rounds of --robust (default 4)")
+    add_uncertainty_options(p)
     p.set_defaults(func=cmd_optimize)
 
     e = sub.add_parser("evaluate", help="score one layout", description="Evaluate one layout theta (radians).")
@@ -28,6 +35,13 @@ def register(sub) -> None:
     e.add_argument("--theta", required=True, help="comma-separated attachment angles in radians, e.g. 0.1,1.7,3.2")
     e.add_argument("--json", metavar="PATH", help="write the full result as JSON")
     e.add_argument("--plot", metavar="PATH", help="also draw the layout to this PNG")
+    e.add_argument("--com-offset", metavar="DX,DY",
+                   help="evaluate the payload with its centre of mass moved by DX,DY metres (plan view)")
+    add_uncertainty_options(e)
+    e.add_argument("--dense-check", type=int, default=64, metavar="K",
+                   help="with an uncertainty: worst margin of K random scenarios shown next to the search's "
+                        "(default 64, 0 to skip)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the scenario samples (default 0)")
     e.set_defaults(func=cmd_evaluate)
 
 
@@ -64,6 +78,10 @@ def cmd_optimize(args) -> int:
     from .plot import plot_layout
 
     problem = build_problem(args)
+    if args.robust:
+        from .commands_robust import cmd_optimize_robust
+
+        return cmd_optimize_robust(args, problem)
     design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
                                 backend=args.backend, progress=not args.quiet)
     ev = design.evaluation
@@ -80,14 +98,24 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from .commands_robust import apply_com_offset, robust_evaluate, uncertainty_from_args
     from .io import write_json_atomic
     from .plot import plot_layout
 
-    problem = build_problem(args)
+    problem = apply_com_offset(args, build_problem(args))
+    uncertainty = uncertainty_from_args(args, problem)
     ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")
     print("\n".join(summary_lines(ev, "layout evaluation")))
+    rob = robust_evaluate(args, problem, ev.theta, uncertainty)
+    if rob is not None:
+        from .robust import robust_summary_lines
+
+        print("\n".join(robust_summary_lines(rob)))
     if args.plot:
         print(f"  layout plot    {plot_layout(ev, args.plot)}")
     if args.json:
-        print(f"  json           {write_json_atomic(args.json, ev.to_dict())}")
+        record = ev.to_dict()
+        if rob is not None:
+            record["robust"] = rob.to_dict()
+        print(f"  json           {write_json_atomic(args.json, record)}")
     return 0

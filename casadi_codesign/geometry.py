@@ -373,7 +373,8 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
         raise PayloadFileError(f"payload file {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise PayloadFileError(f"payload file {str(path)!r} is not valid TOML: {exc}") from None
-    unknown_top = set(data) - {"payload"}
+    # [uncertainty] describes an uncertain payload (casadi_codesign.uncertainty reads it).
+    unknown_top = set(data) - {"payload", "uncertainty"}
     if unknown_top or "payload" not in data:
         raise PayloadFileError(
             f"payload file {str(path)!r} must hold one [payload] table"

@@ -107,8 +107,14 @@ class ScenarioResult:
 
     def to_dict(self) -> dict:
         d = self.scenario.to_dict()
-        d.update({"margin": _json_margin(self.margin), "stable": self.stable, "status": self.status,
-                  "binding_rotor": self.binding_rotor})
+        d.update(
+            {
+                "margin": _json_margin(self.margin),
+                "stable": self.stable,
+                "status": self.status,
+                "binding_rotor": self.binding_rotor,
+            }
+        )
         return d
 
 
@@ -211,7 +217,7 @@ class RobustEvaluation:
             "corner_worst_margin": _json_margin(self.corner_worst),
             "refine_evaluations": self.refine_evaluations,
             "note": "margins are standard deviations at unit noise intensity; null means -inf "
-                    "(closed loop unstable or no hover: see stable and status)",
+            "(closed loop unstable or no hover: see stable and status)",
         }
         if self.dense_worst is not None:
             d["dense_check"] = {"samples": self.dense_samples, "worst_margin": _json_margin(self.dense_worst)}
@@ -255,8 +261,13 @@ class ScenarioEvaluator:
                     plant = self.problem.model
                 else:
                     prob = self.problem
-                    plant = RigidBodyModel(perturbed_payload(prob.payload, scenario), prob.module,
-                                           prob.n_modules, prob.disturbance, prob.model.gravity)
+                    plant = RigidBodyModel(
+                        perturbed_payload(prob.payload, scenario),
+                        prob.module,
+                        prob.n_modules,
+                        prob.disturbance,
+                        prob.model.gravity,
+                    )
             else:
                 try:
                     plant = scenario_problem(self.problem, scenario)
@@ -298,8 +309,9 @@ class ScenarioEvaluator:
                 break
         return best
 
-    def worst_case(self, theta, refine: bool = True, samples: int = 0, seed: int = 0,
-                   dense_check: int = 0) -> RobustEvaluation:
+    def worst_case(
+        self, theta, refine: bool = True, samples: int = 0, seed: int = 0, dense_check: int = 0
+    ) -> RobustEvaluation:
         """Worst-case margin of ``theta`` over the region (module docstring).
 
         Parameters
@@ -358,10 +370,16 @@ class ScenarioEvaluator:
                 simplex.append(y)
             before = len(results)
             res = scipy.optimize.minimize(
-                objective, y0, method="Nelder-Mead",
+                objective,
+                y0,
+                method="Nelder-Mead",
                 bounds=[bounds[i] for i in active],
-                options={"initial_simplex": np.array(simplex), "maxfev": REFINE_EVALUATIONS_PER_DIM * len(active) + 8,
-                         "xatol": 1e-6 * float(np.max(widths)), "fatol": 1e-9},
+                options={
+                    "initial_simplex": np.array(simplex),
+                    "maxfev": REFINE_EVALUATIONS_PER_DIM * len(active) + 8,
+                    "xatol": 1e-6 * float(np.max(widths)),
+                    "fatol": 1e-9,
+                },
             )
             n_refine = len(results) - before
             refined = results.get(scenario_at(res.x).key())
@@ -369,11 +387,14 @@ class ScenarioEvaluator:
                 worst = refined
             worst = min(results.values(), key=lambda r: r.margin)
         ordered = sorted(results.values(), key=lambda r: r.margin)
-        out = RobustEvaluation(theta, self.gain, unc, nominal.closed_form.margin, worst, ordered, corner_worst,
-                               n_refine)
+        out = RobustEvaluation(
+            theta, self.gain, unc, nominal.closed_form.margin, worst, ordered, corner_worst, n_refine
+        )
         if dense_check:
-            dense = [self.evaluate(theta, sc, nominal) for sc in unc.sample(pay, dense_check,
-                                                                             np.random.default_rng(seed + 1))]
+            dense = [
+                self.evaluate(theta, sc, nominal)
+                for sc in unc.sample(pay, dense_check, np.random.default_rng(seed + 1))
+            ]
             out.dense_worst = min(r.margin for r in dense)
             out.dense_samples = int(dense_check)
         return out
@@ -388,16 +409,25 @@ def robust_summary_lines(rob: RobustEvaluation, header: str = "uncertain payload
 
     lines = [f"{header} ({rob.gain} gain)"]
     lines.append(f"  nominal margin {fmt(rob.nominal_margin)}")
-    lines.append(f"  worst margin   {fmt(rob.worst_margin)} ({rob.worst.status}); corners alone {fmt(rob.corner_worst)}, "
-                 f"{len(rob.scenarios)} scenarios, {rob.refine_evaluations} in the local search")
-    lines.append(f"  binding        mass {sc.mass:.4f} kg, com offset ({sc.com_offset[0]:+.4f}, "
-                 f"{sc.com_offset[1]:+.4f}) m, inertia x{sc.inertia_scale:.3f}"
-                 + (f", rotor {rob.worst.binding_rotor + 1}" if rob.worst.binding_rotor is not None else ""))
+    lines.append(
+        f"  worst margin   {fmt(rob.worst_margin)} ({rob.worst.status}); corners alone {fmt(rob.corner_worst)}, "
+        f"{len(rob.scenarios)} scenarios, {rob.refine_evaluations} in the local search"
+    )
+    lines.append(
+        f"  binding        mass {sc.mass:.4f} kg, com offset ({sc.com_offset[0]:+.4f}, "
+        f"{sc.com_offset[1]:+.4f}) m, inertia x{sc.inertia_scale:.3f}"
+        + (f", rotor {rob.worst.binding_rotor + 1}" if rob.worst.binding_rotor is not None else "")
+    )
     if rob.dense_worst is not None:
-        gap = rob.dense_worst - rob.worst_margin if math.isfinite(rob.dense_worst) and math.isfinite(
-            rob.worst_margin) else float("nan")
-        lines.append(f"  dense check    worst of {rob.dense_samples} random scenarios {fmt(rob.dense_worst)}"
-                     f" (search is {gap:+.2e} below it)")
+        gap = (
+            rob.dense_worst - rob.worst_margin
+            if math.isfinite(rob.dense_worst) and math.isfinite(rob.worst_margin)
+            else float("nan")
+        )
+        lines.append(
+            f"  dense check    worst of {rob.dense_samples} random scenarios {fmt(rob.dense_worst)}"
+            f" (search is {gap:+.2e} below it)"
+        )
     unstable = sum(not r.stable for r in rob.scenarios)
     if unstable:
         lines.append(f"  WARNING        {unstable} scenario(s) unstable or unable to hover: margin -inf")

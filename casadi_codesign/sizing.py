@@ -52,9 +52,20 @@ class SizingRow:
     evaluations: int = 0
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in (
-            "modules", "theta", "margin", "max_mass", "hover_limit_mass", "status",
-            "max_mass_bracket", "hover_limit_bracket", "evaluations")}
+        return {
+            k: getattr(self, k)
+            for k in (
+                "modules",
+                "theta",
+                "margin",
+                "max_mass",
+                "hover_limit_mass",
+                "status",
+                "max_mass_bracket",
+                "hover_limit_bracket",
+                "evaluations",
+            )
+        }
 
 
 @dataclass
@@ -89,13 +100,20 @@ class SizingResult:
             "smallest_modules": self.smallest_modules,
             "wall_time": self.wall_time,
             "note": "margins in standard deviations at noise intensity W (unit-intensity margin / sqrt(W)); "
-                    "null: no layout can hover",
+            "null: no layout can hover",
         }
 
 
-def best_margin(problem: Problem, formulation: str = "ipopt-closed-form", starts: int = 4, seed: int = 0,
-                uncertainty: Uncertainty | None = None, gain: str = "fixed", theta0=None,
-                robust_options: dict | None = None) -> tuple[float, np.ndarray | None, int]:
+def best_margin(
+    problem: Problem,
+    formulation: str = "ipopt-closed-form",
+    starts: int = 4,
+    seed: int = 0,
+    uncertainty: Uncertainty | None = None,
+    gain: str = "fixed",
+    theta0=None,
+    robust_options: dict | None = None,
+) -> tuple[float, np.ndarray | None, int]:
     """Best (worst-case, with ``uncertainty``) unit-intensity margin of ``problem``: ``(margin, theta, evaluations)``.
 
     ``-inf`` with ``theta = None`` when no layout can hover.
@@ -178,8 +196,11 @@ def size(
     import time
 
     t0 = time.perf_counter()
-    for name, value, lo in (("target margin", target_margin, None), ("noise intensity", noise_intensity, 0.0),
-                            ("mass tolerance", mass_tolerance, 0.0)):
+    for name, value, lo in (
+        ("target margin", target_margin, None),
+        ("noise intensity", noise_intensity, 0.0),
+        ("mass tolerance", mass_tolerance, 0.0),
+    ):
         if not (isinstance(value, (int, float)) and math.isfinite(value)) or (lo is not None and value <= lo):
             raise ParameterError(f"{name} must be a finite number{'' if lo is None else ' > 0'}, got {value!r}")
     for name, value in (("max_modules", max_modules), ("min_modules", min_modules)):
@@ -192,9 +213,15 @@ def size(
     if uncertainty is not None:
         uncertainty.check_nominal(payload)
         formulation = "nelder-mead"
-    result = SizingResult(payload.name, payload.mass, float(target_margin), float(noise_intensity),
-                          uncertainty=uncertainty, gain=gain if uncertainty is not None else None,
-                          formulation=formulation)
+    result = SizingResult(
+        payload.name,
+        payload.mass,
+        float(target_margin),
+        float(noise_intensity),
+        uncertainty=uncertainty,
+        gain=gain if uncertainty is not None else None,
+        formulation=formulation,
+    )
     modules = range(min_modules, max_modules + 1)
     if progress:
         from tqdm import tqdm
@@ -212,8 +239,9 @@ def size(
             hover_error = None
         evaluations = 0
         if problem is not None:
-            m, theta, ev = best_margin(problem, formulation, starts, seed, uncertainty, gain,
-                                       robust_options=robust_options)
+            m, theta, ev = best_margin(
+                problem, formulation, starts, seed, uncertainty, gain, robust_options=robust_options
+            )
             evaluations += ev
         else:
             m, theta = -math.inf, None
@@ -229,8 +257,9 @@ def size(
             except InfeasibleHover:
                 return -math.inf, None, 0
             start = theta_start if theta_start is not None and formulation != "ipopt-kkt" else None
-            return best_margin(prob, formulation, bisection_starts, seed, unc, gain, theta0=start,
-                               robust_options=robust_options)
+            return best_margin(
+                prob, formulation, bisection_starts, seed, unc, gain, theta0=start, robust_options=robust_options
+            )
 
         brackets = {}
         for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
@@ -255,17 +284,19 @@ def size(
                     hi = mid
             brackets[label] = (lo, [lo, hi])
         status = "ok" if hover_error is None else f"cannot hover the nominal mass: {hover_error}"
-        result.rows.append(SizingRow(
-            modules=n,
-            theta=None if theta is None else np.asarray(theta).tolist(),
-            margin=m * scale if math.isfinite(m) else None,
-            max_mass=brackets["max_mass"][0],
-            hover_limit_mass=brackets["hover_limit_mass"][0],
-            status=status,
-            max_mass_bracket=brackets["max_mass"][1],
-            hover_limit_bracket=brackets["hover_limit_mass"][1],
-            evaluations=evaluations,
-        ))
+        result.rows.append(
+            SizingRow(
+                modules=n,
+                theta=None if theta is None else np.asarray(theta).tolist(),
+                margin=m * scale if math.isfinite(m) else None,
+                max_mass=brackets["max_mass"][0],
+                hover_limit_mass=brackets["hover_limit_mass"][0],
+                status=status,
+                max_mass_bracket=brackets["max_mass"][1],
+                hover_limit_bracket=brackets["hover_limit_mass"][1],
+                evaluations=evaluations,
+            )
+        )
     result.wall_time = time.perf_counter() - t0
     return result
 
@@ -273,8 +304,10 @@ def size(
 def sizing_lines(result: SizingResult) -> list[str]:
     """The sizing table as text."""
     robust = "" if result.uncertainty is None else f", worst case ({result.gain} gain)"
-    lines = [f"sizing {result.payload} ({result.payload_mass:.3f} kg): target margin {result.target_margin:g} "
-             f"at noise intensity {result.noise_intensity:g}{robust}, {result.formulation}"]
+    lines = [
+        f"sizing {result.payload} ({result.payload_mass:.3f} kg): target margin {result.target_margin:g} "
+        f"at noise intensity {result.noise_intensity:g}{robust}, {result.formulation}"
+    ]
     lines.append("  modules  margin     max_mass [kg]  hover_limit [kg]  angles [deg]")
     for r in result.rows:
         mg = f"{r.margin:9.4f}" if r.margin is not None else "     none"
@@ -298,8 +331,7 @@ def plot_sizing(result: SizingResult, path) -> object:
     rows = result.rows
     n = [r.modules for r in rows]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
-    ax1.plot(n, [np.nan if r.margin is None else r.margin for r in rows], "o-", color="#1f5f8b",
-             label="best margin")
+    ax1.plot(n, [np.nan if r.margin is None else r.margin for r in rows], "o-", color="#1f5f8b", label="best margin")
     ax1.axhline(result.target_margin, color="#b03a2e", ls="--", lw=1, label=f"target {result.target_margin:g}")
     sm = result.smallest_modules
     if sm is not None:
@@ -308,10 +340,20 @@ def plot_sizing(result: SizingResult, path) -> object:
     ax1.set_ylabel(f"margin [std. dev. at W = {result.noise_intensity:g}]")
     ax1.set_title(("worst-case " if result.uncertainty is not None else "") + "saturation margin")
     ax1.legend(fontsize=8)
-    ax2.plot(n, [np.nan if r.max_mass is None else r.max_mass for r in rows], "s-", color="#1f5f8b",
-             label="max mass (target margin)")
-    ax2.plot(n, [np.nan if r.hover_limit_mass is None else r.hover_limit_mass for r in rows], "^--",
-             color="#7a7a7a", label="hover limit (margin 0)")
+    ax2.plot(
+        n,
+        [np.nan if r.max_mass is None else r.max_mass for r in rows],
+        "s-",
+        color="#1f5f8b",
+        label="max mass (target margin)",
+    )
+    ax2.plot(
+        n,
+        [np.nan if r.hover_limit_mass is None else r.hover_limit_mass for r in rows],
+        "^--",
+        color="#7a7a7a",
+        label="hover limit (margin 0)",
+    )
     ax2.axhline(result.payload_mass, color="#b03a2e", ls="--", lw=1, label=f"payload {result.payload_mass:g} kg")
     ax2.set_xlabel("modules N")
     ax2.set_ylabel("payload mass [kg]")

@@ -133,8 +133,9 @@ def perturbed_payload(nominal: Payload, scenario: Scenario) -> Payload:
     base = nominal if scenario.mass == nominal.mass else nominal.with_mass(scenario.mass)
     inertia = base.inertia * scenario.inertia_scale if scenario.inertia_scale != 1.0 else base.inertia.copy()
     com = base.com + np.array([scenario.com_offset[0], scenario.com_offset[1], 0.0])
-    return Payload(base.name, base.outline.copy(), base.mass, com, inertia, base.thickness,
-                   base.origin.copy(), base.source)
+    return Payload(
+        base.name, base.outline.copy(), base.mass, com, inertia, base.thickness, base.origin.copy(), base.source
+    )
 
 
 @dataclass(frozen=True)
@@ -167,9 +168,7 @@ class Uncertainty:
         if self.com_box is not None:
             box = self.com_box
             if not isinstance(box, (list, tuple, np.ndarray)) or len(box) != 2:
-                raise ParameterError(
-                    f"uncertainty com_box must be [[xlo, xhi], [ylo, yhi]] in metres, got {box!r}"
-                )
+                raise ParameterError(f"uncertainty com_box must be [[xlo, xhi], [ylo, yhi]] in metres, got {box!r}")
             bx = _interval(box[0], "uncertainty com_box x", "m")
             by = _interval(box[1], "uncertainty com_box y", "m")
             for (lo, hi), axis in ((bx, "x"), (by, "y")):
@@ -187,9 +186,7 @@ class Uncertainty:
         if self.inertia_scale is not None:
             lo, hi = _interval(self.inertia_scale, "uncertainty inertia_scale", "factor", positive=True)
             if not lo <= 1.0 <= hi:
-                raise ParameterError(
-                    f"uncertainty inertia_scale [{lo:g}, {hi:g}] must contain 1 (the nominal inertia)"
-                )
+                raise ParameterError(f"uncertainty inertia_scale [{lo:g}, {hi:g}] must contain 1 (the nominal inertia)")
             object.__setattr__(self, "inertia_scale", (lo, hi))
 
     # ------------------------------------------------------------------ builders

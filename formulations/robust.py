@@ -167,15 +167,28 @@ def solve_robust(
 
     for k in range(rounds):
         scs = list(scenario_set)
-        design = nelder_mead.solve(problem, starts=starts, seed=seed + k, theta0=theta_start,
-                                   margin_function=lambda th, scs=scs: margin_function(th, scs), **nm)
+        design = nelder_mead.solve(
+            problem,
+            starts=starts,
+            seed=seed + k,
+            theta0=theta_start,
+            margin_function=lambda th, scs=scs: margin_function(th, scs),
+            **nm,
+        )
         set_value = margin_function(design.theta, scs)
         wc = worst(design.theta)
         candidates.append((design, wc))
         upper = min(upper, set_value)
-        info.append({"round": k, "scenarios": len(scs), "set_value": set_value if math.isfinite(set_value) else None,
-                     "worst_margin": wc.worst_margin if math.isfinite(wc.worst_margin) else None,
-                     "theta": design.theta.tolist(), "evaluations": design.evaluations})
+        info.append(
+            {
+                "round": k,
+                "scenarios": len(scs),
+                "set_value": set_value if math.isfinite(set_value) else None,
+                "worst_margin": wc.worst_margin if math.isfinite(wc.worst_margin) else None,
+                "theta": design.theta.tolist(),
+                "evaluations": design.evaluations,
+            }
+        )
         if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):
             converged = math.isfinite(set_value)
             break
@@ -183,7 +196,7 @@ def solve_robust(
         theta_start = design.theta
     best_design, best_wc = max(candidates, key=lambda c: c[1].worst_margin)
     best_wc.extras["nominal_optimum_worst_margin"] = (
-        nominal_wc.worst_margin if math.isfinite(nominal_wc.worst_margin) else None)
+        nominal_wc.worst_margin if math.isfinite(nominal_wc.worst_margin) else None
+    )
     best_design = replace(best_design, extras={**best_design.extras, "robust": best_wc.to_dict()})
-    return RobustDesign(best_design, best_wc, nominal, nominal_wc, info, upper, converged,
-                        time.perf_counter() - t0)
+    return RobustDesign(best_design, best_wc, nominal, nominal_wc, info, upper, converged, time.perf_counter() - t0)
