@@ -35,6 +35,8 @@ __all__ = ["SizingRow", "SizingResult", "size", "best_margin", "plot_sizing"]
 
 #: Default relative bracket width at which a mass bisection stops.
 MASS_TOLERANCE = 0.01
+#: Nelder-Mead evaluations per module of each bisection step (one start, from the last layout).
+BISECTION_EVALUATIONS = 100
 
 
 @dataclass
@@ -113,23 +115,30 @@ def best_margin(
     gain: str = "fixed",
     theta0=None,
     robust_options: dict | None = None,
+    options: dict | None = None,
 ) -> tuple[float, np.ndarray | None, int]:
     """Best (worst-case, with ``uncertainty``) unit-intensity margin of ``problem``: ``(margin, theta, evaluations)``.
 
-    ``-inf`` with ``theta = None`` when no layout can hover.
+    ``-inf`` with ``theta = None`` when no layout can hover.  ``options`` go to the
+    formulation (nominal) and ``robust_options`` to :func:`formulations.robust.solve_robust`.
     """
     import formulations
     from formulations.robust import solve_robust
 
     try:
         if uncertainty is None:
-            opts = {"starts": starts, "seed": seed}
+            opts = {"starts": starts, "seed": seed, **(options or {})}
             if theta0 is not None:
                 opts["theta0"] = theta0
             with _quiet():
                 design = formulations.solve(problem, formulation, **opts)
             return design.margin, design.theta, design.evaluations
-        rd = solve_robust(problem, uncertainty, gain, starts=starts, seed=seed, **(robust_options or {}))
+        ropts = dict(robust_options or {})
+        if theta0 is not None:
+            ropts["nominal"] = formulations.solve(
+                problem, "nelder-mead", starts=starts, seed=seed, theta0=theta0, **(options or {})
+            )
+        rd = solve_robust(problem, uncertainty, gain, starts=starts, seed=seed, **ropts)
         return rd.robust_evaluation.worst_margin, rd.robust.theta, rd.robust.evaluations
     except (InfeasibleHover, RiccatiError, SolverError):
         # SolverError: no start reached a feasible layout (counted as not meeting the level).
@@ -186,8 +195,9 @@ def size(
     problem_options : dict
         Keyword arguments of :class:`Problem` (module, weights, disturbance, clearance).
     formulation, starts, seed :
-        Optimiser of the best layout at the nominal mass; the bisection re-optimises with
-        ``bisection_starts`` starts, the first at the last layout found.
+        Optimiser of the best layout at the nominal mass; each bisection step re-optimises
+        by Nelder–Mead with ``bisection_starts`` starts, the first at the last layout found
+        (``BISECTION_EVALUATIONS`` per module, one restart).
     uncertainty, gain :
         Robust sizing (worst-case margins); ``formulation`` is then Nelder–Mead.
     mass_tolerance : float
@@ -256,9 +266,19 @@ def size(
                 prob = _problem(pay, n, base)
             except InfeasibleHover:
                 return -math.inf, None, 0
-            start = theta_start if theta_start is not None and formulation != "ipopt-kkt" else None
+            # A local search from the last layout found: the best layout moves little with the mass.
+            nm = {"max_evaluations": BISECTION_EVALUATIONS * n, "restarts": 1}
+            robust = {**(robust_options or {}), "max_evaluations": BISECTION_EVALUATIONS * n}
             return best_margin(
-                prob, formulation, bisection_starts, seed, unc, gain, theta0=start, robust_options=robust_options
+                prob,
+                "nelder-mead",
+                bisection_starts,
+                seed,
+                unc,
+                gain,
+                theta0=theta_start,
+                robust_options=robust,
+                options=nm,
             )
 
         brackets = {}
@@ -268,12 +288,16 @@ def size(
             if hi <= lo:
                 brackets[label] = (None, None)
                 continue
-            m_lo, th, ev = margin_at(lo, theta_lo)
-            evaluations += ev
-            if not m_lo * scale >= level:
-                brackets[label] = (None, [0.0, lo])
-                continue
-            theta_lo = th
+            if m * scale >= level and payload.mass < hi:
+                lo = payload.mass  # the nominal mass meets the level: bracket [nominal, capacity]
+            else:
+                hi = min(hi, payload.mass)
+                m_lo, th, ev = margin_at(lo, theta_lo)
+                evaluations += ev
+                if not m_lo * scale >= level:
+                    brackets[label] = (None, [0.0, lo])
+                    continue
+                theta_lo = th
             while hi - lo > mass_tolerance * hi:
                 mid = 0.5 * (lo + hi)
                 m_mid, th, ev = margin_at(mid, theta_lo)

@@ -1,0 +1,142 @@
+"""Sizing: module counts, max payload mass, hover limit; consistency with optimize."""
+
+import json
+
+import numpy as np
+import pytest
+
+import formulations
+from casadi_codesign import Problem, load_payload
+from casadi_codesign.cli import main
+from casadi_codesign.sizing import size
+from casadi_codesign.uncertainty import Uncertainty
+
+TARGET = 0.25  # panel-c: N = 2 misses it (0.2305), N = 3 meets it (0.3503)
+
+
+def _strict_json(path):
+    def bad(token):
+        raise ValueError(f"non-JSON number {token}")
+
+    return json.loads(path.read_text(), parse_constant=bad)
+
+
+def _best(payload, n, mass=None, starts=4):
+    """Best margin by an independent search (Nelder-Mead)."""
+    prob = Problem(payload if mass is None else payload.with_mass(mass), n)
+    return formulations.solve(prob, "nelder-mead", starts=starts).margin
+
+
+def test_size_is_consistent_with_optimize_quick(tmp_path):
+    """Default-run variant: Nelder-Mead sizing, coarse bisection, N = 3 checked against optimize."""
+    out = tmp_path / "size.json"
+    assert (
+        main(
+            [
+                "size",
+                "--payload",
+                "panel-c",
+                "--target-margin",
+                str(TARGET),
+                "--max-modules",
+                "3",
+                "--formulation",
+                "nelder-mead",
+                "--starts",
+                "1",
+                "--mass-tolerance",
+                "0.15",
+                "--quiet",
+                "--no-plot",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    d = _strict_json(out)
+    rows = {r["modules"]: r for r in d["rows"]}
+    assert d["smallest_modules"] == 3 and rows[2]["margin"] < TARGET <= rows[3]["margin"]
+    payload, _ = load_payload("panel-c")
+    assert _best(payload, 2, starts=2) < TARGET
+    lo, hi = rows[3]["max_mass_bracket"]
+    assert _best(payload, 3, lo, starts=2) >= TARGET * (1 - 1e-6)
+    assert _best(payload, 3, hi * 1.02, starts=2) < TARGET
+
+
+@pytest.mark.slow
+def test_size_is_consistent_with_optimize(tmp_path):
+    out, png = tmp_path / "size.json", tmp_path / "size.png"
+    assert (
+        main(
+            [
+                "size",
+                "--payload",
+                "panel-c",
+                "--target-margin",
+                str(TARGET),
+                "--max-modules",
+                "3",
+                "--starts",
+                "2",
+                "--mass-tolerance",
+                "0.08",
+                "--quiet",
+                "--json",
+                str(out),
+                "--plot",
+                str(png),
+            ]
+        )
+        == 0
+    )
+    assert png.stat().st_size > 10_000
+    d = _strict_json(out)
+    rows = {r["modules"]: r for r in d["rows"]}
+    assert set(rows) == {2, 3}
+    assert {"modules", "theta", "margin", "max_mass", "hover_limit_mass"} <= set(rows[2])
+    assert d["smallest_modules"] == 3
+    payload, _ = load_payload("panel-c")
+    # N - 1 modules below the target, N at or above it, by an independent search.
+    assert _best(payload, 2) < TARGET <= _best(payload, 3)
+    for n in (2, 3):
+        row = rows[n]
+        prob = Problem(payload, n)
+        assert abs(prob.evaluate(row["theta"]).margin_closed_form - row["margin"]) <= 1e-9 * row["margin"]
+        lo, hi = row["max_mass_bracket"]
+        assert lo == row["max_mass"] and hi <= lo * 1.09
+        # max_mass meets the target; a step above the bracket does not.
+        assert _best(payload, n, row["max_mass"]) >= TARGET * (1 - 1e-6)
+        assert _best(payload, n, hi * 1.02) < TARGET
+        assert row["hover_limit_mass"] > row["max_mass"]
+    # N = 2 does not meet the target at the nominal mass, so its max mass is below it.
+    assert rows[2]["max_mass"] < payload.mass < rows[3]["max_mass"]
+
+
+def test_size_skips_counts_that_do_not_fit():
+    payload, _ = load_payload("panel-a")
+    res = size(payload, 1.0, max_modules=3, min_modules=3, problem_options={"clearance": 2.0})
+    assert res.rows == [] and res.skipped[0]["modules"] == 3 and "too small" in res.skipped[0]["reason"]
+    assert res.smallest_modules is None
+    json.dumps(res.to_dict(), allow_nan=False)
+
+
+def test_size_margin_scales_with_noise_intensity():
+    payload, _ = load_payload("panel-b")
+    kw = {"max_modules": 2, "mass_tolerance": 0.5, "starts": 1}
+    m1 = size(payload, 0.1, noise_intensity=1.0, **kw).rows[0].margin
+    m4 = size(payload, 0.1, noise_intensity=4.0, **kw).rows[0].margin
+    assert abs(m4 - 0.5 * m1) <= 1e-12 * m1
+
+
+@pytest.mark.slow
+def test_robust_size_is_below_nominal_size():
+    payload, _ = load_payload("panel-c")
+    unc = Uncertainty(mass=(0.8 * payload.mass, 1.2 * payload.mass), com_radius=0.05)
+    kw = {"max_modules": 3, "mass_tolerance": 0.1, "starts": 1}
+    nominal = size(payload, TARGET, **kw)
+    robust = size(payload, TARGET, uncertainty=unc, robust_options={"refine": False}, **kw)
+    for rn, rr in zip(nominal.rows, robust.rows):
+        assert rr.margin <= rn.margin + 1e-9
+        assert rr.max_mass <= rn.max_mass * 1.1
+    assert np.isfinite(robust.rows[-1].margin)
