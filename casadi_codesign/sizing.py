@@ -392,3 +392,57 @@ def plot_sizing(result: SizingResult, path) -> object:
 
 
 __all__ += ["sizing_lines"]
+
+
+def layout_capacity(
+    problem: Problem,
+    theta,
+    target_margin: float = 0.0,
+    noise_intensity: float = 1.0,
+    mass_tolerance: float = 1e-4,
+) -> dict:
+    """Largest payload mass one fixed layout ``theta`` carries at ``target_margin`` (and at margin 0).
+
+    The layout is not re-optimised (e.g. the paper's modules at panel A's corners); the gain
+    and hover thrust are those of each mass.  Bisection on the mass between 0 and the mass
+    whose weight equals the thrust of every rotor at ``u_h``.
+
+    Returns
+    -------
+    dict
+        ``max_mass`` (kg, margin >= target at intensity ``W``), ``hover_limit_mass`` (kg,
+        margin >= 0), ``capacity_mass`` (kg, weight = 4N u_h), and the margin of the
+        nominal payload at ``W``.
+    """
+    theta = problem.model.check_theta(theta)
+    scale = 1.0 / math.sqrt(noise_intensity)
+    n, module = problem.n_modules, problem.module
+    capacity = 4 * n * module.thrust_max / problem.model.gravity - n * module.mass
+    base = {
+        "module": module,
+        "weights": problem.weights,
+        "disturbance": problem.disturbance,
+        "clearance": problem.clearance,
+    }
+
+    def margin(mass):
+        try:
+            prob = Problem(problem.payload.with_mass(mass), n, **base)
+            return prob.evaluate(theta).margin_closed_form * scale
+        except (InfeasibleHover, RiccatiError):
+            return -math.inf
+
+    out = {"capacity_mass": capacity, "nominal_margin": problem.evaluate(theta).margin_closed_form * scale}
+    for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
+        lo, hi = mass_tolerance * problem.payload.mass, capacity
+        if not margin(lo) >= level:
+            out[label] = None
+            continue
+        while hi - lo > mass_tolerance * hi:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if margin(mid) >= level else (lo, mid)
+        out[label] = lo
+    return out
+
+
+__all__ += ["layout_capacity"]

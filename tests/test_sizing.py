@@ -140,3 +140,19 @@ def test_robust_size_is_below_nominal_size():
         assert rr.margin <= rn.margin + 1e-9
         assert rr.max_mass <= rn.max_mass * 1.1
     assert np.isfinite(robust.rows[-1].margin)
+
+
+def test_layout_capacity_hover_limit_is_the_thrust_limit_at_panel_a_corners():
+    """Corners of panel A share the load equally: hover is lost when every rotor reaches u_h."""
+    from casadi_codesign.sizing import layout_capacity
+
+    payload, _ = load_payload("panel-a")
+    prob = Problem(payload, 4)
+    corners = np.pi / 4 + np.pi / 2 * np.arange(4)
+    cap = layout_capacity(prob, corners, target_margin=2.5, noise_intensity=0.01, mass_tolerance=1e-6)
+    analytic = 16 * prob.module.thrust_max / prob.model.gravity - 4 * prob.module.mass
+    assert abs(cap["hover_limit_mass"] - analytic) <= 2e-6 * analytic
+    m = cap["max_mass"]
+    above = Problem(payload.with_mass(m * (1 + 1e-4)), 4).evaluate(corners).margin_closed_form / 0.1
+    below = Problem(payload.with_mass(m), 4).evaluate(corners).margin_closed_form / 0.1
+    assert below >= 2.5 > above
