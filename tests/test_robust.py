@@ -290,3 +290,23 @@ def test_fly_scenarios_counts_saturation_and_divergence(panel_problems):
     assert runs[0]["status"] == "ok" and runs[0]["saturation_fraction"] == 0.0
     assert runs[1]["saturation_fraction"] > 0.5
     assert report["runs_saturated"] == 1 and report["diverged"] == int(runs[1]["status"] == "diverged")
+
+
+def test_robust_simulation_check_reports_both_layouts(panel_problems):
+    from casadi_codesign.robust_check import check_lines, robust_simulation_check
+
+    prob = panel_problems["panel-c"]
+    unc = _region(prob.payload)
+    rd = _robust_cheap(prob, unc)
+    check = robust_simulation_check(prob, unc, payloads=3, duration=0.5, robust_design=rd)
+    d = check.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert set(d["layouts"]) == {"robust", "nominal"}
+    # The first flown payload is the robust layout's binding scenario, predicted at its worst margin / sqrt(W).
+    first = d["layouts"]["robust"]["runs"][0]
+    assert first["mass"] == rd.robust_evaluation.worst.scenario.mass
+    assert abs(first["predicted_margin"] - rd.robust_evaluation.worst_margin / math.sqrt(0.01)) <= 1e-9 * abs(
+        first["predicted_margin"]
+    )
+    assert all(0.0 <= r["saturation_fraction"] <= 1.0 for r in d["layouts"]["nominal"]["runs"])
+    assert len(check_lines(check)) == 5
