@@ -255,11 +255,11 @@ def register(sub) -> None:
 
 
 def _problem_options(problem) -> dict:
+    """Every field of ``problem`` but the payload and the module count (sizing varies those)."""
+    from dataclasses import fields
+
     return {
-        "module": problem.module,
-        "weights": problem.weights,
-        "disturbance": problem.disturbance,
-        "clearance": problem.clearance,
+        f.name: getattr(problem, f.name) for f in fields(problem) if f.init and f.name not in ("payload", "n_modules")
     }
 
 

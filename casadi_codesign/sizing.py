@@ -21,7 +21,7 @@ thrust headroom), and reports the bracket it ended with.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -418,16 +418,10 @@ def layout_capacity(
     scale = 1.0 / math.sqrt(noise_intensity)
     n, module = problem.n_modules, problem.module
     capacity = 4 * n * module.thrust_max / problem.model.gravity - n * module.mass
-    base = {
-        "module": module,
-        "weights": problem.weights,
-        "disturbance": problem.disturbance,
-        "clearance": problem.clearance,
-    }
 
     def margin(mass):
         try:
-            prob = Problem(problem.payload.with_mass(mass), n, **base)
+            prob = replace(problem, payload=problem.payload.with_mass(mass))
             return prob.evaluate(theta).margin_closed_form * scale
         except (InfeasibleHover, RiccatiError):
             return -math.inf

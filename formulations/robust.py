@@ -93,6 +93,14 @@ class RobustDesign:
         return d
 
 
+def _buildable(problem: Problem, theta) -> bool:
+    """The nominal problem's own constraint check (spacing, and keep-out where the problem has one)."""
+    check = getattr(problem, "buildable", None)
+    if check is not None:
+        return bool(check(theta))
+    return problem.spacing_violation(theta) <= 1e-6
+
+
 def solve_robust(
     problem: Problem,
     uncertainty: Uncertainty,
@@ -194,7 +202,8 @@ def solve_robust(
             break
         scenario_set.append(wc.worst.scenario)
         theta_start = design.theta
-    best_design, best_wc = max(candidates, key=lambda c: c[1].worst_margin)
+    buildable = [c for c in candidates if _buildable(problem, c[0].theta)] or candidates
+    best_design, best_wc = max(buildable, key=lambda c: c[1].worst_margin)
     best_wc.extras["nominal_optimum_worst_margin"] = (
         nominal_wc.worst_margin if math.isfinite(nominal_wc.worst_margin) else None
     )
