@@ -131,7 +131,13 @@ def best_margin(
             if theta0 is not None:
                 opts["theta0"] = theta0
             with _quiet():
-                design = formulations.solve(problem, formulation, **opts)
+                try:
+                    design = formulations.solve(problem, formulation, **opts)
+                except SolverError:
+                    if formulation == "nelder-mead":
+                        raise
+                    # IPOPT found no feasible start (tight spacing): the derivative-free search instead.
+                    design = formulations.solve(problem, "nelder-mead", starts=starts, seed=seed)
             return design.margin, design.theta, design.evaluations
         ropts = dict(robust_options or {})
         if theta0 is not None:
