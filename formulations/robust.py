@@ -5,7 +5,7 @@ r"""Robust layouts: maximise the worst-case saturation margin over an uncertain 
 
 with :math:`\mathcal S` the uncertainty region and :math:`\text{margin}_s` the margin
 of layout θ under scenario ``s`` with the fixed nominal gain or a rescheduled one
-(:mod:`casadi_codesign.robust`).
+(:mod:`casadi_codesign.cost.robust`).
 
 Exchange method (scenario set grown from the worst case)
     The region is infinite; the search works on a finite scenario set :math:`\mathcal
@@ -32,10 +32,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from casadi_codesign.cost.design import Design
+from casadi_codesign.cost.problem import Problem
+from casadi_codesign.cost.robust import RobustEvaluation, ScenarioEvaluator
 from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError
-from casadi_codesign.pipeline import Design, Problem
-from casadi_codesign.robust import RobustEvaluation, ScenarioEvaluator
-from casadi_codesign.uncertainty import Uncertainty
+from casadi_codesign.payload.uncertainty import Uncertainty
 
 from . import nelder_mead
 

@@ -15,7 +15,9 @@ from casadi_codesign import (
     ThrustModule,
     load_payload,
 )
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
+
+pytestmark = pytest.mark.wheel
 
 
 def test_self_intersecting_polygon():

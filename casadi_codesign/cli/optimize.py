@@ -1,18 +1,21 @@
-"""Core sub-commands: ``optimize`` and ``evaluate``."""
+"""``casadi-codesign optimize``: the layout with the largest saturation margin, by a registered formulation."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from .cli import add_problem_options, build_problem, default_plot_path, parse_theta
-from .commands_robust import add_uncertainty_options
+from ..errors import ParameterError
+from .common import add_problem_options, build_problem, default_plot_path, summary_lines
+from .uncertainty import add_uncertainty_options
 
 
 def register(sub) -> None:
     p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
                        description="Optimize the attachment angles of the modules and the LQR controller.")
     add_problem_options(p)
-    import formulations
+    from .. import formulations
 
     p.add_argument("--formulation", default=formulations.DEFAULT,
                    help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
@@ -30,57 +33,14 @@ def register(sub) -> None:
     add_uncertainty_options(p)
     p.set_defaults(func=cmd_optimize)
 
-    e = sub.add_parser("evaluate", help="score one layout", description="Evaluate one layout theta (radians).")
-    add_problem_options(e)
-    e.add_argument("--theta", required=True, help="comma-separated attachment angles in radians, e.g. 0.1,1.7,3.2")
-    e.add_argument("--json", metavar="PATH", help="write the full result as JSON")
-    e.add_argument("--plot", metavar="PATH", help="also draw the layout to this PNG")
-    e.add_argument("--com-offset", metavar="DX,DY",
-                   help="evaluate the payload with its centre of mass moved by DX,DY metres (plan view)")
-    add_uncertainty_options(e)
-    e.add_argument("--dense-check", type=int, default=64, metavar="K",
-                   help="with an uncertainty: worst margin of K random scenarios shown next to the search's "
-                        "(default 64, 0 to skip)")
-    e.add_argument("--seed", type=int, default=0, help="seed of the scenario samples (default 0)")
-    e.set_defaults(func=cmd_evaluate)
-
-
-def summary_lines(ev, header: str) -> list[str]:
-    prob = ev.problem
-    lines = [header]
-    lines.append(f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
-                 f"total mass {ev.mass:.3f} kg")
-    lines.append("  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(ev.theta)))
-    lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
-    lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
-                 + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
-    gen = getattr(ev, "generated", None)
-    if gen is not None:
-        lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
-                     + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
-    lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
-    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: hover thrust outside the rotor limits'}"
-                 f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
-    lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
-                 f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
-    for i in range(prob.n_modules):
-        u = ev.ubar[4 * i : 4 * i + 4]
-        lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
-    res = ev.residuals()
-    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
-    return lines
-
 
 def cmd_optimize(args) -> int:
-    import formulations
-
-    from .io import write_json_atomic
-    from .plot import plot_layout
+    from .. import formulations
+    from ..files import write_json_atomic
+    from ..plots.layout import plot_layout
 
     problem = build_problem(args)
     if args.robust:
-        from .commands_robust import cmd_optimize_robust
-
         return cmd_optimize_robust(args, problem)
     design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
                                 backend=args.backend, progress=not args.quiet)
@@ -97,25 +57,58 @@ def cmd_optimize(args) -> int:
     return 0
 
 
-def cmd_evaluate(args) -> int:
-    from .commands_robust import apply_com_offset, robust_evaluate, uncertainty_from_args
-    from .io import write_json_atomic
-    from .plot import plot_layout
+def cmd_optimize_robust(args, problem) -> int:
+    """``optimize --robust``: robust and nominal optimum under the same uncertainty."""
+    from ..cost.robust import robust_summary_lines
+    from ..files import write_json_atomic
+    from ..formulations.robust import solve_robust
+    from ..plots.layout import plot_layout
+    from .uncertainty import check_count, uncertainty_from_args
 
-    problem = apply_com_offset(args, build_problem(args))
-    uncertainty = uncertainty_from_args(args, problem)
-    ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")
-    print("\n".join(summary_lines(ev, "layout evaluation")))
-    rob = robust_evaluate(args, problem, ev.theta, uncertainty)
-    if rob is not None:
-        from .robust import robust_summary_lines
+    unc = uncertainty_from_args(args, problem)
+    if unc is None:
+        raise ParameterError(
+            "--robust needs an uncertainty: --mass-range, --com-radius/--com-box, --inertia-scale, "
+            "or an [uncertainty] table in the payload TOML"
+        )
+    rd = solve_robust(
+        problem,
+        unc,
+        args.gain,
+        formulation=args.formulation,
+        starts=args.starts,
+        seed=args.seed,
+        rounds=args.robust_rounds,
+        refine=not args.no_refine,
+        samples=check_count("--scenario-samples", args.scenario_samples),
+        progress=not args.quiet,
+    )
+    lines = summary_lines(
+        rd.robust.evaluation,
+        f"robust layout ({rd.robust.formulation}, {args.starts} starts, seed {args.seed}, {args.gain} gain)",
+    )
+    lines += robust_summary_lines(rd.robust_evaluation, "  robust layout under the uncertain payload")
+    lines.append("  nominal optimum angles [deg] " + ", ".join(f"{a:.2f}" for a in np.degrees(rd.nominal.theta)))
+    lines += robust_summary_lines(rd.nominal_evaluation, "  nominal optimum under the same uncertain payload")
 
-        print("\n".join(robust_summary_lines(rob)))
-    if args.plot:
-        print(f"  layout plot    {plot_layout(ev, args.plot)}")
+    def fmt(m):
+        return f"{m:.6f}" if math.isfinite(m) else "-inf"
+
+    r, n = rd.robust_evaluation, rd.nominal_evaluation
+    lines.append(
+        f"  trade-off      robust layout: nominal {fmt(r.nominal_margin)}, worst {fmt(r.worst_margin)}; "
+        f"nominal optimum: nominal {fmt(n.nominal_margin)}, worst {fmt(n.worst_margin)}"
+    )
+    lines.append(
+        f"  exchange       {len(rd.rounds)} round(s), scenario-set bound {fmt(rd.upper_bound)}, "
+        f"{'converged' if rd.converged else 'NOT converged (raise --robust-rounds)'}, {rd.wall_time:.1f} s"
+    )
+    print("\n".join(lines))
+    if not args.no_plot:
+        path = plot_layout(
+            rd.robust.evaluation, args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
+        )
+        print(f"  layout plot    {path}")
     if args.json:
-        record = ev.to_dict()
-        if rob is not None:
-            record["robust"] = rob.to_dict()
-        print(f"  json           {write_json_atomic(args.json, record)}")
+        print(f"  json           {write_json_atomic(args.json, rd.to_dict(matrices=True))}")
     return 0

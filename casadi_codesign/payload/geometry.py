@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from .errors import GeometryError, ParameterError, PayloadFileError
+from ..errors import GeometryError, ParameterError, PayloadFileError
 
 __all__ = [
     "Payload",
@@ -373,7 +373,7 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
         raise PayloadFileError(f"payload file {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise PayloadFileError(f"payload file {str(path)!r} is not valid TOML: {exc}") from None
-    # [uncertainty] describes an uncertain payload (casadi_codesign.uncertainty reads it).
+    # [uncertainty] describes an uncertain payload (casadi_codesign.payload.uncertainty reads it).
     unknown_top = set(data) - {"payload", "uncertainty"}
     if unknown_top or "payload" not in data:
         raise PayloadFileError(

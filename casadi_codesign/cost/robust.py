@@ -45,12 +45,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from .control import closed_loop_covariance
-from .errors import InfeasibleHover, ParameterError, RiccatiError
+from ..control.lqr import closed_loop_covariance
+from ..errors import InfeasibleHover, ParameterError, RiccatiError
+from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
+from ..vehicle.rigid_body import RigidBodyModel
 from .margin import closed_form_margin
-from .model import RigidBodyModel
-from .pipeline import Evaluation, Problem
-from .uncertainty import Scenario, Uncertainty, perturbed_payload
+from .problem import Evaluation, Problem
 
 __all__ = [
     "GAINS",

@@ -5,15 +5,16 @@ import math
 
 import numpy as np
 import pytest
-from _polygons import random_polygon
 
 from casadi_codesign import Problem, load_payload
-from casadi_codesign.cli import main
+from casadi_codesign.cli.main import main
+from casadi_codesign.cost.robust import ScenarioEvaluator, fixed_gain_scenario
 from casadi_codesign.errors import ParameterError, PayloadFileError
-from casadi_codesign.robust import ScenarioEvaluator, fixed_gain_scenario
-from casadi_codesign.robust_check import PerturbedClosedLoop, fly_scenarios
-from casadi_codesign.simulate import SimulationOptions
-from casadi_codesign.uncertainty import Scenario, Uncertainty, perturbed_payload
+from casadi_codesign.payload.uncertainty import Scenario, Uncertainty, perturbed_payload
+from casadi_codesign.simulation import SimulationOptions
+from casadi_codesign.simulation.robust_check import PerturbedClosedLoop, fly_scenarios
+
+from _polygons import random_polygon
 
 MASS_20 = 0.2  # ±20 % mass
 COM_R = 0.05  # 5 cm centre-of-mass radius
@@ -198,13 +199,13 @@ def test_rescheduled_scenario_equals_evaluate_mass_and_com_offset(panel_problems
 
 # ---------------------------------------------------------------------- robust search
 def _robust_cheap(problem, unc, **kw):
-    from formulations.robust import solve_robust
+    from casadi_codesign.formulations.robust import solve_robust
 
     return solve_robust(problem, unc, starts=1, rounds=2, refine=False, max_evaluations=80, **kw)
 
 
 def test_robust_search_zero_width_equals_nominal(panel_problems):
-    import formulations
+    from casadi_codesign import formulations
 
     prob = panel_problems["panel-b"]
     unc = Uncertainty(mass=(prob.payload.mass, prob.payload.mass))
@@ -293,7 +294,7 @@ def test_fly_scenarios_counts_saturation_and_divergence(panel_problems):
 
 
 def test_robust_simulation_check_reports_both_layouts(panel_problems):
-    from casadi_codesign.robust_check import check_lines, robust_simulation_check
+    from casadi_codesign.simulation.robust_check import check_lines, robust_simulation_check
 
     prob = panel_problems["panel-c"]
     unc = _region(prob.payload)

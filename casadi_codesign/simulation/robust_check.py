@@ -2,7 +2,7 @@ r"""Check a robust layout in simulation: fly it and the nominal optimum on pertu
 
 Both layouts fly with their **nominal** controller (gain and feedforward thrust designed at
 the nominal payload) on payloads drawn from the uncertainty region, in the nonlinear
-simulator (:class:`~.simulate.ClosedLoop`, white-noise disturbance).  The plant is the
+simulator (:class:`~casadi_codesign.simulation.simulators.ClosedLoop`, white-noise disturbance).  The plant is the
 perturbed payload's model; the controller does not know it.  Per layout the report gives
 the mean and largest saturation fraction (share of controller periods with a rotor command
 outside its limits), the number of runs with any saturation, the divergence count, and the
@@ -17,13 +17,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .model import RigidBodyModel
-from .pipeline import Evaluation, Problem
-from .robust import ScenarioEvaluator
-from .simulate import NOMINAL_INTENSITY, ClosedLoop, SimulationOptions, _Plant
-from .uncertainty import Scenario, Uncertainty, perturbed_payload
+from ..cost.problem import Evaluation, Problem
+from ..cost.robust import ScenarioEvaluator
+from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
+from ..vehicle.rigid_body import RigidBodyModel
+from .noise import NOMINAL_INTENSITY
+from .references import SimulationOptions
+from .simulators import ClosedLoop
 
 __all__ = ["PerturbedClosedLoop", "fly_scenarios", "robust_simulation_check", "RobustCheck", "check_lines"]
+
+
+@dataclass(eq=False)
+class PerturbedPlant:
+    """CasADi models of a perturbed assembly: the noise channel and the physical wrench channel."""
+
+    noise_model: RigidBodyModel
+    physical_model: RigidBodyModel
 
 
 class PerturbedClosedLoop(ClosedLoop):
@@ -34,7 +44,7 @@ class PerturbedClosedLoop(ClosedLoop):
     evaluation : Evaluation
         Nominal design (controller).
     plant_payload : Payload
-        Payload of the simulated plant (e.g. :func:`~.uncertainty.perturbed_payload`).
+        Payload of the simulated plant (e.g. :func:`~casadi_codesign.payload.uncertainty.perturbed_payload`).
     """
 
     def __init__(self, evaluation: Evaluation, plant_payload):
@@ -52,7 +62,7 @@ class PerturbedClosedLoop(ClosedLoop):
                 if noise.disturbance == "physical"
                 else RigidBodyModel(payload, prob.module, prob.n_modules, "physical", prob.model.gravity)
             )
-            self._plants[key] = _Plant(noise, physical)
+            self._plants[key] = PerturbedPlant(noise, physical)
         return self._plants[key]
 
 
@@ -133,7 +143,7 @@ def robust_simulation_check(
     (the binding scenario), then uniform draws (``numpy.random.default_rng(seed)``).
     ``robust_design`` (a :class:`formulations.robust.RobustDesign`) skips the optimisation.
     """
-    from formulations.robust import solve_robust
+    from ..formulations.robust import solve_robust
 
     W = NOMINAL_INTENSITY if noise_intensity is None else float(noise_intensity)
     rd = robust_design or solve_robust(

@@ -5,11 +5,10 @@ import json
 import numpy as np
 import pytest
 
-import formulations
-from casadi_codesign import Problem, load_payload
-from casadi_codesign.cli import main
-from casadi_codesign.sizing import size
-from casadi_codesign.uncertainty import Uncertainty
+from casadi_codesign import Problem, formulations, load_payload
+from casadi_codesign.cli.main import main
+from casadi_codesign.payload.uncertainty import Uncertainty
+from casadi_codesign.study.sizing import size
 
 TARGET = 0.25  # panel-c: N = 2 misses it (0.2305), N = 3 meets it (0.3503)
 
@@ -144,7 +143,7 @@ def test_robust_size_is_below_nominal_size():
 
 def test_layout_capacity_hover_limit_is_the_thrust_limit_at_panel_a_corners():
     """Corners of panel A share the load equally: hover is lost when every rotor reaches u_h."""
-    from casadi_codesign.sizing import layout_capacity
+    from casadi_codesign.study.sizing import layout_capacity
 
     payload, _ = load_payload("panel-a")
     prob = Problem(payload, 4)

@@ -5,7 +5,7 @@ exactly.  An :class:`Uncertainty` describes what is known: the payload mass lies
 ``[lo, hi]`` kg, its centre of mass lies in a box or a disk (plan view, metres, about
 the nominal centre of mass) and its inertia about its own centre of mass is the
 nominal one times a factor in ``[lo, hi]``.  One point of that region is a
-:class:`Scenario`; :func:`perturbed_payload` turns it into a :class:`~.geometry.Payload`.
+:class:`Scenario`; :func:`perturbed_payload` turns it into a :class:`~casadi_codesign.payload.geometry.Payload`.
 
 Conventions
 -----------
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from .errors import ParameterError, PayloadFileError
+from ..errors import ParameterError, PayloadFileError
 from .geometry import Payload
 
 __all__ = [

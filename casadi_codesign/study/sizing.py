@@ -10,7 +10,7 @@ For every module count ``N`` (skipping counts that do not fit around the payload
 * ``hover_limit_mass``: the largest mass whose best layout can hover at all (margin 0:
   the hover thrust reaches a rotor limit), by the same bisection.
 
-With an :class:`~.uncertainty.Uncertainty` the margin is the worst case over the region
+With an :class:`~casadi_codesign.payload.uncertainty.Uncertainty` the margin is the worst case over the region
 (:mod:`formulations.robust`); while the mass is bisected the mass range scales with the
 mass (the relative uncertainty is kept), the centre-of-mass region stays in metres.
 
@@ -25,13 +25,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
-from .geometry import Payload
-from .pipeline import Problem
-from .uncertainty import Uncertainty
-from .vehicle import GRAVITY, ThrustModule
+from ..cost.problem import Problem
+from ..errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
+from ..payload.geometry import Payload
+from ..payload.uncertainty import Uncertainty
+from ..vehicle.thrust_module import GRAVITY, ThrustModule
 
-__all__ = ["SizingRow", "SizingResult", "size", "best_margin", "plot_sizing"]
+__all__ = ["SizingRow", "SizingResult", "size", "best_margin"]
 
 #: Default relative bracket width at which a mass bisection stops.
 MASS_TOLERANCE = 0.01
@@ -122,8 +122,8 @@ def best_margin(
     ``-inf`` with ``theta = None`` when no layout can hover.  ``options`` go to the
     formulation (nominal) and ``robust_options`` to :func:`formulations.robust.solve_robust`.
     """
-    import formulations
-    from formulations.robust import solve_robust
+    from .. import formulations
+    from ..formulations.robust import solve_robust
 
     try:
         if uncertainty is None:
@@ -351,50 +351,6 @@ def sizing_lines(result: SizingResult) -> list[str]:
     sm = result.smallest_modules
     lines.append(f"  smallest module count meeting the target: {sm if sm is not None else 'none in this range'}")
     return lines
-
-
-def plot_sizing(result: SizingResult, path) -> object:
-    """PNG: margin and max mass against the module count."""
-    from .plot import _pyplot, save_figure
-
-    plt = _pyplot()
-    rows = result.rows
-    n = [r.modules for r in rows]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
-    ax1.plot(n, [np.nan if r.margin is None else r.margin for r in rows], "o-", color="#1f5f8b", label="best margin")
-    ax1.axhline(result.target_margin, color="#b03a2e", ls="--", lw=1, label=f"target {result.target_margin:g}")
-    sm = result.smallest_modules
-    if sm is not None:
-        ax1.axvline(sm, color="#999999", lw=0.8, ls=":")
-    ax1.set_xlabel("modules N")
-    ax1.set_ylabel(f"margin [std. dev. at W = {result.noise_intensity:g}]")
-    ax1.set_title(("worst-case " if result.uncertainty is not None else "") + "saturation margin")
-    ax1.legend(fontsize=8)
-    ax2.plot(
-        n,
-        [np.nan if r.max_mass is None else r.max_mass for r in rows],
-        "s-",
-        color="#1f5f8b",
-        label="max mass (target margin)",
-    )
-    ax2.plot(
-        n,
-        [np.nan if r.hover_limit_mass is None else r.hover_limit_mass for r in rows],
-        "^--",
-        color="#7a7a7a",
-        label="hover limit (margin 0)",
-    )
-    ax2.axhline(result.payload_mass, color="#b03a2e", ls="--", lw=1, label=f"payload {result.payload_mass:g} kg")
-    ax2.set_xlabel("modules N")
-    ax2.set_ylabel("payload mass [kg]")
-    ax2.set_title("payload capacity")
-    ax2.legend(fontsize=8)
-    for ax in (ax1, ax2):
-        ax.set_xticks(n)
-        ax.grid(alpha=0.3)
-    fig.suptitle(f"{result.payload}: sizing", fontsize=10)
-    fig.tight_layout()
-    return save_figure(fig, path)
 
 
 __all__ += ["sizing_lines"]
