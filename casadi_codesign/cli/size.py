@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from .common import add_problem_options, build_problem, default_plot_path
 from .uncertainty import add_uncertainty_options, check_count
 
@@ -68,19 +70,17 @@ def cmd_size(args) -> int:
     from ..files import write_json_atomic
     from ..plots.sizing import plot_sizing
     from ..study.sizing import size, sizing_lines
-
-    args.modules = args.modules or 2  # the problem options only define the payload and module type here
     from .uncertainty import uncertainty_from_args
 
-    problem = _nominal_problem(args)
-    unc = uncertainty_from_args(args, problem)
+    payload, template = _template(args)
+    unc = uncertainty_from_args(args, SimpleNamespace(payload=payload))
     result = size(
-        problem.payload,
+        payload,
         args.target_margin,
         noise_intensity=args.noise_intensity,
         max_modules=args.max_modules,
         min_modules=args.min_modules,
-        problem_options=_problem_options(problem),
+        problem_options=_problem_options(template),
         formulation=args.formulation,
         starts=args.starts,
         seed=args.seed,
@@ -96,18 +96,22 @@ def cmd_size(args) -> int:
     print("\n".join(sizing_lines(result)))
     print(f"  time           {result.wall_time:.1f} s")
     if not args.no_plot:
-        print(f"  plot           {plot_sizing(result, args.plot or default_plot_path(f'{problem.payload.name}-size'))}")
+        print(f"  plot           {plot_sizing(result, args.plot or default_plot_path(f'{payload.name}-size'))}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, result.to_dict())}")
     return 0
 
 
-def _nominal_problem(args):
-    """The problem of the options, with a module count that fits (sizing tries its own counts)."""
-    from ..errors import InfeasibleHover
+def _template(args):
+    """The nominal payload, and a problem carrying every other option of the command line.
 
-    try:
-        return build_problem(args)
-    except InfeasibleHover:
-        args.modules = args.max_modules
-        return build_problem(args)
+    The template has 2 modules and a 1 g payload so that it can be built whatever the
+    payload's mass (sizing tries its own module counts and masses).
+    """
+    from types import SimpleNamespace
+
+    from ..payload.loading import load_payload
+
+    payload, _ = load_payload(args.payload, args.mass)
+    light = SimpleNamespace(**{**vars(args), "modules": 2, "mass": min(payload.mass, 1e-3)})
+    return payload, build_problem(light)
