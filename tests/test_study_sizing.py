@@ -10,7 +10,15 @@ from casadi_codesign.cli.main import main
 from casadi_codesign.payload.uncertainty import Uncertainty
 from casadi_codesign.study.sizing import size
 
-TARGET = 0.25  # panel-c: N = 2 misses it (0.2305), N = 3 meets it (0.3503)
+
+@pytest.fixture(scope="module")
+def target():
+    """A target margin between panel C's best 2-module and 3-module margins (whatever disturbance model).
+
+    Midway between the two best margins found by an independent search (Nelder-Mead, 2 starts).
+    """
+    payload, _ = load_payload("panel-c")
+    return 0.5 * (_best(payload, 2, starts=2) + _best(payload, 3, starts=2))
 
 
 def _strict_json(path):
@@ -26,7 +34,7 @@ def _best(payload, n, mass=None, starts=4):
     return formulations.solve(prob, "nelder-mead", starts=starts).margin
 
 
-def test_size_is_consistent_with_optimize_quick(tmp_path):
+def test_size_is_consistent_with_optimize_quick(tmp_path, target):
     """Default-run variant: Nelder-Mead sizing, coarse bisection, N = 3 checked against optimize."""
     out = tmp_path / "size.json"
     assert (
@@ -36,7 +44,7 @@ def test_size_is_consistent_with_optimize_quick(tmp_path):
                 "--payload",
                 "panel-c",
                 "--target-margin",
-                str(TARGET),
+                str(target),
                 "--max-modules",
                 "3",
                 "--formulation",
@@ -55,16 +63,16 @@ def test_size_is_consistent_with_optimize_quick(tmp_path):
     )
     d = _strict_json(out)
     rows = {r["modules"]: r for r in d["rows"]}
-    assert d["smallest_modules"] == 3 and rows[2]["margin"] < TARGET <= rows[3]["margin"]
+    assert d["smallest_modules"] == 3 and rows[2]["margin"] < target <= rows[3]["margin"]
     payload, _ = load_payload("panel-c")
-    assert _best(payload, 2, starts=2) < TARGET
+    assert _best(payload, 2, starts=2) < target
     lo, hi = rows[3]["max_mass_bracket"]
-    assert _best(payload, 3, lo, starts=2) >= TARGET * (1 - 1e-6)
-    assert _best(payload, 3, hi * 1.02, starts=2) < TARGET
+    assert _best(payload, 3, lo, starts=2) >= target * (1 - 1e-6)
+    assert _best(payload, 3, hi * 1.02, starts=2) < target
 
 
 @pytest.mark.slow
-def test_size_is_consistent_with_optimize(tmp_path):
+def test_size_is_consistent_with_optimize(tmp_path, target):
     out, png = tmp_path / "size.json", tmp_path / "size.png"
     assert (
         main(
@@ -73,7 +81,7 @@ def test_size_is_consistent_with_optimize(tmp_path):
                 "--payload",
                 "panel-c",
                 "--target-margin",
-                str(TARGET),
+                str(target),
                 "--max-modules",
                 "3",
                 "--starts",
@@ -97,7 +105,7 @@ def test_size_is_consistent_with_optimize(tmp_path):
     assert d["smallest_modules"] == 3
     payload, _ = load_payload("panel-c")
     # N - 1 modules below the target, N at or above it, by an independent search.
-    assert _best(payload, 2) < TARGET <= _best(payload, 3)
+    assert _best(payload, 2) < target <= _best(payload, 3)
     for n in (2, 3):
         row = rows[n]
         prob = Problem(payload, n)
@@ -105,8 +113,8 @@ def test_size_is_consistent_with_optimize(tmp_path):
         lo, hi = row["max_mass_bracket"]
         assert lo == row["max_mass"] and hi <= lo * 1.09
         # max_mass meets the target; a step above the bracket does not.
-        assert _best(payload, n, row["max_mass"]) >= TARGET * (1 - 1e-6)
-        assert _best(payload, n, hi * 1.02) < TARGET
+        assert _best(payload, n, row["max_mass"]) >= target * (1 - 1e-6)
+        assert _best(payload, n, hi * 1.02) < target
         assert row["hover_limit_mass"] > row["max_mass"]
     # N = 2 does not meet the target at the nominal mass, so its max mass is below it.
     assert rows[2]["max_mass"] < payload.mass < rows[3]["max_mass"]
@@ -129,12 +137,12 @@ def test_size_margin_scales_with_noise_intensity():
 
 
 @pytest.mark.slow
-def test_robust_size_is_below_nominal_size():
+def test_robust_size_is_below_nominal_size(target):
     payload, _ = load_payload("panel-c")
     unc = Uncertainty(mass=(0.8 * payload.mass, 1.2 * payload.mass), com_radius=0.05)
     kw = {"max_modules": 3, "mass_tolerance": 0.1, "starts": 1}
-    nominal = size(payload, TARGET, **kw)
-    robust = size(payload, TARGET, uncertainty=unc, robust_options={"refine": False}, **kw)
+    nominal = size(payload, target, **kw)
+    robust = size(payload, target, uncertainty=unc, robust_options={"refine": False}, **kw)
     for rn, rr in zip(nominal.rows, robust.rows):
         assert rr.margin <= rn.margin + 1e-9
         assert rr.max_mass <= rn.max_mass * 1.1
