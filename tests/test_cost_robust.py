@@ -311,3 +311,14 @@ def test_robust_simulation_check_reports_both_layouts(panel_problems):
     )
     assert all(0.0 <= r["saturation_fraction"] <= 1.0 for r in d["layouts"]["nominal"]["runs"])
     assert len(check_lines(check)) == 5
+
+
+def test_fixed_gain_steady_thrust_is_the_min_norm_hover_of_the_perturbed_payload(panel_problems):
+    """With R = r² I the gain's columns lie in the range of Mᵀ, so u_ss - ū is the min-norm correction."""
+    prob = panel_problems["panel-c"]
+    theta = prob.evenly_spaced() + 0.4
+    sc = Scenario(0.9, (-0.03, 0.04), 1.1)
+    unc = Uncertainty(mass=(0.7, 0.95), com_radius=0.05, inertia_scale=(1.0, 1.2))
+    fixed = ScenarioEvaluator(prob, unc, "fixed").evaluate(theta, sc)
+    hover, _ = Problem(perturbed_payload(prob.payload, sc), prob.n_modules).hover_thrust(theta)
+    np.testing.assert_allclose(fixed.thrust, hover, rtol=1e-9, atol=1e-12)
