@@ -5,7 +5,14 @@ pipeline (:class:`casadi_codesign.cost.derivatives.SensitivityCallback`: CasADi 
 the model, implicit differentiation through the Riccati and Lyapunov equations);
 ``ipopt-closed-form`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.  Both keep modules apart with the
 smooth constraints :math:`\|c_i(\theta) - c_j(\theta)\|^2 \ge \text{clearance}^2`
-for every pair (module centres ``c`` from ``problem.model.geometry``).
+for every pair (module centres ``c`` from ``problem.model.geometry``), and keep every
+module disk off the payload with one continuously differentiable constraint per
+(disk, outline edge) pair, squared point-to-segment distance ≥ (radius + gap)²
+(:func:`casadi_codesign.vehicle.keepout.keepout_constraints`; together they are
+equivalent to payload clearance ≥ 0).  IPOPT does not keep general constraints
+feasible along its path, and the keep-out splits each angle's circle into windows,
+so every local search keeps each angle in the window of its start
+(:class:`formulations.ipopt_starts._Windows`).
 
 ``ipopt-closed-form`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and
@@ -97,12 +104,16 @@ Kinks
     improves, repeated until none does.  The best converged point of the three wins.
 
 Multi-start and status
-    Starts are those of :mod:`formulations.nelder_mead` (evenly spaced, then seeded
-    uniform draws, canonical and distinct).  Every start's IPOPT ``return_status`` is
-    recorded; only ``Solve_Succeeded`` / ``Solved_To_Acceptable_Level`` starts count.
-    When none converges, the best spacing-feasible point is returned with a
-    ``RuntimeWarning`` and ``Design.status`` naming the statuses; when there is not
-    even a feasible point, :class:`~casadi_codesign.errors.SolverError` is raised.
+    Start 0 is the evenly spaced layout (or ``theta0``); every further start is the
+    best of ``screen`` (24) seeded uniform draws moved into the keep-out windows and
+    scored by the margin: a local search stays in the windows of its start, so the
+    starts choose which window combinations are searched.  Every start's IPOPT
+    ``return_status`` is recorded; only ``Solve_Succeeded`` /
+    ``Solved_To_Acceptable_Level`` starts count.  When none converges, the best
+    buildable point is returned with a ``RuntimeWarning`` and ``Design.status`` naming
+    the statuses; when no start reached a buildable point, the best one is returned
+    with status ``infeasible`` (:func:`casadi_codesign.cost.design.buildable_status`);
+    when not even one can hover, :class:`~casadi_codesign.errors.SolverError` is raised.
 """
 
 from __future__ import annotations

@@ -5,9 +5,23 @@ The objective is :math:`-\text{margin}(\theta)` evaluated through the
 backend; the best layout is re-evaluated with the paper's literal QP backend as a
 check).  Angles are unconstrained reals; the cost is :math:`2\pi`-periodic in each.
 
-Module spacing: overlapping modules (centres closer than ``problem.clearance``) are
-penalized by ``SPACING_PENALTY * problem.spacing_violation(theta)`` (an exact L1
-penalty), so the search returns layouts that respect the clearance.
+Keep-out: overlapping modules (centres closer than ``problem.clearance``) and module
+disks over the payload (payload clearance < 0, :mod:`casadi_codesign.vehicle.keepout`) are
+penalized by ``SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)`` (an
+exact L1 penalty in metres), so the search returns buildable layouts.  The buffer of
+20 nm puts the penalized optimum that far inside the constraints, so the simplex's
+final spread (``xatol`` 1e-7 rad moves a rotor by about 3e-8 m) cannot leave it
+outside the 10 nm tolerance of the exact check; it costs about 1e-8 in margin (the
+margin changes by under 1 per metre of clearance on the presets).  The returned layout
+is re-checked exactly (:class:`~casadi_codesign.cost.Design` reports ``infeasible``
+when no start found a buildable layout).
+
+Active keep-out: the simplex stalls where a module sits on the end of its keep-out
+window (the penalty's kink), short of the optimum by up to 1e-4 in margin.  A module's
+payload clearance depends on its own angle only, so after each search the modules on a
+window end are pinned there exactly (root of the clearance, ``scipy.optimize.brentq``)
+and the others are searched again by Nelder–Mead; the result is kept when the
+objective does not get worse.  Derivative-free throughout.
 
 Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
 cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
@@ -28,7 +42,6 @@ from casadi_codesign.cost.backends import DEFAULT_BACKEND, get_backend
 from casadi_codesign.cost.callbacks import CostCallback
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
-from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.threads import single_threaded_blas
 
@@ -43,6 +56,36 @@ _HOVER_PENALTY = 1e6
 #: the presets), so constrained optima of the penalized cost are those of the
 #: constrained problem.
 SPACING_PENALTY = 100.0
+#: Margin (m) by which the penalized search keeps inside the keep-out constraints.
+KEEPOUT_BUFFER = 2e-8
+
+
+def _pin_active_keepout(problem: Problem, theta: np.ndarray):
+    """Modules whose payload keep-out is active at ``theta``, and their exact boundary angles.
+
+    A module's payload clearance depends on its own angle only, so an active keep-out
+    pins that angle to a window end: found by bracketing a sign change of
+    ``clearance - KEEPOUT_BUFFER`` within 1e-4 rad and ``scipy.optimize.brentq``.
+    ``None`` when no module is on a boundary.
+    """
+
+    def g(phi):
+        return float(problem.single_module_clearance([phi])[1][0]) - KEEPOUT_BUFFER
+
+    idx, values = [], []
+    for i, a in enumerate(theta):
+        g0 = g(a)
+        if abs(g0) > 1e-6:
+            continue
+        for h in (1e-4, -1e-4):
+            gh = g(a + h)
+            if (gh < 0) != (g0 < 0):
+                idx.append(i)
+                values.append(scipy.optimize.brentq(g, a, a + h, xtol=1e-14, rtol=1e-15))
+                break
+    if not idx:
+        return None
+    return np.array(idx), np.array(values)
 
 
 def solve(
@@ -101,7 +144,7 @@ def solve(
         First start (default: evenly spaced).
     margin_function : callable, optional
         ``f(theta) -> margin`` searched instead of the problem's margin (e.g. the least
-        margin over payload scenarios); the spacing penalty is unchanged.  ``-inf``
+        margin over payload scenarios); the keep-out penalty is unchanged.  ``-inf``
         counts as a layout that cannot hover.
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
@@ -132,24 +175,21 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
 
     def objective(theta: np.ndarray) -> float:
         try:
-            terms = None if margin_function is not None else backend_impl.objective_terms(problem, theta)
             if margin_function is not None:
                 fast_calls[0] += 1
-                margin, spacing = float(margin_function(theta)), None
+                margin = float(margin_function(theta))
                 if not math.isfinite(margin):
                     return _HOVER_PENALTY
-            elif terms is not None:
+            elif (terms := backend_impl.objective_terms(problem, theta)) is not None:
                 fast_calls[0] += 1
-                margin, spacing = terms
+                margin = terms[0]
             else:
-                margin, spacing = float(cb(theta)[0]), None
+                margin = float(cb(theta)[0])
         except InfeasibleHover:
             return _HOVER_PENALTY
         if objective_wrapper is not None:
             return float(objective_wrapper(theta, margin))
-        if spacing is None:
-            spacing = problem.spacing_violation(theta)
-        return -margin + SPACING_PENALTY * spacing
+        return -margin + SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)
 
     results: list[StartResult] = []
     iterator = draw_starts(n, starts, rng, first)
@@ -157,13 +197,13 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
-    for theta0 in iterator:
-        before = n_evaluations()
-        x, best_fun, nit = theta0, math.inf, 0
+    def descend(fun, x0):
+        """Nelder–Mead from ``x0`` with fresh simplices while it improves: (x, f, iterations, last result)."""
+        x, best_fun, nit, dim = np.asarray(x0, dtype=float), math.inf, 0, len(x0)
         for _ in range(1 + restarts):
-            simplex = np.vstack([x, x + initial_step * np.eye(n)])
+            simplex = np.vstack([x, x + initial_step * np.eye(dim)])
             res = scipy.optimize.minimize(
-                objective,
+                fun,
                 x,
                 method="Nelder-Mead",
                 options={
@@ -171,7 +211,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                     "xatol": xatol,
                     "fatol": fatol,
                     "maxfev": budget,
-                    "adaptive": n >= 4,
+                    "adaptive": dim >= 4,
                 },
             )
             nit += int(res.nit)
@@ -180,6 +220,34 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 x, best_fun = res.x, float(res.fun)
             if not improved:
                 break
+        return x, best_fun, nit, res
+
+    for theta0 in iterator:
+        before = n_evaluations()
+        x, best_fun, nit, res = descend(objective, theta0)
+        pinned = _pin_active_keepout(problem, x)
+        if pinned is not None and len(pinned[0]) == n:
+            th = np.empty(n)
+            th[pinned[0]] = pinned[1]
+            fun_p = objective(th)
+            if fun_p <= best_fun:
+                x, best_fun = th, fun_p
+        elif pinned is not None:
+            # Modules on a keep-out boundary are pinned there exactly; the others are searched again.
+            idx, values = pinned
+            free = np.setdiff1d(np.arange(n), idx)
+
+            def reduced(z, idx=idx, values=values, free=free):
+                th = np.empty(n)
+                th[idx], th[free] = values, z
+                return objective(th)
+
+            z, fun_z, nit_z, res_z = descend(reduced, x[free])
+            nit += nit_z
+            if fun_z <= best_fun:
+                x = np.empty(n)
+                x[idx], x[free] = values, z
+                best_fun, res = fun_z, res_z
         res.x, res.nit = x, nit
         results.append(
             StartResult(
@@ -193,7 +261,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 message=str(res.message),
             )
         )
-    feasible = [r for r in results if problem.spacing_violation(r.theta) <= SPACING_TOLERANCE] or results
+    feasible = [r for r in results if problem.buildable(r.theta)] or results
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)

@@ -23,7 +23,7 @@ def register(sub) -> None:
         type=float,
         default=None,
         metavar="W",
-        help="disturbance intensity of the runs (default the simulator's nominal 0.01)",
+        help="disturbance intensity of the runs (default the nominal intensity of the disturbance model: 0.004 force/torque, 0.01 unit)",
     )
     c.add_argument("--starts", type=int, default=4, help="starts of both optimisations (default 4)")
     c.add_argument("--seed", type=int, default=0, help="seed of starts, payload samples and noise (default 0)")

@@ -29,9 +29,10 @@ def register(sub) -> None:
     s.add_argument(
         "--noise-intensity",
         type=float,
-        default=1.0,
+        default=None,
         metavar="W",
-        help="disturbance intensity W (W = w I; margins scale as 1/sqrt(W)); default 1",
+        help="disturbance intensity W (W = w I; margins scale as 1/sqrt(W)); default the nominal intensity of "
+        "the disturbance model (0.004 N²s and (N·m)²s force/torque, 0.01 unit)",
     )
     s.add_argument("--max-modules", type=int, default=8, metavar="K", help="largest module count tried (default 8)")
     s.add_argument("--min-modules", type=int, default=2, help="smallest module count tried (default 2)")
@@ -69,6 +70,7 @@ def _problem_options(problem) -> dict:
 def cmd_size(args) -> int:
     from ..files import write_json_atomic
     from ..plots.sizing import plot_sizing
+    from ..simulation.noise import nominal_intensity
     from ..study.sizing import size, sizing_lines
     from .uncertainty import uncertainty_from_args
 
@@ -77,7 +79,9 @@ def cmd_size(args) -> int:
     result = size(
         payload,
         args.target_margin,
-        noise_intensity=args.noise_intensity,
+        noise_intensity=args.noise_intensity
+        if args.noise_intensity is not None
+        else nominal_intensity(template.disturbance),
         max_modules=args.max_modules,
         min_modules=args.min_modules,
         problem_options=_problem_options(template),

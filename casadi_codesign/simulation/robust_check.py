@@ -21,7 +21,7 @@ from ..cost.problem import Evaluation, Problem
 from ..cost.robust import ScenarioEvaluator
 from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
 from ..vehicle.rigid_body import RigidBodyModel
-from .noise import NOMINAL_INTENSITY
+from .noise import nominal_intensity
 from .references import SimulationOptions
 from .simulators import ClosedLoop
 
@@ -145,7 +145,7 @@ def robust_simulation_check(
     """
     from ..formulations.robust import solve_robust
 
-    W = NOMINAL_INTENSITY if noise_intensity is None else float(noise_intensity)
+    W = nominal_intensity(problem.disturbance) if noise_intensity is None else float(noise_intensity)
     rd = robust_design or solve_robust(
         problem, uncertainty, gain, starts=starts, seed=seed, refine=refine, progress=progress
     )
