@@ -306,9 +306,9 @@ def test_robust_simulation_check_reports_both_layouts(panel_problems):
     # The first flown payload is the robust layout's binding scenario, predicted at its worst margin / sqrt(W).
     first = d["layouts"]["robust"]["runs"][0]
     assert first["mass"] == rd.robust_evaluation.worst.scenario.mass
-    assert abs(first["predicted_margin"] - rd.robust_evaluation.worst_margin / math.sqrt(0.01)) <= 1e-9 * abs(
-        first["predicted_margin"]
-    )
+    assert abs(
+        first["predicted_margin"] - rd.robust_evaluation.worst_margin / math.sqrt(check.noise_intensity)
+    ) <= 1e-9 * abs(first["predicted_margin"])
     assert all(0.0 <= r["saturation_fraction"] <= 1.0 for r in d["layouts"]["nominal"]["runs"])
     assert len(check_lines(check)) == 5
 
