@@ -121,4 +121,10 @@ def cmd_optimize_robust(args, problem) -> int:
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, rd.to_dict(matrices=True))}")
+    if not problem.buildable(rd.robust.theta):
+        import sys
+
+        print("casadi-codesign optimize: infeasible: no start found a buildable robust layout "
+              "(see the violations above)", file=sys.stderr)
+        return 1
     return 0
