@@ -19,8 +19,10 @@ Exchange method (scenario set grown from the worst case)
     worst case at the returned layout a lower bound; both are reported.  Round 0 starts
     from the nominal optimum and the set holds its binding scenario.
 
-The returned layout is the candidate (over every round, and the nominal optimum) with
-the largest worst case over the region, so the robust layout's worst case is never
+At the end every candidate (each round's layout, and the nominal optimum) is evaluated
+over the same scenarios: the corners, every scenario found binding anywhere in the search,
+and the local search from the worst of them.  The returned layout is the candidate with
+the largest worst case, so the robust layout's worst case is never
 below the nominal optimum's under the same uncertainty and the same search.
 """
 
@@ -157,8 +159,8 @@ def solve_robust(
     if nominal is None:
         nominal = nelder_mead.solve(problem, starts=starts, seed=seed, **nm)
 
-    def worst(theta):
-        return evaluator.worst_case(theta, refine=refine, samples=samples, seed=seed)
+    def worst(theta, extra=None):
+        return evaluator.worst_case(theta, refine=refine, samples=samples, seed=seed, extra=extra)
 
     nominal_wc = worst(nominal.theta)
     candidates = [(nominal, nominal_wc)]
@@ -185,7 +187,7 @@ def solve_robust(
             **nm,
         )
         set_value = margin_function(design.theta, scs)
-        wc = worst(design.theta)
+        wc = worst(design.theta, scs)
         candidates.append((design, wc))
         upper = min(upper, set_value)
         info.append(
@@ -203,6 +205,11 @@ def solve_robust(
             break
         scenario_set.append(wc.worst.scenario)
         theta_start = design.theta
+    # Every candidate's worst case over the same scenarios: corners, the search from the worst, and
+    # every scenario found binding anywhere (a local search over the region can miss one).
+    found = list({sc.key(): sc for sc in [*scenario_set, *(c[1].worst.scenario for c in candidates)]}.values())
+    candidates = [(d, worst(d.theta, found)) for d, _ in candidates]
+    nominal_wc = candidates[0][1]
     buildable = [c for c in candidates if _buildable(problem, c[0].theta)] or candidates
     best_design, best_wc = max(buildable, key=lambda c: c[1].worst_margin)
     best_wc.extras["nominal_optimum_worst_margin"] = (

@@ -310,7 +310,13 @@ class ScenarioEvaluator:
         return best
 
     def worst_case(
-        self, theta, refine: bool = True, samples: int = 0, seed: int = 0, dense_check: int = 0
+        self,
+        theta,
+        refine: bool = True,
+        samples: int = 0,
+        seed: int = 0,
+        dense_check: int = 0,
+        extra: list[Scenario] | None = None,
     ) -> RobustEvaluation:
         """Worst-case margin of ``theta`` over the region (module docstring).
 
@@ -327,6 +333,9 @@ class ScenarioEvaluator:
         dense_check : int
             Size of an independent random sample (seed ``seed + 1``) whose worst margin
             is reported next to the result, to show how close the search comes.
+        extra : list of Scenario, optional
+            Scenarios evaluated with the corners (e.g. those a robust search has found binding
+            elsewhere); the local search starts from the worst of all.
         """
         theta = self.problem.model.check_theta(theta)
         nominal = self.problem.evaluate(theta)
@@ -337,7 +346,7 @@ class ScenarioEvaluator:
         for sc in corners:
             results.setdefault(sc.key(), self.evaluate(theta, sc, nominal))
         corner_worst = min(results[sc.key()].margin for sc in corners)
-        for sc in unc.sample(pay, samples, rng):
+        for sc in [*unc.sample(pay, samples, rng), *(extra or [])]:
             results.setdefault(sc.key(), self.evaluate(theta, sc, nominal))
         worst = min(results.values(), key=lambda r: r.margin)
         n_refine = 0
