@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, build_problem, parse_theta, summary_lines
+from .common import add_problem_options, build_problem, check_outputs, parse_theta, summary_lines
 from .uncertainty import add_uncertainty_options
 
 
@@ -36,6 +36,7 @@ def cmd_evaluate(args) -> int:
     from ..plots.layout import plot_layout
     from .uncertainty import apply_com_offset, robust_evaluate, uncertainty_from_args
 
+    check_outputs(args, ("json", "plot"))
     problem = apply_com_offset(args, build_problem(args))
     uncertainty = uncertainty_from_args(args, problem)
     ev = problem.evaluate(parse_theta(args.theta), backend=args.backend if args.backend != "python" else "qp")
