@@ -27,7 +27,7 @@ import numpy as np
 
 from ..cost.problem import Problem
 from ..errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
-from ..payload.geometry import Payload
+from ..payload.geometry import PAYLOAD_MASS_RANGE, Payload
 from ..payload.uncertainty import Uncertainty
 from ..vehicle.thrust_module import GRAVITY, ThrustModule
 
@@ -289,7 +289,7 @@ def size(
 
         brackets = {}
         for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
-            lo, hi = mass_tolerance * payload.mass, capacity
+            lo, hi = max(PAYLOAD_MASS_RANGE[0], mass_tolerance * payload.mass), capacity
             theta_lo = theta
             if hi <= lo:
                 brackets[label] = (None, None)
@@ -390,7 +390,7 @@ def layout_capacity(
 
     out = {"capacity_mass": capacity, "nominal_margin": problem.evaluate(theta).margin_closed_form * scale}
     for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
-        lo, hi = mass_tolerance * problem.payload.mass, capacity
+        lo, hi = max(PAYLOAD_MASS_RANGE[0], mass_tolerance * problem.payload.mass), capacity
         if not margin(lo) >= level:
             out[label] = None
             continue
