@@ -7,7 +7,9 @@ controller the layout's gain ``K`` (H2 by default, or any gain such as the H∞ 
 .. math:: u_\text{cmd}(t_k) = \bar u - K\,(x(t_k) - x_\text{ref}(t_k)), \qquad
           u(t) = \operatorname{clip}(u_\text{cmd}(t_k), u_l, u_h),\; t \in [t_k, t_k + \Delta)
 
-(the yaw error is wrapped to :math:`(-\pi, \pi]`).  The command is computed at the
+(the yaw error is wrapped to :math:`(-\pi, \pi]`).  With integral action (``lqi``) the command
+is :math:`\bar u - K_x (x - x_\text{ref}) - K_i \xi`, :math:`\xi_{k+1} = \xi_k + \Delta E (x - x_\text{ref})(t_k)`
+on the position and yaw errors, held while a rotor is clipped (no wind-up).  The command is computed at the
 controller rate :math:`1/\Delta` and held (zero-order hold); every rotor is clipped to
 its thrust limits separately, and both the commanded and the applied thrusts are
 recorded.  Between controller instants the state is integrated with ``substeps``
@@ -62,7 +64,7 @@ import casadi as ca
 import numpy as np
 
 from ..checks import check_seed
-from ..control.lqr import closed_loop_covariance
+from ..control.lqr import closed_loop_covariance, integral_closed_loop
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX, RigidBodyModel, rotation_matrix
 from .arguments import finite_number
@@ -130,11 +132,14 @@ class SimulationResult:
     def _window(self, start_time: float) -> np.ndarray:
         return self.time >= start_time - 1e-12
 
-    def rmse(self, start_time: float = 0.0) -> dict:
-        """Root-mean-square error of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on."""
+    def rmse(self, start_time: float = 0.0, remove_mean: bool = False) -> dict:
+        """RMSE of x, y, z (m) and roll, pitch, yaw (rad) from ``start_time`` on; ``remove_mean``
+        subtracts each channel's mean error first (what is left once a constant offset is set aside)."""
         e = self.error[self._window(start_time)]
         if e.shape[0] == 0:
             return {k: float("nan") for k in RMSE_CHANNELS}
+        if remove_mean:
+            e = e - e.mean(axis=0)
         return {k: float(np.sqrt(np.mean(e[:, i] ** 2))) for k, i in RMSE_CHANNELS.items()}
 
     @property
@@ -231,33 +236,45 @@ class ClosedLoop:
     gain : ndarray (4N, 12), optional
         Feedback gain; defaults to the design's LQR (H2) gain.
     controller : str
-        Label of the gain in the results (``"h2"``, ``"hinf"``, ...).
+        Label of the gain in the results (``"lqr"``, ``"lqi"``, ``"hinf"``, ...).
+    integral : LQISolution, optional
+        Integral action (:func:`casadi_codesign.control.lqi_design_gain`), in place of ``gain``.
     """
 
-    def __init__(self, evaluation, gain: np.ndarray | None = None, controller: str | None = None):
+    def __init__(self, evaluation, gain=None, controller: str | None = None, integral=None):
         self.evaluation = evaluation
         self.problem = evaluation.problem
         self.theta = np.asarray(evaluation.theta, dtype=float)
         n_u = self.problem.n_inputs
+        if integral is not None and gain is not None:
+            raise ParameterError("give either a gain or an integral-action controller, not both")
+        gain = integral.K_state if integral is not None else gain
         K = evaluation.K if gain is None else np.asarray(gain, dtype=float)
         if K.shape != (n_u, NX) or not np.all(np.isfinite(K)):
             raise ParameterError(f"gain must be a finite {n_u}x{NX} matrix, got shape {K.shape}")
         self.K = K
-        self.controller = controller or ("h2" if gain is None else "custom")
+        self.integrated = () if integral is None else tuple(integral.integrated)
+        self.K_integral = np.zeros((n_u, 0)) if integral is None else np.asarray(integral.K_integral, dtype=float)
+        self.controller = controller or ("lqi" if integral is not None else "lqr" if gain is None else "custom")
         self.ubar = np.asarray(evaluation.ubar, dtype=float)
-        Af = evaluation.A - evaluation.B @ K
-        if np.max(np.linalg.eigvals(Af).real) >= 0:
+        self.augmented_gain = Ka = np.hstack([K, self.K_integral])
+        self.Af, self._Bd = integral_closed_loop(evaluation.A, evaluation.B, evaluation.Bd, K, self.K_integral, self.integrated)
+        if np.max(np.linalg.eigvals(self.Af).real) >= 0:
             raise ParameterError("the gain does not stabilize the linearised plant (max Re eig(A - B K) >= 0)")
-        self.Af = Af
-        #: Predicted closed-loop state covariance at unit intensity, and rotor σ (unit intensity).
-        self.S2_unit = closed_loop_covariance(Af, evaluation.Bd).S2
-        self.sigma_unit = np.sqrt(np.clip(np.diag(K @ self.S2_unit @ K.T), 0.0, None))
+        #: Predicted state covariance (12×12 plant block) and rotor σ at unit intensity.
+        S2a = closed_loop_covariance(self.Af, self._Bd).S2
+        self.S2_unit = S2a[:NX, :NX]
+        self.sigma_unit = np.sqrt(np.clip(np.diag(Ka @ S2a @ Ka.T), 0.0, None))
         self._plants: dict = {}
         self._steps: dict = {}
 
     def predicted_covariance(self, W) -> np.ndarray:
         """Stationary covariance of the linearised closed loop for intensity ``W`` (Lyapunov)."""
-        return closed_loop_covariance(self.Af, self.evaluation.Bd, intensity_matrix(W)).S2
+        return self.predicted_augmented_covariance(W)[:NX, :NX]
+
+    def predicted_augmented_covariance(self, W) -> np.ndarray:
+        """Stationary covariance of the plant state and the integrators, (12 + n_i) square (Lyapunov)."""
+        return closed_loop_covariance(self.Af, self._Bd, intensity_matrix(W)).S2
 
     def _plant(self, added: AddedMass | None) -> _Plant:
         key = None if added is None else (added.mass, added.position)
@@ -275,20 +292,23 @@ class ClosedLoop:
         return self._plants[key]
 
     def step_function(self, period: float, substeps: int, wind: Wind | None, added: AddedMass | None) -> ca.Function:
-        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period."""
+        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period
+        (``x`` followed by the integrator states with integral action)."""
         key = (period, substeps, wind, None if added is None else (added.mass, added.position))
         if key in self._steps:
             return self._steps[key]
         plant = self._plant(added)
         u_min, u_max = self.problem.u_min, self.problem.u_max
-        x = ca.SX.sym("x", NX)
+        n_i = len(self.integrated)
+        xa = ca.SX.sym("x", NX + n_i)
+        x, xi = xa[:NX], xa[NX:]
         x_ref = ca.SX.sym("x_ref", NX)
         noise = ca.SX.sym("noise", 6, substeps)
         v_wind = ca.SX.sym("v_wind", 3)
         err = x - x_ref
         yaw_err = ca.atan2(ca.sin(err[8]), ca.cos(err[8]))
         err = ca.vertcat(err[0:8], yaw_err, err[9:12])
-        u_cmd = ca.DM(self.ubar) - ca.mtimes(ca.DM(self.K), err)
+        u_cmd = ca.DM(self.ubar) - ca.mtimes(ca.DM(self.K), err) - ca.mtimes(ca.DM(self.K_integral), xi)
         u = ca.fmin(ca.fmax(u_cmd, u_min), u_max)
         theta = ca.DM(self.theta)
         zero6 = ca.DM.zeros(6)
@@ -312,8 +332,12 @@ class ClosedLoop:
             k3 = rhs(xs + 0.5 * h * k2, d)
             k4 = rhs(xs + h * k3, d)
             xs = xs + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if n_i:
+            clipped = ca.mmax(ca.fabs(u_cmd - u)) > 0
+            xi_next = ca.if_else(clipped, xi, xi + period * err[list(self.integrated)])
+            xs = ca.vertcat(xs, xi_next)
         fn = ca.Function(
-            "closed_loop_step", [x, x_ref, noise, v_wind], [xs, u_cmd, u],
+            "closed_loop_step", [xa, x_ref, noise, v_wind], [xs, u_cmd, u],
             ["x", "x_ref", "noise", "v_wind"], ["x_next", "u_cmd", "u"],
         )
         self._steps[key] = fn
@@ -341,11 +365,12 @@ class ClosedLoop:
         if opt.added_mass is not None:
             attach = min(n, int(math.ceil(opt.added_mass.time / dt - 1e-9)))
         x = ref[0].copy() if initial_state is None else np.asarray(initial_state, dtype=float).reshape(NX).copy()
+        x = np.concatenate([x, np.zeros(len(self.integrated))])  # integrators start at zero
         n_u = self.problem.n_inputs
         X = np.empty((n + 1, NX))
         Uc = np.empty((n, n_u))
         Ua = np.empty((n, n_u))
-        X[0] = x
+        X[0] = x[:NX]
         status, message, diverged_at = "ok", "", None
         done = 0
         bounds = [(0, attach), (attach, n)]
@@ -365,6 +390,7 @@ class ClosedLoop:
                     fn = self._accum(step, m)
                     Xn, Uc_m, Ua_m = fn(x, ref[k:k + m].T, noise[:, k * sub:(k + m) * sub], wind_v[k:k + m].T)
                     Xn, Uc_m, Ua_m = np.asarray(Xn).T, np.asarray(Uc_m).T, np.asarray(Ua_m).T
+                    Xa_last, Xn = Xn[-1], Xn[:, :NX]
                     bad, why = self._first_bad(Xn, ref[k + 1:k + m + 1], opt)
                     keep = m if bad is None else bad
                     X[k + 1:k + 1 + keep] = Xn[:keep]
@@ -381,7 +407,7 @@ class ClosedLoop:
                         message = f"{why} at t={diverged_at:.3f} s"
                     else:
                         done = k + m
-                        x = Xn[-1]
+                        x = Xa_last
                     if bar is not None:
                         bar.update(m)
                     k += m
