@@ -30,6 +30,16 @@ FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
 
 #: (page, text as written, text run in the default suite): long computations shortened.
 REDUCED = {
+    "robust.md": [
+        (
+            'solve_robust(problem, region, "fixed", starts=4)',
+            'solve_robust(problem, region, "fixed", starts=1, rounds=1, refine=False, max_evaluations=60)',
+        ),
+        (
+            "worst_case(problem.evenly_spaced())",
+            "worst_case(problem.evenly_spaced(), refine=False)",
+        ),
+    ],
     "README.md": [
         (
             'formulations.solve(problem, "nelder-mead", starts=8, seed=0)',
@@ -74,6 +84,7 @@ modules = [3, 4]
 
 #: casadi-codesign commands run (not only parsed) in the default suite: each takes seconds.
 RUN = {
+    "casadi-codesign evaluate --payload panel-a --theta 0.7854,2.3562,3.9270,5.4978 --mass 1.224 --com-offset=-0.035,0.035",
     "casadi-codesign evaluate --payload panel-b --theta 1.5708,3.4,6.02 --json eval.json",
     "casadi-codesign evaluate --payload panel-b --theta-deg 90,195,345",
     "casadi-codesign evaluate --design eval.json",  # the design file the line before in the same block wrote

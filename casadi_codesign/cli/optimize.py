@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from ..checks import check_output_file
 from ..errors import ParameterError
 from .common import (
@@ -14,6 +18,7 @@ from .common import (
     seed_arg,
     summary_lines,
 )
+from .uncertainty import add_uncertainty_options
 
 
 def register(sub) -> None:
@@ -43,6 +48,12 @@ def register(sub) -> None:
     o.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     o.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--robust", action="store_true",
+                   help="maximise the worst-case margin over the uncertain payload (nelder-mead) and report it "
+                        "next to the nominal optimum under the same uncertainty")
+    s.add_argument("--robust-rounds", type=count_arg, default=4,
+                   help="largest number of scenario-exchange rounds of --robust (default 4)")
+    add_uncertainty_options(p)
     p.set_defaults(func=cmd_optimize)
 
 
@@ -55,6 +66,8 @@ def cmd_optimize(args) -> int:
     if not args.no_plot and not args.plot:
         check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
+    if args.robust:
+        return cmd_optimize_robust(args, problem)
     budget = {}
     if args.budget is not None:
         if args.budget < 1:
@@ -83,5 +96,68 @@ def cmd_optimize(args) -> int:
 
         print(f"casadi-codesign optimize: {design.status}" + (f": {design.message}" if design.message else ""),
               file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_optimize_robust(args, problem) -> int:
+    """``optimize --robust``: robust and nominal optimum under the same uncertainty."""
+    from ..cost.robust import robust_summary_lines
+    from ..files import write_json_atomic
+    from ..formulations.robust import solve_robust
+    from ..plots.layout import plot_layout
+    from .uncertainty import check_count, uncertainty_from_args
+
+    unc = uncertainty_from_args(args, problem)
+    if unc is None:
+        raise ParameterError(
+            "--robust needs an uncertainty: --mass-range, --com-radius/--com-box, --inertia-scale, "
+            "or an [uncertainty] table in the payload TOML"
+        )
+    rd = solve_robust(
+        problem,
+        unc,
+        args.gain,
+        formulation=args.formulation,
+        starts=args.starts,
+        seed=args.seed,
+        rounds=args.robust_rounds,
+        refine=not args.no_refine,
+        samples=check_count("--scenario-samples", args.scenario_samples),
+        progress=not args.quiet,
+    )
+    lines = summary_lines(
+        rd.robust.evaluation,
+        f"robust layout ({rd.robust.formulation}, {args.starts} starts, seed {args.seed}, {args.gain} gain)",
+    )
+    lines += robust_summary_lines(rd.robust_evaluation, "  robust layout under the uncertain payload")
+    lines.append("  nominal optimum angles [deg] " + ", ".join(f"{a:.2f}" for a in np.degrees(rd.nominal.theta)))
+    lines += robust_summary_lines(rd.nominal_evaluation, "  nominal optimum under the same uncertain payload")
+
+    def fmt(m):
+        return f"{m:.6f}" if math.isfinite(m) else "-inf"
+
+    r, n = rd.robust_evaluation, rd.nominal_evaluation
+    lines.append(
+        f"  trade-off      robust layout: nominal {fmt(r.nominal_margin)}, worst {fmt(r.worst_margin)}; "
+        f"nominal optimum: nominal {fmt(n.nominal_margin)}, worst {fmt(n.worst_margin)}"
+    )
+    lines.append(
+        f"  exchange       {len(rd.rounds)} round(s), scenario-set bound {fmt(rd.upper_bound)}, "
+        f"{'converged' if rd.converged else 'NOT converged (raise --robust-rounds)'}, {rd.wall_time:.1f} s"
+    )
+    print("\n".join(lines))
+    if not args.no_plot:
+        path = plot_layout(
+            rd.robust.evaluation, args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
+        )
+        print(f"  layout plot    {path}")
+    if args.json:
+        print(f"  json           {write_json_atomic(args.json, rd.to_dict(matrices=True))}")
+    if not problem.buildable(rd.robust.theta):
+        import sys
+
+        print("casadi-codesign optimize: infeasible: no start found a buildable robust layout "
+              "(see the violations above)", file=sys.stderr)
         return 1
     return 0
