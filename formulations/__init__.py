@@ -13,15 +13,16 @@ from collections.abc import Callable
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.pipeline import Design, Problem
 
-from . import ipopt_epigraph, nelder_mead
+from . import ipopt_epigraph, ipopt_symbolic, nelder_mead
 
-__all__ = ["FORMULATIONS", "solve", "names"]
+__all__ = ["FORMULATIONS", "solve", "names", "path_of"]
 
 #: Formulations by name.
 FORMULATIONS: dict[str, Callable[..., Design]] = {
     "nelder-mead": nelder_mead.solve,
-    "ipopt-closed-form": ipopt_epigraph.solve_closed_form,
+    "ipopt-closed-form": ipopt_symbolic.solve,
     "ipopt-kkt": ipopt_epigraph.solve_kkt,
+    "ipopt-closed-form-callback": ipopt_epigraph.solve_closed_form,
 }
 
 DEFAULT = "nelder-mead"
@@ -29,6 +30,25 @@ DEFAULT = "nelder-mead"
 
 def names() -> list[str]:
     return list(FORMULATIONS)
+
+
+#: How values and derivatives are computed, per cost backend of a Python-loop formulation.
+_BACKEND_PATHS = {"python": "python (scipy)", "qp": "python (scipy + QPs)", "casadi": "interpreted CasADi",
+                  "c": "generated C"}
+
+
+def path_of(design: Design) -> str:
+    """The path a design's formulation really used for values and derivatives.
+
+    ``ipopt-closed-form`` records it (generated C or interpreted CasADi); the callback
+    formulations evaluate the scipy pipeline in Python callbacks; Nelder–Mead calls
+    its cost backend.
+    """
+    if "path" in design.extras:
+        return str(design.extras["path"])
+    if design.formulation.startswith("ipopt"):
+        return "python callback"
+    return _BACKEND_PATHS.get(design.backend, design.backend)
 
 
 def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:

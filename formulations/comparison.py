@@ -23,7 +23,7 @@ from casadi_codesign.errors import CodesignError
 from casadi_codesign.pipeline import COST_BACKENDS, Design, Problem
 from casadi_codesign.threads import single_threaded_blas
 
-from . import FORMULATIONS, solve
+from . import FORMULATIONS, path_of, solve
 
 __all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff"]
 
@@ -83,6 +83,7 @@ class FormulationRun:
             "theta_deg": None if d is None else np.degrees(d.theta).tolist(),
             "evaluations": None if d is None else d.evaluations,
             "wall_time": self.wall_time,
+            "path": None if d is None else path_of(d),
             "status": self.status,
             "spacing_violation": None if d is None else d.problem.spacing_violation(d.theta),
             "module_centres": None if d is None else d.evaluation.module_centres[:2].T.tolist(),
@@ -134,17 +135,18 @@ class Comparison:
         }
 
     def table(self) -> str:
-        head = f"{'formulation':<18} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  status / θ [deg]"
+        head = (f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  "
+                f"{'path':<20} status / θ [deg]")
         lines = [head, "-" * len(head)]
         for r in self.runs:
             d = r.design
             theta = "" if d is None else ", ".join(f"{a:.3f}" for a in np.degrees(d.theta))
             lines.append(
-                f"{r.formulation:<18} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
-                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {r.status}"
+                f"{r.formulation:<26} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
+                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {'' if d is None else path_of(d):<20} {r.status}"
             )
             if theta:
-                lines.append(f"{'':<18}   θ = [{theta}]")
+                lines.append(f"{'':<26}   θ = [{theta}]")
         verdict = "YES" if self.agree else "NO"
         lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
                      f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(COST_BACKENDS))} within {BACKEND_RTOL:g} "

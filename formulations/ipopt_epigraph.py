@@ -3,11 +3,14 @@ r"""Gradient-based formulations: IPOPT on the epigraph of the saturation margin.
 Both maximize ``t`` over the layout θ and ``t`` with exact first derivatives of the
 pipeline (:class:`casadi_codesign.derivatives.SensitivityCallback`: CasADi AD through
 the model, implicit differentiation through the Riccati and Lyapunov equations);
-``ipopt-closed-form`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.  Both keep modules apart with the
+``ipopt-closed-form-callback`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.
+(``ipopt-closed-form`` is the same reduced epigraph as one CasADi graph with generated C,
+:mod:`formulations.ipopt_symbolic`, cross-checked by this callback version.)  Both keep
+modules apart with the
 smooth constraints :math:`\|c_i(\theta) - c_j(\theta)\|^2 \ge \text{clearance}^2`
 for every pair (module centres ``c`` from ``problem.model.geometry``).
 
-``ipopt-closed-form`` (reduced epigraph)
+``ipopt-closed-form-callback`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and
     :math:`t\,\sigma_k(\theta) \le u_h - \bar u_k(\theta)` for every rotor ``k``: 8N
     smooth constraints whose minimum over ``j`` is the closed-form margin
@@ -211,7 +214,7 @@ class _Builder:
 
 
 class _ClosedForm(_Builder):
-    name = "ipopt-closed-form"
+    name = "ipopt-closed-form-callback"
 
     def build(self, second_order=None):
         n = self.problem.n_modules
@@ -336,7 +339,7 @@ class _KKT(_Builder):
         return float(np.sqrt(max(q[j], 0.0))), gap
 
 
-_BUILDERS = {"ipopt-closed-form": _ClosedForm, "ipopt-kkt": _KKT}
+_BUILDERS = {"ipopt-closed-form-callback": _ClosedForm, "ipopt-kkt": _KKT}
 
 
 def _solve(kind: str, problem: Problem, **options) -> Design:
@@ -389,16 +392,24 @@ def _solve_starts(
     ipopt_options: dict | None = None,
     progress: bool = False,
     check_backend: str | None = "qp",
+    builder_factory=None,
 ) -> Design:
     _check_options(starts, max_iter, ipopt_options)
     t_start = time.perf_counter()
     n = problem.n_modules
-    engine = SensitivityEngine(problem)
-    builder = _BUILDERS[kind](problem, engine)
+    if builder_factory is None:
+        builder = _BUILDERS[kind](problem, SensitivityEngine(problem))
+    else:
+        builder = builder_factory(problem)  # brings its own engine and solver (ipopt_symbolic)
+    engine = builder.engine
     w, f, g, lbg, ubg, lbw, ubw = builder.build()
     try:
-        solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g},
-                           _nlp_options(max_iter, ipopt_options, builder.ipopt_defaults))
+        nlp_opts = _nlp_options(max_iter, ipopt_options, builder.ipopt_defaults)
+        make_solver = getattr(builder, "make_solver", None)
+        if make_solver is not None:
+            solver = make_solver(kind.replace("-", "_"), nlp_opts)
+        else:
+            solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g}, nlp_opts)
     except RuntimeError as exc:
         raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
     cells = _Cells(problem)
@@ -626,7 +637,7 @@ def solve_closed_form(problem: Problem, **options) -> Design:
     ``progress``, ``check_backend`` ("qp": backend re-evaluating the result),
     ``backend`` (recorded; the NLP always uses the exact derivative engine).
     """
-    return _solve("ipopt-closed-form", problem, **options)
+    return _solve("ipopt-closed-form-callback", problem, **options)
 
 
 def solve_kkt(problem: Problem, **options) -> Design:
@@ -635,3 +646,4 @@ def solve_kkt(problem: Problem, **options) -> Design:
     Options as :func:`solve_closed_form`.
     """
     return _solve("ipopt-kkt", problem, **options)
+

@@ -1,0 +1,121 @@
+"""The symbolic ``ipopt-closed-form``: derivatives against finite differences, agreement with the callback version."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import formulations
+from casadi_codesign import Problem, load_payload
+from casadi_codesign.codegen import CodegenOptions
+from formulations import ipopt_symbolic
+from formulations.comparison import MARGIN_RTOL, rel_diff
+from formulations.ipopt_epigraph import SPACING_TOL
+from tests._polygons import away_from_vertices, random_polygon
+
+
+def _fd_jacobian(fn, x, h=1e-6):
+    cols = []
+    for e in np.eye(x.size):
+        cols.append((fn(x + h * e, []).full() - fn(x - h * e, []).full()).ravel() / (2 * h))
+    return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("form", ipopt_symbolic.ROW_FORMS)
+def test_constraint_jacobian_matches_finite_differences(form):
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    nlp = ipopt_symbolic.SymbolicNLP(problem, form=form)
+    theta = problem.evenly_spaced() + np.array([0.05, -0.1, 0.2])
+    assert away_from_vertices(payload, theta, gap=1e-2)
+    x = np.r_[theta, 0.2]
+    g, jac = (z.full() for z in nlp.functions["nlp_jac_g"](x, []))
+    assert np.allclose(g.ravel(), nlp.functions["nlp_g"](x, []).full().ravel(), rtol=0, atol=1e-13)
+    fd = _fd_jacobian(nlp.functions["nlp_g"], x)
+    scale = np.abs(jac).max()
+    assert np.abs(jac - fd).max() <= 1e-6 * scale
+    # The Lagrangian gradient (used by nlpsol for the final multipliers) is Jᵀλ - e_t.
+    lam = np.random.default_rng(0).normal(size=g.size)
+    grad = nlp.functions["nlp_grad"](x, [], 1.0, lam)[2].full().ravel()
+    assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
+
+
+def test_graph_margin_and_residuals_match_the_scipy_pipeline():
+    payload = random_polygon(np.random.default_rng(3))
+    problem = Problem(payload, 3)
+    nlp = ipopt_symbolic.SymbolicNLP(problem)
+    theta = np.array([0.3, 2.4, 4.4])
+    vals = nlp.check_at(theta)
+    ref = problem.evaluate(theta).margin
+    assert abs(vals["margin"] - ref) <= 1e-9 * abs(ref)
+    assert vals["care_residual"] <= 1e-9 and vals["lyapunov_residual"] <= 1e-9
+
+
+def _agree(problem, starts, seed):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        sym = formulations.solve(
+            problem, "ipopt-closed-form", starts=starts, seed=seed, backend="casadi", check_backend="python"
+        )
+        cb = formulations.solve(problem, "ipopt-closed-form-callback", starts=starts, seed=seed, check_backend="python")
+    assert sym.status.startswith("ok") and cb.status.startswith("ok")
+    assert sym.extras["path"] == "interpreted CasADi"
+    assert formulations.path_of(cb) == "python callback"
+    check = sym.extras["fixed_iteration_check"]
+    assert check["ok"] and check["resolved_with"] is None
+    assert check["margin_relative_difference"] <= ipopt_symbolic.CHECK_TOLERANCE
+    assert problem.spacing_violation(sym.theta) <= SPACING_TOL
+    # The returned margin is the scipy pipeline's at θ*, independent of the NLP graph.
+    assert rel_diff([sym.margin, cb.margin]) <= MARGIN_RTOL, (sym.margin, cb.margin)
+    return sym
+
+
+@pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
+def test_symbolic_and_callback_agree_on_presets(name):
+    payload, n = load_payload(name)
+    _agree(Problem(payload, n), starts=2, seed=0)
+
+
+def test_symbolic_and_callback_agree_on_a_random_polygon():
+    payload = random_polygon(np.random.default_rng(7))
+    _agree(Problem(payload, 3), starts=3, seed=1)
+
+
+def test_non_converged_doubling_is_caught():
+    """One doubling step is far from converged: the check at the optimum must catch it and re-solve."""
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    crude = CodegenOptions(riccati_iterations=1, lyapunov_iterations=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the engine's scipy fallback warns
+        d = formulations.solve(
+            problem, "ipopt-closed-form", starts=1, backend="casadi", codegen_options=crude, check_backend="python"
+        )
+    check = d.extras["fixed_iteration_check"]
+    assert not check["ok"]
+    assert check["resolved_with"] == "ipopt-closed-form-callback"
+    assert check["care_residual"] > crude.tolerance
+    assert "fixed-iteration check failed" in d.status
+    ref = formulations.solve(problem, "ipopt-closed-form-callback", starts=1, check_backend="python")
+    assert rel_diff([d.margin, ref.margin]) <= MARGIN_RTOL
+
+
+def test_generated_c_nlp_is_cached_and_agrees(tmp_path):
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    opts = CodegenOptions(compiler_flags=("-O0",))
+    before = ipopt_symbolic.NLP_COMPILE_COUNT
+    d1 = formulations.solve(
+        problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+    )
+    d2 = formulations.solve(
+        problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+    )
+    assert ipopt_symbolic.NLP_COMPILE_COUNT == before + 1
+    assert d1.extras["path"] == "generated C" and not d1.extras["nlp_library"]["reused"]
+    assert d2.extras["nlp_library"]["reused"]
+    interp = formulations.solve(problem, "ipopt-closed-form", starts=1, backend="casadi", check_backend="python")
+    assert np.allclose(d1.theta, interp.theta, atol=1e-7)
+    assert rel_diff([d1.margin, interp.margin]) <= 1e-9
