@@ -65,7 +65,7 @@ from casadi_codesign.io import atomic_write_bytes, write_json_atomic
 __all__ = ["SymbolicNLP", "build_closed_form_nlp", "nlp_library", "CHECK_TOLERANCE", "NLP_FORMAT"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key).
-NLP_FORMAT = 1
+NLP_FORMAT = 2
 
 #: Forms of the margin rows: ``"sqrt"`` ``s − tσ ≥ 0`` (8N rows; σ > 0 whenever the
 #: disturbance reaches every rotor), ``"squared"`` ``s ≥ 0, s² − t²σ² ≥ 0`` (16N rows, no root).
@@ -93,13 +93,16 @@ def _smith(k, Mg, phis, W, gamma: float, transpose: bool):
 
 
 def _front_with_jacobians(problem) -> ca.Function:
-    """θ → A, G, B, ū, C = B_d B_dᵀ, hover residual and the Jacobians of A, G, B, ū, C in θ (SX)."""
+    """θ → A, G, B, ū, C = B_d B_dᵀ, hover residual and the Jacobians of A, B, ū, C in θ (SX).
+
+    The Jacobian of ``G = B Bᵀ / r²`` is formed from that of ``B`` by the caller (a third of
+    the generated code otherwise).
+    """
     theta = ca.SX.sym("theta", problem.n_modules)
     A, G, Bd, B, ubar, hover = codegen._problem_sx(problem)(theta)
     C = ca.mtimes(Bd, Bd.T)
-    outs = [A, G, B, ubar, C]
-    jacs = [ca.jacobian(ca.vec(z), theta) for z in outs]
-    return ca.Function("front_jac", [theta], [*outs, hover, *jacs])
+    jacs = [ca.jacobian(ca.vec(z), theta) for z in (A, B, ubar, C)]
+    return ca.Function("front_jac", [theta], [A, G, B, ubar, C, hover, *jacs])
 
 
 class SymbolicNLP:
@@ -153,7 +156,8 @@ class SymbolicNLP:
         x = ca.MX.sym("x", n + 1)
         p = ca.MX.sym("p", 0, 1)
         theta, t = x[:n], x[n]
-        A, G, B, ubar, C, hover, JA, JG, JB, Ju, JC = fj(theta)
+        A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
+        r2 = problem.weights.input ** 2
         X, care = codegen._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
         Af = A - k["mm"](G, X)
         Mg = k["solve"](Af - gamma * eye, eye)
@@ -188,8 +192,9 @@ class SymbolicNLP:
         dsig2 = []
         for i in range(n):
             dA = ca.reshape(JA[:, i], nx, nx)
-            dG = ca.reshape(JG[:, i], nx, nx)
             dB = ca.reshape(JB[:, i], nx, m)
+            dBBt = ca.mtimes(dB, B.T)
+            dG = (dBBt + dBBt.T) / r2
             dC = ca.reshape(JC[:, i], nx, nx)
             dAtX = k["mtm"](dA, X)
             dR1 = dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG, X))
@@ -569,10 +574,11 @@ def solve(
 
     Parameters
     ----------
-    backend : {"c", "casadi"} or any cost backend name
-        ``"casadi"``: the graph on CasADi's virtual machine; anything else: generated C
-        (interpreted CasADi when no C compiler is found; ``Design.extras["path"]`` says
-        which ran).
+    backend : str
+        ``"c"``: generated C (compiled on first use, then cached; interpreted CasADi when no
+        C compiler is found); any other cost backend (``"casadi"``, ``"python"``, ``"qp"``):
+        the same graph on CasADi's virtual machine, nothing compiled.
+        ``Design.extras["path"]`` says which ran.
     form : {"sqrt", "squared"}
         Form of the margin rows (:data:`ROW_FORMS`).
     codegen_options : CodegenOptions, optional
@@ -596,7 +602,7 @@ def solve(
 
     from .ipopt_epigraph import _solve_starts, solve_closed_form
 
-    path = "casadi" if backend == "casadi" else "c"
+    path = "c" if backend == "c" else "casadi"
     t0 = time.perf_counter()
     builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
     with single_threaded_blas():

@@ -14,7 +14,7 @@ from formulations.comparison import BACKEND_RTOL, MARGIN_RTOL, compare_formulati
 from formulations.ipopt_epigraph import SPACING_TOL
 from tests._polygons import random_polygon
 
-ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt")
+ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback")
 
 
 def _check_comparison(comp):
@@ -105,7 +105,7 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
 def test_bad_options_are_refused():
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
-    for name in ("ipopt-closed-form", "ipopt-kkt"):
+    for name in ("ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback"):
         with pytest.raises(ParameterError, match="starts"):
             formulations.solve(problem, name, starts=0)
         with pytest.raises(ParameterError, match="max_iter"):
