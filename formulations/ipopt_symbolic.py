@@ -62,7 +62,15 @@ from casadi_codesign import codegen
 from casadi_codesign.errors import BackendError, ParameterError
 from casadi_codesign.io import atomic_write_bytes, write_json_atomic
 
-__all__ = ["SymbolicNLP", "build_closed_form_nlp", "nlp_library", "CHECK_TOLERANCE", "NLP_FORMAT"]
+__all__ = [
+    "SymbolicNLP",
+    "build_closed_form_nlp",
+    "nlp_library",
+    "nlp_compiler_flags",
+    "solve",
+    "CHECK_TOLERANCE",
+    "NLP_FORMAT",
+]
 
 #: Bump when the generated NLP changes meaning (part of the cache key).
 NLP_FORMAT = 2
@@ -157,7 +165,7 @@ class SymbolicNLP:
         p = ca.MX.sym("p", 0, 1)
         theta, t = x[:n], x[n]
         A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
-        r2 = problem.weights.input ** 2
+        r2 = problem.weights.input**2
         X, care = codegen._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
         Af = A - k["mm"](G, X)
         Mg = k["solve"](Af - gamma * eye, eye)
@@ -277,13 +285,28 @@ def build_closed_form_nlp(problem, options: codegen.CodegenOptions | None = None
 IPOPT_OPTIONS = {"hessian_approximation": "limited-memory"}
 
 
+def nlp_compiler_flags(options: codegen.CodegenOptions) -> tuple:
+    """Compiler flags of the NLP library: the cost's, with ``-O3`` lowered to ``-O1``.
+
+    Measured on panel-a: ``-O1`` compiles about 4× faster than ``-O3`` (10 s against 47 s on a
+    loaded 2-core machine) and the 16-start solve is about 5 % slower, since IPOPT's own
+    work dominates; build time counts against the first run of a command.
+    """
+    return tuple("-O1" if f == "-O3" else f for f in options.compiler_flags)
+
+
 def _nlp_key(problem, options: codegen.CodegenOptions, formulation: str, form: str) -> str:
     import hashlib
 
     base = codegen.problem_hash(problem, options)
-    text = json.dumps(
-        {"cost": base, "formulation": formulation, "form": form, "nlp_format": NLP_FORMAT}, sort_keys=True
-    )
+    key = {
+        "cost": base,
+        "formulation": formulation,
+        "form": form,
+        "nlp_format": NLP_FORMAT,
+        "flags": nlp_compiler_flags(options),
+    }
+    text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -355,7 +378,7 @@ def nlp_library(
     }
     write_json_atomic(meta_path, meta)
     tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
-    cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(tmp_lib), str(source), "-lm"]
+    cmd = [compiler, "-shared", "-fPIC", *nlp_compiler_flags(opts), "-o", str(tmp_lib), str(source), "-lm"]
     t1 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True)
