@@ -164,10 +164,11 @@ def run_benchmark(
         payload_opt, n_opt = load_payload("panel-a")
         problem = Problem(payload_opt, n_opt)
         opt_backends = [b for b in (("c",) if quick else ("c", "casadi", "python")) if b in backends]
+        report["optimization_reference"] = _scipy_evaluation_seconds(problem)
         for name in formulations.names():
             if quick and name in SLOW_FORMULATIONS:
                 continue
-            for b in (opt_backends[:1] if name in SLOW_FORMULATIONS else opt_backends):
+            for b in _formulation_backends(name, opt_backends):
                 if bar is not None:
                     bar.set_postfix_str(f"{name} {b}")
                 report["optimization"].append(_optimize_row(problem, name, b, seed))
@@ -182,6 +183,30 @@ def run_benchmark(
 #: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt: ~4 min, 56k
 #: evaluations): left out of ``--quick`` and run on the first backend only otherwise.
 SLOW_FORMULATIONS = ("ipopt-kkt",)
+
+
+#: Cost backends on which each formulation's rows are measured (the symbolic IPOPT NLP runs
+#: on generated C or interpreted CasADi; the callback formulation always evaluates the
+#: scipy pipeline, whatever backend is named, so it gets one row).
+def _formulation_backends(name: str, opt_backends: list[str]) -> list[str]:
+    if name in SLOW_FORMULATIONS:
+        return opt_backends[:1]
+    if name == "ipopt-closed-form":
+        return [b for b in opt_backends if b in ("c", "casadi")]
+    if name == "ipopt-closed-form-callback":
+        return ["python"]
+    return opt_backends
+
+
+def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
+    """Seconds per single evaluation of the scipy (``python``) cost at the evenly spaced layout."""
+    th = problem.evenly_spaced()
+    problem.cost(th, "python")
+    calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_seconds or calls < 5:
+        problem.cost(th, "python")
+        calls += 1
+    return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
@@ -209,7 +234,15 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
         "best_margin_qp": design.evaluation.margin_qp,
         "theta": design.theta.tolist(),
         "fallbacks": (cc.fallbacks - before) if cc else None,
+        "path": formulations.path_of(design),
     })
+    if "fixed_iteration_check" in design.extras:
+        chk = design.extras["fixed_iteration_check"]
+        row["fixed_iteration_check"] = {k: chk[k] for k in ("ok", "margin_relative_difference", "care_residual",
+                                                           "lyapunov_residual", "resolved_with")}
+        lib = design.extras.get("nlp_library")
+        row["nlp_build_seconds"] = None if lib is None or lib["reused"] else (
+            lib["generate_seconds"] + lib["compile_seconds"])
     return row
 
 
@@ -238,13 +271,33 @@ def evaluate_targets(report: dict) -> list[dict]:
             and "optimizer_seconds" in r]
     t.append({"target": "panel-a, 16 Nelder-Mead starts on C: optimizer time under 1 s",
               "value": rows[0]["optimizer_seconds"] if rows else None, "threshold": 1.0, "below": True})
+    ref = report.get("optimization_reference", {}).get("python_seconds_per_evaluation")
+    done = [r for r in report["optimization"] if "optimizer_seconds" in r and r.get("status", "").startswith("ok")]
+    sym = [r for r in done if r["formulation"] == "ipopt-closed-form" and r.get("path") == "generated C"]
+    t.append({"target": "panel-a, 16 starts, ipopt-closed-form on generated C: optimizer time in single scipy "
+                        "evaluations at most 150",
+              "value": sym[0]["optimizer_seconds"] / ref if sym and ref else None, "threshold": 150.0,
+              "below_or_equal": True,
+              "absolute": {"optimizer_seconds": sym[0]["optimizer_seconds"] if sym else None,
+                           "python_seconds_per_evaluation": ref}})
+    others = [r["best_margin"] for r in done if r["formulation"] != "ipopt-closed-form"]
+    best_other = max(others) if others else None
+    t.append({"target": "ipopt-closed-form on generated C reaches the best margin of every other formulation "
+                        "within 1e-6 relative (value: its shortfall, relative)",
+              "value": (best_other - sym[0]["best_margin"]) / abs(best_other) if sym and best_other else None,
+              "threshold": 1e-6, "below_or_equal": True})
     for b in ("python", "c"):
         v4, v64 = get(b, 4), get(b, 64)
         t.append({"target": f"{b} at N=64 under 3x its time at N=4", "value": (v64 / v4) if v4 and v64 else None,
                   "threshold": 3.0, "below": True})
     for row in t:
         v = row["value"]
-        row["met"] = None if v is None else (v < row["threshold"] if row.get("below") else v >= row["threshold"])
+        if v is None:
+            row["met"] = None
+        elif row.get("below_or_equal"):
+            row["met"] = bool(v <= row["threshold"])
+        else:
+            row["met"] = bool(v < row["threshold"] if row.get("below") else v >= row["threshold"])
     return t
 
 
@@ -276,15 +329,19 @@ def markdown(report: dict) -> str:
         lines.append(f"| {n} | " + " | ".join(cells) + " | " + " | ".join(rat) + " |")
     if report["optimization"]:
         lines += ["", "## Whole optimizations (panel-a, 16 starts)", "",
-                  "| formulation | backend | optimizer time | wall time | evaluations | per evaluation | best margin "
-                  "| fallbacks |", "|---|---|---|---|---|---|---|---|"]
+                  f"Reference: one scipy (`python`) cost evaluation on panel-a takes "
+                  f"{_fmt_seconds(report.get('optimization_reference', {}).get('python_seconds_per_evaluation'))} "
+                  "in this run; `path` is what computed values and derivatives.", "",
+                  "| formulation | backend | path | optimizer time | wall time | evaluations | per evaluation "
+                  "| best margin | fallbacks |", "|---|---|---|---|---|---|---|---|---|"]
         for r in report["optimization"]:
             if "optimizer_seconds" not in r:
-                lines.append(f"| {r['formulation']} | {r['backend']} | {r.get('status')}: {r.get('message', '')} "
+                lines.append(f"| {r['formulation']} | {r['backend']} | | {r.get('status')}: {r.get('message', '')} "
                              "| | | | | |")
                 continue
             lines.append(
-                f"| {r['formulation']} | {r['backend']} | {r['optimizer_seconds']:.2f} s | {r['wall_time']:.2f} s "
+                f"| {r['formulation']} | {r['backend']} | {r.get('path', '')} | {r['optimizer_seconds']:.2f} s "
+                f"| {r['wall_time']:.2f} s "
                 f"| {r['evaluations']} | {_fmt_seconds(r['seconds_per_evaluation'])} | {r['best_margin']:.6f} "
                 f"| {r['fallbacks'] if r['fallbacks'] is not None else '–'} |")
     lines += ["", "## Targets", "", "| target | measured | met |", "|---|---|---|"]
