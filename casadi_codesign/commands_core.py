@@ -70,6 +70,9 @@ def cmd_optimize(args) -> int:
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, "
                  f"status {design.status}")
+    others = [n for n in formulations.names() if n != design.formulation]
+    lines.append(f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
+                 f"others: --formulation {'|'.join(others)}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))

@@ -25,7 +25,10 @@ FORMULATIONS: dict[str, Callable[..., Design]] = {
     "ipopt-closed-form-callback": ipopt_epigraph.solve_closed_form,
 }
 
-DEFAULT = "nelder-mead"
+#: The formulation ``optimize`` runs unless told otherwise: it reaches the best margin of
+#: every other formulation on the presets and random polygons (tests/test_ipopt_symbolic.py)
+#: in the least time (``bench``: panel-a, 16 starts).
+DEFAULT = "ipopt-closed-form"
 
 
 def names() -> list[str]:

@@ -598,9 +598,9 @@ def solve(
     Parameters
     ----------
     backend : str
-        ``"c"``: generated C (compiled on first use, then cached; interpreted CasADi when no
-        C compiler is found); any other cost backend (``"casadi"``, ``"python"``, ``"qp"``):
-        the same graph on CasADi's virtual machine, nothing compiled.
+        ``"casadi"``: the graph on CasADi's virtual machine, nothing compiled; any other
+        cost backend (``"c"``, ``"python"``, ``"qp"``): generated C, compiled on first use
+        (about 10 s) and cached, or interpreted CasADi when no C compiler is found.
         ``Design.extras["path"]`` says which ran.
     form : {"sqrt", "squared"}
         Form of the margin rows (:data:`ROW_FORMS`).
@@ -625,7 +625,7 @@ def solve(
 
     from .ipopt_epigraph import _solve_starts, solve_closed_form
 
-    path = "c" if backend == "c" else "casadi"
+    path = "casadi" if backend == "casadi" else "c"
     t0 = time.perf_counter()
     builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
     with single_threaded_blas():

@@ -15,6 +15,9 @@ from formulations.ipopt_epigraph import SPACING_TOL
 from tests._polygons import random_polygon
 
 ALL = ("nelder-mead", "ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback")
+#: The symbolic NLP on CasADi's virtual machine: no compilation per test problem
+#: (the generated-C path is covered in test_ipopt_symbolic).
+INTERPRETED = {"ipopt-closed-form": {"backend": "casadi"}}
 
 
 def _check_comparison(comp):
@@ -41,13 +44,13 @@ def _check_comparison(comp):
 @pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
 def test_formulations_agree_on_presets(name):
     payload, n = load_payload(name)
-    comp = compare_formulations(Problem(payload, n), starts=2, seed=0)
+    comp = compare_formulations(Problem(payload, n), starts=2, seed=0, options=INTERPRETED)
     _check_comparison(comp)
 
 
 def test_formulations_agree_on_a_random_polygon():
     payload = random_polygon(np.random.default_rng(7))
-    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1)
+    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1, options=INTERPRETED)
     _check_comparison(comp)
 
 
@@ -56,7 +59,8 @@ def test_formulations_agree_on_a_random_polygon():
 def test_formulations_agree_on_more_random_polygons(seed):
     rng = np.random.default_rng(seed)
     payload = random_polygon(rng, vertices=int(rng.integers(5, 8)))
-    comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed)
+    comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed,
+                                options=INTERPRETED)
     _check_comparison(comp)
 
 
@@ -65,8 +69,9 @@ def test_spacing_constraint_binds_and_is_respected():
     payload, _ = load_payload("panel-a")
     problem = Problem(payload, 4, clearance=0.70)
     with single_threaded_blas():
-        free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1)
-        d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
+        free = formulations.solve(Problem(payload, 4, clearance=0.0), "ipopt-closed-form", starts=1,
+                                  backend="casadi")
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2, backend="casadi")
         nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum
     for design in (d, nm):
@@ -81,7 +86,7 @@ def test_ipopt_not_converging_is_reported_with_a_warning():
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
     with pytest.warns(RuntimeWarning, match="did not converge"):
-        d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2)
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2, backend="casadi")
     assert d.status.startswith("not converged")
     assert "Maximum_Iterations_Exceeded" in d.status
     assert not any(s.success for s in d.starts)
