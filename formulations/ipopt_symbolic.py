@@ -626,8 +626,8 @@ def solve(
     from .ipopt_epigraph import _solve_starts, solve_closed_form
 
     path = "casadi" if backend == "casadi" else "c"
-    t0 = time.perf_counter()
     builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
+    t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
     with single_threaded_blas():
         design = _solve_starts(
             "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, **options
