@@ -461,6 +461,12 @@ class Problem:
         ev = self.evaluate(theta, backend)
         return ev.margin, ev.h2_cost
 
+    def cost_batch(self, thetas, backend: str = "c", threads: int | None = None):
+        """Margins, J* and statuses of many layouts (rows of ``thetas``): :func:`.batch.cost_batch`."""
+        from .batch import cost_batch
+
+        return cost_batch(self, thetas, backend=backend, threads=threads)
+
     def evenly_spaced(self, offset: float = math.pi / 4) -> np.ndarray:
         """Modules at equal angles starting at ``offset`` rad: a simple reference layout."""
         return offset + 2 * np.pi * np.arange(self.n_modules) / self.n_modules

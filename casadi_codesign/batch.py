@@ -1,0 +1,128 @@
+"""Many layouts at once: :meth:`.Problem.cost_batch`.
+
+On the generated backends (``"c"``, ``"casadi"``) the cost function is evaluated for all
+layouts in one call of ``casadi.Function.map`` (``"thread"`` parallelization with
+``threads > 1``); each layout's residuals are checked as in
+:class:`.codegen.CompiledCost` and a layout that fails them is re-evaluated on the scipy
+path.  Other backends loop over :meth:`.Problem.cost`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .errors import CodesignError, ParameterError
+
+__all__ = ["BatchResult", "cost_batch"]
+
+#: Statuses of one layout in a :class:`BatchResult`.
+STATUSES = ("ok", "fallback", "error")
+
+
+@dataclass
+class BatchResult:
+    """Costs of many layouts (SI; margins in standard deviations).
+
+    Attributes
+    ----------
+    margins, h2_costs : numpy.ndarray, shape (M,)
+        Closed-form margin and J* per layout (NaN where ``statuses`` is ``"error"``).
+    statuses : list of str
+        ``"ok"`` (generated code converged, or the backend's own value), ``"fallback"``
+        (the generated code's residuals failed; value from the scipy path) or
+        ``"error: <message>"`` (no value: the layout cannot hover or is uncontrollable).
+    backend : str
+    threads : int
+    seconds : float
+        Wall time of the whole batch.
+    """
+
+    margins: np.ndarray
+    h2_costs: np.ndarray
+    statuses: list
+    backend: str
+    threads: int
+    seconds: float
+
+    def to_dict(self) -> dict:
+        return {"margins": self.margins.tolist(), "h2_costs": self.h2_costs.tolist(), "statuses": self.statuses,
+                "backend": self.backend, "threads": self.threads, "seconds": self.seconds}
+
+
+_MAPPED: dict = {}
+
+
+def _generated_function(problem, backend: str) -> tuple[ca.Function, object]:
+    from .codegen import compiled_cost
+
+    cc = compiled_cost(problem, backend)
+    if backend == "casadi":
+        return cc.cost_function, cc
+    art = cc.artifact
+    key = (str(art.library), art.options.name)
+    if key not in _MAPPED:
+        _MAPPED[key] = ca.external(art.options.name, str(art.library))
+    return _MAPPED[key], cc
+
+
+def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) -> BatchResult:
+    """Margins, J* and statuses of many layouts (see the module docstring).
+
+    Parameters
+    ----------
+    thetas : array_like, shape (M, N)
+        One layout (radians) per row.
+    backend : str
+        A cost backend (:data:`.pipeline.COST_BACKENDS`).
+    threads : int, optional
+        Threads of the mapped generated function (default 1); ignored by the other
+        backends.
+    """
+    from .pipeline import COST_BACKENDS
+
+    if backend not in COST_BACKENDS:
+        raise ParameterError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
+    th = np.asarray(thetas, dtype=float)
+    if th.ndim == 1:
+        th = th[None, :]
+    if th.ndim != 2 or th.shape[1] != problem.n_modules or not np.all(np.isfinite(th)):
+        raise ParameterError(f"thetas must be finite, shape (M, {problem.n_modules}) in radians; "
+                             f"got shape {np.shape(thetas)}")
+    threads = 1 if threads is None else threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ParameterError(f"threads must be a positive integer, got {threads!r}")
+    m = th.shape[0]
+    margins, h2 = np.full(m, np.nan), np.full(m, np.nan)
+    statuses = ["ok"] * m
+    t0 = time.perf_counter()
+
+    def scipy_value(i, fallback):
+        try:
+            margins[i], h2[i] = problem.cost(th[i], "python")
+            statuses[i] = "fallback" if fallback else "ok"
+        except CodesignError as exc:
+            statuses[i] = f"error: {exc}"
+
+    if backend in ("c", "casadi") and m > 0:
+        fn, cc = _generated_function(problem, backend)
+        mapped = fn.map(m, "thread", threads) if threads > 1 else fn.map(m)
+        out = mapped(th.T)
+        vals = [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).reshape(-1, m) for v in out[:6]]
+        margin, cost, care, lyap, stab, hover = (v[0] for v in vals)
+        tol = cc.options.tolerance
+        ok = (care <= tol) & (lyap <= tol) & (stab <= math.sqrt(tol)) & (hover <= 1e-8) & np.isfinite(margin)
+        margins[ok], h2[ok] = margin[ok], cost[ok]
+        for i in np.flatnonzero(~ok):
+            scipy_value(i, fallback=True)
+    else:
+        for i in range(m):
+            try:
+                margins[i], h2[i] = problem.cost(th[i], backend)
+            except CodesignError as exc:
+                statuses[i] = f"error: {exc}"
+    return BatchResult(margins, h2, statuses, backend, threads, time.perf_counter() - t0)
