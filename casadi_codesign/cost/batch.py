@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .errors import CodesignError, ParameterError
+from ..errors import CodesignError, ParameterError
 
 __all__ = ["BatchResult", "cost_batch"]
 
@@ -50,8 +50,14 @@ class BatchResult:
     seconds: float
 
     def to_dict(self) -> dict:
-        return {"margins": self.margins.tolist(), "h2_costs": self.h2_costs.tolist(), "statuses": self.statuses,
-                "backend": self.backend, "threads": self.threads, "seconds": self.seconds}
+        return {
+            "margins": self.margins.tolist(),
+            "h2_costs": self.h2_costs.tolist(),
+            "statuses": self.statuses,
+            "backend": self.backend,
+            "threads": self.threads,
+            "seconds": self.seconds,
+        }
 
 
 _MAPPED: dict = {}
@@ -78,12 +84,12 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
     thetas : array_like, shape (M, N)
         One layout (radians) per row.
     backend : str
-        A cost backend (:data:`.pipeline.COST_BACKENDS`).
+        A cost backend (:data:`.backends.COST_BACKENDS`).
     threads : int, optional
         Threads of the mapped generated function (default 1); ignored by the other
         backends.
     """
-    from .pipeline import COST_BACKENDS
+    from .backends import COST_BACKENDS
 
     if backend not in COST_BACKENDS:
         raise ParameterError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
@@ -91,8 +97,9 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
     if th.ndim == 1:
         th = th[None, :]
     if th.ndim != 2 or th.shape[1] != problem.n_modules or not np.all(np.isfinite(th)):
-        raise ParameterError(f"thetas must be finite, shape (M, {problem.n_modules}) in radians; "
-                             f"got shape {np.shape(thetas)}")
+        raise ParameterError(
+            f"thetas must be finite, shape (M, {problem.n_modules}) in radians; got shape {np.shape(thetas)}"
+        )
     threads = 1 if threads is None else threads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ParameterError(f"threads must be a positive integer, got {threads!r}")

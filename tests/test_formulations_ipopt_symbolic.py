@@ -7,13 +7,13 @@ import warnings
 import numpy as np
 import pytest
 
-import formulations
-from casadi_codesign import Problem, load_payload
-from casadi_codesign.codegen import CodegenOptions
-from formulations import ipopt_symbolic
-from formulations.comparison import MARGIN_RTOL, rel_diff
-from formulations.ipopt_epigraph import SPACING_TOL
-from tests._polygons import away_from_vertices, random_polygon
+from casadi_codesign import Problem, formulations, load_payload
+from casadi_codesign.cost import SPACING_TOLERANCE as SPACING_TOL
+from casadi_codesign.cost.codegen import CodegenOptions
+from casadi_codesign.formulations import ipopt_symbolic, nlp_library
+from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
+
+from _polygons import away_from_vertices, random_polygon
 
 
 def _fd_jacobian(fn, x, h=1e-6):
@@ -106,14 +106,14 @@ def test_generated_c_nlp_is_cached_and_agrees(tmp_path):
     payload, n = load_payload("panel-c")
     problem = Problem(payload, n)
     opts = CodegenOptions(compiler_flags=("-O0",))
-    before = ipopt_symbolic.NLP_COMPILE_COUNT
+    before = nlp_library.NLP_COMPILE_COUNT
     d1 = formulations.solve(
         problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
     )
     d2 = formulations.solve(
         problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
     )
-    assert ipopt_symbolic.NLP_COMPILE_COUNT == before + 1
+    assert nlp_library.NLP_COMPILE_COUNT == before + 1
     assert d1.extras["path"] == "generated C" and not d1.extras["nlp_library"]["reused"]
     assert d2.extras["nlp_library"]["reused"]
     interp = formulations.solve(problem, "ipopt-closed-form", starts=1, backend="casadi", check_backend="python")

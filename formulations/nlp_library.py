@@ -1,0 +1,142 @@
+"""Generated C for the NLP of ``ipopt-closed-form``: generate, compile, cache by hash (see :mod:`.ipopt_symbolic`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import casadi as ca
+
+from casadi_codesign.cost.codegen import build as cg_build
+from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen.symbolic import CodegenOptions
+from casadi_codesign.errors import BackendError
+from casadi_codesign.files import atomic_write_bytes, write_json_atomic
+
+from .symbolic_nlp import SymbolicNLP
+
+__all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
+
+#: Bump when the generated NLP changes meaning (part of the cache key).
+NLP_FORMAT = 2
+
+
+#: Options of the generated NLP's IPOPT solver: L-BFGS Hessian (module docstring).
+IPOPT_OPTIONS = {"hessian_approximation": "limited-memory"}
+
+
+def nlp_compiler_flags(options: CodegenOptions) -> tuple:
+    """Compiler flags of the NLP library: the cost's, with ``-O3`` lowered to ``-O1``.
+
+    Measured on panel-a: ``-O1`` compiles about 4× faster than ``-O3`` (10 s against 47 s on a
+    loaded 2-core machine) and the 16-start solve is about 5 % slower, since IPOPT's own
+    work dominates; build time counts against the first run of a command.
+    """
+    return tuple("-O1" if f == "-O3" else f for f in options.compiler_flags)
+
+
+def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str) -> str:
+    import hashlib
+
+    base = cg_build.problem_hash(problem, options)
+    key = {
+        "cost": base,
+        "formulation": formulation,
+        "form": form,
+        "nlp_format": NLP_FORMAT,
+        "flags": nlp_compiler_flags(options),
+    }
+    text = json.dumps(key, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+#: Number of NLP compilations done by this process (tests check the cache with it).
+NLP_COMPILE_COUNT = 0
+
+
+def nlp_library(
+    problem,
+    formulation: str = "ipopt-closed-form",
+    options: CodegenOptions | None = None,
+    form: str = "sqrt",
+    out_dir: str | Path | None = None,
+    force: bool = False,
+    nlp: SymbolicNLP | None = None,
+) -> dict:
+    """Generate C for the NLP functions, compile it, cache it; return its metadata.
+
+    Staged like :func:`casadi_codesign.cost.codegen.generate_library`: resolve → hash → reuse
+    when ``out_dir`` (default ``cache_root()/<hash[:16]>``) holds a library with this hash
+    → build the graph → ``nlpsol(...).generate_dependencies`` → compile → metadata.
+    The returned dict has ``library`` (path), ``hash``, ``reused``, ``generate_seconds``,
+    ``compile_seconds``.
+
+    Raises
+    ------
+    BackendError
+        No C compiler, or the compiler failed.
+    """
+    global NLP_COMPILE_COUNT
+    opts = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
+    digest = _nlp_key(problem, opts, formulation, form)
+    directory = Path(out_dir) if out_dir is not None else cg_build.cache_root() / digest[:16]
+    stem = "codesign_nlp_" + formulation.replace("-", "_") + ("" if form == "sqrt" else f"_{form}")
+    library = directory / f"lib{stem}{cg_build._library_suffix()}"
+    meta_path = directory / f"{stem}.json"
+    if not force and meta_path.exists() and library.exists():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            meta = {}
+        if meta.get("hash") == digest and meta.get("compiled"):
+            return {**meta, "library": str(library), "reused": True}
+    compiler = cg_build.find_compiler()
+    directory.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    nlp = nlp or SymbolicNLP(problem, opts, form=form)
+    source = directory / f"{stem}.c"
+    tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
+    try:
+        cg = ca.CodeGenerator(f"{stem}.c")
+        for fn in nlp.functions.values():
+            cg.add(fn)
+        cg.generate(str(tmp_dir) + os.sep)
+        atomic_write_bytes(source, (tmp_dir / f"{stem}.c").read_bytes())
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    gen_s = time.perf_counter() - t0
+    meta = {
+        "hash": digest,
+        "formulation": formulation,
+        "casadi": ca.__version__,
+        "nlp_format": NLP_FORMAT,
+        "options": asdict(opts),
+        "problem": problem.describe(),
+        "compiled": False,
+        "generate_seconds": gen_s,
+        "source": source.name,
+    }
+    write_json_atomic(meta_path, meta)
+    tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
+    cmd = [compiler, "-shared", "-fPIC", *nlp_compiler_flags(opts), "-o", str(tmp_lib), str(source), "-lm"]
+    t1 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
+    if proc.returncode != 0:
+        tmp_lib.unlink(missing_ok=True)
+        raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
+    os.replace(tmp_lib, library)
+    NLP_COMPILE_COUNT += 1
+    meta.update(
+        {"compiled": True, "compiler": cmd, "compile_seconds": time.perf_counter() - t1, "library": library.name}
+    )
+    write_json_atomic(meta_path, meta)
+    return {**meta, "library": str(library), "reused": False}
