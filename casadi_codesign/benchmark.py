@@ -3,8 +3,8 @@
 Run by ``casadi-codesign bench [--quick] [--json PATH] [--out DIR]`` (or
 ``benchmarks/run_benchmarks.py``).  Every number of one report is measured in one run
 on one machine, and ratios are taken against the paper's literal QP backend of that
-run.  Nothing here is asserted in tests: the targets of the issue are evaluated and
-reported as met or not.
+run.  Nothing here is asserted in tests: the package's performance goals are evaluated
+and reported as met or not.
 
 The evaluation problems are ``panel-a`` with N modules and clearance 0 (64 modules do
 not fit around the panel at the default clearance, and the cost does not depend on the
@@ -176,6 +176,10 @@ def run_benchmark(
             bar.update()
     if bar is not None:
         bar.close()
+    if "c" in backends:
+        report["batch"] = _batch_throughput(Problem(*load_payload("panel-a")), 500 if quick else 2000, rng)
+    report["scaling"] = {"measured": False, "reason": "the scaling study (N = 4 ... 64 per formulation on a large "
+                                                       "light platform) is not part of this version of bench"}
     report["targets"] = evaluate_targets(report)
     return report
 
@@ -245,6 +249,29 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
     return row
 
 
+def _batch_throughput(problem, layouts: int, rng) -> dict:
+    """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads."""
+    from .cost import codegen
+
+    thetas = rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules))
+    cc = codegen.compiled_cost(problem, "c")
+    problem.cost_batch(thetas[:8], backend="c", threads=2)  # load and map once before timing
+    best = {}
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for th in thetas:
+            cc.cost(th)
+        best["sequential"] = min(best.get("sequential", np.inf), time.perf_counter() - t0)
+        for threads in (1, 2):
+            r = problem.cost_batch(thetas, backend="c", threads=threads)
+            best[threads] = min(best.get(threads, np.inf), r.seconds)
+    return {"modules": problem.n_modules, "layouts": layouts,
+            "sequential_layouts_per_second": layouts / best["sequential"],
+            "batch_1_thread_layouts_per_second": layouts / best[1],
+            "batch_2_threads_layouts_per_second": layouts / best[2],
+            "speedup_2_threads_vs_sequential": best["sequential"] / best[2]}
+
+
 def _ratios(evaluation: dict, ref: str) -> dict:
     base = evaluation.get(ref, {})
     out = {}
@@ -285,6 +312,11 @@ def evaluate_targets(report: dict) -> list[dict]:
                         "within 1e-6 relative (value: its shortfall, relative)",
               "value": (best_other - sym[0]["best_margin"]) / abs(best_other) if sym and best_other else None,
               "threshold": 1e-6, "below_or_equal": True})
+    batch = report.get("batch")
+    t.append({"target": "cost_batch on C at N=4, 2 threads: at least 1.6x the throughput of sequential C calls",
+              "value": batch["speedup_2_threads_vs_sequential"] if batch else None, "threshold": 1.6})
+    t.append({"target": "scaling study N = 4 ... 64 (optimizer time and evaluations per formulation)",
+              "value": None, "threshold": None})
     for b in ("python", "c"):
         v4, v64 = get(b, 4), get(b, 64)
         t.append({"target": f"{b} at N=64 under 3x its time at N=4", "value": (v64 / v4) if v4 and v64 else None,
@@ -343,7 +375,14 @@ def markdown(report: dict) -> str:
                 f"| {r['wall_time']:.2f} s "
                 f"| {r['evaluations']} | {_fmt_seconds(r['seconds_per_evaluation'])} | {r['best_margin']:.6f} "
                 f"| {r['fallbacks'] if r['fallbacks'] is not None else '–'} |")
-    lines += ["", "## Targets", "", "| target | measured | met |", "|---|---|---|"]
+    b = report.get("batch")
+    if b:
+        lines += ["", f"## Batched cost (panel-a, N = {b['modules']}, {b['layouts']} layouts)", "",
+                  "| sequential C calls | cost_batch, 1 thread | cost_batch, 2 threads | 2 threads vs sequential |",
+                  "|---|---|---|---|",
+                  f"| {b['sequential_layouts_per_second']:.0f} /s | {b['batch_1_thread_layouts_per_second']:.0f} /s "
+                  f"| {b['batch_2_threads_layouts_per_second']:.0f} /s | {b['speedup_2_threads_vs_sequential']:.2f}× |"]
+    lines += ["", "## The package's performance goals", "", "| goal | measured | met |", "|---|---|---|"]
     for t in report["targets"]:
         v = t["value"]
         lines.append(f"| {t['target']} | {'not measured' if v is None else f'{v:.3g}'} | "
