@@ -28,7 +28,8 @@ from casadi_codesign.threads import single_threaded_blas
 
 from . import FORMULATIONS, path_of, solve
 
-__all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff"]
+__all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff",
+           "random_search_baseline"]
 
 MARGIN_RTOL = 1e-6
 BACKEND_RTOL = 1e-9
@@ -99,6 +100,9 @@ class FormulationRun:
 class Comparison:
     problem: Problem
     runs: list[FormulationRun]
+    #: Random-search baseline: the best of seeded random spacing-feasible layouts
+    #: (:func:`random_search_baseline`); every formulation must reach at least its margin.
+    baseline: dict | None = None
 
     @property
     def margin_spread(self) -> float:
@@ -106,7 +110,7 @@ class Comparison:
 
     @property
     def agree(self) -> bool:
-        return bool(self.runs) and all(r.ok for r in self.runs) and self.margin_spread <= MARGIN_RTOL
+        return bool(self.runs) and not self.reasons()
 
     def reasons(self) -> list[str]:
         out = []
@@ -122,6 +126,12 @@ class Comparison:
                 out.append(f"{r.formulation}: backends differ by {r.backend_spread:.2e} relative (> {BACKEND_RTOL:g})")
         if self.margin_spread > MARGIN_RTOL:
             out.append(f"best margins differ by {self.margin_spread:.2e} relative (> {MARGIN_RTOL:g})")
+        b = self.baseline
+        if b and np.isfinite(b["best_margin"]):
+            for r in self.runs:
+                if r.design is not None and r.margin < b["best_margin"] * (1 - MARGIN_RTOL):
+                    out.append(f"{r.formulation} is below the best of {b['layouts']} random layouts "
+                               f"({r.margin:.6f} < {b['best_margin']:.6f})")
         return out
 
     def to_dict(self) -> dict:
@@ -133,6 +143,7 @@ class Comparison:
             "margin_spread": self.margin_spread,
             "backends": sorted(backend_names()),
             "reasons": self.reasons(),
+            "random_search_baseline": self.baseline,
             "runs": [r.to_dict() for r in self.runs],
         }
 
@@ -149,12 +160,41 @@ class Comparison:
             )
             if theta:
                 lines.append(f"{'':<26}   θ = [{theta}]")
+        b = self.baseline
+        if b:
+            lines.append(f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
+                         f"{'':>9}  {b['path']:<20} best of {b['layouts']} random spacing-feasible layouts "
+                         f"(Problem.cost_batch, seed {b['seed']})")
         verdict = "YES" if self.agree else "NO"
         lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
                      f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
                      f"at every optimum)")
         lines.extend(f"  - {why}" for why in self.reasons())
         return "\n".join(lines)
+
+
+def random_search_baseline(problem: Problem, layouts: int = 64, seed: int = 0, backend: str = "casadi") -> dict:
+    """Best margin of ``layouts`` seeded uniform random spacing-feasible layouts, scored by one
+    :meth:`~casadi_codesign.cost.Problem.cost_batch` call (``backend``; interpreted CasADi by
+    default, nothing compiled)."""
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    draws = []
+    for _ in range(200 * layouts):
+        th = rng.uniform(0.0, 2 * np.pi, problem.n_modules)
+        if problem.spacing_violation(th) == 0.0:
+            draws.append(th)
+            if len(draws) == layouts:
+                break
+    if not draws:
+        return {"layouts": 0, "best_margin": float("nan"), "theta": None, "seed": seed, "seconds": 0.0,
+                "path": backend}
+    batch = problem.cost_batch(np.array(draws), backend=backend)
+    i = int(np.nanargmax(batch.margins)) if np.any(np.isfinite(batch.margins)) else 0
+    paths = {"casadi": "interpreted CasADi", "c": "generated C", "python": "python (scipy)"}
+    return {"layouts": len(draws), "best_margin": float(batch.margins[i]), "theta": draws[i].tolist(),
+            "seed": seed, "seconds": time.perf_counter() - t0, "path": paths.get(backend, backend),
+            "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)}}
 
 
 def compare_formulations(
@@ -164,10 +204,12 @@ def compare_formulations(
     seed: int = 0,
     progress: bool = False,
     options: dict | None = None,
+    baseline_layouts: int = 64,
 ) -> Comparison:
     """Run ``formulations`` (default: all registered) on ``problem`` with the same starts.
 
-    ``options`` maps a formulation name to extra keyword arguments for it.
+    ``options`` maps a formulation name to extra keyword arguments for it;
+    ``baseline_layouts`` random layouts (0: none) make the random-search baseline row.
     """
     names = list(FORMULATIONS) if formulations is None else list(formulations)
     runs = []
@@ -192,4 +234,5 @@ def compare_formulations(
                         run.backend_margins[backend] = float("nan")
                         run.error = f"backend {backend}: {exc}"
         runs.append(run)
-    return Comparison(problem, runs)
+    baseline = random_search_baseline(problem, baseline_layouts, seed) if baseline_layouts else None
+    return Comparison(problem, runs, baseline)
