@@ -54,3 +54,16 @@ def test_every_command_has_help():
         r = subprocess.run([sys.executable, "-m", "casadi_codesign.cli", name, "--help"],
                            capture_output=True, text=True)
         assert r.returncode == 0 and "usage:" in r.stdout, name
+
+
+@pytest.mark.slow
+def test_codegen_writes_the_nlp_of_ipopt_closed_form(tmp_path, capsys):
+    rec = tmp_path / "cg.json"
+    rc = main(["codegen", "--payload", "panel-c", "--formulation", "ipopt-closed-form", "--out", str(tmp_path),
+               "--cflags=-O0", "--json", str(rec)])
+    assert rc == 0
+    data = json.loads(rec.read_text())
+    assert (tmp_path / "codesign_nlp_ipopt_closed_form.c").exists()
+    assert data["nlp"]["compiled"] and (tmp_path / "libcodesign_nlp_ipopt_closed_form.so").exists() == (
+        data["nlp"]["library"].endswith(".so"))
+    assert "nlp            ipopt-closed-form" in capsys.readouterr().out

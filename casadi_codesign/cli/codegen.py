@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
     p.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
     p.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
+    p.add_argument("--formulation", choices=("ipopt-closed-form",), default=None,
+                   help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
+                        "next to the cost, as optimize would on first use (default: the cost only)")
     p.add_argument("--json", metavar="PATH", help="write the artifact record (paths, hash, timings) as JSON")
     p.set_defaults(func=cmd_codegen)
 
@@ -59,9 +62,20 @@ def cmd_codegen(args) -> int:
         f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at the evenly "
         f"spaced layout; residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
     ]
+    nlp = None
+    if args.formulation:
+        from ..formulations.nlp_library import nlp_library
+
+        nlp = nlp_library(problem, formulation=args.formulation, options=opts,
+                          out_dir=args.out if args.out is None else art.directory, force=args.force)
+        how = ("reused, unchanged problem" if nlp["reused"] else
+               f"generated in {nlp['generate_seconds']:.2f} s, compiled in {nlp['compile_seconds']:.2f} s")
+        lines.append(f"  nlp            {args.formulation}: {nlp['library']} ({how})")
     print("\n".join(lines))
     if args.json:
         rec = art.to_dict()
+        if nlp is not None:
+            rec["nlp"] = nlp
         rec["check"] = {"margin_c": check.margin, "margin_python": ref.margin_closed_form,
                         "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
         print(f"  json           {write_json_atomic(args.json, rec)}")
