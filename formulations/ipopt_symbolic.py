@@ -310,7 +310,9 @@ def solve(
         design = solve_starts(
             "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, **options
         )
+    t_check = time.perf_counter()
     check = _fixed_iteration_check(problem, builder, design)
+    check["seconds"] = time.perf_counter() - t_check
     info = {
         "path": PATHS[builder.path],
         "hessian": "L-BFGS (limited-memory)",
@@ -328,7 +330,9 @@ def solve(
     if getattr(builder, "no_compiler", None):
         info["no_compiler"] = builder.no_compiler
     design.extras.update(info)
-    design.wall_time = time.perf_counter() - t0
+    # Optimizer time as the other formulations count it (the multi-start search, without the
+    # final re-evaluation of θ* on the check backend), plus the fixed-iteration check.
+    design.wall_time = design.wall_time + check["seconds"]
     if check["ok"]:
         return design
     fallback = solve_closed_form(problem, backend=backend, **options)
