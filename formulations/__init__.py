@@ -39,7 +39,7 @@ FORMULATIONS: dict[str, Formulation] = {
 }
 
 #: The formulation ``optimize`` runs unless told otherwise: it reaches the best margin of
-#: every other formulation on the presets and random polygons (tests/test_ipopt_symbolic.py)
+#: every other formulation on the presets and random polygons (tests/test_formulations_ipopt_symbolic.py)
 #: in the least time (``bench``: panel-a, 16 starts).
 DEFAULT = "ipopt-closed-form"
 

@@ -17,8 +17,8 @@ Constraints
     :math:`\sigma_k^2 = b_k^T S_1 S_2 S_1 b_k / r^4`; either says
     :math:`t \le \min_{k,a} s_{k,a}/\sigma_k`, the closed-form margin.  The module
     spacing rows are those of the callback formulation.  ``"sqrt"`` is the default: half
-    the rows, and IPOPT's per-iteration work dominates (panel-a, 16 starts: about a third
-    less time than ``"squared"``, same optimum).
+    the rows, and IPOPT's per-iteration work dominates (panel-a, 16 starts: 340 IPOPT
+    iterations in 0.30 s against 534 in 0.73 s for ``"squared"``, same optimum).
 
 Derivatives
     Values come from the structure-preserving doubling and Cayley + Smith series of
