@@ -15,8 +15,13 @@ Constraints
     rows) :math:`s_{k,a} - t\,\sigma_k \ge 0`, or form ``"squared"`` (16N rows, no root)
     :math:`s_{k,a} \ge 0,\; s_{k,a}^2 - t^2\sigma_k^2 \ge 0,\; t \ge 0`, with
     :math:`\sigma_k^2 = b_k^T S_1 S_2 S_1 b_k / r^4`; either says
-    :math:`t \le \min_{k,a} s_{k,a}/\sigma_k`, the closed-form margin.  The module
-    spacing rows are those of the callback formulation.  ``"sqrt"`` is the default: half
+    :math:`t \le \min_{k,a} s_{k,a}/\sigma_k`, the closed-form margin.  The keep-out
+    rows are those of the callback formulation, in the same graph: module spacing and
+    the payload clearance of every (disk, outline edge) pair
+    (:func:`.ipopt_nlp.spacing_constraints`,
+    :func:`casadi_codesign.vehicle.keepout.keepout_constraints`); the multi-start driver
+    boxes each angle in its keep-out window and screens random starts by margin among
+    buildable candidates, as for the callback formulations.  ``"sqrt"`` is the default: half
     the rows, and IPOPT's per-iteration work dominates (panel-a, 16 starts: 340 IPOPT
     iterations in 0.30 s against 534 in 0.73 s for ``"squared"``, same optimum).
 

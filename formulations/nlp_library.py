@@ -23,8 +23,8 @@ from .symbolic_nlp import SymbolicNLP
 
 __all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
 
-#: Bump when the generated NLP changes meaning (part of the cache key).
-NLP_FORMAT = 2
+#: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows).
+NLP_FORMAT = 3
 
 
 #: Options of the generated NLP's IPOPT solver: L-BFGS Hessian (module docstring).

@@ -77,7 +77,8 @@ class SymbolicNLP:
     check : casadi.Function
         ``(x, p)`` → margin, care_residual, lyapunov_residual, stability_defect, hover_residual.
     lbg, ubg : numpy.ndarray
-        Constraint bounds: rows ``[s² − t²σ² (8N); s (8N); spacing]`` are all ``≥ 0``.
+        Constraint bounds: margin rows (``s − tσ``, 8N; or ``[s² − t²σ²; s]``, 16N), then
+        module spacing and payload keep-out (:func:`.ipopt_nlp.spacing_constraints`), all ``≥ 0``.
     options : CodegenOptions
         The resolved doubling options (shift, iteration counts).
     """

@@ -6,12 +6,14 @@ import warnings
 
 import numpy as np
 import pytest
+from test_vehicle_keepout import as_json, assert_buildable_from_json
 
 from casadi_codesign import Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE as SPACING_TOL
 from casadi_codesign.cost.codegen import CodegenOptions
 from casadi_codesign.formulations import ipopt_symbolic, nlp_library
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
+from casadi_codesign.vehicle.keepout import disk_centres, disk_radii, edge_distances
 
 from _polygons import away_from_vertices, random_polygon
 
@@ -42,6 +44,26 @@ def test_constraint_jacobian_matches_finite_differences(form):
     assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
 
 
+def test_keepout_rows_are_in_the_nlp_and_match_an_independent_distance():
+    """The NLP's last rows are the payload keep-out: min over edges equals numpy's disk-to-outline distance."""
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    nlp = ipopt_symbolic.SymbolicNLP(problem)
+    theta = problem.evenly_spaced() + np.array([0.05, -0.1, 0.2])
+    g = nlp.functions["nlp_g"](np.r_[theta, 0.2], []).full().ravel()
+    n_edges = payload.outline.shape[0]
+    n_pairs = n * (n - 1) // 2
+    assert g.size == 8 * n + n_pairs + 5 * n * n_edges
+    keepout = g[8 * n + n_pairs :].reshape(n, 5, n_edges)
+    ev = problem.evaluate(theta)
+    centres = disk_centres(ev.module_centres[:2].T, ev.rotor_positions[:2].T)
+    dist = edge_distances(centres, payload.outline)
+    need = disk_radii(problem.module) + problem.module.rotor_gap
+    assert np.allclose(keepout.min(axis=2), dist**2 - need[None, :] ** 2, rtol=0, atol=1e-12)
+    # Sign agrees with the exact (shapely) clearance of the same layout.
+    assert (keepout.min() >= 0) == ev.buildable
+
+
 def test_graph_margin_and_residuals_match_the_scipy_pipeline():
     payload = random_polygon(np.random.default_rng(3))
     problem = Problem(payload, 3)
@@ -67,6 +89,9 @@ def _agree(problem, starts, seed):
     assert check["ok"] and check["resolved_with"] is None
     assert check["margin_relative_difference"] <= ipopt_symbolic.CHECK_TOLERANCE
     assert problem.spacing_violation(sym.theta) <= SPACING_TOL
+    # Status ok implies buildable, checked from the JSON alone (shapely disks and arms).
+    assert problem.buildable(sym.theta)
+    assert_buildable_from_json(as_json(sym))
     # The returned margin is the scipy pipeline's at θ*, independent of the NLP graph.
     assert rel_diff([sym.margin, cb.margin]) <= MARGIN_RTOL, (sym.margin, cb.margin)
     return sym

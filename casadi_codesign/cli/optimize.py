@@ -6,13 +6,22 @@ from .common import add_problem_options, build_problem, default_plot_path, summa
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="find the layout with the largest saturation margin",
-                       description="Optimize the attachment angles of the modules and the LQR controller.")
+    p = sub.add_parser(
+        "optimize",
+        help="find the buildable layout with the largest saturation margin",
+        description="Optimize the attachment angles of the modules and the LQR controller, "
+        "keeping every rotor off the payload and the modules apart. Exit status 0 "
+        "when a feasible, buildable layout was found, 1 when no start found one "
+        "(the result is still printed and written), 2 on bad input.",
+    )
     add_problem_options(p)
     from .. import formulations
 
-    p.add_argument("--formulation", default=formulations.DEFAULT,
-                   help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
+    p.add_argument(
+        "--formulation",
+        default=formulations.DEFAULT,
+        help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})",
+    )
     p.add_argument("--starts", type=int, default=8, help="number of multi-start local searches (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     p.add_argument("--json", metavar="PATH", help="write the full result as JSON")
@@ -28,19 +37,30 @@ def cmd_optimize(args) -> int:
     from ..plots.layout import plot_layout
 
     problem = build_problem(args)
-    design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
-                                backend=args.backend, progress=not args.quiet)
+    design = formulations.solve(
+        problem, args.formulation, starts=args.starts, seed=args.seed, backend=args.backend, progress=not args.quiet
+    )
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
-    lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, "
-                 f"status {design.status}")
+    lines.append(
+        f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s, status {design.status}"
+    )
     others = [n for n in formulations.names() if n != design.formulation]
-    lines.append(f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
-                 f"others: --formulation {'|'.join(others)}")
+    lines.append(
+        f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
+        f"others: --formulation {'|'.join(others)}"
+    )
+    if design.message:
+        lines.append(f"  message        {design.message}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(ev, args.plot or default_plot_path(f"{problem.payload.name}-layout"))
         print(f"  layout plot    {path}")
     if args.json:
         print(f"  json           {write_json_atomic(args.json, design.to_dict())}")
+    if not design.ok:
+        import sys
+
+        print(f"casadi-codesign optimize: {design.status}: {design.message}", file=sys.stderr)
+        return 1
     return 0

@@ -12,7 +12,7 @@ used; :mod:`.benchmark` the timing of the backends against each other.
 
 from .backends import COST_BACKENDS, DEFAULT_BACKEND, CostBackend, backend_names, get_backend, register_backend
 from .callbacks import CostCallback, ErrorForwardingCallback
-from .design import Design, StartResult
+from .design import Design, StartResult, buildable_status
 from .margin import SIGMA_FLOOR, MarginResult, closed_form_margin, input_covariance_factor, qp_margin
 from .problem import Evaluation, Problem, Weights, canonical_theta
 from .tolerances import HOVER_TOLERANCE, SPACING_TOLERANCE
@@ -33,6 +33,7 @@ __all__ = [
     "StartResult",
     "Weights",
     "backend_names",
+    "buildable_status",
     "canonical_theta",
     "closed_form_margin",
     "get_backend",

@@ -12,7 +12,15 @@ design against many seeded runs.
 from .disturbances import AIR_DENSITY, AddedMass, Wind
 from .metrics import added_mass_metrics, step_metrics, tracking_metrics
 from .monte_carlo import CovarianceCheck, SaturationPrediction, covariance_check, predicted_saturation
-from .noise import NOMINAL_INTENSITY, intensity_matrix, mahalanobis_to_saturation, noise_factor, van_loan
+from .noise import (
+    NOMINAL_INTENSITY,
+    NOMINAL_INTENSITY_UNIT,
+    intensity_matrix,
+    mahalanobis_to_saturation,
+    noise_factor,
+    nominal_intensity,
+    van_loan,
+)
 from .references import Circle, Hover, SimulationOptions, Step
 from .scenarios import SCENARIOS, default_added_mass_position, scenario_options
 from .simulators import RMSE_CHANNELS, ClosedLoop, LinearSimulation, SimulationResult, simulate, simulate_linear
@@ -20,6 +28,8 @@ from .simulators import RMSE_CHANNELS, ClosedLoop, LinearSimulation, SimulationR
 __all__ = [
     "AIR_DENSITY",
     "NOMINAL_INTENSITY",
+    "NOMINAL_INTENSITY_UNIT",
+    "nominal_intensity",
     "RMSE_CHANNELS",
     "SCENARIOS",
     "STATE_NAMES",
