@@ -29,8 +29,15 @@ from casadi_codesign.threads import single_threaded_blas
 
 from . import FORMULATIONS, path_of, solve
 
-__all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff",
-           "random_search_baseline"]
+__all__ = [
+    "MARGIN_RTOL",
+    "BACKEND_RTOL",
+    "FormulationRun",
+    "Comparison",
+    "compare_formulations",
+    "rel_diff",
+    "random_search_baseline",
+]
 
 MARGIN_RTOL = 1e-6
 BACKEND_RTOL = 1e-9
@@ -69,8 +76,13 @@ class FormulationRun:
     @property
     def ok(self) -> bool:
         d = self.design
-        return (d is not None and d.ok and d.evaluation.buildable
-                and d.problem.spacing_violation(d.theta) <= SPACING_TOLERANCE and self.backend_spread <= BACKEND_RTOL)
+        return (
+            d is not None
+            and d.ok
+            and d.evaluation.buildable
+            and d.problem.spacing_violation(d.theta) <= SPACING_TOLERANCE
+            and self.backend_spread <= BACKEND_RTOL
+        )
 
     @property
     def status(self) -> str:
@@ -103,7 +115,7 @@ class FormulationRun:
 class Comparison:
     problem: Problem
     runs: list[FormulationRun]
-    #: Random-search baseline: the best of seeded random spacing-feasible layouts
+    #: Random-search baseline: the best of seeded random buildable layouts
     #: (:func:`random_search_baseline`); every formulation must reach at least its margin.
     baseline: dict | None = None
 
@@ -135,8 +147,10 @@ class Comparison:
         if b and np.isfinite(b["best_margin"]):
             for r in self.runs:
                 if r.design is not None and r.margin < b["best_margin"] * (1 - MARGIN_RTOL):
-                    out.append(f"{r.formulation} is below the best of {b['layouts']} random layouts "
-                               f"({r.margin:.6f} < {b['best_margin']:.6f})")
+                    out.append(
+                        f"{r.formulation} is below the best of {b['layouts']} random layouts "
+                        f"({r.margin:.6f} < {b['best_margin']:.6f})"
+                    )
         return out
 
     def to_dict(self) -> dict:
@@ -153,8 +167,10 @@ class Comparison:
         }
 
     def table(self) -> str:
-        head = (f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  "
-                f"{'path':<20} status / θ [deg]")
+        head = (
+            f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  "
+            f"{'path':<20} status / θ [deg]"
+        )
         lines = [head, "-" * len(head)]
         for r in self.runs:
             d = r.design
@@ -167,19 +183,24 @@ class Comparison:
                 lines.append(f"{'':<26}   θ = [{theta}]")
         b = self.baseline
         if b:
-            lines.append(f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
-                         f"{'':>9}  {b['path']:<20} best of {b['layouts']} random spacing-feasible layouts "
-                         f"(Problem.cost_batch, seed {b['seed']})")
+            lines.append(
+                f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
+                f"{'':>9}  {b['path']:<20} best of {b['layouts']} random spacing-feasible layouts "
+                f"(Problem.cost_batch, seed {b['seed']})"
+            )
         verdict = "YES" if self.agree else "NO"
-        lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
-                     f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
-                     f"at every optimum)")
+        lines.append(
+            f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
+            f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
+            f"at every optimum)"
+        )
         lines.extend(f"  - {why}" for why in self.reasons())
         return "\n".join(lines)
 
 
 def random_search_baseline(problem: Problem, layouts: int = 64, seed: int = 0, backend: str = "casadi") -> dict:
-    """Best margin of ``layouts`` seeded uniform random spacing-feasible layouts, scored by one
+    """Best margin of ``layouts`` seeded uniform random buildable layouts (spacing and payload
+    keep-out, :meth:`~casadi_codesign.cost.Problem.buildable`), scored by one
     :meth:`~casadi_codesign.cost.Problem.cost_batch` call (``backend``; interpreted CasADi by
     default, nothing compiled)."""
     rng = np.random.default_rng(seed)
@@ -187,19 +208,24 @@ def random_search_baseline(problem: Problem, layouts: int = 64, seed: int = 0, b
     draws = []
     for _ in range(200 * layouts):
         th = rng.uniform(0.0, 2 * np.pi, problem.n_modules)
-        if problem.spacing_violation(th) == 0.0:
+        if problem.spacing_violation(th) == 0.0 and problem.buildable(th):
             draws.append(th)
             if len(draws) == layouts:
                 break
     if not draws:
-        return {"layouts": 0, "best_margin": float("nan"), "theta": None, "seed": seed, "seconds": 0.0,
-                "path": backend}
+        return {"layouts": 0, "best_margin": float("nan"), "theta": None, "seed": seed, "seconds": 0.0, "path": backend}
     batch = problem.cost_batch(np.array(draws), backend=backend)
     i = int(np.nanargmax(batch.margins)) if np.any(np.isfinite(batch.margins)) else 0
     paths = {"casadi": "interpreted CasADi", "c": "generated C", "python": "python (scipy)"}
-    return {"layouts": len(draws), "best_margin": float(batch.margins[i]), "theta": draws[i].tolist(),
-            "seed": seed, "seconds": time.perf_counter() - t0, "path": paths.get(backend, backend),
-            "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)}}
+    return {
+        "layouts": len(draws),
+        "best_margin": float(batch.margins[i]),
+        "theta": draws[i].tolist(),
+        "seed": seed,
+        "seconds": time.perf_counter() - t0,
+        "path": paths.get(backend, backend),
+        "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)},
+    }
 
 
 def compare_formulations(
@@ -222,8 +248,9 @@ def compare_formulations(
         t0 = time.perf_counter()
         try:
             with single_threaded_blas():
-                design = solve(problem, name, starts=starts, seed=seed, progress=progress,
-                               **(options or {}).get(name, {}))
+                design = solve(
+                    problem, name, starts=starts, seed=seed, progress=progress, **(options or {}).get(name, {})
+                )
             error = None
         except CodesignError as exc:
             if name not in FORMULATIONS:

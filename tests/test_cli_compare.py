@@ -7,13 +7,26 @@ import json
 import numpy as np
 import pytest
 
+from casadi_codesign import Problem, load_payload
 from casadi_codesign.cli.main import main
 
 
 def test_compare_prints_the_table_and_writes_json(tmp_path, capsys):
     path = tmp_path / "cmp.json"
-    rc = main(["compare", "--payload", "panel-c", "--starts", "1", "--formulations",
-               "nelder-mead,ipopt-closed-form", "--json", str(path), "--quiet"])
+    rc = main(
+        [
+            "compare",
+            "--payload",
+            "panel-c",
+            "--starts",
+            "1",
+            "--formulations",
+            "nelder-mead,ipopt-closed-form",
+            "--json",
+            str(path),
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     data = json.loads(path.read_text())
     assert rc == (0 if data["agree"] else 1)
@@ -25,14 +38,36 @@ def test_compare_prints_the_table_and_writes_json(tmp_path, capsys):
         assert len(r["theta"]) == 3 and len(r["module_centres"]) == 3
         assert r["evaluations"] > 0 and r["wall_time"] > 0
     m = [r["margin"] for r in data["runs"]]
-    assert data["agree"] == (abs(m[0] - m[1]) <= 1e-6 * max(map(abs, m)) and all(
-        r["backend_spread"] <= 1e-9 and r["status"].startswith("ok") for r in data["runs"]))
+    base = data["random_search_baseline"]
+    assert base["layouts"] > 0 and base["theta"] is not None
+    # The baseline's layout is buildable by the package's exact check, and its margin is the scipy path's.
+    problem = Problem(*load_payload("panel-c"))
+    assert problem.buildable(np.array(base["theta"]))
+    assert base["best_margin"] == pytest.approx(problem.evaluate(np.array(base["theta"])).margin, rel=1e-9)
+    assert data["agree"] == (
+        abs(m[0] - m[1]) <= 1e-6 * max(map(abs, m))
+        and all(r["backend_spread"] <= 1e-9 and r["status"].startswith("ok") for r in data["runs"])
+        and min(m) >= base["best_margin"] * (1 - 1e-6)
+    )
 
 
 def test_optimize_with_ipopt_writes_formulation_centres_and_clearance(tmp_path, capsys):
     path = tmp_path / "opt.json"
-    rc = main(["optimize", "--payload", "panel-b", "--formulation", "ipopt-closed-form", "--starts", "2",
-               "--json", str(path), "--no-plot", "--quiet"])
+    rc = main(
+        [
+            "optimize",
+            "--payload",
+            "panel-b",
+            "--formulation",
+            "ipopt-closed-form",
+            "--starts",
+            "2",
+            "--json",
+            str(path),
+            "--no-plot",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     data = json.loads(path.read_text())
     assert data["formulation"] == "ipopt-closed-form"
