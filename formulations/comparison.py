@@ -185,7 +185,7 @@ class Comparison:
         if b:
             lines.append(
                 f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
-                f"{'':>9}  {b['path']:<20} best of {b['layouts']} random spacing-feasible layouts "
+                f"{'':>9}  {b['path']:<20} best of {b['layouts']} random buildable layouts "
                 f"(Problem.cost_batch, seed {b['seed']})"
             )
         verdict = "YES" if self.agree else "NO"
