@@ -20,6 +20,7 @@ from .cost import COST_BACKENDS, CostCallback, Design, Evaluation, Problem, Weig
 from .errors import (
     BackendError,
     CodesignError,
+    DesignFileError,
     GeometryError,
     InfeasibleHover,
     ParameterError,
@@ -38,6 +39,7 @@ __all__ = [
     "COST_BACKENDS",
     "CostCallback",
     "Design",
+    "DesignFileError",
     "Evaluation",
     "GeometryError",
     "InfeasibleHover",

@@ -117,6 +117,8 @@ Multi-start and status
     the statuses; when no start reached a buildable point, the best one is returned
     with status ``infeasible`` (:func:`casadi_codesign.cost.design.buildable_status`);
     when not even one can hover, :class:`~casadi_codesign.errors.SolverError` is raised.
+    A start that ends with ``Maximum_Iterations_Exceeded`` (or a time limit) is
+    ``budget_stopped``, and the status then starts with ``"budget reached"``.
 """
 
 from __future__ import annotations

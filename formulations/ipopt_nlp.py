@@ -18,6 +18,8 @@ __all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_o
            "spacing_constraints"]
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: IPOPT return statuses that mean a start ran out of its budget (iterations or time).
+BUDGET_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 #: Default IPOPT options (first derivatives exact, Hessian by L-BFGS).
 IPOPT_OPTIONS = {

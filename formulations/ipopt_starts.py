@@ -18,12 +18,14 @@ import warnings
 import casadi as ca
 import numpy as np
 
+from casadi_codesign.angles import check_radians
 from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
+from casadi_codesign.search_status import budget_status
 
-from .ipopt_nlp import BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
+from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
 from .starts import draw_starts
 
 __all__ = ["MultiStartSearch", "solve_starts"]
@@ -362,6 +364,9 @@ class MultiStartSearch:
         self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN
     ) -> tuple[list[StartResult], list]:
         """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed)."""
+        if theta0 is not None:
+            # a user-given start: refuse values that look like degrees (any |θ| > 2π)
+            check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
         start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen)
@@ -414,6 +419,7 @@ class MultiStartSearch:
                     iters,
                     status in SUCCESS_STATUSES,
                     status,
+                    budget_stopped=status in BUDGET_STATUSES,
                 )
             )
             extras_per_start.append(info)
@@ -477,6 +483,10 @@ def solve_starts(
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":
         status = f"ok ({best.message})"
+    ipopt_max_iter = nlp_options(max_iter, ipopt_options, search.builder.ipopt_defaults)["ipopt"]["max_iter"]
+    budget = budget_status(results, best, f"max_iter={ipopt_max_iter}")
+    if budget:
+        status = budget if status.startswith("ok") else f"{budget}; {status}"
     wall = time.perf_counter() - t_start
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}

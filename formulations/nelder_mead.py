@@ -38,11 +38,12 @@ import time
 import numpy as np
 import scipy.optimize
 
-from casadi_codesign.cost.backends import DEFAULT_BACKEND, get_backend
+from casadi_codesign.cost.backends import DEFAULT_BACKEND, get_backend, prepare_backend
 from casadi_codesign.cost.callbacks import CostCallback
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import InfeasibleHover, ParameterError
+from casadi_codesign.search_status import budget_status
 from casadi_codesign.threads import single_threaded_blas
 
 from .starts import draw_starts
@@ -118,7 +119,9 @@ def solve(
     xatol, fatol : float
         Simplex size (rad) and objective spread at which a search stops.
     max_evaluations : int, optional
-        Per-start evaluation budget (default ``400 N``).
+        Evaluation budget of each local search (each restart of a start gets it anew;
+        default ``400 N``).  A search that runs out of it is marked ``budget_stopped``
+        and the design's status then starts with ``"budget reached"``.
     progress : bool
         Show a progress bar over starts on stderr.
 
@@ -147,10 +150,14 @@ def solve(
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
+    # Build the backend's generated code first, so that the search time is the search's own.
+    compile_time = prepare_backend(problem, backend)
     with single_threaded_blas():
-        return _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
-                       initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
-                       progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper)
+        design = _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
+                         initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
+                         progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper)
+    design.compile_time = compile_time
+    return design
 
 
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
@@ -235,6 +242,8 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 x[idx], x[free] = values, z
                 best_fun, res = fun_z, res_z
         res.x, res.nit = x, nit
+        # scipy's status 1: the evaluation budget (maxfev) of the last search ran out before xatol/fatol were met.
+        stopped = int(res.status) == 1
         results.append(
             StartResult(
                 theta0=theta0,
@@ -242,15 +251,17 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 margin=float(problem.cost(res.x, backend)[0]),
                 evaluations=n_evaluations() - before,
                 iterations=int(res.nit),
-                success=bool(res.success),
+                success=bool(res.success) and not stopped,
                 message=str(res.message),
+                budget_stopped=stopped,
             )
         )
     feasible = [r for r in results if problem.buildable(r.theta)] or results
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
-    status = "ok" if any(r.success for r in results) else "max evaluations reached"
+    status = budget_status(results, best, f"max_evaluations={budget}") or (
+        "ok" if any(r.success for r in results) else "not converged")
     if not math.isfinite(best.margin):
         status = "failed"
     return Design(

@@ -25,10 +25,13 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
                  "--json", str(tmp_path / "run.json")]) == 0
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
     assert "5/5" in bar and "failed 2" in bar and ("case/s" in bar or "s/case" in bar)
-    assert json.loads((tmp_path / "run.json").read_text())["counts"] == {"done": 3, "failed": 2, "pending": 0,
-                                                                         "total": 5}
+    counts = json.loads((tmp_path / "run.json").read_text())["counts"]
+    stopped, other = counts.pop("budget_stopped"), counts.pop("other_done")
+    assert counts.pop("converged") == 3 - stopped - other
+    assert counts == {"done": 3, "failed": 2, "pending": 0, "total": 5}
     assert main(["study", "status", str(study_file)]) == 0
-    assert "5 cases, 3 done, 2 failed, 0 pending" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "5 cases, 3 done" in out and "2 failed, 0 pending" in out
     rows = load_results(study_file.with_suffix(".sqlite")).rows()
     with sqlite3.connect(study_file.with_suffix(".sqlite")) as con:  # the SQL view has the same rows
         view = con.execute("SELECT key, status, margin, definition FROM cases ORDER BY idx").fetchall()
@@ -61,13 +64,20 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
 
     out = tmp_path / "report"
     assert main(["study", "report", str(study_file), "--out", str(out), "--json", str(tmp_path / "r.json")]) == 0
-    for name in ("margin_vs_mass.png", "margin_vs_modules.png", "layouts.png"):
+    for name in ("margin_vs_mass.png", "layouts.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # every finished case has N = 3: a plot against the module count would show one x value
+    assert not (out / "margin_vs_modules.png").exists()
     summary = (out / "summary.md").read_text()
+    assert "](margin_vs_modules.png)" not in summary and "](margin_vs_mass.png)" in summary
     failed_keys = [r["key"] for r in rows if r["status"] == "failed"]
     assert all(k in summary for k in failed_keys) and "InfeasibleHover" in summary
     report = json.loads((tmp_path / "r.json").read_text())
-    assert report["notes"] == [] and {b["payload"] for b in report["best"]} == {"panel-b", "panel-c"}
+    # panel-b has one finished case: no panel of its own against the mass
+    assert report["notes"] == ["margin_vs_mass.png: payload(s) panel-b left out (one value of mass each)",
+                               "margin_vs_modules.png not drawn: no payload has cases at two or more values of "
+                               "modules (all at 3)"]
+    assert {b["payload"] for b in report["best"]} == {"panel-b", "panel-c"}
 
 
 def test_quick_example_from_readme(tmp_path):
@@ -76,5 +86,6 @@ def test_quick_example_from_readme(tmp_path):
     assert main(["study", "run", str(ROOT / "studies" / "quick.toml"), "--database", str(db), "--quiet"]) == 0
     counts = load_results(db).counts()
     assert counts["pending"] == 0 and counts["failed"] == 1 and counts["done"] == counts["total"] - 1
+    assert counts["budget_stopped"] == 0  # the example's budget is enough for every search to converge
     assert main(["study", "report", str(db), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "summary.md").exists()

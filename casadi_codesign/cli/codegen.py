@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, build_problem, check_outputs, count_arg
+from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta
 
 
 def register(sub) -> None:
@@ -10,23 +10,26 @@ def register(sub) -> None:
         "codegen", help="generate and compile C for the cost theta -> margin, J*",
         description="Write C source and header for the cost of one problem (theta -> margin, J*, residuals"
                     "[, gradient]) and compile it into a shared library with the system C compiler. "
-                    "An unchanged problem (same hash) is not recompiled.",
+                    "An unchanged problem (same hash) is not recompiled. The library is checked against scipy "
+                    "at the evenly spaced layout, or at the design's theta with --design FILE.json.",
     )
     add_problem_options(p, with_backend=False)
-    p.add_argument("--out", metavar="DIR",
+    g = p.add_argument_group("generated code")
+    g.add_argument("--out", metavar="DIR",
                    help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
                         "~/.cache/casadi-codesign/<hash>)")
-    p.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
-    p.add_argument("--iterations", type=count_arg, default=None,
+    g.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
+    g.add_argument("--iterations", type=count_arg, default=None,
                    help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
-    p.add_argument("--shift", type=float, default=None, help="Cayley shift gamma in 1/s (default: automatic)")
-    p.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
-    p.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
-    p.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
-    p.add_argument("--formulation", choices=("ipopt-closed-form",), default=None,
+    g.add_argument("--shift", type=float, default=None, help="Cayley shift gamma, 1/s (default: chosen from the reference layout)")
+    g.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
+    g.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
+    g.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
+    g.add_argument("--formulation", choices=("ipopt-closed-form",), default=None,
                    help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
                         "next to the cost, as optimize would on first use (default: the cost only)")
-    p.add_argument("--json", metavar="PATH", help="write the artifact record (paths, hash, timings) as JSON")
+    g.add_argument("--json", metavar="PATH",
+                   help="write the artifact record (paths, hash, timings, check) as JSON (default: not written)")
     p.set_defaults(func=cmd_codegen)
 
 
@@ -35,7 +38,7 @@ def cmd_codegen(args) -> int:
     from ..files import write_json_atomic
 
     check_outputs(args, ("json",), ("out",))
-    problem = build_problem(args)
+    problem, _, loaded = problem_and_theta(args, need_theta=False)
     opts = codegen.CodegenOptions(
         shift=args.shift,
         riccati_iterations=args.iterations,
@@ -46,8 +49,10 @@ def cmd_codegen(args) -> int:
     )
     art, (fn, grad, spacing) = codegen.load_verified(problem, out_dir=args.out, options=opts, force=args.force)
     cost = codegen.CompiledCost(problem, fn, grad, art.options, "c", artifact=art, spacing=spacing)
-    check = cost.evaluate(problem.evenly_spaced())
-    ref = problem.evaluate(problem.evenly_spaced(), backend="python")
+    at = loaded.theta if loaded is not None else problem.evenly_spaced()
+    where = "the design file's layout" if loaded is not None else "the evenly spaced layout"
+    check = cost.evaluate(at)
+    ref = problem.evaluate(at, backend="python")
     o = art.options
     lines = [
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
@@ -60,8 +65,9 @@ def cmd_codegen(args) -> int:
         f"  hash           {art.hash[:16]}",
         f"  method         SDA Riccati {o.riccati_iterations} steps, Smith Lyapunov {o.lyapunov_iterations} steps, "
         f"shift {o.shift:.4g} 1/s, flags {' '.join(o.compiler_flags)}",
-        f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at the evenly "
-        f"spaced layout; residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+        f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at {where}; "
+        "residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+        *design_lines(loaded, at, ref.margin_closed_form),
     ]
     nlp = None
     if args.formulation:
@@ -77,7 +83,7 @@ def cmd_codegen(args) -> int:
         rec = art.to_dict()
         if nlp is not None:
             rec["nlp"] = nlp
-        rec["check"] = {"margin_c": check.margin, "margin_python": ref.margin_closed_form,
+        rec["check"] = {"theta": at.tolist(), "margin_c": check.margin, "margin_python": ref.margin_closed_form,
                         "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
         print(f"  json           {write_json_atomic(args.json, rec)}")
     return 0

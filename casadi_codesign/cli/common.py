@@ -12,6 +12,9 @@ from ..errors import ParameterError
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS
 
+#: ``dest`` of every option that defines the problem (refused next to ``--design``).
+PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "rotor_gap", "thrust_max",
+                   "thrust_min", "yaw_drag", "orientation")
 
 def seed_arg(text: str) -> int:
     """argparse type of ``--seed``: a non-negative integer."""
@@ -45,69 +48,147 @@ def check_outputs(args, files: tuple = ("json", "plot", "csv"), dirs: tuple = ()
             check_output_dir(value, f"--{key.replace('_', '-')}")
 
 
-def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True) -> None:
-    """Options that define a problem (shared by every command)."""
+def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True) -> None:
+    """Options that define a problem (shared by every command), and ``--design FILE.json``."""
+    from ..vehicle.thrust_module import ThrustModule
+
+    m = ThrustModule()
     g = p.add_argument_group("problem")
-    g.add_argument("--payload", default="panel-a",
+    if with_design:
+        g.add_argument("--design", metavar="FILE.json", default=None,
+                       help="the JSON written by optimize --json (or evaluate --json): payload, modules, module "
+                            "parameters, weights, disturbance model and theta; refused if its payload file changed. "
+                            "The problem options below cannot be combined with it")
+    g.add_argument("--payload", default=None,
                    help="preset name (panel-a, panel-b, panel-c, pallet), payload TOML, or mesh file "
-                        "(STL/OBJ/PLY, with --mass); default panel-a")
+                        "(STL/OBJ/PLY, with --mass) (default: panel-a)")
     g.add_argument("--modules", "-n", type=count_arg, default=None,
                    help="number of quadcopter modules (default: the preset's or file's, else 4)")
-    g.add_argument("--mass", type=float, default=None, help="payload mass in kg (required for a mesh)")
-    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default="physical",
+    g.add_argument("--mass", type=float, default=None,
+                   help="payload mass, kg (default: the preset's or file's; required for a mesh)")
+    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default=None,
                    help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
                         "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
-                        "constant B_d of unit accelerations")
+                        "constant B_d of unit accelerations (m/s^2, rad/s^2)")
     g.add_argument("--clearance", type=float, default=None,
-                   help="least distance between module centres in metres "
-                        "(default: 2 x rotor footprint radius + rotor gap = 0.553 m)")
+                   help="least distance between module centres, m (default: 2 x rotor footprint radius + rotor "
+                        f"gap = {2 * m.footprint_radius + m.rotor_gap:.3f} m)")
     g.add_argument("--rod-length", type=float, default=None,
-                   help="rod length from outline to module centre, m (default 0.25)")
+                   help=f"rod length from outline to module centre, m (default {m.rod_length:g})")
     g.add_argument("--rotor-gap", type=float, default=None,
-                   help="least plan-view gap between propeller disks and the payload, m (default 0.02)")
-    g.add_argument("--thrust-max", type=float, default=None, help="upper rotor thrust limit u_h, N")
-    g.add_argument("--thrust-min", type=float, default=None, help="lower rotor thrust limit u_l, N")
-    g.add_argument("--yaw-drag", type=float, default=None, help="rotor torque/thrust ratio, m")
+                   help=f"least plan-view gap between propeller disks and the payload, m (default {m.rotor_gap:g})")
+    g.add_argument("--thrust-max", type=float, default=None,
+                   help=f"upper rotor thrust limit u_h, N (default {m.thrust_max:g})")
+    g.add_argument("--thrust-min", type=float, default=None,
+                   help=f"lower rotor thrust limit u_l, N (default {m.thrust_min:g})")
+    g.add_argument("--yaw-drag", type=float, default=None,
+                   help=f"rotor torque/thrust ratio, m (default {m.yaw_drag:g})")
     g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
-                   help="module frame orientation relative to the payload (default radial: x axis along "
-                        "the attachment ray)")
+                   help=f"module frame orientation relative to the payload (default {m.orientation}"
+                        + (": x axis along the attachment ray)" if m.orientation == "radial" else ")"))
     if with_backend:
-        from ..cost.backends import DEFAULT_BACKEND, backend_names
+        add_backend_option(p)
 
-        g.add_argument("--backend", default=DEFAULT_BACKEND,
-                       help=f"cost backend: {', '.join(sorted(backend_names()))} (default python = closed form)")
+
+def add_backend_option(p, default_note: str | None = None) -> None:
+    """``--backend`` (the cost backend), in the group of solver options ``p`` (a parser or group)."""
+    from ..cost.backends import DEFAULT_BACKEND, backend_names
+
+    note = default_note or f"{DEFAULT_BACKEND}: the closed form on scipy"
+    p.add_argument("--backend", default=DEFAULT_BACKEND,
+                   help=f"cost backend: {', '.join(sorted(backend_names()))} (default {note}); c compiles "
+                        "generated C on first use (roughly 10 s at N = 4, cached afterwards)")
+
+
+def add_theta_options(p: argparse.ArgumentParser, what: str = "the layout") -> None:
+    """``--theta`` (radians) and ``--theta-deg`` (degrees), one of them unless ``--design`` gives theta."""
+    g = p.add_mutually_exclusive_group()  # p: a parser or an argument group
+    g.add_argument("--theta", metavar="RAD,...", default=None,
+                   help=f"attachment angles of {what}, comma-separated radians, e.g. 0.1,1.7,3.2 "
+                        "(values beyond 2 pi are refused as likely degrees); default: the --design file's theta")
+    g.add_argument("--theta-deg", metavar="DEG,...", default=None,
+                   help=f"attachment angles of {what}, comma-separated degrees, e.g. 90,195,345")
 
 
 def build_problem(args):
-    """A :class:`Problem` from parsed problem options."""
+    """A :class:`Problem` from parsed problem options (or from ``--design``)."""
+    return problem_and_theta(args, need_theta=False)[0]
+
+
+def _explicit_problem_options(args) -> list[str]:
+    return [f"--{k.replace('_', '-')}" for k in PROBLEM_OPTIONS if getattr(args, k, None) is not None]
+
+
+def problem_and_theta(args, need_theta: bool = True):
+    """``(problem, theta or None, loaded design or None)`` from parsed options.
+
+    ``--design FILE`` gives the problem and theta; ``--theta``/``--theta-deg`` override
+    theta.  Problem options next to ``--design`` are refused (the design fixes them).
+    """
     from dataclasses import replace
 
     from ..cost.problem import Problem
     from ..payload.loading import load_payload
     from ..vehicle.thrust_module import ThrustModule
 
-    payload, modules = load_payload(args.payload, args.mass)
-    n = args.modules if args.modules is not None else (4 if modules is None else modules)
-    overrides = {
-        k: v for k, v in {
-            "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
-            "yaw_drag": args.yaw_drag, "orientation": args.orientation,
-            "rotor_gap": getattr(args, "rotor_gap", None),
-        }.items() if v is not None
-    }
-    module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
-    return Problem(payload, n, module=module, disturbance=args.disturbance, clearance=args.clearance)
+    loaded = None
+    design = getattr(args, "design", None)
+    if design is not None:
+        explicit = _explicit_problem_options(args)
+        if explicit:
+            raise ParameterError(
+                f"{', '.join(explicit)} cannot be combined with --design: the design file fixes the problem; "
+                "drop them, or leave out --design and give the whole problem"
+            )
+        from ..design_file import load_design
+
+        loaded = load_design(design)
+        problem = loaded.problem
+    else:
+        payload, modules = load_payload(args.payload or "panel-a", args.mass)
+        n = args.modules if args.modules is not None else (4 if modules is None else modules)
+        overrides = {
+            k: v for k, v in {
+                "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
+                "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+                "rotor_gap": getattr(args, "rotor_gap", None),
+            }.items() if v is not None
+        }
+        module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
+        disturbance = {} if args.disturbance is None else {"disturbance": args.disturbance}
+        problem = Problem(payload, n, module=module, clearance=args.clearance, **disturbance)
+    theta = None
+    if getattr(args, "theta", None) is not None:
+        theta = parse_theta(args.theta)
+    elif getattr(args, "theta_deg", None) is not None:
+        theta = parse_theta(args.theta_deg, degrees=True)
+    elif loaded is not None:
+        theta = loaded.theta
+    elif need_theta:
+        raise ParameterError("give the layout: --theta RAD,... (radians), --theta-deg DEG,... or --design FILE.json")
+    return problem, theta, loaded
 
 
-def parse_theta(text: str) -> np.ndarray:
-    """``"0.1,1.7,3.2"`` -> array of radians."""
-    try:
-        values = [float(v) for v in text.replace(" ", "").split(",") if v]
-    except ValueError:
-        raise ParameterError(f"--theta must be comma-separated radians like 0.1,1.7,3.2; got {text!r}") from None
-    if not values:
-        raise ParameterError("--theta is empty; give comma-separated radians like 0.1,1.7,3.2")
-    return np.array(values)
+def parse_theta(text: str, degrees: bool = False) -> np.ndarray:
+    """``"0.1,1.7,3.2"`` -> array of radians (``degrees=True``: ``"90,195,345"`` read as degrees).
+
+    Non-finite values are refused, and so is a radian value beyond 2π (likely degrees).
+    """
+    from ..angles import parse_angle_list
+
+    return parse_angle_list(text, "--theta-deg" if degrees else "--theta", degrees=degrees)
+
+
+def design_lines(loaded, theta, margin: float) -> list[str]:
+    """Summary lines naming the design file and, at its own theta, checking its recorded margin."""
+    if loaded is None:
+        return []
+    same = theta is loaded.theta or np.array_equal(np.asarray(theta), loaded.theta)
+    lines = [f"  design file    {loaded.path}" + ("" if same else " (problem only: theta given on the command line)")]
+    note = loaded.check_margin(margin) if same else None
+    if note:
+        lines.append(f"  WARNING        {note}")
+    return lines
 
 
 def default_plot_path(name: str, suffix: str = "-layout.png") -> Path:

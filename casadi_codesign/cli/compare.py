@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
-from .common import add_problem_options, build_problem, check_outputs, count_arg, seed_arg
+from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta, seed_arg
 
 
 def register(sub) -> None:
@@ -20,12 +20,14 @@ def register(sub) -> None:
         ),
     )
     add_problem_options(p, with_backend=False)
-    p.add_argument("--formulations", default=None,
+    s = p.add_argument_group("search")
+    s.add_argument("--formulations", default=None,
                    help=f"comma-separated subset (default all: {','.join(formulations.names())})")
-    p.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
-    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
-    p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
+    s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
+    o = p.add_argument_group("output")
+    o.add_argument("--json", metavar="PATH", help="write the comparison as JSON (default: not written)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
 
 
@@ -47,11 +49,19 @@ def cmd_compare(args) -> int:
     if args.starts < 1:
         raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
     check_outputs(args, ("json",))
-    problem = build_problem(args)
+    problem, _, loaded = problem_and_theta(args, need_theta=False)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
     print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
           f"{args.starts} starts, seed {args.seed}")
     print(result.table())
+    record = result.to_dict()
+    if loaded is not None:
+        ref = problem.evaluate(loaded.theta)
+        record["design_file"] = {"path": str(loaded.path), "theta": loaded.theta.tolist(),
+                                 "margin": ref.margin_closed_form, "recorded_margin": loaded.recorded_margin}
+        best = max((r.design.margin for r in result.runs if r.design is not None), default=float("nan"))
+        print("\n".join(design_lines(loaded, loaded.theta, ref.margin_closed_form)))
+        print(f"  design margin  {ref.margin_closed_form:.9g} at the design file's theta; best found here {best:.9g}")
     if args.json:
-        print(f"json: {write_json_atomic(args.json, result.to_dict())}")
+        print(f"json: {write_json_atomic(args.json, record)}")
     return 0 if result.agree else 1

@@ -7,7 +7,15 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
-from .common import add_problem_options, build_problem, check_outputs, count_arg, parse_theta, seed_arg
+from .common import (
+    add_problem_options,
+    add_theta_options,
+    check_outputs,
+    count_arg,
+    design_lines,
+    problem_and_theta,
+    seed_arg,
+)
 
 
 def _triple(text: str, what: str) -> tuple[float, float, float]:
@@ -25,54 +33,72 @@ def register(sub) -> None:
 
     p = sub.add_parser(
         "simulate", help="fly a layout in the nonlinear closed-loop simulator",
-        description="Simulate one layout theta (radians) in closed loop: full nonlinear rigid-body model, "
-                    "per-rotor thrust saturation, LQR (or H-infinity) gain plus hover feedforward, seeded "
-                    "white-noise disturbances, optional wind, added mass, reference step or circle.",
+        description="Simulate one layout (--theta radians, --theta-deg degrees, or --design FILE.json from "
+                    "optimize --json) in closed loop: full nonlinear rigid-body model, per-rotor thrust "
+                    "saturation, LQR (or H-infinity) gain plus hover feedforward, seeded white-noise "
+                    "disturbances, optional wind, added mass, reference step or circle.",
     )
     add_problem_options(p, with_backend=False)
-    p.add_argument("--theta", required=True, help="comma-separated attachment angles in radians")
-    p.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
-    p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
-    p.add_argument("--seed", type=seed_arg, default=0, help="noise and gust seed (default 0)")
-    p.add_argument("--noise-intensity", type=float, default=None,
-                   help=f"white-noise intensity W = s*I of the disturbance, in the disturbance model's units "
-                        f"squared times s (default: nominal, {NOMINAL_INTENSITY} N^2 s for physical, "
-                        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s for unit; 0 for none)")
-    p.add_argument("--control-rate", type=float, default=200.0, help="controller rate in Hz (default 200)")
-    p.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
-    p.add_argument("--controller", choices=("h2", "hinf"), default="h2",
-                   help="feedback gain: the design's LQR (h2, default) or H-infinity state feedback")
-    p.add_argument("--gamma-factor", type=float, default=1.1,
-                   help="H-infinity: gamma as a multiple of the least feasible gamma (default 1.1)")
+    add_theta_options(p.add_argument_group("layout"))
+    f = p.add_argument_group("flight")
+    f.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
+    f.add_argument("--duration", type=float, default=None,
+                   help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
+    f.add_argument("--seed", type=seed_arg, default=0, help="noise and gust seed (default 0)")
+    f.add_argument("--noise-intensity", type=float, default=None,
+                   help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
+                        f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
+                        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)")
+    f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
+    f.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
+    f.add_argument("--controller", choices=("lqr", "lqi", "hinf", "h2"), default="lqr",
+                   help="feedback: the design's LQR (lqr, default; h2 is a synonym), the LQR with "
+                        "integrators on x, y, z and yaw (lqi, same weights plus --integral-weight), "
+                        "or H-infinity state feedback (hinf)")
+    f.add_argument("--integral-weight", type=float, default=None,
+                   help="lqi: integral weight kappa in 1/s, the integrators weighted like the position "
+                        "and yaw errors times kappa (default 0.5)")
+    f.add_argument("--gamma-factor", type=float, default=1.1,
+                   help="with --controller hinf: gamma as a multiple of the least feasible gamma (default 1.1)")
+    f.add_argument("--burn-in", type=float, default=5.0,
+                   help="hover and wind scenarios: time skipped before the empirical covariance, s (default 5)")
     w = p.add_argument_group("wind (scenario wind, or any scenario with --wind-speed)")
-    w.add_argument("--wind-speed", type=float, default=None, help="mean wind speed, m/s (wind scenario: 1)")
-    w.add_argument("--wind-direction", type=float, default=0.0, help="direction the wind blows to, degrees from x")
-    w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (0.3)")
+    w.add_argument("--wind-speed", type=float, default=None,
+                   help="mean wind speed, m/s (default: 1 in the wind scenario, no wind otherwise)")
+    w.add_argument("--wind-direction", type=float, default=0.0,
+                   help="direction the wind blows to, degrees from the payload x axis (default 0)")
+    w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (default 0.3)")
     s = p.add_argument_group("step, added mass, circle")
-    s.add_argument("--step", type=float, default=1.0, help="step size along x, m (default 1)")
-    s.add_argument("--step-time", type=float, default=1.0, help="step instant, s (default 1)")
-    s.add_argument("--added-mass", type=float, default=None, help="added point mass, kg (default 10%% of total)")
+    s.add_argument("--step", type=float, default=1.0, help="step scenario: step along x, m (default 1)")
+    s.add_argument("--step-time", type=float, default=1.0, help="step scenario: step instant, s (default 1)")
+    s.add_argument("--added-mass", type=float, default=None,
+                   help="added-mass scenario: added point mass, kg (default: --added-mass-fraction of the total)")
     s.add_argument("--added-mass-fraction", type=float, default=0.10,
-                   help="added mass as a fraction of the total mass when --added-mass is not given (0.10)")
+                   help="added-mass scenario: the added mass as a fraction of the total mass when --added-mass "
+                        "is not given (default 0.10)")
     s.add_argument("--added-mass-position", default=None,
-                   help="x,y,z in the payload frame, m (default: 2/3 of the way to the outline at 45°, 2 cm below)")
-    s.add_argument("--added-mass-time", type=float, default=2.0, help="attachment instant, s (default 2)")
-    s.add_argument("--circle-diameter", type=float, default=2.0, help="m (default 2)")
-    s.add_argument("--circle-speed", type=float, default=0.5, help="m/s (default 0.5)")
-    s.add_argument("--circle-height", type=float, default=2.0, help="m (default 2)")
-    p.add_argument("--burn-in", type=float, default=5.0,
-                   help="hover scenarios: seconds skipped before the empirical covariance (default 5)")
-    p.add_argument("--json", metavar="PATH", help="write the summary (and covariances) as JSON")
-    p.add_argument("--csv", metavar="PATH", help="write the time series (t, state, reference, thrusts) as CSV")
-    p.add_argument("--plot", metavar="PATH", help="time-series PNG")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+                   help="added-mass scenario: x,y,z in the payload frame, m (default: 2/3 of the way to the "
+                        "outline at 45°, 2 cm below)")
+    s.add_argument("--added-mass-time", type=float, default=2.0,
+                   help="added-mass scenario: attachment instant, s (default 2)")
+    s.add_argument("--circle-diameter", type=float, default=2.0, help="circle scenario: diameter, m (default 2)")
+    s.add_argument("--circle-speed", type=float, default=0.5, help="circle scenario: speed, m/s (default 0.5)")
+    s.add_argument("--circle-height", type=float, default=2.0, help="circle scenario: height, m (default 2)")
+    o = p.add_argument_group("output")
+    o.add_argument("--json", metavar="PATH", help="write the summary (and covariances) as JSON (default: not written)")
+    o.add_argument("--csv", metavar="PATH",
+                   help="write the time series (t, state, reference, thrusts) as CSV (default: not written)")
+    o.add_argument("--plot", metavar="PATH",
+                   help="time-series PNG: errors, every rotor's thrust against its limits, distance to saturation "
+                        "(default: no plot)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
 
 
 def run_from_args(args):
     """``(evaluation, result, record)`` for parsed ``simulate`` options (used by the CLI and tests)."""
     from ..control.hinf import hinf_design_gain
+    from ..control.lqr import INTEGRAL_WEIGHT, lqi_design_gain
     from ..simulation import (
         Circle,
         ClosedLoop,
@@ -80,6 +106,7 @@ def run_from_args(args):
         added_mass_metrics,
         mahalanobis_to_saturation,
         scenario_options,
+        steady_offset,
         step_metrics,
         tracking_metrics,
     )
@@ -88,8 +115,11 @@ def run_from_args(args):
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
     check_outputs(args, ("json", "plot", "csv"))
-    problem = build_problem(args)
-    evaluation = problem.evaluate(parse_theta(args.theta))
+    from ..angles import check_degrees
+
+    check_degrees([args.wind_direction], "--wind-direction")
+    problem, theta, loaded = problem_and_theta(args)
+    evaluation = problem.evaluate(theta)
     wind = None
     if args.scenario == "wind" or args.wind_speed is not None:
         wind = Wind(speed=1.0 if args.wind_speed is None else args.wind_speed,
@@ -106,15 +136,23 @@ def run_from_args(args):
     from dataclasses import replace
 
     opts = replace(opts, substeps=args.substeps)
-    gain, record_extra = None, {}
-    if args.controller == "hinf":
+    gain, integral, record_extra = None, None, {}
+    controller = "lqr" if args.controller == "h2" else args.controller
+    if args.integral_weight is not None and controller != "lqi":
+        raise ParameterError("--integral-weight applies to --controller lqi only")
+    if controller == "lqi":
+        kappa = INTEGRAL_WEIGHT if args.integral_weight is None else args.integral_weight
+        integral = lqi_design_gain(evaluation, kappa)
+        record_extra["lqi"] = {"integral_weight": kappa, "integrated_states": ["x", "y", "z", "yaw"],
+                               "riccati_residual": integral.residual()}
+    if controller == "hinf":
         best, used = hinf_design_gain(evaluation, args.gamma_factor)
         gain = used.K
         record_extra["hinf"] = {
             "gamma_least": best.gamma, "gamma_infeasible": best.gamma_infeasible, "gamma_used": used.gamma,
             "iterations": best.iterations, "riccati_residual": used.residual(),
         }
-    loop = ClosedLoop(evaluation, gain, args.controller)
+    loop = ClosedLoop(evaluation, gain, controller, integral=integral)
     result = loop.run(opts, progress=not args.quiet)
     record = {
         "scenario": args.scenario,
@@ -133,12 +171,16 @@ def run_from_args(args):
         **result.summary(),
         **record_extra,
     }
+    if loaded is not None:
+        record["design_file"] = str(loaded.path)
+        record["design_note"] = design_lines(loaded, theta, evaluation.margin_closed_form)[1:]
     W = opts.noise_intensity
     S2 = result.predicted_covariance
-    pred = predicted_saturation(evaluation.ubar, loop.K, S2, problem.u_min, problem.u_max, seed=args.seed)
+    pred = predicted_saturation(evaluation.ubar, loop.augmented_gain, loop.predicted_augmented_covariance(W),
+                                problem.u_min, problem.u_max, seed=args.seed)
     record["predicted_saturation"] = pred.to_dict()
     record["predicted_margin"] = (
-        float(evaluation.margin_closed_form / math.sqrt(W[0, 0])) if W[0, 0] > 0 and args.controller == "h2" else None
+        float(evaluation.margin_closed_form / math.sqrt(W[0, 0])) if W[0, 0] > 0 and controller == "lqr" else None
     )
     if args.scenario in ("hover", "wind"):
         if result.time.size and result.time[-1] > args.burn_in:
@@ -148,6 +190,9 @@ def run_from_args(args):
         record["predicted_covariance"] = S2.tolist()
         record["covariance_burn_in"] = args.burn_in
         record["state_order"] = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"]
+        record["rmse_about_mean"] = result.rmse(remove_mean=True)
+        if args.scenario == "wind":
+            record.update(steady_offset(result))
     if result.status == "ok" or result.time.size:
         try:
             if args.scenario == "step":
@@ -183,9 +228,11 @@ def cmd_simulate(args) -> int:
     evaluation, result, record = run_from_args(args)
     rm = record["rmse"]
     lines = [
-        f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {args.controller}, "
+        f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {record['controller']}, "
         f"seed {args.seed}",
         "  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(evaluation.theta)),
+        *([f"  design file    {record['design_file']}"] + record["design_note"] if "design_file" in record else []),
+        f"  design margin  {record['design_margin']:.6f} (closed form)",
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),
         f"  simulated      {record['duration']:.2f} s, {record['samples']} controller steps",
         "  RMSE           " + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))
@@ -204,7 +251,8 @@ def cmd_simulate(args) -> int:
     if args.plot:
         from ..plots.simulation import plot_run
 
-        title = f"{record['payload']}: {args.scenario}"
+        title = (f"{record['payload']}, {record['modules']} modules: {args.scenario} scenario, "
+                 f"{args.controller} controller, seed {args.seed}")
         print(f"  plot           {plot_run(result, args.plot, title)}")
     if args.csv:
         print(f"  csv            {_write_csv(args.csv, result)}")

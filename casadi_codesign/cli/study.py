@@ -9,7 +9,7 @@ from .common import check_outputs, count_arg
 
 
 def _target_help() -> str:
-    return "study TOML file, or its SQLite database (status/export/report only)"
+    return "study TOML file, or its SQLite database (.sqlite, .sqlite3 or .db)"
 
 
 def register(sub) -> None:
@@ -25,42 +25,42 @@ def register(sub) -> None:
                                     "runner loses no finished case; running the command again resumes.")
     r.add_argument("file", help="study TOML file")
     r.add_argument("--executor", default="processes", choices=("serial", "processes", "dask"),
-                   help="where cases run (default processes); results are identical on all")
+                   help="where cases run (default processes); results are identical on all three")
     r.add_argument("--workers", type=count_arg, default=None, help="worker processes (default: available CPUs)")
     r.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (with --executor dask; "
                         "default: a LocalCluster)")
-    r.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to reach the scheduler (default 5)")
+    r.add_argument("--connect-timeout", type=float, default=5.0, help="with --scheduler: time to reach the scheduler, s (default 5)")
     r.add_argument("--database", metavar="PATH", default=None,
                    help="SQLite file (default: [study] database, else the study file with .sqlite)")
     r.add_argument("--retry-failed", action="store_true", help="also rerun cases recorded as failed")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    r.add_argument("--json", metavar="PATH", help="write the run summary as JSON (default: not written)")
     r.set_defaults(func=cmd_run)
 
     s = ssub.add_parser("status", help="count the cases by status", description="Count the cases by status.")
     s.add_argument("file", help=_target_help())
-    s.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
-    s.add_argument("--json", metavar="PATH", help="write the counts as JSON")
+    s.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
+    s.add_argument("--json", metavar="PATH", help="write the counts as JSON (default: not written)")
     s.set_defaults(func=cmd_status)
 
     e = ssub.add_parser("export", help="write one row per case as CSV or Parquet",
                         description="Write one row per case (key, status, margin, J*, theta, K, definition, ...).")
     e.add_argument("file", help=_target_help())
-    e.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    e.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
     fmt = e.add_mutually_exclusive_group(required=True)
     fmt.add_argument("--csv", metavar="PATH", help="CSV file to write")
     fmt.add_argument("--parquet", metavar="PATH", help="Parquet file to write (needs pandas and pyarrow)")
-    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON")
+    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON (default: not written)")
     e.set_defaults(func=cmd_export)
 
     rp = ssub.add_parser("report", help="plots and a markdown summary of a study",
                          description="Write margin-vs-mass and margin-vs-module-count plots, a gallery of the best "
                                      "layouts and summary.md to a folder.")
     rp.add_argument("file", help=_target_help())
-    rp.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (if not the default)")
+    rp.add_argument("--database", metavar="PATH", default=None, help="SQLite file of the study (default: [study] database, else the study file with .sqlite)")
     rp.add_argument("--out", metavar="DIR", default=None, help="report folder (default: <study>-report next to it)")
-    rp.add_argument("--json", metavar="PATH", help="write the report summary as JSON")
+    rp.add_argument("--json", metavar="PATH", help="write the report summary as JSON (default: not written)")
     rp.set_defaults(func=cmd_report)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -87,6 +87,17 @@ def _write_json(path, data) -> None:
     print(f"  json           {write_json_atomic(path, data)}")
 
 
+def _counts_text(c: dict) -> str:
+    stopped, other = c.get("budget_stopped", 0), c.get("other_done", 0)
+    parts = [f"{c.get('converged', c['done'])} converged"]
+    if stopped:
+        parts.append(f"{stopped} stopped by their evaluation budget")
+    if other:
+        parts.append(f"{other} neither (infeasible or not converged)")
+    done = f"{c['done']} done ({', '.join(parts)})" if stopped or other else f"{c['done']} done"
+    return f"{done}, {c['failed']} failed, {c['pending']} pending"
+
+
 def cmd_run(args) -> int:
     from ..study import Study, load_results
 
@@ -110,7 +121,11 @@ def cmd_run(args) -> int:
     c = summary.counts
     print(f"  ran {summary.ran} case(s) on {summary.executor} in {summary.wall_time:.1f} s "
           f"({summary.done} done, {summary.failed} failed); skipped {summary.skipped} already saved")
-    print(f"  status         {c['done']} done, {c['failed']} failed, {c['pending']} pending of {c['total']}")
+    print(f"  status         {_counts_text(c)} of {c['total']}")
+    if c.get("budget_stopped"):
+        print(f"  WARNING        {c['budget_stopped']} done case(s) stopped at their evaluation budget before "
+              "converging (solver_status 'budget reached ...'): raise max_evaluations / max_iter in the study's "
+              "options (a new definition: run it with another --database)")
     if args.json:
         _write_json(args.json, summary.to_dict())
     return 0
@@ -133,8 +148,13 @@ def cmd_status(args) -> int:
     results, _ = _open(args)
     try:
         c = results.counts()
-        print(f"study {results.name}: {c['total']} cases, {c['done']} done, {c['failed']} failed, "
-              f"{c['pending']} pending (database {results.path})")
+        print(f"study {results.name}: {c['total']} cases, {_counts_text(c)} (database {results.path})")
+        stopped = [r for r in results.rows() if r["budget_stopped"]]
+        for r in stopped[:10]:
+            print(f"  budget-stopped {r['key']}  {r['payload']} N={r['modules']} m={r['mass']:.4g} kg: "
+                  f"margin {r['margin']:.6g}, {r['solver_status']}")
+        if len(stopped) > 10:
+            print(f"  ... and {len(stopped) - 10} more budget-stopped cases (study export lists all)")
         failed = [r for r in results.rows() if r["status"] == "failed"]
         for r in failed[:10]:
             print(f"  failed {r['key']}  {r['payload']} N={r['modules']} m={r['mass']:.4g} kg: {r['error']}")

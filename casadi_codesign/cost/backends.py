@@ -22,6 +22,7 @@ imports the code generator.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -40,6 +41,7 @@ __all__ = [
     "GeneratedResult",
     "backend_names",
     "get_backend",
+    "prepare_backend",
     "register_backend",
 ]
 
@@ -165,6 +167,21 @@ COST_BACKENDS.add("c", factory=_generated)
 def backend_names() -> list[str]:
     """Names of the registered cost backends, in registration order."""
     return list(COST_BACKENDS)
+
+
+def prepare_backend(problem: Problem, name: str) -> float:
+    """Build what backend ``name`` needs for ``problem`` before a search (generated code is built here).
+
+    Returns the seconds this took (generating and compiling C for ``"c"``, building the
+    CasADi functions for ``"casadi"``; about 0 when they were built or cached before),
+    so that searches report it apart from their own time.
+    """
+    compiled = getattr(get_backend(name), "compiled", None)
+    if compiled is None:
+        return 0.0
+    t0 = time.perf_counter()
+    compiled(problem)
+    return time.perf_counter() - t0
 
 
 def get_backend(name: str) -> CostBackend:

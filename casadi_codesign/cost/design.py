@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..search_status import is_budget_status
+
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import Evaluation, Problem
 
@@ -24,6 +26,9 @@ class StartResult:
     iterations: int
     success: bool
     message: str
+    #: The search stopped because its evaluation or iteration budget ran out, not
+    #: because it met its convergence test.
+    budget_stopped: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -34,6 +39,7 @@ class StartResult:
             "iterations": self.iterations,
             "success": self.success,
             "message": self.message,
+            "budget_stopped": self.budget_stopped,
         }
 
 
@@ -87,6 +93,9 @@ class Design:
     status: str = "ok"
     extras: dict = field(default_factory=dict)
     message: str = ""
+    #: Seconds spent building the cost backend's generated code (C compiled for ``"c"``)
+    #: before the search, not part of :attr:`wall_time`; about 0 when nothing was built.
+    compile_time: float = 0.0
 
     def __post_init__(self) -> None:
         status, message = buildable_status(self.status, self.evaluation)
@@ -101,6 +110,11 @@ class Design:
     @property
     def margin(self) -> float:
         return self.evaluation.margin_closed_form
+
+    @property
+    def budget_stopped(self) -> bool:
+        """Whether the search ran out of its evaluation budget (:func:`~casadi_codesign.search_status.budget_status`)."""
+        return is_budget_status(self.status)
 
     @property
     def K(self) -> np.ndarray:
@@ -118,6 +132,8 @@ class Design:
                 "seed": self.seed,
                 "status": self.status,
                 "message": self.message,
+                "budget_stopped": self.budget_stopped,
+                "compile_time": self.compile_time,
                 "starts": [s.to_dict() for s in self.starts],
             }
         )

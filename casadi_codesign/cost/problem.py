@@ -32,6 +32,7 @@ from ..vehicle.thrust_module import ThrustModule
 from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
 from .layout_checks import LayoutChecks
 from .margin import MarginResult, closed_form_margin
+from .record import problem_record
 from .tolerances import HOVER_TOLERANCE
 
 __all__ = ["Weights", "Problem", "Evaluation", "canonical_theta", "DISTURBANCE_AXES"]
@@ -318,6 +319,8 @@ class Evaluation:
             "disagreements": self.disagreements(),
             "outline_cleaning": list(prob.payload.cleaning),
             "seconds": self.seconds,
+            # everything needed to rebuild the problem: the record is a design file (--design)
+            "problem": problem_record(prob),
         }
         if self.qp is not None:
             d["qp_statuses"] = sorted(set(self.qp.statuses))

@@ -10,7 +10,7 @@ design against many seeded runs.
 """
 
 from .disturbances import AIR_DENSITY, AddedMass, Wind
-from .metrics import added_mass_metrics, step_metrics, tracking_metrics
+from .metrics import added_mass_metrics, steady_offset, step_metrics, tracking_metrics
 from .monte_carlo import CovarianceCheck, SaturationPrediction, covariance_check, predicted_saturation
 from .noise import (
     NOMINAL_INTENSITY,
@@ -54,6 +54,7 @@ __all__ = [
     "scenario_options",
     "simulate",
     "simulate_linear",
+    "steady_offset",
     "step_metrics",
     "tracking_metrics",
     "van_loan",

@@ -1,19 +1,34 @@
-"""Metrics of simulated runs: step response, added-mass recovery, tracking error."""
+"""Metrics of simulated runs: step response, added-mass recovery, tracking error, steady offset."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import ParameterError
+from .arguments import finite_number
 from .references import Circle, Step
 from .simulators import SimulationResult
 
-__all__ = ["added_mass_metrics", "step_metrics", "tracking_metrics"]
+__all__ = ["added_mass_metrics", "steady_offset", "step_metrics", "tracking_metrics"]
+
+
+def steady_offset(result: SimulationResult, fraction: float = 0.1) -> dict:
+    """Mean position error over the last ``fraction`` of the run (m): ``steady_offset`` is its
+    norm, ``steady_offset_xyz`` the vector (world axes).  Zero-mean noise averages out, so
+    what remains is the offset a constant disturbance leaves (removed by integral action)."""
+    finite_number("fraction", fraction, "", 0.0, strict=True)
+    if result.time.size == 0:
+        return {"steady_offset": None, "steady_offset_xyz": None}
+    t = result.time
+    tail = t >= t[-1] - fraction * (t[-1] - t[0]) - 1e-12
+    mean = result.error[tail, 0:3].mean(axis=0)
+    return {"steady_offset": float(np.linalg.norm(mean)), "steady_offset_xyz": mean.tolist()}
 
 
 
 def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) -> dict:
-    """Overshoot (% of the step), settling time into ``band`` of the step (s), 10–90 % rise time (s).
+    """Overshoot (% of the step), settling time into ``band`` of the step (s), 10–90 % rise time (s),
+    and :func:`steady_offset`.
 
     ``settling_time`` is ``None`` when the response is still outside the band at the end.
     """
@@ -27,7 +42,7 @@ def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) ->
     t = result.time[after] - ref.time
     y = (result.state[after, axis] - ref.start[axis]) / a
     if y.size == 0:
-        return {"overshoot_percent": None, "settling_time": None, "rise_time": None}
+        return {"overshoot_percent": None, "settling_time": None, "rise_time": None, **steady_offset(result)}
     outside = np.flatnonzero(np.abs(y - 1.0) > band)
     if outside.size == 0:
         settling = 0.0
@@ -42,11 +57,13 @@ def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) ->
         "settling_time": settling,
         "rise_time": rise,
         "band": band,
+        **steady_offset(result),
     }
 
 
 def added_mass_metrics(result: SimulationResult, settle_fraction: float = 0.2) -> dict:
-    """Peak deviation, recovery time, module thrusts before/after and the Mahalanobis minimum.
+    """Peak deviation, recovery time, module thrusts before/after, the Mahalanobis minimum and
+    :func:`steady_offset` (last tenth of the run).
 
     Steady state after attachment is the mean over the last ``settle_fraction`` of the
     run; ``recovery_time`` is when the position comes (and stays) within 10 % of the peak
@@ -85,6 +102,7 @@ def added_mass_metrics(result: SimulationResult, settle_fraction: float = 0.2) -
         "module_thrust_spread_after": float(np.ptp(thrust[tail].mean(axis=0))),
         "peak_module_thrust": float(thrust[after].max()),
         "min_mahalanobis_after": float(result.mahalanobis[after].min()),
+        **steady_offset(result),
     }
     if np.any(before):
         out["module_thrust_before"] = thrust[before].mean(axis=0).tolist()

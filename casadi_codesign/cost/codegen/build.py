@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
+import sys
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -273,6 +275,41 @@ def _library_suffix() -> str:
     return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
 
 
+#: Seconds to generate and compile the cost of N modules when the cache holds no earlier
+#: build to go by: ``a + b N``, fitted to builds at -O3 on a 2-core x86-64 machine
+#: (about 10 s at N = 4, a minute and a half at N = 64).
+BUILD_SECONDS_FALLBACK = (8.0, 1.2)
+
+
+def estimate_build_seconds(n_modules: int, root: Path | None = None) -> float:
+    """Rough seconds to generate and compile the cost of ``n_modules`` modules on this machine.
+
+    Taken from the earlier build in the cache (``root``, default :func:`cache_root`)
+    whose module count is closest, scaled by the affine model
+    :data:`BUILD_SECONDS_FALLBACK` (a fixed part plus one growing with N); the model
+    alone when there is none.
+    """
+    best = None
+    root = cache_root() if root is None else root
+    try:
+        metas = sorted(root.glob("*/metadata.json"))[:500]
+    except OSError:
+        metas = []
+    for path in metas:
+        try:
+            meta = json.loads(path.read_text())
+            n = int(meta["problem"]["modules"])
+            seconds = float(meta["generate_seconds"]) + float(meta["compile_seconds"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if n > 0 and math.isfinite(seconds) and (best is None or abs(n - n_modules) < abs(best[0] - n_modules)):
+            best = (n, seconds)
+    a, b = BUILD_SECONDS_FALLBACK
+    if best is None:
+        return a + b * n_modules
+    return best[1] * (a + b * n_modules) / (a + b * best[0])
+
+
 def generate_library(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
                      force: bool = False, _reason: str = "") -> CodegenArtifact:
     """Generate C for the cost of ``problem``, compile it, and return the files.
@@ -320,6 +357,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         warnings.warn(f"rebuilding the generated cost in {directory}: {_reason}", RuntimeWarning, stacklevel=2)
         art.rebuilt = _reason
     compiler = find_compiler()  # fail before spending time on generation
+    print(f"casadi-codesign: compiling the generated cost for {problem.payload.name}, {problem.n_modules} modules "
+          f"(first use of this problem and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
+          f"then cached in {directory})", file=sys.stderr, flush=True)
     try:
         stage = make_stage(directory)
     except OSError as exc:
