@@ -30,6 +30,7 @@ from ..vehicle.keepout import ClearanceReport, clearance_report
 from ..vehicle.rigid_body import RigidBodyModel
 from ..vehicle.thrust_module import ThrustModule
 from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
+from .batch import cost_batch as _cost_batch
 from .layout_checks import LayoutChecks
 from .margin import MarginResult, closed_form_margin
 from .record import problem_record
@@ -512,11 +513,7 @@ class Problem(LayoutChecks):
         ev = self.evaluate(theta, backend)
         return ev.margin, ev.h2_cost
 
-    def cost_batch(self, thetas, backend: str = "c", threads: int | None = None):
-        """Margins, J* and statuses of many layouts (rows of ``thetas``): :func:`.batch.cost_batch`."""
-        from .batch import cost_batch
-
-        return cost_batch(self, thetas, backend=backend, threads=threads)
+    cost_batch = _cost_batch  # margins, J*, statuses of many layouts: batch.cost_batch(self, thetas, ...)
 
     def evenly_spaced(self, offset: float = math.pi / 4) -> np.ndarray:
         """Modules at equal angles starting at ``offset`` rad: a simple reference layout."""
