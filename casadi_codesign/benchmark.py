@@ -3,8 +3,8 @@
 Run by ``casadi-codesign bench [--quick] [--json PATH] [--out DIR]`` (or
 ``benchmarks/run_benchmarks.py``).  Every number of one report is measured in one run
 on one machine, and ratios are taken against the paper's literal QP backend of that
-run.  Nothing here is asserted in tests: the targets of the issue are evaluated and
-reported as met or not.
+run.  Nothing here is asserted in tests: the package's performance goals are evaluated
+and reported as met or not.
 
 The evaluation problems are ``panel-a`` with N modules and clearance 0 (64 modules do
 not fit around the panel at the default clearance, and the cost does not depend on the
@@ -164,10 +164,11 @@ def run_benchmark(
         payload_opt, n_opt = load_payload("panel-a")
         problem = Problem(payload_opt, n_opt)
         opt_backends = [b for b in (("c",) if quick else ("c", "casadi", "python")) if b in backends]
+        report["optimization_reference"] = _scipy_evaluation_seconds(problem)
         for name in formulations.names():
             if quick and name in SLOW_FORMULATIONS:
                 continue
-            for b in (opt_backends[:1] if name in SLOW_FORMULATIONS else opt_backends):
+            for b in _formulation_backends(name, opt_backends):
                 if bar is not None:
                     bar.set_postfix_str(f"{name} {b}")
                 report["optimization"].append(_optimize_row(problem, name, b, seed))
@@ -175,6 +176,10 @@ def run_benchmark(
             bar.update()
     if bar is not None:
         bar.close()
+    if "c" in backends:
+        report["batch"] = _batch_throughput(Problem(*load_payload("panel-a")), 500 if quick else 2000, rng)
+    report["scaling"] = {"measured": False, "reason": "the scaling study (N = 4 ... 64 per formulation on a large "
+                                                       "light platform) is not part of this version of bench"}
     report["targets"] = evaluate_targets(report)
     return report
 
@@ -182,6 +187,30 @@ def run_benchmark(
 #: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt: ~4 min, 56k
 #: evaluations): left out of ``--quick`` and run on the first backend only otherwise.
 SLOW_FORMULATIONS = ("ipopt-kkt",)
+
+
+#: Cost backends on which each formulation's rows are measured (the symbolic IPOPT NLP runs
+#: on generated C or interpreted CasADi; the callback formulation always evaluates the
+#: scipy pipeline, whatever backend is named, so it gets one row).
+def _formulation_backends(name: str, opt_backends: list[str]) -> list[str]:
+    if name in SLOW_FORMULATIONS:
+        return opt_backends[:1]
+    if name == "ipopt-closed-form":
+        return [b for b in opt_backends if b in ("c", "casadi")]
+    if name == "ipopt-closed-form-callback":
+        return ["python"]
+    return opt_backends
+
+
+def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
+    """Seconds per single evaluation of the scipy (``python``) cost at the evenly spaced layout."""
+    th = problem.evenly_spaced()
+    problem.cost(th, "python")
+    calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_seconds or calls < 5:
+        problem.cost(th, "python")
+        calls += 1
+    return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
@@ -208,8 +237,39 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
         "best_margin_qp": design.evaluation.margin_qp,
         "theta": design.theta.tolist(),
         "fallbacks": (cc.fallbacks - before) if cc else None,
+        "path": formulations.path_of(design),
     })
+    if "fixed_iteration_check" in design.extras:
+        chk = design.extras["fixed_iteration_check"]
+        row["fixed_iteration_check"] = {k: chk[k] for k in ("ok", "margin_relative_difference", "care_residual",
+                                                           "lyapunov_residual", "resolved_with")}
+        lib = design.extras.get("nlp_library")
+        row["nlp_build_seconds"] = None if lib is None or lib["reused"] else (
+            lib["generate_seconds"] + lib["compile_seconds"])
     return row
+
+
+def _batch_throughput(problem, layouts: int, rng) -> dict:
+    """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads."""
+    from .cost import codegen
+
+    thetas = rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules))
+    cc = codegen.compiled_cost(problem, "c")
+    problem.cost_batch(thetas[:8], backend="c", threads=2)  # load and map once before timing
+    best = {}
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for th in thetas:
+            cc.cost(th)
+        best["sequential"] = min(best.get("sequential", np.inf), time.perf_counter() - t0)
+        for threads in (1, 2):
+            r = problem.cost_batch(thetas, backend="c", threads=threads)
+            best[threads] = min(best.get(threads, np.inf), r.seconds)
+    return {"modules": problem.n_modules, "layouts": layouts,
+            "sequential_layouts_per_second": layouts / best["sequential"],
+            "batch_1_thread_layouts_per_second": layouts / best[1],
+            "batch_2_threads_layouts_per_second": layouts / best[2],
+            "speedup_2_threads_vs_sequential": best["sequential"] / best[2]}
 
 
 def _ratios(evaluation: dict, ref: str) -> dict:
@@ -237,13 +297,38 @@ def evaluate_targets(report: dict) -> list[dict]:
             and "optimizer_seconds" in r]
     t.append({"target": "panel-a, 16 Nelder-Mead starts on C: optimizer time under 1 s",
               "value": rows[0]["optimizer_seconds"] if rows else None, "threshold": 1.0, "below": True})
+    ref = report.get("optimization_reference", {}).get("python_seconds_per_evaluation")
+    done = [r for r in report["optimization"] if "optimizer_seconds" in r and r.get("status", "").startswith("ok")]
+    sym = [r for r in done if r["formulation"] == "ipopt-closed-form" and r.get("path") == "generated C"]
+    t.append({"target": "panel-a, 16 starts, ipopt-closed-form on generated C: optimizer time in single scipy "
+                        "evaluations at most 150",
+              "value": sym[0]["optimizer_seconds"] / ref if sym and ref else None, "threshold": 150.0,
+              "below_or_equal": True,
+              "absolute": {"optimizer_seconds": sym[0]["optimizer_seconds"] if sym else None,
+                           "python_seconds_per_evaluation": ref}})
+    others = [r["best_margin"] for r in done if r["formulation"] != "ipopt-closed-form"]
+    best_other = max(others) if others else None
+    t.append({"target": "ipopt-closed-form on generated C reaches the best margin of every other formulation "
+                        "within 1e-6 relative (value: its shortfall, relative)",
+              "value": (best_other - sym[0]["best_margin"]) / abs(best_other) if sym and best_other else None,
+              "threshold": 1e-6, "below_or_equal": True})
+    batch = report.get("batch")
+    t.append({"target": "cost_batch on C at N=4, 2 threads: at least 1.6x the throughput of sequential C calls",
+              "value": batch["speedup_2_threads_vs_sequential"] if batch else None, "threshold": 1.6})
+    t.append({"target": "scaling study N = 4 ... 64 (optimizer time and evaluations per formulation)",
+              "value": None, "threshold": None})
     for b in ("python", "c"):
         v4, v64 = get(b, 4), get(b, 64)
         t.append({"target": f"{b} at N=64 under 3x its time at N=4", "value": (v64 / v4) if v4 and v64 else None,
                   "threshold": 3.0, "below": True})
     for row in t:
         v = row["value"]
-        row["met"] = None if v is None else (v < row["threshold"] if row.get("below") else v >= row["threshold"])
+        if v is None:
+            row["met"] = None
+        elif row.get("below_or_equal"):
+            row["met"] = bool(v <= row["threshold"])
+        else:
+            row["met"] = bool(v < row["threshold"] if row.get("below") else v >= row["threshold"])
     return t
 
 
@@ -275,18 +360,29 @@ def markdown(report: dict) -> str:
         lines.append(f"| {n} | " + " | ".join(cells) + " | " + " | ".join(rat) + " |")
     if report["optimization"]:
         lines += ["", "## Whole optimizations (panel-a, 16 starts)", "",
-                  "| formulation | backend | optimizer time | wall time | evaluations | per evaluation | best margin "
-                  "| fallbacks |", "|---|---|---|---|---|---|---|---|"]
+                  f"Reference: one scipy (`python`) cost evaluation on panel-a takes "
+                  f"{_fmt_seconds(report.get('optimization_reference', {}).get('python_seconds_per_evaluation'))} "
+                  "in this run; `path` is what computed values and derivatives.", "",
+                  "| formulation | backend | path | optimizer time | wall time | evaluations | per evaluation "
+                  "| best margin | fallbacks |", "|---|---|---|---|---|---|---|---|---|"]
         for r in report["optimization"]:
             if "optimizer_seconds" not in r:
-                lines.append(f"| {r['formulation']} | {r['backend']} | {r.get('status')}: {r.get('message', '')} "
+                lines.append(f"| {r['formulation']} | {r['backend']} | | {r.get('status')}: {r.get('message', '')} "
                              "| | | | | |")
                 continue
             lines.append(
-                f"| {r['formulation']} | {r['backend']} | {r['optimizer_seconds']:.2f} s | {r['wall_time']:.2f} s "
+                f"| {r['formulation']} | {r['backend']} | {r.get('path', '')} | {r['optimizer_seconds']:.2f} s "
+                f"| {r['wall_time']:.2f} s "
                 f"| {r['evaluations']} | {_fmt_seconds(r['seconds_per_evaluation'])} | {r['best_margin']:.6f} "
                 f"| {r['fallbacks'] if r['fallbacks'] is not None else '–'} |")
-    lines += ["", "## Targets", "", "| target | measured | met |", "|---|---|---|"]
+    b = report.get("batch")
+    if b:
+        lines += ["", f"## Batched cost (panel-a, N = {b['modules']}, {b['layouts']} layouts)", "",
+                  "| sequential C calls | cost_batch, 1 thread | cost_batch, 2 threads | 2 threads vs sequential |",
+                  "|---|---|---|---|",
+                  f"| {b['sequential_layouts_per_second']:.0f} /s | {b['batch_1_thread_layouts_per_second']:.0f} /s "
+                  f"| {b['batch_2_threads_layouts_per_second']:.0f} /s | {b['speedup_2_threads_vs_sequential']:.2f}× |"]
+    lines += ["", "## The package's performance goals", "", "| goal | measured | met |", "|---|---|---|"]
     for t in report["targets"]:
         v = t["value"]
         lines.append(f"| {t['target']} | {'not measured' if v is None else f'{v:.3g}'} | "

@@ -19,9 +19,10 @@ from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import ParameterError
 
-from . import ipopt_epigraph, nelder_mead
+from . import ipopt_epigraph, ipopt_symbolic, nelder_mead
 
-__all__ = ["DEFAULT", "FORMULATIONS", "Formulation", "get_formulation", "names", "register_formulation", "solve"]
+__all__ = ["DEFAULT", "FORMULATIONS", "Formulation", "get_formulation", "names", "path_of", "register_formulation",
+           "solve"]
 
 
 class Formulation(Protocol):
@@ -33,17 +34,39 @@ class Formulation(Protocol):
 #: Formulations by name.
 FORMULATIONS: dict[str, Formulation] = {
     "nelder-mead": nelder_mead.solve,
-    "ipopt-closed-form": ipopt_epigraph.solve_closed_form,
+    "ipopt-closed-form": ipopt_symbolic.solve,
     "ipopt-kkt": ipopt_epigraph.solve_kkt,
+    "ipopt-closed-form-callback": ipopt_epigraph.solve_closed_form,
 }
 
-#: The formulation used when none is named.
-DEFAULT = "nelder-mead"
+#: The formulation ``optimize`` runs unless told otherwise: it reaches the best margin of
+#: every other formulation on the presets and random polygons (tests/test_formulations_ipopt_symbolic.py)
+#: in the least time (``bench``: panel-a, 16 starts).
+DEFAULT = "ipopt-closed-form"
 
 
 def names() -> list[str]:
     """Names of the registered formulations, in registration order."""
     return list(FORMULATIONS)
+
+
+#: How values and derivatives are computed, per cost backend of a Python-loop formulation.
+_BACKEND_PATHS = {"python": "python (scipy)", "qp": "python (scipy + QPs)", "casadi": "interpreted CasADi",
+                  "c": "generated C"}
+
+
+def path_of(design: Design) -> str:
+    """The path a design's formulation really used for values and derivatives.
+
+    ``ipopt-closed-form`` records it (generated C or interpreted CasADi); the callback
+    formulations evaluate the scipy pipeline in Python callbacks; Nelder–Mead calls
+    its cost backend.
+    """
+    if "path" in design.extras:
+        return str(design.extras["path"])
+    if design.formulation.startswith("ipopt"):
+        return "python callback"
+    return _BACKEND_PATHS.get(design.backend, design.backend)
 
 
 def register_formulation(name: str, solve_fn: Formulation) -> None:

@@ -27,9 +27,17 @@ from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import CodesignError
 from casadi_codesign.threads import single_threaded_blas
 
-from . import FORMULATIONS, solve
+from . import FORMULATIONS, path_of, solve
 
-__all__ = ["MARGIN_RTOL", "BACKEND_RTOL", "FormulationRun", "Comparison", "compare_formulations", "rel_diff"]
+__all__ = [
+    "MARGIN_RTOL",
+    "BACKEND_RTOL",
+    "FormulationRun",
+    "Comparison",
+    "compare_formulations",
+    "rel_diff",
+    "random_search_baseline",
+]
 
 MARGIN_RTOL = 1e-6
 BACKEND_RTOL = 1e-9
@@ -68,8 +76,13 @@ class FormulationRun:
     @property
     def ok(self) -> bool:
         d = self.design
-        return (d is not None and d.ok and d.evaluation.buildable
-                and d.problem.spacing_violation(d.theta) <= SPACING_TOLERANCE and self.backend_spread <= BACKEND_RTOL)
+        return (
+            d is not None
+            and d.ok
+            and d.evaluation.buildable
+            and d.problem.spacing_violation(d.theta) <= SPACING_TOLERANCE
+            and self.backend_spread <= BACKEND_RTOL
+        )
 
     @property
     def status(self) -> str:
@@ -86,6 +99,7 @@ class FormulationRun:
             "theta_deg": None if d is None else np.degrees(d.theta).tolist(),
             "evaluations": None if d is None else d.evaluations,
             "wall_time": self.wall_time,
+            "path": None if d is None else path_of(d),
             "status": self.status,
             "spacing_violation": None if d is None else d.problem.spacing_violation(d.theta),
             "payload_clearance": None if d is None else d.evaluation.payload_clearance,
@@ -101,6 +115,9 @@ class FormulationRun:
 class Comparison:
     problem: Problem
     runs: list[FormulationRun]
+    #: Random-search baseline: the best of seeded random buildable layouts
+    #: (:func:`random_search_baseline`); every formulation must reach at least its margin.
+    baseline: dict | None = None
 
     @property
     def margin_spread(self) -> float:
@@ -108,7 +125,7 @@ class Comparison:
 
     @property
     def agree(self) -> bool:
-        return bool(self.runs) and all(r.ok for r in self.runs) and self.margin_spread <= MARGIN_RTOL
+        return bool(self.runs) and not self.reasons()
 
     def reasons(self) -> list[str]:
         out = []
@@ -126,6 +143,14 @@ class Comparison:
                 out.append(f"{r.formulation}: backends differ by {r.backend_spread:.2e} relative (> {BACKEND_RTOL:g})")
         if self.margin_spread > MARGIN_RTOL:
             out.append(f"best margins differ by {self.margin_spread:.2e} relative (> {MARGIN_RTOL:g})")
+        b = self.baseline
+        if b and np.isfinite(b["best_margin"]):
+            for r in self.runs:
+                if r.design is not None and r.margin < b["best_margin"] * (1 - MARGIN_RTOL):
+                    out.append(
+                        f"{r.formulation} is below the best of {b['layouts']} random layouts "
+                        f"({r.margin:.6f} < {b['best_margin']:.6f})"
+                    )
         return out
 
     def to_dict(self) -> dict:
@@ -137,27 +162,70 @@ class Comparison:
             "margin_spread": self.margin_spread,
             "backends": sorted(backend_names()),
             "reasons": self.reasons(),
+            "random_search_baseline": self.baseline,
             "runs": [r.to_dict() for r in self.runs],
         }
 
     def table(self) -> str:
-        head = f"{'formulation':<18} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  status / θ [deg]"
+        head = (
+            f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  "
+            f"{'path':<20} status / θ [deg]"
+        )
         lines = [head, "-" * len(head)]
         for r in self.runs:
             d = r.design
             theta = "" if d is None else ", ".join(f"{a:.3f}" for a in np.degrees(d.theta))
             lines.append(
-                f"{r.formulation:<18} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
-                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {r.status}"
+                f"{r.formulation:<26} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
+                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {'' if d is None else path_of(d):<20} {r.status}"
             )
             if theta:
-                lines.append(f"{'':<18}   θ = [{theta}]")
+                lines.append(f"{'':<26}   θ = [{theta}]")
+        b = self.baseline
+        if b:
+            lines.append(
+                f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
+                f"{'':>9}  {b['path']:<20} best of {b['layouts']} random buildable layouts "
+                f"(Problem.cost_batch, seed {b['seed']})"
+            )
         verdict = "YES" if self.agree else "NO"
-        lines.append(f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
-                     f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
-                     f"at every optimum)")
+        lines.append(
+            f"agree: {verdict} (best margins spread {self.margin_spread:.1e} relative, tolerance "
+            f"{MARGIN_RTOL:g}; cost backends {', '.join(sorted(backend_names()))} within {BACKEND_RTOL:g} "
+            f"at every optimum)"
+        )
         lines.extend(f"  - {why}" for why in self.reasons())
         return "\n".join(lines)
+
+
+def random_search_baseline(problem: Problem, layouts: int = 64, seed: int = 0, backend: str = "casadi") -> dict:
+    """Best margin of ``layouts`` seeded uniform random buildable layouts (spacing and payload
+    keep-out, :meth:`~casadi_codesign.cost.Problem.buildable`), scored by one
+    :meth:`~casadi_codesign.cost.Problem.cost_batch` call (``backend``; interpreted CasADi by
+    default, nothing compiled)."""
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    draws = []
+    for _ in range(200 * layouts):
+        th = rng.uniform(0.0, 2 * np.pi, problem.n_modules)
+        if problem.spacing_violation(th) == 0.0 and problem.buildable(th):
+            draws.append(th)
+            if len(draws) == layouts:
+                break
+    if not draws:
+        return {"layouts": 0, "best_margin": float("nan"), "theta": None, "seed": seed, "seconds": 0.0, "path": backend}
+    batch = problem.cost_batch(np.array(draws), backend=backend)
+    i = int(np.nanargmax(batch.margins)) if np.any(np.isfinite(batch.margins)) else 0
+    paths = {"casadi": "interpreted CasADi", "c": "generated C", "python": "python (scipy)"}
+    return {
+        "layouts": len(draws),
+        "best_margin": float(batch.margins[i]),
+        "theta": draws[i].tolist(),
+        "seed": seed,
+        "seconds": time.perf_counter() - t0,
+        "path": paths.get(backend, backend),
+        "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)},
+    }
 
 
 def compare_formulations(
@@ -167,10 +235,12 @@ def compare_formulations(
     seed: int = 0,
     progress: bool = False,
     options: dict | None = None,
+    baseline_layouts: int = 64,
 ) -> Comparison:
     """Run ``formulations`` (default: all registered) on ``problem`` with the same starts.
 
-    ``options`` maps a formulation name to extra keyword arguments for it.
+    ``options`` maps a formulation name to extra keyword arguments for it;
+    ``baseline_layouts`` random layouts (0: none) make the random-search baseline row.
     """
     names = list(FORMULATIONS) if formulations is None else list(formulations)
     runs = []
@@ -178,8 +248,9 @@ def compare_formulations(
         t0 = time.perf_counter()
         try:
             with single_threaded_blas():
-                design = solve(problem, name, starts=starts, seed=seed, progress=progress,
-                               **(options or {}).get(name, {}))
+                design = solve(
+                    problem, name, starts=starts, seed=seed, progress=progress, **(options or {}).get(name, {})
+                )
             error = None
         except CodesignError as exc:
             if name not in FORMULATIONS:
@@ -195,4 +266,5 @@ def compare_formulations(
                         run.backend_margins[backend] = float("nan")
                         run.error = f"backend {backend}: {exc}"
         runs.append(run)
-    return Comparison(problem, runs)
+    baseline = random_search_baseline(problem, baseline_layouts, seed) if baseline_layouts else None
+    return Comparison(problem, runs, baseline)

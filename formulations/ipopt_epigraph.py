@@ -3,7 +3,10 @@ r"""Gradient-based formulations: IPOPT on the epigraph of the saturation margin.
 Both maximize ``t`` over the layout θ and ``t`` with exact first derivatives of the
 pipeline (:class:`casadi_codesign.cost.derivatives.SensitivityCallback`: CasADi AD through
 the model, implicit differentiation through the Riccati and Lyapunov equations);
-``ipopt-closed-form`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.  Both keep modules apart with the
+``ipopt-closed-form-callback`` approximates the Hessian by L-BFGS, ``ipopt-kkt`` as below.
+(``ipopt-closed-form`` is the same reduced epigraph as one CasADi graph with generated C,
+:mod:`formulations.ipopt_symbolic`, cross-checked by this callback version.)  Both keep
+modules apart with the
 smooth constraints :math:`\|c_i(\theta) - c_j(\theta)\|^2 \ge \text{clearance}^2`
 for every pair (module centres ``c`` from ``problem.model.geometry``), and keep every
 module disk off the payload with one continuously differentiable constraint per
@@ -14,7 +17,7 @@ feasible along its path, and the keep-out splits each angle's circle into window
 so every local search keeps each angle in the window of its start
 (:class:`formulations.ipopt_starts._Windows`).
 
-``ipopt-closed-form`` (reduced epigraph)
+``ipopt-closed-form-callback`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and
     :math:`t\,\sigma_k(\theta) \le u_h - \bar u_k(\theta)` for every rotor ``k``: 8N
     smooth constraints whose minimum over ``j`` is the closed-form margin
@@ -143,7 +146,7 @@ def solve_closed_form(problem: Problem, **options) -> Design:
     ``progress``, ``check_backend`` ("qp": backend re-evaluating the result),
     ``backend`` (recorded; the NLP always uses the exact derivative engine).
     """
-    return _solve("ipopt-closed-form", problem, **options)
+    return _solve("ipopt-closed-form-callback", problem, **options)
 
 
 def solve_kkt(problem: Problem, **options) -> Design:
@@ -152,3 +155,4 @@ def solve_kkt(problem: Problem, **options) -> Design:
     Options as :func:`solve_closed_form`.
     """
     return _solve("ipopt-kkt", problem, **options)
+

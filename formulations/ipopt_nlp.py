@@ -114,7 +114,7 @@ class _Builder:
 
 
 class _ClosedForm(_Builder):
-    name = "ipopt-closed-form"
+    name = "ipopt-closed-form-callback"
 
     def build(self, second_order=None):
         n = self.problem.n_modules
@@ -241,4 +241,4 @@ class _KKT(_Builder):
 
 
 #: NLP builders by formulation name.
-BUILDERS = {"ipopt-closed-form": _ClosedForm, "ipopt-kkt": _KKT}
+BUILDERS = {"ipopt-closed-form-callback": _ClosedForm, "ipopt-kkt": _KKT}

@@ -127,8 +127,9 @@ def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 SCREEN = 24
 
 
-def _screened_starts(problem: Problem, windows: _Windows, starts: int, rng: np.random.Generator,
-                     first: np.ndarray, screen: int) -> list[np.ndarray]:
+def _screened_starts(
+    problem: Problem, windows: _Windows, starts: int, rng: np.random.Generator, first: np.ndarray, screen: int
+) -> list[np.ndarray]:
     """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
 
     A local search stays in the keep-out windows of its start, so where the starts
@@ -173,17 +174,28 @@ _MOVE_GAIN = 1e-10
 class MultiStartSearch:
     """The IPOPT solvers of formulation ``kind`` on ``problem`` and the local search of one start."""
 
-    def __init__(self, kind: str, problem: Problem, max_iter: int | None, ipopt_options: dict | None):
+    def __init__(
+        self, kind: str, problem: Problem, max_iter: int | None, ipopt_options: dict | None, builder_factory=None
+    ):
         self.kind = kind
         self.problem = problem
         self.max_iter = max_iter
         self.n = problem.n_modules
-        self.engine = SensitivityEngine(problem)
-        self.builder = BUILDERS[kind](problem, self.engine)
+        if builder_factory is None:
+            self.engine = SensitivityEngine(problem)
+            self.builder = BUILDERS[kind](problem, self.engine)
+        else:
+            # A builder with its own engine and solver (formulations.ipopt_symbolic).
+            self.builder = builder_factory(problem)
+            self.engine = self.builder.engine
         w, f, g, self.lbg, self.ubg, self.lbw, self.ubw = self.builder.build()
         try:
-            self.solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g},
-                               nlp_options(max_iter, ipopt_options, self.builder.ipopt_defaults))
+            opts = nlp_options(max_iter, ipopt_options, self.builder.ipopt_defaults)
+            make_solver = getattr(self.builder, "make_solver", None)
+            if make_solver is not None:
+                self.solver = make_solver(kind.replace("-", "_"), opts)
+            else:
+                self.solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g}, opts)
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
         self.cells = _Cells(problem)
@@ -194,9 +206,16 @@ class MultiStartSearch:
             self.free_solvers = []
             for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
                 wf, ff, gf = self.builder.build(second_order)[:3]
-                self.free_solvers.append(ca.nlpsol(f"{kind.replace('-', '_')}_free{k}", "ipopt", {"x": wf, "f": ff, "g": gf},
-                                              nlp_options(min(max_iter or 10**9, iters), ipopt_options,
-                                                           {**self.builder.ipopt_defaults, **phase_opts})))
+                self.free_solvers.append(
+                    ca.nlpsol(
+                        f"{kind.replace('-', '_')}_free{k}",
+                        "ipopt",
+                        {"x": wf, "f": ff, "g": gf},
+                        nlp_options(
+                            min(max_iter or 10**9, iters), ipopt_options, {**self.builder.ipopt_defaults, **phase_opts}
+                        ),
+                    )
+                )
         self.repair = None
         self.repaired_starts: list[bool] = []
 
@@ -209,9 +228,9 @@ class MultiStartSearch:
                 return w0, 0, None
         else:
             w0 = w_init.copy()
-            w0[:self.n] = theta_start
+            w0[: self.n] = theta_start
         lo, hi = self.lbw.copy(), self.ubw.copy()
-        lo[:self.n], hi[:self.n] = cell_bounds[:, 0], cell_bounds[:, 1]
+        lo[: self.n], hi[: self.n] = cell_bounds[:, 0], cell_bounds[:, 1]
         try:
             sol = use(x0=w0, lbx=lo, ubx=hi, lbg=self.lbg, ubg=self.ubg)
         except RuntimeError as exc:  # an evaluation error IPOPT could not recover from
@@ -228,9 +247,12 @@ class MultiStartSearch:
             return float("nan")
 
     def acceptable(self, status, w_opt):
-        return (w_opt is not None and status in SUCCESS_STATUSES
-                and self.problem.buildable(self.builder.theta_of(w_opt))
-                and np.isfinite(self.margin_at(self.builder.theta_of(w_opt))))
+        return (
+            w_opt is not None
+            and status in SUCCESS_STATUSES
+            and self.problem.buildable(self.builder.theta_of(w_opt))
+            and np.isfinite(self.margin_at(self.builder.theta_of(w_opt)))
+        )
 
     def off_kinks(self, theta):
         th = np.array(theta, dtype=float)
@@ -252,18 +274,26 @@ class MultiStartSearch:
             rcb = SensitivityCallback(self.problem, ("slack",), engine=self.engine, name="hover_slack")
             self.builder._repair_cb = rcb  # keep the Callback alive as long as the solver
             g_r = ca.vertcat(rcb(th) - sl, spacing_constraints(self.problem, th))
-            self.repair = ca.nlpsol("hover_repair", "ipopt",
-                               {"x": ca.vertcat(th, sl), "p": th_ref, "f": -sl + 1e-3 * ca.sumsqr(th - th_ref),
-                                "g": g_r}, nlp_options(self.max_iter, None))
+            self.repair = ca.nlpsol(
+                "hover_repair",
+                "ipopt",
+                {"x": ca.vertcat(th, sl), "p": th_ref, "f": -sl + 1e-3 * ca.sumsqr(th - th_ref), "g": g_r},
+                nlp_options(self.max_iter, None),
+            )
             self.repair.ng = g_r.shape[0]
         s0 = float(np.min(self.engine(th0).slack))
         # Not boxed in keep-out windows: a repair may have to move modules into other windows (the
         # local search that follows is boxed in the windows of the repaired start).
-        sol = self.repair(x0=np.append(th0, s0), p=th0, lbx=np.append(np.full(self.n, -np.inf), -np.inf),
-                     ubx=np.append(np.full(self.n, np.inf), delta), lbg=np.zeros(self.repair.ng),
-                     ubg=np.full(self.repair.ng, np.inf))
+        sol = self.repair(
+            x0=np.append(th0, s0),
+            p=th0,
+            lbx=np.append(np.full(self.n, -np.inf), -np.inf),
+            ubx=np.append(np.full(self.n, np.inf), delta),
+            lbg=np.zeros(self.repair.ng),
+            ubg=np.full(self.repair.ng, np.inf),
+        )
         status = str(self.repair.stats().get("return_status"))
-        th1 = sol["x"].full().ravel()[:self.n]
+        th1 = sol["x"].full().ravel()[: self.n]
         if not self.margin_at(th1) > 0 or not self.problem.buildable(th1):
             return None, status
         return th1, status
@@ -272,8 +302,7 @@ class MultiStartSearch:
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
         th0 = self.windows.project(np.asarray(th0, dtype=float))
         self.repaired_starts.append(False)
-        if self.builder.needs_hover_feasible_start and (
-                not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
+        if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
             th0, st = self.repaired(th0)
             self.repaired_starts[-1] = th0 is not None
             if th0 is None:
@@ -331,8 +360,9 @@ class MultiStartSearch:
         status, w_opt = max(good, key=lambda c: self.margin_at(self.builder.theta_of(c[1]))) if good else candidates[0]
         return status, total_iters, w_opt, moves
 
-    def search(self, starts: int, seed: int, theta0, progress: bool,
-               screen: int = SCREEN) -> tuple[list[StartResult], list]:
+    def search(
+        self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN
+    ) -> tuple[list[StartResult], list]:
         """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed)."""
         if theta0 is not None:
             # a user-given start: refuse values that look like degrees (any |θ| > 2π)
@@ -356,19 +386,42 @@ class MultiStartSearch:
             except CodesignError as exc:
                 status, iters, w_opt, moves = f"start rejected: {exc}", 0, None, 0
             if w_opt is None:
-                results.append(StartResult(np.asarray(th0), np.asarray(th0), float("nan"),
-                                           self.engine.n_evaluations - before, iters, False, status))
+                results.append(
+                    StartResult(
+                        np.asarray(th0),
+                        np.asarray(th0),
+                        float("nan"),
+                        self.engine.n_evaluations - before,
+                        iters,
+                        False,
+                        status,
+                    )
+                )
                 extras_per_start.append(None)
                 continue
             theta = self.builder.theta_of(w_opt)
             margin = self.margin_at(theta)
-            info = {"t": self.builder.t_of(w_opt), "return_status": status, "iterations": iters, "cell_moves": moves,
-                    "start_repaired": self.repaired_starts[-1]}
+            info = {
+                "t": self.builder.t_of(w_opt),
+                "return_status": status,
+                "iterations": iters,
+                "cell_moves": moves,
+                "start_repaired": self.repaired_starts[-1],
+            }
             if self.builder.has_dual_bound and np.isfinite(margin):
                 info["kkt_dual_bound"], info["kkt_duality_gap"] = self.builder.dual_bound(w_opt)
-            results.append(StartResult(np.asarray(th0), canonical_theta(theta), float(margin),
-                                       self.engine.n_evaluations - before, iters, status in SUCCESS_STATUSES, status,
-                                       budget_stopped=status in BUDGET_STATUSES))
+            results.append(
+                StartResult(
+                    np.asarray(th0),
+                    canonical_theta(theta),
+                    float(margin),
+                    self.engine.n_evaluations - before,
+                    iters,
+                    status in SUCCESS_STATUSES,
+                    status,
+                    budget_stopped=status in BUDGET_STATUSES,
+                )
+            )
             extras_per_start.append(info)
         return results, extras_per_start
 
@@ -384,14 +437,19 @@ def solve_starts(
     ipopt_options: dict | None = None,
     progress: bool = False,
     check_backend: str | None = "qp",
+    builder_factory=None,
     screen: int = SCREEN,
 ) -> Design:
-    """Multi-start IPOPT of formulation ``kind``; the options are those of the ``solve_*`` functions."""
+    """Multi-start IPOPT of formulation ``kind``; the options are those of the ``solve_*`` functions.
+
+    ``builder_factory(problem)``, when given, returns the NLP builder (with its ``engine``
+    and optionally ``make_solver(name, options)``) instead of the registered one.
+    """
     check_options(starts, max_iter, ipopt_options)
     if isinstance(screen, bool) or not isinstance(screen, int) or screen < 1:
         raise ParameterError(f"screen must be a positive integer (candidates per start), got {screen!r}")
     t_start = time.perf_counter()
-    search = MultiStartSearch(kind, problem, max_iter, ipopt_options)
+    search = MultiStartSearch(kind, problem, max_iter, ipopt_options, builder_factory)
     engine = search.engine
     results, extras_per_start = search.search(starts, seed, theta0, progress, screen)
 
@@ -415,8 +473,12 @@ def solve_starts(
                     f"Try more starts (--starts), a larger max_iter, or check the problem with `evaluate`"
                 )
         else:
-            warnings.warn(f"{kind}: IPOPT did not converge from any start ({', '.join(statuses)}); "
-                          f"returning the best feasible point", RuntimeWarning, stacklevel=4)
+            warnings.warn(
+                f"{kind}: IPOPT did not converge from any start ({', '.join(statuses)}); "
+                f"returning the best feasible point",
+                RuntimeWarning,
+                stacklevel=4,
+            )
     best_i = max(pool, key=lambda i: results[i].margin)
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":

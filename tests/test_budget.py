@@ -31,6 +31,8 @@ def test_cli_summary_and_json_say_budget_reached(tmp_path, capsys):
                 "optimize",
                 "--payload",
                 "panel-b",
+                "--formulation",
+                "nelder-mead",
                 "--starts",
                 "1",
                 "--budget",

@@ -16,6 +16,9 @@ from _polygons import random_polygon
 
 #: Every registered formulation: a formulation added to the registry joins these checks.
 ALL = tuple(formulations.names())
+#: The symbolic NLP on CasADi's virtual machine: no compilation per test problem
+#: (the generated-C path is covered in test_formulations_ipopt_symbolic).
+INTERPRETED = {"ipopt-closed-form": {"backend": "casadi"}}
 
 
 def _check_comparison(comp):
@@ -44,13 +47,13 @@ def _check_comparison(comp):
 @pytest.mark.parametrize("name, starts", [("panel-a", 2), ("panel-b", 2), ("panel-c", 4)])
 def test_formulations_agree_on_presets(name, starts):
     payload, n = load_payload(name)
-    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0)
+    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0, options=INTERPRETED)
     _check_comparison(comp)
 
 
 def test_formulations_agree_on_a_random_polygon():
     payload = random_polygon(np.random.default_rng(7))
-    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1)
+    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1, options=INTERPRETED)
     _check_comparison(comp)
 
 
@@ -59,7 +62,7 @@ def test_formulations_agree_on_a_random_polygon():
 def test_formulations_agree_on_more_random_polygons(seed):
     rng = np.random.default_rng(seed)
     payload = random_polygon(rng, vertices=int(rng.integers(5, 8)))
-    comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed)
+    comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed, options=INTERPRETED)
     _check_comparison(comp)
 
 
@@ -72,9 +75,12 @@ def test_spacing_constraint_binds_and_is_respected():
     problem = Problem(payload, 4, module=module, clearance=0.95, disturbance="unit")
     with single_threaded_blas():
         free = formulations.solve(
-            Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"), "ipopt-closed-form", starts=1
+            Problem(payload, 4, module=module, clearance=0.0, disturbance="unit"),
+            "ipopt-closed-form",
+            starts=1,
+            backend="casadi",
         )
-        d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2)
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, seed=2, backend="casadi")
         nm = formulations.solve(problem, "nelder-mead", starts=2, seed=2)
     assert problem.spacing_violation(free.theta) > 1e-3  # the constraint is active at the free optimum
     for design in (d, nm):
@@ -89,7 +95,7 @@ def test_ipopt_not_converging_is_reported_with_a_warning():
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
     with pytest.warns(RuntimeWarning, match="did not converge"):
-        d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2)
+        d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2, backend="casadi")
     assert d.status.startswith("budget reached: 2 of 2 starts stopped at max_iter=2")
     assert d.budget_stopped
     assert "not converged" in d.status and "Maximum_Iterations_Exceeded" in d.status
@@ -114,7 +120,7 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
 def test_bad_options_are_refused():
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
-    for name in ("ipopt-closed-form", "ipopt-kkt"):
+    for name in ("ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback"):
         with pytest.raises(ParameterError, match="starts"):
             formulations.solve(problem, name, starts=0)
         with pytest.raises(ParameterError, match="max_iter"):

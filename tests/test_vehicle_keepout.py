@@ -189,6 +189,7 @@ def _small(formulation: str) -> dict:
         ("panel-c", "nelder-mead"),
         ("panel-a", "ipopt-closed-form"),
         ("panel-c", "ipopt-closed-form"),
+        ("panel-c", "ipopt-closed-form-callback"),
     ],  # panel-b's IPOPT run: mirror test
 )
 def test_optimize_ok_layouts_on_presets_are_buildable_from_json(name, formulation):

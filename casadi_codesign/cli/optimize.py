@@ -22,29 +22,44 @@ from .uncertainty import add_uncertainty_options
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="find the buildable layout with the largest saturation margin",
-                       description="Optimize the attachment angles of the modules and the LQR controller, "
-                                   "keeping every rotor off the payload and the modules apart. Exit status 0 "
-                                   "when the search converged to a feasible, buildable layout, 1 when no start "
-                                   "found one or the search ran out of its budget (the result is still printed "
-                                   "and written), 2 on bad input. --json writes a "
-                                   "design file that evaluate, simulate, codegen and compare read with --design.")
+    p = sub.add_parser(
+        "optimize",
+        help="find the buildable layout with the largest saturation margin",
+        description="Optimize the attachment angles of the modules and the LQR controller, "
+        "keeping every rotor off the payload and the modules apart. Exit status 0 "
+        "when the search converged to a feasible, buildable layout, 1 when no start "
+        "found one or the search ran out of its budget (the result is still printed "
+        "and written), 2 on bad input. --json writes a "
+        "design file that evaluate, simulate, codegen and compare read with --design.",
+    )
     add_problem_options(p, with_backend=False, with_design=False)
     from .. import formulations
 
     s = p.add_argument_group("search")
-    s.add_argument("--formulation", default=formulations.DEFAULT,
-                   help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT})")
+    s.add_argument(
+        "--formulation",
+        default=None,
+        help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT}; "
+        "nelder-mead with --robust)",
+    )
     s.add_argument("--starts", type=count_arg, default=8, help="number of multi-start local searches (default 8)")
-    s.add_argument("--budget", type=count_arg, default=None, metavar="N",
-                   help="budget of each local search: cost evaluations for nelder-mead (default 400 x modules), "
-                        "IPOPT iterations for the ipopt formulations (default 500); a search that runs out says "
-                        "so in its status")
+    s.add_argument(
+        "--budget",
+        type=count_arg,
+        default=None,
+        metavar="N",
+        help="budget of each local search: cost evaluations for nelder-mead (default 400 x modules), "
+        "IPOPT iterations for the ipopt formulations (default 500); a search that runs out says "
+        "so in its status",
+    )
     s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     add_backend_option(s)
     o = p.add_argument_group("output")
-    o.add_argument("--json", metavar="PATH",
-                   help="write the full result as JSON, a design file for --design (default: not written)")
+    o.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write the full result as JSON, a design file for --design (default: not written)",
+    )
     o.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     o.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -67,20 +82,37 @@ def cmd_optimize(args) -> int:
         check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
     if args.robust:
+        args.formulation = args.formulation or "nelder-mead"
         return cmd_optimize_robust(args, problem)
+    args.formulation = args.formulation or formulations.DEFAULT
     budget = {}
     if args.budget is not None:
         if args.budget < 1:
             raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
         budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
-    design = formulations.solve(problem, args.formulation, starts=args.starts, seed=args.seed,
-                                backend=args.backend, progress=not args.quiet, **budget)
+    design = formulations.solve(
+        problem,
+        args.formulation,
+        starts=args.starts,
+        seed=args.seed,
+        backend=args.backend,
+        progress=not args.quiet,
+        **budget,
+    )
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
-    compiled = (f" (plus {design.compile_time:.1f} s building the {design.backend} cost's generated code "
-                "before it)" if design.compile_time >= 0.05 else "")
+    compiled = (
+        f" (plus {design.compile_time:.1f} s building the {design.backend} cost's generated code before it)"
+        if design.compile_time >= 0.05
+        else ""
+    )
     lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s{compiled}")
     lines.append(f"  status         {design.status}")
+    others = [n for n in formulations.names() if n != design.formulation]
+    lines.append(
+        f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
+        f"others: --formulation {'|'.join(others)}"
+    )
     if design.message:
         lines.append(f"  message        {design.message}")
     if design.budget_stopped:
@@ -94,8 +126,10 @@ def cmd_optimize(args) -> int:
     if not design.ok:
         import sys
 
-        print(f"casadi-codesign optimize: {design.status}" + (f": {design.message}" if design.message else ""),
-              file=sys.stderr)
+        print(
+            f"casadi-codesign optimize: {design.status}" + (f": {design.message}" if design.message else ""),
+            file=sys.stderr,
+        )
         return 1
     return 0
 

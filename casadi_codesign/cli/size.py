@@ -38,9 +38,9 @@ def register(sub) -> None:
     s.add_argument("--min-modules", type=int, default=2, help="smallest module count tried (default 2)")
     s.add_argument(
         "--formulation",
-        default="ipopt-closed-form",
-        help=f"optimiser: {', '.join(formulations.names())} (default ipopt-closed-form; "
-        "robust sizing uses nelder-mead)",
+        default="ipopt-closed-form-callback",
+        help=f"optimiser: {', '.join(formulations.names())} (default ipopt-closed-form-callback: one problem "
+        "per module count, so no NLP is compiled for each; robust sizing uses nelder-mead)",
     )
     s.add_argument("--starts", type=int, default=4, help="starts of the optimisation at the nominal mass (default 4)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")

@@ -108,7 +108,7 @@ class SizingResult:
 
 def best_margin(
     problem: Problem,
-    formulation: str = "ipopt-closed-form",
+    formulation: str = "ipopt-closed-form-callback",
     starts: int = 4,
     seed: int = 0,
     uncertainty: Uncertainty | None = None,
@@ -176,7 +176,7 @@ def size(
     max_modules: int = 8,
     min_modules: int = 2,
     problem_options: dict | None = None,
-    formulation: str = "ipopt-closed-form",
+    formulation: str = "ipopt-closed-form-callback",
     starts: int = 4,
     seed: int = 0,
     uncertainty: Uncertainty | None = None,

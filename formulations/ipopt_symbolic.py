@@ -1,0 +1,349 @@
+r"""``ipopt-closed-form``: the reduced epigraph as CasADi functions in generated C, no Python in the loop.
+
+The reduced epigraph of :mod:`.ipopt_epigraph` (maximize ``t`` over the layout θ and
+``t``) is written as CasADi functions of ``x = [θ; t]`` (objective, constraints and the
+constraint Jacobian, with the signatures ``nlpsol`` loads), generated as one C file,
+compiled, cached by the hash of :func:`casadi_codesign.cost.codegen.problem_hash` plus
+this module's format, and loaded back with ``nlpsol("ipopt", <library>)``.  Without a C
+compiler (or with ``backend="casadi"``) the same functions run on CasADi's virtual
+machine.  The callback formulation ``ipopt-closed-form-callback`` solves the same NLP
+with the scipy pipeline and is its independent cross-check.
+
+Constraints
+    For every rotor ``k`` and side ``a`` with thrust slack :math:`s_{k,a}(\theta)`
+    (:math:`\bar u_k - u_l` or :math:`u_h - \bar u_k`), form ``"sqrt"`` (default, 8N
+    rows) :math:`s_{k,a} - t\,\sigma_k \ge 0`, or form ``"squared"`` (16N rows, no root)
+    :math:`s_{k,a} \ge 0,\; s_{k,a}^2 - t^2\sigma_k^2 \ge 0,\; t \ge 0`, with
+    :math:`\sigma_k^2 = b_k^T S_1 S_2 S_1 b_k / r^4`; either says
+    :math:`t \le \min_{k,a} s_{k,a}/\sigma_k`, the closed-form margin.  The keep-out
+    rows are those of the callback formulation, in the same graph: module spacing and
+    the payload clearance of every (disk, outline edge) pair
+    (:func:`.ipopt_nlp.spacing_constraints`,
+    :func:`casadi_codesign.vehicle.keepout.keepout_constraints`); the multi-start driver
+    boxes each angle in its keep-out window and screens random starts by margin among
+    buildable candidates, as for the callback formulations.  ``"sqrt"`` is the default: half
+    the rows, and IPOPT's per-iteration work dominates (panel-a, 16 starts: 340 IPOPT
+    iterations in 0.30 s against 534 in 0.73 s for ``"squared"``, same optimum).
+
+Derivatives
+    Values come from the structure-preserving doubling and Cayley + Smith series of
+    :mod:`casadi_codesign.cost.codegen`.  The constraint Jacobian is written out (class
+    :class:`SymbolicNLP`) from the implicit-function theorem on the CARE and the Lyapunov
+    equation: per direction θ_i two linear Smith series with the Cayley factors already
+    formed, so no derivative is taken through a doubling step; it is exact to the
+    doubling's truncation error (the same as the values', checked by residuals).  The
+    Hessian is approximated by IPOPT's L-BFGS: an exact Hessian needs second-order
+    sensitivities (N² pairs of Lyapunov solves) and is not built.
+
+Fixed iterations, checked
+    The doubling iteration counts come from the evenly spaced layout
+    (:class:`~casadi_codesign.cost.codegen.CodegenOptions`).  Margins seen by the search
+    come from the NLP's own graph with its residuals checked (scipy fallback beyond the
+    tolerance).  At every start's optimum the margin is recomputed on the scipy path and
+    compared with the graph's, whose CARE and Lyapunov residuals are checked too; if any
+    start disagrees beyond :data:`CHECK_TOLERANCE`, the whole run is repeated with
+    ``ipopt-closed-form-callback`` and that design returned, the failed check recorded in
+    ``Design.extras["fixed_iteration_check"]`` and ``Design.status``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen.symbolic import CodegenOptions
+from casadi_codesign.errors import BackendError
+
+from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
+from .symbolic_nlp import ROW_FORMS, SymbolicNLP, build_closed_form_nlp
+
+__all__ = [
+    "CHECK_TOLERANCE",
+    "NLP_FORMAT",
+    "PATHS",
+    "ROW_FORMS",
+    "SymbolicNLP",
+    "build_closed_form_nlp",
+    "nlp_compiler_flags",
+    "nlp_library",
+    "solve",
+]
+
+#: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
+CHECK_TOLERANCE = 1e-6
+
+
+# --------------------------------------------------------------------------- formulation
+class _Engine:
+    """Margins for the multi-start driver from the NLP's own graph, residual-checked.
+
+    A layout whose doubling residuals exceed the tolerance is re-evaluated on the scipy
+    path (counted in :attr:`fallbacks`).
+    """
+
+    def __init__(self, problem, check, tolerance: float):
+        self.problem = problem
+        self._check = check
+        self._tol = tolerance
+        self.n_evaluations = 0
+        self.fallbacks = 0
+
+    def raw(self, theta) -> dict:
+        out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
+        return dict(
+            zip(
+                ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),
+                (float(v) for v in out),
+            )
+        )
+
+    def converged(self, vals: dict) -> bool:
+        tol = self._tol
+        return bool(
+            vals["care_residual"] <= tol
+            and vals["lyapunov_residual"] <= tol
+            and vals["stability_defect"] <= tol**0.5
+            and vals["hover_residual"] <= 1e-8
+            and np.isfinite(vals["margin"])
+        )
+
+    def __call__(self, theta):
+        from types import SimpleNamespace
+
+        self.n_evaluations += 1
+        vals = self.raw(theta)
+        if self.converged(vals):
+            return SimpleNamespace(margin=vals["margin"])
+        self.fallbacks += 1
+        return SimpleNamespace(margin=self.problem.evaluate(theta, backend="python").margin)
+
+
+class _CountedSolver:
+    """An ``nlpsol`` whose function evaluations are added to the engine's count."""
+
+    def __init__(self, solver: ca.Function, engine: _Engine):
+        self._solver = solver
+        self._engine = engine
+
+    def __call__(self, **kwargs):
+        out = self._solver(**kwargs)
+        st = self._solver.stats()
+        self._engine.n_evaluations += int(st.get("n_call_nlp_g", 0)) + int(st.get("n_call_nlp_jac_g", 0))
+        return out
+
+    def stats(self):
+        return self._solver.stats()
+
+
+#: How each ``path`` value is described in results.
+PATHS = {"c": "generated C", "casadi": "interpreted CasADi"}
+
+
+class _SymbolicBuilder:
+    """Builder of :func:`.ipopt_starts.solve_starts` for the symbolic NLP."""
+
+    name = "ipopt-closed-form"
+    # Same IPOPT options as the callback formulation (the monotone barrier update is ~15 % faster
+    # on panel-a but reaches a worse local optimum on panel-b).
+    ipopt_defaults = {"hessian_approximation": "limited-memory"}
+    needs_hover_feasible_start = False
+    has_dual_bound = False
+    free_phases: tuple = ()
+
+    def __init__(
+        self, problem, path: str, options: CodegenOptions | None, form: str, out_dir: str | Path | None = None
+    ):
+        t0 = time.perf_counter()
+        self.problem = problem
+        self.form = form
+        self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
+        self.library_info = None
+        self.path = path
+        if path == "c":
+            try:
+                self.library_info = nlp_library(problem, options=self.options, form=form, out_dir=out_dir)
+            except BackendError as exc:
+                if "no C compiler" not in str(exc):
+                    raise
+                self.path = "casadi"  # no compiler: the same graph on CasADi's virtual machine
+                self.no_compiler = str(exc)
+        if self.path == "c":
+            lib = self.library_info["library"]
+            try:
+                check = ca.external("nlp_check", lib)
+                n_g = ca.external("nlp_g", lib).size1_out(0)
+            except RuntimeError as exc:
+                raise BackendError(
+                    f"cannot load the generated NLP {lib}: {exc}; delete its directory to rebuild"
+                ) from exc
+            self.nlp = None
+        else:
+            self.nlp = SymbolicNLP(problem, self.options, form=form)
+            check, n_g = self.nlp.check, self.nlp.lbg.size
+        self.n_g = n_g
+        self.engine = _Engine(problem, check, self.options.tolerance)
+        self.setup_seconds = time.perf_counter() - t0
+
+    def build(self, second_order=None):
+        n = self.problem.n_modules
+        lbw = np.full(n + 1, -np.inf)
+        if self.form == "squared":
+            lbw[n] = 0.0
+        return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
+
+    def make_solver(self, name: str, options: dict):
+        if self.path == "c":
+            solver = ca.nlpsol(name, "ipopt", self.library_info["library"], options)
+        else:
+            solver = self.nlp.solver(name, options)
+        return _CountedSolver(solver, self.engine)
+
+    def initial(self, theta0):
+        m = self.engine(theta0).margin
+        t0 = m - 1e-3 * abs(m)
+        if self.form == "squared":
+            t0 = max(t0, 0.0)
+        return np.concatenate([theta0, [t0]])
+
+    def theta_of(self, w):
+        return w[: self.problem.n_modules]
+
+    def t_of(self, w):
+        return float(w[self.problem.n_modules])
+
+
+def _fixed_iteration_check(problem, builder: _SymbolicBuilder, design, tolerance: float = CHECK_TOLERANCE):
+    """Recompute every start's optimum on the scipy path; re-solve disagreeing starts (module docstring)."""
+    from casadi_codesign.cost.problem import canonical_theta
+    from casadi_codesign.errors import CodesignError
+
+    rows, seen = [], {}
+    worst = {"margin_relative_difference": 0.0, "care_residual": 0.0, "lyapunov_residual": 0.0}
+    failed = []
+    for i, r in enumerate(design.starts):
+        if not np.isfinite(r.margin):
+            continue
+        key = tuple(np.round(canonical_theta(r.theta), 9))
+        if key in seen:
+            ok = seen[key]
+        else:
+            vals = builder.engine.raw(r.theta)
+            try:
+                ev = problem.evaluate(r.theta, backend="python")
+                ref = ev.margin
+                rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
+            except CodesignError:
+                ref, rel = float("nan"), float("inf")
+            ok = bool(rel <= tolerance and builder.engine.converged(vals))
+            worst["margin_relative_difference"] = max(worst["margin_relative_difference"], rel)
+            worst["care_residual"] = max(worst["care_residual"], vals["care_residual"])
+            worst["lyapunov_residual"] = max(worst["lyapunov_residual"], vals["lyapunov_residual"])
+            seen[key] = ok
+            rows.append(
+                {
+                    "start": i,
+                    "margin_nlp": vals["margin"],
+                    "margin_scipy": ref,
+                    "relative_difference": rel,
+                    **{k: vals[k] for k in ("care_residual", "lyapunov_residual", "stability_defect")},
+                    "ok": ok,
+                }
+            )
+        if not ok:
+            failed.append(i)
+    report = {
+        "tolerance": tolerance,
+        "checked_layouts": len(rows),
+        **worst,
+        "ok": not failed,
+        "resolved_with": None,
+        "failed_starts": failed,
+        "layouts": rows,
+    }
+    return report
+
+
+def solve(
+    problem,
+    backend: str = "c",
+    form: str = "sqrt",
+    codegen_options: CodegenOptions | None = None,
+    out_dir: str | Path | None = None,
+    **options,
+):
+    """Multi-start IPOPT on the symbolic closed-form epigraph (module docstring).
+
+    Parameters
+    ----------
+    backend : str
+        ``"casadi"``: the graph on CasADi's virtual machine, nothing compiled; any other
+        cost backend (``"c"``, ``"python"``, ``"qp"``): generated C, compiled on first use
+        (about 10 s) and cached, or interpreted CasADi when no C compiler is found.
+        ``Design.extras["path"]`` says which ran.
+    form : {"sqrt", "squared"}
+        Form of the margin rows (:data:`ROW_FORMS`).
+    codegen_options : CodegenOptions, optional
+        Doubling shift and iteration counts (default: from the evenly spaced layout).
+    out_dir : path, optional
+        Directory of the generated NLP (default: the cache).
+    **options
+        As :func:`formulations.ipopt_epigraph.solve_closed_form` (``starts``, ``seed``,
+        ``theta0``, ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
+
+    Returns
+    -------
+    Design
+        ``extras["path"]`` (generated C / interpreted CasADi), ``extras["nlp_library"]``
+        (hash, reused, generate and compile seconds), ``extras["fixed_iteration_check"]``.
+        When the check fails at some start's optimum, the run is repeated with
+        ``ipopt-closed-form-callback`` (scipy pipeline, exact derivatives) and that
+        design is returned, with the failed check kept in its extras.
+    """
+    from casadi_codesign.threads import single_threaded_blas
+
+    from .ipopt_epigraph import solve_closed_form
+    from .ipopt_starts import solve_starts
+
+    path = "casadi" if backend == "casadi" else "c"
+    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
+    t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
+    with single_threaded_blas():
+        design = solve_starts(
+            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, **options
+        )
+    t_check = time.perf_counter()
+    check = _fixed_iteration_check(problem, builder, design)
+    check["seconds"] = time.perf_counter() - t_check
+    info = {
+        "path": PATHS[builder.path],
+        "hessian": "L-BFGS (limited-memory)",
+        "derivatives": "implicit-function first derivatives in the graph",
+        "row_form": form,
+        "setup_seconds": builder.setup_seconds,
+        "engine_fallbacks": builder.engine.fallbacks,
+        "nlp_library": None
+        if builder.library_info is None
+        else {
+            k: builder.library_info.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")
+        },
+        "fixed_iteration_check": check,
+    }
+    if getattr(builder, "no_compiler", None):
+        info["no_compiler"] = builder.no_compiler
+    design.extras.update(info)
+    # Optimizer time as the other formulations count it (the multi-start search, without the
+    # final re-evaluation of θ* on the check backend), plus the fixed-iteration check.
+    design.wall_time = design.wall_time + check["seconds"]
+    if check["ok"]:
+        return design
+    fallback = solve_closed_form(problem, backend=backend, **options)
+    check["resolved_with"] = "ipopt-closed-form-callback"
+    fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
+    fallback.formulation = "ipopt-closed-form"
+    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-closed-form-callback)"
+    fallback.wall_time = time.perf_counter() - t0
+    return fallback
