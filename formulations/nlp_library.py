@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import casadi as ca
 
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen.artifacts import read_metadata, record_artifacts, verify_artifacts
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import BackendError
 from casadi_codesign.files import atomic_write_bytes, write_json_atomic
@@ -23,8 +25,9 @@ from .symbolic_nlp import SymbolicNLP
 
 __all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
 
-#: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows).
-NLP_FORMAT = 3
+#: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
+#: 4: SHA-256 of the source and the library recorded and verified before reuse).
+NLP_FORMAT = 4
 
 
 #: Options of the generated NLP's IPOPT solver: L-BFGS Hessian (module docstring).
@@ -89,18 +92,21 @@ def nlp_library(
     stem = "codesign_nlp_" + formulation.replace("-", "_") + ("" if form == "sqrt" else f"_{form}")
     library = directory / f"lib{stem}{cg_build._library_suffix()}"
     meta_path = directory / f"{stem}.json"
-    if not force and meta_path.exists() and library.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
-            meta = {}
-        if meta.get("hash") == digest and meta.get("compiled"):
+    source = directory / f"{stem}.c"
+    if not force and meta_path.exists():
+        # Never hand nlpsol a library that is not the one recorded: every artefact is checked
+        # against its recorded SHA-256 and size (as for the generated cost), else rebuilt once.
+        meta, why = read_metadata(meta_path)
+        why = why or verify_artifacts(directory, meta, digest, required=(source.name, library.name))
+        if not why:
             return {**meta, "library": str(library), "reused": True}
+        warnings.warn(
+            f"the cached generated NLP in {directory} cannot be used ({why}); rebuilding it", RuntimeWarning, stacklevel=2
+        )
     compiler = cg_build.find_compiler()
     directory.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     nlp = nlp or SymbolicNLP(problem, opts, form=form)
-    source = directory / f"{stem}.c"
     tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
     try:
         cg = ca.CodeGenerator(f"{stem}.c")
@@ -138,5 +144,6 @@ def nlp_library(
     meta.update(
         {"compiled": True, "compiler": cmd, "compile_seconds": time.perf_counter() - t1, "library": library.name}
     )
+    record_artifacts(meta, directory, (source.name, library.name))
     write_json_atomic(meta_path, meta)
     return {**meta, "library": str(library), "reused": False}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,6 +142,16 @@ def test_generated_c_nlp_is_cached_and_agrees(tmp_path):
     assert nlp_library.NLP_COMPILE_COUNT == before + 1
     assert d1.extras["path"] == "generated C" and not d1.extras["nlp_library"]["reused"]
     assert d2.extras["nlp_library"]["reused"]
+    # A corrupted cached library is never loaded: it is detected by its SHA-256 and rebuilt once.
+    library = Path(d2.extras["nlp_library"]["library"])
+    with open(library, "r+b") as fh:
+        fh.truncate(library.stat().st_size // 2)
+    with pytest.warns(RuntimeWarning, match="does not match its recorded SHA-256|has .* bytes"):
+        d3 = formulations.solve(
+            problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+        )
+    assert nlp_library.NLP_COMPILE_COUNT == before + 2 and not d3.extras["nlp_library"]["reused"]
+    assert np.array_equal(d3.theta, d1.theta) and d3.margin == d1.margin
     interp = formulations.solve(problem, "ipopt-closed-form", starts=1, backend="casadi", check_backend="python")
     assert np.allclose(d1.theta, interp.theta, atol=1e-7)
     assert rel_diff([d1.margin, interp.margin]) <= 1e-9
