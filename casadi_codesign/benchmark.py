@@ -281,7 +281,7 @@ def _ratios(evaluation: dict, ref: str) -> dict:
 
 
 def evaluate_targets(report: dict) -> list[dict]:
-    """The issue's targets, each with the measured value and ``met`` (None if not measured)."""
+    """The package's performance goals, each with the measured value and ``met`` (None if not measured)."""
     ev = report["evaluation"]
     t = []
 

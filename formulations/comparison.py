@@ -1,6 +1,6 @@
 """Run every formulation on one problem and check that they agree.
 
-Agreement (issue "every formulation checking the others") means both:
+Agreement (every formulation checking the others) means both:
 
 * the best margins of all formulations agree within ``MARGIN_RTOL`` (1e-6) relative,
   ``|a - b| <= rtol * max(|a|, |b|)`` for every pair;

@@ -1,4 +1,4 @@
-"""Random payload outlines shared by the tests of issue 3 (seeded)."""
+"""Random payload outlines shared by the tests (seeded)."""
 
 from __future__ import annotations
 
