@@ -335,6 +335,8 @@ def solve(
     if getattr(builder, "no_compiler", None):
         info["no_compiler"] = builder.no_compiler
     design.extras.update(info)
+    # Building (or loading) the generated NLP is reported apart from the search, as for the cost.
+    design.compile_time = builder.setup_seconds
     # Optimizer time as the other formulations count it (the multi-start search, without the
     # final re-evaluation of θ* on the check backend), plus the fixed-iteration check.
     design.wall_time = design.wall_time + check["seconds"]
@@ -346,4 +348,5 @@ def solve(
     fallback.formulation = "ipopt-closed-form"
     fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-closed-form-callback)"
     fallback.wall_time = time.perf_counter() - t0
+    fallback.compile_time = builder.setup_seconds
     return fallback

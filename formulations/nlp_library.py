@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -101,9 +102,18 @@ def nlp_library(
         if not why:
             return {**meta, "library": str(library), "reused": True}
         warnings.warn(
-            f"the cached generated NLP in {directory} cannot be used ({why}); rebuilding it", RuntimeWarning, stacklevel=2
+            f"the cached generated NLP in {directory} cannot be used ({why}); rebuilding it",
+            RuntimeWarning,
+            stacklevel=2,
         )
     compiler = cg_build.find_compiler()
+    print(
+        f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
+        f"{problem.n_modules} modules (first use of this problem and these options; roughly 10 s at 4 modules "
+        f"on 2 cores, longer for more; then cached in {directory})",
+        file=sys.stderr,
+        flush=True,
+    )
     directory.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     nlp = nlp or SymbolicNLP(problem, opts, form=form)

@@ -128,7 +128,7 @@ def test_non_converged_doubling_is_caught():
     assert rel_diff([d.margin, ref.margin]) <= MARGIN_RTOL
 
 
-def test_generated_c_nlp_is_cached_and_agrees(tmp_path):
+def test_generated_c_nlp_is_cached_and_agrees(tmp_path, capsys):
     payload, n = load_payload("panel-c")
     problem = Problem(payload, n)
     opts = CodegenOptions(compiler_flags=("-O0",))
@@ -136,9 +136,13 @@ def test_generated_c_nlp_is_cached_and_agrees(tmp_path):
     d1 = formulations.solve(
         problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
     )
+    # The first use says it is compiling; its build time is reported apart from the search.
+    assert "compiling the generated NLP of ipopt-closed-form for panel-c" in capsys.readouterr().err
+    assert d1.compile_time >= d1.extras["nlp_library"]["compile_seconds"] > 0
     d2 = formulations.solve(
         problem, "ipopt-closed-form", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
     )
+    assert "compiling" not in capsys.readouterr().err
     assert nlp_library.NLP_COMPILE_COUNT == before + 1
     assert d1.extras["path"] == "generated C" and not d1.extras["nlp_library"]["reused"]
     assert d2.extras["nlp_library"]["reused"]

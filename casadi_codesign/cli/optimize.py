@@ -102,7 +102,7 @@ def cmd_optimize(args) -> int:
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     compiled = (
-        f" (plus {design.compile_time:.1f} s building the {design.backend} cost's generated code before it)"
+        f" (plus {design.compile_time:.1f} s building {_built_code(design)} before it)"
         if design.compile_time >= 0.05
         else ""
     )
@@ -132,6 +132,14 @@ def cmd_optimize(args) -> int:
         )
         return 1
     return 0
+
+
+def _built_code(design) -> str:
+    """What was generated (or loaded) before the search: the formulation's NLP or the cost."""
+    nlp = (design.extras or {}).get("nlp_library")
+    if nlp is not None:
+        return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.get("reused") else "")
+    return f"the {design.backend} cost's generated code"
 
 
 def cmd_optimize_robust(args, problem) -> int:
