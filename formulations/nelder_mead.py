@@ -46,7 +46,14 @@ from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.search_status import budget_status
 from casadi_codesign.threads import single_threaded_blas
 
-from .starts import draw_starts
+from .starts import (
+    LayoutSymmetry,
+    PlanGeometry,
+    buildable_candidates,
+    draw_starts,
+    screened_starts,
+    window_sampler,
+)
 
 __all__ = ["solve"]
 
@@ -59,19 +66,26 @@ _HOVER_PENALTY = 1e6
 SPACING_PENALTY = 100.0
 #: Margin (m) by which the penalized search keeps inside the keep-out constraints.
 KEEPOUT_BUFFER = 2e-8
+#: Candidates screened per random start (:func:`.starts.screened_starts`).
+SCREEN = 8
+#: A search whose best point comes this close (rad, every angle, up to the payload's
+#: symmetries and permutations) to an optimum found by an earlier start, without being
+#: better, is stopped and reported as not converged on its own.
+MERGE_RADIUS = 2e-2
 
 
-def _pin_active_keepout(problem: Problem, theta: np.ndarray):
+def _pin_active_keepout(geometry: PlanGeometry, theta: np.ndarray):
     """Modules whose payload keep-out is active at ``theta``, and their exact boundary angles.
 
     A module's payload clearance depends on its own angle only, so an active keep-out
     pins that angle to a window end: found by bracketing a sign change of
-    ``clearance - KEEPOUT_BUFFER`` within 1e-4 rad and ``scipy.optimize.brentq``.
+    ``clearance - KEEPOUT_BUFFER`` (:meth:`.PlanGeometry.module_clearance`, the
+    clearance the search's penalty uses) within 1e-4 rad and ``scipy.optimize.brentq``.
     ``None`` when no module is on a boundary.
     """
 
     def g(phi):
-        return float(problem.single_module_clearance([phi])[1][0]) - KEEPOUT_BUFFER
+        return float(geometry.module_clearance(phi)[0]) - KEEPOUT_BUFFER
 
     idx, values = [], []
     for i, a in enumerate(theta):
@@ -104,6 +118,8 @@ def solve(
     restarts: int = 4,
     theta0=None,
     margin_function=None,
+    screen: int = SCREEN,
+    merge_radius: float = MERGE_RADIUS,
 ) -> Design:
     """Multi-start Nelder–Mead.
 
@@ -154,6 +170,11 @@ def solve(
         raise ParameterError(f"starts must be a positive integer, got {starts!r}")
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
         raise ParameterError(f"restarts must be a non-negative integer, got {restarts!r}")
+    if isinstance(screen, bool) or not isinstance(screen, int) or screen < 1:
+        raise ParameterError(f"screen must be a positive integer (candidates per start), got {screen!r}")
+    if not (isinstance(merge_radius, (int, float)) and not isinstance(merge_radius, bool)
+            and math.isfinite(merge_radius) and merge_radius >= 0):
+        raise ParameterError(f"merge_radius must be a finite number >= 0 (rad; 0 disables), got {merge_radius!r}")
     n = problem.n_modules
     budget = max_evaluations or 400 * n
     rng = np.random.default_rng(seed)
@@ -165,15 +186,17 @@ def solve(
         design = _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
                          initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
                          progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper,
-                         first=first, margin_function=margin_function)
+                         first=first, margin_function=margin_function, screen=screen, merge_radius=merge_radius)
     design.compile_time = compile_time
     return design
 
 
 def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
-            progress, check_backend, objective_wrapper, first, margin_function) -> Design:
-    # Generated-cost backends give margin and spacing violation in one call (no Callback).
-    backend_impl = get_backend(backend)
+            progress, check_backend, objective_wrapper, first, margin_function, screen, merge_radius) -> Design:
+    geometry = PlanGeometry(problem)
+    # Generated-cost backends: the residual-checked margin in one direct call (no Callback).
+    impl = get_backend(backend)
+    fast = impl.compiled(problem) if hasattr(impl, "compiled") else None
     fast_calls = [0]
     t0 = time.perf_counter()
 
@@ -187,24 +210,54 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 margin = float(margin_function(theta))
                 if not math.isfinite(margin):
                     return _HOVER_PENALTY
-            elif (terms := backend_impl.objective_terms(problem, theta)) is not None:
+            elif fast is not None:
                 fast_calls[0] += 1
-                margin = terms[0]
+                margin = fast.margin(theta)
             else:
                 margin = float(cb(theta)[0])
         except InfeasibleHover:
             return _HOVER_PENALTY
         if objective_wrapper is not None:
             return float(objective_wrapper(theta, margin))
-        return -margin + SPACING_PENALTY * problem.keepout_penalty(theta, KEEPOUT_BUFFER)
+        return -margin + SPACING_PENALTY * float(geometry.penalty(theta, KEEPOUT_BUFFER)[0])
 
+    # A custom objective (e.g. over payload scenarios) need not share the payload's symmetry.
+    custom = margin_function is not None or objective_wrapper is not None
+    symmetry = LayoutSymmetry() if custom else LayoutSymmetry.detect(problem, backend, geometry)
+    screened = screen > 1 and not custom
+    if screened:
+        cands = buildable_candidates(problem, (starts - 1) * screen, rng, window_sampler(problem, geometry), geometry)
+        start_points = screened_starts(problem, starts, rng, first, screen, backend=backend, symmetry=symmetry,
+                                       distinct=max(2 * merge_radius, 1e-2), candidates=cands)
+    else:
+        start_points = draw_starts(n, starts, rng, first)
+    # Local optima found so far: their images (rows), objective and start index per row.
+    found_images = np.empty((0, n))
+    found_fun = np.empty(0)
+    found_start = np.empty(0, dtype=int)
     results: list[StartResult] = []
-    iterator = draw_starts(n, starts, rng, first)
+    iterator = list(enumerate(start_points))
     if progress:
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
-    def descend(fun, x0):
+
+    def merge_check(merged):
+        """Callback stopping a search whose best point is within ``merge_radius`` of a known optimum."""
+        if merge_radius <= 0:
+            return None
+
+        def callback(intermediate_result):
+            if not found_fun.size:
+                return
+            near = (LayoutSymmetry.distance(intermediate_result.x, found_images) <= merge_radius) & (
+                float(intermediate_result.fun) >= found_fun - fatol)
+            if near.any():
+                merged.append(int(found_start[np.argmax(near)]))
+                raise StopIteration
+        return callback
+
+    def descend(fun, x0, callback=None):
         """Nelder–Mead from ``x0`` with fresh simplices while it improves: (x, f, iterations, last result)."""
         x, best_fun, nit, dim = np.asarray(x0, dtype=float), math.inf, 0, len(x0)
         for _ in range(1 + restarts):
@@ -213,6 +266,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
                 fun,
                 x,
                 method="Nelder-Mead",
+                callback=callback,
                 options={
                     "initial_simplex": simplex,
                     "xatol": xatol,
@@ -225,53 +279,53 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
             improved = res.fun < best_fun - fatol
             if res.fun < best_fun:
                 x, best_fun = res.x, float(res.fun)
-            if not improved:
+            if not improved or int(res.status) == 99:
                 break
         return x, best_fun, nit, res
 
-    for theta0 in iterator:
+    merged_into: dict[int, int] = {}
+    for index, theta0 in iterator:
         before = n_evaluations()
-        x, best_fun, nit, res = descend(objective, theta0)
-        pinned = _pin_active_keepout(problem, x)
-        if pinned is not None and len(pinned[0]) == n:
-            th = np.empty(n)
-            th[pinned[0]] = pinned[1]
-            fun_p = objective(th)
-            if fun_p <= best_fun:
-                x, best_fun = th, fun_p
-        elif pinned is not None:
-            # Modules on a keep-out boundary are pinned there exactly; the others are searched again.
-            idx, values = pinned
-            free = np.setdiff1d(np.arange(n), idx)
-
-            def reduced(z, idx=idx, values=values, free=free):
-                th = np.empty(n)
-                th[idx], th[free] = values, z
-                return objective(th)
-
-            z, fun_z, nit_z, res_z = descend(reduced, x[free])
-            nit += nit_z
-            if fun_z <= best_fun:
-                x = np.empty(n)
-                x[idx], x[free] = values, z
-                best_fun, res = fun_z, res_z
-        res.x, res.nit = x, nit
+        merged: list[int] = []
+        check = merge_check(merged)
+        res = None
+        if check is not None and found_fun.size:
+            try:  # a start already inside a known optimum's ball is not searched again
+                check(scipy.optimize.OptimizeResult(x=theta0, fun=objective(theta0)))
+            except StopIteration:
+                x, nit = np.asarray(theta0, dtype=float), 0
+        if not merged:
+            x, best_fun, nit, res = descend(objective, theta0, check)
+        if not merged:
+            x, best_fun, res, nit = _pin_stage(problem, geometry, objective, descend, x, best_fun, res, nit)
+            images = symmetry.orbit(x)
+            found_images = np.vstack([found_images, images])
+            found_fun = np.append(found_fun, np.full(len(images), best_fun))
+            found_start = np.append(found_start, np.full(len(images), index))
         # scipy's status 1: the evaluation budget (maxfev) of the last search ran out before xatol/fatol were met.
-        stopped = int(res.status) == 1
+        stopped = not merged and int(res.status) == 1
+        if merged:
+            merged_into[index] = merged[0]
+            success, message = False, (
+                f"stopped early: within {merge_radius:g} rad (up to symmetry and permutation) of the optimum of "
+                f"start {merged[0]} and no better; not converged on its own")
+        else:
+            success, message = bool(res.success) and not stopped, str(res.message)
         results.append(
             StartResult(
                 theta0=theta0,
-                theta=canonical_theta(res.x),
-                margin=float(margin_function(res.x) if margin_function is not None
-                             else problem.cost(res.x, backend)[0]),
+                theta=canonical_theta(x),
+                margin=float(margin_function(x) if margin_function is not None
+                             else problem.cost(x, backend)[0]),
                 evaluations=n_evaluations() - before,
-                iterations=int(res.nit),
-                success=bool(res.success) and not stopped,
-                message=str(res.message),
+                iterations=nit,
+                success=success,
+                message=message,
                 budget_stopped=stopped,
             )
         )
-    feasible = [r for r in results if problem.buildable(r.theta)] or results
+    own = [r for i, r in enumerate(results) if i not in merged_into]
+    feasible = [r for r in own if problem.buildable(r.theta)] or own
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
@@ -279,7 +333,7 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         "ok" if any(r.success for r in results) else "not converged")
     if not math.isfinite(best.margin):
         status = "failed"
-    return Design(
+    design = Design(
         problem=problem,
         theta=best.theta,
         evaluation=evaluation,
@@ -291,3 +345,38 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         starts=results,
         status=status,
     )
+    design.extras["nelder_mead"] = {
+        "symmetries": [{"sign": s, "offset_rad": o} for s, o in symmetry.transforms],
+        "merged_starts": {str(k): v for k, v in merged_into.items()},
+        "merge_radius_rad": merge_radius,
+        "screen": screen if screened else 1,
+    }
+    return design
+
+
+def _pin_stage(problem, geometry, objective, descend, x, best_fun, res, nit):
+    """Pin the modules on a keep-out window end and search the others again (module docstring)."""
+    n = problem.n_modules
+    pinned = _pin_active_keepout(geometry, x)
+    if pinned is not None and len(pinned[0]) == n:
+        th = np.empty(n)
+        th[pinned[0]] = pinned[1]
+        fun_p = objective(th)
+        if fun_p <= best_fun:
+            x, best_fun = th, fun_p
+    elif pinned is not None:
+        idx, values = pinned
+        free = np.setdiff1d(np.arange(n), idx)
+
+        def reduced(z):
+            th = np.empty(n)
+            th[idx], th[free] = values, z
+            return objective(th)
+
+        z, fun_z, nit_z, res_z = descend(reduced, x[free])
+        nit += nit_z
+        if fun_z <= best_fun:
+            x = np.empty(n)
+            x[idx], x[free] = values, z
+            best_fun, res = fun_z, res_z
+    return x, best_fun, res, nit

@@ -1,12 +1,26 @@
-"""Seeded start layouts shared by the multi-start formulations."""
+"""Seeded start layouts shared by the multi-start formulations, and their screening.
+
+:func:`draw_starts` draws seeded uniform layouts; :func:`screened_starts` keeps the
+buildable ones with the best margins, evaluated in one :meth:`.Problem.cost_batch`
+call.  :class:`PlanGeometry` computes module positions and the keep-out penalty of
+many layouts at once in numpy (the same formulas as :meth:`.Problem.plan_view` and
+:meth:`.Problem.keepout_penalty`, without a CasADi call per layout).
+:class:`LayoutSymmetry` finds the rotations and reflections of the payload that leave
+the cost unchanged, so that layouts equal up to symmetry and permutation are
+recognised as one.
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from casadi_codesign.cost.problem import canonical_theta
+from casadi_codesign.cost.problem import Problem, canonical_theta
+from casadi_codesign.errors import CodesignError
+from casadi_codesign.vehicle.keepout import BUILDABLE_TOL, disk_radii
 
-__all__ = ["draw_starts"]
+__all__ = ["LayoutSymmetry", "PlanGeometry", "buildable_candidates", "draw_starts", "screened_starts", "window_sampler"]
 
 
 def draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
@@ -22,4 +36,299 @@ def draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray
         cand = canonical_theta(rng.uniform(0.0, 2 * np.pi, n))
         if all(np.max(np.abs(np.angle(np.exp(1j * (cand - o))))) > 1e-3 for o in out):
             out.append(cand)
+    return out
+
+
+class PlanGeometry:
+    """Plan-view geometry and keep-out penalty of many layouts of ``problem`` (numpy, metres).
+
+    Module ``i`` sits ``rod_length`` beyond the outermost crossing of the ray at
+    ``theta_i`` with the outline; its rotors at ``arm_length`` and
+    ``yaw + rotor_angles`` (``yaw = theta_i`` for radial modules, plus ``yaw_offset``):
+    the formulas of the rigid-body model, vectorized over layouts.
+    """
+
+    def __init__(self, problem: Problem):
+        mod = problem.module
+        outline = np.asarray(problem.payload.outline, dtype=float)
+        self.n = problem.n_modules
+        self.a = outline
+        self.e = np.roll(outline, -1, axis=0) - outline
+        self.ee = (self.e * self.e).sum(-1)
+        self.axe = self.a[:, 0] * self.e[:, 1] - self.a[:, 1] * self.e[:, 0]
+        self.rod = float(mod.rod_length)
+        self.arm = float(mod.arm_length)
+        self.radial = mod.orientation == "radial"
+        self.yaw_offset = float(mod.yaw_offset)
+        self.rotor_angles = np.asarray(mod.rotor_angles, dtype=float)
+        self.need = disk_radii(mod) + mod.rotor_gap  # (5,): rotors 1-4, hub
+        self.need_flat = np.tile(self.need, self.n)
+        self.inv_ee = 1.0 / self.ee
+        self.rotor_angles5 = np.append(self.rotor_angles, 0.0)
+        self.arm5 = np.array([self.arm] * 4 + [0.0])
+        self.clearance = float(problem.clearance)
+        self.pairs = np.triu_indices(self.n, 1)
+
+    def _centres(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x and y of every module centre, each of th's shape."""
+        c, s = np.cos(th), np.sin(th)
+        cc, ss = c[..., None], s[..., None]
+        denom = cc * self.e[:, 1] - ss * self.e[:, 0]
+        ok = np.abs(denom) > 1e-12
+        safe = np.where(ok, denom, 1.0)
+        t = self.axe / safe
+        sp = (self.a[:, 0] * ss - self.a[:, 1] * cc) / safe
+        valid = ok & (sp >= -1e-12) & (sp <= 1 + 1e-12) & (t > 0)
+        reach = np.where(valid, t, -np.inf).max(axis=-1) + self.rod
+        return reach * c, reach * s
+
+    def _xy(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x and y of every disk centre, each shape th.shape + (5,): rotors 1-4, then the module centre."""
+        cx, cy = self._centres(th)
+        yaw = (th if self.radial else 0.0 * th) + self.yaw_offset
+        ang = yaw[..., None] + self.rotor_angles5
+        x = cx[..., None] + self.arm5 * np.cos(ang)
+        y = cy[..., None] + self.arm5 * np.sin(ang)
+        return x, y
+
+    def disks(self, thetas: np.ndarray) -> np.ndarray:
+        """Disk centres, shape (M, N, 5, 2): each module's four rotor axes, then its centre."""
+        x, y = self._xy(np.asarray(thetas, dtype=float))
+        return np.stack([x, y], axis=-1)
+
+    def module_clearance(self, phi) -> np.ndarray:
+        """Payload clearance (m) of one module at each angle ``phi`` (rad), from unsigned edge distances.
+
+        The least of its five disks' ``dist - r_D - g``: the payload part of
+        :meth:`penalty` is ``sum max(0, buffer - clearance)`` per disk, so this is zero
+        exactly where that part starts to grow (equal to the exact signed clearance
+        of :meth:`.Problem.single_module_clearance` while the disk centres lie outside
+        the outline).
+        """
+        ph = np.atleast_1d(np.asarray(phi, dtype=float))
+        x, y = self._xy(ph)  # (k, 5)
+        rx = x[..., None] - self.a[:, 0]
+        ry = y[..., None] - self.a[:, 1]
+        u = np.minimum(np.maximum((rx * self.e[:, 0] + ry * self.e[:, 1]) * self.inv_ee, 0.0), 1.0)
+        qx, qy = rx - u * self.e[:, 0], ry - u * self.e[:, 1]
+        dist = np.sqrt((qx * qx + qy * qy).min(axis=-1))
+        return (dist - self.need).min(axis=-1)
+
+    def spacing_ok(self, thetas: np.ndarray, buffer: float = 0.0) -> np.ndarray:
+        """Rows of ``thetas`` (M, N) whose module centres are all ``clearance + buffer`` apart, shape (M,)."""
+        th = np.atleast_2d(np.asarray(thetas, dtype=float))
+        if self.n < 2 or self.clearance <= 0:
+            return np.ones(th.shape[0], dtype=bool)
+        cx, cy = self._centres(th)
+        i, j = self.pairs
+        gap2 = (cx[:, i] - cx[:, j]) ** 2 + (cy[:, i] - cy[:, j]) ** 2
+        return (gap2 >= (self.clearance + buffer) ** 2).all(axis=1)
+
+    def penalty(self, thetas: np.ndarray, buffer: float = 0.0) -> np.ndarray:
+        """:meth:`.Problem.keepout_penalty` of every row of ``thetas`` (M, N), shape (M,), metres."""
+        th = np.atleast_2d(np.asarray(thetas, dtype=float))
+        m = th.shape[0]
+        x, y = self._xy(th)
+        rx = x.reshape(m, -1, 1) - self.a[:, 0]  # (M, 5N, E)
+        ry = y.reshape(m, -1, 1) - self.a[:, 1]
+        u = np.minimum(np.maximum((rx * self.e[:, 0] + ry * self.e[:, 1]) * self.inv_ee, 0.0), 1.0)
+        qx, qy = rx - u * self.e[:, 0], ry - u * self.e[:, 1]
+        dist = np.sqrt((qx * qx + qy * qy).min(axis=-1))  # (M, 5N)
+        pen = np.maximum(self.need_flat + buffer - dist, 0.0).sum(axis=1)
+        if self.n > 1 and self.clearance > 0:
+            i, j = self.pairs
+            cx, cy = x[..., 4], y[..., 4]
+            gap = np.sqrt((cx[:, i] - cx[:, j]) ** 2 + (cy[:, i] - cy[:, j]) ** 2)
+            pen = pen + np.maximum(self.clearance + buffer - gap, 0.0).sum(axis=1)
+        return pen
+
+
+class LayoutSymmetry:
+    """Rotations and reflections of the payload that leave the cost of every layout unchanged.
+
+    A candidate ``theta -> sign * theta + offset`` (rotation by ``offset``, or with
+    ``sign = -1`` the reflection about the line at ``offset / 2``) is kept when it maps
+    the outline's vertex set onto itself (1e-9 m) and the margin, J* and keep-out
+    penalty of three seeded random layouts agree with their images' to 1e-9 relative
+    (so the payload's mass properties, the module and the disturbance model are
+    symmetric too).  :attr:`transforms` always holds the identity first.  The cost of a
+    layout is also invariant under permutations of its angles (identical modules).
+    """
+
+    def __init__(self, transforms=((1, 0.0),)):
+        self.transforms: list[tuple[int, float]] = [(int(s), float(o)) for s, o in transforms]
+
+    @classmethod
+    def detect(cls, problem: Problem, backend: str, geometry: PlanGeometry | None = None) -> LayoutSymmetry:
+        """The symmetries of ``problem`` (class docstring), checked on ``backend``'s cost."""
+        geometry = geometry or PlanGeometry(problem)
+        v = np.asarray(problem.payload.outline, dtype=float)
+        ang = np.arctan2(v[:, 1], v[:, 0])
+        cands: list[tuple[int, float]] = []
+        for sign in (1, -1):
+            for k in range(len(v)):
+                off = float(np.mod(ang[k] - sign * ang[0], 2 * np.pi))
+                if sign == 1 and min(off, 2 * np.pi - off) < 1e-12:
+                    continue  # the identity
+                if all(s != sign or abs(np.angle(np.exp(1j * (o - off)))) > 1e-12 for s, o in cands):
+                    cands.append((sign, off))
+        tests = np.random.default_rng(12345).uniform(0.0, 2 * np.pi, (3, problem.n_modules))
+
+        def values(th):
+            try:
+                m, j = problem.cost(th, backend)
+            except CodesignError:
+                return None
+            return np.array([m, j, float(geometry.penalty(th)[0])])
+
+        ref = [values(th) for th in tests]
+        out = cls()
+        if any(r is None for r in ref):
+            return out
+        for sign, off in cands:
+            c, s = math.cos(off), math.sin(off)
+            img = v @ (np.array([[c, s], [-s, c]]) if sign == 1 else np.array([[c, s], [s, -c]]))
+            if np.linalg.norm(img[:, None] - v[None], axis=-1).min(axis=1).max() > 1e-9:
+                continue
+            for th, r in zip(tests, ref):
+                w = values(sign * th + off)
+                if w is None or np.any(np.abs(w - r) > 1e-9 * np.maximum(np.abs(r), 1e-12) + 1e-15):
+                    break
+            else:
+                out.transforms.append((sign, off))
+        return out
+
+    def orbit(self, theta: np.ndarray) -> np.ndarray:
+        """Every image of ``theta`` to compare against, shape (G N, N).
+
+        The canonical (sorted) image under each transform, in each of its N cyclic
+        shifts: comparing a canonical layout with these rows covers the reorderings
+        that wrapping at 2π produces (see :meth:`distance`).
+        """
+        th = np.asarray(theta, dtype=float)
+        imgs = [canonical_theta(s * th + o) for s, o in self.transforms]
+        return np.array([np.roll(im, k) for im in imgs for k in range(th.size)])
+
+    @staticmethod
+    def distance(theta: np.ndarray, images: np.ndarray) -> np.ndarray:
+        """Largest wrapped angle difference (rad) between canonical ``theta`` and each row of ``images``.
+
+        With ``images`` from :meth:`orbit`, the least of these is the distance of the
+        two layouts up to the symmetries and permutations.
+        """
+        d = np.mod(canonical_theta(theta) - images + np.pi, 2 * np.pi) - np.pi
+        return np.abs(d).max(axis=-1)
+
+
+def window_sampler(problem: Problem, geometry: PlanGeometry | None = None, samples: int = 3600):
+    """A function mapping uniform angles on the circle to uniform angles on the one-module keep-out windows.
+
+    A module clears the payload on a union of angle windows (its clearance depends on
+    its own angle only; :meth:`PlanGeometry.module_clearance` sampled every ``2π /
+    samples``).  The returned function maps angles (rad, any shape) by the
+    distribution function of the windows' union: the fraction ``u / 2π`` of the
+    circle goes to the same fraction of the windows' total length (resolved to the
+    sampling step, so an angle within one step of a window end may still be outside:
+    layouts are checked exactly afterwards).  Applied to uniform draws it gives uniform
+    draws on the windows.  Without any window (or without a keep-out) it changes
+    nothing.
+    """
+    geometry = geometry or PlanGeometry(problem)
+    step = 2 * np.pi / samples
+    grid = np.arange(samples) * step
+    ok = geometry.module_clearance(grid) >= 0
+    if ok.all() or not ok.any():
+        return lambda theta: np.asarray(theta, dtype=float)
+    inside = grid[ok]
+
+    def sample(theta):
+        p = np.mod(np.asarray(theta, dtype=float), 2 * np.pi) / (2 * np.pi) * inside.size
+        k = np.minimum(p.astype(int), inside.size - 1)
+        return inside[k] + (p - k - 0.5) * step
+
+    return sample
+
+
+def buildable_candidates(
+    problem: Problem,
+    count: int,
+    rng: np.random.Generator,
+    sampler=None,
+    geometry: PlanGeometry | None = None,
+    batch: int = 4096,
+    max_draws: int = 65536,
+) -> np.ndarray:
+    """Up to ``count`` seeded random layouts (canonical, rad) whose keep-out penalty vanishes.
+
+    Layouts are drawn ``batch`` at a time, uniform on the circle and mapped by
+    ``sampler`` (e.g. :func:`window_sampler`), and kept when their
+    :meth:`PlanGeometry.penalty` is zero within the 10 nm tolerance of the exact check;
+    at most ``max_draws`` are drawn, so fewer may come back.  Shape (k, N), k <= count.
+    """
+    geometry = geometry or PlanGeometry(problem)
+    kept, drawn = [], 0
+    while sum(len(k) for k in kept) < count and drawn < max_draws:
+        m = min(batch, max_draws - drawn)
+        th = rng.uniform(0.0, 2 * np.pi, (m, problem.n_modules))
+        drawn += m
+        th = np.sort(np.mod(sampler(th) if sampler is not None else th, 2 * np.pi), axis=1)
+        th = th[geometry.spacing_ok(th, -BUILDABLE_TOL)]  # cheap first: centres only
+        kept.append(th[geometry.penalty(th, -BUILDABLE_TOL) <= 0.0])
+    out = np.concatenate(kept) if kept else np.empty((0, problem.n_modules))
+    return out[:count]
+
+
+def screened_starts(
+    problem: Problem,
+    starts: int,
+    rng: np.random.Generator,
+    first: np.ndarray,
+    screen: int,
+    project=None,
+    backend: str = "python",
+    threads: int = 1,
+    symmetry: LayoutSymmetry | None = None,
+    distinct: float = 1e-2,
+    candidates: np.ndarray | None = None,
+) -> list[np.ndarray]:
+    """Start 0 is ``first``; each further start is the best of ``screen`` candidates.
+
+    Candidates are the seeded uniform draws of :func:`draw_starts` (``1 + (starts - 1)
+    * screen`` of them, the first being ``first``), moved by ``project`` (e.g. into
+    keep-out windows) and made canonical, or the rows of ``candidates`` when given
+    (e.g. :func:`buildable_candidates`).  Those whose keep-out penalty
+    (:class:`PlanGeometry`, 10 nm tolerance) vanishes are scored by margin in one
+    :meth:`.Problem.cost_batch` call on ``backend`` with ``threads``; the best ones
+    that are buildable (exact check) and more than ``distinct`` rad from every start
+    already taken (up to permutation, and up to ``symmetry`` when given) become the
+    starts.  Layouts that cannot hover or whose margin is not finite are never
+    picked.  Too few of them: plain draws fill the list.
+    """
+    if candidates is None:
+        draws = draw_starts(problem.n_modules, 1 + (starts - 1) * screen, rng, first)
+        cands = np.array([canonical_theta(project(c) if project is not None else c) for c in draws[1:]])
+    else:
+        cands = np.sort(np.mod(np.asarray(candidates, dtype=float), 2 * np.pi), axis=1)
+        draws = None
+    out = [canonical_theta(first)]
+    if starts == 1:
+        return out
+    if cands.size:
+        pool = cands[PlanGeometry(problem).penalty(cands, -BUILDABLE_TOL) <= 0.0]
+        if len(pool):
+            batch = problem.cost_batch(pool, backend=backend, threads=threads)
+            score = np.where(np.isfinite(batch.margins), batch.margins, -np.inf)
+            orbit = (symmetry or LayoutSymmetry()).orbit
+            taken = [orbit(out[0])]
+            for k in np.argsort(-score, kind="stable"):
+                if len(out) == starts or not np.isfinite(score[k]):
+                    break
+                th = pool[k]
+                if LayoutSymmetry.distance(th, np.vstack(taken)).min() <= distinct or not problem.buildable(th):
+                    continue
+                out.append(th)
+                taken.append(orbit(th))
+    if len(out) < starts:  # too few buildable candidates: fill with plain draws
+        draws = draws or draw_starts(problem.n_modules, starts, rng, first)
+        out.extend(draws[1 : 1 + starts - len(out)])
     return out

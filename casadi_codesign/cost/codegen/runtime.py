@@ -156,6 +156,23 @@ class CompiledCost:
                                 f"hover {hover:.1e}")
         return ev.margin, ev.h2_cost
 
+    def margin(self, theta: np.ndarray) -> float:
+        """The residual-checked margin alone, for search loops.
+
+        ``theta`` must already be a finite float array of shape (N,) (not re-checked:
+        this is the call a derivative-free search makes tens of thousands of times).
+        A layout that fails the residual checks is re-evaluated on the scipy path as
+        in :meth:`cost`.
+        """
+        self.calls += 1
+        out = self._outputs(self.cost_function, theta)
+        care, lyap, stab, hover = out[2][0], out[3][0], out[4][0], out[5][0]
+        if self._converged(care, lyap, stab, hover):
+            return float(out[0][0])
+        th = np.array(theta, dtype=float)
+        return self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
+                                  f"hover {hover:.1e}").margin
+
     def objective_terms(self, theta) -> tuple[float, float]:
         """``(margin, spacing violation in m)``: what Nelder–Mead needs per step."""
         self.calls += 1
