@@ -250,7 +250,12 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
 
 
 def _batch_throughput(problem, layouts: int, rng) -> dict:
-    """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads."""
+    """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads.
+
+    The baseline is the fastest single-layout path (:meth:`.CompiledCost.cost`: direct
+    ctypes call, residual-checked); each figure is the best of three interleaved runs,
+    and the 1-minute load average is recorded since the 2-thread figure needs a free core.
+    """
     from .cost import codegen
 
     thetas = rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules))
@@ -265,7 +270,9 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
         for threads in (1, 2):
             r = problem.cost_batch(thetas, backend="c", threads=threads)
             best[threads] = min(best.get(threads, np.inf), r.seconds)
-    return {"modules": problem.n_modules, "layouts": layouts,
+    import os
+
+    return {"modules": problem.n_modules, "layouts": layouts, "load_average_1min": os.getloadavg()[0],
             "sequential_layouts_per_second": layouts / best["sequential"],
             "batch_1_thread_layouts_per_second": layouts / best[1],
             "batch_2_threads_layouts_per_second": layouts / best[2],

@@ -26,7 +26,7 @@ from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
-from .starts import draw_starts
+from .starts import draw_starts, screened_starts
 
 __all__ = ["MultiStartSearch", "solve_starts"]
 
@@ -369,7 +369,7 @@ class MultiStartSearch:
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
-        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen)
+        start_points = screened_starts(self.problem, starts, rng, first, screen, project=self.windows.project)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points

@@ -172,8 +172,12 @@ def solve(
         raise ParameterError(f"restarts must be a non-negative integer, got {restarts!r}")
     if isinstance(screen, bool) or not isinstance(screen, int) or screen < 1:
         raise ParameterError(f"screen must be a positive integer (candidates per start), got {screen!r}")
-    if not (isinstance(merge_radius, (int, float)) and not isinstance(merge_radius, bool)
-            and math.isfinite(merge_radius) and merge_radius >= 0):
+    if not (
+        isinstance(merge_radius, (int, float))
+        and not isinstance(merge_radius, bool)
+        and math.isfinite(merge_radius)
+        and merge_radius >= 0
+    ):
         raise ParameterError(f"merge_radius must be a finite number >= 0 (rad; 0 disables), got {merge_radius!r}")
     n = problem.n_modules
     budget = max_evaluations or 400 * n
@@ -183,16 +187,53 @@ def solve(
     # Build the backend's generated code first, so that the search time is the search's own.
     compile_time = prepare_backend(problem, backend)
     with single_threaded_blas():
-        design = _search(problem, cb, rng, starts=starts, seed=seed, n=n, budget=budget, backend=backend,
-                         initial_step=initial_step, xatol=xatol, fatol=fatol, restarts=restarts,
-                         progress=progress, check_backend=check_backend, objective_wrapper=objective_wrapper,
-                         first=first, margin_function=margin_function, screen=screen, merge_radius=merge_radius)
+        design = _search(
+            problem,
+            cb,
+            rng,
+            starts=starts,
+            seed=seed,
+            n=n,
+            budget=budget,
+            backend=backend,
+            initial_step=initial_step,
+            xatol=xatol,
+            fatol=fatol,
+            restarts=restarts,
+            progress=progress,
+            check_backend=check_backend,
+            objective_wrapper=objective_wrapper,
+            first=first,
+            margin_function=margin_function,
+            screen=screen,
+            merge_radius=merge_radius,
+        )
     design.compile_time = compile_time
     return design
 
 
-def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step, xatol, fatol, restarts,
-            progress, check_backend, objective_wrapper, first, margin_function, screen, merge_radius) -> Design:
+def _search(
+    problem,
+    cb,
+    rng,
+    *,
+    starts,
+    seed,
+    n,
+    budget,
+    backend,
+    initial_step,
+    xatol,
+    fatol,
+    restarts,
+    progress,
+    check_backend,
+    objective_wrapper,
+    first,
+    margin_function,
+    screen,
+    merge_radius,
+) -> Design:
     geometry = PlanGeometry(problem)
     # Generated-cost backends: the residual-checked margin in one direct call (no Callback).
     impl = get_backend(backend)
@@ -227,8 +268,17 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
     screened = screen > 1 and not custom
     if screened:
         cands = buildable_candidates(problem, (starts - 1) * screen, rng, window_sampler(problem, geometry), geometry)
-        start_points = screened_starts(problem, starts, rng, first, screen, backend=backend, symmetry=symmetry,
-                                       distinct=max(2 * merge_radius, 1e-2), candidates=cands)
+        start_points = screened_starts(
+            problem,
+            starts,
+            rng,
+            first,
+            screen,
+            backend=backend,
+            symmetry=symmetry,
+            distinct=max(2 * merge_radius, 1e-2),
+            candidates=cands,
+        )
     else:
         start_points = draw_starts(n, starts, rng, first)
     # Local optima found so far: their images (rows), objective and start index per row.
@@ -251,10 +301,12 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
             if not found_fun.size:
                 return
             near = (LayoutSymmetry.distance(intermediate_result.x, found_images) <= merge_radius) & (
-                float(intermediate_result.fun) >= found_fun - fatol)
+                float(intermediate_result.fun) >= found_fun - fatol
+            )
             if near.any():
                 merged.append(int(found_start[np.argmax(near)]))
                 raise StopIteration
+
         return callback
 
     def descend(fun, x0, callback=None):
@@ -306,17 +358,20 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
         stopped = not merged and int(res.status) == 1
         if merged:
             merged_into[index] = merged[0]
-            success, message = False, (
-                f"stopped early: within {merge_radius:g} rad (up to symmetry and permutation) of the optimum of "
-                f"start {merged[0]} and no better; not converged on its own")
+            success, message = (
+                False,
+                (
+                    f"stopped early: within {merge_radius:g} rad (up to symmetry and permutation) of the optimum of "
+                    f"start {merged[0]} and no better; not converged on its own"
+                ),
+            )
         else:
             success, message = bool(res.success) and not stopped, str(res.message)
         results.append(
             StartResult(
                 theta0=theta0,
                 theta=canonical_theta(x),
-                margin=float(margin_function(x) if margin_function is not None
-                             else problem.cost(x, backend)[0]),
+                margin=float(margin_function(x) if margin_function is not None else problem.cost(x, backend)[0]),
                 evaluations=n_evaluations() - before,
                 iterations=nit,
                 success=success,
@@ -330,7 +385,8 @@ def _search(problem, cb, rng, *, starts, seed, n, budget, backend, initial_step,
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     status = budget_status(results, best, f"max_evaluations={budget}") or (
-        "ok" if any(r.success for r in results) else "not converged")
+        "ok" if any(r.success for r in results) else "not converged"
+    )
     if not math.isfinite(best.margin):
         status = "failed"
     design = Design(

@@ -298,7 +298,9 @@ def screened_starts(
     keep-out windows) and made canonical, or the rows of ``candidates`` when given
     (e.g. :func:`buildable_candidates`).  Those whose keep-out penalty
     (:class:`PlanGeometry`, 10 nm tolerance) vanishes are scored by margin in one
-    :meth:`.Problem.cost_batch` call on ``backend`` with ``threads``; the best ones
+    :meth:`.Problem.cost_batch` call on ``backend`` with ``threads`` (e.g. ``"c"``: the
+    mapped generated cost; margins that tie to rounding, such as mirror images, may then
+    sort in another order than on the default scipy path); the best ones
     that are buildable (exact check) and more than ``distinct`` rad from every start
     already taken (up to permutation, and up to ``symmetry`` when given) become the
     starts.  Layouts that cannot hover or whose margin is not finite are never

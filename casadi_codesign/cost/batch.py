@@ -1,8 +1,8 @@
 """Many layouts at once: :meth:`.Problem.cost_batch`.
 
-On the generated backends (``"c"``, ``"casadi"``) the cost function is evaluated for all
-layouts in one call of ``casadi.Function.map`` (``"thread"`` parallelization with
-``threads > 1``); each layout's residuals are checked as in
+On the generated backends (``"c"``, ``"casadi"``) the cost function is evaluated by
+``casadi.Function.map`` (``"thread"`` parallelization with ``threads > 1``), in chunks of
+:data:`CHUNK` layouts with the mapped functions kept between calls; each layout's residuals are checked as in
 :class:`.codegen.CompiledCost` and a layout that fails them is re-evaluated on the scipy
 path.  Other backends loop over :meth:`.Problem.cost`.
 """
@@ -76,6 +76,25 @@ def _generated_function(problem, backend: str) -> tuple[ca.Function, object]:
     return _MAPPED[key], cc
 
 
+#: Layouts per call of the mapped function: long batches run in chunks of this size, so
+#: the mapped functions (one per chunk size and thread count, built once and kept) and
+#: their work memory stay small.
+CHUNK = 256
+
+_MAPS: dict = {}
+
+
+def _mapped(fn: ca.Function, k: int, threads: int) -> ca.Function:
+    """``fn.map(k)`` (``"thread"`` parallelization with ``threads`` > 1), built once per function, k and threads."""
+    key = (id(fn), k, threads)
+    hit = _MAPS.get(key)
+    if hit is None or hit[0] is not fn:
+        if len(_MAPS) > 64:
+            _MAPS.clear()
+        hit = _MAPS[key] = (fn, fn.map(k, "thread", threads) if threads > 1 else fn.map(k))
+    return hit[1]
+
+
 def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) -> BatchResult:
     """Margins, J* and statuses of many layouts (see the module docstring).
 
@@ -117,10 +136,13 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
 
     if backend in ("c", "casadi") and m > 0:
         fn, cc = _generated_function(problem, backend)
-        mapped = fn.map(m, "thread", threads) if threads > 1 else fn.map(m)
-        out = mapped(th.T)
-        vals = [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).reshape(-1, m) for v in out[:6]]
-        margin, cost, care, lyap, stab, hover = (v[0] for v in vals)
+        vals = np.empty((6, m))
+        for lo in range(0, m, CHUNK):
+            k = min(CHUNK, m - lo)
+            out = _mapped(fn, k, threads)(th[lo : lo + k].T)
+            for r, v in enumerate(out[:6]):
+                vals[r, lo : lo + k] = np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).reshape(-1)
+        margin, cost, care, lyap, stab, hover = vals
         tol = cc.options.tolerance
         ok = (care <= tol) & (lyap <= tol) & (stab <= math.sqrt(tol)) & (hover <= 1e-8) & np.isfinite(margin)
         margins[ok], h2[ok] = margin[ok], cost[ok]

@@ -60,8 +60,9 @@ class CostResult:
 
     def margin_result(self) -> MarginResult:
         j = int(np.argmin(self.facet_distances))
-        return MarginResult(self.margin, j // 2, ("lower", "upper")[j % 2], self.facet_distances,
-                            f"codegen-{self.backend}")
+        return MarginResult(
+            self.margin, j // 2, ("lower", "upper")[j % 2], self.facet_distances, f"codegen-{self.backend}"
+        )
 
     def to_dict(self) -> dict:
         d = {
@@ -95,8 +96,16 @@ class CompiledCost:
         Evaluations so far and how many of them fell back to the scipy path.
     """
 
-    def __init__(self, problem, cost: ca.Function, gradient: ca.Function | None, options: CodegenOptions,
-                 backend: str, artifact: CodegenArtifact | None = None, spacing: ca.Function | None = None):
+    def __init__(
+        self,
+        problem,
+        cost: ca.Function,
+        gradient: ca.Function | None,
+        options: CodegenOptions,
+        backend: str,
+        artifact: CodegenArtifact | None = None,
+        spacing: ca.Function | None = None,
+    ):
         self._problem_ref = weakref.ref(problem)
         self.n_modules = problem.n_modules
         self.cost_function = cost
@@ -138,7 +147,8 @@ class CompiledCost:
             warnings.warn(
                 f"generated cost ({self.backend}) did not converge at theta={th.tolist()} ({why}); "
                 f"using the scipy pipeline for such layouts (counted in CompiledCost.fallbacks)",
-                RuntimeWarning, stacklevel=3,
+                RuntimeWarning,
+                stacklevel=3,
             )
         return self.problem.evaluate(th, backend="python")
 
@@ -152,8 +162,9 @@ class CompiledCost:
         margin, h2, care, lyap, stab, hover = (float(v[0]) for v in out[:6])
         if self._converged(care, lyap, stab, hover):
             return margin, h2
-        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
-                                f"hover {hover:.1e}")
+        ev = self._fallback(
+            th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}"
+        )
         return ev.margin, ev.h2_cost
 
     def margin(self, theta: np.ndarray) -> float:
@@ -170,8 +181,9 @@ class CompiledCost:
         if self._converged(care, lyap, stab, hover):
             return float(out[0][0])
         th = np.array(theta, dtype=float)
-        return self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
-                                  f"hover {hover:.1e}").margin
+        return self._fallback(
+            th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}"
+        ).margin
 
     def objective_terms(self, theta) -> tuple[float, float]:
         """``(margin, spacing violation in m)``: what Nelder–Mead needs per step."""
@@ -186,8 +198,9 @@ class CompiledCost:
             if self.spacing_function is None:
                 return margin, self.problem.spacing_violation(th)
             return margin, float(self._outputs(self.spacing_function, th)[0][0])
-        ev = self._fallback(th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, "
-                                f"hover {hover:.1e}")
+        ev = self._fallback(
+            th, f"residuals care {care:.1e}, lyapunov {lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}"
+        )
         return ev.margin, self.problem.spacing_violation(th)
 
     def evaluate(self, theta) -> CostResult:
@@ -203,9 +216,17 @@ class CompiledCost:
         ev = self._fallback(th, ", ".join(f"{k} {v:.1e}" for k, v in res.residuals().items()))
         cf = ev.closed_form
         return CostResult(
-            ev.margin_closed_form, ev.h2_cost, ev.lqr.residual(), ev.covariance.residual(), 0.0,
-            ev.hover_residual, cf.facet_distances, ev.ubar, np.sqrt(np.clip(np.diag(ev.Sigma_u), 0, None)),
-            self.backend, fallback=True,
+            ev.margin_closed_form,
+            ev.h2_cost,
+            ev.lqr.residual(),
+            ev.covariance.residual(),
+            0.0,
+            ev.hover_residual,
+            cf.facet_distances,
+            ev.ubar,
+            np.sqrt(np.clip(np.diag(ev.Sigma_u), 0, None)),
+            self.backend,
+            fallback=True,
         )
 
     def gradient(self, theta) -> CostResult:
@@ -227,8 +248,20 @@ class CompiledCost:
                 f"generated gradient did not converge at theta={th.tolist()} (care {care:.1e}, lyapunov "
                 f"{lyap:.1e}, stability {stab:.1e}, hover {hover:.1e}); use the scipy pipeline or more iterations"
             )
-        return CostResult(margin, h2, care, lyap, stab, hover, np.empty(0), np.empty(0), np.empty(0),
-                          self.backend, margin_gradient=gm, h2_gradient=gh)
+        return CostResult(
+            margin,
+            h2,
+            care,
+            lyap,
+            stab,
+            hover,
+            np.empty(0),
+            np.empty(0),
+            np.empty(0),
+            self.backend,
+            margin_gradient=gm,
+            h2_gradient=gh,
+        )
 
     # The pipeline's margin-backend signature: no extra margin computation.
     def __call__(self, ubar, K, S2, u_min, u_max):
@@ -243,8 +276,9 @@ _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 DEFAULT_OPTIONS = CodegenOptions()
 
 
-def compiled_cost(problem, backend: str = "c", options: CodegenOptions | None = None,
-                  out_dir: str | Path | None = None) -> CompiledCost:
+def compiled_cost(
+    problem, backend: str = "c", options: CodegenOptions | None = None, out_dir: str | Path | None = None
+) -> CompiledCost:
     """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem.
 
     ``options`` default to :data:`DEFAULT_OPTIONS`; the C library is taken from the
