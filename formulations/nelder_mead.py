@@ -406,6 +406,7 @@ def _search(
         "merged_starts": {str(k): v for k, v in merged_into.items()},
         "merge_radius_rad": merge_radius,
         "screen": screen if screened else 1,
+        "screened_candidates": int(len(cands)) if screened else 0,
     }
     return design
 

@@ -8,8 +8,11 @@ import pytest
 from casadi_codesign import ParameterError, Problem, load_payload
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_cost_batch_matches_single_scipy_evaluations(threads):
+@pytest.mark.parametrize("threads, chunk", [(1, 256), (2, 256), (2, 5)])
+def test_cost_batch_matches_single_scipy_evaluations(threads, chunk, monkeypatch):
+    from casadi_codesign.cost import batch as batch_module
+
+    monkeypatch.setattr(batch_module, "CHUNK", chunk)  # 5: three chunks, the last one short
     payload, n = load_payload("panel-c")
     problem = Problem(payload, n)
     thetas = np.random.default_rng(4).uniform(0, 2 * np.pi, (12, n))
