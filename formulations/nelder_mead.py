@@ -24,10 +24,29 @@ and the others are searched again by Nelder–Mead; the result is kept when the
 objective does not get worse.  Derivative-free throughout.
 
 Permutation symmetry: permuting :math:`\theta` permutes identical modules, so the
-cost is invariant.  Starts are drawn in canonical form (sorted, wrapped to
-:math:`[0, 2\pi)`), starts equal up to permutation are skipped, and every returned
-layout is canonical.  Start 0 is the evenly spaced layout, the others are drawn
-uniformly with ``numpy.random.default_rng(seed)``, so a run is reproducible.
+cost is invariant; so it is under the payload's rotations and reflections that map
+the outline onto itself and leave the cost unchanged
+(:class:`.starts.LayoutSymmetry`, checked numerically on the backend's cost).  Every
+returned layout is canonical (sorted, wrapped to :math:`[0, 2\pi)`).
+
+Starts: start 0 is the evenly spaced layout (or ``theta0``).  The others are screened
+(``screen`` > 1, the default): ``(starts - 1) * screen`` seeded random layouts drawn
+uniformly on the one-module keep-out windows with zero keep-out penalty
+(:func:`.starts.buildable_candidates`) are scored by margin in one
+:meth:`.Problem.cost_batch` call, and the best ones that are buildable and more than
+``2 * merge_radius`` apart up to symmetry and permutation become the starts
+(:func:`.starts.screened_starts`); too few: plain uniform draws fill in.  With a custom
+``margin_function`` or ``objective_wrapper`` (whose symmetry is not known) the starts
+are plain uniform draws and only permutations count.  All draws use
+``numpy.random.default_rng(seed)``, so a run is reproducible.
+
+Known basins: a search whose best point comes within ``merge_radius`` (rad, every
+angle, up to symmetry and permutation) of the optimum of an earlier start without
+being better than it is stopped there (scipy's callback); such a start is reported
+with ``success=False``, a message naming that start, its own layout and margin, and
+in ``Design.extras["nelder_mead"]["merged_starts"]``; it is never the returned
+design while a start that converged on its own is buildable.  ``merge_radius=0``
+searches every start to the end.
 """
 
 from __future__ import annotations
@@ -165,6 +184,17 @@ def solve(
         ``f(theta) -> margin`` searched instead of the problem's margin (e.g. the least
         margin over payload scenarios); the keep-out penalty is unchanged.  ``-inf``
         counts as a layout that cannot hover.
+    screen : int
+        Buildable candidates scored per random start (module docstring; 1: plain
+        uniform starts).
+    merge_radius : float
+        Distance (rad) to an earlier start's optimum at which a search stops (module
+        docstring; 0: never).
+
+    The design's ``extras["nelder_mead"]`` lists the symmetries used, the merged starts
+    (``{start: start it joined}``), ``merge_radius_rad``, ``screen`` and the number of
+    screened candidates (evaluated by ``cost_batch``, not counted in ``evaluations``,
+    which counts the search's own objective evaluations).
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise ParameterError(f"starts must be a positive integer, got {starts!r}")
