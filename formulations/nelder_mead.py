@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 
 import numpy as np
 import scipy.optimize
@@ -91,6 +92,18 @@ SCREEN = 8
 #: symmetries and permutations) to an optimum found by an earlier start, without being
 #: better, is stopped and reported as not converged on its own.
 MERGE_RADIUS = 2e-2
+
+
+_KEEPOUT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _keepout_function(problem: Problem):
+    """``(PlanGeometry, penalty function)`` of ``problem`` with :data:`KEEPOUT_BUFFER`, built once per problem."""
+    hit = _KEEPOUT.get(problem)
+    if hit is None:
+        geometry = PlanGeometry(problem)
+        hit = _KEEPOUT[problem] = (geometry, geometry.penalty_function(KEEPOUT_BUFFER))
+    return hit
 
 
 def _pin_active_keepout(geometry: PlanGeometry, theta: np.ndarray):
@@ -214,8 +227,12 @@ def solve(
     rng = np.random.default_rng(seed)
     cb = CostCallback(problem, backend=backend)
     first = problem.evenly_spaced() if theta0 is None else problem.model.check_theta(theta0)
-    # Build the backend's generated code first, so that the search time is the search's own.
+    # Build the backend's generated code and the keep-out penalty's SX function first (once
+    # per problem), so that the search time is the search's own; both count as compile time.
     compile_time = prepare_backend(problem, backend)
+    t_build = time.perf_counter()
+    geometry, keepout = _keepout_function(problem)
+    compile_time += time.perf_counter() - t_build
     with single_threaded_blas():
         design = _search(
             problem,
@@ -237,6 +254,8 @@ def solve(
             margin_function=margin_function,
             screen=screen,
             merge_radius=merge_radius,
+            geometry=geometry,
+            keepout=keepout,
         )
     design.compile_time = compile_time
     return design
@@ -263,8 +282,9 @@ def _search(
     margin_function,
     screen,
     merge_radius,
+    geometry,
+    keepout,
 ) -> Design:
-    geometry = PlanGeometry(problem)
     # Generated-cost backends: the residual-checked margin in one direct call (no Callback).
     impl = get_backend(backend)
     fast = impl.compiled(problem) if hasattr(impl, "compiled") else None
@@ -290,7 +310,7 @@ def _search(
             return _HOVER_PENALTY
         if objective_wrapper is not None:
             return float(objective_wrapper(theta, margin))
-        return -margin + SPACING_PENALTY * float(geometry.penalty(theta, KEEPOUT_BUFFER)[0])
+        return -margin + SPACING_PENALTY * keepout(theta)
 
     # A custom objective (e.g. over payload scenarios) need not share the payload's symmetry.
     custom = margin_function is not None or objective_wrapper is not None

@@ -114,6 +114,59 @@ class PlanGeometry:
         dist = np.sqrt((qx * qx + qy * qy).min(axis=-1))
         return (dist - self.need).min(axis=-1)
 
+    def penalty_function(self, buffer: float = 0.0):
+        """``f(theta) -> float``: :meth:`penalty` of one layout (N,), the same formulas as a CasADi SX function.
+
+        Called through CasADi's buffer interface (``Function.buffer``: no argument
+        conversion), which is several times faster than the numpy version for one
+        layout; a search calls it once per objective evaluation.
+        """
+        import casadi as ca
+
+        th = ca.SX.sym("theta", self.n)
+        pen, cx, cy = 0, [], []
+        for i in range(self.n):
+            c, s = ca.cos(th[i]), ca.sin(th[i])
+            reach = -1e300
+            for (ax, ay), (ex, ey), axe in zip(self.a, self.e, self.axe):
+                denom = c * ey - s * ex
+                ok = ca.fabs(denom) > 1e-12
+                safe = ca.if_else(ok, denom, 1.0)
+                t = axe / safe
+                sp = (ax * s - ay * c) / safe
+                valid = ok * (sp >= -1e-12) * (sp <= 1 + 1e-12) * (t > 0)
+                reach = ca.fmax(reach, ca.if_else(valid, t, -1e300))
+            x0, y0 = (reach + self.rod) * c, (reach + self.rod) * s
+            cx.append(x0)
+            cy.append(y0)
+            yaw = (th[i] if self.radial else 0.0) + self.yaw_offset
+            for arm, alpha, need in zip(self.arm5, self.rotor_angles5, self.need):
+                px, py = x0 + arm * ca.cos(yaw + alpha), y0 + arm * ca.sin(yaw + alpha)
+                d2 = 1e300
+                for (ax, ay), (ex, ey), inv in zip(self.a, self.e, self.inv_ee):
+                    rx, ry = px - ax, py - ay
+                    u = ca.fmin(ca.fmax((rx * ex + ry * ey) * inv, 0.0), 1.0)
+                    qx, qy = rx - u * ex, ry - u * ey
+                    d2 = ca.fmin(d2, qx * qx + qy * qy)
+                pen = pen + ca.fmax(need + buffer - ca.sqrt(d2), 0.0)
+        if self.n > 1 and self.clearance > 0:
+            for i, j in zip(*self.pairs):
+                gap = ca.sqrt((cx[i] - cx[j]) ** 2 + (cy[i] - cy[j]) ** 2)
+                pen = pen + ca.fmax(self.clearance + buffer - gap, 0.0)
+        fn = ca.Function("keepout_penalty", [th], [pen])
+        buf, run = fn.buffer()
+        arg, res = np.zeros(self.n), np.zeros(1)
+        buf.set_arg(0, memoryview(arg))
+        buf.set_res(0, memoryview(res))
+
+        def penalty(theta) -> float:
+            arg[:] = theta
+            run()
+            return float(res[0])
+
+        penalty.function, penalty.buffer = fn, buf  # keep them alive with the closure
+        return penalty
+
     def spacing_ok(self, thetas: np.ndarray, buffer: float = 0.0) -> np.ndarray:
         """Rows of ``thetas`` (M, N) whose module centres are all ``clearance + buffer`` apart, shape (M,)."""
         th = np.atleast_2d(np.asarray(thetas, dtype=float))

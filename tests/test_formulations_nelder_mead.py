@@ -50,6 +50,8 @@ def test_plan_geometry_matches_the_model_and_the_keepout_penalty(panel_problems)
         geo = PlanGeometry(prob)
         thetas = rng.uniform(0, 2 * np.pi, (20, prob.n_modules))
         disks, pen = geo.disks(thetas), geo.penalty(thetas, 2e-8)
+        fast = geo.penalty_function(2e-8)  # the SX version the search calls
+        assert max(abs(fast(th) - p) for th, p in zip(thetas, pen)) <= 1e-14
         for th, d, p in zip(thetas, disks, pen):
             centres, rotors = prob.plan_view(th)  # the CasADi rigid-body model
             assert np.allclose(d[:, 4], centres, atol=1e-14) and np.allclose(
