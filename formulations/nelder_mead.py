@@ -33,9 +33,10 @@ Starts: start 0 is the evenly spaced layout (or ``theta0``).  The others are scr
 (``screen`` > 1, the default): ``(starts - 1) * screen`` seeded random layouts drawn
 uniformly on the one-module keep-out windows with zero keep-out penalty
 (:func:`.starts.buildable_candidates`) are scored by margin in one
-:meth:`.Problem.cost_batch` call, and the best ones that are buildable and more than
-``2 * merge_radius`` apart up to symmetry and permutation become the starts
-(:func:`.starts.screened_starts`); too few: plain uniform draws fill in.  With a custom
+:meth:`.Problem.cost_batch` call (2 threads on the generated backends), and the best
+ones that are buildable and more than ``2 * merge_radius`` apart up to symmetry and
+permutation become the starts (:func:`.starts.screened_starts`); too few: plain
+uniform draws fill in.  With a custom
 ``margin_function`` or ``objective_wrapper`` (whose symmetry is not known) the starts
 are plain uniform draws and only permutations count.  All draws use
 ``numpy.random.default_rng(seed)``, so a run is reproducible.
@@ -325,6 +326,7 @@ def _search(
             first,
             screen,
             backend=backend,
+            threads=2 if backend in ("c", "casadi") else 1,
             symmetry=symmetry,
             distinct=max(2 * merge_radius, 1e-2),
             candidates=cands,
