@@ -181,6 +181,8 @@ class PlanGeometry:
         """:meth:`.Problem.keepout_penalty` of every row of ``thetas`` (M, N), shape (M,), metres."""
         th = np.atleast_2d(np.asarray(thetas, dtype=float))
         m = th.shape[0]
+        if m == 0:
+            return np.zeros(0)
         x, y = self._xy(th)
         rx = x.reshape(m, -1, 1) - self.a[:, 0]  # (M, 5N, E)
         ry = y.reshape(m, -1, 1) - self.a[:, 1]

@@ -50,6 +50,7 @@ def test_plan_geometry_matches_the_model_and_the_keepout_penalty(panel_problems)
         geo = PlanGeometry(prob)
         thetas = rng.uniform(0, 2 * np.pi, (20, prob.n_modules))
         disks, pen = geo.disks(thetas), geo.penalty(thetas, 2e-8)
+        assert geo.penalty(np.zeros((0, prob.n_modules))).shape == (0,)  # no candidate left: no error
         fast = geo.penalty_function(2e-8)  # the SX version the search calls
         assert max(abs(fast(th) - p) for th, p in zip(thetas, pen)) <= 1e-14
         for th, d, p in zip(thetas, disks, pen):
