@@ -193,8 +193,9 @@ def test_rescheduled_scenario_equals_evaluate_mass_and_com_offset(panel_problems
         == 0
     )
     rec = _strict_json(out)
-    assert rec["margin_closed_form"] == res.margin
-    np.testing.assert_array_equal(rec["hover_thrust"], res.thrust)
+    # Equal to round-off: the scenario path evaluates one parametric graph, evaluate builds the payload's model.
+    assert abs(rec["margin_closed_form"] - res.margin) <= 1e-12 * abs(res.margin)
+    np.testing.assert_allclose(rec["hover_thrust"], res.thrust, rtol=1e-12, atol=0)
 
 
 # ---------------------------------------------------------------------- robust search

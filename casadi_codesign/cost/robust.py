@@ -42,15 +42,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from ..control.lqr import closed_loop_covariance
+from ..control.lqr import closed_loop_covariance, lqr
 from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
 from ..vehicle.rigid_body import RigidBodyModel
 from .margin import closed_form_margin
 from .problem import Evaluation, Problem
+from .tolerances import HOVER_TOLERANCE
 
 __all__ = [
     "GAINS",
@@ -58,6 +60,7 @@ __all__ = [
     "RobustEvaluation",
     "ScenarioEvaluator",
     "fixed_gain_scenario",
+    "ScenarioPlants",
     "scenario_problem",
 ]
 
@@ -146,12 +149,16 @@ def fixed_gain_scenario(nominal: Evaluation, model: RigidBodyModel, scenario: Sc
     :math:`x_{ss} = -(A_s - B_s K)^{-1} B_s(\bar u - \bar u_s)`,
     :math:`\Sigma_u = K S_{2,s} K^T`.
     """
+    M, b = (z.full() for z in model.wrench_map(nominal.theta))
+    return _fixed_gain(nominal, M, b.ravel(), lambda u: model.linearization(nominal.theta, u), scenario)
+
+
+def _fixed_gain(nominal: Evaluation, M: np.ndarray, b: np.ndarray, linearize, scenario: Scenario) -> ScenarioResult:
+    """:func:`fixed_gain_scenario` given the scenario's wrench map ``M, b`` and ``linearize(u) -> (A, B, Bd)``."""
     prob = nominal.problem
-    theta, K, ubar = nominal.theta, nominal.K, nominal.ubar
-    M, b = (z.full() for z in model.wrench_map(theta))
-    b = b.ravel()
+    K, ubar = nominal.K, nominal.ubar
     ubar_s, *_ = np.linalg.lstsq(M, b, rcond=None)
-    A, B, Bd = (z.full() for z in model.linearization(theta, ubar_s))
+    A, B, Bd = (z.full() for z in linearize(ubar_s))
     Af = A - B @ K
     if np.max(np.linalg.eigvals(Af).real) >= 0:
         return ScenarioResult(scenario, -math.inf, False, "unstable")
@@ -166,6 +173,65 @@ def fixed_gain_scenario(nominal: Evaluation, model: RigidBodyModel, scenario: Sc
     Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
     cf = closed_form_margin(u_ss, Sigma_u, prob.u_min, prob.u_max)
     return ScenarioResult(scenario, cf.margin, True, "ok", u_ss, cf.rotor, eq_res, cov.residual())
+
+
+class ScenarioPlants:
+    """Every scenario's plant from one parametric model (:meth:`RigidBodyModel.payload_parametric`).
+
+    The payload's mass, centre of mass and inertia are parameters of one CasADi graph
+    built once per problem, so a new scenario costs a parameter vector, not a model build.
+
+    Attributes
+    ----------
+    wrench : Function ``(theta, p) -> (M, b)``
+    linear : Function ``(theta, u, p) -> (A, B, Bd)``
+    """
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        e = problem.model.payload_parametric()
+        th, u, p = e["theta"], e["u"], e["p"]
+        self.wrench = ca.Function("scenario_wrench", [th, p], [e["M"], e["b"]])
+        self.linear = ca.Function("scenario_linearization", [th, u, p], [e["A"], e["B"], e["Bd"]])
+        self._e = e
+        self._sensitivity = None
+
+    def parameters(self, scenario: Scenario) -> np.ndarray:
+        return RigidBodyModel.payload_parameters(perturbed_payload(self.problem.payload, scenario))
+
+    def sensitivity_function(self) -> ca.Function:
+        """``(theta, p) -> (ū_s, A_s, B_s, B_d,s, and their Jacobians in θ)`` at the min-norm hover thrust.
+
+        The same outputs as the linear part of :class:`~casadi_codesign.cost.derivatives.SensitivityEngine`.
+        """
+        if self._sensitivity is None:
+            e = self._e
+            th, u, p = e["theta"], e["u"], e["p"]
+            M, b = e["M"], e["b"]
+            ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
+            A, B, Bd = (ca.substitute(e[k], u, ubar) for k in ("A", "B", "Bd"))
+            outs = [ubar, A, B, Bd]
+            jacs = [ca.jacobian(ca.vec(z), th) for z in outs]
+            self._sensitivity = ca.Function("scenario_linear_sensitivity", [th, p], outs + jacs)
+        return self._sensitivity
+
+    def hover_capacity_error(self, scenario: Scenario) -> str | None:
+        """Why no layout can hover the scenario's payload (the check of :class:`Problem`), or None."""
+        prob = self.problem
+        mass = scenario.mass + prob.n_modules * prob.module.mass
+        weight = mass * prob.model.gravity
+        n_u = prob.n_inputs
+        if weight > n_u * prob.u_max:
+            return (
+                f"no layout can hover: the total weight {weight:.2f} N ({mass:.3f} kg) exceeds the thrust "
+                f"of {n_u} rotors at u_h={prob.u_max} N ({n_u * prob.u_max:.2f} N)"
+            )
+        if weight < n_u * prob.u_min:
+            return (
+                f"no layout can hover: the total weight {weight:.2f} N is below the minimum thrust of "
+                f"{n_u} rotors at u_l={prob.u_min} N ({n_u * prob.u_min:.2f} N)"
+            )
+        return None
 
 
 @dataclass(eq=False)
@@ -228,9 +294,9 @@ class RobustEvaluation:
 class ScenarioEvaluator:
     """Margins of layouts of ``problem`` under scenarios of ``uncertainty``.
 
-    Scenario plants (a :class:`RigidBodyModel` for the fixed gain, a :class:`Problem`
-    for the rescheduled one) are built once per scenario and cached, so evaluating many
-    layouts under the same scenarios costs one pipeline pass per scenario.
+    Scenario plants come from one parametric model of the problem (:class:`ScenarioPlants`):
+    a scenario costs a parameter vector (cached per scenario), not a model build, so
+    evaluating many layouts under many scenarios costs one pipeline pass per scenario.
 
     Parameters
     ----------
@@ -251,29 +317,15 @@ class ScenarioEvaluator:
         self.uncertainty = uncertainty.check_nominal(problem.payload)
         self.gain = gain
         self._plants: dict = {}
+        self.plants = ScenarioPlants(problem)
         self.nominal_scenario = Scenario(problem.payload.mass)
 
     def _plant(self, scenario: Scenario):
+        """Parameter vector of ``scenario`` (or the reason no layout can hover it), cached."""
         key = scenario.key()
         if key not in self._plants:
-            if self.gain == "fixed":
-                if scenario.is_nominal(self.problem.payload):
-                    plant = self.problem.model
-                else:
-                    prob = self.problem
-                    plant = RigidBodyModel(
-                        perturbed_payload(prob.payload, scenario),
-                        prob.module,
-                        prob.n_modules,
-                        prob.disturbance,
-                        prob.model.gravity,
-                    )
-            else:
-                try:
-                    plant = scenario_problem(self.problem, scenario)
-                except InfeasibleHover as exc:
-                    plant = exc
-            self._plants[key] = plant
+            reason = self.plants.hover_capacity_error(scenario) if self.gain == "rescheduled" else None
+            self._plants[key] = InfeasibleHover(reason) if reason else self.plants.parameters(scenario)
         return self._plants[key]
 
     def evaluate(self, theta, scenario: Scenario, nominal: Evaluation | None = None) -> ScenarioResult:
@@ -283,17 +335,36 @@ class ScenarioEvaluator:
             cf = ev.closed_form
             return ScenarioResult(scenario, cf.margin, True, "ok", ev.ubar, cf.rotor, 0.0, ev.covariance.residual())
         plant = self._plant(scenario)
-        if self.gain == "fixed":
-            ev = nominal if nominal is not None else self.problem.evaluate(theta)
-            return fixed_gain_scenario(ev, plant, scenario)
         if isinstance(plant, InfeasibleHover):
             return ScenarioResult(scenario, -math.inf, False, f"cannot hover: {plant}")
+        if self.gain == "fixed":
+            ev = nominal if nominal is not None else self.problem.evaluate(theta)
+            M, b = (z.full() for z in self.plants.wrench(ev.theta, plant))
+            return _fixed_gain(ev, M, b.ravel(), lambda u: self.plants.linear(ev.theta, u, plant), scenario)
+        th = self.problem.model.check_theta(theta)
         try:
-            ev = plant.evaluate(theta)
+            return self._rescheduled(th, plant, scenario)
         except (InfeasibleHover, RiccatiError) as exc:
             return ScenarioResult(scenario, -math.inf, False, f"cannot hover: {exc}")
-        cf = ev.closed_form
-        return ScenarioResult(scenario, cf.margin, True, "ok", ev.ubar, cf.rotor, 0.0, ev.covariance.residual())
+
+    def _rescheduled(self, th: np.ndarray, p: np.ndarray, scenario: Scenario) -> ScenarioResult:
+        """The scenario as its own nominal problem: the steps of :meth:`Problem.evaluate` with its payload."""
+        prob = self.problem
+        M, b = (z.full() for z in self.plants.wrench(th, p))
+        b = b.ravel()
+        ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
+        res = float(np.linalg.norm(M @ ubar - b) / np.linalg.norm(b))
+        if res > HOVER_TOLERANCE:
+            raise InfeasibleHover(
+                f"the rotors cannot balance gravity about the centre of mass (wrench residual {res:.2g})"
+            )
+        A, B, Bd = (z.full() for z in self.plants.linear(th, ubar, p))
+        sol = lqr(A, B, prob._Q, prob._R)
+        cov = closed_loop_covariance(A - B @ sol.K, Bd)
+        Sigma_u = sol.K @ cov.S2 @ sol.K.T
+        Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
+        cf = closed_form_margin(ubar, Sigma_u, prob.u_min, prob.u_max)
+        return ScenarioResult(scenario, cf.margin, True, "ok", ubar, cf.rotor, 0.0, cov.residual())
 
     def evaluate_all(self, theta, scenarios: list[Scenario]) -> list[ScenarioResult]:
         nominal = self.problem.evaluate(theta)

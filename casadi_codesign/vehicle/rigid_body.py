@@ -156,14 +156,10 @@ class RigidBodyModel:
         return 4 * self.n_modules
 
     # ------------------------------------------------------------------ build
-    def _build(self) -> None:
+    def _assemble(self, theta, x, u, d, m_p, com_p, J_p) -> dict:
+        """Geometry, mass properties, wrench map and dynamics for payload mass ``m_p``, centre of mass
+        ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols."""
         N, mod, pay = self.n_modules, self.module, self.payload
-        theta = ca.SX.sym("theta", N)
-        x = ca.SX.sym("x", NX)
-        u = ca.SX.sym("u", 4 * N)
-        d = ca.SX.sym("d", ND)
-        self.theta = theta
-
         centres, rotors, spins, inertias = [], [], [], []
         Iq = ca.SX(np.diag(mod.inertia))
         for i in range(N):
@@ -184,11 +180,11 @@ class RigidBodyModel:
         centres_m = ca.horzcat(*centres)
         rotors_m = ca.horzcat(*rotors)
 
-        m_q, m_p = mod.mass, pay.mass
+        m_q = mod.mass
         mass = m_p + N * m_q
-        com = (m_p * ca.DM(pay.com) + m_q * ca.sum2(centres_m)) / mass
-        dp = ca.DM(pay.com) - com
-        J_c = ca.SX(pay.inertia) + m_p * _skew_outer(dp)
+        com = (m_p * com_p + m_q * ca.sum2(centres_m)) / mass
+        dp = com_p - com
+        J_c = J_p + m_p * _skew_outer(dp)
         for centre, Ii in zip(centres, inertias):
             J_c = J_c + Ii + m_q * _skew_outer(centre - com)
 
@@ -215,6 +211,30 @@ class RigidBodyModel:
             omega_dot = omega_dot + t_d
         xdot = ca.vertcat(v, p_ddot, _euler_rates(rpy, omega), omega_dot)
 
+        return {
+            "xdot": xdot,
+            "M": M,
+            "b": hover_wrench,
+            "centres": centres_m,
+            "rotors": rotors_m,
+            "com": com,
+            "inertia_com": J_c,
+            "mass": mass,
+            "spins": spins,
+        }
+
+    def _build(self) -> None:
+        N, pay = self.n_modules, self.payload
+        theta = ca.SX.sym("theta", N)
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", 4 * N)
+        d = ca.SX.sym("d", ND)
+        self.theta = theta
+
+        e = self._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia))
+        xdot, M, hover_wrench, centres_m, rotors_m = e["xdot"], e["M"], e["b"], e["centres"], e["rotors"]
+        com, J_c, mass, spins = e["com"], e["inertia_com"], e["mass"], e["spins"]
+
         self.dynamics = ca.Function("dynamics", [x, u, d, theta], [xdot], ["x", "u", "d", "theta"], ["xdot"])
         A = ca.substitute(ca.jacobian(xdot, x), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         B = ca.substitute(ca.jacobian(xdot, u), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
@@ -238,6 +258,37 @@ class RigidBodyModel:
             "xdot": xdot, "A": A, "B": B, "Bd": Bd, "M": M, "b": hover_wrench,
             "com": com, "inertia_com": J_c, "mass": ca.SX(mass),
         }
+
+    def payload_parametric(self) -> dict:
+        """The linear model with the payload's mass properties as parameters (built once, then cached).
+
+        Returns ``{"theta", "u", "p", "A", "B", "Bd", "M", "b"}``: CasADi ``SX`` symbols and
+        expressions at ``x = 0, d = 0`` like :attr:`expressions`, with the payload mass (kg),
+        centre of mass (3, m, payload frame) and inertia about it (3 × 3 kg·m², column-major)
+        stacked in ``p`` (13) instead of this model's payload values (:meth:`payload_parameters`).
+        Outline, modules and layout are this model's.  One build serves every perturbed payload
+        of the same outline (uncertain-payload scenarios), instead of one model per payload.
+        """
+        cached = getattr(self, "_parametric", None)
+        if cached is not None:
+            return cached
+        N = self.n_modules
+        theta = ca.SX.sym("theta", N)
+        x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * N), ca.SX.sym("d", ND)
+        p = ca.SX.sym("p", 13)
+        e = self._assemble(theta, x, u, d, p[0], p[1:4], ca.reshape(p[4:13], 3, 3))
+        zero = ca.DM.zeros(NX + ND)
+        out = {"theta": theta, "u": u, "p": p, "M": e["M"], "b": e["b"]}
+        for name, var in (("A", x), ("B", u), ("Bd", d)):
+            out[name] = ca.substitute(ca.jacobian(e["xdot"], var), ca.vertcat(x, d), zero)
+        self._parametric = out
+        return out
+
+    @staticmethod
+    def payload_parameters(payload: Payload) -> np.ndarray:
+        """``p`` of :meth:`payload_parametric` for ``payload``: mass, centre of mass, inertia (column-major)."""
+        com = np.asarray(payload.com, float).ravel()
+        return np.concatenate([[payload.mass], com, np.asarray(payload.inertia, float).ravel(order="F")])
 
     # ------------------------------------------------------------------ helpers
     def check_theta(self, theta) -> np.ndarray:
