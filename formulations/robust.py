@@ -39,13 +39,15 @@ from casadi_codesign.cost.problem import Problem
 from casadi_codesign.cost.robust import RobustEvaluation, ScenarioEvaluator
 from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError
 from casadi_codesign.payload.uncertainty import Uncertainty
+from casadi_codesign.threads import single_threaded_blas
 
 from . import nelder_mead
 
 __all__ = ["RobustDesign", "solve_robust", "ROBUST_FORMULATIONS"]
 
-#: Formulations that solve the robust problem.
-ROBUST_FORMULATIONS = ("nelder-mead",)
+#: Formulations that solve the robust problem: Nelder–Mead on the min over scenarios, and the
+#: IPOPT epigraph over scenarios (:mod:`formulations.robust_ipopt`).
+ROBUST_FORMULATIONS = ("nelder-mead", "ipopt-closed-form-callback")
 
 
 @dataclass(eq=False)
@@ -118,6 +120,7 @@ def solve_robust(
     nominal: Design | None = None,
     max_evaluations: int | None = None,
     progress: bool = False,
+    max_iter: int | None = None,
 ) -> RobustDesign:
     """Maximise the worst-case margin over ``uncertainty`` (module docstring).
 
@@ -129,8 +132,9 @@ def solve_robust(
     gain : str
         ``"fixed"`` or ``"rescheduled"``.
     formulation : str
-        Only ``"nelder-mead"`` (the min over scenarios is nonsmooth and, for the fixed
-        gain, has no derivative engine).
+        ``"nelder-mead"`` (min over scenarios, derivative-free) or
+        ``"ipopt-closed-form-callback"`` (epigraph over scenarios with exact derivatives,
+        :mod:`formulations.robust_ipopt`); the nominal optimum uses the same formulation.
     starts, seed : int
         Multi-start of every round's search (later rounds also start from the
         previous round's layout).
@@ -145,19 +149,65 @@ def solve_robust(
         A nominal optimum already computed (else one is computed with ``formulation``).
     max_evaluations : int, optional
         Per-start budget of each Nelder–Mead search.
+    max_iter : int, optional
+        Per-solve IPOPT iteration budget (IPOPT formulation).
     """
     if formulation not in ROBUST_FORMULATIONS:
         raise ParameterError(
-            f"--robust supports the formulation(s) {', '.join(ROBUST_FORMULATIONS)}, got {formulation!r}: the "
-            "min over scenarios has no exact derivatives for the fixed gain; use --formulation nelder-mead"
+            f"--robust supports the formulations {', '.join(ROBUST_FORMULATIONS)}, got {formulation!r}: the "
+            "robust epigraph is built from one derivative callback per scenario; use --formulation "
+            "ipopt-closed-form-callback (or nelder-mead)"
         )
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ParameterError(f"rounds must be a positive integer, got {rounds!r}")
+    with single_threaded_blas():
+        return _solve_robust(
+            problem,
+            uncertainty,
+            gain,
+            formulation,
+            starts,
+            seed,
+            rounds,
+            tol,
+            refine,
+            samples,
+            nominal,
+            max_evaluations,
+            progress,
+            max_iter,
+        )
+
+
+def _solve_robust(
+    problem,
+    uncertainty,
+    gain,
+    formulation,
+    starts,
+    seed,
+    rounds,
+    tol,
+    refine,
+    samples,
+    nominal,
+    max_evaluations,
+    progress,
+    max_iter,
+) -> RobustDesign:
     t0 = time.perf_counter()
     evaluator = ScenarioEvaluator(problem, uncertainty, gain)
     nm = {"max_evaluations": max_evaluations, "progress": progress}
+    ipopt = formulation != "nelder-mead"
     if nominal is None:
-        nominal = nelder_mead.solve(problem, starts=starts, seed=seed, **nm)
+        if ipopt:
+            from . import ipopt_epigraph
+
+            nominal = ipopt_epigraph.solve_closed_form(
+                problem, starts=starts, seed=seed, max_iter=max_iter, progress=progress
+            )
+        else:
+            nominal = nelder_mead.solve(problem, starts=starts, seed=seed, **nm)
 
     def worst(theta, extra=None):
         return evaluator.worst_case(theta, refine=refine, samples=samples, seed=seed, extra=extra)
@@ -178,14 +228,34 @@ def solve_robust(
 
     for k in range(rounds):
         scs = list(scenario_set)
-        design = nelder_mead.solve(
-            problem,
-            starts=starts,
-            seed=seed + k,
-            theta0=theta_start,
-            margin_function=lambda th, scs=scs: margin_function(th, scs),
-            **nm,
-        )
+        if ipopt:
+            from .robust_ipopt import solve_round
+
+            cannot = [r for r in evaluator.evaluate_all(theta_start, scs) if r.status.startswith("cannot hover")]
+            if cannot:
+                raise InfeasibleHover(
+                    f"the uncertainty region holds a payload no layout can hover "
+                    f"(mass {cannot[0].scenario.mass:.4g} kg: {cannot[0].status}); narrow the region"
+                )
+            design = solve_round(
+                problem,
+                evaluator,
+                scs,
+                starts=starts,
+                seed=seed + k,
+                theta0=theta_start,
+                max_iter=max_iter,
+                progress=progress,
+            )
+        else:
+            design = nelder_mead.solve(
+                problem,
+                starts=starts,
+                seed=seed + k,
+                theta0=theta_start,
+                margin_function=lambda th, scs=scs: margin_function(th, scs),
+                **nm,
+            )
         set_value = margin_function(design.theta, scs)
         wc = worst(design.theta, scs)
         candidates.append((design, wc))
@@ -198,6 +268,7 @@ def solve_robust(
                 "worst_margin": wc.worst_margin if math.isfinite(wc.worst_margin) else None,
                 "theta": design.theta.tolist(),
                 "evaluations": design.evaluations,
+                "status": design.status,
             }
         )
         if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):

@@ -64,8 +64,10 @@ def register(sub) -> None:
     o.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--robust", action="store_true",
-                   help="maximise the worst-case margin over the uncertain payload (nelder-mead) and report it "
-                        "next to the nominal optimum under the same uncertainty")
+                   help="maximise the worst-case margin over the uncertain payload and report it next to the "
+                        "nominal optimum under the same uncertainty (--formulation nelder-mead, the default "
+                        "here, or ipopt-closed-form-callback: an epigraph over the scenarios with exact "
+                        "derivatives, both gains)")
     s.add_argument("--robust-rounds", type=count_arg, default=4,
                    help="largest number of scenario-exchange rounds of --robust (default 4)")
     add_uncertainty_options(p)
@@ -156,11 +158,17 @@ def cmd_optimize_robust(args, problem) -> int:
             "--robust needs an uncertainty: --mass-range, --com-radius/--com-box, --inertia-scale, "
             "or an [uncertainty] table in the payload TOML"
         )
+    budget = {}
+    if args.budget is not None:
+        if args.budget < 1:
+            raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
+        budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
     rd = solve_robust(
         problem,
         unc,
         args.gain,
         formulation=args.formulation,
+        **budget,
         starts=args.starts,
         seed=args.seed,
         rounds=args.robust_rounds,

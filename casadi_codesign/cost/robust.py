@@ -40,17 +40,21 @@ to make tight; ``dense_check`` compares it with the worst of a dense random samp
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from ..control.lqr import closed_loop_covariance, lqr
-from ..errors import InfeasibleHover, ParameterError, RiccatiError
+from ..errors import CodesignError, InfeasibleHover, ParameterError, RiccatiError
 from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
+from ..threads import single_threaded_blas
 from ..vehicle.rigid_body import RigidBodyModel
-from .margin import closed_form_margin
+from .derivatives import SensitivityEngine
+from .margin import SIGMA_FLOOR, closed_form_margin
 from .problem import Evaluation, Problem
 from .tolerances import HOVER_TOLERANCE
 
@@ -61,6 +65,9 @@ __all__ = [
     "ScenarioEvaluator",
     "fixed_gain_scenario",
     "ScenarioPlants",
+    "ScenarioSensitivity",
+    "FixedGainSensitivityEngine",
+    "RescheduledSensitivityEngine",
     "scenario_problem",
 ]
 
@@ -234,6 +241,173 @@ class ScenarioPlants:
         return None
 
 
+@dataclass(frozen=True)
+class ScenarioSensitivity:
+    """Steady thrust and thrust deviations of one layout under one scenario (fixed gain) and their θ-derivatives.
+
+    Derivative arrays have the θ index last, as in
+    :class:`~casadi_codesign.cost.derivatives.Sensitivity`, whose ``slack``/``sigma`` fields
+    these mirror (so a :class:`~casadi_codesign.cost.derivatives.SensitivityCallback` can
+    expose them to an NLP).
+
+    Attributes
+    ----------
+    theta : ndarray (N,)
+    thrust, dthrust : ndarray (4N,), (4N, N)
+        Steady-state thrust ``u_ss`` (N) and its Jacobian.
+    sigma, dsigma : ndarray (4N,), (4N, N)
+        Rotor thrust standard deviations of ``K S2_s Kᵀ`` and their Jacobian.
+    slack, dslack : ndarray (8N,), (8N, N)
+        ``[u_ss,0 - u_l, u_h - u_ss,0, ...]`` and Jacobian.
+    """
+
+    theta: np.ndarray
+    thrust: np.ndarray
+    dthrust: np.ndarray
+    sigma: np.ndarray
+    dsigma: np.ndarray
+    slack: np.ndarray
+    dslack: np.ndarray
+
+    @property
+    def facets(self) -> np.ndarray:
+        return self.slack / np.repeat(self.sigma, 2)
+
+    @property
+    def dfacets(self) -> np.ndarray:
+        sig2 = np.repeat(self.sigma, 2)
+        return self.dslack / sig2[:, None] - (self.slack / sig2**2)[:, None] * np.repeat(self.dsigma, 2, axis=0)
+
+    @property
+    def margin(self) -> float:
+        """Closed-form margin at ``u_ss`` (equal to :func:`fixed_gain_scenario`'s to round-off)."""
+        return float(np.min(self.facets))
+
+    @property
+    def margin_gradient(self) -> np.ndarray:
+        return self.dfacets[int(np.argmin(self.facets))]
+
+
+class _LRUCache:
+    def __init__(self, size: int = 8):
+        self.size, self.data = size, OrderedDict()
+
+    def get(self, key):
+        hit = self.data.get(key)
+        if hit is not None:
+            self.data.move_to_end(key)
+        return hit
+
+    def put(self, key, value):
+        self.data[key] = value
+        if len(self.data) > self.size:
+            self.data.popitem(last=False)
+
+
+class FixedGainSensitivityEngine:
+    r"""Exact θ-derivatives of a fixed-gain scenario's steady thrust and thrust deviations.
+
+    With the nominal gain :math:`K(\theta)` and hover thrust :math:`\bar u(\theta)` (and
+    their derivatives from the nominal CARE, :class:`SensitivityEngine`), and the
+    scenario's plant :math:`A_s, B_s, B_{d,s}` at its min-norm hover thrust
+    :math:`\bar u_s(\theta)` (CasADi AD of the parametric model), with
+    :math:`A_f = A_s - B_s K`:
+
+    .. math::
+
+        y = A_f^{-1} B_s (\bar u - \bar u_s), \quad u_{ss} = \bar u + K y, \quad
+        \dot y = A_f^{-1}\big(\dot B_s (\bar u - \bar u_s) + B_s(\dot{\bar u} - \dot{\bar u}_s)
+        - \dot A_f y\big), \quad \dot u_{ss} = \dot{\bar u} + \dot K y + K \dot y,
+
+    :math:`\dot A_f = \dot A_s - \dot B_s K - B_s \dot K`, and the scenario Lyapunov
+    equation :math:`A_f S_2 + S_2 A_f^T + B_d B_d^T = 0` differentiated:
+    :math:`A_f \dot S_2 + \dot S_2 A_f^T = -(\dot A_f S_2 + S_2 \dot A_f^T + \dot B_d
+    B_d^T + B_d \dot B_d^T)`; then :math:`\sigma_k^2 = (K S_2 K^T)_{kk}`.  A closed loop
+    that is not Hurwitz raises :class:`RiccatiError` (the scenario has no margin).
+    """
+
+    def __init__(self, nominal: SensitivityEngine, plants: ScenarioPlants, parameters: np.ndarray):
+        self.nominal = nominal
+        self.problem = nominal.problem
+        self._fn = plants.sensitivity_function()
+        self._p = np.asarray(parameters, dtype=float)
+        self._cache = _LRUCache()
+        self.n_evaluations = 0
+
+    def __call__(self, theta) -> ScenarioSensitivity:
+        th = self.problem.model.check_theta(theta)
+        hit = self._cache.get(th.tobytes())
+        if hit is None:
+            hit = self._compute(th)
+            self._cache.put(th.tobytes(), hit)
+        return hit
+
+    def _compute(self, th: np.ndarray) -> ScenarioSensitivity:
+        self.n_evaluations += 1
+        s0 = self.nominal(th)
+        N, m, n = th.size, 4 * th.size, 12
+        res = self._fn(th, self._p)
+        ubar_s = res[0].full().ravel()
+        A, B, Bd = res[1].full(), res[2].full(), res[3].full()
+        dubar_s = res[4].full()
+        dA = res[5].full().reshape(n, n, N, order="F")
+        dB = res[6].full().reshape(n, m, N, order="F")
+        dBd = res[7].full().reshape(n, Bd.shape[1], N, order="F")
+        K, dK = s0.K, s0.dK
+        Af = A - B @ K
+        if np.max(np.linalg.eigvals(Af).real) >= 0:
+            raise RiccatiError(f"the nominal gain does not stabilize the scenario's plant at theta={th.tolist()}")
+        dAf = dA - np.einsum("aki,kb->abi", dB, K) - np.einsum("ak,kbi->abi", B, dK)
+        du0 = s0.ubar - ubar_s
+        lu_f = scipy.linalg.lu_factor(Af)
+        y = scipy.linalg.lu_solve(lu_f, B @ du0)
+        dr = np.einsum("aki,k->ai", dB, du0) + B @ (s0.dubar - dubar_s) - np.einsum("abi,b->ai", dAf, y)
+        dy = scipy.linalg.lu_solve(lu_f, dr)
+        u_ss = s0.ubar + K @ y
+        du = s0.dubar + np.einsum("kbi,b->ki", dK, y) + K @ dy
+        S2 = closed_loop_covariance(Af, Bd).S2
+        eye = np.eye(n)
+        lu = scipy.linalg.lu_factor(np.kron(eye, Af.T) + np.kron(Af.T, eye))
+        dAfS2 = np.einsum("abi,bc->aci", dAf, S2)
+        dBdBd = np.einsum("aki,bk->abi", dBd, Bd)
+        rhs = -(dAfS2 + dAfS2.transpose(1, 0, 2) + dBdBd + dBdBd.transpose(1, 0, 2))
+        vec = rhs.transpose(1, 0, 2).reshape(n * n, N)
+        dS2 = scipy.linalg.lu_solve(lu, vec, trans=1).reshape(n, n, N).transpose(1, 0, 2)
+        dS2 = 0.5 * (dS2 + dS2.transpose(1, 0, 2))
+        KS2 = K @ S2
+        var = np.einsum("kb,kb->k", KS2, K)
+        dvar = 2.0 * np.einsum("kbi,kb->ki", dK, KS2) + np.einsum("ka,abi,kb->ki", K, dS2, K)
+        sigma = np.sqrt(np.clip(var, 0.0, None))
+        if np.any(sigma <= SIGMA_FLOOR):
+            raise CodesignError(f"rotor thrust standard deviation vanishes at theta={th.tolist()}")
+        dsigma = dvar / (2.0 * sigma[:, None])
+        lo, hi = self.problem.u_min, self.problem.u_max
+        slack = np.column_stack([u_ss - lo, hi - u_ss]).ravel()
+        dslack = np.stack([du, -du], axis=1).reshape(2 * m, N)
+        return ScenarioSensitivity(th, u_ss, du, sigma, dsigma, slack, dslack)
+
+
+class RescheduledSensitivityEngine(SensitivityEngine):
+    """:class:`SensitivityEngine` of a scenario's own nominal problem, on the parametric model.
+
+    The gain and hover thrust are recomputed for the scenario's payload, so its
+    derivatives are the nominal ones (implicit differentiation of its CARE and
+    Lyapunov equations) with the scenario's plant.
+    """
+
+    def __init__(self, problem: Problem, plants: ScenarioPlants, parameters: np.ndarray, cache_size: int = 8):
+        # The linear part comes from the parametric model; everything else is SensitivityEngine's.
+        self.problem = problem
+        self.n_evaluations = 0
+        self._cache = OrderedDict()
+        self._cache_size = cache_size
+        fn, p = plants.sensitivity_function(), np.asarray(parameters, dtype=float)
+        self._linear = lambda th: fn(th, p)
+        self._Q = problem._Q
+        self._r2 = float(problem.weights.input) ** 2
+        self._u_min, self._u_max = problem.u_min, problem.u_max
+
+
 @dataclass(eq=False)
 class RobustEvaluation:
     """Nominal and worst-case margin of one layout over an uncertainty region.
@@ -318,6 +492,8 @@ class ScenarioEvaluator:
         self.gain = gain
         self._plants: dict = {}
         self.plants = ScenarioPlants(problem)
+        self.nominal_engine: SensitivityEngine | None = None
+        self._engines: dict = {}
         self.nominal_scenario = Scenario(problem.payload.mass)
 
     def _plant(self, scenario: Scenario):
@@ -366,6 +542,28 @@ class ScenarioEvaluator:
         cf = closed_form_margin(ubar, Sigma_u, prob.u_min, prob.u_max)
         return ScenarioResult(scenario, cf.margin, True, "ok", ubar, cf.rotor, 0.0, cov.residual())
 
+    def sensitivity(self, scenario: Scenario):
+        """Derivative engine of ``scenario``'s margin terms: ``engine(theta)`` has ``slack``, ``sigma``,
+        their Jacobians and ``margin`` (:class:`SensitivityEngine` for the nominal scenario and
+        rescheduled gains, :class:`FixedGainSensitivityEngine` for fixed-gain scenarios); cached.
+
+        Raises :class:`InfeasibleHover` when no layout can hover the scenario's payload.
+        """
+        if self.nominal_engine is None:
+            self.nominal_engine = SensitivityEngine(self.problem)
+        if scenario.is_nominal(self.problem.payload):
+            return self.nominal_engine
+        key = scenario.key()
+        if key not in self._engines:
+            plant = self._plant(scenario)
+            if isinstance(plant, InfeasibleHover):
+                raise plant
+            if self.gain == "fixed":
+                self._engines[key] = FixedGainSensitivityEngine(self.nominal_engine, self.plants, plant)
+            else:
+                self._engines[key] = RescheduledSensitivityEngine(self.problem, self.plants, plant)
+        return self._engines[key]
+
     def evaluate_all(self, theta, scenarios: list[Scenario]) -> list[ScenarioResult]:
         nominal = self.problem.evaluate(theta)
         return [self.evaluate(theta, sc, nominal) for sc in scenarios]
@@ -408,6 +606,10 @@ class ScenarioEvaluator:
             Scenarios evaluated with the corners (e.g. those a robust search has found binding
             elsewhere); the local search starts from the worst of all.
         """
+        with single_threaded_blas():
+            return self._worst_case(theta, refine, samples, seed, dense_check, extra)
+
+    def _worst_case(self, theta, refine, samples, seed, dense_check, extra) -> RobustEvaluation:
         theta = self.problem.model.check_theta(theta)
         nominal = self.problem.evaluate(theta)
         unc, pay = self.uncertainty, self.problem.payload
