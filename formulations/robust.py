@@ -9,10 +9,12 @@ of layout θ under scenario ``s`` with the fixed nominal gain or a rescheduled o
 
 Exchange method (scenario set grown from the worst case)
     The region is infinite; the search works on a finite scenario set :math:`\mathcal
-    S_k` and grows it.  Round ``k``: multi-start Nelder–Mead on
-    :math:`\min_{s \in \mathcal S_k} \text{margin}_s(\theta)` (the min over scenarios,
-    through :func:`formulations.nelder_mead.solve`'s ``margin_function``, so spacing is
-    handled by the nominal formulation's exact penalty); then the worst case over the
+    S_k` and grows it.  Round ``k``: a multi-start search on
+    :math:`\min_{s \in \mathcal S_k} \text{margin}_s(\theta)` — Nelder–Mead on the min
+    over scenarios (through :func:`formulations.nelder_mead.solve`'s ``margin_function``,
+    so spacing is handled by the nominal formulation's exact penalty), or IPOPT on its
+    epigraph with one block of smooth rows per scenario and exact derivatives, spacing
+    and keep-out as rows (:mod:`formulations.robust_ipopt`); then the worst case over the
     whole region at the result (corners, a local search over the region); if it is
     below the set's value by more than ``tol``, its scenario joins the set.  The set's
     optimal value is an upper bound on the robust optimum (a relaxation) and the

@@ -1,12 +1,15 @@
 """The robust IPOPT epigraph: scenario derivatives, zero-width region, worst case against the nominal optimum."""
 
+import json
 import math
 
 import numpy as np
 import pytest
 
+from casadi_codesign.cli.main import main
 from casadi_codesign.cost.robust import ScenarioEvaluator
 from casadi_codesign.payload.uncertainty import Scenario, Uncertainty
+from casadi_codesign.threads import single_threaded_blas
 
 MASS_20 = 0.2  # ±20 % mass
 COM_R = 0.05  # 5 cm centre-of-mass radius
@@ -25,6 +28,11 @@ def test_scenario_margin_gradients_match_finite_differences(panel_problems, gain
     sc = Scenario(1.15 * prob.payload.mass, (0.03, -0.04), 1.2)
     theta = prob.evenly_spaced() + 0.3
     engine = evaluator.sensitivity(sc)
+    with single_threaded_blas():
+        _check_scenario_derivatives(evaluator, engine, sc, theta)
+
+
+def _check_scenario_derivatives(evaluator, engine, sc, theta):
     s = engine(theta)
     # The engine's value is the evaluator's (independent path: lstsq hover, scipy Lyapunov) to round-off.
     values = evaluator.evaluate(theta, sc)
@@ -54,3 +62,62 @@ def test_fixed_gain_scenario_rows_are_zero_at_an_unstable_scenario(panel_problem
     assert evaluator.evaluate(prob.evenly_spaced(), sc).margin == -math.inf
     with pytest.raises(RiccatiError, match="does not stabilize"):
         evaluator.sensitivity(sc)(prob.evenly_spaced())
+
+
+def _strict_json(path):
+    def bad(token):
+        raise ValueError(f"non-JSON number {token}")
+
+    return json.loads(path.read_text(), parse_constant=bad)
+
+
+def test_optimize_robust_ipopt_cli_beats_nominal_and_is_locally_optimal(panel_problems, tmp_path):
+    """Quick variant: panel C, ±20 % mass, 5 cm, one start; checked from the JSON with a fresh evaluator."""
+    from casadi_codesign.formulations import nelder_mead
+
+    prob = panel_problems["panel-c"]
+    out = tmp_path / "robust.json"
+    args = ["optimize", "--payload", "panel-c", "--robust", "--formulation", "ipopt-closed-form-callback"]
+    args += ["--starts", "1", "--mass-range", "0.608,0.912", "--com-radius", "0.05", "--no-plot", "--quiet"]
+    assert main([*args, "--json", str(out)]) == 0
+    d = _strict_json(out)
+    rob, nom = d["robust"], d["nominal_optimum"]["robust"]
+    assert d["formulation"] == "ipopt-closed-form-callback" and d["exchange"]["converged"]
+    theta, theta_nom = np.array(d["theta"]), np.array(d["nominal_optimum"]["theta"])
+    unc = _region(prob.payload)
+    fresh = ScenarioEvaluator(prob, unc, "fixed")
+    found = [Scenario(s["mass"], tuple(s["com_offset"]), s["inertia_scale"]) for s in rob["scenarios"]]
+    robust_wc = min(r.margin for r in fresh.evaluate_all(theta, found))
+    assert abs(robust_wc - rob["worst_margin"]) <= 1e-9 * abs(robust_wc)
+    # The robust layout's worst case is at least the nominal optimum's, over the nominal optimum's own scenarios.
+    nominal_found = [Scenario(s["mass"], tuple(s["com_offset"]), s["inertia_scale"]) for s in nom["scenarios"]]
+    assert min(r.margin for r in fresh.evaluate_all(theta_nom, nominal_found)) == pytest.approx(nom["worst_margin"])
+    assert rob["worst_margin"] >= nom["worst_margin"]
+    assert rob["worst_margin"] <= rob["nominal_margin"] and prob.buildable(theta)
+    # Independent check of local optimality: Nelder–Mead from the IPOPT layout on the worst scenarios found,
+    # then the corners and every found scenario at its result, does not beat the robust layout.
+    worst_few = found[:8]
+    nm = nelder_mead.solve(
+        prob, starts=1, theta0=theta, max_evaluations=60, margin_function=lambda th: fresh.min_margin(th, worst_few)
+    )
+    assert fresh.worst_case(nm.theta, refine=False, extra=found).worst_margin <= robust_wc + 1e-6 * abs(robust_wc)
+
+
+def test_robust_ipopt_zero_width_region_equals_the_nominal_ipopt_result(panel_problems):
+    from casadi_codesign import formulations
+    from casadi_codesign.formulations.robust import solve_robust
+
+    prob = panel_problems["panel-c"]
+    unc = Uncertainty(mass=(prob.payload.mass, prob.payload.mass))
+    rd = solve_robust(prob, unc, formulation="ipopt-closed-form-callback", starts=1, rounds=2)
+    nominal = formulations.solve(prob, "ipopt-closed-form-callback", starts=1)
+    np.testing.assert_allclose(rd.robust.theta, nominal.theta, atol=1e-7)
+    assert rd.robust_evaluation.worst_margin == rd.robust_evaluation.nominal_margin
+    assert abs(rd.robust_evaluation.worst_margin - nominal.evaluation.margin_closed_form) <= 1e-9
+
+
+def test_robust_rejects_formulations_without_a_robust_epigraph(capsys):
+    args = ["optimize", "--payload", "panel-c", "--robust", "--formulation", "ipopt-kkt", "--mass-range", "0.7,0.8"]
+    assert main([*args, "--no-plot", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "ipopt-closed-form-callback" in err and "Traceback" not in err and len(err.splitlines()) <= 2
