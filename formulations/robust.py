@@ -39,7 +39,7 @@ import numpy as np
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.cost.robust import RobustEvaluation, ScenarioEvaluator
-from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError
+from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
 from casadi_codesign.payload.uncertainty import Uncertainty
 from casadi_codesign.threads import single_threaded_blas
 
@@ -239,16 +239,22 @@ def _solve_robust(
                     f"the uncertainty region holds a payload no layout can hover "
                     f"(mass {cannot[0].scenario.mass:.4g} kg: {cannot[0].status}); narrow the region"
                 )
-            design = solve_round(
-                problem,
-                evaluator,
-                scs,
-                starts=starts,
-                seed=seed + k,
-                theta0=theta_start,
-                max_iter=max_iter,
-                progress=progress,
-            )
+            try:
+                design = solve_round(
+                    problem,
+                    evaluator,
+                    scs,
+                    starts=starts,
+                    seed=seed + k,
+                    theta0=theta_start,
+                    max_iter=max_iter,
+                    progress=progress,
+                )
+            except SolverError as exc:
+                # No start has a finite margin under every scenario of the set (e.g. one the nominal
+                # gain cannot stabilise anywhere near): the exchange stops, not converged.
+                info.append({"round": k, "scenarios": len(scs), "status": f"no round result: {exc}"})
+                break
         else:
             design = nelder_mead.solve(
                 problem,

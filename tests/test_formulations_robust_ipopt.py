@@ -52,7 +52,7 @@ def _check_scenario_derivatives(evaluator, engine, sc, theta):
     np.testing.assert_allclose(s.margin_gradient, fd_margin, atol=1e-6 * np.max(np.abs(fd_margin)))
 
 
-def test_fixed_gain_scenario_rows_are_zero_at_an_unstable_scenario(panel_problems):
+def test_fixed_gain_derivatives_refuse_an_unstable_scenario(panel_problems):
     """A scenario the nominal gain cannot stabilize has no derivative engine value: a package error."""
     from casadi_codesign.errors import RiccatiError
 
@@ -121,3 +121,44 @@ def test_robust_rejects_formulations_without_a_robust_epigraph(capsys):
     assert main([*args, "--no-plot", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "ipopt-closed-form-callback" in err and "Traceback" not in err and len(err.splitlines()) <= 2
+
+
+def test_robust_ipopt_with_a_scenario_no_layout_near_can_stabilize(panel_problems):
+    """Inertia ×100 on panel B: the nominal gain is unstable there; the exchange stops and says so."""
+    from casadi_codesign.formulations.robust import solve_robust
+
+    prob = panel_problems["panel-b"]
+    unc = Uncertainty(inertia_scale=(1.0, 100.0))
+    from casadi_codesign import formulations
+
+    start = formulations.solve(prob, "nelder-mead", starts=1, max_evaluations=40)  # any layout: every one is unstable
+    rd = solve_robust(
+        prob, unc, formulation="ipopt-closed-form-callback", starts=1, rounds=2, refine=False, nominal=start
+    )
+    assert rd.robust_evaluation.worst_margin == -math.inf and not rd.robust_evaluation.worst.stable
+    assert not rd.converged and rd.rounds[-1]["status"].startswith("no round result")
+    d = rd.to_dict()
+    assert d["robust"]["worst_margin"] is None
+    json.dumps(d, allow_nan=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gain", ["fixed", "rescheduled"])
+@pytest.mark.parametrize("name", ["panel-a", "panel-b", "panel-c"])
+def test_robust_ipopt_agrees_with_nelder_mead_on_the_presets(panel_problems, name, gain):
+    """±20 % mass, 5 cm: the IPOPT robust optimum beats the nominal optimum and matches Nelder–Mead's to 1 %."""
+    from casadi_codesign.formulations.robust import solve_robust
+
+    prob = panel_problems[name]
+    unc = _region(prob.payload)
+    ip = solve_robust(prob, unc, gain, formulation="ipopt-closed-form-callback", starts=4)
+    nm = solve_robust(prob, unc, gain, formulation="nelder-mead", starts=4)
+    assert ip.converged and prob.buildable(ip.robust.theta)
+    # Both layouts and the IPOPT nominal optimum over the same scenarios, with a fresh evaluator.
+    found = [r.scenario for rd in (ip, nm) for r in (rd.robust_evaluation.worst, rd.nominal_evaluation.worst)]
+    fresh = ScenarioEvaluator(prob, unc, gain)
+    ip_wc, nm_wc, nominal_wc = (
+        fresh.worst_case(th, extra=found).worst_margin for th in (ip.robust.theta, nm.robust.theta, ip.nominal.theta)
+    )
+    assert ip_wc >= nominal_wc - 1e-9 * abs(nominal_wc)
+    assert abs(ip_wc - nm_wc) <= 0.01 * abs(nm_wc)

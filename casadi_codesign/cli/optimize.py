@@ -196,6 +196,9 @@ def cmd_optimize_robust(args, problem) -> int:
         f"  exchange       {len(rd.rounds)} round(s), scenario-set bound {fmt(rd.upper_bound)}, "
         f"{'converged' if rd.converged else 'NOT converged (raise --robust-rounds)'}, {rd.wall_time:.1f} s"
     )
+    last = rd.rounds[-1].get("status", "") if rd.rounds else ""
+    if last.startswith("no round result"):
+        lines.append(f"  WARNING        exchange stopped: {last}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(
