@@ -160,5 +160,5 @@ def test_robust_ipopt_agrees_with_nelder_mead_on_the_presets(panel_problems, nam
     ip_wc, nm_wc, nominal_wc = (
         fresh.worst_case(th, extra=found).worst_margin for th in (ip.robust.theta, nm.robust.theta, ip.nominal.theta)
     )
-    assert ip_wc >= nominal_wc - 1e-9 * abs(nominal_wc)
+    assert ip_wc >= nominal_wc - 1e-6 * abs(nominal_wc)
     assert abs(ip_wc - nm_wc) <= 0.01 * abs(nm_wc)

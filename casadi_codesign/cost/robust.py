@@ -65,6 +65,8 @@ __all__ = [
     "ScenarioEvaluator",
     "fixed_gain_scenario",
     "ScenarioPlants",
+    "NominalPass",
+    "nominal_pass",
     "ScenarioSensitivity",
     "FixedGainSensitivityEngine",
     "RescheduledSensitivityEngine",
@@ -465,6 +467,34 @@ class RobustEvaluation:
         return d
 
 
+@dataclass(frozen=True)
+class NominalPass:
+    """What the scenario margins need of the nominal pipeline at one layout (a light :class:`Evaluation`).
+
+    The same steps and functions as :meth:`Problem.evaluate` (so the same numbers), without its
+    clearance report, geometry and backend cross-check.
+    """
+
+    problem: Problem
+    theta: np.ndarray
+    ubar: np.ndarray
+    K: np.ndarray
+    covariance: object
+    closed_form: object
+
+
+def nominal_pass(problem: Problem, theta) -> NominalPass:
+    """:class:`NominalPass` of ``theta``; raises as :meth:`Problem.evaluate` does (InfeasibleHover, RiccatiError)."""
+    th = problem.model.check_theta(theta)
+    ubar, _ = problem.hover_thrust(th)
+    A, B, Bd = (z.full() for z in problem.model.linearization(th, ubar))
+    sol = lqr(A, B, problem._Q, problem._R)
+    cov = closed_loop_covariance(A - B @ sol.K, Bd)
+    Sigma_u = sol.K @ cov.S2 @ sol.K.T
+    Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
+    return NominalPass(problem, th, ubar, sol.K, cov, closed_form_margin(ubar, Sigma_u, problem.u_min, problem.u_max))
+
+
 class ScenarioEvaluator:
     """Margins of layouts of ``problem`` under scenarios of ``uncertainty``.
 
@@ -504,17 +534,17 @@ class ScenarioEvaluator:
             self._plants[key] = InfeasibleHover(reason) if reason else self.plants.parameters(scenario)
         return self._plants[key]
 
-    def evaluate(self, theta, scenario: Scenario, nominal: Evaluation | None = None) -> ScenarioResult:
-        """Margin of layout ``theta`` under ``scenario`` (``nominal``: the nominal evaluation at ``theta``)."""
+    def evaluate(self, theta, scenario: Scenario, nominal: Evaluation | NominalPass | None = None) -> ScenarioResult:
+        """Margin of layout ``theta`` under ``scenario`` (``nominal``: the nominal evaluation or pass at ``theta``)."""
         if scenario.is_nominal(self.problem.payload):
-            ev = nominal if nominal is not None else self.problem.evaluate(theta)
+            ev = nominal if nominal is not None else nominal_pass(self.problem, theta)
             cf = ev.closed_form
             return ScenarioResult(scenario, cf.margin, True, "ok", ev.ubar, cf.rotor, 0.0, ev.covariance.residual())
         plant = self._plant(scenario)
         if isinstance(plant, InfeasibleHover):
             return ScenarioResult(scenario, -math.inf, False, f"cannot hover: {plant}")
         if self.gain == "fixed":
-            ev = nominal if nominal is not None else self.problem.evaluate(theta)
+            ev = nominal if nominal is not None else nominal_pass(self.problem, theta)
             M, b = (z.full() for z in self.plants.wrench(ev.theta, plant))
             return _fixed_gain(ev, M, b.ravel(), lambda u: self.plants.linear(ev.theta, u, plant), scenario)
         th = self.problem.model.check_theta(theta)
@@ -565,12 +595,12 @@ class ScenarioEvaluator:
         return self._engines[key]
 
     def evaluate_all(self, theta, scenarios: list[Scenario]) -> list[ScenarioResult]:
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         return [self.evaluate(theta, sc, nominal) for sc in scenarios]
 
     def min_margin(self, theta, scenarios: list[Scenario]) -> float:
         """Least margin of ``theta`` over ``scenarios`` (the robust objective over a finite set)."""
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         best = math.inf
         for sc in scenarios:
             best = min(best, self.evaluate(theta, sc, nominal).margin)
@@ -611,7 +641,7 @@ class ScenarioEvaluator:
 
     def _worst_case(self, theta, refine, samples, seed, dense_check, extra) -> RobustEvaluation:
         theta = self.problem.model.check_theta(theta)
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         unc, pay = self.uncertainty, self.problem.payload
         rng = np.random.default_rng(seed)
         results = {self.nominal_scenario.key(): self.evaluate(theta, self.nominal_scenario, nominal)}
