@@ -63,13 +63,20 @@ def register(sub) -> None:
     o.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     o.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.add_argument("--robust", action="store_true",
-                   help="maximise the worst-case margin over the uncertain payload and report it next to the "
-                        "nominal optimum under the same uncertainty (--formulation nelder-mead, the default "
-                        "here, or ipopt-closed-form-callback: an epigraph over the scenarios with exact "
-                        "derivatives, both gains)")
-    s.add_argument("--robust-rounds", type=count_arg, default=4,
-                   help="largest number of scenario-exchange rounds of --robust (default 4)")
+    s.add_argument(
+        "--robust",
+        action="store_true",
+        help="maximise the worst-case margin over the uncertain payload and report it next to the "
+        "nominal optimum under the same uncertainty (--formulation nelder-mead, the default "
+        "here, or ipopt-closed-form-callback: an epigraph over the scenarios with exact "
+        "derivatives, both gains)",
+    )
+    s.add_argument(
+        "--robust-rounds",
+        type=count_arg,
+        default=4,
+        help="largest number of scenario-exchange rounds of --robust (default 4)",
+    )
     add_uncertainty_options(p)
     p.set_defaults(func=cmd_optimize)
 
@@ -210,7 +217,9 @@ def cmd_optimize_robust(args, problem) -> int:
     if not problem.buildable(rd.robust.theta):
         import sys
 
-        print("casadi-codesign optimize: infeasible: no start found a buildable robust layout "
-              "(see the violations above)", file=sys.stderr)
+        print(
+            "casadi-codesign optimize: infeasible: no start found a buildable robust layout (see the violations above)",
+            file=sys.stderr,
+        )
         return 1
     return 0
