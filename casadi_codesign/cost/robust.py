@@ -45,12 +45,23 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from ..control.lqr import closed_loop_covariance
+from ..control.lqr import closed_loop_covariance, lqr
 from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
+from ..threads import single_threaded_blas
 from ..vehicle.rigid_body import RigidBodyModel
+from .derivatives import SensitivityEngine
 from .margin import closed_form_margin
 from .problem import Evaluation, Problem
+from .scenarios import (
+    FixedGainSensitivityEngine,
+    NominalPass,
+    RescheduledSensitivityEngine,
+    ScenarioPlants,
+    ScenarioSensitivity,
+    nominal_pass,
+)
+from .tolerances import HOVER_TOLERANCE
 
 __all__ = [
     "GAINS",
@@ -58,6 +69,12 @@ __all__ = [
     "RobustEvaluation",
     "ScenarioEvaluator",
     "fixed_gain_scenario",
+    "ScenarioPlants",
+    "NominalPass",
+    "nominal_pass",
+    "ScenarioSensitivity",
+    "FixedGainSensitivityEngine",
+    "RescheduledSensitivityEngine",
     "scenario_problem",
 ]
 
@@ -146,12 +163,16 @@ def fixed_gain_scenario(nominal: Evaluation, model: RigidBodyModel, scenario: Sc
     :math:`x_{ss} = -(A_s - B_s K)^{-1} B_s(\bar u - \bar u_s)`,
     :math:`\Sigma_u = K S_{2,s} K^T`.
     """
+    M, b = (z.full() for z in model.wrench_map(nominal.theta))
+    return _fixed_gain(nominal, M, b.ravel(), lambda u: model.linearization(nominal.theta, u), scenario)
+
+
+def _fixed_gain(nominal: Evaluation, M: np.ndarray, b: np.ndarray, linearize, scenario: Scenario) -> ScenarioResult:
+    """:func:`fixed_gain_scenario` given the scenario's wrench map ``M, b`` and ``linearize(u) -> (A, B, Bd)``."""
     prob = nominal.problem
-    theta, K, ubar = nominal.theta, nominal.K, nominal.ubar
-    M, b = (z.full() for z in model.wrench_map(theta))
-    b = b.ravel()
+    K, ubar = nominal.K, nominal.ubar
     ubar_s, *_ = np.linalg.lstsq(M, b, rcond=None)
-    A, B, Bd = (z.full() for z in model.linearization(theta, ubar_s))
+    A, B, Bd = (z.full() for z in linearize(ubar_s))
     Af = A - B @ K
     if np.max(np.linalg.eigvals(Af).real) >= 0:
         return ScenarioResult(scenario, -math.inf, False, "unstable")
@@ -228,9 +249,9 @@ class RobustEvaluation:
 class ScenarioEvaluator:
     """Margins of layouts of ``problem`` under scenarios of ``uncertainty``.
 
-    Scenario plants (a :class:`RigidBodyModel` for the fixed gain, a :class:`Problem`
-    for the rescheduled one) are built once per scenario and cached, so evaluating many
-    layouts under the same scenarios costs one pipeline pass per scenario.
+    Scenario plants come from one parametric model of the problem (:class:`ScenarioPlants`):
+    a scenario costs a parameter vector (cached per scenario), not a model build, so
+    evaluating many layouts under many scenarios costs one pipeline pass per scenario.
 
     Parameters
     ----------
@@ -251,57 +272,86 @@ class ScenarioEvaluator:
         self.uncertainty = uncertainty.check_nominal(problem.payload)
         self.gain = gain
         self._plants: dict = {}
+        self.plants = ScenarioPlants(problem)
+        self.nominal_engine: SensitivityEngine | None = None
+        self._engines: dict = {}
         self.nominal_scenario = Scenario(problem.payload.mass)
 
     def _plant(self, scenario: Scenario):
+        """Parameter vector of ``scenario`` (or the reason no layout can hover it), cached."""
         key = scenario.key()
         if key not in self._plants:
-            if self.gain == "fixed":
-                if scenario.is_nominal(self.problem.payload):
-                    plant = self.problem.model
-                else:
-                    prob = self.problem
-                    plant = RigidBodyModel(
-                        perturbed_payload(prob.payload, scenario),
-                        prob.module,
-                        prob.n_modules,
-                        prob.disturbance,
-                        prob.model.gravity,
-                    )
-            else:
-                try:
-                    plant = scenario_problem(self.problem, scenario)
-                except InfeasibleHover as exc:
-                    plant = exc
-            self._plants[key] = plant
+            reason = self.plants.hover_capacity_error(scenario) if self.gain == "rescheduled" else None
+            self._plants[key] = InfeasibleHover(reason) if reason else self.plants.parameters(scenario)
         return self._plants[key]
 
-    def evaluate(self, theta, scenario: Scenario, nominal: Evaluation | None = None) -> ScenarioResult:
-        """Margin of layout ``theta`` under ``scenario`` (``nominal``: the nominal evaluation at ``theta``)."""
+    def evaluate(self, theta, scenario: Scenario, nominal: Evaluation | NominalPass | None = None) -> ScenarioResult:
+        """Margin of layout ``theta`` under ``scenario`` (``nominal``: the nominal evaluation or pass at ``theta``)."""
         if scenario.is_nominal(self.problem.payload):
-            ev = nominal if nominal is not None else self.problem.evaluate(theta)
+            ev = nominal if nominal is not None else nominal_pass(self.problem, theta)
             cf = ev.closed_form
             return ScenarioResult(scenario, cf.margin, True, "ok", ev.ubar, cf.rotor, 0.0, ev.covariance.residual())
         plant = self._plant(scenario)
-        if self.gain == "fixed":
-            ev = nominal if nominal is not None else self.problem.evaluate(theta)
-            return fixed_gain_scenario(ev, plant, scenario)
         if isinstance(plant, InfeasibleHover):
             return ScenarioResult(scenario, -math.inf, False, f"cannot hover: {plant}")
+        if self.gain == "fixed":
+            ev = nominal if nominal is not None else nominal_pass(self.problem, theta)
+            M, b = (z.full() for z in self.plants.wrench(ev.theta, plant))
+            return _fixed_gain(ev, M, b.ravel(), lambda u: self.plants.linear(ev.theta, u, plant), scenario)
+        th = self.problem.model.check_theta(theta)
         try:
-            ev = plant.evaluate(theta)
+            return self._rescheduled(th, plant, scenario)
         except (InfeasibleHover, RiccatiError) as exc:
             return ScenarioResult(scenario, -math.inf, False, f"cannot hover: {exc}")
-        cf = ev.closed_form
-        return ScenarioResult(scenario, cf.margin, True, "ok", ev.ubar, cf.rotor, 0.0, ev.covariance.residual())
+
+    def _rescheduled(self, th: np.ndarray, p: np.ndarray, scenario: Scenario) -> ScenarioResult:
+        """The scenario as its own nominal problem: the steps of :meth:`Problem.evaluate` with its payload."""
+        prob = self.problem
+        M, b = (z.full() for z in self.plants.wrench(th, p))
+        b = b.ravel()
+        ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
+        res = float(np.linalg.norm(M @ ubar - b) / np.linalg.norm(b))
+        if res > HOVER_TOLERANCE:
+            raise InfeasibleHover(
+                f"the rotors cannot balance gravity about the centre of mass (wrench residual {res:.2g})"
+            )
+        A, B, Bd = (z.full() for z in self.plants.linear(th, ubar, p))
+        sol = lqr(A, B, prob._Q, prob._R)
+        cov = closed_loop_covariance(A - B @ sol.K, Bd)
+        Sigma_u = sol.K @ cov.S2 @ sol.K.T
+        Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
+        cf = closed_form_margin(ubar, Sigma_u, prob.u_min, prob.u_max)
+        return ScenarioResult(scenario, cf.margin, True, "ok", ubar, cf.rotor, 0.0, cov.residual())
+
+    def sensitivity(self, scenario: Scenario):
+        """Derivative engine of ``scenario``'s margin terms: ``engine(theta)`` has ``slack``, ``sigma``,
+        their Jacobians and ``margin`` (:class:`SensitivityEngine` for the nominal scenario and
+        rescheduled gains, :class:`FixedGainSensitivityEngine` for fixed-gain scenarios); cached.
+
+        Raises :class:`InfeasibleHover` when no layout can hover the scenario's payload.
+        """
+        if self.nominal_engine is None:
+            self.nominal_engine = SensitivityEngine(self.problem)
+        if scenario.is_nominal(self.problem.payload):
+            return self.nominal_engine
+        key = scenario.key()
+        if key not in self._engines:
+            plant = self._plant(scenario)
+            if isinstance(plant, InfeasibleHover):
+                raise plant
+            if self.gain == "fixed":
+                self._engines[key] = FixedGainSensitivityEngine(self.nominal_engine, self.plants, plant)
+            else:
+                self._engines[key] = RescheduledSensitivityEngine(self.problem, self.plants, plant)
+        return self._engines[key]
 
     def evaluate_all(self, theta, scenarios: list[Scenario]) -> list[ScenarioResult]:
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         return [self.evaluate(theta, sc, nominal) for sc in scenarios]
 
     def min_margin(self, theta, scenarios: list[Scenario]) -> float:
         """Least margin of ``theta`` over ``scenarios`` (the robust objective over a finite set)."""
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         best = math.inf
         for sc in scenarios:
             best = min(best, self.evaluate(theta, sc, nominal).margin)
@@ -337,8 +387,12 @@ class ScenarioEvaluator:
             Scenarios evaluated with the corners (e.g. those a robust search has found binding
             elsewhere); the local search starts from the worst of all.
         """
+        with single_threaded_blas():
+            return self._worst_case(theta, refine, samples, seed, dense_check, extra)
+
+    def _worst_case(self, theta, refine, samples, seed, dense_check, extra) -> RobustEvaluation:
         theta = self.problem.model.check_theta(theta)
-        nominal = self.problem.evaluate(theta)
+        nominal = nominal_pass(self.problem, theta)
         unc, pay = self.uncertainty, self.problem.payload
         rng = np.random.default_rng(seed)
         results = {self.nominal_scenario.key(): self.evaluate(theta, self.nominal_scenario, nominal)}
