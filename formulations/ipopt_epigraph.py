@@ -154,5 +154,5 @@ def solve_kkt(problem: Problem, **options) -> Design:
 
     Options as :func:`solve_closed_form`.
     """
-    return _solve("ipopt-kkt", problem, **options)
+    return _solve("ipopt-kkt-callback", problem, **options)
 

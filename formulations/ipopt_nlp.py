@@ -41,7 +41,7 @@ IPOPT_OPTIONS = {
     "bound_relax_factor": 0.0,
 }
 
-#: Box on the facet duals of ``ipopt-kkt``, in units of the hyperplane dual
+#: Box on the facet duals of the ``ipopt-kkt`` formulations, in units of the hyperplane dual
 #: ``2 (u_h - u_l) / σ_min²`` of the evenly spaced layout.
 DUAL_BOX = 100.0
 
@@ -136,7 +136,7 @@ class _ClosedForm(_Builder):
 
 
 class _KKT(_Builder):
-    name = "ipopt-kkt"
+    name = "ipopt-kkt-callback"
     has_dual_bound = True
     # Newton steps: exact Hessian of the bilinear facet part, θθ block by forward
     # differences of the exact Jacobians (module docstring).  L-BFGS stalls here.
@@ -241,4 +241,4 @@ class _KKT(_Builder):
 
 
 #: NLP builders by formulation name.
-BUILDERS = {"ipopt-closed-form-callback": _ClosedForm, "ipopt-kkt": _KKT}
+BUILDERS = {"ipopt-closed-form-callback": _ClosedForm, "ipopt-kkt-callback": _KKT}

@@ -3,7 +3,7 @@
 Per start (:class:`MultiStartSearch`): a free IPOPT solve; unless it lands on a smooth
 KKT point, the same NLP boxed in the result's smooth cell (each module's angle between
 two outline vertices seen from ``O``) and moves into neighbouring cells while they
-improve the margin.  Infeasible starts of ``ipopt-kkt`` are first repaired to a nearby
+improve the margin.  Infeasible starts of the ``ipopt-kkt`` formulations are first repaired to a nearby
 hover-feasible layout.  Every angle stays in the keep-out window of its start
 (:class:`_Windows`), and random starts are screened by margin (:func:`_screened_starts`).
 :func:`solve_starts` runs every start and returns the best converged, buildable layout
@@ -205,17 +205,15 @@ class MultiStartSearch:
         if self.builder.free_phases:
             self.free_solvers = []
             for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
-                wf, ff, gf = self.builder.build(second_order)[:3]
-                self.free_solvers.append(
-                    ca.nlpsol(
-                        f"{kind.replace('-', '_')}_free{k}",
-                        "ipopt",
-                        {"x": wf, "f": ff, "g": gf},
-                        nlp_options(
-                            min(max_iter or 10**9, iters), ipopt_options, {**self.builder.ipopt_defaults, **phase_opts}
-                        ),
-                    )
+                name_k = f"{kind.replace('-', '_')}_free{k}"
+                opts_k = nlp_options(
+                    min(max_iter or 10**9, iters), ipopt_options, {**self.builder.ipopt_defaults, **phase_opts}
                 )
+                if make_solver is not None:  # a builder with its own (generated) NLP functions
+                    self.free_solvers.append(make_solver(name_k, opts_k, second_order))
+                    continue
+                wf, ff, gf = self.builder.build(second_order)[:3]
+                self.free_solvers.append(ca.nlpsol(name_k, "ipopt", {"x": wf, "f": ff, "g": gf}, opts_k))
         self.repair = None
         self.repaired_starts: list[bool] = []
 
@@ -271,7 +269,9 @@ class MultiStartSearch:
             th = ca.MX.sym("theta", self.n)
             sl = ca.MX.sym("s")
             th_ref = ca.MX.sym("theta_ref", self.n)
-            rcb = SensitivityCallback(self.problem, ("slack",), engine=self.engine, name="hover_slack")
+            # A builder whose search engine is not the scipy one names a scipy engine for the repair.
+            repair_engine = getattr(self.builder, "sensitivity_engine", self.engine)
+            rcb = SensitivityCallback(self.problem, ("slack",), engine=repair_engine, name="hover_slack")
             self.builder._repair_cb = rcb  # keep the Callback alive as long as the solver
             g_r = ca.vertcat(rcb(th) - sl, spacing_constraints(self.problem, th))
             self.repair = ca.nlpsol(
@@ -281,7 +281,7 @@ class MultiStartSearch:
                 nlp_options(self.max_iter, None),
             )
             self.repair.ng = g_r.shape[0]
-        s0 = float(np.min(self.engine(th0).slack))
+        s0 = float(np.min(getattr(self.builder, "sensitivity_engine", self.engine)(th0).slack))
         # Not boxed in keep-out windows: a repair may have to move modules into other windows (the
         # local search that follows is boxed in the windows of the repaired start).
         sol = self.repair(
@@ -410,6 +410,8 @@ class MultiStartSearch:
             }
             if self.builder.has_dual_bound and np.isfinite(margin):
                 info["kkt_dual_bound"], info["kkt_duality_gap"] = self.builder.dual_bound(w_opt)
+            if getattr(self.builder, "keep_solution", False):
+                info["w"] = w_opt
             results.append(
                 StartResult(
                     np.asarray(th0),

@@ -72,6 +72,7 @@ def nlp_library(
     out_dir: str | Path | None = None,
     force: bool = False,
     nlp: SymbolicNLP | None = None,
+    build=None,
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -79,7 +80,8 @@ def nlp_library(
     when ``out_dir`` (default ``cache_root()/<hash[:16]>``) holds a library with this hash
     → build the graph → ``nlpsol(...).generate_dependencies`` → compile → metadata.
     The returned dict has ``library`` (path), ``hash``, ``reused``, ``generate_seconds``,
-    ``compile_seconds``.
+    ``compile_seconds``.  ``build(problem, options)``, when given, builds the NLP object
+    (anything with a ``functions`` dict) on a cache miss instead of :class:`SymbolicNLP`.
 
     Raises
     ------
@@ -116,7 +118,7 @@ def nlp_library(
     )
     directory.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    nlp = nlp or SymbolicNLP(problem, opts, form=form)
+    nlp = nlp or (build(problem, opts) if build is not None else SymbolicNLP(problem, opts, form=form))
     tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
     try:
         cg = ca.CodeGenerator(f"{stem}.c")

@@ -1,0 +1,649 @@
+r"""``ipopt-kkt``: the facet QPs embedded by their KKT conditions, as CasADi functions in generated C.
+
+The NLP is that of :mod:`.ipopt_epigraph` (``ipopt-kkt-callback``, where the maths is):
+variables ``w = [θ (N); t; x_j (12 per facet); μ^lo_j, μ^hi_j (4N per facet, ≥ 0); ν_j]``
+for the 8N facets ``j``, constraints stationarity :math:`2 x_j + S_2 K^T \lambda_j = 0`,
+the dual-function bound :math:`t^2 \le q_j`, the hover thrust inside the rotor limits,
+module spacing and the payload keep-out rows, objective ``max t``.  Here it is written
+as CasADi functions of ``w`` with ``S_2`` and ``K`` symbolic, generated as one C file,
+compiled, cached (:func:`.nlp_library.nlp_library`) and handed to ``nlpsol("ipopt")``;
+no Python runs in the solver loop.  Without a C compiler (or with ``backend="casadi"``)
+the same functions run on CasADi's virtual machine.
+
+Values and derivatives
+    ``z(θ) = [ū; K; P = S_2 K^T]`` comes from the doubling solvers of
+    :mod:`casadi_codesign.cost.codegen` (the same graph as ``ipopt-closed-form``), its
+    Jacobian ``dz/dθ`` from the implicit-function theorem on the CARE and the Lyapunov
+    equation (two linear Smith series per angle; :class:`.symbolic_nlp.SymbolicNLP`).
+    The facet rows ``g(z, v)`` (``v`` the facet variables and ``t``) are affine in ``z``
+    and bilinear in ``v``, written in SX, so CasADi's AD gives exactly
+    :math:`\partial g/\partial v`, :math:`\partial g/\partial z\; dz/d\theta`, the facet
+    block :math:`\nabla^2_{vv}` and the cross block :math:`\nabla^2_{v\theta}` of the
+    Lagrangian's Hessian.  Its θθ block is :math:`\sum_k c_k\, \partial^2 z_k/\partial\theta^2`
+    (:math:`c = \partial(\lambda^T g)/\partial z`, since :math:`\partial^2 g/\partial z^2 = 0`)
+    plus the keep-out rows' exact Hessian; the first term is formed by forward
+    differences of the exact ``dz/dθ`` (step :data:`FD_STEP`) in the graph, as the
+    callback formulation does with its exact Jacobians, or omitted (``nlp_hess_l_zero``,
+    the free Newton phase).
+
+Search
+    The same multi-start search as ``ipopt-kkt-callback``
+    (:class:`.ipopt_starts.MultiStartSearch`: keep-out windows, smooth cells, moves
+    across kinks, two free phases per start, hover repair of infeasible starts), with
+    search margins from the graph's residual-checked closed form.  At every start's
+    optimum the margin is recomputed on the scipy path and the CARE and Lyapunov
+    residuals checked; on a failure the run is repeated with ``ipopt-kkt-callback``
+    (as :mod:`.ipopt_symbolic` does).  The certified dual bound ``kkt_dual_bound`` and
+    the facet primals and duals of the best start (``Design.extras["kkt_facets"]``) are
+    recomputed from the scipy pipeline's exact ``K``, ``S_2``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.symbolic import CodegenOptions
+from casadi_codesign.cost.derivatives import SensitivityEngine
+from casadi_codesign.errors import BackendError, CodesignError
+from casadi_codesign.vehicle.rigid_body import NX
+
+from .ipopt_nlp import DUAL_BOX
+from .symbolic_nlp import _front_with_jacobians, _smith
+
+__all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "solve"]
+
+#: Forward-difference step (rad) of the θθ Hessian block (module docstring).
+FD_STEP = 1e-7
+#: Version of the generated KKT NLP (part of its cache key through the library's form name).
+KKT_FORMAT = 3
+
+
+def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]:
+    """``kkt_front``: θ → ū, K, P, σ, margin, residuals; ``kkt_front_jac``: θ → z, dz/dθ (MX on SX kernels)."""
+    n = problem.n_modules
+    m = 4 * n
+    nx = NX
+    gamma = opts.shift
+    eye = ca.DM.eye(nx)
+    k = cg_sym._kernels()
+    fj = _front_with_jacobians(problem)
+    Q = ca.DM(problem._Q)
+    r2 = problem.weights.input**2
+    theta = ca.MX.sym("theta", n)
+    A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
+    X, care = cg_sym._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
+    Af = A - k["mm"](G, X)
+    Mg = k["solve"](Af - gamma * eye, eye)
+    phis = [eye + 2 * gamma * Mg]
+    for _ in range(max(opts.riccati_iterations, opts.lyapunov_iterations)):
+        phis.append(k["mm"](phis[-1], phis[-1]))
+    stability = cg_sym._fro(phis[opts.lyapunov_iterations])
+    ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
+    S2 = _smith(k, Mg, lyap_phis, C, gamma, transpose=False)
+    AS = k["mm"](Af, S2)
+    lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
+    S2X = k["mm"](S2, X)
+    K = ca.mtimes(B.T, X) / r2  # (4N, 12): K = R⁻¹ Bᵀ S1
+    P = ca.mtimes(S2X, B) / r2  # (12, 4N): P = S2 Kᵀ
+    sigma2 = ca.sum1(K.T * P).T
+    sigma = ca.sqrt(ca.fmax(sigma2, 0))
+    lower, upper = ubar - problem.u_min, problem.u_max - ubar
+    margin = ca.mmin(ca.vertcat(lower / sigma, upper / sigma))
+    front = ca.Function(
+        "kkt_front",
+        [theta],
+        [ubar, K, P, sigma, margin, care, lyap, stability, hover],
+        ["theta"],
+        [
+            "ubar",
+            "K",
+            "P",
+            "sigma",
+            "margin",
+            "care_residual",
+            "lyapunov_residual",
+            "stability_defect",
+            "hover_residual",
+        ],
+    )
+    dK, dP = [], []
+    for i in range(n):
+        dA = ca.reshape(JA[:, i], nx, nx)
+        dB = ca.reshape(JB[:, i], nx, m)
+        dBBt = ca.mtimes(dB, B.T)
+        dG = (dBBt + dBBt.T) / r2
+        dCi = ca.reshape(JC[:, i], nx, nx)
+        dAtX = k["mtm"](dA, X)
+        dR1 = dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG, X))
+        dX = _smith(k, Mg, ric_phis, dR1, gamma, transpose=True)
+        dAf = dA - k["mm"](dG, X) - k["mm"](G, dX)
+        dAS = k["mm"](dAf, S2)
+        dS2 = _smith(k, Mg, lyap_phis, dAS + dAS.T + dCi, gamma, transpose=False)
+        dK.append(ca.vec((ca.mtimes(dB.T, X) + ca.mtimes(B.T, dX)) / r2))
+        dXB = ca.mtimes(X, B)
+        dP.append(ca.vec((ca.mtimes(dS2, dXB) + ca.mtimes(S2, ca.mtimes(dX, B)) + ca.mtimes(S2X, dB)) / r2))
+    z = ca.vertcat(ubar, ca.vec(K), ca.vec(P))
+    dz = ca.vertcat(Ju, ca.horzcat(*dK), ca.horzcat(*dP))
+    front_jac = ca.Function("kkt_front_jac", [theta], [z, dz], ["theta"], ["z", "dz"])
+    return front, front_jac
+
+
+class KKTNLP:
+    r"""The embedded-KKT NLP of one problem as CasADi functions (module docstring).
+
+    Attributes
+    ----------
+    functions : dict of casadi.Function
+        ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l`` (θθ block by
+        forward differences), ``nlp_hess_l_zero`` (θθ block of the pipeline omitted),
+        with ``nlpsol``'s signatures, ``x = w`` and ``p = [dual scale]``;
+        ``nlp_check`` ``([θ; t], [])`` → margin and residuals, as ``ipopt-closed-form``'s;
+        ``kkt_front`` θ → ū, K, P, σ, margin, residuals.
+    lbg, ubg : numpy.ndarray
+        Stationarity rows (``= 0``, 12 per facet), then ``q_j − t² ≥ 0`` (8N), hover
+        thrust inside the limits (8N), spacing and keep-out rows (``≥ 0``).
+    sizes : tuple
+        ``(N, 4N, 8N)``.
+    """
+
+    def __init__(self, problem, options: CodegenOptions | None = None):
+        from .ipopt_nlp import spacing_constraints
+
+        t0 = time.perf_counter()
+        self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
+        n = problem.n_modules
+        m = 4 * n
+        nf = 2 * m
+        self.sizes = (n, m, nf)
+        front, front_jac = _kkt_front(problem, self.options)
+
+        # ---- one facet's rows in SX, mapped over the 8N facets (a loop in the generated C).
+        # Affine in z = [ū; vec K; vec P] and bilinear in the facet's variables
+        # v_j = [x_j (12); μ^lo_j (4N); μ^hi_j (4N); ν_j] (scaled duals).
+        nvj = NX + 2 * m + 1
+        ubar_s = ca.SX.sym("ubar", m)
+        K_s = ca.SX.sym("K", m, NX)
+        P_s = ca.SX.sym("P", NX, m)
+        z_s = ca.vertcat(ubar_s, ca.vec(K_s), ca.vec(P_s))
+        t_s = ca.SX.sym("t")
+        v_s = ca.SX.sym("v", nvj)
+        x_s, mlo_s, mhi_s, nu_s = v_s[:NX], v_s[NX : NX + m], v_s[NX + m : NX + 2 * m], v_s[NX + 2 * m]
+        e_s = ca.SX.sym("e", m)  # e_k of the facet's rotor
+        b_s = ca.SX.sym("b")  # the facet's thrust limit u_a
+        ds = ca.SX.sym("dual_scale")
+        lam = ds * (mlo_s - mhi_s + nu_s * e_s)
+        stationarity = 2 * x_s + ca.mtimes(P_s, lam)
+        q = (
+            0.5 * ca.dot(lam, ca.mtimes(K_s, x_s))
+            + ds * ca.dot(ubar_s - problem.u_max, mhi_s)
+            + ds * ca.dot(problem.u_min - ubar_s, mlo_s)
+            + ds * nu_s * (b_s - ca.dot(e_s, ubar_s))
+        )
+        rows = ca.vertcat(stationarity, q - t_s**2)
+        n_fr = rows.shape[0]  # 13 rows per facet
+        dz_s = ca.SX.sym("dz", z_s.shape[0], n)
+        lam_s = ca.SX.sym("lam", n_fr)
+        phi = ca.dot(lam_s, rows)
+        args = [z_s, v_s, t_s, e_s, b_s, ds]
+        J_v_block = ca.jacobian(rows, v_s)
+        H_vv_block = ca.triu(ca.hessian(phi, v_s)[0])
+        facet_rows = ca.Function("kkt_facet_rows", args, [rows]).map(nf)
+        facet_jac = ca.Function(
+            "kkt_facet_jac",
+            [*args, dz_s],
+            [rows, ca.horzcat(ca.jtimes(rows, z_s, dz_s), ca.jacobian(rows, t_s)).T, J_v_block],
+        ).map(nf)
+        facet_hess = ca.Function(
+            "kkt_facet_hess",
+            [*args, lam_s, dz_s],
+            [H_vv_block, ca.jtimes(ca.gradient(phi, v_s), z_s, dz_s).T, ca.gradient(phi, z_s), ca.hessian(phi, t_s)[0]],
+        ).map(nf)
+        facet_dp = ca.Function("kkt_facet_dp", [*args, lam_s], [ca.gradient(phi, ds)]).map(nf)
+        # Block-diagonal facet blocks: the mapped output's nonzeros are already in their CCS order.
+        sp_jv = ca.diagcat(*[ca.DM(J_v_block.sparsity(), 1.0)] * nf).sparsity()
+        sp_hvv = ca.diagcat(*[ca.DM(H_vv_block.sparsity(), 1.0)] * nf).sparsity()
+        E = np.zeros((m, nf))  # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper
+        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
+        bound = np.tile([problem.u_min, problem.u_max], m)
+        self._E, self._bound = E, bound
+        E_dm, b_dm = ca.DM(E), ca.DM(bound).T
+        # ---- spacing and payload keep-out (θ only, exact to second order)
+        th_s = ca.SX.sym("theta", n)
+        sp = spacing_constraints(problem, th_s)
+        if sp.shape[0] == 0:
+            sp = ca.SX(0, 1)
+        lam_sp = ca.SX.sym("lam_sp", sp.shape[0])
+        spacing_fn = ca.Function("kkt_spacing", [th_s], [sp, ca.jacobian(sp, th_s)])
+        spacing_hess = ca.Function("kkt_spacing_hess", [th_s, lam_sp], [ca.hessian(ca.dot(lam_sp, sp), th_s)[0]])
+
+        # ---- the NLP functions (MX): x = [θ; t; v_0; …; v_{8N-1}]
+        nv = nvj * nf
+        nw = n + 1 + nv
+        x = ca.MX.sym("x", nw)
+        p = ca.MX.sym("p", 1)
+        theta, t = x[:n], x[n]
+        V = ca.reshape(x[n + 1 :], nvj, nf)
+        n_sp = sp.shape[0]
+        n_rows = n_fr * nf
+        vals = front(theta)
+        ubar_v = vals[0]
+        z_val = ca.vertcat(ubar_v, ca.vec(vals[1]), ca.vec(vals[2]))
+        spacing, spacing_jac = spacing_fn(theta)
+
+        def hover_rows(ub):
+            return ca.vertcat(ub - problem.u_min, problem.u_max - ub)
+
+        g = ca.vertcat(ca.vec(facet_rows(z_val, V, t, E_dm, b_dm, p)), hover_rows(ubar_v), spacing)
+        z, dz = front_jac(theta)
+        rows_j, J_tt, J_v = facet_jac(z, V, t, E_dm, b_dm, p, dz)
+        dubar = dz[:m, :]
+        jac = ca.vertcat(
+            ca.horzcat(J_tt.T, ca.sparsity_cast(J_v, sp_jv)),
+            ca.horzcat(ca.vertcat(dubar, -dubar), ca.MX(2 * m, 1 + nv)),
+            ca.horzcat(spacing_jac, ca.MX(n_sp, 1 + nv)),
+        )
+        g_j = ca.vertcat(ca.vec(rows_j), hover_rows(z[:m]), spacing)
+        f = -t
+        grad_f = ca.DM.zeros(nw)
+        grad_f[n] = -1.0
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", n_rows + 2 * m + n_sp)
+        lam_rows = ca.reshape(lam_g[:n_rows], n_fr, nf)
+        lam_hover = lam_g[n_rows : n_rows + 2 * m]
+        lam_spacing = lam_g[n_rows + 2 * m :]
+
+        def hessian(fd: bool) -> ca.MX:
+            Hvv, Htv, C, htt = facet_hess(z, V, t, E_dm, b_dm, p, lam_rows, dz)
+            c = ca.sum2(C)  # ∂(λᵀg)/∂z of the facet rows, plus the hover rows' (affine in ū)
+            c = c + ca.vertcat(lam_hover[:m] - lam_hover[m:], ca.DM.zeros(z.shape[0] - m))
+            Hthth = spacing_hess(theta, lam_spacing)
+            if fd:
+                base = ca.mtimes(dz.T, c)
+                cols = []
+                for i in range(n):
+                    e = np.zeros(n)
+                    e[i] = FD_STEP
+                    cols.append((ca.mtimes(front_jac(theta + e)[1].T, c) - base) / FD_STEP)
+                D = ca.horzcat(*cols)
+                Hthth = Hthth + 0.5 * (D + D.T)
+            return ca.blockcat(
+                [
+                    [ca.triu(Hthth), ca.MX(n, 1), Htv],
+                    [ca.MX(1, n), ca.sum2(htt), ca.MX(1, nv)],
+                    [ca.MX(nv, n), ca.MX(nv, 1), ca.sparsity_cast(Hvv, sp_hvv)],
+                ]
+            )
+
+        # Gradient of the Lagrangian (nlpsol's final multipliers), from the Jacobian.
+        grad_p = ca.sum2(facet_dp(z, V, t, E_dm, b_dm, p, lam_rows))
+        nlp_grad = ca.Function(
+            "nlp_grad",
+            [x, p, lam_f, lam_g],
+            [f, g_j, lam_f * grad_f + ca.mtimes(jac.T, lam_g), grad_p],
+            ["x", "p", "lam_f", "lam_g"],
+            ["f", "g", "grad_gamma_x", "grad_gamma_p"],
+        )
+        names_h = ["x", "p", "lam_f", "lam_g"]
+        self.functions = {
+            "nlp_f": ca.Function("nlp_f", [x, p], [f], ["x", "p"], ["f"]),
+            "nlp_g": ca.Function("nlp_g", [x, p], [g], ["x", "p"], ["g"]),
+            "nlp_grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
+            "nlp_jac_g": ca.Function("nlp_jac_g", [x, p], [g_j, jac], ["x", "p"], ["g", "jac_g_x"]),
+            "nlp_hess_l": ca.Function(
+                "nlp_hess_l", [x, p, lam_f, lam_g], [hessian(True)], names_h, ["triu_hess_gamma_x_x"]
+            ),
+            "nlp_hess_l_zero": ca.Function(
+                "nlp_hess_l_zero", [x, p, lam_f, lam_g], [hessian(False)], names_h, ["triu_hess_gamma_x_x"]
+            ),
+        }
+        self.functions["nlp_grad"] = nlp_grad
+        self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
+        xc = ca.MX.sym("x", n + 1)
+        pc = ca.MX.sym("p", 0, 1)
+        outs = front(xc[:n])
+        self.functions["nlp_check"] = ca.Function(
+            "nlp_check",
+            [xc, pc],
+            list(outs[4:]),
+            ["x", "p"],
+            ["margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"],
+        )
+        self.functions["kkt_front"] = front
+        self.lbg, self.ubg = _row_bounds(self.sizes, n_rows + 2 * m + n_sp)
+        self.n_w = nw
+        self.build_seconds = time.perf_counter() - t0
+
+    def solver(self, name: str, options: dict, hessian: str | None) -> ca.Function:
+        """``nlpsol`` on CasADi's virtual machine (see :func:`make_nlpsol`)."""
+        return make_nlpsol(self.functions, self.n_w, name, options, hessian)
+
+
+def make_nlpsol(functions: dict, n_w: int, name: str, options: dict, hessian: str | None) -> ca.Function:
+    """``nlpsol("ipopt")`` on ``functions`` (CasADi functions or externals of the generated library).
+
+    ``hessian``: ``"nlp_hess_l"``, ``"nlp_hess_l_zero"`` or ``None`` (IPOPT's L-BFGS).
+    """
+    x = ca.MX.sym("x", n_w)
+    p = ca.MX.sym("p", 1)
+    nlp = {"x": x, "p": p, "f": functions["nlp_f"](x, p), "g": functions["nlp_g"](x, p)}
+    opts = dict(options)
+    opts.update({"jac_g": functions["nlp_jac_g"], "grad_f": functions["nlp_grad_f"]})
+    if hessian is not None:
+        opts["hess_lag"] = functions[hessian]
+    return ca.nlpsol(name, "ipopt", nlp, opts)
+
+
+def _row_bounds(sizes: tuple, n_g: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row bounds: per facet 12 stationarity rows ``= 0`` and ``q_j − t² ≥ 0``; every later row ``≥ 0``."""
+    n, m, nf = sizes
+    lbg = np.zeros(n_g)
+    ubg = np.full(n_g, np.inf)
+    ubg[: (NX + 1) * nf].reshape(nf, NX + 1)[:, :NX] = 0.0
+    return lbg, ubg
+
+
+def facet_solution(w: np.ndarray, sizes: tuple, dual_scale: float) -> dict:
+    """Facet primals and (unscaled) duals in ``w``: ``x`` (12, 8N), ``mu_lo``, ``mu_hi`` (4N, 8N), ``nu`` (8N).
+
+    ``w = [θ (N); t; v_0; …; v_{8N−1}]`` with ``v_j = [x_j (12); μ^lo_j; μ^hi_j; ν_j]``
+    (duals in units of ``dual_scale``).
+    """
+    n, m, nf = sizes
+    V = np.asarray(w[n + 1 :], dtype=float).reshape(NX + 2 * m + 1, nf, order="F")
+    return {
+        "x": V[:NX].copy(),
+        "mu_lo": dual_scale * V[NX : NX + m],
+        "mu_hi": dual_scale * V[NX + m : NX + 2 * m],
+        "nu": dual_scale * V[NX + 2 * m],
+    }
+
+
+# --------------------------------------------------------------------------- formulation
+class _ParamSolver:
+    """An ``nlpsol`` called with the NLP parameter ``p`` fixed, its evaluations counted on the engine."""
+
+    def __init__(self, solver: ca.Function, p: np.ndarray, engine):
+        self._solver = solver
+        self._p = p
+        self._engine = engine
+
+    def __call__(self, **kwargs):
+        out = self._solver(p=self._p, **kwargs)
+        st = self._solver.stats()
+        self._engine.n_evaluations += int(st.get("n_call_nlp_g", 0)) + int(st.get("n_call_nlp_jac_g", 0))
+        return out
+
+    def stats(self):
+        return self._solver.stats()
+
+
+class _KKTSymbolicBuilder:
+    """Builder of :func:`.ipopt_starts.solve_starts` for the generated KKT NLP (options as ``ipopt-kkt-callback``)."""
+
+    name = "ipopt-kkt"
+    has_dual_bound = True
+    needs_hover_feasible_start = True
+    #: The search keeps each start's optimum ``w`` in its IPOPT details (facet values of the best start).
+    keep_solution = True
+
+    def __init__(self, problem, path: str, options: CodegenOptions | None, out_dir: str | Path | None = None):
+        from .ipopt_nlp import _KKT
+        from .ipopt_symbolic import _Engine
+        from .nlp_library import nlp_library
+
+        t0 = time.perf_counter()
+        self.problem = problem
+        self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
+        # Same IPOPT settings and phases as the callback formulation.
+        self.ipopt_defaults = dict(_KKT.ipopt_defaults)
+        self.free_phases = _KKT.free_phases
+        n = problem.n_modules
+        m = 4 * n
+        nf = 2 * m
+        self.sizes = (n, m, nf)
+        self.n_w = n + 1 + (NX + 2 * m + 1) * nf
+        self.library_info = None
+        self.path = path
+        self.nlp = None
+        if path == "c":
+            try:
+                self.library_info = nlp_library(
+                    problem,
+                    formulation="ipopt-kkt",
+                    options=self.options,
+                    form=f"v{KKT_FORMAT}",
+                    out_dir=out_dir,
+                    build=lambda prob, opts: KKTNLP(prob, opts),
+                )
+            except BackendError as exc:
+                if "no C compiler" not in str(exc):
+                    raise
+                self.path = "casadi"
+                self.no_compiler = str(exc)
+        if self.path == "c":
+            lib = self.library_info["library"]
+            try:
+                self.functions = {
+                    name: ca.external(name, lib)
+                    for name in (
+                        "nlp_f",
+                        "nlp_g",
+                        "nlp_grad_f",
+                        "nlp_jac_g",
+                        "nlp_hess_l",
+                        "nlp_hess_l_zero",
+                        "nlp_check",
+                        "kkt_front",
+                    )
+                }
+            except RuntimeError as exc:
+                raise BackendError(
+                    f"cannot load the generated NLP {lib}: {exc}; delete its directory to rebuild"
+                ) from exc
+            n_g = self.functions["nlp_g"].size1_out(0)
+        else:
+            self.nlp = KKTNLP(problem, self.options)
+            self.functions = self.nlp.functions
+            n_g = self.nlp.lbg.size
+        self.lbg, self.ubg = _row_bounds(self.sizes, n_g)
+        self.engine = _Engine(problem, self.functions["nlp_check"], self.options.tolerance)
+        # The scipy pipeline: hover repair of infeasible starts, dual bound and facet values at optima.
+        self.sensitivity_engine = SensitivityEngine(problem)
+        try:
+            sigma_ref = float(np.min(self.sensitivity_engine(problem.evenly_spaced()).sigma))
+        except CodesignError:
+            sigma_ref = 1.0
+        # Duals are NLP variables in units of the hyperplane dual 2 (u_h − u_l) / σ_min² (as the callback's).
+        self.dual_scale = 2.0 * (problem.u_max - problem.u_min) / sigma_ref**2
+        E = np.zeros((m, nf))
+        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
+        self._E, self._bound = E, np.tile([problem.u_min, problem.u_max], m)
+        self.setup_seconds = time.perf_counter() - t0
+
+    def build(self, second_order=None):
+        n, m, nf = self.sizes
+        lbw = np.full(self.n_w, -np.inf)
+        ubw = np.full(self.n_w, np.inf)
+        lbw[n] = 0.0  # t >= 0
+        lo, hi = lbw[n + 1 :].reshape(nf, -1), ubw[n + 1 :].reshape(nf, -1)  # one row per facet
+        lo[:, NX : NX + 2 * m] = 0.0  # mu_lo, mu_hi >= 0
+        hi[:, NX:] = DUAL_BOX  # dual box (ipopt_epigraph docstring)
+        lo[:, NX + 2 * m] = -DUAL_BOX
+        return None, None, None, self.lbg, self.ubg, lbw, ubw
+
+    def make_solver(self, name: str, options: dict, second_order: str | None = None):
+        lbfgs = options.get("ipopt", {}).get("hessian_approximation") == "limited-memory"
+        hessian = None if lbfgs else ("nlp_hess_l_zero" if second_order == "zero" else "nlp_hess_l")
+        if self.path == "c":
+            # nlpsol loads nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_grad, nlp_hess_l from the library.
+            opts = dict(options)
+            if hessian is not None:
+                opts["hess_lag"] = self.functions[hessian]
+            solver = ca.nlpsol(name, "ipopt", self.library_info["library"], opts)
+        else:
+            solver = make_nlpsol(self.functions, self.n_w, name, options, hessian)
+        return _ParamSolver(solver, np.array([self.dual_scale]), self.engine)
+
+    def _front(self, theta):
+        """ū, K, P, σ at θ from the graph, or the scipy pipeline when its residuals fail."""
+        out = self.functions["kkt_front"](np.asarray(theta, dtype=float))
+        vals = dict(
+            zip(
+                ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),
+                (float(v) for v in out[4:]),
+            )
+        )
+        if self.engine.converged(vals):
+            return out[0].full().ravel(), out[1].full(), out[2].full(), out[3].full().ravel(), vals["margin"]
+        s = self.sensitivity_engine(theta)
+        return s.ubar, s.K, s.P, s.sigma, s.margin
+
+    def initial(self, theta0):
+        n, m, nf = self.sizes
+        try:
+            ubar, _K, P, sigma, margin = self._front(theta0)
+        except CodesignError as exc:
+            return f"start rejected: {exc}"
+        if not margin > 0:
+            return (
+                f"start infeasible for hover: hover thrust outside the rotor limits "
+                f"(closed-form margin {margin:.3g} <= 0)"
+            )
+        nu = 2.0 * (self._bound - self._E.T @ ubar) / np.repeat(sigma, 2) ** 2
+        X = -0.5 * P @ (self._E * nu)
+        V = np.vstack([X, np.zeros((2 * m, nf)), nu[None, :] / self.dual_scale])
+        return np.concatenate([theta0, [0.999 * margin], V.ravel(order="F")])
+
+    def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
+        """Certified lower bound ``min_j sqrt(q_j)`` on the scipy pipeline's exact Σ_u, and the duality gap there."""
+        fac = facet_solution(w, self.sizes, self.dual_scale)
+        return _dual_bound(self.problem, self.sensitivity_engine(self.theta_of(w)), fac, self._E, self._bound)[:2]
+
+    def theta_of(self, w):
+        return w[: self.problem.n_modules]
+
+    def t_of(self, w):
+        return float(w[self.problem.n_modules])
+
+
+def _dual_bound(problem, s, fac: dict, E: np.ndarray, bound: np.ndarray):
+    """``(sqrt(min_j q_j), duality gap at the binding facet, q (8N))`` with the duals clipped to their bounds."""
+    mu_lo, mu_hi = np.clip(fac["mu_lo"], 0.0, None), np.clip(fac["mu_hi"], 0.0, None)
+    nu = fac["nu"]
+    Sigma = s.K @ s.P
+    Lam = mu_lo - mu_hi + E * nu
+    quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
+    linear = (s.ubar - problem.u_max) @ mu_hi + (problem.u_min - s.ubar) @ mu_lo + nu * (bound - E.T @ s.ubar)
+    q = -0.25 * quad + linear
+    j = int(np.argmin(q))
+    # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal − dual.
+    return float(np.sqrt(max(q[j], 0.0))), float(0.25 * quad[j] - q[j]), q
+
+
+def _facet_report(problem, builder: _KKTSymbolicBuilder, w: np.ndarray) -> dict:
+    """Facet primals and duals of one optimum, with their QP residuals on the scipy pipeline (JSON-ready)."""
+    fac = facet_solution(w, builder.sizes, builder.dual_scale)
+    s = builder.sensitivity_engine(builder.theta_of(w))
+    bound_value, gap, q = _dual_bound(problem, s, fac, builder._E, builder._bound)
+    t = builder.t_of(w)
+    Lam = fac["mu_lo"] - fac["mu_hi"] + builder._E * fac["nu"]
+    stationarity = 2 * fac["x"] + s.P @ Lam
+    return {
+        "x": fac["x"].T.tolist(),
+        "mu_lo": fac["mu_lo"].T.tolist(),
+        "mu_hi": fac["mu_hi"].T.tolist(),
+        "nu": fac["nu"].tolist(),
+        "q": q.tolist(),
+        "t": t,
+        "binding_facet": int(np.argmin(q)),
+        "dual_bound": bound_value,
+        "duality_gap": gap,
+        "stationarity_residual": float(np.abs(stationarity).max()),
+        "layout": "x[j] (12 states), mu_lo[j], mu_hi[j] (4N rotors) and nu[j] per facet j = 2k + a "
+        "(rotor k, a = 0 lower, 1 upper limit); duals unscaled",
+    }
+
+
+def solve(
+    problem,
+    backend: str = "c",
+    codegen_options: CodegenOptions | None = None,
+    out_dir: str | Path | None = None,
+    **options,
+):
+    """Multi-start IPOPT on the symbolic embedded-KKT NLP (module docstring).
+
+    Parameters
+    ----------
+    backend : str
+        ``"casadi"``: the graph on CasADi's virtual machine; any other cost backend:
+        generated C, compiled on first use and cached, or interpreted CasADi when no C
+        compiler is found.  ``Design.extras["path"]`` says which ran.
+    codegen_options : CodegenOptions, optional
+        Doubling shift and iteration counts (default: from the evenly spaced layout).
+    out_dir : path, optional
+        Directory of the generated NLP (default: the cache).
+    **options
+        As :func:`formulations.ipopt_epigraph.solve_kkt` (``starts``, ``seed``, ``theta0``,
+        ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
+
+    Returns
+    -------
+    Design
+        ``extras["path"]``, ``extras["nlp_library"]``, ``extras["fixed_iteration_check"]``,
+        ``extras["kkt_dual_bound"]`` and ``extras["kkt_facets"]`` (facet primals, duals,
+        dual-function values and residuals of the best start).  When the fixed-iteration
+        check fails, the run is repeated with ``ipopt-kkt-callback`` and that design returned.
+    """
+    from casadi_codesign.threads import single_threaded_blas
+
+    from .ipopt_epigraph import solve_kkt
+    from .ipopt_starts import solve_starts
+    from .ipopt_symbolic import PATHS, _fixed_iteration_check
+
+    path = "casadi" if backend == "casadi" else "c"
+    builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir)
+    t0 = time.perf_counter()
+    with single_threaded_blas():
+        design = solve_starts("ipopt-kkt", problem, backend=backend, builder_factory=lambda _p: builder, **options)
+    t_check = time.perf_counter()
+    check = _fixed_iteration_check(problem, builder, design)
+    check["seconds"] = time.perf_counter() - t_check
+    info = {
+        "path": PATHS[builder.path],
+        "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian "
+        "(omitted in the first free phase); L-BFGS in the second free phase",
+        "derivatives": "implicit-function first derivatives in the graph",
+        "setup_seconds": builder.setup_seconds,
+        "engine_fallbacks": builder.engine.fallbacks,
+        "nlp_library": None
+        if builder.library_info is None
+        else {
+            k: builder.library_info.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")
+        },
+        "fixed_iteration_check": check,
+    }
+    if getattr(builder, "no_compiler", None):
+        info["no_compiler"] = builder.no_compiler
+    w_best = (design.extras.get("ipopt") or {}).pop("w", None)
+    if w_best is not None:
+        info["kkt_facets"] = _facet_report(problem, builder, w_best)
+    design.extras.update(info)
+    design.compile_time = builder.setup_seconds
+    design.wall_time = design.wall_time + check["seconds"]
+    if check["ok"]:
+        return design
+    fallback = solve_kkt(problem, backend=backend, **options)
+    check["resolved_with"] = "ipopt-kkt-callback"
+    fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
+    fallback.formulation = "ipopt-kkt"
+    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-kkt-callback)"
+    fallback.wall_time = time.perf_counter() - t0
+    fallback.compile_time = builder.setup_seconds
+    return fallback
