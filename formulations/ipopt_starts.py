@@ -269,11 +269,14 @@ class MultiStartSearch:
             th = ca.MX.sym("theta", self.n)
             sl = ca.MX.sym("s")
             th_ref = ca.MX.sym("theta_ref", self.n)
-            # A builder whose search engine is not the scipy one names a scipy engine for the repair.
-            repair_engine = getattr(self.builder, "sensitivity_engine", self.engine)
-            rcb = SensitivityCallback(self.problem, ("slack",), engine=repair_engine, name="hover_slack")
-            self.builder._repair_cb = rcb  # keep the Callback alive as long as the solver
-            g_r = ca.vertcat(rcb(th) - sl, spacing_constraints(self.problem, th))
+            hover_slack = getattr(self.builder, "hover_slack", None)
+            if hover_slack is not None:  # the builder's own expression of the thrust slacks (no callback)
+                slack = hover_slack(th)
+            else:
+                rcb = SensitivityCallback(self.problem, ("slack",), engine=self.engine, name="hover_slack")
+                self.builder._repair_cb = rcb  # keep the Callback alive as long as the solver
+                slack = rcb(th)
+            g_r = ca.vertcat(slack - sl, spacing_constraints(self.problem, th))
             self.repair = ca.nlpsol(
                 "hover_repair",
                 "ipopt",

@@ -29,7 +29,7 @@ Values and derivatives
 Search
     The same multi-start search as ``ipopt-kkt-callback``
     (:class:`.ipopt_starts.MultiStartSearch`: keep-out windows, smooth cells, moves
-    across kinks, two free phases per start, hover repair of infeasible starts), with
+    across kinks, hover repair of infeasible starts; one free phase, :data:`FREE_PHASES`), with
     search margins from the graph's residual-checked closed form.  At every start's
     optimum the margin is recomputed on the scipy path and the CARE and Lyapunov
     residuals checked; on a failure the run is repeated with ``ipopt-kkt-callback``
@@ -56,10 +56,16 @@ from casadi_codesign.vehicle.rigid_body import NX
 from .ipopt_nlp import DUAL_BOX
 from .symbolic_nlp import _front_with_jacobians, _smith
 
-__all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "solve"]
+__all__ = ["FD_STEP", "FREE_PHASES", "KKT_FORMAT", "KKTNLP", "facet_solution", "solve"]
 
 #: Forward-difference step (rad) of the θθ Hessian block (module docstring).
 FD_STEP = 1e-7
+#: Free phases of each start ``(second_order, max_iter, IPOPT options)``: Newton steps with the
+#: θθ block of the pipeline omitted, capped at 60 iterations, then the boxed phase with the
+#: differenced θθ block.  The callback version also runs an L-BFGS free phase (200 iterations)
+#: per start; measured here (panel-a, 16 starts) dropping it cuts IPOPT iterations from 2,188
+#: to 762 with the same optimum (also on panel-b).
+FREE_PHASES = (("zero", 60, {}),)
 #: Version of the generated KKT NLP (part of its cache key through the library's form name).
 KKT_FORMAT = 3
 
@@ -400,9 +406,10 @@ class _KKTSymbolicBuilder:
         t0 = time.perf_counter()
         self.problem = problem
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-        # Same IPOPT settings and phases as the callback formulation.
+        # The callback formulation's IPOPT settings; of its two free phases only the Newton one
+        # (module docstring).
         self.ipopt_defaults = dict(_KKT.ipopt_defaults)
-        self.free_phases = _KKT.free_phases
+        self.free_phases = FREE_PHASES
         n = problem.n_modules
         m = 4 * n
         nf = 2 * m
@@ -489,6 +496,17 @@ class _KKTSymbolicBuilder:
         else:
             solver = make_nlpsol(self.functions, self.n_w, name, options, hessian)
         return _ParamSolver(solver, np.array([self.dual_scale]), self.engine)
+
+    def hover_slack(self, theta: ca.MX) -> ca.MX:
+        """Thrust slacks ``[ū_0 − u_l, u_h − ū_0, …]`` (8N) of the minimum-norm hover thrust, in SX (hover repair)."""
+        if getattr(self, "_slack_fn", None) is None:
+            model = self.problem.model
+            th = model.symbols["theta"]
+            M, b = model.expressions["M"], model.expressions["b"]
+            ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
+            slack = ca.vec(ca.horzcat(ubar - self.problem.u_min, self.problem.u_max - ubar).T)
+            self._slack_fn = ca.Function("hover_slack", [th], [slack])
+        return self._slack_fn(theta)
 
     def _front(self, theta):
         """ū, K, P, σ at θ from the graph, or the scipy pipeline when its residuals fail."""
@@ -618,7 +636,7 @@ def solve(
     info = {
         "path": PATHS[builder.path],
         "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian "
-        "(omitted in the first free phase); L-BFGS in the second free phase",
+        "(omitted in the free phase)",
         "derivatives": "implicit-function first derivatives in the graph",
         "setup_seconds": builder.setup_seconds,
         "engine_fallbacks": builder.engine.fallbacks,
