@@ -622,9 +622,12 @@ def solve(
     from casadi_codesign.threads import single_threaded_blas
 
     from .ipopt_epigraph import solve_kkt
+    from .ipopt_nlp import check_options
     from .ipopt_starts import solve_starts
     from .ipopt_symbolic import PATHS, _fixed_iteration_check
 
+    # Refuse bad options before generating and compiling anything.
+    check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
     path = "casadi" if backend == "casadi" else "c"
     builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir)
     t0 = time.perf_counter()

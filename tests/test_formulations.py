@@ -14,9 +14,11 @@ import pytest
 from casadi_codesign import ParameterError, Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE
 
-#: Formulations whose single start takes a minute or more: here only under ``-m slow`` (the
-#: default run still solves them in test_formulations_ipopt_epigraph's comparisons).
-SLOW = {"ipopt-kkt"}
+#: Formulations whose single start takes a minute or more (the callback KKT), or that compile a
+#: generated NLP of about a minute for this problem (the symbolic KKT): here only under ``-m slow``
+#: (the default run still solves them in test_formulations_ipopt_epigraph's comparisons and
+#: test_formulations_symbolic_kkt).
+SLOW = {"ipopt-kkt", "ipopt-kkt-callback"}
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Formulations checking one another: Nelder–Mead, IPOPT closed-form epigraph, IPOPT with embedded facet KKT."""
+"""Formulations checking one another: Nelder–Mead, IPOPT closed-form epigraph, IPOPT with embedded facet KKT (symbolic and callback)."""
 
 from __future__ import annotations
 
@@ -16,13 +16,17 @@ from _polygons import random_polygon
 
 #: Every registered formulation: a formulation added to the registry joins these checks.
 ALL = tuple(formulations.names())
-#: The symbolic NLP on CasADi's virtual machine: no compilation per test problem
-#: (the generated-C path is covered in test_formulations_ipopt_symbolic).
-INTERPRETED = {"ipopt-closed-form": {"backend": "casadi"}}
+#: The default-run comparisons: all but the symbolic ``ipopt-kkt``, whose agreement with the
+#: closed form and the callback KKT is checked in test_formulations_symbolic_kkt (and here under
+#: ``-m slow``).
+DEFAULT_SET = tuple(n for n in ALL if n != "ipopt-kkt")
+#: The symbolic NLPs on CasADi's virtual machine: no compilation per test problem
+#: (the generated-C paths are covered in test_formulations_ipopt_symbolic and _symbolic_kkt).
+INTERPRETED = {"ipopt-closed-form": {"backend": "casadi"}, "ipopt-kkt": {"backend": "casadi"}}
 
 
-def _check_comparison(comp):
-    assert [r.formulation for r in comp.runs] == list(ALL)
+def _check_comparison(comp, names=DEFAULT_SET):
+    assert [r.formulation for r in comp.runs] == list(names)
     for r in comp.runs:
         assert r.design is not None, r.error
         assert r.design.status.startswith("ok"), (r.formulation, r.design.status)
@@ -35,11 +39,13 @@ def _check_comparison(comp):
     margins = [r.margin for r in comp.runs]
     assert rel_diff(margins) <= MARGIN_RTOL, margins
     assert comp.agree, comp.reasons()
-    kkt = comp.runs[2].design
-    # Weak duality: the KKT formulation's certified bound never exceeds the margin, and is tight.
-    bound = kkt.extras["kkt_dual_bound"]
-    assert bound <= kkt.margin * (1 + 1e-9)
-    assert bound >= kkt.margin * (1 - MARGIN_RTOL)
+    kkts = [r.design for r in comp.runs if r.formulation.startswith("ipopt-kkt")]
+    assert kkts
+    for kkt in kkts:
+        # Weak duality: the KKT formulations' certified bound never exceeds the margin, and is tight.
+        bound = kkt.extras["kkt_dual_bound"]
+        assert bound <= kkt.margin * (1 + 1e-9)
+        assert bound >= kkt.margin * (1 - MARGIN_RTOL)
 
 
 # panel-c needs four starts: the keep-out windows leave it a local optimum (0.16982) that IPOPT's
@@ -47,14 +53,24 @@ def _check_comparison(comp):
 @pytest.mark.parametrize("name, starts", [("panel-a", 2), ("panel-b", 2), ("panel-c", 4)])
 def test_formulations_agree_on_presets(name, starts):
     payload, n = load_payload(name)
-    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0, options=INTERPRETED)
+    comp = compare_formulations(
+        Problem(payload, n), formulations=DEFAULT_SET, starts=starts, seed=0, options=INTERPRETED
+    )
     _check_comparison(comp)
 
 
 def test_formulations_agree_on_a_random_polygon():
     payload = random_polygon(np.random.default_rng(7))
-    comp = compare_formulations(Problem(payload, 3), starts=4, seed=1, options=INTERPRETED)
+    comp = compare_formulations(Problem(payload, 3), formulations=DEFAULT_SET, starts=4, seed=1, options=INTERPRETED)
     _check_comparison(comp)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, starts", [("panel-a", 2), ("panel-c", 4)])
+def test_every_formulation_agrees_on_presets(name, starts):
+    payload, n = load_payload(name)
+    comp = compare_formulations(Problem(payload, n), starts=starts, seed=0, options=INTERPRETED)
+    _check_comparison(comp, ALL)
 
 
 @pytest.mark.slow
@@ -63,7 +79,7 @@ def test_formulations_agree_on_more_random_polygons(seed):
     rng = np.random.default_rng(seed)
     payload = random_polygon(rng, vertices=int(rng.integers(5, 8)))
     comp = compare_formulations(Problem(payload, int(rng.integers(3, 5))), starts=3, seed=seed, options=INTERPRETED)
-    _check_comparison(comp)
+    _check_comparison(comp, ALL)
 
 
 def test_spacing_constraint_binds_and_is_respected():
@@ -110,7 +126,7 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
     assert problem.evaluate(theta0).margin < 0
     with single_threaded_blas(), warnings.catch_warnings():
         warnings.simplefilter("error")
-        d = formulations.solve(problem, "ipopt-kkt", starts=1, theta0=theta0, max_iter=150)
+        d = formulations.solve(problem, "ipopt-kkt-callback", starts=1, theta0=theta0, max_iter=150)
     assert d.extras["ipopt"]["start_repaired"] is True
     assert d.starts[0].success
     assert d.margin > 0 and d.evaluation.feasible
@@ -120,7 +136,7 @@ def test_kkt_repairs_a_start_infeasible_for_hover():
 def test_bad_options_are_refused():
     payload, n = load_payload("panel-a")
     problem = Problem(payload, n)
-    for name in ("ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback"):
+    for name in ("ipopt-closed-form", "ipopt-kkt", "ipopt-closed-form-callback", "ipopt-kkt-callback"):
         with pytest.raises(ParameterError, match="starts"):
             formulations.solve(problem, name, starts=0)
         with pytest.raises(ParameterError, match="max_iter"):

@@ -194,3 +194,23 @@ def test_symbolic_kkt_agrees_on_panel_a_in_generated_c():
 def test_symbolic_kkt_agrees_on_a_random_polygon_in_generated_c():
     payload = random_polygon(np.random.default_rng(7))
     _agree(Problem(payload, 3), starts=3, seed=1, backend="c", callback_starts=3)
+
+
+def test_symbolic_kkt_repairs_a_start_infeasible_for_hover(panel_c):
+    theta0 = np.array([3.3, 3.9, 4.5])  # all modules on one side: hover thrust leaves the box
+    assert panel_c.evaluate(theta0).margin < 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = formulations.solve(panel_c, "ipopt-kkt", starts=1, theta0=theta0, max_iter=150, backend="casadi")
+    assert d.extras["ipopt"]["start_repaired"] is True
+    assert d.starts[0].success and d.margin > 0 and d.evaluation.feasible
+    assert panel_c.buildable(d.theta)
+
+
+def test_bad_options_are_refused_before_anything_is_compiled(panel_c, tmp_path):
+    from casadi_codesign import ParameterError
+
+    for bad in ({"max_iter": 0}, {"ipopt_options": "tol=1"}):
+        with pytest.raises(ParameterError):
+            formulations.solve(panel_c, "ipopt-kkt", out_dir=tmp_path, **bad)
+    assert not any(tmp_path.iterdir())
