@@ -184,20 +184,18 @@ def run_benchmark(
     return report
 
 
-#: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt: ~4 min, 56k
-#: evaluations): left out of ``--quick`` and run on the first backend only otherwise.
-SLOW_FORMULATIONS = ("ipopt-kkt",)
+#: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt-callback: about 3 min):
+#: left out of ``--quick`` and run once otherwise.
+SLOW_FORMULATIONS = ("ipopt-kkt-callback",)
 
 
 #: Cost backends on which each formulation's rows are measured (the symbolic IPOPT NLP runs
 #: on generated C or interpreted CasADi; the callback formulation always evaluates the
 #: scipy pipeline, whatever backend is named, so it gets one row).
 def _formulation_backends(name: str, opt_backends: list[str]) -> list[str]:
-    if name in SLOW_FORMULATIONS:
-        return opt_backends[:1]
-    if name == "ipopt-closed-form":
+    if name in ("ipopt-closed-form", "ipopt-kkt"):
         return [b for b in opt_backends if b in ("c", "casadi")]
-    if name == "ipopt-closed-form-callback":
+    if name in ("ipopt-closed-form-callback", "ipopt-kkt-callback"):
         return ["python"]
     return opt_backends
 
@@ -311,6 +309,21 @@ def evaluate_targets(report: dict) -> list[dict]:
     t.append({"target": "ipopt-closed-form on generated C reaches the best margin of every other formulation "
                         "within 1e-6 relative (value: its shortfall, relative)",
               "value": (best_other - sym[0]["best_margin"]) / abs(best_other) if sym and best_other else None,
+              "threshold": 1e-6, "below_or_equal": True})
+    # Any measured row (a budget-stopped start does not change the optimizer time or best margin).
+    timed = [r for r in report["optimization"] if "optimizer_seconds" in r]
+    kkt = [r for r in timed if r["formulation"] == "ipopt-kkt" and r.get("path") == "generated C"]
+    kkt_cb = [r for r in timed if r["formulation"] == "ipopt-kkt-callback"]
+    t.append({"target": "panel-a, 16 starts, ipopt-kkt on generated C at least 20x faster than ipopt-kkt-callback "
+                        "(optimizer time)",
+              "value": kkt_cb[0]["optimizer_seconds"] / kkt[0]["optimizer_seconds"] if kkt and kkt_cb else None,
+              "threshold": 20.0,
+              "absolute": {"ipopt_kkt_seconds": kkt[0]["optimizer_seconds"] if kkt else None,
+                           "ipopt_kkt_callback_seconds": kkt_cb[0]["optimizer_seconds"] if kkt_cb else None}})
+    cf = [r["best_margin"] for r in timed if r["formulation"] == "ipopt-closed-form"]
+    t.append({"target": "ipopt-kkt on generated C reaches ipopt-closed-form's margin within 1e-6 relative "
+                        "(value: relative difference)",
+              "value": abs(kkt[0]["best_margin"] - cf[0]) / abs(cf[0]) if kkt and cf else None,
               "threshold": 1e-6, "below_or_equal": True})
     batch = report.get("batch")
     t.append({"target": "cost_batch on C at N=4, 2 threads: at least 1.6x the throughput of sequential C calls",

@@ -56,7 +56,7 @@ from casadi_codesign.vehicle.rigid_body import NX
 from .ipopt_nlp import DUAL_BOX
 from .symbolic_nlp import _front_with_jacobians, _smith
 
-__all__ = ["FD_STEP", "FREE_PHASES", "KKT_FORMAT", "KKTNLP", "facet_solution", "solve"]
+__all__ = ["FD_STEP", "FREE_PHASES", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "solve"]
 
 #: Forward-difference step (rad) of the θθ Hessian block (module docstring).
 FD_STEP = 1e-7
@@ -370,6 +370,21 @@ def facet_solution(w: np.ndarray, sizes: tuple, dual_scale: float) -> dict:
     }
 
 
+def kkt_library(problem, options: CodegenOptions | None = None, out_dir=None, force: bool = False) -> dict:
+    """Generate, compile and cache the C of the KKT NLP (:func:`.nlp_library.nlp_library`); its metadata."""
+    from .nlp_library import nlp_library
+
+    return nlp_library(
+        problem,
+        formulation="ipopt-kkt",
+        options=options,
+        form=f"v{KKT_FORMAT}",
+        out_dir=out_dir,
+        force=force,
+        build=lambda prob, opts: KKTNLP(prob, opts),
+    )
+
+
 # --------------------------------------------------------------------------- formulation
 class _ParamSolver:
     """An ``nlpsol`` called with the NLP parameter ``p`` fixed, its evaluations counted on the engine."""
@@ -401,7 +416,6 @@ class _KKTSymbolicBuilder:
     def __init__(self, problem, path: str, options: CodegenOptions | None, out_dir: str | Path | None = None):
         from .ipopt_nlp import _KKT
         from .ipopt_symbolic import _Engine
-        from .nlp_library import nlp_library
 
         t0 = time.perf_counter()
         self.problem = problem
@@ -420,14 +434,7 @@ class _KKTSymbolicBuilder:
         self.nlp = None
         if path == "c":
             try:
-                self.library_info = nlp_library(
-                    problem,
-                    formulation="ipopt-kkt",
-                    options=self.options,
-                    form=f"v{KKT_FORMAT}",
-                    out_dir=out_dir,
-                    build=lambda prob, opts: KKTNLP(prob, opts),
-                )
+                self.library_info = kkt_library(problem, self.options, out_dir=out_dir)
             except BackendError as exc:
                 if "no C compiler" not in str(exc):
                     raise

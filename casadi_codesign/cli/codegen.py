@@ -25,7 +25,7 @@ def register(sub) -> None:
     g.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
     g.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
     g.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
-    g.add_argument("--formulation", choices=("ipopt-closed-form",), default=None,
+    g.add_argument("--formulation", choices=("ipopt-closed-form", "ipopt-kkt"), default=None,
                    help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
                         "next to the cost, as optimize would on first use (default: the cost only)")
     g.add_argument("--json", metavar="PATH",
@@ -72,9 +72,13 @@ def cmd_codegen(args) -> int:
     nlp = None
     if args.formulation:
         from ..formulations.nlp_library import nlp_library
+        from ..formulations.symbolic_kkt import kkt_library
 
-        nlp = nlp_library(problem, formulation=args.formulation, options=opts,
-                          out_dir=args.out if args.out is None else art.directory, force=args.force)
+        out = args.out if args.out is None else art.directory
+        if args.formulation == "ipopt-kkt":
+            nlp = kkt_library(problem, opts, out_dir=out, force=args.force)
+        else:
+            nlp = nlp_library(problem, formulation=args.formulation, options=opts, out_dir=out, force=args.force)
         how = ("reused, unchanged problem" if nlp["reused"] else
                f"generated in {nlp['generate_seconds']:.2f} s, compiled in {nlp['compile_seconds']:.2f} s")
         lines.append(f"  nlp            {args.formulation}: {nlp['library']} ({how})")
