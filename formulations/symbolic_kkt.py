@@ -1,8 +1,9 @@
 r"""``ipopt-kkt``: the facet QPs embedded by their KKT conditions, as CasADi functions in generated C.
 
 The NLP is that of :mod:`.ipopt_epigraph` (``ipopt-kkt-callback``, where the maths is):
-variables ``w = [θ (N); t; x_j (12 per facet); μ^lo_j, μ^hi_j (4N per facet, ≥ 0); ν_j]``
-for the 8N facets ``j``, constraints stationarity :math:`2 x_j + S_2 K^T \lambda_j = 0`,
+variables ``w = [θ (N); t; v_0; …; v_{8N−1}]`` with, per facet ``j``,
+``v_j = [x_j (12); μ^lo_j, μ^hi_j (4N each, ≥ 0); ν_j]`` (duals in units of the
+hyperplane dual scale, the NLP parameter ``p``), constraints stationarity :math:`2 x_j + S_2 K^T \lambda_j = 0`,
 the dual-function bound :math:`t^2 \le q_j`, the hover thrust inside the rotor limits,
 module spacing and the payload keep-out rows, objective ``max t``.  Here it is written
 as CasADi functions of ``w`` with ``S_2`` and ``K`` symbolic, generated as one C file,
