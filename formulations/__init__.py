@@ -19,7 +19,7 @@ from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import ParameterError
 
-from . import ipopt_epigraph, ipopt_symbolic, nelder_mead, symbolic_kkt
+from . import ipopt_epigraph, ipopt_kkt, ipopt_symbolic, nelder_mead
 
 __all__ = ["DEFAULT", "FORMULATIONS", "Formulation", "get_formulation", "names", "path_of", "register_formulation",
            "solve"]
@@ -35,7 +35,7 @@ class Formulation(Protocol):
 FORMULATIONS: dict[str, Formulation] = {
     "nelder-mead": nelder_mead.solve,
     "ipopt-closed-form": ipopt_symbolic.solve,
-    "ipopt-kkt": symbolic_kkt.solve,
+    "ipopt-kkt": ipopt_kkt.solve,
     "ipopt-closed-form-callback": ipopt_epigraph.solve_closed_form,
     "ipopt-kkt-callback": ipopt_epigraph.solve_kkt,
 }

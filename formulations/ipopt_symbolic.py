@@ -350,3 +350,9 @@ def solve(
     fallback.wall_time = time.perf_counter() - t0
     fallback.compile_time = builder.setup_seconds
     return fallback
+
+
+#: Public names of the residual-checked search engine and the fixed-iteration check
+#: (shared with ``ipopt-kkt``, :mod:`.ipopt_kkt`).
+GraphEngine = _Engine
+fixed_iteration_check = _fixed_iteration_check

@@ -27,22 +27,12 @@ Values and derivatives
     callback formulation does with its exact Jacobians, or omitted (``nlp_hess_l_zero``,
     the free Newton phase).
 
-Search
-    The same multi-start search as ``ipopt-kkt-callback``
-    (:class:`.ipopt_starts.MultiStartSearch`: keep-out windows, smooth cells, moves
-    across kinks, hover repair of infeasible starts; one free phase, :data:`FREE_PHASES`), with
-    search margins from the graph's residual-checked closed form.  At every start's
-    optimum the margin is recomputed on the scipy path and the CARE and Lyapunov
-    residuals checked; on a failure the run is repeated with ``ipopt-kkt-callback``
-    (as :mod:`.ipopt_symbolic` does).  The certified dual bound ``kkt_dual_bound`` and
-    the facet primals and duals of the best start (``Design.extras["kkt_facets"]``) are
-    recomputed from the scipy pipeline's exact ``K``, ``S_2``.
+The multi-start formulation on these functions is :mod:`.ipopt_kkt`.
 """
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -50,23 +40,14 @@ import numpy as np
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen import symbolic as cg_sym
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
-from casadi_codesign.cost.derivatives import SensitivityEngine
-from casadi_codesign.errors import BackendError, CodesignError
 from casadi_codesign.vehicle.rigid_body import NX
 
-from .ipopt_nlp import DUAL_BOX
-from .symbolic_nlp import _front_with_jacobians, _smith
+from .symbolic_nlp import front_with_jacobians, smith_series
 
-__all__ = ["FD_STEP", "FREE_PHASES", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "solve"]
+__all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "make_nlpsol", "row_bounds"]
 
 #: Forward-difference step (rad) of the θθ Hessian block (module docstring).
 FD_STEP = 1e-7
-#: Free phases of each start ``(second_order, max_iter, IPOPT options)``: Newton steps with the
-#: θθ block of the pipeline omitted, capped at 60 iterations, then the boxed phase with the
-#: differenced θθ block.  The callback version also runs an L-BFGS free phase (200 iterations)
-#: per start; measured here (panel-a, 16 starts) dropping it cuts IPOPT iterations from 2,188
-#: to 762 with the same optimum (also on panel-b).
-FREE_PHASES = (("zero", 60, {}),)
 #: Version of the generated KKT NLP (part of its cache key through the library's form name).
 KKT_FORMAT = 3
 
@@ -79,7 +60,7 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
     gamma = opts.shift
     eye = ca.DM.eye(nx)
     k = cg_sym._kernels()
-    fj = _front_with_jacobians(problem)
+    fj = front_with_jacobians(problem)
     Q = ca.DM(problem._Q)
     r2 = problem.weights.input**2
     theta = ca.MX.sym("theta", n)
@@ -92,7 +73,7 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
         phis.append(k["mm"](phis[-1], phis[-1]))
     stability = cg_sym._fro(phis[opts.lyapunov_iterations])
     ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
-    S2 = _smith(k, Mg, lyap_phis, C, gamma, transpose=False)
+    S2 = smith_series(k, Mg, lyap_phis, C, gamma, transpose=False)
     AS = k["mm"](Af, S2)
     lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
     S2X = k["mm"](S2, X)
@@ -128,10 +109,10 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
         dCi = ca.reshape(JC[:, i], nx, nx)
         dAtX = k["mtm"](dA, X)
         dR1 = dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG, X))
-        dX = _smith(k, Mg, ric_phis, dR1, gamma, transpose=True)
+        dX = smith_series(k, Mg, ric_phis, dR1, gamma, transpose=True)
         dAf = dA - k["mm"](dG, X) - k["mm"](G, dX)
         dAS = k["mm"](dAf, S2)
-        dS2 = _smith(k, Mg, lyap_phis, dAS + dAS.T + dCi, gamma, transpose=False)
+        dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + dCi, gamma, transpose=False)
         dK.append(ca.vec((ca.mtimes(dB.T, X) + ca.mtimes(B.T, dX)) / r2))
         dXB = ca.mtimes(X, B)
         dP.append(ca.vec((ca.mtimes(dS2, dXB) + ca.mtimes(S2, ca.mtimes(dX, B)) + ca.mtimes(S2X, dB)) / r2))
@@ -322,7 +303,7 @@ class KKTNLP:
             ["margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"],
         )
         self.functions["kkt_front"] = front
-        self.lbg, self.ubg = _row_bounds(self.sizes, n_rows + 2 * m + n_sp)
+        self.lbg, self.ubg = row_bounds(self.sizes, n_rows + 2 * m + n_sp)
         self.n_w = nw
         self.build_seconds = time.perf_counter() - t0
 
@@ -346,7 +327,7 @@ def make_nlpsol(functions: dict, n_w: int, name: str, options: dict, hessian: st
     return ca.nlpsol(name, "ipopt", nlp, opts)
 
 
-def _row_bounds(sizes: tuple, n_g: int) -> tuple[np.ndarray, np.ndarray]:
+def row_bounds(sizes: tuple, n_g: int) -> tuple[np.ndarray, np.ndarray]:
     """Row bounds: per facet 12 stationarity rows ``= 0`` and ``q_j − t² ≥ 0``; every later row ``≥ 0``."""
     n, m, nf = sizes
     lbg = np.zeros(n_g)
@@ -384,295 +365,3 @@ def kkt_library(problem, options: CodegenOptions | None = None, out_dir=None, fo
         force=force,
         build=lambda prob, opts: KKTNLP(prob, opts),
     )
-
-
-# --------------------------------------------------------------------------- formulation
-class _ParamSolver:
-    """An ``nlpsol`` called with the NLP parameter ``p`` fixed, its evaluations counted on the engine."""
-
-    def __init__(self, solver: ca.Function, p: np.ndarray, engine):
-        self._solver = solver
-        self._p = p
-        self._engine = engine
-
-    def __call__(self, **kwargs):
-        out = self._solver(p=self._p, **kwargs)
-        st = self._solver.stats()
-        self._engine.n_evaluations += int(st.get("n_call_nlp_g", 0)) + int(st.get("n_call_nlp_jac_g", 0))
-        return out
-
-    def stats(self):
-        return self._solver.stats()
-
-
-class _KKTSymbolicBuilder:
-    """Builder of :func:`.ipopt_starts.solve_starts` for the generated KKT NLP (options as ``ipopt-kkt-callback``)."""
-
-    name = "ipopt-kkt"
-    has_dual_bound = True
-    needs_hover_feasible_start = True
-    #: The search keeps each start's optimum ``w`` in its IPOPT details (facet values of the best start).
-    keep_solution = True
-
-    def __init__(self, problem, path: str, options: CodegenOptions | None, out_dir: str | Path | None = None):
-        from .ipopt_nlp import _KKT
-        from .ipopt_symbolic import _Engine
-
-        t0 = time.perf_counter()
-        self.problem = problem
-        self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-        # The callback formulation's IPOPT settings; of its two free phases only the Newton one
-        # (module docstring).
-        self.ipopt_defaults = dict(_KKT.ipopt_defaults)
-        self.free_phases = FREE_PHASES
-        n = problem.n_modules
-        m = 4 * n
-        nf = 2 * m
-        self.sizes = (n, m, nf)
-        self.n_w = n + 1 + (NX + 2 * m + 1) * nf
-        self.library_info = None
-        self.path = path
-        self.nlp = None
-        if path == "c":
-            try:
-                self.library_info = kkt_library(problem, self.options, out_dir=out_dir)
-            except BackendError as exc:
-                if "no C compiler" not in str(exc):
-                    raise
-                self.path = "casadi"
-                self.no_compiler = str(exc)
-        if self.path == "c":
-            lib = self.library_info["library"]
-            try:
-                self.functions = {
-                    name: ca.external(name, lib)
-                    for name in (
-                        "nlp_f",
-                        "nlp_g",
-                        "nlp_grad_f",
-                        "nlp_jac_g",
-                        "nlp_hess_l",
-                        "nlp_hess_l_zero",
-                        "nlp_check",
-                        "kkt_front",
-                    )
-                }
-            except RuntimeError as exc:
-                raise BackendError(
-                    f"cannot load the generated NLP {lib}: {exc}; delete its directory to rebuild"
-                ) from exc
-            n_g = self.functions["nlp_g"].size1_out(0)
-        else:
-            self.nlp = KKTNLP(problem, self.options)
-            self.functions = self.nlp.functions
-            n_g = self.nlp.lbg.size
-        self.lbg, self.ubg = _row_bounds(self.sizes, n_g)
-        self.engine = _Engine(problem, self.functions["nlp_check"], self.options.tolerance)
-        # The scipy pipeline: hover repair of infeasible starts, dual bound and facet values at optima.
-        self.sensitivity_engine = SensitivityEngine(problem)
-        try:
-            sigma_ref = float(np.min(self.sensitivity_engine(problem.evenly_spaced()).sigma))
-        except CodesignError:
-            sigma_ref = 1.0
-        # Duals are NLP variables in units of the hyperplane dual 2 (u_h − u_l) / σ_min² (as the callback's).
-        self.dual_scale = 2.0 * (problem.u_max - problem.u_min) / sigma_ref**2
-        E = np.zeros((m, nf))
-        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
-        self._E, self._bound = E, np.tile([problem.u_min, problem.u_max], m)
-        self.setup_seconds = time.perf_counter() - t0
-
-    def build(self, second_order=None):
-        n, m, nf = self.sizes
-        lbw = np.full(self.n_w, -np.inf)
-        ubw = np.full(self.n_w, np.inf)
-        lbw[n] = 0.0  # t >= 0
-        lo, hi = lbw[n + 1 :].reshape(nf, -1), ubw[n + 1 :].reshape(nf, -1)  # one row per facet
-        lo[:, NX : NX + 2 * m] = 0.0  # mu_lo, mu_hi >= 0
-        hi[:, NX:] = DUAL_BOX  # dual box (ipopt_epigraph docstring)
-        lo[:, NX + 2 * m] = -DUAL_BOX
-        return None, None, None, self.lbg, self.ubg, lbw, ubw
-
-    def make_solver(self, name: str, options: dict, second_order: str | None = None):
-        lbfgs = options.get("ipopt", {}).get("hessian_approximation") == "limited-memory"
-        hessian = None if lbfgs else ("nlp_hess_l_zero" if second_order == "zero" else "nlp_hess_l")
-        if self.path == "c":
-            # nlpsol loads nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_grad, nlp_hess_l from the library.
-            opts = dict(options)
-            if hessian is not None:
-                opts["hess_lag"] = self.functions[hessian]
-            solver = ca.nlpsol(name, "ipopt", self.library_info["library"], opts)
-        else:
-            solver = make_nlpsol(self.functions, self.n_w, name, options, hessian)
-        return _ParamSolver(solver, np.array([self.dual_scale]), self.engine)
-
-    def hover_slack(self, theta: ca.MX) -> ca.MX:
-        """Thrust slacks ``[ū_0 − u_l, u_h − ū_0, …]`` (8N) of the minimum-norm hover thrust, in SX (hover repair)."""
-        if getattr(self, "_slack_fn", None) is None:
-            model = self.problem.model
-            th = model.symbols["theta"]
-            M, b = model.expressions["M"], model.expressions["b"]
-            ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
-            slack = ca.vec(ca.horzcat(ubar - self.problem.u_min, self.problem.u_max - ubar).T)
-            self._slack_fn = ca.Function("hover_slack", [th], [slack])
-        return self._slack_fn(theta)
-
-    def _front(self, theta):
-        """ū, K, P, σ at θ from the graph, or the scipy pipeline when its residuals fail."""
-        out = self.functions["kkt_front"](np.asarray(theta, dtype=float))
-        vals = dict(
-            zip(
-                ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),
-                (float(v) for v in out[4:]),
-            )
-        )
-        if self.engine.converged(vals):
-            return out[0].full().ravel(), out[1].full(), out[2].full(), out[3].full().ravel(), vals["margin"]
-        s = self.sensitivity_engine(theta)
-        return s.ubar, s.K, s.P, s.sigma, s.margin
-
-    def initial(self, theta0):
-        n, m, nf = self.sizes
-        try:
-            ubar, _K, P, sigma, margin = self._front(theta0)
-        except CodesignError as exc:
-            return f"start rejected: {exc}"
-        if not margin > 0:
-            return (
-                f"start infeasible for hover: hover thrust outside the rotor limits "
-                f"(closed-form margin {margin:.3g} <= 0)"
-            )
-        nu = 2.0 * (self._bound - self._E.T @ ubar) / np.repeat(sigma, 2) ** 2
-        X = -0.5 * P @ (self._E * nu)
-        V = np.vstack([X, np.zeros((2 * m, nf)), nu[None, :] / self.dual_scale])
-        return np.concatenate([theta0, [0.999 * margin], V.ravel(order="F")])
-
-    def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
-        """Certified lower bound ``min_j sqrt(q_j)`` on the scipy pipeline's exact Σ_u, and the duality gap there."""
-        fac = facet_solution(w, self.sizes, self.dual_scale)
-        return _dual_bound(self.problem, self.sensitivity_engine(self.theta_of(w)), fac, self._E, self._bound)[:2]
-
-    def theta_of(self, w):
-        return w[: self.problem.n_modules]
-
-    def t_of(self, w):
-        return float(w[self.problem.n_modules])
-
-
-def _dual_bound(problem, s, fac: dict, E: np.ndarray, bound: np.ndarray):
-    """``(sqrt(min_j q_j), duality gap at the binding facet, q (8N))`` with the duals clipped to their bounds."""
-    mu_lo, mu_hi = np.clip(fac["mu_lo"], 0.0, None), np.clip(fac["mu_hi"], 0.0, None)
-    nu = fac["nu"]
-    Sigma = s.K @ s.P
-    Lam = mu_lo - mu_hi + E * nu
-    quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
-    linear = (s.ubar - problem.u_max) @ mu_hi + (problem.u_min - s.ubar) @ mu_lo + nu * (bound - E.T @ s.ubar)
-    q = -0.25 * quad + linear
-    j = int(np.argmin(q))
-    # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal − dual.
-    return float(np.sqrt(max(q[j], 0.0))), float(0.25 * quad[j] - q[j]), q
-
-
-def _facet_report(problem, builder: _KKTSymbolicBuilder, w: np.ndarray) -> dict:
-    """Facet primals and duals of one optimum, with their QP residuals on the scipy pipeline (JSON-ready)."""
-    fac = facet_solution(w, builder.sizes, builder.dual_scale)
-    s = builder.sensitivity_engine(builder.theta_of(w))
-    bound_value, gap, q = _dual_bound(problem, s, fac, builder._E, builder._bound)
-    t = builder.t_of(w)
-    Lam = fac["mu_lo"] - fac["mu_hi"] + builder._E * fac["nu"]
-    stationarity = 2 * fac["x"] + s.P @ Lam
-    return {
-        "x": fac["x"].T.tolist(),
-        "mu_lo": fac["mu_lo"].T.tolist(),
-        "mu_hi": fac["mu_hi"].T.tolist(),
-        "nu": fac["nu"].tolist(),
-        "q": q.tolist(),
-        "t": t,
-        "binding_facet": int(np.argmin(q)),
-        "dual_bound": bound_value,
-        "duality_gap": gap,
-        "stationarity_residual": float(np.abs(stationarity).max()),
-        "layout": "x[j] (12 states), mu_lo[j], mu_hi[j] (4N rotors) and nu[j] per facet j = 2k + a "
-        "(rotor k, a = 0 lower, 1 upper limit); duals unscaled",
-    }
-
-
-def solve(
-    problem,
-    backend: str = "c",
-    codegen_options: CodegenOptions | None = None,
-    out_dir: str | Path | None = None,
-    **options,
-):
-    """Multi-start IPOPT on the symbolic embedded-KKT NLP (module docstring).
-
-    Parameters
-    ----------
-    backend : str
-        ``"casadi"``: the graph on CasADi's virtual machine; any other cost backend:
-        generated C, compiled on first use and cached, or interpreted CasADi when no C
-        compiler is found.  ``Design.extras["path"]`` says which ran.
-    codegen_options : CodegenOptions, optional
-        Doubling shift and iteration counts (default: from the evenly spaced layout).
-    out_dir : path, optional
-        Directory of the generated NLP (default: the cache).
-    **options
-        As :func:`formulations.ipopt_epigraph.solve_kkt` (``starts``, ``seed``, ``theta0``,
-        ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
-
-    Returns
-    -------
-    Design
-        ``extras["path"]``, ``extras["nlp_library"]``, ``extras["fixed_iteration_check"]``,
-        ``extras["kkt_dual_bound"]`` and ``extras["kkt_facets"]`` (facet primals, duals,
-        dual-function values and residuals of the best start).  When the fixed-iteration
-        check fails, the run is repeated with ``ipopt-kkt-callback`` and that design returned.
-    """
-    from casadi_codesign.threads import single_threaded_blas
-
-    from .ipopt_epigraph import solve_kkt
-    from .ipopt_nlp import check_options
-    from .ipopt_starts import solve_starts
-    from .ipopt_symbolic import PATHS, _fixed_iteration_check
-
-    # Refuse bad options before generating and compiling anything.
-    check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
-    path = "casadi" if backend == "casadi" else "c"
-    builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir)
-    t0 = time.perf_counter()
-    with single_threaded_blas():
-        design = solve_starts("ipopt-kkt", problem, backend=backend, builder_factory=lambda _p: builder, **options)
-    t_check = time.perf_counter()
-    check = _fixed_iteration_check(problem, builder, design)
-    check["seconds"] = time.perf_counter() - t_check
-    info = {
-        "path": PATHS[builder.path],
-        "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian "
-        "(omitted in the free phase)",
-        "derivatives": "implicit-function first derivatives in the graph",
-        "setup_seconds": builder.setup_seconds,
-        "engine_fallbacks": builder.engine.fallbacks,
-        "nlp_library": None
-        if builder.library_info is None
-        else {
-            k: builder.library_info.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")
-        },
-        "fixed_iteration_check": check,
-    }
-    if getattr(builder, "no_compiler", None):
-        info["no_compiler"] = builder.no_compiler
-    w_best = (design.extras.get("ipopt") or {}).pop("w", None)
-    if w_best is not None:
-        info["kkt_facets"] = _facet_report(problem, builder, w_best)
-    design.extras.update(info)
-    design.compile_time = builder.setup_seconds
-    design.wall_time = design.wall_time + check["seconds"]
-    if check["ok"]:
-        return design
-    fallback = solve_kkt(problem, backend=backend, **options)
-    check["resolved_with"] = "ipopt-kkt-callback"
-    fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
-    fallback.formulation = "ipopt-kkt"
-    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-kkt-callback)"
-    fallback.wall_time = time.perf_counter() - t0
-    fallback.compile_time = builder.setup_seconds
-    return fallback

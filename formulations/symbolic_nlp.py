@@ -220,3 +220,8 @@ class SymbolicNLP:
 def build_closed_form_nlp(problem, options: CodegenOptions | None = None) -> SymbolicNLP:
     """The symbolic closed-form epigraph NLP of ``problem`` (see :class:`SymbolicNLP`)."""
     return SymbolicNLP(problem, options)
+
+
+#: Public names of the graph pieces the embedded-KKT NLP (:mod:`.symbolic_kkt`) builds on.
+smith_series = _smith
+front_with_jacobians = _front_with_jacobians
