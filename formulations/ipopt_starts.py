@@ -75,7 +75,9 @@ class _Windows:
     def __init__(self, problem: Problem, samples: int = 3600):
         self.step = 2 * np.pi / samples
         phi = np.arange(samples) * self.step
-        self.ok = problem.single_module_clearance(phi)[1] >= 0
+        self.centres, clear = problem.single_module_clearance(phi)
+        self.ok = clear >= 0
+        self._apart, self._apart_for = None, None
         self.samples = samples
 
     def _index(self, angle: float) -> int:
@@ -99,6 +101,37 @@ class _Windows:
                     continue
                 break
         return th
+
+    def draw(self, theta: np.ndarray, clearance: float = 0.0) -> np.ndarray | None:
+        """A uniform draw (rad, one layout) carried onto sampled angles where the layout is buildable.
+
+        Module by module, the sampled angles where that module clears the payload and
+        its centre is ``clearance`` (m) from the centres already placed are laid end to
+        end, and the module's draw picks the one at the same fraction of ``2π``; so a
+        uniform draw becomes a uniform choice over where each module can go, never an
+        excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
+        window end).  ``None`` when some module has nowhere left to go.
+        """
+        frac = np.mod(np.asarray(theta, dtype=float), 2 * np.pi) / (2 * np.pi)
+        feasible = np.flatnonzero(self.ok)
+        if feasible.size == 0:
+            return None
+        if clearance > 0 and self._apart_for != clearance:
+            # Which feasible samples are ``clearance`` apart, once per clearance (feasible² booleans).
+            c = self.centres[feasible]
+            self._apart = np.linalg.norm(c[:, None] - c[None], axis=-1) >= clearance
+            self._apart_for = clearance
+        allowed = np.ones(feasible.size, dtype=bool)
+        out = np.empty(frac.size)
+        for i, f in enumerate(frac):
+            idx = np.flatnonzero(allowed)
+            if idx.size == 0:
+                return None
+            j = idx[min(int(f * idx.size), idx.size - 1)]
+            out[i] = feasible[j] * self.step
+            if clearance > 0:
+                allowed &= self._apart[j]
+        return out
 
     def boxes(self, theta: np.ndarray) -> np.ndarray:
         """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
@@ -128,35 +161,52 @@ SCREEN = 24
 
 
 def _screened_starts(
-    problem: Problem, windows: _Windows, starts: int, rng: np.random.Generator, first: np.ndarray, screen: int
+    problem: Problem,
+    windows: _Windows,
+    starts: int,
+    rng: np.random.Generator,
+    first: np.ndarray,
+    screen: int,
+    score=None,
 ) -> list[np.ndarray]:
     """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
 
     A local search stays in the keep-out windows of its start, so where the starts
     fall decides which window combinations are searched.  Candidates are the seeded
-    uniform draws of :mod:`formulations.starts`, moved into windows; those that
-    are buildable are scored by the closed-form margin (one pipeline pass each) and
-    the best ones not already taken (up to permutation) become the starts.  Without
-    buildable candidates the plain draws are used.
+    uniform draws of :mod:`formulations.starts` carried into the windows
+    (:meth:`_Windows.draw`: uniform over the angles where a module clears the payload);
+    those whose modules are spaced apart are scored by the margin (``score(theta)``,
+    default the closed-form margin on the scipy path) and the best buildable ones not
+    already taken (up to permutation) become the starts.  Without enough buildable
+    candidates the plain draws fill up.
     """
-    draws = draw_starts(problem.n_modules, 1 + (starts - 1) * screen, rng, first)
+    draws = draw_starts(problem.n_modules, starts, rng, first)
     out = [draws[0]]
     if starts == 1:
         return out
+    # Candidates need not be apart (taken starts are kept apart below): plain seeded draws.
+    candidates = rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, problem.n_modules))
+    if score is None:
+
+        def score(th):
+            return problem.cost(th)[0]
+
     scored = []
-    for cand in draws[1:]:
-        th = canonical_theta(windows.project(cand))
-        if not problem.buildable(th):
-            continue
-        try:
-            scored.append((problem.cost(th)[0], th))
-        except CodesignError:
-            continue
+    for cand in candidates:
+        th = windows.draw(cand, problem.clearance if problem.n_modules > 1 else 0.0)
+        if th is not None:
+            th = canonical_theta(th)
+            try:
+                m = float(score(th))
+            except CodesignError:
+                continue
+            if np.isfinite(m):
+                scored.append((m, th))
     scored.sort(key=lambda c: -c[0])
     for _, th in scored:
         if len(out) == starts:
             break
-        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out):
+        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
             out.append(th)
     for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
         if len(out) == starts:
@@ -202,6 +252,15 @@ class MultiStartSearch:
         self.windows = _Windows(problem)
 
         self.free_solvers = [self.solver]
+        free_cap = getattr(self.builder, "free_max_iter", None)
+        if free_cap == 0:
+            self.free_solvers = [None]  # no free phase: the boxed phase from the start (descend)
+        elif free_cap is not None and make_solver is not None and free_cap < opts["ipopt"]["max_iter"]:
+            # A free phase that has not converged within the cap is usually cycling at a kink
+            # (L-BFGS on a nonsmooth max); the boxed phase that follows finishes it.
+            capped = nlp_options(free_cap, ipopt_options, self.builder.ipopt_defaults)
+            capped["ipopt"]["max_iter"] = free_cap
+            self.free_solvers = [make_solver(kind.replace("-", "_") + "_free", capped)]
         if self.builder.free_phases:
             self.free_solvers = []
             for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
@@ -218,6 +277,9 @@ class MultiStartSearch:
                 )
         self.repair = None
         self.repaired_starts: list[bool] = []
+        #: Per start: whether its kink moves were reused from an earlier start (:meth:`descend`).
+        self.polish_reused: list[bool] = []
+        self._polished: dict[tuple, list] = {}
 
     def run(self, theta_start, cell_bounds, w_init=None, use=None):
         """One IPOPT solve from ``theta_start`` inside ``cell_bounds``: (status, iterations, w or None)."""
@@ -302,6 +364,7 @@ class MultiStartSearch:
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
         th0 = self.windows.project(np.asarray(th0, dtype=float))
         self.repaired_starts.append(False)
+        self.polish_reused.append(False)
         if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
             th0, st = self.repaired(th0)
             self.repaired_starts[-1] = th0 is not None
@@ -312,10 +375,60 @@ class MultiStartSearch:
         best = max(good, key=lambda o: self.margin_at(self.builder.theta_of(o[2]))) if good else outcomes[0]
         return best[0], sum(o[1] for o in outcomes), best[2], sum(o[3] for o in outcomes)
 
+    def _polish_key(self, theta, cb, window) -> tuple:
+        rows = np.column_stack([theta, cb, window])
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        return tuple(np.round(rows, 7).ravel().tolist())
+
+    def _kink_moves(self, w_cell, cb, window):
+        """Moves of modules on a cell bound into the neighbouring cell while the margin improves.
+
+        Returns the improving points found ``[(status, w)]``, the number of moves tried and
+        the IPOPT iterations spent.
+        """
+        found, moves, total_iters = [], 0, 0
+        best_m, w_opt, improved = self.margin_at(self.builder.theta_of(w_cell)), w_cell, True
+        while improved and moves < 4 * self.n:
+            improved = False
+            theta = self.builder.theta_of(w_opt)
+            for i in range(self.n):
+                for side, edge in ((-1, cb[i, 0]), (1, cb[i, 1])):
+                    if abs(theta[i] - edge) > _AT_BOUND:
+                        continue
+                    trial_theta = theta.copy()
+                    trial_theta[i] = edge + side * 2 * _AT_BOUND
+                    trial_cb = cb.copy()
+                    trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
+                    if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
+                        continue  # the neighbouring cell is outside this module's keep-out window
+                    st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
+                    total_iters += it
+                    moves += 1
+                    if not self.acceptable(st, w_try):
+                        continue
+                    m_try = self.margin_at(self.builder.theta_of(w_try))
+                    if m_try > best_m + _MOVE_GAIN * abs(best_m):
+                        w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
+                        found.append((st, w_try))
+                        break
+                if improved:
+                    break
+        return found, moves, total_iters
+
     def descend(self, th0, free_solver):
-        """One free phase, then the boxed phase and kink moves (module docstring)."""
+        """One free phase, then the boxed phase and kink moves (module docstring).
+
+        ``free_solver=None``: no free phase, the boxed phase starts at ``th0`` (the kink
+        moves still cross cells where that improves the margin).
+        """
         window = self.windows.boxes(th0)
-        status, total_iters, w_free = self.run(th0, window, use=free_solver)
+        if free_solver is None:
+            w_free = self.builder.initial(np.asarray(th0, dtype=float))
+            if isinstance(w_free, str):
+                return w_free, 0, None, 0
+            status, total_iters = "start (no free phase)", 0
+        else:
+            status, total_iters, w_free = self.run(th0, window, use=free_solver)
         if w_free is None:
             return status, total_iters, None, 0
         theta = self.builder.theta_of(w_free)
@@ -330,32 +443,19 @@ class MultiStartSearch:
         moves = 0
         if self.acceptable(st, w_cell):
             candidates.append((st, w_cell))
-            best_m, w_opt, improved = self.margin_at(self.builder.theta_of(w_cell)), w_cell, True
-            while improved and moves < 4 * self.n:
-                improved = False
-                theta = self.builder.theta_of(w_opt)
-                for i in range(self.n):
-                    for side, edge in ((-1, cb[i, 0]), (1, cb[i, 1])):
-                        if abs(theta[i] - edge) > _AT_BOUND:
-                            continue
-                        trial_theta = theta.copy()
-                        trial_theta[i] = edge + side * 2 * _AT_BOUND
-                        trial_cb = cb.copy()
-                        trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
-                        if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
-                            continue  # the neighbouring cell is outside this module's keep-out window
-                        st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
-                        total_iters += it
-                        moves += 1
-                        if not self.acceptable(st, w_try):
-                            continue
-                        m_try = self.margin_at(self.builder.theta_of(w_try))
-                        if m_try > best_m + _MOVE_GAIN * abs(best_m):
-                            w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
-                            candidates.append((st, w_try))
-                            break
-                    if improved:
-                        break
+            # The kink moves are a deterministic function of the boxed optimum, its cells and
+            # windows: a start whose boxed phase lands where an earlier one did (every angle
+            # within 1e-7 rad, up to the order of the modules) reuses that start's moves.
+            key = self._polish_key(self.builder.theta_of(w_cell), cb, window)
+            known = self._polished.get(key)
+            if known is not None:
+                self.polish_reused[-1] = True
+                candidates.extend(known)
+            else:
+                found, moves, it = self._kink_moves(w_cell, cb, window)
+                total_iters += it
+                self._polished[key] = found
+                candidates.extend(found)
         good = [c for c in candidates if self.acceptable(*c)]
         status, w_opt = max(good, key=lambda c: self.margin_at(self.builder.theta_of(c[1]))) if good else candidates[0]
         return status, total_iters, w_opt, moves
@@ -369,7 +469,9 @@ class MultiStartSearch:
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
-        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen)
+        # A builder may score candidates with its own (faster) margin; default the scipy path.
+        score = getattr(self.builder, "screen_score", None)
+        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen, score)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points
@@ -407,6 +509,7 @@ class MultiStartSearch:
                 "iterations": iters,
                 "cell_moves": moves,
                 "start_repaired": self.repaired_starts[-1],
+                "kink_moves_reused": self.polish_reused[-1],
             }
             if self.builder.has_dual_bound and np.isfinite(margin):
                 info["kkt_dual_bound"], info["kkt_duality_gap"] = self.builder.dual_bound(w_opt)

@@ -153,6 +153,12 @@ class _SymbolicBuilder:
     needs_hover_feasible_start = False
     has_dual_bound = False
     free_phases: tuple = ()
+    #: No free phase (:class:`.ipopt_starts.MultiStartSearch`): each start is solved boxed in
+    #: its smooth cell and keep-out window, then moved across kinks while that improves the
+    #: margin.  Panel-a's optimum sits on the outline's corners, where a free L-BFGS solve
+    #: cycles until ``max_iter`` (16 starts: 1,600 iterations with a 60-iteration cap,
+    #: 330 without a free phase; same optimum on panel-a, -b, -c).
+    free_max_iter = 0
 
     def __init__(
         self, problem, path: str, options: CodegenOptions | None, form: str, out_dir: str | Path | None = None
@@ -194,6 +200,10 @@ class _SymbolicBuilder:
         if self.form == "squared":
             lbw[n] = 0.0
         return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
+
+    def screen_score(self, theta) -> float:
+        """Margin of a start candidate from the NLP's own residual-checked graph (counted)."""
+        return self.engine(theta).margin
 
     def make_solver(self, name: str, options: dict):
         if self.path == "c":

@@ -5,9 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import asdict
@@ -17,10 +15,16 @@ import casadi as ca
 
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
-from casadi_codesign.cost.codegen.artifacts import read_metadata, record_artifacts, verify_artifacts
+from casadi_codesign.cost.codegen.artifacts import (
+    make_stage,
+    read_metadata,
+    record_artifacts,
+    run_compiler,
+    verify_artifacts,
+)
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import BackendError
-from casadi_codesign.files import atomic_write_bytes, write_json_atomic
+from casadi_codesign.files import write_json_atomic
 
 from .symbolic_nlp import SymbolicNLP
 
@@ -114,46 +118,73 @@ def nlp_library(
         file=sys.stderr,
         flush=True,
     )
-    directory.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    nlp = nlp or SymbolicNLP(problem, opts, form=form)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=".gen-", dir=directory))
     try:
+        # A private staging folder (removed on the way out, or by the compiler's watchdog if
+        # this process is killed): concurrent builds never see half-written files.
+        stage = make_stage(directory)
+    except OSError as exc:
+        raise BackendError(f"cannot create the NLP folder {str(directory)!r}: {exc.strerror}") from None
+    try:
+        t0 = time.perf_counter()
+        nlp = nlp or SymbolicNLP(problem, opts, form=form)
         cg = ca.CodeGenerator(f"{stem}.c")
         for fn in nlp.functions.values():
             cg.add(fn)
-        cg.generate(str(tmp_dir) + os.sep)
-        atomic_write_bytes(source, (tmp_dir / f"{stem}.c").read_bytes())
+        cg.generate(str(stage) + os.sep)
+        gen_s = time.perf_counter() - t0
+        meta = {
+            "hash": digest,
+            "formulation": formulation,
+            "casadi": ca.__version__,
+            "nlp_format": NLP_FORMAT,
+            "options": asdict(opts),
+            "problem": problem.describe(),
+            "compiled": False,
+            "generate_seconds": gen_s,
+            "source": source.name,
+        }
+        cmd = [
+            compiler,
+            "-shared",
+            "-fPIC",
+            *nlp_compiler_flags(opts),
+            "-o",
+            str(stage / library.name),
+            str(stage / source.name),
+            "-lm",
+        ]
+        t1 = time.perf_counter()
+        try:
+            # Under the cost compiler's watchdog: a killed process never leaves the compiler running.
+            proc = run_compiler(cmd, stage)
+        except OSError as exc:
+            raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
+        if proc.returncode != 0:
+            raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
+        NLP_COMPILE_COUNT += 1
+        meta.update(
+            {
+                "compiled": True,
+                "compiler": [
+                    compiler,
+                    "-shared",
+                    "-fPIC",
+                    *nlp_compiler_flags(opts),
+                    "-o",
+                    library.name,
+                    source.name,
+                    "-lm",
+                ],
+                "compile_seconds": time.perf_counter() - t1,
+                "library": library.name,
+            }
+        )
+        record_artifacts(meta, stage, (source.name, library.name))
+        # The metadata goes last: until it is replaced, readers see the old record and either
+        # the old files (still matching) or new ones (a mismatch: they rebuild).
+        for path in (source, library):
+            os.replace(stage / path.name, path)
+        write_json_atomic(meta_path, meta)
     finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    gen_s = time.perf_counter() - t0
-    meta = {
-        "hash": digest,
-        "formulation": formulation,
-        "casadi": ca.__version__,
-        "nlp_format": NLP_FORMAT,
-        "options": asdict(opts),
-        "problem": problem.describe(),
-        "compiled": False,
-        "generate_seconds": gen_s,
-        "source": source.name,
-    }
-    write_json_atomic(meta_path, meta)
-    tmp_lib = directory / f".{library.name}.{os.getpid()}.tmp"
-    cmd = [compiler, "-shared", "-fPIC", *nlp_compiler_flags(opts), "-o", str(tmp_lib), str(source), "-lm"]
-    t1 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError as exc:
-        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-    if proc.returncode != 0:
-        tmp_lib.unlink(missing_ok=True)
-        raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
-    os.replace(tmp_lib, library)
-    NLP_COMPILE_COUNT += 1
-    meta.update(
-        {"compiled": True, "compiler": cmd, "compile_seconds": time.perf_counter() - t1, "library": library.name}
-    )
-    record_artifacts(meta, directory, (source.name, library.name))
-    write_json_atomic(meta_path, meta)
+        shutil.rmtree(stage, ignore_errors=True)
     return {**meta, "library": str(library), "reused": False}

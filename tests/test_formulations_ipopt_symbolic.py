@@ -159,3 +159,26 @@ def test_generated_c_nlp_is_cached_and_agrees(tmp_path, capsys):
     interp = formulations.solve(problem, "ipopt-closed-form", starts=1, backend="casadi", check_backend="python")
     assert np.allclose(d1.theta, interp.theta, atol=1e-7)
     assert rel_diff([d1.margin, interp.margin]) <= 1e-9
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc to find the compiler")
+def test_kill_9_during_the_nlp_compile_kills_the_compiler_group_and_removes_the_stage(tmp_path):
+    """The NLP compile runs under the cost compiler's watchdog (a stand-in compiler given by ``CC``)."""
+    import stat
+    import textwrap
+
+    from test_cost_codegen_faults import _kill_parent_during_compile
+
+    stub = tmp_path / "stub-cc"
+    stub.write_text('#!/bin/sh\necho tmp > "$TMPDIR/cc1.s"; sleep 60 & sleep 60; wait\n')
+    stub.chmod(stub.stat().st_mode | stat.S_IXUSR)
+    folder = tmp_path / "nlp"
+    script = textwrap.dedent(f"""
+        import os
+        os.environ["CC"] = {str(stub)!r}
+        from casadi_codesign import Problem, load_payload
+        from casadi_codesign.formulations.nlp_library import nlp_library
+        nlp_library(Problem(load_payload("panel-a")[0], 2, clearance=0.0), out_dir={str(folder)!r})
+    """)
+    _kill_parent_during_compile(script, folder)
+    assert not list(folder.glob("libcodesign_nlp_*")) and not list(folder.glob("*.json"))
