@@ -102,33 +102,34 @@ class _Windows:
                 break
         return th
 
-    def draw(self, theta: np.ndarray, clearance: float = 0.0) -> np.ndarray | None:
-        """A uniform draw (rad, one layout) carried onto sampled angles where the layout is buildable.
+    def draw(self, thetas: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+        """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
 
         Module by module, the sampled angles where that module clears the payload and
         its centre is ``clearance`` (m) from the centres already placed are laid end to
         end, and the module's draw picks the one at the same fraction of ``2π``; so a
         uniform draw becomes a uniform choice over where each module can go, never an
         excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
-        window end).  ``None`` when some module has nowhere left to go.
+        window end).  Rows where some module has nowhere left to go are NaN.
         """
-        frac = np.mod(np.asarray(theta, dtype=float), 2 * np.pi) / (2 * np.pi)
+        frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
+        k, n = frac.shape
         feasible = np.flatnonzero(self.ok)
+        out = np.full((k, n), np.nan)
         if feasible.size == 0:
-            return None
+            return out
         if clearance > 0 and self._apart_for != clearance:
-            # Which feasible samples are ``clearance`` apart, once per clearance (feasible² booleans).
+            # Which feasible samples are ``clearance`` apart: once per clearance (feasible² booleans).
             c = self.centres[feasible]
-            self._apart = np.linalg.norm(c[:, None] - c[None], axis=-1) >= clearance
-            self._apart_for = clearance
-        allowed = np.ones(feasible.size, dtype=bool)
-        out = np.empty(frac.size)
-        for i, f in enumerate(frac):
-            idx = np.flatnonzero(allowed)
-            if idx.size == 0:
-                return None
-            j = idx[min(int(f * idx.size), idx.size - 1)]
-            out[i] = feasible[j] * self.step
+            d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
+            self._apart, self._apart_for = d2 >= clearance**2, clearance
+        allowed = np.ones((k, feasible.size), dtype=bool)
+        for i in range(n):
+            count = allowed.sum(axis=1)
+            pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
+            # Column of the (pick + 1)-th allowed sample of each row.
+            j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
+            out[:, i] = np.where(count > 0, feasible[j] * self.step, np.nan)
             if clearance > 0:
                 allowed &= self._apart[j]
         return out
@@ -168,6 +169,7 @@ def _screened_starts(
     first: np.ndarray,
     screen: int,
     score=None,
+    score_many=None,
 ) -> list[np.ndarray]:
     """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
 
@@ -175,8 +177,9 @@ def _screened_starts(
     fall decides which window combinations are searched.  Candidates are the seeded
     uniform draws of :mod:`formulations.starts` carried into the windows
     (:meth:`_Windows.draw`: uniform over the angles where a module clears the payload);
-    those whose modules are spaced apart are scored by the margin (``score(theta)``,
-    default the closed-form margin on the scipy path) and the best buildable ones not
+    those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
+    when given, else ``score(theta)``, default the closed-form margin on the scipy path)
+    and the best buildable ones not
     already taken (up to permutation) become the starts.  Without enough buildable
     candidates the plain draws fill up.
     """
@@ -191,17 +194,20 @@ def _screened_starts(
         def score(th):
             return problem.cost(th)[0]
 
+    placed = windows.draw(candidates, problem.clearance if problem.n_modules > 1 else 0.0)
+    placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
     scored = []
-    for cand in candidates:
-        th = windows.draw(cand, problem.clearance if problem.n_modules > 1 else 0.0)
-        if th is not None:
-            th = canonical_theta(th)
-            try:
-                m = float(score(th))
-            except CodesignError:
-                continue
-            if np.isfinite(m):
-                scored.append((m, th))
+    if len(placed):
+        if score_many is not None:
+            margins = np.asarray(score_many(placed), dtype=float)
+        else:
+            margins = np.full(len(placed), np.nan)
+            for c, th in enumerate(placed):
+                try:
+                    margins[c] = float(score(th))
+                except CodesignError:
+                    continue
+        scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
     scored.sort(key=lambda c: -c[0])
     for _, th in scored:
         if len(out) == starts:
@@ -214,6 +220,9 @@ def _screened_starts(
         out.append(cand)
     return out
 
+
+#: Relative margin difference within which two starts "agree" (the ``agree`` stopping rule).
+AGREE_RTOL = 1e-9
 
 #: A module angle within this distance (rad) of a cell bound is "at the kink".
 _AT_BOUND = 1e-7
@@ -280,6 +289,8 @@ class MultiStartSearch:
         #: Per start: whether its kink moves were reused from an earlier start (:meth:`descend`).
         self.polish_reused: list[bool] = []
         self._polished: dict[tuple, list] = {}
+        self._margins: dict[bytes, float] = {}
+        self._buildable: dict[bytes, bool] = {}
 
     def run(self, theta_start, cell_bounds, w_init=None, use=None):
         """One IPOPT solve from ``theta_start`` inside ``cell_bounds``: (status, iterations, w or None)."""
@@ -303,16 +314,29 @@ class MultiStartSearch:
         return status, iters, (w_opt if np.all(np.isfinite(w_opt)) else None)
 
     def margin_at(self, theta):
-        try:
-            return self.engine(theta).margin
-        except CodesignError:
-            return float("nan")
+        key = np.asarray(theta, dtype=float).tobytes()
+        if key not in self._margins:  # the same point is asked for by several checks of a start
+            try:
+                self._margins[key] = self.engine(theta).margin
+            except CodesignError:
+                self._margins[key] = float("nan")
+            if len(self._margins) > 256:
+                self._margins.pop(next(iter(self._margins)))
+        return self._margins[key]
+
+    def buildable(self, theta) -> bool:
+        key = np.asarray(theta, dtype=float).tobytes()
+        if key not in self._buildable:
+            self._buildable[key] = self.problem.buildable(theta)
+            if len(self._buildable) > 256:
+                self._buildable.pop(next(iter(self._buildable)))
+        return self._buildable[key]
 
     def acceptable(self, status, w_opt):
         return (
             w_opt is not None
             and status in SUCCESS_STATUSES
-            and self.problem.buildable(self.builder.theta_of(w_opt))
+            and self.buildable(self.builder.theta_of(w_opt))
             and np.isfinite(self.margin_at(self.builder.theta_of(w_opt)))
         )
 
@@ -461,17 +485,22 @@ class MultiStartSearch:
         return status, total_iters, w_opt, moves
 
     def search(
-        self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN
+        self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN, agree: int | None = None
     ) -> tuple[list[StartResult], list]:
-        """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed)."""
+        """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed).
+
+        With ``agree``, the starts stop once that many converged starts reached the best
+        margin so far (:data:`AGREE_RTOL`); :attr:`stopped_after` is then the number run.
+        """
+        self.stopped_after = None
         if theta0 is not None:
             # a user-given start: refuse values that look like degrees (any |θ| > 2π)
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
         # A builder may score candidates with its own (faster) margin; default the scipy path.
-        score = getattr(self.builder, "screen_score", None)
-        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen, score)
+        score_many = getattr(self.builder, "screen_scores", None)
+        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen, None, score_many)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points
@@ -526,7 +555,19 @@ class MultiStartSearch:
                 )
             )
             extras_per_start.append(info)
+            if agree is not None and len(results) < len(start_points) and self._agreed(results, agree):
+                self.stopped_after = len(results)
+                break
         return results, extras_per_start
+
+    @staticmethod
+    def _agreed(results: list[StartResult], agree: int) -> bool:
+        """Whether ``agree`` converged, buildable starts reached the best margin so far (1e-9 relative)."""
+        good = [r.margin for r in results if r.success and np.isfinite(r.margin)]
+        if len(good) < agree:
+            return False
+        best = max(good)
+        return sum(abs(m - best) <= AGREE_RTOL * abs(best) for m in good) >= agree
 
 
 def solve_starts(
@@ -542,6 +583,7 @@ def solve_starts(
     check_backend: str | None = "qp",
     builder_factory=None,
     screen: int = SCREEN,
+    agree: int | None = None,
 ) -> Design:
     """Multi-start IPOPT of formulation ``kind``; the options are those of the ``solve_*`` functions.
 
@@ -554,7 +596,11 @@ def solve_starts(
     t_start = time.perf_counter()
     search = MultiStartSearch(kind, problem, max_iter, ipopt_options, builder_factory)
     engine = search.engine
-    results, extras_per_start = search.search(starts, seed, theta0, progress, screen)
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
+    results, extras_per_start = search.search(starts, seed, theta0, progress, screen, agree)
 
     def feasible(r):
         return np.isfinite(r.margin) and problem.buildable(r.theta)
@@ -593,6 +639,12 @@ def solve_starts(
     wall = time.perf_counter() - t_start
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}
+    extras["starts_run"] = len(results)
+    if search.stopped_after is not None:
+        extras["stopping"] = (
+            f"stopped after {search.stopped_after} of {starts} starts: {agree} converged starts reached the "
+            f"best margin (agree={agree}; agree=None runs every start)"
+        )
     if extras_per_start[best_i] and "kkt_dual_bound" in extras_per_start[best_i]:
         extras["kkt_dual_bound"] = extras_per_start[best_i]["kkt_dual_bound"]
     return Design(

@@ -56,13 +56,14 @@ import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
-from casadi_codesign.errors import BackendError
+from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 
 from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
-from .symbolic_nlp import ROW_FORMS, SymbolicNLP, build_closed_form_nlp
+from .symbolic_nlp import HESSIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
     "CHECK_TOLERANCE",
+    "HESSIANS",
     "NLP_FORMAT",
     "PATHS",
     "ROW_FORMS",
@@ -91,6 +92,7 @@ class _Engine:
         self._tol = tolerance
         self.n_evaluations = 0
         self.fallbacks = 0
+        self._mapped = None
 
     def raw(self, theta) -> dict:
         out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
@@ -110,6 +112,28 @@ class _Engine:
             and vals["hover_residual"] <= 1e-8
             and np.isfinite(vals["margin"])
         )
+
+    def margins(self, thetas) -> np.ndarray:
+        """:meth:`__call__`'s margins of many layouts (K × N): the graph mapped over them, one call."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        k = thetas.shape[0]
+        if k == 0:
+            return np.zeros(0)
+        if self._mapped is None or self._mapped[0] != k:
+            self._mapped = (k, self._check.map(k))
+        out = self._mapped[1](np.column_stack([thetas, np.zeros(k)]).T, np.zeros((0, k)))
+        cols = [np.asarray(v.full()).ravel() for v in out]
+        names = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
+        margins = cols[0].copy()
+        self.n_evaluations += k
+        for c in range(k):
+            if not self.converged({nm: float(col[c]) for nm, col in zip(names, cols)}):
+                self.fallbacks += 1
+                try:
+                    margins[c] = self.problem.evaluate(thetas[c], backend="python").margin
+                except CodesignError:
+                    margins[c] = np.nan
+        return margins
 
     def __call__(self, theta):
         from types import SimpleNamespace
@@ -161,17 +185,30 @@ class _SymbolicBuilder:
     free_max_iter = 0
 
     def __init__(
-        self, problem, path: str, options: CodegenOptions | None, form: str, out_dir: str | Path | None = None
+        self,
+        problem,
+        path: str,
+        options: CodegenOptions | None,
+        form: str,
+        out_dir: str | Path | None = None,
+        hessian: str = "lbfgs",
     ):
         t0 = time.perf_counter()
+        if hessian not in HESSIANS:
+            raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
         self.problem = problem
         self.form = form
+        self.hessian = hessian
+        if hessian == "exact":
+            self.ipopt_defaults = {"hessian_approximation": "exact"}
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
         self.library_info = None
         self.path = path
         if path == "c":
             try:
-                self.library_info = nlp_library(problem, options=self.options, form=form, out_dir=out_dir)
+                self.library_info = nlp_library(
+                    problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian
+                )
             except BackendError as exc:
                 if "no C compiler" not in str(exc):
                     raise
@@ -188,7 +225,7 @@ class _SymbolicBuilder:
                 ) from exc
             self.nlp = None
         else:
-            self.nlp = SymbolicNLP(problem, self.options, form=form)
+            self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian)
             check, n_g = self.nlp.check, self.nlp.lbg.size
         self.n_g = n_g
         self.engine = _Engine(problem, check, self.options.tolerance)
@@ -201,9 +238,9 @@ class _SymbolicBuilder:
             lbw[n] = 0.0
         return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
 
-    def screen_score(self, theta) -> float:
-        """Margin of a start candidate from the NLP's own residual-checked graph (counted)."""
-        return self.engine(theta).margin
+    def screen_scores(self, thetas) -> np.ndarray:
+        """Margins of start candidates (K × N, rad) from the NLP's residual-checked graph, in one mapped call."""
+        return self.engine.margins(thetas)
 
     def make_solver(self, name: str, options: dict):
         if self.path == "c":
@@ -283,6 +320,7 @@ def solve(
     form: str = "sqrt",
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
+    hessian: str = "lbfgs",
     **options,
 ):
     """Multi-start IPOPT on the symbolic closed-form epigraph (module docstring).
@@ -300,6 +338,10 @@ def solve(
         Doubling shift and iteration counts (default: from the evenly spaced layout).
     out_dir : path, optional
         Directory of the generated NLP (default: the cache).
+    hessian : {"lbfgs", "exact"}
+        Hessian of the Lagrangian: IPOPT's L-BFGS approximation (default), or exact second
+        derivatives (implicit second-order sensitivities with two adjoint Lyapunov solves,
+        :mod:`.symbolic_nlp`; ``"sqrt"`` rows only), generated into the same library.
     **options
         As :func:`formulations.ipopt_epigraph.solve_closed_form` (``starts``, ``seed``,
         ``theta0``, ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -319,7 +361,7 @@ def solve(
     from .ipopt_starts import solve_starts
 
     path = "casadi" if backend == "casadi" else "c"
-    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
+    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian)
     t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
     with single_threaded_blas():
         design = solve_starts(
@@ -330,7 +372,7 @@ def solve(
     check["seconds"] = time.perf_counter() - t_check
     info = {
         "path": PATHS[builder.path],
-        "hessian": "L-BFGS (limited-memory)",
+        "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
         "derivatives": "implicit-function first derivatives in the graph",
         "row_form": form,
         "setup_seconds": builder.setup_seconds,

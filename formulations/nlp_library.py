@@ -49,7 +49,7 @@ def nlp_compiler_flags(options: CodegenOptions) -> tuple:
     return tuple("-O1" if f == "-O3" else f for f in options.compiler_flags)
 
 
-def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str) -> str:
+def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str, hessian: str = "lbfgs") -> str:
     import hashlib
 
     base = cg_build.problem_hash(problem, options)
@@ -60,6 +60,8 @@ def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str) -> s
         "nlp_format": NLP_FORMAT,
         "flags": nlp_compiler_flags(options),
     }
+    if hessian != "lbfgs":  # L-BFGS libraries keep the key they had before exact Hessians existed
+        key["hessian"] = hessian
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -76,6 +78,7 @@ def nlp_library(
     out_dir: str | Path | None = None,
     force: bool = False,
     nlp: SymbolicNLP | None = None,
+    hessian: str = "lbfgs",
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -83,7 +86,8 @@ def nlp_library(
     when ``out_dir`` (default ``cache_root()/<hash[:16]>``) holds a library with this hash
     → build the graph → ``nlpsol(...).generate_dependencies`` → compile → metadata.
     The returned dict has ``library`` (path), ``hash``, ``reused``, ``generate_seconds``,
-    ``compile_seconds``.
+    ``compile_seconds``.  ``hessian="exact"`` adds ``nlp_hess_l`` (the exact Hessian of the
+    Lagrangian, :data:`.symbolic_nlp.HESSIANS`) to the library, cached under its own key.
 
     Raises
     ------
@@ -92,9 +96,14 @@ def nlp_library(
     """
     global NLP_COMPILE_COUNT
     opts = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-    digest = _nlp_key(problem, opts, formulation, form)
+    digest = _nlp_key(problem, opts, formulation, form, hessian)
     directory = Path(out_dir) if out_dir is not None else cg_build.cache_root() / digest[:16]
-    stem = "codesign_nlp_" + formulation.replace("-", "_") + ("" if form == "sqrt" else f"_{form}")
+    stem = (
+        "codesign_nlp_"
+        + formulation.replace("-", "_")
+        + ("" if form == "sqrt" else f"_{form}")
+        + ("" if hessian == "lbfgs" else f"_{hessian}")
+    )
     library = directory / f"lib{stem}{cg_build._library_suffix()}"
     meta_path = directory / f"{stem}.json"
     source = directory / f"{stem}.c"
@@ -126,7 +135,7 @@ def nlp_library(
         raise BackendError(f"cannot create the NLP folder {str(directory)!r}: {exc.strerror}") from None
     try:
         t0 = time.perf_counter()
-        nlp = nlp or SymbolicNLP(problem, opts, form=form)
+        nlp = nlp or SymbolicNLP(problem, opts, form=form, hessian=hessian)
         cg = ca.CodeGenerator(f"{stem}.c")
         for fn in nlp.functions.values():
             cg.add(fn)
@@ -137,6 +146,7 @@ def nlp_library(
             "formulation": formulation,
             "casadi": ca.__version__,
             "nlp_format": NLP_FORMAT,
+            "hessian": hessian,
             "options": asdict(opts),
             "problem": problem.describe(),
             "compiled": False,

@@ -16,7 +16,11 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
-__all__ = ["ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp"]
+__all__ = ["HESSIANS", "ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp"]
+
+#: Hessians of the Lagrangian: IPOPT's L-BFGS approximation, or exact second derivatives
+#: (:func:`_exact_lagrangian_hessian`, ``nlp_hess_l`` in the generated NLP).
+HESSIANS = ("lbfgs", "exact")
 
 #: Forms of the margin rows: ``"sqrt"`` ``s − tσ ≥ 0`` (8N rows; σ > 0 whenever the
 #: disturbance reaches every rotor), ``"squared"`` ``s ≥ 0, s² − t²σ² ≥ 0`` (16N rows, no root).
@@ -53,6 +57,103 @@ def _front_with_jacobians(problem) -> ca.Function:
     return ca.Function("front_jac", [theta], [A, G, B, ubar, C, hover, *jacs])
 
 
+def _front_hessian(problem) -> ca.Function:
+    """``(θ, W_A, W_G, W_C, W_B, ν)`` → ``∇²_θ [⟨W_A, A⟩ + ⟨W_G, G⟩ + ⟨W_C, C⟩ + ⟨W_B, B⟩ + νᵀū]`` (SX).
+
+    The second derivatives of the model contracted with weight matrices, so that no
+    N × N array of 12 × 12 matrices is formed.
+    """
+    n = problem.n_modules
+    theta = ca.SX.sym("theta", n)
+    A, G, Bd, B, ubar, _ = cg_sym._problem_sx(problem)(theta)
+    C = ca.mtimes(Bd, Bd.T)
+    WA, WG, WC = (ca.SX.sym(f"w{c}", NX, NX) for c in "AGC")
+    WB = ca.SX.sym("wB", NX, 4 * n)
+    nu = ca.SX.sym("nu", 4 * n)
+    phi = ca.dot(WA, A) + ca.dot(WG, G) + ca.dot(WC, C) + ca.dot(WB, B) + ca.dot(nu, ubar)
+    return ca.Function("front_hess", [theta, WA, WG, WC, WB, nu], [ca.hessian(phi, theta)[0]])
+
+
+def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> ca.MX:
+    r"""Exact Hessian of ``λᵀ g`` in ``x = [θ; t]`` for the ``"sqrt"`` rows (class docstring).
+
+    With :math:`\mu_k` the sum and :math:`\nu_k` the difference of rotor k's two facet
+    multipliers and :math:`w_k = -t\mu_k / (2\sigma_k)`, the θθ block is
+    :math:`\sum\nu_k \bar u_{k,ij} + \sum w_k (\sigma_k^2)_{ij} + t\sum\mu_k(\sigma^2_k)_i
+    (\sigma^2_k)_j/(4\sigma_k^3)` plus the spacing rows'.  In
+    :math:`\sum_k w_k(\sigma_k^2)_{ij}` the second derivatives :math:`X_{ij}, S_{2,ij}` enter
+    linearly through :math:`\operatorname{tr}(W P_{ij})` (:math:`W = B\,\mathrm{diag}(w)B^T`), so
+    two adjoint Lyapunov equations (Smith series with the Cayley factors of the values),
+    :math:`A_f^T\Lambda + \Lambda A_f + XWX/r^4 = 0` and
+    :math:`A_f\Gamma + \Gamma A_f^T + V_X = 0`, replace the N(N+1)/2 pairs of second-order
+    solves; what remains are traces of first-order terms and the model's second derivatives
+    contracted with weights (:func:`_front_hessian`).  The θt entries are
+    :math:`-\sum_k\mu_k(\sigma_k^2)_i/(2\sigma_k)`, the tt entry zero.
+    """
+    n, m = problem.n_modules, z["m"]
+    X, S2, P, B, G, r4 = z["X"], z["S2"], z["P"], z["B"], z["G"], z["r4"]
+    E = np.zeros((2 * m, m))
+    E[np.arange(2 * m), np.repeat(np.arange(m), 2)] = 1.0
+    sign = np.tile([1.0, -1.0], m)[:, None]
+    lam_rows, lam_sp = lam_g[: 2 * m], lam_g[2 * m :]
+    mu = ca.mtimes(ca.DM(E).T, lam_rows)  # (4N) λ_lo + λ_hi
+    nu = ca.mtimes(ca.DM(E * sign).T, lam_rows)  # λ_lo − λ_hi
+    sigma = ca.sqrt(z["sigma2"])
+    w = -t * mu / (2 * sigma)
+    Bw = B * ca.repmat(w.T, NX, 1)
+    W = ca.mtimes(Bw, B.T)
+
+    def tr(a, b):  # tr(a b)
+        return ca.dot(a, b.T)
+
+    V_S = ca.mtimes(X, ca.mtimes(W, X)) / r4
+    Lam = _smith(k, z["Mg"], z["phis"], V_S, z["gamma"], transpose=True)
+    S2XW = ca.mtimes(S2, ca.mtimes(X, W))
+    S2LG = ca.mtimes(S2, ca.mtimes(Lam, G))
+    V_X = (S2XW + S2XW.T) / r4 - (S2LG + S2LG.T)
+    Gam = _smith(k, z["Mg"], z["phis"], V_X, z["gamma"], transpose=False)
+    LS2X = ca.mtimes(Lam, ca.mtimes(S2, X))
+    W_A = 2 * ca.mtimes(X, Gam) + 2 * ca.mtimes(Lam, S2)
+    W_G = -ca.mtimes(X, ca.mtimes(Gam, X)) - (LS2X + LS2X.T)
+    W_B = 2 * ca.mtimes(P, Bw)
+    H = _front_hessian(problem)(theta, W_A, W_G, Lam, W_B, nu)
+    if sp_sx.shape[0]:
+        lam_sx = ca.SX.sym("lam_sp", sp_sx.shape[0])
+        sp_h = ca.Function("spacing_hess", [th_sx, lam_sx], [ca.hessian(ca.dot(lam_sx, sp_sx), th_sx)[0]])
+        H = H + sp_h(theta, lam_sp)
+    first = z["first"]
+    dsig2 = z["dsig2"]  # (4N, N)
+    M = [dA - ca.mtimes(dG, X) for dA, _, dG, *_ in first]
+    GamX = [ca.mtimes(Gam, f[3]) for f in first]
+    LamAf = [ca.mtimes(Lam, f[4]) for f in first]
+    LamG = [ca.mtimes(Lam, f[2]) for f in first]
+    S2X = [ca.mtimes(S2, f[3]) for f in first]
+    WX = [ca.mtimes(W, f[3]) for f in first]
+    XS = [ca.mtimes(X, f[5]) for f in first]
+    WXS2 = [ca.mtimes(WX[i], S2) for i in range(n)]
+    PBw = [ca.mtimes(P, first[i][1]) for i in range(n)]
+    rows = []
+    for i in range(n):
+        dA_i, dB_i, dG_i, dX_i, dAf_i, dS_i, dP_i = first[i]
+        row = []
+        for j in range(n):
+            dA_j, dB_j, dG_j, dX_j, dAf_j, dS_j, dP_j = first[j]
+            t_r2 = 2 * tr(GamX[j], M[i]) + 2 * tr(GamX[i], M[j]) - 2 * tr(ca.mtimes(GamX[i], G), dX_j)
+            t_e = 2 * tr(LamAf[j], dS_i) + 2 * tr(LamAf[i], dS_j) - 2 * (tr(LamG[i], S2X[j].T) + tr(LamG[j], S2X[i].T))
+            t_p = 2 * (tr(WX[i], XS[j].T) + tr(WX[j], XS[i].T) + tr(WXS2[i], dX_j)) / r4
+            t_b = 2 * ca.dot(
+                w,
+                ca.sum1(dB_j * PBw[i]).T + ca.sum1(B * ca.mtimes(dP_j, dB_i)).T + ca.sum1(dB_j * ca.mtimes(dP_i, B)).T,
+            )
+            t_c = t * ca.dot(mu, dsig2[:, i] * dsig2[:, j] / (4 * sigma**3))
+            row.append(t_r2 + t_e + t_p + t_b + t_c)
+        rows.append(ca.horzcat(*row))
+    H = H + ca.vertcat(*rows)
+    H = (H + H.T) / 2
+    h_t = -ca.mtimes(dsig2.T, mu / (2 * sigma))  # (N)
+    return ca.vertcat(ca.horzcat(H, h_t), ca.horzcat(h_t.T, ca.MX(1, 1)))
+
+
 class SymbolicNLP:
     r"""The closed-form epigraph NLP of one problem as CasADi functions (module docstring).
 
@@ -83,7 +184,7 @@ class SymbolicNLP:
         The resolved doubling options (shift, iteration counts).
     """
 
-    def __init__(self, problem, options: CodegenOptions | None = None, form: str = "sqrt"):
+    def __init__(self, problem, options: CodegenOptions | None = None, form: str = "sqrt", hessian: str = "lbfgs"):
         from .ipopt_nlp import spacing_constraints as _spacing
 
         if form not in ROW_FORMS:
@@ -139,6 +240,7 @@ class SymbolicNLP:
         g = ca.vertcat(margin_rows, spacing)
         # Implicit first derivatives, one θ direction at a time (class docstring).
         dsig2 = []
+        first = []  # per direction: (dA, dB, dG, dX, dAf, dS2, dP) for the exact Hessian
         for i in range(n):
             dA = ca.reshape(JA[:, i], nx, nx)
             dB = ca.reshape(JB[:, i], nx, m)
@@ -154,6 +256,7 @@ class SymbolicNLP:
             T1 = k["mtm"](dX, S2X)
             dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
             dsig2.append(2 * ca.sum1(B * ca.mtimes(P, dB)).T + ca.sum1(B * ca.mtimes(dP, B)).T)
+            first.append((dA, dB, dG, dX, dAf, dS2, dP))
         dsig2 = ca.horzcat(*dsig2)  # (4N, N)
         E = np.zeros((2 * m, m))  # facet j -> rotor j // 2
         E[np.arange(2 * m), np.repeat(np.arange(m), 2)] = 1.0
@@ -187,6 +290,41 @@ class SymbolicNLP:
             ),
         }
         self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
+        if hessian not in HESSIANS:
+            raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
+        self.hessian = hessian
+        if hessian == "exact":
+            if form != "sqrt":
+                raise ParameterError('the exact Hessian is built for the row form "sqrt" only; use form="sqrt"')
+            phis_adj = phis[: max(opts.riccati_iterations, opts.lyapunov_iterations)]
+            H = _exact_lagrangian_hessian(
+                problem,
+                k,
+                th_sx,
+                sp_sx,
+                theta,
+                t,
+                lam_g,
+                dict(
+                    X=X,
+                    S2=S2,
+                    Af=Af,
+                    Mg=Mg,
+                    P=P,
+                    B=B,
+                    G=G,
+                    sigma2=sigma2,
+                    dsig2=dsig2,
+                    first=first,
+                    phis=phis_adj,
+                    gamma=gamma,
+                    r4=r4,
+                    m=m,
+                ),
+            )
+            self.functions["nlp_hess_l"] = ca.Function(
+                "nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
+            )
         sigma = ca.sqrt(ca.fmax(sigma2, 0))
         dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
         self.check = ca.Function(
@@ -214,6 +352,8 @@ class SymbolicNLP:
         nlp = {"x": x, "f": fns["nlp_f"](x, ca.DM(0, 1)), "g": fns["nlp_g"](x, ca.DM(0, 1))}
         opts = dict(options)
         opts.update({"jac_g": fns["nlp_jac_g"], "grad_f": fns["nlp_grad_f"]})
+        if "nlp_hess_l" in fns:
+            opts["hess_lag"] = fns["nlp_hess_l"]
         return ca.nlpsol(name, "ipopt", nlp, opts)
 
 

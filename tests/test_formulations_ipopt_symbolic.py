@@ -12,6 +12,7 @@ from test_vehicle_keepout import as_json, assert_buildable_from_json
 from casadi_codesign import Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE as SPACING_TOL
 from casadi_codesign.cost.codegen import CodegenOptions
+from casadi_codesign.errors import ParameterError
 from casadi_codesign.formulations import ipopt_symbolic, nlp_library
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
 from casadi_codesign.vehicle.keepout import disk_centres, disk_radii, edge_distances
@@ -43,6 +44,44 @@ def test_constraint_jacobian_matches_finite_differences(form):
     lam = np.random.default_rng(0).normal(size=g.size)
     grad = nlp.functions["nlp_grad"](x, [], 1.0, lam)[2].full().ravel()
     assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["panel-c", "panel-a"])
+def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradient(name):
+    """``nlp_hess_l`` (implicit second derivatives, adjoint Lyapunov solves) against central
+    differences of ``nlp_grad``, whose Jacobian is itself checked against differences of ``g``."""
+    payload, n = load_payload(name)
+    problem = Problem(payload, n)  # panel-a: spacing and payload keep-out rows in the Lagrangian too
+    nlp = ipopt_symbolic.SymbolicNLP(problem, hessian="exact")
+    rng = np.random.default_rng(3)
+    theta = problem.evenly_spaced() + rng.normal(0.0, 0.05, n)
+    assert away_from_vertices(payload, theta, gap=1e-2)
+    x = np.r_[theta, 0.2]
+    lam = rng.uniform(0.1, 1.0, nlp.lbg.size)
+    upper = nlp.functions["nlp_hess_l"](x, [], 1.0, lam).full()
+    assert np.array_equal(upper, np.triu(upper))
+    hess = upper + np.triu(upper, 1).T
+
+    def grad(z):
+        return nlp.functions["nlp_grad"](z, [], 1.0, lam)[2].full().ravel()
+
+    h = 1e-5
+    fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in np.eye(x.size)])
+    assert np.abs(hess - fd).max() <= 1e-6 * np.abs(fd).max()
+    assert np.abs(fd).max() > 1.0  # the check is not on a vanishing Hessian
+
+
+def test_exact_hessian_reaches_the_lbfgs_optimum():
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    kw = {"starts": 1, "seed": 0, "backend": "casadi", "check_backend": "python"}
+    exact = formulations.solve(problem, "ipopt-closed-form", hessian="exact", **kw)
+    lbfgs = formulations.solve(problem, "ipopt-closed-form", **kw)
+    assert exact.extras["hessian"].startswith("exact") and lbfgs.extras["hessian"].startswith("L-BFGS")
+    assert exact.status == "ok" and exact.extras["fixed_iteration_check"]["ok"]
+    assert rel_diff([exact.margin, lbfgs.margin]) <= MARGIN_RTOL
+    with pytest.raises(ParameterError, match="hessian must be one of"):
+        formulations.solve(problem, "ipopt-closed-form", hessian="newton", **kw)
 
 
 def test_keepout_rows_are_in_the_nlp_and_match_an_independent_distance():
