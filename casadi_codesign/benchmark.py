@@ -172,6 +172,8 @@ def run_benchmark(
                 if bar is not None:
                     bar.set_postfix_str(f"{name} {b}")
                 report["optimization"].append(_optimize_row(problem, name, b, seed))
+                for variant in VARIANTS.get(name, ()):
+                    report["optimization"].append(_optimize_row(problem, name, b, seed, **variant))
         if bar is not None:
             bar.update()
     if bar is not None:
@@ -213,17 +215,21 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
     return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
 
 
-def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
+#: Further rows of a formulation with non-default options (measured next to the default row).
+VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},)}
+
+
+def _optimize_row(problem, formulation: str, backend: str, seed: int, **options) -> dict:
     from . import formulations
     from .cost.codegen import runtime as codegen
 
     row = {"formulation": formulation, "backend": backend, "payload": problem.payload.name,
-           "modules": problem.n_modules, "starts": 16}
+           "modules": problem.n_modules, "starts": 16, "options": options}
     cc = codegen.compiled_cost(problem, backend) if backend in ("c", "casadi") else None
     before = cc.fallbacks if cc else 0
     t0 = time.perf_counter()
     try:
-        design = formulations.solve(problem, formulation, starts=16, seed=seed, backend=backend)
+        design = formulations.solve(problem, formulation, starts=16, seed=seed, backend=backend, **options)
     except (CodesignError, TypeError) as exc:
         row.update({"status": "error", "message": str(exc)})
         return row
@@ -238,6 +244,8 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int) -> dict:
         "theta": design.theta.tolist(),
         "fallbacks": (cc.fallbacks - before) if cc else None,
         "path": formulations.path_of(design),
+        "starts_run": design.extras.get("starts_run", len(design.starts)),
+        "hessian": design.extras.get("hessian"),
     })
     if "fixed_iteration_check" in design.extras:
         chk = design.extras["fixed_iteration_check"]
@@ -299,7 +307,8 @@ def evaluate_targets(report: dict) -> list[dict]:
               "value": rows[0]["optimizer_seconds"] if rows else None, "threshold": 1.0, "below": True})
     ref = report.get("optimization_reference", {}).get("python_seconds_per_evaluation")
     done = [r for r in report["optimization"] if "optimizer_seconds" in r and r.get("status", "").startswith("ok")]
-    sym = [r for r in done if r["formulation"] == "ipopt-closed-form" and r.get("path") == "generated C"]
+    sym = [r for r in done if r["formulation"] == "ipopt-closed-form" and r.get("path") == "generated C"
+           and not r.get("options")]
     t.append({"target": "panel-a, 16 starts, ipopt-closed-form on generated C: optimizer time in single scipy "
                         "evaluations at most 150",
               "value": sym[0]["optimizer_seconds"] / ref if sym and ref else None, "threshold": 150.0,
@@ -370,8 +379,11 @@ def markdown(report: dict) -> str:
                 lines.append(f"| {r['formulation']} | {r['backend']} | | {r.get('status')}: {r.get('message', '')} "
                              "| | | | | |")
                 continue
+            label = r["formulation"] + "".join(f", {k}={v}" for k, v in (r.get("options") or {}).items())
+            if r.get("starts_run") is not None and r["starts_run"] < r["starts"]:
+                label += f" ({r['starts_run']} of {r['starts']} starts run)"
             lines.append(
-                f"| {r['formulation']} | {r['backend']} | {r.get('path', '')} | {r['optimizer_seconds']:.2f} s "
+                f"| {label} | {r['backend']} | {r.get('path', '')} | {r['optimizer_seconds']:.2f} s "
                 f"| {r['wall_time']:.2f} s "
                 f"| {r['evaluations']} | {_fmt_seconds(r['seconds_per_evaluation'])} | {r['best_margin']:.6f} "
                 f"| {r['fallbacks'] if r['fallbacks'] is not None else '–'} |")

@@ -108,8 +108,8 @@ Kinks
 
 Multi-start and status
     Start 0 is the evenly spaced layout (or ``theta0``); every further start is the
-    best of ``screen`` (24) seeded uniform draws moved into the keep-out windows and
-    scored by the margin: a local search stays in the windows of its start, so the
+    best of ``screen`` (24) seeded uniform draws carried onto the angles where each
+    module clears the payload and the modules already placed, scored by the margin: a local search stays in the windows of its start, so the
     starts choose which window combinations are searched.  Every start's IPOPT
     ``return_status`` is recorded; only ``Solve_Succeeded`` /
     ``Solved_To_Acceptable_Level`` starts count.  When none converges, the best

@@ -5,7 +5,11 @@ KKT point, the same NLP boxed in the result's smooth cell (each module's angle b
 two outline vertices seen from ``O``) and moves into neighbouring cells while they
 improve the margin.  Infeasible starts of ``ipopt-kkt`` are first repaired to a nearby
 hover-feasible layout.  Every angle stays in the keep-out window of its start
-(:class:`_Windows`), and random starts are screened by margin (:func:`_screened_starts`).
+(:class:`_Windows`), and random starts are drawn where the layout is buildable and
+screened by margin (:func:`_screened_starts`).  A builder may skip the free phase
+(``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
+start's did reuses that start's kink moves (the same deterministic computation); with
+``agree`` the search stops once that many converged starts reached the best margin.
 :func:`solve_starts` runs every start and returns the best converged, buildable layout
 as a :class:`~casadi_codesign.cost.Design`.
 """
@@ -632,6 +636,8 @@ def solve_starts(
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":
         status = f"ok ({best.message})"
+    if search.stopped_after is not None and status.startswith("ok"):
+        status += f" (stopped after {search.stopped_after} of {starts} starts: {agree} reached the best margin)"
     ipopt_max_iter = nlp_options(max_iter, ipopt_options, search.builder.ipopt_defaults)["ipopt"]["max_iter"]
     budget = budget_status(results, best, f"max_iter={ipopt_max_iter}")
     if budget:

@@ -32,8 +32,20 @@ Derivatives
     equation: per direction θ_i two linear Smith series with the Cayley factors already
     formed, so no derivative is taken through a doubling step; it is exact to the
     doubling's truncation error (the same as the values', checked by residuals).  The
-    Hessian is approximated by IPOPT's L-BFGS: an exact Hessian needs second-order
-    sensitivities (N² pairs of Lyapunov solves) and is not built.
+    Hessian of the Lagrangian is IPOPT's L-BFGS approximation (default) or, with
+    ``hessian="exact"``, exact second derivatives (:mod:`.symbolic_nlp`: two adjoint
+    Lyapunov solves instead of N(N+1)/2 second-order pairs), generated into the library
+    as ``nlp_hess_l``.  Measured on panel-a, 16 starts, every start run: 242 IPOPT
+    iterations against 330, the same optimizer time (each iteration evaluates the Hessian),
+    and a library that takes about 4× longer to build; so L-BFGS is the default.
+
+Multi-start
+    As the callback formulations (:mod:`.ipopt_starts`), with two differences: no free
+    phase (each start is solved boxed in its smooth cell and keep-out windows, then moved
+    across kinks; a free L-BFGS solve cycles at panel-a's corner optimum until ``max_iter``),
+    and the search stops once :data:`AGREE` converged starts reached the best margin
+    (``agree=None`` runs every start; the status names a stop).  Candidates are screened
+    with the NLP's own check function mapped over all of them in one call.
 
 Fixed iterations, checked
     The doubling iteration counts come from the evenly spaced layout
@@ -62,6 +74,7 @@ from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
 from .symbolic_nlp import HESSIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
+    "AGREE",
     "CHECK_TOLERANCE",
     "HESSIANS",
     "NLP_FORMAT",
@@ -73,6 +86,12 @@ __all__ = [
     "nlp_library",
     "solve",
 ]
+
+#: Default of ``agree`` (:func:`solve`): the search stops once this many converged starts reached
+#: the best margin.  Starts come best-screened first and every one is boxed in its keep-out
+#: windows, so on the presets the first starts already hold the optimum (panel-a, 16 starts:
+#: 4 run, 105 IPOPT iterations against 330 for all 16, same optimum; panel-c: 5 run).
+AGREE = 4
 
 #: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
 CHECK_TOLERANCE = 1e-6
@@ -321,6 +340,7 @@ def solve(
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
     hessian: str = "lbfgs",
+    agree: int | None = AGREE,
     **options,
 ):
     """Multi-start IPOPT on the symbolic closed-form epigraph (module docstring).
@@ -342,6 +362,10 @@ def solve(
         Hessian of the Lagrangian: IPOPT's L-BFGS approximation (default), or exact second
         derivatives (implicit second-order sensitivities with two adjoint Lyapunov solves,
         :mod:`.symbolic_nlp`; ``"sqrt"`` rows only), generated into the same library.
+    agree : int or None
+        Stop the multi-start search once this many converged starts reached the best
+        margin so far (1e-9 relative; default :data:`AGREE`); ``None`` runs every start.
+        The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
     **options
         As :func:`formulations.ipopt_epigraph.solve_closed_form` (``starts``, ``seed``,
         ``theta0``, ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -365,7 +389,7 @@ def solve(
     t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
     with single_threaded_blas():
         design = solve_starts(
-            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, **options
+            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
         )
     t_check = time.perf_counter()
     check = _fixed_iteration_check(problem, builder, design)

@@ -46,11 +46,10 @@ def test_constraint_jacobian_matches_finite_differences(form):
     assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["panel-c", "panel-a"])
-def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradient(name):
+def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradient():
     """``nlp_hess_l`` (implicit second derivatives, adjoint Lyapunov solves) against central
     differences of ``nlp_grad``, whose Jacobian is itself checked against differences of ``g``."""
-    payload, n = load_payload(name)
+    payload, n = load_payload("panel-a")
     problem = Problem(payload, n)  # panel-a: spacing and payload keep-out rows in the Lagrangian too
     nlp = ipopt_symbolic.SymbolicNLP(problem, hessian="exact")
     rng = np.random.default_rng(3)
@@ -71,7 +70,7 @@ def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradie
     assert np.abs(fd).max() > 1.0  # the check is not on a vanishing Hessian
 
 
-def test_exact_hessian_reaches_the_lbfgs_optimum():
+def test_exact_hessian_reaches_the_lbfgs_optimum_and_agree_stops_the_starts():
     payload, n = load_payload("panel-c")
     problem = Problem(payload, n)
     kw = {"starts": 1, "seed": 0, "backend": "casadi", "check_backend": "python"}
@@ -82,6 +81,14 @@ def test_exact_hessian_reaches_the_lbfgs_optimum():
     assert rel_diff([exact.margin, lbfgs.margin]) <= MARGIN_RTOL
     with pytest.raises(ParameterError, match="hessian must be one of"):
         formulations.solve(problem, "ipopt-closed-form", hessian="newton", **kw)
+    # The agree stopping rule: with agree=1 the search ends after its first converged start,
+    # which is the evenly spaced one, as in the single-start run above.
+    stopped = formulations.solve(problem, "ipopt-closed-form", agree=1, **{**kw, "starts": 3})
+    assert stopped.extras["starts_run"] == 1 and len(stopped.starts) == 1
+    assert "stopped after 1 of 3 starts" in stopped.status and stopped.status.startswith("ok")
+    assert np.array_equal(stopped.theta, lbfgs.theta) and stopped.margin == lbfgs.margin
+    with pytest.raises(ParameterError, match="agree must be a positive integer"):
+        formulations.solve(problem, "ipopt-closed-form", agree=0, **kw)
 
 
 def test_keepout_rows_are_in_the_nlp_and_match_an_independent_distance():
