@@ -467,7 +467,8 @@ class MultiStartSearch:
         cb = _intersect(np.array([self.cells.bounds(t) for t in theta]), window)
         st, it, w_cell = self.run(theta, cb, w_free)
         total_iters += it
-        candidates = [(status, w_free)]
+        # Without a free phase the boxed solve's outcome is the start's (its status when it fails).
+        candidates = [(status, w_free)] if free_solver is not None else [(st, w_cell)]
         moves = 0
         if self.acceptable(st, w_cell):
             candidates.append((st, w_cell))

@@ -215,6 +215,8 @@ class _SymbolicBuilder:
         t0 = time.perf_counter()
         if hessian not in HESSIANS:
             raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
+        if hessian == "exact" and form != "sqrt":
+            raise ParameterError('the exact Hessian is built for the row form "sqrt" only; use form="sqrt"')
         self.problem = problem
         self.form = form
         self.hessian = hessian
