@@ -228,3 +228,13 @@ def test_kill_9_during_the_nlp_compile_kills_the_compiler_group_and_removes_the_
     """)
     _kill_parent_during_compile(script, folder)
     assert not list(folder.glob("libcodesign_nlp_*")) and not list(folder.glob("*.json"))
+
+
+def test_cli_hessian_option_is_refused_for_other_formulations(capsys):
+    from casadi_codesign.cli import main
+
+    assert main(["optimize", "--formulation", "nelder-mead", "--hessian", "exact", "--no-plot", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--hessian applies to ipopt-closed-form only" in err and "Traceback" not in err
+    assert main(["optimize", "--robust", "--hessian", "exact", "--no-plot", "--quiet"]) == 2
+    assert "Traceback" not in capsys.readouterr().err

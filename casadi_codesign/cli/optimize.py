@@ -53,6 +53,13 @@ def register(sub) -> None:
         "so in its status",
     )
     s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
+    s.add_argument(
+        "--hessian",
+        choices=("lbfgs", "exact"),
+        default=None,
+        help="Hessian of the Lagrangian for ipopt-closed-form: IPOPT's L-BFGS approximation (default) or "
+        "exact second derivatives (its generated NLP takes longer to build)",
+    )
     add_backend_option(s)
     o = p.add_argument_group("output")
     o.add_argument(
@@ -72,6 +79,15 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_optimize)
 
 
+def _hessian_option(args) -> dict:
+    """``{"hessian": ...}`` for ipopt-closed-form when ``--hessian`` is given; refused for others."""
+    if args.hessian is None:
+        return {}
+    if args.formulation != "ipopt-closed-form":
+        raise ParameterError(f"--hessian applies to ipopt-closed-form only, not {args.formulation}; drop --hessian")
+    return {"hessian": args.hessian}
+
+
 def cmd_optimize(args) -> int:
     from .. import formulations
     from ..files import write_json_atomic
@@ -82,6 +98,8 @@ def cmd_optimize(args) -> int:
         check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
     if args.robust:
+        if args.hessian is not None:
+            raise ParameterError("--hessian applies to ipopt-closed-form, not to --robust; drop --hessian")
         args.formulation = args.formulation or "nelder-mead"
         return cmd_optimize_robust(args, problem)
     args.formulation = args.formulation or formulations.DEFAULT
@@ -98,6 +116,7 @@ def cmd_optimize(args) -> int:
         backend=args.backend,
         progress=not args.quiet,
         **budget,
+        **_hessian_option(args),
     )
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
