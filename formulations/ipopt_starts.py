@@ -16,6 +16,7 @@ as a :class:`~casadi_codesign.cost.Design`.
 
 from __future__ import annotations
 
+import json
 import time
 import warnings
 
@@ -156,6 +157,20 @@ class _Windows:
         return out
 
 
+#: Keep-out windows of recent problems, by :meth:`Problem.describe` (sampling them is a
+#: pipeline-free but not negligible pass over 3600 angles; repeated solves reuse it).
+_WINDOWS: dict[str, _Windows] = {}
+
+
+def _windows_of(problem: Problem) -> _Windows:
+    key = json.dumps(problem.describe(), sort_keys=True, default=str)
+    if key not in _WINDOWS:
+        if len(_WINDOWS) >= 8:
+            _WINDOWS.pop(next(iter(_WINDOWS)))
+        _WINDOWS[key] = _Windows(problem)
+    return _WINDOWS[key]
+
+
 def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise intersection of interval arrays (n, 2)."""
     return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
@@ -262,7 +277,7 @@ class MultiStartSearch:
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
         self.cells = _Cells(problem)
-        self.windows = _Windows(problem)
+        self.windows = _windows_of(problem)
 
         self.free_solvers = [self.solver]
         free_cap = getattr(self.builder, "free_max_iter", None)
