@@ -386,6 +386,10 @@ def solve(
     from .ipopt_epigraph import solve_closed_form
     from .ipopt_starts import solve_starts
 
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
     path = "casadi" if backend == "casadi" else "c"
     builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian)
     t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
