@@ -37,7 +37,8 @@ Derivatives
     Lyapunov solves instead of N(N+1)/2 second-order pairs), generated into the library
     as ``nlp_hess_l``.  Measured on panel-a, 16 starts, every start run: 242 IPOPT
     iterations against 330, the same optimizer time (each iteration evaluates the Hessian),
-    and a library that takes about 4× longer to build; so L-BFGS is the default.
+    and a library twice the size that takes about 2.5× longer to compile (81 s against 34 s
+    on a loaded 2-core machine); so L-BFGS is the default.
 
 Multi-start
     As the callback formulations (:mod:`.ipopt_starts`), with two differences: no free
