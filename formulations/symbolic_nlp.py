@@ -1,4 +1,4 @@
-r"""The closed-form epigraph NLP of ``ipopt-closed-form`` as CasADi functions (values and exact Jacobian).
+r"""The closed-form epigraph NLP of ``ipopt-closed-form`` as CasADi functions (values, exact Jacobian and Hessian).
 
 See :mod:`.ipopt_symbolic` for the formulation; :class:`SymbolicNLP` for the maths.
 """
@@ -173,8 +173,10 @@ class SymbolicNLP:
     Attributes
     ----------
     functions : dict of casadi.Function
-        ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_grad`` with the
-        signatures ``nlpsol`` loads from a generated library; ``x = [θ (N, rad); t]``.
+        ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_grad`` (and with
+        ``hessian="exact"`` ``nlp_hess_l``, the upper triangle of the Hessian of the
+        Lagrangian, :func:`_exact_lagrangian_hessian`) with the signatures ``nlpsol``
+        loads from a generated library; ``x = [θ (N, rad); t]``.
     check : casadi.Function
         ``(x, p)`` → margin, care_residual, lyapunov_residual, stability_defect, hover_residual.
     lbg, ubg : numpy.ndarray
