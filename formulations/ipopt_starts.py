@@ -8,7 +8,10 @@ hover-feasible layout.  Every angle stays in the keep-out window of its start
 (:class:`_Windows`), and random starts are drawn where the layout is buildable and
 screened by margin (:func:`_screened_starts`).  A builder may skip the free phase
 (``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
-start's did reuses that start's kink moves (the same deterministic computation); with
+start's did reuses that start's kink moves (the same deterministic computation), and a
+kink move is skipped when the point stays first-order optimal across the kink (the
+one-sided Lagrangian derivative, with the multipliers of the solve, points out of the
+neighbouring cell; builders with ``lagrangian_gradient``); with
 ``agree`` the search stops once that many converged starts reached the best margin.
 :func:`solve_starts` runs every start and returns the best converged, buildable layout
 as a :class:`~casadi_codesign.cost.Design`.
@@ -245,6 +248,9 @@ AGREE_RTOL = 1e-9
 
 #: A module angle within this distance (rad) of a cell bound is "at the kink".
 _AT_BOUND = 1e-7
+#: Least one-sided Lagrangian derivative (objective units per rad) that certifies a kink
+#: move cannot improve to first order (:meth:`MultiStartSearch._stays_kkt`).
+_KKT_MARGIN = 1e-7
 #: Relative improvement that accepts a move into a neighbouring cell.
 _MOVE_GAIN = 1e-10
 
@@ -309,6 +315,9 @@ class MultiStartSearch:
         self.polish_reused: list[bool] = []
         self._polished: dict[tuple, list] = {}
         self._margins: dict[bytes, float] = {}
+        self._multipliers = None  # (w bytes, lam_g) of the last solve
+        #: Kink moves skipped because the point stays first-order optimal across the kink.
+        self.moves_certified = 0
         self._buildable: dict[bytes, bool] = {}
 
     def run(self, theta_start, cell_bounds, w_init=None, use=None):
@@ -330,7 +339,27 @@ class MultiStartSearch:
         stats = use.stats()
         status, iters = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0))
         w_opt = sol["x"].full().ravel()
+        if np.all(np.isfinite(w_opt)):
+            self._multipliers = (w_opt.tobytes(), sol["lam_g"].full().ravel())
         return status, iters, (w_opt if np.all(np.isfinite(w_opt)) else None)
+
+    def _stays_kkt(self, w_opt, i: int, side: int, trial_theta) -> bool:
+        """Whether ``w_opt`` with module ``i`` moved across its kink is still a KKT point there.
+
+        In the neighbouring cell module ``i`` sits on the new cell's bound (lower for
+        ``side=+1``); the other angles' derivatives do not change across module ``i``'s
+        kink, so with the multipliers of the solve that found ``w_opt`` the point stays
+        first-order optimal iff the Lagrangian's one-sided derivative in θ_i, taken in the
+        neighbouring cell, does not point into it (``side · ∂L/∂θ_i > 0``, beyond
+        :data:`_KKT_MARGIN`).  Builders without ``lagrangian_gradient`` always re-solve.
+        """
+        grad_of = getattr(self.builder, "lagrangian_gradient", None)
+        if grad_of is None or self._multipliers is None or self._multipliers[0] != w_opt.tobytes():
+            return False
+        w = w_opt.copy()
+        w[: self.n] = trial_theta
+        grad = grad_of(w, self._multipliers[1])
+        return bool(side * grad[i] > _KKT_MARGIN)
 
     def margin_at(self, theta):
         key = np.asarray(theta, dtype=float).tobytes()
@@ -444,7 +473,12 @@ class MultiStartSearch:
                     trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
                     if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
                         continue  # the neighbouring cell is outside this module's keep-out window
+                    if self._stays_kkt(w_opt, i, side, trial_theta):
+                        self.moves_certified += 1
+                        continue  # first-order optimal in the neighbouring cell too: no move
+                    lam_here = self._multipliers
                     st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
+                    lam_try, self._multipliers = self._multipliers, lam_here  # next trials start from w_opt
                     total_iters += it
                     moves += 1
                     if not self.acceptable(st, w_try):
@@ -452,6 +486,7 @@ class MultiStartSearch:
                     m_try = self.margin_at(self.builder.theta_of(w_try))
                     if m_try > best_m + _MOVE_GAIN * abs(best_m):
                         w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
+                        self._multipliers = lam_try
                         found.append((st, w_try))
                         break
                 if improved:
@@ -662,6 +697,7 @@ def solve_starts(
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}
     extras["starts_run"] = len(results)
+    extras["kink_moves_certified"] = search.moves_certified
     if search.stopped_after is not None:
         extras["stopping"] = (
             f"stopped after {search.stopped_after} of {starts} starts: {agree} converged starts reached the "

@@ -35,8 +35,9 @@ Derivatives
     Hessian of the Lagrangian is IPOPT's L-BFGS approximation (default) or, with
     ``hessian="exact"``, exact second derivatives (:mod:`.symbolic_nlp`: two adjoint
     Lyapunov solves instead of N(N+1)/2 second-order pairs), generated into the library
-    as ``nlp_hess_l``.  Measured on panel-a, 16 starts, every start run: 242 IPOPT
-    iterations against 330, the same optimizer time (each iteration evaluates the Hessian),
+    as ``nlp_hess_l``.  Measured on panel-a, 16 starts, every start run: 140 IPOPT
+    iterations against 202 (32 against 41 with the default stop), the same optimizer time
+    within 10 % (each iteration evaluates the Hessian),
     and a library twice the size that takes about 2.5× longer to compile (81 s against 34 s
     on a loaded 2-core machine); so L-BFGS is the default.
 
@@ -46,7 +47,11 @@ Multi-start
     across kinks; a free L-BFGS solve cycles at panel-a's corner optimum until ``max_iter``),
     and the search stops once :data:`AGREE` converged starts reached the best margin
     (``agree=None`` runs every start; the status names a stop).  Candidates are screened
-    with the NLP's own check function mapped over all of them in one call.
+    with the NLP's own check function mapped over all of them in one call, and a kink move
+    is skipped when the NLP's Lagrangian gradient (``nlp_grad``, the solve's multipliers)
+    certifies that the point stays first-order optimal in the neighbouring cell
+    (``extras["kink_moves_certified"]``).  Panel-a, 16 starts: 41 IPOPT iterations with the
+    default stop, 202 with every start run (1,600 with the earlier capped free phase).
 
 Fixed iterations, checked
     The doubling iteration counts come from the evenly spaced layout
@@ -91,7 +96,7 @@ __all__ = [
 #: Default of ``agree`` (:func:`solve`): the search stops once this many converged starts reached
 #: the best margin.  Starts come best-screened first and every one is boxed in its keep-out
 #: windows, so on the presets the first starts already hold the optimum (panel-a, 16 starts:
-#: 4 run, 105 IPOPT iterations against 330 for all 16, same optimum; panel-c: 5 run).
+#: 4 run, 41 IPOPT iterations against 202 for all 16, same optimum; panel-c: 5 run).
 AGREE = 4
 
 #: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
@@ -201,7 +206,8 @@ class _SymbolicBuilder:
     #: its smooth cell and keep-out window, then moved across kinks while that improves the
     #: margin.  Panel-a's optimum sits on the outline's corners, where a free L-BFGS solve
     #: cycles until ``max_iter`` (16 starts: 1,600 iterations with a 60-iteration cap,
-    #: 330 without a free phase; same optimum on panel-a, -b, -c).
+    #: 330 without a free phase, both before the kink-move certificate; same optimum on
+    #: panel-a, -b, -c).
     free_max_iter = 0
 
     def __init__(
@@ -250,6 +256,7 @@ class _SymbolicBuilder:
             self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian)
             check, n_g = self.nlp.check, self.nlp.lbg.size
         self.n_g = n_g
+        self._grad = None
         self.engine = _Engine(problem, check, self.options.tolerance)
         self.setup_seconds = time.perf_counter() - t0
 
@@ -259,6 +266,14 @@ class _SymbolicBuilder:
         if self.form == "squared":
             lbw[n] = 0.0
         return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
+
+    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
+        """``∇f + Jᵀλ_g`` at ``w`` (the NLP's ``nlp_grad``; CasADi's sign convention of ``lam_g``)."""
+        if self._grad is None:
+            lib = self.library_info["library"] if self.path == "c" else None
+            self._grad = ca.external("nlp_grad", lib) if lib else self.nlp.functions["nlp_grad"]
+        self.engine.n_evaluations += 1
+        return self._grad(w, np.zeros(0), 1.0, lam_g)[2].full().ravel()
 
     def screen_scores(self, thetas) -> np.ndarray:
         """Margins of start candidates (K × N, rad) from the NLP's residual-checked graph, in one mapped call."""
