@@ -5,13 +5,21 @@ KKT point, the same NLP boxed in the result's smooth cell (each module's angle b
 two outline vertices seen from ``O``) and moves into neighbouring cells while they
 improve the margin.  Infeasible starts of the ``ipopt-kkt`` formulations are first repaired to a nearby
 hover-feasible layout.  Every angle stays in the keep-out window of its start
-(:class:`_Windows`), and random starts are screened by margin (:func:`_screened_starts`).
+(:class:`_Windows`), and random starts are drawn where the layout is buildable and
+screened by margin (:func:`_screened_starts`).  A builder may skip the free phase
+(``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
+start's did reuses that start's kink moves (the same deterministic computation), and a
+kink move is skipped when the point stays first-order optimal across the kink (the
+one-sided Lagrangian derivative, with the multipliers of the solve, points out of the
+neighbouring cell; builders with ``lagrangian_gradient``); with
+``agree`` the search stops once that many converged starts reached the best margin.
 :func:`solve_starts` runs every start and returns the best converged, buildable layout
 as a :class:`~casadi_codesign.cost.Design`.
 """
 
 from __future__ import annotations
 
+import json
 import time
 import warnings
 
@@ -26,7 +34,7 @@ from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
-from .starts import draw_starts, screened_starts
+from .starts import draw_starts
 
 __all__ = ["MultiStartSearch", "solve_starts"]
 
@@ -75,7 +83,9 @@ class _Windows:
     def __init__(self, problem: Problem, samples: int = 3600):
         self.step = 2 * np.pi / samples
         phi = np.arange(samples) * self.step
-        self.ok = problem.single_module_clearance(phi)[1] >= 0
+        self.centres, clear = problem.single_module_clearance(phi)
+        self.ok = clear >= 0
+        self._apart, self._apart_for = None, None
         self.samples = samples
 
     def _index(self, angle: float) -> int:
@@ -100,6 +110,38 @@ class _Windows:
                 break
         return th
 
+    def draw(self, thetas: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+        """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
+
+        Module by module, the sampled angles where that module clears the payload and
+        its centre is ``clearance`` (m) from the centres already placed are laid end to
+        end, and the module's draw picks the one at the same fraction of ``2π``; so a
+        uniform draw becomes a uniform choice over where each module can go, never an
+        excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
+        window end).  Rows where some module has nowhere left to go are NaN.
+        """
+        frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
+        k, n = frac.shape
+        feasible = np.flatnonzero(self.ok)
+        out = np.full((k, n), np.nan)
+        if feasible.size == 0:
+            return out
+        if clearance > 0 and self._apart_for != clearance:
+            # Which feasible samples are ``clearance`` apart: once per clearance (feasible² booleans).
+            c = self.centres[feasible]
+            d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
+            self._apart, self._apart_for = d2 >= clearance**2, clearance
+        allowed = np.ones((k, feasible.size), dtype=bool)
+        for i in range(n):
+            count = allowed.sum(axis=1)
+            pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
+            # Column of the (pick + 1)-th allowed sample of each row.
+            j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
+            out[:, i] = np.where(count > 0, feasible[j] * self.step, np.nan)
+            if clearance > 0:
+                allowed &= self._apart[j]
+        return out
+
     def boxes(self, theta: np.ndarray) -> np.ndarray:
         """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
         out = np.column_stack([np.full(len(theta), -np.inf), np.full(len(theta), np.inf)])
@@ -118,6 +160,20 @@ class _Windows:
         return out
 
 
+#: Keep-out windows of recent problems, by :meth:`Problem.describe` (sampling them is a
+#: pipeline-free but not negligible pass over 3600 angles; repeated solves reuse it).
+_WINDOWS: dict[str, _Windows] = {}
+
+
+def _windows_of(problem: Problem) -> _Windows:
+    key = json.dumps(problem.describe(), sort_keys=True, default=str)
+    if key not in _WINDOWS:
+        if len(_WINDOWS) >= 8:
+            _WINDOWS.pop(next(iter(_WINDOWS)))
+        _WINDOWS[key] = _Windows(problem)
+    return _WINDOWS[key]
+
+
 def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise intersection of interval arrays (n, 2)."""
     return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
@@ -128,35 +184,57 @@ SCREEN = 24
 
 
 def _screened_starts(
-    problem: Problem, windows: _Windows, starts: int, rng: np.random.Generator, first: np.ndarray, screen: int
+    problem: Problem,
+    windows: _Windows,
+    starts: int,
+    rng: np.random.Generator,
+    first: np.ndarray,
+    screen: int,
+    score=None,
+    score_many=None,
 ) -> list[np.ndarray]:
     """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
 
     A local search stays in the keep-out windows of its start, so where the starts
     fall decides which window combinations are searched.  Candidates are the seeded
-    uniform draws of :mod:`formulations.starts`, moved into windows; those that
-    are buildable are scored by the closed-form margin (one pipeline pass each) and
-    the best ones not already taken (up to permutation) become the starts.  Without
-    buildable candidates the plain draws are used.
+    uniform draws of :mod:`formulations.starts` carried into the windows
+    (:meth:`_Windows.draw`: uniform over the angles where a module clears the payload);
+    those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
+    when given, else ``score(theta)``, default the closed-form margin on the scipy path)
+    and the best buildable ones not
+    already taken (up to permutation) become the starts.  Without enough buildable
+    candidates the plain draws fill up.
     """
-    draws = draw_starts(problem.n_modules, 1 + (starts - 1) * screen, rng, first)
+    draws = draw_starts(problem.n_modules, starts, rng, first)
     out = [draws[0]]
     if starts == 1:
         return out
+    # Candidates need not be apart (taken starts are kept apart below): plain seeded draws.
+    candidates = rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, problem.n_modules))
+    if score is None:
+
+        def score(th):
+            return problem.cost(th)[0]
+
+    placed = windows.draw(candidates, problem.clearance if problem.n_modules > 1 else 0.0)
+    placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
     scored = []
-    for cand in draws[1:]:
-        th = canonical_theta(windows.project(cand))
-        if not problem.buildable(th):
-            continue
-        try:
-            scored.append((problem.cost(th)[0], th))
-        except CodesignError:
-            continue
+    if len(placed):
+        if score_many is not None:
+            margins = np.asarray(score_many(placed), dtype=float)
+        else:
+            margins = np.full(len(placed), np.nan)
+            for c, th in enumerate(placed):
+                try:
+                    margins[c] = float(score(th))
+                except CodesignError:
+                    continue
+        scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
     scored.sort(key=lambda c: -c[0])
     for _, th in scored:
         if len(out) == starts:
             break
-        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out):
+        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
             out.append(th)
     for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
         if len(out) == starts:
@@ -165,8 +243,14 @@ def _screened_starts(
     return out
 
 
+#: Relative margin difference within which two starts "agree" (the ``agree`` stopping rule).
+AGREE_RTOL = 1e-9
+
 #: A module angle within this distance (rad) of a cell bound is "at the kink".
 _AT_BOUND = 1e-7
+#: Least one-sided Lagrangian derivative (objective units per rad) that certifies a kink
+#: move cannot improve to first order (:meth:`MultiStartSearch._stays_kkt`).
+_KKT_MARGIN = 1e-7
 #: Relative improvement that accepts a move into a neighbouring cell.
 _MOVE_GAIN = 1e-10
 
@@ -199,9 +283,18 @@ class MultiStartSearch:
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
         self.cells = _Cells(problem)
-        self.windows = _Windows(problem)
+        self.windows = _windows_of(problem)
 
         self.free_solvers = [self.solver]
+        free_cap = getattr(self.builder, "free_max_iter", None)
+        if free_cap == 0:
+            self.free_solvers = [None]  # no free phase: the boxed phase from the start (descend)
+        elif free_cap is not None and make_solver is not None and free_cap < opts["ipopt"]["max_iter"]:
+            # A free phase that has not converged within the cap is usually cycling at a kink
+            # (L-BFGS on a nonsmooth max); the boxed phase that follows finishes it.
+            capped = nlp_options(free_cap, ipopt_options, self.builder.ipopt_defaults)
+            capped["ipopt"]["max_iter"] = free_cap
+            self.free_solvers = [make_solver(kind.replace("-", "_") + "_free", capped)]
         if self.builder.free_phases:
             self.free_solvers = []
             for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
@@ -216,6 +309,14 @@ class MultiStartSearch:
                 self.free_solvers.append(ca.nlpsol(name_k, "ipopt", {"x": wf, "f": ff, "g": gf}, opts_k))
         self.repair = None
         self.repaired_starts: list[bool] = []
+        #: Per start: whether its kink moves were reused from an earlier start (:meth:`descend`).
+        self.polish_reused: list[bool] = []
+        self._polished: dict[tuple, list] = {}
+        self._margins: dict[bytes, float] = {}
+        self._multipliers = None  # (w bytes, lam_g) of the last solve
+        #: Kink moves skipped because the point stays first-order optimal across the kink.
+        self.moves_certified = 0
+        self._buildable: dict[bytes, bool] = {}
 
     def run(self, theta_start, cell_bounds, w_init=None, use=None):
         """One IPOPT solve from ``theta_start`` inside ``cell_bounds``: (status, iterations, w or None)."""
@@ -236,19 +337,52 @@ class MultiStartSearch:
         stats = use.stats()
         status, iters = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0))
         w_opt = sol["x"].full().ravel()
+        if np.all(np.isfinite(w_opt)):
+            self._multipliers = (w_opt.tobytes(), sol["lam_g"].full().ravel())
         return status, iters, (w_opt if np.all(np.isfinite(w_opt)) else None)
 
+    def _stays_kkt(self, w_opt, i: int, side: int, trial_theta) -> bool:
+        """Whether ``w_opt`` with module ``i`` moved across its kink is still a KKT point there.
+
+        In the neighbouring cell module ``i`` sits on the new cell's bound (lower for
+        ``side=+1``); the other angles' derivatives do not change across module ``i``'s
+        kink, so with the multipliers of the solve that found ``w_opt`` the point stays
+        first-order optimal iff the Lagrangian's one-sided derivative in θ_i, taken in the
+        neighbouring cell, does not point into it (``side · ∂L/∂θ_i > 0``, beyond
+        :data:`_KKT_MARGIN`).  Builders without ``lagrangian_gradient`` always re-solve.
+        """
+        grad_of = getattr(self.builder, "lagrangian_gradient", None)
+        if grad_of is None or self._multipliers is None or self._multipliers[0] != w_opt.tobytes():
+            return False
+        w = w_opt.copy()
+        w[: self.n] = trial_theta
+        grad = grad_of(w, self._multipliers[1])
+        return bool(side * grad[i] > _KKT_MARGIN)
+
     def margin_at(self, theta):
-        try:
-            return self.engine(theta).margin
-        except CodesignError:
-            return float("nan")
+        key = np.asarray(theta, dtype=float).tobytes()
+        if key not in self._margins:  # the same point is asked for by several checks of a start
+            try:
+                self._margins[key] = self.engine(theta).margin
+            except CodesignError:
+                self._margins[key] = float("nan")
+            if len(self._margins) > 256:
+                self._margins.pop(next(iter(self._margins)))
+        return self._margins[key]
+
+    def buildable(self, theta) -> bool:
+        key = np.asarray(theta, dtype=float).tobytes()
+        if key not in self._buildable:
+            self._buildable[key] = self.problem.buildable(theta)
+            if len(self._buildable) > 256:
+                self._buildable.pop(next(iter(self._buildable)))
+        return self._buildable[key]
 
     def acceptable(self, status, w_opt):
         return (
             w_opt is not None
             and status in SUCCESS_STATUSES
-            and self.problem.buildable(self.builder.theta_of(w_opt))
+            and self.buildable(self.builder.theta_of(w_opt))
             and np.isfinite(self.margin_at(self.builder.theta_of(w_opt)))
         )
 
@@ -305,6 +439,7 @@ class MultiStartSearch:
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
         th0 = self.windows.project(np.asarray(th0, dtype=float))
         self.repaired_starts.append(False)
+        self.polish_reused.append(False)
         if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
             th0, st = self.repaired(th0)
             self.repaired_starts[-1] = th0 is not None
@@ -315,10 +450,66 @@ class MultiStartSearch:
         best = max(good, key=lambda o: self.margin_at(self.builder.theta_of(o[2]))) if good else outcomes[0]
         return best[0], sum(o[1] for o in outcomes), best[2], sum(o[3] for o in outcomes)
 
+    def _polish_key(self, theta, cb, window) -> tuple:
+        rows = np.column_stack([theta, cb, window])
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        return tuple(np.round(rows, 7).ravel().tolist())
+
+    def _kink_moves(self, w_cell, cb, window):
+        """Moves of modules on a cell bound into the neighbouring cell while the margin improves.
+
+        Returns the improving points found ``[(status, w)]``, the number of moves tried and
+        the IPOPT iterations spent.
+        """
+        found, moves, total_iters = [], 0, 0
+        best_m, w_opt, improved = self.margin_at(self.builder.theta_of(w_cell)), w_cell, True
+        while improved and moves < 4 * self.n:
+            improved = False
+            theta = self.builder.theta_of(w_opt)
+            for i in range(self.n):
+                for side, edge in ((-1, cb[i, 0]), (1, cb[i, 1])):
+                    if abs(theta[i] - edge) > _AT_BOUND:
+                        continue
+                    trial_theta = theta.copy()
+                    trial_theta[i] = edge + side * 2 * _AT_BOUND
+                    trial_cb = cb.copy()
+                    trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
+                    if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
+                        continue  # the neighbouring cell is outside this module's keep-out window
+                    if self._stays_kkt(w_opt, i, side, trial_theta):
+                        self.moves_certified += 1
+                        continue  # first-order optimal in the neighbouring cell too: no move
+                    lam_here = self._multipliers
+                    st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
+                    lam_try, self._multipliers = self._multipliers, lam_here  # next trials start from w_opt
+                    total_iters += it
+                    moves += 1
+                    if not self.acceptable(st, w_try):
+                        continue
+                    m_try = self.margin_at(self.builder.theta_of(w_try))
+                    if m_try > best_m + _MOVE_GAIN * abs(best_m):
+                        w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
+                        self._multipliers = lam_try
+                        found.append((st, w_try))
+                        break
+                if improved:
+                    break
+        return found, moves, total_iters
+
     def descend(self, th0, free_solver):
-        """One free phase, then the boxed phase and kink moves (module docstring)."""
+        """One free phase, then the boxed phase and kink moves (module docstring).
+
+        ``free_solver=None``: no free phase, the boxed phase starts at ``th0`` (the kink
+        moves still cross cells where that improves the margin).
+        """
         window = self.windows.boxes(th0)
-        status, total_iters, w_free = self.run(th0, window, use=free_solver)
+        if free_solver is None:
+            w_free = self.builder.initial(np.asarray(th0, dtype=float))
+            if isinstance(w_free, str):
+                return w_free, 0, None, 0
+            status, total_iters = "start (no free phase)", 0
+        else:
+            status, total_iters, w_free = self.run(th0, window, use=free_solver)
         if w_free is None:
             return status, total_iters, None, 0
         theta = self.builder.theta_of(w_free)
@@ -329,50 +520,45 @@ class MultiStartSearch:
         cb = _intersect(np.array([self.cells.bounds(t) for t in theta]), window)
         st, it, w_cell = self.run(theta, cb, w_free)
         total_iters += it
-        candidates = [(status, w_free)]
+        # Without a free phase the boxed solve's outcome is the start's (its status when it fails).
+        candidates = [(status, w_free)] if free_solver is not None else [(st, w_cell)]
         moves = 0
         if self.acceptable(st, w_cell):
             candidates.append((st, w_cell))
-            best_m, w_opt, improved = self.margin_at(self.builder.theta_of(w_cell)), w_cell, True
-            while improved and moves < 4 * self.n:
-                improved = False
-                theta = self.builder.theta_of(w_opt)
-                for i in range(self.n):
-                    for side, edge in ((-1, cb[i, 0]), (1, cb[i, 1])):
-                        if abs(theta[i] - edge) > _AT_BOUND:
-                            continue
-                        trial_theta = theta.copy()
-                        trial_theta[i] = edge + side * 2 * _AT_BOUND
-                        trial_cb = cb.copy()
-                        trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
-                        if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
-                            continue  # the neighbouring cell is outside this module's keep-out window
-                        st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
-                        total_iters += it
-                        moves += 1
-                        if not self.acceptable(st, w_try):
-                            continue
-                        m_try = self.margin_at(self.builder.theta_of(w_try))
-                        if m_try > best_m + _MOVE_GAIN * abs(best_m):
-                            w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
-                            candidates.append((st, w_try))
-                            break
-                    if improved:
-                        break
+            # The kink moves are a deterministic function of the boxed optimum, its cells and
+            # windows: a start whose boxed phase lands where an earlier one did (every angle
+            # within 1e-7 rad, up to the order of the modules) reuses that start's moves.
+            key = self._polish_key(self.builder.theta_of(w_cell), cb, window)
+            known = self._polished.get(key)
+            if known is not None:
+                self.polish_reused[-1] = True
+                candidates.extend(known)
+            else:
+                found, moves, it = self._kink_moves(w_cell, cb, window)
+                total_iters += it
+                self._polished[key] = found
+                candidates.extend(found)
         good = [c for c in candidates if self.acceptable(*c)]
         status, w_opt = max(good, key=lambda c: self.margin_at(self.builder.theta_of(c[1]))) if good else candidates[0]
         return status, total_iters, w_opt, moves
 
     def search(
-        self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN
+        self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN, agree: int | None = None
     ) -> tuple[list[StartResult], list]:
-        """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed)."""
+        """Every start's local search: its :class:`StartResult` and IPOPT details (None when it failed).
+
+        With ``agree``, the starts stop once that many converged starts reached the best
+        margin so far (:data:`AGREE_RTOL`); :attr:`stopped_after` is then the number run.
+        """
+        self.stopped_after = None
         if theta0 is not None:
             # a user-given start: refuse values that look like degrees (any |θ| > 2π)
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
-        start_points = screened_starts(self.problem, starts, rng, first, screen, project=self.windows.project)
+        # A builder may score candidates with its own (faster) margin; default the scipy path.
+        score_many = getattr(self.builder, "screen_scores", None)
+        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen, None, score_many)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points
@@ -410,6 +596,7 @@ class MultiStartSearch:
                 "iterations": iters,
                 "cell_moves": moves,
                 "start_repaired": self.repaired_starts[-1],
+                "kink_moves_reused": self.polish_reused[-1],
             }
             if self.builder.has_dual_bound and np.isfinite(margin):
                 info["kkt_dual_bound"], info["kkt_duality_gap"] = self.builder.dual_bound(w_opt)
@@ -428,7 +615,19 @@ class MultiStartSearch:
                 )
             )
             extras_per_start.append(info)
+            if agree is not None and len(results) < len(start_points) and self._agreed(results, agree):
+                self.stopped_after = len(results)
+                break
         return results, extras_per_start
+
+    @staticmethod
+    def _agreed(results: list[StartResult], agree: int) -> bool:
+        """Whether ``agree`` converged, buildable starts reached the best margin so far (1e-9 relative)."""
+        good = [r.margin for r in results if r.success and np.isfinite(r.margin)]
+        if len(good) < agree:
+            return False
+        best = max(good)
+        return sum(abs(m - best) <= AGREE_RTOL * abs(best) for m in good) >= agree
 
 
 def solve_starts(
@@ -444,6 +643,7 @@ def solve_starts(
     check_backend: str | None = "qp",
     builder_factory=None,
     screen: int = SCREEN,
+    agree: int | None = None,
 ) -> Design:
     """Multi-start IPOPT of formulation ``kind``; the options are those of the ``solve_*`` functions.
 
@@ -456,7 +656,11 @@ def solve_starts(
     t_start = time.perf_counter()
     search = MultiStartSearch(kind, problem, max_iter, ipopt_options, builder_factory)
     engine = search.engine
-    results, extras_per_start = search.search(starts, seed, theta0, progress, screen)
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
+    results, extras_per_start = search.search(starts, seed, theta0, progress, screen, agree)
 
     def feasible(r):
         return np.isfinite(r.margin) and problem.buildable(r.theta)
@@ -488,6 +692,8 @@ def solve_starts(
     best = results[best_i]
     if status == "ok" and best.message != "Solve_Succeeded":
         status = f"ok ({best.message})"
+    if search.stopped_after is not None and status.startswith("ok"):
+        status += f" (stopped after {search.stopped_after} of {starts} starts: {agree} reached the best margin)"
     ipopt_max_iter = nlp_options(max_iter, ipopt_options, search.builder.ipopt_defaults)["ipopt"]["max_iter"]
     budget = budget_status(results, best, f"max_iter={ipopt_max_iter}")
     if budget:
@@ -495,6 +701,13 @@ def solve_starts(
     wall = time.perf_counter() - t_start
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}
+    extras["starts_run"] = len(results)
+    extras["kink_moves_certified"] = search.moves_certified
+    if search.stopped_after is not None:
+        extras["stopping"] = (
+            f"stopped after {search.stopped_after} of {starts} starts: {agree} converged starts reached the "
+            f"best margin (agree={agree}; agree=None runs every start)"
+        )
     if extras_per_start[best_i] and "kkt_dual_bound" in extras_per_start[best_i]:
         extras["kkt_dual_bound"] = extras_per_start[best_i]["kkt_dual_bound"]
     return Design(

@@ -32,8 +32,26 @@ Derivatives
     equation: per direction θ_i two linear Smith series with the Cayley factors already
     formed, so no derivative is taken through a doubling step; it is exact to the
     doubling's truncation error (the same as the values', checked by residuals).  The
-    Hessian is approximated by IPOPT's L-BFGS: an exact Hessian needs second-order
-    sensitivities (N² pairs of Lyapunov solves) and is not built.
+    Hessian of the Lagrangian is IPOPT's L-BFGS approximation (default) or, with
+    ``hessian="exact"``, exact second derivatives (:mod:`.symbolic_nlp`: two adjoint
+    Lyapunov solves instead of N(N+1)/2 second-order pairs), generated into the library
+    as ``nlp_hess_l``.  Measured on panel-a, 16 starts, every start run: 140 IPOPT
+    iterations against 202 (32 against 41 with the default stop), the same optimizer time
+    within 10 % (each iteration evaluates the Hessian),
+    and a library twice the size that takes about 2.5× longer to compile (81 s against 34 s
+    on a loaded 2-core machine); so L-BFGS is the default.
+
+Multi-start
+    As the callback formulations (:mod:`.ipopt_starts`), with two differences: no free
+    phase (each start is solved boxed in its smooth cell and keep-out windows, then moved
+    across kinks; a free L-BFGS solve cycles at panel-a's corner optimum until ``max_iter``),
+    and the search stops once :data:`AGREE` converged starts reached the best margin
+    (``agree=None`` runs every start; the status names a stop).  Candidates are screened
+    with the NLP's own check function mapped over all of them in one call, and a kink move
+    is skipped when the NLP's Lagrangian gradient (``nlp_grad``, the solve's multipliers)
+    certifies that the point stays first-order optimal in the neighbouring cell
+    (``extras["kink_moves_certified"]``).  Panel-a, 16 starts: 41 IPOPT iterations with the
+    default stop, 202 with every start run (1,600 with the earlier capped free phase).
 
 Fixed iterations, checked
     The doubling iteration counts come from the evenly spaced layout
@@ -56,13 +74,15 @@ import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
-from casadi_codesign.errors import BackendError
+from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 
 from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
-from .symbolic_nlp import ROW_FORMS, SymbolicNLP, build_closed_form_nlp
+from .symbolic_nlp import HESSIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
+    "AGREE",
     "CHECK_TOLERANCE",
+    "HESSIANS",
     "NLP_FORMAT",
     "PATHS",
     "ROW_FORMS",
@@ -72,6 +92,12 @@ __all__ = [
     "nlp_library",
     "solve",
 ]
+
+#: Default of ``agree`` (:func:`solve`): the search stops once this many converged starts reached
+#: the best margin.  Starts come best-screened first and every one is boxed in its keep-out
+#: windows, so on the presets the first starts already hold the optimum (panel-a, 16 starts:
+#: 4 run, 41 IPOPT iterations against 202 for all 16, same optimum; panel-c: 5 run).
+AGREE = 4
 
 #: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
 CHECK_TOLERANCE = 1e-6
@@ -91,6 +117,7 @@ class _Engine:
         self._tol = tolerance
         self.n_evaluations = 0
         self.fallbacks = 0
+        self._mapped = None
 
     def raw(self, theta) -> dict:
         out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
@@ -110,6 +137,28 @@ class _Engine:
             and vals["hover_residual"] <= 1e-8
             and np.isfinite(vals["margin"])
         )
+
+    def margins(self, thetas) -> np.ndarray:
+        """:meth:`__call__`'s margins of many layouts (K × N): the graph mapped over them, one call."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        k = thetas.shape[0]
+        if k == 0:
+            return np.zeros(0)
+        if self._mapped is None or self._mapped[0] != k:
+            self._mapped = (k, self._check.map(k))
+        out = self._mapped[1](np.column_stack([thetas, np.zeros(k)]).T, np.zeros((0, k)))
+        cols = [np.asarray(v.full()).ravel() for v in out]
+        names = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
+        margins = cols[0].copy()
+        self.n_evaluations += k
+        for c in range(k):
+            if not self.converged({nm: float(col[c]) for nm, col in zip(names, cols)}):
+                self.fallbacks += 1
+                try:
+                    margins[c] = self.problem.evaluate(thetas[c], backend="python").margin
+                except CodesignError:
+                    margins[c] = np.nan
+        return margins
 
     def __call__(self, theta):
         from types import SimpleNamespace
@@ -153,19 +202,41 @@ class _SymbolicBuilder:
     needs_hover_feasible_start = False
     has_dual_bound = False
     free_phases: tuple = ()
+    #: No free phase (:class:`.ipopt_starts.MultiStartSearch`): each start is solved boxed in
+    #: its smooth cell and keep-out window, then moved across kinks while that improves the
+    #: margin.  Panel-a's optimum sits on the outline's corners, where a free L-BFGS solve
+    #: cycles until ``max_iter`` (16 starts: 1,600 iterations with a 60-iteration cap,
+    #: 330 without a free phase, both before the kink-move certificate; same optimum on
+    #: panel-a, -b, -c).
+    free_max_iter = 0
 
     def __init__(
-        self, problem, path: str, options: CodegenOptions | None, form: str, out_dir: str | Path | None = None
+        self,
+        problem,
+        path: str,
+        options: CodegenOptions | None,
+        form: str,
+        out_dir: str | Path | None = None,
+        hessian: str = "lbfgs",
     ):
         t0 = time.perf_counter()
+        if hessian not in HESSIANS:
+            raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
+        if hessian == "exact" and form != "sqrt":
+            raise ParameterError('the exact Hessian is built for the row form "sqrt" only; use form="sqrt"')
         self.problem = problem
         self.form = form
+        self.hessian = hessian
+        if hessian == "exact":
+            self.ipopt_defaults = {"hessian_approximation": "exact"}
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
         self.library_info = None
         self.path = path
         if path == "c":
             try:
-                self.library_info = nlp_library(problem, options=self.options, form=form, out_dir=out_dir)
+                self.library_info = nlp_library(
+                    problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian
+                )
             except BackendError as exc:
                 if "no C compiler" not in str(exc):
                     raise
@@ -182,9 +253,10 @@ class _SymbolicBuilder:
                 ) from exc
             self.nlp = None
         else:
-            self.nlp = SymbolicNLP(problem, self.options, form=form)
+            self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian)
             check, n_g = self.nlp.check, self.nlp.lbg.size
         self.n_g = n_g
+        self._grad = None
         self.engine = _Engine(problem, check, self.options.tolerance)
         self.setup_seconds = time.perf_counter() - t0
 
@@ -194,6 +266,18 @@ class _SymbolicBuilder:
         if self.form == "squared":
             lbw[n] = 0.0
         return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
+
+    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
+        """``∇f + Jᵀλ_g`` at ``w`` (the NLP's ``nlp_grad``; CasADi's sign convention of ``lam_g``)."""
+        if self._grad is None:
+            lib = self.library_info["library"] if self.path == "c" else None
+            self._grad = ca.external("nlp_grad", lib) if lib else self.nlp.functions["nlp_grad"]
+        self.engine.n_evaluations += 1
+        return self._grad(w, np.zeros(0), 1.0, lam_g)[2].full().ravel()
+
+    def screen_scores(self, thetas) -> np.ndarray:
+        """Margins of start candidates (K × N, rad) from the NLP's residual-checked graph, in one mapped call."""
+        return self.engine.margins(thetas)
 
     def make_solver(self, name: str, options: dict):
         if self.path == "c":
@@ -273,6 +357,8 @@ def solve(
     form: str = "sqrt",
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
+    hessian: str = "lbfgs",
+    agree: int | None = AGREE,
     **options,
 ):
     """Multi-start IPOPT on the symbolic closed-form epigraph (module docstring).
@@ -290,6 +376,14 @@ def solve(
         Doubling shift and iteration counts (default: from the evenly spaced layout).
     out_dir : path, optional
         Directory of the generated NLP (default: the cache).
+    hessian : {"lbfgs", "exact"}
+        Hessian of the Lagrangian: IPOPT's L-BFGS approximation (default), or exact second
+        derivatives (implicit second-order sensitivities with two adjoint Lyapunov solves,
+        :mod:`.symbolic_nlp`; ``"sqrt"`` rows only), generated into the same library.
+    agree : int or None
+        Stop the multi-start search once this many converged starts reached the best
+        margin so far (1e-9 relative; default :data:`AGREE`); ``None`` runs every start.
+        The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
     **options
         As :func:`formulations.ipopt_epigraph.solve_closed_form` (``starts``, ``seed``,
         ``theta0``, ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -308,19 +402,23 @@ def solve(
     from .ipopt_epigraph import solve_closed_form
     from .ipopt_starts import solve_starts
 
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
     path = "casadi" if backend == "casadi" else "c"
-    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir)
+    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian)
     t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
     with single_threaded_blas():
         design = solve_starts(
-            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, **options
+            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
         )
     t_check = time.perf_counter()
     check = _fixed_iteration_check(problem, builder, design)
     check["seconds"] = time.perf_counter() - t_check
     info = {
         "path": PATHS[builder.path],
-        "hessian": "L-BFGS (limited-memory)",
+        "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
         "derivatives": "implicit-function first derivatives in the graph",
         "row_form": form,
         "setup_seconds": builder.setup_seconds,

@@ -12,6 +12,7 @@ from test_vehicle_keepout import as_json, assert_buildable_from_json
 from casadi_codesign import Problem, formulations, load_payload
 from casadi_codesign.cost import SPACING_TOLERANCE as SPACING_TOL
 from casadi_codesign.cost.codegen import CodegenOptions
+from casadi_codesign.errors import ParameterError
 from casadi_codesign.formulations import ipopt_symbolic, nlp_library
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
 from casadi_codesign.vehicle.keepout import disk_centres, disk_radii, edge_distances
@@ -43,6 +44,51 @@ def test_constraint_jacobian_matches_finite_differences(form):
     lam = np.random.default_rng(0).normal(size=g.size)
     grad = nlp.functions["nlp_grad"](x, [], 1.0, lam)[2].full().ravel()
     assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
+
+
+def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradient():
+    """``nlp_hess_l`` (implicit second derivatives, adjoint Lyapunov solves) against central
+    differences of ``nlp_grad``, whose Jacobian is itself checked against differences of ``g``."""
+    payload, n = load_payload("panel-a")
+    problem = Problem(payload, n)  # panel-a: spacing and payload keep-out rows in the Lagrangian too
+    nlp = ipopt_symbolic.SymbolicNLP(problem, hessian="exact")
+    rng = np.random.default_rng(3)
+    theta = problem.evenly_spaced() + rng.normal(0.0, 0.05, n)
+    assert away_from_vertices(payload, theta, gap=1e-2)
+    x = np.r_[theta, 0.2]
+    lam = rng.uniform(0.1, 1.0, nlp.lbg.size)
+    upper = nlp.functions["nlp_hess_l"](x, [], 1.0, lam).full()
+    assert np.array_equal(upper, np.triu(upper))
+    hess = upper + np.triu(upper, 1).T
+
+    def grad(z):
+        return nlp.functions["nlp_grad"](z, [], 1.0, lam)[2].full().ravel()
+
+    h = 1e-5
+    fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in np.eye(x.size)])
+    assert np.abs(hess - fd).max() <= 1e-6 * np.abs(fd).max()
+    assert np.abs(fd).max() > 1.0  # the check is not on a vanishing Hessian
+
+
+def test_exact_hessian_reaches_the_lbfgs_optimum_and_agree_stops_the_starts():
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n)
+    kw = {"starts": 1, "seed": 0, "backend": "casadi", "check_backend": "python"}
+    exact = formulations.solve(problem, "ipopt-closed-form", hessian="exact", **kw)
+    lbfgs = formulations.solve(problem, "ipopt-closed-form", **kw)
+    assert exact.extras["hessian"].startswith("exact") and lbfgs.extras["hessian"].startswith("L-BFGS")
+    assert exact.status == "ok" and exact.extras["fixed_iteration_check"]["ok"]
+    assert rel_diff([exact.margin, lbfgs.margin]) <= MARGIN_RTOL
+    with pytest.raises(ParameterError, match="hessian must be one of"):
+        formulations.solve(problem, "ipopt-closed-form", hessian="newton", **kw)
+    # The agree stopping rule: with agree=1 the search ends after its first converged start,
+    # which is the evenly spaced one, as in the single-start run above.
+    stopped = formulations.solve(problem, "ipopt-closed-form", agree=1, **{**kw, "starts": 3})
+    assert stopped.extras["starts_run"] == 1 and len(stopped.starts) == 1
+    assert "stopped after 1 of 3 starts" in stopped.status and stopped.status.startswith("ok")
+    assert np.array_equal(stopped.theta, lbfgs.theta) and stopped.margin == lbfgs.margin
+    with pytest.raises(ParameterError, match="agree must be a positive integer"):
+        formulations.solve(problem, "ipopt-closed-form", agree=0, **kw)
 
 
 def test_keepout_rows_are_in_the_nlp_and_match_an_independent_distance():
@@ -159,3 +205,36 @@ def test_generated_c_nlp_is_cached_and_agrees(tmp_path, capsys):
     interp = formulations.solve(problem, "ipopt-closed-form", starts=1, backend="casadi", check_backend="python")
     assert np.allclose(d1.theta, interp.theta, atol=1e-7)
     assert rel_diff([d1.margin, interp.margin]) <= 1e-9
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc to find the compiler")
+def test_kill_9_during_the_nlp_compile_kills_the_compiler_group_and_removes_the_stage(tmp_path):
+    """The NLP compile runs under the cost compiler's watchdog (a stand-in compiler given by ``CC``)."""
+    import stat
+    import textwrap
+
+    from test_cost_codegen_faults import _kill_parent_during_compile
+
+    stub = tmp_path / "stub-cc"
+    stub.write_text('#!/bin/sh\necho tmp > "$TMPDIR/cc1.s"; sleep 60 & sleep 60; wait\n')
+    stub.chmod(stub.stat().st_mode | stat.S_IXUSR)
+    folder = tmp_path / "nlp"
+    script = textwrap.dedent(f"""
+        import os
+        os.environ["CC"] = {str(stub)!r}
+        from casadi_codesign import Problem, load_payload
+        from casadi_codesign.formulations.nlp_library import nlp_library
+        nlp_library(Problem(load_payload("panel-a")[0], 2, clearance=0.0), out_dir={str(folder)!r})
+    """)
+    _kill_parent_during_compile(script, folder)
+    assert not list(folder.glob("libcodesign_nlp_*")) and not list(folder.glob("*.json"))
+
+
+def test_cli_hessian_option_is_refused_for_other_formulations(capsys):
+    from casadi_codesign.cli import main
+
+    assert main(["optimize", "--formulation", "nelder-mead", "--hessian", "exact", "--no-plot", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--hessian applies to ipopt-closed-form only" in err and "Traceback" not in err
+    assert main(["optimize", "--robust", "--hessian", "exact", "--no-plot", "--quiet"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
