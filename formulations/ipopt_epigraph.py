@@ -15,7 +15,7 @@ module disk off the payload with one continuously differentiable constraint per
 equivalent to payload clearance ≥ 0).  IPOPT does not keep general constraints
 feasible along its path, and the keep-out splits each angle's circle into windows,
 so every local search keeps each angle in the window of its start
-(:class:`formulations.ipopt_starts._Windows`).
+(:class:`formulations.start_windows.Windows`).
 
 ``ipopt-closed-form-callback`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and

@@ -5,8 +5,8 @@ KKT point, the same NLP boxed in the result's smooth cell (each module's angle b
 two outline vertices seen from ``O``) and moves into neighbouring cells while they
 improve the margin.  Infeasible starts of the ``ipopt-kkt`` formulations are first repaired to a nearby
 hover-feasible layout.  Every angle stays in the keep-out window of its start
-(:class:`_Windows`), and random starts are drawn where the layout is buildable and
-screened by margin (:func:`_screened_starts`).  A builder may skip the free phase
+(:class:`.start_windows.Windows`), and random starts are drawn where the layout is buildable and
+screened by margin (:func:`.start_windows.screened_starts`).  A builder may skip the free phase
 (``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
 start's did reuses that start's kink moves (the same deterministic computation), and a
 kink move is skipped when the point stays first-order optimal across the kink (the
@@ -19,7 +19,6 @@ as a :class:`~casadi_codesign.cost.Design`.
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 
@@ -34,213 +33,9 @@ from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
-from .starts import draw_starts
+from .start_windows import SCREEN, Cells, intersect, screened_starts, windows_of
 
 __all__ = ["MultiStartSearch", "solve_starts"]
-
-
-def _breakpoints(problem: Problem) -> np.ndarray:
-    """Angles (rad, sorted in [0, 2π)) of the outline's vertices seen from ``O``.
-
-    Between two consecutive breakpoints the outermost crossing of the attachment ray
-    stays on one edge, so the module centre (and the whole pipeline) is smooth in
-    that module's angle; at a breakpoint it has a kink (convex corner) or a jump (a
-    ray grazing a concave vertex).
-    """
-    v = problem.payload.outline
-    return np.unique(np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi))
-
-
-class _Cells:
-    """Smooth cells of the layout space: each module's angle confined between two breakpoints."""
-
-    def __init__(self, problem: Problem):
-        self.breaks = _breakpoints(problem)
-
-    def bounds(self, angle: float, side: int = 0) -> tuple[float, float]:
-        """Cell ``[lo, hi]`` containing ``angle`` (same 2π branch); ``side=±1`` picks the neighbour cell."""
-        b = self.breaks
-        base = angle - np.mod(angle, 2 * np.pi)
-        a = np.mod(angle, 2 * np.pi)
-        ext = np.concatenate([b - 2 * np.pi, b, b + 2 * np.pi])
-        k = int(np.searchsorted(ext, a, side="right")) + side
-        return base + ext[k - 1], base + ext[k]
-
-
-class _Windows:
-    """Angle windows where one module clears the payload, sampled every ``2π / samples``.
-
-    The payload clearance of a layout is the least of its modules', and a module's
-    depends on its own angle only, so the keep-out splits each θ_i's circle into
-    windows.  IPOPT does not keep general constraints feasible along its path, and
-    between windows it would jump to whichever it lands in (or report the problem
-    infeasible); so every local search keeps each θ_i boxed in the window its start
-    lies in (a start outside every window is moved to the nearest sampled angle in
-    one).  The box ends at the first *infeasible* sample on each side, so the exact
-    smooth keep-out constraints, not the sampling, decide where the window ends.
-    """
-
-    def __init__(self, problem: Problem, samples: int = 3600):
-        self.step = 2 * np.pi / samples
-        phi = np.arange(samples) * self.step
-        self.centres, clear = problem.single_module_clearance(phi)
-        self.ok = clear >= 0
-        self._apart, self._apart_for = None, None
-        self.samples = samples
-
-    def _index(self, angle: float) -> int:
-        return int(np.round(np.mod(angle, 2 * np.pi) / self.step)) % self.samples
-
-    def project(self, theta: np.ndarray) -> np.ndarray:
-        """Each angle, or the nearest sampled angle inside a window when its sample is outside."""
-        th = np.array(theta, dtype=float)
-        if self.ok.all() or not self.ok.any():
-            return th
-        for i, a in enumerate(th):
-            k = self._index(a)
-            if self.ok[k]:
-                continue
-            for d in range(1, self.samples):
-                for off in (d, -d):
-                    if self.ok[(k + off) % self.samples]:
-                        th[i] = a - (np.mod(a, 2 * np.pi) - k * self.step) + off * self.step
-                        break
-                else:
-                    continue
-                break
-        return th
-
-    def draw(self, thetas: np.ndarray, clearance: float = 0.0) -> np.ndarray:
-        """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
-
-        Module by module, the sampled angles where that module clears the payload and
-        its centre is ``clearance`` (m) from the centres already placed are laid end to
-        end, and the module's draw picks the one at the same fraction of ``2π``; so a
-        uniform draw becomes a uniform choice over where each module can go, never an
-        excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
-        window end).  Rows where some module has nowhere left to go are NaN.
-        """
-        frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
-        k, n = frac.shape
-        feasible = np.flatnonzero(self.ok)
-        out = np.full((k, n), np.nan)
-        if feasible.size == 0:
-            return out
-        if clearance > 0 and self._apart_for != clearance:
-            # Which feasible samples are ``clearance`` apart: once per clearance (feasible² booleans).
-            c = self.centres[feasible]
-            d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
-            self._apart, self._apart_for = d2 >= clearance**2, clearance
-        allowed = np.ones((k, feasible.size), dtype=bool)
-        for i in range(n):
-            count = allowed.sum(axis=1)
-            pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
-            # Column of the (pick + 1)-th allowed sample of each row.
-            j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
-            out[:, i] = np.where(count > 0, feasible[j] * self.step, np.nan)
-            if clearance > 0:
-                allowed &= self._apart[j]
-        return out
-
-    def boxes(self, theta: np.ndarray) -> np.ndarray:
-        """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
-        out = np.column_stack([np.full(len(theta), -np.inf), np.full(len(theta), np.inf)])
-        if self.ok.all() or not self.ok.any():
-            return out
-        for i, a in enumerate(theta):
-            k = self._index(a)
-            base = a - (np.mod(a, 2 * np.pi) - k * self.step)  # the sample's angle on a's branch
-            lo = 1
-            while self.ok[(k - lo) % self.samples]:
-                lo += 1
-            hi = 1
-            while self.ok[(k + hi) % self.samples]:
-                hi += 1
-            out[i] = base - lo * self.step, base + hi * self.step
-        return out
-
-
-#: Keep-out windows of recent problems, by :meth:`Problem.describe` (sampling them is a
-#: pipeline-free but not negligible pass over 3600 angles; repeated solves reuse it).
-_WINDOWS: dict[str, _Windows] = {}
-
-
-def _windows_of(problem: Problem) -> _Windows:
-    key = json.dumps(problem.describe(), sort_keys=True, default=str)
-    if key not in _WINDOWS:
-        if len(_WINDOWS) >= 8:
-            _WINDOWS.pop(next(iter(_WINDOWS)))
-        _WINDOWS[key] = _Windows(problem)
-    return _WINDOWS[key]
-
-
-def _intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise intersection of interval arrays (n, 2)."""
-    return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
-
-
-#: Candidate layouts screened per random start (:func:`_screened_starts`).
-SCREEN = 24
-
-
-def _screened_starts(
-    problem: Problem,
-    windows: _Windows,
-    starts: int,
-    rng: np.random.Generator,
-    first: np.ndarray,
-    screen: int,
-    score=None,
-    score_many=None,
-) -> list[np.ndarray]:
-    """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
-
-    A local search stays in the keep-out windows of its start, so where the starts
-    fall decides which window combinations are searched.  Candidates are the seeded
-    uniform draws of :mod:`formulations.starts` carried into the windows
-    (:meth:`_Windows.draw`: uniform over the angles where a module clears the payload);
-    those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
-    when given, else ``score(theta)``, default the closed-form margin on the scipy path)
-    and the best buildable ones not
-    already taken (up to permutation) become the starts.  Without enough buildable
-    candidates the plain draws fill up.
-    """
-    draws = draw_starts(problem.n_modules, starts, rng, first)
-    out = [draws[0]]
-    if starts == 1:
-        return out
-    # Candidates need not be apart (taken starts are kept apart below): plain seeded draws.
-    candidates = rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, problem.n_modules))
-    if score is None:
-
-        def score(th):
-            return problem.cost(th)[0]
-
-    placed = windows.draw(candidates, problem.clearance if problem.n_modules > 1 else 0.0)
-    placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
-    scored = []
-    if len(placed):
-        if score_many is not None:
-            margins = np.asarray(score_many(placed), dtype=float)
-        else:
-            margins = np.full(len(placed), np.nan)
-            for c, th in enumerate(placed):
-                try:
-                    margins[c] = float(score(th))
-                except CodesignError:
-                    continue
-        scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
-    scored.sort(key=lambda c: -c[0])
-    for _, th in scored:
-        if len(out) == starts:
-            break
-        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
-            out.append(th)
-    for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
-        if len(out) == starts:
-            break
-        out.append(cand)
-    return out
 
 
 #: Relative margin difference within which two starts "agree" (the ``agree`` stopping rule).
@@ -282,8 +77,8 @@ class MultiStartSearch:
                 self.solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g}, opts)
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
-        self.cells = _Cells(problem)
-        self.windows = _windows_of(problem)
+        self.cells = Cells(problem)
+        self.windows = windows_of(problem)
 
         self.free_solvers = [self.solver]
         free_cap = getattr(self.builder, "free_max_iter", None)
@@ -473,7 +268,7 @@ class MultiStartSearch:
                     trial_theta = theta.copy()
                     trial_theta[i] = edge + side * 2 * _AT_BOUND
                     trial_cb = cb.copy()
-                    trial_cb[i] = _intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
+                    trial_cb[i] = intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
                     if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
                         continue  # the neighbouring cell is outside this module's keep-out window
                     if self._stays_kkt(w_opt, i, side, trial_theta):
@@ -517,7 +312,7 @@ class MultiStartSearch:
         if self.acceptable(status, w_free) and kink_gap > 1e-6:
             return status, total_iters, w_free, 0  # a smooth KKT point: nothing to polish
         theta = np.clip(self.off_kinks(theta), window[:, 0], window[:, 1])
-        cb = _intersect(np.array([self.cells.bounds(t) for t in theta]), window)
+        cb = intersect(np.array([self.cells.bounds(t) for t in theta]), window)
         st, it, w_cell = self.run(theta, cb, w_free)
         total_iters += it
         # Without a free phase the boxed solve's outcome is the start's (its status when it fails).
@@ -558,7 +353,7 @@ class MultiStartSearch:
         rng = np.random.default_rng(seed)
         # A builder may score candidates with its own (faster) margin; default the scipy path.
         score_many = getattr(self.builder, "screen_scores", None)
-        start_points = _screened_starts(self.problem, self.windows, starts, rng, first, screen, None, score_many)
+        start_points = screened_starts(self.problem, self.windows, starts, rng, first, screen, None, score_many)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points

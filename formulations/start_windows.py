@@ -1,0 +1,226 @@
+"""Where the IPOPT local searches start and how far they may go.
+
+:class:`Cells` are the smooth cells of the margin (each module's angle between two
+outline vertices seen from ``O``); :class:`Windows` the keep-out windows (the angles
+where a module clears the payload), which bound every local search and carry random
+draws onto buildable angles; :func:`screened_starts` picks the starts of
+:class:`.ipopt_starts.MultiStartSearch`: start 0 as given, each further one the best of
+``screen`` buildable candidates by margin.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from casadi_codesign.cost.problem import Problem, canonical_theta
+from casadi_codesign.errors import CodesignError
+
+from .starts import draw_starts
+
+__all__ = ["SCREEN", "Cells", "Windows", "breakpoints", "intersect", "screened_starts", "windows_of"]
+
+
+def breakpoints(problem: Problem) -> np.ndarray:
+    """Angles (rad, sorted in [0, 2π)) of the outline's vertices seen from ``O``.
+
+    Between two consecutive breakpoints the outermost crossing of the attachment ray
+    stays on one edge, so the module centre (and the whole pipeline) is smooth in
+    that module's angle; at a breakpoint it has a kink (convex corner) or a jump (a
+    ray grazing a concave vertex).
+    """
+    v = problem.payload.outline
+    return np.unique(np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi))
+
+
+class Cells:
+    """Smooth cells of the layout space: each module's angle confined between two breakpoints."""
+
+    def __init__(self, problem: Problem):
+        self.breaks = breakpoints(problem)
+
+    def bounds(self, angle: float, side: int = 0) -> tuple[float, float]:
+        """Cell ``[lo, hi]`` containing ``angle`` (same 2π branch); ``side=±1`` picks the neighbour cell."""
+        b = self.breaks
+        base = angle - np.mod(angle, 2 * np.pi)
+        a = np.mod(angle, 2 * np.pi)
+        ext = np.concatenate([b - 2 * np.pi, b, b + 2 * np.pi])
+        k = int(np.searchsorted(ext, a, side="right")) + side
+        return base + ext[k - 1], base + ext[k]
+
+
+class Windows:
+    """Angle windows where one module clears the payload, sampled every ``2π / samples``.
+
+    The payload clearance of a layout is the least of its modules', and a module's
+    depends on its own angle only, so the keep-out splits each θ_i's circle into
+    windows.  IPOPT does not keep general constraints feasible along its path, and
+    between windows it would jump to whichever it lands in (or report the problem
+    infeasible); so every local search keeps each θ_i boxed in the window its start
+    lies in (a start outside every window is moved to the nearest sampled angle in
+    one).  The box ends at the first *infeasible* sample on each side, so the exact
+    smooth keep-out constraints, not the sampling, decide where the window ends.
+    """
+
+    def __init__(self, problem: Problem, samples: int = 3600):
+        self.step = 2 * np.pi / samples
+        phi = np.arange(samples) * self.step
+        self.centres, clear = problem.single_module_clearance(phi)
+        self.ok = clear >= 0
+        self._apart, self._apart_for = None, None
+        self.samples = samples
+
+    def _index(self, angle: float) -> int:
+        return int(np.round(np.mod(angle, 2 * np.pi) / self.step)) % self.samples
+
+    def project(self, theta: np.ndarray) -> np.ndarray:
+        """Each angle, or the nearest sampled angle inside a window when its sample is outside."""
+        th = np.array(theta, dtype=float)
+        if self.ok.all() or not self.ok.any():
+            return th
+        for i, a in enumerate(th):
+            k = self._index(a)
+            if self.ok[k]:
+                continue
+            for d in range(1, self.samples):
+                for off in (d, -d):
+                    if self.ok[(k + off) % self.samples]:
+                        th[i] = a - (np.mod(a, 2 * np.pi) - k * self.step) + off * self.step
+                        break
+                else:
+                    continue
+                break
+        return th
+
+    def draw(self, thetas: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+        """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
+
+        Module by module, the sampled angles where that module clears the payload and
+        its centre is ``clearance`` (m) from the centres already placed are laid end to
+        end, and the module's draw picks the one at the same fraction of ``2π``; so a
+        uniform draw becomes a uniform choice over where each module can go, never an
+        excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
+        window end).  Rows where some module has nowhere left to go are NaN.
+        """
+        frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
+        k, n = frac.shape
+        feasible = np.flatnonzero(self.ok)
+        out = np.full((k, n), np.nan)
+        if feasible.size == 0:
+            return out
+        if clearance > 0 and self._apart_for != clearance:
+            # Which feasible samples are ``clearance`` apart: once per clearance (feasible² booleans).
+            c = self.centres[feasible]
+            d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
+            self._apart, self._apart_for = d2 >= clearance**2, clearance
+        allowed = np.ones((k, feasible.size), dtype=bool)
+        for i in range(n):
+            count = allowed.sum(axis=1)
+            pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
+            # Column of the (pick + 1)-th allowed sample of each row.
+            j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
+            out[:, i] = np.where(count > 0, feasible[j] * self.step, np.nan)
+            if clearance > 0:
+                allowed &= self._apart[j]
+        return out
+
+    def boxes(self, theta: np.ndarray) -> np.ndarray:
+        """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
+        out = np.column_stack([np.full(len(theta), -np.inf), np.full(len(theta), np.inf)])
+        if self.ok.all() or not self.ok.any():
+            return out
+        for i, a in enumerate(theta):
+            k = self._index(a)
+            base = a - (np.mod(a, 2 * np.pi) - k * self.step)  # the sample's angle on a's branch
+            lo = 1
+            while self.ok[(k - lo) % self.samples]:
+                lo += 1
+            hi = 1
+            while self.ok[(k + hi) % self.samples]:
+                hi += 1
+            out[i] = base - lo * self.step, base + hi * self.step
+        return out
+
+
+#: Keep-out windows of recent problems, by :meth:`Problem.describe` (sampling them is a
+#: pipeline-free but not negligible pass over 3600 angles; repeated solves reuse it).
+_WINDOWS: dict[str, Windows] = {}
+
+
+def windows_of(problem: Problem) -> Windows:
+    key = json.dumps(problem.describe(), sort_keys=True, default=str)
+    if key not in _WINDOWS:
+        if len(_WINDOWS) >= 8:
+            _WINDOWS.pop(next(iter(_WINDOWS)))
+        _WINDOWS[key] = Windows(problem)
+    return _WINDOWS[key]
+
+
+def intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise intersection of interval arrays (n, 2)."""
+    return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
+
+
+#: Candidate layouts screened per random start (:func:`screened_starts`).
+SCREEN = 24
+
+
+def screened_starts(
+    problem: Problem,
+    windows: Windows,
+    starts: int,
+    rng: np.random.Generator,
+    first: np.ndarray,
+    screen: int,
+    score=None,
+    score_many=None,
+) -> list[np.ndarray]:
+    """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
+
+    A local search stays in the keep-out windows of its start, so where the starts
+    fall decides which window combinations are searched.  Candidates are the seeded
+    uniform draws of :mod:`formulations.starts` carried into the windows
+    (:meth:`Windows.draw`: uniform over the angles where a module clears the payload);
+    those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
+    when given, else ``score(theta)``, default the closed-form margin on the scipy path)
+    and the best buildable ones not
+    already taken (up to permutation) become the starts.  Without enough buildable
+    candidates the plain draws fill up.
+    """
+    draws = draw_starts(problem.n_modules, starts, rng, first)
+    out = [draws[0]]
+    if starts == 1:
+        return out
+    # Candidates need not be apart (taken starts are kept apart below): plain seeded draws.
+    candidates = rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, problem.n_modules))
+    if score is None:
+
+        def score(th):
+            return problem.cost(th)[0]
+
+    placed = windows.draw(candidates, problem.clearance if problem.n_modules > 1 else 0.0)
+    placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
+    scored = []
+    if len(placed):
+        if score_many is not None:
+            margins = np.asarray(score_many(placed), dtype=float)
+        else:
+            margins = np.full(len(placed), np.nan)
+            for c, th in enumerate(placed):
+                try:
+                    margins[c] = float(score(th))
+                except CodesignError:
+                    continue
+        scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
+    scored.sort(key=lambda c: -c[0])
+    for _, th in scored:
+        if len(out) == starts:
+            break
+        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
+            out.append(th)
+    for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
+        if len(out) == starts:
+            break
+        out.append(cand)
+    return out
