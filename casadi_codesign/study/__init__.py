@@ -49,9 +49,10 @@ EXPORT_COLUMNS = (
     "key", "idx", "status", "payload", "modules", "mass", "thrust_min", "thrust_max", "formulation", "backend",
     "starts", "seed", "margin", "margin_qp", "h2_cost", "feasible", "spacing_violation", "total_mass",
     "evaluations", "wall_time", "solver_status", "budget_stopped", "error", "theta", "K", "package_version", "worker",
-    "finished_at", "definition",
+    "finished_at", "payload_clearance", "buildable", "robust_mode", "gain", "nominal_margin", "worst_margin",
+    "binding_scenario", "baseline_margin", "robust", "baseline", "definition",
 )
-_JSON_EXPORT = ("theta", "K", "definition")
+_JSON_EXPORT = ("theta", "K", "binding_scenario", "robust", "baseline", "definition")
 
 
 @dataclass

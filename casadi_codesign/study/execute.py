@@ -10,6 +10,7 @@ the seed is part of the definition, so results do not depend on the executor.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import math
 import os
@@ -21,6 +22,7 @@ import traceback
 import types
 from collections.abc import Iterable, Iterator
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import CodesignError, ExecutorError
@@ -80,11 +82,17 @@ def run_case(task: dict) -> dict:
         problem = build_case_problem(definition, task["payload"])
         # One BLAS thread per case on every executor: the same floating-point reductions
         # everywhere (identical results), and no oversubscription when workers share cores.
+        robust = definition.get("robust")
         with threadpool_limits(limits=1):
-            design = formulations.solve(
-                problem, definition["formulation"], starts=definition["starts"], seed=definition["seed"],
-                backend=definition["backend"], progress=False, **definition["options"],
-            )
+            if robust is not None and robust["mode"] == "optimize":
+                design, robust_record = _robust_optimum(problem, definition)
+            else:
+                design = formulations.solve(
+                    problem, definition["formulation"], starts=definition["starts"], seed=definition["seed"],
+                    backend=definition["backend"], progress=False, **definition["options"],
+                )
+                robust_record = None if robust is None else _worst_case(problem, design, definition)
+            baseline = None if "baseline" not in definition else _baseline(problem, definition)
         ev = design.evaluation
         record.update(
             status="done",
@@ -97,15 +105,148 @@ def run_case(task: dict) -> dict:
             spacing_violation=float(problem.spacing_violation(design.theta)),
             total_mass=float(ev.mass),
             evaluations=int(design.evaluations),
+            payload_clearance=float(ev.payload_clearance),
+            buildable=bool(ev.buildable),
             # Two internal margin paths that disagree are said so in the record.
             solver_status=str(design.status)
             + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
         )
+        if robust_record is not None:
+            record.update(robust_record)
+        if baseline is not None:
+            record["baseline"] = baseline
+            record["baseline_margin"] = baseline["best_margin"]
+            best = baseline["best_margin"]
+            if best is not None and float(design.margin) < best - 1e-6 * max(1.0, abs(best)):
+                record["solver_status"] += (
+                    f"; WARNING: margin {float(design.margin):.6g} is below the random-search baseline {best:.6g} "
+                    f"(best of {baseline['layouts']} random buildable layouts): the search missed a better layout"
+                )
     except Exception as exc:  # a failing case is recorded with its message; the study goes on
         record.update(status="failed", error=_error_text(exc))
     record["wall_time"] = time.perf_counter() - t0
     record["finished_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
     return record
+
+
+def _json_margin(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _uncertainty(definition: dict):
+    from ..payload.uncertainty import Uncertainty
+
+    u = definition["robust"]["uncertainty"]
+    return Uncertainty(
+        mass=u["mass"], com_box=u["com_box"], com_radius=u["com_radius"], inertia_scale=u["inertia_scale"]
+    )
+
+
+def _robust_columns(wc, gain: str) -> dict:
+    """The robust columns of a record from a :class:`~casadi_codesign.cost.robust.RobustEvaluation`."""
+    block = wc.to_dict()
+    details = {k: v for k, v in block.items() if k not in ("gain", "worst_margin", "nominal_margin",
+                                                            "binding_scenario")}
+    details["scenarios_evaluated"] = len(block["scenarios"])
+    details["scenarios"] = block["scenarios"][:16]  # the worst ones (sorted worst first)
+    return {
+        "gain": gain,
+        "worst_margin": _json_margin(wc.worst_margin),
+        "nominal_margin": _json_margin(wc.nominal_margin),
+        "binding_scenario": {**wc.worst.scenario.to_dict(), "stable": bool(wc.worst.stable),
+                             "status": str(wc.worst.status)},
+        "robust": details,
+    }
+
+
+def _worst_case(problem, design, definition: dict) -> dict:
+    """``robust = "evaluate"``: the worst case of the nominal optimum over the case's uncertainty."""
+    from ..cost.robust import ScenarioEvaluator
+
+    rb = definition["robust"]
+    opts = {"refine": True, **rb["options"]}
+    evaluator = ScenarioEvaluator(problem, _uncertainty(definition), rb["gain"])
+    wc = evaluator.worst_case(design.theta, seed=definition["seed"], **opts)
+    return _robust_columns(wc, rb["gain"])
+
+
+def _robust_optimum(problem, definition: dict):
+    """``robust = "optimize"``: the layout of largest worst case, next to the nominal optimum's worst case."""
+    from ..formulations.robust import solve_robust
+
+    rb = definition["robust"]
+    rd = solve_robust(
+        problem, _uncertainty(definition), rb["gain"], formulation=definition["formulation"],
+        starts=definition["starts"], seed=definition["seed"], **rb["options"],
+    )
+    out = _robust_columns(rd.robust_evaluation, rb["gain"])
+    out["robust"]["nominal_optimum"] = {
+        "theta": [float(t) for t in rd.nominal.theta],
+        "nominal_margin": _json_margin(rd.nominal_evaluation.nominal_margin),
+        "worst_margin": _json_margin(rd.nominal_evaluation.worst_margin),
+        "binding_scenario": rd.nominal_evaluation.worst.scenario.to_dict(),
+    }
+    out["robust"]["exchange"] = {
+        "rounds": len(rd.rounds), "converged": bool(rd.converged),
+        "upper_bound": _json_margin(rd.upper_bound),
+    }
+    design = rd.robust
+    if not rd.converged:
+        design = dataclasses.replace(design, status=f"{design.status}; exchange not converged in {len(rd.rounds)} "
+                                                    "round(s) (worst case may rise with more rounds)")
+    return design, out
+
+
+#: Angle grid of the baseline's single-module keep-out map.
+_BASELINE_GRID = 2048
+
+
+def _baseline(problem, definition: dict) -> dict:
+    """Random-search baseline of a case: seeded uniform random buildable layouts scored by one
+    :meth:`~casadi_codesign.cost.Problem.cost_batch` call.
+
+    Each module angle is drawn with ``numpy.random.default_rng(seed)`` uniformly over the
+    angles where one module clears the payload (a 2048-point grid of
+    :meth:`~casadi_codesign.cost.Problem.single_module_clearance`, jittered within its
+    cell), and a layout is kept when it is buildable (spacing and payload keep-out,
+    checked exactly), up to ``200 * layouts`` draws.  Every
+    scored layout keeps its status from ``cost_batch`` (``ok``, ``fallback``: the
+    generated code's residuals failed and the value is scipy's, ``error: ...``: no
+    value); the best margin is taken over layouts with a value only.
+    """
+    b = definition["baseline"]
+    rng = np.random.default_rng(definition["seed"])
+    grid = np.linspace(0.0, 2 * np.pi, _BASELINE_GRID, endpoint=False)
+    allowed = grid[problem.single_module_clearance(grid)[1] >= 0.0]
+    if allowed.size == 0:
+        allowed = grid  # no single angle clears the payload: every draw is refused below
+    cell = 2 * np.pi / _BASELINE_GRID
+    draws = []
+    for _ in range(200 * b["layouts"]):
+        th = np.mod(rng.choice(allowed, problem.n_modules) + rng.uniform(-0.5 * cell, 0.5 * cell, problem.n_modules),
+                    2 * np.pi)
+        if problem.spacing_violation(th) == 0.0 and problem.buildable(th):
+            draws.append(th)
+            if len(draws) == b["layouts"]:
+                break
+    out = {"requested": b["layouts"], "layouts": len(draws), "backend": b["backend"], "best_margin": None,
+           "theta": None, "best_status": None, "statuses": {}, "errors": []}
+    if not draws:
+        out["note"] = f"no buildable layout in {200 * b['layouts']} random draws"
+        return out
+    batch = problem.cost_batch(np.array(draws), backend=b["backend"])
+    statuses = [str(st) for st in batch.statuses]
+    for st in statuses:
+        kind = st.split(":")[0]
+        out["statuses"][kind] = out["statuses"].get(kind, 0) + 1
+    out["errors"] = sorted({st for st in statuses if st.startswith("error")})[:4]
+    valid = np.flatnonzero(np.isfinite(batch.margins))
+    if valid.size:
+        i = int(valid[np.argmax(batch.margins[valid])])
+        out.update(best_margin=float(batch.margins[i]), theta=[float(t) for t in draws[i]], best_status=statuses[i])
+    else:
+        out["note"] = "no scored layout has a value (every status is an error)"
+    return out
 
 
 # ---------------------------------------------------------------------- worker start-up

@@ -9,7 +9,17 @@ from typing import Any
 
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 
-__all__ = ["CASE_FIELDS", "FIELD_DEFAULTS", "WEIGHT_KEYS", "check_int", "check_str"]
+__all__ = [
+    "BASELINE_BACKENDS",
+    "CASE_FIELDS",
+    "FIELD_DEFAULTS",
+    "ROBUST_MODES",
+    "ROBUST_OPTION_KEYS",
+    "STUDY_UNCERTAINTY_KEYS",
+    "WEIGHT_KEYS",
+    "check_int",
+    "check_str",
+]
 
 WEIGHT_KEYS = ("position_xy", "position_z", "yaw", "input", "state_output")
 
@@ -117,6 +127,106 @@ def _check_options(v, what):
     return copy.deepcopy(v)
 
 
+#: Robust modes of a case: none, worst-case evaluation of the nominal optimum, robust optimisation.
+ROBUST_MODES = ("none", "evaluate", "optimize")
+#: Keys of a case's ``uncertainty`` table: the payload file's ``[uncertainty]`` keys, plus
+#: ``mass_scale`` (the mass range as factors on the case's mass, e.g. ``[0.8, 1.2]``).
+STUDY_UNCERTAINTY_KEYS = ("mass", "mass_scale", "com_box", "com_radius", "inertia_scale")
+#: Options of robust cases, by mode: worst-case search (evaluate) and exchange method (optimize).
+ROBUST_OPTION_KEYS = {
+    "evaluate": ("refine", "samples", "dense_check"),
+    "optimize": ("rounds", "tol", "refine", "samples", "max_evaluations"),
+}
+#: Cost backends a random-search baseline may use (``Problem.cost_batch``).
+BASELINE_BACKENDS = ("casadi", "c", "python")
+
+
+def _check_uncertainty(v, what):
+    from ..errors import CodesignError
+    from ..payload.uncertainty import Uncertainty
+
+    if not isinstance(v, dict):
+        raise ValueError(
+            f"{what} must be a table like {{ mass_scale = [0.8, 1.2], com_radius = 0.05 }}, got {v!r}"
+        )
+    unknown = sorted(set(v) - set(STUDY_UNCERTAINTY_KEYS))
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in {what}; valid keys: {', '.join(STUDY_UNCERTAINTY_KEYS)}")
+    if "mass" in v and "mass_scale" in v:
+        raise ValueError(
+            f"{what} gives both mass (kg) and mass_scale (factors on the case's mass): keep one of them"
+        )
+    table = copy.deepcopy(v)
+    try:
+        # Ranges, boxes and radii are checked by the Uncertainty itself (the mass against a
+        # case's mass later, when the case is expanded).
+        Uncertainty(
+            mass=table.get("mass"),
+            com_box=table.get("com_box"),
+            com_radius=table.get("com_radius"),
+            inertia_scale=table.get("inertia_scale"),
+        )
+    except CodesignError as exc:
+        raise ValueError(f"{what}: {exc}") from None
+    if "mass_scale" in table:
+        ms = table["mass_scale"]
+        if not (isinstance(ms, list) and len(ms) == 2 and all(_is_number(e) for e in ms)):
+            raise ValueError(f"{what}.mass_scale must be [lo, hi], factors on the case's mass, got {ms!r}")
+        if not 0 < ms[0] <= 1.0 <= ms[1]:
+            raise ValueError(
+                f"{what}.mass_scale {ms!r} must satisfy 0 < lo <= 1 <= hi (factors on the case's mass, "
+                "e.g. [0.8, 1.2] for +-20 %)"
+            )
+        table["mass_scale"] = [float(ms[0]), float(ms[1])]
+    return table
+
+
+def _check_choice(choices):
+    def check(v, what):
+        if v not in choices:
+            raise ValueError(f"{what} must be one of {', '.join(map(repr, choices))}, got {v!r}")
+        return v
+
+    return check
+
+
+def _check_robust_options(v, what):
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a table like {{ rounds = 2, refine = false }}, got {v!r}")
+    valid = sorted({k for keys in ROBUST_OPTION_KEYS.values() for k in keys})
+    out = {}
+    for k, x in v.items():
+        if k not in valid:
+            raise ValueError(f"unknown key {k!r} in {what}; valid keys: {', '.join(valid)}")
+        if k == "refine":
+            if not isinstance(x, bool):
+                raise ValueError(f"{what}.refine must be true or false, got {x!r}")
+            out[k] = x
+        elif k == "tol":
+            out[k] = _check_float(x, f"{what}.tol", positive=True)
+        elif k in ("rounds", "max_evaluations"):
+            out[k] = check_int(x, f"{what}.{k}", 1)
+        else:
+            out[k] = check_int(x, f"{what}.{k}", 0)
+    return out
+
+
+def _check_baseline(v, what):
+    if isinstance(v, int) and not isinstance(v, bool):
+        v = {"layouts": v}
+    if not isinstance(v, dict):
+        raise ValueError(f"{what} must be a number of layouts (e.g. 64) or a table {{ layouts = 64, "
+                         f"backend = \"casadi\" }}, got {v!r}")
+    unknown = sorted(set(v) - {"layouts", "backend"})
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in {what}; valid keys: layouts, backend")
+    layouts = check_int(v.get("layouts", 64), f"{what}.layouts", 1)
+    backend = v.get("backend", "casadi")
+    if backend not in BASELINE_BACKENDS:
+        raise ValueError(f"{what}.backend must be one of {', '.join(BASELINE_BACKENDS)}, got {backend!r}")
+    return {"layouts": layouts, "backend": backend}
+
+
 #: Case fields: name -> (checker, description).  Used for validation and for the README.
 CASE_FIELDS: dict[str, tuple] = {
     "payload": (check_str, "preset name (panel-a, ...) or payload file (.toml, mesh) relative to the study file"),
@@ -133,6 +243,28 @@ CASE_FIELDS: dict[str, tuple] = {
     "starts": (lambda v, w: check_int(v, w, 1), "multi-start count"),
     "seed": (lambda v, w: check_int(v, w, 0), "seed of the starts (default: derived from the study seed)"),
     "options": (_check_options, "extra keyword options of the formulation, e.g. { xatol = 1e-4 }"),
+    "uncertainty": (
+        _check_uncertainty,
+        "uncertain payload { mass = [lo, hi] kg or mass_scale = [0.8, 1.2], com_radius = r m or "
+        "com_box = [[xlo, xhi], [ylo, yhi]] m, inertia_scale = [lo, hi] } (default: the payload file's "
+        "[uncertainty] table, key by key)",
+    ),
+    "gain": (_check_choice(("fixed", "rescheduled")), "controller of robust cases: fixed (nominal gain) or rescheduled"),
+    "robust": (
+        _check_choice(ROBUST_MODES),
+        "none, evaluate (worst case of the nominal optimum) or optimize (maximise the worst case); default "
+        "evaluate when an uncertainty is given",
+    ),
+    "robust_options": (
+        _check_robust_options,
+        "worst-case search { refine, samples, dense_check }; robust optimisation also { rounds, tol, "
+        "max_evaluations }",
+    ),
+    "baseline": (
+        _check_baseline,
+        "random-search baseline: layouts scored by Problem.cost_batch, e.g. 64 or { layouts = 64, backend = "
+        "\"casadi\" }",
+    ),
 }
 
 #: Values used when neither [defaults] nor a case sets a field.

@@ -11,9 +11,13 @@ Files
 ``layouts.png``
     Gallery of the best layout of each (payload, module count), redrawn from θ with
     :func:`casadi_codesign.plots.draw_layout` after re-evaluating the case's problem.
+``robust_margins.png``
+    Only for studies with robust cases: the nominal and worst-case margin of each robust
+    case (and, for robust optimisation, the nominal optimum's worst case next to it).
 ``summary.md``
-    Counts, timings, the best case per payload and module count, and every failure
-    with its message.
+    Counts, timings, the best case per payload and module count (with its payload
+    clearance), the robust cases (nominal and worst-case margin, binding scenario, gain),
+    the random-search baselines, and every failure with its message.
 """
 
 from __future__ import annotations
@@ -159,6 +163,106 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
     return save_figure(fig, path), notes
 
 
+def _scenario_text(sc: dict | None) -> str:
+    if not sc:
+        return "-"
+    dx, dy = sc["com_offset"]
+    text = f"{sc['mass']:.4g} kg, ({dx:+.3f}, {dy:+.3f}) m"
+    if sc.get("inertia_scale", 1.0) != 1.0:
+        text += f", inertia x{sc['inertia_scale']:.3g}"
+    if sc.get("stable") is False:
+        text += f" (unstable: {sc.get('status', '')})"
+    return text
+
+
+def _margin_text(v) -> str:
+    return f"{v:.5f}" if _finite(v) else "-inf" if v is None else str(v)
+
+
+def _robust_plot(plt, rows: list[dict], path: Path) -> Path:
+    """Nominal and worst-case margin of every robust case (bars), the nominal optimum's worst case beside."""
+    from ..plots.layout import save_figure
+
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(rows) + 2.0), 4.2), layout="constrained")
+    x = np.arange(len(rows))
+    nominal = [r["nominal_margin"] if _finite(r["nominal_margin"]) else np.nan for r in rows]
+    worst = [r["worst_margin"] if _finite(r["worst_margin"]) else np.nan for r in rows]
+    other = [((r.get("robust") or {}).get("nominal_optimum") or {}).get("worst_margin") for r in rows]
+    other = [v if _finite(v) else np.nan for v in other]
+    w = 0.27
+    ax.bar(x - w, nominal, w, label="nominal margin", color="#4c72b0")
+    ax.bar(x, worst, w, label="worst-case margin", color="#dd8452")
+    if any(np.isfinite(other)):
+        ax.bar(x + w, other, w, label="nominal optimum's worst case", color="#8c8c8c")
+    for i, r in enumerate(rows):
+        if not _finite(r["worst_margin"]):
+            ax.annotate("-inf", (x[i], 0.0), ha="center", va="bottom", fontsize=8, color="#b00000")
+    ax.set_xticks(x, [f"{r['payload']}\nN={r['modules']} {r['mass']:.3g} kg\n{r['robust_mode']}, {r['gain']}"
+                      for r in rows], fontsize=7)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_ylabel("saturation margin (unit intensity)")
+    ax.set_title("robust cases: nominal and worst-case margin")
+    ax.grid(axis="y", alpha=0.3)
+    top = np.nanmax([*nominal, *worst, *other, 0.0])
+    if np.isfinite(top) and top > 0:
+        ax.set_ylim(top=1.35 * top)  # room for the legend above the bars
+    ax.legend(fontsize=7, loc="upper right", ncol=3)
+    return save_figure(fig, path)
+
+
+def _robust_lines(rows: list[dict]) -> list[str]:
+    lines = ["", f"## Robust cases ({len(rows)})", ""]
+    if not rows:
+        return []
+    lines += [
+        "Margins at unit noise intensity. `evaluate`: the worst case of the case's optimum over its uncertainty; "
+        "`optimize`: the layout of largest worst case, with the nominal optimum's worst case under the same "
+        "uncertainty beside it. Worst cases are the least margin found (corners, samples, a local search over "
+        "the region): an upper bound on the true worst case.",
+        "",
+        "| payload | N | mass [kg] | mode | gain | nominal margin | worst-case margin | binding scenario | "
+        "nominal optimum's worst case | buildable | key |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        nom = ((r.get("robust") or {}).get("nominal_optimum") or {})
+        other = _margin_text(nom.get("worst_margin")) if nom else "-"
+        lines.append(
+            f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['robust_mode']} | {r['gain']} | "
+            f"{_margin_text(r['nominal_margin'])} | {_margin_text(r['worst_margin'])} | "
+            f"{_scenario_text(r['binding_scenario'])} | {other} | {'yes' if r['buildable'] else 'no'} | "
+            f"`{r['key']}` |"
+        )
+    return lines
+
+
+def _baseline_lines(rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    lines = [
+        "", f"## Random-search baselines ({len(rows)})", "",
+        "Best of random buildable layouts scored by `Problem.cost_batch`; a search below its baseline missed a "
+        "better layout (its solver status carries a WARNING).", "",
+        "| key | payload | N | mass [kg] | margin | baseline | layouts (statuses) | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        b = r["baseline"]
+        statuses = ", ".join(f"{k} {v}" for k, v in sorted(b["statuses"].items())) or b.get("note", "")
+        best = b["best_margin"]
+        if best is None:
+            verdict = "no baseline value"
+        elif r["margin"] >= best - 1e-6 * max(1.0, abs(best)):
+            verdict = "search at or above"
+        else:
+            verdict = "**search below the baseline**"
+        lines.append(
+            f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
+            f"{'-' if best is None else f'{best:.5f}'} | {b['layouts']} of {b['requested']} ({statuses}) | {verdict} |"
+        )
+    return lines
+
+
 def write_report(results, folder: Path) -> dict:
     """Write the report of a study database (a :class:`~casadi_codesign.study.StudyResults`) to ``folder``."""
     from ..plots.layout import pyplot
@@ -184,6 +288,12 @@ def write_report(results, folder: Path) -> dict:
         if note:
             notes.append(note)
     best = _best_per_group(done)
+    robust_rows = [r for r in done if r.get("robust_mode")]
+    baseline_rows = [r for r in done if r.get("baseline")]
+    if robust_rows:
+        files["robust_margins"] = _robust_plot(plt, robust_rows, folder / "robust_margins.png")
+    else:
+        (folder / "robust_margins.png").unlink(missing_ok=True)  # an earlier report's plot would not match
     files["layouts"], gallery_notes = _gallery(plt, results, best, folder / "layouts.png")
     notes += gallery_notes
     wall = sum(r["wall_time"] or 0.0 for r in rows if r["status"] != "pending")
@@ -198,22 +308,28 @@ def write_report(results, folder: Path) -> dict:
         "",
         *(["![margin against mass](margin_vs_mass.png)", ""] if "margin_vs_mass" in files else []),
         *(["![margin against module count](margin_vs_modules.png)", ""] if "margin_vs_modules" in files else []),
+        *(["![robust cases](robust_margins.png)", ""] if "robust_margins" in files else []),
         "![best layouts](layouts.png)",
         "",
         "## Best case per payload and module count",
         "",
-        "| payload | N | mass [kg] | margin | margin (8N QPs) | J* | θ [deg] | solver status | key |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| payload | N | mass [kg] | margin | margin (8N QPs) | J* | payload clearance [mm] | θ [deg] | "
+        "solver status | key |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in best:
         theta = ", ".join(f"{t:.1f}" for t in np.degrees(r["theta"]))
         qp = f"{r['margin_qp']:.5f}" if _finite(r["margin_qp"]) else "-"
+        clear = "-" if not _finite(r.get("payload_clearance")) else f"{1e3 * r['payload_clearance']:.1f}"
+        if r.get("buildable") is False:
+            clear += " (not buildable)"
         status = ("**budget reached** (may fall short of the best layout)" if r["budget_stopped"]
                   else r["solver_status"])
         lines.append(f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
-                     f"{r['h2_cost']:.4g} | {theta} | {status} | `{r['key']}` |")
+                     f"{r['h2_cost']:.4g} | {clear} | {theta} | {status} | `{r['key']}` |")
     if not best:
-        lines.append("| (no finished case) | | | | | | | | |")
+        lines.append("| (no finished case) | | | | | | | | | |")
+    lines += _robust_lines(robust_rows) + _baseline_lines(baseline_rows)
     stopped = [r for r in done if r["budget_stopped"]]
     lines += ["", f"## Stopped by the evaluation budget ({len(stopped)})", ""]
     if stopped:
@@ -250,6 +366,14 @@ def write_report(results, folder: Path) -> dict:
                                "solver_status", "budget_stopped")}
             for r in best
         ],
+        "robust": [
+            {k: r[k] for k in ("key", "payload", "modules", "mass", "robust_mode", "gain", "nominal_margin",
+                               "worst_margin", "binding_scenario", "buildable")}
+            for r in robust_rows
+        ],
+        "baselines": [{"key": r["key"], "margin": r["margin"], "baseline_margin": r["baseline_margin"],
+                       "layouts": r["baseline"]["layouts"], "statuses": r["baseline"]["statuses"]}
+                      for r in baseline_rows],
         "failures": [{"key": r["key"], "error": r["error"]} for r in failed],
         "budget_stopped": [{"key": r["key"], "margin": r["margin"], "solver_status": r["solver_status"]}
                            for r in stopped],

@@ -52,7 +52,7 @@ def _transaction(con: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
 
 __all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS", "is_empty_database"]
 
-SCHEMA_VERSION = "1"
+SCHEMA_VERSION = "2"
 
 #: Columns of ``plan`` (besides the JSON definition): copied from the definition for SQL queries.
 PLAN_COLUMNS = ("payload", "modules", "mass", "thrust_min", "thrust_max", "formulation", "backend", "starts", "seed")
@@ -61,8 +61,17 @@ PLAN_COLUMNS = ("payload", "modules", "mass", "thrust_min", "thrust_max", "formu
 RESULT_COLUMNS = (
     "status", "theta", "margin", "margin_qp", "h2_cost", "K", "feasible", "spacing_violation", "total_mass",
     "evaluations", "wall_time", "solver_status", "error", "package_version", "worker", "finished_at",
+    "payload_clearance", "buildable", "gain", "worst_margin", "nominal_margin", "binding_scenario", "robust",
+    "baseline_margin", "baseline",
 )
-_JSON_COLUMNS = ("theta", "K")
+_JSON_COLUMNS = ("theta", "K", "binding_scenario", "robust", "baseline")
+_BOOL_COLUMNS = ("feasible", "buildable")
+#: Columns added after schema 1, with their SQL types: added to an older database when it is opened for writing.
+_ADDED_COLUMNS = {
+    "payload_clearance": "REAL", "buildable": "INTEGER", "gain": "TEXT", "worst_margin": "REAL",
+    "nominal_margin": "REAL", "binding_scenario": "TEXT", "robust": "TEXT", "baseline_margin": "REAL",
+    "baseline": "TEXT",
+}
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS study (name TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -77,15 +86,37 @@ CREATE TABLE IF NOT EXISTS results (
     theta TEXT, margin REAL, margin_qp REAL, h2_cost REAL, K TEXT,
     feasible INTEGER, spacing_violation REAL, total_mass REAL,
     evaluations INTEGER, wall_time REAL, solver_status TEXT, error TEXT,
-    package_version TEXT, worker TEXT, finished_at TEXT
+    package_version TEXT, worker TEXT, finished_at TEXT,
+    payload_clearance REAL, buildable INTEGER, gain TEXT, worst_margin REAL, nominal_margin REAL,
+    binding_scenario TEXT, robust TEXT, baseline_margin REAL, baseline TEXT
 );
+""" + """
 CREATE VIEW IF NOT EXISTS cases AS
     SELECT p.key, p.idx, COALESCE(r.status, 'pending') AS status, p.payload, p.modules, p.mass, p.thrust_min,
            p.thrust_max, p.formulation, p.backend, p.starts, p.seed, r.theta, r.margin, r.margin_qp, r.h2_cost, r.K,
            r.feasible, r.spacing_violation, r.total_mass, r.evaluations, r.wall_time, r.solver_status, r.error,
-           r.package_version, r.worker, r.finished_at, p.definition
+           r.package_version, r.worker, r.finished_at, r.payload_clearance, r.buildable, r.gain, r.worst_margin,
+           r.nominal_margin, r.binding_scenario, r.baseline_margin, p.definition
     FROM plan p LEFT JOIN results r ON r.key = p.key;
 """
+_VIEW = _SCHEMA[_SCHEMA.index("CREATE VIEW"):]
+
+
+def _result_columns(con: sqlite3.Connection) -> set[str]:
+    return {row[1] for row in con.execute("PRAGMA table_info(results)")}
+
+
+def _migrate(con: sqlite3.Connection) -> None:
+    """Bring a schema-1 database up to date: add the newer result columns and the view that shows them."""
+    missing = [c for c in _ADDED_COLUMNS if c not in _result_columns(con)]
+    if not missing:
+        return
+    with _transaction(con):
+        for c in missing:
+            con.execute(f"ALTER TABLE results ADD COLUMN {c} {_ADDED_COLUMNS[c]}")
+        con.execute("DROP VIEW IF EXISTS cases")
+        con.execute(_VIEW.strip().rstrip(";"))
+        con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('schema', ?)", (SCHEMA_VERSION,))
 
 
 def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
@@ -182,6 +213,7 @@ class ResultStore:
                 store.connection.execute("PRAGMA journal_mode=WAL")
                 store.connection.execute("PRAGMA synchronous=FULL")
                 store.check_writable()
+                _migrate(store.connection)
             except (sqlite3.Error, StudyDatabaseError) as exc:
                 store.close()
                 raise exc if isinstance(exc, StudyDatabaseError) else cls._wrap(path, exc, "open") from None
@@ -289,7 +321,8 @@ class ResultStore:
 
     def rows(self) -> list[dict]:
         """One dict per case of the plan (pending cases have ``status`` ``"pending"``), in study order."""
-        cols = ", ".join(f"r.{c}" for c in RESULT_COLUMNS if c != "status")
+        have = _result_columns(self.connection)  # a schema-1 database opened for reading lacks the newer ones
+        cols = ", ".join(f"r.{c}" if c in have else f"NULL AS {c}" for c in RESULT_COLUMNS if c != "status")
         q = (
             f"SELECT p.key, p.idx, COALESCE(r.status, 'pending') AS status, "
             f"{', '.join('p.' + c for c in PLAN_COLUMNS)}, {cols}, p.definition "
@@ -301,8 +334,11 @@ class ResultStore:
             for c in _JSON_COLUMNS:
                 d[c] = None if d[c] is None else json.loads(d[c])
             d["definition"] = json.loads(d["definition"])
-            if d["feasible"] is not None:
-                d["feasible"] = bool(d["feasible"])
+            for c in _BOOL_COLUMNS:
+                if d[c] is not None:
+                    d[c] = bool(d[c])
+            robust = d["definition"].get("robust")
+            d["robust_mode"] = None if robust is None else robust["mode"]
             d["budget_stopped"] = is_budget_status(d["solver_status"]) if d["status"] == "done" else None
             out.append(d)
         return out
@@ -315,7 +351,7 @@ class ResultStore:
             v = record.get(c)
             if c in _JSON_COLUMNS and v is not None:
                 v = canonical_json(v)
-            if c == "feasible" and v is not None:
+            if c in _BOOL_COLUMNS and v is not None:
                 v = int(bool(v))
             values.append(v)
         con = self.connection
