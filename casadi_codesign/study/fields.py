@@ -146,16 +146,12 @@ def _check_uncertainty(v, what):
     from ..payload.uncertainty import Uncertainty
 
     if not isinstance(v, dict):
-        raise ValueError(
-            f"{what} must be a table like {{ mass_scale = [0.8, 1.2], com_radius = 0.05 }}, got {v!r}"
-        )
+        raise ValueError(f"{what} must be a table like {{ mass_scale = [0.8, 1.2], com_radius = 0.05 }}, got {v!r}")
     unknown = sorted(set(v) - set(STUDY_UNCERTAINTY_KEYS))
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {what}; valid keys: {', '.join(STUDY_UNCERTAINTY_KEYS)}")
     if "mass" in v and "mass_scale" in v:
-        raise ValueError(
-            f"{what} gives both mass (kg) and mass_scale (factors on the case's mass): keep one of them"
-        )
+        raise ValueError(f"{what} gives both mass (kg) and mass_scale (factors on the case's mass): keep one of them")
     table = copy.deepcopy(v)
     try:
         # Ranges, boxes and radii are checked by the Uncertainty itself (the mass against a
@@ -215,8 +211,9 @@ def _check_baseline(v, what):
     if isinstance(v, int) and not isinstance(v, bool):
         v = {"layouts": v}
     if not isinstance(v, dict):
-        raise ValueError(f"{what} must be a number of layouts (e.g. 64) or a table {{ layouts = 64, "
-                         f"backend = \"casadi\" }}, got {v!r}")
+        raise ValueError(
+            f'{what} must be a number of layouts (e.g. 64) or a table {{ layouts = 64, backend = "casadi" }}, got {v!r}'
+        )
     unknown = sorted(set(v) - {"layouts", "backend"})
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {what}; valid keys: layouts, backend")
@@ -249,7 +246,10 @@ CASE_FIELDS: dict[str, tuple] = {
         "com_box = [[xlo, xhi], [ylo, yhi]] m, inertia_scale = [lo, hi] } (default: the payload file's "
         "[uncertainty] table, key by key)",
     ),
-    "gain": (_check_choice(("fixed", "rescheduled")), "controller of robust cases: fixed (nominal gain) or rescheduled"),
+    "gain": (
+        _check_choice(("fixed", "rescheduled")),
+        "controller of robust cases: fixed (nominal gain) or rescheduled",
+    ),
     "robust": (
         _check_choice(ROBUST_MODES),
         "none, evaluate (worst case of the nominal optimum) or optimize (maximise the worst case); default "
@@ -257,13 +257,11 @@ CASE_FIELDS: dict[str, tuple] = {
     ),
     "robust_options": (
         _check_robust_options,
-        "worst-case search { refine, samples, dense_check }; robust optimisation also { rounds, tol, "
-        "max_evaluations }",
+        "worst-case search { refine, samples, dense_check }; robust optimisation also { rounds, tol, max_evaluations }",
     ),
     "baseline": (
         _check_baseline,
-        "random-search baseline: layouts scored by Problem.cost_batch, e.g. 64 or { layouts = 64, backend = "
-        "\"casadi\" }",
+        'random-search baseline: layouts scored by Problem.cost_batch, e.g. 64 or { layouts = 64, backend = "casadi" }',
     ),
 }
 
