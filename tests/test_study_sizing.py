@@ -15,10 +15,11 @@ from casadi_codesign.study.sizing import size
 def target():
     """A target margin between panel C's best 2-module and 3-module margins (whatever disturbance model).
 
-    Midway between the two best margins found by an independent search (Nelder-Mead, 2 starts).
+    Midway between the two best margins found by an independent search (Nelder-Mead, 6 starts at
+    2 modules: with 2 starts it ends in a poor pair of keep-out windows; 2 starts at 3 modules).
     """
     payload, _ = load_payload("panel-c")
-    return 0.5 * (_best(payload, 2, starts=2) + _best(payload, 3, starts=2))
+    return 0.5 * (_best(payload, 2, starts=6) + _best(payload, 3, starts=2))
 
 
 def _strict_json(path):
@@ -53,6 +54,10 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
                 "1",
                 "--mass-tolerance",
                 "0.15",
+                "--screen",
+                "8",
+                "--seeds",
+                "1",
                 "--quiet",
                 "--no-plot",
                 "--json",
@@ -65,10 +70,47 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
     rows = {r["modules"]: r for r in d["rows"]}
     assert d["smallest_modules"] == 3 and rows[2]["margin"] < target <= rows[3]["margin"]
     payload, _ = load_payload("panel-c")
-    assert _best(payload, 2, starts=2) < target
+    assert _best(payload, 2, starts=6) < target
     lo, hi = rows[3]["max_mass_bracket"]
     assert _best(payload, 3, lo, starts=2) >= target * (1 - 1e-6)
     assert _best(payload, 3, hi * 1.02, starts=2) < target
+    _check_row_against_insertions(payload, rows[2], rows[3], d["noise_intensity"])
+
+
+def _check_row_against_insertions(payload, previous, row, intensity):
+    """A row is never below the previous row's layout with one module added anywhere allowed.
+
+    Independent of the sizing search: every allowed angle of a 720-point grid for the added
+    module, each layout checked for buildability and evaluated on the scipy pipeline.
+    """
+    prob = Problem(payload, row["modules"])
+    grid = np.linspace(0.0, 2 * np.pi, 720, endpoint=False)
+    best = -np.inf
+    for phi in grid:
+        lay = np.sort(np.append(np.mod(previous["theta"], 2 * np.pi), phi))
+        if prob.spacing_violation(lay) == 0.0 and prob.buildable(lay):
+            best = max(best, prob.evaluate(lay).margin_closed_form / np.sqrt(intensity))
+    assert np.isfinite(best)
+    assert row["margin"] >= best - 1e-6 * abs(best), (row["margin"], best)
+    assert row["search"]["insertion_best_layout_margin"] == pytest.approx(best, rel=1e-9)
+    # The row keeps the best of its searches, and says which.
+    kept = row["search"]["kept"]
+    assert row["margin"] == pytest.approx(row["search"][kept], rel=1e-12)
+    others = [row["search"][k] for k in ("formulation", "insertion", "screened") if row["search"][k] is not None]
+    assert row["margin"] >= max(others) * (1 - 1e-12)
+    assert row["note"] == "" or row["margin"] < previous["margin"]
+
+
+def test_size_has_no_modules_option(capsys):
+    with pytest.raises(SystemExit):
+        main(["size", "--help"])
+    text = capsys.readouterr().out
+    assert "--modules" not in text.replace("--max-modules", "").replace("--min-modules", "")
+    assert "--screen K" in text and "default 48" in text
+    assert main(["size", "--payload", "panel-a", "--target-margin", "1", "--modules", "3"]) == 2
+    assert "unrecognized arguments: --modules 3" in capsys.readouterr().err
+    assert main(["size", "--payload", "panel-a", "--target-margin", "1", "--seeds", "0"]) == 2
+    assert "--seeds must be an integer >= 1, got 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -48,8 +48,12 @@ def check_outputs(args, files: tuple = ("json", "plot", "csv"), dirs: tuple = ()
             check_output_dir(value, f"--{key.replace('_', '-')}")
 
 
-def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True) -> None:
-    """Options that define a problem (shared by every command), and ``--design FILE.json``."""
+def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True,
+                        with_modules: bool = True) -> None:
+    """Options that define a problem (shared by every command), and ``--design FILE.json``.
+
+    ``with_modules=False`` leaves out ``--modules`` (commands that choose the module counts themselves).
+    """
     from ..vehicle.thrust_module import ThrustModule
 
     m = ThrustModule()
@@ -62,8 +66,9 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, w
     g.add_argument("--payload", default=None,
                    help="preset name (panel-a, panel-b, panel-c, pallet), payload TOML, or mesh file "
                         "(STL/OBJ/PLY, with --mass) (default: panel-a)")
-    g.add_argument("--modules", "-n", type=count_arg, default=None,
-                   help="number of quadcopter modules (default: the preset's or file's, else 4)")
+    if with_modules:
+        g.add_argument("--modules", "-n", type=count_arg, default=None,
+                       help="number of quadcopter modules (default: the preset's or file's, else 4)")
     g.add_argument("--mass", type=float, default=None,
                    help="payload mass, kg (default: the preset's or file's; required for a mesh)")
     g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default=None,

@@ -18,7 +18,7 @@ def register(sub) -> None:
         "mass meeting the target margin (bisection, layout re-optimised) and the largest that can "
         "hover; the smallest N meeting the target. With uncertainty flags: worst-case margins.",
     )
-    add_problem_options(s, with_backend=False)
+    add_problem_options(s, with_backend=False, with_modules=False)  # sizing tries its own module counts
     s.add_argument(
         "--target-margin",
         type=float,
@@ -45,6 +45,22 @@ def register(sub) -> None:
     s.add_argument("--starts", type=int, default=4, help="starts of the optimisation at the nominal mass (default 4)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     s.add_argument(
+        "--screen",
+        type=int,
+        default=48,
+        metavar="K",
+        help="random buildable layouts scored by Problem.cost_batch per module count; the best --seeds start "
+        "Nelder-Mead searches next to the formulation's (default 48; 0: none)",
+    )
+    s.add_argument(
+        "--seeds",
+        type=int,
+        default=2,
+        metavar="S",
+        help="searches started from the best screened random layouts and from the best layouts of the previous "
+        "count with one module added (default 2 each)",
+    )
+    s.add_argument(
         "--mass-tolerance",
         type=float,
         default=0.01,
@@ -68,11 +84,15 @@ def _problem_options(problem) -> dict:
 
 
 def cmd_size(args) -> int:
+    from ..checks import check_count as checked_count
     from ..files import write_json_atomic
     from ..plots.sizing import plot_sizing
     from ..simulation.noise import nominal_intensity
     from ..study.sizing import size, sizing_lines
     from .uncertainty import uncertainty_from_args
+
+    def count(flag, value, low):
+        return checked_count(value, flag, low)
 
     payload, template = _template(args)
     unc = uncertainty_from_args(args, SimpleNamespace(payload=payload))
@@ -91,6 +111,8 @@ def cmd_size(args) -> int:
         uncertainty=unc,
         gain=args.gain,
         mass_tolerance=args.mass_tolerance,
+        screened=count("--screen", args.screen, 0),
+        seeds=count("--seeds", args.seeds, 1),
         robust_options={
             "refine": not args.no_refine,
             "samples": check_count("--scenario-samples", args.scenario_samples),

@@ -197,10 +197,6 @@ def _robust_optimum(problem, definition: dict):
     return design, out
 
 
-#: Angle grid of the baseline's single-module keep-out map.
-_BASELINE_GRID = 2048
-
-
 def _baseline(problem, definition: dict) -> dict:
     """Random-search baseline of a case: seeded uniform random buildable layouts scored by one
     :meth:`~casadi_codesign.cost.Problem.cost_batch` call.
@@ -214,27 +210,16 @@ def _baseline(problem, definition: dict) -> dict:
     generated code's residuals failed and the value is scipy's, ``error: ...``: no
     value); the best margin is taken over layouts with a value only.
     """
+    from .layouts import random_buildable_layouts
+
     b = definition["baseline"]
-    rng = np.random.default_rng(definition["seed"])
-    grid = np.linspace(0.0, 2 * np.pi, _BASELINE_GRID, endpoint=False)
-    allowed = grid[problem.single_module_clearance(grid)[1] >= 0.0]
-    if allowed.size == 0:
-        allowed = grid  # no single angle clears the payload: every draw is refused below
-    cell = 2 * np.pi / _BASELINE_GRID
-    draws = []
-    for _ in range(200 * b["layouts"]):
-        th = np.mod(rng.choice(allowed, problem.n_modules) + rng.uniform(-0.5 * cell, 0.5 * cell, problem.n_modules),
-                    2 * np.pi)
-        if problem.spacing_violation(th) == 0.0 and problem.buildable(th):
-            draws.append(th)
-            if len(draws) == b["layouts"]:
-                break
+    draws, _ = random_buildable_layouts(problem, b["layouts"], np.random.default_rng(definition["seed"]))
     out = {"requested": b["layouts"], "layouts": len(draws), "backend": b["backend"], "best_margin": None,
            "theta": None, "best_status": None, "statuses": {}, "errors": []}
-    if not draws:
+    if len(draws) == 0:
         out["note"] = f"no buildable layout in {200 * b['layouts']} random draws"
         return out
-    batch = problem.cost_batch(np.array(draws), backend=b["backend"])
+    batch = problem.cost_batch(draws, backend=b["backend"])
     statuses = [str(st) for st in batch.statuses]
     for st in statuses:
         kind = st.split(":")[0]

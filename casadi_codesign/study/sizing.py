@@ -16,6 +16,26 @@ mass (the relative uncertainty is kept), the centre-of-mass region stays in metr
 
 The bisection assumes the best margin decreases with the mass (heavier payload, less
 thrust headroom), and reports the bracket it ended with.
+
+Search of each row (nominal sizing).  Under payload keep-out a module may sit only in
+windows of the outline, and one multi-start search often ends in a poor arrangement
+of the windows (the pallet's 5-module row once came out at a fifth of its best margin).
+Every row therefore keeps the best buildable layout of three searches:
+
+* ``formulation`` with ``starts`` starts (as ``optimize`` would run it);
+* Nelder–Mead from the best :data:`SEEDS` layouts of the previous row with one module
+  added at every allowed angle (:func:`.layouts.insertion_layouts`, scored by one
+  :meth:`~casadi_codesign.cost.Problem.cost_batch` call);
+* Nelder–Mead from the best :data:`SEEDS` of :data:`SCREENED` random buildable layouts
+  (:func:`.layouts.random_buildable_layouts`, scored by ``cost_batch``).
+
+``SizingRow.search`` says what each gave.  A row whose margin is still below the
+previous row's is marked in its ``note`` with the best margin of the previous layout
+plus one module: when even that is lower, no allowed place for the added module keeps
+the previous margin (keep-out windows, the added module's weight off the centre of
+mass); a searched layout below it would be a search failure, which the insertion
+seeds rule out.  Each bisection step searches from the last layout found and, when that
+misses the level, from the previous row's layout at the same mass with one module added.
 """
 
 from __future__ import annotations
@@ -37,6 +57,12 @@ __all__ = ["SizingRow", "SizingResult", "size", "best_margin"]
 MASS_TOLERANCE = 0.01
 #: Nelder-Mead evaluations per module of each bisection step (one start, from the last layout).
 BISECTION_EVALUATIONS = 100
+#: Random buildable layouts screened by ``cost_batch`` for the fresh starts of each row.
+SCREENED = 48
+#: Seeds kept from each screening (insertions into the previous row's layout, random layouts).
+SEEDS = 2
+#: Nelder-Mead evaluations per module of the search from each seed (one restart).
+SEED_EVALUATIONS = 200
 
 
 @dataclass
@@ -52,6 +78,12 @@ class SizingRow:
     max_mass_bracket: list | None = None
     hover_limit_bracket: list | None = None
     evaluations: int = 0
+    #: Margin (at W) each search of the row reached, and which one the row keeps.
+    search: dict = field(default_factory=dict)
+    #: Why the row is below the previous one, when it is.
+    note: str = ""
+    #: Layouts at the end of each bisection (seeds of the next row's bisections).
+    bases: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         return {
@@ -66,6 +98,8 @@ class SizingRow:
                 "max_mass_bracket",
                 "hover_limit_bracket",
                 "evaluations",
+                "search",
+                "note",
             )
         }
 
@@ -151,6 +185,78 @@ def best_margin(
         return -math.inf, None, 0
 
 
+def _local(problem: Problem, theta0, seed: int, options: dict | None = None):
+    """One Nelder–Mead search from ``theta0``: the design, or ``None`` when no layout can hover."""
+    from .. import formulations
+
+    try:
+        return formulations.solve(problem, "nelder-mead", starts=1, seed=seed, theta0=theta0, **(options or {}))
+    except (InfeasibleHover, RiccatiError, SolverError):
+        return None
+
+
+def _kept(design) -> bool:
+    return design is not None and bool(design.evaluation.buildable) and math.isfinite(design.margin)
+
+
+def seeded_search(
+    problem: Problem,
+    formulation: str,
+    starts: int,
+    seed: int,
+    previous_theta=None,
+    screened: int = SCREENED,
+    seeds: int = SEEDS,
+    options: dict | None = None,
+) -> tuple[float, np.ndarray | None, int, dict]:
+    """Best buildable layout of ``problem`` over the three searches of the module docstring.
+
+    Returns ``(margin, theta, evaluations, search)`` with ``search`` the unit-intensity
+    margin each search reached (``None``: nothing buildable) and ``"kept"``, the search
+    the layout comes from.  ``-inf`` and ``None`` when no search found a buildable
+    layout that can hover.
+    """
+    from .layouts import insertion_layouts, random_buildable_layouts, screen_layouts
+
+    found: dict[str, tuple[float, np.ndarray]] = {}
+    evaluations = 0
+    m, theta, ev = best_margin(problem, formulation, starts, seed, options=options)
+    evaluations += ev
+    if theta is not None and math.isfinite(m) and problem.buildable(theta):
+        found["formulation"] = (m, np.asarray(theta))
+    info: dict = {}
+    groups = {}
+    if previous_theta is not None and len(previous_theta) == problem.n_modules - 1:
+        groups["insertion"] = insertion_layouts(problem, previous_theta)
+    if screened:
+        groups["screened"] = random_buildable_layouts(problem, screened, np.random.default_rng(seed))[0]
+    for name, layouts in groups.items():
+        best_seeds, batch = screen_layouts(problem, layouts, seeds)
+        info[f"{name}_layouts"] = int(len(layouts))
+        if batch is not None:
+            info[f"{name}_statuses"] = {k: sum(st.split(":")[0] == k for st in batch.statuses)
+                                        for k in {st.split(":")[0] for st in batch.statuses}}
+            if np.any(np.isfinite(batch.margins)):
+                info[f"{name}_best_layout_margin"] = float(np.nanmax(batch.margins))
+        local = {"max_evaluations": SEED_EVALUATIONS * problem.n_modules, "restarts": 1, **(options or {})}
+        for th in best_seeds:
+            with _quiet():
+                d = _local(problem, th, seed, local)
+            if d is None:
+                continue
+            evaluations += d.evaluations
+            if _kept(d) and (name not in found or d.margin > found[name][0]):
+                found[name] = (float(d.margin), np.asarray(d.theta))
+    for name in ("formulation", "insertion", "screened"):
+        info[name] = found[name][0] if name in found else None
+    if not found:
+        info["kept"] = None
+        return -math.inf, None, evaluations, info
+    kept = max(found, key=lambda k: found[k][0])
+    info["kept"] = kept
+    return found[kept][0], found[kept][1], evaluations, info
+
+
 class _quiet:
     """Silence the "did not converge" RuntimeWarning of IPOPT formulations inside a bisection."""
 
@@ -185,6 +291,8 @@ def size(
     bisection_starts: int = 1,
     robust_options: dict | None = None,
     progress: bool = False,
+    screened: int = SCREENED,
+    seeds: int = SEEDS,
 ) -> SizingResult:
     """Sizing table for ``payload`` (module docstring).
 
@@ -208,6 +316,10 @@ def size(
         Robust sizing (worst-case margins); ``formulation`` is then Nelder–Mead.
     mass_tolerance : float
         Relative bracket width at which the mass bisections stop.
+    screened, seeds : int
+        Random buildable layouts screened per module count, and the searches started from
+        the best of them and from the best insertions into the previous row's layout
+        (module docstring; nominal sizing only).
     """
     import time
 
@@ -219,6 +331,9 @@ def size(
     ):
         if not (isinstance(value, (int, float)) and math.isfinite(value)) or (lo is not None and value <= lo):
             raise ParameterError(f"{name} must be a finite number{'' if lo is None else ' > 0'}, got {value!r}")
+    from ..checks import check_count
+
+    screened, seeds = check_count(screened, "screened", 0), check_count(seeds, "seeds", 1)
     for name, value in (("max_modules", max_modules), ("min_modules", min_modules)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ParameterError(f"{name} must be a positive integer, got {value!r}")
@@ -254,18 +369,28 @@ def size(
         else:
             hover_error = None
         evaluations = 0
-        if problem is not None:
+        search: dict = {}
+        previous = result.rows[-1] if result.rows and result.rows[-1].modules == n - 1 else None
+        if problem is not None and uncertainty is None:
+            m, theta, ev, search = seeded_search(
+                problem, formulation, starts, seed, None if previous is None else previous.theta, screened, seeds
+            )
+            evaluations += ev
+        elif problem is not None:
             m, theta, ev = best_margin(
                 problem, formulation, starts, seed, uncertainty, gain, robust_options=robust_options
             )
             evaluations += ev
         else:
             m, theta = -math.inf, None
+        margin_keys = ("formulation", "insertion", "screened", "insertion_best_layout_margin",
+                       "screened_best_layout_margin")
+        search = {k: v * scale if k in margin_keys and v is not None else v for k, v in search.items()}
         module = base.get("module") or ThrustModule()
         # Payload mass at which the weight equals the thrust of 4N rotors at u_h.
         capacity = 4 * n * module.thrust_max / GRAVITY - n * module.mass
 
-        def margin_at(mass, theta_start, n=n):
+        def margin_at(mass, theta_start, level, label, n=n, previous=previous):
             pay = payload.with_mass(mass)
             unc = None if uncertainty is None else uncertainty.scaled(mass / payload.mass)
             try:
@@ -275,7 +400,7 @@ def size(
             # A local search from the last layout found: the best layout moves little with the mass.
             nm = {"max_evaluations": BISECTION_EVALUATIONS * n, "restarts": 1}
             robust = {**(robust_options or {}), "max_evaluations": BISECTION_EVALUATIONS * n}
-            return best_margin(
+            out = best_margin(
                 prob,
                 "nelder-mead",
                 bisection_starts,
@@ -286,8 +411,26 @@ def size(
                 robust_options=robust,
                 options=nm,
             )
+            if out[0] * scale >= level or uncertainty is not None or previous is None:
+                return out
+            # Missed: also from the previous row's layouts (nominal and at its bracket) with one module added.
+            from .layouts import insertion_layouts, screen_layouts
 
-        brackets = {}
+            evaluations = out[2]
+            best = out
+            for base_theta in {tuple(t) for t in (previous.theta, previous.bases.get(label)) if t is not None}:
+                seeds_, _ = screen_layouts(prob, insertion_layouts(prob, base_theta), seeds)
+                for th in seeds_:
+                    with _quiet():
+                        d = _local(prob, th, seed, nm)
+                    if d is None:
+                        continue
+                    evaluations += d.evaluations
+                    if _kept(d) and d.margin > best[0]:
+                        best = (float(d.margin), np.asarray(d.theta), 0)
+            return best[0], best[1], evaluations
+
+        brackets, bases = {}, {}
         for label, level in (("max_mass", target_margin), ("hover_limit_mass", 0.0)):
             lo, hi = max(PAYLOAD_MASS_RANGE[0], mass_tolerance * payload.mass), capacity
             theta_lo = theta
@@ -298,7 +441,7 @@ def size(
                 lo = payload.mass  # the nominal mass meets the level: bracket [nominal, capacity]
             else:
                 hi = min(hi, payload.mass)
-                m_lo, th, ev = margin_at(lo, theta_lo)
+                m_lo, th, ev = margin_at(lo, theta_lo, level, label)
                 evaluations += ev
                 if not m_lo * scale >= level:
                     brackets[label] = (None, [0.0, lo])
@@ -306,29 +449,55 @@ def size(
                 theta_lo = th
             while hi - lo > mass_tolerance * hi:
                 mid = 0.5 * (lo + hi)
-                m_mid, th, ev = margin_at(mid, theta_lo)
+                m_mid, th, ev = margin_at(mid, theta_lo, level, label)
                 evaluations += ev
                 if m_mid * scale >= level:
                     lo, theta_lo = mid, th
                 else:
                     hi = mid
             brackets[label] = (lo, [lo, hi])
+            bases[label] = None if theta_lo is None else np.asarray(theta_lo).tolist()
         status = "ok" if hover_error is None else f"cannot hover the nominal mass: {hover_error}"
-        result.rows.append(
-            SizingRow(
-                modules=n,
-                theta=None if theta is None else np.asarray(theta).tolist(),
-                margin=m * scale if math.isfinite(m) else None,
-                max_mass=brackets["max_mass"][0],
-                hover_limit_mass=brackets["hover_limit_mass"][0],
-                status=status,
-                max_mass_bracket=brackets["max_mass"][1],
-                hover_limit_bracket=brackets["hover_limit_mass"][1],
-                evaluations=evaluations,
-            )
+        row = SizingRow(
+            modules=n,
+            theta=None if theta is None else np.asarray(theta).tolist(),
+            margin=m * scale if math.isfinite(m) else None,
+            max_mass=brackets["max_mass"][0],
+            hover_limit_mass=brackets["hover_limit_mass"][0],
+            status=status,
+            max_mass_bracket=brackets["max_mass"][1],
+            hover_limit_bracket=brackets["hover_limit_mass"][1],
+            evaluations=evaluations,
+            search=search,
+            bases=bases,
         )
+        row.note = _monotonicity_note(row, previous, mass_tolerance)
+        result.rows.append(row)
     result.wall_time = time.perf_counter() - t0
     return result
+
+
+def _monotonicity_note(row: SizingRow, previous: SizingRow | None, mass_tolerance: float) -> str:
+    """Why ``row`` is below the row with one module fewer (empty when it is not)."""
+    if previous is None:
+        return ""
+    notes = []
+    if row.margin is not None and previous.margin is not None and row.margin < previous.margin * (1 - 1e-6):
+        ins = row.search.get("insertion_best_layout_margin")
+        if ins is None:
+            notes.append(f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout leaves "
+                         "no allowed place for one more module (keep-out windows, spacing)")
+        else:
+            notes.append(f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout with "
+                         f"one module added at its best allowed place gives {ins:.4g} (every allowed angle scored), "
+                         "so the added module cannot be placed without lowering the margin there; searched from "
+                         "those seeds and from random layouts too")
+    for label in ("max_mass", "hover_limit_mass"):
+        a, b = getattr(row, label), getattr(previous, label)
+        if a is not None and b is not None and a < b * (1 - 2 * mass_tolerance):
+            notes.append(f"{label} below {previous.modules} modules' {b:.4g} kg although every bisection step "
+                         "that missed was also searched from that row's layout with one module added")
+    return "; ".join(notes)
 
 
 def sizing_lines(result: SizingResult) -> list[str]:
@@ -346,6 +515,9 @@ def sizing_lines(result: SizingResult) -> list[str]:
         ang = ", ".join(f"{a:.1f}" for a in np.degrees(r.theta)) if r.theta is not None else "-"
         flag = "" if r.margin is None or r.margin < result.target_margin else "  meets target"
         lines.append(f"  {r.modules:7d}  {mg}  {mm}  {hl}  {ang}{flag}")
+    for r in result.rows:
+        if r.note:
+            lines.append(f"  note N={r.modules}: {r.note}")
     for s in result.skipped:
         lines.append(f"  {s['modules']:7d}  skipped: {s['reason'][:110]}")
     sm = result.smallest_modules
