@@ -57,7 +57,7 @@ def robust_run(tmp_path_factory):
 
 def test_definitions_carry_the_absolute_region_and_nominal_keys_do_not_change(tmp_path):
     text = ROBUST_STUDY + '\n[[cases]]\nrobust = "none"\nuncertainty = { mass_scale = [0.8, 1.2] }\n'
-    text += '\n[[cases]]\nmodules = 3\n'
+    text += "\n[[cases]]\nmodules = 3\n"
     cases = Study.from_file(write_study(tmp_path, text, "s.toml")).cases
     assert len(cases) == 4  # robust = "none" with an uncertainty and the plain case are one definition
     mass = load_payload("panel-b")[0].mass
@@ -66,10 +66,18 @@ def test_definitions_carry_the_absolute_region_and_nominal_keys_do_not_change(tm
     assert rb["uncertainty"]["mass"] == [0.8 * mass, 1.2 * mass]
     assert "robust" not in cases[3].definition and "baseline" not in cases[3].definition
     # A nominal case has the same key as in a study written before the robust fields existed.
-    plain = Study.from_dict({"study": {"name": "p", "seed": 5}, "defaults": {"payload": "panel-b", "starts": 1,
-                             "options": {"xatol": 1e-3, "fatol": 1e-6, "max_evaluations": 25,
-                                                     "restarts": 0}},
-                             "cases": [{"modules": 3}]}, database=tmp_path / "p.sqlite").cases[0]
+    plain = Study.from_dict(
+        {
+            "study": {"name": "p", "seed": 5},
+            "defaults": {
+                "payload": "panel-b",
+                "starts": 1,
+                "options": {"xatol": 1e-3, "fatol": 1e-6, "max_evaluations": 25, "restarts": 0},
+            },
+            "cases": [{"modules": 3}],
+        },
+        database=tmp_path / "p.sqlite",
+    ).cases[0]
     assert plain.key == cases[3].key
 
 
@@ -77,43 +85,54 @@ def test_payload_file_uncertainty_applies_and_is_overridden_key_by_key():
     study = Study.from_file(ROOT / "studies" / "robust.toml")
     by = {(c.definition["payload"], c.definition.get("robust", {}).get("mode")): c for c in study.cases}
     own = by[("panel-a-uncertain.toml", "evaluate")].definition
-    assert own["robust"]["uncertainty"] == {"mass": [0.816, 1.224], "com_box": None, "com_radius": 0.05,
-                                            "inertia_scale": None}
+    assert own["robust"]["uncertainty"] == {
+        "mass": [0.816, 1.224],
+        "com_box": None,
+        "com_radius": 0.05,
+        "inertia_scale": None,
+    }
     assert own["baseline"] == {"layouts": 64, "backend": "casadi"}
     assert {m for _, m in by} == {"evaluate", "optimize"} and len(study.cases) == 7
-    text = (
-        '[study]\nname = "o"\n[[cases]]\npayload = "%s"\nuncertainty = { com_box = [[-0.01, 0.02], [0, 0]] }\n'
-        % (ROOT / "studies" / "panel-a-uncertain.toml")
+    text = '[study]\nname = "o"\n[[cases]]\npayload = "%s"\nuncertainty = { com_box = [[-0.01, 0.02], [0, 0]] }\n' % (
+        ROOT / "studies" / "panel-a-uncertain.toml"
     )
     import tomllib
 
     case = Study.from_dict(tomllib.loads(text), database="unused.sqlite").cases[0]
     # the file's mass range stays, its disk is replaced by the case's box
     assert case.definition["robust"]["uncertainty"] == {
-        "mass": [0.816, 1.224], "com_box": [[-0.01, 0.02], [0.0, 0.0]], "com_radius": None, "inertia_scale": None}
+        "mass": [0.816, 1.224],
+        "com_box": [[-0.01, 0.02], [0.0, 0.0]],
+        "com_radius": None,
+        "inertia_scale": None,
+    }
 
 
 @pytest.mark.parametrize(
     "case, expected",
     [
-        ('uncertainty = { mass = [0.2, 0.3] }', ["does not contain the case's mass 0.71", "mass_scale"]),
-        ('uncertainty = { mass_scale = [1.1, 1.3] }', ["mass_scale [1.1, 1.3]", "0 < lo <= 1 <= hi"]),
-        ('uncertainty = { mass = [0.6, 0.8], mass_scale = [0.9, 1.1] }', ["both mass", "keep one"]),
-        ('uncertainty = { com_radius = 0.05, com_box = [[0, 0], [0, 0]] }', ["com_box or com_radius"]),
-        ('uncertainty = { com_radius = nan }', ["com_radius"]),
-        ('uncertainty = { spin = 1 }', ["unknown key(s) ['spin']", "mass_scale"]),
+        ("uncertainty = { mass = [0.2, 0.3] }", ["does not contain the case's mass 0.71", "mass_scale"]),
+        ("uncertainty = { mass_scale = [1.1, 1.3] }", ["mass_scale [1.1, 1.3]", "0 < lo <= 1 <= hi"]),
+        ("uncertainty = { mass = [0.6, 0.8], mass_scale = [0.9, 1.1] }", ["both mass", "keep one"]),
+        ("uncertainty = { com_radius = 0.05, com_box = [[0, 0], [0, 0]] }", ["com_box or com_radius"]),
+        ("uncertainty = { com_radius = nan }", ["com_radius"]),
+        ("uncertainty = { spin = 1 }", ["unknown key(s) ['spin']", "mass_scale"]),
         ('robust = "optimise"', ["'optimise'", "'optimize'"]),
         ('robust = "optimize"', ["needs an uncertain payload", "uncertainty = {"]),
         ('gain = "fixed"', ["gain applies to robust cases only"]),
         ('gain = "adaptive"\nuncertainty = { com_radius = 0.01 }', ["'adaptive'", "'rescheduled'"]),
-        ('uncertainty = { com_radius = 0.01 }\nrobust = "optimize"\nformulation = "ipopt-kkt"',
-         ["'ipopt-kkt'", 'formulation = "nelder-mead"']),
-        ('uncertainty = { com_radius = 0.01 }\nrobust = "optimize"\noptions = { xatol = 1e-3 }',
-         ["options ['xatol']", "robust_options"]),
-        ('uncertainty = { com_radius = 0.01 }\nrobust_options = { rounds = 2 }', ["['rounds']", "refine, samples"]),
-        ('uncertainty = { com_radius = 0.01 }\nrobust_options = { refine = 1 }', ["refine must be true or false"]),
+        (
+            'uncertainty = { com_radius = 0.01 }\nrobust = "optimize"\nformulation = "ipopt-kkt"',
+            ["'ipopt-kkt'", 'formulation = "nelder-mead"'],
+        ),
+        (
+            'uncertainty = { com_radius = 0.01 }\nrobust = "optimize"\noptions = { xatol = 1e-3 }',
+            ["options ['xatol']", "robust_options"],
+        ),
+        ("uncertainty = { com_radius = 0.01 }\nrobust_options = { rounds = 2 }", ["['rounds']", "refine, samples"]),
+        ("uncertainty = { com_radius = 0.01 }\nrobust_options = { refine = 1 }", ["refine must be true or false"]),
         ('uncertainty = { com_radius = 0.01 }\nrobust = "optimize"\nbaseline = 8', ["baseline compares"]),
-        ('baseline = 0', ["baseline.layouts must be >= 1"]),
+        ("baseline = 0", ["baseline.layouts must be >= 1"]),
         ('baseline = { layouts = 8, backend = "qp" }', ["'qp'", "casadi, c, python"]),
     ],
 )
@@ -141,8 +160,10 @@ def test_rescheduled_worst_case_is_the_worst_nominal_problem_of_the_corners(robu
     assert row["status"] == "done" and row["robust_mode"] == "evaluate" and row["gain"] == "rescheduled"
     payload, _ = load_payload("panel-b")
     # Independent: each corner's payload as its own nominal problem (what `evaluate --mass M` computes).
-    corners = {m: Problem(payload.with_mass(m), 3).evaluate(row["theta"]).margin_closed_form
-               for m in (0.8 * payload.mass, 1.2 * payload.mass)}
+    corners = {
+        m: Problem(payload.with_mass(m), 3).evaluate(row["theta"]).margin_closed_form
+        for m in (0.8 * payload.mass, 1.2 * payload.mass)
+    }
     nominal = Problem(payload, 3).evaluate(row["theta"]).margin_closed_form
     worst_mass = min(corners, key=corners.get)
     assert row["worst_margin"] == pytest.approx(min(min(corners.values()), nominal), rel=1e-9)
@@ -206,9 +227,11 @@ def test_store_export_and_summary_tables_show_the_robust_columns(robust_run):
     with sqlite3.connect(study.database) as con:
         got = con.execute("SELECT key, worst_margin, gain, buildable FROM cases ORDER BY idx").fetchall()
     assert [(k, w, g, bool(bd)) for k, w, g, bd in got] == [
-        (r["key"], r["worst_margin"], r["gain"], r["buildable"]) for r in rows]
+        (r["key"], r["worst_margin"], r["gain"], r["buildable"]) for r in rows
+    ]
     assert {"worst_margin", "nominal_margin", "binding_scenario", "payload_clearance", "buildable"} <= set(
-        EXPORT_COLUMNS)
+        EXPORT_COLUMNS
+    )
     exported = study.results().export(tmp / "r.csv").read_text().splitlines()
     assert len(exported) == 4 and "worst_margin" in exported[0]
     from casadi_codesign.study.report import _baseline_lines, _robust_lines
@@ -236,16 +259,20 @@ def test_report_shows_the_robust_cases(robust_run):
 
 
 def test_schema_1_database_gains_the_new_columns_when_resumed(tmp_path):
-    path = write_study(tmp_path, '[study]\nname = "old"\n[defaults]\nstarts = 1\noptions = { max_evaluations = 5 }\n'
-                       '[grid]\nmodules = [3, 4]\n', "old.toml")
+    path = write_study(
+        tmp_path,
+        '[study]\nname = "old"\n[defaults]\nstarts = 1\noptions = { max_evaluations = 5 }\n[grid]\nmodules = [3, 4]\n',
+        "old.toml",
+    )
     study = Study.from_file(path)
     store = ResultStore.create_or_check(study.database, study.spec)
     con = store.connection
     con.execute("DROP VIEW cases")
     for c in _ADDED_COLUMNS:
         con.execute(f"ALTER TABLE results DROP COLUMN {c}")
-    con.execute("INSERT INTO results (key, status, error, wall_time) VALUES (?, 'failed', 'old row', 0)",
-                (study.cases[0].key,))
+    con.execute(
+        "INSERT INTO results (key, status, error, wall_time) VALUES (?, 'failed', 'old row', 0)", (study.cases[0].key,)
+    )
     store.close()
     old = load_results(study.database).rows()  # read without migrating
     assert old[0]["error"] == "old row" and old[0]["payload_clearance"] is None and old[0]["buildable"] is None
@@ -255,4 +282,24 @@ def test_schema_1_database_gains_the_new_columns_when_resumed(tmp_path):
     assert math.isfinite(rows[1]["payload_clearance"]) and rows[1]["buildable"] is not None
     with sqlite3.connect(study.database) as con:
         assert con.execute("SELECT payload_clearance FROM cases WHERE idx = 1").fetchone()[0] == pytest.approx(
-            rows[1]["payload_clearance"])
+            rows[1]["payload_clearance"]
+        )
+
+
+def test_random_buildable_layouts_and_screening_against_scipy():
+    from casadi_codesign.study.layouts import random_buildable_layouts, screen_layouts
+
+    problem = Problem(load_payload("panel-c")[0], 3)
+    layouts, draws = random_buildable_layouts(problem, 6, np.random.default_rng(3))
+    assert layouts.shape == (6, 3) and draws >= 6
+    for th in layouts[:2]:  # buildable by the independent disk-and-arm geometry
+        data = json.loads(
+            json.dumps(problem.evaluate(th).to_dict(matrices=True), default=lambda o: np.asarray(o).tolist())
+        )
+        check = independent_check(data)
+        assert check["payload"] >= -TOL and check["between_modules"] >= -TOL
+    kept, batch = screen_layouts(problem, layouts, 2)
+    scipy_margins = [problem.evaluate(th).margin_closed_form for th in layouts]
+    order = np.argsort(scipy_margins)[::-1][:2]
+    assert np.array_equal(kept, layouts[order]) and batch.statuses == ["ok"] * 6
+    assert np.allclose(batch.margins, scipy_margins, rtol=1e-12)

@@ -54,8 +54,10 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
                 "1",
                 "--mass-tolerance",
                 "0.15",
+                "--noise-intensity",
+                "1",
                 "--screen",
-                "8",
+                "4",
                 "--seeds",
                 "1",
                 "--quiet",
@@ -130,6 +132,8 @@ def test_size_is_consistent_with_optimize(tmp_path, target):
                 "2",
                 "--mass-tolerance",
                 "0.08",
+                "--noise-intensity",
+                "1",
                 "--quiet",
                 "--json",
                 str(out),
@@ -172,7 +176,7 @@ def test_size_skips_counts_that_do_not_fit():
 
 def test_size_margin_scales_with_noise_intensity():
     payload, _ = load_payload("panel-b")
-    kw = {"max_modules": 2, "mass_tolerance": 0.5, "starts": 1}
+    kw = {"max_modules": 2, "mass_tolerance": 0.5, "starts": 1, "screened": 4, "seeds": 1}
     m1 = size(payload, 0.1, noise_intensity=1.0, **kw).rows[0].margin
     m4 = size(payload, 0.1, noise_intensity=4.0, **kw).rows[0].margin
     assert abs(m4 - 0.5 * m1) <= 1e-12 * m1

@@ -20,6 +20,18 @@ def plot_sizing(result, path) -> object:
     sm = result.smallest_modules
     if sm is not None:
         ax1.axvline(sm, color="#999999", lw=0.8, ls=":")
+    noted = [r for r in rows if getattr(r, "note", "") and r.margin is not None]
+    if noted:
+        # Rows below the previous count (their note says why): ringed, so the dip is not read as noise.
+        ax1.plot(
+            [r.modules for r in noted],
+            [r.margin for r in noted],
+            "o",
+            ms=11,
+            mfc="none",
+            mec="#b03a2e",
+            label="below N-1 (see the row's note)",
+        )
     ax1.set_xlabel("modules N")
     ax1.set_ylabel(f"margin [std. dev. at W = {result.noise_intensity:g}]")
     ax1.set_title(("worst-case " if result.uncertainty is not None else "") + "saturation margin")

@@ -234,8 +234,10 @@ def seeded_search(
         best_seeds, batch = screen_layouts(problem, layouts, seeds)
         info[f"{name}_layouts"] = int(len(layouts))
         if batch is not None:
-            info[f"{name}_statuses"] = {k: sum(st.split(":")[0] == k for st in batch.statuses)
-                                        for k in {st.split(":")[0] for st in batch.statuses}}
+            info[f"{name}_statuses"] = {
+                k: sum(st.split(":")[0] == k for st in batch.statuses)
+                for k in {st.split(":")[0] for st in batch.statuses}
+            }
             if np.any(np.isfinite(batch.margins)):
                 info[f"{name}_best_layout_margin"] = float(np.nanmax(batch.margins))
         local = {"max_evaluations": SEED_EVALUATIONS * problem.n_modules, "restarts": 1, **(options or {})}
@@ -383,8 +385,13 @@ def size(
             evaluations += ev
         else:
             m, theta = -math.inf, None
-        margin_keys = ("formulation", "insertion", "screened", "insertion_best_layout_margin",
-                       "screened_best_layout_margin")
+        margin_keys = (
+            "formulation",
+            "insertion",
+            "screened",
+            "insertion_best_layout_margin",
+            "screened_best_layout_margin",
+        )
         search = {k: v * scale if k in margin_keys and v is not None else v for k, v in search.items()}
         module = base.get("module") or ThrustModule()
         # Payload mass at which the weight equals the thrust of 4N rotors at u_h.
@@ -485,18 +492,24 @@ def _monotonicity_note(row: SizingRow, previous: SizingRow | None, mass_toleranc
     if row.margin is not None and previous.margin is not None and row.margin < previous.margin * (1 - 1e-6):
         ins = row.search.get("insertion_best_layout_margin")
         if ins is None:
-            notes.append(f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout leaves "
-                         "no allowed place for one more module (keep-out windows, spacing)")
+            notes.append(
+                f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout leaves "
+                "no allowed place for one more module (keep-out windows, spacing)"
+            )
         else:
-            notes.append(f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout with "
-                         f"one module added at its best allowed place gives {ins:.4g} (every allowed angle scored), "
-                         "so the added module cannot be placed without lowering the margin there; searched from "
-                         "those seeds and from random layouts too")
+            notes.append(
+                f"margin below {previous.modules} modules' {previous.margin:.4g}: the previous layout with "
+                f"one module added at its best allowed place gives {ins:.4g} (every allowed angle scored), "
+                "so the added module cannot be placed without lowering the margin there; searched from "
+                "those seeds and from random layouts too"
+            )
     for label in ("max_mass", "hover_limit_mass"):
         a, b = getattr(row, label), getattr(previous, label)
         if a is not None and b is not None and a < b * (1 - 2 * mass_tolerance):
-            notes.append(f"{label} below {previous.modules} modules' {b:.4g} kg although every bisection step "
-                         "that missed was also searched from that row's layout with one module added")
+            notes.append(
+                f"{label} below {previous.modules} modules' {b:.4g} kg although every bisection step "
+                "that missed was also searched from that row's layout with one module added"
+            )
     return "; ".join(notes)
 
 
