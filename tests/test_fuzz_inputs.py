@@ -443,6 +443,22 @@ case_values = {
     "clearance": numbers,
     "thrust_max": numbers,
     "nonsense": scalars,
+    "uncertainty": st.fixed_dictionaries(
+        {},
+        optional={
+            "mass_scale": st.lists(numbers, max_size=3) | scalars,
+            "mass": st.lists(numbers, max_size=3) | scalars,
+            "com_radius": numbers,
+            "com_box": st.lists(st.lists(numbers, max_size=2), max_size=3) | scalars,
+            "spin": scalars,
+        },
+    )
+    | scalars,
+    "robust": st.sampled_from(["none", "evaluate", "optimize", "x"]) | scalars,
+    "gain": st.sampled_from(["fixed", "rescheduled", "x"]) | scalars,
+    "robust_options": st.dictionaries(st.sampled_from(["rounds", "refine", "tol", "x"]), scalars, max_size=2)
+    | scalars,
+    "baseline": st.integers(-1, 70) | scalars,
 }
 
 

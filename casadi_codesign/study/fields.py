@@ -163,7 +163,7 @@ def _check_uncertainty(v, what):
             inertia_scale=table.get("inertia_scale"),
         )
     except CodesignError as exc:
-        raise ValueError(f"{what}: {exc}") from None
+        raise ValueError(str(exc) if str(exc).startswith("uncertainty") else f"{what}: {exc}") from None
     if "mass_scale" in table:
         ms = table["mass_scale"]
         if not (isinstance(ms, list) and len(ms) == 2 and all(_is_number(e) for e in ms)):
