@@ -489,6 +489,14 @@ def _monotonicity_note(row: SizingRow, previous: SizingRow | None, mass_toleranc
     if previous is None:
         return ""
     notes = []
+    if not row.search:  # robust sizing: one robust search per row, no insertion seeds
+        below = row.margin is not None and previous.margin is not None and row.margin < previous.margin * (1 - 1e-6)
+        if below:
+            notes.append(
+                f"worst-case margin below {previous.modules} modules' {previous.margin:.4g}: robust sizing "
+                "searches each count once (no seeds from the previous count), so this may be the search"
+            )
+        return "; ".join(notes)
     if row.margin is not None and previous.margin is not None and row.margin < previous.margin * (1 - 1e-6):
         ins = row.search.get("insertion_best_layout_margin")
         if ins is None:
