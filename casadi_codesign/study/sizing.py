@@ -27,7 +27,11 @@ Every row therefore keeps the best buildable layout of three searches:
   added at every allowed angle (:func:`.layouts.insertion_layouts`, scored by one
   :meth:`~casadi_codesign.cost.Problem.cost_batch` call);
 * Nelder–Mead from the best :data:`SEEDS` of :data:`SCREENED` random buildable layouts
-  (:func:`.layouts.random_buildable_layouts`, scored by ``cost_batch``).
+  (:func:`.layouts.random_buildable_layouts`, scored by ``cost_batch``; with fewer than
+  ``seeds`` of them, as at many modules, the greedy placement along the outline joins them).
+
+A search whose layout is not buildable (keep-out or spacing broken) counts as no layout,
+in the rows and in every bisection step.
 
 ``SizingRow.search`` says what each gave.  A row whose margin is still below the
 previous row's is marked in its ``note`` with the best margin of the previous layout
@@ -172,6 +176,8 @@ def best_margin(
                         raise
                     # IPOPT found no feasible start (tight spacing): the derivative-free search instead.
                     design = formulations.solve(problem, "nelder-mead", starts=starts, seed=seed)
+            if not design.evaluation.buildable:  # a layout that breaks keep-out or spacing meets no level
+                return -math.inf, None, design.evaluations
             return design.margin, design.theta, design.evaluations
         ropts = dict(robust_options or {})
         if theta0 is not None:
@@ -179,6 +185,8 @@ def best_margin(
                 problem, "nelder-mead", starts=starts, seed=seed, theta0=theta0, **(options or {})
             )
         rd = solve_robust(problem, uncertainty, gain, starts=starts, seed=seed, **ropts)
+        if not rd.robust.evaluation.buildable:
+            return -math.inf, None, rd.robust.evaluations
         return rd.robust_evaluation.worst_margin, rd.robust.theta, rd.robust.evaluations
     except (InfeasibleHover, RiccatiError, SolverError):
         # SolverError: no start reached a feasible layout (counted as not meeting the level).
@@ -229,7 +237,13 @@ def seeded_search(
     if previous_theta is not None and len(previous_theta) == problem.n_modules - 1:
         groups["insertion"] = insertion_layouts(problem, previous_theta)
     if screened:
-        groups["screened"] = random_buildable_layouts(problem, screened, np.random.default_rng(seed))[0]
+        layouts = random_buildable_layouts(problem, screened, np.random.default_rng(seed))[0]
+        if len(layouts) < seeds:
+            # Many modules: random draws rarely fit them all; the greedy placement along the outline does.
+            fits, greedy = problem.greedy_fit()
+            if fits >= problem.n_modules:
+                layouts = np.vstack([layouts, np.sort(greedy[: problem.n_modules])])
+        groups["screened"] = layouts
     for name, layouts in groups.items():
         best_seeds, batch = screen_layouts(problem, layouts, seeds)
         info[f"{name}_layouts"] = int(len(layouts))
