@@ -57,7 +57,7 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
                 "--noise-intensity",
                 "1",
                 "--screen",
-                "4",
+                "0",
                 "--seeds",
                 "1",
                 "--quiet",
@@ -164,6 +164,8 @@ def test_size_is_consistent_with_optimize(tmp_path, target):
         assert row["hover_limit_mass"] > row["max_mass"]
     # N = 2 does not meet the target at the nominal mass, so its max mass is below it.
     assert rows[2]["max_mass"] < payload.mass < rows[3]["max_mass"]
+    _check_row_against_insertions(payload, rows[2], rows[3], d["noise_intensity"])
+    assert rows[3]["search"]["screened_layouts"] == 48
 
 
 def test_size_skips_counts_that_do_not_fit():
@@ -176,7 +178,7 @@ def test_size_skips_counts_that_do_not_fit():
 
 def test_size_margin_scales_with_noise_intensity():
     payload, _ = load_payload("panel-b")
-    kw = {"max_modules": 2, "mass_tolerance": 0.5, "starts": 1, "screened": 4, "seeds": 1}
+    kw = {"max_modules": 2, "mass_tolerance": 0.5, "starts": 1, "screened": 0, "seeds": 1}
     m1 = size(payload, 0.1, noise_intensity=1.0, **kw).rows[0].margin
     m4 = size(payload, 0.1, noise_intensity=4.0, **kw).rows[0].margin
     assert abs(m4 - 0.5 * m1) <= 1e-12 * m1
