@@ -63,11 +63,20 @@ def register(sub) -> None:
     o.add_argument("--plot", metavar="PATH", help="layout PNG (default ./<payload>-layout.png)")
     o.add_argument("--no-plot", action="store_true", help="do not draw the layout")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.add_argument("--robust", action="store_true",
-                   help="maximise the worst-case margin over the uncertain payload (nelder-mead) and report it "
-                        "next to the nominal optimum under the same uncertainty")
-    s.add_argument("--robust-rounds", type=count_arg, default=4,
-                   help="largest number of scenario-exchange rounds of --robust (default 4)")
+    s.add_argument(
+        "--robust",
+        action="store_true",
+        help="maximise the worst-case margin over the uncertain payload and report it next to the "
+        "nominal optimum under the same uncertainty (--formulation nelder-mead, the default "
+        "here, or ipopt-closed-form-callback: an epigraph over the scenarios with exact "
+        "derivatives, both gains)",
+    )
+    s.add_argument(
+        "--robust-rounds",
+        type=count_arg,
+        default=4,
+        help="largest number of scenario-exchange rounds of --robust (default 4)",
+    )
     add_uncertainty_options(p)
     p.set_defaults(func=cmd_optimize)
 
@@ -156,11 +165,17 @@ def cmd_optimize_robust(args, problem) -> int:
             "--robust needs an uncertainty: --mass-range, --com-radius/--com-box, --inertia-scale, "
             "or an [uncertainty] table in the payload TOML"
         )
+    budget = {}
+    if args.budget is not None:
+        if args.budget < 1:
+            raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
+        budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
     rd = solve_robust(
         problem,
         unc,
         args.gain,
         formulation=args.formulation,
+        **budget,
         starts=args.starts,
         seed=args.seed,
         rounds=args.robust_rounds,
@@ -188,6 +203,9 @@ def cmd_optimize_robust(args, problem) -> int:
         f"  exchange       {len(rd.rounds)} round(s), scenario-set bound {fmt(rd.upper_bound)}, "
         f"{'converged' if rd.converged else 'NOT converged (raise --robust-rounds)'}, {rd.wall_time:.1f} s"
     )
+    last = rd.rounds[-1].get("status", "") if rd.rounds else ""
+    if last.startswith("no round result"):
+        lines.append(f"  WARNING        exchange stopped: {last}")
     print("\n".join(lines))
     if not args.no_plot:
         path = plot_layout(
@@ -199,7 +217,9 @@ def cmd_optimize_robust(args, problem) -> int:
     if not problem.buildable(rd.robust.theta):
         import sys
 
-        print("casadi-codesign optimize: infeasible: no start found a buildable robust layout "
-              "(see the violations above)", file=sys.stderr)
+        print(
+            "casadi-codesign optimize: infeasible: no start found a buildable robust layout (see the violations above)",
+            file=sys.stderr,
+        )
         return 1
     return 0

@@ -135,7 +135,7 @@ STUDY_UNCERTAINTY_KEYS = ("mass", "mass_scale", "com_box", "com_radius", "inerti
 #: Options of robust cases, by mode: worst-case search (evaluate) and exchange method (optimize).
 ROBUST_OPTION_KEYS = {
     "evaluate": ("refine", "samples", "dense_check"),
-    "optimize": ("rounds", "tol", "refine", "samples", "max_evaluations"),
+    "optimize": ("rounds", "tol", "refine", "samples", "max_evaluations", "max_iter"),
 }
 #: Cost backends a random-search baseline may use (``Problem.cost_batch``).
 BASELINE_BACKENDS = ("casadi", "c", "python")
@@ -200,7 +200,7 @@ def _check_robust_options(v, what):
             out[k] = x
         elif k == "tol":
             out[k] = _check_float(x, f"{what}.tol", positive=True)
-        elif k in ("rounds", "max_evaluations"):
+        elif k in ("rounds", "max_evaluations", "max_iter"):
             out[k] = check_int(x, f"{what}.{k}", 1)
         else:
             out[k] = check_int(x, f"{what}.{k}", 0)
