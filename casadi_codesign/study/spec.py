@@ -356,8 +356,8 @@ def _robust_block(merged: dict, mass: float, path: str | None) -> dict | None:
             raise _FieldError(
                 "formulation",
                 f"robust = 'optimize' runs with formulation {' or '.join(map(repr, ROBUST_FORMULATIONS))}, got "
-                f"{merged['formulation']!r} (the min over scenarios has no exact derivatives for the fixed gain): "
-                "set formulation = \"nelder-mead\" for the robust cases",
+                f"{merged['formulation']!r}: set formulation = \"{ROBUST_FORMULATIONS[0]}\" (or another of "
+                "those) for the robust cases",
             )
         if merged["options"]:
             raise _FieldError(
