@@ -58,7 +58,7 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
                 "--starts",
                 "1",
                 "--mass-tolerance",
-                "0.15",
+                "0.3",
                 "--noise-intensity",
                 "1",
                 "--screen",
