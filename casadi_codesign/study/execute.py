@@ -10,7 +10,6 @@ the seed is part of the definition, so results do not depend on the executor.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import datetime as _dt
 import math
 import os
@@ -22,10 +21,10 @@ import traceback
 import types
 from collections.abc import Iterable, Iterator
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import CodesignError, ExecutorError
+from .robust_cases import baseline_columns, robust_optimum, worst_case_columns
 
 __all__ = ["EXECUTORS", "build_case_problem", "make_executor", "refuse_start_while_importing_main", "run_case",
            "workers_without_main"]
@@ -85,14 +84,14 @@ def run_case(task: dict) -> dict:
         robust = definition.get("robust")
         with threadpool_limits(limits=1):
             if robust is not None and robust["mode"] == "optimize":
-                design, robust_record = _robust_optimum(problem, definition)
+                design, robust_record = robust_optimum(problem, definition)
             else:
                 design = formulations.solve(
                     problem, definition["formulation"], starts=definition["starts"], seed=definition["seed"],
                     backend=definition["backend"], progress=False, **definition["options"],
                 )
-                robust_record = None if robust is None else _worst_case(problem, design, definition)
-            baseline = None if "baseline" not in definition else _baseline(problem, definition)
+                robust_record = None if robust is None else worst_case_columns(problem, design, definition)
+            baseline = None if "baseline" not in definition else baseline_columns(problem, definition)
         ev = design.evaluation
         record.update(
             status="done",
@@ -127,111 +126,6 @@ def run_case(task: dict) -> dict:
     record["wall_time"] = time.perf_counter() - t0
     record["finished_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
     return record
-
-
-def _json_margin(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
-def _uncertainty(definition: dict):
-    from ..payload.uncertainty import Uncertainty
-
-    u = definition["robust"]["uncertainty"]
-    return Uncertainty(
-        mass=u["mass"], com_box=u["com_box"], com_radius=u["com_radius"], inertia_scale=u["inertia_scale"]
-    )
-
-
-def _robust_columns(wc, gain: str) -> dict:
-    """The robust columns of a record from a :class:`~casadi_codesign.cost.robust.RobustEvaluation`."""
-    block = wc.to_dict()
-    details = {k: v for k, v in block.items() if k not in ("gain", "worst_margin", "nominal_margin",
-                                                            "binding_scenario")}
-    details["scenarios_evaluated"] = len(block["scenarios"])
-    details["scenarios"] = block["scenarios"][:16]  # the worst ones (sorted worst first)
-    return {
-        "gain": gain,
-        "worst_margin": _json_margin(wc.worst_margin),
-        "nominal_margin": _json_margin(wc.nominal_margin),
-        "binding_scenario": {**wc.worst.scenario.to_dict(), "stable": bool(wc.worst.stable),
-                             "status": str(wc.worst.status)},
-        "robust": details,
-    }
-
-
-def _worst_case(problem, design, definition: dict) -> dict:
-    """``robust = "evaluate"``: the worst case of the nominal optimum over the case's uncertainty."""
-    from ..cost.robust import ScenarioEvaluator
-
-    rb = definition["robust"]
-    opts = {"refine": True, **rb["options"]}
-    evaluator = ScenarioEvaluator(problem, _uncertainty(definition), rb["gain"])
-    wc = evaluator.worst_case(design.theta, seed=definition["seed"], **opts)
-    return _robust_columns(wc, rb["gain"])
-
-
-def _robust_optimum(problem, definition: dict):
-    """``robust = "optimize"``: the layout of largest worst case, next to the nominal optimum's worst case."""
-    from ..formulations.robust import solve_robust
-
-    rb = definition["robust"]
-    rd = solve_robust(
-        problem, _uncertainty(definition), rb["gain"], formulation=definition["formulation"],
-        starts=definition["starts"], seed=definition["seed"], **rb["options"],
-    )
-    out = _robust_columns(rd.robust_evaluation, rb["gain"])
-    out["robust"]["nominal_optimum"] = {
-        "theta": [float(t) for t in rd.nominal.theta],
-        "nominal_margin": _json_margin(rd.nominal_evaluation.nominal_margin),
-        "worst_margin": _json_margin(rd.nominal_evaluation.worst_margin),
-        "binding_scenario": rd.nominal_evaluation.worst.scenario.to_dict(),
-    }
-    out["robust"]["exchange"] = {
-        "rounds": len(rd.rounds), "converged": bool(rd.converged),
-        "upper_bound": _json_margin(rd.upper_bound),
-    }
-    design = rd.robust
-    if not rd.converged:
-        design = dataclasses.replace(design, status=f"{design.status}; exchange not converged in {len(rd.rounds)} "
-                                                    "round(s) (worst case may rise with more rounds)")
-    return design, out
-
-
-def _baseline(problem, definition: dict) -> dict:
-    """Random-search baseline of a case: seeded uniform random buildable layouts scored by one
-    :meth:`~casadi_codesign.cost.Problem.cost_batch` call.
-
-    Each module angle is drawn with ``numpy.random.default_rng(seed)`` uniformly over the
-    angles where one module clears the payload (a 2048-point grid of
-    :meth:`~casadi_codesign.cost.Problem.single_module_clearance`, jittered within its
-    cell), and a layout is kept when it is buildable (spacing and payload keep-out,
-    checked exactly), up to ``200 * layouts`` draws.  Every
-    scored layout keeps its status from ``cost_batch`` (``ok``, ``fallback``: the
-    generated code's residuals failed and the value is scipy's, ``error: ...``: no
-    value); the best margin is taken over layouts with a value only.
-    """
-    from .layouts import random_buildable_layouts
-
-    b = definition["baseline"]
-    draws, _ = random_buildable_layouts(problem, b["layouts"], np.random.default_rng(definition["seed"]))
-    out = {"requested": b["layouts"], "layouts": len(draws), "backend": b["backend"], "best_margin": None,
-           "theta": None, "best_status": None, "statuses": {}, "errors": []}
-    if len(draws) == 0:
-        out["note"] = f"no buildable layout in {200 * b['layouts']} random draws"
-        return out
-    batch = problem.cost_batch(draws, backend=b["backend"])
-    statuses = [str(st) for st in batch.statuses]
-    for st in statuses:
-        kind = st.split(":")[0]
-        out["statuses"][kind] = out["statuses"].get(kind, 0) + 1
-    out["errors"] = sorted({st for st in statuses if st.startswith("error")})[:4]
-    valid = np.flatnonzero(np.isfinite(batch.margins))
-    if valid.size:
-        i = int(valid[np.argmax(batch.margins[valid])])
-        out.update(best_margin=float(batch.margins[i]), theta=[float(t) for t in draws[i]], best_status=statuses[i])
-    else:
-        out["note"] = "no scored layout has a value (every status is an error)"
-    return out
 
 
 # ---------------------------------------------------------------------- worker start-up

@@ -40,6 +40,7 @@ import tomllib
 
 from ..errors import CodesignError, PayloadFileError, StudyFileError
 from .fields import CASE_FIELDS, FIELD_DEFAULTS, check_int, check_str
+from .robust_fields import FieldError, robust_block
 
 __all__ = [
     "CASE_FIELDS",
@@ -281,12 +282,12 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
         "starts": merged["starts"],
         "options": merged["options"],
     }
-    robust = _robust_block(merged, definition["mass"], path)
+    robust = robust_block(merged, definition["mass"], path)
     if robust is not None:
         definition["robust"] = robust
     if "baseline" in merged:
         if robust is not None and robust["mode"] == "optimize":
-            raise _FieldError(
+            raise FieldError(
                 "baseline",
                 "baseline compares a nominal search with random layouts by their nominal margin, and robust = "
                 "'optimize' trades nominal margin for worst case: use the baseline on nominal or robust = "
@@ -295,82 +296,6 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
         definition["baseline"] = merged["baseline"]
     definition["seed"] = merged["seed"] if "seed" in merged else derived_seed(study_seed, definition)
     return definition, path
-
-
-class _FieldError(ValueError):
-    """A case field that is wrong only in combination with the others: names its key."""
-
-    def __init__(self, key: str, message: str):
-        super().__init__(message)
-        self.key = key
-
-
-def _robust_block(merged: dict, mass: float, path: str | None) -> dict | None:
-    """The ``robust`` entry of a definition (``None``: a nominal case; the key stays as before).
-
-    The uncertainty is the payload file's ``[uncertainty]`` table overridden key by key by
-    the case's ``uncertainty`` (as the command-line flags override it); ``mass_scale``
-    becomes an absolute mass range in kg about the case's mass.
-    """
-    from ..errors import CodesignError
-    from ..payload.uncertainty import Uncertainty, load_uncertainty_table
-    from .fields import ROBUST_OPTION_KEYS
-
-    table = dict(load_uncertainty_table(path) or {}) if path is not None else {}
-    own = merged.get("uncertainty") or {}
-    if "mass" in own or "mass_scale" in own:
-        table.pop("mass", None)
-    if "com_box" in own or "com_radius" in own:
-        table.pop("com_box", None)
-        table.pop("com_radius", None)
-    table.update(own)
-    mode = merged.get("robust", "evaluate" if table else "none")
-    if mode == "none":
-        for key in ("gain", "robust_options"):
-            if key in merged:
-                raise _FieldError(key, f"{key} applies to robust cases only (this case has robust = 'none' or "
-                                       "no uncertainty): add uncertainty = { mass_scale = [0.8, 1.2], "
-                                       "com_radius = 0.05 } or remove it")
-        return None
-    if not table:
-        raise _FieldError("robust", f"robust = {mode!r} needs an uncertain payload: add uncertainty = "
-                                    "{ mass_scale = [0.8, 1.2], com_radius = 0.05 } (or an [uncertainty] table "
-                                    "in the payload file)")
-    if "mass_scale" in table:
-        lo, hi = table.pop("mass_scale")
-        table["mass"] = [lo * mass, hi * mass]
-    try:
-        unc = Uncertainty.from_table(table, "uncertainty")
-    except CodesignError as exc:
-        raise _FieldError("uncertainty", str(exc)) from None
-    if unc.mass is not None and not unc.mass[0] <= mass <= unc.mass[1]:
-        raise _FieldError(
-            "uncertainty",
-            f"the uncertainty mass range [{unc.mass[0]:g}, {unc.mass[1]:g}] kg does not contain the case's mass "
-            f"{mass:g} kg: give mass_scale = [0.8, 1.2] (factors on each case's mass) or widen the range",
-        )
-    if mode == "optimize":
-        from ..formulations.robust import ROBUST_FORMULATIONS
-
-        if merged["formulation"] not in ROBUST_FORMULATIONS:
-            raise _FieldError(
-                "formulation",
-                f"robust = 'optimize' runs with formulation {' or '.join(map(repr, ROBUST_FORMULATIONS))}, got "
-                f"{merged['formulation']!r}: set formulation = \"{ROBUST_FORMULATIONS[0]}\" (or another of "
-                "those) for the robust cases",
-            )
-        if merged["options"]:
-            raise _FieldError(
-                "options",
-                f"options {sorted(merged['options'])} do not apply to robust = 'optimize' (its Nelder-Mead searches "
-                "take robust_options = { rounds, tol, refine, samples, max_evaluations }): move them or remove them",
-            )
-    options = dict(merged.get("robust_options", {}))
-    wrong = sorted(set(options) - set(ROBUST_OPTION_KEYS[mode]))
-    if wrong:
-        raise _FieldError("robust_options", f"robust_options {wrong} do not apply to robust = {mode!r}; valid "
-                                            f"options: {', '.join(ROBUST_OPTION_KEYS[mode])}")
-    return {"mode": mode, "gain": merged.get("gain", "fixed"), "uncertainty": unc.to_dict(), "options": options}
 
 
 def _check_options_signature(src: _Source, definition: dict, where: str, index: int | None) -> None:
@@ -481,7 +406,7 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
     for fields, where, index, own in raw:
         try:
             definition, payload_path = _expand_one(fields, base_dir, seed, cache)
-        except _FieldError as exc:
+        except FieldError as exc:
             raise src.error(str(exc), *origin(exc.key, where, index, own), exc.key) from None
         except (CodesignError, OSError) as exc:
             raise src.error(str(exc), *origin("payload", where, index, own), "payload") from None
