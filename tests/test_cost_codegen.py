@@ -322,3 +322,26 @@ def test_build_estimate_scales_the_nearest_earlier_build(tmp_path, capsys):
     # N = 4 is nearest to the 9 s build at N = 3, scaled by the affine model
     assert abs(estimate_build_seconds(4, tmp_path) - 9.0 * (a + 4 * b) / (a + 3 * b)) <= 1e-12
     assert abs(estimate_build_seconds(20, tmp_path) - 40.0 * (a + 20 * b) / (a + 16 * b)) <= 1e-12
+
+
+@pytest.mark.parametrize("name, n", [("panel-c", 3), ("pallet", 6)])
+def test_wrench_front_equals_the_written_out_front(name, n):
+    """The structured graph (B = B_w M, 4N mapped rotor kernels) equals the one that writes B out, and scipy."""
+    from casadi_codesign.cost.codegen import symbolic
+
+    problem = Problem(load_payload(name)[0], n)  # default clearance: the spacing output is not trivially 0
+    assert symbolic._wrench_front_sx(problem) is not None
+    pair = (
+        symbolic.build_cost_functions(problem, structured=True),
+        symbolic.build_cost_functions(problem, structured=False),
+    )
+    rng = np.random.default_rng(7)
+    for theta in _random_layouts(n, 3, rng):
+        a, b = ([np.asarray(v.full()).ravel() for v in f.cost(theta)] for f in pair)
+        for x, y in zip(a, b):
+            finite = np.isfinite(y)
+            assert np.array_equal(finite, np.isfinite(x))
+            assert np.allclose(x[finite], y[finite], rtol=1e-10, atol=1e-13)
+        ev = problem.evaluate(theta, backend="python")
+        assert rel(float(a[0][0]), ev.margin_closed_form) < RTOL
+        assert math.isclose(float(pair[0].spacing(theta)), problem.spacing_violation(theta), abs_tol=1e-12)

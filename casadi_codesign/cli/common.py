@@ -60,7 +60,7 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, w
                             "parameters, weights, disturbance model and theta; refused if its payload file changed. "
                             "The problem options below cannot be combined with it")
     g.add_argument("--payload", default=None,
-                   help="preset name (panel-a, panel-b, panel-c, pallet), payload TOML, or mesh file "
+                   help="preset name (panel-a, panel-b, panel-c, pallet, platform), payload TOML, or mesh file "
                         "(STL/OBJ/PLY, with --mass) (default: panel-a)")
     g.add_argument("--modules", "-n", type=count_arg, default=None,
                    help="number of quadcopter modules (default: the preset's or file's, else 4)")

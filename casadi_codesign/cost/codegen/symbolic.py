@@ -79,13 +79,13 @@ import casadi as ca
 import numpy as np
 
 from ...errors import CodesignError, ParameterError
-from ...vehicle.rigid_body import NX
+from ...vehicle.rigid_body import NX, RigidBodyModel
 from ..margin import SIGMA_FLOOR
 
 __all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
 
 #: Bump when the generated function changes meaning (part of the cache key).
-CODEGEN_FORMAT = 4
+CODEGEN_FORMAT = 5
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
@@ -312,44 +312,113 @@ def _problem_sx(problem) -> ca.Function:
                        ["A", "G", "Bd", "B", "ubar", "hover"])
 
 
+def _wrench_front_sx(problem) -> ca.Function | None:
+    r"""θ → (A, G, B_d, B_w, M, ū, hover residual) through the 12×4 wrench Jacobian (SX, size O(N)).
+
+    The rotor thrusts enter the dynamics only through the wrench :math:`w = M(\theta) u`
+    (:mod:`casadi_codesign.vehicle.rigid_body`), so :math:`B = B_w M` with
+    :math:`B_w = \partial \dot x/\partial w` (12×4), and :math:`A`, :math:`B_d` at
+    hover depend on ``ū`` only through :math:`M\bar u = b`.  Both are read off the
+    first module: with its 4×4 mixer :math:`M_1` (invertible and of the same
+    determinant at every angle: a translation and a turn of one X quad),
+    :math:`u^* = [M_1^{-1} b; 0]` has the hover wrench, :math:`B_w = B(u^*)_{:,1..4}
+    M_1^{-1}`, and :math:`G = B_w (M M^T) B_w^T / r^2`.  Nothing of size 12 × 4N is
+    formed, so the function grows like the 4N columns of ``M`` and ``ū``
+    (:func:`_problem_sx` writes ``B`` out, 6 × 4N nonzeros feeding a 12 × 12 × 4N
+    product, and was most of the generated C at N = 64).
+
+    ``None`` when the model does not have this structure (checked numerically against
+    :func:`_problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
+    caller then uses :func:`_problem_sx`.
+    """
+    model = problem.model
+    theta, u = model.symbols["theta"], model.symbols["u"]
+    ex = model.expressions
+    M, b = ex["M"], ex["b"]
+    n_u = problem.n_inputs
+    M1 = M[:, :4]
+    M1_inv = ca.inv(M1)
+    u_star = ca.vertcat(ca.mtimes(M1_inv, b), ca.SX.zeros(n_u - 4))
+    A = ca.substitute(ex["A"], u, u_star)
+    Bd = ca.substitute(ex["Bd"], u, u_star)
+    Bw = ca.mtimes(ca.substitute(ex["B"][:, :4], u, u_star), M1_inv)
+    MMt = _sym(ca.mtimes(M, M.T))
+    ubar = ca.mtimes(M.T, ca.solve(MMt, b))
+    hover = _fro(ca.mtimes(M, ubar) - b) / _fro(b)
+    r2 = problem.weights.input ** 2
+    G = _sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
+    names = ["A", "G", "Bd", "Bw", "M", "ubar", "hover"]
+    f = ca.Function("front_wrench", [theta], [A, G, Bd, Bw, ca.densify(M), ubar, hover], ["theta"], names)
+    # The structure is the model's, not assumed: compare with the written-out front.
+    ref = _problem_sx(problem)
+    rng = np.random.default_rng(0)
+    for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, problem.n_modules)):
+        if abs(float(np.linalg.det(M1_eval := ca.Function("m1", [theta], [M1])(th).full()))) < 1e-9 * max(
+            1.0, float(np.abs(M1_eval).max()) ** 4
+        ):
+            return None
+        got = dict(zip(names, (o.full() for o in f(th))))
+        want = dict(zip(ref.name_out(), (o.full() for o in ref(th))))
+        pairs = [("A", got["A"], want["A"]), ("G", got["G"], want["G"]), ("Bd", got["Bd"], want["Bd"]),
+                 ("B", got["Bw"] @ got["M"], want["B"]), ("ubar", got["ubar"], want["ubar"])]
+        for _, x, y in pairs:
+            if not np.allclose(x, y, rtol=1e-9, atol=1e-9 * max(1.0, float(np.abs(y).max()))):
+                return None
+    return f
+
+
 def _spacing_sx(problem, name: str) -> ca.Function:
     """θ → Σ_{i<j} max(0, clearance − |c_i − c_j|), as :meth:`.Problem.spacing_violation` (m).
 
     A separate function: its N(N−1)/2 pairs would otherwise dominate the cost at large N.
+    The pairs are one small SX kernel mapped over the pair list (a loop in the generated
+    C): written out, the 2016 pairs of N = 64 took longer to compile than everything else.
     """
-    model = problem.model
-    theta = ca.SX.sym("theta", problem.n_modules)
-    centres = model.geometry(theta)[0]
-    spacing = ca.SX(0)
-    for i in range(problem.n_modules):
-        for j in range(i + 1, problem.n_modules):
-            dist = ca.sqrt((centres[0, i] - centres[0, j]) ** 2 + (centres[1, i] - centres[1, j]) ** 2)
-            spacing = spacing + ca.fmax(0, problem.clearance - dist)
-    return ca.Function(f"{name}_spacing", [theta], [spacing], ["theta"], ["spacing_violation"])
+    n = problem.n_modules
+    theta = ca.MX.sym("theta", n)
+    if n < 2:
+        return ca.Function(f"{name}_spacing", [theta], [ca.MX(1, 1)], ["theta"], ["spacing_violation"])
+    # A module's centre depends on its own angle only: the one-module model's centre, mapped.
+    one = RigidBodyModel(problem.payload, problem.module, 1, problem.disturbance)
+    angle = ca.SX.sym("angle")
+    centre = ca.Function("k_module_centre", [angle], [one.geometry(angle)[0][:2]])
+    ci, cj = ca.SX.sym("ci", 2), ca.SX.sym("cj", 2)
+    pair = ca.Function("k_pair_overlap", [ci, cj], [ca.fmax(0, problem.clearance - ca.norm_2(ci - cj))])
+    first, second = np.triu_indices(n, 1)
+    c = centre.map(n, "serial")(theta.T)
+    overlap = pair.map(first.size, "serial")(c[:, first.tolist()], c[:, second.tolist()])
+    return ca.Function(f"{name}_spacing", [theta], [ca.sum2(overlap)], ["theta"], ["spacing_violation"])
 
 
-def _margin_sx(problem) -> ca.Function:
-    """(P = S1 S2 S1 / r⁴, S1, Bd, B, ū) → facet distances, margin, J*, σ (SX, size O(N))."""
-    n_u = problem.n_inputs
-    P = ca.SX.sym("P", NX, NX)
-    X = ca.SX.sym("X", NX, NX)
-    Bd = ca.SX.sym("Bd", NX, 6)
-    B = ca.SX.sym("B", NX, n_u)
-    ubar = ca.SX.sym("ubar", n_u)
-    sigma2 = ca.sum1(B * ca.mtimes(P, B)).T
-    sigma = ca.sqrt(ca.fmax(sigma2, 0))
-    lower = ubar - problem.u_min
-    upper = problem.u_max - ubar
-    dist = []
-    for j in range(n_u):
-        for slack in (lower[j], upper[j]):
-            dist.append(ca.if_else(sigma[j] > SIGMA_FLOOR, slack / sigma[j],
-                                   ca.if_else(slack >= 0, ca.inf, -ca.inf)))
-    dist = ca.vertcat(*dist)
-    margin = ca.mmin(dist)
+def _rotor_kernel(problem, n_rows: int) -> ca.Function:
+    """One rotor's two facet distances and σ: ``(P_c, c_k, ū_k) → (d_lower, d_upper, σ_k)`` (SX).
+
+    ``σ_k² = c_kᵀ P_c c_k``: ``c_k`` is the rotor's column of ``M`` and ``P_c = B_wᵀ P B_w``
+    (structured front), or its column of ``B`` on the structurally nonzero rows and ``P``
+    on those rows.
+    """
+    P = ca.SX.sym("P", n_rows, n_rows)
+    c = ca.SX.sym("c", n_rows)
+    u = ca.SX.sym("u")
+    sigma = ca.sqrt(ca.fmax(ca.dot(c, ca.mtimes(P, c)), 0))
+    dist = [ca.if_else(sigma > SIGMA_FLOOR, slack / sigma, ca.if_else(slack >= 0, ca.inf, -ca.inf))
+            for slack in (u - problem.u_min, problem.u_max - u)]
+    return ca.Function("k_rotor_facets", [P, c, u], [*dist, sigma])
+
+
+def _margin_mx(problem, P_columns, X, Bd, columns, ubar):
+    """Facet distances (8N), margin, J*, σ (4N) (MX).
+
+    ``σ_k² = c_kᵀ P_c c_k`` for the k-th column ``c_k`` of ``columns`` (see
+    :func:`_rotor_kernel`); one per-rotor kernel mapped over the 4N rotors, so the
+    generated C holds one copy of it whatever N.  Facets are ordered like
+    :attr:`.MarginResult.facet_distances` (rotor k lower, rotor k upper).
+    """
+    rotor = _rotor_kernel(problem, columns.shape[0]).map(problem.n_inputs, "serial")
+    lower, upper, sigma = rotor(P_columns, columns, ubar.T)
+    dist = ca.vec(ca.vertcat(lower, upper))
     h2 = ca.trace(ca.mtimes([Bd.T, X, Bd]))
-    return ca.Function("margin_terms", [P, X, Bd, B, ubar], [dist, margin, h2, sigma],
-                       ["P", "X", "Bd", "B", "ubar"], ["dist", "margin", "h2", "sigma"])
+    return dist, ca.mmin(dist), h2, sigma.T
 
 
 @dataclass
@@ -373,23 +442,37 @@ class CostFunctions:
         return [f for f in (self.cost, self.gradient, self.spacing) if f is not None]
 
 
-def build_cost_functions(problem, options: CodegenOptions | None = None) -> CostFunctions:
-    """Build the symbolic θ → (margin, J*, residuals[, gradient]) functions of ``problem``."""
+def build_cost_functions(problem, options: CodegenOptions | None = None, structured: bool = True) -> CostFunctions:
+    """Build the symbolic θ → (margin, J*, residuals[, gradient]) functions of ``problem``.
+
+    ``structured`` (default) forms ``G`` and the 4N rotor variances through the 12×4
+    wrench Jacobian (:func:`_wrench_front_sx`), which keeps the generated C nearly the
+    same size for every N; ``False`` (or a model without that structure) writes ``B``
+    out (:func:`_problem_sx`).  Both give the same values to rounding.
+    """
     t0 = time.perf_counter()
     opts = (options or CodegenOptions()).resolve(problem)
     N = problem.n_modules
     k = _kernels()
-    front = _problem_sx(problem)
-    post = _margin_sx(problem)
     Q = ca.DM(problem._Q)
     theta = ca.MX.sym("theta", N)
-    A, G, Bd, B, ubar, hover = front(theta)
+    wrench = _wrench_front_sx(problem) if structured else None
+    if wrench is not None:
+        A, G, Bd, Bw, M, ubar, hover = wrench(theta)
+        # σ_k² = b_kᵀ P b_k with b_k = B_w m_k: the rotor kernel sees Bwᵀ P Bw (4×4) and m_k.
+        left, columns = Bw, M
+    else:
+        front = _problem_sx(problem)
+        A, G, Bd, B, ubar, hover = front(theta)
+        rows = sorted({int(r) for r in front.sparsity_out("B").row()})
+        left, columns = ca.DM.eye(NX)[:, rows], B[rows, :]
     X, care = _riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
     S2, lyap, stability = _lyapunov_mx(k, Af, C, opts.shift, opts.lyapunov_iterations)
     P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input ** 4
-    dist, margin, h2, sigma = post(P, X, Bd, B, ubar)
+    P_columns = _sym(ca.mtimes([left.T, P, left]))
+    dist, margin, h2, sigma = _margin_mx(problem, P_columns, X, Bd, columns, ubar)
     name = opts.name
     cost = ca.Function(
         name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
