@@ -23,7 +23,7 @@ import numpy as np
 from .cost.backends import backend_names, get_backend
 from .errors import CodesignError
 
-__all__ = ["run_benchmark", "write_report", "FULL_NS", "QUICK_NS", "BACKENDS"]
+__all__ = ["run_benchmark", "run_scaling", "write_report", "FULL_NS", "QUICK_NS", "BACKENDS", "SCALING_NS"]
 
 FULL_NS = (2, 3, 4, 8, 16, 32, 64)
 QUICK_NS = (2, 4, 16, 64)
@@ -80,6 +80,7 @@ def run_benchmark(
     seed: int = 0,
     progress: bool = True,
     payload: str = "panel-a",
+    scaling: bool | None = None,
 ) -> dict:
     """Measure and return the report (JSON-ready dict; see module docstring).
 
@@ -94,6 +95,9 @@ def run_benchmark(
         Backends to time (subset of :data:`BACKENDS`).
     optimization : bool
         Also run the whole optimizations (``panel-a``, 16 Nelder–Mead starts).
+    scaling : bool, optional
+        Also run the scaling study (:func:`run_scaling`: every formulation at N = 4 … 64,
+        or up to 16 with ``quick``, on the platform); default: as ``optimization``.
     """
     from . import formulations
     from .cost.codegen import runtime as codegen
@@ -174,12 +178,20 @@ def run_benchmark(
                 report["optimization"].append(_optimize_row(problem, name, b, seed))
         if bar is not None:
             bar.update()
-    if bar is not None:
-        bar.close()
     if "c" in backends:
         report["batch"] = _batch_throughput(Problem(*load_payload("panel-a")), 500 if quick else 2000, rng)
-    report["scaling"] = {"measured": False, "reason": "the scaling study (N = 4 ... 64 per formulation on a large "
-                                                       "light platform) is not part of this version of bench"}
+    if scaling is None:
+        scaling = optimization
+    if scaling:
+        def say(text):
+            if bar is not None:
+                bar.set_postfix_str(text)
+
+        report["scaling"] = run_scaling(quick=quick, seed=seed, progress=say)
+    else:
+        report["scaling"] = {"measured": False, "reason": "not requested (--no-scaling or --no-optimization)"}
+    if bar is not None:
+        bar.close()
     report["targets"] = evaluate_targets(report)
     return report
 
@@ -315,8 +327,7 @@ def evaluate_targets(report: dict) -> list[dict]:
     batch = report.get("batch")
     t.append({"target": "cost_batch on C at N=4, 2 threads: at least 1.6x the throughput of sequential C calls",
               "value": batch["speedup_2_threads_vs_sequential"] if batch else None, "threshold": 1.6})
-    t.append({"target": "scaling study N = 4 ... 64 (optimizer time and evaluations per formulation)",
-              "value": None, "threshold": None})
+    t.append(scaling_target(report.get("scaling")))
     for b in ("python", "c"):
         v4, v64 = get(b, 4), get(b, 64)
         t.append({"target": f"{b} at N=64 under 3x its time at N=4", "value": (v64 / v4) if v4 and v64 else None,
@@ -325,6 +336,8 @@ def evaluate_targets(report: dict) -> list[dict]:
         v = row["value"]
         if v is None:
             row["met"] = None
+        elif row.get("quality_met") is False:
+            row["met"] = False
         elif row.get("below_or_equal"):
             row["met"] = bool(v <= row["threshold"])
         else:
@@ -382,6 +395,9 @@ def markdown(report: dict) -> str:
                   "|---|---|---|---|",
                   f"| {b['sequential_layouts_per_second']:.0f} /s | {b['batch_1_thread_layouts_per_second']:.0f} /s "
                   f"| {b['batch_2_threads_layouts_per_second']:.0f} /s | {b['speedup_2_threads_vs_sequential']:.2f}× |"]
+    sc = scaling_markdown(report.get("scaling"))
+    if sc:
+        lines += ["", sc.rstrip("\n")]
     lines += ["", "## The package's performance goals", "", "| goal | measured | met |", "|---|---|---|"]
     for t in report["targets"]:
         v = t["value"]
@@ -421,7 +437,7 @@ def plot(report: dict, path: str | Path) -> Path:
 
 
 def write_report(report: dict, out_dir: str | Path, json_path: str | Path | None = None) -> dict:
-    """Write ``bench.json``, ``bench.md`` and ``bench.png`` to ``out_dir``; returns the paths."""
+    """Write ``bench.json``, ``bench.md``, ``bench.png`` (and ``bench_scaling.png``) to ``out_dir``; returns the paths."""
     from .files import atomic_write_bytes, write_json_atomic
 
     out = Path(out_dir)
@@ -430,4 +446,318 @@ def write_report(report: dict, out_dir: str | Path, json_path: str | Path | None
         "markdown": atomic_write_bytes(out / "bench.md", markdown(report).encode()),
         "plot": plot(report, out / "bench.png"),
     }
+    if (report.get("scaling") or {}).get("measured"):
+        from .plots.scaling import plot_scaling
+
+        paths["scaling_plot"] = plot_scaling(report["scaling"], out / "bench_scaling.png")
     return paths
+
+
+# --------------------------------------------------------------------------- scaling
+#: Module counts of the scaling study (``bench``) and of ``bench --quick``.
+SCALING_NS = (4, 8, 16, 32, 64)
+QUICK_SCALING_NS = (4, 8, 16)
+#: Formulations of the scaling study, in the order of its rows.
+SCALING_FORMULATIONS = ("nelder-mead", "ipopt-closed-form", "ipopt-closed-form-callback", "ipopt-kkt")
+#: Multi-start searches per row of the scaling study.
+SCALING_STARTS = 2
+#: Random buildable layouts scored by ``Problem.cost_batch`` for the baseline of each N.
+SCALING_BASELINE_LAYOUTS = 64
+#: Largest N each formulation is run at, and why: rows beyond are skipped with the reason.
+SCALING_CAPS = {
+    "ipopt-kkt": (4, "the facet QPs' primals and duals are unknowns in Python callbacks: minutes at N = 4 "
+                     "(panel-a, 16 starts: about 4 min), growing with the 8N QPs"),
+    "ipopt-closed-form-callback": (8, "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
+                                      "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N"),
+}
+
+
+#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``
+#: (its default ``-O1`` build grows with N × outline edges: about a minute at N = 4 on the
+#: 24-gon platform on a loaded 2-core machine); rows say which flags they used.
+SCALING_NLP_O0_FROM = 32
+
+
+def scaling_payload(n_modules: int):
+    """The ``platform`` preset with its mass scaled to ``n_modules`` (kg: 30 × N / 64).
+
+    The platform's 30 kg need at least 38 default modules to hover, so the study keeps
+    its outline and thickness and scales the mass (and so the inertia) with N: every N
+    carries 0.47 kg per module and hovers at the same thrust fraction (81 % at the
+    upper limit), so the curves show the cost of N, not of a heavier load.
+    """
+    from .payload.geometry import Payload
+    from .payload.presets import PRESETS
+
+    spec = PRESETS["platform"]
+    mass = spec.mass * n_modules / spec.modules
+    return Payload.from_polygon(spec.vertices, spec.thickness, mass, name="platform",
+                                source=f"preset:platform, mass scaled to {n_modules} modules ({mass:.4g} kg)")
+
+
+def random_buildable_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
+    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count.
+
+    Uniform angles almost never give a buildable layout when N modules nearly fill the
+    module-centre curve (64 on the platform), so the modules are placed going round the
+    curve by arc length from a uniform random start: each at the first angle where a
+    single module clears the payload (:meth:`.Problem.single_module_clearance`) at least
+    the clearance plus a random extra beyond the previous one; the extras split a random
+    share of the slack the tightest such placement leaves (flat Dirichlet).  Each draw
+    is kept only if :meth:`.Problem.buildable` (exact payload keep-out and spacing) says
+    so.  At most ``attempts × count`` draws.
+    """
+    n = problem.n_modules
+    samples = 8192
+    phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+    centres, clear = problem.single_module_clearance(phi)
+    seg = np.linalg.norm(np.diff(np.vstack([centres, centres[:1]]), axis=0), axis=1)
+    s_grid = np.r_[0.0, np.cumsum(seg)[:-1]]
+    length = float(seg.sum())
+    ok_idx = np.flatnonzero(clear >= 0)
+    if ok_idx.size == 0:
+        return np.zeros((0, n))
+    ok_s = np.r_[s_grid[ok_idx], s_grid[ok_idx] + length, s_grid[ok_idx] + 2 * length]
+    ok_phi = np.r_[phi[ok_idx], phi[ok_idx], phi[ok_idx]]
+    gap = problem.clearance * 1.002  # arcs are a little longer than their chords
+
+    def place(s0: float, extras: np.ndarray):
+        pos, out_phi = [s0], [ok_phi[np.searchsorted(ok_s, s0)]]
+        for e in extras[:-1]:
+            k = np.searchsorted(ok_s, pos[-1] + gap + e)
+            if k >= ok_s.size:
+                return None, None
+            pos.append(ok_s[k])
+            out_phi.append(ok_phi[k])
+        return np.array(pos), np.array(out_phi)
+
+    out = []
+    for _ in range(attempts * count):
+        s0 = float(ok_s[rng.integers(ok_idx.size)])
+        pos, _ = place(s0, np.zeros(n))
+        if pos is None or s0 + length - pos[-1] < gap:
+            continue
+        slack = s0 + length - pos[-1] - gap
+        pos, theta = place(s0, slack * rng.uniform() * rng.dirichlet(np.ones(n)))
+        if pos is None or s0 + length - pos[-1] < gap:
+            continue
+        if problem.buildable(theta):
+            out.append(np.mod(theta, 2 * np.pi))
+            if len(out) == count:
+                break
+    return np.array(out).reshape(-1, n)
+
+
+def _scaling_baseline(problem, layouts: int, seed: int) -> dict:
+    """Best margin of seeded random buildable layouts scored by one ``cost_batch`` call on generated C."""
+    t0 = time.perf_counter()
+    draws = random_buildable_layouts(problem, layouts, np.random.default_rng(seed))
+    if draws.shape[0] == 0:
+        return {"layouts": 0, "best_margin": None, "seconds": time.perf_counter() - t0, "path": "generated C"}
+    batch = problem.cost_batch(draws, backend="c")
+    finite = np.isfinite(batch.margins)
+    i = int(np.nanargmax(batch.margins)) if finite.any() else 0
+    return {"layouts": int(draws.shape[0]), "best_margin": float(batch.margins[i]) if finite.any() else None,
+            "theta": draws[i].tolist(), "seconds": time.perf_counter() - t0, "path": "generated C",
+            "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)}}
+
+
+def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
+    """One formulation at one N: times (search, build, whole call), evaluations, margin, checks, path."""
+    from . import formulations
+
+    backend = {"nelder-mead": "c", "ipopt-closed-form": "c"}.get(formulation, "python")
+    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts}
+    extra = {}
+    if formulation == "ipopt-closed-form" and problem.n_modules >= SCALING_NLP_O0_FROM:
+        from .cost.codegen.symbolic import CodegenOptions
+
+        extra["codegen_options"] = CodegenOptions(compiler_flags=("-O0",))
+        row["nlp_compiler_flags"] = "-O0"
+    t0 = time.perf_counter()
+    try:
+        design = formulations.solve(problem, formulation, starts=starts, seed=seed, backend=backend, **extra)
+    except CodesignError as exc:
+        row.update({"status": "error", "message": str(exc), "wall_seconds": time.perf_counter() - t0})
+        return row
+    wall = time.perf_counter() - t0
+    report = problem.clearance_report(design.theta)
+    lib = design.extras.get("nlp_library") or {}
+    row.update({
+        "status": design.status,
+        "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
+        "optimizer_seconds": design.wall_time,
+        "build_seconds": design.compile_time,
+        "nlp_compiled": None if not lib else not lib.get("reused", True),
+        "wall_seconds": wall,
+        "evaluations": design.evaluations,
+        "margin": design.margin,
+        "margin_qp": design.evaluation.margin_qp,
+        "budget_stopped": design.budget_stopped,
+        "buildable": bool(report.buildable),
+        "payload_clearance": report.payload_clearance,
+        "ok": design.ok and bool(report.buildable),
+        "theta": design.theta.tolist(),
+    })
+    chk = design.extras.get("fixed_iteration_check")
+    if chk:
+        row["fixed_iteration_check_ok"] = bool(chk.get("ok"))
+    return row
+
+
+def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS, seed: int = 0,
+                starts: int = SCALING_STARTS, baseline_layouts: int = SCALING_BASELINE_LAYOUTS, caps=None,
+                progress=None) -> dict:
+    """The scaling study: every formulation against N on the platform (JSON-ready dict).
+
+    For each N (default :data:`SCALING_NS`, or :data:`QUICK_SCALING_NS` with ``quick``):
+    the problem ``scaling_payload(N)`` with N modules at the default clearance; the
+    generated cost's build time (``build``: generate + compile, 0 when cached); the
+    best of ``baseline_layouts`` random buildable layouts scored by
+    :meth:`.Problem.cost_batch` (``baseline``); then one row per formulation with
+    ``starts`` seeded starts: the search's own time (``optimizer_seconds``), the build
+    time of its generated code (``build_seconds``), the whole call (``wall_seconds``),
+    cost evaluations, margin, status, whether Nelder–Mead stopped at its budget, an
+    exact keep-out re-check of the returned layout (``buildable``) and the path that
+    computed values and derivatives (:func:`formulations.path_of`).  Rows beyond
+    ``caps`` (default :data:`SCALING_CAPS`) are skipped with the reason.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called with a short text before each step.
+    """
+    from .cost.codegen import runtime as codegen
+    from .cost.problem import Problem
+
+    ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
+    caps = SCALING_CAPS if caps is None else caps
+    out = {"measured": True, "payload": "platform (mass scaled with N: 30 kg x N / 64)", "ns": list(ns),
+           "starts": starts, "seed": seed, "formulations": list(formulations), "caps": {
+               k: {"max_modules": v[0], "reason": v[1]} for k, v in caps.items()},
+           "load_average": _load_average(), "per_n": {}, "rows": []}
+    for n in ns:
+        if progress:
+            progress(f"scaling N={n}: problem and generated cost")
+        problem = Problem(scaling_payload(n), n)
+        t0 = time.perf_counter()
+        cc = codegen.compiled_cost(problem, "c")
+        art = cc.artifact
+        per_n = {"payload_mass": problem.payload.mass, "clearance": problem.clearance,
+                 "build": {"seconds": time.perf_counter() - t0, "reused": art.reused,
+                           "generate_seconds": art.generate_seconds, "compile_seconds": art.compile_seconds}}
+        if progress:
+            progress(f"scaling N={n}: random baseline")
+        per_n["baseline"] = _scaling_baseline(problem, baseline_layouts, seed)
+        out["per_n"][str(n)] = per_n
+        for name in formulations:
+            cap = caps.get(name)
+            if cap is not None and n > cap[0]:
+                out["rows"].append({"formulation": name, "modules": n, "status": "skipped",
+                                    "message": f"N > {cap[0]}: {cap[1]}"})
+                continue
+            if progress:
+                progress(f"scaling N={n}: {name}")
+            row = _scaling_row(problem, name, seed, starts)
+            base = per_n["baseline"].get("best_margin")
+            if "margin" in row and base is not None:
+                row["margin_vs_baseline"] = row["margin"] - base
+            out["rows"].append(row)
+    out["load_average_end"] = _load_average()
+    return out
+
+
+def _load_average():
+    try:
+        import os
+
+        return list(os.getloadavg())
+    except (AttributeError, OSError):
+        return None
+
+
+def merge_scaling(result: dict, other: dict) -> dict:
+    """``result`` with the measured rows and per-N records of ``other`` (another run of :func:`run_scaling`).
+
+    A measured row of ``other`` replaces a skipped row of ``result`` for the same
+    formulation and N; its ``per_n`` records fill counts ``result`` lacks.  The merged
+    result lists both runs' load averages (``merged_runs``).
+    """
+    merged = dict(result)
+    rows = list(result["rows"])
+    for r in other["rows"]:
+        if r.get("status") == "skipped":
+            continue
+        rows = [x for x in rows if not (x["formulation"] == r["formulation"] and x["modules"] == r["modules"])]
+        rows.append(r)
+    order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
+    merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))
+    merged["per_n"] = {**other["per_n"], **result["per_n"]}
+    merged["ns"] = sorted({*result["ns"], *other["ns"]})
+    merged["merged_runs"] = [{"ns": other["ns"], "formulations": other["formulations"],
+                              "load_average": other.get("load_average"), "starts": other["starts"]}]
+    return merged
+
+
+#: Whole-run budget of the N = 64 goal (s, compile included).
+SCALING_TARGET_SECONDS = 120.0
+
+
+def scaling_target(scaling: dict | None) -> dict:
+    """The N = 64 goal: ipopt-closed-form reaches a buildable optimum at least as good as the random baseline,
+    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included)."""
+    row = {"target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
+                     "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
+                     "(value: seconds of the whole run)",
+           "value": None, "threshold": SCALING_TARGET_SECONDS, "below_or_equal": True}
+    if not scaling or not scaling.get("measured"):
+        return row
+    rows = [r for r in scaling["rows"] if r["formulation"] == "ipopt-closed-form" and r["modules"] == 64]
+    base = scaling["per_n"].get("64", {}).get("baseline", {})
+    if not rows or "wall_seconds" not in rows[0]:
+        return row
+    r = rows[0]
+    cost_build = scaling["per_n"]["64"]["build"]["seconds"]
+    total = r["wall_seconds"] + cost_build
+    good = bool(r.get("ok")) and base.get("best_margin") is not None and r.get("margin", -np.inf) >= base["best_margin"]
+    row["absolute"] = {"whole_run_seconds": total, "solve_call_seconds": r["wall_seconds"],
+                       "cost_build_seconds": cost_build, "margin": r.get("margin"),
+                       "baseline_margin": base.get("best_margin"), "buildable": r.get("buildable"),
+                       "status": r.get("status"), "path": r.get("path")}
+    row["value"] = total
+    row["quality_met"] = good
+    return row
+
+
+def scaling_markdown(scaling: dict) -> str:
+    """The scaling study as markdown: one table of rows, one of per-N builds and baselines."""
+    if not scaling or not scaling.get("measured"):
+        return ""
+    la = scaling.get("load_average") or []
+    lines = ["## Scaling study (platform, mass 30 kg × N / 64)", "",
+             f"{scaling['starts']} starts per row, seed {scaling['seed']}; load average at start "
+             f"{', '.join(f'{v:.1f}' for v in la[:3]) or '–'} (2 cores shared: absolute times are inflated, "
+             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call.", "",
+             "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
+             "| vs random | buildable |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in scaling["rows"]:
+        if "optimizer_seconds" not in r:
+            lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
+                         "| | | | | | | |")
+            continue
+        vs = r.get("margin_vs_baseline")
+        status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
+        lines.append(
+            f"| {r['modules']} | {r['formulation']} | {r['path']} | {status} | {_fmt_seconds(r['optimizer_seconds'])} "
+            f"| {_fmt_seconds(r['build_seconds'])} | {_fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
+            f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} |")
+    lines += ["", "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
+              "|---|---|---|---|---|"]
+    for n, p in scaling["per_n"].items():
+        b, base = p["build"], p["baseline"]
+        built = "cached" if b["reused"] else f"{b['generate_seconds']:.1f} + {b['compile_seconds']:.1f} s"
+        bm = base.get("best_margin")
+        lines.append(f"| {n} | {p['payload_mass']:.3f} kg | {built} | "
+                     f"{'–' if bm is None else f'{bm:.6f}'} ({base['layouts']}) | {_fmt_seconds(base['seconds'])} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,77 @@
+"""The scaling study's code path (small N): rows checked against independent evaluations and keep-out checks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from casadi_codesign import benchmark
+from casadi_codesign.cost.codegen import CodegenOptions, runtime
+from casadi_codesign.cost.problem import Problem
+from casadi_codesign.plots.scaling import plot_scaling
+
+from conftest import rel_close
+
+
+@pytest.fixture(autouse=True)
+def _fast_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path_factory.getbasetemp() / "codegen-cache"))
+    monkeypatch.setattr(runtime, "DEFAULT_OPTIONS", CodegenOptions(compiler_flags=("-O0",)))
+
+
+def test_random_buildable_layouts_are_buildable_when_64_modules_nearly_fill_the_curve():
+    problem = Problem(benchmark.scaling_payload(64), 64)
+    layouts = benchmark.random_buildable_layouts(problem, 3, np.random.default_rng(1))
+    assert layouts.shape == (3, 64)
+    assert not np.allclose(layouts[0], layouts[1])
+    for theta in layouts:
+        centres, _ = problem.plan_view(theta)
+        d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)[np.triu_indices(64, 1)]
+        assert d.min() >= problem.clearance  # spacing, from the plan view alone
+        assert problem.clearance_report(theta).payload_clearance >= 0
+
+
+def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
+    caps = {"ipopt-kkt": (2, "too slow for a test")}
+    result = benchmark.run_scaling(ns=[4], formulations=("nelder-mead", "ipopt-kkt"), starts=1,
+                                   baseline_layouts=8, caps=caps)
+    assert result["measured"] and result["ns"] == [4]
+    nm, kkt = result["rows"]
+    assert kkt["status"] == "skipped" and "too slow for a test" in kkt["message"]
+    problem = Problem(benchmark.scaling_payload(4), 4)
+    assert rel_close(problem.payload.mass, 30.0 * 4 / 64, 1e-12)
+    theta = np.array(nm["theta"])
+    ev = problem.evaluate(theta, backend="python")
+    assert rel_close(nm["margin"], ev.margin_closed_form, 1e-9)
+    assert nm["buildable"] == problem.clearance_report(theta).buildable
+    assert nm["path"] == "generated C" and nm["evaluations"] > 0 and nm["optimizer_seconds"] > 0
+    base = result["per_n"]["4"]["baseline"]
+    assert base["layouts"] == 8 and problem.buildable(np.array(base["theta"]))
+    assert rel_close(base["best_margin"], problem.evaluate(np.array(base["theta"])).margin_closed_form, 1e-9)
+    assert rel_close(nm["margin_vs_baseline"], nm["margin"] - base["best_margin"], 1e-12)
+    json.dumps(result)  # JSON-ready
+    md = benchmark.scaling_markdown(result)
+    assert "| 4 | nelder-mead | generated C |" in md and "skipped" in md
+    png = plot_scaling(result, tmp_path / "scaling.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _fake_scaling(margin, baseline, seconds, buildable=True):
+    row = {"formulation": "ipopt-closed-form", "modules": 64, "wall_seconds": seconds, "ok": buildable,
+           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C"}
+    return {"measured": True, "rows": [row],
+            "per_n": {"64": {"build": {"seconds": 5.0}, "baseline": {"best_margin": baseline}}}}
+
+
+@pytest.mark.parametrize(
+    "margin, baseline, seconds, buildable, met",
+    [(0.3, 0.2, 100.0, True, True), (0.1, 0.2, 100.0, True, False), (0.3, 0.2, 116.0, True, False),
+     (0.3, 0.2, 50.0, False, False)],
+)
+def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, met):
+    report = {"evaluation": {}, "optimization": [], "scaling": _fake_scaling(margin, baseline, seconds, buildable)}
+    row = [t for t in benchmark.evaluate_targets(report) if t["target"].startswith("N=64")][0]
+    assert row["value"] == seconds + 5.0  # whole run: the formulation's call plus the cost's build
+    assert row["met"] is met
