@@ -500,11 +500,12 @@ def random_buildable_layouts(problem, count: int, rng: np.random.Generator, atte
 
     Uniform angles almost never give a buildable layout when N modules nearly fill the
     module-centre curve (64 on the platform), so the modules are placed going round the
-    curve by arc length from a uniform random start: each at the first angle where a
-    single module clears the payload (:meth:`.Problem.single_module_clearance`) at least
-    the clearance plus a random extra beyond the previous one; the extras split a random
-    share of the slack the tightest such placement leaves (flat Dirichlet).  Each draw
-    is kept only if :meth:`.Problem.buildable` (exact payload keep-out and spacing) says
+    curve from a uniform random start, like :meth:`.Problem.greedy_fit`: each at the
+    first angle, a random extra arc beyond the previous module, where a single module
+    clears the payload (:meth:`.Problem.single_module_clearance`) and whose centre is
+    the clearance from the previous one; the extras split a random share of the arc the
+    tightest such placement leaves over (flat Dirichlet).  Each draw is kept only if
+    :meth:`.Problem.buildable` (exact payload keep-out and spacing of every pair) says
     so.  At most ``attempts × count`` draws.
     """
     n = problem.n_modules
@@ -517,32 +518,39 @@ def random_buildable_layouts(problem, count: int, rng: np.random.Generator, atte
     ok_idx = np.flatnonzero(clear >= 0)
     if ok_idx.size == 0:
         return np.zeros((0, n))
-    ok_s = np.r_[s_grid[ok_idx], s_grid[ok_idx] + length, s_grid[ok_idx] + 2 * length]
-    ok_phi = np.r_[phi[ok_idx], phi[ok_idx], phi[ok_idx]]
-    gap = problem.clearance * 1.002  # arcs are a little longer than their chords
+    m = ok_idx.size
+    ok_s = np.r_[s_grid[ok_idx], s_grid[ok_idx] + length]
+    ok_c = np.vstack([centres[ok_idx], centres[ok_idx]])
+    ok_phi = np.r_[phi[ok_idx], phi[ok_idx]]
+    clearance = problem.clearance
 
-    def place(s0: float, extras: np.ndarray):
-        pos, out_phi = [s0], [ok_phi[np.searchsorted(ok_s, s0)]]
-        for e in extras[:-1]:
-            k = np.searchsorted(ok_s, pos[-1] + gap + e)
-            if k >= ok_s.size:
-                return None, None
-            pos.append(ok_s[k])
-            out_phi.append(ok_phi[k])
-        return np.array(pos), np.array(out_phi)
+    def place(k0: int, extras: np.ndarray):
+        ks = [k0]
+        for e in extras[: n - 1]:
+            k = ks[-1]
+            lo = max(int(np.searchsorted(ok_s, ok_s[k] + e)), k + 1)
+            cand = np.arange(lo, k0 + m)
+            far = np.flatnonzero(np.linalg.norm(ok_c[cand] - ok_c[k], axis=1) >= clearance)
+            if far.size == 0:
+                return None
+            ks.append(int(cand[far[0]]))
+        if np.linalg.norm(ok_c[ks[-1]] - ok_c[k0]) < clearance:
+            return None
+        return ks
 
     out = []
     for _ in range(attempts * count):
-        s0 = float(ok_s[rng.integers(ok_idx.size)])
-        pos, _ = place(s0, np.zeros(n))
-        if pos is None or s0 + length - pos[-1] < gap:
+        k0 = int(rng.integers(m))
+        tight = place(k0, np.zeros(n))
+        if tight is None:
             continue
-        slack = s0 + length - pos[-1] - gap
-        pos, theta = place(s0, slack * rng.uniform() * rng.dirichlet(np.ones(n)))
-        if pos is None or s0 + length - pos[-1] < gap:
+        slack = max(0.0, ok_s[k0] + length - ok_s[tight[-1]] - clearance)
+        ks = place(k0, slack * rng.uniform() * rng.dirichlet(np.ones(n)))
+        if ks is None:
             continue
+        theta = ok_phi[ks]
         if problem.buildable(theta):
-            out.append(np.mod(theta, 2 * np.pi))
+            out.append(theta)
             if len(out) == count:
                 break
     return np.array(out).reshape(-1, n)
@@ -607,7 +615,7 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
 
 def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS, seed: int = 0,
                 starts: int = SCALING_STARTS, baseline_layouts: int = SCALING_BASELINE_LAYOUTS, caps=None,
-                progress=None) -> dict:
+                progress=None, payload=None) -> dict:
     """The scaling study: every formulation against N on the platform (JSON-ready dict).
 
     For each N (default :data:`SCALING_NS`, or :data:`QUICK_SCALING_NS` with ``quick``):
@@ -626,20 +634,24 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
     ----------
     progress : callable, optional
         Called with a short text before each step.
+    payload : callable, optional
+        ``payload(N) -> Payload`` instead of :func:`scaling_payload` (e.g. a small
+        panel, to exercise the study quickly).
     """
     from .cost.codegen import runtime as codegen
     from .cost.problem import Problem
 
     ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
     caps = SCALING_CAPS if caps is None else caps
-    out = {"measured": True, "payload": "platform (mass scaled with N: 30 kg x N / 64)", "ns": list(ns),
+    out = {"measured": True, "payload": "platform (mass scaled with N: 30 kg x N / 64)" if payload is None
+           else "custom", "ns": list(ns),
            "starts": starts, "seed": seed, "formulations": list(formulations), "caps": {
                k: {"max_modules": v[0], "reason": v[1]} for k, v in caps.items()},
            "load_average": _load_average(), "per_n": {}, "rows": []}
     for n in ns:
         if progress:
             progress(f"scaling N={n}: problem and generated cost")
-        problem = Problem(scaling_payload(n), n)
+        problem = Problem((payload or scaling_payload)(n), n)
         t0 = time.perf_counter()
         cc = codegen.compiled_cost(problem, "c")
         art = cc.artifact

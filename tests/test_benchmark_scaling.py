@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from casadi_codesign import benchmark
+from casadi_codesign import benchmark, load_payload
 from casadi_codesign.cost.codegen import CodegenOptions, runtime
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.plots.scaling import plot_scaling
@@ -21,27 +21,44 @@ def _fast_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setattr(runtime, "DEFAULT_OPTIONS", CodegenOptions(compiler_flags=("-O0",)))
 
 
-def test_random_buildable_layouts_are_buildable_when_64_modules_nearly_fill_the_curve():
-    problem = Problem(benchmark.scaling_payload(64), 64)
-    layouts = benchmark.random_buildable_layouts(problem, 3, np.random.default_rng(1))
-    assert layouts.shape == (3, 64)
+def _check_random_layouts(problem, count):
+    n = problem.n_modules
+    layouts = benchmark.random_buildable_layouts(problem, count, np.random.default_rng(1))
+    assert layouts.shape == (count, n)
     assert not np.allclose(layouts[0], layouts[1])
     for theta in layouts:
         centres, _ = problem.plan_view(theta)
-        d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)[np.triu_indices(64, 1)]
+        d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)[np.triu_indices(n, 1)]
         assert d.min() >= problem.clearance  # spacing, from the plan view alone
         assert problem.clearance_report(theta).payload_clearance >= 0
 
 
+def test_random_buildable_layouts_when_modules_nearly_fill_the_curve():
+    """8 modules on the pallet: a greedy placement fits 8, so random spreads are tight."""
+    _check_random_layouts(Problem(load_payload("pallet")[0], 8), 4)
+
+
+@pytest.mark.slow
+def test_random_buildable_layouts_of_64_modules_on_the_platform():
+    _check_random_layouts(Problem(benchmark.scaling_payload(64), 64), 3)
+
+
+def test_scaling_payload_carries_the_same_load_per_module():
+    for n in (4, 64):
+        pay = benchmark.scaling_payload(n)
+        assert rel_close(pay.mass, 30.0 * n / 64, 1e-12)
+        assert rel_close(pay.inertia[2, 2] / pay.mass, load_payload("platform")[0].inertia[2, 2] / 30.0, 1e-12)
+
+
 def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
     caps = {"ipopt-kkt": (2, "too slow for a test")}
+    panel = load_payload("panel-a")[0]  # the study's code path on a small payload (the platform: slow variant)
     result = benchmark.run_scaling(ns=[4], formulations=("nelder-mead", "ipopt-kkt"), starts=1,
-                                   baseline_layouts=8, caps=caps)
+                                   baseline_layouts=8, caps=caps, payload=lambda n: panel)
     assert result["measured"] and result["ns"] == [4]
     nm, kkt = result["rows"]
     assert kkt["status"] == "skipped" and "too slow for a test" in kkt["message"]
-    problem = Problem(benchmark.scaling_payload(4), 4)
-    assert rel_close(problem.payload.mass, 30.0 * 4 / 64, 1e-12)
+    problem = Problem(panel, 4)
     theta = np.array(nm["theta"])
     ev = problem.evaluate(theta, backend="python")
     assert rel_close(nm["margin"], ev.margin_closed_form, 1e-9)
