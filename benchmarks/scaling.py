@@ -40,6 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--name", default="scaling", help="stem of the output files (default %(default)s)")
     ap.add_argument("--cap", action="append", default=[], metavar="FORMULATION=N[:REASON]",
                     help="run FORMULATION only up to N modules (repeatable; overrides the default caps)")
+    ap.add_argument("--from", dest="base", metavar="JSON",
+                    help="measure nothing: start from this earlier scaling JSON (with --merge, combine runs)")
     ap.add_argument("--merge", action="append", default=[], metavar="JSON",
                     help="add the rows of an earlier scaling JSON of other module counts or formulations "
                          "(replacing rows skipped here); nothing is measured again")
@@ -51,8 +53,11 @@ def main(argv=None) -> int:
         name, _, rest = text.partition("=")
         limit, _, reason = rest.partition(":")
         caps[name.strip()] = (int(limit), reason.strip() or "capped on the command line")
-    result = benchmark.run_scaling(ns=ns, formulations=names, seed=args.seed, starts=args.starts, caps=caps,
-                                   progress=lambda text: print(text, file=sys.stderr, flush=True))
+    if args.base:
+        result = json.loads(Path(args.base).read_text())
+    else:
+        result = benchmark.run_scaling(ns=ns, formulations=names, seed=args.seed, starts=args.starts, caps=caps,
+                                       progress=lambda text: print(text, file=sys.stderr, flush=True))
     for path in args.merge:
         result = benchmark.merge_scaling(result, json.loads(Path(path).read_text()))
     result["target"] = benchmark.scaling_target(result)
