@@ -726,6 +726,13 @@ def scaling_target(scaling: dict | None) -> dict:
         return row
     rows = [r for r in scaling["rows"] if r["formulation"] == "ipopt-closed-form" and r["modules"] == 64]
     base = scaling["per_n"].get("64", {}).get("baseline", {})
+    if rows and "wall_seconds" not in rows[0] and rows[0].get("wall_seconds_lower_bound"):
+        # A run stopped before it finished: the time is a lower bound, the goal is not met if it exceeds the budget.
+        r = rows[0]
+        row["value"] = float(r["wall_seconds_lower_bound"])
+        row["absolute"] = {"status": r.get("status"), "message": r.get("message")}
+        row["quality_met"] = False
+        return row
     if not rows or "wall_seconds" not in rows[0]:
         return row
     r = rows[0]
