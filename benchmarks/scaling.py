@@ -56,8 +56,11 @@ def main(argv=None) -> int:
     if args.base:
         result = json.loads(Path(args.base).read_text())
     else:
+        partial = Path(args.out) / f"{args.name}.partial.json"
         result = benchmark.run_scaling(ns=ns, formulations=names, seed=args.seed, starts=args.starts, caps=caps,
-                                       progress=lambda text: print(text, file=sys.stderr, flush=True))
+                                       progress=lambda text: print(text, file=sys.stderr, flush=True),
+                                       on_update=lambda r: write_json_atomic(partial, r))
+        partial.unlink(missing_ok=True)
     for path in args.merge:
         result = benchmark.merge_scaling(result, json.loads(Path(path).read_text()))
     result["target"] = benchmark.scaling_target(result)

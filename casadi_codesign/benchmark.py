@@ -615,7 +615,7 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
 
 def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS, seed: int = 0,
                 starts: int = SCALING_STARTS, baseline_layouts: int = SCALING_BASELINE_LAYOUTS, caps=None,
-                progress=None, payload=None) -> dict:
+                progress=None, payload=None, on_update=None) -> dict:
     """The scaling study: every formulation against N on the platform (JSON-ready dict).
 
     For each N (default :data:`SCALING_NS`, or :data:`QUICK_SCALING_NS` with ``quick``):
@@ -637,6 +637,9 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
     payload : callable, optional
         ``payload(N) -> Payload`` instead of :func:`scaling_payload` (e.g. a small
         panel, to exercise the study quickly).
+    on_update : callable, optional
+        Called with the result so far after every row (e.g. to save partial results of a
+        long run).
     """
     from .cost.codegen import runtime as codegen
     from .cost.problem import Problem
@@ -675,6 +678,8 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
             if "margin" in row and base is not None:
                 row["margin_vs_baseline"] = row["margin"] - base
             out["rows"].append(row)
+            if on_update:
+                on_update(out)
     out["load_average_end"] = _load_average()
     return out
 
