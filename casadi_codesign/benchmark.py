@@ -696,16 +696,20 @@ def _load_average():
 def merge_scaling(result: dict, other: dict) -> dict:
     """``result`` with the measured rows and per-N records of ``other`` (another run of :func:`run_scaling`).
 
-    A measured row of ``other`` replaces a skipped row of ``result`` for the same
-    formulation and N; its ``per_n`` records fill counts ``result`` lacks.  The merged
+    A row of ``other`` replaces a skipped row of ``result`` for the same formulation and N
+    and fills pairs ``result`` lacks (a measured row of ``result`` is kept); its
+    ``per_n`` records fill counts ``result`` lacks.  The merged
     result lists both runs' load averages (``merged_runs``).
     """
     merged = dict(result)
     rows = list(result["rows"])
     for r in other["rows"]:
-        if r.get("status") == "skipped":
-            continue
-        rows = [x for x in rows if not (x["formulation"] == r["formulation"] and x["modules"] == r["modules"])]
+        same = [x for x in rows if x["formulation"] == r["formulation"] and x["modules"] == r["modules"]]
+        if r.get("status") == "skipped" and same:
+            continue  # a skipped row never replaces a row of this run
+        if same and same[0].get("status") != "skipped" and r.get("status") != "skipped" and "optimizer_seconds" in same[0]:
+            continue  # a measured row of this run is kept
+        rows = [x for x in rows if x not in same]
         rows.append(r)
     order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
     merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))

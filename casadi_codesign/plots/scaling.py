@@ -20,7 +20,8 @@ def plot_scaling(scaling: dict, path) -> object:
     One colour per formulation; a solid line is the search's own time, a dashed one the
     whole call (build of its generated code included).  Rows that stopped at their
     evaluation budget have open markers; rows that were not buildable a red cross;
-    skipped rows (size caps) are absent and named in the legend.
+    rows without a result (skipped at a size cap, stopped) are absent and their N named in
+    the legend.
     """
     plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10.5, 4.2))
@@ -29,14 +30,15 @@ def plot_scaling(scaling: dict, path) -> object:
         color, marker = _STYLE.get(name, ("#444444", "x"))
         rows = sorted((r for r in scaling["rows"] if r["formulation"] == name and "optimizer_seconds" in r),
                       key=lambda r: r["modules"])
-        skipped = [r["modules"] for r in scaling["rows"] if r["formulation"] == name and r["status"] == "skipped"]
-        label = name + (f" (skipped N ≥ {min(skipped)})" if skipped else "")
+        missing = sorted(r["modules"] for r in scaling["rows"]
+                         if r["formulation"] == name and "optimizer_seconds" not in r)
+        label = name + (f" (no result at N = {', '.join(map(str, missing))})" if missing else "")
         if not rows:
             ax1.plot([], [], color=color, marker=marker, label=label)
             continue
         n = [r["modules"] for r in rows]
         ax1.plot(n, [r["optimizer_seconds"] for r in rows], "-", color=color, label=label)
-        ax1.plot(n, [r["wall_seconds"] for r in rows], "--", color=color, lw=1, alpha=0.8)
+        ax1.plot(n, [r["wall_seconds"] for r in rows], "--", color=color, lw=1, alpha=0.8, marker="_", ms=10)
         ax2.plot(n, [max(r["evaluations"], 1) for r in rows], "-", color=color, label=name)
         for r in rows:
             face = "white" if r.get("budget_stopped") else color
