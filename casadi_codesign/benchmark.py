@@ -713,7 +713,8 @@ def merge_scaling(result: dict, other: dict) -> dict:
         rows.append(r)
     order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
     merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))
-    merged["per_n"] = {**other["per_n"], **result["per_n"]}
+    both = {**other["per_n"], **result["per_n"]}
+    merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
     merged["ns"] = sorted({*result["ns"], *other["ns"]})
     merged["merged_runs"] = [{"ns": other["ns"], "formulations": other["formulations"],
                               "load_average": other.get("load_average"), "starts": other["starts"]}]
