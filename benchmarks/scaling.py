@@ -42,6 +42,8 @@ def main(argv=None) -> int:
                     help="run FORMULATION only up to N modules (repeatable; overrides the default caps)")
     ap.add_argument("--from", dest="base", metavar="JSON",
                     help="measure nothing: start from this earlier scaling JSON (with --merge, combine runs)")
+    ap.add_argument("--rebaseline", action="store_true",
+                    help="draw and score every N's random baseline again (margins only, after --from/--merge)")
     ap.add_argument("--merge", action="append", default=[], metavar="JSON",
                     help="add the rows of an earlier scaling JSON of other module counts or formulations "
                          "(replacing rows skipped here); nothing is measured again")
@@ -63,6 +65,8 @@ def main(argv=None) -> int:
         partial.unlink(missing_ok=True)
     for path in args.merge:
         result = benchmark.merge_scaling(result, json.loads(Path(path).read_text()))
+    if args.rebaseline:
+        result = benchmark.rebaseline_scaling(result)
     result["target"] = benchmark.scaling_target(result)
     out = Path(args.out)
     write_json_atomic(out / f"{args.name}.json", result)

@@ -499,16 +499,34 @@ def random_buildable_layouts(problem, count: int, rng: np.random.Generator, atte
     """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count.
 
     Uniform angles almost never give a buildable layout when N modules nearly fill the
-    module-centre curve (64 on the platform), so the modules are placed going round the
-    curve from a uniform random start, like :meth:`.Problem.greedy_fit`: each at the
-    first angle, a random extra arc beyond the previous module, where a single module
-    clears the payload (:meth:`.Problem.single_module_clearance`) and whose centre is
-    the clearance from the previous one; the extras split a random share of the arc the
-    tightest such placement leaves over (flat Dirichlet).  Each draw is kept only if
-    :meth:`.Problem.buildable` (exact payload keep-out and spacing of every pair) says
-    so.  At most ``attempts × count`` draws.
+    module-centre curve (64 on the platform), so the modules are spread along the curve
+    by arc length: a uniform offset plus gaps of at least the clearance, the rest of the
+    curve split by a flat Dirichlet draw (uniform over such spacings).  Where that
+    rarely clears the payload (tight corners: 8 modules on the pallet), the rest are
+    placed going round the curve like :meth:`.Problem.greedy_fit`: each at the first
+    angle, a random extra arc beyond the previous module, where a single module clears
+    the payload and whose centre is the clearance from the previous one, the extras
+    splitting 90–100 % of the arc the tightest such placement leaves over.  Each draw is
+    kept only if :meth:`.Problem.buildable` (exact payload keep-out and spacing of every
+    pair) says so; at most ``attempts / 10 × count`` draws of the first kind and
+    ``attempts × count`` of the second.
     """
     n = problem.n_modules
+    out = []
+    curve = problem.module_centre_curve(8192)
+    seg_c = np.linalg.norm(np.diff(np.vstack([curve, curve[:1]]), axis=0), axis=1)
+    s_curve = np.r_[0.0, np.cumsum(seg_c)]
+    phi_curve = np.r_[np.linspace(0.0, 2 * np.pi, curve.shape[0], endpoint=False), 2 * np.pi]
+    arc_gap = problem.clearance * 1.002  # arcs are a little longer than their chords
+    arc_slack = float(s_curve[-1]) - n * arc_gap
+    for _ in range(max(1, attempts // 10) * count if arc_slack >= 0 else 0):
+        gaps = arc_gap + arc_slack * rng.dirichlet(np.ones(n))
+        s_mod = np.mod(rng.uniform(0.0, s_curve[-1]) + np.cumsum(gaps), s_curve[-1])
+        theta = np.interp(s_mod, s_curve, phi_curve)
+        if problem.buildable(theta):
+            out.append(theta)
+            if len(out) == count:
+                return np.array(out)
     samples = 8192
     phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
     centres, clear = problem.single_module_clearance(phi)
@@ -538,14 +556,14 @@ def random_buildable_layouts(problem, count: int, rng: np.random.Generator, atte
             return None
         return ks
 
-    out = []
     for _ in range(attempts * count):
         k0 = int(rng.integers(m))
         tight = place(k0, np.zeros(n))
         if tight is None:
             continue
         slack = max(0.0, ok_s[k0] + length - ok_s[tight[-1]] - clearance)
-        ks = place(k0, slack * rng.uniform() * rng.dirichlet(np.ones(n)))
+        # Nearly all the slack, so the modules go all round (a bunched layout cannot hover).
+        ks = place(k0, slack * rng.uniform(0.9, 1.0) * rng.dirichlet(np.ones(n)))
         if ks is None:
             continue
         theta = ok_phi[ks]
@@ -691,6 +709,32 @@ def _load_average():
         return list(os.getloadavg())
     except (AttributeError, OSError):
         return None
+
+
+def rebaseline_scaling(result: dict, layouts: int = SCALING_BASELINE_LAYOUTS, seed: int | None = None) -> dict:
+    """``result`` with every N's random baseline drawn and scored again (margins only; no timing is redone).
+
+    For combining runs made with different versions of :func:`random_buildable_layouts`;
+    the generated costs come from the cache.
+    """
+    from .cost.problem import Problem
+
+    seed = result.get("seed", 0) if seed is None else seed
+    out = dict(result)
+    out["per_n"] = {k: dict(v) for k, v in result["per_n"].items()}
+    for key in out["per_n"]:
+        n = int(key)
+        out["per_n"][key]["baseline"] = _scaling_baseline(Problem(scaling_payload(n), n), layouts, seed)
+    rows = []
+    for r in result["rows"]:
+        r = dict(r)
+        base = out["per_n"].get(str(r["modules"]), {}).get("baseline", {}).get("best_margin")
+        if "margin" in r and base is not None:
+            r["margin_vs_baseline"] = r["margin"] - base
+        rows.append(r)
+    out["rows"] = rows
+    out["rebaselined"] = True
+    return out
 
 
 def merge_scaling(result: dict, other: dict) -> dict:
