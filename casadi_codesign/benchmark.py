@@ -285,11 +285,16 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int, **options)
     return row
 
 
+#: Interleaved runs of each batch figure (the best is kept).
+BATCH_REPEATS = 7
+
+
 def _batch_throughput(problem, layouts: int, rng) -> dict:
     """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads.
 
     The baseline is the fastest single-layout path (:meth:`.CompiledCost.cost`: direct
-    ctypes call, residual-checked); each figure is the best of three interleaved runs,
+    ctypes call, residual-checked); each figure is the best of :data:`BATCH_REPEATS`
+    interleaved runs (the second core of a shared machine is free only part of the time),
     and the 1-minute load average is recorded since the 2-thread figure needs a free core.
     """
     from .cost import codegen
@@ -298,7 +303,7 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
     cc = codegen.compiled_cost(problem, "c")
     problem.cost_batch(thetas[:8], backend="c", threads=2)  # load and map once before timing
     best = {}
-    for _ in range(3):
+    for _ in range(BATCH_REPEATS):
         t0 = time.perf_counter()
         for th in thetas:
             cc.cost(th)
