@@ -142,7 +142,11 @@ def test_sigkill_midway_then_resume(tmp_path):
 def test_ctrl_c_stops_workers_and_resumes(tmp_path):
     import psutil
 
-    text = SMALL_STUDY.replace("mass = [0.5, 0.9]", "mass = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]")
+    # Enough work after the first saved case that the interrupt always lands mid-study
+    # (a case of 60 evaluations can finish within the 50 ms poll below).
+    masses = ", ".join(f"{0.5 + 0.05 * k:.2f}" for k in range(12))
+    text = SMALL_STUDY.replace("mass = [0.5, 0.9]", f"mass = [{masses}]").replace(
+        "max_evaluations = 60", "max_evaluations = 400")
     study_file = write_study(tmp_path, text)
     db = study_file.with_suffix(".sqlite")
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
