@@ -42,7 +42,7 @@ from casadi_codesign.cost.codegen import symbolic as cg_sym
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.vehicle.rigid_body import NX
 
-from .symbolic_nlp import front_with_jacobians, smith_series
+from .symbolic_nlp import doubling_core, front_with_jacobians, smith_series
 
 __all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "make_nlpsol", "row_bounds"]
 
@@ -58,25 +58,13 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
     m = 4 * n
     nx = NX
     gamma = opts.shift
-    eye = ca.DM.eye(nx)
     k = cg_sym._kernels()
     fj = front_with_jacobians(problem)
     Q = ca.DM(problem._Q)
     r2 = problem.weights.input**2
     theta = ca.MX.sym("theta", n)
     A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
-    X, care = cg_sym._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
-    Af = A - k["mm"](G, X)
-    Mg = k["solve"](Af - gamma * eye, eye)
-    phis = [eye + 2 * gamma * Mg]
-    for _ in range(max(opts.riccati_iterations, opts.lyapunov_iterations)):
-        phis.append(k["mm"](phis[-1], phis[-1]))
-    stability = cg_sym._fro(phis[opts.lyapunov_iterations])
-    ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
-    S2 = smith_series(k, Mg, lyap_phis, C, gamma, transpose=False)
-    AS = k["mm"](Af, S2)
-    lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
-    S2X = k["mm"](S2, X)
+    X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts)
     K = ca.mtimes(B.T, X) / r2  # (4N, 12): K = R⁻¹ Bᵀ S1
     P = ca.mtimes(S2X, B) / r2  # (12, 4N): P = S2 Kᵀ
     sigma2 = ca.sum1(K.T * P).T

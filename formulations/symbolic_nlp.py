@@ -44,6 +44,32 @@ def _smith(k, Mg, phis, W, gamma: float, transpose: bool):
     return Y
 
 
+def doubling_core(k, A, G, Q, C, opts):
+    """The doubling solves of the generated cost on one layout's matrices, as MX.
+
+    The CARE solution ``X`` by structure-preserving doubling (residual ``care``), the
+    closed loop ``Af``, the Cayley factor ``Mg`` and its squarings ``phis`` (the first
+    ``ric_phis`` and ``lyap_phis`` of them; ``stability`` the norm of the Lyapunov count's),
+    the Lyapunov solution ``S2`` by the Smith series (residual ``lyap``) and ``S2 X``.
+    Returns ``(X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X)``.
+    """
+    gamma = opts.shift
+    eye = ca.DM.eye(NX)
+    X, care = cg_sym._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
+    Af = A - k["mm"](G, X)
+    Mg = k["solve"](Af - gamma * eye, eye)
+    phis = [eye + 2 * gamma * Mg]
+    for _ in range(max(opts.riccati_iterations, opts.lyapunov_iterations)):
+        phis.append(k["mm"](phis[-1], phis[-1]))
+    stability = cg_sym._fro(phis[opts.lyapunov_iterations])
+    ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
+    S2 = _smith(k, Mg, lyap_phis, C, gamma, transpose=False)
+    AS = k["mm"](Af, S2)
+    lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
+    S2X = k["mm"](S2, X)
+    return X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X
+
+
 def _front_with_jacobians(problem) -> ca.Function:
     """θ → A, G, B, ū, C = B_d B_dᵀ, hover residual and the Jacobians of A, B, ū, C in θ (SX).
 
@@ -200,7 +226,6 @@ class SymbolicNLP:
         n = problem.n_modules
         m = 4 * n
         nx = NX
-        eye = ca.DM.eye(nx)
         k = cg_sym._kernels()
         fj = _front_with_jacobians(problem)
         Q = ca.DM(problem._Q)
@@ -210,18 +235,7 @@ class SymbolicNLP:
         theta, t = x[:n], x[n]
         A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
         r2 = problem.weights.input**2
-        X, care = cg_sym._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
-        Af = A - k["mm"](G, X)
-        Mg = k["solve"](Af - gamma * eye, eye)
-        phis = [eye + 2 * gamma * Mg]
-        for _ in range(max(opts.riccati_iterations, opts.lyapunov_iterations)):
-            phis.append(k["mm"](phis[-1], phis[-1]))
-        stability = cg_sym._fro(phis[opts.lyapunov_iterations])
-        ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
-        S2 = _smith(k, Mg, lyap_phis, C, gamma, transpose=False)
-        AS = k["mm"](Af, S2)
-        lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
-        S2X = k["mm"](S2, X)
+        X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts)
         P = k["sym_mtm"](X, S2X) / r4
         PB = ca.mtimes(P, B)
         sigma2 = ca.sum1(B * PB).T  # (4N)
