@@ -289,7 +289,7 @@ def solve(
     from .ipopt_epigraph import solve_kkt
     from .ipopt_nlp import check_options
     from .ipopt_starts import solve_starts
-    from .ipopt_symbolic import PATHS, fixed_iteration_check
+    from .ipopt_symbolic import PATHS, checked_result, fixed_iteration_check
 
     # Refuse bad options before generating and compiling anything.
     check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
@@ -315,21 +315,8 @@ def solve(
         },
         "fixed_iteration_check": check,
     }
-    if getattr(builder, "no_compiler", None):
-        info["no_compiler"] = builder.no_compiler
     w_best = (design.extras.get("ipopt") or {}).pop("w", None)
     if w_best is not None:
         info["kkt_facets"] = _facet_report(problem, builder, w_best)
-    design.extras.update(info)
-    design.compile_time = builder.setup_seconds
-    design.wall_time = design.wall_time + check["seconds"]
-    if check["ok"]:
-        return design
-    fallback = solve_kkt(problem, backend=backend, **options)
-    check["resolved_with"] = "ipopt-kkt-callback"
-    fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
-    fallback.formulation = "ipopt-kkt"
-    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-kkt-callback)"
-    fallback.wall_time = time.perf_counter() - t0
-    fallback.compile_time = builder.setup_seconds
-    return fallback
+    return checked_result(design, builder, info, check, t0, "ipopt-kkt", "ipopt-kkt-callback",
+                          lambda: solve_kkt(problem, backend=backend, **options))

@@ -80,6 +80,7 @@ from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
 from .symbolic_nlp import HESSIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
+    "checked_result",
     "AGREE",
     "CHECK_TOLERANCE",
     "HESSIANS",
@@ -430,6 +431,16 @@ def solve(
         },
         "fixed_iteration_check": check,
     }
+    return checked_result(design, builder, info, check, t0, "ipopt-closed-form", "ipopt-closed-form-callback",
+                          lambda: solve_closed_form(problem, backend=backend, **options))
+
+
+def checked_result(design, builder, info: dict, check: dict, t0: float, name: str, fallback_name: str, fallback_solve):
+    """``design`` of formulation ``name`` with its ``info`` extras, build time and check time.
+
+    When the fixed-iteration ``check`` failed, the design of ``fallback_solve()`` (the
+    callback formulation ``fallback_name``) instead, saying so in its status and path.
+    """
     if getattr(builder, "no_compiler", None):
         info["no_compiler"] = builder.no_compiler
     design.extras.update(info)
@@ -440,11 +451,11 @@ def solve(
     design.wall_time = design.wall_time + check["seconds"]
     if check["ok"]:
         return design
-    fallback = solve_closed_form(problem, backend=backend, **options)
-    check["resolved_with"] = "ipopt-closed-form-callback"
+    fallback = fallback_solve()
+    check["resolved_with"] = fallback_name
     fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
-    fallback.formulation = "ipopt-closed-form"
-    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with ipopt-closed-form-callback)"
+    fallback.formulation = name
+    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with {fallback_name})"
     fallback.wall_time = time.perf_counter() - t0
     fallback.compile_time = builder.setup_seconds
     return fallback
