@@ -108,6 +108,7 @@ def _buildable(problem: Problem, theta) -> bool:
     return problem.spacing_violation(theta) <= 1e-6
 
 
+@single_threaded_blas()  # BLAS pools of one thread for the whole search
 def solve_robust(
     problem: Problem,
     uncertainty: Uncertainty,
@@ -162,41 +163,6 @@ def solve_robust(
         )
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ParameterError(f"rounds must be a positive integer, got {rounds!r}")
-    with single_threaded_blas():
-        return _solve_robust(
-            problem,
-            uncertainty,
-            gain,
-            formulation,
-            starts,
-            seed,
-            rounds,
-            tol,
-            refine,
-            samples,
-            nominal,
-            max_evaluations,
-            progress,
-            max_iter,
-        )
-
-
-def _solve_robust(
-    problem,
-    uncertainty,
-    gain,
-    formulation,
-    starts,
-    seed,
-    rounds,
-    tol,
-    refine,
-    samples,
-    nominal,
-    max_evaluations,
-    progress,
-    max_iter,
-) -> RobustDesign:
     t0 = time.perf_counter()
     evaluator = ScenarioEvaluator(problem, uncertainty, gain)
     nm = {"max_evaluations": max_evaluations, "progress": progress}
