@@ -5,15 +5,30 @@ why it is exact are in :mod:`.ipopt_epigraph` (``ipopt-kkt-callback``, the same 
 on the scipy pipeline in Python callbacks, its independent cross-check).
 
 Search
-    The same multi-start search as ``ipopt-kkt-callback``
-    (:class:`.ipopt_starts.MultiStartSearch`: keep-out windows, smooth cells, moves
-    across kinks, hover repair of infeasible starts; one free phase, :data:`FREE_PHASES`), with
-    search margins from the graph's residual-checked closed form.  At every start's
-    optimum the margin is recomputed on the scipy path and the CARE and Lyapunov
-    residuals checked; on a failure the run is repeated with ``ipopt-kkt-callback``
-    (as :mod:`.ipopt_symbolic` does).  The certified dual bound ``kkt_dual_bound`` and
-    the facet primals and duals of the best start (``Design.extras["kkt_facets"]``) are
-    recomputed from the scipy pipeline's exact ``K``, ``S_2``.
+    The multi-start search of ``ipopt-kkt-callback`` (:class:`.ipopt_starts.MultiStartSearch`:
+    keep-out windows, smooth cells, moves across kinks, hover repair of infeasible starts)
+    run as ``ipopt-closed-form`` runs it: no free phase (:data:`FREE_PHASES`; each start is
+    solved boxed in its smooth cell and keep-out windows, then moved across kinks), start
+    candidates screened and search margins taken from the graph's residual-checked closed
+    form in generated C, and a kink move skipped when the NLP's Lagrangian gradient
+    (``nlp_grad``, with the solve's multipliers) certifies the point stays first-order
+    optimal in the neighbouring cell.  IPOPT runs the exact-Hessian Newton steps of the
+    callback version with the monotone barrier update (:data:`IPOPT_DEFAULTS`).  With
+    ``agree`` the starts stop once that many converged starts reached the best margin
+    (default: every start runs).  At every start's optimum the margin is recomputed on the
+    scipy path and the CARE and Lyapunov residuals checked; on a failure the run is
+    repeated with ``ipopt-kkt-callback`` (as :mod:`.ipopt_symbolic` does).  The certified
+    dual bound ``kkt_dual_bound`` and the facet primals and duals of the best start
+    (``Design.extras["kkt_facets"]``) are recomputed from the scipy pipeline's exact ``K``,
+    ``S_2``.
+
+Measured (panel-a, 16 starts, every start run, seed 0, a 2-core machine at load about 2)
+    505 IPOPT iterations and about 3–4 s of optimizer time, against 2,442 iterations and
+    15–17 s with the earlier Newton free phase and adaptive barrier update (1,025 without
+    the free phase, adaptive); every start reaches the best margin.  Per iteration about 5–6 ms, two thirds of it in MUMPS (about two
+    factorizations of the 1,979-row KKT system per iteration, most with an inertia
+    correction for the flat dual directions of the non-binding facets), a quarter in the
+    generated functions (Hessian 1.2 ms with its forward-differenced θθ block).
 """
 
 from __future__ import annotations
@@ -27,20 +42,34 @@ import numpy as np
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
-from casadi_codesign.errors import BackendError, CodesignError
+from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
 from .ipopt_nlp import BUILDERS, DUAL_BOX
 from .symbolic_kkt import KKTNLP, facet_solution, kkt_library, make_nlpsol, row_bounds
 
-__all__ = ["FREE_PHASES", "solve"]
+__all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "solve"]
 
-#: Free phases of each start ``(second_order, max_iter, IPOPT options)``: Newton steps with the
-#: θθ block of the pipeline omitted, capped at 60 iterations, then the boxed phase with the
-#: differenced θθ block.  The callback version also runs an L-BFGS free phase (200 iterations)
-#: per start; measured here (panel-a, 16 starts) dropping it cuts IPOPT iterations from 2,188
-#: to 762 with the same optimum (also on panel-b).
-FREE_PHASES = (("zero", 60, {}),)
+#: Free phases of each start ``(second_order, max_iter, IPOPT options)``: none.  Each start is
+#: solved boxed in its smooth cell and keep-out windows and then moved across kinks, as
+#: ``ipopt-closed-form`` does.  Measured on panel-a, 16 starts (every start reaching the same
+#: optimum): the Newton free phase with the θθ block omitted (60 iterations, as the callback
+#: version's first free phase) ran to its cap from every start, wandering far from the start
+#: (its steps need an inertia correction at nearly every iteration), and cost 1,090 of 2,442
+#: IPOPT iterations; without it the same optimum is reached from every start.
+FREE_PHASES = ()
+
+#: IPOPT options over the callback version's (exact Hessian, duals pushed off their bounds by
+#: 1e-6): the monotone barrier update from ``mu_init = 1e-5``.  The start is already feasible
+#: and close (duals at the hyperplane values, ``t`` just below the margin); IPOPT's adaptive
+#: update raises μ to about 1 at the second iteration from every start and then walks the
+#: duals of the non-binding facets (flat directions of the NLP, held only by the dual box's
+#: barrier) far out and back.  Measured with seed 1 (16 starts on panel-a, 8 on panel-b and
+#: -c, 6 on three random polygons; every result within 2e-9 of ``ipopt-closed-form``'s
+#: margin): 2,188 IPOPT iterations against 4,268 adaptive; monotone from 1e-4: 3,577, from
+#: 1e-6: 2,758 (seed 2: one panel-a start ran to ``max_iter``), from 3e-5: 2,476 but one
+#: random polygon 1.8 % short of its optimum (a start failed).
+IPOPT_DEFAULTS = {"mu_strategy": "monotone", "mu_init": 1e-5}
 
 
 class _ParamSolver:
@@ -69,6 +98,8 @@ class _KKTSymbolicBuilder:
     needs_hover_feasible_start = True
     #: The search keeps each start's optimum ``w`` in its IPOPT details (facet values of the best start).
     keep_solution = True
+    #: No free phase (:data:`FREE_PHASES`): the boxed phase starts at each start.
+    free_max_iter = 0
 
     def __init__(self, problem, path: str, options: CodegenOptions | None, out_dir: str | Path | None = None):
         from .ipopt_symbolic import GraphEngine
@@ -78,9 +109,8 @@ class _KKTSymbolicBuilder:
         t0 = time.perf_counter()
         self.problem = problem
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-        # The callback formulation's IPOPT settings; of its two free phases only the Newton one
-        # (module docstring).
-        self.ipopt_defaults = dict(callback.ipopt_defaults)
+        # The callback formulation's IPOPT settings with the monotone barrier update; no free phase.
+        self.ipopt_defaults = {**callback.ipopt_defaults, **IPOPT_DEFAULTS}
         self.free_phases = FREE_PHASES
         n = problem.n_modules
         m = 4 * n
@@ -125,6 +155,7 @@ class _KKTSymbolicBuilder:
             n_g = self.nlp.lbg.size
         self.lbg, self.ubg = row_bounds(self.sizes, n_g)
         self.engine = GraphEngine(problem, self.functions["nlp_check"], self.options.tolerance)
+        self._grad = None
         # The scipy pipeline: hover repair of infeasible starts, dual bound and facet values at optima.
         self.sensitivity_engine = SensitivityEngine(problem)
         try:
@@ -161,6 +192,18 @@ class _KKTSymbolicBuilder:
         else:
             solver = make_nlpsol(self.functions, self.n_w, name, options, hessian)
         return _ParamSolver(solver, np.array([self.dual_scale]), self.engine)
+
+    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
+        """``∇f + Jᵀλ_g`` at ``w`` (the NLP's ``nlp_grad``): certifies kink moves (:mod:`.ipopt_starts`)."""
+        if self._grad is None:
+            lib = self.library_info["library"] if self.path == "c" else None
+            self._grad = ca.external("nlp_grad", lib) if lib else self.functions["nlp_grad"]
+        self.engine.n_evaluations += 1
+        return self._grad(w, self.dual_scale, 1.0, lam_g)[2].full().ravel()
+
+    def screen_scores(self, thetas) -> np.ndarray:
+        """Margins of start candidates (K × N, rad) from the residual-checked graph, in one mapped call."""
+        return self.engine.margins(thetas)
 
     def hover_slack(self, theta: ca.MX) -> ca.MX:
         """Thrust slacks ``[ū_0 − u_l, u_h − ū_0, …]`` (8N) of the minimum-norm hover thrust, in SX (hover repair)."""
@@ -258,6 +301,7 @@ def solve(
     backend: str = "c",
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
+    agree: int | None = None,
     **options,
 ):
     """Multi-start IPOPT on the symbolic embedded-KKT NLP (module docstring).
@@ -272,6 +316,10 @@ def solve(
         Doubling shift and iteration counts (default: from the evenly spaced layout).
     out_dir : path, optional
         Directory of the generated NLP (default: the cache).
+    agree : int or None
+        Stop the multi-start search once this many converged starts reached the best
+        margin so far (1e-9 relative); ``None`` (default) runs every start.  The starts
+        run are in ``extras["starts_run"]`` and a stop is named in ``status``.
     **options
         As :func:`formulations.ipopt_epigraph.solve_kkt` (``starts``, ``seed``, ``theta0``,
         ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -293,18 +341,23 @@ def solve(
 
     # Refuse bad options before generating and compiling anything.
     check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
     path = "casadi" if backend == "casadi" else "c"
     builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir)
     t0 = time.perf_counter()
     with single_threaded_blas():
-        design = solve_starts("ipopt-kkt", problem, backend=backend, builder_factory=lambda _p: builder, **options)
+        design = solve_starts(
+            "ipopt-kkt", problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
+        )
     t_check = time.perf_counter()
     check = fixed_iteration_check(problem, builder, design)
     check["seconds"] = time.perf_counter() - t_check
     info = {
         "path": PATHS[builder.path],
-        "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian "
-        "(omitted in the free phase)",
+        "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian",
         "derivatives": "implicit-function first derivatives in the graph",
         "setup_seconds": builder.setup_seconds,
         "engine_fallbacks": builder.engine.fallbacks,
@@ -318,5 +371,13 @@ def solve(
     w_best = (design.extras.get("ipopt") or {}).pop("w", None)
     if w_best is not None:
         info["kkt_facets"] = _facet_report(problem, builder, w_best)
-    return checked_result(design, builder, info, check, t0, "ipopt-kkt", "ipopt-kkt-callback",
-                          lambda: solve_kkt(problem, backend=backend, **options))
+    return checked_result(
+        design,
+        builder,
+        info,
+        check,
+        t0,
+        "ipopt-kkt",
+        "ipopt-kkt-callback",
+        lambda: solve_kkt(problem, backend=backend, **options),
+    )

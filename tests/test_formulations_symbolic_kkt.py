@@ -10,6 +10,7 @@ import pytest
 from test_vehicle_keepout import as_json, assert_buildable_from_json
 
 from casadi_codesign import Problem, formulations, load_payload
+from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.formulations import symbolic_kkt
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
@@ -207,10 +208,29 @@ def test_symbolic_kkt_repairs_a_start_infeasible_for_hover(panel_c):
     assert panel_c.buildable(d.theta)
 
 
+def test_non_converged_doubling_is_caught(panel_c):
+    """One doubling step is far from converged: the check at the optimum catches it and re-solves."""
+    crude = CodegenOptions(riccati_iterations=1, lyapunov_iterations=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the engine's scipy fallback warns
+        d = formulations.solve(
+            panel_c, "ipopt-kkt", starts=1, backend="casadi", codegen_options=crude, check_backend="python"
+        )
+    check = d.extras["fixed_iteration_check"]
+    assert not check["ok"] and check["failed_starts"] == [0]
+    assert check["resolved_with"] == "ipopt-kkt-callback"
+    assert check["care_residual"] > crude.tolerance
+    assert "fixed-iteration check failed" in d.status
+    assert formulations.path_of(d) == "python callback (after a failed fixed-iteration check)"
+    # The design returned is the callback formulation's: its margin is the scipy pipeline's at θ*.
+    assert d.starts[0].success and d.evaluation.feasible
+    assert rel_diff([d.margin, SensitivityEngine(panel_c)(d.theta).margin]) <= 1e-12
+
+
 def test_bad_options_are_refused_before_anything_is_compiled(panel_c, tmp_path):
     from casadi_codesign import ParameterError
 
-    for bad in ({"max_iter": 0}, {"ipopt_options": "tol=1"}):
+    for bad in ({"max_iter": 0}, {"ipopt_options": "tol=1"}, {"agree": 0}, {"agree": True}):
         with pytest.raises(ParameterError):
             formulations.solve(panel_c, "ipopt-kkt", out_dir=tmp_path, **bad)
     assert not any(tmp_path.iterdir())
