@@ -243,8 +243,10 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
     return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
 
 
-#: Further rows of a formulation with non-default options (measured next to the default row).
-VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},)}
+#: Further rows of a formulation with non-default options (measured next to the default row;
+#: the goals use the default row: ``ipopt-kkt`` runs every start by default, its early-stopped
+#: variant is reported next to it).
+VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},), "ipopt-kkt": ({"agree": 4},)}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int, **options) -> dict:
@@ -363,7 +365,8 @@ def evaluate_targets(report: dict) -> list[dict]:
               "threshold": 1e-6, "below_or_equal": True})
     # Any measured row (a budget-stopped start does not change the optimizer time or best margin).
     timed = [r for r in report["optimization"] if "optimizer_seconds" in r]
-    kkt = [r for r in timed if r["formulation"] == "ipopt-kkt" and r.get("path") == "generated C"]
+    kkt = [r for r in timed if r["formulation"] == "ipopt-kkt" and r.get("path") == "generated C"
+           and not r.get("options")]
     kkt_cb = [r for r in timed if r["formulation"] == "ipopt-kkt-callback"]
     t.append({"target": "panel-a, 16 starts, ipopt-kkt on generated C at least 20x faster than ipopt-kkt-callback "
                         "(optimizer time)",
