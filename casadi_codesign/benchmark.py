@@ -246,7 +246,7 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
 #: Further rows of a formulation with non-default options (measured next to the default row;
 #: the goals use the default row: ``ipopt-kkt`` runs every start by default, its early-stopped
 #: variant is reported next to it).
-VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},), "ipopt-kkt": ({"agree": 4},)}
+VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},), "ipopt-kkt": ({"agree": 4}, {"theta_block": "omitted"})}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int, **options) -> dict:

@@ -50,7 +50,7 @@ from casadi_codesign.vehicle.rigid_body import NX
 from .ipopt_nlp import BUILDERS, DUAL_BOX
 from .symbolic_kkt import KKTNLP, facet_solution, kkt_library, make_nlpsol, row_bounds
 
-__all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "solve"]
+__all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "THETA_BLOCKS", "solve"]
 
 #: Free phases of each start ``(second_order, max_iter, IPOPT options)``: none.  Each start is
 #: solved boxed in its smooth cell and keep-out windows and then moved across kinks, as
@@ -72,6 +72,16 @@ FREE_PHASES = ()
 #: 1e-6: 2,758 (seed 2: one panel-a start ran to ``max_iter``), from 3e-5: 2,476 but one
 #: random polygon 1.8 % short of its optimum (a start failed).
 IPOPT_DEFAULTS = {"mu_strategy": "monotone", "mu_init": 1e-5}
+
+#: Values of ``solve(theta_block=...)``: the θθ block of the Lagrangian's Hessian formed by
+#: forward differences of the exact Jacobian (default), or omitted (the facet and cross
+#: blocks stay exact; cheaper iterations, 1.2 ms against 0.55 ms per Hessian).  Measured with
+#: the default options otherwise: panel-a, 16 starts, seed 0: 505 iterations and 2.9 s
+#: differenced against 391 and 1.9 s omitted; over the six-problem sets of
+#: :data:`IPOPT_DEFAULTS` (seeds 1 and 2) 2,188 and 1,966 iterations differenced against
+#: 2,037 and 2,071 omitted, the same optima; L-BFGS instead of either ran to ``max_iter``
+#: (500) from all 16 panel-a starts.
+THETA_BLOCKS = ("differenced", "omitted")
 
 
 class _ParamSolver:
@@ -103,13 +113,21 @@ class _KKTSymbolicBuilder:
     #: No free phase (:data:`FREE_PHASES`): the boxed phase starts at each start.
     free_max_iter = 0
 
-    def __init__(self, problem, path: str, options: CodegenOptions | None, out_dir: str | Path | None = None):
+    def __init__(
+        self,
+        problem,
+        path: str,
+        options: CodegenOptions | None,
+        out_dir: str | Path | None = None,
+        theta_block: str = "differenced",
+    ):
         from .ipopt_symbolic import GraphEngine
 
         callback = BUILDERS["ipopt-kkt-callback"]
 
         t0 = time.perf_counter()
         self.problem = problem
+        self.theta_block = theta_block
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
         # The callback formulation's IPOPT settings with the monotone barrier update; no free phase.
         self.ipopt_defaults = {**callback.ipopt_defaults, **IPOPT_DEFAULTS}
@@ -184,7 +202,8 @@ class _KKTSymbolicBuilder:
 
     def make_solver(self, name: str, options: dict, second_order: str | None = None):
         lbfgs = options.get("ipopt", {}).get("hessian_approximation") == "limited-memory"
-        hessian = None if lbfgs else ("nlp_hess_l_zero" if second_order == "zero" else "nlp_hess_l")
+        omitted = second_order == "zero" or self.theta_block == "omitted"
+        hessian = None if lbfgs else ("nlp_hess_l_zero" if omitted else "nlp_hess_l")
         if self.path == "c":
             # nlpsol loads nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_grad, nlp_hess_l from the library.
             opts = dict(options)
@@ -304,6 +323,7 @@ def solve(
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
     agree: int | None = None,
+    theta_block: str = "differenced",
     **options,
 ):
     """Multi-start IPOPT on the symbolic embedded-KKT NLP (module docstring).
@@ -322,6 +342,9 @@ def solve(
         Stop the multi-start search once this many converged starts reached the best
         margin so far (1e-9 relative); ``None`` (default) runs every start.  The starts
         run are in ``extras["starts_run"]`` and a stop is named in ``status``.
+    theta_block : {"differenced", "omitted"}
+        The θθ block of the Lagrangian's Hessian: forward differences of the exact
+        Jacobian (default) or omitted (:data:`THETA_BLOCKS`); ``extras["hessian"]`` says which.
     **options
         As :func:`formulations.ipopt_epigraph.solve_kkt` (``starts``, ``seed``, ``theta0``,
         ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -347,8 +370,10 @@ def solve(
         raise ParameterError(
             f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
         )
+    if theta_block not in THETA_BLOCKS:
+        raise ParameterError(f"theta_block must be one of {THETA_BLOCKS}, got {theta_block!r}")
     path = "casadi" if backend == "casadi" else "c"
-    builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir)
+    builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir, theta_block=theta_block)
     t0 = time.perf_counter()
     with single_threaded_blas():
         design = solve_starts(
@@ -359,7 +384,8 @@ def solve(
     check["seconds"] = time.perf_counter() - t_check
     info = {
         "path": PATHS[builder.path],
-        "hessian": "exact facet and cross blocks; θθ block by forward differences of the exact Jacobian",
+        "hessian": "exact facet and cross blocks; θθ block "
+        + ("by forward differences of the exact Jacobian" if theta_block == "differenced" else "omitted"),
         "derivatives": "implicit-function first derivatives in the graph",
         "setup_seconds": builder.setup_seconds,
         "engine_fallbacks": builder.engine.fallbacks,

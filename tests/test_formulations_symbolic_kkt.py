@@ -197,6 +197,20 @@ def test_symbolic_kkt_agrees_on_a_random_polygon_in_generated_c():
     _agree(Problem(payload, 3), starts=3, seed=1, backend="c", callback_starts=3)
 
 
+def test_theta_block_omitted_reaches_the_callback_optimum(panel_c):
+    """The Hessian without its θθ block (exact facet and cross blocks) converges to the same KKT point."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        d = formulations.solve(
+            panel_c, "ipopt-kkt", starts=1, backend="casadi", theta_block="omitted", check_backend="python"
+        )
+        ref = formulations.solve(panel_c, "ipopt-closed-form-callback", starts=1, check_backend="python")
+    assert d.status.startswith("ok") and d.extras["hessian"].endswith("θθ block omitted")
+    assert d.extras["fixed_iteration_check"]["ok"]
+    assert rel_diff([d.margin, ref.margin]) <= MARGIN_RTOL, (d.margin, ref.margin)
+    _check_facets(panel_c, d)
+
+
 def test_symbolic_kkt_repairs_a_start_infeasible_for_hover(panel_c):
     theta0 = np.array([3.3, 3.9, 4.5])  # all modules on one side: hover thrust leaves the box
     assert panel_c.evaluate(theta0).margin < 0
@@ -230,7 +244,7 @@ def test_non_converged_doubling_is_caught(panel_c):
 def test_bad_options_are_refused_before_anything_is_compiled(panel_c, tmp_path):
     from casadi_codesign import ParameterError
 
-    for bad in ({"max_iter": 0}, {"ipopt_options": "tol=1"}, {"agree": 0}, {"agree": True}):
+    for bad in ({"max_iter": 0}, {"ipopt_options": "tol=1"}, {"agree": 0}, {"agree": True}, {"theta_block": "exact"}):
         with pytest.raises(ParameterError):
             formulations.solve(panel_c, "ipopt-kkt", out_dir=tmp_path, **bad)
     assert not any(tmp_path.iterdir())
