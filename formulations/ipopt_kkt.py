@@ -23,13 +23,13 @@ Search
     ``S_2``.
 
 Measured (panel-a, 16 starts, every start run, seed 0, a shared 2-core machine)
-    505 IPOPT iterations, 3.7 s of optimizer time at load 2 and 5.2 s at load 3 (in the
-    same run ``ipopt-kkt-callback`` took 352 s), against 2,442 iterations and 15–17 s with
-    the earlier Newton free phase and adaptive barrier update (1,025 without the free
-    phase, adaptive); every start reaches the best margin.  Per iteration about 6 ms at
-    load 2, two thirds of it in MUMPS (about two factorizations of the 1,979-row KKT
-    system per iteration, most with an inertia correction for the flat dual directions of
-    the non-binding facets), a quarter in the generated functions (Hessian 1.2 ms with its
+    505 IPOPT iterations and 3.0 s of optimizer time at load 1.3–2 (``ipopt-kkt-callback``
+    190 s in the same run: 63×), against 2,442 iterations and 15.5 s with the earlier
+    Newton free phase and adaptive barrier update (1,025 without the free phase,
+    adaptive); every start reaches the best margin.  Per iteration about 6 ms, two thirds
+    of it in MUMPS (about two factorizations of the 1,979-row KKT system per iteration,
+    most with an inertia correction for the flat dual directions of the non-binding
+    facets), a quarter in the generated functions (Hessian 1.2 ms with its
     forward-differenced θθ block).
 """
 
