@@ -1,15 +1,20 @@
 """Many layouts at once: :meth:`.Problem.cost_batch`.
 
-On the generated backends (``"c"``, ``"casadi"``) the cost function is evaluated by
+On the ``"c"`` backend the layouts go through the library's batch entry point
+(``<name>_batch``, :class:`.codegen.ctypes_call.BatchFunction`): a C loop over layouts,
+run on chunks of the batch by ``threads`` Python threads at once (ctypes releases the
+GIL; each thread takes the next chunk when it is done, so a core that is busy with other
+work takes fewer).  It is the same compiled function as a single call, so the values are
+the same to the bit.  On ``"casadi"`` the cost function is evaluated by
 ``casadi.Function.map`` (``"thread"`` parallelization with ``threads > 1``), in chunks of
-:data:`CHUNK` layouts with the mapped functions kept between calls; each layout's residuals are checked as in
-:class:`.codegen.CompiledCost` and a layout that fails them is re-evaluated on the scipy
-path.  Other backends loop over :meth:`.Problem.cost`.
+:data:`CHUNK` layouts with the mapped functions kept between calls.  On both, each
+layout's residuals are checked as in :class:`.codegen.CompiledCost` (vectorised) and a
+layout that fails them is re-evaluated on the scipy path.  Other backends loop over
+:meth:`.Problem.cost`.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -76,9 +81,10 @@ def _generated_function(problem, backend: str) -> tuple[ca.Function, object]:
     return _MAPPED[key], cc
 
 
-#: Layouts per call of the mapped function: long batches run in chunks of this size, so
-#: the mapped functions (one per chunk size and thread count, built once and kept) and
-#: their work memory stay small.
+#: Most layouts per call of the mapped function (``"casadi"``): long batches run in chunks
+#: of this size, so the mapped functions (one per chunk size and thread count, built once
+#: and kept) and their work memory stay small.  Also the largest chunk a thread of the
+#: ``"c"`` batch takes at a time (it takes about 1/16 of its share, at most this).
 CHUNK = 256
 
 _MAPS: dict = {}
@@ -105,8 +111,9 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
     backend : str
         A cost backend (:data:`.backends.COST_BACKENDS`).
     threads : int, optional
-        Threads of the mapped generated function (default 1); ignored by the other
-        backends.
+        Threads evaluating the generated cost (default 1): the batch entry point of the
+        C library on ``"c"``, CasADi's thread map on ``"casadi"``; ignored by the other
+        backends.  Two threads need a second free core to gain anything.
     """
     from .backends import COST_BACKENDS
 
@@ -134,7 +141,13 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
         except CodesignError as exc:
             statuses[i] = f"error: {exc}"
 
-    if backend in ("c", "casadi") and m > 0:
+    if backend == "c" and m > 0:
+        from .codegen import compiled_cost
+
+        cc = compiled_cost(problem, "c")
+        out, _ = cc.cost_function.batch(th, threads=threads, chunk=CHUNK)  # error rows are NaN: fall back
+        margin, cost, care, lyap, stab, hover = out.T
+    elif backend == "casadi" and m > 0:
         fn, cc = _generated_function(problem, backend)
         vals = np.empty((6, m))
         for lo in range(0, m, CHUNK):
@@ -143,8 +156,8 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
             for r, v in enumerate(out[:6]):
                 vals[r, lo : lo + k] = np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).reshape(-1)
         margin, cost, care, lyap, stab, hover = vals
-        tol = cc.options.tolerance
-        ok = (care <= tol) & (lyap <= tol) & (stab <= math.sqrt(tol)) & (hover <= 1e-8) & np.isfinite(margin)
+    if backend in ("c", "casadi") and m > 0:
+        ok = cc.converged(care, lyap, stab, hover)  # the same checks as a single call
         margins[ok], h2[ok] = margin[ok], cost[ok]
         for i in np.flatnonzero(~ok):
             scipy_value(i, fallback=True)

@@ -34,6 +34,7 @@ from .artifacts import (
     sha256_file,
     verify_artifacts,
 )
+from .ctypes_call import batch_header, batch_source
 from .symbolic import (
     CODEGEN_FORMAT,
     N_COST_OUTPUTS,
@@ -55,11 +56,18 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- hashing, cache
+#: Bump when the C written around the generated functions changes (part of the cache
+#: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
+#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`).
+LIBRARY_FORMAT = 1
+
+
 def problem_hash(problem, options: CodegenOptions) -> str:
     """SHA-256 of everything that defines the generated code.
 
     The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
-    included), the CasADi version, the format of this module and the machine
+    included), the CasADi version, the formats of the generated functions and of the
+    C around them (:data:`LIBRARY_FORMAT`) and the machine
     architecture (and the host name for ``-march=native`` builds).
     """
     import platform
@@ -69,6 +77,7 @@ def problem_hash(problem, options: CodegenOptions) -> str:
         "options": asdict(options),
         "casadi": ca.__version__,
         "format": CODEGEN_FORMAT,
+        "library_format": LIBRARY_FORMAT,
         "machine": platform.machine(),
     }
     if any("native" in f for f in options.compiler_flags):
@@ -217,16 +226,23 @@ class CodegenArtifact:
         return lib, extra
 
     def load_direct(self):
-        """Load the compiled functions for direct calls through ctypes (see :mod:`._ctypes_call`).
+        """Load the compiled functions for direct calls through ctypes (see :mod:`.ctypes_call`).
+
+        The cost's :class:`.ctypes_call.GeneratedFunction` carries the library's batch
+        entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`).
 
         Every artefact is verified before loading and the library's own problem hash
         after (:class:`CacheIntegrityError` otherwise; :func:`compiled_cost` rebuilds).
         """
-        from .ctypes_call import GeneratedFunction
+        from .ctypes_call import BatchFunction, GeneratedFunction
 
         lib, _ = self._checked_cdll()
         name = self.options.name
         cost = GeneratedFunction(lib, name)
+        try:
+            cost.batch = BatchFunction(lib, name, cost.nnz_in[0])
+        except BackendError as exc:
+            raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
         spacing = GeneratedFunction(lib, f"{name}_spacing")
         for f, n_out in ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1)):
@@ -373,10 +389,13 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         for f in fns.functions():
             cg.add(f)
         cg.generate(str(stage) + os.sep)
+        cost = fns.cost
         with open(stage / source.name, "a") as fh:
             fh.write(embedded_hash_source(_hash_function(opts), digest))
+            fh.write(batch_source(name, problem.n_modules, cost.sz_arg(), cost.sz_res(), cost.n_out()))
         with open(stage / header.name, "a") as fh:
             fh.write(f"\nconst char *{_hash_function(opts)}(void);\n")
+            fh.write(batch_header(name))
         art.generate_seconds = time.perf_counter() - t0
         cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(stage / library.name),
                str(stage / source.name), "-lm"]
@@ -397,9 +416,10 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             "hash": digest,
             "casadi": ca.__version__,
             "format": CODEGEN_FORMAT,
+            "library_format": LIBRARY_FORMAT,
             "options": asdict(opts),
             "problem": problem.describe(),
-            "functions": [f.name() for f in fns.functions()] + [_hash_function(opts)],
+            "functions": [f.name() for f in fns.functions()] + [_hash_function(opts), f"{name}_batch"],
             "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
             "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
             "compiled": True,

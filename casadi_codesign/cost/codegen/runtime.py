@@ -135,8 +135,22 @@ class CompiledCost:
             out = [out]
         return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).ravel(order="F") for v in out]
 
+    def converged(self, care, lyap, stab, hover):
+        """Whether the generated values are accepted: the residual checks of every call.
+
+        Works elementwise on arrays (``Problem.cost_batch``) as on floats; NaN fails.
+        The Lyapunov error is about stability_defect², so the defect is held to √tolerance.
+        """
+        tol = self._tol
+        return (
+            (np.asarray(care) <= tol)
+            & (np.asarray(lyap) <= tol)
+            & (np.asarray(stab) <= math.sqrt(tol))
+            & (np.asarray(hover) <= HOVER_TOLERANCE)
+        )
+
     def _converged(self, care, lyap, stab, hover) -> bool:
-        # The Lyapunov error is about stability_defect², so the defect is held to √tol.
+        # converged() for four floats, without numpy's overhead (called on every evaluation).
         tol = self._tol
         return bool(care <= tol and lyap <= tol and stab <= math.sqrt(tol) and hover <= HOVER_TOLERANCE)
 
