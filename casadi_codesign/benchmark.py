@@ -293,31 +293,48 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
     """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads.
 
     The baseline is the fastest single-layout path (:meth:`.CompiledCost.cost`: direct
-    ctypes call, residual-checked); each figure is the best of :data:`BATCH_REPEATS`
-    interleaved runs (the second core of a shared machine is free only part of the time),
-    and the 1-minute load average is recorded since the 2-thread figure needs a free core.
+    ctypes call, residual-checked); ``cost_batch`` runs the library's batch entry point
+    (``<name>_batch``, a C loop over layouts) on chunks from 1 or 2 Python threads.
+    Each figure is the best of :data:`BATCH_REPEATS` interleaved runs (the second core
+    of a shared machine is free only part of the time); the ratio of every repeat and
+    the 1-minute load average before and after are recorded too, since the 2-thread
+    figure needs a free core.  The batch's values are checked against the single calls.
     """
+    import os
+
     from .cost import codegen
 
     thetas = rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules))
     cc = codegen.compiled_cost(problem, "c")
-    problem.cost_batch(thetas[:8], backend="c", threads=2)  # load and map once before timing
-    best = {}
+    load_before = os.getloadavg()[0]
+    check = problem.cost_batch(thetas, backend="c", threads=2)  # loads the library and the thread pool
+    single = np.array([cc.cost(th) for th in thetas])
+    identical = bool(np.array_equal(check.margins, single[:, 0]) and np.array_equal(check.h2_costs, single[:, 1]))
+    best, ratios = {}, []
     for _ in range(BATCH_REPEATS):
         t0 = time.perf_counter()
         for th in thetas:
             cc.cost(th)
-        best["sequential"] = min(best.get("sequential", np.inf), time.perf_counter() - t0)
+        sequential = time.perf_counter() - t0
+        best["sequential"] = min(best.get("sequential", np.inf), sequential)
         for threads in (1, 2):
             r = problem.cost_batch(thetas, backend="c", threads=threads)
             best[threads] = min(best.get(threads, np.inf), r.seconds)
-    import os
-
-    return {"modules": problem.n_modules, "layouts": layouts, "load_average_1min": os.getloadavg()[0],
-            "sequential_layouts_per_second": layouts / best["sequential"],
-            "batch_1_thread_layouts_per_second": layouts / best[1],
-            "batch_2_threads_layouts_per_second": layouts / best[2],
-            "speedup_2_threads_vs_sequential": best["sequential"] / best[2]}
+        ratios.append(sequential / r.seconds)
+    return {
+        "modules": problem.n_modules,
+        "layouts": layouts,
+        "path": "generated C batch entry point, chunks on Python threads",
+        "load_average_1min": load_before,
+        "load_average_1min_after": os.getloadavg()[0],
+        "cpus": os.cpu_count(),
+        "sequential_layouts_per_second": layouts / best["sequential"],
+        "batch_1_thread_layouts_per_second": layouts / best[1],
+        "batch_2_threads_layouts_per_second": layouts / best[2],
+        "speedup_2_threads_vs_sequential": best["sequential"] / best[2],
+        "speedup_2_threads_per_repeat": ratios,
+        "identical_to_single_calls": identical,
+    }
 
 
 def _ratios(evaluation: dict, ref: str) -> dict:
@@ -440,6 +457,14 @@ def markdown(report: dict) -> str:
                   "|---|---|---|---|",
                   f"| {b['sequential_layouts_per_second']:.0f} /s | {b['batch_1_thread_layouts_per_second']:.0f} /s "
                   f"| {b['batch_2_threads_layouts_per_second']:.0f} /s | {b['speedup_2_threads_vs_sequential']:.2f}× |"]
+        if b.get("speedup_2_threads_per_repeat"):
+            reps = b["speedup_2_threads_per_repeat"]
+            lines.append("")
+            lines.append(f"Best of {len(reps)} interleaved repeats; the 2-thread ratio of each repeat ranged "
+                         f"{min(reps):.2f}–{max(reps):.2f}× (median {float(np.median(reps)):.2f}×) at a 1-minute "
+                         f"load average of {b['load_average_1min']:.1f} before and "
+                         f"{b['load_average_1min_after']:.1f} after; batch values identical to single calls: "
+                         f"{'yes' if b['identical_to_single_calls'] else 'NO'}.")
     sc = scaling_markdown(report.get("scaling"))
     if sc:
         lines += ["", sc.rstrip("\n")]
