@@ -345,3 +345,27 @@ def test_wrench_front_equals_the_written_out_front(name, n):
         ev = problem.evaluate(theta, backend="python")
         assert rel(float(a[0][0]), ev.margin_closed_form) < RTOL
         assert math.isclose(float(pair[0].spacing(theta)), problem.spacing_violation(theta), abs_tol=1e-12)
+
+
+def test_compact_front_equals_the_written_out_exit_distances():
+    """The ray–outline distance as one mapped kernel: same front as written out per module, size free of the edges."""
+    from casadi_codesign.cost.codegen import symbolic
+    from casadi_codesign.payload.geometry import ray_exit_distance
+    from casadi_codesign.scaling_study import scaling_payload
+
+    problem = Problem(scaling_payload(6), 6)  # the 24-gon platform
+    assert len(problem.payload.outline) == 24
+    compact, written = symbolic._wrench_front_sx(problem), symbolic._wrench_front_sx(problem, compact=False)
+    rng = np.random.default_rng(11)
+    for theta in _random_layouts(6, 3, rng):
+        for x, y in zip(compact(theta), written(theta)):
+            x, y = np.asarray(x.full()), np.asarray(y.full())
+            assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(y).max())))
+        # and the exit distances are the payload's own (numpy geometry)
+        r = symbolic._exit_kernel(problem).map(6)(theta.reshape(1, -1)).full().ravel()
+        np.testing.assert_allclose(r, ray_exit_distance(theta, problem.payload.outline), rtol=1e-12)
+    square = Problem(load_payload("panel-a")[0], 6, clearance=0.0)
+    core = compact.find_function("front_wrench_core").n_instructions()
+    core_square = symbolic._wrench_front_sx(square).find_function("front_wrench_core").n_instructions()
+    assert core <= 1.1 * core_square  # 24 edges or 4: the same front
+    assert written.n_instructions() > 2 * core  # written out, the edges were most of it

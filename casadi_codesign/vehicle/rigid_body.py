@@ -156,15 +156,19 @@ class RigidBodyModel:
         return 4 * self.n_modules
 
     # ------------------------------------------------------------------ build
-    def _assemble(self, theta, x, u, d, m_p, com_p, J_p) -> dict:
+    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, exit_distances=None) -> dict:
         """Geometry, mass properties, wrench map and dynamics for payload mass ``m_p``, centre of mass
-        ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols."""
+        ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols.
+
+        ``exit_distances`` (N, optional): the ray–outline distance of each module as given
+        symbols instead of written out (the generated cost computes it in a kernel of its own)."""
         N, mod, pay = self.n_modules, self.module, self.payload
         centres, rotors, spins, inertias = [], [], [], []
         Iq = ca.SX(np.diag(mod.inertia))
         for i in range(N):
             th = theta[i]
-            reach = _exit_distance_sx(th, pay.outline) + mod.rod_length
+            exit_i = _exit_distance_sx(th, pay.outline) if exit_distances is None else exit_distances[i]
+            reach = exit_i + mod.rod_length
             centre = ca.vertcat(reach * ca.cos(th), reach * ca.sin(th), mod.mount_height)
             yaw = (th if mod.orientation == "radial" else 0.0) + mod.yaw_offset
             cy, sy = ca.cos(yaw), ca.sin(yaw)

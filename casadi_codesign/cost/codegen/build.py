@@ -294,8 +294,9 @@ def _library_suffix() -> str:
 #: Seconds to generate and compile the cost of N modules when the cache holds no earlier
 #: build to go by: ``a + b N``, from builds at -O3 on a 2-core x86-64 machine of
 #: ``panel-a`` (about 7 s at N = 4, 16 s at N = 64: the 12-state kernels are most of the
-#: code; what grows with N is the front, whose size is also proportional to the number of
-#: outline edges, so many-edged payloads take longer).
+#: code; what grows with N is the front, about the same size for every outline since
+#: the ray–outline distances are one mapped kernel: the 24-gon platform takes 11 s at
+#: N = 64).
 BUILD_SECONDS_FALLBACK = (6.5, 0.15)
 
 
