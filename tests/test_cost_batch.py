@@ -120,3 +120,27 @@ def test_c_batch_function_direct(fast_c):
     assert empty.shape == (0, 6) and errors == 0
     with pytest.raises(BackendError, match=r"shape \(M, 2\)"):
         fn.batch(np.zeros((3, 3)))
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork")
+def test_c_batch_threads_work_in_a_forked_child(fast_c):
+    """A child forked after the thread pool started gets its own pool (the parent's threads are not there)."""
+    import os
+    import signal
+
+    problem = Problem(load_payload("panel-a")[0], 2, clearance=0.0)
+    thetas = np.random.default_rng(5).uniform(0, 2 * np.pi, (20, 2))
+    parent = problem.cost_batch(thetas, backend="c", threads=2)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: a batch on 2 threads must finish (a hang ends at the alarm) and agree
+        signal.alarm(60)
+        try:
+            child = problem.cost_batch(thetas, backend="c", threads=2)
+            os.write(write, b"1" if np.array_equal(child.margins, parent.margins) else b"0")
+        finally:
+            os._exit(0)
+    os.close(write)
+    got = os.read(read, 1)
+    os.waitpid(pid, 0)
+    assert got == b"1"
