@@ -90,6 +90,7 @@ def test_c_batch_is_bitwise_the_single_c_calls(fast_c, threads, chunk, monkeypat
 
 def test_c_batch_reports_layouts_without_a_value(fast_c):
     """An uncontrollable problem: every layout is an ``error`` row with scipy's message, as the single call raises."""
+    import warnings
     from dataclasses import replace
 
     from casadi_codesign import CodesignError, ThrustModule
@@ -102,6 +103,10 @@ def test_c_batch_reports_layouts_without_a_value(fast_c):
         with pytest.raises(CodesignError) as exc:
             problem.cost(th, "python")
         assert status == f"error: {exc.value}" and "yaw" in status
+        with pytest.raises(type(exc.value)) as single, warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the single call's fallback warning
+            problem.cost(th, "c")  # the single C call falls back and raises the same error
+        assert str(single.value) == str(exc.value)
 
 
 def test_c_batch_function_direct(fast_c):
