@@ -193,6 +193,10 @@ class BatchFunction:
         The generated function (``<name>``, ``<name>_batch``, ``<name>_work``, ...).
     n_modules : int
         Layout length N.
+
+    Each thread that runs a chunk uses a workspace (work vectors and a memory index from
+    ``<name>_checkout``) of its own, kept for the life of this object and reused, as
+    :class:`GeneratedFunction` keeps its one.
     """
 
     def __init__(self, lib: ctypes.CDLL, name: str, n_modules: int):
@@ -202,7 +206,6 @@ class BatchFunction:
             fn = getattr(lib, f"{name}_batch")
             work = getattr(lib, f"{name}_work")
             self._checkout = getattr(lib, f"{name}_checkout")
-            self._release = getattr(lib, f"{name}_release")
         except AttributeError as exc:
             raise BackendError(f"generated library has no batch function {name}_batch ({exc})") from exc
         self._lib = lib  # keeps the library loaded while the function pointers are in use
@@ -212,7 +215,6 @@ class BatchFunction:
             raise BackendError(f"{name}_work failed")
         self._sz_iw, self._sz_w = int(sz[2].value), int(sz[3].value)
         self._checkout.restype = ctypes.c_int
-        self._release.argtypes = [ctypes.c_int]
         fn.restype = _c_int
         fn.argtypes = [ctypes.c_void_p, _c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         self._fn = fn
@@ -229,10 +231,6 @@ class BatchFunction:
         with self._lock:
             self._free.append(ws)
 
-    def __del__(self):
-        for ws in getattr(self, "_free", ()):
-            self._release(ws.mem)
-
     def __call__(self, thetas: np.ndarray, threads: int = 1, chunk: int = 256) -> tuple[np.ndarray, int]:
         """``(outputs, errors)``: the ``(M, 6)`` scalar outputs of the layouts ``thetas`` (M × N, rad).
 
@@ -242,9 +240,9 @@ class BatchFunction:
         ``errors`` counts the layouts whose evaluation reported an error (NaN rows).
         """
         th = np.ascontiguousarray(thetas, dtype=float)
-        m = th.shape[0]
         if th.ndim != 2 or th.shape[1] != self.n_modules:
             raise BackendError(f"{self.name}_batch takes layouts of shape (M, {self.n_modules}), got {th.shape}")
+        m = th.shape[0]
         out = np.empty((m, BATCH_OUTPUTS))
         if m == 0:
             return out, 0
