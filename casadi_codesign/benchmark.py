@@ -293,12 +293,10 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
     """Layouts per second: single sequential calls of the C cost against ``cost_batch`` on 1 and 2 threads.
 
     The baseline is the fastest single-layout path (:meth:`.CompiledCost.cost`: direct
-    ctypes call, residual-checked); ``cost_batch`` runs the library's batch entry point
-    (``<name>_batch``, a C loop over layouts) on chunks from 1 or 2 Python threads.
-    Each figure is the best of :data:`BATCH_REPEATS` interleaved runs (the second core
-    of a shared machine is free only part of the time); the ratio of every repeat and
-    the 1-minute load average before and after are recorded too, since the 2-thread
-    figure needs a free core.  The batch's values are checked against the single calls.
+    ctypes call, residual-checked).  Each figure is the best of :data:`BATCH_REPEATS`
+    interleaved runs (a shared machine's second core is free only part of the time); the
+    ratio of every repeat, the 1-minute load average before and after, and whether the
+    batch equals the single calls to the bit are recorded too.
     """
     import os
 
@@ -308,8 +306,8 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
     cc = codegen.compiled_cost(problem, "c")
     load_before = os.getloadavg()[0]
     check = problem.cost_batch(thetas, backend="c", threads=2)  # loads the library and the thread pool
-    single = np.array([cc.cost(th) for th in thetas])
-    identical = bool(np.array_equal(check.margins, single[:, 0]) and np.array_equal(check.h2_costs, single[:, 1]))
+    single = np.array([cc.cost(th) for th in thetas]).T
+    identical = bool(np.array_equal(check.margins, single[0]) and np.array_equal(check.h2_costs, single[1]))
     best, ratios = {}, []
     for _ in range(BATCH_REPEATS):
         t0 = time.perf_counter()
@@ -322,12 +320,9 @@ def _batch_throughput(problem, layouts: int, rng) -> dict:
             best[threads] = min(best.get(threads, np.inf), r.seconds)
         ratios.append(sequential / r.seconds)
     return {
-        "modules": problem.n_modules,
-        "layouts": layouts,
+        "modules": problem.n_modules, "layouts": layouts, "cpus": os.cpu_count(),
         "path": "generated C batch entry point, chunks on Python threads",
-        "load_average_1min": load_before,
-        "load_average_1min_after": os.getloadavg()[0],
-        "cpus": os.cpu_count(),
+        "load_average_1min": load_before, "load_average_1min_after": os.getloadavg()[0],
         "sequential_layouts_per_second": layouts / best["sequential"],
         "batch_1_thread_layouts_per_second": layouts / best[1],
         "batch_2_threads_layouts_per_second": layouts / best[2],
@@ -459,12 +454,10 @@ def markdown(report: dict) -> str:
                   f"| {b['batch_2_threads_layouts_per_second']:.0f} /s | {b['speedup_2_threads_vs_sequential']:.2f}× |"]
         if b.get("speedup_2_threads_per_repeat"):
             reps = b["speedup_2_threads_per_repeat"]
-            lines.append("")
-            lines.append(f"Best of {len(reps)} interleaved repeats; the 2-thread ratio of each repeat ranged "
-                         f"{min(reps):.2f}–{max(reps):.2f}× (median {float(np.median(reps)):.2f}×) at a 1-minute "
-                         f"load average of {b['load_average_1min']:.1f} before and "
-                         f"{b['load_average_1min_after']:.1f} after; batch values identical to single calls: "
-                         f"{'yes' if b['identical_to_single_calls'] else 'NO'}.")
+            lines += ["", f"Best of {len(reps)} interleaved repeats; the 2-thread ratio of each ranged {min(reps):.2f}–"
+                          f"{max(reps):.2f}× (median {float(np.median(reps)):.2f}×) at a 1-minute load average of "
+                          f"{b['load_average_1min']:.1f} before and {b['load_average_1min_after']:.1f} after; batch "
+                          f"values identical to single calls: {'yes' if b['identical_to_single_calls'] else 'NO'}."]
     sc = scaling_markdown(report.get("scaling"))
     if sc:
         lines += ["", sc.rstrip("\n")]

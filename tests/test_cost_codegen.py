@@ -352,6 +352,7 @@ def test_compact_front_equals_the_written_out_exit_distances():
     from casadi_codesign.cost.codegen import symbolic
     from casadi_codesign.payload.geometry import ray_exit_distance
     from casadi_codesign.scaling_study import scaling_payload
+    from casadi_codesign.vehicle.rigid_body import exit_distance_function
 
     problem = Problem(scaling_payload(6), 6)  # the 24-gon platform
     assert len(problem.payload.outline) == 24
@@ -362,7 +363,7 @@ def test_compact_front_equals_the_written_out_exit_distances():
             x, y = np.asarray(x.full()), np.asarray(y.full())
             assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(y).max())))
         # and the exit distances are the payload's own (numpy geometry)
-        r = symbolic._exit_kernel(problem).map(6)(theta.reshape(1, -1)).full().ravel()
+        r = exit_distance_function(problem.payload.outline).map(6)(theta.reshape(1, -1)).full().ravel()
         np.testing.assert_allclose(r, ray_exit_distance(theta, problem.payload.outline), rtol=1e-12)
     square = Problem(load_payload("panel-a")[0], 6, clearance=0.0)
     core = compact.find_function("front_wrench_core").n_instructions()

@@ -64,7 +64,7 @@ from ..errors import ParameterError
 from ..payload.geometry import Payload
 from .thrust_module import GRAVITY, ThrustModule
 
-__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "STATE_NAMES", "rotation_matrix"]
+__all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "STATE_NAMES", "exit_distance_function", "rotation_matrix"]
 
 DISTURBANCE_MODELS = ("physical", "unit")
 NX, ND = 12, 6
@@ -118,6 +118,15 @@ def _exit_distance_sx(theta_i, outline: np.ndarray):
         valid = ca.logic_and(ok, ca.logic_and(ca.logic_and(s >= -1e-12, s <= 1 + 1e-12), t > 0))
         best = ca.if_else(valid, ca.fmax(best, t), best)
     return best
+
+
+def exit_distance_function(outline: np.ndarray) -> ca.Function:
+    """``angle (rad) → distance (m)`` from the payload origin to ``outline`` along that ray, one SX function.
+
+    The model's own expression (written once; the generated cost maps it over the modules).
+    """
+    angle = ca.SX.sym("angle")
+    return ca.Function("k_exit_distance", [angle], [_exit_distance_sx(angle, np.asarray(outline, dtype=float))])
 
 
 @dataclass(eq=False)
@@ -262,6 +271,25 @@ class RigidBodyModel:
             "xdot": xdot, "A": A, "B": B, "Bd": Bd, "M": M, "b": hover_wrench,
             "com": com, "inertia_com": J_c, "mass": ca.SX(mass),
         }
+
+    def linearization_with_exit_inputs(self):
+        """``(θ, r, u, {"A", "B", "Bd", "M", "b"})``: the hover linearization with each module's exit distance a symbol.
+
+        The expressions of :attr:`expressions` with the ray–outline distance of module i
+        replaced by the SX symbol ``r[i]`` (:func:`exit_distance_function` gives it), so
+        that a caller can compute the N distances in one mapped kernel instead of
+        writing every module's test against every outline edge into one expression.
+        """
+        N, pay = self.n_modules, self.payload
+        theta, exits = ca.SX.sym("theta", N), ca.SX.sym("exit_distances", N)
+        x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * N), ca.SX.sym("d", ND)
+        e = self._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia), exit_distances=exits)
+        zero = ca.vertcat(x, d)  # hover: x = 0, d = 0
+        lin = {
+            k: ca.substitute(ca.jacobian(e["xdot"], v), zero, ca.DM.zeros(NX + ND))
+            for k, v in (("A", x), ("B", u), ("Bd", d))
+        }
+        return theta, exits, u, {**lin, "M": e["M"], "b": e["b"]}
 
     def payload_parametric(self) -> dict:
         """The linear model with the payload's mass properties as parameters (built once, then cached).

@@ -79,7 +79,7 @@ import casadi as ca
 import numpy as np
 
 from ...errors import CodesignError, ParameterError
-from ...vehicle.rigid_body import ND, NX, RigidBodyModel, _exit_distance_sx
+from ...vehicle.rigid_body import NX, RigidBodyModel, exit_distance_function
 from ..margin import SIGMA_FLOOR
 
 __all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
@@ -312,36 +312,6 @@ def _problem_sx(problem) -> ca.Function:
                        ["A", "G", "Bd", "B", "ubar", "hover"])
 
 
-def _exit_kernel(problem) -> ca.Function:
-    """angle (rad) → distance from the payload origin to the outline along that ray (m), one SX kernel.
-
-    The same expression as the model's (:func:`.rigid_body._exit_distance_sx`), once.
-    """
-    angle = ca.SX.sym("angle")
-    return ca.Function("k_exit_distance", [angle], [_exit_distance_sx(angle, problem.payload.outline)])
-
-
-def _exit_input_expressions(problem):
-    """``(θ, r, u, expressions)``: the model's A, B, B_d, M, b with each module's exit distance a symbol r_i (SX).
-
-    As :class:`.RigidBodyModel` builds them, with ``r`` in place of the ray–outline
-    distances (``RigidBodyModel._assemble(..., exit_distances=r)``).
-    """
-    model, pay, n = problem.model, problem.payload, problem.n_modules
-    theta, exits = ca.SX.sym("theta", n), ca.SX.sym("exit_distances", n)
-    x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * n), ca.SX.sym("d", ND)
-    e = model._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia), exit_distances=exits)
-    zero, rest = ca.vertcat(x, d), ca.DM.zeros(NX + ND)
-    ex = {
-        "A": ca.substitute(ca.jacobian(e["xdot"], x), zero, rest),
-        "B": ca.substitute(ca.jacobian(e["xdot"], u), zero, rest),
-        "Bd": ca.substitute(ca.jacobian(e["xdot"], d), zero, rest),
-        "M": e["M"],
-        "b": e["b"],
-    }
-    return theta, exits, u, ex
-
-
 def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     r"""θ → (A, G, B_d, B_w, M, ū, hover residual) through the 12×4 wrench Jacobian (size O(N)).
 
@@ -358,7 +328,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     product, and was most of the generated C at N = 64).
 
     ``compact`` (default): the ray–outline distance of each module (a test against every
-    outline edge) is one SX kernel mapped over the modules (:func:`_exit_kernel`, a loop
+    outline edge) is one SX kernel mapped over the modules (a loop
     in the generated C) and enters the front as an input, instead of being written out
     N times; on many-edged outlines it was most of the front (24-gon at N = 64: 55,103
     SX instructions written out, 16,553 with the kernel) and what made the C slow to
@@ -371,7 +341,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     """
     model = problem.model
     if compact:
-        theta, exits, u, ex = _exit_input_expressions(problem)
+        theta, exits, u, ex = model.linearization_with_exit_inputs()
     else:
         theta, exits, u, ex = model.symbols["theta"], None, model.symbols["u"], model.expressions
     M, b = ex["M"], ex["b"]
@@ -394,7 +364,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     else:
         core = ca.Function("front_wrench_core", [theta, exits], outputs, ["theta", "exit_distances"], names)
         th = ca.MX.sym("theta", problem.n_modules)
-        r = _exit_kernel(problem).map(problem.n_modules, "serial")(th.T).T
+        r = exit_distance_function(problem.payload.outline).map(problem.n_modules, "serial")(th.T).T
         f = ca.Function("front_wrench", [th], core(th, r), ["theta"], names)
     # The structure is the model's, not assumed: compare with the written-out front.
     ref = _problem_sx(problem)
