@@ -141,8 +141,8 @@ CASADI_SYMBOL_EXPORT casadi_int {name}_batch(const casadi_real* theta, casadi_in
 
 def batch_header(name: str) -> str:
     """The declaration of ``<name>_batch`` for the generated header."""
-    return (f"\ncasadi_int {name}_batch(const casadi_real* theta, casadi_int n, casadi_real* out, "
-            "casadi_int* iw, casadi_real* w, int mem);\n")
+    args = "const casadi_real* theta, casadi_int n, casadi_real* out, casadi_int* iw, casadi_real* w, int mem"
+    return f"\ncasadi_int {name}_batch({args});\n"
 
 
 class _Workspace:
