@@ -77,13 +77,15 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 
 from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
-from .symbolic_nlp import HESSIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
+from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
     "checked_result",
     "AGREE",
     "CHECK_TOLERANCE",
     "HESSIANS",
+    "JACOBIANS",
+    "JACOBIAN_TEXT",
     "NLP_FORMAT",
     "PATHS",
     "ROW_FORMS",
@@ -189,6 +191,12 @@ class _CountedSolver:
         return self._solver.stats()
 
 
+#: How each Jacobian form (:func:`.symbolic_nlp.resolve_jacobian`) is described in results.
+JACOBIAN_TEXT = {
+    "forward": "forward: N directions, two Smith series each",
+    "adjoint": "adjoint: 10 adjoint Lyapunov pairs and per-module kernels",
+}
+
 #: How each ``path`` value is described in results.
 PATHS = {"c": "generated C", "casadi": "interpreted CasADi"}
 
@@ -219,6 +227,7 @@ class _SymbolicBuilder:
         form: str,
         out_dir: str | Path | None = None,
         hessian: str = "lbfgs",
+        jacobian: str = "auto",
     ):
         t0 = time.perf_counter()
         if hessian not in HESSIANS:
@@ -236,8 +245,9 @@ class _SymbolicBuilder:
         if path == "c":
             try:
                 self.library_info = nlp_library(
-                    problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian
+                    problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
                 )
+                self.jacobian = self.library_info.get("jacobian", "forward")
             except BackendError as exc:
                 if "no C compiler" not in str(exc):
                     raise
@@ -254,8 +264,9 @@ class _SymbolicBuilder:
                 ) from exc
             self.nlp = None
         else:
-            self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian)
+            self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian, jacobian=jacobian)
             check, n_g = self.nlp.check, self.nlp.lbg.size
+            self.jacobian = self.nlp.jacobian
         self.n_g = n_g
         self._grad = None
         self.engine = _Engine(problem, check, self.options.tolerance)
@@ -360,6 +371,7 @@ def solve(
     out_dir: str | Path | None = None,
     hessian: str = "lbfgs",
     agree: int | None = AGREE,
+    jacobian: str = "auto",
     **options,
 ):
     """Multi-start IPOPT on the symbolic closed-form epigraph (module docstring).
@@ -385,6 +397,11 @@ def solve(
         Stop the multi-start search once this many converged starts reached the best
         margin so far (1e-9 relative; default :data:`AGREE`); ``None`` runs every start.
         The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
+    jacobian : {"auto", "forward", "adjoint"}
+        Form of the constraint Jacobian (:data:`JACOBIANS`): N forward directions, or 10
+        adjoint solves with per-module kernels (:mod:`.closed_form_adjoint`; L-BFGS only),
+        whose graph and generated C grow like N; ``"auto"`` (default) takes the adjoint from
+        :data:`.closed_form_adjoint.ADJOINT_FROM` modules on.  ``extras["jacobian"]`` says which.
     **options
         As :func:`formulations.ipopt_epigraph.solve_closed_form` (``starts``, ``seed``,
         ``theta0``, ``max_iter``, ``ipopt_options``, ``progress``, ``check_backend``).
@@ -408,7 +425,9 @@ def solve(
             f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
         )
     path = "casadi" if backend == "casadi" else "c"
-    builder = _SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian)
+    builder = _SymbolicBuilder(
+        problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
+    )
     t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
     with single_threaded_blas():
         design = solve_starts(
@@ -421,6 +440,7 @@ def solve(
         "path": PATHS[builder.path],
         "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
         "derivatives": "implicit-function first derivatives in the graph",
+        "jacobian": JACOBIAN_TEXT[builder.jacobian],
         "row_form": form,
         "setup_seconds": builder.setup_seconds,
         "engine_fallbacks": builder.engine.fallbacks,
@@ -431,8 +451,16 @@ def solve(
         },
         "fixed_iteration_check": check,
     }
-    return checked_result(design, builder, info, check, t0, "ipopt-closed-form", "ipopt-closed-form-callback",
-                          lambda: solve_closed_form(problem, backend=backend, **options))
+    return checked_result(
+        design,
+        builder,
+        info,
+        check,
+        t0,
+        "ipopt-closed-form",
+        "ipopt-closed-form-callback",
+        lambda: solve_closed_form(problem, backend=backend, **options),
+    )
 
 
 def checked_result(design, builder, info: dict, check: dict, t0: float, name: str, fallback_name: str, fallback_solve):

@@ -26,7 +26,7 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import BackendError
 from casadi_codesign.files import write_json_atomic
 
-from .symbolic_nlp import SymbolicNLP
+from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
 __all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
 
@@ -49,7 +49,9 @@ def nlp_compiler_flags(options: CodegenOptions) -> tuple:
     return tuple("-O1" if f == "-O3" else f for f in options.compiler_flags)
 
 
-def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str, hessian: str = "lbfgs") -> str:
+def _nlp_key(
+    problem, options: CodegenOptions, formulation: str, form: str, hessian: str = "lbfgs", jacobian: str = "forward"
+) -> str:
     import hashlib
 
     base = cg_build.problem_hash(problem, options)
@@ -62,6 +64,8 @@ def _nlp_key(problem, options: CodegenOptions, formulation: str, form: str, hess
     }
     if hessian != "lbfgs":  # L-BFGS libraries keep the key they had before exact Hessians existed
         key["hessian"] = hessian
+    if jacobian != "forward":  # forward-Jacobian libraries keep the key they had before adjoint ones existed
+        key["jacobian"] = jacobian
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -80,6 +84,7 @@ def nlp_library(
     nlp: SymbolicNLP | None = None,
     build=None,
     hessian: str = "lbfgs",
+    jacobian: str = "auto",
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -91,6 +96,8 @@ def nlp_library(
     (anything with a ``functions`` dict) on a cache miss instead of :class:`SymbolicNLP`.
     ``hessian="exact"`` adds ``nlp_hess_l`` (the exact Hessian of the Lagrangian,
     :data:`.symbolic_nlp.HESSIANS`) to the library, cached under its own key.
+    ``jacobian`` is the form of the constraint Jacobian (:func:`.symbolic_nlp.resolve_jacobian`;
+    ``"auto"``: adjoint at large N); the one built is the returned ``jacobian``.
 
     Raises
     ------
@@ -99,7 +106,11 @@ def nlp_library(
     """
     global NLP_COMPILE_COUNT
     opts = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-    digest = _nlp_key(problem, opts, formulation, form, hessian)
+    if build is None:
+        jacobian = resolve_jacobian(problem, hessian, jacobian, form)[0]
+    else:
+        jacobian = "forward"  # another formulation's NLP (its builder decides; the key is as before)
+    digest = _nlp_key(problem, opts, formulation, form, hessian, jacobian)
     directory = Path(out_dir) if out_dir is not None else cg_build.cache_root() / digest[:16]
     stem = (
         "codesign_nlp_"
@@ -116,7 +127,7 @@ def nlp_library(
         meta, why = read_metadata(meta_path)
         why = why or verify_artifacts(directory, meta, digest, required=(source.name, library.name))
         if not why:
-            return {**meta, "library": str(library), "reused": True}
+            return {"jacobian": "forward", **meta, "library": str(library), "reused": True}
         warnings.warn(
             f"the cached generated NLP in {directory} cannot be used ({why}); rebuilding it",
             RuntimeWarning,
@@ -139,7 +150,11 @@ def nlp_library(
     try:
         t0 = time.perf_counter()
         if nlp is None:
-            nlp = build(problem, opts) if build is not None else SymbolicNLP(problem, opts, form=form, hessian=hessian)
+            nlp = (
+                build(problem, opts)
+                if build is not None
+                else SymbolicNLP(problem, opts, form=form, hessian=hessian, jacobian=jacobian)
+            )
         cg = ca.CodeGenerator(f"{stem}.c")
         for fn in nlp.functions.values():
             cg.add(fn)
@@ -151,6 +166,7 @@ def nlp_library(
             "casadi": ca.__version__,
             "nlp_format": NLP_FORMAT,
             "hessian": hessian,
+            "jacobian": jacobian,
             "options": asdict(opts),
             "problem": problem.describe(),
             "compiled": False,

@@ -16,7 +16,10 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
-__all__ = ["HESSIANS", "ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp"]
+from .closed_form_adjoint import ADJOINT_FROM, JACOBIANS, ReachFront, adjoint_rows, keepout_rows
+from .ipopt_nlp import spacing_constraints
+
+__all__ = ["HESSIANS", "JACOBIANS", "ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp", "resolve_jacobian"]
 
 #: Hessians of the Lagrangian: IPOPT's L-BFGS approximation, or exact second derivatives
 #: (:func:`_exact_lagrangian_hessian`, ``nlp_hess_l`` in the generated NLP).
@@ -212,27 +215,103 @@ class SymbolicNLP:
         The resolved doubling options (shift, iteration counts).
     """
 
-    def __init__(self, problem, options: CodegenOptions | None = None, form: str = "sqrt", hessian: str = "lbfgs"):
-        from .ipopt_nlp import spacing_constraints as _spacing
-
+    def __init__(
+        self,
+        problem,
+        options: CodegenOptions | None = None,
+        form: str = "sqrt",
+        hessian: str = "lbfgs",
+        jacobian: str = "auto",
+    ):
         if form not in ROW_FORMS:
             raise ParameterError(f"row form must be one of {ROW_FORMS}, got {form!r}")
+        if hessian not in HESSIANS:
+            raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
+        if hessian == "exact" and form != "sqrt":
+            raise ParameterError('the exact Hessian is built for the row form "sqrt" only; use form="sqrt"')
         self.form = form
+        self.hessian = hessian
 
         t0 = time.perf_counter()
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
         opts = self.options
+        self.jacobian, reach_front = resolve_jacobian(problem, hessian, jacobian, form)
+        n = problem.n_modules
+        k = cg_sym._kernels()
+        x = ca.MX.sym("x", n + 1)
+        p = ca.MX.sym("p", 0, 1)
+        theta, t = x[:n], x[n]
+        lam_f = ca.MX.sym("lam_f")
+        if self.jacobian == "adjoint":
+            margin_rows, J_rows, margin, care, lyap, stability, hover = adjoint_rows(
+                problem, reach_front, k, theta, t, opts, doubling_core, _smith
+            )
+        else:
+            margin_rows, J_rows, margin, care, lyap, stability, hover, hess_data = self._forward_rows(
+                problem, k, theta, t, opts, form
+            )
+        if hessian == "lbfgs":
+            # One per-module kernel mapped over the modules (closed_form_adjoint.keepout_rows).
+            spacing, spacing_jac = keepout_rows(problem, theta)
+        else:
+            # Written out in SX: the exact Hessian differentiates these rows twice.
+            th_sx = ca.SX.sym("theta", n)
+            sp_sx = spacing_constraints(problem, th_sx)
+            if sp_sx.shape[0] == 0:
+                sp_sx = ca.SX(0, 1)
+            spacing, spacing_jac = ca.Function("spacing_jac", [th_sx], [sp_sx, ca.jacobian(sp_sx, th_sx)])(theta)
+        g = ca.vertcat(margin_rows, spacing)
+        J_spacing = ca.horzcat(spacing_jac, ca.MX(spacing.shape[0], 1))
+        jac = ca.vertcat(J_rows, J_spacing)
+        lam_g = ca.MX.sym("lam_g", g.shape[0])
+        f = -t
+        grad_f = ca.DM(np.r_[np.zeros(n), -1.0])
+        self.functions = {
+            "nlp_f": ca.Function("nlp_f", [x, p], [f], ["x", "p"], ["f"]),
+            "nlp_g": ca.Function("nlp_g", [x, p], [g], ["x", "p"], ["g"]),
+            "nlp_grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
+            "nlp_jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+            "nlp_grad": ca.Function(
+                "nlp_grad",
+                [x, p, lam_f, lam_g],
+                [f, g, lam_f * grad_f + ca.mtimes(jac.T, lam_g), ca.MX(0, 1)],
+                ["x", "p", "lam_f", "lam_g"],
+                ["f", "g", "grad_gamma_x", "grad_gamma_p"],
+            ),
+        }
+        self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
+        if hessian == "exact":
+            H = _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, hess_data)
+            self.functions["nlp_hess_l"] = ca.Function(
+                "nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
+            )
+        self.check = ca.Function(
+            "nlp_check",
+            [x, p],
+            [margin, care, lyap, stability, hover],
+            ["x", "p"],
+            ["margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"],
+        )
+        self.functions["nlp_check"] = self.check
+        self.lbg = np.zeros(g.shape[0])
+        self.ubg = np.full(g.shape[0], np.inf)
+        self.n_modules = n
+        self.build_seconds = time.perf_counter() - t0
+
+    @staticmethod
+    def _forward_rows(problem, k, theta, t, opts, form):
+        """Margin rows, their Jacobian by N forward directions (class docstring) and the check outputs.
+
+        Returns ``(rows, jacobian, margin, care, lyap, stability, hover, hessian_data)``, the
+        last the first-order pieces the exact Hessian reuses.
+        """
         gamma = opts.shift
         n = problem.n_modules
         m = 4 * n
         nx = NX
-        k = cg_sym._kernels()
         fj = _front_with_jacobians(problem)
         Q = ca.DM(problem._Q)
         r4 = problem.weights.input**4
-        x = ca.MX.sym("x", n + 1)
-        p = ca.MX.sym("p", 0, 1)
-        theta, t = x[:n], x[n]
         A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
         r2 = problem.weights.input**2
         X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts)
@@ -248,12 +327,6 @@ class SymbolicNLP:
             margin_rows = ca.vertcat(slack**2 - t**2 * sig2_rows, slack)
         else:
             margin_rows = slack - t * sigma_rows
-        th_sx = ca.SX.sym("theta", n)
-        sp_sx = _spacing(problem, th_sx)
-        if sp_sx.shape[0] == 0:
-            sp_sx = ca.SX(0, 1)
-        spacing, spacing_jac = ca.Function("spacing_jac", [th_sx], [sp_sx, ca.jacobian(sp_sx, th_sx)])(theta)
-        g = ca.vertcat(margin_rows, spacing)
         # Implicit first derivatives, one θ direction at a time (class docstring).
         dsig2 = []
         first = []  # per direction: (dA, dB, dG, dX, dAf, dS2, dP) for the exact Hessian
@@ -286,75 +359,25 @@ class SymbolicNLP:
             )
         else:
             J_rows = ca.horzcat(dslack - t * dsig2_rows / (2 * sigma_rows), -sigma_rows)
-        J_spacing = ca.horzcat(spacing_jac, ca.MX(spacing.shape[0], 1))
-        jac = ca.vertcat(J_rows, J_spacing)
-        f = -t
-        grad_f = ca.DM(np.r_[np.zeros(n), -1.0])
-        lam_f = ca.MX.sym("lam_f")
-        lam_g = ca.MX.sym("lam_g", g.shape[0])
-        self.functions = {
-            "nlp_f": ca.Function("nlp_f", [x, p], [f], ["x", "p"], ["f"]),
-            "nlp_g": ca.Function("nlp_g", [x, p], [g], ["x", "p"], ["g"]),
-            "nlp_grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
-            "nlp_jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
-            "nlp_grad": ca.Function(
-                "nlp_grad",
-                [x, p, lam_f, lam_g],
-                [f, g, lam_f * grad_f + ca.mtimes(jac.T, lam_g), ca.MX(0, 1)],
-                ["x", "p", "lam_f", "lam_g"],
-                ["f", "g", "grad_gamma_x", "grad_gamma_p"],
-            ),
-        }
-        self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
-        if hessian not in HESSIANS:
-            raise ParameterError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
-        self.hessian = hessian
-        if hessian == "exact":
-            if form != "sqrt":
-                raise ParameterError('the exact Hessian is built for the row form "sqrt" only; use form="sqrt"')
-            phis_adj = phis[: max(opts.riccati_iterations, opts.lyapunov_iterations)]
-            H = _exact_lagrangian_hessian(
-                problem,
-                k,
-                th_sx,
-                sp_sx,
-                theta,
-                t,
-                lam_g,
-                dict(
-                    X=X,
-                    S2=S2,
-                    Af=Af,
-                    Mg=Mg,
-                    P=P,
-                    B=B,
-                    G=G,
-                    sigma2=sigma2,
-                    dsig2=dsig2,
-                    first=first,
-                    phis=phis_adj,
-                    gamma=gamma,
-                    r4=r4,
-                    m=m,
-                ),
-            )
-            self.functions["nlp_hess_l"] = ca.Function(
-                "nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
-            )
         sigma = ca.sqrt(ca.fmax(sigma2, 0))
         dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
-        self.check = ca.Function(
-            "nlp_check",
-            [x, p],
-            [ca.mmin(dist), care, lyap, stability, hover],
-            ["x", "p"],
-            ["margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"],
+        hess_data = dict(
+            X=X,
+            S2=S2,
+            Af=Af,
+            Mg=Mg,
+            P=P,
+            B=B,
+            G=G,
+            sigma2=sigma2,
+            dsig2=dsig2,
+            first=first,
+            phis=phis[: max(opts.riccati_iterations, opts.lyapunov_iterations)],
+            gamma=gamma,
+            r4=r4,
+            m=m,
         )
-        self.functions["nlp_check"] = self.check
-        self.lbg = np.zeros(g.shape[0])
-        self.ubg = np.full(g.shape[0], np.inf)
-        self.n_modules = n
-        self.build_seconds = time.perf_counter() - t0
+        return margin_rows, J_rows, ca.mmin(dist), care, lyap, stability, hover, hess_data
 
     def check_at(self, theta) -> dict:
         """This graph's margin and residuals at the layout ``theta`` (rad)."""
@@ -371,6 +394,33 @@ class SymbolicNLP:
         if "nlp_hess_l" in fns:
             opts["hess_lag"] = fns["nlp_hess_l"]
         return ca.nlpsol(name, "ipopt", nlp, opts)
+
+
+def resolve_jacobian(problem, hessian: str = "lbfgs", jacobian: str = "auto", form: str = "sqrt"):
+    """``(choice, front)``: the Jacobian form :class:`SymbolicNLP` builds and, for ``"adjoint"``, its front.
+
+    ``"auto"`` is ``"adjoint"`` from :data:`.closed_form_adjoint.ADJOINT_FROM` modules on when
+    the Hessian is L-BFGS and the model has the wrench structure, else ``"forward"``.  The
+    exact Hessian reuses the forward directions: ``"adjoint"`` with it is refused.
+    """
+    if jacobian not in JACOBIANS:
+        raise ParameterError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
+    if jacobian == "forward" or (jacobian == "auto" and (hessian != "lbfgs" or problem.n_modules < ADJOINT_FROM)):
+        return "forward", None
+    if hessian != "lbfgs":
+        raise ParameterError(
+            "the adjoint Jacobian is built for the L-BFGS Hessian only (the exact Hessian reuses the forward "
+            'directions); use jacobian="forward" or "auto" with hessian="exact"'
+        )
+    front = ReachFront.build(problem, form)
+    if front is None:
+        if jacobian == "adjoint":
+            raise ParameterError(
+                "the adjoint Jacobian needs a model whose thrusts enter through the 4-row wrench map "
+                '(B = B_w M); this one does not: use jacobian="forward" or "auto"'
+            )
+        return "forward", None
+    return "adjoint", front
 
 
 def build_closed_form_nlp(problem, options: CodegenOptions | None = None) -> SymbolicNLP:

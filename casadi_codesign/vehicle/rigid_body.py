@@ -156,16 +156,19 @@ class RigidBodyModel:
         return 4 * self.n_modules
 
     # ------------------------------------------------------------------ build
-    def _assemble(self, theta, x, u, d, m_p, com_p, J_p) -> dict:
+    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, reach=None) -> dict:
         """Geometry, mass properties, wrench map and dynamics for payload mass ``m_p``, centre of mass
-        ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols."""
+        ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols.
+
+        ``reach`` (N, optional): each module centre's distance from ``O`` along its ray (m),
+        as symbols; default the outline's exit distance plus the rod length."""
         N, mod, pay = self.n_modules, self.module, self.payload
         centres, rotors, spins, inertias = [], [], [], []
         Iq = ca.SX(np.diag(mod.inertia))
         for i in range(N):
             th = theta[i]
-            reach = _exit_distance_sx(th, pay.outline) + mod.rod_length
-            centre = ca.vertcat(reach * ca.cos(th), reach * ca.sin(th), mod.mount_height)
+            reach_i = _exit_distance_sx(th, pay.outline) + mod.rod_length if reach is None else reach[i]
+            centre = ca.vertcat(reach_i * ca.cos(th), reach_i * ca.sin(th), mod.mount_height)
             yaw = (th if mod.orientation == "radial" else 0.0) + mod.yaw_offset
             cy, sy = ca.cos(yaw), ca.sin(yaw)
             Rz = ca.vertcat(ca.horzcat(cy, -sy, 0), ca.horzcat(sy, cy, 0), ca.horzcat(0, 0, 1))
@@ -283,6 +286,44 @@ class RigidBodyModel:
             out[name] = ca.substitute(ca.jacobian(e["xdot"], var), ca.vertcat(x, d), zero)
         self._parametric = out
         return out
+
+    def reach_parametric(self) -> dict:
+        """The linear model with each module's reach a free symbol (built once, then cached).
+
+        Returns ``{"theta", "reach", "u", "A", "B", "Bd", "M", "b", "module_centres",
+        "rotor_positions"}``: CasADi ``SX`` like :attr:`expressions`, with the distance of
+        module ``i``'s centre from ``O`` along its ray (m; the outline's exit distance plus the
+        rod length, :meth:`reach`) the symbol ``reach[i]`` instead of its piecewise expression
+        over the outline's edges.  The model is then a small expression of ``(θ, reach)``
+        (the edges enter only through :meth:`reach`, one angle at a time): the form the
+        adjoint derivatives of the symbolic IPOPT formulation are built on.
+        """
+        cached = getattr(self, "_reach_parametric", None)
+        if cached is not None:
+            return cached
+        N, pay = self.n_modules, self.payload
+        theta, reach = ca.SX.sym("theta", N), ca.SX.sym("reach", N)
+        x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * N), ca.SX.sym("d", ND)
+        e = self._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia), reach=reach)
+        zero = ca.DM.zeros(NX + ND)
+        out = {
+            "theta": theta,
+            "reach": reach,
+            "u": u,
+            "M": e["M"],
+            "b": e["b"],
+            "module_centres": e["centres"],
+            "rotor_positions": e["rotors"],
+        }
+        for name, var in (("A", x), ("B", u), ("Bd", d)):
+            out[name] = ca.substitute(ca.jacobian(e["xdot"], var), ca.vertcat(x, d), zero)
+        self._reach_parametric = out
+        return out
+
+    def reach(self, angle):
+        """Distance (m) from ``O`` of a module centre at attachment angle ``angle`` (rad, CasADi or float):
+        the outermost crossing of its ray with the outline plus the rod length."""
+        return _exit_distance_sx(angle, self.payload.outline) + self.module.rod_length
 
     @staticmethod
     def payload_parameters(payload: Payload) -> np.ndarray:
