@@ -17,7 +17,7 @@ import numpy as np
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError
 
-from .starts import draw_starts
+from .starts import draw_starts, spread_layouts
 
 __all__ = ["SCREEN", "Cells", "Windows", "breakpoints", "intersect", "screened_starts", "windows_of"]
 
@@ -162,6 +162,13 @@ def intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
 
 
+def _safe(score, theta) -> float:
+    try:
+        return float(score(theta))
+    except CodesignError:
+        return float("nan")
+
+
 #: Candidate layouts screened per random start (:func:`screened_starts`).
 SCREEN = 24
 
@@ -186,7 +193,9 @@ def screened_starts(
     when given, else ``score(theta)``, default the closed-form margin on the scipy path)
     and the best buildable ones not
     already taken (up to permutation) become the starts.  Without enough buildable
-    candidates the plain draws fill up.
+    candidates, layouts spread by arc length along the module-centre curve
+    (:func:`.starts.spread_layouts`; buildable by construction) are screened the same way,
+    and only then do plain draws fill up.
     """
     draws = draw_starts(problem.n_modules, starts, rng, first)
     out = [draws[0]]
@@ -214,12 +223,26 @@ def screened_starts(
                     continue
         scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
     scored.sort(key=lambda c: -c[0])
-    for _, th in scored:
-        if len(out) == starts:
-            break
-        if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
-            out.append(th)
-    for cand in draws[1:]:  # too few buildable candidates: fill with plain draws
+
+    def take(scored):
+        for _, th in scored:
+            if len(out) == starts:
+                break
+            if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
+                out.append(th)
+
+    take(scored)
+    if len(out) < starts:
+        # Too few buildable candidates (modules nearly filling the module-centre curve, where
+        # module-by-module draws run out of room): layouts spread by arc length along the curve,
+        # buildable by construction, screened the same way; from a child generator, so the
+        # draws above are those of every other problem.
+        spread = spread_layouts(problem, screen * (starts - len(out)), rng.spawn(1)[0])
+        spread = np.array([canonical_theta(th) for th in spread]).reshape(-1, problem.n_modules)
+        if len(spread):
+            margins = np.asarray(score_many(spread) if score_many is not None else [_safe(score, th) for th in spread])
+            take(sorted(((m, th) for m, th in zip(margins, spread) if np.isfinite(m)), key=lambda c: -c[0]))
+    for cand in draws[1:]:  # still too few buildable candidates: fill with plain draws
         if len(out) == starts:
             break
         out.append(cand)

@@ -20,7 +20,15 @@ from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError
 from casadi_codesign.vehicle.keepout import BUILDABLE_TOL, disk_radii
 
-__all__ = ["LayoutSymmetry", "PlanGeometry", "buildable_candidates", "draw_starts", "screened_starts", "window_sampler"]
+__all__ = [
+    "LayoutSymmetry",
+    "PlanGeometry",
+    "buildable_candidates",
+    "draw_starts",
+    "screened_starts",
+    "spread_layouts",
+    "window_sampler",
+]
 
 
 def draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray) -> list[np.ndarray]:
@@ -37,6 +45,85 @@ def draw_starts(n: int, starts: int, rng: np.random.Generator, first: np.ndarray
         if all(np.max(np.abs(np.angle(np.exp(1j * (cand - o))))) > 1e-3 for o in out):
             out.append(cand)
     return out
+
+
+def spread_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
+    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count.
+
+    Uniform angles almost never give a buildable layout when N modules nearly fill the
+    module-centre curve (64 on the platform), so the modules are spread along the curve
+    by arc length: a uniform offset plus gaps of at least the clearance, the rest of the
+    curve split by a flat Dirichlet draw (uniform over such spacings).  Where that
+    rarely clears the payload (tight corners: 8 modules on the pallet), the rest are
+    placed going round the curve like :meth:`.Problem.greedy_fit`: each at the first
+    angle, a random extra arc beyond the previous module, where a single module clears
+    the payload and whose centre is the clearance from the previous one, the extras
+    splitting 90–100 % of the arc the tightest such placement leaves over.  Each draw is
+    kept only if :meth:`.Problem.buildable` (exact payload keep-out and spacing of every
+    pair) says so; at most ``attempts / 10 × count`` draws of the first kind and
+    ``attempts × count`` of the second.
+    """
+    n = problem.n_modules
+    out = []
+    curve = problem.module_centre_curve(8192)
+    seg_c = np.linalg.norm(np.diff(np.vstack([curve, curve[:1]]), axis=0), axis=1)
+    s_curve = np.r_[0.0, np.cumsum(seg_c)]
+    phi_curve = np.r_[np.linspace(0.0, 2 * np.pi, curve.shape[0], endpoint=False), 2 * np.pi]
+    arc_gap = problem.clearance * 1.002  # arcs are a little longer than their chords
+    arc_slack = float(s_curve[-1]) - n * arc_gap
+    for _ in range(max(1, attempts // 10) * count if arc_slack >= 0 else 0):
+        gaps = arc_gap + arc_slack * rng.dirichlet(np.ones(n))
+        s_mod = np.mod(rng.uniform(0.0, s_curve[-1]) + np.cumsum(gaps), s_curve[-1])
+        theta = np.interp(s_mod, s_curve, phi_curve)
+        if problem.buildable(theta):
+            out.append(theta)
+            if len(out) == count:
+                return np.array(out)
+    samples = 8192
+    phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+    centres, clear = problem.single_module_clearance(phi)
+    seg = np.linalg.norm(np.diff(np.vstack([centres, centres[:1]]), axis=0), axis=1)
+    s_grid = np.r_[0.0, np.cumsum(seg)[:-1]]
+    length = float(seg.sum())
+    ok_idx = np.flatnonzero(clear >= 0)
+    if ok_idx.size == 0:
+        return np.zeros((0, n))
+    m = ok_idx.size
+    ok_s = np.r_[s_grid[ok_idx], s_grid[ok_idx] + length]
+    ok_c = np.vstack([centres[ok_idx], centres[ok_idx]])
+    ok_phi = np.r_[phi[ok_idx], phi[ok_idx]]
+    clearance = problem.clearance
+
+    def place(k0: int, extras: np.ndarray):
+        ks = [k0]
+        for e in extras[: n - 1]:
+            k = ks[-1]
+            lo = max(int(np.searchsorted(ok_s, ok_s[k] + e)), k + 1)
+            cand = np.arange(lo, k0 + m)
+            far = np.flatnonzero(np.linalg.norm(ok_c[cand] - ok_c[k], axis=1) >= clearance)
+            if far.size == 0:
+                return None
+            ks.append(int(cand[far[0]]))
+        if np.linalg.norm(ok_c[ks[-1]] - ok_c[k0]) < clearance:
+            return None
+        return ks
+
+    for _ in range(attempts * count):
+        k0 = int(rng.integers(m))
+        tight = place(k0, np.zeros(n))
+        if tight is None:
+            continue
+        slack = max(0.0, ok_s[k0] + length - ok_s[tight[-1]] - clearance)
+        # Nearly all the slack, so the modules go all round (a bunched layout cannot hover).
+        ks = place(k0, slack * rng.uniform(0.9, 1.0) * rng.dirichlet(np.ones(n)))
+        if ks is None:
+            continue
+        theta = ok_phi[ks]
+        if problem.buildable(theta):
+            out.append(theta)
+            if len(out) == count:
+                break
+    return np.array(out).reshape(-1, n)
 
 
 class PlanGeometry:
