@@ -47,10 +47,12 @@ SCALING_CAPS = {
 }
 
 
-#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``
-#: (its default ``-O1`` build grows with N × outline edges: about a minute at N = 4 on the
-#: 24-gon platform on a loaded 2-core machine); rows say which flags they used.
-SCALING_NLP_O0_FROM = 32
+#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``; ``None``:
+#: never, every N runs the package's default flags (``-O1`` for the NLP).  With the adjoint
+#: Jacobian and the per-module kernels (:mod:`casadi_codesign.formulations.closed_form_adjoint`)
+#: the default build of the 24-gon platform's NLP takes about 13 s at N = 64 (3.6 MB of C) on a
+#: 2-core machine at load 2; rows say which flags they used.
+SCALING_NLP_O0_FROM = None
 
 
 def scaling_payload(n_modules: int):
@@ -97,9 +99,10 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     from . import formulations
 
     backend = {"nelder-mead": "c", "ipopt-closed-form": "c"}.get(formulation, "python")
-    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts}
+    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts,
+           "load_average": _load_average()}
     extra = {}
-    if formulation == "ipopt-closed-form" and problem.n_modules >= SCALING_NLP_O0_FROM:
+    if formulation == "ipopt-closed-form" and SCALING_NLP_O0_FROM is not None and problem.n_modules >= SCALING_NLP_O0_FROM:
         from .cost.codegen.symbolic import CodegenOptions
 
         extra["codegen_options"] = CodegenOptions(compiler_flags=("-O0",))
@@ -114,11 +117,14 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     report = problem.clearance_report(design.theta)
     lib = design.extras.get("nlp_library") or {}
     row.update({
+        "load_average_end": _load_average(),
         "status": design.status,
         "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
         "optimizer_seconds": design.wall_time,
         "build_seconds": design.compile_time,
         "nlp_compiled": None if not lib else not lib.get("reused", True),
+        # Generate + compile of the NLP library, also when it came from the cache (its recorded build).
+        "nlp_build_seconds": None if not lib else (lib.get("generate_seconds") or 0.0) + (lib.get("compile_seconds") or 0.0),
         "wall_seconds": wall,
         "evaluations": design.evaluations,
         "margin": design.margin,
@@ -132,6 +138,8 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     chk = design.extras.get("fixed_iteration_check")
     if chk:
         row["fixed_iteration_check_ok"] = bool(chk.get("ok"))
+    if design.extras.get("jacobian"):
+        row["jacobian"] = design.extras["jacobian"]
     return row
 
 
@@ -275,7 +283,14 @@ SCALING_TARGET_SECONDS = 120.0
 
 def scaling_target(scaling: dict | None) -> dict:
     """The N = 64 goal: ipopt-closed-form reaches a buildable optimum at least as good as the random baseline,
-    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included)."""
+    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included).
+
+    The whole run is the ``formulations.solve`` call (building and compiling its generated NLP,
+    the multi-start search, the fixed-iteration check and the final evaluation); when the NLP
+    came from the cache, its recorded generate + compile time is added.  The generated cost's
+    build (for the random baseline and Nelder–Mead; this formulation does not use it) is
+    reported apart, as ``cost_build_seconds``.
+    """
     row = {"target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
                      "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
                      "(value: seconds of the whole run)",
@@ -295,9 +310,11 @@ def scaling_target(scaling: dict | None) -> dict:
         return row
     r = rows[0]
     cost_build = scaling["per_n"]["64"]["build"]["seconds"]
-    total = r["wall_seconds"] + cost_build
+    cached_build = (r.get("nlp_build_seconds") or 0.0) if r.get("nlp_compiled") is False else 0.0
+    total = r["wall_seconds"] + cached_build
     good = bool(r.get("ok")) and base.get("best_margin") is not None and r.get("margin", -np.inf) >= base["best_margin"]
     row["absolute"] = {"whole_run_seconds": total, "solve_call_seconds": r["wall_seconds"],
+                       "nlp_compiled_in_run": r.get("nlp_compiled"), "nlp_build_seconds": r.get("nlp_build_seconds"),
                        "cost_build_seconds": cost_build, "margin": r.get("margin"),
                        "baseline_margin": base.get("best_margin"), "buildable": r.get("buildable"),
                        "status": r.get("status"), "path": r.get("path")}
@@ -314,21 +331,25 @@ def scaling_markdown(scaling: dict) -> str:
     lines = ["## Scaling study (platform, mass 30 kg × N / 64)", "",
              f"{scaling['starts']} starts per row, seed {scaling['seed']}; load average at start "
              f"{', '.join(f'{v:.1f}' for v in la[:3]) or '–'} (2 cores shared: absolute times are inflated, "
-             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call.", "",
+             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call, "
+             "`load` the 1-minute load average when the row started (– in older runs).", "",
              "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
-             "| vs random | buildable |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| vs random | buildable | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in scaling["rows"]:
         if "optimizer_seconds" not in r:
             lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
-                         "| | | | | | | |")
+                         "| | | | | | | | |")
             continue
         vs = r.get("margin_vs_baseline")
         status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
+        path = r["path"] + (f", {r['jacobian'].split(':')[0]} Jacobian" if r.get("jacobian") else "")
+        load = (r.get("load_average") or [None])[0]
         lines.append(
-            f"| {r['modules']} | {r['formulation']} | {r['path']} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
+            f"| {r['modules']} | {r['formulation']} | {path} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
             f"| {fmt_seconds(r['build_seconds'])} | {fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
-            f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} |")
+            f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} "
+            f"| {'–' if load is None else f'{load:.1f}'} |")
     lines += ["", "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
               "|---|---|---|---|---|"]
     for n, p in scaling["per_n"].items():

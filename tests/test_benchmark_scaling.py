@@ -75,20 +75,25 @@ def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def _fake_scaling(margin, baseline, seconds, buildable=True):
+def _fake_scaling(margin, baseline, seconds, buildable=True, cached_build=None):
     row = {"formulation": "ipopt-closed-form", "modules": 64, "wall_seconds": seconds, "ok": buildable,
-           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C"}
+           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C",
+           "nlp_compiled": cached_build is None, "nlp_build_seconds": 10.0 if cached_build is None else cached_build}
     return {"measured": True, "rows": [row],
             "per_n": {"64": {"build": {"seconds": 5.0}, "baseline": {"best_margin": baseline}}}}
 
 
 @pytest.mark.parametrize(
-    "margin, baseline, seconds, buildable, met",
-    [(0.3, 0.2, 100.0, True, True), (0.1, 0.2, 100.0, True, False), (0.3, 0.2, 116.0, True, False),
-     (0.3, 0.2, 50.0, False, False)],
+    "margin, baseline, seconds, buildable, cached_build, met",
+    [(0.3, 0.2, 100.0, True, None, True), (0.1, 0.2, 100.0, True, None, False), (0.3, 0.2, 121.0, True, None, False),
+     (0.3, 0.2, 50.0, False, None, False), (0.3, 0.2, 100.0, True, 30.0, False), (0.3, 0.2, 100.0, True, 15.0, True)],
 )
-def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, met):
-    report = {"evaluation": {}, "optimization": [], "scaling": _fake_scaling(margin, baseline, seconds, buildable)}
+def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, cached_build, met):
+    report = {"evaluation": {}, "optimization": [],
+              "scaling": _fake_scaling(margin, baseline, seconds, buildable, cached_build)}
     row = [t for t in benchmark.evaluate_targets(report) if t["target"].startswith("N=64")][0]
-    assert row["value"] == seconds + 5.0  # whole run: the formulation's call plus the cost's build
+    # Whole run: the formulation's call, which compiles its NLP (a cached NLP adds its recorded build);
+    # the generated cost's build serves the baseline and is reported apart.
+    assert row["value"] == seconds + (cached_build or 0.0)
+    assert row["absolute"]["cost_build_seconds"] == 5.0
     assert row["met"] is met
