@@ -31,7 +31,11 @@ Derivatives
     :class:`SymbolicNLP`) from the implicit-function theorem on the CARE and the Lyapunov
     equation: per direction θ_i two linear Smith series with the Cayley factors already
     formed, so no derivative is taken through a doubling step; it is exact to the
-    doubling's truncation error (the same as the values', checked by residuals).  The
+    doubling's truncation error (the same as the values', checked by residuals).  From
+    :data:`.closed_form_adjoint.ADJOINT_FROM` modules on (``jacobian="auto"``) the same
+    Jacobian is formed in adjoint form (:mod:`.closed_form_adjoint`: per-module kernels and
+    10 adjoint Lyapunov pairs, a graph that grows like N instead of N²; 64 modules on the
+    24-gon platform: 3.6 MB of C compiled in about 13 s).  The
     Hessian of the Lagrangian is IPOPT's L-BFGS approximation (default) or, with
     ``hessian="exact"``, exact second derivatives (:mod:`.symbolic_nlp`: two adjoint
     Lyapunov solves instead of N(N+1)/2 second-order pairs), generated into the library
