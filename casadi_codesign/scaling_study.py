@@ -266,14 +266,15 @@ def merge_scaling(result: dict, other: dict) -> dict:
         if same and same[0].get("status") != "skipped" and r.get("status") != "skipped" and "optimizer_seconds" in same[0]:
             continue  # a measured row of this run is kept
         rows = [x for x in rows if x not in same]
-        rows.append(r)
+        rows.append({**r, "earlier_run": True})
     order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
     merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))
     both = {**other["per_n"], **result["per_n"]}
     merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
     merged["ns"] = sorted({*result["ns"], *other["ns"]})
     merged["merged_runs"] = [{"ns": other["ns"], "formulations": other["formulations"],
-                              "load_average": other.get("load_average"), "starts": other["starts"]}]
+                              "load_average": other.get("load_average"), "starts": other["starts"]},
+                             *other.get("merged_runs", [])]
     return merged
 
 
@@ -336,6 +337,12 @@ def scaling_markdown(scaling: dict) -> str:
              "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
              "| vs random | buildable | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    earlier = scaling.get("merged_runs") or []
+    if earlier:
+        runs = "; ".join(f"{', '.join(m['formulations'])} at load average "
+                         f"{', '.join(f'{v:.1f}' for v in (m.get('load_average') or [])[:3]) or '–'}"
+                         for m in earlier)
+        lines[2:2] = [f"Rows whose `load` says *earlier* are kept from earlier runs, not measured again ({runs}).", ""]
     for r in scaling["rows"]:
         if "optimizer_seconds" not in r:
             lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
@@ -345,11 +352,12 @@ def scaling_markdown(scaling: dict) -> str:
         status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
         path = r["path"] + (f", {r['jacobian'].split(':')[0]} Jacobian" if r.get("jacobian") else "")
         load = (r.get("load_average") or [None])[0]
+        load_text = "earlier" if r.get("earlier_run") else "–" if load is None else f"{load:.1f}"
         lines.append(
             f"| {r['modules']} | {r['formulation']} | {path} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
             f"| {fmt_seconds(r['build_seconds'])} | {fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
             f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} "
-            f"| {'–' if load is None else f'{load:.1f}'} |")
+            f"| {load_text} |")
     lines += ["", "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
               "|---|---|---|---|---|"]
     for n, p in scaling["per_n"].items():

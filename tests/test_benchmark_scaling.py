@@ -97,3 +97,29 @@ def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds,
     assert row["value"] == seconds + (cached_build or 0.0)
     assert row["absolute"]["cost_build_seconds"] == 5.0
     assert row["met"] is met
+
+
+def test_merged_rows_say_they_come_from_an_earlier_run():
+    def row(name, n, margin, load):
+        return {"formulation": name, "modules": n, "status": "ok", "path": "generated C", "optimizer_seconds": 1.0,
+                "build_seconds": 0.0, "wall_seconds": 1.0, "evaluations": 10, "margin": margin, "buildable": True,
+                "load_average": load}
+
+    def run(rows, names, load):
+        return {"measured": True, "ns": [4], "starts": 2, "seed": 0, "formulations": names, "load_average": load,
+                "rows": rows, "per_n": {"4": {"payload_mass": 1.0, "baseline": {"layouts": 0, "seconds": 0.0},
+                                              "build": {"reused": True}}}}
+
+    old = run([row("nelder-mead", 4, 0.5, None), row("ipopt-closed-form", 4, 0.4, None)],
+              ["nelder-mead", "ipopt-closed-form"], [14.0, 13.0, 12.0])
+    new = run([row("ipopt-closed-form", 4, 0.6, [1.5, 1.0, 1.0])], ["ipopt-closed-form"], [1.5, 1.0, 1.0])
+    merged = benchmark.merge_scaling(new, old)
+    by_name = {r["formulation"]: r for r in merged["rows"]}
+    assert by_name["ipopt-closed-form"]["margin"] == 0.6 and not by_name["ipopt-closed-form"].get("earlier_run")
+    assert by_name["nelder-mead"]["earlier_run"]
+    md = benchmark.scaling_markdown(merged)
+    assert "at load average 14.0, 13.0, 12.0" in md
+    assert [line.rsplit("|", 2)[-2].strip() for line in md.splitlines() if "generated C" in line] == [
+        "earlier",
+        "1.5",
+    ]
