@@ -272,7 +272,7 @@ def merge_scaling(result: dict, other: dict) -> dict:
     both = {**other["per_n"], **result["per_n"]}
     merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
     merged["ns"] = sorted({*result["ns"], *other["ns"]})
-    merged["merged_runs"] = [{"ns": other["ns"], "formulations": other["formulations"],
+    merged["merged_runs"] = [*result.get("merged_runs", []), {"ns": other["ns"], "formulations": other["formulations"],
                               "load_average": other.get("load_average"), "starts": other["starts"]},
                              *other.get("merged_runs", [])]
     return merged
@@ -342,7 +342,8 @@ def scaling_markdown(scaling: dict) -> str:
         runs = "; ".join(f"{', '.join(m['formulations'])} at load average "
                          f"{', '.join(f'{v:.1f}' for v in (m.get('load_average') or [])[:3]) or '–'}"
                          for m in earlier)
-        lines[2:2] = [f"Rows whose `load` says *earlier* are kept from earlier runs, not measured again ({runs}).", ""]
+        lines[2:2] = [f"Rows of other runs merged in ({runs}); a row whose `load` says *earlier* comes from a run "
+                      "that recorded no per-row load average and was not measured again.", ""]
     for r in scaling["rows"]:
         if "optimizer_seconds" not in r:
             lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
@@ -352,7 +353,7 @@ def scaling_markdown(scaling: dict) -> str:
         status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
         path = r["path"] + (f", {r['jacobian'].split(':')[0]} Jacobian" if r.get("jacobian") else "")
         load = (r.get("load_average") or [None])[0]
-        load_text = "earlier" if r.get("earlier_run") else "–" if load is None else f"{load:.1f}"
+        load_text = f"{load:.1f}" if load is not None else "earlier" if r.get("earlier_run") else "–"
         lines.append(
             f"| {r['modules']} | {r['formulation']} | {path} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
             f"| {fmt_seconds(r['build_seconds'])} | {fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
