@@ -118,15 +118,13 @@ class ReachFront:
     solve4 : casadi.Function
         ``(S (4 × 4, positive definite), R (4 × N)) → S⁻¹ R`` (Gaussian elimination in SX).
     rows : casadi.Function
-        ``(angle, ρ_i, dρ_i, h (10), v (4), t) → (rows, d rows/d angle, (d rows/d g)ᵀ (14 × r), d rows/dt,
-        d(M_i M_iᵀ v)/d angle (4))`` of one module (``M_i`` its 4 columns of ``M``, ``v`` held fixed) (``r = 8``: ``s − tσ`` per facet, rotor by rotor, lower then upper;
-        ``r = 16`` for ``form="squared"``: ``s² − t²σ²`` for the 8 facets, then ``s``); the
-        angle derivative is the total one, through ``ρ_i`` too.
+        ``(angle, ρ_i, dρ_i, h (10), v (4), t) → (rows, d rows/d angle, (d rows/d g)ᵀ (14 × r),
+        d rows/dt, d(M_i M_iᵀ v)/d angle (4))`` of one module, ``M_i`` its 4 columns of ``M``
+        and ``v`` held fixed in the last output: ``r = 8`` rows ``s − tσ``, rotor by rotor,
+        lower facet then upper, or ``r = 16`` for ``form="squared"`` (``s² − t²σ²`` for the 8
+        facets, then ``s``); angle derivatives are total ones, through ``ρ_i`` too.
 
-    Raises
-    ------
-    ValueError
-        Never; :func:`build` returns ``None`` for a model without this structure.
+    Use :meth:`build`, which returns ``None`` for a model without this structure.
     """
 
     def __init__(self, problem, form: str = "sqrt"):
@@ -214,9 +212,7 @@ class ReachFront:
         layouts, relative 1e-9: ``A``, ``G``, ``B_d``, ``B = B_w M`` and ``ū = Mᵀ v``.
         """
         n = problem.n_modules
-        if cg_sym._wrench_front_sx(problem) is None:
-            return None
-        rf = ReachFront(problem, form)
+        rf = ReachFront(problem, form)  # a singular first mixer gives non-finite values: refused below
         ref = cg_sym._problem_sx(problem)
         rng = np.random.default_rng(1)
         for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, n)):
