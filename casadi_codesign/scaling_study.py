@@ -47,10 +47,12 @@ SCALING_CAPS = {
 }
 
 
-#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``
-#: (its default ``-O1`` build grows with N × outline edges: about a minute at N = 4 on the
-#: 24-gon platform on a loaded 2-core machine); rows say which flags they used.
-SCALING_NLP_O0_FROM = 32
+#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``; ``None``:
+#: never, every N runs the package's default flags (``-O1`` for the NLP).  With the adjoint
+#: Jacobian and the per-module kernels (:mod:`casadi_codesign.formulations.closed_form_adjoint`)
+#: the default build of the 24-gon platform's NLP takes about 13 s at N = 64 (3.6 MB of C) on a
+#: 2-core machine at load 2; rows say which flags they used.
+SCALING_NLP_O0_FROM = None
 
 
 def scaling_payload(n_modules: int):
@@ -71,82 +73,11 @@ def scaling_payload(n_modules: int):
 
 
 def random_buildable_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
-    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count.
+    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count: modules spread by
+    arc length along the module-centre curve (:func:`casadi_codesign.formulations.starts.spread_layouts`)."""
+    from .formulations.starts import spread_layouts
 
-    Uniform angles almost never give a buildable layout when N modules nearly fill the
-    module-centre curve (64 on the platform), so the modules are spread along the curve
-    by arc length: a uniform offset plus gaps of at least the clearance, the rest of the
-    curve split by a flat Dirichlet draw (uniform over such spacings).  Where that
-    rarely clears the payload (tight corners: 8 modules on the pallet), the rest are
-    placed going round the curve like :meth:`.Problem.greedy_fit`: each at the first
-    angle, a random extra arc beyond the previous module, where a single module clears
-    the payload and whose centre is the clearance from the previous one, the extras
-    splitting 90–100 % of the arc the tightest such placement leaves over.  Each draw is
-    kept only if :meth:`.Problem.buildable` (exact payload keep-out and spacing of every
-    pair) says so; at most ``attempts / 10 × count`` draws of the first kind and
-    ``attempts × count`` of the second.
-    """
-    n = problem.n_modules
-    out = []
-    curve = problem.module_centre_curve(8192)
-    seg_c = np.linalg.norm(np.diff(np.vstack([curve, curve[:1]]), axis=0), axis=1)
-    s_curve = np.r_[0.0, np.cumsum(seg_c)]
-    phi_curve = np.r_[np.linspace(0.0, 2 * np.pi, curve.shape[0], endpoint=False), 2 * np.pi]
-    arc_gap = problem.clearance * 1.002  # arcs are a little longer than their chords
-    arc_slack = float(s_curve[-1]) - n * arc_gap
-    for _ in range(max(1, attempts // 10) * count if arc_slack >= 0 else 0):
-        gaps = arc_gap + arc_slack * rng.dirichlet(np.ones(n))
-        s_mod = np.mod(rng.uniform(0.0, s_curve[-1]) + np.cumsum(gaps), s_curve[-1])
-        theta = np.interp(s_mod, s_curve, phi_curve)
-        if problem.buildable(theta):
-            out.append(theta)
-            if len(out) == count:
-                return np.array(out)
-    samples = 8192
-    phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-    centres, clear = problem.single_module_clearance(phi)
-    seg = np.linalg.norm(np.diff(np.vstack([centres, centres[:1]]), axis=0), axis=1)
-    s_grid = np.r_[0.0, np.cumsum(seg)[:-1]]
-    length = float(seg.sum())
-    ok_idx = np.flatnonzero(clear >= 0)
-    if ok_idx.size == 0:
-        return np.zeros((0, n))
-    m = ok_idx.size
-    ok_s = np.r_[s_grid[ok_idx], s_grid[ok_idx] + length]
-    ok_c = np.vstack([centres[ok_idx], centres[ok_idx]])
-    ok_phi = np.r_[phi[ok_idx], phi[ok_idx]]
-    clearance = problem.clearance
-
-    def place(k0: int, extras: np.ndarray):
-        ks = [k0]
-        for e in extras[: n - 1]:
-            k = ks[-1]
-            lo = max(int(np.searchsorted(ok_s, ok_s[k] + e)), k + 1)
-            cand = np.arange(lo, k0 + m)
-            far = np.flatnonzero(np.linalg.norm(ok_c[cand] - ok_c[k], axis=1) >= clearance)
-            if far.size == 0:
-                return None
-            ks.append(int(cand[far[0]]))
-        if np.linalg.norm(ok_c[ks[-1]] - ok_c[k0]) < clearance:
-            return None
-        return ks
-
-    for _ in range(attempts * count):
-        k0 = int(rng.integers(m))
-        tight = place(k0, np.zeros(n))
-        if tight is None:
-            continue
-        slack = max(0.0, ok_s[k0] + length - ok_s[tight[-1]] - clearance)
-        # Nearly all the slack, so the modules go all round (a bunched layout cannot hover).
-        ks = place(k0, slack * rng.uniform(0.9, 1.0) * rng.dirichlet(np.ones(n)))
-        if ks is None:
-            continue
-        theta = ok_phi[ks]
-        if problem.buildable(theta):
-            out.append(theta)
-            if len(out) == count:
-                break
-    return np.array(out).reshape(-1, n)
+    return spread_layouts(problem, count, rng, attempts)
 
 
 def _scaling_baseline(problem, layouts: int, seed: int) -> dict:
@@ -168,9 +99,10 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     from . import formulations
 
     backend = {"nelder-mead": "c", "ipopt-closed-form": "c"}.get(formulation, "python")
-    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts}
+    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts,
+           "load_average": _load_average()}
     extra = {}
-    if formulation == "ipopt-closed-form" and problem.n_modules >= SCALING_NLP_O0_FROM:
+    if formulation == "ipopt-closed-form" and SCALING_NLP_O0_FROM is not None and problem.n_modules >= SCALING_NLP_O0_FROM:
         from .cost.codegen.symbolic import CodegenOptions
 
         extra["codegen_options"] = CodegenOptions(compiler_flags=("-O0",))
@@ -185,11 +117,14 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     report = problem.clearance_report(design.theta)
     lib = design.extras.get("nlp_library") or {}
     row.update({
+        "load_average_end": _load_average(),
         "status": design.status,
         "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
         "optimizer_seconds": design.wall_time,
         "build_seconds": design.compile_time,
         "nlp_compiled": None if not lib else not lib.get("reused", True),
+        # Generate + compile of the NLP library, also when it came from the cache (its recorded build).
+        "nlp_build_seconds": None if not lib else (lib.get("generate_seconds") or 0.0) + (lib.get("compile_seconds") or 0.0),
         "wall_seconds": wall,
         "evaluations": design.evaluations,
         "margin": design.margin,
@@ -203,6 +138,8 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     chk = design.extras.get("fixed_iteration_check")
     if chk:
         row["fixed_iteration_check_ok"] = bool(chk.get("ok"))
+    if design.extras.get("jacobian"):
+        row["jacobian"] = design.extras["jacobian"]
     return row
 
 
@@ -329,14 +266,15 @@ def merge_scaling(result: dict, other: dict) -> dict:
         if same and same[0].get("status") != "skipped" and r.get("status") != "skipped" and "optimizer_seconds" in same[0]:
             continue  # a measured row of this run is kept
         rows = [x for x in rows if x not in same]
-        rows.append(r)
+        rows.append({**r, "earlier_run": True})
     order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
     merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))
     both = {**other["per_n"], **result["per_n"]}
     merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
     merged["ns"] = sorted({*result["ns"], *other["ns"]})
-    merged["merged_runs"] = [{"ns": other["ns"], "formulations": other["formulations"],
-                              "load_average": other.get("load_average"), "starts": other["starts"]}]
+    merged["merged_runs"] = [*result.get("merged_runs", []), {"ns": other["ns"], "formulations": other["formulations"],
+                              "load_average": other.get("load_average"), "starts": other["starts"]},
+                             *other.get("merged_runs", [])]
     return merged
 
 
@@ -346,7 +284,14 @@ SCALING_TARGET_SECONDS = 120.0
 
 def scaling_target(scaling: dict | None) -> dict:
     """The N = 64 goal: ipopt-closed-form reaches a buildable optimum at least as good as the random baseline,
-    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included)."""
+    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included).
+
+    The whole run is the ``formulations.solve`` call (building and compiling its generated NLP,
+    the multi-start search, the fixed-iteration check and the final evaluation); when the NLP
+    came from the cache, its recorded generate + compile time is added.  The generated cost's
+    build (for the random baseline and Nelder–Mead; this formulation does not use it) is
+    reported apart, as ``cost_build_seconds``.
+    """
     row = {"target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
                      "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
                      "(value: seconds of the whole run)",
@@ -366,9 +311,11 @@ def scaling_target(scaling: dict | None) -> dict:
         return row
     r = rows[0]
     cost_build = scaling["per_n"]["64"]["build"]["seconds"]
-    total = r["wall_seconds"] + cost_build
+    cached_build = (r.get("nlp_build_seconds") or 0.0) if r.get("nlp_compiled") is False else 0.0
+    total = r["wall_seconds"] + cached_build
     good = bool(r.get("ok")) and base.get("best_margin") is not None and r.get("margin", -np.inf) >= base["best_margin"]
     row["absolute"] = {"whole_run_seconds": total, "solve_call_seconds": r["wall_seconds"],
+                       "nlp_compiled_in_run": r.get("nlp_compiled"), "nlp_build_seconds": r.get("nlp_build_seconds"),
                        "cost_build_seconds": cost_build, "margin": r.get("margin"),
                        "baseline_margin": base.get("best_margin"), "buildable": r.get("buildable"),
                        "status": r.get("status"), "path": r.get("path")}
@@ -385,21 +332,33 @@ def scaling_markdown(scaling: dict) -> str:
     lines = ["## Scaling study (platform, mass 30 kg × N / 64)", "",
              f"{scaling['starts']} starts per row, seed {scaling['seed']}; load average at start "
              f"{', '.join(f'{v:.1f}' for v in la[:3]) or '–'} (2 cores shared: absolute times are inflated, "
-             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call.", "",
+             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call, "
+             "`load` the 1-minute load average when the row started (– in older runs).", "",
              "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
-             "| vs random | buildable |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| vs random | buildable | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    earlier = scaling.get("merged_runs") or []
+    if earlier:
+        runs = "; ".join(f"{', '.join(m['formulations'])} at load average "
+                         f"{', '.join(f'{v:.1f}' for v in (m.get('load_average') or [])[:3]) or '–'}"
+                         for m in earlier)
+        lines[2:2] = [f"Rows of other runs merged in ({runs}); a row whose `load` says *earlier* comes from a run "
+                      "that recorded no per-row load average and was not measured again.", ""]
     for r in scaling["rows"]:
         if "optimizer_seconds" not in r:
             lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
-                         "| | | | | | | |")
+                         "| | | | | | | | |")
             continue
         vs = r.get("margin_vs_baseline")
         status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
+        path = r["path"] + (f", {r['jacobian'].split(':')[0]} Jacobian" if r.get("jacobian") else "")
+        load = (r.get("load_average") or [None])[0]
+        load_text = f"{load:.1f}" if load is not None else "earlier" if r.get("earlier_run") else "–"
         lines.append(
-            f"| {r['modules']} | {r['formulation']} | {r['path']} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
+            f"| {r['modules']} | {r['formulation']} | {path} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
             f"| {fmt_seconds(r['build_seconds'])} | {fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
-            f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} |")
+            f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} "
+            f"| {load_text} |")
     lines += ["", "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
               "|---|---|---|---|---|"]
     for n, p in scaling["per_n"].items():

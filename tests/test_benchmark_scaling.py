@@ -75,20 +75,51 @@ def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def _fake_scaling(margin, baseline, seconds, buildable=True):
+def _fake_scaling(margin, baseline, seconds, buildable=True, cached_build=None):
     row = {"formulation": "ipopt-closed-form", "modules": 64, "wall_seconds": seconds, "ok": buildable,
-           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C"}
+           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C",
+           "nlp_compiled": cached_build is None, "nlp_build_seconds": 10.0 if cached_build is None else cached_build}
     return {"measured": True, "rows": [row],
             "per_n": {"64": {"build": {"seconds": 5.0}, "baseline": {"best_margin": baseline}}}}
 
 
 @pytest.mark.parametrize(
-    "margin, baseline, seconds, buildable, met",
-    [(0.3, 0.2, 100.0, True, True), (0.1, 0.2, 100.0, True, False), (0.3, 0.2, 116.0, True, False),
-     (0.3, 0.2, 50.0, False, False)],
+    "margin, baseline, seconds, buildable, cached_build, met",
+    [(0.3, 0.2, 100.0, True, None, True), (0.1, 0.2, 100.0, True, None, False), (0.3, 0.2, 121.0, True, None, False),
+     (0.3, 0.2, 50.0, False, None, False), (0.3, 0.2, 100.0, True, 30.0, False), (0.3, 0.2, 100.0, True, 15.0, True)],
 )
-def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, met):
-    report = {"evaluation": {}, "optimization": [], "scaling": _fake_scaling(margin, baseline, seconds, buildable)}
+def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, cached_build, met):
+    report = {"evaluation": {}, "optimization": [],
+              "scaling": _fake_scaling(margin, baseline, seconds, buildable, cached_build)}
     row = [t for t in benchmark.evaluate_targets(report) if t["target"].startswith("N=64")][0]
-    assert row["value"] == seconds + 5.0  # whole run: the formulation's call plus the cost's build
+    # Whole run: the formulation's call, which compiles its NLP (a cached NLP adds its recorded build);
+    # the generated cost's build serves the baseline and is reported apart.
+    assert row["value"] == seconds + (cached_build or 0.0)
+    assert row["absolute"]["cost_build_seconds"] == 5.0
     assert row["met"] is met
+
+
+def test_merged_rows_say_they_come_from_an_earlier_run():
+    def row(name, n, margin, load):
+        return {"formulation": name, "modules": n, "status": "ok", "path": "generated C", "optimizer_seconds": 1.0,
+                "build_seconds": 0.0, "wall_seconds": 1.0, "evaluations": 10, "margin": margin, "buildable": True,
+                "load_average": load}
+
+    def run(rows, names, load):
+        return {"measured": True, "ns": [4], "starts": 2, "seed": 0, "formulations": names, "load_average": load,
+                "rows": rows, "per_n": {"4": {"payload_mass": 1.0, "baseline": {"layouts": 0, "seconds": 0.0},
+                                              "build": {"reused": True}}}}
+
+    old = run([row("nelder-mead", 4, 0.5, None), row("ipopt-closed-form", 4, 0.4, None)],
+              ["nelder-mead", "ipopt-closed-form"], [14.0, 13.0, 12.0])
+    new = run([row("ipopt-closed-form", 4, 0.6, [1.5, 1.0, 1.0])], ["ipopt-closed-form"], [1.5, 1.0, 1.0])
+    merged = benchmark.merge_scaling(new, old)
+    by_name = {r["formulation"]: r for r in merged["rows"]}
+    assert by_name["ipopt-closed-form"]["margin"] == 0.6 and not by_name["ipopt-closed-form"].get("earlier_run")
+    assert by_name["nelder-mead"]["earlier_run"]
+    md = benchmark.scaling_markdown(merged)
+    assert "at load average 14.0, 13.0, 12.0" in md
+    assert [line.rsplit("|", 2)[-2].strip() for line in md.splitlines() if "generated C" in line] == [
+        "earlier",
+        "1.5",
+    ]

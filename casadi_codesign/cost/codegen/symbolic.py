@@ -333,7 +333,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     N times; on many-edged outlines it was most of the front (24-gon at N = 64: 55,103
     SX instructions written out, 16,553 with the kernel) and what made the C slow to
     compile.  The result is then an MX function calling the kernel map and the SX core
-    ``front_wrench_core`` (θ, r); with ``compact=False``, one SX function of θ.
+    ``front_wrench_core`` (θ, reach); with ``compact=False``, one SX function of θ.
 
     ``None`` when the model does not have this structure (checked numerically against
     :func:`_problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
@@ -341,9 +341,10 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     """
     model = problem.model
     if compact:
-        theta, exits, u, ex = model.linearization_with_exit_inputs()
+        ex = model.reach_parametric()
+        theta, reach, u = ex["theta"], ex["reach"], ex["u"]
     else:
-        theta, exits, u, ex = model.symbols["theta"], None, model.symbols["u"], model.expressions
+        theta, reach, u, ex = model.symbols["theta"], None, model.symbols["u"], model.expressions
     M, b = ex["M"], ex["b"]
     n_u = problem.n_inputs
     M1 = M[:, :4]
@@ -359,13 +360,13 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     G = _sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
     names = ["A", "G", "Bd", "Bw", "M", "ubar", "hover"]
     outputs = [A, G, Bd, Bw, ca.densify(M), ubar, hover]
-    if exits is None:
+    if reach is None:
         f = ca.Function("front_wrench", [theta], outputs, ["theta"], names)
     else:
-        core = ca.Function("front_wrench_core", [theta, exits], outputs, ["theta", "exit_distances"], names)
+        core = ca.Function("front_wrench_core", [theta, reach], outputs, ["theta", "reach"], names)
         th = ca.MX.sym("theta", problem.n_modules)
         r = exit_distance_function(problem.payload.outline).map(problem.n_modules, "serial")(th.T).T
-        f = ca.Function("front_wrench", [th], core(th, r), ["theta"], names)
+        f = ca.Function("front_wrench", [th], core(th, r + problem.module.rod_length), ["theta"], names)
     # The structure is the model's, not assumed: compare with the written-out front.
     ref = _problem_sx(problem)
     rng = np.random.default_rng(0)
