@@ -243,9 +243,7 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
     return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
 
 
-#: Further rows of a formulation with non-default options (measured next to the default row;
-#: the goals use the default row: ``ipopt-kkt`` runs every start by default, its early-stopped
-#: variant is reported next to it).
+#: Further rows of a formulation with non-default options (measured next to the default row the goals use).
 VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},), "ipopt-kkt": ({"agree": 4}, {"theta_block": "omitted"})}
 
 
