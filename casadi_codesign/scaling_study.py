@@ -40,8 +40,8 @@ SCALING_STARTS = 2
 SCALING_BASELINE_LAYOUTS = 64
 #: Largest N each formulation is run at, and why: rows beyond are skipped with the reason.
 SCALING_CAPS = {
-    "ipopt-kkt": (4, "the facet QPs' primals and duals are unknowns in Python callbacks: minutes at N = 4 "
-                     "(panel-a, 16 starts: about 4 min), growing with the 8N QPs"),
+    "ipopt-kkt": (16, "the embedded-KKT NLP grows with the 8N facets' primals and duals: its generated C "
+                      "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1"),
     "ipopt-closed-form-callback": (8, "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
                                       "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N"),
 }
