@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import CodesignError
 
-__all__ = ['QUICK_SCALING_NS', 'SCALING_BASELINE_LAYOUTS', 'SCALING_CAPS', 'SCALING_FORMULATIONS', 'SCALING_NLP_O0_FROM', 'SCALING_NS', 'SCALING_STARTS', 'SCALING_TARGET_SECONDS', 'fmt_seconds', 'merge_scaling', 'random_buildable_layouts', 'rebaseline_scaling', 'run_scaling', 'scaling_markdown', 'scaling_payload', 'scaling_target']
+__all__ = ['QUICK_SCALING_CAPS', 'QUICK_SCALING_NS', 'SCALING_BASELINE_LAYOUTS', 'SCALING_CAPS', 'SCALING_FORMULATIONS', 'SCALING_NLP_O0_FROM', 'SCALING_NS', 'SCALING_STARTS', 'SCALING_TARGET_SECONDS', 'fmt_seconds', 'merge_scaling', 'random_buildable_layouts', 'rebaseline_scaling', 'run_scaling', 'scaling_markdown', 'scaling_payload', 'scaling_target']
 
 
 def fmt_seconds(s) -> str:
@@ -44,6 +44,12 @@ SCALING_CAPS = {
                       "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1"),
     "ipopt-closed-form-callback": (8, "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
                                       "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N"),
+}
+
+
+#: Caps of ``bench --quick`` where lower than :data:`SCALING_CAPS` (its study stops at N = 16).
+QUICK_SCALING_CAPS = {
+    "ipopt-kkt": (8, "bench --quick: its N = 16 row takes about 10 minutes (450 s NLP build, 129 s search on 2 cores)"),
 }
 
 
@@ -158,7 +164,8 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
     cost evaluations, margin, status, whether Nelder–Mead stopped at its budget, an
     exact keep-out re-check of the returned layout (``buildable``) and the path that
     computed values and derivatives (:func:`formulations.path_of`).  Rows beyond
-    ``caps`` (default :data:`SCALING_CAPS`) are skipped with the reason.
+    ``caps`` (default :data:`SCALING_CAPS`; with ``quick`` lowered by :data:`QUICK_SCALING_CAPS`)
+    are skipped with the reason.
 
     Parameters
     ----------
@@ -175,7 +182,7 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
     from .cost.problem import Problem
 
     ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
-    caps = SCALING_CAPS if caps is None else caps
+    caps = ({**SCALING_CAPS, **QUICK_SCALING_CAPS} if quick else SCALING_CAPS) if caps is None else caps
     out = {"measured": True, "payload": "platform (mass scaled with N: 30 kg x N / 64)" if payload is None
            else "custom", "ns": list(ns),
            "starts": starts, "seed": seed, "formulations": list(formulations), "caps": {

@@ -123,3 +123,15 @@ def test_merged_rows_say_they_come_from_an_earlier_run():
         "earlier",
         "1.5",
     ]
+
+
+def test_quick_study_lowers_the_caps(monkeypatch):
+    from casadi_codesign import scaling_study
+
+    monkeypatch.setattr(scaling_study, "QUICK_SCALING_CAPS", {"ipopt-kkt": (2, "quick-run cap")})
+    panel = load_payload("panel-a")[0]
+    quick = benchmark.run_scaling(ns=[4], quick=True, formulations=("ipopt-kkt",), starts=1, baseline_layouts=4,
+                                  payload=lambda n: panel)
+    (row,) = quick["rows"]
+    assert row["status"] == "skipped" and "quick-run cap" in row["message"]
+    assert quick["caps"]["ipopt-kkt"]["max_modules"] == 2
