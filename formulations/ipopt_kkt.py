@@ -357,55 +357,35 @@ def solve(
         dual-function values and residuals of the best start).  When the fixed-iteration
         check fails, the run is repeated with ``ipopt-kkt-callback`` and that design returned.
     """
-    from casadi_codesign.threads import single_threaded_blas
-
     from .ipopt_epigraph import solve_kkt
-    from .ipopt_nlp import check_options
-    from .ipopt_starts import solve_starts
-    from .ipopt_symbolic import PATHS, checked_result, fixed_iteration_check
+    from .ipopt_nlp import check_agree, check_options
+    from .ipopt_symbolic import search_and_check
 
     # Refuse bad options before generating and compiling anything.
     check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
-    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
-        raise ParameterError(
-            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
-        )
+    check_agree(agree)
     if theta_block not in THETA_BLOCKS:
         raise ParameterError(f"theta_block must be one of {THETA_BLOCKS}, got {theta_block!r}")
     path = "casadi" if backend == "casadi" else "c"
     builder = _KKTSymbolicBuilder(problem, path, codegen_options, out_dir=out_dir, theta_block=theta_block)
-    t0 = time.perf_counter()
-    with single_threaded_blas():
-        design = solve_starts(
-            "ipopt-kkt", problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
-        )
-    t_check = time.perf_counter()
-    check = fixed_iteration_check(problem, builder, design)
-    check["seconds"] = time.perf_counter() - t_check
-    info = {
-        "path": PATHS[builder.path],
-        "hessian": "exact facet and cross blocks; θθ block "
-        + ("by forward differences of the exact Jacobian" if theta_block == "differenced" else "omitted"),
-        "derivatives": "implicit-function first derivatives in the graph",
-        "setup_seconds": builder.setup_seconds,
-        "engine_fallbacks": builder.engine.fallbacks,
-        "nlp_library": None
-        if builder.library_info is None
-        else {
-            k: builder.library_info.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")
-        },
-        "fixed_iteration_check": check,
-    }
-    w_best = (design.extras.get("ipopt") or {}).pop("w", None)
-    if w_best is not None:
-        info["kkt_facets"] = _facet_report(problem, builder, w_best)
-    return checked_result(
-        design,
-        builder,
-        info,
-        check,
-        t0,
+
+    def facets(design, info):
+        w_best = (design.extras.get("ipopt") or {}).pop("w", None)
+        if w_best is not None:
+            info["kkt_facets"] = _facet_report(problem, builder, w_best)
+
+    hessian = "exact facet and cross blocks; θθ block " + (
+        "by forward differences of the exact Jacobian" if theta_block == "differenced" else "omitted"
+    )
+    return search_and_check(
         "ipopt-kkt",
         "ipopt-kkt-callback",
+        problem,
+        builder,
+        backend,
+        agree,
+        options,
+        {"hessian": hessian},
         lambda: solve_kkt(problem, backend=backend, **options),
+        finish=facets,
     )

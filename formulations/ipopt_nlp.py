@@ -14,7 +14,7 @@ from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import CodesignError, ParameterError
 from casadi_codesign.vehicle.keepout import keepout_constraints
 
-__all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_options", "nlp_options",
+__all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_agree", "check_options", "nlp_options",
            "spacing_constraints"]
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -74,6 +74,14 @@ def check_options(starts, max_iter, ipopt_options):
         raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
     if ipopt_options is not None and not isinstance(ipopt_options, dict):
         raise ParameterError(f"ipopt_options must be a dict of IPOPT options, got {type(ipopt_options).__name__}")
+
+
+def check_agree(agree) -> None:
+    """Refuse an ``agree`` that is not a positive integer or None."""
+    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
+        raise ParameterError(
+            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
+        )
 
 
 def nlp_options(max_iter, ipopt_options, defaults=None):

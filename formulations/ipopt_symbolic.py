@@ -419,52 +419,67 @@ def solve(
         ``ipopt-closed-form-callback`` (scipy pipeline, exact derivatives) and that
         design is returned, with the failed check kept in its extras.
     """
-    from casadi_codesign.threads import single_threaded_blas
-
     from .ipopt_epigraph import solve_closed_form
-    from .ipopt_starts import solve_starts
+    from .ipopt_nlp import check_agree
 
-    if agree is not None and (isinstance(agree, bool) or not isinstance(agree, int) or agree < 1):
-        raise ParameterError(
-            f"agree must be a positive integer (starts that reach the best margin) or None, got {agree!r}"
-        )
+    check_agree(agree)
     path = "casadi" if backend == "casadi" else "c"
     builder = _SymbolicBuilder(
         problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
     )
-    t0 = time.perf_counter()  # optimizer time: the build (extras "setup_seconds") is reported apart
+    return search_and_check(
+        "ipopt-closed-form",
+        "ipopt-closed-form-callback",
+        problem,
+        builder,
+        backend,
+        agree,
+        options,
+        {
+            "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
+            "jacobian": JACOBIAN_TEXT[builder.jacobian],
+            "row_form": form,
+        },
+        lambda: solve_closed_form(problem, backend=backend, **options),
+    )
+
+
+def search_and_check(name, fallback_name, problem, builder, backend, agree, options, info, fallback_solve, finish=None):
+    """The multi-start search of a symbolic IPOPT formulation, its fixed-iteration check and checked result.
+
+    Runs :func:`.ipopt_starts.solve_starts` on ``builder`` under single-threaded BLAS,
+    checks the returned optimum (:func:`_fixed_iteration_check`), records the path,
+    derivatives, build and library in the extras (``info`` adds the formulation's own
+    entries; ``finish(design, info)`` may add more) and returns :func:`checked_result`.
+    The optimizer time starts after the build (reported apart, ``setup_seconds``).
+    """
+    from casadi_codesign.threads import single_threaded_blas
+
+    from .ipopt_starts import solve_starts
+
+    t0 = time.perf_counter()
     with single_threaded_blas():
         design = solve_starts(
-            "ipopt-closed-form", problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
+            name, problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
         )
     t_check = time.perf_counter()
     check = _fixed_iteration_check(problem, builder, design)
     check["seconds"] = time.perf_counter() - t_check
+    lib = builder.library_info
     info = {
         "path": PATHS[builder.path],
-        "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
         "derivatives": "implicit-function first derivatives in the graph",
-        "jacobian": JACOBIAN_TEXT[builder.jacobian],
-        "row_form": form,
+        **info,
         "setup_seconds": builder.setup_seconds,
         "engine_fallbacks": builder.engine.fallbacks,
         "nlp_library": None
-        if builder.library_info is None
-        else {
-            k: builder.library_info.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")
-        },
+        if lib is None
+        else {k: lib.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")},
         "fixed_iteration_check": check,
     }
-    return checked_result(
-        design,
-        builder,
-        info,
-        check,
-        t0,
-        "ipopt-closed-form",
-        "ipopt-closed-form-callback",
-        lambda: solve_closed_form(problem, backend=backend, **options),
-    )
+    if finish is not None:
+        finish(design, info)
+    return checked_result(design, builder, info, check, t0, name, fallback_name, fallback_solve)
 
 
 def checked_result(design, builder, info: dict, check: dict, t0: float, name: str, fallback_name: str, fallback_solve):
