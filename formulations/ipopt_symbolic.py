@@ -508,7 +508,5 @@ def checked_result(design, builder, info: dict, check: dict, t0: float, name: st
     return fallback
 
 
-#: Public names of the residual-checked search engine and the fixed-iteration check
-#: (shared with ``ipopt-kkt``, :mod:`.ipopt_kkt`).
+#: Public name of the residual-checked search engine (shared with ``ipopt-kkt``, :mod:`.ipopt_kkt`).
 GraphEngine = _Engine
-fixed_iteration_check = _fixed_iteration_check
