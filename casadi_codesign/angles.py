@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["RADIAN_LIMIT", "DEGREE_LIMIT", "check_radians", "check_degrees", "parse_angle_list"]
+__all__ = ["RADIAN_LIMIT", "DEGREE_LIMIT", "check_radians", "check_degrees", "parse_angle_list", "retypable_angles"]
 
 #: Largest accepted ``|θ|`` in radians: one turn, plus 1 mrad so that a rounded 2π (6.2832) passes.
 RADIAN_LIMIT = 2 * math.pi + 1e-3
@@ -81,3 +81,28 @@ def parse_angle_list(text: str, option: str, degrees: bool = False) -> np.ndarra
     if degrees:
         return check_degrees(values, option)
     return check_radians(values, option, hint=f"write them as --theta-deg {text.replace(' ', '')}")
+
+
+#: Relative margin change within which a retyped layout counts as the same (:func:`retypable_angles`).
+RETYPE_RTOL = 1e-7
+
+
+def retypable_angles(theta, same, max_digits: int = 12) -> tuple[str, str]:
+    """``(degrees, radians)`` texts of ``theta`` with the fewest decimals (at least 2 and 6) that retype.
+
+    Each text is the comma-separated list ``--theta-deg`` / ``--theta`` read; it is
+    accepted with ``d`` decimals when ``same(theta_read)`` holds for the radians that
+    reading it gives back (for a layout: buildable when the original is, and the same
+    margin to :data:`RETYPE_RTOL`), else one more decimal, up to ``max_digits``.  An
+    optimum on a keep-out boundary needs more digits than one inside.
+    """
+    theta = np.asarray(theta, dtype=float).ravel()
+    out = []
+    for degrees, first in ((True, 2), (False, 6)):
+        values = np.degrees(theta) if degrees else theta
+        for d in range(first, max_digits + 1):
+            text = ",".join(f"{v:.{d}f}" for v in values)
+            if same(parse_angle_list(text, "theta", degrees=degrees)):
+                break
+        out.append(text)
+    return out[0], out[1]

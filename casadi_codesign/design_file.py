@@ -164,7 +164,11 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
             payload, _ = load_payload(path, mass)
         else:
             raise DesignFileError(f"{where}: payload entry needs 'preset', 'path' or 'polygon', got {sorted(entry)}")
-        module = ThrustModule(**{k: _tuples(v) for k, v in record["module"].items()})
+        module_record = dict(record["module"])
+        # Design files written before the mount was a module parameter were computed with the ray mount.
+        legacy_mount = "mount" not in module_record
+        module_record.setdefault("mount", "ray")
+        module = ThrustModule(**{k: _tuples(v) for k, v in module_record.items()})
         weights = Weights(**{k: _tuples(v) for k, v in record["weights"].items()})
         problem = Problem(
             payload,
@@ -181,7 +185,10 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
     except (TypeError, KeyError, AttributeError) as exc:
         raise DesignFileError(f"{where}: malformed problem entry ({type(exc).__name__}: {exc})") from None
     if "description" in record:
-        diff = _differences(record["description"], problem.describe())
+        recorded = record["description"]
+        if legacy_mount and isinstance(recorded, dict) and isinstance(recorded.get("module"), dict):
+            recorded = {**recorded, "module": {**recorded["module"], "mount": "ray"}}
+        diff = _differences(recorded, problem.describe())
     else:
         diff = [] if problem_sha256(problem) == record["problem_sha256"] else ["problem hash differs"]
     if diff:

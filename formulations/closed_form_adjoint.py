@@ -12,8 +12,8 @@ Structure
     The rotor thrusts enter the dynamics only through the wrench ``M(θ) u``
     (:func:`casadi_codesign.cost.codegen.symbolic._wrench_front_sx`): ``B = B_w M`` with
     ``B_w`` 12 × 4, and rotor ``k``'s column ``m_k`` of ``M`` depends only on its own
-    module's angle ``θ_i`` and reach ``ρ_i`` (the centre's distance from ``O``; torques
-    are about ``O``).  With :math:`P = X S_2 X / r^4` (CARE solution ``X``, closed-loop
+    module's angle ``θ_i`` and pose: reach ``ρ_i`` (the centre's distance from ``O``; torques
+    are about ``O``) and rod direction ``ψ_i`` (:mod:`casadi_codesign.vehicle.mount`).  With :math:`P = X S_2 X / r^4` (CARE solution ``X``, closed-loop
     Lyapunov solution ``S_2``), :math:`H = B_w^T P B_w` (4 × 4) and
     :math:`v = (M M^T)^{-1} b` (4),
 
@@ -21,9 +21,9 @@ Structure
 
     so every margin row is a function of ``θ_i``, ``ρ_i`` and the globals
     ``g = [h; v]`` (``h`` the 10 entries of ``H`` on and above the diagonal):
-    ``rows(θ_i, ρ_i, g, t)``, one SX kernel mapped over the modules.  The reach
-    ``ρ_i(θ_i)`` (a piecewise expression over the outline's edges) is a second mapped
-    kernel, and the model is written in ``(θ, ρ)``
+    ``rows(θ_i, ρ_i, ψ_i, g, t)``, one SX kernel mapped over the modules.  The pose
+    ``(ρ_i, ψ_i)(θ_i)`` (a piecewise expression over the mount curve's pieces) is a second
+    mapped kernel, and the model is written in ``(θ, ρ, ψ)``
     (:meth:`.RigidBodyModel.reach_parametric`), a small expression.
 
 Jacobian
@@ -100,29 +100,29 @@ def _sym_from_entries(h):
 
 
 class ReachFront:
-    r"""The model of ``problem`` as SX functions of ``(θ, ρ)`` and one-module kernels (module docstring).
+    r"""The model of ``problem`` as SX functions of ``(θ, ρ, ψ)`` and one-module kernels (module docstring).
 
     Attributes
     ----------
     reach : casadi.Function
-        ``angle (rad) → (ρ (m), dρ/dangle (m/rad))``: one module's reach.
+        ``angle (rad) → (ρ (m), dρ/dangle (m/rad), ψ (rad), dψ/dangle)``: one module's pose.
     front : casadi.Function
-        ``(θ (N), ρ (N)) → (A, G, B_d, B_w (12 × 4), M (4 × 4N), v (4), hover residual)``.
+        ``(θ (N), ρ (N), ψ (N)) → (A, G, B_d, B_w (12 × 4), M (4 × 4N), v (4), hover residual)``.
     front_gradient : casadi.Function
-        ``(θ, ρ, W_A, W_G, W_C, W_Bw) → (∂φ/∂θ, ∂φ/∂ρ)`` (N each) of
+        ``(θ, ρ, ψ, W_A, W_G, W_C, W_Bw) → (∂φ/∂θ, ∂φ/∂ρ, ∂φ/∂ψ)`` (N each) of
         :math:`\phi = \langle W_A, A\rangle + \langle W_G, G\rangle + \langle W_C, B_dB_d^T\rangle
         + \langle W_{B_w}, B_w\rangle`, weights held fixed (reverse mode).
     b_jacobian : casadi.Function
-        ``(θ, ρ) → (∂b/∂θ, ∂b/∂ρ)`` (4 × N each) of the hover wrench; with the rows
+        ``(θ, ρ, ψ) → (∂b/∂θ, ∂b/∂ρ, ∂b/∂ψ)`` (4 × N each) of the hover wrench; with the rows
         kernel's ``d(M_i M_iᵀ) v``, :math:`dv = (M M^T)^{-1}(db - d(MM^T)\,v)`.
     solve4 : casadi.Function
         ``(S (4 × 4, positive definite), R (4 × N)) → S⁻¹ R`` (Gaussian elimination in SX).
     rows : casadi.Function
-        ``(angle, ρ_i, dρ_i, h (10), v (4), t) → (rows, d rows/d angle, (d rows/d g)ᵀ (14 × r),
+        ``(angle, ρ_i, dρ_i, ψ_i, dψ_i, h (10), v (4), t) → (rows, d rows/d angle, (d rows/d g)ᵀ (14 × r),
         d rows/dt, d(M_i M_iᵀ v)/d angle (4))`` of one module, ``M_i`` its 4 columns of ``M``
         and ``v`` held fixed in the last output: ``r = 8`` rows ``s − tσ``, rotor by rotor,
         lower facet then upper, or ``r = 16`` for ``form="squared"`` (``s² − t²σ²`` for the 8
-        facets, then ``s``); angle derivatives are total ones, through ``ρ_i`` too.
+        facets, then ``s``); angle derivatives are total ones, through ``ρ_i`` and ``ψ_i`` too.
 
     Use :meth:`build`, which returns ``None`` for a model without this structure.
     """
@@ -131,11 +131,15 @@ class ReachFront:
         n = problem.n_modules
         model = problem.model
         ex = model.reach_parametric()
-        theta, rho, u = ex["theta"], ex["reach"], ex["u"]
+        theta, rho, psi, u = ex["theta"], ex["reach"], ex["rod_yaw"], ex["u"]
         angle = ca.SX.sym("angle")
-        r_expr = model.reach(angle)
+        r_expr, y_expr = model.pose(angle)
         self.reach = ca.Function(
-            "k_reach", [angle], [r_expr, ca.densify(ca.jacobian(r_expr, angle))], ["angle"], ["reach", "d_reach"]
+            "k_reach",
+            [angle],
+            [r_expr, ca.densify(ca.jacobian(r_expr, angle)), y_expr, ca.densify(ca.jacobian(y_expr, angle))],
+            ["angle"],
+            ["reach", "d_reach", "rod_yaw", "d_rod_yaw"],
         )
 
         M, b = ex["M"], ex["b"]
@@ -151,34 +155,39 @@ class ReachFront:
         G = cg_sym._sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
         names = ["A", "G", "Bd", "Bw", "M", "v", "hover"]
         self.front = ca.Function(
-            "front_reach", [theta, rho], [A, G, Bd, Bw, ca.densify(M), v, hover], ["theta", "reach"], names
+            "front_reach",
+            [theta, rho, psi],
+            [A, G, Bd, Bw, ca.densify(M), v, hover],
+            ["theta", "reach", "rod_yaw"],
+            names,
         )
         WA, WG, WC = (ca.SX.sym(f"w{c}", NX, NX) for c in "AGC")
         WBw = ca.SX.sym("wBw", NX, 4)
         phi = ca.dot(WA, A) + ca.dot(WG, G) + ca.dot(WC, ca.mtimes(Bd, Bd.T)) + ca.dot(WBw, Bw)
         self.front_gradient = ca.Function(
             "front_reach_grad",
-            [theta, rho, WA, WG, WC, WBw],
-            [ca.gradient(phi, theta), ca.gradient(phi, rho)],
-            ["theta", "reach", "w_A", "w_G", "w_C", "w_Bw"],
-            ["d_theta", "d_reach"],
+            [theta, rho, psi, WA, WG, WC, WBw],
+            [ca.gradient(phi, theta), ca.gradient(phi, rho), ca.gradient(phi, psi)],
+            ["theta", "reach", "rod_yaw", "w_A", "w_G", "w_C", "w_Bw"],
+            ["d_theta", "d_reach", "d_rod_yaw"],
         )
         # dv = (M Mᵀ)⁻¹ (db − d(M Mᵀ) v): db here, d(M Mᵀ) v module by module (rows kernel), the solve in MX.
         self.b_jacobian = ca.Function(
             "b_jac",
-            [theta, rho],
-            [ca.jacobian(b, theta), ca.jacobian(b, rho)],
-            ["theta", "reach"],
-            ["d_theta", "d_reach"],
+            [theta, rho, psi],
+            [ca.jacobian(b, theta), ca.jacobian(b, rho), ca.jacobian(b, psi)],
+            ["theta", "reach", "rod_yaw"],
+            ["d_theta", "d_reach", "d_rod_yaw"],
         )
         S4, R4 = ca.SX.sym("S", 4, 4), ca.SX.sym("R", 4, n)
         self.solve4 = ca.Function("k_solve4", [S4, R4], [cg_sym._solve_sx(S4, R4)])
 
         # One module's rows: module 0's columns of M at (angle, ρ); every module has the same expression.
         rho_i, drho_i = ca.SX.sym("reach_i"), ca.SX.sym("d_reach_i")
+        psi_i, dpsi_i = ca.SX.sym("rod_yaw_i"), ca.SX.sym("d_rod_yaw_i")
         h, vv, t = ca.SX.sym("h", 10), ca.SX.sym("v", 4), ca.SX.sym("t")
-        m_cols = ca.Function("m_cols", [theta, rho], [M[:, :4]])(
-            ca.vertcat(angle, ca.SX.zeros(n - 1)), ca.vertcat(rho_i, ca.SX.zeros(n - 1))
+        m_cols = ca.Function("m_cols", [theta, rho, psi], [M[:, :4]])(
+            ca.vertcat(angle, ca.SX.zeros(n - 1)), ca.vertcat(rho_i, ca.SX.zeros(n - 1)), ca.vertcat(psi_i, ca.SX.zeros(n - 1))
         )
         Hs = _sym_from_entries(h)
         ubar = ca.mtimes(m_cols.T, vv)
@@ -190,15 +199,15 @@ class ReachFront:
             rows = ca.vertcat(slack**2 - t**2 * sig2_rows, slack)
         else:
             rows = slack - t * ca.sqrt(sig2_rows)
-        d_angle = ca.jacobian(rows, angle) + ca.jacobian(rows, rho_i) * drho_i
+        d_angle = ca.jacobian(rows, angle) + ca.jacobian(rows, rho_i) * drho_i + ca.jacobian(rows, psi_i) * dpsi_i
         mmv = ca.mtimes(m_cols, ca.mtimes(m_cols.T, vv))
-        d_mmv = ca.jacobian(mmv, angle) + ca.jacobian(mmv, rho_i) * drho_i
+        d_mmv = ca.jacobian(mmv, angle) + ca.jacobian(mmv, rho_i) * drho_i + ca.jacobian(mmv, psi_i) * dpsi_i
         outs = (d_angle, ca.jacobian(rows, ca.vertcat(h, vv)).T, ca.jacobian(rows, t), d_mmv)
         self.rows = ca.Function(
             "k_module_rows",
-            [angle, rho_i, drho_i, h, vv, t],
+            [angle, rho_i, drho_i, psi_i, dpsi_i, h, vv, t],
             [rows, *(ca.densify(z) for z in outs)],
-            ["angle", "reach", "d_reach", "h", "v", "t"],
+            ["angle", "reach", "d_reach", "rod_yaw", "d_rod_yaw", "h", "v", "t"],
             ["rows", "d_angle", "d_globals_T", "d_t", "d_mmv"],
         )
         self.n_rows = rows.shape[0]
@@ -216,8 +225,10 @@ class ReachFront:
         ref = cg_sym._problem_sx(problem)
         rng = np.random.default_rng(1)
         for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, n)):
-            rho = np.array([float(rf.reach(a)[0]) for a in th])
-            got = dict(zip(rf.front.name_out(), (o.full() for o in rf.front(th, rho))))
+            poses = [rf.reach(a) for a in th]
+            rho = np.array([float(p[0]) for p in poses])
+            psi = np.array([float(p[2]) for p in poses])
+            got = dict(zip(rf.front.name_out(), (o.full() for o in rf.front(th, rho, psi))))
             want = dict(zip(ref.name_out(), (o.full() for o in ref(th))))
             pairs = [
                 (got["A"], want["A"]),
@@ -242,9 +253,9 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
     n = problem.n_modules
     gamma = opts.shift
     r4 = problem.weights.input**4
-    rho, drho = rf.reach.map(n, "serial")(theta.T)  # (1, N) each
-    rho_c = rho.T
-    A, G, Bd, Bw, M, v, hover = rf.front(theta, rho_c)
+    rho, drho, psi, dpsi = rf.reach.map(n, "serial")(theta.T)  # (1, N) each
+    rho_c, psi_c = rho.T, psi.T
+    A, G, Bd, Bw, M, v, hover = rf.front(theta, rho_c, psi_c)
     C = ca.mtimes(Bd, Bd.T)
     X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(
         k, A, G, ca.DM(problem._Q), C, opts
@@ -254,7 +265,7 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
     H = ca.mtimes(Bw.T, PBw)
     H = (H + H.T) / 2
     h = ca.vertcat(*[H[a, b] for a, b in H_ENTRIES])
-    rows, d_angle, d_gT, d_t, d_mmv = rf.rows.map(n, "serial")(theta.T, rho, drho, h, v, t)
+    rows, d_angle, d_gT, d_t, d_mmv = rf.rows.map(n, "serial")(theta.T, rho, drho, psi, dpsi, h, v, t)
     r = rf.n_rows
     # Adjoint solves, one per entry of H (module docstring).
     weights = {"A": [], "G": [], "C": [], "Bw": []}
@@ -272,13 +283,14 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
         weights["C"].append(Lam)
         weights["Bw"].append(2 * ca.mtimes(PBw, E))
     n_h = len(H_ENTRIES)
-    g_theta, g_rho = rf.front_gradient.map(n_h, "serial")(
-        theta, rho_c, *(ca.horzcat(*weights[c]) for c in ("A", "G", "C", "Bw"))
+    g_theta, g_rho, g_psi = rf.front_gradient.map(n_h, "serial")(
+        theta, rho_c, psi_c, *(ca.horzcat(*weights[c]) for c in ("A", "G", "C", "Bw"))
     )
-    Dh = (g_theta + g_rho * ca.repmat(drho.T, 1, n_h)).T  # (10, N)
-    b_theta, b_rho = rf.b_jacobian(theta, rho_c)
+    Dh = (g_theta + g_rho * ca.repmat(drho.T, 1, n_h) + g_psi * ca.repmat(dpsi.T, 1, n_h)).T  # (10, N)
+    b_theta, b_rho, b_psi = rf.b_jacobian(theta, rho_c, psi_c)
     MMt = ca.mtimes(M, M.T)
-    Dv = rf.solve4((MMt + MMt.T) / 2, b_theta + b_rho * ca.repmat(drho, 4, 1) - d_mmv)  # (4, N)
+    db = b_theta + b_rho * ca.repmat(drho, 4, 1) + b_psi * ca.repmat(dpsi, 4, 1)
+    Dv = rf.solve4((MMt + MMt.T) / 2, db - d_mmv)  # (4, N)
     block = ca.Sparsity(r * n, n, list(range(0, r * n + 1, r)), list(range(r * n)))
     J_theta = ca.MX(block, ca.vec(d_angle)) + ca.mtimes(d_gT.T, ca.vertcat(Dh, Dv))
     J = ca.horzcat(J_theta, ca.vec(d_t))

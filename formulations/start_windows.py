@@ -1,7 +1,7 @@
 """Where the IPOPT local searches start and how far they may go.
 
 :class:`Cells` are the smooth cells of the margin (each module's angle between two
-outline vertices seen from ``O``); :class:`Windows` the keep-out windows (the angles
+breakpoints of its mount, :func:`breakpoints`); :class:`Windows` the keep-out windows (the angles
 where a module clears the payload), which bound every local search and carry random
 draws onto buildable angles; :func:`screened_starts` picks the starts of
 :class:`.ipopt_starts.MultiStartSearch`: start 0 as given, each further one the best of
@@ -16,6 +16,7 @@ import numpy as np
 
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError
+from casadi_codesign.vehicle.mount import mount_breakpoints
 
 from .starts import draw_starts, spread_layouts
 
@@ -23,15 +24,16 @@ __all__ = ["SCREEN", "Cells", "Windows", "breakpoints", "intersect", "screened_s
 
 
 def breakpoints(problem: Problem) -> np.ndarray:
-    """Angles (rad, sorted in [0, 2π)) of the outline's vertices seen from ``O``.
+    """Angles (rad, sorted in [0, 2π)) where a module's pose is not smooth in its angle.
 
-    Between two consecutive breakpoints the outermost crossing of the attachment ray
-    stays on one edge, so the module centre (and the whole pipeline) is smooth in
-    that module's angle; at a breakpoint it has a kink (convex corner) or a jump (a
-    ray grazing a concave vertex).
+    Between two consecutive breakpoints the module centre stays on one piece of its
+    mount's curve, so its pose (and the whole pipeline) is smooth in that module's
+    angle (:func:`casadi_codesign.vehicle.mount.mount_breakpoints`: the outline's
+    vertices seen from ``O`` for the ray mount, the ends of the shifted edges for the
+    normal mount).
     """
-    v = problem.payload.outline
-    return np.unique(np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi))
+    mod = problem.module
+    return mount_breakpoints(problem.payload.outline, mod.rod_length, mod.mount)
 
 
 class Cells:

@@ -19,6 +19,7 @@ import numpy as np
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError
 from casadi_codesign.vehicle.keepout import BUILDABLE_TOL, disk_radii
+from casadi_codesign.vehicle.mount import mount_pose_sx, mount_poses
 
 __all__ = [
     "LayoutSymmetry",
@@ -129,9 +130,9 @@ def spread_layouts(problem, count: int, rng: np.random.Generator, attempts: int 
 class PlanGeometry:
     """Plan-view geometry and keep-out penalty of many layouts of ``problem`` (numpy, metres).
 
-    Module ``i`` sits ``rod_length`` beyond the outermost crossing of the ray at
-    ``theta_i`` with the outline; its rotors at ``arm_length`` and
-    ``yaw + rotor_angles`` (``yaw = theta_i`` for radial modules, plus ``yaw_offset``):
+    Module ``i`` sits where its mount puts it (:mod:`casadi_codesign.vehicle.mount`:
+    centre and rod direction ``ψ_i`` of ``theta_i``); its rotors at ``arm_length`` and
+    ``yaw + rotor_angles`` (``yaw = ψ_i`` for radial modules, plus ``yaw_offset``):
     the formulas of the rigid-body model, vectorized over layouts.
     """
 
@@ -142,8 +143,8 @@ class PlanGeometry:
         self.a = outline
         self.e = np.roll(outline, -1, axis=0) - outline
         self.ee = (self.e * self.e).sum(-1)
-        self.axe = self.a[:, 0] * self.e[:, 1] - self.a[:, 1] * self.e[:, 0]
         self.rod = float(mod.rod_length)
+        self.mount = mod.mount
         self.arm = float(mod.arm_length)
         self.radial = mod.orientation == "radial"
         self.yaw_offset = float(mod.yaw_offset)
@@ -156,23 +157,21 @@ class PlanGeometry:
         self.clearance = float(problem.clearance)
         self.pairs = np.triu_indices(self.n, 1)
 
+    def _poses(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x and y of every module centre and its rod direction, each of th's shape."""
+        th = np.asarray(th, dtype=float)
+        poses = mount_poses(th.ravel(), self.a, self.rod, self.mount)
+        shape = th.shape
+        return poses.centres[:, 0].reshape(shape), poses.centres[:, 1].reshape(shape), poses.rod_yaw.reshape(shape)
+
     def _centres(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x and y of every module centre, each of th's shape."""
-        c, s = np.cos(th), np.sin(th)
-        cc, ss = c[..., None], s[..., None]
-        denom = cc * self.e[:, 1] - ss * self.e[:, 0]
-        ok = np.abs(denom) > 1e-12
-        safe = np.where(ok, denom, 1.0)
-        t = self.axe / safe
-        sp = (self.a[:, 0] * ss - self.a[:, 1] * cc) / safe
-        valid = ok & (sp >= -1e-12) & (sp <= 1 + 1e-12) & (t > 0)
-        reach = np.where(valid, t, -np.inf).max(axis=-1) + self.rod
-        return reach * c, reach * s
+        return self._poses(th)[:2]
 
     def _xy(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x and y of every disk centre, each shape th.shape + (5,): rotors 1-4, then the module centre."""
-        cx, cy = self._centres(th)
-        yaw = (th if self.radial else 0.0 * th) + self.yaw_offset
+        cx, cy, rod_yaw = self._poses(th)
+        yaw = (rod_yaw if self.radial else 0.0 * rod_yaw) + self.yaw_offset
         ang = yaw[..., None] + self.rotor_angles5
         x = cx[..., None] + self.arm5 * np.cos(ang)
         y = cy[..., None] + self.arm5 * np.sin(ang)
@@ -214,19 +213,11 @@ class PlanGeometry:
         pen, cx, cy = 0, [], []
         for i in range(self.n):
             c, s = ca.cos(th[i]), ca.sin(th[i])
-            reach = -1e300
-            for (ax, ay), (ex, ey), axe in zip(self.a, self.e, self.axe):
-                denom = c * ey - s * ex
-                ok = ca.fabs(denom) > 1e-12
-                safe = ca.if_else(ok, denom, 1.0)
-                t = axe / safe
-                sp = (ax * s - ay * c) / safe
-                valid = ok * (sp >= -1e-12) * (sp <= 1 + 1e-12) * (t > 0)
-                reach = ca.fmax(reach, ca.if_else(valid, t, -1e300))
-            x0, y0 = (reach + self.rod) * c, (reach + self.rod) * s
+            reach, rod_yaw = mount_pose_sx(th[i], self.a, self.rod, self.mount)
+            x0, y0 = reach * c, reach * s
             cx.append(x0)
             cy.append(y0)
-            yaw = (th[i] if self.radial else 0.0) + self.yaw_offset
+            yaw = (rod_yaw if self.radial else 0.0) + self.yaw_offset
             for arm, alpha, need in zip(self.arm5, self.rotor_angles5, self.need):
                 px, py = x0 + arm * ca.cos(yaw + alpha), y0 + arm * ca.sin(yaw + alpha)
                 d2 = 1e300

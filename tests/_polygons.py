@@ -17,9 +17,14 @@ def random_polygon(rng: np.random.Generator, vertices: int = 6, mass: float = 0.
     return Payload.from_polygon(pts, 0.01, mass, name="random-polygon")
 
 
-def away_from_vertices(payload: Payload, theta: np.ndarray, gap: float = 1e-3) -> bool:
-    """True when no angle is within ``gap`` rad of a vertex direction (a kink of the pipeline)."""
-    v = payload.outline
-    breaks = np.arctan2(v[:, 1], v[:, 0])
+def away_from_vertices(payload: Payload, theta: np.ndarray, gap: float = 1e-3, rod: float = 0.25) -> bool:
+    """True when no angle is within ``gap`` rad of a kink of the pipeline, for either mount.
+
+    The kinks are the mounts' breakpoints (:func:`casadi_codesign.vehicle.mount.mount_breakpoints`):
+    the vertex directions (ray mount) and the ends of the shifted edges at rod length ``rod`` (normal).
+    """
+    from casadi_codesign.vehicle.mount import mount_breakpoints
+
+    breaks = np.concatenate([mount_breakpoints(payload.outline, rod, m) for m in ("ray", "normal")])
     d = np.angle(np.exp(1j * (np.asarray(theta)[:, None] - breaks[None, :])))
     return bool(np.min(np.abs(d)) > gap)

@@ -202,7 +202,7 @@ def test_rescheduled_scenario_equals_evaluate_mass_and_com_offset(panel_problems
 def _robust_cheap(problem, unc, **kw):
     from casadi_codesign.formulations.robust import solve_robust
 
-    return solve_robust(problem, unc, starts=1, rounds=2, refine=False, max_evaluations=80, **kw)
+    return solve_robust(problem, unc, **{"starts": 1, "rounds": 2, "refine": False, "max_evaluations": 80, **kw})
 
 
 def test_robust_search_zero_width_equals_nominal(panel_problems):
@@ -210,8 +210,11 @@ def test_robust_search_zero_width_equals_nominal(panel_problems):
 
     prob = panel_problems["panel-b"]
     unc = Uncertainty(mass=(prob.payload.mass, prob.payload.mass))
-    rd = _robust_cheap(prob, unc)
-    nominal = formulations.solve(prob, "nelder-mead", starts=1, max_evaluations=80)
+    # Budgets at which the nominal search converges (a budget-stopped nominal optimum would be improved
+    # by the robust rounds that start from it, region or not).
+    rd = _robust_cheap(prob, unc, max_evaluations=400)
+    nominal = formulations.solve(prob, "nelder-mead", starts=1, max_evaluations=400)
+    assert nominal.status == "ok"
     np.testing.assert_array_equal(rd.robust.theta, nominal.theta)
     assert rd.robust_evaluation.worst_margin == rd.robust_evaluation.nominal_margin == nominal.margin
 

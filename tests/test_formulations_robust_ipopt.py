@@ -79,6 +79,7 @@ def test_optimize_robust_ipopt_cli_beats_nominal_and_is_locally_optimal(panel_pr
     out = tmp_path / "robust.json"
     args = ["optimize", "--payload", "panel-c", "--robust", "--formulation", "ipopt-closed-form-callback"]
     args += ["--starts", "1", "--mass-range", "0.608,0.912", "--com-radius", "0.05", "--no-plot", "--quiet"]
+    args += ["--robust-rounds", "8"]  # the exchange takes 7 rounds here
     assert main([*args, "--json", str(out)]) == 0
     d = _strict_json(out)
     rob, nom = d["robust"], d["nominal_optimum"]["robust"]

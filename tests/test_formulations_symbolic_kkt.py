@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_vehicle_keepout import as_json, assert_buildable_from_json
 
-from casadi_codesign import Problem, formulations, load_payload
+from casadi_codesign import Problem, ThrustModule, formulations, load_payload
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.formulations import symbolic_kkt
@@ -197,8 +197,15 @@ def test_symbolic_kkt_agrees_on_a_random_polygon_in_generated_c():
     _agree(Problem(payload, 3), starts=3, seed=1, backend="c", callback_starts=3)
 
 
-def test_theta_block_omitted_reaches_the_callback_optimum(panel_c):
-    """The Hessian without its θθ block (exact facet and cross blocks) converges to the same KKT point."""
+def test_theta_block_omitted_reaches_the_callback_optimum():
+    """The Hessian without its θθ block (exact facet and cross blocks) converges to the same KKT point.
+
+    On the ray mount, where it was measured.  On the normal mount the rod direction turns with
+    θ on the corner arcs, the θθ block matters more, and the omitted-block Newton steps need
+    more than 500 iterations from a start 3° off panel C's optimum (docs/formulations.md).
+    """
+    payload, n = load_payload("panel-c")
+    panel_c = Problem(payload, n, module=ThrustModule(mount="ray"))
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         d = formulations.solve(

@@ -103,9 +103,13 @@ def test_default_rod_clears_a_straight_edge_and_is_derived_from_the_module():
 def test_penalty_constraints_and_exact_clearance_agree_on_random_layouts():
     """Numpy penalty zero <=> CasADi constraint rows >= 0 <=> shapely clearance >= 0, on many layouts."""
     rng = np.random.default_rng(3)
-    for name in ("panel-a", "panel-b", "panel-c"):
+    # Cases with angles where one module does not clear the payload: the ray mount, a rod shorter than
+    # the straight-edge rod on the normal mount, and the notched panel-b on the default geometry.
+    cases = (("panel-a", ThrustModule(mount="ray")), ("panel-a", ThrustModule(rod_length=0.21)),
+             ("panel-b", ThrustModule()), ("panel-c", ThrustModule(mount="ray")))
+    for name, module in cases:
         payload, n = load_payload(name)
-        prob = Problem(payload, n)
+        prob = Problem(payload, n, module=module)
         theta = ca.SX.sym("theta", n)
         geom = prob.model.geometry(theta)
         rows = ca.Function(
@@ -232,7 +236,7 @@ def test_every_ok_layout_is_buildable_from_json(kind, seed, formulation):
 
 
 def test_no_buildable_layout_says_so_and_exits_nonzero(tmp_path, capsys):
-    """Five modules on panel-a pass the length bound but cannot be built: status, message, exit 1."""
+    """Six modules on panel-a pass the length bound but cannot be built: status, message, exit 1."""
     path = tmp_path / "opt.json"
     rc = main(
         [
@@ -240,7 +244,7 @@ def test_no_buildable_layout_says_so_and_exits_nonzero(tmp_path, capsys):
             "--payload",
             "panel-a",
             "--modules",
-            "5",
+            "6",
             "--starts",
             "1",
             "--formulation",
@@ -255,7 +259,7 @@ def test_no_buildable_layout_says_so_and_exits_nonzero(tmp_path, capsys):
     data = json.loads(path.read_text())
     assert rc == 1
     assert data["status"] == "infeasible" and data["buildable"] is False
-    assert "greedy placement" in data["message"] and "fits 4" in data["message"]
+    assert "greedy placement" in data["message"] and "fits 5" in data["message"]
     assert "infeasible" in captured.err
     assert independent_check(data)["payload"] < 0 or independent_check(data)["between_modules"] < 0
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Payload, Problem, ThrustModule, load_payload
+from casadi_codesign.vehicle.mount import mount_poses
 from casadi_codesign.vehicle.rigid_body import RigidBodyModel, rotation_matrix
 
 
@@ -133,14 +134,23 @@ def test_prism_inertia_matches_trimesh_extrusion():
     assert np.allclose(mesh.moment_inertia, payload.inertia, rtol=1e-9, atol=1e-12)
 
 
-def test_radial_orientation_turns_modules_with_theta():
+def test_radial_orientation_turns_modules_with_their_rods():
+    """Radial modules have their x axis along the rod: the edge normal (normal mount), the ray (ray mount)."""
     payload, _ = load_payload("panel-a")
-    model = RigidBodyModel(payload, ThrustModule(orientation="radial"), 1)
-    for t in (0.0, 0.7, 2.0):
-        centres, rotors, *_ = model.geometry(np.array([t]))
-        first = rotors.full()[:2, 0] - centres.full()[:2, 0]
-        angle = np.arctan2(first[1], first[0])
-        assert np.isclose(np.angle(np.exp(1j * (angle - t - np.pi / 4))), 0, atol=1e-12)
+    for mount in ("normal", "ray"):
+        model = RigidBodyModel(payload, ThrustModule(orientation="radial", mount=mount), 1)
+        for t in (0.0, 0.3, 0.7, 2.0):
+            centres, rotors, *_ = model.geometry(np.array([t]))
+            first = rotors.full()[:2, 0] - centres.full()[:2, 0]
+            angle = np.arctan2(first[1], first[0])
+            if mount == "ray":
+                rod = t
+            else:  # panel-a's edges are axis-aligned: the rod is the edge normal, or the corner's bisector side
+                foot = mount_poses(t, payload.outline, 0.25).feet[0]
+                rod = np.arctan2(*(centres.full()[:2, 0] - foot)[::-1])
+                if abs(np.angle(np.exp(1j * t))) < np.pi / 8:  # on the right edge: the normal is +x
+                    assert np.isclose(rod, 0.0, atol=1e-12)
+            assert np.isclose(np.angle(np.exp(1j * (angle - rod - np.pi / 4))), 0, atol=1e-12)
 
 
 def test_payload_frame_origin_is_outline_centroid():

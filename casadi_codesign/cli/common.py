@@ -9,12 +9,13 @@ import numpy as np
 
 from ..checks import check_count, check_output_dir, check_output_file, check_seed, safe_slug
 from ..errors import ParameterError
+from ..vehicle.mount import MOUNTS
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS
 
 #: ``dest`` of every option that defines the problem (refused next to ``--design``).
 PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "rotor_gap", "thrust_max",
-                   "thrust_min", "yaw_drag", "orientation")
+                   "thrust_min", "yaw_drag", "orientation", "mount")
 
 def seed_arg(text: str) -> int:
     """argparse type of ``--seed``: a non-negative integer."""
@@ -90,7 +91,11 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, w
                    help=f"rotor torque/thrust ratio, m (default {m.yaw_drag:g})")
     g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
                    help=f"module frame orientation relative to the payload (default {m.orientation}"
-                        + (": x axis along the attachment ray)" if m.orientation == "radial" else ")"))
+                        + (": x axis along the rod)" if m.orientation == "radial" else ")"))
+    g.add_argument("--mount", choices=MOUNTS, default=None,
+                   help=f"where a module sits for its angle (default {m.mount}): normal = on the payload's "
+                        "parallel curve at the rod length, rod square to the edge (from the vertex at a corner); "
+                        "ray = rod along the ray from the payload's centroid, rod length beyond the outline")
     if with_backend:
         add_backend_option(p)
 
@@ -155,7 +160,7 @@ def problem_and_theta(args, need_theta: bool = True):
         overrides = {
             k: v for k, v in {
                 "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
-                "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+                "yaw_drag": args.yaw_drag, "orientation": args.orientation, "mount": getattr(args, "mount", None),
                 "rotor_gap": getattr(args, "rotor_gap", None),
             }.items() if v is not None
         }
@@ -206,14 +211,39 @@ def default_plot_path(name: str, suffix: str = "-layout.png") -> Path:
     return Path.cwd() / f"{safe_slug(name)}{suffix}"
 
 
+def layout_angle_texts(ev) -> tuple[str, str]:
+    """Degrees and radians of ``ev.theta`` printed so that, retyped, they give the same layout.
+
+    Enough decimals that ``--theta-deg``/``--theta`` of the printed text is buildable
+    when ``ev`` is and has its closed-form margin to
+    :data:`~casadi_codesign.angles.RETYPE_RTOL` (:func:`~casadi_codesign.angles.retypable_angles`).
+    """
+    from ..angles import RETYPE_RTOL, retypable_angles
+    from ..errors import CodesignError
+
+    prob, margin = ev.problem, ev.margin_closed_form
+
+    def same(theta) -> bool:
+        try:
+            m = prob.cost(theta, "python")[0]
+        except CodesignError:
+            return False
+        if abs(m - margin) > RETYPE_RTOL * max(abs(margin), 1e-12):
+            return False
+        return prob.buildable(theta) or not ev.buildable
+
+    return retypable_angles(ev.theta, same)
+
+
 def summary_lines(ev, header: str) -> list[str]:
     """The printed summary of an evaluation (``optimize`` and ``evaluate``): one line per quantity."""
     prob = ev.problem
     lines = [header]
     lines.append(f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
                  f"total mass {ev.mass:.3f} kg")
-    lines.append("  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(ev.theta)))
-    lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
+    deg_text, rad_text = layout_angle_texts(ev)
+    lines.append("  angles [deg]   " + deg_text)
+    lines.append("  angles [rad]   " + rad_text)
     lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
                  + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
     gen = getattr(ev, "generated", None)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..vehicle.keepout import ClearanceReport, clearance_report, keepout_penalty, part_clearances
+from ..vehicle.mount import MountPoses, mount_poses
 
 __all__ = ["LayoutChecks"]
 
@@ -21,13 +22,18 @@ __all__ = ["LayoutChecks"]
 class LayoutChecks:
     """Layout geometry methods of ``Problem`` (needs ``payload``, ``module``, ``model``, ``n_modules``, ``clearance``)."""
 
-    def module_centre_curve(self, samples: int = 2048) -> np.ndarray:
-        """Points the module centres can occupy (outline pushed out by the rod), shape (samples, 2)."""
-        from ..payload.geometry import ray_exit_distance
+    def mount_poses(self, phi) -> MountPoses:
+        """Poses of one module at each angle ``phi`` (rad): centres, rod directions, attachment points (:mod:`.mount`)."""
+        mod = self.module
+        return mount_poses(phi, self.payload.outline, mod.rod_length, mod.mount)
 
-        phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-        reach = ray_exit_distance(phi, self.payload.outline) + self.module.rod_length
-        return np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
+    def attachment_points(self, theta) -> np.ndarray:
+        """Attachment points (the rods' feet on the outline) of a layout, shape (N, 2), metres."""
+        return self.mount_poses(self.model.check_theta(theta)).feet
+
+    def module_centre_curve(self, samples: int = 2048) -> np.ndarray:
+        """Points the module centres can occupy (the mount's curve, :mod:`.mount`), shape (samples, 2)."""
+        return self.mount_poses(np.linspace(0.0, 2 * np.pi, samples, endpoint=False)).centres
 
     def _check_room(self) -> None:
         """Refuse N modules that certainly cannot all be ``clearance`` apart on the module-centre curve.
@@ -102,13 +108,11 @@ class LayoutChecks:
         The payload clearance of a layout is the least of its modules' (each module's
         depends on its own angle only), so this maps where a module may go.
         """
-        from ..payload.geometry import ray_exit_distance
-
         phi = np.atleast_1d(np.asarray(phi, dtype=float))
         mod = self.module
-        reach = ray_exit_distance(phi, self.payload.outline) + mod.rod_length
-        centres = np.column_stack([reach * np.cos(phi), reach * np.sin(phi)])
-        yaw = (phi if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
+        poses = self.mount_poses(phi)
+        centres = poses.centres
+        yaw = (poses.rod_yaw if mod.orientation == "radial" else np.zeros_like(phi)) + mod.yaw_offset
         rotors = np.stack(
             [centres + mod.arm_length * np.column_stack([np.cos(yaw + a), np.sin(yaw + a)]) for a in mod.rotor_angles],
             axis=1,

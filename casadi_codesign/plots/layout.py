@@ -68,7 +68,7 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
     mod = prob.module
     outline = prob.payload.outline
     ax.add_patch(mpatches.Polygon(outline, closed=True, fc="#d9c7a3", ec="#6b5531", lw=1.5, zorder=1))
-    attach = prob.payload.attachment_points(evaluation.theta)
+    attach = prob.attachment_points(evaluation.theta)
     centres = evaluation.module_centres[:2].T
     rotors = evaluation.rotor_positions[:2].T
     spins = prob.model.spins

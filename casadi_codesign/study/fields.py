@@ -7,6 +7,7 @@ import dataclasses
 import math
 from typing import Any
 
+from ..vehicle.mount import MOUNTS
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 
 __all__ = [
@@ -231,6 +232,10 @@ CASE_FIELDS: dict[str, tuple] = {
     "mass": (lambda v, w: _check_float(v, w, positive=True), "payload mass, kg (default: the payload's)"),
     "thrust_min": (lambda v, w: _check_float(v, w), "lower rotor thrust u_l, N"),
     "thrust_max": (lambda v, w: _check_float(v, w), "upper rotor thrust u_h, N"),
+    "mount": (
+        _check_choice(MOUNTS),
+        "where a module sits for its angle: normal (rod square to the payload's edge, default) or ray",
+    ),
     "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
     "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
     "disturbance": (_check_disturbance, "physical or unit"),

@@ -256,7 +256,7 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
     module = {f.name: getattr(ThrustModule(), f.name) for f in dataclasses.fields(ThrustModule)}
     module = {k: list(v) if isinstance(v, tuple) else v for k, v in module.items()}
     module.update(merged.get("module", {}))
-    for k in ("thrust_min", "thrust_max"):
+    for k in ("thrust_min", "thrust_max", "mount"):
         if k in merged:
             module[k] = merged[k]
     weights = dataclasses.asdict(Weights())

@@ -62,6 +62,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..payload.geometry import Payload
+from .mount import mount_function, mount_pose_sx
 from .thrust_module import GRAVITY, ThrustModule
 
 __all__ = ["RigidBodyModel", "DISTURBANCE_MODELS", "NX", "STATE_NAMES", "exit_distance_function", "rotation_matrix"]
@@ -103,30 +104,15 @@ def _skew_outer(v):
     return ca.dot(v, v) * ca.SX.eye(3) - ca.mtimes(v, v.T)
 
 
-def _exit_distance_sx(theta_i, outline: np.ndarray):
-    """Symbolic outermost ray–outline crossing distance (see :func:`~casadi_codesign.payload.geometry.ray_exit_distance`)."""
-    dx, dy = ca.cos(theta_i), ca.sin(theta_i)
-    best = ca.SX(-1.0)
-    nxt = np.roll(outline, -1, axis=0)
-    for (ax, ay), (bx, by) in zip(outline, nxt):
-        ex, ey = bx - ax, by - ay
-        denom = dx * ey - dy * ex
-        ok = ca.fabs(denom) > 1e-12
-        safe = ca.if_else(ok, denom, 1.0)
-        t = (ax * ey - ay * ex) / safe
-        s = (ax * dy - ay * dx) / safe
-        valid = ca.logic_and(ok, ca.logic_and(ca.logic_and(s >= -1e-12, s <= 1 + 1e-12), t > 0))
-        best = ca.if_else(valid, ca.fmax(best, t), best)
-    return best
-
-
 def exit_distance_function(outline: np.ndarray) -> ca.Function:
     """``angle (rad) → distance (m)`` from the payload origin to ``outline`` along that ray, one SX function.
 
-    The model's own expression (written once; the generated cost maps it over the modules).
+    The outermost ray–outline crossing (:func:`~casadi_codesign.payload.geometry.ray_exit_distance`):
+    the ``"ray"`` mount's reach less the rod.
     """
     angle = ca.SX.sym("angle")
-    return ca.Function("k_exit_distance", [angle], [_exit_distance_sx(angle, np.asarray(outline, dtype=float))])
+    reach, _ = mount_pose_sx(angle, np.asarray(outline, dtype=float), 0.0, "ray")
+    return ca.Function("k_exit_distance", [angle], [reach])
 
 
 @dataclass(eq=False)
@@ -165,20 +151,21 @@ class RigidBodyModel:
         return 4 * self.n_modules
 
     # ------------------------------------------------------------------ build
-    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, reach=None) -> dict:
+    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, pose=None) -> dict:
         """Geometry, mass properties, wrench map and dynamics for payload mass ``m_p``, centre of mass
         ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols.
 
-        ``reach`` (N, optional): each module centre's distance from ``O`` along its ray (m),
-        as symbols; default the outline's exit distance plus the rod length (:meth:`reach`)."""
-        N, mod, pay = self.n_modules, self.module, self.payload
+        ``pose`` (optional): ``(reach, rod_yaw)``, N symbols each: each module centre's distance
+        from ``O`` along its ray (m) and its rod's direction (rad); default the mount's
+        expressions of θ (:meth:`pose`, :mod:`.mount`)."""
+        N, mod = self.n_modules, self.module
         centres, rotors, spins, inertias = [], [], [], []
         Iq = ca.SX(np.diag(mod.inertia))
         for i in range(N):
             th = theta[i]
-            reach_i = _exit_distance_sx(th, pay.outline) + mod.rod_length if reach is None else reach[i]
+            reach_i, rod_yaw_i = self.pose(th) if pose is None else (pose[0][i], pose[1][i])
             centre = ca.vertcat(reach_i * ca.cos(th), reach_i * ca.sin(th), mod.mount_height)
-            yaw = (th if mod.orientation == "radial" else 0.0) + mod.yaw_offset
+            yaw = (rod_yaw_i if mod.orientation == "radial" else 0.0) + mod.yaw_offset
             cy, sy = ca.cos(yaw), ca.sin(yaw)
             Rz = ca.vertcat(ca.horzcat(cy, -sy, 0), ca.horzcat(sy, cy, 0), ca.horzcat(0, 0, 1))
             inertias.append(ca.mtimes([Rz, Iq, Rz.T]))
@@ -297,28 +284,29 @@ class RigidBodyModel:
         return out
 
     def reach_parametric(self) -> dict:
-        """The linear model with each module's reach a free symbol (built once, then cached).
+        """The linear model with each module's pose free symbols (built once, then cached).
 
-        Returns ``{"theta", "reach", "u", "A", "B", "Bd", "M", "b", "module_centres",
+        Returns ``{"theta", "reach", "rod_yaw", "u", "A", "B", "Bd", "M", "b", "module_centres",
         "rotor_positions"}``: CasADi ``SX`` like :attr:`expressions`, with the distance of
-        module ``i``'s centre from ``O`` along its ray (m; the outline's exit distance plus the
-        rod length, :meth:`reach`) the symbol ``reach[i]`` instead of its piecewise expression
-        over the outline's edges.  The model is then a small expression of ``(θ, reach)``
-        (the edges enter only through :meth:`reach`, one angle at a time, e.g. one mapped
-        :func:`exit_distance_function` kernel): the form the generated cost's compact front and
-        the adjoint derivatives of the symbolic IPOPT formulation are built on.
+        module ``i``'s centre from ``O`` along its ray (m) and its rod's direction (rad)
+        (:meth:`pose`) the symbols ``reach[i]`` and ``rod_yaw[i]`` instead of their piecewise
+        expressions over the outline's pieces.  The model is then a small expression of
+        ``(θ, reach, rod_yaw)`` (the outline enters only through :meth:`pose`, one angle at a
+        time, e.g. one mapped :meth:`pose_function` kernel): the form the generated cost's
+        compact front and the adjoint derivatives of the symbolic IPOPT formulation are built on.
         """
         cached = getattr(self, "_reach_parametric", None)
         if cached is not None:
             return cached
         N, pay = self.n_modules, self.payload
-        theta, reach = ca.SX.sym("theta", N), ca.SX.sym("reach", N)
+        theta, reach, rod_yaw = ca.SX.sym("theta", N), ca.SX.sym("reach", N), ca.SX.sym("rod_yaw", N)
         x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * N), ca.SX.sym("d", ND)
-        e = self._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia), reach=reach)
+        e = self._assemble(theta, x, u, d, pay.mass, ca.DM(pay.com), ca.SX(pay.inertia), pose=(reach, rod_yaw))
         zero = ca.DM.zeros(NX + ND)
         out = {
             "theta": theta,
             "reach": reach,
+            "rod_yaw": rod_yaw,
             "u": u,
             "M": e["M"],
             "b": e["b"],
@@ -330,10 +318,21 @@ class RigidBodyModel:
         self._reach_parametric = out
         return out
 
+    def pose(self, angle):
+        """``(reach, rod_yaw)`` of a module at attachment angle ``angle`` (rad, CasADi ``SX``):
+        its centre's distance from ``O`` along the ray (m) and its rod's direction (rad), by the
+        module's mount (:func:`.mount.mount_pose_sx`)."""
+        mod = self.module
+        return mount_pose_sx(angle, self.payload.outline, mod.rod_length, mod.mount)
+
     def reach(self, angle):
-        """Distance (m) from ``O`` of a module centre at attachment angle ``angle`` (rad, CasADi or float):
-        the outermost crossing of its ray with the outline plus the rod length."""
-        return _exit_distance_sx(angle, self.payload.outline) + self.module.rod_length
+        """Distance (m) from ``O`` of a module centre at attachment angle ``angle`` (rad, CasADi ``SX``)."""
+        return self.pose(angle)[0]
+
+    def pose_function(self) -> ca.Function:
+        """``angle → (reach, rod_yaw)`` of one module as one SX function (:func:`.mount.mount_function`)."""
+        mod = self.module
+        return mount_function(self.payload.outline, mod.rod_length, mod.mount)
 
     @staticmethod
     def payload_parameters(payload: Payload) -> np.ndarray:

@@ -14,9 +14,11 @@ needs to control yaw.
 Orientation relative to the payload (``orientation``):
 
 ``"radial"`` (default)
-    Module ``x`` axis along the attachment ray, plus ``yaw_offset``: the module
-    turns with :math:`\\theta_i` (continuous in :math:`\\theta_i`), so two rotors
-    always point away from the payload and two back towards it at ±45° from the ray.
+    Module ``x`` axis along its rod (:mod:`.mount`: square to the edge with the default
+    ``"normal"`` mount, along the attachment ray with the ``"ray"`` mount), plus
+    ``yaw_offset``: the module turns with its rod (continuous in :math:`\\theta_i`), so
+    two rotors always point away from the payload and two back towards it at ±45° from
+    the rod.
 ``"aligned"``
     Module axes parallel to the payload axes, rotated by ``yaw_offset``.  The paper
     does not say how its modules are mounted; without keep-out constraints the two
@@ -24,9 +26,14 @@ Orientation relative to the payload (``orientation``):
     they differ: at a convex corner an aligned X points one rotor straight back at
     the corner, which then needs a rod of at least arm + propeller radius + gap
     (0.2865 m) along the diagonal, while a radial X clears the same corner with the
-    straight-edge rod (see ``rod_length``).  ``"radial"`` is the default because it
-    makes corner layouts (the optimum of the square panel under force/torque
-    disturbances) buildable with the default rod.
+    straight-edge rod (see ``rod_length``).  ``"radial"`` is the default because with
+    it, and the default ``"normal"`` mount, every angle is buildable for one module on
+    a convex outline (:mod:`.mount`).
+
+Mount (``mount``): where the module centre goes for an angle :math:`\\theta_i`
+(:mod:`.mount`).  ``"normal"`` (default): on the payload's outer parallel curve at the
+rod length, the rod square to the edge (or, at a convex corner, from the vertex);
+``"ray"``: the rod along the ray from ``O``, ``rod_length`` beyond the outline.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import ParameterError
+from .mount import MOUNTS
 
 __all__ = ["ThrustModule", "GRAVITY", "ORIENTATIONS"]
 
@@ -89,17 +97,19 @@ class ThrustModule:
         0.0 m: height of the module centre above the payload mid-plane.
     rod_length : float
         0.25 m: length of the rigid rod from the attachment point on the payload
-        outline to the module centre, along the attachment ray (away from ``O``).
-        Derived from the module geometry: a module mounted square to a straight edge
-        (ray along the edge normal) has its two inner rotor axes
+        outline to the module centre (square to the edge with the ``"normal"`` mount,
+        along the attachment ray with ``"ray"``).  Derived from the module geometry: a
+        module mounted square to a straight edge has its two inner rotor axes
         ``arm_length·cos 45°`` = 0.1167 m nearer the edge than its centre, so its rotor
         disks clear the edge by ``rotor_gap`` when the rod is at least
         ``arm_length·cos 45° + propeller radius + rotor_gap`` = 0.1167 + 0.1015 + 0.02
-        = 0.2382 m (:meth:`straight_edge_rod`); rounded up to 0.25 m so that a module a
-        few degrees off the edge normal (the rod is along the ray, so the centre is
-        only ``rod·cos φ`` from the edge) still clears: about ±5° on the presets'
-        0.45 m edges.  The paper's overall system size (about 1.5 m with a 0.45 m
-        panel) is consistent with it.
+        = 0.2382 m (:meth:`straight_edge_rod`); rounded up to 0.25 m (with the ``"ray"``
+        mount a module a few degrees off the edge normal is only ``rod·cos φ`` from the
+        edge and still clears: about ±5° on the presets' 0.45 m edges).  The paper's
+        overall system size (about 1.5 m with a 0.45 m panel) is consistent with it.
+    mount : {"normal", "ray"}
+        ``"normal"``: where the module centre goes for an angle (module docstring,
+        :mod:`.mount`).
     rotor_gap : float
         0.02 m: least plan-view distance kept between a propeller disk (or the hub)
         and the payload outline, and added to the distance between module footprints.
@@ -121,6 +131,7 @@ class ThrustModule:
     mount_height: float = 0.0
     rod_length: float = 0.25
     rotor_gap: float = 0.02
+    mount: str = "normal"
 
     def __post_init__(self) -> None:
         for name, unit in (
@@ -157,6 +168,11 @@ class ThrustModule:
         if self.orientation not in ORIENTATIONS:
             raise ParameterError(
                 f"ThrustModule.orientation must be one of {ORIENTATIONS}, got {self.orientation!r}"
+            )
+        if self.mount not in MOUNTS:
+            raise ParameterError(
+                f"ThrustModule.mount must be one of {MOUNTS}, got {self.mount!r}: normal (rod square to the "
+                "payload's edge) or ray (rod along the ray from the payload's centroid)"
             )
         spin = tuple(int(s) for s in self.spin)
         if len(spin) != 4 or any(s not in (-1, 1) for s in spin) or sum(spin) != 0:

@@ -79,7 +79,7 @@ import casadi as ca
 import numpy as np
 
 from ...errors import CodesignError, ParameterError
-from ...vehicle.rigid_body import NX, RigidBodyModel, exit_distance_function
+from ...vehicle.rigid_body import NX, RigidBodyModel
 from ..margin import SIGMA_FLOOR
 
 __all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
@@ -327,13 +327,14 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     (:func:`_problem_sx` writes ``B`` out, 6 × 4N nonzeros feeding a 12 × 12 × 4N
     product, and was most of the generated C at N = 64).
 
-    ``compact`` (default): the ray–outline distance of each module (a test against every
-    outline edge) is one SX kernel mapped over the modules (a loop
+    ``compact`` (default): the pose of each module (its reach and rod direction, a test
+    against every piece of the mount's curve, :mod:`casadi_codesign.vehicle.mount`) is one
+    SX kernel mapped over the modules (a loop
     in the generated C) and enters the front as an input, instead of being written out
     N times; on many-edged outlines it was most of the front (24-gon at N = 64: 55,103
     SX instructions written out, 16,553 with the kernel) and what made the C slow to
     compile.  The result is then an MX function calling the kernel map and the SX core
-    ``front_wrench_core`` (θ, reach); with ``compact=False``, one SX function of θ.
+    ``front_wrench_core`` (θ, reach, rod_yaw); with ``compact=False``, one SX function of θ.
 
     ``None`` when the model does not have this structure (checked numerically against
     :func:`_problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
@@ -342,9 +343,9 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     model = problem.model
     if compact:
         ex = model.reach_parametric()
-        theta, reach, u = ex["theta"], ex["reach"], ex["u"]
+        theta, reach, rod_yaw, u = ex["theta"], ex["reach"], ex["rod_yaw"], ex["u"]
     else:
-        theta, reach, u, ex = model.symbols["theta"], None, model.symbols["u"], model.expressions
+        theta, reach, rod_yaw, u, ex = model.symbols["theta"], None, None, model.symbols["u"], model.expressions
     M, b = ex["M"], ex["b"]
     n_u = problem.n_inputs
     M1 = M[:, :4]
@@ -363,10 +364,12 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     if reach is None:
         f = ca.Function("front_wrench", [theta], outputs, ["theta"], names)
     else:
-        core = ca.Function("front_wrench_core", [theta, reach], outputs, ["theta", "reach"], names)
+        core = ca.Function(
+            "front_wrench_core", [theta, reach, rod_yaw], outputs, ["theta", "reach", "rod_yaw"], names
+        )
         th = ca.MX.sym("theta", problem.n_modules)
-        r = exit_distance_function(problem.payload.outline).map(problem.n_modules, "serial")(th.T).T
-        f = ca.Function("front_wrench", [th], core(th, r + problem.module.rod_length), ["theta"], names)
+        r, y = model.pose_function().map(problem.n_modules, "serial")(th.T)
+        f = ca.Function("front_wrench", [th], core(th, r.T, y.T), ["theta"], names)
     # The structure is the model's, not assumed: compare with the written-out front.
     ref = _problem_sx(problem)
     rng = np.random.default_rng(0)
