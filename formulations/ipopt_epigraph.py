@@ -12,10 +12,10 @@ for every pair (module centres ``c`` from ``problem.model.geometry``), and keep 
 module disk off the payload with one continuously differentiable constraint per
 (disk, outline edge) pair, squared point-to-segment distance ≥ (radius + gap)²
 (:func:`casadi_codesign.vehicle.keepout.keepout_constraints`; together they are
-equivalent to payload clearance ≥ 0).  IPOPT does not keep general constraints
-feasible along its path, and the keep-out splits each angle's circle into windows,
-so every local search keeps each angle in the window of its start
-(:class:`formulations.start_windows.Windows`).
+equivalent to payload clearance ≥ 0).  They are ordinary constraints of every local
+search: with the normal mount one module's allowed angles are the whole circle on a
+convex outline and one arc on a concave one (the circle less the angles near a
+notch), so no angle is boxed in a keep-out window.
 
 ``ipopt-closed-form-callback`` (reduced epigraph)
     :math:`\max t` s.t. :math:`t\,\sigma_k(\theta) \le \bar u_k(\theta) - u_l` and
@@ -109,8 +109,7 @@ Kinks
 Multi-start and status
     Start 0 is the evenly spaced layout (or ``theta0``); every further start is the
     best of ``screen`` (24) seeded uniform draws carried onto the angles where each
-    module clears the payload and the modules already placed, scored by the margin: a local search stays in the windows of its start, so the
-    starts choose which window combinations are searched.  Every start's IPOPT
+    module clears the payload and the modules already placed, scored by the margin.  Every start's IPOPT
     ``return_status`` is recorded; only ``Solve_Succeeded`` /
     ``Solved_To_Acceptable_Level`` starts count.  When none converges, the best
     buildable point is returned with a ``RuntimeWarning`` and ``Design.status`` naming

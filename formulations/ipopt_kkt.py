@@ -6,9 +6,9 @@ on the scipy pipeline in Python callbacks, its independent cross-check).
 
 Search
     The multi-start search of ``ipopt-kkt-callback`` (:class:`.ipopt_starts.MultiStartSearch`:
-    keep-out windows, smooth cells, moves across kinks, hover repair of infeasible starts)
+    smooth cells, moves across kinks, hover repair of infeasible starts)
     run as ``ipopt-closed-form`` runs it: no free phase (:data:`FREE_PHASES`; each start is
-    solved boxed in its smooth cell and keep-out windows, then moved across kinks), start
+    solved boxed in its smooth cell, then moved across kinks), start
     candidates screened and search margins taken from the graph's residual-checked closed
     form in generated C, and a kink move skipped when the NLP's Lagrangian gradient
     (``nlp_grad``, with the solve's multipliers) certifies the point stays first-order
@@ -53,7 +53,7 @@ from .symbolic_kkt import KKTNLP, facet_solution, kkt_library, make_nlpsol, row_
 __all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "THETA_BLOCKS", "solve"]
 
 #: Free phases of each start ``(second_order, max_iter, IPOPT options)``: none.  Each start is
-#: solved boxed in its smooth cell and keep-out windows and then moved across kinks, as
+#: solved boxed in its smooth cell and then moved across kinks, as
 #: ``ipopt-closed-form`` does.  Measured on panel-a, 16 starts (every start reaching the same
 #: optimum): the Newton free phase with the θθ block omitted (60 iterations, as the callback
 #: version's first free phase) ran to its cap from every start, wandering far from the start

@@ -2,11 +2,13 @@
 
 Per start (:class:`MultiStartSearch`): a free IPOPT solve; unless it lands on a smooth
 KKT point, the same NLP boxed in the result's smooth cell (each module's angle between
-two outline vertices seen from ``O``) and moves into neighbouring cells while they
-improve the margin.  Infeasible starts of the ``ipopt-kkt`` formulations are first repaired to a nearby
-hover-feasible layout.  Every angle stays in the keep-out window of its start
-(:class:`.start_windows.Windows`), and random starts are drawn where the layout is buildable and
-screened by margin (:func:`.start_windows.screened_starts`).  A builder may skip the free phase
+two breakpoints of its mount, :func:`.start_windows.breakpoints`) and moves into
+neighbouring cells while they improve the margin.  Infeasible starts of the ``ipopt-kkt``
+formulations are first repaired to a nearby hover-feasible layout.  The keep-out is
+enforced by the NLP's own constraint rows, not by boxing angles (with the normal mount
+one module's allowed angles are the whole circle on a convex outline, and one arc less
+the angles near a notch on a concave one); random starts are drawn where the layout is
+buildable and screened by margin (:func:`.start_windows.screened_starts`).  A builder may skip the free phase
 (``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
 start's did reuses that start's kink moves (the same deterministic computation), and a
 kink move is skipped when the point stays first-order optimal across the kink (the
@@ -33,7 +35,7 @@ from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
-from .start_windows import SCREEN, Cells, intersect, screened_starts, windows_of
+from .start_windows import SCREEN, Cells, screened_starts
 
 __all__ = ["MultiStartSearch", "solve_starts"]
 
@@ -78,7 +80,7 @@ class MultiStartSearch:
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
         self.cells = Cells(problem)
-        self.windows = windows_of(problem)
+        self.unboxed = np.column_stack([np.full(self.n, -np.inf), np.full(self.n, np.inf)])
 
         self.free_solvers = [self.solver]
         free_cap = getattr(self.builder, "free_max_iter", None)
@@ -214,8 +216,6 @@ class MultiStartSearch:
             )
             self.repair.ng = g_r.shape[0]
         s0 = float(np.min(getattr(self.builder, "sensitivity_engine", self.engine)(th0).slack))
-        # Not boxed in keep-out windows: a repair may have to move modules into other windows (the
-        # local search that follows is boxed in the windows of the repaired start).
         sol = self.repair(
             x0=np.append(th0, s0),
             p=th0,
@@ -232,7 +232,7 @@ class MultiStartSearch:
 
     def local_search(self, th0):
         """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
-        th0 = self.windows.project(np.asarray(th0, dtype=float))
+        th0 = np.asarray(th0, dtype=float)
         self.repaired_starts.append(False)
         self.polish_reused.append(False)
         if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
@@ -245,12 +245,12 @@ class MultiStartSearch:
         best = max(good, key=lambda o: self.margin_at(self.builder.theta_of(o[2]))) if good else outcomes[0]
         return best[0], sum(o[1] for o in outcomes), best[2], sum(o[3] for o in outcomes)
 
-    def _polish_key(self, theta, cb, window) -> tuple:
-        rows = np.column_stack([theta, cb, window])
+    def _polish_key(self, theta, cb) -> tuple:
+        rows = np.column_stack([theta, cb])
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
         return tuple(np.round(rows, 7).ravel().tolist())
 
-    def _kink_moves(self, w_cell, cb, window):
+    def _kink_moves(self, w_cell, cb):
         """Moves of modules on a cell bound into the neighbouring cell while the margin improves.
 
         Returns the improving points found ``[(status, w)]``, the number of moves tried and
@@ -268,9 +268,7 @@ class MultiStartSearch:
                     trial_theta = theta.copy()
                     trial_theta[i] = edge + side * 2 * _AT_BOUND
                     trial_cb = cb.copy()
-                    trial_cb[i] = intersect(np.array([self.cells.bounds(trial_theta[i])]), window[i : i + 1])[0]
-                    if not trial_cb[i, 0] < trial_theta[i] < trial_cb[i, 1]:
-                        continue  # the neighbouring cell is outside this module's keep-out window
+                    trial_cb[i] = self.cells.bounds(trial_theta[i])
                     if self._stays_kkt(w_opt, i, side, trial_theta):
                         self.moves_certified += 1
                         continue  # first-order optimal in the neighbouring cell too: no move
@@ -297,22 +295,21 @@ class MultiStartSearch:
         ``free_solver=None``: no free phase, the boxed phase starts at ``th0`` (the kink
         moves still cross cells where that improves the margin).
         """
-        window = self.windows.boxes(th0)
         if free_solver is None:
             w_free = self.builder.initial(np.asarray(th0, dtype=float))
             if isinstance(w_free, str):
                 return w_free, 0, None, 0
             status, total_iters = "start (no free phase)", 0
         else:
-            status, total_iters, w_free = self.run(th0, window, use=free_solver)
+            status, total_iters, w_free = self.run(th0, self.unboxed, use=free_solver)
         if w_free is None:
             return status, total_iters, None, 0
         theta = self.builder.theta_of(w_free)
         kink_gap = min(abs(t - b) for t in theta for b in self.cells.bounds(t))
         if self.acceptable(status, w_free) and kink_gap > 1e-6:
             return status, total_iters, w_free, 0  # a smooth KKT point: nothing to polish
-        theta = np.clip(self.off_kinks(theta), window[:, 0], window[:, 1])
-        cb = intersect(np.array([self.cells.bounds(t) for t in theta]), window)
+        theta = self.off_kinks(theta)
+        cb = np.array([self.cells.bounds(t) for t in theta])
         st, it, w_cell = self.run(theta, cb, w_free)
         total_iters += it
         # Without a free phase the boxed solve's outcome is the start's (its status when it fails).
@@ -320,16 +317,16 @@ class MultiStartSearch:
         moves = 0
         if self.acceptable(st, w_cell):
             candidates.append((st, w_cell))
-            # The kink moves are a deterministic function of the boxed optimum, its cells and
-            # windows: a start whose boxed phase lands where an earlier one did (every angle
+            # The kink moves are a deterministic function of the boxed optimum and its cells:
+            # a start whose boxed phase lands where an earlier one did (every angle
             # within 1e-7 rad, up to the order of the modules) reuses that start's moves.
-            key = self._polish_key(self.builder.theta_of(w_cell), cb, window)
+            key = self._polish_key(self.builder.theta_of(w_cell), cb)
             known = self._polished.get(key)
             if known is not None:
                 self.polish_reused[-1] = True
                 candidates.extend(known)
             else:
-                found, moves, it = self._kink_moves(w_cell, cb, window)
+                found, moves, it = self._kink_moves(w_cell, cb)
                 total_iters += it
                 self._polished[key] = found
                 candidates.extend(found)
@@ -353,7 +350,7 @@ class MultiStartSearch:
         rng = np.random.default_rng(seed)
         # A builder may score candidates with its own (faster) margin; default the scipy path.
         score_many = getattr(self.builder, "screen_scores", None)
-        start_points = screened_starts(self.problem, self.windows, starts, rng, first, screen, None, score_many)
+        start_points = screened_starts(self.problem, starts, rng, first, screen, None, score_many)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points

@@ -20,7 +20,7 @@ Constraints
     the payload clearance of every (disk, outline edge) pair
     (:func:`.ipopt_nlp.spacing_constraints`,
     :func:`casadi_codesign.vehicle.keepout.keepout_constraints`); the multi-start driver
-    boxes each angle in its keep-out window and screens random starts by margin among
+    screens random starts by margin among
     buildable candidates, as for the callback formulations.  ``"sqrt"`` is the default: half
     the rows, and IPOPT's per-iteration work dominates (panel-a, 16 starts: 340 IPOPT
     iterations in 0.30 s against 534 in 0.73 s for ``"squared"``, same optimum).
@@ -47,7 +47,7 @@ Derivatives
 
 Multi-start
     As the callback formulations (:mod:`.ipopt_starts`), with two differences: no free
-    phase (each start is solved boxed in its smooth cell and keep-out windows, then moved
+    phase (each start is solved boxed in its smooth cell, then moved
     across kinks; a free L-BFGS solve cycles at panel-a's corner optimum until ``max_iter``),
     and the search stops once :data:`AGREE` converged starts reached the best margin
     (``agree=None`` runs every start; the status names a stop).  Candidates are screened
@@ -101,8 +101,8 @@ __all__ = [
 ]
 
 #: Default of ``agree`` (:func:`solve`): the search stops once this many converged starts reached
-#: the best margin.  Starts come best-screened first and every one is boxed in its keep-out
-#: windows, so on the presets the first starts already hold the optimum (panel-a, 16 starts:
+#: the best margin.  Starts come best-screened first, so on the presets the first starts
+#: already hold the optimum (panel-a, 16 starts:
 #: 4 run, 41 IPOPT iterations against 202 for all 16, same optimum; panel-c: 5 run).
 AGREE = 4
 
@@ -216,7 +216,7 @@ class _SymbolicBuilder:
     has_dual_bound = False
     free_phases: tuple = ()
     #: No free phase (:class:`.ipopt_starts.MultiStartSearch`): each start is solved boxed in
-    #: its smooth cell and keep-out window, then moved across kinks while that improves the
+    #: its smooth cell, then moved across kinks while that improves the
     #: margin.  Panel-a's optimum sits on the outline's corners, where a free L-BFGS solve
     #: cycles until ``max_iter`` (16 starts: 1,600 iterations with a 60-iteration cap,
     #: 330 without a free phase, both before the kink-move certificate; same optimum on

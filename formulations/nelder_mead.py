@@ -30,9 +30,9 @@ the outline onto itself and leave the cost unchanged
 returned layout is canonical (sorted, wrapped to :math:`[0, 2\pi)`).
 
 Starts: start 0 is the evenly spaced layout (or ``theta0``).  The others are screened
-(``screen`` > 1, the default): ``(starts - 1) * screen`` seeded random layouts drawn
-uniformly on the one-module keep-out windows with zero keep-out penalty
-(:func:`.starts.buildable_candidates`) are scored by margin in one
+(``screen`` > 1, the default): ``(starts - 1) * screen`` seeded uniform draws carried
+onto buildable angles (:func:`.start_windows.buildable_draws`), those with zero
+keep-out penalty scored by margin in one
 :meth:`.Problem.cost_batch` call (2 threads on the generated backends), and the best
 ones that are buildable and more than ``2 * merge_radius`` apart up to symmetry and
 permutation become the starts (:func:`.starts.screened_starts`); too few: plain
@@ -67,14 +67,8 @@ from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.search_status import budget_status
 from casadi_codesign.threads import single_threaded_blas
 
-from .starts import (
-    LayoutSymmetry,
-    PlanGeometry,
-    buildable_candidates,
-    draw_starts,
-    screened_starts,
-    window_sampler,
-)
+from .start_windows import buildable_draws
+from .starts import LayoutSymmetry, PlanGeometry, draw_starts, screened_starts
 
 __all__ = ["solve"]
 
@@ -318,7 +312,8 @@ def _search(
     symmetry = LayoutSymmetry() if custom else LayoutSymmetry.detect(problem, backend, geometry)
     screened = screen > 1 and not custom
     if screened:
-        cands = buildable_candidates(problem, (starts - 1) * screen, rng, window_sampler(problem, geometry), geometry)
+        cands = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, n)))
+        cands = cands[np.all(np.isfinite(cands), axis=1)]
         start_points = screened_starts(
             problem,
             starts,

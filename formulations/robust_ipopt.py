@@ -18,7 +18,7 @@ rescheduled gain — the scenario's own nominal pipeline (implicit derivatives o
 CARE and Lyapunov equations); fixed gain — the nominal gain's CARE derivatives and the
 scenario's steady-state and Lyapunov equations
 (:class:`~casadi_codesign.cost.robust.FixedGainSensitivityEngine`, checked against
-finite differences in the tests).  The multi-start search, keep-out windows, smooth-cell
+finite differences in the tests).  The multi-start search, smooth-cell
 solves and moves across kinks are :mod:`formulations.ipopt_starts`' with the least
 scenario margin as the score.  The scenario set is grown by the exchange of
 :func:`formulations.robust.solve_robust`.

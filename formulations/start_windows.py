@@ -1,16 +1,13 @@
-"""Where the IPOPT local searches start and how far they may go.
+"""Where the multi-start local searches start, and the smooth cells of the IPOPT searches.
 
 :class:`Cells` are the smooth cells of the margin (each module's angle between two
-breakpoints of its mount, :func:`breakpoints`); :class:`Windows` the keep-out windows (the angles
-where a module clears the payload), which bound every local search and carry random
+breakpoints of its mount, :func:`breakpoints`); :func:`buildable_draws` carries random
 draws onto buildable angles; :func:`screened_starts` picks the starts of
 :class:`.ipopt_starts.MultiStartSearch`: start 0 as given, each further one the best of
 ``screen`` buildable candidates by margin.
 """
 
 from __future__ import annotations
-
-import json
 
 import numpy as np
 
@@ -20,7 +17,7 @@ from casadi_codesign.vehicle.mount import mount_breakpoints
 
 from .starts import draw_starts, spread_layouts
 
-__all__ = ["SCREEN", "Cells", "Windows", "breakpoints", "intersect", "screened_starts", "windows_of"]
+__all__ = ["SCREEN", "Cells", "breakpoints", "buildable_draws", "screened_starts"]
 
 
 def breakpoints(problem: Problem) -> np.ndarray:
@@ -52,116 +49,40 @@ class Cells:
         return base + ext[k - 1], base + ext[k]
 
 
-class Windows:
-    """Angle windows where one module clears the payload, sampled every ``2π / samples``.
+def buildable_draws(problem: Problem, thetas: np.ndarray, samples: int = 3600) -> np.ndarray:
+    """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
 
-    The payload clearance of a layout is the least of its modules', and a module's
-    depends on its own angle only, so the keep-out splits each θ_i's circle into
-    windows.  IPOPT does not keep general constraints feasible along its path, and
-    between windows it would jump to whichever it lands in (or report the problem
-    infeasible); so every local search keeps each θ_i boxed in the window its start
-    lies in (a start outside every window is moved to the nearest sampled angle in
-    one).  The box ends at the first *infeasible* sample on each side, so the exact
-    smooth keep-out constraints, not the sampling, decide where the window ends.
+    Module by module, the angles of a ``samples``-point grid where that module clears
+    the payload (:meth:`.Problem.single_module_clearance`: every angle on a convex outline
+    with the normal mount) and whose centre is ``problem.clearance`` from the centres
+    already placed are laid end to end, and the module's draw picks the one at the same
+    fraction of ``2π``; so a uniform draw becomes a uniform choice over where each module
+    can go, never an excluded arc.  Rows where some module has nowhere left to go are NaN.
+    The draws are on the grid: layouts are checked exactly afterwards.
     """
-
-    def __init__(self, problem: Problem, samples: int = 3600):
-        self.step = 2 * np.pi / samples
-        phi = np.arange(samples) * self.step
-        self.centres, clear = problem.single_module_clearance(phi)
-        self.ok = clear >= 0
-        self._apart, self._apart_for = None, None
-        self.samples = samples
-
-    def _index(self, angle: float) -> int:
-        return int(np.round(np.mod(angle, 2 * np.pi) / self.step)) % self.samples
-
-    def project(self, theta: np.ndarray) -> np.ndarray:
-        """Each angle, or the nearest sampled angle inside a window when its sample is outside."""
-        th = np.array(theta, dtype=float)
-        if self.ok.all() or not self.ok.any():
-            return th
-        for i, a in enumerate(th):
-            k = self._index(a)
-            if self.ok[k]:
-                continue
-            for d in range(1, self.samples):
-                for off in (d, -d):
-                    if self.ok[(k + off) % self.samples]:
-                        th[i] = a - (np.mod(a, 2 * np.pi) - k * self.step) + off * self.step
-                        break
-                else:
-                    continue
-                break
-        return th
-
-    def draw(self, thetas: np.ndarray, clearance: float = 0.0) -> np.ndarray:
-        """Uniform draws (rad, K × N) carried onto sampled angles where each layout is buildable.
-
-        Module by module, the sampled angles where that module clears the payload and
-        its centre is ``clearance`` (m) from the centres already placed are laid end to
-        end, and the module's draw picks the one at the same fraction of ``2π``; so a
-        uniform draw becomes a uniform choice over where each module can go, never an
-        excluded arc (unlike :meth:`project`, which moves an outside angle to the nearest
-        window end).  Rows where some module has nowhere left to go are NaN.
-        """
-        frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
-        k, n = frac.shape
-        feasible = np.flatnonzero(self.ok)
-        out = np.full((k, n), np.nan)
-        if feasible.size == 0:
-            return out
-        if clearance > 0 and self._apart_for != clearance:
-            # Which feasible samples are ``clearance`` apart: once per clearance (feasible² booleans).
-            c = self.centres[feasible]
-            d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
-            self._apart, self._apart_for = d2 >= clearance**2, clearance
-        allowed = np.ones((k, feasible.size), dtype=bool)
-        for i in range(n):
-            count = allowed.sum(axis=1)
-            pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
-            # Column of the (pick + 1)-th allowed sample of each row.
-            j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
-            out[:, i] = np.where(count > 0, feasible[j] * self.step, np.nan)
-            if clearance > 0:
-                allowed &= self._apart[j]
+    step = 2 * np.pi / samples
+    centres, clear = problem.single_module_clearance(np.arange(samples) * step)
+    clearance = problem.clearance if problem.n_modules > 1 else 0.0
+    frac = np.mod(np.atleast_2d(np.asarray(thetas, dtype=float)), 2 * np.pi) / (2 * np.pi)
+    k, n = frac.shape
+    feasible = np.flatnonzero(clear >= 0)
+    out = np.full((k, n), np.nan)
+    if feasible.size == 0:
         return out
-
-    def boxes(self, theta: np.ndarray) -> np.ndarray:
-        """``[lo, hi]`` per angle (same 2π branch): the window around it, ends at infeasible samples."""
-        out = np.column_stack([np.full(len(theta), -np.inf), np.full(len(theta), np.inf)])
-        if self.ok.all() or not self.ok.any():
-            return out
-        for i, a in enumerate(theta):
-            k = self._index(a)
-            base = a - (np.mod(a, 2 * np.pi) - k * self.step)  # the sample's angle on a's branch
-            lo = 1
-            while self.ok[(k - lo) % self.samples]:
-                lo += 1
-            hi = 1
-            while self.ok[(k + hi) % self.samples]:
-                hi += 1
-            out[i] = base - lo * self.step, base + hi * self.step
-        return out
-
-
-#: Keep-out windows of recent problems, by :meth:`Problem.describe` (sampling them is a
-#: pipeline-free but not negligible pass over 3600 angles; repeated solves reuse it).
-_WINDOWS: dict[str, Windows] = {}
-
-
-def windows_of(problem: Problem) -> Windows:
-    key = json.dumps(problem.describe(), sort_keys=True, default=str)
-    if key not in _WINDOWS:
-        if len(_WINDOWS) >= 8:
-            _WINDOWS.pop(next(iter(_WINDOWS)))
-        _WINDOWS[key] = Windows(problem)
-    return _WINDOWS[key]
-
-
-def intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise intersection of interval arrays (n, 2)."""
-    return np.column_stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])])
+    if clearance > 0:
+        c = centres[feasible]
+        d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
+        apart = d2 >= clearance**2  # which feasible samples are clearance apart
+    allowed = np.ones((k, feasible.size), dtype=bool)
+    for i in range(n):
+        count = allowed.sum(axis=1)
+        pick = np.minimum((frac[:, i] * count).astype(int), np.maximum(count - 1, 0))
+        # Column of the (pick + 1)-th allowed sample of each row.
+        j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
+        out[:, i] = np.where(count > 0, feasible[j] * step, np.nan)
+        if clearance > 0:
+            allowed &= apart[j]
+    return out
 
 
 def _safe(score, theta) -> float:
@@ -177,7 +98,6 @@ SCREEN = 24
 
 def screened_starts(
     problem: Problem,
-    windows: Windows,
     starts: int,
     rng: np.random.Generator,
     first: np.ndarray,
@@ -187,10 +107,9 @@ def screened_starts(
 ) -> list[np.ndarray]:
     """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
 
-    A local search stays in the keep-out windows of its start, so where the starts
-    fall decides which window combinations are searched.  Candidates are the seeded
-    uniform draws of :mod:`formulations.starts` carried into the windows
-    (:meth:`Windows.draw`: uniform over the angles where a module clears the payload);
+    Candidates are the seeded
+    uniform draws of :mod:`formulations.starts` carried onto buildable angles
+    (:func:`buildable_draws`: uniform over the angles where a module clears the payload);
     those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
     when given, else ``score(theta)``, default the closed-form margin on the scipy path)
     and the best buildable ones not
@@ -210,7 +129,7 @@ def screened_starts(
         def score(th):
             return problem.cost(th)[0]
 
-    placed = windows.draw(candidates, problem.clearance if problem.n_modules > 1 else 0.0)
+    placed = buildable_draws(problem, candidates)
     placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
     scored = []
     if len(placed):

@@ -24,11 +24,9 @@ from casadi_codesign.vehicle.mount import mount_pose_sx, mount_poses
 __all__ = [
     "LayoutSymmetry",
     "PlanGeometry",
-    "buildable_candidates",
     "draw_starts",
     "screened_starts",
     "spread_layouts",
-    "window_sampler",
 ]
 
 
@@ -353,64 +351,6 @@ class LayoutSymmetry:
         return np.abs(d).max(axis=-1)
 
 
-def window_sampler(problem: Problem, geometry: PlanGeometry | None = None, samples: int = 3600):
-    """A function mapping uniform angles on the circle to uniform angles on the one-module keep-out windows.
-
-    A module clears the payload on a union of angle windows (its clearance depends on
-    its own angle only; :meth:`PlanGeometry.module_clearance` sampled every ``2π /
-    samples``).  The returned function maps angles (rad, any shape) by the
-    distribution function of the windows' union: the fraction ``u / 2π`` of the
-    circle goes to the same fraction of the windows' total length (resolved to the
-    sampling step, so an angle within one step of a window end may still be outside:
-    layouts are checked exactly afterwards).  Applied to uniform draws it gives uniform
-    draws on the windows.  Without any window (or without a keep-out) it changes
-    nothing.
-    """
-    geometry = geometry or PlanGeometry(problem)
-    step = 2 * np.pi / samples
-    grid = np.arange(samples) * step
-    ok = geometry.module_clearance(grid) >= 0
-    if ok.all() or not ok.any():
-        return lambda theta: np.asarray(theta, dtype=float)
-    inside = grid[ok]
-
-    def sample(theta):
-        p = np.mod(np.asarray(theta, dtype=float), 2 * np.pi) / (2 * np.pi) * inside.size
-        k = np.minimum(p.astype(int), inside.size - 1)
-        return inside[k] + (p - k - 0.5) * step
-
-    return sample
-
-
-def buildable_candidates(
-    problem: Problem,
-    count: int,
-    rng: np.random.Generator,
-    sampler=None,
-    geometry: PlanGeometry | None = None,
-    batch: int = 4096,
-    max_draws: int = 65536,
-) -> np.ndarray:
-    """Up to ``count`` seeded random layouts (canonical, rad) whose keep-out penalty vanishes.
-
-    Layouts are drawn ``batch`` at a time, uniform on the circle and mapped by
-    ``sampler`` (e.g. :func:`window_sampler`), and kept when their
-    :meth:`PlanGeometry.penalty` is zero within the 10 nm tolerance of the exact check;
-    at most ``max_draws`` are drawn, so fewer may come back.  Shape (k, N), k <= count.
-    """
-    geometry = geometry or PlanGeometry(problem)
-    kept, drawn = [], 0
-    while sum(len(k) for k in kept) < count and drawn < max_draws:
-        m = min(batch, max_draws - drawn)
-        th = rng.uniform(0.0, 2 * np.pi, (m, problem.n_modules))
-        drawn += m
-        th = np.sort(np.mod(sampler(th) if sampler is not None else th, 2 * np.pi), axis=1)
-        th = th[geometry.spacing_ok(th, -BUILDABLE_TOL)]  # cheap first: centres only
-        kept.append(th[geometry.penalty(th, -BUILDABLE_TOL) <= 0.0])
-    out = np.concatenate(kept) if kept else np.empty((0, problem.n_modules))
-    return out[:count]
-
-
 def screened_starts(
     problem: Problem,
     starts: int,
@@ -429,7 +369,7 @@ def screened_starts(
     Candidates are the seeded uniform draws of :func:`draw_starts` (``1 + (starts - 1)
     * screen`` of them, the first being ``first``), moved by ``project`` (e.g. into
     keep-out windows) and made canonical, or the rows of ``candidates`` when given
-    (e.g. :func:`buildable_candidates`).  Those whose keep-out penalty
+    (e.g. :func:`.start_windows.buildable_draws`).  Those whose keep-out penalty
     (:class:`PlanGeometry`, 10 nm tolerance) vanishes are scored by margin in one
     :meth:`.Problem.cost_batch` call on ``backend`` with ``threads`` (e.g. ``"c"``: the
     mapped generated cost; margins that tie to rounding, such as mirror images, may then

@@ -26,7 +26,6 @@ import time
 import numpy as np
 
 from casadi_codesign import Problem, ThrustModule, formulations, load_payload
-from casadi_codesign.study.layouts import random_buildable_layouts
 
 #: Relative shortfall within which the default search "reached" the best known margin.
 REACHED_RTOL = 1e-6
@@ -47,23 +46,40 @@ def active_constraints(problem: Problem, theta) -> str:
 
 
 def best_random(problem: Problem, count: int, seed: int = 0) -> tuple[float, np.ndarray | None]:
-    """Best margin of ``count`` random buildable layouts (seeded), scored in one ``cost_batch`` call."""
-    layouts, _ = random_buildable_layouts(problem, count, np.random.default_rng(seed))
+    """Best margin of ``count`` seeded random buildable layouts, scored in one ``cost_batch`` call.
+
+    Uniform draws carried onto buildable angles (:func:`~casadi_codesign.formulations.start_windows.buildable_draws`),
+    kept when their keep-out penalty vanishes; the best one that is buildable by the exact
+    check is returned.
+    """
+    from casadi_codesign.formulations.start_windows import buildable_draws
+    from casadi_codesign.formulations.starts import PlanGeometry
+    from casadi_codesign.vehicle.keepout import BUILDABLE_TOL
+
+    rng = np.random.default_rng(seed)
+    layouts = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, (count, problem.n_modules)))
+    layouts = layouts[np.all(np.isfinite(layouts), axis=1)]
+    layouts = layouts[PlanGeometry(problem).penalty(layouts, -BUILDABLE_TOL) <= 0.0]
     if len(layouts) == 0:
         return float("nan"), None
-    batch = problem.cost_batch(layouts, backend="python" if problem.n_modules > 8 else "c")
-    k = int(np.nanargmax(batch.margins))
-    return float(batch.margins[k]), layouts[k]
+    batch = problem.cost_batch(layouts, backend="c" if problem.n_modules <= 8 else "python")
+    for k in np.argsort(-np.where(np.isfinite(batch.margins), batch.margins, -np.inf)):
+        if np.isfinite(batch.margins[k]) and problem.buildable(layouts[k]):
+            return float(batch.margins[k]), layouts[k]
+    return float("nan"), None
 
 
-def optimum_row(problem: Problem, random_layouts: int = 4096, starts: int = 8, seed: int = 0) -> dict:
+def optimum_row(
+    problem: Problem, random_layouts: int = 4096, starts: int = 8, seed: int = 0, nelder_mead: bool = True
+) -> dict:
     """The default search, Nelder–Mead and the random baseline on ``problem`` (module docstring)."""
     t0 = time.perf_counter()
     default = formulations.solve(problem, formulations.DEFAULT, starts=starts, seed=seed)
     t_default = time.perf_counter() - t0
-    nm = formulations.solve(problem, "nelder-mead", starts=starts, seed=seed)
-    rand, _ = best_random(problem, random_layouts, seed)
-    best_other = max(v for v in (nm.margin if nm.ok else -np.inf, rand) if np.isfinite(v))
+    nm = formulations.solve(problem, "nelder-mead", starts=starts, seed=seed) if nelder_mead else None
+    rand, _ = best_random(problem, random_layouts, seed) if random_layouts else (float("nan"), None)
+    others = [nm.margin if nm is not None and nm.ok else -np.inf, rand]
+    best_other = max([v for v in others if np.isfinite(v)], default=default.margin)
     ev = problem.evaluate(default.theta)
     return {
         "margin": default.margin,
@@ -71,8 +87,8 @@ def optimum_row(problem: Problem, random_layouts: int = 4096, starts: int = 8, s
         "theta_deg": np.degrees(np.mod(default.theta, 2 * np.pi)).tolist(),
         "payload_clearance": ev.payload_clearance,
         "active": active_constraints(problem, default.theta),
-        "nelder_mead": nm.margin,
-        "nelder_mead_status": nm.status,
+        "nelder_mead": nm.margin if nm is not None else float("nan"),
+        "nelder_mead_status": nm.status if nm is not None else "not run",
         "random_best": rand,
         "random_layouts": random_layouts,
         "gap": (best_other - default.margin) / abs(best_other),
@@ -86,6 +102,12 @@ def main(argv=None) -> int:
     ap.add_argument("--disturbances", default="physical,unit")
     ap.add_argument("--mounts", default="normal,ray")
     ap.add_argument("--random", type=int, default=4096, help="random buildable layouts of the baseline (default 4096)")
+    ap.add_argument(
+        "--nm-max-modules",
+        type=int,
+        default=16,
+        help="run Nelder-Mead only up to this many modules (default 16: the 64-module platform is left out)",
+    )
     ap.add_argument("--json", default=None, help="also write every row to this JSON file")
     args = ap.parse_args(argv)
     rows = []
@@ -99,9 +121,15 @@ def main(argv=None) -> int:
         for disturbance in args.disturbances.split(","):
             for mount in args.mounts.split(","):
                 problem = Problem(payload, n or 4, module=ThrustModule(mount=mount), disturbance=disturbance)
-                row = {"preset": name, "disturbance": disturbance, "mount": mount, **optimum_row(problem, args.random)}
+                nm = problem.n_modules <= args.nm_max_modules
+                row = {
+                    "preset": name,
+                    "disturbance": disturbance,
+                    "mount": mount,
+                    **optimum_row(problem, args.random, nelder_mead=nm),
+                }
                 rows.append(row)
-                angles = ", ".join(f"{a:.2f}" for a in sorted(row["theta_deg"]))
+                angles = ", ".join(f"{a:.2f}" for a in sorted(np.mod(np.round(row["theta_deg"], 2), 360.0)))
                 print(
                     f"| {name} | {disturbance} | {mount} | {row['margin']:.6f} | {angles} | "
                     f"{1000 * row['payload_clearance']:.1f} | {row['active']} | {row['nelder_mead']:.6f} | "

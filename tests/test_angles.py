@@ -81,3 +81,80 @@ def test_a_rounded_full_turn_is_accepted_but_not_more():
     with pytest.raises(ParameterError, match="look like degrees"):
         check_radians([6.3])
     np.testing.assert_allclose(parse_angle_list("360, -90", "--theta-deg", degrees=True), [2 * math.pi, -math.pi / 2])
+
+
+def test_printed_angles_retype_to_the_same_buildable_layout(tmp_path, capsys):
+    """The degrees and radians optimize prints, given back, give the same buildable layout and margin."""
+    import re
+
+    from casadi_codesign.cli.main import main
+
+    args = ["--payload", "panel-c", "--disturbance", "unit", "--no-plot"]
+    assert (
+        main(["optimize", *args, "--formulation", "nelder-mead", "--starts", "2", "--json", str(tmp_path / "o.json")])
+        == 0
+    )
+    text = capsys.readouterr().out
+    deg = re.search(r"angles \[deg\]\s+(\S+)", text).group(1)
+    rad = re.search(r"angles \[rad\]\s+(\S+)", text).group(1)
+    margin = float(re.search(r"margin\s+([0-9.]+) \(closed form\)", text).group(1))
+    recorded = json.loads((tmp_path / "o.json").read_text())["margin_closed_form"]
+    for option, value in (("--theta-deg", deg), ("--theta", rad)):
+        out = tmp_path / f"e{option}.json"
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--payload",
+                    "panel-c",
+                    "--disturbance",
+                    "unit",
+                    option,
+                    value,
+                    "--json",
+                    str(out),
+                ]
+            )
+            == 0
+        )
+        capsys.readouterr()
+        data = json.loads(out.read_text())
+        assert data["buildable"] is True
+        assert abs(data["margin_closed_form"] - recorded) <= 1e-6 * abs(recorded)
+    assert abs(margin - recorded) <= 5e-7
+
+
+def test_angles_on_a_keepout_boundary_get_the_digits_they_need():
+    """A layout whose rotor touches the keep-out: two decimals would retype unbuildable, so more are printed."""
+    from casadi_codesign import Problem, ThrustModule, load_payload
+    from casadi_codesign.angles import parse_angle_list, retypable_angles
+    from casadi_codesign.cli.common import layout_angle_texts
+
+    payload, n = load_payload("panel-c")
+    problem = Problem(payload, n, module=ThrustModule(mount="ray"))
+    # Module 0 moved from a clear angle towards the payload until its clearance is (nearly) zero.
+    import scipy.optimize
+
+    base = np.radians([90.0, 225.0, 325.0])  # modules 1 and 2 well inside their keep-out windows
+
+    def clearance(a):
+        th = base.copy()
+        th[0] = a
+        return problem.clearance_report(th).payload_clearance - 1e-9
+
+    lo, hi = np.radians(90.0), np.radians(100.0)
+    assert clearance(lo) > 0 > clearance(hi)
+    theta = base.copy()
+    theta[0] = scipy.optimize.brentq(clearance, lo, hi, xtol=1e-15)
+    assert problem.buildable(theta)
+    two = parse_angle_list(",".join(f"{a:.2f}" for a in np.degrees(theta)), "t", degrees=True)
+    ev = problem.evaluate(theta)
+    deg, rad = layout_angle_texts(ev)
+    assert len(deg.split(",")[0].split(".")[1]) > 2 or problem.buildable(two)
+    for text, degrees in ((deg, True), (rad, False)):
+        again = parse_angle_list(text, "t", degrees=degrees)
+        assert problem.buildable(again)
+        assert abs(problem.cost(again, "python")[0] - ev.margin_closed_form) <= 1e-7 * ev.margin_closed_form
+    # The function itself, on a rule that needs exactly 5 decimals.
+    d, _ = retypable_angles([0.123456789], lambda th: abs(np.degrees(th[0]) - np.degrees(0.123456789)) < 1e-5)
+    assert d == f"{np.degrees(0.123456789):.5f}"

@@ -12,7 +12,7 @@ from casadi_codesign.formulations import ipopt_symbolic
 from casadi_codesign.formulations.closed_form_adjoint import ADJOINT_FROM, keepout_rows
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
 from casadi_codesign.formulations.ipopt_nlp import spacing_constraints
-from casadi_codesign.formulations.start_windows import screened_starts, windows_of
+from casadi_codesign.formulations.start_windows import screened_starts
 from casadi_codesign.formulations.symbolic_nlp import SymbolicNLP, resolve_jacobian
 from casadi_codesign.scaling_study import random_buildable_layouts, scaling_payload
 
@@ -133,7 +133,6 @@ def test_starts_are_buildable_when_modules_nearly_fill_the_curve():
     problem = _problem("platform64")
     starts = screened_starts(
         problem,
-        windows_of(problem),
         3,
         np.random.default_rng(0),
         problem.evenly_spaced(),

@@ -86,8 +86,8 @@ def test_spacing_constraint_binds_and_is_respected():
     # Square panel, 4 modules on 0.4 m rods (so the payload keep-out does not bind), unit model: the
     # unconstrained optimum (edge midpoints) has neighbours 0.884 m apart; ask for 0.95 m.  (Under the
     # force/torque model the optimum is the corners, already the most spread-out layout.)
-    # The ray mount, whose unit-model optimum is the edge midpoints (with the normal mount it is the
-    # corners, already the most spread-out layout, so no larger clearance can bind).
+    # On the ray mount, as measured when this case was chosen (with the normal mount and 0.4 m rods a
+    # single start from the evenly spaced layout ends at the corners, where no larger clearance binds).
     payload, _ = load_payload("panel-a")
     module = ThrustModule(rod_length=0.4, mount="ray")
     problem = Problem(payload, 4, module=module, clearance=0.95, disturbance="unit")

@@ -89,11 +89,12 @@ def test_symmetries_found_leave_the_scipy_cost_unchanged(panel_problems):
 
 
 def test_screened_starts_are_buildable_distinct_and_best_first(panel_problems):
-    from casadi_codesign.formulations.starts import LayoutSymmetry, buildable_candidates, screened_starts
+    from casadi_codesign.formulations.start_windows import buildable_draws
+    from casadi_codesign.formulations.starts import LayoutSymmetry, screened_starts
 
     prob = panel_problems["panel-c"]
     rng = np.random.default_rng(1)
-    cands = buildable_candidates(prob, 40, rng)
+    cands = buildable_draws(prob, rng.uniform(0.0, 2 * np.pi, (40, prob.n_modules)))
     starts = screened_starts(prob, 6, rng, prob.evenly_spaced(), 8, backend="casadi", candidates=cands)
     assert len(starts) == 6 and np.array_equal(starts[0], canonical_theta(prob.evenly_spaced()))
     margins = [prob.evaluate(th, backend="python").margin for th in starts[1:]]
