@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _polygons import random_polygon
 from test_vehicle_mount import random_convex
 
 from casadi_codesign import Problem, formulations, load_payload
+
+from _polygons import random_polygon
 
 _spec = importlib.util.spec_from_file_location(
     "preset_optima", Path(__file__).resolve().parents[1] / "scripts" / "preset_optima.py"
