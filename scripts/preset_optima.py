@@ -20,6 +20,7 @@ It is also the reference of the search guarantee tested in
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
@@ -69,6 +70,50 @@ def best_random(problem: Problem, count: int, seed: int = 0) -> tuple[float, np.
     return float("nan"), None
 
 
+def _shape_measures(problem: Problem, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Area of the attachment-point polygon (m², points in angle order) and the spread of the
+    module centres' distances to the assembly's centre of mass (std / mean) of each layout."""
+    areas, spreads = [], []
+    for th in np.atleast_2d(thetas):
+        th = np.sort(np.mod(th, 2 * np.pi))
+        feet = problem.mount_poses(th).feet
+        x, y = feet[:, 0], feet[:, 1]
+        areas.append(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+        centres, _, com = (v.full() for v in problem.model.geometry(th)[:3])
+        d = np.linalg.norm(centres[:2].T - com[:2].T, axis=1)
+        spreads.append(d.std() / d.mean())
+    return np.array(areas), np.array(spreads)
+
+
+def qualitative_row(problem: Problem, theta, layouts: int = 4096, seed: int = 0) -> dict:
+    """The paper's qualitative statements at an optimum, against random buildable layouts.
+
+    ``area_percentile``: share of random buildable layouts whose attachment polygon is
+    smaller than the optimum's ("the area ... tends to be maximized"); ``spread_percentile``:
+    share whose centre-of-mass distances are more spread ("distances ... tend to be
+    equalized"); ``mirror_gap_deg``: how far (deg) the layout is from its mirror image
+    ``θ → π − θ`` up to permutation (panel B's notch axis; 0 for a mirror-symmetric layout).
+    """
+    from casadi_codesign.formulations.start_windows import buildable_draws
+
+    rng = np.random.default_rng(seed)
+    draws = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules)))
+    draws = np.array([th for th in draws if np.all(np.isfinite(th)) and problem.buildable(th)])
+    area, spread = (v[0] for v in _shape_measures(problem, theta))
+    areas, spreads = _shape_measures(problem, draws)
+    th = np.sort(np.mod(theta, 2 * np.pi))
+    mirror = np.sort(np.mod(np.pi - th, 2 * np.pi))
+    gap = min(np.abs(np.angle(np.exp(1j * (np.roll(mirror, k) - th)))).max() for k in range(th.size))
+    return {
+        "area": area,
+        "area_percentile": float((areas < area).mean()),
+        "com_distance_spread": spread,
+        "spread_percentile": float((spreads > spread).mean()),
+        "mirror_gap_deg": float(np.degrees(gap)),
+        "random_layouts": int(len(draws)),
+    }
+
+
 def optimum_row(
     problem: Problem, random_layouts: int = 4096, starts: int = 8, seed: int = 0, nelder_mead: bool = True
 ) -> dict:
@@ -109,7 +154,15 @@ def main(argv=None) -> int:
         help="run Nelder-Mead only up to this many modules (default 16: the 64-module platform is left out)",
     )
     ap.add_argument("--json", default=None, help="also write every row to this JSON file")
+    ap.add_argument(
+        "--qualitative",
+        default=None,
+        metavar="ROWS.json",
+        help="instead: the paper's qualitative statements at the optima of a --json file",
+    )
     args = ap.parse_args(argv)
+    if args.qualitative:
+        return _qualitative_table(args.qualitative)
     rows = []
     print(
         "| preset | reading | mount | margin | θ* (deg) | payload clearance (mm) | active | Nelder–Mead 8 | "
@@ -146,6 +199,25 @@ def main(argv=None) -> int:
         f"({'reached' if worst <= REACHED_RTOL else 'NOT reached'} within {REACHED_RTOL:g})"
     )
     return 0 if worst <= REACHED_RTOL else 1
+
+
+def _qualitative_table(path: str) -> int:
+    rows = json.loads(open(path).read())
+    print(
+        "| preset | reading | mount | attachment area (m²) | share of random layouts with smaller area | "
+        "CoM-distance spread | share more spread | mirror gap (deg) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        payload, n = load_payload(r["preset"])
+        problem = Problem(payload, n or 4, module=ThrustModule(mount=r["mount"]), disturbance=r["disturbance"])
+        q = qualitative_row(problem, np.radians(r["theta_deg"]), layouts=1024)
+        print(
+            f"| {r['preset']} | {r['disturbance']} | {r['mount']} | {q['area']:.4f} | {q['area_percentile']:.3f} | "
+            f"{q['com_distance_spread']:.4f} | {q['spread_percentile']:.3f} | {q['mirror_gap_deg']:.2f} |",
+            flush=True,
+        )
+    return 0
 
 
 if __name__ == "__main__":

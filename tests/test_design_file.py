@@ -154,3 +154,42 @@ def test_design_of_a_python_polygon_payload_round_trips(tmp_path):
     assert loaded.check_margin(again.margin_closed_form) is None
     assert rel_close(again.h2_cost, ev.h2_cost, 1e-12)
     assert "differs" in loaded.check_margin(again.margin_closed_form * (1 + 1e-6))
+
+
+def test_mount_is_recorded_and_files_without_it_are_the_ray_mount(tmp_path, capsys):
+    """A design file records the mount; one written before the mount existed rebuilds on the ray mount."""
+    ray = tmp_path / "ray.json"
+    assert (
+        main(["evaluate", "--payload", "panel-c", "--mount", "ray", "--theta-deg", "90,225,325", "--json", str(ray)])
+        == 0
+    )
+    normal = tmp_path / "normal.json"
+    assert main(["evaluate", "--payload", "panel-c", "--theta-deg", "90,225,325", "--json", str(normal)]) == 0
+    capsys.readouterr()
+    d_ray, d_normal = _json(ray), _json(normal)
+    assert d_ray["mount"] == "ray" and d_normal["mount"] == "normal"
+    assert d_ray["margin"] != d_normal["margin"]  # the two mounts put the modules elsewhere
+    assert load_design(normal).problem.module.mount == "normal"
+    # The same file as an earlier version wrote it: no mount anywhere in its problem entry.
+    legacy = json.loads(ray.read_text())
+    del legacy["problem"]["module"]["mount"]
+    if "description" in legacy["problem"]:
+        del legacy["problem"]["description"]["module"]["mount"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(legacy))
+    loaded = load_design(old)
+    assert loaded.problem.module.mount == "ray"
+    assert rel_close(loaded.problem.evaluate(loaded.theta).margin, d_ray["margin"], 1e-12)
+
+
+def test_ray_mount_reproduces_the_earlier_corner_optimum(capsys):
+    """--mount ray: panel-a's optimum is the corners at the margin the ray mount always gave (0.264793)."""
+    payload, n = load_payload("panel-a")
+    ray = Problem(payload, n, module=ThrustModule(mount="ray"))
+    corners = np.radians([45.0, 135.0, 225.0, 315.0])
+    assert abs(ray.evaluate(corners).margin - 0.264793) < 5e-7
+    from casadi_codesign import formulations
+
+    d = formulations.solve(ray, "nelder-mead", starts=2, seed=0)
+    assert d.ok and abs(d.margin - ray.evaluate(corners).margin) <= 1e-7 * d.margin
+    assert np.max(np.abs(np.angle(np.exp(1j * (np.sort(np.mod(d.theta, 2 * np.pi)) - corners))))) < 1e-4
