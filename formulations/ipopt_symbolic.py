@@ -86,6 +86,8 @@ from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_clo
 __all__ = [
     "checked_result",
     "AGREE",
+    "AGREE_RAY",
+    "default_agree",
     "CHECK_TOLERANCE",
     "HESSIANS",
     "JACOBIANS",
@@ -100,11 +102,22 @@ __all__ = [
     "solve",
 ]
 
-#: Default of ``agree`` (:func:`solve`): the search stops once this many converged starts reached
-#: the best margin.  Starts come best-screened first, so on the presets the first starts
-#: already hold the optimum (panel-a, 16 starts:
-#: 4 run, 41 IPOPT iterations against 202 for all 16, same optimum; panel-c: 5 run).
+#: Default of ``agree`` (:func:`solve`) with the normal mount: the search stops once this many
+#: converged starts reached the best margin.  Starts come best-screened first, so on the presets
+#: the first starts already hold the optimum (panel-a, 16 starts: 4 run, 41 IPOPT iterations
+#: against 202 for all 16, same optimum); on the presets and random convex and concave polygons,
+#: under both disturbance readings, the stopped search reaches the better of Nelder–Mead with 8
+#: starts and the best of 4,096 random buildable layouts (``tests/test_search_guarantee.py``).
 AGREE = 4
+#: With the ray mount the design space falls apart into keep-out windows and the first
+#: agreeing starts can share a poorer arrangement of them (panel-c, unit disturbances, 8 starts:
+#: stopped after 5 at 0.222103, every start 0.227384), so there every start runs by default.
+AGREE_RAY = None
+
+
+def default_agree(problem):
+    """``agree`` of :func:`solve` when not given: :data:`AGREE`, or :data:`AGREE_RAY` on the ray mount."""
+    return AGREE_RAY if problem.module.mount == "ray" else AGREE
 
 #: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
 CHECK_TOLERANCE = 1e-6
@@ -374,7 +387,7 @@ def solve(
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
     hessian: str = "lbfgs",
-    agree: int | None = AGREE,
+    agree: int | None | str = "auto",
     jacobian: str = "auto",
     **options,
 ):
@@ -399,7 +412,9 @@ def solve(
         :mod:`.symbolic_nlp`; ``"sqrt"`` rows only), generated into the same library.
     agree : int or None
         Stop the multi-start search once this many converged starts reached the best
-        margin so far (1e-9 relative; default :data:`AGREE`); ``None`` runs every start.
+        margin so far (1e-9 relative); ``None`` runs every start; ``"auto"`` (default)
+        is :data:`AGREE` with the normal mount and every start with the ray mount
+        (:func:`default_agree`).
         The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
     jacobian : {"auto", "forward", "adjoint"}
         Form of the constraint Jacobian (:data:`JACOBIANS`): N forward directions, or 10
@@ -422,6 +437,8 @@ def solve(
     from .ipopt_epigraph import solve_closed_form
     from .ipopt_nlp import check_agree
 
+    if agree == "auto":
+        agree = default_agree(problem)
     check_agree(agree)
     path = "casadi" if backend == "casadi" else "c"
     builder = _SymbolicBuilder(

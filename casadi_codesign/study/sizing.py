@@ -17,9 +17,10 @@ mass (the relative uncertainty is kept), the centre-of-mass region stays in metr
 The bisection assumes the best margin decreases with the mass (heavier payload, less
 thrust headroom), and reports the bracket it ended with.
 
-Search of each row (nominal sizing, :mod:`.sizing_search`).  Under payload keep-out a module may sit only in
-windows of the outline, and one multi-start search often ends in a poor arrangement
-of the windows (the pallet's 5-module row once came out at a fifth of its best margin).
+Search of each row (nominal sizing, :mod:`.sizing_search`).  With the ray mount a module may sit only in
+windows of the outline, and one multi-start search often ended in a poor arrangement
+of the windows (the pallet's 5-module row once came out at a fifth of its best margin);
+with many modules the spacing alone splits the layouts the same way.
 Every row therefore keeps the best buildable layout of three searches:
 
 * ``formulation`` with ``starts`` starts (as ``optimize`` would run it);
@@ -36,7 +37,7 @@ in the rows and in every bisection step.
 ``SizingRow.search`` says what each gave.  A row whose margin is still below the
 previous row's is marked in its ``note`` with the best margin of the previous layout
 plus one module: when even that is lower, no allowed place for the added module keeps
-the previous margin (keep-out windows, the added module's weight off the centre of
+the previous margin (keep-out near a notch, spacing, the added module's weight off the centre of
 mass); a searched layout below it would be a search failure, which the insertion
 seeds rule out.  Each bisection step searches from the last layout found and, when that
 misses the level, from the previous row's layout at the same mass with one module added.
