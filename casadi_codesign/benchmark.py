@@ -244,7 +244,7 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
 
 
 #: Further rows of a formulation with non-default options (measured next to the default row the goals use).
-VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"},), "ipopt-kkt": ({"agree": 4}, {"theta_block": "omitted"})}
+VARIANTS = {"ipopt-closed-form": ({"hessian": "exact"}, {"agree": 4}), "ipopt-kkt": ({"agree": 4}, {"theta_block": "omitted"})}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int, **options) -> dict:

@@ -49,8 +49,8 @@ Multi-start
     As the callback formulations (:mod:`.ipopt_starts`), with two differences: no free
     phase (each start is solved boxed in its smooth cell, then moved
     across kinks; a free L-BFGS solve cycles at panel-a's corner optimum until ``max_iter``),
-    and the search stops once :data:`AGREE` converged starts reached the best margin
-    (``agree=None`` runs every start; the status names a stop).  Candidates are screened
+    and every start runs unless ``agree=k`` asks to stop once k converged starts reached the
+    best margin (:data:`AGREE`; the status names a stop).  Candidates are screened
     with the NLP's own check function mapped over all of them in one call, and a kink move
     is skipped when the NLP's Lagrangian gradient (``nlp_grad``, the solve's multipliers)
     certifies that the point stays first-order optimal in the neighbouring cell
@@ -86,8 +86,6 @@ from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_clo
 __all__ = [
     "checked_result",
     "AGREE",
-    "AGREE_RAY",
-    "default_agree",
     "CHECK_TOLERANCE",
     "HESSIANS",
     "JACOBIANS",
@@ -102,22 +100,12 @@ __all__ = [
     "solve",
 ]
 
-#: Default of ``agree`` (:func:`solve`) with the normal mount: the search stops once this many
-#: converged starts reached the best margin.  Starts come best-screened first, so on the presets
-#: the first starts already hold the optimum (panel-a, 16 starts: 4 run, 41 IPOPT iterations
-#: against 202 for all 16, same optimum); on the presets and random convex and concave polygons,
-#: under both disturbance readings, the stopped search reaches the better of Nelder–Mead with 8
-#: starts and the best of 4,096 random buildable layouts (``tests/test_search_guarantee.py``).
-AGREE = 4
-#: With the ray mount the design space falls apart into keep-out windows and the first
-#: agreeing starts can share a poorer arrangement of them (panel-c, unit disturbances, 8 starts:
-#: stopped after 5 at 0.222103, every start 0.227384), so there every start runs by default.
-AGREE_RAY = None
-
-
-def default_agree(problem):
-    """``agree`` of :func:`solve` when not given: :data:`AGREE`, or :data:`AGREE_RAY` on the ray mount."""
-    return AGREE_RAY if problem.module.mount == "ray" else AGREE
+#: Default of ``agree`` (:func:`solve`): every start runs.  A search stopped once 4 converged
+#: starts reached the best margin (the earlier default; ``agree=4``) is several times faster on
+#: the presets, but the first agreeing starts can share a poorer local optimum: pallet, unit
+#: disturbances, 8 starts: stopped after 4 at 0.096967, every start 0.097105 (Nelder–Mead, 8
+#: starts: 0.097039); panel-c on the ray mount: 0.222103 against 0.227384.
+AGREE = None
 
 #: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
 CHECK_TOLERANCE = 1e-6
@@ -387,7 +375,7 @@ def solve(
     codegen_options: CodegenOptions | None = None,
     out_dir: str | Path | None = None,
     hessian: str = "lbfgs",
-    agree: int | None | str = "auto",
+    agree: int | None = AGREE,
     jacobian: str = "auto",
     **options,
 ):
@@ -412,9 +400,7 @@ def solve(
         :mod:`.symbolic_nlp`; ``"sqrt"`` rows only), generated into the same library.
     agree : int or None
         Stop the multi-start search once this many converged starts reached the best
-        margin so far (1e-9 relative); ``None`` runs every start; ``"auto"`` (default)
-        is :data:`AGREE` with the normal mount and every start with the ray mount
-        (:func:`default_agree`).
+        margin so far (1e-9 relative); ``None`` (default, :data:`AGREE`) runs every start.
         The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
     jacobian : {"auto", "forward", "adjoint"}
         Form of the constraint Jacobian (:data:`JACOBIANS`): N forward directions, or 10
@@ -437,8 +423,6 @@ def solve(
     from .ipopt_epigraph import solve_closed_form
     from .ipopt_nlp import check_agree
 
-    if agree == "auto":
-        agree = default_agree(problem)
     check_agree(agree)
     path = "casadi" if backend == "casadi" else "c"
     builder = _SymbolicBuilder(
