@@ -88,10 +88,10 @@ def _shape_measures(problem: Problem, thetas: np.ndarray) -> tuple[np.ndarray, n
 def qualitative_row(problem: Problem, theta, layouts: int = 4096, seed: int = 0) -> dict:
     """The paper's qualitative statements at an optimum, against random buildable layouts.
 
-    ``area_percentile``: share of random buildable layouts whose attachment polygon is
-    smaller than the optimum's ("the area ... tends to be maximized"); ``spread_percentile``:
-    share whose centre-of-mass distances are more spread ("distances ... tend to be
-    equalized"); ``mirror_gap_deg``: how far (deg) the layout is from its mirror image
+    ``area_larger``: share of random buildable layouts whose attachment polygon is larger
+    than the optimum's (0: the optimum's is the largest; "the area ... tends to be
+    maximized"); ``spread_smaller``: share whose centre-of-mass distances are less spread
+    (0: the most equal; "distances ... tend to be equalized"); ``mirror_gap_deg``: how far (deg) the layout is from its mirror image
     ``θ → π − θ`` up to permutation (panel B's notch axis; 0 for a mirror-symmetric layout).
     """
     from casadi_codesign.formulations.start_windows import buildable_draws
@@ -106,9 +106,9 @@ def qualitative_row(problem: Problem, theta, layouts: int = 4096, seed: int = 0)
     gap = min(np.abs(np.angle(np.exp(1j * (np.roll(mirror, k) - th)))).max() for k in range(th.size))
     return {
         "area": area,
-        "area_percentile": float((areas < area).mean()),
+        "area_larger": float((areas > area * (1 + 1e-9)).mean()),
         "com_distance_spread": spread,
-        "spread_percentile": float((spreads > spread).mean()),
+        "spread_smaller": float((spreads < spread - 1e-9).mean()),
         "mirror_gap_deg": float(np.degrees(gap)),
         "random_layouts": int(len(draws)),
     }
@@ -204,8 +204,8 @@ def main(argv=None) -> int:
 def _qualitative_table(path: str) -> int:
     rows = json.loads(open(path).read())
     print(
-        "| preset | reading | mount | attachment area (m²) | share of random layouts with smaller area | "
-        "CoM-distance spread | share more spread | mirror gap (deg) |"
+        "| preset | reading | mount | attachment area (m²) | share of random layouts with a larger one | "
+        "CoM-distance spread (std/mean) | share less spread | mirror gap (deg) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -213,8 +213,8 @@ def _qualitative_table(path: str) -> int:
         problem = Problem(payload, n or 4, module=ThrustModule(mount=r["mount"]), disturbance=r["disturbance"])
         q = qualitative_row(problem, np.radians(r["theta_deg"]), layouts=1024)
         print(
-            f"| {r['preset']} | {r['disturbance']} | {r['mount']} | {q['area']:.4f} | {q['area_percentile']:.3f} | "
-            f"{q['com_distance_spread']:.4f} | {q['spread_percentile']:.3f} | {q['mirror_gap_deg']:.2f} |",
+            f"| {r['preset']} | {r['disturbance']} | {r['mount']} | {q['area']:.4f} | {q['area_larger']:.3f} | "
+            f"{q['com_distance_spread']:.4f} | {q['spread_smaller']:.3f} | {q['mirror_gap_deg']:.2f} |",
             flush=True,
         )
     return 0
