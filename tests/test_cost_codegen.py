@@ -370,3 +370,44 @@ def test_compact_front_equals_the_written_out_exit_distances():
     core_square = symbolic._wrench_front_sx(square).find_function("front_wrench_core").n_instructions()
     assert core <= 1.1 * core_square  # 24 edges or 4: the same front
     assert written.n_instructions() > 2 * core  # written out, the edges were most of it
+
+
+@pytest.mark.parametrize(
+    "name, n, rod_length, mount",
+    [("panel-b", 3, None, "normal"), ("panel-c", 3, 0.05, "normal"), ("panel-a", 4, 0.03, "ray")],
+)
+def test_generated_payload_clearance_equals_shapely(name, n, rod_length, mount, tmp_path):
+    """The library's payload clearance is Problem.clearance_report's (shapely) to 1e-12 m, buildable or not.
+
+    The short rods put rotor axes over the payload (disk centres inside the outline),
+    where only a signed distance gives shapely's number.
+    """
+    from casadi_codesign import ThrustModule
+    from casadi_codesign.vehicle.keepout import disk_radii
+
+    if rod_length is None:
+        module, spacing = ThrustModule(mount=mount), {}
+    else:  # no room for the default spacing on the outline grown by a short rod
+        module, spacing = ThrustModule(rod_length=rod_length, mount=mount), {"clearance": 0.0}
+    problem = Problem(load_payload(name)[0], n, module=module, **spacing)
+    c = codegen.compiled_cost(problem, "c", options=CodegenOptions(**FAST), out_dir=tmp_path / "lib")
+    vm = codegen.compiled_cost(problem, "casadi")
+    rng = np.random.default_rng(25)
+    buildable = inside = 0
+    for theta in _random_layouts(n, 40, rng):
+        report = problem.clearance_report(theta)
+        least, parts = c.payload_clearance(theta)
+        assert abs(least - report.payload_clearance) <= 1e-12
+        np.testing.assert_allclose(parts, report.part_clearances, rtol=0, atol=1e-12)
+        assert vm.payload_clearance(theta)[0] == pytest.approx(least, abs=1e-15)
+        buildable += report.payload_clearance >= 0
+        inside += bool((report.part_clearances + disk_radii(module) + module.rotor_gap < 0).any())
+    if rod_length is None:
+        assert 0 < buildable < 40  # both kinds of layout
+    else:
+        assert buildable == 0 and inside > 0  # rotor axes over the payload
+    meta = json.loads(c.artifact.metadata.read_text())
+    assert [o["name"] for o in meta["function_outputs"]["codesign_cost_payload_clearance"]] == [
+        "payload_clearance",
+        "part_clearances",
+    ]

@@ -48,11 +48,14 @@ def cmd_codegen(args) -> int:
         **({"compiler_flags": tuple(args.cflags.split())} if args.cflags else {}),
     )
     art, (fn, grad, spacing) = codegen.load_verified(problem, out_dir=args.out, options=opts, force=args.force)
-    cost = codegen.CompiledCost(problem, fn, grad, art.options, "c", artifact=art, spacing=spacing)
+    cost = codegen.CompiledCost(
+        problem, fn, grad, art.options, "c", artifact=art, spacing=spacing, payload_clearance=fn.payload_clearance
+    )
     at = loaded.theta if loaded is not None else problem.evenly_spaced()
     where = "the design file's layout" if loaded is not None else "the evenly spaced layout"
     check = cost.evaluate(at)
     ref = problem.evaluate(at, backend="python")
+    clearance = cost.payload_clearance(at)[0]
     o = art.options
     lines = [
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
@@ -67,6 +70,8 @@ def cmd_codegen(args) -> int:
         f"shift {o.shift:.4g} 1/s, flags {' '.join(o.compiler_flags)}",
         f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at {where}; "
         "residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
+        f"  clearance      payload clearance {clearance * 1000:.6g} mm (C) vs {ref.payload_clearance * 1000:.6g} mm "
+        f"(shapely); spacing violation {float(spacing(at)[0][0]) * 1000:.6g} mm",
         *design_lines(loaded, at, ref.margin_closed_form),
     ]
     nlp = None
@@ -88,6 +93,7 @@ def cmd_codegen(args) -> int:
         if nlp is not None:
             rec["nlp"] = nlp
         rec["check"] = {"theta": at.tolist(), "margin_c": check.margin, "margin_python": ref.margin_closed_form,
-                        "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
+                        "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals(),
+                        "payload_clearance_c": clearance, "payload_clearance_python": ref.payload_clearance}
         print(f"  json           {write_json_atomic(args.json, rec)}")
     return 0

@@ -4,6 +4,7 @@
 Lyapunov solvers; the maths is in its docstring); :mod:`.build` generates C, compiles
 it and caches the library by a hash of the problem; :mod:`.runtime` loads and runs it,
 checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
+:mod:`.clearance` writes the payload clearance of a layout for the same library;
 :mod:`.ctypes_call` calls the compiled functions without CasADi's overhead;
 :mod:`.artifacts` hashes and verifies every cached artefact and runs the compiler so
 that it never outlives its caller.

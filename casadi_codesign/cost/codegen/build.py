@@ -34,6 +34,7 @@ from .artifacts import (
     sha256_file,
     verify_artifacts,
 )
+from .clearance import payload_clearance_function
 from .ctypes_call import batch_header, batch_source
 from .symbolic import (
     CODEGEN_FORMAT,
@@ -58,8 +59,9 @@ __all__ = [
 # --------------------------------------------------------------------------- hashing, cache
 #: Bump when the C written around the generated functions changes (part of the cache
 #: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
-#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`).
-LIBRARY_FORMAT = 1
+#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`); 2: ``<name>_payload_clearance``
+#: (:mod:`.clearance`).
+LIBRARY_FORMAT = 2
 
 
 def problem_hash(problem, options: CodegenOptions) -> str:
@@ -153,6 +155,14 @@ def _hash_function(options: CodegenOptions) -> str:
     return f"{options.name}_problem_hash"
 
 
+def _output_shapes(function: ca.Function) -> list[dict]:
+    """``[{"name", "rows", "columns"}, ...]`` of a function's outputs (all dense, column-major) for metadata.json."""
+    return [
+        {"name": function.name_out(i), "rows": function.size1_out(i), "columns": function.size2_out(i)}
+        for i in range(function.n_out())
+    ]
+
+
 @dataclass
 class CodegenArtifact:
     """Files of one generated and compiled cost.
@@ -229,7 +239,8 @@ class CodegenArtifact:
         """Load the compiled functions for direct calls through ctypes (see :mod:`.ctypes_call`).
 
         The cost's :class:`.ctypes_call.GeneratedFunction` carries the library's batch
-        entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`).
+        entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`) and
+        ``<name>_payload_clearance`` (:mod:`.clearance`) as its ``payload_clearance``.
 
         Every artefact is verified before loading and the library's own problem hash
         after (:class:`CacheIntegrityError` otherwise; :func:`compiled_cost` rebuilds).
@@ -245,7 +256,12 @@ class CodegenArtifact:
             raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
         spacing = GeneratedFunction(lib, f"{name}_spacing")
-        for f, n_out in ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1)):
+        try:
+            cost.payload_clearance = GeneratedFunction(lib, f"{name}_payload_clearance")
+        except BackendError as exc:
+            raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
+        checks = ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1), (cost.payload_clearance, 2))
+        for f, n_out in checks:
             if f is not None and f.n_out != n_out:
                 raise CacheIntegrityError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out})")
         return cost, grad, spacing
@@ -386,8 +402,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     try:
         t0 = time.perf_counter()
         fns = build_cost_functions(problem, opts)
+        functions = [*fns.functions(), payload_clearance_function(problem, name)]
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
-        for f in fns.functions():
+        for f in functions:
             cg.add(f)
         cg.generate(str(stage) + os.sep)
         cost = fns.cost
@@ -420,9 +437,10 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             "library_format": LIBRARY_FORMAT,
             "options": asdict(opts),
             "problem": problem.describe(),
-            "functions": [f.name() for f in fns.functions()] + [_hash_function(opts), f"{name}_batch"],
+            "functions": [f.name() for f in functions] + [_hash_function(opts), f"{name}_batch"],
             "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
             "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+            "function_outputs": {f.name(): _output_shapes(f) for f in functions},
             "compiled": True,
             "compiler": [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", library.name, source.name, "-lm"],
             "generate_seconds": art.generate_seconds,

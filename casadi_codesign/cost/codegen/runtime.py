@@ -22,6 +22,7 @@ from ...errors import BackendError
 from ..margin import MarginResult
 from ..tolerances import HOVER_TOLERANCE
 from .build import CodegenArtifact, load_verified
+from .clearance import payload_clearance_function
 from .symbolic import CodegenOptions, build_cost_functions
 
 __all__ = ["DEFAULT_OPTIONS", "CompiledCost", "CostResult", "GeneratedBackend", "compiled_cost"]
@@ -105,12 +106,14 @@ class CompiledCost:
         backend: str,
         artifact: CodegenArtifact | None = None,
         spacing: ca.Function | None = None,
+        payload_clearance: ca.Function | None = None,
     ):
         self._problem_ref = weakref.ref(problem)
         self.n_modules = problem.n_modules
         self.cost_function = cost
         self.gradient_function = gradient
         self.spacing_function = spacing
+        self.payload_clearance_function = payload_clearance
         self.options = options
         self.backend = backend
         self.artifact = artifact
@@ -217,6 +220,19 @@ class CompiledCost:
         )
         return ev.margin, self.problem.spacing_violation(th)
 
+    def payload_clearance(self, theta) -> tuple[float, np.ndarray]:
+        """``(payload clearance, part clearances (N, 5))`` in metres, from the generated function.
+
+        The values of :meth:`.Problem.clearance_report` (``payload_clearance``,
+        ``part_clearances``: rotors 1–4 and hub of each module) computed without shapely
+        (:mod:`.clearance`); negative where a disk overlaps the payload or its gap.
+        """
+        if self.payload_clearance_function is None:
+            raise BackendError("this compiled cost has no payload clearance function (a library of an older format)")
+        th = self.problem.model.check_theta(theta)
+        least, parts = self._outputs(self.payload_clearance_function, th)[:2]
+        return float(least[0]), np.array(parts).reshape(self.n_modules, 5)
+
     def evaluate(self, theta) -> CostResult:
         """Every output of the generated function for one layout (residual-checked)."""
         self.calls += 1
@@ -307,10 +323,15 @@ def compiled_cost(
         return per_problem[key]
     if backend == "casadi":
         fns = build_cost_functions(problem, options)
-        cc = CompiledCost(problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing)
+        clearance = payload_clearance_function(problem, fns.options.name)
+        cc = CompiledCost(
+            problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing, payload_clearance=clearance
+        )
     else:
         art, (cost, grad, spacing) = load_verified(problem, out_dir=out_dir, options=options)
-        cc = CompiledCost(problem, cost, grad, art.options, "c", artifact=art, spacing=spacing)
+        cc = CompiledCost(
+            problem, cost, grad, art.options, "c", artifact=art, spacing=spacing, payload_clearance=cost.payload_clearance
+        )
     per_problem[key] = cc
     return cc
 
