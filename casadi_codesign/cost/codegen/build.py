@@ -60,8 +60,8 @@ __all__ = [
 #: Bump when the C written around the generated functions changes (part of the cache
 #: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
 #: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`); 2: ``<name>_payload_clearance``
-#: (:mod:`.clearance`).
-LIBRARY_FORMAT = 2
+#: (:mod:`.clearance`); 3: the header declares those two inside ``extern "C"`` for C++.
+LIBRARY_FORMAT = 3
 
 
 def problem_hash(problem, options: CodegenOptions) -> str:
@@ -412,8 +412,11 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             fh.write(embedded_hash_source(_hash_function(opts), digest))
             fh.write(batch_source(name, problem.n_modules, cost.sz_arg(), cost.sz_res(), cost.n_out()))
         with open(stage / header.name, "a") as fh:
+            # After CasADi's extern "C" block has closed: C++ callers need a block of their own.
+            fh.write('\n#ifdef __cplusplus\nextern "C" {\n#endif\n')
             fh.write(f"\nconst char *{_hash_function(opts)}(void);\n")
             fh.write(batch_header(name))
+            fh.write('\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n')
         art.generate_seconds = time.perf_counter() - t0
         cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(stage / library.name),
                str(stage / source.name), "-lm"]
