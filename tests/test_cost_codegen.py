@@ -411,3 +411,38 @@ def test_generated_payload_clearance_equals_shapely(name, n, rod_length, mount, 
         "payload_clearance",
         "part_clearances",
     ]
+
+
+def test_portable_build_flags_are_chosen_and_recorded(panel, tmp_path):
+    """--portable drops -march=native (refused with --cflags that tune for this CPU); metadata.json records the flags."""
+    import platform
+
+    from casadi_codesign.cli.codegen import compiler_flags
+    from casadi_codesign.errors import ParameterError
+
+    assert compiler_flags(None, False) == {}
+    assert compiler_flags(None, True) == {"compiler_flags": codegen.PORTABLE_FLAGS}
+    assert codegen.is_portable(codegen.PORTABLE_FLAGS)
+    assert compiler_flags("-O2 -g", True) == {"compiler_flags": ("-O2", "-g")}
+    with pytest.raises(ParameterError, match="--portable.*-march=native"):
+        compiler_flags("-O2 -march=native", True)
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        assert not codegen.is_portable(CodegenOptions().compiler_flags)  # the default is tuned to this CPU
+
+    problem = Problem(panel, 2, clearance=0.0)
+    native = codegen.generate_library(problem, tmp_path / "native", CodegenOptions(compiler_flags=("-O0", "-march=native")))
+    meta = json.loads(native.metadata.read_text())
+    assert meta["compiler_flags"] == ["-O0", "-march=native"] and meta["portable"] is False
+    assert meta["machine"] == platform.machine()
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    out = tmp_path / "portable"
+    args = ("codegen", "--payload", "panel-a", "--modules", "2", "--out", str(out), "--cflags=-O0", "--portable")
+    r = _cli(*args, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "-O0 (portable: runs on any" in r.stdout
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["compiler_flags"] == ["-O0"] and meta["portable"] is True
+    assert "-march=native" not in meta["compiler"]
+    bad = _cli(*args[:-2], "--cflags=-O0 -march=native", "--portable", env=env)
+    assert bad.returncode == 2 and "tunes it to this CPU" in bad.stderr

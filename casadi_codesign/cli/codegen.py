@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..errors import ParameterError
 from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta
 
 
@@ -10,7 +11,8 @@ def register(sub) -> None:
         "codegen", help="generate and compile C for the cost theta -> margin, J*",
         description="Write C source and header for the cost of one problem (theta -> margin, J*, residuals"
                     "[, gradient]) and compile it into a shared library with the system C compiler. "
-                    "An unchanged problem (same hash) is not recompiled. The library is checked against scipy "
+                    "An unchanged problem (same hash) is not recompiled. The default flags tune the library to this "
+                    "CPU (-march=native on x86-64); --portable builds one that runs on other machines. The library is checked against scipy "
                     "at the evenly spaced layout, or at the design's theta with --design FILE.json.",
     )
     add_problem_options(p, with_backend=False)
@@ -22,7 +24,12 @@ def register(sub) -> None:
     g.add_argument("--iterations", type=count_arg, default=None,
                    help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
     g.add_argument("--shift", type=float, default=None, help="Cayley shift gamma, 1/s (default: chosen from the reference layout)")
-    g.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
+    g.add_argument("--cflags", default=None,
+                   help="compiler flags besides -shared -fPIC, written --cflags='-O2 -g' (default: -O3, plus "
+                        "-march=native on x86-64; recorded in metadata.json)")
+    g.add_argument("--portable", action="store_true",
+                   help="a library that runs on any machine of this architecture: no -march=native (default "
+                        "flags -O3; refused with --cflags that tune for this CPU)")
     g.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
     g.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
     g.add_argument("--formulation", choices=("ipopt-closed-form", "ipopt-kkt"), default=None,
@@ -33,7 +40,25 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_codegen)
 
 
+def compiler_flags(cflags: str | None, portable: bool) -> dict:
+    """``CodegenOptions`` keyword for ``--cflags``/``--portable`` (empty: the default flags)."""
+    from ..cost import codegen
+
+    flags = tuple(cflags.split()) if cflags else None
+    if portable and flags is not None and not codegen.is_portable(flags):
+        native = [f for f in flags if not codegen.is_portable([f])]
+        raise ParameterError(
+            f"--portable asks for a library that runs on other machines, but --cflags has {' '.join(native)}, "
+            "which tunes it to this CPU: drop those flags or --portable"
+        )
+    if flags is None and portable:
+        flags = codegen.PORTABLE_FLAGS
+    return {} if flags is None else {"compiler_flags": flags}
+
+
 def cmd_codegen(args) -> int:
+    import platform
+
     from ..cost import codegen
     from ..files import write_json_atomic
 
@@ -45,7 +70,7 @@ def cmd_codegen(args) -> int:
         lyapunov_iterations=args.iterations,
         gradient=args.gradient,
         name=args.name,
-        **({"compiler_flags": tuple(args.cflags.split())} if args.cflags else {}),
+        **compiler_flags(args.cflags, args.portable),
     )
     art, (fn, grad, spacing) = codegen.load_verified(problem, out_dir=args.out, options=opts, force=args.force)
     cost = codegen.CompiledCost(
@@ -67,7 +92,10 @@ def cmd_codegen(args) -> int:
         f"  metadata       {art.metadata}",
         f"  hash           {art.hash[:16]}",
         f"  method         SDA Riccati {o.riccati_iterations} steps, Smith Lyapunov {o.lyapunov_iterations} steps, "
-        f"shift {o.shift:.4g} 1/s, flags {' '.join(o.compiler_flags)}",
+        f"shift {o.shift:.4g} 1/s",
+        f"  flags          {' '.join(o.compiler_flags)} ("
+        + ("portable: runs on any " + platform.machine() + " machine)" if codegen.is_portable(o.compiler_flags) else
+           "tuned to this CPU: it may not run on another machine; --portable for one that does)"),
         f"  check          margin {check.margin:.12g} (C) vs {ref.margin_closed_form:.12g} (scipy) at {where}; "
         "residuals " + ", ".join(f"{k} {v:.1e}" for k, v in check.residuals().items()),
         f"  clearance      payload clearance {clearance * 1000:.6g} mm (C) vs {ref.payload_clearance * 1000:.6g} mm "

@@ -11,11 +11,13 @@ that it never outlives its caller.
 """
 
 from .build import (
+    PORTABLE_FLAGS,
     CacheIntegrityError,
     CodegenArtifact,
     cache_root,
     find_compiler,
     generate_library,
+    is_portable,
     load_verified,
     problem_hash,
 )
@@ -24,6 +26,7 @@ from .symbolic import CodegenOptions, CostFunctions, build_cost_functions
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "PORTABLE_FLAGS",
     "CacheIntegrityError",
     "CodegenArtifact",
     "CodegenOptions",
@@ -36,6 +39,7 @@ __all__ = [
     "compiled_cost",
     "find_compiler",
     "generate_library",
+    "is_portable",
     "load_verified",
     "problem_hash",
 ]

@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import os
+import platform
 import shutil
 import sys
 import time
@@ -46,14 +47,29 @@ from .symbolic import (
 )
 
 __all__ = [
+    "PORTABLE_FLAGS",
     "CacheIntegrityError",
     "CodegenArtifact",
     "cache_root",
     "find_compiler",
     "generate_library",
+    "is_portable",
     "load_verified",
     "problem_hash",
 ]
+
+#: Compiler flags of a library that runs on any machine of this architecture
+#: (``codegen --portable``): optimised, but not for this CPU's instruction set extensions.
+PORTABLE_FLAGS = ("-O3",)
+
+
+def is_portable(flags) -> bool:
+    """Whether a library compiled with ``flags`` runs on other machines of the same architecture.
+
+    ``False`` when a flag tunes the code to the compiling CPU (``-march=native``,
+    ``-mcpu=native``, ``-mtune=native``, ...: any flag naming ``native``).
+    """
+    return not any("native" in f for f in flags)
 
 
 # --------------------------------------------------------------------------- hashing, cache
@@ -70,10 +86,8 @@ def problem_hash(problem, options: CodegenOptions) -> str:
     The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
     included), the CasADi version, the formats of the generated functions and of the
     C around them (:data:`LIBRARY_FORMAT`) and the machine
-    architecture (and the host name for ``-march=native`` builds).
+    architecture (and the host name for builds tuned to this CPU, :func:`is_portable`).
     """
-    import platform
-
     key = {
         "problem": problem.describe(),
         "options": asdict(options),
@@ -82,7 +96,7 @@ def problem_hash(problem, options: CodegenOptions) -> str:
         "library_format": LIBRARY_FORMAT,
         "machine": platform.machine(),
     }
-    if any("native" in f for f in options.compiler_flags):
+    if not is_portable(options.compiler_flags):
         # A library tuned for this CPU must not be loaded on another host sharing the cache.
         key["host"] = platform.node()
     text = json.dumps(key, sort_keys=True, default=str)
@@ -446,6 +460,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             "function_outputs": {f.name(): _output_shapes(f) for f in functions},
             "compiled": True,
             "compiler": [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", library.name, source.name, "-lm"],
+            "compiler_flags": list(opts.compiler_flags),
+            "portable": is_portable(opts.compiler_flags),
+            "machine": platform.machine(),
             "generate_seconds": art.generate_seconds,
             "compile_seconds": art.compile_seconds,
             "library": library.name,
