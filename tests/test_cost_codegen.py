@@ -446,3 +446,42 @@ def test_portable_build_flags_are_chosen_and_recorded(panel, tmp_path):
     assert "-march=native" not in meta["compiler"]
     bad = _cli(*args[:-2], "--cflags=-O0 -march=native", "--portable", env=env)
     assert bad.returncode == 2 and "tunes it to this CPU" in bad.stderr
+
+
+def test_out_folder_reuses_and_fills_the_cache(panel, tmp_path, monkeypatch):
+    """codegen --out: the same problem in a second folder is copied from the cache, not compiled again."""
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))  # empty: the first build compiles
+    problem = Problem(panel, 2, clearance=0.0)
+    opts = CodegenOptions(**FAST)
+    count = build.COMPILE_COUNT
+    first = codegen.export_library(problem, tmp_path / "a", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and not first.reused
+    assert first.extra["cache"]["compiled"] and first.extra["cache"]["copied"] == "to out"
+    cached = codegen.cache_root() / first.hash[:16]
+    assert not first.verify() and (cached / first.library.name).read_bytes() == first.library.read_bytes()
+
+    second = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and second.reused
+    assert second.extra["cache"] == {"directory": str(cached), "compiled": False, "copied": "to out"}
+    assert not second.verify() and second.library.read_bytes() == first.library.read_bytes()
+
+    # A folder that already holds the build fills an empty cache; a damaged one is replaced from the cache.
+    import shutil
+
+    shutil.rmtree(cached)
+    third = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert third.reused and third.extra["cache"]["copied"] == "to cache" and (cached / "metadata.json").exists()
+    second.library.write_bytes(b"\0" * 64)
+    with pytest.warns(RuntimeWarning, match="replacing the generated cost.*libcodesign_cost"):
+        fourth = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and not fourth.verify()
+    cost, _, _ = codegen.load_exported(problem, tmp_path / "b", options=opts)[1]
+    assert rel(float(cost(np.array([0.5, 3.9]))[0][0]), problem.evaluate([0.5, 3.9]).margin_closed_form) <= RTOL
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    args = ("codegen", "--payload", "panel-a", "--modules", "2", "--cflags=-O0", "--clearance", "0")
+    r = _cli(*args, "--out", str(tmp_path / "c"), "--json", str(tmp_path / "c.json"), env=env)
+    assert r.returncode == 0, r.stderr
+    assert "copied from the cache: unchanged problem, not recompiled" in r.stdout
+    assert "compiling the generated cost" not in r.stderr
+    assert json.loads((tmp_path / "c.json").read_text())["cache"]["compiled"] is False

@@ -18,8 +18,8 @@ def register(sub) -> None:
     add_problem_options(p, with_backend=False)
     g = p.add_argument_group("generated code")
     g.add_argument("--out", metavar="DIR",
-                   help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
-                        "~/.cache/casadi-codesign/<hash>)")
+                   help="directory of the artifacts, copied from the cache (compiled into it first if it lacks "
+                        "them; default: the cache itself, $CASADI_CODESIGN_CACHE or ~/.cache/casadi-codesign/<hash>)")
     g.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
     g.add_argument("--iterations", type=count_arg, default=None,
                    help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
@@ -56,6 +56,18 @@ def compiler_flags(cflags: str | None, portable: bool) -> dict:
     return {} if flags is None else {"compiler_flags": flags}
 
 
+def cache_line(cache: dict) -> str:
+    """What ``codegen --out`` did with the cache (:func:`.export.export_library`), for its output."""
+    where = cache["directory"]
+    if cache["compiled"]:
+        return f"{where} (compiled into the cache, then copied to --out)"
+    if cache["copied"] == "to out":
+        return f"{where} (copied from the cache: unchanged problem, not recompiled)"
+    if cache["copied"] == "to cache":
+        return f"{where} (--out already held this build; copied into the cache)"
+    return f"{where} (--out already held this build, and so does the cache)"
+
+
 def cmd_codegen(args) -> int:
     import platform
 
@@ -72,7 +84,10 @@ def cmd_codegen(args) -> int:
         name=args.name,
         **compiler_flags(args.cflags, args.portable),
     )
-    art, (fn, grad, spacing) = codegen.load_verified(problem, out_dir=args.out, options=opts, force=args.force)
+    if args.out is None:
+        art, (fn, grad, spacing) = codegen.load_verified(problem, options=opts, force=args.force)
+    else:  # through the cache: an unchanged problem is copied from it, a new one compiled into it first
+        art, (fn, grad, spacing) = codegen.load_exported(problem, args.out, options=opts, force=args.force)
     cost = codegen.CompiledCost(
         problem, fn, grad, art.options, "c", artifact=art, spacing=spacing, payload_clearance=fn.payload_clearance
     )
@@ -86,6 +101,7 @@ def cmd_codegen(args) -> int:
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
         f"({'reused, unchanged problem' if art.reused else f'generated in {art.generate_seconds:.2f} s, compiled in {art.compile_seconds:.2f} s'})",
         *([f"  rebuilt        {art.rebuilt}"] if art.rebuilt else []),
+        *([f"  cache          {cache_line(art.extra['cache'])}"] if "cache" in art.extra else []),
         f"  source         {art.source}",
         f"  header         {art.header}",
         f"  library        {art.library}",
@@ -118,6 +134,8 @@ def cmd_codegen(args) -> int:
     print("\n".join(lines))
     if args.json:
         rec = art.to_dict()
+        if "cache" in art.extra:
+            rec["cache"] = art.extra["cache"]
         if nlp is not None:
             rec["nlp"] = nlp
         rec["check"] = {"theta": at.tolist(), "margin_c": check.margin, "margin_python": ref.margin_closed_form,

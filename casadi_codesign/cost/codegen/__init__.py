@@ -6,6 +6,7 @@ it and caches the library by a hash of the problem; :mod:`.runtime` loads and ru
 checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
 :mod:`.clearance` writes the payload clearance of a layout for the same library;
 :mod:`.ctypes_call` calls the compiled functions without CasADi's overhead;
+:mod:`.export` puts a build in a folder of the caller's through the cache;
 :mod:`.artifacts` hashes and verifies every cached artefact and runs the compiler so
 that it never outlives its caller.
 """
@@ -21,6 +22,7 @@ from .build import (
     load_verified,
     problem_hash,
 )
+from .export import export_library, load_exported
 from .runtime import DEFAULT_OPTIONS, CompiledCost, CostResult, GeneratedBackend, compiled_cost
 from .symbolic import CodegenOptions, CostFunctions, build_cost_functions
 
@@ -37,9 +39,11 @@ __all__ = [
     "build_cost_functions",
     "cache_root",
     "compiled_cost",
+    "export_library",
     "find_compiler",
     "generate_library",
     "is_portable",
+    "load_exported",
     "load_verified",
     "problem_hash",
 ]

@@ -44,6 +44,7 @@ __all__ = [
     "embedded_hash_source",
     "read_embedded_hash",
     "make_stage",
+    "copy_build",
     "remove_stale_stages",
     "run_compiler",
     "CompilerRun",
@@ -161,6 +162,38 @@ def make_stage(directory: Path) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     remove_stale_stages(directory)
     return Path(tempfile.mkdtemp(prefix=f"{_STAGE_PREFIX}{os.getpid()}-", dir=directory))
+
+
+def copy_build(source: str | Path, target: str | Path) -> None:
+    """Copy the build in ``source`` (its ``metadata.json`` and every artefact it records) to ``target``.
+
+    The files are copied into a staging folder of ``target`` and moved in with
+    ``os.replace``, ``metadata.json`` last, so a reader of ``target`` sees the old build,
+    the new one, or a mismatch it rebuilds from; never a half-copied file.  The caller
+    verifies ``target`` afterwards (:func:`verify_artifacts`).
+
+    Raises
+    ------
+    OSError
+        A file cannot be read or written.
+    ValueError
+        ``source`` has no usable metadata (the reason is the message).
+    """
+    source, target = Path(source), Path(target)
+    meta, why = read_metadata(source / "metadata.json")
+    if meta is None or not isinstance(meta.get("artifacts"), dict):
+        raise ValueError(why or "metadata.json records no artefacts")
+    names = [str(n) for n in meta["artifacts"]]
+    if any(os.sep in n or n.startswith(".") or n == "metadata.json" for n in names):
+        raise ValueError(f"metadata.json records an artefact outside the folder ({names!r})")
+    stage = make_stage(target)
+    try:
+        for name in [*names, "metadata.json"]:
+            shutil.copy2(source / name, stage / name)
+        for name in [*names, "metadata.json"]:
+            os.replace(stage / name, target / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _pid_alive(pid: int) -> bool:

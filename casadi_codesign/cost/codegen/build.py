@@ -55,6 +55,7 @@ __all__ = [
     "generate_library",
     "is_portable",
     "load_verified",
+    "located_artifact",
     "problem_hash",
 ]
 
@@ -321,6 +322,14 @@ def _library_suffix() -> str:
     return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
 
 
+def located_artifact(directory: Path, digest: str, options: CodegenOptions) -> CodegenArtifact:
+    """The record of the build of hash ``digest`` and resolved ``options`` in ``directory`` (its files may be missing)."""
+    name, directory = options.name, Path(directory)
+    library = directory / f"lib{name}{_library_suffix()}"
+    return CodegenArtifact(directory, directory / f"{name}.c", directory / f"{name}.h", library,
+                           directory / "metadata.json", digest, options, reused=False)
+
+
 #: Seconds to generate and compile the cost of N modules when the cache holds no earlier
 #: build to go by: ``a + b N``, from builds at -O3 on a 2-core x86-64 machine of
 #: ``panel-a`` (about 7 s at N = 4, 16 s at N = 64: the 12-state kernels are most of the
@@ -391,10 +400,8 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     if directory.exists() and not directory.is_dir():
         raise BackendError(f"the artifact folder {str(directory)!r} is a file; give a folder (codegen --out DIR)")
     name = opts.name
-    source, header = directory / f"{name}.c", directory / f"{name}.h"
-    library = directory / f"lib{name}{_library_suffix()}"
-    meta_path = directory / "metadata.json"
-    art = CodegenArtifact(directory, source, header, library, meta_path, digest, opts, reused=False)
+    art = located_artifact(directory, digest, opts)
+    source, header, library, meta_path = art.source, art.header, art.library, art.metadata
     if not force:
         why = art.verify()
         if not why:
