@@ -268,7 +268,8 @@ def test_codegen_command_writes_and_reuses(tmp_path):
     assert r3.returncode == 0 and "margin (casadi)" in r3.stdout
     bad = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "fortran", env=env)
     assert bad.returncode == 2 and "unknown cost backend 'fortran'" in bad.stderr
-    nocc = dict(env, PATH=str(tmp_path / "nothing"), CC="")
+    # An empty cache: --out copies a build the cache holds, which needs no compiler.
+    nocc = dict(env, PATH=str(tmp_path / "nothing"), CC="", CASADI_CODESIGN_CACHE=str(tmp_path / "empty-cache"))
     r4 = _cli("codegen", "--payload", "panel-a", "--modules", "2", "--out", str(tmp_path / "x"), env=nocc)
     assert r4.returncode == 2 and "no C compiler found" in r4.stderr and "Traceback" not in r4.stderr
 
