@@ -251,7 +251,9 @@ def _cli(*args, env=None):
                           env=env, timeout=600)
 
 
-def test_codegen_command_writes_and_reuses(tmp_path):
+def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
+    # An empty cache of its own: --out copies a build the cache already holds (reused), and this one must compile.
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "gen"
     r = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", "--json", str(tmp_path / "c.json"),
