@@ -251,7 +251,9 @@ def _cli(*args, env=None):
                           env=env, timeout=600)
 
 
-def test_codegen_command_writes_and_reuses(tmp_path):
+def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
+    # An empty cache of its own: --out copies a build the cache already holds (reused), and this one must compile.
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "gen"
     r = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", "--json", str(tmp_path / "c.json"),
@@ -268,7 +270,8 @@ def test_codegen_command_writes_and_reuses(tmp_path):
     assert r3.returncode == 0 and "margin (casadi)" in r3.stdout
     bad = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "fortran", env=env)
     assert bad.returncode == 2 and "unknown cost backend 'fortran'" in bad.stderr
-    nocc = dict(env, PATH=str(tmp_path / "nothing"), CC="")
+    # An empty cache: --out copies a build the cache holds, which needs no compiler.
+    nocc = dict(env, PATH=str(tmp_path / "nothing"), CC="", CASADI_CODESIGN_CACHE=str(tmp_path / "empty-cache"))
     r4 = _cli("codegen", "--payload", "panel-a", "--modules", "2", "--out", str(tmp_path / "x"), env=nocc)
     assert r4.returncode == 2 and "no C compiler found" in r4.stderr and "Traceback" not in r4.stderr
 
@@ -370,3 +373,118 @@ def test_compact_front_equals_the_written_out_exit_distances():
     core_square = symbolic._wrench_front_sx(square).find_function("front_wrench_core").n_instructions()
     assert core <= 1.1 * core_square  # 24 edges or 4: the same front
     assert written.n_instructions() > 2 * core  # written out, the edges were most of it
+
+
+@pytest.mark.parametrize(
+    "name, n, rod_length, mount",
+    [("panel-b", 3, None, "normal"), ("panel-c", 3, 0.05, "normal"), ("panel-a", 4, 0.03, "ray")],
+)
+def test_generated_payload_clearance_equals_shapely(name, n, rod_length, mount, tmp_path):
+    """The library's payload clearance is Problem.clearance_report's (shapely) to 1e-12 m, buildable or not.
+
+    The short rods put rotor axes over the payload (disk centres inside the outline),
+    where only a signed distance gives shapely's number.
+    """
+    from casadi_codesign import ThrustModule
+    from casadi_codesign.vehicle.keepout import disk_radii
+
+    if rod_length is None:
+        module, spacing = ThrustModule(mount=mount), {}
+    else:  # no room for the default spacing on the outline grown by a short rod
+        module, spacing = ThrustModule(rod_length=rod_length, mount=mount), {"clearance": 0.0}
+    problem = Problem(load_payload(name)[0], n, module=module, **spacing)
+    c = codegen.compiled_cost(problem, "c", options=CodegenOptions(**FAST), out_dir=tmp_path / "lib")
+    vm = codegen.compiled_cost(problem, "casadi")
+    rng = np.random.default_rng(25)
+    buildable = inside = 0
+    for theta in _random_layouts(n, 40, rng):
+        report = problem.clearance_report(theta)
+        least, parts = c.payload_clearance(theta)
+        assert abs(least - report.payload_clearance) <= 1e-12
+        np.testing.assert_allclose(parts, report.part_clearances, rtol=0, atol=1e-12)
+        assert vm.payload_clearance(theta)[0] == pytest.approx(least, abs=1e-15)
+        buildable += report.payload_clearance >= 0
+        inside += bool((report.part_clearances + disk_radii(module) + module.rotor_gap < 0).any())
+    if rod_length is None:
+        assert 0 < buildable < 40  # both kinds of layout
+    else:
+        assert buildable == 0 and inside > 0  # rotor axes over the payload
+    meta = json.loads(c.artifact.metadata.read_text())
+    assert [o["name"] for o in meta["function_outputs"]["codesign_cost_payload_clearance"]] == [
+        "payload_clearance",
+        "part_clearances",
+    ]
+
+
+def test_portable_build_flags_are_chosen_and_recorded(panel, tmp_path):
+    """--portable drops -march=native (refused with --cflags that tune for this CPU); metadata.json records the flags."""
+    import platform
+
+    from casadi_codesign.cli.codegen import compiler_flags
+    from casadi_codesign.errors import ParameterError
+
+    assert compiler_flags(None, False) == {}
+    assert compiler_flags(None, True) == {"compiler_flags": codegen.PORTABLE_FLAGS}
+    assert codegen.is_portable(codegen.PORTABLE_FLAGS)
+    assert compiler_flags("-O2 -g", True) == {"compiler_flags": ("-O2", "-g")}
+    with pytest.raises(ParameterError, match="--portable.*-march=native"):
+        compiler_flags("-O2 -march=native", True)
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        assert not codegen.is_portable(CodegenOptions().compiler_flags)  # the default is tuned to this CPU
+
+    problem = Problem(panel, 2, clearance=0.0)
+    native = codegen.generate_library(problem, tmp_path / "native", CodegenOptions(compiler_flags=("-O0", "-march=native")))
+    meta = json.loads(native.metadata.read_text())
+    assert meta["compiler_flags"] == ["-O0", "-march=native"] and meta["portable"] is False
+    assert meta["machine"] == platform.machine()
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    out = tmp_path / "portable"
+    args = ("codegen", "--payload", "panel-a", "--modules", "2", "--out", str(out), "--cflags=-O0", "--portable")
+    r = _cli(*args, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "-O0 (portable: runs on any" in r.stdout
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["compiler_flags"] == ["-O0"] and meta["portable"] is True
+    assert "-march=native" not in meta["compiler"]
+    bad = _cli(*args[:-2], "--cflags=-O0 -march=native", "--portable", env=env)
+    assert bad.returncode == 2 and "tunes it to this CPU" in bad.stderr
+
+
+def test_out_folder_reuses_and_fills_the_cache(panel, tmp_path, monkeypatch):
+    """codegen --out: the same problem in a second folder is copied from the cache, not compiled again."""
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))  # empty: the first build compiles
+    problem = Problem(panel, 2, clearance=0.0)
+    opts = CodegenOptions(**FAST)
+    count = build.COMPILE_COUNT
+    first = codegen.export_library(problem, tmp_path / "a", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and not first.reused
+    assert first.extra["cache"]["compiled"] and first.extra["cache"]["copied"] == "to out"
+    cached = codegen.cache_root() / first.hash[:16]
+    assert not first.verify() and (cached / first.library.name).read_bytes() == first.library.read_bytes()
+
+    second = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and second.reused
+    assert second.extra["cache"] == {"directory": str(cached), "compiled": False, "copied": "to out"}
+    assert not second.verify() and second.library.read_bytes() == first.library.read_bytes()
+
+    # A folder that already holds the build fills an empty cache; a damaged one is replaced from the cache.
+    import shutil
+
+    shutil.rmtree(cached)
+    third = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert third.reused and third.extra["cache"]["copied"] == "to cache" and (cached / "metadata.json").exists()
+    second.library.write_bytes(b"\0" * 64)
+    with pytest.warns(RuntimeWarning, match="replacing the generated cost.*libcodesign_cost"):
+        fourth = codegen.export_library(problem, tmp_path / "b", options=opts)
+    assert build.COMPILE_COUNT == count + 1 and not fourth.verify()
+    cost, _, _ = codegen.load_exported(problem, tmp_path / "b", options=opts)[1]
+    assert rel(float(cost(np.array([0.5, 3.9]))[0][0]), problem.evaluate([0.5, 3.9]).margin_closed_form) <= RTOL
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    args = ("codegen", "--payload", "panel-a", "--modules", "2", "--cflags=-O0", "--clearance", "0")
+    r = _cli(*args, "--out", str(tmp_path / "c"), "--json", str(tmp_path / "c.json"), env=env)
+    assert r.returncode == 0, r.stderr
+    assert "copied from the cache: unchanged problem, not recompiled" in r.stdout
+    assert "compiling the generated cost" not in r.stderr
+    assert json.loads((tmp_path / "c.json").read_text())["cache"]["compiled"] is False

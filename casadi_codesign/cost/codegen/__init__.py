@@ -4,25 +4,31 @@
 Lyapunov solvers; the maths is in its docstring); :mod:`.build` generates C, compiles
 it and caches the library by a hash of the problem; :mod:`.runtime` loads and runs it,
 checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
+:mod:`.clearance` writes the payload clearance of a layout for the same library;
 :mod:`.ctypes_call` calls the compiled functions without CasADi's overhead;
+:mod:`.export` puts a build in a folder of the caller's through the cache;
 :mod:`.artifacts` hashes and verifies every cached artefact and runs the compiler so
 that it never outlives its caller.
 """
 
 from .build import (
+    PORTABLE_FLAGS,
     CacheIntegrityError,
     CodegenArtifact,
     cache_root,
     find_compiler,
     generate_library,
+    is_portable,
     load_verified,
     problem_hash,
 )
+from .export import export_library, load_exported
 from .runtime import DEFAULT_OPTIONS, CompiledCost, CostResult, GeneratedBackend, compiled_cost
 from .symbolic import CodegenOptions, CostFunctions, build_cost_functions
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "PORTABLE_FLAGS",
     "CacheIntegrityError",
     "CodegenArtifact",
     "CodegenOptions",
@@ -33,8 +39,11 @@ __all__ = [
     "build_cost_functions",
     "cache_root",
     "compiled_cost",
+    "export_library",
     "find_compiler",
     "generate_library",
+    "is_portable",
+    "load_exported",
     "load_verified",
     "problem_hash",
 ]

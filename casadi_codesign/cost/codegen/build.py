@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import os
+import platform
 import shutil
 import sys
 import time
@@ -34,6 +35,7 @@ from .artifacts import (
     sha256_file,
     verify_artifacts,
 )
+from .clearance import payload_clearance_function
 from .ctypes_call import batch_header, batch_source
 from .symbolic import (
     CODEGEN_FORMAT,
@@ -45,21 +47,38 @@ from .symbolic import (
 )
 
 __all__ = [
+    "PORTABLE_FLAGS",
     "CacheIntegrityError",
     "CodegenArtifact",
     "cache_root",
     "find_compiler",
     "generate_library",
+    "is_portable",
     "load_verified",
+    "located_artifact",
     "problem_hash",
 ]
+
+#: Compiler flags of a library that runs on any machine of this architecture
+#: (``codegen --portable``): optimised, but not for this CPU's instruction set extensions.
+PORTABLE_FLAGS = ("-O3",)
+
+
+def is_portable(flags) -> bool:
+    """Whether a library compiled with ``flags`` runs on other machines of the same architecture.
+
+    ``False`` when a flag tunes the code to the compiling CPU (``-march=native``,
+    ``-mcpu=native``, ``-mtune=native``, ...: any flag naming ``native``).
+    """
+    return not any("native" in f for f in flags)
 
 
 # --------------------------------------------------------------------------- hashing, cache
 #: Bump when the C written around the generated functions changes (part of the cache
 #: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
-#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`).
-LIBRARY_FORMAT = 1
+#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`); 2: ``<name>_payload_clearance``
+#: (:mod:`.clearance`); 3: the header declares those two inside ``extern "C"`` for C++.
+LIBRARY_FORMAT = 3
 
 
 def problem_hash(problem, options: CodegenOptions) -> str:
@@ -68,10 +87,8 @@ def problem_hash(problem, options: CodegenOptions) -> str:
     The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
     included), the CasADi version, the formats of the generated functions and of the
     C around them (:data:`LIBRARY_FORMAT`) and the machine
-    architecture (and the host name for ``-march=native`` builds).
+    architecture (and the host name for builds tuned to this CPU, :func:`is_portable`).
     """
-    import platform
-
     key = {
         "problem": problem.describe(),
         "options": asdict(options),
@@ -80,7 +97,7 @@ def problem_hash(problem, options: CodegenOptions) -> str:
         "library_format": LIBRARY_FORMAT,
         "machine": platform.machine(),
     }
-    if any("native" in f for f in options.compiler_flags):
+    if not is_portable(options.compiler_flags):
         # A library tuned for this CPU must not be loaded on another host sharing the cache.
         key["host"] = platform.node()
     text = json.dumps(key, sort_keys=True, default=str)
@@ -151,6 +168,14 @@ COMPILE_COUNT = 0
 def _hash_function(options: CodegenOptions) -> str:
     """Name of the C function that returns the problem hash the library was generated for."""
     return f"{options.name}_problem_hash"
+
+
+def _output_shapes(function: ca.Function) -> list[dict]:
+    """``[{"name", "rows", "columns"}, ...]`` of a function's outputs (all dense, column-major) for metadata.json."""
+    return [
+        {"name": function.name_out(i), "rows": function.size1_out(i), "columns": function.size2_out(i)}
+        for i in range(function.n_out())
+    ]
 
 
 @dataclass
@@ -229,7 +254,8 @@ class CodegenArtifact:
         """Load the compiled functions for direct calls through ctypes (see :mod:`.ctypes_call`).
 
         The cost's :class:`.ctypes_call.GeneratedFunction` carries the library's batch
-        entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`).
+        entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`) and
+        ``<name>_payload_clearance`` (:mod:`.clearance`) as its ``payload_clearance``.
 
         Every artefact is verified before loading and the library's own problem hash
         after (:class:`CacheIntegrityError` otherwise; :func:`compiled_cost` rebuilds).
@@ -245,7 +271,12 @@ class CodegenArtifact:
             raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
         spacing = GeneratedFunction(lib, f"{name}_spacing")
-        for f, n_out in ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1)):
+        try:
+            cost.payload_clearance = GeneratedFunction(lib, f"{name}_payload_clearance")
+        except BackendError as exc:
+            raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
+        checks = ((cost, N_COST_OUTPUTS), (grad, N_GRAD_OUTPUTS), (spacing, 1), (cost.payload_clearance, 2))
+        for f, n_out in checks:
             if f is not None and f.n_out != n_out:
                 raise CacheIntegrityError(f"{self.library} is stale ({f.name} has {f.n_out} outputs, expected {n_out})")
         return cost, grad, spacing
@@ -289,6 +320,14 @@ def _library_suffix() -> str:
     import sys
 
     return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
+
+
+def located_artifact(directory: Path, digest: str, options: CodegenOptions) -> CodegenArtifact:
+    """The record of the build of hash ``digest`` and resolved ``options`` in ``directory`` (its files may be missing)."""
+    name, directory = options.name, Path(directory)
+    library = directory / f"lib{name}{_library_suffix()}"
+    return CodegenArtifact(directory, directory / f"{name}.c", directory / f"{name}.h", library,
+                           directory / "metadata.json", digest, options, reused=False)
 
 
 #: Seconds to generate and compile the cost of N modules when the cache holds no earlier
@@ -361,10 +400,8 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     if directory.exists() and not directory.is_dir():
         raise BackendError(f"the artifact folder {str(directory)!r} is a file; give a folder (codegen --out DIR)")
     name = opts.name
-    source, header = directory / f"{name}.c", directory / f"{name}.h"
-    library = directory / f"lib{name}{_library_suffix()}"
-    meta_path = directory / "metadata.json"
-    art = CodegenArtifact(directory, source, header, library, meta_path, digest, opts, reused=False)
+    art = located_artifact(directory, digest, opts)
+    source, header, library, meta_path = art.source, art.header, art.library, art.metadata
     if not force:
         why = art.verify()
         if not why:
@@ -386,8 +423,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     try:
         t0 = time.perf_counter()
         fns = build_cost_functions(problem, opts)
+        functions = [*fns.functions(), payload_clearance_function(problem, name)]
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
-        for f in fns.functions():
+        for f in functions:
             cg.add(f)
         cg.generate(str(stage) + os.sep)
         cost = fns.cost
@@ -395,8 +433,11 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             fh.write(embedded_hash_source(_hash_function(opts), digest))
             fh.write(batch_source(name, problem.n_modules, cost.sz_arg(), cost.sz_res(), cost.n_out()))
         with open(stage / header.name, "a") as fh:
+            # After CasADi's extern "C" block has closed: C++ callers need a block of their own.
+            fh.write('\n#ifdef __cplusplus\nextern "C" {\n#endif\n')
             fh.write(f"\nconst char *{_hash_function(opts)}(void);\n")
             fh.write(batch_header(name))
+            fh.write('\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n')
         art.generate_seconds = time.perf_counter() - t0
         cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(stage / library.name),
                str(stage / source.name), "-lm"]
@@ -420,11 +461,15 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             "library_format": LIBRARY_FORMAT,
             "options": asdict(opts),
             "problem": problem.describe(),
-            "functions": [f.name() for f in fns.functions()] + [_hash_function(opts), f"{name}_batch"],
+            "functions": [f.name() for f in functions] + [_hash_function(opts), f"{name}_batch"],
             "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
             "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+            "function_outputs": {f.name(): _output_shapes(f) for f in functions},
             "compiled": True,
             "compiler": [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", library.name, source.name, "-lm"],
+            "compiler_flags": list(opts.compiler_flags),
+            "portable": is_portable(opts.compiler_flags),
+            "machine": platform.machine(),
             "generate_seconds": art.generate_seconds,
             "compile_seconds": art.compile_seconds,
             "library": library.name,
