@@ -16,22 +16,54 @@ Quick use::
     design = formulations.solve(problem, "nelder-mead", starts=8, seed=0)
 """
 
-from .cost import COST_BACKENDS, CostCallback, Design, Evaluation, Problem, Weights, canonical_theta
-from .errors import (
-    BackendError,
-    CodesignError,
-    DesignFileError,
-    GeometryError,
-    InfeasibleHover,
-    ParameterError,
-    PayloadFileError,
-    RiccatiError,
-    SolverError,
-)
-from .payload import Payload, load_payload, preset, preset_names
-from .vehicle import RigidBodyModel, ThrustModule
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
+
+#: Where each public name lives.  The names are imported on first use (PEP 562), so that
+#: ``import casadi_codesign`` is cheap: the command line installs its signal handlers
+#: before anything heavy (CasADi, scipy) is loaded.
+_EXPORTS = {
+    **dict.fromkeys(
+        ("COST_BACKENDS", "CostCallback", "Design", "Evaluation", "Problem", "Weights", "canonical_theta"), "cost"
+    ),
+    **dict.fromkeys(
+        (
+            "BackendError",
+            "CodesignError",
+            "DesignFileError",
+            "GeometryError",
+            "InfeasibleHover",
+            "ParameterError",
+            "PayloadFileError",
+            "RiccatiError",
+            "SolverError",
+        ),
+        "errors",
+    ),
+    **dict.fromkeys(("Payload", "load_payload", "preset", "preset_names"), "payload"),
+    **dict.fromkeys(("RigidBodyModel", "ThrustModule"), "vehicle"),
+}
+
+#: Sub-packages reachable as attributes (``casadi_codesign.cost``) before they are imported.
+_SUBPACKAGES = ("cost", "payload", "vehicle", "control", "simulation", "study", "plots", "cli", "formulations")
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     "BackendError",

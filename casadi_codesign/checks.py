@@ -15,16 +15,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import OutputError, ParameterError
 
 __all__ = [
     "check_seed",
     "check_count",
     "check_output_file",
     "check_output_dir",
+    "check_distinct_paths",
+    "plot_format",
     "safe_slug",
     "MAX_SEED",
+    "PLOT_FORMATS",
 ]
+
+#: Figure formats by file suffix: a plot is written in the format its suffix names.
+PLOT_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
 
 #: Largest seed accepted: numpy's ``SeedSequence`` takes any non-negative integer, but a
 #: study stores seeds in SQLite integers (signed 64 bit).
@@ -77,21 +83,73 @@ def _describe_dir_problem(parent: Path) -> str | None:
 def check_output_file(path, what: str) -> Path:
     """Check that ``path`` can be written as a file (before computing anything).
 
-    The target must not be a folder; its folder must exist or be creatable, and be
-    writable.  Raises :class:`ParameterError` naming ``what`` (e.g. ``"--json"``), the
-    path and the problem in plain words.
+    The target must be a regular file or absent (a device node, FIFO, socket or folder
+    is refused; a symbolic link is checked at the file it points to, which an output
+    replaces); its folder must exist or be creatable, and be writable.  Raises
+    :class:`ParameterError` naming ``what`` (e.g. ``"--json"``), the path and the problem
+    in plain words.
     """
+    from .files import output_target
+
     p = Path(os.fspath(path)).expanduser()
     if str(path) == "" or p.name in ("", ".", ".."):
         raise ParameterError(f"{what}: {str(path)!r} is not a file name; give a path like out/result.json")
     if p.is_dir():
         raise ParameterError(f"{what}: {str(p)!r} is a folder; give a file name inside it, e.g. {str(p / 'out')!r}")
-    if p.exists() and not os.access(p, os.W_OK):
+    try:
+        target = output_target(p)
+    except OutputError as exc:
+        raise ParameterError(f"{what}: {exc}") from None
+    if target.exists() and not os.access(target, os.W_OK):
         raise ParameterError(f"{what}: {str(p)!r} exists and is not writable; choose another path")
-    problem = _describe_dir_problem(p.parent if str(p.parent) else Path("."))
+    problem = _describe_dir_problem(target.parent)
     if problem:
         raise ParameterError(f"{what}: cannot write {str(p)!r}: {problem}; choose another path")
     return p
+
+
+def plot_format(path, what: str = "plot") -> str:
+    """The figure format that the suffix of ``path`` names (:data:`PLOT_FORMATS`), else :class:`ParameterError`."""
+    suffix = Path(os.fspath(path)).suffix.lower()
+    if suffix not in PLOT_FORMATS:
+        raise ParameterError(
+            f"{what}: cannot tell the figure format of {str(path)!r} from its suffix "
+            f"{suffix or '(none)'}; use one of {', '.join(PLOT_FORMATS)}"
+        )
+    return PLOT_FORMATS[suffix]
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (symbolic links resolved, hard links compared by inode)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_distinct_paths(outputs: dict, inputs: dict | None = None) -> None:
+    """Refuse an output path that names an input file or another output of the same command.
+
+    ``outputs`` and ``inputs`` map what a path is (``"--json"``, ``"--payload"``) to the
+    path; ``None`` values are skipped.  Raises :class:`ParameterError` naming both.
+    """
+    outs = [(what, Path(os.fspath(p)).expanduser()) for what, p in outputs.items() if p is not None]
+    ins = [(what, Path(os.fspath(p)).expanduser()) for what, p in (inputs or {}).items() if p is not None]
+    for i, (what, path) in enumerate(outs):
+        for other, ipath in ins:
+            if _same_file(path, ipath):
+                raise ParameterError(
+                    f"{what} {str(path)!r} is the file given as {other}: writing it would destroy that input; "
+                    "choose another output path"
+                )
+        for other, opath in outs[:i]:
+            if _same_file(path, opath):
+                raise ParameterError(
+                    f"{what} and {other} are the same file {str(path)!r}: one output would overwrite the other; "
+                    "give each its own path"
+                )
 
 
 def check_output_dir(path, what: str) -> Path:

@@ -53,5 +53,9 @@ class ExecutorError(CodesignError, RuntimeError):
     """A study executor cannot start (unknown name, unreachable Dask scheduler, ...)."""
 
 
+class OutputError(CodesignError, OSError):
+    """An output file cannot be written (not a regular file, an input of the command, a full disk, ...); the message names the path."""
+
+
 class DesignFileError(CodesignError, ValueError):
     """A design file cannot be read, or no longer matches the problem it was computed for."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from casadi_codesign import interrupts
 from casadi_codesign.checks import check_count, check_seed
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
@@ -90,4 +91,8 @@ def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
         options["seed"] = check_seed(options["seed"], "seed of the random starts")
     if "starts" in options:
         options["starts"] = check_count(options["starts"], "starts (number of multi-start local searches)")
-    return fn(problem, **options)
+    design = fn(problem, **options)
+    # A search whose callbacks refused to evaluate after Ctrl-C or SIGTERM may have
+    # returned failed starts instead of raising: it is an interrupted run, not a result.
+    interrupts.check()
+    return design

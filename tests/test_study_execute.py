@@ -171,7 +171,7 @@ def test_ctrl_c_stops_workers_and_resumes(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "interrupted;" in err and "cases are saved: run the same command to resume" in err
+    assert "interrupted (SIGINT);" in err and "cases are saved: run the same command to resume" in err
     gone, alive = psutil.wait_procs(workers, timeout=30)
     assert not alive, f"worker processes left running: {alive}"
     saved = load_results(db).counts()

@@ -2,40 +2,68 @@
 
 from __future__ import annotations
 
-from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta
+from .common import (
+    add_problem_options,
+    check_outputs,
+    count_arg,
+    design_lines,
+    problem_and_theta,
+    write_json_output,
+    write_outputs,
+)
 
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "codegen", help="generate and compile C for the cost theta -> margin, J*",
+        "codegen",
+        help="generate and compile C for the cost theta -> margin, J*",
         description="Write C source and header for the cost of one problem (theta -> margin, J*, residuals"
-                    "[, gradient]) and compile it into a shared library with the system C compiler. "
-                    "An unchanged problem (same hash) is not recompiled. The library is checked against scipy "
-                    "at the evenly spaced layout, or at the design's theta with --design FILE.json.",
+        "[, gradient]) and compile it into a shared library with the system C compiler. "
+        "An unchanged problem (same hash) is not recompiled. The library is checked against scipy "
+        "at the evenly spaced layout, or at the design's theta with --design FILE.json.",
     )
     add_problem_options(p, with_backend=False)
     g = p.add_argument_group("generated code")
-    g.add_argument("--out", metavar="DIR",
-                   help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
-                        "~/.cache/casadi-codesign/<hash>)")
+    g.add_argument(
+        "--out",
+        metavar="DIR",
+        help="directory of the artifacts (default: the cache, $CASADI_CODESIGN_CACHE or "
+        "~/.cache/casadi-codesign/<hash>)",
+    )
     g.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
-    g.add_argument("--iterations", type=count_arg, default=None,
-                   help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)")
-    g.add_argument("--shift", type=float, default=None, help="Cayley shift gamma, 1/s (default: chosen from the reference layout)")
-    g.add_argument("--cflags", default=None, help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)")
+    g.add_argument(
+        "--iterations",
+        type=count_arg,
+        default=None,
+        help="Riccati and Lyapunov doubling steps (default: chosen from the reference layout)",
+    )
+    g.add_argument(
+        "--shift", type=float, default=None, help="Cayley shift gamma, 1/s (default: chosen from the reference layout)"
+    )
+    g.add_argument(
+        "--cflags",
+        default=None,
+        help="compiler flags, written --cflags='-O2 -g' (default: -O3, plus -march=native on x86-64)",
+    )
     g.add_argument("--name", default="codesign_cost", help="name of the C function (default codesign_cost)")
     g.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
-    g.add_argument("--formulation", choices=("ipopt-closed-form", "ipopt-kkt"), default=None,
-                   help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
-                        "next to the cost, as optimize would on first use (default: the cost only)")
-    g.add_argument("--json", metavar="PATH",
-                   help="write the artifact record (paths, hash, timings, check) as JSON (default: not written)")
+    g.add_argument(
+        "--formulation",
+        choices=("ipopt-closed-form", "ipopt-kkt"),
+        default=None,
+        help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
+        "next to the cost, as optimize would on first use (default: the cost only)",
+    )
+    g.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write the artifact record (paths, hash, timings, check) as JSON (default: not written)",
+    )
     p.set_defaults(func=cmd_codegen)
 
 
 def cmd_codegen(args) -> int:
     from ..cost import codegen
-    from ..files import write_json_atomic
 
     check_outputs(args, ("json",), ("out",))
     problem, _, loaded = problem_and_theta(args, need_theta=False)
@@ -79,15 +107,24 @@ def cmd_codegen(args) -> int:
             nlp = kkt_library(problem, opts, out_dir=out, force=args.force)
         else:
             nlp = nlp_library(problem, formulation=args.formulation, options=opts, out_dir=out, force=args.force)
-        how = ("reused, unchanged problem" if nlp["reused"] else
-               f"generated in {nlp['generate_seconds']:.2f} s, compiled in {nlp['compile_seconds']:.2f} s")
+        how = (
+            "reused, unchanged problem"
+            if nlp["reused"]
+            else f"generated in {nlp['generate_seconds']:.2f} s, compiled in {nlp['compile_seconds']:.2f} s"
+        )
         lines.append(f"  nlp            {args.formulation}: {nlp['library']} ({how})")
     print("\n".join(lines))
-    if args.json:
+    if args.json is not None:
         rec = art.to_dict()
         if nlp is not None:
             rec["nlp"] = nlp
-        rec["check"] = {"theta": at.tolist(), "margin_c": check.margin, "margin_python": ref.margin_closed_form,
-                        "h2_cost_c": check.h2_cost, "h2_cost_python": ref.h2_cost, "residuals": check.residuals()}
-        print(f"  json           {write_json_atomic(args.json, rec)}")
+        rec["check"] = {
+            "theta": at.tolist(),
+            "margin_c": check.margin,
+            "margin_python": ref.margin_closed_form,
+            "h2_cost_c": check.h2_cost,
+            "h2_cost_python": ref.h2_cost,
+            "residuals": check.residuals(),
+        }
+        write_outputs([("json", lambda: write_json_output(args, rec))])
     return 0

@@ -3,18 +3,39 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from ..checks import check_count, check_output_dir, check_output_file, check_seed, safe_slug
-from ..errors import ParameterError
+from ..checks import (
+    check_count,
+    check_distinct_paths,
+    check_output_dir,
+    check_output_file,
+    check_seed,
+    plot_format,
+    safe_slug,
+)
+from ..errors import CodesignError, OutputError, ParameterError
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS
 
 #: ``dest`` of every option that defines the problem (refused next to ``--design``).
-PROBLEM_OPTIONS = ("payload", "modules", "mass", "disturbance", "clearance", "rod_length", "rotor_gap", "thrust_max",
-                   "thrust_min", "yaw_drag", "orientation")
+PROBLEM_OPTIONS = (
+    "payload",
+    "modules",
+    "mass",
+    "disturbance",
+    "clearance",
+    "rod_length",
+    "rotor_gap",
+    "thrust_max",
+    "thrust_min",
+    "yaw_drag",
+    "orientation",
+)
+
 
 def seed_arg(text: str) -> int:
     """argparse type of ``--seed``: a non-negative integer."""
@@ -32,24 +53,91 @@ def count_arg(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a positive integer like 1 or 4, got {text!r}") from None
 
 
-def check_outputs(args, files: tuple = ("json", "plot", "csv"), dirs: tuple = ()) -> None:
+#: ``dest`` of the options that name input files (an output may not be one of them).
+INPUT_OPTIONS = ("payload", "design", "file")
+
+#: What ``--json -`` writes to: the JSON goes to standard output, the summary to stderr.
+STDOUT_PATH = "-"
+
+
+def _flag(key: str) -> str:
+    return "FILE" if key == "file" else f"--{key.replace('_', '-')}"
+
+
+def check_outputs(
+    args,
+    files: tuple = ("json", "plot", "csv"),
+    dirs: tuple = (),
+    inputs: tuple = INPUT_OPTIONS,
+    extra: dict | None = None,
+) -> None:
     """Check every output path given in ``args`` before any computation (plain-words errors).
 
     ``files`` and ``dirs`` name the ``args`` attributes holding file and folder paths;
-    unset ones are skipped.
+    unset ones (``None``) are skipped, an empty one is refused.  ``--json -`` means
+    standard output; a ``--plot`` must name its format by its suffix (``.png``,
+    ``.pdf``, ``.svg``).  No output may be one of the input files named by ``inputs``
+    (attributes of ``args``) or another output; ``extra`` adds outputs that are not
+    options (``{"default layout plot": path}``).
     """
+    outputs = {}
     for key in files:
         value = getattr(args, key, None)
-        if value:
-            check_output_file(value, f"--{key.replace('_', '-')}")
+        if value is None:
+            continue
+        if value == STDOUT_PATH:
+            if key != "json":
+                raise ParameterError(f"{_flag(key)}: '-' (standard output) is accepted by --json only; give a file")
+            continue
+        check_output_file(value, _flag(key))
+        if key == "plot":
+            plot_format(value, "--plot")
+        outputs[_flag(key)] = value
+    for what, value in (extra or {}).items():
+        check_output_file(value, what)
+        outputs[what] = value
     for key in dirs:
         value = getattr(args, key, None)
-        if value:
-            check_output_dir(value, f"--{key.replace('_', '-')}")
+        if value is not None:
+            check_output_dir(value, _flag(key))
+    named = {_flag(k): getattr(args, k, None) for k in inputs}
+    check_distinct_paths(outputs, {k: v for k, v in named.items() if v and Path(v).expanduser().is_file()})
 
 
-def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True,
-                        with_modules: bool = True) -> None:
+def write_json_output(args, data) -> str:
+    """Write ``data`` to ``args.json``: a file (atomically), or standard output for ``-``; returns where."""
+    from ..files import json_text, write_json_atomic
+
+    if args.json == STDOUT_PATH:
+        stream = getattr(args, "json_stream", None) or sys.stdout
+        stream.write(json_text(data))
+        stream.flush()
+        return "standard output"
+    return str(write_json_atomic(args.json, data))
+
+
+def write_outputs(items) -> None:
+    """Write each output independently and print ``  label  where`` for each one written.
+
+    ``items`` are ``(label, write)`` pairs, ``write()`` returning where it wrote.  A
+    failing output does not stop the others; afterwards one :class:`OutputError`
+    names every output that failed (each message names its path).
+    """
+    failures = []
+    for label, write in items:
+        try:
+            where = write()
+        except CodesignError as exc:
+            failures.append(str(exc))
+            continue
+        print(f"  {label:<14} {where}")
+    if failures:
+        raise OutputError("; ".join(failures))
+
+
+def add_problem_options(
+    p: argparse.ArgumentParser, with_backend: bool = True, with_design: bool = True, with_modules: bool = True
+) -> None:
     """Options that define a problem (shared by every command), and ``--design FILE.json``.
 
     ``with_modules=False`` leaves out ``--modules`` (commands that choose the module counts themselves).
@@ -59,38 +147,77 @@ def add_problem_options(p: argparse.ArgumentParser, with_backend: bool = True, w
     m = ThrustModule()
     g = p.add_argument_group("problem")
     if with_design:
-        g.add_argument("--design", metavar="FILE.json", default=None,
-                       help="the JSON written by optimize --json (or evaluate --json): payload, modules, module "
-                            "parameters, weights, disturbance model and theta; refused if its payload file changed. "
-                            "The problem options below cannot be combined with it")
-    g.add_argument("--payload", default=None,
-                   help="preset name (panel-a, panel-b, panel-c, pallet, platform), payload TOML, or mesh file "
-                        "(STL/OBJ/PLY, with --mass) (default: panel-a)")
+        g.add_argument(
+            "--design",
+            metavar="FILE.json",
+            default=None,
+            help="the JSON written by optimize --json (or evaluate --json): payload, modules, module "
+            "parameters, weights, disturbance model and theta; refused if its payload file changed. "
+            "The problem options below cannot be combined with it",
+        )
+    g.add_argument(
+        "--payload",
+        default=None,
+        help="preset name (panel-a, panel-b, panel-c, pallet, platform), payload TOML, or mesh file "
+        "(STL/OBJ/PLY, with --mass) (default: panel-a)",
+    )
     if with_modules:
-        g.add_argument("--modules", "-n", type=count_arg, default=None,
-                       help="number of quadcopter modules (default: the preset's or file's, else 4)")
-    g.add_argument("--mass", type=float, default=None,
-                   help="payload mass, kg (default: the preset's or file's; required for a mesh)")
-    g.add_argument("--disturbance", choices=DISTURBANCE_MODELS, default=None,
-                   help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
-                        "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
-                        "constant B_d of unit accelerations (m/s^2, rad/s^2)")
-    g.add_argument("--clearance", type=float, default=None,
-                   help="least distance between module centres, m (default: 2 x rotor footprint radius + rotor "
-                        f"gap = {2 * m.footprint_radius + m.rotor_gap:.3f} m)")
-    g.add_argument("--rod-length", type=float, default=None,
-                   help=f"rod length from outline to module centre, m (default {m.rod_length:g})")
-    g.add_argument("--rotor-gap", type=float, default=None,
-                   help=f"least plan-view gap between propeller disks and the payload, m (default {m.rotor_gap:g})")
-    g.add_argument("--thrust-max", type=float, default=None,
-                   help=f"upper rotor thrust limit u_h, N (default {m.thrust_max:g})")
-    g.add_argument("--thrust-min", type=float, default=None,
-                   help=f"lower rotor thrust limit u_l, N (default {m.thrust_min:g})")
-    g.add_argument("--yaw-drag", type=float, default=None,
-                   help=f"rotor torque/thrust ratio, m (default {m.yaw_drag:g})")
-    g.add_argument("--orientation", choices=ORIENTATIONS, default=None,
-                   help=f"module frame orientation relative to the payload (default {m.orientation}"
-                        + (": x axis along the attachment ray)" if m.orientation == "radial" else ")"))
+        g.add_argument(
+            "--modules",
+            "-n",
+            type=count_arg,
+            default=None,
+            help="number of quadcopter modules (default: the preset's or file's, else 4)",
+        )
+    g.add_argument(
+        "--mass",
+        type=float,
+        default=None,
+        help="payload mass, kg (default: the preset's or file's; required for a mesh)",
+    )
+    g.add_argument(
+        "--disturbance",
+        choices=DISTURBANCE_MODELS,
+        default=None,
+        help="disturbance model: physical = force (N) and torque (N m) at O through mass and "
+        "inertia, B_d(theta) (default, the paper's definition); unit = the paper's literal "
+        "constant B_d of unit accelerations (m/s^2, rad/s^2)",
+    )
+    g.add_argument(
+        "--clearance",
+        type=float,
+        default=None,
+        help="least distance between module centres, m (default: 2 x rotor footprint radius + rotor "
+        f"gap = {2 * m.footprint_radius + m.rotor_gap:.3f} m)",
+    )
+    g.add_argument(
+        "--rod-length",
+        type=float,
+        default=None,
+        help=f"rod length from outline to module centre, m (default {m.rod_length:g})",
+    )
+    g.add_argument(
+        "--rotor-gap",
+        type=float,
+        default=None,
+        help=f"least plan-view gap between propeller disks and the payload, m (default {m.rotor_gap:g})",
+    )
+    g.add_argument(
+        "--thrust-max", type=float, default=None, help=f"upper rotor thrust limit u_h, N (default {m.thrust_max:g})"
+    )
+    g.add_argument(
+        "--thrust-min", type=float, default=None, help=f"lower rotor thrust limit u_l, N (default {m.thrust_min:g})"
+    )
+    g.add_argument(
+        "--yaw-drag", type=float, default=None, help=f"rotor torque/thrust ratio, m (default {m.yaw_drag:g})"
+    )
+    g.add_argument(
+        "--orientation",
+        choices=ORIENTATIONS,
+        default=None,
+        help=f"module frame orientation relative to the payload (default {m.orientation}"
+        + (": x axis along the attachment ray)" if m.orientation == "radial" else ")"),
+    )
     if with_backend:
         add_backend_option(p)
 
@@ -100,19 +227,30 @@ def add_backend_option(p, default_note: str | None = None) -> None:
     from ..cost.backends import DEFAULT_BACKEND, backend_names
 
     note = default_note or f"{DEFAULT_BACKEND}: the closed form on scipy"
-    p.add_argument("--backend", default=DEFAULT_BACKEND,
-                   help=f"cost backend: {', '.join(sorted(backend_names()))} (default {note}); c compiles "
-                        "generated C on first use (roughly 10 s at N = 4, cached afterwards)")
+    p.add_argument(
+        "--backend",
+        default=DEFAULT_BACKEND,
+        help=f"cost backend: {', '.join(sorted(backend_names()))} (default {note}); c compiles "
+        "generated C on first use (roughly 10 s at N = 4, cached afterwards)",
+    )
 
 
 def add_theta_options(p: argparse.ArgumentParser, what: str = "the layout") -> None:
     """``--theta`` (radians) and ``--theta-deg`` (degrees), one of them unless ``--design`` gives theta."""
     g = p.add_mutually_exclusive_group()  # p: a parser or an argument group
-    g.add_argument("--theta", metavar="RAD,...", default=None,
-                   help=f"attachment angles of {what}, comma-separated radians, e.g. 0.1,1.7,3.2 "
-                        "(values beyond 2 pi are refused as likely degrees); default: the --design file's theta")
-    g.add_argument("--theta-deg", metavar="DEG,...", default=None,
-                   help=f"attachment angles of {what}, comma-separated degrees, e.g. 90,195,345")
+    g.add_argument(
+        "--theta",
+        metavar="RAD,...",
+        default=None,
+        help=f"attachment angles of {what}, comma-separated radians, e.g. 0.1,1.7,3.2 "
+        "(values beyond 2 pi are refused as likely degrees); default: the --design file's theta",
+    )
+    g.add_argument(
+        "--theta-deg",
+        metavar="DEG,...",
+        default=None,
+        help=f"attachment angles of {what}, comma-separated degrees, e.g. 90,195,345",
+    )
 
 
 def build_problem(args):
@@ -153,11 +291,16 @@ def problem_and_theta(args, need_theta: bool = True):
         payload, modules = load_payload(args.payload or "panel-a", args.mass)
         n = args.modules if args.modules is not None else (4 if modules is None else modules)
         overrides = {
-            k: v for k, v in {
-                "rod_length": args.rod_length, "thrust_max": args.thrust_max, "thrust_min": args.thrust_min,
-                "yaw_drag": args.yaw_drag, "orientation": args.orientation,
+            k: v
+            for k, v in {
+                "rod_length": args.rod_length,
+                "thrust_max": args.thrust_max,
+                "thrust_min": args.thrust_min,
+                "yaw_drag": args.yaw_drag,
+                "orientation": args.orientation,
                 "rotor_gap": getattr(args, "rotor_gap", None),
-            }.items() if v is not None
+            }.items()
+            if v is not None
         }
         module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
         disturbance = {} if args.disturbance is None else {"disturbance": args.disturbance}
@@ -210,28 +353,51 @@ def summary_lines(ev, header: str) -> list[str]:
     """The printed summary of an evaluation (``optimize`` and ``evaluate``): one line per quantity."""
     prob = ev.problem
     lines = [header]
-    lines.append(f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
-                 f"total mass {ev.mass:.3f} kg")
+    lines.append(
+        f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
+        f"total mass {ev.mass:.3f} kg"
+    )
     lines.append("  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(ev.theta)))
     lines.append("  angles [rad]   " + ",".join(f"{a:.6f}" for a in ev.theta))
-    lines.append(f"  margin         {ev.margin_closed_form:.6f} (closed form)"
-                 + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""))
+    lines.append(
+        f"  margin         {ev.margin_closed_form:.6f} (closed form)"
+        + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else "")
+    )
     gen = getattr(ev, "generated", None)
     if gen is not None:
-        lines.append(f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
-                     + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}"))
+        lines.append(
+            f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
+            + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}")
+        )
     lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
-    why = [w for w, bad in (("hover thrust outside the rotor limits", not ev.hover_feasible),
-                            ("not buildable", not ev.buildable)) if bad]
-    lines.append(f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
-                 f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)")
+    why = [
+        w
+        for w, bad in (
+            ("hover thrust outside the rotor limits", not ev.hover_feasible),
+            ("not buildable", not ev.buildable),
+        )
+        if bad
+    ]
+    lines.append(
+        f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
+        f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)"
+    )
     share = ev.binding_variance_share()
-    lines.append("  binding var.   " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
-                 + " (share of the binding rotor's thrust variance per disturbance axis)")
-    lines.append(f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
-                 f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)")
-    lines.append(f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
-                 f"(clearance {prob.clearance:.3f} m)" if prob.n_modules > 1 else "  spacing        single module")
+    lines.append(
+        "  binding var.   "
+        + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
+        + " (share of the binding rotor's thrust variance per disturbance axis)"
+    )
+    lines.append(
+        f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
+        f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)"
+    )
+    lines.append(
+        f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
+        f"(clearance {prob.clearance:.3f} m)"
+        if prob.n_modules > 1
+        else "  spacing        single module"
+    )
     for v in ev.clearance.violations:
         lines.append(f"  violation      {v.describe()}")
     for i in range(prob.n_modules):

@@ -3,7 +3,16 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
-from .common import add_problem_options, check_outputs, count_arg, design_lines, problem_and_theta, seed_arg
+from .common import (
+    add_problem_options,
+    check_outputs,
+    count_arg,
+    design_lines,
+    problem_and_theta,
+    seed_arg,
+    write_json_output,
+    write_outputs,
+)
 
 
 def register(sub) -> None:
@@ -21,8 +30,9 @@ def register(sub) -> None:
     )
     add_problem_options(p, with_backend=False)
     s = p.add_argument_group("search")
-    s.add_argument("--formulations", default=None,
-                   help=f"comma-separated subset (default all: {','.join(formulations.names())})")
+    s.add_argument(
+        "--formulations", default=None, help=f"comma-separated subset (default all: {','.join(formulations.names())})"
+    )
     s.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
     s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     o = p.add_argument_group("output")
@@ -35,7 +45,6 @@ def cmd_compare(args) -> int:
     from casadi_codesign.formulations.comparison import compare_formulations
 
     from .. import formulations
-    from ..files import write_json_atomic
 
     names = None
     if args.formulations:
@@ -51,17 +60,23 @@ def cmd_compare(args) -> int:
     check_outputs(args, ("json",))
     problem, _, loaded = problem_and_theta(args, need_theta=False)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
-    print(f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
-          f"{args.starts} starts, seed {args.seed}")
+    print(
+        f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
+        f"{args.starts} starts, seed {args.seed}"
+    )
     print(result.table())
     record = result.to_dict()
     if loaded is not None:
         ref = problem.evaluate(loaded.theta)
-        record["design_file"] = {"path": str(loaded.path), "theta": loaded.theta.tolist(),
-                                 "margin": ref.margin_closed_form, "recorded_margin": loaded.recorded_margin}
+        record["design_file"] = {
+            "path": str(loaded.path),
+            "theta": loaded.theta.tolist(),
+            "margin": ref.margin_closed_form,
+            "recorded_margin": loaded.recorded_margin,
+        }
         best = max((r.design.margin for r in result.runs if r.design is not None), default=float("nan"))
         print("\n".join(design_lines(loaded, loaded.theta, ref.margin_closed_form)))
         print(f"  design margin  {ref.margin_closed_form:.9g} at the design file's theta; best found here {best:.9g}")
-    if args.json:
-        print(f"json: {write_json_atomic(args.json, record)}")
+    if args.json is not None:
+        write_outputs([("json", lambda: write_json_output(args, record))])
     return 0 if result.agree else 1

@@ -11,6 +11,8 @@ from .common import (
     problem_and_theta,
     seed_arg,
     summary_lines,
+    write_json_output,
+    write_outputs,
 )
 from .uncertainty import add_uncertainty_options
 
@@ -53,7 +55,6 @@ def register(sub) -> None:
 
 
 def cmd_evaluate(args) -> int:
-    from ..files import write_json_atomic
     from ..plots.layout import plot_layout
     from .uncertainty import apply_com_offset, robust_evaluate, uncertainty_from_args
 
@@ -70,11 +71,13 @@ def cmd_evaluate(args) -> int:
         from ..cost.robust import robust_summary_lines
 
         print("\n".join(robust_summary_lines(rob)))
-    if args.plot:
-        print(f"  layout plot    {plot_layout(ev, args.plot)}")
-    if args.json:
+    outputs = []
+    if args.plot is not None:
+        outputs.append(("layout plot", lambda: plot_layout(ev, args.plot)))
+    if args.json is not None:
         record = ev.to_dict()
         if rob is not None:
             record["robust"] = rob.to_dict()
-        print(f"  json           {write_json_atomic(args.json, record)}")
+        outputs.append(("json", lambda: write_json_output(args, record)))
+    write_outputs(outputs)
     return 0

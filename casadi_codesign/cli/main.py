@@ -38,6 +38,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit status (2 for errors, 130/143 when stopped by SIGINT/SIGTERM)."""
+    from .. import interrupts
+
+    with interrupts.signals_stop():
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:  # a stop signal while parsing or reporting
+            print(f"casadi-codesign: {interrupts.describe()}", file=sys.stderr)
+            return interrupts.exit_status()
+
+
+def _main(argv: list[str] | None) -> int:
+    from .. import interrupts
+
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -48,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    import contextlib
     import faulthandler
     import warnings
 
@@ -60,17 +75,28 @@ def main(argv: list[str] | None = None) -> int:
     # Warnings of the package (a rebuilt cache, a scipy fallback) as one plain line each.
     warnings.formatwarning = lambda message, category, *a, **k: f"casadi-codesign: warning: {message}\n"
 
+    summary_to_stderr = contextlib.nullcontext()
+    if getattr(args, "json", None) == "-":
+        # --json -: the JSON is the only thing on standard output; the summary goes to stderr.
+        args.json_stream = sys.stdout
+        summary_to_stderr = contextlib.redirect_stdout(sys.stderr)
     try:
-        # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
-        # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
-        with single_threaded_blas():
-            return int(args.func(args) or 0)
+        try:
+            # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
+            # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
+            with single_threaded_blas(), summary_to_stderr, interrupts.quiet_interrupt_warnings():
+                return int(args.func(args) or 0)
+        except Exception:
+            # CasADi reports an interrupt inside a Python callback as a RuntimeError (or a
+            # solver failure): a received stop signal turns it back into Interrupted.
+            interrupts.check()
+            raise
     except CodesignError as exc:
         print(f"casadi-codesign {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"casadi-codesign {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"casadi-codesign {args.command}: {interrupts.describe()}", file=sys.stderr)
+        return interrupts.exit_status()
     except OSError as exc:
         print(f"casadi-codesign {args.command}: error: {_os_error_text(exc)}", file=sys.stderr)
         return 2

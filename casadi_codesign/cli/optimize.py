@@ -17,6 +17,8 @@ from .common import (
     default_plot_path,
     seed_arg,
     summary_lines,
+    write_json_output,
+    write_outputs,
 )
 from .uncertainty import add_uncertainty_options
 
@@ -99,13 +101,15 @@ def _hessian_option(args) -> dict:
 
 def cmd_optimize(args) -> int:
     from .. import formulations
-    from ..files import write_json_atomic
     from ..plots.layout import plot_layout
 
     check_outputs(args, ("json", "plot"))
-    if not args.no_plot and not args.plot:
+    if not args.no_plot and args.plot is None:
         check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
+    if not args.no_plot and args.plot is None:
+        name = problem.payload.name + ("-robust-layout" if args.robust else "")
+        check_outputs(args, ("json",), extra={"the default layout plot": default_plot_path(name)})
     if args.robust:
         if args.hessian is not None:
             raise ParameterError("--hessian applies to ipopt-closed-form, not to --robust; drop --hessian")
@@ -146,11 +150,12 @@ def cmd_optimize(args) -> int:
     if design.budget_stopped:
         lines.append("  WARNING        the search ran out of its budget: this layout may fall short of the best one")
     print("\n".join(lines))
+    outputs = []
     if not args.no_plot:
-        path = plot_layout(ev, args.plot or default_plot_path(problem.payload.name))
-        print(f"  layout plot    {path}")
-    if args.json:
-        print(f"  json           {write_json_atomic(args.json, design.to_dict())}")
+        outputs.append(("layout plot", lambda: plot_layout(ev, args.plot or default_plot_path(problem.payload.name))))
+    if args.json is not None:
+        outputs.append(("json", lambda: write_json_output(args, design.to_dict())))
+    write_outputs(outputs)
     if not design.ok:
         import sys
 
@@ -173,7 +178,6 @@ def _built_code(design) -> str:
 def cmd_optimize_robust(args, problem) -> int:
     """``optimize --robust``: robust and nominal optimum under the same uncertainty."""
     from ..cost.robust import robust_summary_lines
-    from ..files import write_json_atomic
     from ..formulations.robust import solve_robust
     from ..plots.layout import plot_layout
     from .uncertainty import check_count, uncertainty_from_args
@@ -226,13 +230,13 @@ def cmd_optimize_robust(args, problem) -> int:
     if last.startswith("no round result"):
         lines.append(f"  WARNING        exchange stopped: {last}")
     print("\n".join(lines))
+    outputs = []
     if not args.no_plot:
-        path = plot_layout(
-            rd.robust.evaluation, args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
-        )
-        print(f"  layout plot    {path}")
-    if args.json:
-        print(f"  json           {write_json_atomic(args.json, rd.to_dict(matrices=True))}")
+        plot_path = args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
+        outputs.append(("layout plot", lambda: plot_layout(rd.robust.evaluation, plot_path)))
+    if args.json is not None:
+        outputs.append(("json", lambda: write_json_output(args, rd.to_dict(matrices=True))))
+    write_outputs(outputs)
     if not problem.buildable(rd.robust.theta):
         import sys
 

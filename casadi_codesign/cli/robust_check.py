@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
-from .common import add_problem_options, build_problem
+from .common import add_problem_options, build_problem, check_outputs, write_json_output, write_outputs
 from .uncertainty import add_uncertainty_options, uncertainty_from_args
 
 
@@ -33,9 +33,9 @@ def register(sub) -> None:
 
 
 def cmd_robust_check(args) -> int:
-    from ..files import write_json_atomic
     from ..simulation.robust_check import check_lines, robust_simulation_check
 
+    check_outputs(args, ("json",))
     problem = build_problem(args)
     unc = uncertainty_from_args(args, problem)
     if unc is None:
@@ -56,6 +56,6 @@ def cmd_robust_check(args) -> int:
         progress=not args.quiet,
     )
     print("\n".join(check_lines(report)))
-    if args.json:
-        print(f"  json           {write_json_atomic(args.json, report.to_dict())}")
+    if args.json is not None:
+        write_outputs([("json", lambda: write_json_output(args, report.to_dict()))])
     return 0

@@ -15,6 +15,8 @@ from .common import (
     design_lines,
     problem_and_theta,
     seed_arg,
+    write_json_output,
+    write_outputs,
 )
 
 
@@ -32,65 +34,116 @@ def register(sub) -> None:
     from ..simulation import NOMINAL_INTENSITY, NOMINAL_INTENSITY_UNIT, SCENARIOS
 
     p = sub.add_parser(
-        "simulate", help="fly a layout in the nonlinear closed-loop simulator",
+        "simulate",
+        help="fly a layout in the nonlinear closed-loop simulator",
         description="Simulate one layout (--theta radians, --theta-deg degrees, or --design FILE.json from "
-                    "optimize --json) in closed loop: full nonlinear rigid-body model, per-rotor thrust "
-                    "saturation, LQR (or H-infinity) gain plus hover feedforward, seeded white-noise "
-                    "disturbances, optional wind, added mass, reference step or circle.",
+        "optimize --json) in closed loop: full nonlinear rigid-body model, per-rotor thrust "
+        "saturation, LQR (or H-infinity) gain plus hover feedforward, seeded white-noise "
+        "disturbances, optional wind, added mass, reference step or circle.",
     )
     add_problem_options(p, with_backend=False)
     add_theta_options(p.add_argument_group("layout"))
     f = p.add_argument_group("flight")
     f.add_argument("--scenario", choices=SCENARIOS, default="hover", help="what to fly (default hover)")
-    f.add_argument("--duration", type=float, default=None,
-                   help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)")
+    f.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="simulated time, s (default: hover/wind 60, step 10, added-mass 12, circle one lap + 3)",
+    )
     f.add_argument("--seed", type=seed_arg, default=0, help="noise and gust seed (default 0)")
-    f.add_argument("--noise-intensity", type=float, default=None,
-                   help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
-                        f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
-                        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)")
+    f.add_argument(
+        "--noise-intensity",
+        type=float,
+        default=None,
+        help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
+        f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
+        f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)",
+    )
     f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
     f.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
-    f.add_argument("--controller", choices=("lqr", "lqi", "hinf", "h2"), default="lqr",
-                   help="feedback: the design's LQR (lqr, default; h2 is a synonym), the LQR with "
-                        "integrators on x, y, z and yaw (lqi, same weights plus --integral-weight), "
-                        "or H-infinity state feedback (hinf)")
-    f.add_argument("--integral-weight", type=float, default=None,
-                   help="lqi: integral weight kappa in 1/s, the integrators weighted like the position "
-                        "and yaw errors times kappa (default 0.5)")
-    f.add_argument("--gamma-factor", type=float, default=1.1,
-                   help="with --controller hinf: gamma as a multiple of the least feasible gamma (default 1.1)")
-    f.add_argument("--burn-in", type=float, default=5.0,
-                   help="hover and wind scenarios: time skipped before the empirical covariance, s (default 5)")
+    f.add_argument(
+        "--controller",
+        choices=("lqr", "lqi", "hinf", "h2"),
+        default="lqr",
+        help="feedback: the design's LQR (lqr, default; h2 is a synonym), the LQR with "
+        "integrators on x, y, z and yaw (lqi, same weights plus --integral-weight), "
+        "or H-infinity state feedback (hinf)",
+    )
+    f.add_argument(
+        "--integral-weight",
+        type=float,
+        default=None,
+        help="lqi: integral weight kappa in 1/s, the integrators weighted like the position "
+        "and yaw errors times kappa (default 0.5)",
+    )
+    f.add_argument(
+        "--gamma-factor",
+        type=float,
+        default=1.1,
+        help="with --controller hinf: gamma as a multiple of the least feasible gamma (default 1.1)",
+    )
+    f.add_argument(
+        "--burn-in",
+        type=float,
+        default=5.0,
+        help="hover and wind scenarios: time skipped before the empirical covariance, s (default 5)",
+    )
     w = p.add_argument_group("wind (scenario wind, or any scenario with --wind-speed)")
-    w.add_argument("--wind-speed", type=float, default=None,
-                   help="mean wind speed, m/s (default: 1 in the wind scenario, no wind otherwise)")
-    w.add_argument("--wind-direction", type=float, default=0.0,
-                   help="direction the wind blows to, degrees from the payload x axis (default 0)")
+    w.add_argument(
+        "--wind-speed",
+        type=float,
+        default=None,
+        help="mean wind speed, m/s (default: 1 in the wind scenario, no wind otherwise)",
+    )
+    w.add_argument(
+        "--wind-direction",
+        type=float,
+        default=0.0,
+        help="direction the wind blows to, degrees from the payload x axis (default 0)",
+    )
     w.add_argument("--gust-std", type=float, default=0.3, help="gust standard deviation per axis, m/s (default 0.3)")
     s = p.add_argument_group("step, added mass, circle")
     s.add_argument("--step", type=float, default=1.0, help="step scenario: step along x, m (default 1)")
     s.add_argument("--step-time", type=float, default=1.0, help="step scenario: step instant, s (default 1)")
-    s.add_argument("--added-mass", type=float, default=None,
-                   help="added-mass scenario: added point mass, kg (default: --added-mass-fraction of the total)")
-    s.add_argument("--added-mass-fraction", type=float, default=0.10,
-                   help="added-mass scenario: the added mass as a fraction of the total mass when --added-mass "
-                        "is not given (default 0.10)")
-    s.add_argument("--added-mass-position", default=None,
-                   help="added-mass scenario: x,y,z in the payload frame, m (default: 2/3 of the way to the "
-                        "outline at 45°, 2 cm below)")
-    s.add_argument("--added-mass-time", type=float, default=2.0,
-                   help="added-mass scenario: attachment instant, s (default 2)")
+    s.add_argument(
+        "--added-mass",
+        type=float,
+        default=None,
+        help="added-mass scenario: added point mass, kg (default: --added-mass-fraction of the total)",
+    )
+    s.add_argument(
+        "--added-mass-fraction",
+        type=float,
+        default=0.10,
+        help="added-mass scenario: the added mass as a fraction of the total mass when --added-mass "
+        "is not given (default 0.10)",
+    )
+    s.add_argument(
+        "--added-mass-position",
+        default=None,
+        help="added-mass scenario: x,y,z in the payload frame, m (default: 2/3 of the way to the "
+        "outline at 45°, 2 cm below)",
+    )
+    s.add_argument(
+        "--added-mass-time", type=float, default=2.0, help="added-mass scenario: attachment instant, s (default 2)"
+    )
     s.add_argument("--circle-diameter", type=float, default=2.0, help="circle scenario: diameter, m (default 2)")
     s.add_argument("--circle-speed", type=float, default=0.5, help="circle scenario: speed, m/s (default 0.5)")
     s.add_argument("--circle-height", type=float, default=2.0, help="circle scenario: height, m (default 2)")
     o = p.add_argument_group("output")
     o.add_argument("--json", metavar="PATH", help="write the summary (and covariances) as JSON (default: not written)")
-    o.add_argument("--csv", metavar="PATH",
-                   help="write the time series (t, state, reference, thrusts) as CSV (default: not written)")
-    o.add_argument("--plot", metavar="PATH",
-                   help="time-series PNG: errors, every rotor's thrust against its limits, distance to saturation "
-                        "(default: no plot)")
+    o.add_argument(
+        "--csv",
+        metavar="PATH",
+        help="write the time series (t, state, reference, thrusts) as CSV (default: not written)",
+    )
+    o.add_argument(
+        "--plot",
+        metavar="PATH",
+        help="time-series PNG: errors, every rotor's thrust against its limits, distance to saturation "
+        "(default: no plot)",
+    )
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
 
@@ -122,14 +175,25 @@ def run_from_args(args):
     evaluation = problem.evaluate(theta)
     wind = None
     if args.scenario == "wind" or args.wind_speed is not None:
-        wind = Wind(speed=1.0 if args.wind_speed is None else args.wind_speed,
-                    direction=math.radians(args.wind_direction), gust_std=args.gust_std)
+        wind = Wind(
+            speed=1.0 if args.wind_speed is None else args.wind_speed,
+            direction=math.radians(args.wind_direction),
+            gust_std=args.gust_std,
+        )
     pos = _triple(args.added_mass_position, "--added-mass-position") if args.added_mass_position else None
     opts = scenario_options(
-        args.scenario, evaluation, duration=args.duration, seed=args.seed,
-        noise_intensity=args.noise_intensity, control_period=1.0 / args.control_rate, wind=wind,
-        step_offset=(args.step, 0.0, 0.0), step_time=args.step_time, added_mass=args.added_mass,
-        added_mass_fraction=args.added_mass_fraction, added_mass_position=pos,
+        args.scenario,
+        evaluation,
+        duration=args.duration,
+        seed=args.seed,
+        noise_intensity=args.noise_intensity,
+        control_period=1.0 / args.control_rate,
+        wind=wind,
+        step_offset=(args.step, 0.0, 0.0),
+        step_time=args.step_time,
+        added_mass=args.added_mass,
+        added_mass_fraction=args.added_mass_fraction,
+        added_mass_position=pos,
         added_mass_time=args.added_mass_time,
         circle=Circle(args.circle_diameter, args.circle_speed, args.circle_height),
     )
@@ -143,14 +207,20 @@ def run_from_args(args):
     if controller == "lqi":
         kappa = INTEGRAL_WEIGHT if args.integral_weight is None else args.integral_weight
         integral = lqi_design_gain(evaluation, kappa)
-        record_extra["lqi"] = {"integral_weight": kappa, "integrated_states": ["x", "y", "z", "yaw"],
-                               "riccati_residual": integral.residual()}
+        record_extra["lqi"] = {
+            "integral_weight": kappa,
+            "integrated_states": ["x", "y", "z", "yaw"],
+            "riccati_residual": integral.residual(),
+        }
     if controller == "hinf":
         best, used = hinf_design_gain(evaluation, args.gamma_factor)
         gain = used.K
         record_extra["hinf"] = {
-            "gamma_least": best.gamma, "gamma_infeasible": best.gamma_infeasible, "gamma_used": used.gamma,
-            "iterations": best.iterations, "riccati_residual": used.residual(),
+            "gamma_least": best.gamma,
+            "gamma_infeasible": best.gamma_infeasible,
+            "gamma_used": used.gamma,
+            "iterations": best.iterations,
+            "riccati_residual": used.residual(),
         }
     loop = ClosedLoop(evaluation, gain, controller, integral=integral)
     result = loop.run(opts, progress=not args.quiet)
@@ -165,8 +235,9 @@ def run_from_args(args):
         "design_margin": evaluation.margin_closed_form,
         "mahalanobis_intensity": opts.mahalanobis_intensity,
         "hover_mahalanobis": float(
-            mahalanobis_to_saturation(evaluation.ubar, loop.sigma_unit * math.sqrt(opts.mahalanobis_intensity),
-                                      problem.u_min, problem.u_max)[0]
+            mahalanobis_to_saturation(
+                evaluation.ubar, loop.sigma_unit * math.sqrt(opts.mahalanobis_intensity), problem.u_min, problem.u_max
+            )[0]
         ),
         **result.summary(),
         **record_extra,
@@ -176,8 +247,14 @@ def run_from_args(args):
         record["design_note"] = design_lines(loaded, theta, evaluation.margin_closed_form)[1:]
     W = opts.noise_intensity
     S2 = result.predicted_covariance
-    pred = predicted_saturation(evaluation.ubar, loop.augmented_gain, loop.predicted_augmented_covariance(W),
-                                problem.u_min, problem.u_max, seed=args.seed)
+    pred = predicted_saturation(
+        evaluation.ubar,
+        loop.augmented_gain,
+        loop.predicted_augmented_covariance(W),
+        problem.u_min,
+        problem.u_max,
+        seed=args.seed,
+    )
     record["predicted_saturation"] = pred.to_dict()
     record["predicted_margin"] = (
         float(evaluation.margin_closed_form / math.sqrt(W[0, 0])) if W[0, 0] > 0 and controller == "lqr" else None
@@ -213,18 +290,23 @@ def _write_csv(path, result) -> str:
     from ..vehicle.rigid_body import STATE_NAMES
 
     n_u = result.thrust_command.shape[1]
-    header = (["t"] + list(STATE_NAMES) + [f"ref_{s}" for s in STATE_NAMES]
-              + [f"u_cmd_{k + 1}" for k in range(n_u)] + [f"u_{k + 1}" for k in range(n_u)] + ["mahalanobis"])
-    data = np.column_stack([result.time, result.state, result.reference, result.thrust_command,
-                            result.thrust_applied, result.mahalanobis])
+    header = (
+        ["t"]
+        + list(STATE_NAMES)
+        + [f"ref_{s}" for s in STATE_NAMES]
+        + [f"u_cmd_{k + 1}" for k in range(n_u)]
+        + [f"u_{k + 1}" for k in range(n_u)]
+        + ["mahalanobis"]
+    )
+    data = np.column_stack(
+        [result.time, result.state, result.reference, result.thrust_command, result.thrust_applied, result.mahalanobis]
+    )
     buf = io.StringIO()
     np.savetxt(buf, data, delimiter=",", header=",".join(header), comments="", fmt="%.9g")
     return str(atomic_write_bytes(path, buf.getvalue().encode()))
 
 
 def cmd_simulate(args) -> int:
-    from ..files import write_json_atomic
-
     evaluation, result, record = run_from_args(args)
     rm = record["rmse"]
     lines = [
@@ -235,8 +317,10 @@ def cmd_simulate(args) -> int:
         f"  design margin  {record['design_margin']:.6f} (closed form)",
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),
         f"  simulated      {record['duration']:.2f} s, {record['samples']} controller steps",
-        "  RMSE           " + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))
-        + ", " + ", ".join(f"{k} {rm[k]:.4f} rad" for k in ("roll", "pitch", "yaw")),
+        "  RMSE           "
+        + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))
+        + ", "
+        + ", ".join(f"{k} {rm[k]:.4f} rad" for k in ("roll", "pitch", "yaw")),
         f"  saturation     {100 * result.saturation_fraction:.2f} % of steps with a rotor outside its limits "
         f"(predicted {100 * record['predicted_saturation']['monte_carlo']:.2f} % for the Gaussian input)",
         f"  Mahalanobis    min {result.min_mahalanobis:.4f} over time, in standard deviations at intensity "
@@ -244,18 +328,27 @@ def cmd_simulate(args) -> int:
     ]
     for key in ("step", "added_mass", "tracking"):
         if key in record:
-            lines.append(f"  {key:<14} " + ", ".join(
-                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in record[key].items()
-                if not isinstance(v, list)))
+            lines.append(
+                f"  {key:<14} "
+                + ", ".join(
+                    f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                    for k, v in record[key].items()
+                    if not isinstance(v, list)
+                )
+            )
     print("\n".join(lines))
-    if args.plot:
+    outputs = []
+    if args.plot is not None:
         from ..plots.simulation import plot_run
 
-        title = (f"{record['payload']}, {record['modules']} modules: {args.scenario} scenario, "
-                 f"{args.controller} controller, seed {args.seed}")
-        print(f"  plot           {plot_run(result, args.plot, title)}")
-    if args.csv:
-        print(f"  csv            {_write_csv(args.csv, result)}")
-    if args.json:
-        print(f"  json           {write_json_atomic(args.json, record)}")
+        title = (
+            f"{record['payload']}, {record['modules']} modules: {args.scenario} scenario, "
+            f"{args.controller} controller, seed {args.seed}"
+        )
+        outputs.append(("plot", lambda: plot_run(result, args.plot, title)))
+    if args.csv is not None:
+        outputs.append(("csv", lambda: _write_csv(args.csv, result)))
+    if args.json is not None:
+        outputs.append(("json", lambda: write_json_output(args, record)))
+    write_outputs(outputs)
     return 0

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from .common import add_problem_options, build_problem, default_plot_path
+from .common import (
+    add_problem_options,
+    build_problem,
+    check_outputs,
+    default_plot_path,
+    write_json_output,
+    write_outputs,
+)
 from .uncertainty import add_uncertainty_options, check_count
 
 
@@ -85,7 +92,6 @@ def _problem_options(problem) -> dict:
 
 def cmd_size(args) -> int:
     from ..checks import check_count as checked_count
-    from ..files import write_json_atomic
     from ..plots.sizing import plot_sizing
     from ..simulation.noise import nominal_intensity
     from ..study.sizing import size, sizing_lines
@@ -94,7 +100,11 @@ def cmd_size(args) -> int:
     def count(flag, value, low):
         return checked_count(value, flag, low)
 
+    check_outputs(args, ("json", "plot"))
     payload, template = _template(args)
+    plot_path = args.plot or default_plot_path(f"{payload.name}-size")
+    if not args.no_plot and args.plot is None:
+        check_outputs(args, ("json",), extra={"the default plot": plot_path})
     unc = uncertainty_from_args(args, SimpleNamespace(payload=payload))
     result = size(
         payload,
@@ -121,10 +131,12 @@ def cmd_size(args) -> int:
     )
     print("\n".join(sizing_lines(result)))
     print(f"  time           {result.wall_time:.1f} s")
+    outputs = []
     if not args.no_plot:
-        print(f"  plot           {plot_sizing(result, args.plot or default_plot_path(f'{payload.name}-size'))}")
-    if args.json:
-        print(f"  json           {write_json_atomic(args.json, result.to_dict())}")
+        outputs.append(("plot", lambda: plot_sizing(result, plot_path)))
+    if args.json is not None:
+        outputs.append(("json", lambda: write_json_output(args, result.to_dict())))
+    write_outputs(outputs)
     return 0
 
 

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from .. import interrupts
 from ..errors import CodesignError
 from .backends import get_backend
 
@@ -31,6 +32,7 @@ class ErrorForwardingCallback(ca.Callback):
         try:
             return super().__call__(*args, **kwargs)
         except RuntimeError:
+            interrupts.check()  # Ctrl-C inside eval arrives as a RuntimeError
             if self.last_error is not None:
                 raise self.last_error from None
             raise
@@ -77,6 +79,7 @@ class CostCallback(ErrorForwardingCallback):
         return ca.Sparsity.dense(1, 1)
 
     def eval(self, arg):
+        interrupts.check()  # after a stop signal every evaluation fails, so IPOPT stops too
         self.n_evaluations += 1
         theta = np.asarray(arg[0]).ravel()
         try:

@@ -49,6 +49,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .. import interrupts
 from ..control.lqr import closed_loop_covariance, controllability_defect, lqr
 from ..errors import CodesignError, RiccatiError
 from .callbacks import ErrorForwardingCallback
@@ -154,6 +155,7 @@ class SensitivityEngine:
         self._u_min, self._u_max = problem.u_min, problem.u_max
 
     def __call__(self, theta) -> Sensitivity:
+        interrupts.check()  # a search on the engine stops at its next point after a stop signal
         th = self.problem.model.check_theta(theta)
         key = th.tobytes()
         hit = self._cache.get(key)

@@ -20,14 +20,21 @@ def pyplot():
 
 
 def save_figure(fig, path: str | Path) -> Path:
-    """Save a matplotlib figure atomically as PNG and close it."""
+    """Save a matplotlib figure atomically in the format its suffix names (PNG, PDF, SVG) and close it.
+
+    An unknown suffix is refused (:class:`~casadi_codesign.errors.ParameterError`).
+    """
     import io as _io
 
+    from ..checks import plot_format
     from ..files import atomic_write_bytes
 
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130, bbox_inches="tight")
-    pyplot().close(fig)
+    try:
+        fmt = plot_format(path)
+        buf = _io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=130, bbox_inches="tight")
+    finally:
+        pyplot().close(fig)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -45,8 +52,11 @@ def layout_title(evaluation) -> str:
     ``NOT BUILDABLE`` when a keep-out condition is violated."""
     prob = evaluation.problem
     report = evaluation.clearance
-    status = "" if report is None else (
-        f", clearance {1000 * report.payload_clearance:.0f} mm" + ("" if report.buildable else " NOT BUILDABLE"))
+    status = (
+        ""
+        if report is None
+        else (f", clearance {1000 * report.payload_clearance:.0f} mm" + ("" if report.buildable else " NOT BUILDABLE"))
+    )
     return f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ{status}"
 
 
@@ -82,8 +92,13 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
                 bad_parts[key] = min(bad_parts.get(key, 0.0), v.clearance)
             else:
                 bad_pairs.append((v.module - 1, v.other - 1, v.clearance))
-    violation_style = {"color": VIOLATION_COLOUR, "fontsize": 8, "fontweight": "bold", "zorder": 9,
-                       "bbox": {"boxstyle": "round,pad=0.15", "fc": "white", "ec": VIOLATION_COLOUR, "alpha": 0.9}}
+    violation_style = {
+        "color": VIOLATION_COLOUR,
+        "fontsize": 8,
+        "fontweight": "bold",
+        "zorder": 9,
+        "bbox": {"boxstyle": "round,pad=0.15", "fc": "white", "ec": VIOLATION_COLOUR, "alpha": 0.9},
+    }
     reach = mod.footprint_radius + 0.02  # module labels sit just outside the rotor disks
     label_ext = 0.0
     for i, (a, c) in enumerate(zip(attach, centres)):
@@ -97,58 +112,126 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
             depth = bad_parts.get((i, f"rotor {j + 1}"))
             thrust_at = (0, 0)
             if depth is not None:
-                ax.add_patch(mpatches.Circle(r, mod.propeller_diameter / 2, fc=VIOLATION_COLOUR, alpha=0.5,
-                                             ec=VIOLATION_COLOUR, lw=2.5, hatch="xx", zorder=6))
+                ax.add_patch(
+                    mpatches.Circle(
+                        r,
+                        mod.propeller_diameter / 2,
+                        fc=VIOLATION_COLOUR,
+                        alpha=0.5,
+                        ec=VIOLATION_COLOUR,
+                        lw=2.5,
+                        hatch="xx",
+                        zorder=6,
+                    )
+                )
                 # the thrust above the centre, how far the disk reaches into the keep-out below it
                 thrust_at = (0, 5)
-                ax.annotate(f"{1000 * depth:.0f} mm", r, xytext=(0, -5), textcoords="offset points",
-                            ha="center", va="center", **violation_style)
-            ax.annotate(f"{evaluation.ubar[k]:.2f} N", r, xytext=thrust_at, textcoords="offset points",
-                        ha="center", va="center", fontsize=THRUST_FONT, zorder=7,
-                        bbox={"boxstyle": "square,pad=0.05", "fc": "white", "ec": "none", "alpha": 0.55})
+                ax.annotate(
+                    f"{1000 * depth:.0f} mm",
+                    r,
+                    xytext=(0, -5),
+                    textcoords="offset points",
+                    ha="center",
+                    va="center",
+                    **violation_style,
+                )
+            ax.annotate(
+                f"{evaluation.ubar[k]:.2f} N",
+                r,
+                xytext=thrust_at,
+                textcoords="offset points",
+                ha="center",
+                va="center",
+                fontsize=THRUST_FONT,
+                zorder=7,
+                bbox={"boxstyle": "square,pad=0.05", "fc": "white", "ec": "none", "alpha": 0.55},
+            )
         ax.add_patch(mpatches.Circle(c, 0.03, fc="#333", zorder=5))
         depth = bad_parts.get((i, "hub"))
         if depth is not None:
-            ax.add_patch(mpatches.Circle(c, mod.hub_radius, fc=VIOLATION_COLOUR, alpha=0.45, ec=VIOLATION_COLOUR,
-                                         lw=2.5, zorder=6))
-            ax.annotate(f"hub {1000 * depth:.0f} mm", c, xytext=(0, 10), textcoords="offset points",
-                        ha="center", va="bottom", **violation_style)
+            ax.add_patch(
+                mpatches.Circle(
+                    c, mod.hub_radius, fc=VIOLATION_COLOUR, alpha=0.45, ec=VIOLATION_COLOUR, lw=2.5, zorder=6
+                )
+            )
+            ax.annotate(
+                f"hub {1000 * depth:.0f} mm",
+                c,
+                xytext=(0, 10),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                **violation_style,
+            )
         ray = c / max(float(np.linalg.norm(c)), 1e-12)
         at = c + reach * ray
         label_ext = max(label_ext, float(np.abs(at).max()) + 0.25)  # room for the text beside it
-        ax.annotate(f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°", at, fontsize=8, zorder=8,
-                    ha="left" if ray[0] > 0.35 else "right" if ray[0] < -0.35 else "center",
-                    va="bottom" if ray[1] > 0.35 else "top" if ray[1] < -0.35 else "center",
-                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#888", "alpha": 0.85})
+        ax.annotate(
+            f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°",
+            at,
+            fontsize=8,
+            zorder=8,
+            ha="left" if ray[0] > 0.35 else "right" if ray[0] < -0.35 else "center",
+            va="bottom" if ray[1] > 0.35 else "top" if ray[1] < -0.35 else "center",
+            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#888", "alpha": 0.85},
+        )
     for i, j, shortfall in bad_pairs:
         (x0, y0), (x1, y1) = centres[i], centres[j]
         ax.plot([x0, x1], [y0, y1], color=VIOLATION_COLOUR, ls="--", lw=2, zorder=8)
         for m in (i, j):
-            ax.add_patch(mpatches.Circle(centres[m], prob.clearance / 2, fc="none", ec=VIOLATION_COLOUR, lw=2,
-                                         ls="--", zorder=6))
+            ax.add_patch(
+                mpatches.Circle(centres[m], prob.clearance / 2, fc="none", ec=VIOLATION_COLOUR, lw=2, ls="--", zorder=6)
+            )
         # the shortfall beside the pair, outside their rotors (seen from O)
         mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
         out = mid / max(float(np.linalg.norm(mid)), 1e-12)
-        ax.annotate(f"{1000 * shortfall:.0f} mm", mid + (mod.footprint_radius + 0.04) * out, ha="center",
-                    va="center", **violation_style)
-    handles = [mpatches.Patch(fc=SPIN_COLOURS[sign], alpha=0.4, ec=SPIN_COLOURS[sign],
-                              label=f"rotor turning {turn} seen from above (spin {sign:+d})")
-               for sign, turn in ((1, "clockwise"), (-1, "counter-clockwise"))]
+        ax.annotate(
+            f"{1000 * shortfall:.0f} mm",
+            mid + (mod.footprint_radius + 0.04) * out,
+            ha="center",
+            va="center",
+            **violation_style,
+        )
+    handles = [
+        mpatches.Patch(
+            fc=SPIN_COLOURS[sign],
+            alpha=0.4,
+            ec=SPIN_COLOURS[sign],
+            label=f"rotor turning {turn} seen from above (spin {sign:+d})",
+        )
+        for sign, turn in ((1, "clockwise"), (-1, "counter-clockwise"))
+    ]
     if bad_parts:
-        handles.append(mpatches.Patch(fc=VIOLATION_COLOUR, alpha=0.5, ec=VIOLATION_COLOUR, hatch="xx",
-                                      label="over the payload or inside its gap (mm into the keep-out)"))
+        handles.append(
+            mpatches.Patch(
+                fc=VIOLATION_COLOUR,
+                alpha=0.5,
+                ec=VIOLATION_COLOUR,
+                hatch="xx",
+                label="over the payload or inside its gap (mm into the keep-out)",
+            )
+        )
     if bad_pairs:
-        handles.append(mpatches.Patch(fc="none", ec=VIOLATION_COLOUR, ls="--", lw=2,
-                                      label=f"modules closer than the clearance {1000 * prob.clearance:.0f} mm "
-                                            "(mm short)"))
+        handles.append(
+            mpatches.Patch(
+                fc="none",
+                ec=VIOLATION_COLOUR,
+                ls="--",
+                lw=2,
+                label=f"modules closer than the clearance {1000 * prob.clearance:.0f} mm (mm short)",
+            )
+        )
     ax.plot(0, 0, "k+", ms=10, mew=1.5, zorder=8, label="reference point O")
     ax.plot(*evaluation.com[:2], "o", mfc="none", mec="m", ms=10, mew=2, zorder=8, label="centre of mass")
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or layout_title(evaluation), fontsize=9,
-                 color="black" if report is None or report.buildable else VIOLATION_COLOUR)
+    ax.set_title(
+        title or layout_title(evaluation),
+        fontsize=9,
+        color="black" if report is None or report.buildable else VIOLATION_COLOUR,
+    )
     ext = max(np.abs(rotors).max() + mod.propeller_diameter, label_ext)
     ax.set_xlim(-ext, ext)
     ax.set_ylim(-ext, ext)

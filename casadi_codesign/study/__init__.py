@@ -21,6 +21,7 @@ import csv
 import io as _io
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,11 +47,45 @@ __all__ = [
 
 #: Columns of ``study export`` (``theta``, ``K`` and ``definition`` as JSON text).
 EXPORT_COLUMNS = (
-    "key", "idx", "status", "payload", "modules", "mass", "thrust_min", "thrust_max", "formulation", "backend",
-    "starts", "seed", "margin", "margin_qp", "h2_cost", "feasible", "spacing_violation", "total_mass",
-    "evaluations", "wall_time", "solver_status", "budget_stopped", "error", "theta", "K", "package_version", "worker",
-    "finished_at", "payload_clearance", "buildable", "robust_mode", "gain", "nominal_margin", "worst_margin",
-    "binding_scenario", "baseline_margin", "robust", "baseline", "definition",
+    "key",
+    "idx",
+    "status",
+    "payload",
+    "modules",
+    "mass",
+    "thrust_min",
+    "thrust_max",
+    "formulation",
+    "backend",
+    "starts",
+    "seed",
+    "margin",
+    "margin_qp",
+    "h2_cost",
+    "feasible",
+    "spacing_violation",
+    "total_mass",
+    "evaluations",
+    "wall_time",
+    "solver_status",
+    "budget_stopped",
+    "error",
+    "theta",
+    "K",
+    "package_version",
+    "worker",
+    "finished_at",
+    "payload_clearance",
+    "buildable",
+    "robust_mode",
+    "gain",
+    "nominal_margin",
+    "worst_margin",
+    "binding_scenario",
+    "baseline_margin",
+    "robust",
+    "baseline",
+    "definition",
 )
 _JSON_EXPORT = ("theta", "K", "binding_scenario", "robust", "baseline", "definition")
 
@@ -73,9 +108,16 @@ class RunSummary:
 
     def to_dict(self) -> dict:
         return {
-            "database": str(self.database), "executor": self.executor, "total": self.total,
-            "skipped": self.skipped, "ran": self.ran, "done": self.done, "failed": self.failed,
-            "budget_stopped": self.budget_stopped, "wall_time": self.wall_time, "counts": self.counts,
+            "database": str(self.database),
+            "executor": self.executor,
+            "total": self.total,
+            "skipped": self.skipped,
+            "ran": self.ran,
+            "done": self.done,
+            "failed": self.failed,
+            "budget_stopped": self.budget_stopped,
+            "wall_time": self.wall_time,
+            "counts": self.counts,
         }
 
 
@@ -186,9 +228,17 @@ class Study:
                     if all(c.key in skip for c in self.spec.cases):
                         make_executor(executor, workers=workers, scheduler=scheduler)  # still validate options
                         n = len(self.spec.cases)
-                        return RunSummary(database=self._database(), executor=executor, total=n, skipped=n, ran=0,
-                                          done=0, failed=0, wall_time=time.perf_counter() - t0,
-                                          counts=existing.counts())
+                        return RunSummary(
+                            database=self._database(),
+                            executor=executor,
+                            total=n,
+                            skipped=n,
+                            ran=0,
+                            done=0,
+                            failed=0,
+                            wall_time=time.perf_counter() - t0,
+                            counts=existing.counts(),
+                        )
         runner = make_executor(executor, workers=workers, scheduler=scheduler, connect_timeout=connect_timeout)
         runner.start()  # first: an unreachable scheduler leaves no file behind
         try:
@@ -214,8 +264,14 @@ class Study:
             from tqdm import tqdm
 
             total = len(self.spec.cases)
-            bar = tqdm(total=total, initial=total - len(todo), desc=self.name, unit="case",
-                       disable=not progress, dynamic_ncols=True)
+            bar = tqdm(
+                total=total,
+                initial=total - len(todo),
+                desc=self.name,
+                unit="case",
+                disable=not progress,
+                dynamic_ncols=True,
+            )
             failed_before = store.counts()["failed"] if not retry_failed else 0
             done = failed = stopped = 0
             bar.set_postfix_str(f"failed {failed_before}")
@@ -227,7 +283,9 @@ class Study:
                 else:
                     failed += 1
                 bar.update(1)
-                bar.set_postfix_str(f"failed {failed_before + failed}" + (f", budget-stopped {stopped}" if stopped else ""))
+                bar.set_postfix_str(
+                    f"failed {failed_before + failed}" + (f", budget-stopped {stopped}" if stopped else "")
+                )
             cancel = False
             counts = store.counts()
         finally:
@@ -240,9 +298,16 @@ class Study:
                     store.close()
                 lock.release()
         return RunSummary(
-            database=self._database(), executor=runner.describe(), total=len(self.spec.cases),
-            skipped=len(self.spec.cases) - len(todo), ran=done + failed, done=done, failed=failed,
-            wall_time=time.perf_counter() - t0, counts=counts, budget_stopped=stopped,
+            database=self._database(),
+            executor=runner.describe(),
+            total=len(self.spec.cases),
+            skipped=len(self.spec.cases) - len(todo),
+            ran=done + failed,
+            done=done,
+            failed=failed,
+            wall_time=time.perf_counter() - t0,
+            counts=counts,
+            budget_stopped=stopped,
         )
 
     def results(self) -> StudyResults:
@@ -288,13 +353,17 @@ class StudyResults:
         """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically."""
         from ..files import atomic_write_bytes
 
+        if path is None or not os.fspath(path):
+            raise StudyFileError(f"export needs a file name like results.csv, got {path!r}")
         path = Path(path)
         fmt = format or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(path.suffix.lower())
         if fmt not in ("csv", "parquet"):
             raise StudyFileError(f"cannot tell the export format of {str(path)!r}: use a .csv or .parquet path")
         rows = self.rows()
-        flat = [{c: (json.dumps(r[c]) if c in _JSON_EXPORT and r[c] is not None else r[c]) for c in EXPORT_COLUMNS}
-                for r in rows]
+        flat = [
+            {c: (json.dumps(r[c]) if c in _JSON_EXPORT and r[c] is not None else r[c]) for c in EXPORT_COLUMNS}
+            for r in rows
+        ]
         if fmt == "csv":
             buf = _io.StringIO()
             writer = csv.DictWriter(buf, fieldnames=list(EXPORT_COLUMNS), lineterminator="\n")
@@ -314,10 +383,7 @@ class StudyResults:
             except ImportError as exc:
                 raise StudyFileError(f"Parquet export needs pyarrow ({exc}): pip install pyarrow") from None
             data = buf.getvalue()
-        try:
-            return atomic_write_bytes(path, data)
-        except OSError as exc:
-            raise StudyDatabaseError(f"cannot write export {str(path)!r}: {exc}") from None
+        return atomic_write_bytes(path, data)
 
     def report(self, folder: str | Path) -> dict:
         """Write plots and a markdown summary to ``folder`` (see :mod:`.report`); returns the summary."""

@@ -23,6 +23,7 @@ from collections.abc import Iterable, Iterator
 
 from threadpoolctl import threadpool_limits
 
+from .. import interrupts
 from ..errors import CodesignError, ExecutorError
 from .robust_cases import baseline_columns, robust_optimum, worst_case_columns
 
@@ -122,6 +123,7 @@ def run_case(task: dict) -> dict:
                     f"(best of {baseline['layouts']} random buildable layouts): the search missed a better layout"
                 )
     except Exception as exc:  # a failing case is recorded with its message; the study goes on
+        interrupts.check()  # an interrupted case is not a failed one: it is not recorded at all
         record.update(status="failed", error=_error_text(exc))
     record["wall_time"] = time.perf_counter() - t0
     record["finished_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
