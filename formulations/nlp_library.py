@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import time
 import warnings
@@ -16,9 +15,11 @@ import casadi as ca
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.artifacts import (
+    disk_full_error,
     make_stage,
     read_metadata,
     record_artifacts,
+    remove_stage,
     run_compiler,
     verify_artifacts,
 )
@@ -190,6 +191,9 @@ def nlp_library(
         except OSError as exc:
             raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
         if proc.returncode != 0:
+            full = disk_full_error(directory, compiler_output=proc.stderr)
+            if full is not None:
+                raise full
             raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
         NLP_COMPILE_COUNT += 1
         meta.update(
@@ -215,6 +219,11 @@ def nlp_library(
         for path in (source, library):
             os.replace(stage / path.name, path)
         write_json_atomic(meta_path, meta)
+    except OSError as exc:
+        full = disk_full_error(directory, exc)
+        if full is not None:
+            raise full from None
+        raise
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        remove_stage(stage)
     return {**meta, "library": str(library), "reused": False}

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -333,8 +334,91 @@ def test_stale_staging_folders_of_dead_processes_are_removed(tmp_path):
     stale = folder / f".stage-{dead.pid}-abc"
     stale.mkdir()
     (stale / "ccXYZ.s").write_text("tmp")
+    (stale / "owner.lock").write_text("")  # nobody holds it: its builder is gone
+    old = folder / ".stage-1-old"  # of an older version (no lock file), long abandoned
+    old.mkdir()
+    os.utime(old, (time.time() - 3600, time.time() - 3600))
     mine = make_stage(folder)
-    assert not stale.exists() and mine.exists() and str(os.getpid()) in mine.name
+    assert not stale.exists() and not old.exists() and mine.exists() and str(os.getpid()) in mine.name
+
+
+def test_a_stage_locked_by_a_builder_in_another_pid_namespace_is_kept(tmp_path):
+    """The process id in a stage's name means nothing across PID namespaces or hosts: its lock decides."""
+    from casadi_codesign.cost.codegen.artifacts import make_stage, remove_stage, remove_stale_stages
+
+    folder = tmp_path / "s"
+    folder.mkdir()
+    foreign = folder / ".stage-999999999-ns"  # no such process here, but a live builder elsewhere
+    foreign.mkdir()
+    (foreign / "owner.lock").write_text("")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, sys, time; f = open(sys.argv[1], 'r+'); "
+         "fcntl.flock(f, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)", str(foreign / "owner.lock")],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert remove_stale_stages(folder) == []
+        mine = make_stage(folder)
+        assert foreign.exists() and (foreign / "owner.lock").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert remove_stale_stages(folder) == [foreign]  # the builder is gone: its lock is free
+    assert mine.exists()
+    remove_stage(mine)
+    assert not mine.exists()
+
+
+def test_a_complete_read_only_cache_serves_the_c_backend(copy, monkeypatch):
+    """Nothing is written next to a verified library: a read-only cache loads from a private copy elsewhere."""
+    import errno
+
+    problem, folder = copy
+
+    def refuse(real):
+        def wrapped(src, dst, *a, **k):
+            if Path(dst).parent == folder:
+                raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(dst))
+            return real(src, dst, *a, **k)
+
+        return wrapped
+
+    monkeypatch.setattr(os, "link", refuse(os.link))
+    monkeypatch.setattr(shutil, "copyfile", refuse(shutil.copyfile))
+    art, (cost, _, _) = codegen.load_verified(problem, out_dir=folder, options=FAST)
+    assert art.reused and cost is not None
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_full_cache_disk_is_said_first_and_where(built, tmp_path, monkeypatch):
+    """A truncated source makes the compiler report syntax errors: the message says the disk is full instead."""
+    from casadi_codesign.cost.codegen import artifacts, build
+    from casadi_codesign.cost.codegen.artifacts import CompilerRun
+
+    problem, _ = built
+    out = tmp_path / "full"
+    monkeypatch.setattr(build, "run_compiler", lambda cmd, stage: CompilerRun(1, "", "x.c:9: error: expected ';'"))
+    monkeypatch.setattr(artifacts.shutil, "disk_usage", lambda path: types.SimpleNamespace(total=10**9, used=10**9, free=0))
+    with pytest.raises(BackendError) as info:
+        codegen.generate_library(problem, out_dir=out, options=FAST)
+    text = str(info.value)
+    assert len(text.splitlines()) == 1 and "is full" in text and str(out) in text and "CASADI_CODESIGN_CACHE" in text
+    assert [p for p in out.iterdir() if p.name.startswith(".stage-")] == []
+
+
+def test_sigterm_during_code_generation_leaves_no_stage(tmp_path):
+    folder = tmp_path / "gen"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "casadi_codesign.console", "codegen", "--modules", "2", "--out", str(folder)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    line = proc.stderr.readline()  # "compiling the generated cost ...": generation starts now
+    assert "compiling the generated cost" in line, line
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert proc.returncode == 143
+    assert [p.name for p in folder.iterdir() if p.name.startswith(".stage-")] == []
 
 
 def test_a_crash_in_native_code_under_the_cli_is_not_silent():

@@ -16,14 +16,20 @@ and results are moved in with ``os.replace``.  The compiler runs under a small
 watchdog process in its own process group (:func:`run_compiler`): when the calling
 process dies, even by ``kill -9``, the watchdog kills the whole compiler group
 (driver, ``cc1``, ``as``, ``ld``) and removes the staging folder; the compiler's
-temporary files are kept in the staging folder (``TMPDIR``).  Staging folders of dead
-processes are removed by the next build (:func:`remove_stale_stages`).
+temporary files are kept in the staging folder (``TMPDIR``).  Each staging folder
+holds a lock file that its builder keeps locked (``fcntl.flock``) while it builds; the
+next build removes only staging folders whose lock nobody holds
+(:func:`remove_stale_stages`), a test that holds across PID namespaces, containers and,
+on file systems that support locks, hosts sharing the cache.  A full disk is reported
+as such, naming the folder (:func:`disk_full_error`).
 """
 
 from __future__ import annotations
 
 import atexit
 import ctypes
+import errno
+import fcntl
 import hashlib
 import json
 import os
@@ -44,7 +50,9 @@ __all__ = [
     "embedded_hash_source",
     "read_embedded_hash",
     "make_stage",
+    "remove_stage",
     "remove_stale_stages",
+    "disk_full_error",
     "run_compiler",
     "CompilerRun",
 ]
@@ -156,11 +164,66 @@ def read_embedded_hash(lib: ctypes.CDLL, function: str) -> str | None:
 
 
 # ---------------------------------------------------------------------- staging
+#: Name of the lock file inside a staging folder, locked by its builder while it builds.
+STAGE_LOCK = "owner.lock"
+#: A staging folder without a lock file (its builder is between creating the folder and
+#: the lock, or an older version made it) is left alone for this long, s.
+UNLOCKED_STAGE_GRACE = 600.0
+
+_STAGE_LOCKS: dict[str, int] = {}
+_STAGE_LOCKS_LOCK = threading.Lock()
+
+
 def make_stage(directory: Path) -> Path:
-    """A new private staging folder ``directory/.stage-<pid>-XXXX`` (removed by the caller)."""
+    """A new private staging folder ``directory/.stage-<pid>-XXXX``, locked by this process.
+
+    Remove it with :func:`remove_stage` (which also releases the lock); if this process
+    dies, the lock is released by the system and the next build removes the folder.
+    """
     directory.mkdir(parents=True, exist_ok=True)
     remove_stale_stages(directory)
-    return Path(tempfile.mkdtemp(prefix=f"{_STAGE_PREFIX}{os.getpid()}-", dir=directory))
+    stage = Path(tempfile.mkdtemp(prefix=f"{_STAGE_PREFIX}{os.getpid()}-", dir=directory))
+    try:
+        fd = os.open(stage / STAGE_LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    with _STAGE_LOCKS_LOCK:
+        _STAGE_LOCKS[str(stage)] = fd
+    return stage
+
+
+def remove_stage(stage: Path) -> None:
+    """Remove a staging folder made by :func:`make_stage` and release its lock."""
+    shutil.rmtree(stage, ignore_errors=True)
+    with _STAGE_LOCKS_LOCK:
+        fd = _STAGE_LOCKS.pop(str(stage), None)
+    if fd is not None:
+        os.close(fd)
+
+
+def _stage_is_live(stage: Path) -> bool:
+    """Whether a builder still holds the lock of ``stage`` (or may be about to take it)."""
+    try:
+        fd = os.open(stage / STAGE_LOCK, os.O_RDWR | os.O_CLOEXEC)
+    except FileNotFoundError:
+        import time
+
+        try:
+            age = time.time() - stage.stat().st_mtime
+        except OSError:
+            return False
+        return age < UNLOCKED_STAGE_GRACE
+    except OSError:
+        return True  # cannot tell: never remove another builder's folder
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
 
 
 def _pid_alive(pid: int) -> bool:
@@ -174,7 +237,14 @@ def _pid_alive(pid: int) -> bool:
 
 
 def remove_stale_stages(directory: Path) -> list[Path]:
-    """Remove staging folders (and old temporary files) left by processes that no longer run."""
+    """Remove staging folders nobody builds in any more (and old temporary files).
+
+    A staging folder is stale when no process holds its lock file
+    (:data:`STAGE_LOCK`); process ids are not used for them, since a live builder in
+    another PID namespace or on another host may carry any id.  Private load links
+    (``.load-<pid>-...``) and half-written libraries of older versions, which no other
+    namespace can still be using for long, are judged by their process id.
+    """
     removed = []
     try:
         entries = list(directory.iterdir())
@@ -182,8 +252,13 @@ def remove_stale_stages(directory: Path) -> list[Path]:
         return removed
     for p in entries:
         name = p.name
-        if name.startswith(_STAGE_PREFIX) or name.startswith(".load-"):
-            # Staging folders and private load links (".load-<pid>-...") of dead processes.
+        if name.startswith(_STAGE_PREFIX):
+            if not p.is_dir() or _stage_is_live(p):
+                continue
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+            continue
+        if name.startswith(".load-"):
             pid_text = name.split("-", 2)[1]
         elif name.startswith(".lib") and name.endswith(".tmp"):
             # Libraries half-written by older versions: ".lib<name>.<pid>.tmp".
@@ -194,12 +269,44 @@ def remove_stale_stages(directory: Path) -> list[Path]:
             continue  # e.g. an atomic write of another process in progress: never touched
         if not pid_text.isdigit() or (pid_text != "0" and _pid_alive(int(pid_text))):
             continue
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+        try:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+        except OSError:
+            continue  # a read-only cache: nothing to clean
         removed.append(p)
     return removed
+
+
+#: Below this many free bytes a failed build is reported as a full disk.
+LOW_DISK_BYTES = 1 << 20
+_DISK_FULL_ERRNOS = (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC))
+
+
+def disk_full_error(directory: Path, exc: BaseException | None = None, compiler_output: str = ""):
+    """A one-line :class:`~casadi_codesign.errors.BackendError` when ``directory``'s disk is full, else None.
+
+    Full means: ``exc`` is an out-of-space ``OSError``, the compiler said so, or fewer
+    than :data:`LOW_DISK_BYTES` are free there (a truncated generated source then makes
+    the compiler report syntax errors instead).
+    """
+    from ...errors import BackendError
+
+    full = isinstance(exc, OSError) and exc.errno in _DISK_FULL_ERRNOS
+    full = full or "No space left on device" in compiler_output or "Disk quota exceeded" in compiler_output
+    if not full:
+        try:
+            full = shutil.disk_usage(directory).free < LOW_DISK_BYTES
+        except OSError:
+            full = False
+    if not full:
+        return None
+    return BackendError(
+        f"the disk of the generated-code folder {str(directory)!r} is full (no space left on device): "
+        "free some space there, or set CASADI_CODESIGN_CACHE (or codegen --out) to a folder on another disk"
+    )
 
 
 # ---------------------------------------------------------------------- compiler

@@ -15,6 +15,7 @@ import math
 import os
 import shutil
 import sys
+import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -25,11 +26,13 @@ import casadi as ca
 from ...errors import BackendError
 from ...files import write_json_atomic
 from .artifacts import (
+    disk_full_error,
     embedded_hash_source,
     make_stage,
     read_embedded_hash,
     read_metadata,
     record_artifacts,
+    remove_stage,
     run_compiler,
     sha256_file,
     verify_artifacts,
@@ -203,11 +206,18 @@ class CodegenArtifact:
         if why:
             raise CacheIntegrityError(f"the cached library {self.library} failed verification: {why}")
         private = self.directory / f".load-{os.getpid()}-{os.urandom(6).hex()}{self.library.suffix}"
+        private_dir = None
         try:
             try:
                 os.link(self.library, private)
             except OSError:
-                shutil.copyfile(self.library, private)
+                try:
+                    shutil.copyfile(self.library, private)
+                except OSError:
+                    # A read-only cache: the private copy goes to a temporary folder instead.
+                    private_dir = Path(tempfile.mkdtemp(prefix="casadi-codesign-load-"))
+                    private = private_dir / self.library.name
+                    shutil.copyfile(self.library, private)
             if sha256_file(private) != meta["artifacts"][self.library.name]["sha256"]:
                 raise CacheIntegrityError(f"the cached library {self.library} changed while it was being loaded")
             try:
@@ -223,6 +233,8 @@ class CodegenArtifact:
             extra = then(str(private)) if then is not None else None
         finally:
             private.unlink(missing_ok=True)
+            if private_dir is not None:
+                shutil.rmtree(private_dir, ignore_errors=True)
         return lib, extra
 
     def load_direct(self):
@@ -406,6 +418,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         except OSError as exc:
             raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
         if proc.returncode != 0:
+            full = disk_full_error(directory, compiler_output=proc.stderr)
+            if full is not None:
+                raise full
             via = " (from the environment variable CC)" if os.environ.get("CC") else ""
             raise BackendError(
                 f"compiling the generated cost failed with compiler {compiler}{via} ({' '.join(cmd)}):\n"
@@ -435,8 +450,13 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         for path in (source, header, library):
             os.replace(stage / path.name, path)
         write_json_atomic(meta_path, meta)
+    except OSError as exc:
+        full = disk_full_error(directory, exc)
+        if full is not None:
+            raise full from None
+        raise
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        remove_stage(stage)
     return art
 
 
