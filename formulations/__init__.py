@@ -84,6 +84,10 @@ def get_formulation(name: str) -> Formulation:
         raise ParameterError(f"unknown formulation {name!r}; valid formulations: {', '.join(names())}") from None
 
 
+#: Most multi-start local searches one call runs (``--starts``).
+MAX_STARTS = 1000
+
+
 def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
     """Run formulation ``formulation`` on ``problem`` (seeds and start counts checked first)."""
     fn = get_formulation(formulation)
@@ -91,6 +95,11 @@ def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
         options["seed"] = check_seed(options["seed"], "seed of the random starts")
     if "starts" in options:
         options["starts"] = check_count(options["starts"], "starts (number of multi-start local searches)")
+        if options["starts"] > MAX_STARTS:
+            raise ParameterError(
+                f"starts = {options['starts']} is more than {MAX_STARTS} local searches (hours of search, and "
+                f"minutes of start screening before the first one); use at most {MAX_STARTS}, or run several seeds"
+            )
     design = fn(problem, **options)
     # A search whose callbacks refused to evaluate after Ctrl-C or SIGTERM may have
     # returned failed starts instead of raising: it is an interrupted run, not a result.

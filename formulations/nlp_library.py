@@ -75,6 +75,15 @@ def _nlp_key(
 NLP_COMPILE_COUNT = 0
 
 
+def estimate_nlp_seconds(problem) -> float:
+    """Rough build time of a generated NLP, s: about 10 s at 4 modules and a 4-vertex outline on 2 cores.
+
+    It grows with the modules and with the outline's vertices (measured: 28 s for a
+    128-vertex disk section at 4 modules on a busy 2-core machine).
+    """
+    return 10.0 * (problem.n_modules / 4) * (1 + len(problem.payload.outline) / 64)
+
+
 def nlp_library(
     problem,
     formulation: str = "ipopt-closed-form",
@@ -137,8 +146,9 @@ def nlp_library(
     compiler = cg_build.find_compiler()
     print(
         f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
-        f"{problem.n_modules} modules (first use of this problem and these options; roughly 10 s at 4 modules "
-        f"on 2 cores, longer for more; then cached in {directory})",
+        f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this problem "
+        f"and these options; roughly {estimate_nlp_seconds(problem):.0f} s on 2 cores, more on a busy machine; "
+        f"then cached in {directory})",
         file=sys.stderr,
         flush=True,
     )

@@ -127,8 +127,9 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
             f"thetas must be finite, shape (M, {problem.n_modules}) in radians; got shape {np.shape(thetas)}"
         )
     threads = 1 if threads is None else threads
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    if isinstance(threads, (bool, np.bool_)) or not isinstance(threads, (int, np.integer)) or threads < 1:
         raise ParameterError(f"threads must be a positive integer, got {threads!r}")
+    threads = int(threads)
     m = th.shape[0]
     margins, h2 = np.full(m, np.nan), np.full(m, np.nan)
     statuses = ["ok"] * m

@@ -343,9 +343,25 @@ class RigidBodyModel:
 
     # ------------------------------------------------------------------ helpers
     def check_theta(self, theta) -> np.ndarray:
-        """Return ``theta`` as a float array of length N or raise :class:`ParameterError`."""
+        """Return ``theta`` as a float array of length N or raise :class:`ParameterError`.
+
+        ``theta`` must be real numbers (no booleans, no complex values) in a flat
+        sequence or an array of shape (N,) (or (N, 1), CasADi's column vectors).
+        """
+        raw = np.asarray(theta)
+        if raw.dtype.kind not in "iuf" and raw.dtype != object:
+            raise ParameterError(
+                f"theta must be {self.n_modules} real angles in radians, got {raw.dtype.name} values {theta!r}"
+            )
+        if raw.dtype == object and any(isinstance(t, (bool, np.bool_, complex, np.complexfloating))
+                                       for t in raw.reshape(-1)):
+            raise ParameterError(f"theta must be {self.n_modules} real angles in radians, got {theta!r}")
+        if raw.ndim > 2 or (raw.ndim == 2 and 1 not in raw.shape):
+            raise ParameterError(
+                f"theta must be a flat list of {self.n_modules} angles in radians, got an array of shape {raw.shape}"
+            )
         try:
-            th = np.asarray(theta, dtype=float).reshape(-1)
+            th = np.asarray(raw, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             raise ParameterError(f"theta must be {self.n_modules} angles in radians, got {theta!r}") from None
         if th.size != self.n_modules:
