@@ -82,3 +82,29 @@ def test_lqi_controller_reports_its_weight_and_the_steady_offset(tmp_path):
     assert set(rec["rmse_about_mean"]) == set(rec["rmse"])
     code = main(["simulate", "--payload", "panel-a", "--theta", THETA_A, "--integral-weight", "0.7", "--quiet"])
     assert code == 2
+
+
+def test_an_absurd_duration_is_one_line(capsys):
+    assert main(["simulate", "--theta-deg", "45,135,225,315", "--duration", "1e308", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "controller steps" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("intensity, before", [("1e12", False), ("1e3", True)])
+def test_a_diverged_run_reports_no_zero_metrics(tmp_path, capsys, intensity, before):
+    out = tmp_path / "d.json"
+    assert main(["simulate", "--theta-deg", "45,135,225,315", "--noise-intensity", intensity, "--duration", "5",
+                 "--quiet", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "RMSE           x 0.0000" not in text and "saturation     0.00 %" not in text
+    assert "metrics        none: the run diverged" in text
+    d = json.loads(out.read_text())
+    assert d["status"] == "diverged"
+    assert set(d["rmse"].values()) == {None}
+    assert d["saturation_fraction"] is None and d["max_abs_attitude_deg"] is None and d["rmse_about_mean"] is None
+    if before:
+        b = d["before_divergence"]
+        assert b["samples"] >= 2 and b["until"] == d["diverged_at"] and b["max_abs_attitude_deg"] > 0
+        assert all(v > 0 for v in b["rmse"].values())
+    else:
+        assert d["before_divergence"] is None

@@ -159,7 +159,9 @@ def test_too_heavy_added_mass_diverges_with_a_status(panel_b):
     _assert_clean(r)
     assert r.saturation_fraction > 0.1
     summary = r.summary()
-    assert summary["status"] == "diverged" and all(math.isfinite(v) for v in summary["rmse"].values())
+    assert summary["status"] == "diverged" and set(summary["rmse"].values()) == {None}
+    before = summary["before_divergence"]  # what the run did before it fell, labelled so
+    assert before["until"] == r.diverged_at and all(math.isfinite(v) for v in before["rmse"].values())
 
 
 def test_huge_noise_diverges_in_attitude_without_nans(panel_b):

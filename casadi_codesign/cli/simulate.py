@@ -267,7 +267,7 @@ def run_from_args(args):
         record["predicted_covariance"] = S2.tolist()
         record["covariance_burn_in"] = args.burn_in
         record["state_order"] = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"]
-        record["rmse_about_mean"] = result.rmse(remove_mean=True)
+        record["rmse_about_mean"] = None if result.status == "diverged" else result.rmse(remove_mean=True)
         if args.scenario == "wind":
             record.update(steady_offset(result))
     if result.status == "ok" or result.time.size:
@@ -306,9 +306,36 @@ def _write_csv(path, result) -> str:
     return str(atomic_write_bytes(path, buf.getvalue().encode()))
 
 
+def _metric_lines(record: dict, result) -> list[str]:
+    """RMSE, saturation and Mahalanobis lines; a diverged run says so instead of showing numbers."""
+    predicted = f"predicted {100 * record['predicted_saturation']['monte_carlo']:.2f} % for the Gaussian input"
+    if result.status == "diverged":
+        before = record.get("before_divergence")
+        lines = [f"  metrics        none: the run diverged at t={result.diverged_at:.3f} s (null in JSON; {predicted})"]
+        if before is not None:
+            rm = before["rmse"]
+            lines.append(
+                f"  before it      {before['samples']} steps: RMSE "
+                + ", ".join(f"{k} {rm[k]:.4f}" for k in ("x", "y", "z", "roll", "pitch", "yaw"))
+                + f" (m, rad), saturation {100 * before['saturation_fraction']:.2f} %, "
+                f"max attitude {before['max_abs_attitude_deg']:.1f}°"
+            )
+        return lines
+    rm = record["rmse"]
+    return [
+        "  RMSE           "
+        + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))
+        + ", "
+        + ", ".join(f"{k} {rm[k]:.4f} rad" for k in ("roll", "pitch", "yaw")),
+        f"  saturation     {100 * result.saturation_fraction:.2f} % of steps with a rotor outside its limits "
+        f"({predicted})",
+        f"  Mahalanobis    min {result.min_mahalanobis:.4f} over time, in standard deviations at intensity "
+        f"{result.options.mahalanobis_intensity:g} (hover value {record['hover_mahalanobis']:.4f})",
+    ]
+
+
 def cmd_simulate(args) -> int:
     evaluation, result, record = run_from_args(args)
-    rm = record["rmse"]
     lines = [
         f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {record['controller']}, "
         f"seed {args.seed}",
@@ -317,14 +344,7 @@ def cmd_simulate(args) -> int:
         f"  design margin  {record['design_margin']:.6f} (closed form)",
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),
         f"  simulated      {record['duration']:.2f} s, {record['samples']} controller steps",
-        "  RMSE           "
-        + ", ".join(f"{k} {rm[k]:.4f} m" for k in ("x", "y", "z"))
-        + ", "
-        + ", ".join(f"{k} {rm[k]:.4f} rad" for k in ("roll", "pitch", "yaw")),
-        f"  saturation     {100 * result.saturation_fraction:.2f} % of steps with a rotor outside its limits "
-        f"(predicted {100 * record['predicted_saturation']['monte_carlo']:.2f} % for the Gaussian input)",
-        f"  Mahalanobis    min {result.min_mahalanobis:.4f} over time, in standard deviations at intensity "
-        f"{result.options.mahalanobis_intensity:g} (hover value {record['hover_mahalanobis']:.4f})",
+        *_metric_lines(record, result),
     ]
     for key in ("step", "added_mass", "tracking"):
         if key in record:

@@ -16,6 +16,10 @@ from .noise import NOMINAL_INTENSITY, intensity_matrix
 __all__ = ["Circle", "Hover", "SimulationOptions", "Step"]
 
 
+#: Most controller steps of one run (far beyond what fits in memory: the memory check refuses runs before).
+MAX_STEPS = 1e12
+
+
 @dataclass(frozen=True)
 class Hover:
     """Hold a fixed position (world frame, m) with zero attitude."""
@@ -149,6 +153,12 @@ class SimulationOptions:
         finite_number("SimulationOptions.mahalanobis_intensity", self.mahalanobis_intensity, "", 0.0, strict=True)
         finite_number("SimulationOptions.duration", self.duration, "s", 0.0, strict=True)
         finite_number("SimulationOptions.control_period", self.control_period, "s", 0.0, strict=True)
+        if self.duration / self.control_period > MAX_STEPS:
+            raise ParameterError(
+                f"a run of {self.duration:g} s at a control period of {self.control_period:g} s would take "
+                f"{self.duration / self.control_period:.3g} controller steps, more than {MAX_STEPS:.0e}; "
+                "shorten the duration or lengthen the control period"
+            )
         if self.control_period > self.duration:
             raise ParameterError(
                 f"control_period {self.control_period} s exceeds the duration {self.duration} s; "
