@@ -86,9 +86,13 @@ def test_optimize_design_drives_evaluate_simulate_codegen(tmp_path, capsys):
     assert "compiling the generated cost" in capsys.readouterr().err
 
     # The evaluate JSON is a design file too, and --theta overrides the design's layout on the same problem.
-    assert main(["evaluate", "--design", str(e), "--theta-deg", "90,195,345", "--json", str(e)]) == 0
+    # Writing it over the design it reads is refused (the output would destroy the input).
+    assert main(["evaluate", "--design", str(e), "--theta-deg", "90,195,345", "--json", str(e)]) == 2
+    assert "--design" in capsys.readouterr().err
+    e2 = tmp_path / "e2.json"
+    assert main(["evaluate", "--design", str(e), "--theta-deg", "90,195,345", "--json", str(e2)]) == 0
     assert rel_close(
-        _json(e)["margin"],
+        _json(e2)["margin"],
         Problem(payload, n, module=ThrustModule(thrust_max=5.0))
         .evaluate(np.radians([90, 195, 345]), backend="qp")
         .margin,

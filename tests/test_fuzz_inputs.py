@@ -1,5 +1,9 @@
 """Property-based fuzzing of the input layer: payload TOML documents, CLI argument vectors, study files.
 
+The inputs include hostile files: FIFOs, a link to a device, a mesh of two disjoint
+plates, garbage bytes, and outputs that name an input of the same command; every run
+must leave them as they were.
+
 Every run must end in a result or one of the package's own errors (``CodesignError``;
 for the CLI: exit status 0, 1 or 2 with no traceback), never another exception; every
 result must pass its own residual checks.  The default run uses a small budget; the
@@ -17,6 +21,8 @@ import contextlib
 import io
 import json
 import math
+import os
+import stat
 import string
 import tempfile
 from pathlib import Path
@@ -113,7 +119,13 @@ def payload_docs(draw) -> str:
         ("thickness", numbers),
         ("mass", numbers),
         ("modules", st.one_of(st.integers(-2, 9), scalars)),
-        ("mesh", st.one_of(st.sampled_from(["missing.stl", ".", "part.stl"]), scalars)),
+        (
+            "mesh",
+            st.one_of(
+                st.sampled_from(["missing.stl", ".", "part.stl", "two.stl", "fifo.stl", "zero.stl", "garbage.stl"]),
+                scalars,
+            ),
+        ),
         ("colour", scalars),
     ):
         if draw(st.floats(0, 1)) < {"vertices": 0.95, "mass": 0.9, "thickness": 0.9}.get(key, 0.2):
@@ -140,10 +152,36 @@ def check_evaluation(ev) -> None:
     assert "Infinity" not in text and "NaN" not in text
 
 
+_TWO_PLATES: list[bytes] = []
+
+
+def two_plates_stl() -> bytes:
+    """An STL of two disjoint plates (a mid-plane section of two pieces), made once."""
+    if not _TWO_PLATES:
+        import trimesh
+
+        a = trimesh.creation.box((0.6, 0.5, 0.02))
+        b = trimesh.creation.box((0.3, 0.3, 0.02))
+        b.apply_translation((0.8, 0.0, 0.0))
+        _TWO_PLATES.append(trimesh.util.concatenate([a, b]).export(file_type="stl"))
+    return _TWO_PLATES[0]
+
+
+def write_hostile_files(folder: Path) -> None:
+    """Files a payload or an output may name: a multi-piece mesh, a FIFO, a device link, garbage."""
+    (folder / "two.stl").write_bytes(two_plates_stl())
+    os.mkfifo(folder / "fifo.stl")
+    os.mkfifo(folder / "fifo.toml")
+    (folder / "zero.stl").symlink_to("/dev/zero")  # reading it never ends
+    (folder / "null.json").symlink_to("/dev/null")  # writing it must not replace the device
+    (folder / "garbage.stl").write_bytes(bytes(range(256)) * 8)
+
+
 def _run_payload_doc(text: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "p.toml"
         path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        write_hostile_files(Path(tmp))
         try:
             payload, modules = load_payload(path)
             problem = Problem(payload, 4 if modules is None else modules)
@@ -215,7 +253,24 @@ def sandbox(tmp_path_factory):
         "modules = 3\n"
     )
     (root / "s.toml").write_text('[study]\nname = "s"\n[grid]\nmodules = [3]\npayload = ["panel-c"]\n')
+    write_hostile_files(root)
+    (root / "link.json").symlink_to("out.json")  # written through
     return root
+
+
+#: Inputs of the sandbox that no command may change (an output equal to an input is refused).
+PROTECTED = ("box.toml", "s.toml", "two.stl")
+
+
+def check_sandbox_intact(root: Path, before: dict) -> None:
+    """FIFOs and device links are still what they were; input files are unchanged."""
+    for name in ("fifo.stl", "fifo.toml"):
+        assert stat.S_ISFIFO(os.lstat(root / name).st_mode), name
+    for name, target in (("zero.stl", "/dev/zero"), ("null.json", "/dev/null")):
+        assert os.readlink(root / name) == target and stat.S_ISCHR(os.stat(root / name).st_mode), name
+    assert (root / "link.json").is_symlink()
+    for name, content in before.items():
+        assert (root / name).read_bytes() == content, f"{name} was overwritten"
 
 
 def _tokens(root: Path):
@@ -332,6 +387,7 @@ def cli_vectors(draw, root: Path, command: str):
                         str(root / "dir"),
                         str(root / "missing.toml"),
                         str(root / "x.sqlite"),
+                        str(root / "fifo.toml"),
                     ]
                 )
             )
@@ -353,6 +409,10 @@ def cli_vectors(draw, root: Path, command: str):
                             str(root / "dir"),
                             str(root / "file.txt"),
                             "nope",
+                            str(root / "two.stl"),
+                            str(root / "fifo.toml"),
+                            str(root / "fifo.stl"),
+                            str(root / "zero.stl"),
                         ]
                     )
                 ),
@@ -370,6 +430,12 @@ def cli_vectors(draw, root: Path, command: str):
                             str(root / "file.txt/x.json"),
                             str(root / "new" / "x.png"),
                             "",
+                            str(root / "fifo.toml"),
+                            str(root / "null.json"),
+                            str(root / "link.json"),
+                            str(root / "box.toml"),
+                            str(root / "s.toml"),
+                            str(root / "two.stl"),
                         ]
                     )
                 ),
@@ -406,10 +472,13 @@ def _run_cli(argv: list[str]) -> None:
 
 
 def _cli_property(root, command, examples_settings):
+    before = {name: (root / name).read_bytes() for name in PROTECTED}
+
     @examples_settings
     @given(cli_vectors(root, command))
     def prop(argv):
         _run_cli(argv)
+        check_sandbox_intact(root, before)
 
     prop()
 

@@ -16,7 +16,7 @@ from casadi_codesign import Payload, Problem, load_payload
 from casadi_codesign.cli.main import main
 from casadi_codesign.cost.batch import cost_batch
 from casadi_codesign.errors import GeometryError, ParameterError, PayloadFileError
-from casadi_codesign.payload.geometry import MAX_OUTLINE_VERTICES
+from casadi_codesign.payload.sections import MAX_OUTLINE_VERTICES
 
 
 def _two_plates(path):

@@ -22,7 +22,6 @@ Conventions
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +29,8 @@ import numpy as np
 import tomllib
 
 from ..errors import GeometryError, ParameterError, PayloadFileError
+from .fields import check_payload_fields, check_regular_file, read_mesh
+from .sections import one_piece_section
 
 __all__ = [
     "Payload",
@@ -271,38 +272,11 @@ class Payload:
 
     def __post_init__(self) -> None:
         # The constructor refuses what from_polygon, from_mesh and the command line refuse.
-        what = f"payload {self.name!r}"
-        for key, shape in (("outline", None), ("com", (3,)), ("inertia", (3, 3)), ("origin", (2,))):
-            value = getattr(self, key)
-            try:
-                arr = np.array(value, dtype=float)
-            except (TypeError, ValueError):
-                raise GeometryError(f"{what}: {key} must be an array of real numbers, got {value!r}") from None
-            if np.iscomplexobj(value) or (shape is not None and arr.shape != shape):
-                raise GeometryError(f"{what}: {key} must be real, shape {shape}, got {value!r}")
-            if not np.all(np.isfinite(arr)):
-                raise GeometryError(f"{what}: {key} contains NaN or infinity")
-            object.__setattr__(self, key, arr)
-        if self.outline.ndim != 2 or self.outline.shape[1] != 2 or len(self.outline) < 3:
-            raise GeometryError(f"{what}: outline must have shape (n, 2) with n >= 3, got {self.outline.shape}")
-        if len(self.outline) > MAX_OUTLINE_VERTICES:
-            raise GeometryError(
-                f"{what}: the outline has {len(self.outline)} vertices, more than {MAX_OUTLINE_VERTICES} "
-                "(every evaluation and NLP build grows with them); simplify it first, e.g. "
-                "shapely.Polygon(vertices).simplify(0.001) for 1 mm, or use a mesh (simplified automatically)"
-            )
-        for key in ("mass", "thickness"):
-            value = getattr(self, key)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise GeometryError(f"{what}: {key} must be a real number, got {value!r}")
+        check_payload_fields(self)
         _check_positive("payload mass", self.mass, "kg")
-        _check_range(f"{what} mass", self.mass, PAYLOAD_MASS_RANGE, "kg")
-        if not (math.isfinite(self.thickness) and self.thickness >= 0):
-            raise GeometryError(f"{what}: thickness must be a finite number of metres >= 0, got {self.thickness!r}")
+        _check_range(f"payload {self.name!r} mass", self.mass, PAYLOAD_MASS_RANGE, "kg")
         for arr in (self.outline, self.com, self.inertia, self.origin):
             arr.setflags(write=False)
-        object.__setattr__(self, "mass", float(self.mass))
-        object.__setattr__(self, "thickness", float(self.thickness))
         object.__setattr__(self, "cleaning", tuple(self.cleaning))
 
     def _check_ranges(self) -> None:
@@ -369,11 +343,8 @@ class Payload:
 
         Mass properties come from trimesh with density ``mass / volume``.  The curve
         :math:`\Gamma` is the section of the mesh by the horizontal plane through its
-        centre of mass (the mid-plane for extrusions).  A section of several disjoint
-        pieces is refused (:class:`GeometryError` naming them); a section of more than
-        :data:`MAX_OUTLINE_VERTICES` vertices is simplified (shapely, preserving its
-        topology) at the least tolerance of :data:`SECTION_TOLERANCES` that brings it
-        under the limit, recorded in :attr:`cleaning`.
+        centre of mass (the mid-plane for extrusions), as one connected piece under the
+        vertex limit (:func:`.sections.one_piece_section`: several pieces are refused).
         """
         import shapely
         import shapely.ops
@@ -381,16 +352,7 @@ class Payload:
 
         mass = _check_positive("payload mass", mass, "kg")
         path = Path(path)
-        check_regular_file(path, "mesh file")
-        try:
-            mesh = trimesh.load(path, force="mesh")
-        except ImportError as exc:  # trimesh falls back to text decoding of an unreadable file
-            raise PayloadFileError(
-                f"cannot read mesh {str(path)!r}: it is not a valid {path.suffix.lstrip('.').upper() or 'mesh'} "
-                f"file (neither its binary nor its text form could be parsed: {type(exc).__name__})"
-            ) from exc
-        except Exception as exc:  # trimesh raises many types for bad files
-            raise PayloadFileError(f"cannot read mesh {str(path)!r}: {exc}") from exc
+        mesh = read_mesh(path)
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise PayloadFileError(f"mesh {str(path)!r} holds no triangles")
         if not mesh.is_watertight:
@@ -413,26 +375,7 @@ class Payload:
         polygons = list(shapely.ops.polygonize(shapely.union_all(segments))) if segments else []
         if not polygons:
             raise GeometryError(f"mesh {str(path)!r}: the mid-plane section is empty")
-        # Pieces: polygons not inside another one's shell (a hole's disk is inside its plate).
-        shells = [shapely.Polygon(p.exterior) for p in polygons]
-        pieces = [p for i, p in enumerate(polygons)
-                  if not any(j != i and shells[j].contains(p.representative_point()) and shells[j].area > p.area
-                             for j in range(len(polygons)))]
-        if len(pieces) > 1:
-            areas = ", ".join(f"{1e4 * p.area:.4g}" for p in sorted(pieces, key=lambda p: -p.area))
-            raise GeometryError(
-                f"mesh {str(path)!r}: the mid-plane section has {len(pieces)} separate pieces (areas {areas} cm²); "
-                "a payload needs one connected section: join the parts (or give each part its own payload)"
-            )
-        poly = shapely.Polygon(pieces[0].exterior).simplify(1e-6, preserve_topology=True)
-        notes = []
-        n_section = len(poly.exterior.coords) - 1
-        for tolerance in SECTION_TOLERANCES:
-            if len(poly.exterior.coords) - 1 <= MAX_OUTLINE_VERTICES:
-                break
-            poly = shapely.Polygon(pieces[0].exterior).simplify(tolerance, preserve_topology=True)
-            notes = [f"simplified the mid-plane section from {n_section} to {len(poly.exterior.coords) - 1} vertices "
-                     f"(tolerance {1e3 * tolerance:g} mm, at most {MAX_OUTLINE_VERTICES} vertices)"]
+        poly, notes = one_piece_section(polygons, f"mesh {str(path)!r}")
         v, cleaned = _clean_outline(np.asarray(poly.exterior.coords)[:-1], f"mesh {str(path)!r} section")
         notes += list(cleaned)
         area, centroid, _ = polygon_area_moments(v)
@@ -499,32 +442,6 @@ class Payload:
 
 
 _PAYLOAD_KEYS = {"name", "vertices", "thickness", "mass", "mesh"}
-
-
-#: Most vertices an outline may have: every evaluation and NLP build grows with them
-#: (a 20,000-vertex outline took a minute and 2 GB for one evaluation).
-MAX_OUTLINE_VERTICES = 256
-#: Tolerances tried, in order, to simplify a mesh section above :data:`MAX_OUTLINE_VERTICES`, m.
-SECTION_TOLERANCES = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
-
-
-def check_regular_file(path: Path, what: str) -> None:
-    """Refuse ``path`` unless it is a regular file (a FIFO would block, a device never end), in one line."""
-    import stat
-
-    from ..files import describe_non_regular
-
-    try:
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        raise PayloadFileError(f"{what} {str(path)!r} does not exist") from None
-    except OSError as exc:
-        raise PayloadFileError(f"{what} {str(path)!r} cannot be read ({(exc.strerror or str(exc)).lower()})") from None
-    if not stat.S_ISREG(mode):
-        kind = describe_non_regular(mode)
-        if stat.S_ISDIR(mode):
-            raise PayloadFileError(f"{what} {str(path)!r} is a folder, not a file")
-        raise PayloadFileError(f"{what} {str(path)!r} is {kind}, not a regular file; give the file itself")
 
 
 def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payload, int | None]:

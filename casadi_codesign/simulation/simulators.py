@@ -72,6 +72,7 @@ from .disturbances import AddedMass, Wind
 from .memory import check_memory
 from .noise import intensity_matrix, mahalanobis_to_saturation, noise_factor, van_loan
 from .references import SimulationOptions
+from .summary import run_summary
 
 __all__ = ["RMSE_CHANNELS", "ClosedLoop", "LinearSimulation", "SimulationResult", "simulate", "simulate_linear"]
 
@@ -169,51 +170,9 @@ class SimulationResult:
         return self.thrust_applied.reshape(-1, n, 4).sum(axis=2)
 
     def summary(self, start_time: float = 0.0) -> dict:
-        """JSON-ready summary (no time series).
+        """JSON-ready summary (no time series; see :func:`.summary.run_summary`: null metrics when diverged)."""
 
-        A diverged run has ``None`` for its RMSE, saturation fraction, least Mahalanobis
-        distance and largest attitude (there is no meaningful value for a run that left
-        the envelope); what it did before the divergence is under ``before_divergence``
-        (the same metrics over the samples before it, labelled with their number), or
-        ``None`` when fewer than two samples preceded it.
-        """
-        if self.status == "diverged":
-            before = None
-            if self.time.size >= 2:
-                before = {
-                    "samples": int(self.time.size),
-                    "until": self.diverged_at,
-                    "rmse": self.rmse(start_time),
-                    "saturation_fraction": self.saturation_fraction,
-                    "min_mahalanobis": self.min_mahalanobis,
-                    "max_abs_attitude_deg": float(np.degrees(np.max(np.abs(self.state[:, 6:8])))),
-                }
-            return {
-                "status": self.status,
-                "message": self.message,
-                "controller": self.controller,
-                "duration": float(self.time[-1] + self.options.control_period) if self.time.size else 0.0,
-                "samples": int(self.time.size),
-                "diverged_at": self.diverged_at,
-                "rmse": dict.fromkeys(RMSE_CHANNELS),
-                "saturation_fraction": None,
-                "min_mahalanobis": None,
-                "max_abs_attitude_deg": None,
-                "before_divergence": before,
-            }
-        d = {
-            "status": self.status,
-            "message": self.message,
-            "controller": self.controller,
-            "duration": float(self.time[-1] + self.options.control_period) if self.time.size else 0.0,
-            "samples": int(self.time.size),
-            "diverged_at": self.diverged_at,
-            "rmse": self.rmse(start_time),
-            "saturation_fraction": self.saturation_fraction,
-            "min_mahalanobis": self.min_mahalanobis,
-            "max_abs_attitude_deg": float(np.degrees(np.max(np.abs(self.state[:, 6:8])))) if self.time.size else 0.0,
-        }
-        return d
+        return run_summary(self, start_time)
 
 
 # ---------------------------------------------------------------------- the closed loop
