@@ -23,6 +23,7 @@ __all__ = [
     "check_output_file",
     "check_output_dir",
     "check_distinct_paths",
+    "check_regular_input",
     "plot_format",
     "safe_slug",
     "MAX_SEED",
@@ -117,6 +118,24 @@ def plot_format(path, what: str = "plot") -> str:
             f"{suffix or '(none)'}; use one of {', '.join(PLOT_FORMATS)}"
         )
     return PLOT_FORMATS[suffix]
+
+
+def check_regular_input(path, what: str, error=ParameterError) -> None:
+    """Refuse an input ``path`` that exists but is not a regular file (a FIFO would block reading it).
+
+    Raises ``error`` (a package exception class) naming ``what`` and what the path is;
+    a missing path is left to the reader, which says so in its own words.
+    """
+    import stat
+
+    from .files import describe_non_regular
+
+    try:
+        mode = os.stat(os.fspath(path)).st_mode
+    except OSError:
+        return
+    if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+        raise error(f"{what} {str(path)!r} is {describe_non_regular(mode)}, not a regular file; give the file itself")
 
 
 def _same_file(a: Path, b: Path) -> bool:

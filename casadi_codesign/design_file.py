@@ -225,9 +225,11 @@ def load_design(path: str | Path) -> LoadedDesign:
         or a rebuilt problem that differs from the recorded one.
     """
     from .angles import check_radians
+    from .checks import check_regular_input
 
     path = Path(path)
     where = f"design file {str(path)!r}"
+    check_regular_input(path, "design file", DesignFileError)
     try:
         data = json.loads(path.read_text())
     except OSError as exc:

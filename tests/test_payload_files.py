@@ -140,3 +140,11 @@ def test_numpy_integer_thread_counts_are_accepted(panel_problems):
 def test_a_huge_start_count_is_refused_at_once(capsys):
     assert main(["optimize", "--starts", "10000", "--no-plot", "--quiet"]) == 2
     assert "more than 1000" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["study", "status"], ["evaluate", "--design"]])
+def test_a_fifo_study_or_design_file_is_refused_without_blocking(tmp_path, capsys, argv):
+    fifo = tmp_path / "f.toml"
+    os.mkfifo(fifo)
+    assert main([*argv, str(fifo)]) == 2
+    assert "FIFO" in capsys.readouterr().err

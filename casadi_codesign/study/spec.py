@@ -440,7 +440,10 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
 
 def load_study_file(path: str | Path) -> StudySpec:
     """Read, validate and expand a study TOML file."""
+    from ..checks import check_regular_input
+
     path = Path(path)
+    check_regular_input(path, "study file", StudyFileError)
     try:
         text = path.read_text()
     except FileNotFoundError:
