@@ -79,18 +79,21 @@ REDELIVERY_DELAY = 0.05
 
 
 def _inside_foreign_callback(frame) -> bool:
-    """Whether ``frame`` is Python code that compiled code (an f2py routine of scipy) called back.
+    """Whether raising in ``frame`` would be lost or garbled: a destructor, or a callback from compiled code.
 
-    Raising there makes the compiled routine print its own failure lines ("capi_return
-    is NULL", "Call-back ... failed") before the interrupt arrives.
+    An exception raised in a ``__del__`` (CasADi's objects have one) is printed and
+    ignored; raising in Python code that an f2py routine of scipy called back makes
+    the routine print its own failure lines ("capi_return is NULL") first.
     """
     import sys
 
+    if frame is None:
+        return False
+    if frame.f_code.co_name == "__del__":
+        return True
     scipy = sys.modules.get("scipy")
     root = getattr(scipy, "__path__", None)
-    if frame is None or not root:
-        return False
-    return frame.f_code.co_filename.startswith(tuple(root))
+    return bool(root) and frame.f_code.co_filename.startswith(tuple(root))
 
 
 def _deliver_again(signum: int) -> None:

@@ -85,7 +85,10 @@ def _main(argv: list[str] | None) -> int:
             # The pipeline works on 12x12..24x24 matrices: threaded BLAS only adds overhead
             # (several times slower on a loaded machine), so the CLI runs BLAS on one thread.
             with single_threaded_blas(), summary_to_stderr, interrupts.quiet_interrupt_warnings():
-                return int(args.func(args) or 0)
+                status = int(args.func(args) or 0)
+            # A stop signal whose exception was swallowed on the way (inside a destructor) still stops.
+            interrupts.check()
+            return status
         except Exception:
             # CasADi reports an interrupt inside a Python callback as a RuntimeError (or a
             # solver failure): a received stop signal turns it back into Interrupted.

@@ -185,13 +185,26 @@ def make_stage(directory: Path) -> Path:
     stage = Path(tempfile.mkdtemp(prefix=f"{_STAGE_PREFIX}{os.getpid()}-", dir=directory))
     try:
         fd = os.open(stage / STAGE_LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        shutil.rmtree(stage, ignore_errors=True)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        finally:
+            with _STAGE_LOCKS_LOCK:
+                _STAGE_LOCKS[str(stage)] = fd
+    except BaseException:  # an error or a stop signal: no half-made stage is left behind
+        remove_stage(stage)
         raise
-    with _STAGE_LOCKS_LOCK:
-        _STAGE_LOCKS[str(stage)] = fd
     return stage
+
+
+def _remove_own_stages() -> None:
+    """At exit: remove the staging folders this process still holds (a stop signal between two statements)."""
+    with _STAGE_LOCKS_LOCK:
+        stages = list(_STAGE_LOCKS)
+    for stage in stages:
+        remove_stage(Path(stage))
+
+
+atexit.register(_remove_own_stages)
 
 
 def remove_stage(stage: Path) -> None:
