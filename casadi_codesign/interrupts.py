@@ -168,7 +168,8 @@ def signals_stop() -> Iterator[None]:
     """Within the block, SIGINT and SIGTERM set the flag and raise :class:`Interrupted`.
 
     A signal the process was started with ignored (``nohup``, a background job) stays
-    ignored; handlers are installed in the main thread only and restored afterwards.
+    ignored; handlers are installed in the main thread only and restored afterwards,
+    when the flag is cleared too (read :func:`exit_status` inside the block).
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -186,3 +187,5 @@ def signals_stop() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if previous:
+            clear()  # the next run in this process (the Python API, a test) starts afresh

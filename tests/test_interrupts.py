@@ -178,3 +178,13 @@ def test_ipopt_formulations_stop_within_a_second(tmp_path, formulation):
     err = proc.stderr.read().decode()
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert waited < 1.0, waited
+
+
+def test_the_flag_does_not_outlive_the_command(monkeypatch, capsys, panel_problems):
+    _signal_on_evaluation(monkeypatch, callbacks.CostCallback, "eval", 2)
+    assert main(["optimize", "--formulation", "nelder-mead", "--backend", "python", "--no-plot", "--quiet"]) == 130
+    assert interrupts.received() is None
+    monkeypatch.undo()
+    problem = panel_problems["panel-a"]
+    cb = callbacks.CostCallback(problem)
+    assert float(cb(problem.evenly_spaced())[0]) > 0  # the Python API evaluates again
