@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from casadi_codesign import interrupts
 from casadi_codesign.checks import check_count, check_seed
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
@@ -83,6 +84,10 @@ def get_formulation(name: str) -> Formulation:
         raise ParameterError(f"unknown formulation {name!r}; valid formulations: {', '.join(names())}") from None
 
 
+#: Most multi-start local searches one call runs (``--starts``).
+MAX_STARTS = 1000
+
+
 def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
     """Run formulation ``formulation`` on ``problem`` (seeds and start counts checked first)."""
     fn = get_formulation(formulation)
@@ -90,4 +95,13 @@ def solve(problem: Problem, formulation: str = DEFAULT, **options) -> Design:
         options["seed"] = check_seed(options["seed"], "seed of the random starts")
     if "starts" in options:
         options["starts"] = check_count(options["starts"], "starts (number of multi-start local searches)")
-    return fn(problem, **options)
+        if options["starts"] > MAX_STARTS:
+            raise ParameterError(
+                f"starts = {options['starts']} is more than {MAX_STARTS} local searches (hours of search, and "
+                f"minutes of start screening before the first one); use at most {MAX_STARTS}, or run several seeds"
+            )
+    design = fn(problem, **options)
+    # A search whose callbacks refused to evaluate after Ctrl-C or SIGTERM may have
+    # returned failed starts instead of raising: it is an interrupted run, not a result.
+    interrupts.check()
+    return design

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import time
 import warnings
@@ -16,9 +15,11 @@ import casadi as ca
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.artifacts import (
+    disk_full_error,
     make_stage,
     read_metadata,
     record_artifacts,
+    remove_stage,
     run_compiler,
     verify_artifacts,
 )
@@ -72,6 +73,15 @@ def _nlp_key(
 
 #: Number of NLP compilations done by this process (tests check the cache with it).
 NLP_COMPILE_COUNT = 0
+
+
+def estimate_nlp_seconds(problem) -> float:
+    """Rough build time of a generated NLP, s: about 10 s at 4 modules and a 4-vertex outline on 2 cores.
+
+    It grows with the modules and with the outline's vertices (measured: 28 s for a
+    128-vertex disk section at 4 modules on a busy 2-core machine).
+    """
+    return 10.0 * (problem.n_modules / 4) * (1 + len(problem.payload.outline) / 64)
 
 
 def nlp_library(
@@ -136,8 +146,9 @@ def nlp_library(
     compiler = cg_build.find_compiler()
     print(
         f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
-        f"{problem.n_modules} modules (first use of this problem and these options; roughly 10 s at 4 modules "
-        f"on 2 cores, longer for more; then cached in {directory})",
+        f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this problem "
+        f"and these options; roughly {estimate_nlp_seconds(problem):.0f} s on 2 cores, more on a busy machine; "
+        f"then cached in {directory})",
         file=sys.stderr,
         flush=True,
     )
@@ -190,6 +201,9 @@ def nlp_library(
         except OSError as exc:
             raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
         if proc.returncode != 0:
+            full = disk_full_error(directory, compiler_output=proc.stderr)
+            if full is not None:
+                raise full
             raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
         NLP_COMPILE_COUNT += 1
         meta.update(
@@ -215,6 +229,11 @@ def nlp_library(
         for path in (source, library):
             os.replace(stage / path.name, path)
         write_json_atomic(meta_path, meta)
+    except OSError as exc:
+        full = disk_full_error(directory, exc)
+        if full is not None:
+            raise full from None
+        raise
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        remove_stage(stage)
     return {**meta, "library": str(library), "reused": False}

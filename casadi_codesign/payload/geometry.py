@@ -29,6 +29,8 @@ import numpy as np
 import tomllib
 
 from ..errors import GeometryError, ParameterError, PayloadFileError
+from .fields import check_payload_fields, check_regular_file, read_mesh
+from .sections import one_piece_section
 
 __all__ = [
     "Payload",
@@ -269,6 +271,10 @@ class Payload:
     cleaning: tuple = ()
 
     def __post_init__(self) -> None:
+        # The constructor refuses what from_polygon, from_mesh and the command line refuse.
+        check_payload_fields(self)
+        _check_positive("payload mass", self.mass, "kg")
+        _check_range(f"payload {self.name!r} mass", self.mass, PAYLOAD_MASS_RANGE, "kg")
         for arr in (self.outline, self.com, self.inertia, self.origin):
             arr.setflags(write=False)
         object.__setattr__(self, "cleaning", tuple(self.cleaning))
@@ -337,8 +343,8 @@ class Payload:
 
         Mass properties come from trimesh with density ``mass / volume``.  The curve
         :math:`\Gamma` is the section of the mesh by the horizontal plane through its
-        centre of mass (the mid-plane for extrusions); if the section has several
-        pieces the largest is used.
+        centre of mass (the mid-plane for extrusions), as one connected piece under the
+        vertex limit (:func:`.sections.one_piece_section`: several pieces are refused).
         """
         import shapely
         import shapely.ops
@@ -346,12 +352,7 @@ class Payload:
 
         mass = _check_positive("payload mass", mass, "kg")
         path = Path(path)
-        if not path.is_file():
-            raise PayloadFileError(f"mesh file {str(path)!r} does not exist")
-        try:
-            mesh = trimesh.load(path, force="mesh")
-        except Exception as exc:  # trimesh raises many types for bad files
-            raise PayloadFileError(f"cannot read mesh {str(path)!r}: {exc}") from exc
+        mesh = read_mesh(path)
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise PayloadFileError(f"mesh {str(path)!r} holds no triangles")
         if not mesh.is_watertight:
@@ -374,9 +375,9 @@ class Payload:
         polygons = list(shapely.ops.polygonize(shapely.union_all(segments))) if segments else []
         if not polygons:
             raise GeometryError(f"mesh {str(path)!r}: the mid-plane section is empty")
-        poly = max(polygons, key=lambda p: p.area)
-        poly = shapely.Polygon(poly.exterior).simplify(1e-6, preserve_topology=True)
-        v, _ = _clean_outline(np.asarray(poly.exterior.coords), f"mesh {str(path)!r} section")
+        poly, notes = one_piece_section(polygons, f"mesh {str(path)!r}")
+        v, cleaned = _clean_outline(np.asarray(poly.exterior.coords)[:-1], f"mesh {str(path)!r} section")
+        notes += list(cleaned)
         area, centroid, _ = polygon_area_moments(v)
         zmin, zmax = mesh.bounds[:, 2]
         payload = cls(
@@ -388,6 +389,7 @@ class Payload:
             thickness=float(zmax - zmin),
             origin=centroid,
             source=str(path),
+            cleaning=tuple(notes),
         )
         payload._check_ranges()
         payload._check_origin_inside()
@@ -457,6 +459,7 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
         The file's ``modules`` entry, if any.
     """
     path = Path(path)
+    check_regular_file(path, "payload file")
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
