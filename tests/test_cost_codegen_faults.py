@@ -415,6 +415,10 @@ def test_sigterm_during_code_generation_leaves_no_stage(tmp_path):
     )
     line = proc.stderr.readline()  # "compiling the generated cost ...": generation starts now
     assert "compiling the generated cost" in line, line
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (folder.exists() and any(folder.glob(".stage-*"))):
+        time.sleep(0.005)  # the staging folder exists: the code is being generated
+    assert any(folder.glob(".stage-*")), "no staging folder appeared"
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=60)
     assert proc.returncode == 143
