@@ -182,15 +182,16 @@ def test_model_derivatives_match_finite_differences_on_edges_and_arcs():
     problem = Problem(payload, 3)
     model = problem.model
     th = model.symbols["theta"]
-    u = problem.evenly_spaced() * 0 + 2.9
     B = ca.substitute(model.expressions["B"], model.symbols["u"], ca.DM.ones(12) * 2.9)
     Bd = model.expressions["Bd"]
     f = ca.Function("f", [th], [ca.vec(B), ca.vec(Bd)])
     jf = ca.Function("jf", [th], [ca.jacobian(ca.vec(B), th), ca.jacobian(ca.vec(Bd), th)])
     breaks = mount_breakpoints(payload.outline, 0.25)
     # One module inside an arc cell, one on an edge, one near (not at) a transition.
-    arc_mid = 0.5 * (breaks[0] + breaks[1]) if breaks[1] - breaks[0] < 0.5 else 0.5 * (breaks[1] + breaks[2])
-    theta = np.array([arc_mid, np.pi / 2 + 0.01, breaks[3] + 1e-3])
+    mids = 0.5 * (breaks + np.roll(breaks, -1) + 2 * np.pi * (np.arange(breaks.size) == breaks.size - 1))
+    on_arc = mount_poses(mids, payload.outline, 0.25).piece >= len(payload.outline)
+    arc_mid, edge_mid = mids[on_arc][0], mids[~on_arc][0]
+    theta = np.array([arc_mid, edge_mid + 0.01, breaks[3] + 1e-3])
     h = 1e-6
     for out in range(2):
         fd = np.column_stack(
@@ -201,7 +202,6 @@ def test_model_derivatives_match_finite_differences_on_edges_and_arcs():
         )
         ad = jf(theta)[out].full()
         np.testing.assert_allclose(ad, fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(ad).max()))
-    assert u.shape == (3,)
 
 
 def test_mount_is_validated_and_recorded():
