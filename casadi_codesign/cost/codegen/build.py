@@ -444,11 +444,22 @@ def load_verified(problem, out_dir: str | Path | None = None, options: CodegenOp
     failure is a :class:`BackendError`.
     """
     art = generate_library(problem, out_dir=out_dir, options=options, force=force)
+    return load_rebuilding_once(
+        art, lambda reason: generate_library(problem, out_dir=out_dir, options=options, force=True, _reason=reason)
+    )
+
+
+def load_rebuilding_once(art: CodegenArtifact, rebuild):
+    """``(artifact, functions)``: ``art`` loaded through ctypes, or ``rebuild(reason)`` loaded when it fails verification.
+
+    A second failure, right after the rebuild, is a :class:`BackendError` (another
+    process may be writing the folder).
+    """
     try:
         return art, art.load_direct()
     except CacheIntegrityError as exc:
         reason = str(exc)
-    art = generate_library(problem, out_dir=out_dir, options=options, force=True, _reason=reason)
+    art = rebuild(reason)
     try:
         return art, art.load_direct()
     except CacheIntegrityError as exc:

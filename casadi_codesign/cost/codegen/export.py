@@ -14,7 +14,15 @@ from pathlib import Path
 
 from ...errors import BackendError
 from .artifacts import copy_build
-from .build import CacheIntegrityError, CodegenArtifact, cache_root, generate_library, located_artifact, problem_hash
+from .build import (
+    CacheIntegrityError,
+    CodegenArtifact,
+    cache_root,
+    generate_library,
+    load_rebuilding_once,
+    located_artifact,
+    problem_hash,
+)
 from .symbolic import CodegenOptions
 
 __all__ = ["export_library", "load_exported"]
@@ -81,18 +89,10 @@ def load_exported(problem, out_dir: str | Path, options: CodegenOptions | None =
     As :func:`.build.load_verified`: a build that fails verification after loading (the
     library's own problem hash) is rebuilt once, in the cache and copied again.
     """
-    art = export_library(problem, out_dir, options=options, force=force)
-    try:
-        return art, art.load_direct()
-    except CacheIntegrityError as exc:
-        reason = str(exc)
-    warnings.warn(f"rebuilding the generated cost: {reason}", RuntimeWarning, stacklevel=2)
-    art = export_library(problem, out_dir, options=options, force=True)
-    art.rebuilt = reason
-    try:
-        return art, art.load_direct()
-    except CacheIntegrityError as exc:
-        raise BackendError(
-            f"the generated cost in {art.directory} failed verification right after it was rebuilt ({exc}); "
-            "another process may be writing there: use another folder (--out, $CASADI_CODESIGN_CACHE)"
-        ) from None
+    def rebuild(reason: str) -> CodegenArtifact:
+        warnings.warn(f"rebuilding the generated cost: {reason}", RuntimeWarning, stacklevel=4)
+        rebuilt = export_library(problem, out_dir, options=options, force=True)
+        rebuilt.rebuilt = reason
+        return rebuilt
+
+    return load_rebuilding_once(export_library(problem, out_dir, options=options, force=force), rebuild)
