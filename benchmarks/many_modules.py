@@ -54,24 +54,38 @@ def main(argv=None) -> int:
             with single_threaded_blas():
                 d = formulations.solve(problem, name, starts=args.starts, seed=args.seed)
             row = {
-                "modules": n, "formulation": name, "margin": d.margin, "margin_qp": d.evaluation.margin_qp,
-                "evaluations": d.evaluations, "wall_time": time.perf_counter() - t0, "status": d.status,
+                "modules": n,
+                "formulation": name,
+                "margin": d.margin,
+                "margin_qp": d.evaluation.margin_qp,
+                "evaluations": d.evaluations,
+                "wall_time": time.perf_counter() - t0,
+                "status": d.status,
                 "spacing_violation": problem.spacing_violation(d.theta),
                 "min_centre_distance": float(problem.module_distances(d.theta).min()),
                 "theta_deg": np.degrees(d.theta).round(4).tolist(),
                 "start_margins": [s.margin for s in d.starts],
             }
             rows.append(row)
-            print(f"N={n:2d} {name:18s} margin {d.margin:.8f} evals {d.evaluations:6d} "
-                  f"wall {row['wall_time']:7.1f} s  {d.status}", flush=True)
+            print(
+                f"N={n:2d} {name:18s} margin {d.margin:.8f} evals {d.evaluations:6d} "
+                f"wall {row['wall_time']:7.1f} s  {d.status}",
+                flush=True,
+            )
     out = Path(args.out)
     meta = {"payload": "pallet", "clearance": args.clearance, "starts": args.starts, "seed": args.seed}
     write_json_atomic(out / "many_modules.json", {"settings": meta, "rows": rows})
-    lines = [f"# Many modules on the pallet (clearance {args.clearance} m, {args.starts} starts, seed {args.seed})", "",
-             "| N | formulation | margin | evaluations | wall [s] | status |", "|---|---|---|---|---|---|"]
+    lines = [
+        f"# Many modules on the pallet (clearance {args.clearance} m, {args.starts} starts, seed {args.seed})",
+        "",
+        "| N | formulation | margin | evaluations | wall [s] | status |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['modules']} | {r['formulation']} | {r['margin']:.8f} | {r['evaluations']} | "
-                     f"{r['wall_time']:.1f} | {r['status']} |")
+        lines.append(
+            f"| {r['modules']} | {r['formulation']} | {r['margin']:.8f} | {r['evaluations']} | "
+            f"{r['wall_time']:.1f} | {r['status']} |"
+        )
     atomic_write_bytes(out / "many_modules.md", ("\n".join(lines) + "\n").encode())
     return 0
 

@@ -29,24 +29,51 @@ from casadi_codesign.plots.scaling import plot_scaling  # noqa: E402
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--modules", default=",".join(map(str, benchmark.SCALING_NS)),
-                    help="comma-separated module counts (default %(default)s)")
-    ap.add_argument("--starts", type=int, default=benchmark.SCALING_STARTS,
-                    help="multi-start searches per row (default %(default)s)")
+    ap.add_argument(
+        "--modules",
+        default=",".join(map(str, benchmark.SCALING_NS)),
+        help="comma-separated module counts (default %(default)s)",
+    )
+    ap.add_argument(
+        "--starts",
+        type=int,
+        default=benchmark.SCALING_STARTS,
+        help="multi-start searches per row (default %(default)s)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="seed of starts and random layouts (default %(default)s)")
-    ap.add_argument("--formulations", default=",".join(benchmark.SCALING_FORMULATIONS),
-                    help="comma-separated formulations (default %(default)s)")
+    ap.add_argument(
+        "--formulations",
+        default=",".join(benchmark.SCALING_FORMULATIONS),
+        help="comma-separated formulations (default %(default)s)",
+    )
     ap.add_argument("--out", default="benchmarks/results", help="output folder (default %(default)s)")
     ap.add_argument("--name", default="scaling", help="stem of the output files (default %(default)s)")
-    ap.add_argument("--cap", action="append", default=[], metavar="FORMULATION=N[:REASON]",
-                    help="run FORMULATION only up to N modules (repeatable; overrides the default caps)")
-    ap.add_argument("--from", dest="base", metavar="JSON",
-                    help="measure nothing: start from this earlier scaling JSON (with --merge, combine runs)")
-    ap.add_argument("--rebaseline", action="store_true",
-                    help="draw and score every N's random baseline again (margins only, after --from/--merge)")
-    ap.add_argument("--merge", action="append", default=[], metavar="JSON",
-                    help="add the rows of an earlier scaling JSON of other module counts or formulations "
-                         "(replacing rows skipped here); nothing is measured again")
+    ap.add_argument(
+        "--cap",
+        action="append",
+        default=[],
+        metavar="FORMULATION=N[:REASON]",
+        help="run FORMULATION only up to N modules (repeatable; overrides the default caps)",
+    )
+    ap.add_argument(
+        "--from",
+        dest="base",
+        metavar="JSON",
+        help="measure nothing: start from this earlier scaling JSON (with --merge, combine runs)",
+    )
+    ap.add_argument(
+        "--rebaseline",
+        action="store_true",
+        help="draw and score every N's random baseline again (margins only, after --from/--merge)",
+    )
+    ap.add_argument(
+        "--merge",
+        action="append",
+        default=[],
+        metavar="JSON",
+        help="add the rows of an earlier scaling JSON of other module counts or formulations "
+        "(replacing rows skipped here); nothing is measured again",
+    )
     args = ap.parse_args(argv)
     ns = [int(v) for v in args.modules.split(",") if v.strip()]
     names = [v.strip() for v in args.formulations.split(",") if v.strip()]
@@ -59,9 +86,15 @@ def main(argv=None) -> int:
         result = json.loads(Path(args.base).read_text())
     else:
         partial = Path(args.out) / f"{args.name}.partial.json"
-        result = benchmark.run_scaling(ns=ns, formulations=names, seed=args.seed, starts=args.starts, caps=caps,
-                                       progress=lambda text: print(text, file=sys.stderr, flush=True),
-                                       on_update=lambda r: write_json_atomic(partial, r))
+        result = benchmark.run_scaling(
+            ns=ns,
+            formulations=names,
+            seed=args.seed,
+            starts=args.starts,
+            caps=caps,
+            progress=lambda text: print(text, file=sys.stderr, flush=True),
+            on_update=lambda r: write_json_atomic(partial, r),
+        )
         partial.unlink(missing_ok=True)
     for path in args.merge:
         result = benchmark.merge_scaling(result, json.loads(Path(path).read_text()))

@@ -45,7 +45,9 @@ def main() -> None:
             print(f"{executor:<10s} {wall:7.2f} s  ({summary.done} done, {summary.failed} failed)", flush=True)
     serial = runs["serial"]
     result = {
-        "study": args.study, "workers": args.workers, "machine": platform.platform(),
+        "study": args.study,
+        "workers": args.workers,
+        "machine": platform.platform(),
         "executors": {
             name: {
                 "wall_time": r["wall_time"],
@@ -58,8 +60,12 @@ def main() -> None:
     }
     out = Path(args.out)
     write_json_atomic(out / "study_executors.json", result)
-    lines = [f"# Study executors on `{Path(args.study).name}` ({args.workers} workers)", "",
-             "| executor | wall time [s] | ratio to serial | identical to serial |", "|---|---|---|---|"]
+    lines = [
+        f"# Study executors on `{Path(args.study).name}` ({args.workers} workers)",
+        "",
+        "| executor | wall time [s] | ratio to serial | identical to serial |",
+        "|---|---|---|---|",
+    ]
     for name, r in result["executors"].items():
         lines.append(f"| {name} | {r['wall_time']:.2f} | {r['ratio_to_serial']:.2f} | {r['identical_to_serial']} |")
     atomic_write_bytes(out / "study_executors.md", ("\n".join(lines) + "\n").encode())

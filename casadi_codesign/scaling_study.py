@@ -15,7 +15,25 @@ import numpy as np
 
 from .errors import CodesignError
 
-__all__ = ['QUICK_SCALING_CAPS', 'QUICK_SCALING_NS', 'SCALING_BASELINE_LAYOUTS', 'SCALING_CAPS', 'SCALING_FORMULATIONS', 'SCALING_NLP_O0_FROM', 'SCALING_NS', 'SCALING_STARTS', 'SCALING_TARGET_SECONDS', 'fmt_seconds', 'merge_scaling', 'random_buildable_layouts', 'rebaseline_scaling', 'run_scaling', 'scaling_markdown', 'scaling_payload', 'scaling_target']
+__all__ = [
+    "QUICK_SCALING_CAPS",
+    "QUICK_SCALING_NS",
+    "SCALING_BASELINE_LAYOUTS",
+    "SCALING_CAPS",
+    "SCALING_FORMULATIONS",
+    "SCALING_NLP_O0_FROM",
+    "SCALING_NS",
+    "SCALING_STARTS",
+    "SCALING_TARGET_SECONDS",
+    "fmt_seconds",
+    "merge_scaling",
+    "random_buildable_layouts",
+    "rebaseline_scaling",
+    "run_scaling",
+    "scaling_markdown",
+    "scaling_payload",
+    "scaling_target",
+]
 
 
 def fmt_seconds(s) -> str:
@@ -40,10 +58,16 @@ SCALING_STARTS = 2
 SCALING_BASELINE_LAYOUTS = 64
 #: Largest N each formulation is run at, and why: rows beyond are skipped with the reason.
 SCALING_CAPS = {
-    "ipopt-kkt": (16, "the embedded-KKT NLP grows with the 8N facets' primals and duals: its generated C "
-                      "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1"),
-    "ipopt-closed-form-callback": (8, "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
-                                      "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N"),
+    "ipopt-kkt": (
+        16,
+        "the embedded-KKT NLP grows with the 8N facets' primals and duals: its generated C "
+        "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1",
+    ),
+    "ipopt-closed-form-callback": (
+        8,
+        "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
+        "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N",
+    ),
 }
 
 
@@ -74,8 +98,13 @@ def scaling_payload(n_modules: int):
 
     spec = PRESETS["platform"]
     mass = spec.mass * n_modules / spec.modules
-    return Payload.from_polygon(spec.vertices, spec.thickness, mass, name="platform",
-                                source=f"preset:platform, mass scaled to {n_modules} modules ({mass:.4g} kg)")
+    return Payload.from_polygon(
+        spec.vertices,
+        spec.thickness,
+        mass,
+        name="platform",
+        source=f"preset:platform, mass scaled to {n_modules} modules ({mass:.4g} kg)",
+    )
 
 
 def random_buildable_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
@@ -95,9 +124,14 @@ def _scaling_baseline(problem, layouts: int, seed: int) -> dict:
     batch = problem.cost_batch(draws, backend="c")
     finite = np.isfinite(batch.margins)
     i = int(np.nanargmax(batch.margins)) if finite.any() else 0
-    return {"layouts": int(draws.shape[0]), "best_margin": float(batch.margins[i]) if finite.any() else None,
-            "theta": draws[i].tolist(), "seconds": time.perf_counter() - t0, "path": "generated C",
-            "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)}}
+    return {
+        "layouts": int(draws.shape[0]),
+        "best_margin": float(batch.margins[i]) if finite.any() else None,
+        "theta": draws[i].tolist(),
+        "seconds": time.perf_counter() - t0,
+        "path": "generated C",
+        "statuses": {st: batch.statuses.count(st) for st in set(batch.statuses)},
+    }
 
 
 def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
@@ -105,10 +139,19 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     from . import formulations
 
     backend = {"nelder-mead": "c", "ipopt-closed-form": "c"}.get(formulation, "python")
-    row = {"formulation": formulation, "modules": problem.n_modules, "backend": backend, "starts": starts,
-           "load_average": _load_average()}
+    row = {
+        "formulation": formulation,
+        "modules": problem.n_modules,
+        "backend": backend,
+        "starts": starts,
+        "load_average": _load_average(),
+    }
     extra = {}
-    if formulation == "ipopt-closed-form" and SCALING_NLP_O0_FROM is not None and problem.n_modules >= SCALING_NLP_O0_FROM:
+    if (
+        formulation == "ipopt-closed-form"
+        and SCALING_NLP_O0_FROM is not None
+        and problem.n_modules >= SCALING_NLP_O0_FROM
+    ):
         from .cost.codegen.symbolic import CodegenOptions
 
         extra["codegen_options"] = CodegenOptions(compiler_flags=("-O0",))
@@ -122,25 +165,29 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     wall = time.perf_counter() - t0
     report = problem.clearance_report(design.theta)
     lib = design.extras.get("nlp_library") or {}
-    row.update({
-        "load_average_end": _load_average(),
-        "status": design.status,
-        "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
-        "optimizer_seconds": design.wall_time,
-        "build_seconds": design.compile_time,
-        "nlp_compiled": None if not lib else not lib.get("reused", True),
-        # Generate + compile of the NLP library, also when it came from the cache (its recorded build).
-        "nlp_build_seconds": None if not lib else (lib.get("generate_seconds") or 0.0) + (lib.get("compile_seconds") or 0.0),
-        "wall_seconds": wall,
-        "evaluations": design.evaluations,
-        "margin": design.margin,
-        "margin_qp": design.evaluation.margin_qp,
-        "budget_stopped": design.budget_stopped,
-        "buildable": bool(report.buildable),
-        "payload_clearance": report.payload_clearance,
-        "ok": design.ok and bool(report.buildable),
-        "theta": design.theta.tolist(),
-    })
+    row.update(
+        {
+            "load_average_end": _load_average(),
+            "status": design.status,
+            "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
+            "optimizer_seconds": design.wall_time,
+            "build_seconds": design.compile_time,
+            "nlp_compiled": None if not lib else not lib.get("reused", True),
+            # Generate + compile of the NLP library, also when it came from the cache (its recorded build).
+            "nlp_build_seconds": None
+            if not lib
+            else (lib.get("generate_seconds") or 0.0) + (lib.get("compile_seconds") or 0.0),
+            "wall_seconds": wall,
+            "evaluations": design.evaluations,
+            "margin": design.margin,
+            "margin_qp": design.evaluation.margin_qp,
+            "budget_stopped": design.budget_stopped,
+            "buildable": bool(report.buildable),
+            "payload_clearance": report.payload_clearance,
+            "ok": design.ok and bool(report.buildable),
+            "theta": design.theta.tolist(),
+        }
+    )
     chk = design.extras.get("fixed_iteration_check")
     if chk:
         row["fixed_iteration_check_ok"] = bool(chk.get("ok"))
@@ -149,9 +196,18 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     return row
 
 
-def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS, seed: int = 0,
-                starts: int = SCALING_STARTS, baseline_layouts: int = SCALING_BASELINE_LAYOUTS, caps=None,
-                progress=None, payload=None, on_update=None) -> dict:
+def run_scaling(
+    ns=None,
+    quick: bool = False,
+    formulations=SCALING_FORMULATIONS,
+    seed: int = 0,
+    starts: int = SCALING_STARTS,
+    baseline_layouts: int = SCALING_BASELINE_LAYOUTS,
+    caps=None,
+    progress=None,
+    payload=None,
+    on_update=None,
+) -> dict:
     """The scaling study: every formulation against N on the platform (JSON-ready dict).
 
     For each N (default :data:`SCALING_NS`, or :data:`QUICK_SCALING_NS` with ``quick``):
@@ -183,11 +239,18 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
 
     ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
     caps = ({**SCALING_CAPS, **QUICK_SCALING_CAPS} if quick else SCALING_CAPS) if caps is None else caps
-    out = {"measured": True, "payload": "platform (mass scaled with N: 30 kg x N / 64)" if payload is None
-           else "custom", "ns": list(ns),
-           "starts": starts, "seed": seed, "formulations": list(formulations), "caps": {
-               k: {"max_modules": v[0], "reason": v[1]} for k, v in caps.items()},
-           "load_average": _load_average(), "per_n": {}, "rows": []}
+    out = {
+        "measured": True,
+        "payload": "platform (mass scaled with N: 30 kg x N / 64)" if payload is None else "custom",
+        "ns": list(ns),
+        "starts": starts,
+        "seed": seed,
+        "formulations": list(formulations),
+        "caps": {k: {"max_modules": v[0], "reason": v[1]} for k, v in caps.items()},
+        "load_average": _load_average(),
+        "per_n": {},
+        "rows": [],
+    }
     for n in ns:
         if progress:
             progress(f"scaling N={n}: problem and generated cost")
@@ -195,9 +258,16 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
         t0 = time.perf_counter()
         cc = codegen.compiled_cost(problem, "c")
         art = cc.artifact
-        per_n = {"payload_mass": problem.payload.mass, "clearance": problem.clearance,
-                 "build": {"seconds": time.perf_counter() - t0, "reused": art.reused,
-                           "generate_seconds": art.generate_seconds, "compile_seconds": art.compile_seconds}}
+        per_n = {
+            "payload_mass": problem.payload.mass,
+            "clearance": problem.clearance,
+            "build": {
+                "seconds": time.perf_counter() - t0,
+                "reused": art.reused,
+                "generate_seconds": art.generate_seconds,
+                "compile_seconds": art.compile_seconds,
+            },
+        }
         if progress:
             progress(f"scaling N={n}: random baseline")
         per_n["baseline"] = _scaling_baseline(problem, baseline_layouts, seed)
@@ -205,8 +275,9 @@ def run_scaling(ns=None, quick: bool = False, formulations=SCALING_FORMULATIONS,
         for name in formulations:
             cap = caps.get(name)
             if cap is not None and n > cap[0]:
-                out["rows"].append({"formulation": name, "modules": n, "status": "skipped",
-                                    "message": f"N > {cap[0]}: {cap[1]}"})
+                out["rows"].append(
+                    {"formulation": name, "modules": n, "status": "skipped", "message": f"N > {cap[0]}: {cap[1]}"}
+                )
                 continue
             if progress:
                 progress(f"scaling N={n}: {name}")
@@ -270,7 +341,12 @@ def merge_scaling(result: dict, other: dict) -> dict:
         same = [x for x in rows if x["formulation"] == r["formulation"] and x["modules"] == r["modules"]]
         if r.get("status") == "skipped" and same:
             continue  # a skipped row never replaces a row of this run
-        if same and same[0].get("status") != "skipped" and r.get("status") != "skipped" and "optimizer_seconds" in same[0]:
+        if (
+            same
+            and same[0].get("status") != "skipped"
+            and r.get("status") != "skipped"
+            and "optimizer_seconds" in same[0]
+        ):
             continue  # a measured row of this run is kept
         rows = [x for x in rows if x not in same]
         rows.append({**r, "earlier_run": True})
@@ -279,9 +355,16 @@ def merge_scaling(result: dict, other: dict) -> dict:
     both = {**other["per_n"], **result["per_n"]}
     merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
     merged["ns"] = sorted({*result["ns"], *other["ns"]})
-    merged["merged_runs"] = [*result.get("merged_runs", []), {"ns": other["ns"], "formulations": other["formulations"],
-                              "load_average": other.get("load_average"), "starts": other["starts"]},
-                             *other.get("merged_runs", [])]
+    merged["merged_runs"] = [
+        *result.get("merged_runs", []),
+        {
+            "ns": other["ns"],
+            "formulations": other["formulations"],
+            "load_average": other.get("load_average"),
+            "starts": other["starts"],
+        },
+        *other.get("merged_runs", []),
+    ]
     return merged
 
 
@@ -299,10 +382,14 @@ def scaling_target(scaling: dict | None) -> dict:
     build (for the random baseline and Nelder–Mead; this formulation does not use it) is
     reported apart, as ``cost_build_seconds``.
     """
-    row = {"target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
-                     "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
-                     "(value: seconds of the whole run)",
-           "value": None, "threshold": SCALING_TARGET_SECONDS, "below_or_equal": True}
+    row = {
+        "target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
+        "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
+        "(value: seconds of the whole run)",
+        "value": None,
+        "threshold": SCALING_TARGET_SECONDS,
+        "below_or_equal": True,
+    }
     if not scaling or not scaling.get("measured"):
         return row
     rows = [r for r in scaling["rows"] if r["formulation"] == "ipopt-closed-form" and r["modules"] == 64]
@@ -321,11 +408,18 @@ def scaling_target(scaling: dict | None) -> dict:
     cached_build = (r.get("nlp_build_seconds") or 0.0) if r.get("nlp_compiled") is False else 0.0
     total = r["wall_seconds"] + cached_build
     good = bool(r.get("ok")) and base.get("best_margin") is not None and r.get("margin", -np.inf) >= base["best_margin"]
-    row["absolute"] = {"whole_run_seconds": total, "solve_call_seconds": r["wall_seconds"],
-                       "nlp_compiled_in_run": r.get("nlp_compiled"), "nlp_build_seconds": r.get("nlp_build_seconds"),
-                       "cost_build_seconds": cost_build, "margin": r.get("margin"),
-                       "baseline_margin": base.get("best_margin"), "buildable": r.get("buildable"),
-                       "status": r.get("status"), "path": r.get("path")}
+    row["absolute"] = {
+        "whole_run_seconds": total,
+        "solve_call_seconds": r["wall_seconds"],
+        "nlp_compiled_in_run": r.get("nlp_compiled"),
+        "nlp_build_seconds": r.get("nlp_build_seconds"),
+        "cost_build_seconds": cost_build,
+        "margin": r.get("margin"),
+        "baseline_margin": base.get("best_margin"),
+        "buildable": r.get("buildable"),
+        "status": r.get("status"),
+        "path": r.get("path"),
+    }
     row["value"] = total
     row["quality_met"] = good
     return row
@@ -336,25 +430,35 @@ def scaling_markdown(scaling: dict) -> str:
     if not scaling or not scaling.get("measured"):
         return ""
     la = scaling.get("load_average") or []
-    lines = ["## Scaling study (platform, mass 30 kg × N / 64)", "",
-             f"{scaling['starts']} starts per row, seed {scaling['seed']}; load average at start "
-             f"{', '.join(f'{v:.1f}' for v in la[:3]) or '–'} (2 cores shared: absolute times are inflated, "
-             "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call, "
-             "`load` the 1-minute load average when the row started (– in older runs).", "",
-             "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
-             "| vs random | buildable | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Scaling study (platform, mass 30 kg × N / 64)",
+        "",
+        f"{scaling['starts']} starts per row, seed {scaling['seed']}; load average at start "
+        f"{', '.join(f'{v:.1f}' for v in la[:3]) or '–'} (2 cores shared: absolute times are inflated, "
+        "compare ratios).  `build` is the generated code's build (0 when cached), `whole` the whole call, "
+        "`load` the 1-minute load average when the row started (– in older runs).",
+        "",
+        "| N | formulation | path | status | optimizer | build | whole | evaluations | margin "
+        "| vs random | buildable | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     earlier = scaling.get("merged_runs") or []
     if earlier:
-        runs = "; ".join(f"{', '.join(m['formulations'])} at load average "
-                         f"{', '.join(f'{v:.1f}' for v in (m.get('load_average') or [])[:3]) or '–'}"
-                         for m in earlier)
-        lines[2:2] = [f"Rows of other runs merged in ({runs}); a row whose `load` says *earlier* comes from a run "
-                      "that recorded no per-row load average and was not measured again.", ""]
+        runs = "; ".join(
+            f"{', '.join(m['formulations'])} at load average "
+            f"{', '.join(f'{v:.1f}' for v in (m.get('load_average') or [])[:3]) or '–'}"
+            for m in earlier
+        )
+        lines[2:2] = [
+            f"Rows of other runs merged in ({runs}); a row whose `load` says *earlier* comes from a run "
+            "that recorded no per-row load average and was not measured again.",
+            "",
+        ]
     for r in scaling["rows"]:
         if "optimizer_seconds" not in r:
-            lines.append(f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} "
-                         "| | | | | | | | |")
+            lines.append(
+                f"| {r['modules']} | {r['formulation']} | | {r['status']}: {r.get('message', '')} | | | | | | | | |"
+            )
             continue
         vs = r.get("margin_vs_baseline")
         status = r["status"] + (" (budget)" if r.get("budget_stopped") else "")
@@ -365,13 +469,19 @@ def scaling_markdown(scaling: dict) -> str:
             f"| {r['modules']} | {r['formulation']} | {path} | {status} | {fmt_seconds(r['optimizer_seconds'])} "
             f"| {fmt_seconds(r['build_seconds'])} | {fmt_seconds(r['wall_seconds'])} | {r['evaluations']} "
             f"| {r['margin']:.6f} | {'–' if vs is None else f'{vs:+.4f}'} | {'yes' if r['buildable'] else 'no'} "
-            f"| {load_text} |")
-    lines += ["", "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
-              "|---|---|---|---|---|"]
+            f"| {load_text} |"
+        )
+    lines += [
+        "",
+        "| N | payload mass | cost build (generate + compile) | random baseline (best of) | baseline time |",
+        "|---|---|---|---|---|",
+    ]
     for n, p in scaling["per_n"].items():
         b, base = p["build"], p["baseline"]
         built = "cached" if b["reused"] else f"{b['generate_seconds']:.1f} + {b['compile_seconds']:.1f} s"
         bm = base.get("best_margin")
-        lines.append(f"| {n} | {p['payload_mass']:.3f} kg | {built} | "
-                     f"{'–' if bm is None else f'{bm:.6f}'} ({base['layouts']}) | {fmt_seconds(base['seconds'])} |")
+        lines.append(
+            f"| {n} | {p['payload_mass']:.3f} kg | {built} | "
+            f"{'–' if bm is None else f'{bm:.6f}'} ({base['layouts']}) | {fmt_seconds(base['seconds'])} |"
+        )
     return "\n".join(lines) + "\n"

@@ -22,8 +22,16 @@ from casadi_codesign.errors import ParameterError
 
 from . import ipopt_epigraph, ipopt_kkt, ipopt_symbolic, nelder_mead
 
-__all__ = ["DEFAULT", "FORMULATIONS", "Formulation", "get_formulation", "names", "path_of", "register_formulation",
-           "solve"]
+__all__ = [
+    "DEFAULT",
+    "FORMULATIONS",
+    "Formulation",
+    "get_formulation",
+    "names",
+    "path_of",
+    "register_formulation",
+    "solve",
+]
 
 
 class Formulation(Protocol):
@@ -53,8 +61,12 @@ def names() -> list[str]:
 
 
 #: How values and derivatives are computed, per cost backend of a Python-loop formulation.
-_BACKEND_PATHS = {"python": "python (scipy)", "qp": "python (scipy + QPs)", "casadi": "interpreted CasADi",
-                  "c": "generated C"}
+_BACKEND_PATHS = {
+    "python": "python (scipy)",
+    "qp": "python (scipy + QPs)",
+    "casadi": "interpreted CasADi",
+    "c": "generated C",
+}
 
 
 def path_of(design: Design) -> str:

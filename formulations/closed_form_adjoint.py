@@ -187,7 +187,9 @@ class ReachFront:
         psi_i, dpsi_i = ca.SX.sym("rod_yaw_i"), ca.SX.sym("d_rod_yaw_i")
         h, vv, t = ca.SX.sym("h", 10), ca.SX.sym("v", 4), ca.SX.sym("t")
         m_cols = ca.Function("m_cols", [theta, rho, psi], [M[:, :4]])(
-            ca.vertcat(angle, ca.SX.zeros(n - 1)), ca.vertcat(rho_i, ca.SX.zeros(n - 1)), ca.vertcat(psi_i, ca.SX.zeros(n - 1))
+            ca.vertcat(angle, ca.SX.zeros(n - 1)),
+            ca.vertcat(rho_i, ca.SX.zeros(n - 1)),
+            ca.vertcat(psi_i, ca.SX.zeros(n - 1)),
         )
         Hs = _sym_from_entries(h)
         ubar = ca.mtimes(m_cols.T, vv)

@@ -154,4 +154,3 @@ def solve_kkt(problem: Problem, **options) -> Design:
     Options as :func:`solve_closed_form`.
     """
     return _solve("ipopt-kkt-callback", problem, **options)
-

@@ -14,8 +14,16 @@ from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import CodesignError, ParameterError
 from casadi_codesign.vehicle.keepout import keepout_constraints
 
-__all__ = ["BUILDERS", "DUAL_BOX", "IPOPT_OPTIONS", "SUCCESS_STATUSES", "check_agree", "check_options", "nlp_options",
-           "spacing_constraints"]
+__all__ = [
+    "BUILDERS",
+    "DUAL_BOX",
+    "IPOPT_OPTIONS",
+    "SUCCESS_STATUSES",
+    "check_agree",
+    "check_options",
+    "nlp_options",
+    "spacing_constraints",
+]
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: IPOPT return statuses that mean a start ran out of its budget (iterations or time).
@@ -177,8 +185,13 @@ class _KKT(_Builder):
         self.dual_scale = 2.0 * (self.problem.u_max - self.problem.u_min) / sigma_ref**2
         mu_lo_s, mu_hi_s, nu_s = mu_lo, mu_hi, nu
         mu_lo, mu_hi, nu = self.dual_scale * mu_lo_s, self.dual_scale * mu_hi_s, self.dual_scale * nu_s
-        self.cb = SensitivityCallback(self.problem, ("ubar", "K", "P"), engine=self.engine, name="ubar_K_P",
-                                      second_order=second_order or self.second_order)
+        self.cb = SensitivityCallback(
+            self.problem,
+            ("ubar", "K", "P"),
+            engine=self.engine,
+            name="ubar_K_P",
+            second_order=second_order or self.second_order,
+        )
         self._callbacks = [*getattr(self, "_callbacks", []), self.cb]  # keep every NLP's Callback alive
         ubar, K, P = self.cb(theta)
         # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper.
@@ -220,8 +233,10 @@ class _KKT(_Builder):
         n, m, nf = self.sizes
         s = self.engine(theta0)
         if s.margin <= 0:
-            return (f"start infeasible for hover: hover thrust outside the rotor limits "
-                    f"(closed-form margin {s.margin:.3g} <= 0)")
+            return (
+                f"start infeasible for hover: hover thrust outside the rotor limits "
+                f"(closed-form margin {s.margin:.3g} <= 0)"
+            )
         nu = 2.0 * (self._bound - self._E.T @ s.ubar) / np.repeat(s.sigma, 2) ** 2
         X = -0.5 * s.P @ (self._E * nu)
         zeros = np.zeros(m * nf)
@@ -239,8 +254,11 @@ class _KKT(_Builder):
         Sigma = s.K @ s.P
         Lam = mu_lo - mu_hi + self._E * nu
         quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
-        linear = (s.ubar - self.problem.u_max) @ mu_hi + (self.problem.u_min - s.ubar) @ mu_lo \
+        linear = (
+            (s.ubar - self.problem.u_max) @ mu_hi
+            + (self.problem.u_min - s.ubar) @ mu_lo
             + nu * (self._bound - self._E.T @ s.ubar)
+        )
         q = -0.25 * quad + linear
         j = int(np.argmin(q))
         # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal - dual.

@@ -38,8 +38,20 @@ payload = "panel-a"
 modules = 7
 """
 
-RESULT_FIELDS = ("status", "theta", "margin", "margin_qp", "h2_cost", "K", "evaluations", "solver_status", "error",
-                 "feasible", "spacing_violation", "total_mass")
+RESULT_FIELDS = (
+    "status",
+    "theta",
+    "margin",
+    "margin_qp",
+    "h2_cost",
+    "K",
+    "evaluations",
+    "solver_status",
+    "error",
+    "feasible",
+    "spacing_violation",
+    "total_mass",
+)
 
 
 def write_study(tmp_path: Path, text: str = SMALL_STUDY, name: str = "small.toml") -> Path:

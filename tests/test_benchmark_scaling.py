@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from casadi_codesign import benchmark, load_payload
+from casadi_codesign import bench_report, benchmark, load_payload
 from casadi_codesign.cost.codegen import CodegenOptions, runtime
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.plots.scaling import plot_scaling
@@ -53,8 +53,14 @@ def test_scaling_payload_carries_the_same_load_per_module():
 def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
     caps = {"ipopt-kkt": (2, "too slow for a test")}
     panel = load_payload("panel-a")[0]  # the study's code path on a small payload (the platform: slow variant)
-    result = benchmark.run_scaling(ns=[4], formulations=("nelder-mead", "ipopt-kkt"), starts=1,
-                                   baseline_layouts=8, caps=caps, payload=lambda n: panel)
+    result = benchmark.run_scaling(
+        ns=[4],
+        formulations=("nelder-mead", "ipopt-kkt"),
+        starts=1,
+        baseline_layouts=8,
+        caps=caps,
+        payload=lambda n: panel,
+    )
     assert result["measured"] and result["ns"] == [4]
     nm, kkt = result["rows"]
     assert kkt["status"] == "skipped" and "too slow for a test" in kkt["message"]
@@ -76,22 +82,43 @@ def test_scaling_rows_agree_with_scipy_and_the_keepout_check(tmp_path):
 
 
 def _fake_scaling(margin, baseline, seconds, buildable=True, cached_build=None):
-    row = {"formulation": "ipopt-closed-form", "modules": 64, "wall_seconds": seconds, "ok": buildable,
-           "margin": margin, "buildable": buildable, "status": "ok", "path": "generated C",
-           "nlp_compiled": cached_build is None, "nlp_build_seconds": 10.0 if cached_build is None else cached_build}
-    return {"measured": True, "rows": [row],
-            "per_n": {"64": {"build": {"seconds": 5.0}, "baseline": {"best_margin": baseline}}}}
+    row = {
+        "formulation": "ipopt-closed-form",
+        "modules": 64,
+        "wall_seconds": seconds,
+        "ok": buildable,
+        "margin": margin,
+        "buildable": buildable,
+        "status": "ok",
+        "path": "generated C",
+        "nlp_compiled": cached_build is None,
+        "nlp_build_seconds": 10.0 if cached_build is None else cached_build,
+    }
+    return {
+        "measured": True,
+        "rows": [row],
+        "per_n": {"64": {"build": {"seconds": 5.0}, "baseline": {"best_margin": baseline}}},
+    }
 
 
 @pytest.mark.parametrize(
     "margin, baseline, seconds, buildable, cached_build, met",
-    [(0.3, 0.2, 100.0, True, None, True), (0.1, 0.2, 100.0, True, None, False), (0.3, 0.2, 121.0, True, None, False),
-     (0.3, 0.2, 50.0, False, None, False), (0.3, 0.2, 100.0, True, 30.0, False), (0.3, 0.2, 100.0, True, 15.0, True)],
+    [
+        (0.3, 0.2, 100.0, True, None, True),
+        (0.1, 0.2, 100.0, True, None, False),
+        (0.3, 0.2, 121.0, True, None, False),
+        (0.3, 0.2, 50.0, False, None, False),
+        (0.3, 0.2, 100.0, True, 30.0, False),
+        (0.3, 0.2, 100.0, True, 15.0, True),
+    ],
 )
 def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds, buildable, cached_build, met):
-    report = {"evaluation": {}, "optimization": [],
-              "scaling": _fake_scaling(margin, baseline, seconds, buildable, cached_build)}
-    row = [t for t in benchmark.evaluate_targets(report) if t["target"].startswith("N=64")][0]
+    report = {
+        "evaluation": {},
+        "optimization": [],
+        "scaling": _fake_scaling(margin, baseline, seconds, buildable, cached_build),
+    }
+    row = [t for t in bench_report.evaluate_targets(report) if t["target"].startswith("N=64")][0]
     # Whole run: the formulation's call, which compiles its NLP (a cached NLP adds its recorded build);
     # the generated cost's build serves the baseline and is reported apart.
     assert row["value"] == seconds + (cached_build or 0.0)
@@ -101,17 +128,39 @@ def test_n64_goal_needs_quality_buildability_and_time(margin, baseline, seconds,
 
 def test_merged_rows_say_they_come_from_an_earlier_run():
     def row(name, n, margin, load):
-        return {"formulation": name, "modules": n, "status": "ok", "path": "generated C", "optimizer_seconds": 1.0,
-                "build_seconds": 0.0, "wall_seconds": 1.0, "evaluations": 10, "margin": margin, "buildable": True,
-                "load_average": load}
+        return {
+            "formulation": name,
+            "modules": n,
+            "status": "ok",
+            "path": "generated C",
+            "optimizer_seconds": 1.0,
+            "build_seconds": 0.0,
+            "wall_seconds": 1.0,
+            "evaluations": 10,
+            "margin": margin,
+            "buildable": True,
+            "load_average": load,
+        }
 
     def run(rows, names, load):
-        return {"measured": True, "ns": [4], "starts": 2, "seed": 0, "formulations": names, "load_average": load,
-                "rows": rows, "per_n": {"4": {"payload_mass": 1.0, "baseline": {"layouts": 0, "seconds": 0.0},
-                                              "build": {"reused": True}}}}
+        return {
+            "measured": True,
+            "ns": [4],
+            "starts": 2,
+            "seed": 0,
+            "formulations": names,
+            "load_average": load,
+            "rows": rows,
+            "per_n": {
+                "4": {"payload_mass": 1.0, "baseline": {"layouts": 0, "seconds": 0.0}, "build": {"reused": True}}
+            },
+        }
 
-    old = run([row("nelder-mead", 4, 0.5, None), row("ipopt-closed-form", 4, 0.4, None)],
-              ["nelder-mead", "ipopt-closed-form"], [14.0, 13.0, 12.0])
+    old = run(
+        [row("nelder-mead", 4, 0.5, None), row("ipopt-closed-form", 4, 0.4, None)],
+        ["nelder-mead", "ipopt-closed-form"],
+        [14.0, 13.0, 12.0],
+    )
     new = run([row("ipopt-closed-form", 4, 0.6, [1.5, 1.0, 1.0])], ["ipopt-closed-form"], [1.5, 1.0, 1.0])
     merged = benchmark.merge_scaling(new, old)
     by_name = {r["formulation"]: r for r in merged["rows"]}
@@ -130,8 +179,9 @@ def test_quick_study_lowers_the_caps(monkeypatch):
 
     monkeypatch.setattr(scaling_study, "QUICK_SCALING_CAPS", {"ipopt-kkt": (2, "quick-run cap")})
     panel = load_payload("panel-a")[0]
-    quick = benchmark.run_scaling(ns=[4], quick=True, formulations=("ipopt-kkt",), starts=1, baseline_layouts=4,
-                                  payload=lambda n: panel)
+    quick = benchmark.run_scaling(
+        ns=[4], quick=True, formulations=("ipopt-kkt",), starts=1, baseline_layouts=4, payload=lambda n: panel
+    )
     (row,) = quick["rows"]
     assert row["status"] == "skipped" and "quick-run cap" in row["message"]
     assert quick["caps"]["ipopt-kkt"]["max_modules"] == 2

@@ -17,8 +17,25 @@ MATRIX_KEYS = {"A", "B", "Bd", "C", "D", "K", "S1", "S2", "Sigma_u", "ubar", "u_
 def test_optimize_writes_summary_plot_and_json(tmp_path, capsys):
     out = tmp_path / "a.json"
     png = tmp_path / "a.png"
-    assert main(["optimize", "--payload", "panel-b", "--starts", "2", "--seed", "1", "--json", str(out),
-                 "--plot", str(png), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "optimize",
+                "--payload",
+                "panel-b",
+                "--starts",
+                "2",
+                "--seed",
+                "1",
+                "--json",
+                str(out),
+                "--plot",
+                str(png),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "angles [deg]" in text and "margin" in text and "hover thrust" in text and str(png) in text
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -51,19 +68,33 @@ def test_every_command_has_help():
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     assert {"optimize", "evaluate"} <= set(sub.choices)
     for name in sub.choices:
-        r = subprocess.run([sys.executable, "-m", "casadi_codesign.cli", name, "--help"],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "-m", "casadi_codesign.cli", name, "--help"], capture_output=True, text=True
+        )
         assert r.returncode == 0 and "usage:" in r.stdout, name
 
 
 @pytest.mark.slow
 def test_codegen_writes_the_nlp_of_ipopt_closed_form(tmp_path, capsys):
     rec = tmp_path / "cg.json"
-    rc = main(["codegen", "--payload", "panel-c", "--formulation", "ipopt-closed-form", "--out", str(tmp_path),
-               "--cflags=-O0", "--json", str(rec)])
+    rc = main(
+        [
+            "codegen",
+            "--payload",
+            "panel-c",
+            "--formulation",
+            "ipopt-closed-form",
+            "--out",
+            str(tmp_path),
+            "--cflags=-O0",
+            "--json",
+            str(rec),
+        ]
+    )
     assert rc == 0
     data = json.loads(rec.read_text())
     assert (tmp_path / "codesign_nlp_ipopt_closed_form.c").exists()
     assert data["nlp"]["compiled"] and (tmp_path / "libcodesign_nlp_ipopt_closed_form.so").exists() == (
-        data["nlp"]["library"].endswith(".so"))
+        data["nlp"]["library"].endswith(".so")
+    )
     assert "nlp            ipopt-closed-form" in capsys.readouterr().out

@@ -27,8 +27,14 @@ def test_hover_json_keys_and_reproducibility(tmp_path, capsys):
     a = _run(tmp_path, "a", "--duration", "8", "--seed", "3", "--burn-in", "2")
     b = _run(tmp_path, "b", "--duration", "8", "--seed", "3", "--burn-in", "2")
     c = _run(tmp_path, "c", "--duration", "8", "--seed", "4", "--burn-in", "2")
-    for key in ("status", "rmse", "saturation_fraction", "min_mahalanobis", "empirical_covariance",
-                "predicted_covariance"):
+    for key in (
+        "status",
+        "rmse",
+        "saturation_fraction",
+        "min_mahalanobis",
+        "empirical_covariance",
+        "predicted_covariance",
+    ):
         assert key in a
     assert set(a["rmse"]) == {"x", "y", "z", "roll", "pitch", "yaw"}
     assert np.asarray(a["empirical_covariance"]).shape == (12, 12)
@@ -57,8 +63,22 @@ def test_scenarios_write_their_metrics(tmp_path, scenario, key):
 def test_wind_hinf_and_csv_plot(tmp_path):
     csv = tmp_path / "run.csv"
     png = tmp_path / "run.png"
-    rec = _run(tmp_path, "w", "--scenario", "wind", "--duration", "3", "--controller", "hinf",
-               "--csv", str(csv), "--plot", str(png), "--burn-in", "1")
+    rec = _run(
+        tmp_path,
+        "w",
+        "--scenario",
+        "wind",
+        "--duration",
+        "3",
+        "--controller",
+        "hinf",
+        "--csv",
+        str(csv),
+        "--plot",
+        str(png),
+        "--burn-in",
+        "1",
+    )
     assert rec["controller"] == "hinf" and rec["hinf"]["gamma_used"] > rec["hinf"]["gamma_least"]
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert data.shape == (600, 1 + 12 + 12 + 16 + 16 + 1)
@@ -73,8 +93,9 @@ def test_bad_input_exits_2(capsys):
 
 
 def test_lqi_controller_reports_its_weight_and_the_steady_offset(tmp_path):
-    rec = _run(tmp_path, "lqi", "--scenario", "wind", "--duration", "3", "--controller", "lqi",
-               "--integral-weight", "0.7")
+    rec = _run(
+        tmp_path, "lqi", "--scenario", "wind", "--duration", "3", "--controller", "lqi", "--integral-weight", "0.7"
+    )
     assert rec["controller"] == "lqi" and rec["lqi"]["integral_weight"] == 0.7
     assert rec["lqi"]["integrated_states"] == ["x", "y", "z", "yaw"]
     assert len(rec["steady_offset_xyz"]) == 3
@@ -93,8 +114,23 @@ def test_an_absurd_duration_is_one_line(capsys):
 @pytest.mark.parametrize("intensity, before", [("1e12", False), ("1e3", True)])
 def test_a_diverged_run_reports_no_zero_metrics(tmp_path, capsys, intensity, before):
     out = tmp_path / "d.json"
-    assert main(["simulate", "--theta-deg", "45,135,225,315", "--noise-intensity", intensity, "--duration", "5",
-                 "--quiet", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--theta-deg",
+                "45,135,225,315",
+                "--noise-intensity",
+                intensity,
+                "--duration",
+                "5",
+                "--quiet",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "RMSE           x 0.0000" not in text and "saturation     0.00 %" not in text
     assert "metrics        none: the run diverged" in text

@@ -21,8 +21,7 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     assert "5 cases, 0 done, 0 failed, 5 pending (no database yet" in capsys.readouterr().out
     assert main(["study", "export", str(study_file), "--csv", str(tmp_path / "early.csv")]) == 2
     assert "does not exist: run `casadi-codesign study run" in capsys.readouterr().err
-    assert main(["study", "run", str(study_file), "--executor", "serial",
-                 "--json", str(tmp_path / "run.json")]) == 0
+    assert main(["study", "run", str(study_file), "--executor", "serial", "--json", str(tmp_path / "run.json")]) == 0
     bar = capsys.readouterr().err  # the progress bar: done/total, failures, rate and ETA
     assert "5/5" in bar and "failed 2" in bar and ("case/s" in bar or "s/case" in bar)
     counts = json.loads((tmp_path / "run.json").read_text())["counts"]
@@ -35,8 +34,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     rows = load_results(study_file.with_suffix(".sqlite")).rows()
     with sqlite3.connect(study_file.with_suffix(".sqlite")) as con:  # the SQL view has the same rows
         view = con.execute("SELECT key, status, margin, definition FROM cases ORDER BY idx").fetchall()
-    assert view == [(r["key"], r["status"], r["margin"], json.dumps(r["definition"], sort_keys=True,
-                                                                    separators=(",", ":"))) for r in rows]
+    assert view == [
+        (r["key"], r["status"], r["margin"], json.dumps(r["definition"], sort_keys=True, separators=(",", ":")))
+        for r in rows
+    ]
 
     assert main(["study", "export", str(study_file), "--csv", str(tmp_path / "out.csv")]) == 0
     with open(tmp_path / "out.csv", newline="") as fh:
@@ -52,8 +53,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
             assert e["margin"] == "" and e["error"] == r["error"]
         assert json.loads(e["definition"]) == r["definition"]
 
-    assert main(["study", "export", str(study_file.with_suffix(".sqlite")), "--parquet",
-                 str(tmp_path / "out.parquet")]) == 0
+    assert (
+        main(["study", "export", str(study_file.with_suffix(".sqlite")), "--parquet", str(tmp_path / "out.parquet")])
+        == 0
+    )
     frame = pd.read_parquet(tmp_path / "out.parquet")
     assert list(frame["key"]) == [r["key"] for r in rows]
     done = frame[frame["status"] == "done"]
@@ -74,9 +77,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     assert all(k in summary for k in failed_keys) and "InfeasibleHover" in summary
     report = json.loads((tmp_path / "r.json").read_text())
     # panel-b has one finished case: no panel of its own against the mass
-    assert report["notes"] == ["margin_vs_mass.png: payload(s) panel-b left out (one value of mass each)",
-                               "margin_vs_modules.png not drawn: no payload has cases at two or more values of "
-                               "modules (all at 3)"]
+    assert report["notes"] == [
+        "margin_vs_mass.png: payload(s) panel-b left out (one value of mass each)",
+        "margin_vs_modules.png not drawn: no payload has cases at two or more values of modules (all at 3)",
+    ]
     assert {b["payload"] for b in report["best"]} == {"panel-b", "panel-c"}
 
 

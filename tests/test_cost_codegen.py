@@ -247,8 +247,9 @@ def test_nelder_mead_on_c_backend_matches_python(panel):
 
 
 def _cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "casadi_codesign.cli", *args], capture_output=True, text=True,
-                          env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "casadi_codesign.cli", *args], capture_output=True, text=True, env=env, timeout=600
+    )
 
 
 def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
@@ -256,8 +257,17 @@ def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
     monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "gen"
-    r = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", "--json", str(tmp_path / "c.json"),
-             env=env)
+    r = _cli(
+        "codegen",
+        "--payload",
+        "panel-b",
+        "--out",
+        str(out),
+        "--cflags=-O0",
+        "--json",
+        str(tmp_path / "c.json"),
+        env=env,
+    )
     assert r.returncode == 0, r.stderr
     for name in ("codesign_cost.c", "codesign_cost.h", "metadata.json", "libcodesign_cost.so"):
         assert (out / name).exists()
@@ -278,10 +288,10 @@ def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
 
 def test_bench_command_smoke(tmp_path):
     """The benchmark machinery writes JSON (evaluation {backend: {N: s}}, optimization rows), markdown, PNG."""
-    from casadi_codesign.benchmark import run_benchmark, write_report
+    from casadi_codesign.bench_report import write_report
+    from casadi_codesign.benchmark import run_benchmark
 
-    report = run_benchmark(quick=True, ns=[2, 3], backends=("qp", "python", "c"), optimization=False,
-                           progress=False)
+    report = run_benchmark(quick=True, ns=[2, 3], backends=("qp", "python", "c"), optimization=False, progress=False)
     paths = write_report(report, tmp_path)
     data = json.loads(paths["json"].read_text())
     assert set(data["evaluation"]) == {"qp", "python", "c"}
@@ -297,8 +307,9 @@ def test_bench_command_smoke(tmp_path):
 def test_compiler_failure_is_a_clear_error(panel, tmp_path):
     problem = Problem(panel, 2, clearance=0.0)
     with pytest.raises(BackendError, match="compiling the generated cost failed.*no-such-flag"):
-        codegen.generate_library(problem, out_dir=tmp_path / "bad",
-                                 options=CodegenOptions(compiler_flags=("-fno-such-flag",)))
+        codegen.generate_library(
+            problem, out_dir=tmp_path / "bad", options=CodegenOptions(compiler_flags=("-fno-such-flag",))
+        )
     assert not list((tmp_path / "bad").glob("*.so")) and not list((tmp_path / "bad").glob(".*tmp"))
 
 
@@ -318,8 +329,9 @@ def test_build_estimate_scales_the_nearest_earlier_build(tmp_path, capsys):
     assert estimate_build_seconds(4, tmp_path) == a + b * 4  # empty cache: the model alone
     for n, seconds in ((3, 9.0), (16, 40.0)):
         (tmp_path / f"lib{n}").mkdir()
-        (tmp_path / f"lib{n}" / "metadata.json").write_text(json.dumps(
-            {"problem": {"modules": n}, "generate_seconds": seconds / 3, "compile_seconds": 2 * seconds / 3}))
+        (tmp_path / f"lib{n}" / "metadata.json").write_text(
+            json.dumps({"problem": {"modules": n}, "generate_seconds": seconds / 3, "compile_seconds": 2 * seconds / 3})
+        )
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "metadata.json").write_text("{not json")
     # N = 4 is nearest to the 9 s build at N = 3, scaled by the affine model
@@ -433,7 +445,9 @@ def test_portable_build_flags_are_chosen_and_recorded(panel, tmp_path):
         assert not codegen.is_portable(CodegenOptions().compiler_flags)  # the default is tuned to this CPU
 
     problem = Problem(panel, 2, clearance=0.0)
-    native = codegen.generate_library(problem, tmp_path / "native", CodegenOptions(compiler_flags=("-O0", "-march=native")))
+    native = codegen.generate_library(
+        problem, tmp_path / "native", CodegenOptions(compiler_flags=("-O0", "-march=native"))
+    )
     meta = json.loads(native.metadata.read_text())
     assert meta["compiler_flags"] == ["-O0", "-march=native"] and meta["portable"] is False
     assert meta["machine"] == platform.machine()

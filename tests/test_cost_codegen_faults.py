@@ -352,9 +352,15 @@ def test_a_stage_locked_by_a_builder_in_another_pid_namespace_is_kept(tmp_path):
     foreign.mkdir()
     (foreign / "owner.lock").write_text("")
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import fcntl, sys, time; f = open(sys.argv[1], 'r+'); "
-         "fcntl.flock(f, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)", str(foreign / "owner.lock")],
-        stdout=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, sys, time; f = open(sys.argv[1], 'r+'); "
+            "fcntl.flock(f, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)",
+            str(foreign / "owner.lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         assert holder.stdout.readline().strip() == "locked"
@@ -399,7 +405,9 @@ def test_a_full_cache_disk_is_said_first_and_where(built, tmp_path, monkeypatch)
     problem, _ = built
     out = tmp_path / "full"
     monkeypatch.setattr(build, "run_compiler", lambda cmd, stage: CompilerRun(1, "", "x.c:9: error: expected ';'"))
-    monkeypatch.setattr(artifacts.shutil, "disk_usage", lambda path: types.SimpleNamespace(total=10**9, used=10**9, free=0))
+    monkeypatch.setattr(
+        artifacts.shutil, "disk_usage", lambda path: types.SimpleNamespace(total=10**9, used=10**9, free=0)
+    )
     with pytest.raises(BackendError) as info:
         codegen.generate_library(problem, out_dir=out, options=FAST)
     text = str(info.value)
@@ -412,7 +420,9 @@ def test_sigterm_during_code_generation_leaves_no_stage(tmp_path):
     # codegen --out compiles into the cache first (then copies): the staging folder is the cache's.
     proc = subprocess.Popen(
         [sys.executable, "-m", "casadi_codesign.console", "codegen", "--modules", "2", "--out", str(folder)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "CASADI_CODESIGN_CACHE": str(cache)},
     )
     line = proc.stderr.readline()  # "compiling the generated cost ...": generation starts now

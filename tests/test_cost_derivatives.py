@@ -80,8 +80,9 @@ def test_callback_jacobian_inside_casadi_matches_differences():
     cb = SensitivityCallback(problem, ("sigma", "P", "h2_cost"))
     th_sym = ca.MX.sym("theta", 3)
     sigma, P, h2 = cb(th_sym)
-    jac = ca.Function("jacobians", [th_sym], [ca.jacobian(sigma, th_sym), ca.jacobian(ca.vec(P), th_sym),
-                                        ca.jacobian(h2, th_sym)])
+    jac = ca.Function(
+        "jacobians", [th_sym], [ca.jacobian(sigma, th_sym), ca.jacobian(ca.vec(P), th_sym), ca.jacobian(h2, th_sym)]
+    )
     th = np.array([0.4, 2.5, 4.4])
     Js, JP, Jh = (z.full() for z in jac(th))
     vals = ca.Function("vals", [th_sym], [sigma, ca.vec(P), h2])

@@ -32,10 +32,13 @@ def test_degenerate_polygons():
         Payload.from_polygon([[0, 0], [1, 0], [2, 0]], 0.01, 1.0)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"thickness": 0.0, "mass": 1.0}, "thickness"),
-    ({"thickness": 0.01, "mass": -1.0}, "mass"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"thickness": 0.0, "mass": 1.0}, "thickness"),
+        ({"thickness": 0.01, "mass": -1.0}, "mass"),
+    ],
+)
 def test_non_positive_payload_numbers(kwargs, match):
     with pytest.raises(ParameterError, match=match):
         Payload.from_polygon([[0, 0], [1, 0], [1, 1]], **kwargs)
@@ -102,13 +105,16 @@ def test_too_small_payload_for_n_modules():
         Problem(payload, 3, clearance=-1.0)
 
 
-@pytest.mark.parametrize("argv,match", [
-    (["evaluate", "--payload", "panel-b", "--theta", "0.1,0.2"], "3 module"),
-    (["evaluate", "--theta", "a,b"], "comma-separated"),
-    (["optimize", "--payload", "nope.toml"], "does not exist"),
-    (["optimize", "--mass", "6", "--no-plot"], "no layout can hover"),
-    (["optimize", "--formulation", "simplex", "--no-plot"], "valid formulations"),
-])
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["evaluate", "--payload", "panel-b", "--theta", "0.1,0.2"], "3 module"),
+        (["evaluate", "--theta", "a,b"], "comma-separated"),
+        (["optimize", "--payload", "nope.toml"], "does not exist"),
+        (["optimize", "--mass", "6", "--no-plot"], "no layout can hover"),
+        (["optimize", "--formulation", "simplex", "--no-plot"], "valid formulations"),
+    ],
+)
 def test_cli_prints_one_line_and_exits_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err

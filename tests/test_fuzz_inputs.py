@@ -525,8 +525,7 @@ case_values = {
     | scalars,
     "robust": st.sampled_from(["none", "evaluate", "optimize", "x"]) | scalars,
     "gain": st.sampled_from(["fixed", "rescheduled", "x"]) | scalars,
-    "robust_options": st.dictionaries(st.sampled_from(["rounds", "refine", "tol", "x"]), scalars, max_size=2)
-    | scalars,
+    "robust_options": st.dictionaries(st.sampled_from(["rounds", "refine", "tol", "x"]), scalars, max_size=2) | scalars,
     "baseline": st.integers(-1, 70) | scalars,
 }
 

@@ -9,8 +9,11 @@ from casadi_codesign.payload.presets import PRESETS
 
 from conftest import rel_close
 
-_SHAPES = {name: (np.array(p.vertices, dtype=float), p.mass, p.modules) for name, p in PRESETS.items()
-           if name.startswith("panel")}
+_SHAPES = {
+    name: (np.array(p.vertices, dtype=float), p.mass, p.modules)
+    for name, p in PRESETS.items()
+    if name.startswith("panel")
+}
 # A concave, non-symmetric pentagon that is not one of the presets.
 _SHAPES["pentagon"] = (np.array([[0, 0], [0.5, -0.05], [0.62, 0.3], [0.3, 0.18], [0.05, 0.42]]), 0.6, 3)
 

@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "casadi_codesign"
 #: Source folder of each mapped sub-package (see [tool.setuptools.package-dir] in pyproject.toml).
 MAPPED = {f"{PACKAGE}.formulations": ROOT / "formulations"}
-MAX_LINES = 520
+#: Most lines of a module *after* ``ruff format`` (so joining lines cannot meet it): split by concept.
+MAX_LINES = 600
 
 
 def _modules() -> dict[str, Path]:
@@ -171,10 +172,35 @@ def test_generated_backends_are_not_imported_with_the_package():
     assert out.stdout.strip() == "False"
 
 
+def _formatted_lines(text: str, filename: str = "module.py") -> int:
+    """Lines of ``text`` once ``ruff format`` (configured in pyproject.toml) has formatted it."""
+    import subprocess
+
+    from ruff.__main__ import find_ruff_bin
+
+    out = subprocess.run(
+        [find_ruff_bin(), "format", "--stdin-filename", str(ROOT / filename), "-"],
+        input=text,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    return out.stdout.count("\n")
+
+
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_module_is_small(name):
-    lines = MODULES[name].read_text().count("\n")
-    assert lines <= MAX_LINES, f"{MODULES[name].relative_to(ROOT)} has {lines} lines; split it by concept"
+    path = MODULES[name]
+    lines = _formatted_lines(path.read_text(), str(path.relative_to(ROOT)))
+    assert lines <= MAX_LINES, f"{path.relative_to(ROOT)} has {lines} formatted lines; split it by concept"
+
+
+def test_size_is_measured_on_formatted_code():
+    """Squeezing does not pass the size check: statements joined with ';' count as the formatter lays them out."""
+    squeezed = "def f(a, b):\n    x = a + b; y = a * b; z = {'a': a, 'b': b}; return x, y, z\n" * 3
+    assert squeezed.count("\n") == 6
+    assert _formatted_lines(squeezed) >= 6 * 3
 
 
 @pytest.mark.parametrize("name", sorted(PACKAGES))

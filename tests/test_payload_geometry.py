@@ -24,9 +24,12 @@ def test_polygon_moments_of_rectangle():
 
 def test_outermost_crossing_on_a_t_shape():
     # A T whose centroid lies in the stem: a ray towards the bar's underside crosses the outline 3 times.
-    t = Payload.from_polygon([[-0.3, 0.3], [0.3, 0.3], [0.3, 0.4], [-0.3, 0.4]] and
-                             [[-0.05, 0], [0.05, 0], [0.05, 0.3], [0.3, 0.3], [0.3, 0.4],
-                              [-0.3, 0.4], [-0.3, 0.3], [-0.05, 0.3]], 0.01, 1.0)
+    t = Payload.from_polygon(
+        [[-0.3, 0.3], [0.3, 0.3], [0.3, 0.4], [-0.3, 0.4]]
+        and [[-0.05, 0], [0.05, 0], [0.05, 0.3], [0.3, 0.3], [0.3, 0.4], [-0.3, 0.4], [-0.3, 0.3], [-0.05, 0.3]],
+        0.01,
+        1.0,
+    )
     cy = t.origin[1]
     # Ray at 30° above the x-axis from O: exits the stem at x = 0.05, re-enters under the bar, exits at its top or side.
     theta = np.radians(30.0)
@@ -55,8 +58,10 @@ def test_mesh_payload_matches_prism(tmp_path):
 
 def test_payload_toml_and_mesh_toml(tmp_path):
     f = tmp_path / "pallet.toml"
-    f.write_text('[payload]\nname = "pallet"\nvertices = [[0.0, 0.0], [0.8, 0.0], [0.8, 0.6], [0.0, 0.6]]\n'
-                 'thickness = 0.01\nmass = 1.2\n')
+    f.write_text(
+        '[payload]\nname = "pallet"\nvertices = [[0.0, 0.0], [0.8, 0.0], [0.8, 0.6], [0.0, 0.6]]\n'
+        "thickness = 0.01\nmass = 1.2\n"
+    )
     payload, modules = load_payload(f)
     assert payload.name == "pallet" and payload.mass == 1.2 and modules is None
     trimesh.creation.box(extents=(0.8, 0.6, 0.01)).export(tmp_path / "part.stl")

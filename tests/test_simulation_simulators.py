@@ -85,8 +85,9 @@ def test_linear_covariance_scales_with_intensity(panel_a):
 
 def test_nonlinear_simulation_covariance_within_10_percent_at_small_noise(panel_a):
     """CasADi RK4 plant, ZOH control at 100 Hz, W = 1e-4 I: within 10 % of the Lyapunov prediction."""
-    check = covariance_check(panel_a, "nonlinear", intensity=1e-4, runs=40, duration=100.0, burn_in=10.0,
-                             step=0.01, seed=2)
+    check = covariance_check(
+        panel_a, "nonlinear", intensity=1e-4, runs=40, duration=100.0, burn_in=10.0, step=0.01, seed=2
+    )
     assert check.saturation_fraction == 0.0
     assert np.all(check.diagonal_standard_error < 0.03)
     assert check.max_relative_diagonal <= 0.10
@@ -149,8 +150,9 @@ def _assert_clean(r: SimulationResult):
 
 def test_too_heavy_added_mass_diverges_with_a_status(panel_b):
     """3 kg on a 3.6 kg system whose rotors lift at most 5.3 kg: it falls, the run stops cleanly."""
-    opts = SimulationOptions(duration=20.0, noise_intensity=0.0,
-                             added_mass=AddedMass(3.0, (0.1, 0.0, -0.02), 1.0), max_position_error=5.0)
+    opts = SimulationOptions(
+        duration=20.0, noise_intensity=0.0, added_mass=AddedMass(3.0, (0.1, 0.0, -0.02), 1.0), max_position_error=5.0
+    )
     r = simulate(panel_b, opts)
     assert r.status == "diverged"
     assert "position error" in r.message or "roll or pitch" in r.message
@@ -179,9 +181,15 @@ def test_same_seed_same_run_and_wind_keeps_the_noise(panel_a):
     c = loop.run(SimulationOptions(duration=3.0, seed=8))
     assert np.array_equal(a.state, b.state) and np.array_equal(a.thrust_command, b.thrust_command)
     assert not np.allclose(a.state, c.state)
-    w = loop.run(SimulationOptions(duration=3.0, seed=7, wind=Wind(speed=0.0, gust_std=0.0, rotor_drag=0.0,
-                                                                      payload_drag_coefficient=0.0,
-                                                                      module_drag_coefficient=0.0)))
+    w = loop.run(
+        SimulationOptions(
+            duration=3.0,
+            seed=7,
+            wind=Wind(
+                speed=0.0, gust_std=0.0, rotor_drag=0.0, payload_drag_coefficient=0.0, module_drag_coefficient=0.0
+            ),
+        )
+    )
     # A wind with zero drag changes nothing: the noise stream does not depend on the wind.
     np.testing.assert_allclose(w.state, a.state, rtol=0, atol=1e-12)
 
@@ -195,8 +203,14 @@ def test_drag_wrench_at_hover_matches_hand_computation(panel_a):
     f, t = np.asarray(ca.evalf(f)).ravel(), np.asarray(ca.evalf(t)).ravel()
     pay = prob.payload
     width_y = np.ptp(pay.outline[:, 1])
-    bluff = 0.5 * wind.air_density * (wind.payload_drag_coefficient * pay.thickness * width_y
-                                      + prob.n_modules * wind.module_drag_coefficient * wind.module_side_area)
+    bluff = (
+        0.5
+        * wind.air_density
+        * (
+            wind.payload_drag_coefficient * pay.thickness * width_y
+            + prob.n_modules * wind.module_drag_coefficient * wind.module_side_area
+        )
+    )
     rotor = wind.rotor_drag * panel_a.ubar.sum()
     assert rel_close(f[0], bluff + rotor, 1e-12)
     assert abs(f[1]) <= 1e-12 and abs(f[2]) <= 1e-12
@@ -218,8 +232,9 @@ def test_gusts_have_the_stated_statistics():
     lag = 100  # 0.5 s
     rho = np.mean([np.corrcoef(g[:-lag, i], g[lag:, i])[0, 1] for i in range(3)])
     assert abs(rho - math.exp(-1.0)) <= 0.03
-    assert np.array_equal(Wind(gust_std=0.0).sample(4, 0.01, np.random.default_rng(0)),
-                          np.tile([1.0, 0.0, 0.0], (4, 1)))
+    assert np.array_equal(
+        Wind(gust_std=0.0).sample(4, 0.01, np.random.default_rng(0)), np.tile([1.0, 0.0, 0.0], (4, 1))
+    )
 
 
 def test_added_mass_plant_properties_and_thrust_balance(panel_a):
@@ -227,6 +242,7 @@ def test_added_mass_plant_properties_and_thrust_balance(panel_a):
     am = AddedMass(0.5, (0.15, 0.1, -0.03), 1.0)
     new = am.payload_with_mass(payload)
     assert rel_close(new.mass, payload.mass + 0.5, 1e-14)
+
     # Inertia about O two ways: via the new centre of mass, and directly.
     def about_origin(I_c, m, c):
         return I_c + m * (c @ c * np.eye(3) - np.outer(c, c))

@@ -146,15 +146,22 @@ def test_ctrl_c_stops_workers_and_resumes(tmp_path):
     # that run to their evaluation budget (tolerances they cannot meet), about a second each.
     masses = ", ".join(f"{0.5 + 0.05 * k:.2f}" for k in range(12))
     text = SMALL_STUDY.replace("mass = [0.5, 0.9]", f"mass = [{masses}]").replace(
-        "xatol = 1e-3, fatol = 1e-6, max_evaluations = 60", "xatol = 1e-12, fatol = 1e-15, max_evaluations = 800")
+        "xatol = 1e-3, fatol = 1e-6, max_evaluations = 60", "xatol = 1e-12, fatol = 1e-15, max_evaluations = 800"
+    )
     study_file = write_study(tmp_path, text)
     db = study_file.with_suffix(".sqlite")
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     cmd = [sys.executable, "-m", "casadi_codesign.cli", "study", "run", str(study_file), "--workers", "2", "--quiet"]
     # The runner gets the default SIGINT disposition, as from a terminal, whatever the
     # disposition of the test process (an ignored signal is inherited by child processes).
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if db.exists():

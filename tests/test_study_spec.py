@@ -47,8 +47,10 @@ def test_expansion_keys_seeds_and_definitions(tmp_path):
 
 def test_payload_file_weights_disturbance_clearance(tmp_path):
     box = tmp_path / "box.toml"
-    box.write_text('[payload]\nname = "box"\nvertices = [[0, 0], [0.6, 0], [0.6, 0.4], [0, 0.4]]\n'
-                   'thickness = 0.01\nmass = 0.8\nmodules = 3\n')
+    box.write_text(
+        '[payload]\nname = "box"\nvertices = [[0, 0], [0.6, 0], [0.6, 0.4], [0, 0.4]]\n'
+        "thickness = 0.01\nmass = 0.8\nmodules = 3\n"
+    )
     data = {
         "study": {"name": "files", "seed": 3},
         "defaults": {"starts": 1, "options": {"xatol": 1e-3, "fatol": 1e-6, "max_evaluations": 60}},
@@ -78,13 +80,22 @@ def test_payload_file_weights_disturbance_clearance(tmp_path):
     ("edit", "expected"),
     [
         (("mass = [0.5, 0.9]", "mas = [0.5, 0.9]"), ["unknown key 'mas'", "line 12", "[grid]"]),
-        (("modules = 3\nmass = 0.7", 'modules = "three"\nmass = 0.7'),
-         ["modules must be an integer", "'three'", "line 16", "[[cases]] #1"]),
-        (("starts = 1", 'starts = 1\nformulation = "simplex"'),
-         ["unknown formulation 'simplex'", "nelder-mead", "line 7", "[defaults]"]),
+        (
+            ("modules = 3\nmass = 0.7", 'modules = "three"\nmass = 0.7'),
+            ["modules must be an integer", "'three'", "line 16", "[[cases]] #1"],
+        ),
+        (
+            ("starts = 1", 'starts = 1\nformulation = "simplex"'),
+            ["unknown formulation 'simplex'", "nelder-mead", "line 7", "[defaults]"],
+        ),
         (("[defaults]", "[defaults]\noptions = { xtol = 1 }\n[oops]"), ["unknown top-level key 'oops'"]),
-        (("starts = 1\noptions = { xatol = 1e-3, fatol = 1e-6, max_evaluations = 60 }", "starts = 1\noptions = { xtol = 1 }"),
-         ["no option(s) ['xtol']", "xatol", "[defaults]"]),
+        (
+            (
+                "starts = 1\noptions = { xatol = 1e-3, fatol = 1e-6, max_evaluations = 60 }",
+                "starts = 1\noptions = { xtol = 1 }",
+            ),
+            ["no option(s) ['xtol']", "xatol", "[defaults]"],
+        ),
         (('payload = ["panel-c"]', 'payload = "panel-c"'), ["must be a non-empty array", "line 10"]),
         (('payload = ["panel-c"]', 'payload = ["missing.toml"]'), ["missing.toml", "does not exist"]),
         (("seed = 7", "seed = 7\nworkers = 3"), ["unknown key 'workers'", "[study]", "line 4"]),

@@ -105,8 +105,12 @@ def test_penalty_constraints_and_exact_clearance_agree_on_random_layouts():
     rng = np.random.default_rng(3)
     # Cases with angles where one module does not clear the payload: the ray mount, a rod shorter than
     # the straight-edge rod on the normal mount, and the notched panel-b on the default geometry.
-    cases = (("panel-a", ThrustModule(mount="ray")), ("panel-a", ThrustModule(rod_length=0.21)),
-             ("panel-b", ThrustModule()), ("panel-c", ThrustModule(mount="ray")))
+    cases = (
+        ("panel-a", ThrustModule(mount="ray")),
+        ("panel-a", ThrustModule(rod_length=0.21)),
+        ("panel-b", ThrustModule()),
+        ("panel-c", ThrustModule(mount="ray")),
+    )
     for name, module in cases:
         payload, n = load_payload(name)
         prob = Problem(payload, n, module=module)

@@ -17,11 +17,14 @@ def _fd_jacobian(f, x0, h=1e-6):
     return np.column_stack(cols)
 
 
-@pytest.mark.parametrize("name,theta", [
-    ("panel-a", [0.3, 1.9, 3.0, 5.1]),       # asymmetric: centre of mass off O
-    ("panel-b", [0.5, 2.0, 4.0]),
-    ("panel-c", [0.2, 2.5, 4.4]),
-])
+@pytest.mark.parametrize(
+    "name,theta",
+    [
+        ("panel-a", [0.3, 1.9, 3.0, 5.1]),  # asymmetric: centre of mass off O
+        ("panel-b", [0.5, 2.0, 4.0]),
+        ("panel-c", [0.2, 2.5, 4.4]),
+    ],
+)
 @pytest.mark.parametrize("disturbance", ["unit", "physical"])
 def test_jacobians_match_central_differences(name, theta, disturbance):
     payload, n = load_payload(name)

@@ -54,7 +54,8 @@ def _int_list(text: str | None):
 
 
 def cmd_bench(args) -> int:
-    from ..benchmark import markdown, run_benchmark, write_report
+    from ..bench_report import markdown, write_report
+    from ..benchmark import run_benchmark
 
     check_outputs(args, ("json",), ("out",))
     backends = tuple(b.strip() for b in args.backends.split(",")) if args.backends else BACKENDS

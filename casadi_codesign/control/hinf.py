@@ -127,8 +127,9 @@ def hinf_riccati(A, B, Bd, Q, R, gamma: float, imag_tol: float = 1e-9, psd_tol: 
     return X, ""
 
 
-def hinf_state_feedback(A, B, Bd, Q, R, gamma: float | None = None, rtol: float = 1e-4,
-                        max_iterations: int = 200) -> HinfSolution:
+def hinf_state_feedback(
+    A, B, Bd, Q, R, gamma: float | None = None, rtol: float = 1e-4, max_iterations: int = 200
+) -> HinfSolution:
     r"""H∞ state-feedback gain.
 
     Parameters
@@ -191,8 +192,7 @@ def hinf_state_feedback(A, B, Bd, Q, R, gamma: float | None = None, rtol: float 
     return HinfSolution(A, B, Bd, Q, R, hi, X_hi, np.linalg.solve(R, B.T @ X_hi), lo, iterations)
 
 
-def hinf_norm(A: np.ndarray, Bw: np.ndarray, Cz: np.ndarray, Dz: np.ndarray | None = None,
-              rtol: float = 1e-6) -> float:
+def hinf_norm(A: np.ndarray, Bw: np.ndarray, Cz: np.ndarray, Dz: np.ndarray | None = None, rtol: float = 1e-6) -> float:
     r"""H∞ norm of :math:`C_z (sI - A)^{-1} B_w + D_z` for Hurwitz ``A`` (Boyd–Balakrishnan–Bruinsma bisection).
 
     With ``D_z = 0``: :math:`\gamma > \|G\|_\infty` iff the Hamiltonian

@@ -100,7 +100,9 @@ class CovarianceSolution:
 def _care_residual(A, G, Q, S) -> float:
     AS = A.T @ S
     SGS = S @ G @ S
-    return float(np.linalg.norm(AS + AS.T - SGS + Q) / (2 * np.linalg.norm(AS) + np.linalg.norm(SGS) + np.linalg.norm(Q)))
+    return float(
+        np.linalg.norm(AS + AS.T - SGS + Q) / (2 * np.linalg.norm(AS) + np.linalg.norm(SGS) + np.linalg.norm(Q))
+    )
 
 
 def controllability_defect(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -170,8 +172,10 @@ def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> LQRSoluti
         def r_solve(X):
             return X / r_diag[:, None]
     else:
+
         def r_solve(X):
             return np.linalg.solve(R, X)
+
     G = B @ r_solve(B.T)
     S1 = hamiltonian_care(A, G, Q)
     if S1 is None or _care_residual(A, G, Q, S1) > _CARE_FALLBACK:
@@ -231,7 +235,7 @@ class LQISolution:
     @property
     def K_integral(self) -> np.ndarray:
         """Integrator block ``K_i``, shape (m, n_i)."""
-        return self.augmented.K[:, self.augmented.A.shape[0] - len(self.integrated):]
+        return self.augmented.K[:, self.augmented.A.shape[0] - len(self.integrated) :]
 
     def residual(self) -> float:
         return self.augmented.residual()
@@ -248,8 +252,9 @@ class LQISolution:
         return -np.linalg.solve(sol.A - sol.B @ sol.K, Bda @ np.asarray(disturbance, dtype=float).reshape(-1))[:n_a]
 
 
-def lqi(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Qi: np.ndarray,
-        integrated=INTEGRATED_STATES) -> LQISolution:
+def lqi(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Qi: np.ndarray, integrated=INTEGRATED_STATES
+) -> LQISolution:
     """LQR with integrators on the states ``integrated`` (see :class:`LQISolution`).
 
     ``Qi`` (n_i × n_i) weighs the integrator states.

@@ -238,9 +238,26 @@ class SensitivityEngine:
         h2 = float(np.trace(Bd.T @ S1Bd))
         dh2 = 2.0 * np.einsum("aki,ak->i", dBd, S1Bd) + np.einsum("ak,abi,bk->i", Bd, dS1, Bd)
         return Sensitivity(
-            theta=th, ubar=ubar, dubar=dubar, A=A, B=B, Bd=Bd, S1=S1, dS1=dS1, K=K, dK=dK, S2=S2, dS2=dS2,
-            sigma=sigma, dsigma=dsigma, slack=slack, dslack=dslack, facets=facets, dfacets=dfacets,
-            h2_cost=h2, dh2_cost=dh2,
+            theta=th,
+            ubar=ubar,
+            dubar=dubar,
+            A=A,
+            B=B,
+            Bd=Bd,
+            S1=S1,
+            dS1=dS1,
+            K=K,
+            dK=dK,
+            S2=S2,
+            dS2=dS2,
+            sigma=sigma,
+            dsigma=dsigma,
+            slack=slack,
+            dslack=dslack,
+            facets=facets,
+            dfacets=dfacets,
+            h2_cost=h2,
+            dh2_cost=dh2,
         )
 
 
@@ -305,8 +322,11 @@ class _JacobianCallback(ca.Callback):
         # Structurally zero second derivatives (Gauss-Newton-like θθ block).
         ins = [ca.MX.sym(f"i{i}", self.get_sparsity_in(i)) for i in range(self.get_n_in())]
         ins += [ca.MX.sym(f"o{i}", self.get_sparsity_out(i)) for i in range(self.get_n_out())]
-        outs = [ca.MX(ca.Sparsity(self.get_sparsity_out(o).numel(), self.get_sparsity_in(i).numel()))
-                for o in range(self.get_n_out()) for i in range(self.get_n_in())]
+        outs = [
+            ca.MX(ca.Sparsity(self.get_sparsity_out(o).numel(), self.get_sparsity_in(i).numel()))
+            for o in range(self.get_n_out())
+            for i in range(self.get_n_in())
+        ]
         return ca.Function(name, ins, outs, inames, onames)
 
 
@@ -323,8 +343,15 @@ class SensitivityCallback(ErrorForwardingCallback):
     Package errors raised inside are kept in :attr:`last_error`.
     """
 
-    def __init__(self, problem, outputs=("margin", "h2_cost"), engine: SensitivityEngine | None = None,
-                 name: str = "codesign_sensitivity", opts=None, second_order: str | None = None):
+    def __init__(
+        self,
+        problem,
+        outputs=("margin", "h2_cost"),
+        engine: SensitivityEngine | None = None,
+        name: str = "codesign_sensitivity",
+        opts=None,
+        second_order: str | None = None,
+    ):
         ca.Callback.__init__(self)
         unknown = [o for o in outputs if o not in OUTPUTS]
         if unknown or not outputs:
@@ -391,4 +418,3 @@ class SensitivityCallback(ErrorForwardingCallback):
             opts.update({"enable_fd": True, "fd_method": "central"})
         self._jac = _JacobianCallback(self, name, inames, onames, opts)
         return self._jac
-

@@ -147,9 +147,7 @@ def _solve_facet(qpsolvers, problem, solver):
     return sol, status
 
 
-def qp_margin(
-    ubar: np.ndarray, L: np.ndarray, u_min: float, u_max: float, solver: str = "clarabel"
-) -> MarginResult:
+def qp_margin(ubar: np.ndarray, L: np.ndarray, u_min: float, u_max: float, solver: str = "clarabel") -> MarginResult:
     r"""The paper's literal method: one QP per facet (2m QPs), solved with qpsolvers.
 
     Each QP is posed in the coordinates of the factor (:math:`u = \bar u + L z`):
@@ -171,8 +169,14 @@ def qp_margin(
     m, r = L.shape
     if np.any(ubar < u_min) or np.any(ubar > u_max):
         closed = closed_form_margin(ubar, L @ L.T, u_min, u_max)
-        return MarginResult(closed.margin, closed.rotor, closed.bound, closed.facet_distances, "qp",
-                            ["hover outside box: signed closed form"])
+        return MarginResult(
+            closed.margin,
+            closed.rotor,
+            closed.bound,
+            closed.facet_distances,
+            "qp",
+            ["hover outside box: signed closed form"],
+        )
     P = sp.csc_matrix(2.0 * np.eye(r))
     q = np.zeros(r)
     G = sp.csc_matrix(np.vstack([L, -L]))
@@ -190,9 +194,7 @@ def qp_margin(
                 z = sol.x
                 residual = float(sol.primal_residual())
                 if almost and residual > 1e-7:
-                    raise SolverError(
-                        f"facet QP (rotor {k}) stopped at {status!r} with primal residual {residual:.2g}"
-                    )
+                    raise SolverError(f"facet QP (rotor {k}) stopped at {status!r} with primal residual {residual:.2g}")
                 dist[j] = float(np.linalg.norm(z))
                 worst_res = max(worst_res, residual)
                 statuses.append("optimal" if sol.found else "almost solved")

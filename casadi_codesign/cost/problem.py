@@ -160,7 +160,6 @@ class Evaluation:
         total = sum(parts)
         return {ax: (p / total if total > 0 else float("nan")) for ax, p in zip(DISTURBANCE_AXES, parts)}
 
-
     @property
     def mass(self) -> float:
         return self.problem.model.total_mass
@@ -176,7 +175,8 @@ class Evaluation:
             out["qp_max_primal"] = self.qp.max_primal_residual
             out["qp_vs_closed_form"] = (
                 abs(self.qp.margin - self.closed_form.margin) / max(abs(self.closed_form.margin), 1e-300)
-                if math.isfinite(self.qp.margin) else float("nan")
+                if math.isfinite(self.qp.margin)
+                else float("nan")
             )
         if self.generated is not None:
             for key, value in self.generated.residuals().items():
@@ -313,19 +313,21 @@ class Problem(LayoutChecks):
         if self.clearance is None:
             self.clearance = 2.0 * self.module.footprint_radius + self.module.rotor_gap
         if not (isinstance(self.clearance, (int, float)) and math.isfinite(self.clearance) and self.clearance >= 0):
-            raise ParameterError(
-                f"module clearance must be a non-negative distance in metres, got {self.clearance!r}"
-            )
+            raise ParameterError(f"module clearance must be a non-negative distance in metres, got {self.clearance!r}")
         self.clearance = float(self.clearance)
         self._check_room()
         weight = self.model.total_mass * self.model.gravity
         n_u = self.n_inputs
         cap_hi, cap_lo = n_u * self.module.thrust_max, n_u * self.module.thrust_min
         if weight > cap_hi:
-            need = math.ceil(
-                (self.payload.mass * self.model.gravity)
-                / (4 * self.module.thrust_max - self.module.mass * self.model.gravity)
-            ) if 4 * self.module.thrust_max > self.module.mass * self.model.gravity else None
+            need = (
+                math.ceil(
+                    (self.payload.mass * self.model.gravity)
+                    / (4 * self.module.thrust_max - self.module.mass * self.model.gravity)
+                )
+                if 4 * self.module.thrust_max > self.module.mass * self.model.gravity
+                else None
+            )
             hint = f"use at least {need} modules" if need else "the modules cannot even lift themselves"
             raise InfeasibleHover(
                 f"no layout can hover: the total weight {weight:.2f} N ({self.model.total_mass:.3f} kg) "
@@ -390,7 +392,8 @@ class Problem(LayoutChecks):
             axis = _WRENCH_AXES[int(np.argmax(np.abs(U[:, -1])))]
             hint = (
                 "; the yaw-drag coefficient is 0, so rotors make no yaw torque: set ThrustModule.yaw_drag > 0"
-                if axis == "yaw torque" and self.module.yaw_drag == 0 else ""
+                if axis == "yaw torque" and self.module.yaw_drag == 0
+                else ""
             )
             return f"the rotors cannot produce {axis} (wrench map rank {int((s > 1e-9 * s[0]).sum())} < 4){hint}"
         return "(A, B) is not stabilizable"
@@ -418,8 +421,9 @@ class Problem(LayoutChecks):
         # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
         generated = backend_impl.evaluate(self, th)
         centres, rotors, com, J_c, _ = self.model.geometry(th)
-        report = clearance_report(self.payload.outline, centres.full()[:2].T, rotors.full()[:2].T, self.module,
-                                  self.clearance)
+        report = clearance_report(
+            self.payload.outline, centres.full()[:2].T, rotors.full()[:2].T, self.module, self.clearance
+        )
         return Evaluation(
             problem=self,
             theta=th,

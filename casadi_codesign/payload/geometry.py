@@ -167,9 +167,7 @@ def _clean_outline(vertices, what: str) -> tuple[np.ndarray, tuple[str, ...]]:
     except (TypeError, ValueError):
         raise GeometryError(f"{what}: vertices must be a list of [x, y] pairs in metres") from None
     if v.ndim != 2 or v.shape[1] != 2:
-        raise GeometryError(
-            f"{what}: vertices must have shape (n, 2) ([x, y] pairs, metres); got shape {v.shape}"
-        )
+        raise GeometryError(f"{what}: vertices must have shape (n, 2) ([x, y] pairs, metres); got shape {v.shape}")
     if not np.all(np.isfinite(v)):
         raise GeometryError(f"{what}: vertices contain NaN or infinity")
     notes: list[str] = []
@@ -188,9 +186,7 @@ def _clean_outline(vertices, what: str) -> tuple[np.ndarray, tuple[str, ...]]:
         raise GeometryError(f"{what}: a polygon needs at least 3 distinct vertices, got {len(v)}")
     sv = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
     if sv[-1] <= 1e-9 * sv[0]:  # every vertex on one line (a zero-area shoelace alone may be a bow tie)
-        raise GeometryError(
-            f"{what}: the outline is degenerate: its {len(v)} vertices lie on one line (zero area)"
-        )
+        raise GeometryError(f"{what}: the outline is degenerate: its {len(v)} vertices lie on one line (zero area)")
     on_edge = 0
     while len(v) >= 3:
         prev, nxt = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)
@@ -282,8 +278,13 @@ class Payload:
     def _check_ranges(self) -> None:
         """Refuse sizes and masses outside :data:`PAYLOAD_SIZE_RANGE`, :data:`PAYLOAD_MASS_RANGE`."""
         size = float(np.max(np.linalg.norm(self.outline, axis=1)))
-        _check_range(f"payload {self.name!r} size (largest centroid-to-vertex distance)", size,
-                     PAYLOAD_SIZE_RANGE, "m", "coordinates are metres (millimetres divided by 1000)")
+        _check_range(
+            f"payload {self.name!r} size (largest centroid-to-vertex distance)",
+            size,
+            PAYLOAD_SIZE_RANGE,
+            "m",
+            "coordinates are metres (millimetres divided by 1000)",
+        )
         _check_range(f"payload {self.name!r} thickness", self.thickness, (0.0, MAX_THICKNESS), "m")
         _check_range(f"payload {self.name!r} mass", self.mass, PAYLOAD_MASS_RANGE, "kg")
 
@@ -411,8 +412,15 @@ class Payload:
         _check_range(f"payload {self.name!r} mass", mass, PAYLOAD_MASS_RANGE, "kg")
         k = mass / self.mass
         return Payload(
-            self.name, self.outline.copy(), mass, self.com.copy(), self.inertia * k,
-            self.thickness, self.origin.copy(), self.source, self.cleaning,
+            self.name,
+            self.outline.copy(),
+            mass,
+            self.com.copy(),
+            self.inertia * k,
+            self.thickness,
+            self.origin.copy(),
+            self.source,
+            self.cleaning,
         )
 
     @property
@@ -499,9 +507,13 @@ def load_payload_file(path: str | Path, mass: float | None = None) -> tuple[Payl
         file_mass = mass
     if file_mass is None:
         raise PayloadFileError(f"payload file {str(path)!r}: [payload] needs mass = <kg>")
-    for key, kind, what in (("mass", (int, float), "a number of kg"), ("thickness", (int, float), "a number of m"),
-                            ("name", str, "a string"), ("mesh", str, "a file name (string)"),
-                            ("vertices", list, "a list of [x, y] pairs in metres")):
+    for key, kind, what in (
+        ("mass", (int, float), "a number of kg"),
+        ("thickness", (int, float), "a number of m"),
+        ("name", str, "a string"),
+        ("mesh", str, "a file name (string)"),
+        ("vertices", list, "a list of [x, y] pairs in metres"),
+    ):
         if key in table and (not isinstance(table[key], kind) or isinstance(table[key], bool)):
             raise PayloadFileError(f"payload file {str(path)!r}: {key} must be {what}, got {table[key]!r}")
     name = table.get("name", path.stem)

@@ -60,16 +60,25 @@ PRESETS: dict[str, _Preset] = {
     "panel-a": _Preset(((0, 0), (_S, 0), (_S, _S), (0, _S)), 0.008, 1.02, 4, "square panel (paper, panel A)"),
     "panel-b": _Preset(
         ((0, 0), (_S, 0), (_S, _S), (0.35, _S), (0.35, 0.20), (0.10, 0.20), (0.10, _S), (0, _S)),
-        0.008, 0.71, 3, "concave square with a 0.25 m notch (paper, panel B)",
+        0.008,
+        0.71,
+        3,
+        "concave square with a 0.25 m notch (paper, panel B)",
     ),
     "panel-c": _Preset(
         ((0, 0), (_S, 0), (_S, 0.225), (0.225, 0.225), (0.225, _S), (0, _S)),
-        0.008, 0.76, 3, "L-shaped panel (paper, panel C)",
+        0.008,
+        0.76,
+        3,
+        "L-shaped panel (paper, panel C)",
     ),
     "pallet": _Preset(((0, 0), (1.2, 0), (1.2, 0.8), (0, 0.8)), 0.02, 3.0, 8, "1.2 m x 0.8 m light pallet"),
     "platform": _Preset(
         tuple((5.6 * math.cos(2 * math.pi * k / 24), 5.6 * math.sin(2 * math.pi * k / 24)) for k in range(24)),
-        0.05, 30.0, 64, "light 24-gon platform, 11.2 m across, 30 kg, for 64 modules",
+        0.05,
+        30.0,
+        64,
+        "light 24-gon platform, 11.2 m across, 30 kg, for 64 modules",
     ),
 }
 

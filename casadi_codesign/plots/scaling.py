@@ -28,10 +28,13 @@ def plot_scaling(scaling: dict, path) -> object:
     names = list(dict.fromkeys(r["formulation"] for r in scaling["rows"]))
     for name in names:
         color, marker = _STYLE.get(name, ("#444444", "x"))
-        rows = sorted((r for r in scaling["rows"] if r["formulation"] == name and "optimizer_seconds" in r),
-                      key=lambda r: r["modules"])
-        missing = sorted(r["modules"] for r in scaling["rows"]
-                         if r["formulation"] == name and "optimizer_seconds" not in r)
+        rows = sorted(
+            (r for r in scaling["rows"] if r["formulation"] == name and "optimizer_seconds" in r),
+            key=lambda r: r["modules"],
+        )
+        missing = sorted(
+            r["modules"] for r in scaling["rows"] if r["formulation"] == name and "optimizer_seconds" not in r
+        )
         label = name + (f" (no result at N = {', '.join(map(str, missing))})" if missing else "")
         if not rows:
             ax1.plot([], [], color=color, marker=marker, label=label)

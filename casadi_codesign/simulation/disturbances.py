@@ -150,6 +150,13 @@ class AddedMass:
 
         inertia = payload.inertia + parallel(m0, payload.com - com) + parallel(m1, r1 - com)
         return Payload(
-            f"{payload.name}+{m1:g}kg", payload.outline.copy(), mass, com, inertia,
-            payload.thickness, payload.origin.copy(), payload.source, payload.cleaning,
+            f"{payload.name}+{m1:g}kg",
+            payload.outline.copy(),
+            mass,
+            com,
+            inertia,
+            payload.thickness,
+            payload.origin.copy(),
+            payload.source,
+            payload.cleaning,
         )

@@ -25,7 +25,6 @@ def steady_offset(result: SimulationResult, fraction: float = 0.1) -> dict:
     return {"steady_offset": float(np.linalg.norm(mean)), "steady_offset_xyz": mean.tolist()}
 
 
-
 def step_metrics(result: SimulationResult, axis: int = 0, band: float = 0.05) -> dict:
     """Overshoot (% of the step), settling time into ``band`` of the step (s), 10–90 % rise time (s),
     and :func:`steady_offset`.

@@ -88,8 +88,15 @@ class CovarianceCheck:
         }
 
 
-def _compare(per_run: np.ndarray, predicted: np.ndarray, samples: int, simulator: str, runs: int,
-             duration: float, saturation: np.ndarray | None = None) -> CovarianceCheck:
+def _compare(
+    per_run: np.ndarray,
+    predicted: np.ndarray,
+    samples: int,
+    simulator: str,
+    runs: int,
+    duration: float,
+    saturation: np.ndarray | None = None,
+) -> CovarianceCheck:
     empirical = per_run.mean(axis=0)
     empirical = 0.5 * (empirical + empirical.T)
     d = np.diag(predicted)
@@ -112,10 +119,19 @@ def _compare(per_run: np.ndarray, predicted: np.ndarray, samples: int, simulator
     )
 
 
-def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs: int = 200,
-                     duration: float = 200.0, burn_in: float = 15.0, step: float | None = None,
-                     seed: int = 0, gain: np.ndarray | None = None, chunk: int = 500,
-                     progress: bool = False) -> CovarianceCheck:
+def covariance_check(
+    evaluation,
+    simulator: str = "linear",
+    intensity=1.0,
+    runs: int = 200,
+    duration: float = 200.0,
+    burn_in: float = 15.0,
+    step: float | None = None,
+    seed: int = 0,
+    gain: np.ndarray | None = None,
+    chunk: int = 500,
+    progress: bool = False,
+) -> CovarianceCheck:
     """Empirical stationary covariance of ``runs`` hover runs vs the Lyapunov prediction.
 
     Parameters
@@ -175,9 +191,7 @@ def covariance_check(evaluation, simulator: str = "linear", intensity=1.0, runs:
         X = np.asarray(X).reshape(NX, runs, m)  # run r, step j at column r*m + j
         Uc = np.asarray(Uc).reshape(-1, runs, m)
         if not np.all(np.isfinite(X)):
-            raise ParameterError(
-                "a nonlinear run diverged during the covariance check; lower the noise intensity"
-            )
+            raise ParameterError("a nonlinear run diverged during the covariance check; lower the noise intensity")
         # Samples at instants k+1 .. k+m; keep those after the burn-in.
         idx = np.arange(k + 1, k + m + 1)
         sel = idx >= n_burn
@@ -219,8 +233,9 @@ class SaturationPrediction:
         }
 
 
-def predicted_saturation(ubar: np.ndarray, K: np.ndarray, S2: np.ndarray, u_min: float, u_max: float,
-                         samples: int = 200_000, seed: int = 0) -> SaturationPrediction:
+def predicted_saturation(
+    ubar: np.ndarray, K: np.ndarray, S2: np.ndarray, u_min: float, u_max: float, samples: int = 200_000, seed: int = 0
+) -> SaturationPrediction:
     r"""Predicted saturation probability of the Gaussian input :math:`\mathcal N(\bar u, K S_2 K^T)`.
 
     ``S2`` is the state covariance at the intensity of interest.  The facet

@@ -27,12 +27,23 @@ def default_added_mass_position(payload: Payload) -> tuple[float, float, float]:
     return (c, c, -(payload.thickness / 2 + 0.02))
 
 
-def scenario_options(name: str, evaluation, *, duration: float | None = None, seed: int = 0,
-                     noise_intensity=None, control_period: float = 0.005,
-                     wind: Wind | None = None, step_offset=(1.0, 0.0, 0.0), step_time: float = 1.0,
-                     added_mass: float | None = None, added_mass_fraction: float = 0.10,
-                     added_mass_position=None, added_mass_time: float = 2.0,
-                     circle: Circle | None = None) -> SimulationOptions:
+def scenario_options(
+    name: str,
+    evaluation,
+    *,
+    duration: float | None = None,
+    seed: int = 0,
+    noise_intensity=None,
+    control_period: float = 0.005,
+    wind: Wind | None = None,
+    step_offset=(1.0, 0.0, 0.0),
+    step_time: float = 1.0,
+    added_mass: float | None = None,
+    added_mass_fraction: float = 0.10,
+    added_mass_position=None,
+    added_mass_time: float = 2.0,
+    circle: Circle | None = None,
+) -> SimulationOptions:
     """Options of a named scenario: ``hover``, ``wind`` (1 m/s plus gusts), ``step`` (1 m in x),
     ``added-mass`` (``added_mass`` kg, default ``added_mass_fraction`` of the total mass) or
     ``circle`` (2 m diameter, 0.5 m/s, z = 2 m; default duration one lap plus the ramp).
@@ -43,8 +54,7 @@ def scenario_options(name: str, evaluation, *, duration: float | None = None, se
     nominal = nominal_intensity(evaluation.problem.disturbance)
     if noise_intensity is None:
         noise_intensity = nominal
-    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period,
-              mahalanobis_intensity=nominal)
+    kw = dict(seed=seed, noise_intensity=noise_intensity, control_period=control_period, mahalanobis_intensity=nominal)
     if name == "wind":
         kw["wind"] = wind or Wind()
     elif wind is not None:
@@ -53,8 +63,10 @@ def scenario_options(name: str, evaluation, *, duration: float | None = None, se
         kw["reference"] = Step(offset=step_offset, time=step_time)
     if name == "added-mass":
         mass = added_mass if added_mass is not None else added_mass_fraction * evaluation.mass
-        pos = added_mass_position if added_mass_position is not None else default_added_mass_position(
-            evaluation.problem.payload
+        pos = (
+            added_mass_position
+            if added_mass_position is not None
+            else default_added_mass_position(evaluation.problem.payload)
         )
         kw["added_mass"] = AddedMass(mass=mass, position=pos, time=added_mass_time)
     if name == "circle":

@@ -159,9 +159,7 @@ class SimulationResult:
         """Sample covariance of ``state - reference`` from ``start_time`` on, shape (12, 12)."""
         e = self.error[self._window(start_time)]
         if e.shape[0] < 2:
-            raise ParameterError(
-                f"too few samples after t={start_time} s to estimate a covariance; run longer"
-            )
+            raise ParameterError(f"too few samples after t={start_time} s to estimate a covariance; run longer")
         return np.cov(e, rowvar=False)
 
     def module_thrust(self) -> np.ndarray:
@@ -194,7 +192,9 @@ def _drag_wrench(model: RigidBodyModel, theta: np.ndarray, wind: Wind, x, u, v_w
         f = half_rho * cd * ca.DM(areas) * ca.fabs(rel) * rel
         return f, ca.cross(ca.DM(point), f)
 
-    elements = [(np.zeros(3), wind.payload_drag_coefficient, [pay.thickness * ext[1], pay.thickness * ext[0], pay.area])]
+    elements = [
+        (np.zeros(3), wind.payload_drag_coefficient, [pay.thickness * ext[1], pay.thickness * ext[0], pay.area])
+    ]
     side, top = wind.module_side_area, wind.module_top_area
     elements += [(centres[:, i], wind.module_drag_coefficient, [side, side, top]) for i in range(centres.shape[1])]
     for point, cd, areas in elements:
@@ -248,7 +248,9 @@ class ClosedLoop:
         self.controller = controller or ("lqi" if integral is not None else "lqr" if gain is None else "custom")
         self.ubar = np.asarray(evaluation.ubar, dtype=float)
         self.augmented_gain = Ka = np.hstack([K, self.K_integral])
-        self.Af, self._Bd = integral_closed_loop(evaluation.A, evaluation.B, evaluation.Bd, K, self.K_integral, self.integrated)
+        self.Af, self._Bd = integral_closed_loop(
+            evaluation.A, evaluation.B, evaluation.Bd, K, self.K_integral, self.integrated
+        )
         if np.max(np.linalg.eigvals(self.Af).real) >= 0:
             raise ParameterError("the gain does not stabilize the linearised plant (max Re eig(A - B K) >= 0)")
         #: Predicted state covariance (12×12 plant block) and rotor σ at unit intensity.
@@ -275,8 +277,10 @@ class ClosedLoop:
                 noise = prob.model
             else:
                 noise = RigidBodyModel(payload, prob.module, prob.n_modules, prob.disturbance, prob.model.gravity)
-            physical = noise if noise.disturbance == "physical" else RigidBodyModel(
-                payload, prob.module, prob.n_modules, "physical", prob.model.gravity
+            physical = (
+                noise
+                if noise.disturbance == "physical"
+                else RigidBodyModel(payload, prob.module, prob.n_modules, "physical", prob.model.gravity)
             )
             self._plants[key] = _Plant(noise, physical)
         return self._plants[key]
@@ -308,8 +312,10 @@ class ClosedLoop:
             if wind is not None:
                 f_w, t_w = _drag_wrench(plant.physical_model, self.theta, wind, xs, u, v_wind)
                 w = ca.vertcat(f_w, t_w)
-                xdot = xdot + plant.physical_model.dynamics(xs, u, w, theta) - plant.physical_model.dynamics(
-                    xs, u, zero6, theta
+                xdot = (
+                    xdot
+                    + plant.physical_model.dynamics(xs, u, w, theta)
+                    - plant.physical_model.dynamics(xs, u, zero6, theta)
                 )
             return xdot
 
@@ -327,20 +333,27 @@ class ClosedLoop:
             xi_next = ca.if_else(clipped, xi, xi + period * err[list(self.integrated)])
             xs = ca.vertcat(xs, xi_next)
         fn = ca.Function(
-            "closed_loop_step", [xa, x_ref, noise, v_wind], [xs, u_cmd, u],
-            ["x", "x_ref", "noise", "v_wind"], ["x_next", "u_cmd", "u"],
+            "closed_loop_step",
+            [xa, x_ref, noise, v_wind],
+            [xs, u_cmd, u],
+            ["x", "x_ref", "noise", "v_wind"],
+            ["x_next", "u_cmd", "u"],
         )
         self._steps[key] = fn
         return fn
 
     # ------------------------------------------------------------------ runs
-    def run(self, options: SimulationOptions | None = None, progress: bool = False,
-            initial_state: np.ndarray | None = None) -> SimulationResult:
+    def run(
+        self, options: SimulationOptions | None = None, progress: bool = False, initial_state: np.ndarray | None = None
+    ) -> SimulationResult:
         """Simulate one run (see the module docstring)."""
         opt = options or SimulationOptions()
-        check_memory(opt.memory_estimate(self.problem.n_inputs),
-                     f"{opt.steps:,} controller steps ({opt.duration:g} s at {1 / opt.control_period:g} Hz, "
-                     f"{opt.substeps} RK4 substep(s))", "shorten --duration or lower --control-rate / --substeps")
+        check_memory(
+            opt.memory_estimate(self.problem.n_inputs),
+            f"{opt.steps:,} controller steps ({opt.duration:g} s at {1 / opt.control_period:g} Hz, "
+            f"{opt.substeps} RK4 substep(s))",
+            "shorten --duration or lower --control-rate / --substeps",
+        )
         n, dt, sub = opt.steps, opt.control_period, opt.substeps
         h = dt / sub
         t = np.arange(n) * dt
@@ -348,9 +361,7 @@ class ClosedLoop:
         noise_seq, gust_seq = np.random.SeedSequence(opt.seed).spawn(2)
         L = noise_factor(opt.noise_intensity) / math.sqrt(h)
         noise = (np.random.default_rng(noise_seq).standard_normal((n * sub, 6)) @ L.T).T  # 6 x n*sub
-        wind_v = (
-            opt.wind.sample(n, dt, np.random.default_rng(gust_seq)) if opt.wind is not None else np.zeros((n, 3))
-        )
+        wind_v = opt.wind.sample(n, dt, np.random.default_rng(gust_seq)) if opt.wind is not None else np.zeros((n, 3))
         attach = n
         if opt.added_mass is not None:
             attach = min(n, int(math.ceil(opt.added_mass.time / dt - 1e-9)))
@@ -378,19 +389,19 @@ class ClosedLoop:
                 while k < hi and status == "ok":
                     m = min(opt.chunk, hi - k)
                     fn = self._accum(step, m)
-                    Xn, Uc_m, Ua_m = fn(x, ref[k:k + m].T, noise[:, k * sub:(k + m) * sub], wind_v[k:k + m].T)
+                    Xn, Uc_m, Ua_m = fn(x, ref[k : k + m].T, noise[:, k * sub : (k + m) * sub], wind_v[k : k + m].T)
                     Xn, Uc_m, Ua_m = np.asarray(Xn).T, np.asarray(Uc_m).T, np.asarray(Ua_m).T
                     Xa_last, Xn = Xn[-1], Xn[:, :NX]
-                    bad, why = self._first_bad(Xn, ref[k + 1:k + m + 1], opt)
+                    bad, why = self._first_bad(Xn, ref[k + 1 : k + m + 1], opt)
                     keep = m if bad is None else bad
-                    X[k + 1:k + 1 + keep] = Xn[:keep]
-                    Uc[k:k + keep] = Uc_m[:keep]
-                    Ua[k:k + keep] = Ua_m[:keep]
+                    X[k + 1 : k + 1 + keep] = Xn[:keep]
+                    Uc[k : k + keep] = Uc_m[:keep]
+                    Ua[k : k + keep] = Ua_m[:keep]
                     if bad is not None:
                         # Sample k + bad is the last good state; its command produced the bad one.
                         keep_u = bad + 1 if np.all(np.isfinite(Uc_m[bad])) else bad
-                        Uc[k:k + keep_u] = Uc_m[:keep_u]
-                        Ua[k:k + keep_u] = Ua_m[:keep_u]
+                        Uc[k : k + keep_u] = Uc_m[:keep_u]
+                        Ua[k : k + keep_u] = Ua_m[:keep_u]
                         done = k + keep_u
                         status, message = "diverged", why
                         diverged_at = float((k + bad + 1) * dt)
@@ -452,8 +463,13 @@ class ClosedLoop:
         return first, why
 
 
-def simulate(evaluation, options: SimulationOptions | None = None, gain: np.ndarray | None = None,
-             controller: str | None = None, progress: bool = False) -> SimulationResult:
+def simulate(
+    evaluation,
+    options: SimulationOptions | None = None,
+    gain: np.ndarray | None = None,
+    controller: str | None = None,
+    progress: bool = False,
+) -> SimulationResult:
     """Nonlinear closed-loop run of a design (``Problem.evaluate(theta)``); see :class:`ClosedLoop`."""
     return ClosedLoop(evaluation, gain, controller).run(options, progress=progress)
 
@@ -475,9 +491,17 @@ class LinearSimulation:
         return x.T @ x / x.shape[0]
 
 
-def simulate_linear(evaluation, duration: float, step: float = 0.05, intensity=1.0, runs: int = 1,
-                    seed: int = 0, gain: np.ndarray | None = None, record_thrust: bool = False,
-                    initial_state: np.ndarray | None = None) -> LinearSimulation:
+def simulate_linear(
+    evaluation,
+    duration: float,
+    step: float = 0.05,
+    intensity=1.0,
+    runs: int = 1,
+    seed: int = 0,
+    gain: np.ndarray | None = None,
+    record_thrust: bool = False,
+    initial_state: np.ndarray | None = None,
+) -> LinearSimulation:
     r"""Exact-discretisation simulation of the linearised closed loop :math:`\dot x = (A - BK)x + B_d w`.
 
     ``runs`` independent runs (one ``numpy.random.default_rng(seed)`` stream) start at
@@ -498,8 +522,9 @@ def simulate_linear(evaluation, duration: float, step: float = 0.05, intensity=1
     Phi, Qh = van_loan(Af, Bd @ W @ Bd.T, step)
     G = noise_factor(Qh)
     n = int(round(duration / step))
-    check_memory(8 * (runs * (n + 1) * NX + 4 * runs * NX), f"{runs} runs of {n:,} steps",
-                 "use fewer runs or a shorter duration")
+    check_memory(
+        8 * (runs * (n + 1) * NX + 4 * runs * NX), f"{runs} runs of {n:,} steps", "use fewer runs or a shorter duration"
+    )
     rng = np.random.default_rng(check_seed(seed))
     x = np.zeros((runs, NX)) if initial_state is None else np.tile(np.asarray(initial_state, float), (runs, 1))
     out = np.empty((runs, n, NX))

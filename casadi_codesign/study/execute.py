@@ -27,8 +27,14 @@ from .. import interrupts
 from ..errors import CodesignError, ExecutorError
 from .robust_cases import baseline_columns, robust_optimum, worst_case_columns
 
-__all__ = ["EXECUTORS", "build_case_problem", "make_executor", "refuse_start_while_importing_main", "run_case",
-           "workers_without_main"]
+__all__ = [
+    "EXECUTORS",
+    "build_case_problem",
+    "make_executor",
+    "refuse_start_while_importing_main",
+    "run_case",
+    "workers_without_main",
+]
 
 
 def build_case_problem(definition: dict, payload):
@@ -88,8 +94,13 @@ def run_case(task: dict) -> dict:
                 design, robust_record = robust_optimum(problem, definition)
             else:
                 design = formulations.solve(
-                    problem, definition["formulation"], starts=definition["starts"], seed=definition["seed"],
-                    backend=definition["backend"], progress=False, **definition["options"],
+                    problem,
+                    definition["formulation"],
+                    starts=definition["starts"],
+                    seed=definition["seed"],
+                    backend=definition["backend"],
+                    progress=False,
+                    **definition["options"],
                 )
                 robust_record = None if robust is None else worst_case_columns(problem, design, definition)
             baseline = None if "baseline" not in definition else baseline_columns(problem, definition)
@@ -108,8 +119,7 @@ def run_case(task: dict) -> dict:
             payload_clearance=float(ev.payload_clearance),
             buildable=bool(ev.buildable),
             # Two internal margin paths that disagree are said so in the record.
-            solver_status=str(design.status)
-            + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
+            solver_status=str(design.status) + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
         )
         if robust_record is not None:
             record.update(robust_record)
@@ -173,7 +183,7 @@ def refuse_start_while_importing_main(what: str = "Study.run") -> None:
             raise ExecutorError(
                 f"{what} was called while a worker process was importing {script} (line {frame.f_lineno}): "
                 "worker processes are fresh interpreters that import the main script, so the study would start "
-                "again in each of them. Put the code that runs the study under `if __name__ == \"__main__\":`"
+                'again in each of them. Put the code that runs the study under `if __name__ == "__main__":`'
             )
         frame = frame.f_back
 
@@ -252,8 +262,12 @@ def failed_record(task: dict, error: str, worker: str = "") -> dict:
     from .. import __version__
 
     return {
-        "key": task["key"], "worker": worker, "package_version": __version__, "status": "failed",
-        "error": error, "wall_time": 0.0,
+        "key": task["key"],
+        "worker": worker,
+        "package_version": __version__,
+        "status": "failed",
+        "error": error,
+        "wall_time": 0.0,
         "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
     }
 
@@ -283,8 +297,9 @@ class ProcessExecutor:
 
     def _spawn(self) -> dict:
         parent_conn, child_conn = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker_main, args=(child_conn, os.getpid()), daemon=True,
-                                 name="casadi-codesign-study-worker")
+        proc = self._ctx.Process(
+            target=_worker_main, args=(child_conn, os.getpid()), daemon=True, name="casadi-codesign-study-worker"
+        )
         with workers_without_main():  # the worker needs the package only, never the calling script
             proc.start()
         child_conn.close()
@@ -333,8 +348,12 @@ class ProcessExecutor:
                     self._retire(w)
                     if pending:
                         idle.append(self._spawn())
-                    yield failed_record(task, f"{died_message(w['proc'].exitcode)} while running this case; "
-                                              "the study went on without it (rerun with --retry-failed)", worker)
+                    yield failed_record(
+                        task,
+                        f"{died_message(w['proc'].exitcode)} while running this case; "
+                        "the study went on without it (rerun with --retry-failed)",
+                        worker,
+                    )
         for w in idle:
             try:
                 w["conn"].send(None)
@@ -428,8 +447,11 @@ class DaskExecutor:
                 except KilledWorker as exc:
                     # The case took its workers down (a signal in native code, out of memory):
                     # it fails alone and the study goes on.
-                    yield failed_record(by_key[fut.key], f"the Dask workers running this case died ({exc}); "
-                                                         "the study went on without it (rerun with --retry-failed)")
+                    yield failed_record(
+                        by_key[fut.key],
+                        f"the Dask workers running this case died ({exc}); "
+                        "the study went on without it (rerun with --retry-failed)",
+                    )
         except CodesignError:
             raise
         except Exception as exc:  # KilledWorker, lost connection, ...

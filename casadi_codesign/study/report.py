@@ -76,8 +76,12 @@ def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path)
     if not by_payload:
         path.unlink(missing_ok=True)  # an earlier report's plot would no longer match the summary
         values = sorted({str(v) for v in single.values()})
-        return None, (f"{path.name} not drawn: no payload has cases at two or more values of {x_field} "
-                      f"(all at {', '.join(values)})" if single else f"{path.name} not drawn: no finished case")
+        return None, (
+            f"{path.name} not drawn: no payload has cases at two or more values of {x_field} "
+            f"(all at {', '.join(values)})"
+            if single
+            else f"{path.name} not drawn: no finished case"
+        )
     n = max(1, len(by_payload))
     fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.0), squeeze=False)
     for ax, (payload, prs) in zip(axes[0], sorted(by_payload.items())):
@@ -105,7 +109,7 @@ def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path)
             ax.legend(fontsize=7)
     note = None
     if single:
-        note = (f"{path.name}: payload(s) {', '.join(sorted(single))} left out (one value of {x_field} each)")
+        note = f"{path.name}: payload(s) {', '.join(sorted(single))} left out (one value of {x_field} each)"
     return save_figure(fig, path), note
 
 
@@ -131,7 +135,7 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
     notes = []
     if len(best) > len(shown):
         notes.append(f"layouts.png shows the first {len(shown)} of {len(best)} payload and module-count groups")
-    for ax in axes.ravel()[len(shown):]:
+    for ax in axes.ravel()[len(shown) :]:
         ax.axis("off")
     for ax, row in zip(axes.ravel(), shown):
         d = row["definition"]
@@ -148,8 +152,12 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
                 f"{row['margin']:.6g} (payload file or package changed since the run?)"
             )
         stopped = "  [budget reached]" if row.get("budget_stopped") else ""
-        draw_layout(ax, ev, title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
-                                  f"margin {row['margin']:.4f} σ{stopped}\ncase {row['key'][:8]}")
+        draw_layout(
+            ax,
+            ev,
+            title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
+            f"margin {row['margin']:.4f} σ{stopped}\ncase {row['key'][:8]}",
+        )
         if stopped:
             ax.title.set_color("#b00000")
         index = int(np.flatnonzero(axes.ravel() == ax)[0])
@@ -197,8 +205,11 @@ def _robust_plot(plt, rows: list[dict], path: Path) -> Path:
     for i, r in enumerate(rows):
         if not _finite(r["worst_margin"]):
             ax.annotate("-inf", (x[i], 0.0), ha="center", va="bottom", fontsize=8, color="#b00000")
-    ax.set_xticks(x, [f"{r['payload']}\nN={r['modules']} {r['mass']:.3g} kg\n{r['robust_mode']}, {r['gain']}"
-                      for r in rows], fontsize=7)
+    ax.set_xticks(
+        x,
+        [f"{r['payload']}\nN={r['modules']} {r['mass']:.3g} kg\n{r['robust_mode']}, {r['gain']}" for r in rows],
+        fontsize=7,
+    )
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_ylabel("saturation margin (unit intensity)")
     ax.set_title("robust cases: nominal and worst-case margin")
@@ -225,7 +236,7 @@ def _robust_lines(rows: list[dict]) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        nom = ((r.get("robust") or {}).get("nominal_optimum") or {})
+        nom = (r.get("robust") or {}).get("nominal_optimum") or {}
         other = _margin_text(nom.get("worst_margin")) if nom else "-"
         lines.append(
             f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['robust_mode']} | {r['gain']} | "
@@ -240,9 +251,12 @@ def _baseline_lines(rows: list[dict]) -> list[str]:
     if not rows:
         return []
     lines = [
-        "", f"## Random-search baselines ({len(rows)})", "",
+        "",
+        f"## Random-search baselines ({len(rows)})",
+        "",
         "Best of random buildable layouts scored by `Problem.cost_batch`; a search below its baseline missed a "
-        "better layout (its solver status carries a WARNING).", "",
+        "better layout (its solver status carries a WARNING).",
+        "",
         "| key | payload | N | mass [kg] | margin | baseline | layouts (statuses) | verdict |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -280,8 +294,10 @@ def write_report(results, folder: Path) -> dict:
     failed = [r for r in rows if r["status"] == "failed"]
     plt = pyplot()
     files, notes = {}, []
-    for key, field_name, label in (("margin_vs_mass", "mass", "payload mass [kg]"),
-                                   ("margin_vs_modules", "modules", "number of modules N")):
+    for key, field_name, label in (
+        ("margin_vs_mass", "mass", "payload mass [kg]"),
+        ("margin_vs_modules", "modules", "number of modules N"),
+    ):
         path, note = _plot_against(plt, done, field_name, label, folder / f"{key}.png")
         if path is not None:
             files[key] = path
@@ -323,23 +339,30 @@ def write_report(results, folder: Path) -> dict:
         clear = "-" if not _finite(r.get("payload_clearance")) else f"{1e3 * r['payload_clearance']:.1f}"
         if r.get("buildable") is False:
             clear += " (not buildable)"
-        status = ("**budget reached** (may fall short of the best layout)" if r["budget_stopped"]
-                  else r["solver_status"])
-        lines.append(f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
-                     f"{r['h2_cost']:.4g} | {clear} | {theta} | {status} | `{r['key']}` |")
+        status = "**budget reached** (may fall short of the best layout)" if r["budget_stopped"] else r["solver_status"]
+        lines.append(
+            f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
+            f"{r['h2_cost']:.4g} | {clear} | {theta} | {status} | `{r['key']}` |"
+        )
     if not best:
         lines.append("| (no finished case) | | | | | | | | | |")
     lines += _robust_lines(robust_rows) + _baseline_lines(baseline_rows)
     stopped = [r for r in done if r["budget_stopped"]]
     lines += ["", f"## Stopped by the evaluation budget ({len(stopped)})", ""]
     if stopped:
-        lines += ["These searches ran out of their evaluation budget before converging: their margins may fall "
-                  "short of what a converged search reaches. Raise `max_evaluations` (Nelder-Mead) or "
-                  "`max_iter` (IPOPT) in the study's options.", "",
-                  "| key | payload | N | mass [kg] | margin | solver status |", "|---|---|---|---|---|---|"]
+        lines += [
+            "These searches ran out of their evaluation budget before converging: their margins may fall "
+            "short of what a converged search reaches. Raise `max_evaluations` (Nelder-Mead) or "
+            "`max_iter` (IPOPT) in the study's options.",
+            "",
+            "| key | payload | N | mass [kg] | margin | solver status |",
+            "|---|---|---|---|---|---|",
+        ]
         for r in stopped:
-            lines.append(f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
-                         f"{r['solver_status']} |")
+            lines.append(
+                f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
+                f"{r['solver_status']} |"
+            )
     else:
         lines.append("None: every finished search converged.")
     lines += ["", f"## Failures ({len(failed)})", ""]
@@ -362,20 +385,54 @@ def write_report(results, folder: Path) -> dict:
         "compute_time": wall,
         "files": {k: str(v) for k, v in files.items()},
         "best": [
-            {k: r[k] for k in ("key", "payload", "modules", "mass", "margin", "margin_qp", "h2_cost", "theta",
-                               "solver_status", "budget_stopped")}
+            {
+                k: r[k]
+                for k in (
+                    "key",
+                    "payload",
+                    "modules",
+                    "mass",
+                    "margin",
+                    "margin_qp",
+                    "h2_cost",
+                    "theta",
+                    "solver_status",
+                    "budget_stopped",
+                )
+            }
             for r in best
         ],
         "robust": [
-            {k: r[k] for k in ("key", "payload", "modules", "mass", "robust_mode", "gain", "nominal_margin",
-                               "worst_margin", "binding_scenario", "buildable")}
+            {
+                k: r[k]
+                for k in (
+                    "key",
+                    "payload",
+                    "modules",
+                    "mass",
+                    "robust_mode",
+                    "gain",
+                    "nominal_margin",
+                    "worst_margin",
+                    "binding_scenario",
+                    "buildable",
+                )
+            }
             for r in robust_rows
         ],
-        "baselines": [{"key": r["key"], "margin": r["margin"], "baseline_margin": r["baseline_margin"],
-                       "layouts": r["baseline"]["layouts"], "statuses": r["baseline"]["statuses"]}
-                      for r in baseline_rows],
+        "baselines": [
+            {
+                "key": r["key"],
+                "margin": r["margin"],
+                "baseline_margin": r["baseline_margin"],
+                "layouts": r["baseline"]["layouts"],
+                "statuses": r["baseline"]["statuses"],
+            }
+            for r in baseline_rows
+        ],
         "failures": [{"key": r["key"], "error": r["error"]} for r in failed],
-        "budget_stopped": [{"key": r["key"], "margin": r["margin"], "solver_status": r["solver_status"]}
-                           for r in stopped],
+        "budget_stopped": [
+            {"key": r["key"], "margin": r["margin"], "solver_status": r["solver_status"]} for r in stopped
+        ],
         "notes": notes,
     }

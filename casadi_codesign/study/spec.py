@@ -190,16 +190,16 @@ def _check_fields(src: _Source, table: dict, where: str, index: int | None, grid
         raise src.error(f"must be a table, got {type(table).__name__}", where, index)
     for key, value in table.items():
         if key not in CASE_FIELDS:
-            raise src.error(
-                f"unknown key {key!r}; valid keys: {', '.join(CASE_FIELDS)}", where, index, key
-            )
+            raise src.error(f"unknown key {key!r}; valid keys: {', '.join(CASE_FIELDS)}", where, index, key)
         check = CASE_FIELDS[key][0]
         values = value
         if grid:
             if not isinstance(value, list) or not value:
                 raise src.error(
                     f"grid value of {key!r} must be a non-empty array of values to sweep, got {value!r}",
-                    where, index, key,
+                    where,
+                    index,
+                    key,
                 )
         else:
             values = [value]
@@ -313,7 +313,9 @@ def _check_options_signature(src: _Source, definition: dict, where: str, index: 
         valid = [p for p in params if p not in ("problem", "starts", "seed", "backend", "progress")]
         raise src.error(
             f"formulation {definition['formulation']!r} has no option(s) {unknown}; valid options: {valid}",
-            where, index, "options",
+            where,
+            index,
+            "options",
         )
 
 
@@ -373,8 +375,11 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
     grids = [_check_fields(src, g, "grid", i if grid_is_array else None, grid=True) for i, g in enumerate(grids_raw)]
     for i, g in enumerate(grids):
         if not g:
-            raise src.error("is empty: give at least one field with a list of values to sweep, e.g. "
-                            "modules = [3, 4]", "grid", i if grid_is_array else None)
+            raise src.error(
+                "is empty: give at least one field with a list of values to sweep, e.g. modules = [3, 4]",
+                "grid",
+                i if grid_is_array else None,
+            )
     cases_raw = data.get("cases", [])
     if not isinstance(cases_raw, list):
         raise src.error("must be an array of tables: write [[cases]] once per case", "cases")
@@ -432,8 +437,15 @@ def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: 
         "seed": seed,
     }
     return StudySpec(
-        name=name, seed=seed, cases=cases, source=json.loads(canonical_json(source)), path=path, base=base_dir,
-        database=db_path, description=description, duplicates=duplicates,
+        name=name,
+        seed=seed,
+        cases=cases,
+        source=json.loads(canonical_json(source)),
+        path=path,
+        base=base_dir,
+        database=db_path,
+        description=description,
+        duplicates=duplicates,
         payloads={k: v[0] for k, v in cache.items()},
     )
 

@@ -50,6 +50,7 @@ def _transaction(con: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
             pass
         raise
 
+
 __all__ = ["ResultStore", "RunnerLock", "RESULT_COLUMNS", "PLAN_COLUMNS", "is_empty_database"]
 
 SCHEMA_VERSION = "2"
@@ -59,21 +60,49 @@ PLAN_COLUMNS = ("payload", "modules", "mass", "thrust_min", "thrust_max", "formu
 
 #: Columns of ``results`` written from a worker's record (JSON-encoded where marked).
 RESULT_COLUMNS = (
-    "status", "theta", "margin", "margin_qp", "h2_cost", "K", "feasible", "spacing_violation", "total_mass",
-    "evaluations", "wall_time", "solver_status", "error", "package_version", "worker", "finished_at",
-    "payload_clearance", "buildable", "gain", "worst_margin", "nominal_margin", "binding_scenario", "robust",
-    "baseline_margin", "baseline",
+    "status",
+    "theta",
+    "margin",
+    "margin_qp",
+    "h2_cost",
+    "K",
+    "feasible",
+    "spacing_violation",
+    "total_mass",
+    "evaluations",
+    "wall_time",
+    "solver_status",
+    "error",
+    "package_version",
+    "worker",
+    "finished_at",
+    "payload_clearance",
+    "buildable",
+    "gain",
+    "worst_margin",
+    "nominal_margin",
+    "binding_scenario",
+    "robust",
+    "baseline_margin",
+    "baseline",
 )
 _JSON_COLUMNS = ("theta", "K", "binding_scenario", "robust", "baseline")
 _BOOL_COLUMNS = ("feasible", "buildable")
 #: Columns added after schema 1, with their SQL types: added to an older database when it is opened for writing.
 _ADDED_COLUMNS = {
-    "payload_clearance": "REAL", "buildable": "INTEGER", "gain": "TEXT", "worst_margin": "REAL",
-    "nominal_margin": "REAL", "binding_scenario": "TEXT", "robust": "TEXT", "baseline_margin": "REAL",
+    "payload_clearance": "REAL",
+    "buildable": "INTEGER",
+    "gain": "TEXT",
+    "worst_margin": "REAL",
+    "nominal_margin": "REAL",
+    "binding_scenario": "TEXT",
+    "robust": "TEXT",
+    "baseline_margin": "REAL",
     "baseline": "TEXT",
 }
 
-_SCHEMA = """
+_SCHEMA = (
+    """
 CREATE TABLE IF NOT EXISTS study (name TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS plan (
     key TEXT PRIMARY KEY, idx INTEGER NOT NULL, definition TEXT NOT NULL, payload_path TEXT,
@@ -90,7 +119,8 @@ CREATE TABLE IF NOT EXISTS results (
     payload_clearance REAL, buildable INTEGER, gain TEXT, worst_margin REAL, nominal_margin REAL,
     binding_scenario TEXT, robust TEXT, baseline_margin REAL, baseline TEXT
 );
-""" + """
+"""
+    + """
 CREATE VIEW IF NOT EXISTS cases AS
     SELECT p.key, p.idx, COALESCE(r.status, 'pending') AS status, p.payload, p.modules, p.mass, p.thrust_min,
            p.thrust_max, p.formulation, p.backend, p.starts, p.seed, r.theta, r.margin, r.margin_qp, r.h2_cost, r.K,
@@ -99,7 +129,8 @@ CREATE VIEW IF NOT EXISTS cases AS
            r.nominal_margin, r.binding_scenario, r.baseline_margin, p.definition
     FROM plan p LEFT JOIN results r ON r.key = p.key;
 """
-_VIEW = _SCHEMA[_SCHEMA.index("CREATE VIEW"):]
+)
+_VIEW = _SCHEMA[_SCHEMA.index("CREATE VIEW") :]
 
 
 def _result_columns(con: sqlite3.Connection) -> set[str]:
@@ -134,8 +165,9 @@ def describe_difference(stored: dict, current: dict, limit: int = 8) -> list[str
     lines = []
     for k in sorted(set(a) | set(b)):
         if a.get(k, "<unset>") != b.get(k, "<unset>"):
-            lines.append(f"{k}: database has {json.dumps(a.get(k, '<unset>'))}, "
-                         f"study file has {json.dumps(b.get(k, '<unset>'))}")
+            lines.append(
+                f"{k}: database has {json.dumps(a.get(k, '<unset>'))}, study file has {json.dumps(b.get(k, '<unset>'))}"
+            )
     old = {c["key"] for c in stored.get("cases", [])}
     new = {c["key"] for c in current.get("cases", [])}
     if old != new:
@@ -244,8 +276,13 @@ class ResultStore:
                     f"INSERT INTO plan (key, idx, definition, payload_path, {', '.join(PLAN_COLUMNS)}) "
                     f"VALUES ({', '.join('?' * (4 + len(PLAN_COLUMNS)))})",
                     [
-                        (c.key, c.index, canonical_json(c.definition), c.payload_path,
-                         *(_plan_value(c.definition, k) for k in PLAN_COLUMNS))
+                        (
+                            c.key,
+                            c.index,
+                            canonical_json(c.definition),
+                            c.payload_path,
+                            *(_plan_value(c.definition, k) for k in PLAN_COLUMNS),
+                        )
                         for c in spec.cases
                     ],
                 )
@@ -263,7 +300,8 @@ class ResultStore:
         diff = describe_difference(stored, spec.stored_definition())
         raise StudyDatabaseError(
             f"study database {str(self.path)!r} was written by a different definition of study "
-            f"{stored.get('name')!r}: " + "; ".join(diff)
+            f"{stored.get('name')!r}: "
+            + "; ".join(diff)
             + ". Use another --database PATH for the changed study, or delete the file to start over"
         )
 
@@ -272,8 +310,10 @@ class ResultStore:
         con = self.connection
         try:
             with _transaction(con):
-                con.execute("INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
-                            (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),))
+                con.execute(
+                    "INSERT OR REPLACE INTO study (name, value) VALUES ('opened', ?)",
+                    (_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),),
+                )
         except sqlite3.Error as exc:
             raise self._wrap(self.path, exc, "write") from None
 
@@ -312,8 +352,10 @@ class ResultStore:
         out["total"] = total
         # Done cases split by how their search ended: converged ("ok ..."), stopped by the
         # evaluation budget, or otherwise (e.g. "infeasible", "not converged").
-        statuses = [str(st or "") for (st,) in self.connection.execute(
-            "SELECT solver_status FROM results WHERE status = 'done'")]
+        statuses = [
+            str(st or "")
+            for (st,) in self.connection.execute("SELECT solver_status FROM results WHERE status = 'done'")
+        ]
         out["budget_stopped"] = sum(is_budget_status(st) for st in statuses)
         out["converged"] = sum(st.startswith("ok") for st in statuses)
         out["other_done"] = out["done"] - out["budget_stopped"] - out["converged"]

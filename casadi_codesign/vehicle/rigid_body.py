@@ -141,9 +141,7 @@ class RigidBodyModel:
             raise ParameterError(f"the number of modules must be at least 1, got {self.n_modules}")
         self.n_modules = int(self.n_modules)
         if self.disturbance not in DISTURBANCE_MODELS:
-            raise ParameterError(
-                f"disturbance model must be one of {DISTURBANCE_MODELS}, got {self.disturbance!r}"
-            )
+            raise ParameterError(f"disturbance model must be one of {DISTURBANCE_MODELS}, got {self.disturbance!r}")
         self._build()
 
     @property
@@ -172,8 +170,7 @@ class RigidBodyModel:
             centres.append(centre)
             for alpha, s in zip(mod.rotor_angles, mod.spin):
                 rotors.append(
-                    centre
-                    + ca.vertcat(mod.arm_length * ca.cos(yaw + alpha), mod.arm_length * ca.sin(yaw + alpha), 0)
+                    centre + ca.vertcat(mod.arm_length * ca.cos(yaw + alpha), mod.arm_length * ca.sin(yaw + alpha), 0)
                 )
                 spins.append(s)
         centres_m = ca.horzcat(*centres)
@@ -238,9 +235,7 @@ class RigidBodyModel:
         A = ca.substitute(ca.jacobian(xdot, x), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         B = ca.substitute(ca.jacobian(xdot, u), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         Bd = ca.substitute(ca.jacobian(xdot, d), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
-        self.linearization = ca.Function(
-            "linearization", [theta, u], [A, B, Bd], ["theta", "u"], ["A", "B", "Bd"]
-        )
+        self.linearization = ca.Function("linearization", [theta, u], [A, B, Bd], ["theta", "u"], ["A", "B", "Bd"])
         self.wrench_map = ca.Function("wrench_map", [theta], [M, hover_wrench], ["theta"], ["M", "b"])
         self.geometry = ca.Function(
             "geometry",
@@ -254,8 +249,15 @@ class RigidBodyModel:
         # Symbolic pieces kept for formulations that stay symbolic (IPOPT, codegen).
         self.symbols = {"x": x, "u": u, "d": d, "theta": theta}
         self.expressions = {
-            "xdot": xdot, "A": A, "B": B, "Bd": Bd, "M": M, "b": hover_wrench,
-            "com": com, "inertia_com": J_c, "mass": ca.SX(mass),
+            "xdot": xdot,
+            "A": A,
+            "B": B,
+            "Bd": Bd,
+            "M": M,
+            "b": hover_wrench,
+            "com": com,
+            "inertia_com": J_c,
+            "mass": ca.SX(mass),
         }
 
     def payload_parametric(self) -> dict:
@@ -352,8 +354,9 @@ class RigidBodyModel:
             raise ParameterError(
                 f"theta must be {self.n_modules} real angles in radians, got {raw.dtype.name} values {theta!r}"
             )
-        if raw.dtype == object and any(isinstance(t, (bool, np.bool_, complex, np.complexfloating))
-                                       for t in raw.reshape(-1)):
+        if raw.dtype == object and any(
+            isinstance(t, (bool, np.bool_, complex, np.complexfloating)) for t in raw.reshape(-1)
+        ):
             raise ParameterError(f"theta must be {self.n_modules} real angles in radians, got {theta!r}")
         if raw.ndim > 2 or (raw.ndim == 2 and 1 not in raw.shape):
             raise ParameterError(

@@ -156,9 +156,7 @@ class ThrustModule:
                 f">= u_h={self.thrust_max} N: raise thrust_max or lower thrust_min"
             )
         if self.thrust_min < 0:
-            raise ParameterError(
-                f"thrust_min must be >= 0 N (rotors cannot push down), got {self.thrust_min}"
-            )
+            raise ParameterError(f"thrust_min must be >= 0 N (rotors cannot push down), got {self.thrust_min}")
         inertia = tuple(float(v) for v in self.inertia)
         if len(inertia) != 3 or min(inertia) <= 0 or not all(map(math.isfinite, inertia)):
             raise ParameterError(
@@ -166,9 +164,7 @@ class ThrustModule:
             )
         object.__setattr__(self, "inertia", inertia)
         if self.orientation not in ORIENTATIONS:
-            raise ParameterError(
-                f"ThrustModule.orientation must be one of {ORIENTATIONS}, got {self.orientation!r}"
-            )
+            raise ParameterError(f"ThrustModule.orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
         if self.mount not in MOUNTS:
             raise ParameterError(
                 f"ThrustModule.mount must be one of {MOUNTS}, got {self.mount!r}: normal (rod square to the "
@@ -176,9 +172,7 @@ class ThrustModule:
             )
         spin = tuple(int(s) for s in self.spin)
         if len(spin) != 4 or any(s not in (-1, 1) for s in spin) or sum(spin) != 0:
-            raise ParameterError(
-                f"ThrustModule.spin must be four signs (+1/-1), two of each, got {self.spin!r}"
-            )
+            raise ParameterError(f"ThrustModule.spin must be four signs (+1/-1), two of each, got {self.spin!r}")
         object.__setattr__(self, "spin", spin)
 
     @property

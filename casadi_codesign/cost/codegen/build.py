@@ -140,8 +140,9 @@ class CodegenArtifact:
         meta, why = read_metadata(self.metadata)
         if meta is None:
             return why, None
-        why = verify_artifacts(self.directory, meta, self.hash,
-                               required=(self.source.name, self.header.name, self.library.name))
+        why = verify_artifacts(
+            self.directory, meta, self.hash, required=(self.source.name, self.header.name, self.library.name)
+        )
         return why, meta
 
     def _checked_cdll(self, then=None):
@@ -268,8 +269,16 @@ def located_artifact(directory: Path, digest: str, options: CodegenOptions) -> C
     """The record of the build of hash ``digest`` and resolved ``options`` in ``directory`` (its files may be missing)."""
     name, directory = options.name, Path(directory)
     library = directory / f"lib{name}{_library_suffix()}"
-    return CodegenArtifact(directory, directory / f"{name}.c", directory / f"{name}.h", library,
-                           directory / "metadata.json", digest, options, reused=False)
+    return CodegenArtifact(
+        directory,
+        directory / f"{name}.c",
+        directory / f"{name}.h",
+        library,
+        directory / "metadata.json",
+        digest,
+        options,
+        reused=False,
+    )
 
 
 #: Seconds to generate and compile the cost of N modules when the cache holds no earlier
@@ -310,8 +319,13 @@ def estimate_build_seconds(n_modules: int, root: Path | None = None) -> float:
     return best[1] * (a + b * n_modules) / (a + b * best[0])
 
 
-def generate_library(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
-                     force: bool = False, _reason: str = "") -> CodegenArtifact:
+def generate_library(
+    problem,
+    out_dir: str | Path | None = None,
+    options: CodegenOptions | None = None,
+    force: bool = False,
+    _reason: str = "",
+) -> CodegenArtifact:
     """Generate C for the cost of ``problem``, compile it, and return the files.
 
     Stages (acados-style): resolve the options → hash → if ``out_dir`` holds a build
@@ -355,9 +369,13 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
         warnings.warn(f"rebuilding the generated cost in {directory}: {_reason}", RuntimeWarning, stacklevel=2)
         art.rebuilt = _reason
     compiler = find_compiler()  # fail before spending time on generation
-    print(f"casadi-codesign: compiling the generated cost for {problem.payload.name}, {problem.n_modules} modules "
-          f"(first use of this problem and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
-          f"then cached in {directory})", file=sys.stderr, flush=True)
+    print(
+        f"casadi-codesign: compiling the generated cost for {problem.payload.name}, {problem.n_modules} modules "
+        f"(first use of this problem and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
+        f"then cached in {directory})",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         stage = make_stage(directory)
     except OSError as exc:
@@ -381,8 +399,16 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
             fh.write(batch_header(name))
             fh.write('\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n')
         art.generate_seconds = time.perf_counter() - t0
-        cmd = [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", str(stage / library.name),
-               str(stage / source.name), "-lm"]
+        cmd = [
+            compiler,
+            "-shared",
+            "-fPIC",
+            *opts.compiler_flags,
+            "-o",
+            str(stage / library.name),
+            str(stage / source.name),
+            "-lm",
+        ]
         t1 = time.perf_counter()
         try:
             proc = run_compiler(cmd, stage)
@@ -435,8 +461,9 @@ def generate_library(problem, out_dir: str | Path | None = None, options: Codege
     return art
 
 
-def load_verified(problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None,
-                  force: bool = False):
+def load_verified(
+    problem, out_dir: str | Path | None = None, options: CodegenOptions | None = None, force: bool = False
+):
     """``(artifact, (cost, gradient, spacing))``: the verified library of ``problem``, loaded through ctypes.
 
     A build that fails verification (an artefact's hash, the library's own problem

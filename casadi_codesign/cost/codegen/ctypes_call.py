@@ -75,8 +75,12 @@ class GeneratedFunction:
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
         self._fn = fn
-        self._ptrs = (ctypes.cast(self._arg, ctypes.c_void_p), ctypes.cast(self._res, ctypes.c_void_p),
-                      ctypes.cast(self._iw, ctypes.c_void_p), ctypes.cast(self._w, ctypes.c_void_p))
+        self._ptrs = (
+            ctypes.cast(self._arg, ctypes.c_void_p),
+            ctypes.cast(self._res, ctypes.c_void_p),
+            ctypes.cast(self._iw, ctypes.c_void_p),
+            ctypes.cast(self._w, ctypes.c_void_p),
+        )
 
     def _dense_nnz(self, sp, kind: str, i: int) -> int:
         nrow, ncol = int(sp[0]), int(sp[1])

@@ -89,6 +89,7 @@ def load_exported(problem, out_dir: str | Path, options: CodegenOptions | None =
     As :func:`.build.load_verified`: a build that fails verification after loading (the
     library's own problem hash) is rebuilt once, in the cache and copied again.
     """
+
     def rebuild(reason: str) -> CodegenArtifact:
         warnings.warn(f"rebuilding the generated cost: {reason}", RuntimeWarning, stacklevel=4)
         rebuilt = export_library(problem, out_dir, options=options, force=True)

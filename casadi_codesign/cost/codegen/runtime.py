@@ -330,7 +330,14 @@ def compiled_cost(
     else:
         art, (cost, grad, spacing) = load_verified(problem, out_dir=out_dir, options=options)
         cc = CompiledCost(
-            problem, cost, grad, art.options, "c", artifact=art, spacing=spacing, payload_clearance=cost.payload_clearance
+            problem,
+            cost,
+            grad,
+            art.options,
+            "c",
+            artifact=art,
+            spacing=spacing,
+            payload_clearance=cost.payload_clearance,
         )
     per_problem[key] = cc
     return cc

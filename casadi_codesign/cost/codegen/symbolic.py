@@ -88,7 +88,12 @@ __all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions"
 CODEGEN_FORMAT = 5
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
-    "margin", "h2_cost", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual",
+    "margin",
+    "h2_cost",
+    "care_residual",
+    "lyapunov_residual",
+    "stability_defect",
+    "hover_residual",
 )
 N_COST_OUTPUTS = len(SCALAR_OUTPUTS) + 3
 N_GRAD_OUTPUTS = 8
@@ -306,10 +311,9 @@ def _problem_sx(problem) -> ca.Function:
     A = ca.substitute(ex["A"], u, ubar)
     B = ca.substitute(ex["B"], u, ubar)
     Bd = ca.substitute(ex["Bd"], u, ubar)
-    r2 = problem.weights.input ** 2
+    r2 = problem.weights.input**2
     G = _sym(ca.mtimes(B, B.T) / r2)
-    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"],
-                       ["A", "G", "Bd", "B", "ubar", "hover"])
+    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"], ["A", "G", "Bd", "B", "ubar", "hover"])
 
 
 def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
@@ -357,16 +361,14 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     MMt = _sym(ca.mtimes(M, M.T))
     ubar = ca.mtimes(M.T, ca.solve(MMt, b))
     hover = _fro(ca.mtimes(M, ubar) - b) / _fro(b)
-    r2 = problem.weights.input ** 2
+    r2 = problem.weights.input**2
     G = _sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
     names = ["A", "G", "Bd", "Bw", "M", "ubar", "hover"]
     outputs = [A, G, Bd, Bw, ca.densify(M), ubar, hover]
     if reach is None:
         f = ca.Function("front_wrench", [theta], outputs, ["theta"], names)
     else:
-        core = ca.Function(
-            "front_wrench_core", [theta, reach, rod_yaw], outputs, ["theta", "reach", "rod_yaw"], names
-        )
+        core = ca.Function("front_wrench_core", [theta, reach, rod_yaw], outputs, ["theta", "reach", "rod_yaw"], names)
         th = ca.MX.sym("theta", problem.n_modules)
         r, y = model.pose_function().map(problem.n_modules, "serial")(th.T)
         f = ca.Function("front_wrench", [th], core(th, r.T, y.T), ["theta"], names)
@@ -380,8 +382,13 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
             return None
         got = dict(zip(names, (o.full() for o in f(th))))
         want = dict(zip(ref.name_out(), (o.full() for o in ref(th))))
-        pairs = [("A", got["A"], want["A"]), ("G", got["G"], want["G"]), ("Bd", got["Bd"], want["Bd"]),
-                 ("B", got["Bw"] @ got["M"], want["B"]), ("ubar", got["ubar"], want["ubar"])]
+        pairs = [
+            ("A", got["A"], want["A"]),
+            ("G", got["G"], want["G"]),
+            ("Bd", got["Bd"], want["Bd"]),
+            ("B", got["Bw"] @ got["M"], want["B"]),
+            ("ubar", got["ubar"], want["ubar"]),
+        ]
         for _, x, y in pairs:
             if not np.allclose(x, y, rtol=1e-9, atol=1e-9 * max(1.0, float(np.abs(y).max()))):
                 return None
@@ -422,8 +429,10 @@ def _rotor_kernel(problem, n_rows: int) -> ca.Function:
     c = ca.SX.sym("c", n_rows)
     u = ca.SX.sym("u")
     sigma = ca.sqrt(ca.fmax(ca.dot(c, ca.mtimes(P, c)), 0))
-    dist = [ca.if_else(sigma > SIGMA_FLOOR, slack / sigma, ca.if_else(slack >= 0, ca.inf, -ca.inf))
-            for slack in (u - problem.u_min, problem.u_max - u)]
+    dist = [
+        ca.if_else(sigma > SIGMA_FLOOR, slack / sigma, ca.if_else(slack >= 0, ca.inf, -ca.inf))
+        for slack in (u - problem.u_min, problem.u_max - u)
+    ]
     return ca.Function("k_rotor_facets", [P, c, u], [*dist, sigma])
 
 
@@ -491,21 +500,33 @@ def build_cost_functions(problem, options: CodegenOptions | None = None, structu
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
     S2, lyap, stability = _lyapunov_mx(k, Af, C, opts.shift, opts.lyapunov_iterations)
-    P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input ** 4
+    P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input**4
     P_columns = _sym(ca.mtimes([left.T, P, left]))
     dist, margin, h2, sigma = _margin_mx(problem, P_columns, X, Bd, columns, ubar)
     name = opts.name
     cost = ca.Function(
-        name, [theta], [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
-        ["theta"], [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
+        name,
+        [theta],
+        [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
+        ["theta"],
+        [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
     )
     grad = None
     if opts.gradient:
         grad = ca.Function(
-            f"{name}_grad", [theta],
+            f"{name}_grad",
+            [theta],
             [margin, h2, ca.gradient(margin, theta), ca.gradient(h2, theta), care, lyap, stability, hover],
             ["theta"],
-            ["margin", "h2_cost", "margin_gradient", "h2_gradient", "care_residual", "lyapunov_residual",
-             "stability_defect", "hover_residual"],
+            [
+                "margin",
+                "h2_cost",
+                "margin_gradient",
+                "h2_gradient",
+                "care_residual",
+                "lyapunov_residual",
+                "stability_defect",
+                "hover_residual",
+            ],
         )
     return CostFunctions(cost, grad, _spacing_sx(problem, name), opts, time.perf_counter() - t0)
