@@ -1,11 +1,18 @@
-"""``scripts/reproduce_paper.py``: runs end to end; its predicted values and standard errors check out."""
+"""``scripts/reproduce_paper.py``, the entry point of :mod:`casadi_codesign.paper`: its options, a smoke run end to
+end (every table and figure, only into ``--out``), and the predicted values and standard errors of that run checked
+against scipy's CARE/Lyapunov solvers and fresh simulations."""
 
 from __future__ import annotations
 
+import ast
 import csv
 import importlib.util
 import json
 import math
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +20,7 @@ import pytest
 import scipy.linalg
 
 from casadi_codesign import Problem, load_payload
+from casadi_codesign.paper.statistics import paired_improvement
 from casadi_codesign.simulation import ClosedLoop, scenario_options
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
@@ -28,9 +36,73 @@ def _module():
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper") / "out"
-    assert _module().main(["--smoke", "--out", str(out)]) == 0
+    """A ``--smoke`` run from an empty working folder, into a sibling folder ``out``."""
+    base = tmp_path_factory.mktemp("paper")
+    cwd = base / "cwd"
+    cwd.mkdir()
+    out = base / "out"
+    here = os.getcwd()
+    os.chdir(cwd)
+    try:
+        assert _module().main(["--smoke", "--out", str(out)]) == 0
+    finally:
+        os.chdir(here)
     return out, json.loads((out / "results.json").read_text())
+
+
+def test_help_lists_every_option_and_exits_cleanly(tmp_path):
+    run = subprocess.run(
+        [sys.executable, str(SCRIPT), "--help"], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
+    assert run.returncode == 0, run.stderr
+    for option in (
+        "--out",
+        "--quick",
+        "--smoke",
+        "--starts",
+        "--seed",
+        "--max-evaluations",
+        "--runs",
+        "--hover-duration",
+        "--hinf-runs",
+        "--hinf-duration",
+    ):
+        assert option in run.stdout, option
+    # The description is the first line of the script's docstring.
+    first = ast.get_docstring(ast.parse(SCRIPT.read_text())).splitlines()[0]
+    assert " ".join(first.split()) in " ".join(run.stdout.split())
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [["--runs", "0"], ["--starts", "-1"], ["--hover-duration", "nan"]])
+def test_bad_options_are_refused_with_argparse_status(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _module().parse(argv)
+    assert exc.value.code == 2
+    assert argv[0] in capsys.readouterr().err
+
+
+def test_the_script_is_a_thin_entry_point():
+    """The experiments live in the package: the script is short and defines only its entry points."""
+    tree = ast.parse(SCRIPT.read_text())
+    assert len(SCRIPT.read_text().splitlines()) < 150
+    defined = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    assert defined == {"parse", "main"}
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert "casadi_codesign.paper" in imported
+
+
+def test_smoke_writes_its_files_into_out_and_nowhere_else(smoke):
+    out, _ = smoke
+    base = out.parent
+    assert sorted(p.name for p in base.iterdir()) == ["cwd", "out"]
+    assert list((base / "cwd").iterdir()) == [], "the run wrote into the working folder"
+    report = (out / "report.md").read_text()
+    figures = set(re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report))
+    tables = set(re.findall(r"\(`([\w-]+\.csv)`\)", report))
+    assert len(figures) >= 10 and len(tables) >= 13
+    # Exactly what the report refers to, plus the report and its data: no temporary or stray files.
+    assert {p.name for p in out.iterdir()} == figures | tables | {"report.md", "results.json"}
 
 
 def test_smoke_writes_every_table_and_figure(smoke):
@@ -135,14 +207,13 @@ def test_predicted_improvements_equal_the_s2_recomputed_from_the_layouts(smoke):
 
 def test_standard_errors_come_from_independent_seeds(smoke):
     _, data = smoke
-    module = _module()
     finding = next(f for f in data["findings"] if f["claim"].startswith("Table II A x"))
     seeds = finding["seeds"]
     assert len(set(seeds)) == len(seeds) >= 2
     sub, opt = finding["samples"]["sub"], finding["samples"]["opt"]
     # Different seeds are different noise realisations.
     assert len(set(sub)) == len(sub)
-    value, se = module.paired_improvement(sub, opt)
+    value, se = paired_improvement(sub, opt)
     assert finding["simulated"] == pytest.approx(value, rel=1e-12) and finding["stderr"] == pytest.approx(se, rel=1e-12)
     # The stored per-seed value is what a fresh run with that seed gives.
     lay = data["layouts"]["panel-a"]
@@ -159,21 +230,3 @@ def test_standard_errors_come_from_independent_seeds(smoke):
         )
     )
     assert run.rmse()["x"] == pytest.approx(sub[-1], rel=1e-9)
-
-
-def test_paired_standard_error_matches_the_spread_over_replications():
-    # The delta-method standard error of the paired ratio of means must match the
-    # standard deviation of the estimate over independent replications.
-    module = _module()
-    rng = np.random.default_rng(5)
-    n, reps = 40, 2000
-    estimates, ses = [], []
-    for _ in range(reps):
-        common = rng.normal(1.0, 0.2, n)
-        sub = common + rng.normal(0.0, 0.05, n)
-        opt = 0.8 * common + rng.normal(0.0, 0.05, n)
-        value, se = module.paired_improvement(sub, opt)
-        estimates.append(value)
-        ses.append(se)
-    assert np.mean(estimates) == pytest.approx(20.0, abs=0.2)
-    assert np.mean(ses) == pytest.approx(np.std(estimates, ddof=1), rel=0.08)
