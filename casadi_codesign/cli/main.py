@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from ..errors import CodesignError
-from . import bench, codegen, compare, evaluate, optimize, robust_check, simulate, size, study
+from . import bench, codegen, compare, evaluate, export, optimize, robust_check, simulate, size, study
 
 #: Modules that add sub-commands, in ``--help`` order: each has ``register(subparsers)``.
-COMMAND_MODULES = (optimize, evaluate, simulate, study, codegen, bench, compare, size, robust_check)
+COMMAND_MODULES = (optimize, evaluate, simulate, study, codegen, bench, compare, size, robust_check, export)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -32,6 +32,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 
 def register(sub) -> None:
     from ..simulation import NOMINAL_INTENSITY, NOMINAL_INTENSITY_UNIT, SCENARIOS
+    from ..simulation.mujoco_engine import ENGINES
 
     p = sub.add_parser(
         "simulate",
@@ -59,6 +60,13 @@ def register(sub) -> None:
         help=f"white-noise intensity s of W = s I, in the disturbance model's units squared times s "
         f"(default: nominal, {NOMINAL_INTENSITY} N^2 s and (N m)^2 s for physical, "
         f"{NOMINAL_INTENSITY_UNIT} (m/s^2)^2 s and (rad/s^2)^2 s for unit; 0 for none)",
+    )
+    f.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="package",
+        help="plant: the package's CasADi rigid-body model (package, default) or the exported MJCF flown "
+        "in MuJoCo (mujoco; needs pip install 'casadi-codesign[flight]'; no wind)",
     )
     f.add_argument("--control-rate", type=float, default=200.0, help="controller rate, Hz (default 200)")
     f.add_argument("--substeps", type=count_arg, default=1, help="RK4 steps per controller period (default 1)")
@@ -154,7 +162,6 @@ def run_from_args(args):
     from ..control.lqr import INTEGRAL_WEIGHT, lqi_design_gain
     from ..simulation import (
         Circle,
-        ClosedLoop,
         Wind,
         added_mass_metrics,
         mahalanobis_to_saturation,
@@ -164,6 +171,7 @@ def run_from_args(args):
         tracking_metrics,
     )
     from ..simulation.monte_carlo import predicted_saturation
+    from ..simulation.mujoco_engine import closed_loop_class
 
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
         raise ParameterError(f"--control-rate must be a positive number of Hz, got {args.control_rate}")
@@ -222,10 +230,11 @@ def run_from_args(args):
             "iterations": best.iterations,
             "riccati_residual": used.residual(),
         }
-    loop = ClosedLoop(evaluation, gain, controller, integral=integral)
+    loop = closed_loop_class(args.engine)(evaluation, gain, controller, integral=integral)
     result = loop.run(opts, progress=not args.quiet)
     record = {
         "scenario": args.scenario,
+        "engine": args.engine,
         "payload": problem.payload.name,
         "modules": problem.n_modules,
         "theta": evaluation.theta.tolist(),
