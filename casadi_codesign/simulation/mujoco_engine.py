@@ -88,6 +88,21 @@ def rpy_to_quaternion(rpy) -> np.ndarray:
     )
 
 
+def _cross(a, b) -> np.ndarray:
+    """``a × b`` of two 3-vectors (cheaper than ``numpy.cross`` at this size)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _looks_bad(x: np.ndarray, x_ref: np.ndarray, opt: SimulationOptions) -> bool:
+    """Whether a sample may fail a divergence check (then :meth:`ClosedLoop._first_bad` says which)."""
+    if not np.all(np.isfinite(x)):
+        return True
+    if max(abs(x[6]), abs(x[7])) > opt.max_attitude:
+        return True
+    e = x[0:3] - x_ref[0:3]
+    return math.sqrt(e @ e) > opt.max_position_error
+
+
 class _Plant:
     """One MuJoCo model and data of the assembly (one payload configuration)."""
 
@@ -125,11 +140,11 @@ class _Plant:
         f_d, t_d = dist[0:3], dist[3:6]
         lever = R @ self.com  # from O to the centre of mass, world axes
         if self.unit:
-            force = self.mass * (f_d + R @ np.cross(t_d, self.com))
+            force = self.mass * (f_d + R @ _cross(t_d, self.com))
             torque = R @ (self.inertia @ t_d)
         else:
             force = f_d
-            torque = R @ t_d + np.cross(-lever, f_d)
+            torque = R @ t_d + _cross(-lever, f_d)
         self.data.xfrc_applied[self.body, 0:3] = force
         self.data.xfrc_applied[self.body, 3:6] = torque
 
@@ -221,7 +236,11 @@ class MujocoClosedLoop(ClosedLoop):
                     self.mujoco.mj_step(plant.model, plant.data)
                 x = plant.state(x[8])
                 X[k + 1] = x
-                bad, why = self._first_bad(x[None, :], ref[k + 1 : k + 2], opt)
+                bad, why = (
+                    self._first_bad(x[None, :], ref[k + 1 : k + 2], opt)
+                    if _looks_bad(x, ref[k + 1], opt)
+                    else (None, "")
+                )
                 if bad is not None:
                     status, diverged_at, done = "diverged", float((k + 1) * dt), k + 1
                     message = f"{why} at t={diverged_at:.3f} s"
