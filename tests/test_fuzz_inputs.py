@@ -363,6 +363,7 @@ COMMAND_OPTIONS = {
     "study status": ["--database", "--json"],
     "study export": ["--csv", "--database", "--json"],
     "study report": ["--out", "--database", "--json"],
+    "export": ["--design", "--out", "--json", "--timestep"],
 }
 FLAGS = {
     "optimize": ["--no-plot", "--quiet"],
