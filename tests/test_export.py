@@ -1,7 +1,7 @@
 """The export bundle: files written from a design file, read back by third-party parsers and checked by hand.
 
-* ``assembly.urdf`` is loaded by yourdfpy: the links' masses, centres of mass and inertias,
-  placed by yourdfpy's own forward kinematics and summed here, give the package's total mass,
+* ``assembly.urdf`` is parsed by urdf-parser-py: the links' masses, centres of mass and inertias,
+  placed by chaining the parsed joints here and summed, give the package's total mass,
   centre of mass and inertia about ``O`` (from its CasADi model) to 1e-9; rotor frames sit at the
   package's rotor positions.
 * ``assembly.xml`` is loaded by MuJoCo: mass, centre of mass, inertia, rotor sites, actuator
@@ -68,48 +68,86 @@ def test_bundle_has_every_file_and_yaml_equals_json(bundle):
     assert data["files"] == {"urdf": "assembly.urdf", "mjcf": "assembly.xml"}
 
 
-def test_urdf_read_back_gives_the_package_mass_properties(bundle):
-    """yourdfpy's forward kinematics and links, summed here: mass, com, inertia about O, rotors to 1e-9."""
-    import yourdfpy
+def _pose(origin) -> np.ndarray:
+    """4x4 transform of a URDF ``<origin xyz rpy>``: ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (the URDF convention)."""
+    r, p, y = origin.rpy if origin is not None else (0.0, 0.0, 0.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = Rz @ Ry @ Rx
+    T[:3, 3] = origin.xyz if origin is not None else (0.0, 0.0, 0.0)
+    return T
 
-    _, ev, out = bundle
-    robot = yourdfpy.URDF.load(str(out / "assembly.urdf"), load_meshes=False, build_collision_scene_graph=False)
-    assert robot.base_link == "body"
+
+def _link_poses(robot) -> dict:
+    """Pose of every link in the root link's frame, by chaining the fixed joints' origins."""
+    poses = {robot.get_root(): np.eye(4)}
+    pending = list(robot.joints)
+    while pending:
+        joint = next(j for j in pending if j.parent in poses)
+        assert joint.type == "fixed"
+        poses[joint.child] = poses[joint.parent] @ _pose(joint.origin)
+        pending.remove(joint)
+    return poses
+
+
+def _urdf(path):
+    from urdf_parser_py.urdf import URDF
+
+    return URDF.from_xml_string(path.read_text())
+
+
+def _urdf_mass_properties(robot):
+    """``(mass, com, inertia about O)`` of the links of a parsed URDF, summed here (parallel axes)."""
+    poses = _link_poses(robot)
     mass, first, J_O = 0.0, np.zeros(3), np.zeros((3, 3))
-    for link in robot.robot.links:
+    for link in robot.links:
         if link.inertial is None or link.inertial.mass == 0:
             continue
-        T = robot.get_transform(link.name, "body") @ link.inertial.origin  # link's inertial frame in body axes
+        T = poses[link.name] @ _pose(link.inertial.origin)  # the link's inertial frame in body axes
         R, p = T[:3, :3], T[:3, 3]
+        i = link.inertial.inertia
+        J = np.array([[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]])
         m = link.inertial.mass
         mass += m
         first += m * p
-        J_O += _about_origin(R @ link.inertial.inertia @ R.T, m, p)
-    com = first / mass
+        J_O += _about_origin(R @ J @ R.T, m, p)
+    return mass, first / mass, J_O, poses
+
+
+def test_urdf_read_back_gives_the_package_mass_properties(bundle):
+    """urdf-parser-py's links and joints, chained and summed here: mass, com, inertia about O, rotors to 1e-9."""
+    _, ev, out = bundle
+    robot = _urdf(out / "assembly.urdf")
+    assert robot.get_root() == "body"
+    mass, com, J_O, poses = _urdf_mass_properties(robot)
     assert abs(mass - ev.mass) <= 1e-9 * ev.mass
     np.testing.assert_allclose(com, ev.com, rtol=0, atol=1e-9)
     expected = _about_origin(ev.inertia, ev.mass, ev.com)
     assert np.max(np.abs(J_O - expected)) <= 1e-9 * np.max(np.abs(expected))
-    rotors = np.array([robot.get_transform(f"rotor_{k}", "body")[:3, 3] for k in range(ev.problem.n_inputs)])
+    rotors = np.array([poses[f"rotor_{k}"][:3, 3] for k in range(ev.problem.n_inputs)])
     np.testing.assert_allclose(rotors, ev.rotor_positions.T, rtol=0, atol=1e-9)
     # Each rotor frame's z is the thrust axis: body z (no tilted rotors).
     for k in range(ev.problem.n_inputs):
-        np.testing.assert_allclose(robot.get_transform(f"rotor_{k}", "body")[:3, 2], [0, 0, 1], atol=1e-12)
+        np.testing.assert_allclose(poses[f"rotor_{k}"][:3, 2], [0, 0, 1], atol=1e-12)
 
 
 def test_the_check_can_fail(bundle, tmp_path):
-    """A URDF with one module's mass changed by 1e-6 kg is caught by the read-back sum."""
-    import yourdfpy
-
+    """A URDF with one module's mass changed by 1e-6 kg, or one module turned by 1e-6 rad, is caught."""
     _, ev, out = bundle
     text = (out / "assembly.urdf").read_text()
     mq = ev.problem.module.mass
-    bad = text.replace(f'<mass value="{mq!r}"/>', f'<mass value="{mq + 1e-6!r}"/>', 1)
-    assert bad != text
-    (tmp_path / "bad.urdf").write_text(bad)
-    robot = yourdfpy.URDF.load(str(tmp_path / "bad.urdf"), load_meshes=False, build_collision_scene_graph=False)
-    mass = sum(link.inertial.mass for link in robot.robot.links if link.inertial is not None)
+    heavier = text.replace(f'<mass value="{mq!r}"/>', f'<mass value="{mq + 1e-6!r}"/>', 1)
+    assert heavier != text
+    (tmp_path / "heavier.urdf").write_text(heavier)
+    mass, *_ = _urdf_mass_properties(_urdf(tmp_path / "heavier.urdf"))
     assert abs(mass - ev.mass) > 1e-9 * ev.mass
+    robot = _urdf(out / "assembly.urdf")
+    joint = robot.joint_map["module_0_joint"]
+    joint.origin.rpy = [0.0, 0.0, joint.origin.rpy[2] + 1e-6]
+    poses = _link_poses(robot)
+    assert np.max(np.abs(poses["rotor_0"][:3, 3] - ev.rotor_positions[:, 0])) > 1e-9
 
 
 def test_design_record_recomputed_from_definitions(bundle):
