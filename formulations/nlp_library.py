@@ -1,4 +1,10 @@
-"""Generated C for the NLP of ``ipopt-closed-form``: generate, compile, cache by hash (see :mod:`.ipopt_symbolic`)."""
+"""Generated C for the NLPs of ``ipopt-closed-form`` and ``ipopt-kkt``: generate, compile, cache by hash.
+
+The staging folder, the compile under the watchdog and the move into place are the
+generated cost's (:func:`casadi_codesign.cost.codegen.build.staging`,
+:func:`~casadi_codesign.cost.codegen.build.compile_staged`,
+:func:`~casadi_codesign.cost.codegen.build.install_staged`); see :mod:`.ipopt_symbolic`.
+"""
 
 from __future__ import annotations
 
@@ -14,18 +20,8 @@ import casadi as ca
 
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
-from casadi_codesign.cost.codegen.artifacts import (
-    disk_full_error,
-    make_stage,
-    read_metadata,
-    record_artifacts,
-    remove_stage,
-    run_compiler,
-    verify_artifacts,
-)
+from casadi_codesign.cost.codegen.artifacts import read_metadata, verify_artifacts
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
-from casadi_codesign.errors import BackendError
-from casadi_codesign.files import write_json_atomic
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
@@ -128,7 +124,7 @@ def nlp_library(
         + ("" if form == "sqrt" else f"_{form}")
         + ("" if hessian == "lbfgs" else f"_{hessian}")
     )
-    library = directory / f"lib{stem}{cg_build._library_suffix()}"
+    library = directory / f"lib{stem}{cg_build.library_suffix()}"
     meta_path = directory / f"{stem}.json"
     source = directory / f"{stem}.c"
     if not force and meta_path.exists():
@@ -152,13 +148,7 @@ def nlp_library(
         file=sys.stderr,
         flush=True,
     )
-    try:
-        # A private staging folder (removed on the way out, or by the compiler's watchdog if
-        # this process is killed): concurrent builds never see half-written files.
-        stage = make_stage(directory)
-    except OSError as exc:
-        raise BackendError(f"cannot create the NLP folder {str(directory)!r}: {exc.strerror}") from None
-    try:
+    with cg_build.staging(directory, "NLP folder") as stage:
         t0 = time.perf_counter()
         if nlp is None:
             nlp = (
@@ -184,56 +174,17 @@ def nlp_library(
             "generate_seconds": gen_s,
             "source": source.name,
         }
-        cmd = [
-            compiler,
-            "-shared",
-            "-fPIC",
-            *nlp_compiler_flags(opts),
-            "-o",
-            str(stage / library.name),
-            str(stage / source.name),
-            "-lm",
-        ]
-        t1 = time.perf_counter()
-        try:
-            # Under the cost compiler's watchdog: a killed process never leaves the compiler running.
-            proc = run_compiler(cmd, stage)
-        except OSError as exc:
-            raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-        if proc.returncode != 0:
-            full = disk_full_error(directory, compiler_output=proc.stderr)
-            if full is not None:
-                raise full
-            raise BackendError(f"compiling the generated NLP failed ({' '.join(cmd)}):\n{proc.stderr.strip()[-2000:]}")
+        flags = nlp_compiler_flags(opts)
+        # Under the cost compiler's watchdog: a killed process never leaves the compiler running.
+        seconds = cg_build.compile_staged(compiler, flags, stage, library.name, source.name, directory, "NLP")
         NLP_COMPILE_COUNT += 1
         meta.update(
             {
                 "compiled": True,
-                "compiler": [
-                    compiler,
-                    "-shared",
-                    "-fPIC",
-                    *nlp_compiler_flags(opts),
-                    "-o",
-                    library.name,
-                    source.name,
-                    "-lm",
-                ],
-                "compile_seconds": time.perf_counter() - t1,
+                "compiler": cg_build.compiler_command(compiler, flags, library.name, source.name),
+                "compile_seconds": seconds,
                 "library": library.name,
             }
         )
-        record_artifacts(meta, stage, (source.name, library.name))
-        # The metadata goes last: until it is replaced, readers see the old record and either
-        # the old files (still matching) or new ones (a mismatch: they rebuild).
-        for path in (source, library):
-            os.replace(stage / path.name, path)
-        write_json_atomic(meta_path, meta)
-    except OSError as exc:
-        full = disk_full_error(directory, exc)
-        if full is not None:
-            raise full from None
-        raise
-    finally:
-        remove_stage(stage)
+        cg_build.install_staged(stage, directory, (source.name, library.name), meta_path, meta)
     return {**meta, "library": str(library), "reused": False}

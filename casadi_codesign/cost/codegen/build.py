@@ -9,6 +9,7 @@ options, and :func:`load_verified` loads it only after verifying it (see
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -55,12 +56,17 @@ __all__ = [
     "CacheIntegrityError",
     "CodegenArtifact",
     "cache_root",
+    "compile_staged",
+    "compiler_command",
     "find_compiler",
     "generate_library",
+    "install_staged",
     "is_portable",
+    "library_suffix",
     "load_verified",
     "located_artifact",
     "problem_hash",
+    "staging",
 ]
 
 # --------------------------------------------------------------------------- hashing, cache
@@ -259,16 +265,15 @@ class CacheIntegrityError(BackendError):
     """A cached build does not verify (hash of an artefact, or the library's own problem hash)."""
 
 
-def _library_suffix() -> str:
-    import sys
-
+def library_suffix() -> str:
+    """File suffix of a shared library on this platform (``.so``, ``.dylib`` or ``.dll``)."""
     return ".dylib" if sys.platform == "darwin" else ".dll" if os.name == "nt" else ".so"
 
 
 def located_artifact(directory: Path, digest: str, options: CodegenOptions) -> CodegenArtifact:
     """The record of the build of hash ``digest`` and resolved ``options`` in ``directory`` (its files may be missing)."""
     name, directory = options.name, Path(directory)
-    library = directory / f"lib{name}{_library_suffix()}"
+    library = directory / f"lib{name}{library_suffix()}"
     return CodegenArtifact(
         directory,
         directory / f"{name}.c",
@@ -317,6 +322,77 @@ def estimate_build_seconds(n_modules: int, root: Path | None = None) -> float:
     if best is None:
         return a + b * n_modules
     return best[1] * (a + b * n_modules) / (a + b * best[0])
+
+
+# --------------------------------------------------------------------------- the build pipeline
+# Written once for the generated cost (generate_library) and the generated NLPs
+# (formulations.nlp_library): a private staging folder, the compile, the move into place.
+
+
+@contextlib.contextmanager
+def staging(directory: Path, what: str):
+    """A private staging folder in ``directory`` (:func:`.artifacts.make_stage`), removed on the way out.
+
+    A full disk while building is a one-line :class:`~casadi_codesign.errors.BackendError`;
+    ``what`` names the folder in errors ("artifact folder", "NLP folder").
+    """
+    try:
+        # Concurrent builds never see half-written files; if this process is killed, the
+        # compiler's watchdog (or the next build) removes the folder.
+        stage = make_stage(directory)
+    except OSError as exc:
+        raise BackendError(f"cannot create the {what} {str(directory)!r}: {exc.strerror}") from None
+    try:
+        yield stage
+    except OSError as exc:
+        full = disk_full_error(directory, exc)
+        if full is not None:
+            raise full from None
+        raise
+    finally:
+        remove_stage(stage)
+
+
+def compiler_command(compiler: str, flags, library: str, source: str) -> list[str]:
+    """The command compiling ``source`` into the shared library ``library`` with ``flags``."""
+    return [compiler, "-shared", "-fPIC", *flags, "-o", library, source, "-lm"]
+
+
+def compile_staged(compiler: str, flags, stage: Path, library: str, source: str, directory: Path, what: str) -> float:
+    """Compile ``stage/source`` into ``stage/library`` under the watchdog; the seconds it took.
+
+    Raises :class:`~casadi_codesign.errors.BackendError` when the compiler cannot run or
+    fails (its output in the message, or a full disk of ``directory`` said in one line);
+    ``what`` names the code ("cost", "NLP").
+    """
+    cmd = compiler_command(compiler, flags, str(stage / library), str(stage / source))
+    t1 = time.perf_counter()
+    try:
+        proc = run_compiler(cmd, stage)
+    except OSError as exc:
+        raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
+    if proc.returncode != 0:
+        full = disk_full_error(directory, compiler_output=proc.stderr)
+        if full is not None:
+            raise full
+        via = " (from the environment variable CC)" if os.environ.get("CC") else ""
+        raise BackendError(
+            f"compiling the generated {what} failed with compiler {compiler}{via} ({' '.join(cmd)}):\n"
+            f"{proc.stderr.strip()[-2000:]}"
+        )
+    return time.perf_counter() - t1
+
+
+def install_staged(stage: Path, directory: Path, names, meta_path: Path, meta: dict) -> None:
+    """Record the staged files' SHA-256 in ``meta``, move them into ``directory``, write ``meta_path`` last.
+
+    Until the metadata is replaced, readers see the old record and either the old files
+    (still matching) or new ones (a mismatch: they rebuild).
+    """
+    record_artifacts(meta, stage, names)
+    for name in names:
+        os.replace(stage / name, directory / name)
+    write_json_atomic(meta_path, meta)
 
 
 def generate_library(
@@ -376,11 +452,7 @@ def generate_library(
         file=sys.stderr,
         flush=True,
     )
-    try:
-        stage = make_stage(directory)
-    except OSError as exc:
-        raise BackendError(f"cannot create the artifact folder {str(directory)!r}: {exc.strerror}") from None
-    try:
+    with staging(directory, "artifact folder") as stage:
         t0 = time.perf_counter()
         fns = build_cost_functions(problem, opts)
         functions = [*fns.functions(), payload_clearance_function(problem, name)]
@@ -399,32 +471,9 @@ def generate_library(
             fh.write(batch_header(name))
             fh.write('\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n')
         art.generate_seconds = time.perf_counter() - t0
-        cmd = [
-            compiler,
-            "-shared",
-            "-fPIC",
-            *opts.compiler_flags,
-            "-o",
-            str(stage / library.name),
-            str(stage / source.name),
-            "-lm",
-        ]
-        t1 = time.perf_counter()
-        try:
-            proc = run_compiler(cmd, stage)
-        except OSError as exc:
-            raise BackendError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-        if proc.returncode != 0:
-            full = disk_full_error(directory, compiler_output=proc.stderr)
-            if full is not None:
-                raise full
-            via = " (from the environment variable CC)" if os.environ.get("CC") else ""
-            raise BackendError(
-                f"compiling the generated cost failed with compiler {compiler}{via} ({' '.join(cmd)}):\n"
-                f"{proc.stderr.strip()[-2000:]}"
-            )
+        flags = opts.compiler_flags
+        art.compile_seconds = compile_staged(compiler, flags, stage, library.name, source.name, directory, "cost")
         COMPILE_COUNT += 1
-        art.compile_seconds = time.perf_counter() - t1
         meta = {
             "hash": digest,
             "casadi": ca.__version__,
@@ -437,27 +486,15 @@ def generate_library(
             "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
             "function_outputs": {f.name(): _output_shapes(f) for f in functions},
             "compiled": True,
-            "compiler": [compiler, "-shared", "-fPIC", *opts.compiler_flags, "-o", library.name, source.name, "-lm"],
-            "compiler_flags": list(opts.compiler_flags),
-            "portable": is_portable(opts.compiler_flags),
+            "compiler": compiler_command(compiler, flags, library.name, source.name),
+            "compiler_flags": list(flags),
+            "portable": is_portable(flags),
             "machine": platform.machine(),
             "generate_seconds": art.generate_seconds,
             "compile_seconds": art.compile_seconds,
             "library": library.name,
         }
-        record_artifacts(meta, stage, (source.name, header.name, library.name))
-        # The metadata goes last: until it is replaced, readers see the old record and
-        # either the old files (still matching) or new ones (a mismatch: they rebuild).
-        for path in (source, header, library):
-            os.replace(stage / path.name, path)
-        write_json_atomic(meta_path, meta)
-    except OSError as exc:
-        full = disk_full_error(directory, exc)
-        if full is not None:
-            raise full from None
-        raise
-    finally:
-        remove_stage(stage)
+        install_staged(stage, directory, (source.name, header.name, library.name), meta_path, meta)
     return art
 
 
