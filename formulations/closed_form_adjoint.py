@@ -10,7 +10,7 @@ nearly the same size for every N.
 
 Structure
     The rotor thrusts enter the dynamics only through the wrench ``M(θ) u``
-    (:func:`casadi_codesign.cost.codegen.symbolic._wrench_front_sx`): ``B = B_w M`` with
+    (:func:`casadi_codesign.cost.codegen.symbolic.wrench_front_sx`): ``B = B_w M`` with
     ``B_w`` 12 × 4, and rotor ``k``'s column ``m_k`` of ``M`` depends only on its own
     module's angle ``θ_i`` and pose: reach ``ρ_i`` (the centre's distance from ``O``; torques
     are about ``O``) and rod direction ``ψ_i`` (:mod:`casadi_codesign.vehicle.mount`).  With :math:`P = X S_2 X / r^4` (CARE solution ``X``, closed-loop
@@ -148,11 +148,11 @@ class ReachFront:
         A = ca.substitute(ex["A"], u, u_star)
         Bd = ca.substitute(ex["Bd"], u, u_star)
         Bw = ca.mtimes(ca.substitute(ex["B"][:, :4], u, u_star), M1_inv)
-        MMt = cg_sym._sym(ca.mtimes(M, M.T))
+        MMt = cg_sym.symmetrized(ca.mtimes(M, M.T))
         v = ca.solve(MMt, b)
-        hover = cg_sym._fro(ca.mtimes(MMt, v) - b) / cg_sym._fro(b)
+        hover = cg_sym.frobenius(ca.mtimes(MMt, v) - b) / cg_sym.frobenius(b)
         r2 = problem.weights.input**2
-        G = cg_sym._sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
+        G = cg_sym.symmetrized(ca.mtimes([Bw, MMt, Bw.T]) / r2)
         names = ["A", "G", "Bd", "Bw", "M", "v", "hover"]
         self.front = ca.Function(
             "front_reach",
@@ -180,7 +180,7 @@ class ReachFront:
             ["d_theta", "d_reach", "d_rod_yaw"],
         )
         S4, R4 = ca.SX.sym("S", 4, 4), ca.SX.sym("R", 4, n)
-        self.solve4 = ca.Function("k_solve4", [S4, R4], [cg_sym._solve_sx(S4, R4)])
+        self.solve4 = ca.Function("k_solve4", [S4, R4], [cg_sym.solve_sx(S4, R4)])
 
         # One module's rows: module 0's columns of M at (angle, ρ); every module has the same expression.
         rho_i, drho_i = ca.SX.sym("reach_i"), ca.SX.sym("d_reach_i")
@@ -219,12 +219,12 @@ class ReachFront:
     def build(problem, form: str = "sqrt") -> ReachFront | None:
         """The front of ``problem``, or ``None`` when its model does not have the wrench structure.
 
-        Checked numerically against the written-out front (:func:`._problem_sx`) at two
+        Checked numerically against the written-out front (:func:`.problem_sx`) at two
         layouts, relative 1e-9: ``A``, ``G``, ``B_d``, ``B = B_w M`` and ``ū = Mᵀ v``.
         """
         n = problem.n_modules
         rf = ReachFront(problem, form)  # a singular first mixer gives non-finite values: refused below
-        ref = cg_sym._problem_sx(problem)
+        ref = cg_sym.problem_sx(problem)
         rng = np.random.default_rng(1)
         for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, n)):
             poses = [rf.reach(a) for a in th]
@@ -260,7 +260,7 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
     A, G, Bd, Bw, M, v, hover = rf.front(theta, rho_c, psi_c)
     C = ca.mtimes(Bd, Bd.T)
     X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(
-        k, A, G, ca.DM(problem._Q), C, opts
+        k, A, G, ca.DM(problem.Q), C, opts
     )
     P = k["sym_mtm"](X, S2X) / r4
     PBw = ca.mtimes(P, Bw)

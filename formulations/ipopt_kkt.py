@@ -44,10 +44,13 @@ import numpy as np
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
-from casadi_codesign.errors import BackendError, CodesignError, ParameterError
+from casadi_codesign.errors import CodesignError, ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
+from .generated_nlp import GeneratedNlpBuilder, GraphEngine, search_and_check
 from .ipopt_nlp import BUILDERS, DUAL_BOX
+from .kkt_facets import FacetBound, dual_bound, dual_scale, facet_matrix, hyperplane_start
+from .nlp_builder import DualBound, NlpBounds, StartRejected
 from .symbolic_kkt import KKTNLP, facet_solution, kkt_library, make_nlpsol, row_bounds
 
 __all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "THETA_BLOCKS", "solve"]
@@ -84,29 +87,10 @@ IPOPT_DEFAULTS = {"mu_strategy": "monotone", "mu_init": 1e-5}
 THETA_BLOCKS = ("differenced", "omitted")
 
 
-class _ParamSolver:
-    """An ``nlpsol`` called with the NLP parameter ``p`` fixed, its evaluations counted on the engine."""
-
-    def __init__(self, solver: ca.Function, p: np.ndarray, engine):
-        self._solver = solver
-        self._p = p
-        self._engine = engine
-
-    def __call__(self, **kwargs):
-        out = self._solver(p=self._p, **kwargs)
-        st = self._solver.stats()
-        self._engine.n_evaluations += int(st.get("n_call_nlp_g", 0)) + int(st.get("n_call_nlp_jac_g", 0))
-        return out
-
-    def stats(self):
-        return self._solver.stats()
-
-
-class _KKTSymbolicBuilder:
+class _KKTSymbolicBuilder(GeneratedNlpBuilder):
     """Builder of :func:`.ipopt_starts.solve_starts` for the generated KKT NLP (options as ``ipopt-kkt-callback``)."""
 
     name = "ipopt-kkt"
-    has_dual_bound = True
     needs_hover_feasible_start = True
     #: The search keeps each start's optimum ``w`` in its IPOPT details (facet values of the best start).
     keep_solution = True
@@ -121,8 +105,6 @@ class _KKTSymbolicBuilder:
         out_dir: str | Path | None = None,
         theta_block: str = "differenced",
     ):
-        from .ipopt_symbolic import GraphEngine
-
         callback = BUILDERS["ipopt-kkt-callback"]
 
         t0 = time.perf_counter()
@@ -137,37 +119,12 @@ class _KKTSymbolicBuilder:
         nf = 2 * m
         self.sizes = (n, m, nf)
         self.n_w = n + 1 + (NX + 2 * m + 1) * nf
-        self.library_info = None
-        self.path = path
         self.nlp = None
-        if path == "c":
-            try:
-                self.library_info = kkt_library(problem, self.options, out_dir=out_dir)
-            except BackendError as exc:
-                if "no C compiler" not in str(exc):
-                    raise
-                self.path = "casadi"
-                self.no_compiler = str(exc)
+        self._load(path, lambda: kkt_library(problem, self.options, out_dir=out_dir))
         if self.path == "c":
-            lib = self.library_info["library"]
-            try:
-                self.functions = {
-                    name: ca.external(name, lib)
-                    for name in (
-                        "nlp_f",
-                        "nlp_g",
-                        "nlp_grad_f",
-                        "nlp_jac_g",
-                        "nlp_hess_l",
-                        "nlp_hess_l_zero",
-                        "nlp_check",
-                        "kkt_front",
-                    )
-                }
-            except RuntimeError as exc:
-                raise BackendError(
-                    f"cannot load the generated NLP {lib}: {exc}; delete its directory to rebuild"
-                ) from exc
+            self.functions = self.external(
+                ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_hess_l_zero", "nlp_check", "kkt_front")
+            )
             n_g = self.functions["nlp_g"].size1_out(0)
         else:
             self.nlp = KKTNLP(problem, self.options)
@@ -175,21 +132,15 @@ class _KKTSymbolicBuilder:
             n_g = self.nlp.lbg.size
         self.lbg, self.ubg = row_bounds(self.sizes, n_g)
         self.engine = GraphEngine(problem, self.functions["nlp_check"], self.options.tolerance)
-        self._grad = None
         # The scipy pipeline: hover repair of infeasible starts, dual bound and facet values at optima.
         self.sensitivity_engine = SensitivityEngine(problem)
-        try:
-            sigma_ref = float(np.min(self.sensitivity_engine(problem.evenly_spaced()).sigma))
-        except CodesignError:
-            sigma_ref = 1.0
         # Duals are NLP variables in units of the hyperplane dual 2 (u_h − u_l) / σ_min² (as the callback's).
-        self.dual_scale = 2.0 * (problem.u_max - problem.u_min) / sigma_ref**2
-        E = np.zeros((m, nf))
-        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
-        self._E, self._bound = E, np.tile([problem.u_min, problem.u_max], m)
+        self.dual_scale = dual_scale(problem, self.sensitivity_engine)
+        self.parameter = np.array([self.dual_scale])
+        self._slack_fn = None
         self.setup_seconds = time.perf_counter() - t0
 
-    def build(self, second_order=None):
+    def bounds(self) -> NlpBounds:
         n, m, nf = self.sizes
         lbw = np.full(self.n_w, -np.inf)
         ubw = np.full(self.n_w, np.inf)
@@ -198,7 +149,7 @@ class _KKTSymbolicBuilder:
         lo[:, NX : NX + 2 * m] = 0.0  # mu_lo, mu_hi >= 0
         hi[:, NX:] = DUAL_BOX  # dual box (ipopt_epigraph docstring)
         lo[:, NX + 2 * m] = -DUAL_BOX
-        return None, None, None, self.lbg, self.ubg, lbw, ubw
+        return NlpBounds(self.lbg, self.ubg, lbw, ubw)
 
     def make_solver(self, name: str, options: dict, second_order: str | None = None):
         lbfgs = options.get("ipopt", {}).get("hessian_approximation") == "limited-memory"
@@ -212,23 +163,11 @@ class _KKTSymbolicBuilder:
             solver = ca.nlpsol(name, "ipopt", self.library_info["library"], opts)
         else:
             solver = make_nlpsol(self.functions, self.n_w, name, options, hessian)
-        return _ParamSolver(solver, np.array([self.dual_scale]), self.engine)
-
-    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
-        """``∇f + Jᵀλ_g`` at ``w`` (the NLP's ``nlp_grad``): certifies kink moves (:mod:`.ipopt_starts`)."""
-        if self._grad is None:
-            lib = self.library_info["library"] if self.path == "c" else None
-            self._grad = ca.external("nlp_grad", lib) if lib else self.functions["nlp_grad"]
-        self.engine.n_evaluations += 1
-        return self._grad(w, self.dual_scale, 1.0, lam_g)[2].full().ravel()
-
-    def screen_scores(self, thetas) -> np.ndarray:
-        """Margins of start candidates (K × N, rad) from the residual-checked graph, in one mapped call."""
-        return self.engine.margins(thetas)
+        return self.counted(solver)
 
     def hover_slack(self, theta: ca.MX) -> ca.MX:
         """Thrust slacks ``[ū_0 − u_l, u_h − ū_0, …]`` (8N) of the minimum-norm hover thrust, in SX (hover repair)."""
-        if getattr(self, "_slack_fn", None) is None:
+        if self._slack_fn is None:
             model = self.problem.model
             th = model.symbols["theta"]
             M, b = model.expressions["M"], model.expressions["b"]
@@ -236,6 +175,10 @@ class _KKTSymbolicBuilder:
             slack = ca.vec(ca.horzcat(ubar - self.problem.u_min, self.problem.u_max - ubar).T)
             self._slack_fn = ca.Function("hover_slack", [th], [slack])
         return self._slack_fn(theta)
+
+    def hover_slack_values(self, theta) -> np.ndarray:
+        """The thrust slacks at ``theta`` on the scipy pipeline (start of the hover repair)."""
+        return self.sensitivity_engine(theta).slack
 
     def _front(self, theta):
         """ū, K, P, σ at θ from the graph, or the scipy pipeline when its residuals fail."""
@@ -256,50 +199,36 @@ class _KKTSymbolicBuilder:
         try:
             ubar, _K, P, sigma, margin = self._front(theta0)
         except CodesignError as exc:
-            return f"start rejected: {exc}"
+            raise StartRejected(f"start rejected: {exc}") from exc
         if not margin > 0:
-            return (
+            raise StartRejected(
                 f"start infeasible for hover: hover thrust outside the rotor limits "
                 f"(closed-form margin {margin:.3g} <= 0)"
             )
-        nu = 2.0 * (self._bound - self._E.T @ ubar) / np.repeat(sigma, 2) ** 2
-        X = -0.5 * P @ (self._E * nu)
+        X, nu = hyperplane_start(self.problem, ubar, P, sigma)
         V = np.vstack([X, np.zeros((2 * m, nf)), nu[None, :] / self.dual_scale])
         return np.concatenate([theta0, [0.999 * margin], V.ravel(order="F")])
 
-    def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
+    def dual_bound(self, w: np.ndarray) -> DualBound:
         """Certified lower bound ``min_j sqrt(q_j)`` on the scipy pipeline's exact Σ_u, and the duality gap there."""
+        fb = self.facet_bound(w)
+        return DualBound(fb.bound, fb.gap)
+
+    def facet_bound(self, w: np.ndarray) -> FacetBound:
+        """:func:`.kkt_facets.dual_bound` of the facet duals in ``w`` on the scipy pipeline at its layout."""
         fac = facet_solution(w, self.sizes, self.dual_scale)
-        return _dual_bound(self.problem, self.sensitivity_engine(self.theta_of(w)), fac, self._E, self._bound)[:2]
-
-    def theta_of(self, w):
-        return w[: self.problem.n_modules]
-
-    def t_of(self, w):
-        return float(w[self.problem.n_modules])
-
-
-def _dual_bound(problem, s, fac: dict, E: np.ndarray, bound: np.ndarray):
-    """``(sqrt(min_j q_j), duality gap at the binding facet, q (8N))`` with the duals clipped to their bounds."""
-    mu_lo, mu_hi = np.clip(fac["mu_lo"], 0.0, None), np.clip(fac["mu_hi"], 0.0, None)
-    nu = fac["nu"]
-    Sigma = s.K @ s.P
-    Lam = mu_lo - mu_hi + E * nu
-    quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
-    linear = (s.ubar - problem.u_max) @ mu_hi + (problem.u_min - s.ubar) @ mu_lo + nu * (bound - E.T @ s.ubar)
-    q = -0.25 * quad + linear
-    j = int(np.argmin(q))
-    # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal − dual.
-    return float(np.sqrt(max(q[j], 0.0))), float(0.25 * quad[j] - q[j]), q
+        s = self.sensitivity_engine(self.theta_of(w))
+        return dual_bound(self.problem, s, fac["mu_lo"], fac["mu_hi"], fac["nu"])
 
 
 def _facet_report(problem, builder: _KKTSymbolicBuilder, w: np.ndarray) -> dict:
     """Facet primals and duals of one optimum, with their QP residuals on the scipy pipeline (JSON-ready)."""
     fac = facet_solution(w, builder.sizes, builder.dual_scale)
     s = builder.sensitivity_engine(builder.theta_of(w))
-    bound_value, gap, q = _dual_bound(problem, s, fac, builder._E, builder._bound)
+    fb = builder.facet_bound(w)
+    bound_value, gap, q = fb.bound, fb.gap, fb.q
     t = builder.t_of(w)
-    Lam = fac["mu_lo"] - fac["mu_hi"] + builder._E * fac["nu"]
+    Lam = fac["mu_lo"] - fac["mu_hi"] + facet_matrix(problem.n_inputs) * fac["nu"]
     stationarity = 2 * fac["x"] + s.P @ Lam
     return {
         "x": fac["x"].T.tolist(),
@@ -359,7 +288,6 @@ def solve(
     """
     from .ipopt_epigraph import solve_kkt
     from .ipopt_nlp import check_agree, check_options
-    from .ipopt_symbolic import search_and_check
 
     # Refuse bad options before generating and compiling anything.
     check_options(options.get("starts", 8), options.get("max_iter"), options.get("ipopt_options"))
@@ -378,14 +306,14 @@ def solve(
         "by forward differences of the exact Jacobian" if theta_block == "differenced" else "omitted"
     )
     return search_and_check(
-        "ipopt-kkt",
-        "ipopt-kkt-callback",
         problem,
         builder,
-        backend,
-        agree,
-        options,
-        {"hessian": hessian},
-        lambda: solve_kkt(problem, backend=backend, **options),
+        name="ipopt-kkt",
+        fallback_name="ipopt-kkt-callback",
+        fallback_solve=lambda: solve_kkt(problem, backend=backend, **options),
+        backend=backend,
+        agree=agree,
+        options=options,
+        info={"hessian": hessian},
         finish=facets,
     )

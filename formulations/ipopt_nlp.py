@@ -9,10 +9,13 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.derivatives import SensitivityCallback
 from casadi_codesign.cost.problem import Problem
-from casadi_codesign.errors import CodesignError, ParameterError
+from casadi_codesign.errors import ParameterError
 from casadi_codesign.vehicle.keepout import keepout_constraints
+
+from .kkt_facets import dual_bound, dual_scale, facet_bounds, facet_matrix, hyperplane_start
+from .nlp_builder import CallbackNlpBuilder, DualBound, NlpBounds, StartRejected, SymbolicNlp
 
 __all__ = [
     "BUILDERS",
@@ -101,35 +104,9 @@ def nlp_options(max_iter, ipopt_options, defaults=None):
     return {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
 
 
-class _Builder:
-    """Builds one formulation's NLP and its start points."""
+class _ClosedForm(CallbackNlpBuilder):
+    """``ipopt-closed-form-callback``: the reduced epigraph on the scipy pipeline's callbacks."""
 
-    name = ""
-    ipopt_defaults: dict = {}
-    #: Whether :meth:`dual_bound` gives a certified lower bound of the margin (``ipopt-kkt``).
-    has_dual_bound = False
-    needs_hover_feasible_start = False
-    #: Free phases ``(second_order, max_iter, ipopt options)``; empty: one free phase with the main solver.
-    free_phases: tuple = ()
-
-    def __init__(self, problem: Problem, engine: SensitivityEngine):
-        self.problem = problem
-        self.engine = engine
-
-    def build(self, second_order=None):  # -> (w MX, f, g, lbg, ubg, lbw, ubw)
-        raise NotImplementedError
-
-    def initial(self, theta0: np.ndarray):  # -> w0 or str (reason the start is skipped)
-        raise NotImplementedError
-
-    def theta_of(self, w: np.ndarray) -> np.ndarray:
-        return w[: self.problem.n_modules]
-
-    def t_of(self, w: np.ndarray) -> float:
-        return float(w[self.problem.n_modules])
-
-
-class _ClosedForm(_Builder):
     name = "ipopt-closed-form-callback"
 
     def build(self, second_order=None):
@@ -144,16 +121,19 @@ class _ClosedForm(_Builder):
         g = ca.vertcat(margin_rows, spacing)
         w = ca.vertcat(theta, t)
         ng = g.shape[0]
-        return w, -t, g, np.zeros(ng), np.full(ng, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf)
+        bounds = NlpBounds(np.zeros(ng), np.full(ng, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
+        return SymbolicNlp(w, -t, g, bounds)
 
     def initial(self, theta0):
         s = self.engine(theta0)
         return np.concatenate([theta0, [s.margin - 1e-3 * abs(s.margin)]])
 
 
-class _KKT(_Builder):
+class _KKT(CallbackNlpBuilder):
+    """``ipopt-kkt-callback``: the embedded facet-KKT NLP on the scipy pipeline's callbacks."""
+
     name = "ipopt-kkt-callback"
-    has_dual_bound = True
+    _callbacks: tuple = ()
     # Newton steps: exact Hessian of the bilinear facet part, θθ block by forward
     # differences of the exact Jacobians (module docstring).  L-BFGS stalls here.
     # Duals start at 0 (hyperplane values): push them off their bounds only slightly.
@@ -178,11 +158,7 @@ class _KKT(_Builder):
         nu = ca.MX.sym("nu", 1, nf)
         # Duals are NLP variables in units of the hyperplane dual 2 (u_h - u_l) / σ_min² of the
         # evenly spaced layout, so they are O(1) whatever the payload.
-        try:
-            sigma_ref = float(np.min(self.engine(self.problem.evenly_spaced()).sigma))
-        except CodesignError:
-            sigma_ref = 1.0
-        self.dual_scale = 2.0 * (self.problem.u_max - self.problem.u_min) / sigma_ref**2
+        self.dual_scale = dual_scale(self.problem, self.engine)
         mu_lo_s, mu_hi_s, nu_s = mu_lo, mu_hi, nu
         mu_lo, mu_hi, nu = self.dual_scale * mu_lo_s, self.dual_scale * mu_hi_s, self.dual_scale * nu_s
         self.cb = SensitivityCallback(
@@ -192,12 +168,9 @@ class _KKT(_Builder):
             name="ubar_K_P",
             second_order=second_order or self.second_order,
         )
-        self._callbacks = [*getattr(self, "_callbacks", []), self.cb]  # keep every NLP's Callback alive
+        self._callbacks = (*self._callbacks, self.cb)  # keep every NLP's Callback alive
         ubar, K, P = self.cb(theta)
-        # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper.
-        E = np.zeros((m, nf))
-        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
-        bound = np.tile([self.problem.u_min, self.problem.u_max], m)
+        E, bound = facet_matrix(m), facet_bounds(self.problem)
         Lam = mu_lo - mu_hi + ca.repmat(nu, m, 1) * E
         stationarity = 2 * X + ca.mtimes(P, Lam)
         ubar_k = ca.mtimes(E.T, ubar)  # ū_k(j) per facet
@@ -226,44 +199,30 @@ class _KKT(_Builder):
         n_ineq = nf + 2 * m + spacing.shape[0]
         lbg = np.zeros(n_eq + n_ineq)
         ubg = np.concatenate([np.zeros(n_eq), np.full(n_ineq, np.inf)])
-        self._E, self._bound = E, bound
-        return w, -t, g, lbg, ubg, lbw, ubw
+        return SymbolicNlp(w, -t, g, NlpBounds(lbg, ubg, lbw, ubw))
 
     def initial(self, theta0):
         n, m, nf = self.sizes
         s = self.engine(theta0)
         if s.margin <= 0:
-            return (
+            raise StartRejected(
                 f"start infeasible for hover: hover thrust outside the rotor limits "
                 f"(closed-form margin {s.margin:.3g} <= 0)"
             )
-        nu = 2.0 * (self._bound - self._E.T @ s.ubar) / np.repeat(s.sigma, 2) ** 2
-        X = -0.5 * s.P @ (self._E * nu)
+        X, nu = hyperplane_start(self.problem, s.ubar, s.P, s.sigma)
         zeros = np.zeros(m * nf)
         return np.concatenate([theta0, [0.999 * s.margin], X.ravel(order="F"), zeros, zeros, nu / self.dual_scale])
 
-    def dual_bound(self, w: np.ndarray) -> tuple[float, float]:
+    def dual_bound(self, w: np.ndarray) -> DualBound:
         """Certified lower bound ``min_j sqrt(q_j)`` recomputed exactly at θ, and the duality gap at the binding facet."""
         n, m, nf = self.sizes
         off = n + 1 + 12 * nf
         ds = self.dual_scale
-        mu_lo = ds * np.clip(w[off : off + m * nf].reshape(m, nf, order="F"), 0.0, None)
-        mu_hi = ds * np.clip(w[off + m * nf : off + 2 * m * nf].reshape(m, nf, order="F"), 0.0, None)
+        mu_lo = ds * w[off : off + m * nf].reshape(m, nf, order="F")
+        mu_hi = ds * w[off + m * nf : off + 2 * m * nf].reshape(m, nf, order="F")
         nu = ds * w[off + 2 * m * nf :]
-        s = self.engine(self.theta_of(w))
-        Sigma = s.K @ s.P
-        Lam = mu_lo - mu_hi + self._E * nu
-        quad = np.einsum("aj,ab,bj->j", Lam, Sigma, Lam)
-        linear = (
-            (s.ubar - self.problem.u_max) @ mu_hi
-            + (self.problem.u_min - s.ubar) @ mu_lo
-            + nu * (self._bound - self._E.T @ s.ubar)
-        )
-        q = -0.25 * quad + linear
-        j = int(np.argmin(q))
-        # Primal objective of the stationarity point x = -½ S2 Kᵀ λ is ¼ λᵀ Σ_u λ; gap = primal - dual.
-        gap = float(0.25 * quad[j] - q[j])
-        return float(np.sqrt(max(q[j], 0.0))), gap
+        fb = dual_bound(self.problem, self.engine(self.theta_of(w)), mu_lo, mu_hi, nu)
+        return DualBound(fb.bound, fb.gap)
 
 
 #: NLP builders by formulation name.

@@ -13,7 +13,7 @@ buildable and screened by margin (:func:`.start_windows.screened_starts`).  A bu
 start's did reuses that start's kink moves (the same deterministic computation), and a
 kink move is skipped when the point stays first-order optimal across the kink (the
 one-sided Lagrangian derivative, with the multipliers of the solve, points out of the
-neighbouring cell; builders with ``lagrangian_gradient``); with
+neighbouring cell; builders with a Lagrangian gradient); with
 ``agree`` the search stops once that many converged starts reached the best margin.
 :func:`solve_starts` runs every start and returns the best converged, buildable layout
 as a :class:`~casadi_codesign.cost.Design`.
@@ -23,21 +23,23 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from casadi_codesign.angles import check_radians
-from casadi_codesign.cost.derivatives import SensitivityCallback, SensitivityEngine
+from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
 from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
+from .nlp_builder import NlpBuilder, StartRejected
 from .start_windows import SCREEN, Cells, screened_starts
 
-__all__ = ["MultiStartSearch", "solve_starts"]
+__all__ = ["KinkMoves", "LocalResult", "MultiStartSearch", "Solve", "solve_starts"]
 
 
 #: Relative margin difference within which two starts "agree" (the ``agree`` stopping rule).
@@ -52,8 +54,39 @@ _KKT_MARGIN = 1e-7
 _MOVE_GAIN = 1e-10
 
 
+@dataclass(frozen=True)
+class Solve:
+    """One IPOPT solve: its return status, iterations and solution ``w`` (None when it failed)."""
+
+    status: str
+    iterations: int
+    w: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class LocalResult:
+    """One start's local search (or one free phase of it): the best solve, all iterations, kink moves tried."""
+
+    status: str
+    iterations: int
+    w: np.ndarray | None
+    moves: int = 0
+
+
+@dataclass(frozen=True)
+class KinkMoves:
+    """The improving solves found by moving across kinks, the moves tried and the iterations spent."""
+
+    found: tuple[Solve, ...]
+    moves: int
+    iterations: int
+
+
 class MultiStartSearch:
-    """The IPOPT solvers of formulation ``kind`` on ``problem`` and the local search of one start."""
+    """The IPOPT solvers of formulation ``kind`` on ``problem`` and the local search of one start.
+
+    The builder is used only through the hooks of :class:`.nlp_builder.NlpBuilder`.
+    """
 
     def __init__(
         self, kind: str, problem: Problem, max_iter: int | None, ipopt_options: dict | None, builder_factory=None
@@ -63,65 +96,54 @@ class MultiStartSearch:
         self.max_iter = max_iter
         self.n = problem.n_modules
         if builder_factory is None:
-            self.engine = SensitivityEngine(problem)
-            self.builder = BUILDERS[kind](problem, self.engine)
+            self.builder: NlpBuilder = BUILDERS[kind](problem, SensitivityEngine(problem))
         else:
             # A builder with its own engine and solver (formulations.ipopt_symbolic).
             self.builder = builder_factory(problem)
-            self.engine = self.builder.engine
-        w, f, g, self.lbg, self.ubg, self.lbw, self.ubw = self.builder.build()
+        self.engine = self.builder.engine
+        bounds = self.builder.bounds()
+        self.lbg, self.ubg, self.lbw, self.ubw = bounds.lbg, bounds.ubg, bounds.lbw, bounds.ubw
+        base = kind.replace("-", "_")
+        defaults = self.builder.ipopt_defaults
         try:
-            opts = nlp_options(max_iter, ipopt_options, self.builder.ipopt_defaults)
-            make_solver = getattr(self.builder, "make_solver", None)
-            if make_solver is not None:
-                self.solver = make_solver(kind.replace("-", "_"), opts)
-            else:
-                self.solver = ca.nlpsol(kind.replace("-", "_"), "ipopt", {"x": w, "f": f, "g": g}, opts)
+            opts = nlp_options(max_iter, ipopt_options, defaults)
+            self.solver = self.builder.make_solver(base, opts)
+            self.free_solvers = [self.solver]
+            free_cap = self.builder.free_max_iter
+            if free_cap == 0:
+                self.free_solvers = [None]  # no free phase: the boxed phase from the start (descend)
+            elif free_cap is not None and free_cap < opts["ipopt"]["max_iter"]:
+                # A free phase that has not converged within the cap is usually cycling at a kink
+                # (L-BFGS on a nonsmooth max); the boxed phase that follows finishes it.
+                capped = nlp_options(free_cap, ipopt_options, defaults)
+                capped["ipopt"]["max_iter"] = free_cap
+                self.free_solvers = [self.builder.make_solver(base + "_free", capped)]
+            if self.builder.free_phases:
+                self.free_solvers = []
+                for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
+                    opts_k = nlp_options(min(max_iter or 10**9, iters), ipopt_options, {**defaults, **phase_opts})
+                    self.free_solvers.append(self.builder.make_solver(f"{base}_free{k}", opts_k, second_order))
         except RuntimeError as exc:
             raise ParameterError(f"cannot build the IPOPT solver ({exc}); check ipopt_options") from exc
         self.cells = Cells(problem)
         self.unboxed = np.column_stack([np.full(self.n, -np.inf), np.full(self.n, np.inf)])
-
-        self.free_solvers = [self.solver]
-        free_cap = getattr(self.builder, "free_max_iter", None)
-        if free_cap == 0:
-            self.free_solvers = [None]  # no free phase: the boxed phase from the start (descend)
-        elif free_cap is not None and make_solver is not None and free_cap < opts["ipopt"]["max_iter"]:
-            # A free phase that has not converged within the cap is usually cycling at a kink
-            # (L-BFGS on a nonsmooth max); the boxed phase that follows finishes it.
-            capped = nlp_options(free_cap, ipopt_options, self.builder.ipopt_defaults)
-            capped["ipopt"]["max_iter"] = free_cap
-            self.free_solvers = [make_solver(kind.replace("-", "_") + "_free", capped)]
-        if self.builder.free_phases:
-            self.free_solvers = []
-            for k, (second_order, iters, phase_opts) in enumerate(self.builder.free_phases):
-                name_k = f"{kind.replace('-', '_')}_free{k}"
-                opts_k = nlp_options(
-                    min(max_iter or 10**9, iters), ipopt_options, {**self.builder.ipopt_defaults, **phase_opts}
-                )
-                if make_solver is not None:  # a builder with its own (generated) NLP functions
-                    self.free_solvers.append(make_solver(name_k, opts_k, second_order))
-                    continue
-                wf, ff, gf = self.builder.build(second_order)[:3]
-                self.free_solvers.append(ca.nlpsol(name_k, "ipopt", {"x": wf, "f": ff, "g": gf}, opts_k))
         self.repair = None
         self.repaired_starts: list[bool] = []
         #: Per start: whether its kink moves were reused from an earlier start (:meth:`descend`).
         self.polish_reused: list[bool] = []
-        self._polished: dict[tuple, list] = {}
+        self._polished: dict[tuple, tuple[Solve, ...]] = {}
         self._margins: dict[bytes, float] = {}
         self._multipliers = None  # (w bytes, lam_g) of the last solve
         #: Kink moves skipped because the point stays first-order optimal across the kink.
         self.moves_certified = 0
         self._buildable: dict[bytes, bool] = {}
 
-    def run(self, theta_start, cell_bounds, w_init=None, use=None):
-        """One IPOPT solve from ``theta_start`` inside ``cell_bounds``: (status, iterations, w or None)."""
+    def run(self, theta_start, cell_bounds, w_init=None, use=None) -> Solve:
+        """One IPOPT solve from ``theta_start`` inside ``cell_bounds`` (:class:`.nlp_builder.StartRejected`
+        when ``w_init`` is None and the builder has no start there)."""
         use = self.solver if use is None else use
         if w_init is None:
             w0 = self.builder.initial(np.asarray(theta_start, dtype=float))
-            if isinstance(w0, str):
-                return w0, 0, None
         else:
             w0 = w_init.copy()
             w0[: self.n] = theta_start
@@ -130,13 +152,13 @@ class MultiStartSearch:
         try:
             sol = use(x0=w0, lbx=lo, ubx=hi, lbg=self.lbg, ubg=self.ubg)
         except RuntimeError as exc:  # an evaluation error IPOPT could not recover from
-            return f"error: {str(exc).splitlines()[0][:200]}", 0, None
+            return Solve(f"error: {str(exc).splitlines()[0][:200]}", 0, None)
         stats = use.stats()
         status, iters = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0))
         w_opt = sol["x"].full().ravel()
         if np.all(np.isfinite(w_opt)):
             self._multipliers = (w_opt.tobytes(), sol["lam_g"].full().ravel())
-        return status, iters, (w_opt if np.all(np.isfinite(w_opt)) else None)
+        return Solve(status, iters, w_opt if np.all(np.isfinite(w_opt)) else None)
 
     def _stays_kkt(self, w_opt, i: int, side: int, trial_theta) -> bool:
         """Whether ``w_opt`` with module ``i`` moved across its kink is still a KKT point there.
@@ -146,15 +168,14 @@ class MultiStartSearch:
         kink, so with the multipliers of the solve that found ``w_opt`` the point stays
         first-order optimal iff the Lagrangian's one-sided derivative in θ_i, taken in the
         neighbouring cell, does not point into it (``side · ∂L/∂θ_i > 0``, beyond
-        :data:`_KKT_MARGIN`).  Builders without ``lagrangian_gradient`` always re-solve.
+        :data:`_KKT_MARGIN`).  Builders without a Lagrangian gradient always re-solve.
         """
-        grad_of = getattr(self.builder, "lagrangian_gradient", None)
-        if grad_of is None or self._multipliers is None or self._multipliers[0] != w_opt.tobytes():
+        if self._multipliers is None or self._multipliers[0] != w_opt.tobytes():
             return False
         w = w_opt.copy()
         w[: self.n] = trial_theta
-        grad = grad_of(w, self._multipliers[1])
-        return bool(side * grad[i] > _KKT_MARGIN)
+        grad = self.builder.lagrangian_gradient(w, self._multipliers[1])
+        return grad is not None and bool(side * grad[i] > _KKT_MARGIN)
 
     def margin_at(self, theta):
         key = np.asarray(theta, dtype=float).tobytes()
@@ -175,7 +196,8 @@ class MultiStartSearch:
                 self._buildable.pop(next(iter(self._buildable)))
         return self._buildable[key]
 
-    def acceptable(self, status, w_opt):
+    def acceptable(self, status: str, w_opt) -> bool:
+        """Whether a solve converged to a buildable layout with a finite margin."""
         return (
             w_opt is not None
             and status in SUCCESS_STATUSES
@@ -194,19 +216,14 @@ class MultiStartSearch:
 
         IPOPT on ``max s - 1e-3 |θ - θ0|²`` s.t. every thrust slack ``>= s``, ``s <= δ``,
         spacing: the least-slack epigraph, capped at δ so it stops near the start.
+        :class:`.nlp_builder.StartRejected` when the repair does not reach such a layout.
         """
         delta = 0.02 * (self.problem.u_max - self.problem.u_min)
         if self.repair is None:
             th = ca.MX.sym("theta", self.n)
             sl = ca.MX.sym("s")
             th_ref = ca.MX.sym("theta_ref", self.n)
-            hover_slack = getattr(self.builder, "hover_slack", None)
-            if hover_slack is not None:  # the builder's own expression of the thrust slacks (no callback)
-                slack = hover_slack(th)
-            else:
-                rcb = SensitivityCallback(self.problem, ("slack",), engine=self.engine, name="hover_slack")
-                self.builder._repair_cb = rcb  # keep the Callback alive as long as the solver
-                slack = rcb(th)
+            slack = self.builder.hover_slack(th)  # the builder keeps any callback alive
             g_r = ca.vertcat(slack - sl, spacing_constraints(self.problem, th))
             self.repair = ca.nlpsol(
                 "hover_repair",
@@ -215,7 +232,7 @@ class MultiStartSearch:
                 nlp_options(self.max_iter, None),
             )
             self.repair.ng = g_r.shape[0]
-        s0 = float(np.min(getattr(self.builder, "sensitivity_engine", self.engine)(th0).slack))
+        s0 = float(np.min(self.builder.hover_slack_values(th0)))
         sol = self.repair(
             x0=np.append(th0, s0),
             p=th0,
@@ -227,35 +244,32 @@ class MultiStartSearch:
         status = str(self.repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[: self.n]
         if not self.margin_at(th1) > 0 or not self.problem.buildable(th1):
-            return None, status
-        return th1, status
+            raise StartRejected(f"start infeasible (hover or keep-out) and its repair failed (IPOPT: {status})")
+        return th1
 
-    def local_search(self, th0):
-        """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks."""
+    def local_search(self, th0) -> LocalResult:
+        """Free IPOPT solve, then the same NLP boxed in the result's smooth cell, then moves across kinks.
+
+        Raises :class:`.nlp_builder.StartRejected` when the start cannot be used.
+        """
         th0 = np.asarray(th0, dtype=float)
         self.repaired_starts.append(False)
         self.polish_reused.append(False)
         if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
-            th0, st = self.repaired(th0)
-            self.repaired_starts[-1] = th0 is not None
-            if th0 is None:
-                return f"start infeasible (hover or keep-out) and its repair failed (IPOPT: {st})", 0, None, 0
+            th0 = self.repaired(th0)
+            self.repaired_starts[-1] = True
         outcomes = [self.descend(th0, fs) for fs in self.free_solvers]
-        good = [o for o in outcomes if self.acceptable(o[0], o[2])]
-        best = max(good, key=lambda o: self.margin_at(self.builder.theta_of(o[2]))) if good else outcomes[0]
-        return best[0], sum(o[1] for o in outcomes), best[2], sum(o[3] for o in outcomes)
+        good = [o for o in outcomes if self.acceptable(o.status, o.w)]
+        best = max(good, key=lambda o: self.margin_at(self.builder.theta_of(o.w))) if good else outcomes[0]
+        return LocalResult(best.status, sum(o.iterations for o in outcomes), best.w, sum(o.moves for o in outcomes))
 
     def _polish_key(self, theta, cb) -> tuple:
         rows = np.column_stack([theta, cb])
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
         return tuple(np.round(rows, 7).ravel().tolist())
 
-    def _kink_moves(self, w_cell, cb):
-        """Moves of modules on a cell bound into the neighbouring cell while the margin improves.
-
-        Returns the improving points found ``[(status, w)]``, the number of moves tried and
-        the IPOPT iterations spent.
-        """
+    def _kink_moves(self, w_cell, cb) -> KinkMoves:
+        """Moves of modules on a cell bound into the neighbouring cell while the margin improves."""
         found, moves, total_iters = [], 0, 0
         best_m, w_opt, improved = self.margin_at(self.builder.theta_of(w_cell)), w_cell, True
         while improved and moves < 4 * self.n:
@@ -273,66 +287,64 @@ class MultiStartSearch:
                         self.moves_certified += 1
                         continue  # first-order optimal in the neighbouring cell too: no move
                     lam_here = self._multipliers
-                    st, it, w_try = self.run(trial_theta, trial_cb, w_opt)
+                    trial = self.run(trial_theta, trial_cb, w_opt)
                     lam_try, self._multipliers = self._multipliers, lam_here  # next trials start from w_opt
-                    total_iters += it
+                    total_iters += trial.iterations
                     moves += 1
-                    if not self.acceptable(st, w_try):
+                    if not self.acceptable(trial.status, trial.w):
                         continue
-                    m_try = self.margin_at(self.builder.theta_of(w_try))
+                    m_try = self.margin_at(self.builder.theta_of(trial.w))
                     if m_try > best_m + _MOVE_GAIN * abs(best_m):
-                        w_opt, cb, best_m, improved = w_try, trial_cb, m_try, True
+                        w_opt, cb, best_m, improved = trial.w, trial_cb, m_try, True
                         self._multipliers = lam_try
-                        found.append((st, w_try))
+                        found.append(trial)
                         break
                 if improved:
                     break
-        return found, moves, total_iters
+        return KinkMoves(tuple(found), moves, total_iters)
 
-    def descend(self, th0, free_solver):
+    def descend(self, th0, free_solver) -> LocalResult:
         """One free phase, then the boxed phase and kink moves (module docstring).
 
         ``free_solver=None``: no free phase, the boxed phase starts at ``th0`` (the kink
         moves still cross cells where that improves the margin).
         """
         if free_solver is None:
-            w_free = self.builder.initial(np.asarray(th0, dtype=float))
-            if isinstance(w_free, str):
-                return w_free, 0, None, 0
-            status, total_iters = "start (no free phase)", 0
+            free = Solve("start (no free phase)", 0, self.builder.initial(np.asarray(th0, dtype=float)))
         else:
-            status, total_iters, w_free = self.run(th0, self.unboxed, use=free_solver)
-        if w_free is None:
-            return status, total_iters, None, 0
-        theta = self.builder.theta_of(w_free)
+            free = self.run(th0, self.unboxed, use=free_solver)
+        if free.w is None:
+            return LocalResult(free.status, free.iterations, None)
+        theta = self.builder.theta_of(free.w)
         kink_gap = min(abs(t - b) for t in theta for b in self.cells.bounds(t))
-        if self.acceptable(status, w_free) and kink_gap > 1e-6:
-            return status, total_iters, w_free, 0  # a smooth KKT point: nothing to polish
+        if self.acceptable(free.status, free.w) and kink_gap > 1e-6:
+            return LocalResult(free.status, free.iterations, free.w)  # a smooth KKT point: nothing to polish
         theta = self.off_kinks(theta)
         cb = np.array([self.cells.bounds(t) for t in theta])
-        st, it, w_cell = self.run(theta, cb, w_free)
-        total_iters += it
+        cell = self.run(theta, cb, free.w)
+        total_iters = free.iterations + cell.iterations
         # Without a free phase the boxed solve's outcome is the start's (its status when it fails).
-        candidates = [(status, w_free)] if free_solver is not None else [(st, w_cell)]
+        candidates = [free] if free_solver is not None else [cell]
         moves = 0
-        if self.acceptable(st, w_cell):
-            candidates.append((st, w_cell))
+        if self.acceptable(cell.status, cell.w):
+            candidates.append(cell)
             # The kink moves are a deterministic function of the boxed optimum and its cells:
             # a start whose boxed phase lands where an earlier one did (every angle
             # within 1e-7 rad, up to the order of the modules) reuses that start's moves.
-            key = self._polish_key(self.builder.theta_of(w_cell), cb)
+            key = self._polish_key(self.builder.theta_of(cell.w), cb)
             known = self._polished.get(key)
             if known is not None:
                 self.polish_reused[-1] = True
                 candidates.extend(known)
             else:
-                found, moves, it = self._kink_moves(w_cell, cb)
-                total_iters += it
-                self._polished[key] = found
-                candidates.extend(found)
-        good = [c for c in candidates if self.acceptable(*c)]
-        status, w_opt = max(good, key=lambda c: self.margin_at(self.builder.theta_of(c[1]))) if good else candidates[0]
-        return status, total_iters, w_opt, moves
+                kinks = self._kink_moves(cell.w, cb)
+                moves = kinks.moves
+                total_iters += kinks.iterations
+                self._polished[key] = kinks.found
+                candidates.extend(kinks.found)
+        good = [c for c in candidates if self.acceptable(c.status, c.w)]
+        best = max(good, key=lambda c: self.margin_at(self.builder.theta_of(c.w))) if good else candidates[0]
+        return LocalResult(best.status, total_iters, best.w, moves)
 
     def search(
         self, starts: int, seed: int, theta0, progress: bool, screen: int = SCREEN, agree: int | None = None
@@ -348,9 +360,8 @@ class MultiStartSearch:
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
-        # A builder may score candidates with its own (faster) margin; default the scipy path.
-        score_many = getattr(self.builder, "screen_scores", None)
-        start_points = screened_starts(self.problem, starts, rng, first, screen, None, score_many)
+        # The builder scores candidates (its own, faster margin or the scipy path's).
+        start_points = screened_starts(self.problem, starts, rng, first, screen, None, self.builder.screen_scores)
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points
@@ -363,9 +374,12 @@ class MultiStartSearch:
         for th0 in iterator:
             before = self.engine.n_evaluations
             try:
-                status, iters, w_opt, moves = self.local_search(th0)
+                local = self.local_search(th0)
+            except StartRejected as exc:  # the builder's or the repair's reason is the start's status
+                local = LocalResult(str(exc), 0, None)
             except CodesignError as exc:
-                status, iters, w_opt, moves = f"start rejected: {exc}", 0, None, 0
+                local = LocalResult(f"start rejected: {exc}", 0, None)
+            status, iters, w_opt, moves = local.status, local.iterations, local.w, local.moves
             if w_opt is None:
                 results.append(
                     StartResult(
@@ -390,9 +404,10 @@ class MultiStartSearch:
                 "start_repaired": self.repaired_starts[-1],
                 "kink_moves_reused": self.polish_reused[-1],
             }
-            if self.builder.has_dual_bound and np.isfinite(margin):
-                info["kkt_dual_bound"], info["kkt_duality_gap"] = self.builder.dual_bound(w_opt)
-            if getattr(self.builder, "keep_solution", False):
+            dual = self.builder.dual_bound(w_opt) if np.isfinite(margin) else None
+            if dual is not None:
+                info["kkt_dual_bound"], info["kkt_duality_gap"] = dual.bound, dual.gap
+            if self.builder.keep_solution:
                 info["w"] = w_opt
             results.append(
                 StartResult(
@@ -439,8 +454,8 @@ def solve_starts(
 ) -> Design:
     """Multi-start IPOPT of formulation ``kind``; the options are those of the ``solve_*`` functions.
 
-    ``builder_factory(problem)``, when given, returns the NLP builder (with its ``engine``
-    and optionally ``make_solver(name, options)``) instead of the registered one.
+    ``builder_factory(problem)``, when given, returns the NLP builder (an
+    :class:`.nlp_builder.NlpBuilder`) instead of the registered one.
     """
     check_options(starts, max_iter, ipopt_options)
     if isinstance(screen, bool) or not isinstance(screen, int) or screen < 1:

@@ -78,13 +78,14 @@ import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
-from casadi_codesign.errors import BackendError, CodesignError, ParameterError
+from casadi_codesign.errors import ParameterError
 
+from .generated_nlp import CHECK_TOLERANCE, PATHS, GeneratedNlpBuilder, GraphEngine, search_and_check
+from .nlp_builder import NlpBounds
 from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
 from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
-    "checked_result",
     "AGREE",
     "CHECK_TOLERANCE",
     "HESSIANS",
@@ -107,94 +108,6 @@ __all__ = [
 #: starts: 0.097039); panel-c on the ray mount: 0.222103 against 0.227384.
 AGREE = None
 
-#: Largest relative disagreement between the NLP's margin and the scipy path's at an optimum.
-CHECK_TOLERANCE = 1e-6
-
-
-# --------------------------------------------------------------------------- formulation
-class _Engine:
-    """Margins for the multi-start driver from the NLP's own graph, residual-checked.
-
-    A layout whose doubling residuals exceed the tolerance is re-evaluated on the scipy
-    path (counted in :attr:`fallbacks`).
-    """
-
-    def __init__(self, problem, check, tolerance: float):
-        self.problem = problem
-        self._check = check
-        self._tol = tolerance
-        self.n_evaluations = 0
-        self.fallbacks = 0
-        self._mapped = None
-
-    def raw(self, theta) -> dict:
-        out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
-        return dict(
-            zip(
-                ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),
-                (float(v) for v in out),
-            )
-        )
-
-    def converged(self, vals: dict) -> bool:
-        tol = self._tol
-        return bool(
-            vals["care_residual"] <= tol
-            and vals["lyapunov_residual"] <= tol
-            and vals["stability_defect"] <= tol**0.5
-            and vals["hover_residual"] <= 1e-8
-            and np.isfinite(vals["margin"])
-        )
-
-    def margins(self, thetas) -> np.ndarray:
-        """:meth:`__call__`'s margins of many layouts (K × N): the graph mapped over them, one call."""
-        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        k = thetas.shape[0]
-        if k == 0:
-            return np.zeros(0)
-        if self._mapped is None or self._mapped[0] != k:
-            self._mapped = (k, self._check.map(k))
-        out = self._mapped[1](np.column_stack([thetas, np.zeros(k)]).T, np.zeros((0, k)))
-        cols = [np.asarray(v.full()).ravel() for v in out]
-        names = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
-        margins = cols[0].copy()
-        self.n_evaluations += k
-        for c in range(k):
-            if not self.converged({nm: float(col[c]) for nm, col in zip(names, cols)}):
-                self.fallbacks += 1
-                try:
-                    margins[c] = self.problem.evaluate(thetas[c], backend="python").margin
-                except CodesignError:
-                    margins[c] = np.nan
-        return margins
-
-    def __call__(self, theta):
-        from types import SimpleNamespace
-
-        self.n_evaluations += 1
-        vals = self.raw(theta)
-        if self.converged(vals):
-            return SimpleNamespace(margin=vals["margin"])
-        self.fallbacks += 1
-        return SimpleNamespace(margin=self.problem.evaluate(theta, backend="python").margin)
-
-
-class _CountedSolver:
-    """An ``nlpsol`` whose function evaluations are added to the engine's count."""
-
-    def __init__(self, solver: ca.Function, engine: _Engine):
-        self._solver = solver
-        self._engine = engine
-
-    def __call__(self, **kwargs):
-        out = self._solver(**kwargs)
-        st = self._solver.stats()
-        self._engine.n_evaluations += int(st.get("n_call_nlp_g", 0)) + int(st.get("n_call_nlp_jac_g", 0))
-        return out
-
-    def stats(self):
-        return self._solver.stats()
-
 
 #: How each Jacobian form (:func:`.symbolic_nlp.resolve_jacobian`) is described in results.
 JACOBIAN_TEXT = {
@@ -202,20 +115,14 @@ JACOBIAN_TEXT = {
     "adjoint": "adjoint: 10 adjoint Lyapunov pairs and per-module kernels",
 }
 
-#: How each ``path`` value is described in results.
-PATHS = {"c": "generated C", "casadi": "interpreted CasADi"}
 
-
-class _SymbolicBuilder:
+class _SymbolicBuilder(GeneratedNlpBuilder):
     """Builder of :func:`.ipopt_starts.solve_starts` for the symbolic NLP."""
 
     name = "ipopt-closed-form"
     # Same IPOPT options as the callback formulation (the monotone barrier update is ~15 % faster
     # on panel-a but reaches a worse local optimum on panel-b).
     ipopt_defaults = {"hessian_approximation": "limited-memory"}
-    needs_hover_feasible_start = False
-    has_dual_bound = False
-    free_phases: tuple = ()
     #: No free phase (:class:`.ipopt_starts.MultiStartSearch`): each start is solved boxed in
     #: its smooth cell, then moved across kinks while that improves the
     #: margin.  Panel-a's optimum sits on the outline's corners, where a free L-BFGS solve
@@ -245,63 +152,38 @@ class _SymbolicBuilder:
         if hessian == "exact":
             self.ipopt_defaults = {"hessian_approximation": "exact"}
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
-        self.library_info = None
-        self.path = path
-        if path == "c":
-            try:
-                self.library_info = nlp_library(
-                    problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
-                )
-                self.jacobian = self.library_info.get("jacobian", "forward")
-            except BackendError as exc:
-                if "no C compiler" not in str(exc):
-                    raise
-                self.path = "casadi"  # no compiler: the same graph on CasADi's virtual machine
-                self.no_compiler = str(exc)
+        self._load(
+            path,
+            lambda: nlp_library(
+                problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
+            ),
+        )
         if self.path == "c":
-            lib = self.library_info["library"]
-            try:
-                check = ca.external("nlp_check", lib)
-                n_g = ca.external("nlp_g", lib).size1_out(0)
-            except RuntimeError as exc:
-                raise BackendError(
-                    f"cannot load the generated NLP {lib}: {exc}; delete its directory to rebuild"
-                ) from exc
+            self.jacobian = self.library_info.get("jacobian", "forward")
+            loaded = self.external(("nlp_check", "nlp_g"))
+            check, n_g = loaded["nlp_check"], loaded["nlp_g"].size1_out(0)
             self.nlp = None
         else:
             self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian, jacobian=jacobian)
             check, n_g = self.nlp.check, self.nlp.lbg.size
             self.jacobian = self.nlp.jacobian
         self.n_g = n_g
-        self._grad = None
-        self.engine = _Engine(problem, check, self.options.tolerance)
+        self.engine = GraphEngine(problem, check, self.options.tolerance)
         self.setup_seconds = time.perf_counter() - t0
 
-    def build(self, second_order=None):
+    def bounds(self) -> NlpBounds:
         n = self.problem.n_modules
         lbw = np.full(n + 1, -np.inf)
         if self.form == "squared":
             lbw[n] = 0.0
-        return None, None, None, np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf)
+        return NlpBounds(np.zeros(self.n_g), np.full(self.n_g, np.inf), lbw, np.full(n + 1, np.inf))
 
-    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
-        """``∇f + Jᵀλ_g`` at ``w`` (the NLP's ``nlp_grad``; CasADi's sign convention of ``lam_g``)."""
-        if self._grad is None:
-            lib = self.library_info["library"] if self.path == "c" else None
-            self._grad = ca.external("nlp_grad", lib) if lib else self.nlp.functions["nlp_grad"]
-        self.engine.n_evaluations += 1
-        return self._grad(w, np.zeros(0), 1.0, lam_g)[2].full().ravel()
-
-    def screen_scores(self, thetas) -> np.ndarray:
-        """Margins of start candidates (K × N, rad) from the NLP's residual-checked graph, in one mapped call."""
-        return self.engine.margins(thetas)
-
-    def make_solver(self, name: str, options: dict):
+    def make_solver(self, name: str, options: dict, second_order: str | None = None):
         if self.path == "c":
             solver = ca.nlpsol(name, "ipopt", self.library_info["library"], options)
         else:
             solver = self.nlp.solver(name, options)
-        return _CountedSolver(solver, self.engine)
+        return self.counted(solver)
 
     def initial(self, theta0):
         m = self.engine(theta0).margin
@@ -309,63 +191,6 @@ class _SymbolicBuilder:
         if self.form == "squared":
             t0 = max(t0, 0.0)
         return np.concatenate([theta0, [t0]])
-
-    def theta_of(self, w):
-        return w[: self.problem.n_modules]
-
-    def t_of(self, w):
-        return float(w[self.problem.n_modules])
-
-
-def _fixed_iteration_check(problem, builder: _SymbolicBuilder, design, tolerance: float = CHECK_TOLERANCE):
-    """Recompute every start's optimum on the scipy path; re-solve disagreeing starts (module docstring)."""
-    from casadi_codesign.cost.problem import canonical_theta
-    from casadi_codesign.errors import CodesignError
-
-    rows, seen = [], {}
-    worst = {"margin_relative_difference": 0.0, "care_residual": 0.0, "lyapunov_residual": 0.0}
-    failed = []
-    for i, r in enumerate(design.starts):
-        if not np.isfinite(r.margin):
-            continue
-        key = tuple(np.round(canonical_theta(r.theta), 9))
-        if key in seen:
-            ok = seen[key]
-        else:
-            vals = builder.engine.raw(r.theta)
-            try:
-                ev = problem.evaluate(r.theta, backend="python")
-                ref = ev.margin
-                rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
-            except CodesignError:
-                ref, rel = float("nan"), float("inf")
-            ok = bool(rel <= tolerance and builder.engine.converged(vals))
-            worst["margin_relative_difference"] = max(worst["margin_relative_difference"], rel)
-            worst["care_residual"] = max(worst["care_residual"], vals["care_residual"])
-            worst["lyapunov_residual"] = max(worst["lyapunov_residual"], vals["lyapunov_residual"])
-            seen[key] = ok
-            rows.append(
-                {
-                    "start": i,
-                    "margin_nlp": vals["margin"],
-                    "margin_scipy": ref,
-                    "relative_difference": rel,
-                    **{k: vals[k] for k in ("care_residual", "lyapunov_residual", "stability_defect")},
-                    "ok": ok,
-                }
-            )
-        if not ok:
-            failed.append(i)
-    report = {
-        "tolerance": tolerance,
-        "checked_layouts": len(rows),
-        **worst,
-        "ok": not failed,
-        "resolved_with": None,
-        "failed_starts": failed,
-        "layouts": rows,
-    }
-    return report
 
 
 def solve(
@@ -429,85 +254,17 @@ def solve(
         problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
     )
     return search_and_check(
-        "ipopt-closed-form",
-        "ipopt-closed-form-callback",
         problem,
         builder,
-        backend,
-        agree,
-        options,
-        {
+        name="ipopt-closed-form",
+        fallback_name="ipopt-closed-form-callback",
+        fallback_solve=lambda: solve_closed_form(problem, backend=backend, **options),
+        backend=backend,
+        agree=agree,
+        options=options,
+        info={
             "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
             "jacobian": JACOBIAN_TEXT[builder.jacobian],
             "row_form": form,
         },
-        lambda: solve_closed_form(problem, backend=backend, **options),
     )
-
-
-def search_and_check(name, fallback_name, problem, builder, backend, agree, options, info, fallback_solve, finish=None):
-    """The multi-start search of a symbolic IPOPT formulation, its fixed-iteration check and checked result.
-
-    Runs :func:`.ipopt_starts.solve_starts` on ``builder`` under single-threaded BLAS,
-    checks the returned optimum (:func:`_fixed_iteration_check`), records the path,
-    derivatives, build and library in the extras (``info`` adds the formulation's own
-    entries; ``finish(design, info)`` may add more) and returns :func:`checked_result`.
-    The optimizer time starts after the build (reported apart, ``setup_seconds``).
-    """
-    from casadi_codesign.threads import single_threaded_blas
-
-    from .ipopt_starts import solve_starts
-
-    t0 = time.perf_counter()
-    with single_threaded_blas():
-        design = solve_starts(
-            name, problem, backend=backend, builder_factory=lambda _p: builder, agree=agree, **options
-        )
-    t_check = time.perf_counter()
-    check = _fixed_iteration_check(problem, builder, design)
-    check["seconds"] = time.perf_counter() - t_check
-    lib = builder.library_info
-    info = {
-        "path": PATHS[builder.path],
-        "derivatives": "implicit-function first derivatives in the graph",
-        **info,
-        "setup_seconds": builder.setup_seconds,
-        "engine_fallbacks": builder.engine.fallbacks,
-        "nlp_library": None
-        if lib is None
-        else {k: lib.get(k) for k in ("hash", "reused", "generate_seconds", "compile_seconds", "library")},
-        "fixed_iteration_check": check,
-    }
-    if finish is not None:
-        finish(design, info)
-    return checked_result(design, builder, info, check, t0, name, fallback_name, fallback_solve)
-
-
-def checked_result(design, builder, info: dict, check: dict, t0: float, name: str, fallback_name: str, fallback_solve):
-    """``design`` of formulation ``name`` with its ``info`` extras, build time and check time.
-
-    When the fixed-iteration ``check`` failed, the design of ``fallback_solve()`` (the
-    callback formulation ``fallback_name``) instead, saying so in its status and path.
-    """
-    if getattr(builder, "no_compiler", None):
-        info["no_compiler"] = builder.no_compiler
-    design.extras.update(info)
-    # Building (or loading) the generated NLP is reported apart from the search, as for the cost.
-    design.compile_time = builder.setup_seconds
-    # Optimizer time as the other formulations count it (the multi-start search, without the
-    # final re-evaluation of θ* on the check backend), plus the fixed-iteration check.
-    design.wall_time = design.wall_time + check["seconds"]
-    if check["ok"]:
-        return design
-    fallback = fallback_solve()
-    check["resolved_with"] = fallback_name
-    fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
-    fallback.formulation = name
-    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with {fallback_name})"
-    fallback.wall_time = time.perf_counter() - t0
-    fallback.compile_time = builder.setup_seconds
-    return fallback
-
-
-#: Public name of the residual-checked search engine (shared with ``ipopt-kkt``, :mod:`.ipopt_kkt`).
-GraphEngine = _Engine

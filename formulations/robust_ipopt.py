@@ -39,6 +39,7 @@ from casadi_codesign.threads import single_threaded_blas
 
 from .ipopt_nlp import spacing_constraints
 from .ipopt_starts import solve_starts
+from .nlp_builder import CallbackNlpBuilder, NlpBounds, StartRejected, SymbolicNlp
 
 __all__ = ["ROBUST_IPOPT", "RobustEpigraph", "solve_round"]
 
@@ -67,20 +68,15 @@ class _MinEngine:
         return _LeastMargin(min(e(theta).margin for e in self.engines))
 
 
-class RobustEpigraph:
-    """NLP builder of the robust epigraph over ``scenarios`` (the interface of :mod:`formulations.ipopt_nlp`)."""
+class RobustEpigraph(CallbackNlpBuilder):
+    """NLP builder of the robust epigraph over ``scenarios`` (:class:`.nlp_builder.NlpBuilder`)."""
 
     name = ROBUST_IPOPT
-    ipopt_defaults: dict = {}
-    has_dual_bound = False
-    needs_hover_feasible_start = False
-    free_phases: tuple = ()
 
     def __init__(self, problem: Problem, evaluator: ScenarioEvaluator, scenarios: list[Scenario]):
-        self.problem = problem
         self.scenarios = list(scenarios)
         self.engines = [evaluator.sensitivity(sc) for sc in self.scenarios]
-        self.engine = _MinEngine(self.engines)
+        super().__init__(problem, _MinEngine(self.engines))
         self._callbacks: list = []
 
     def build(self, second_order=None):
@@ -96,22 +92,17 @@ class RobustEpigraph:
         g = ca.vertcat(*rows, spacing_constraints(self.problem, theta))
         ng = g.shape[0]
         w = ca.vertcat(theta, t)
-        return w, -t, g, np.zeros(ng), np.full(ng, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf)
+        bounds = NlpBounds(np.zeros(ng), np.full(ng, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
+        return SymbolicNlp(w, -t, g, bounds)
 
     def initial(self, theta0):
         try:
             m = self.engine(theta0).margin
         except CodesignError as exc:
-            return f"start rejected: {exc}"
+            raise StartRejected(f"start rejected: {exc}") from exc
         if not np.isfinite(m):
-            return "start rejected: a scenario has no margin there"
+            raise StartRejected("start rejected: a scenario has no margin there")
         return np.concatenate([theta0, [m - 1e-3 * abs(m)]])
-
-    def theta_of(self, w: np.ndarray) -> np.ndarray:
-        return w[: self.problem.n_modules]
-
-    def t_of(self, w: np.ndarray) -> float:
-        return float(w[self.problem.n_modules])
 
 
 def solve_round(

@@ -42,7 +42,8 @@ from casadi_codesign.cost.codegen import symbolic as cg_sym
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.vehicle.rigid_body import NX
 
-from .symbolic_nlp import doubling_core, front_with_jacobians, smith_series
+from .implicit_care import care_direction, doubling_core, front_with_jacobians
+from .kkt_facets import facet_bounds, facet_matrix
 
 __all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "make_nlpsol", "row_bounds"]
 
@@ -55,12 +56,10 @@ KKT_FORMAT = 3
 def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]:
     """``kkt_front``: θ → ū, K, P, σ, margin, residuals; ``kkt_front_jac``: θ → z, dz/dθ (MX on SX kernels)."""
     n = problem.n_modules
-    m = 4 * n
-    nx = NX
     gamma = opts.shift
-    k = cg_sym._kernels()
+    k = cg_sym.kernels()
     fj = front_with_jacobians(problem)
-    Q = ca.DM(problem._Q)
+    Q = ca.DM(problem.Q)
     r2 = problem.weights.input**2
     theta = ca.MX.sym("theta", n)
     A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
@@ -90,17 +89,8 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
     )
     dK, dP = [], []
     for i in range(n):
-        dA = ca.reshape(JA[:, i], nx, nx)
-        dB = ca.reshape(JB[:, i], nx, m)
-        dBBt = ca.mtimes(dB, B.T)
-        dG = (dBBt + dBBt.T) / r2
-        dCi = ca.reshape(JC[:, i], nx, nx)
-        dAtX = k["mtm"](dA, X)
-        dR1 = dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG, X))
-        dX = smith_series(k, Mg, ric_phis, dR1, gamma, transpose=True)
-        dAf = dA - k["mm"](dG, X) - k["mm"](G, dX)
-        dAS = k["mm"](dAf, S2)
-        dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + dCi, gamma, transpose=False)
+        d = care_direction(k, i, (JA, JB, JC), B, G, X, S2, Mg, ric_phis, lyap_phis, gamma, r2)
+        dB, dX, dS2 = d.dB, d.dX, d.dS2
         dK.append(ca.vec((ca.mtimes(dB.T, X) + ca.mtimes(B.T, dX)) / r2))
         dXB = ca.mtimes(X, B)
         dP.append(ca.vec((ca.mtimes(dS2, dXB) + ca.mtimes(S2, ca.mtimes(dX, B)) + ca.mtimes(S2X, dB)) / r2))
@@ -184,11 +174,8 @@ class KKTNLP:
         # Block-diagonal facet blocks: the mapped output's nonzeros are already in their CCS order.
         sp_jv = ca.diagcat(*[ca.DM(J_v_block.sparsity(), 1.0)] * nf).sparsity()
         sp_hvv = ca.diagcat(*[ca.DM(H_vv_block.sparsity(), 1.0)] * nf).sparsity()
-        E = np.zeros((m, nf))  # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper
-        E[np.repeat(np.arange(m), 2), np.arange(nf)] = 1.0
-        bound = np.tile([problem.u_min, problem.u_max], m)
-        self._E, self._bound = E, bound
-        E_dm, b_dm = ca.DM(E), ca.DM(bound).T
+        # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper
+        E_dm, b_dm = ca.DM(facet_matrix(m)), ca.DM(facet_bounds(problem)).T
         # ---- spacing and payload keep-out (θ only, exact to second order)
         th_s = ca.SX.sym("theta", n)
         sp = spacing_constraints(problem, th_s)

@@ -17,7 +17,9 @@ from casadi_codesign.errors import ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
 from .closed_form_adjoint import ADJOINT_FROM, JACOBIANS, ReachFront, adjoint_rows, keepout_rows
+from .implicit_care import care_direction, doubling_core, front_with_jacobians, smith_series
 from .ipopt_nlp import spacing_constraints
+from .kkt_facets import facet_matrix
 
 __all__ = ["HESSIANS", "JACOBIANS", "ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp", "resolve_jacobian"]
 
@@ -30,62 +32,6 @@ HESSIANS = ("lbfgs", "exact")
 ROW_FORMS = ("sqrt", "squared")
 
 
-def _smith(k, Mg, phis, W, gamma: float, transpose: bool):
-    """``Y`` with ``Aᵀ Y + Y A + W = 0`` (``transpose=True``) or ``A Y + Y Aᵀ + W = 0``: Cayley + Smith.
-
-    ``Mg = (A − γI)⁻¹`` and ``phis = [Φ, Φ², Φ⁴, …]`` (``Φ = I + 2γ Mg``) are given; the
-    series is linear in ``W`` (symmetric).
-    """
-    if transpose:
-        Y = 2 * gamma * k["sym_mtm"](Mg, k["mm"](W, Mg))
-        for P in phis:
-            Y = Y + k["sym_mtm"](P, k["mm"](Y, P))
-    else:
-        Y = 2 * gamma * k["sym_mmt"](k["mm"](Mg, W), Mg)
-        for P in phis:
-            Y = Y + k["sym_mmt"](k["mm"](P, Y), P)
-    return Y
-
-
-def doubling_core(k, A, G, Q, C, opts):
-    """The doubling solves of the generated cost on one layout's matrices, as MX.
-
-    The CARE solution ``X`` by structure-preserving doubling (residual ``care``), the
-    closed loop ``Af``, the Cayley factor ``Mg`` and its squarings ``phis`` (the first
-    ``ric_phis`` and ``lyap_phis`` of them; ``stability`` the norm of the Lyapunov count's),
-    the Lyapunov solution ``S2`` by the Smith series (residual ``lyap``) and ``S2 X``.
-    Returns ``(X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X)``.
-    """
-    gamma = opts.shift
-    eye = ca.DM.eye(NX)
-    X, care = cg_sym._riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
-    Af = A - k["mm"](G, X)
-    Mg = k["solve"](Af - gamma * eye, eye)
-    phis = [eye + 2 * gamma * Mg]
-    for _ in range(max(opts.riccati_iterations, opts.lyapunov_iterations)):
-        phis.append(k["mm"](phis[-1], phis[-1]))
-    stability = cg_sym._fro(phis[opts.lyapunov_iterations])
-    ric_phis, lyap_phis = phis[: opts.riccati_iterations], phis[: opts.lyapunov_iterations]
-    S2 = _smith(k, Mg, lyap_phis, C, gamma, transpose=False)
-    AS = k["mm"](Af, S2)
-    lyap = cg_sym._fro(AS + AS.T + C) / (2 * cg_sym._fro(AS) + cg_sym._fro(C))
-    S2X = k["mm"](S2, X)
-    return X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X
-
-
-def _front_with_jacobians(problem) -> ca.Function:
-    """θ → A, G, B, ū, C = B_d B_dᵀ, hover residual and the Jacobians of A, B, ū, C in θ (SX).
-
-    The Jacobian of ``G = B Bᵀ / r²`` is formed from that of ``B`` by the caller (a third of
-    the generated code otherwise).
-    """
-    theta = ca.SX.sym("theta", problem.n_modules)
-    A, G, Bd, B, ubar, hover = cg_sym._problem_sx(problem)(theta)
-    C = ca.mtimes(Bd, Bd.T)
-    jacs = [ca.jacobian(ca.vec(z), theta) for z in (A, B, ubar, C)]
-    return ca.Function("front_jac", [theta], [A, G, B, ubar, C, hover, *jacs])
-
-
 def _front_hessian(problem) -> ca.Function:
     """``(θ, W_A, W_G, W_C, W_B, ν)`` → ``∇²_θ [⟨W_A, A⟩ + ⟨W_G, G⟩ + ⟨W_C, C⟩ + ⟨W_B, B⟩ + νᵀū]`` (SX).
 
@@ -94,7 +40,7 @@ def _front_hessian(problem) -> ca.Function:
     """
     n = problem.n_modules
     theta = ca.SX.sym("theta", n)
-    A, G, Bd, B, ubar, _ = cg_sym._problem_sx(problem)(theta)
+    A, G, Bd, B, ubar, _ = cg_sym.problem_sx(problem)(theta)
     C = ca.mtimes(Bd, Bd.T)
     WA, WG, WC = (ca.SX.sym(f"w{c}", NX, NX) for c in "AGC")
     WB = ca.SX.sym("wB", NX, 4 * n)
@@ -121,8 +67,7 @@ def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> c
     """
     n, m = problem.n_modules, z["m"]
     X, S2, P, B, G, r4 = z["X"], z["S2"], z["P"], z["B"], z["G"], z["r4"]
-    E = np.zeros((2 * m, m))
-    E[np.arange(2 * m), np.repeat(np.arange(m), 2)] = 1.0
+    E = facet_matrix(m).T  # facet j -> rotor j // 2
     sign = np.tile([1.0, -1.0], m)[:, None]
     lam_rows, lam_sp = lam_g[: 2 * m], lam_g[2 * m :]
     mu = ca.mtimes(ca.DM(E).T, lam_rows)  # (4N) λ_lo + λ_hi
@@ -136,11 +81,11 @@ def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> c
         return ca.dot(a, b.T)
 
     V_S = ca.mtimes(X, ca.mtimes(W, X)) / r4
-    Lam = _smith(k, z["Mg"], z["phis"], V_S, z["gamma"], transpose=True)
+    Lam = smith_series(k, z["Mg"], z["phis"], V_S, z["gamma"], transpose=True)
     S2XW = ca.mtimes(S2, ca.mtimes(X, W))
     S2LG = ca.mtimes(S2, ca.mtimes(Lam, G))
     V_X = (S2XW + S2XW.T) / r4 - (S2LG + S2LG.T)
-    Gam = _smith(k, z["Mg"], z["phis"], V_X, z["gamma"], transpose=False)
+    Gam = smith_series(k, z["Mg"], z["phis"], V_X, z["gamma"], transpose=False)
     LS2X = ca.mtimes(Lam, ca.mtimes(S2, X))
     W_A = 2 * ca.mtimes(X, Gam) + 2 * ca.mtimes(Lam, S2)
     W_G = -ca.mtimes(X, ca.mtimes(Gam, X)) - (LS2X + LS2X.T)
@@ -237,14 +182,14 @@ class SymbolicNLP:
         opts = self.options
         self.jacobian, reach_front = resolve_jacobian(problem, hessian, jacobian, form)
         n = problem.n_modules
-        k = cg_sym._kernels()
+        k = cg_sym.kernels()
         x = ca.MX.sym("x", n + 1)
         p = ca.MX.sym("p", 0, 1)
         theta, t = x[:n], x[n]
         lam_f = ca.MX.sym("lam_f")
         if self.jacobian == "adjoint":
             margin_rows, J_rows, margin, care, lyap, stability, hover = adjoint_rows(
-                problem, reach_front, k, theta, t, opts, doubling_core, _smith
+                problem, reach_front, k, theta, t, opts, doubling_core, smith_series
             )
         else:
             margin_rows, J_rows, margin, care, lyap, stability, hover, hess_data = self._forward_rows(
@@ -308,9 +253,8 @@ class SymbolicNLP:
         gamma = opts.shift
         n = problem.n_modules
         m = 4 * n
-        nx = NX
-        fj = _front_with_jacobians(problem)
-        Q = ca.DM(problem._Q)
+        fj = front_with_jacobians(problem)
+        Q = ca.DM(problem.Q)
         r4 = problem.weights.input**4
         A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
         r2 = problem.weights.input**2
@@ -331,24 +275,14 @@ class SymbolicNLP:
         dsig2 = []
         first = []  # per direction: (dA, dB, dG, dX, dAf, dS2, dP) for the exact Hessian
         for i in range(n):
-            dA = ca.reshape(JA[:, i], nx, nx)
-            dB = ca.reshape(JB[:, i], nx, m)
-            dBBt = ca.mtimes(dB, B.T)
-            dG = (dBBt + dBBt.T) / r2
-            dC = ca.reshape(JC[:, i], nx, nx)
-            dAtX = k["mtm"](dA, X)
-            dR1 = dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG, X))
-            dX = _smith(k, Mg, ric_phis, dR1, gamma, transpose=True)
-            dAf = dA - k["mm"](dG, X) - k["mm"](G, dX)
-            dAS = k["mm"](dAf, S2)
-            dS2 = _smith(k, Mg, lyap_phis, dAS + dAS.T + dC, gamma, transpose=False)
+            d = care_direction(k, i, (JA, JB, JC), B, G, X, S2, Mg, ric_phis, lyap_phis, gamma, r2)
+            dA, dB, dG, dX, dAf, dS2 = d.dA, d.dB, d.dG, d.dX, d.dAf, d.dS2
             T1 = k["mtm"](dX, S2X)
             dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
             dsig2.append(2 * ca.sum1(B * ca.mtimes(P, dB)).T + ca.sum1(B * ca.mtimes(dP, B)).T)
             first.append((dA, dB, dG, dX, dAf, dS2, dP))
         dsig2 = ca.horzcat(*dsig2)  # (4N, N)
-        E = np.zeros((2 * m, m))  # facet j -> rotor j // 2
-        E[np.arange(2 * m), np.repeat(np.arange(m), 2)] = 1.0
+        E = facet_matrix(m).T  # facet j -> rotor j // 2
         sign = np.tile([1.0, -1.0], m)[:, None]
         dslack = ca.mtimes(ca.DM(E * sign), Ju)  # (8N, N)
         dsig2_rows = ca.mtimes(ca.DM(E), dsig2)
@@ -426,8 +360,3 @@ def resolve_jacobian(problem, hessian: str = "lbfgs", jacobian: str = "auto", fo
 def build_closed_form_nlp(problem, options: CodegenOptions | None = None) -> SymbolicNLP:
     """The symbolic closed-form epigraph NLP of ``problem`` (see :class:`SymbolicNLP`)."""
     return SymbolicNLP(problem, options)
-
-
-#: Public names of the graph pieces the embedded-KKT NLP (:mod:`.symbolic_kkt`) builds on.
-smith_series = _smith
-front_with_jacobians = _front_with_jacobians

@@ -345,7 +345,7 @@ def test_wrench_front_equals_the_written_out_front(name, n):
     from casadi_codesign.cost.codegen import symbolic
 
     problem = Problem(load_payload(name)[0], n)  # default clearance: the spacing output is not trivially 0
-    assert symbolic._wrench_front_sx(problem) is not None
+    assert symbolic.wrench_front_sx(problem) is not None
     pair = (
         symbolic.build_cost_functions(problem, structured=True),
         symbolic.build_cost_functions(problem, structured=False),
@@ -371,7 +371,7 @@ def test_compact_front_equals_the_written_out_exit_distances():
 
     problem = Problem(scaling_payload(6), 6)  # the 24-gon platform
     assert len(problem.payload.outline) == 24
-    compact, written = symbolic._wrench_front_sx(problem), symbolic._wrench_front_sx(problem, compact=False)
+    compact, written = symbolic.wrench_front_sx(problem), symbolic.wrench_front_sx(problem, compact=False)
     rng = np.random.default_rng(11)
     for theta in _random_layouts(6, 3, rng):
         for x, y in zip(compact(theta), written(theta)):
@@ -382,7 +382,7 @@ def test_compact_front_equals_the_written_out_exit_distances():
         np.testing.assert_allclose(r, ray_exit_distance(theta, problem.payload.outline), rtol=1e-12)
     square = Problem(load_payload("panel-a")[0], 6, clearance=0.0)
     core = compact.find_function("front_wrench_core").n_instructions()
-    core_square = symbolic._wrench_front_sx(square).find_function("front_wrench_core").n_instructions()
+    core_square = symbolic.wrench_front_sx(square).find_function("front_wrench_core").n_instructions()
     assert core <= 1.1 * core_square  # 24 edges or 4: the same front
     assert written.n_instructions() > 2 * core  # written out, the edges were most of it
 

@@ -46,7 +46,8 @@ def test_rows_equal_the_callback_formulation(panel_c, panel_c_nlp):
     n, m, nf = nlp.sizes
     theta, w = _test_point(panel_c, nlp, np.random.default_rng(0))
     cb = BUILDERS["ipopt-kkt-callback"](panel_c, SensitivityEngine(panel_c))
-    wx, _f, g_cb, *_ = cb.build()
+    built = cb.build()
+    wx, g_cb = built.x, built.g
     fac = symbolic_kkt.facet_solution(w, nlp.sizes, 1.0)  # scaled duals, as the NLP variables
     w_cb = np.r_[
         w[: n + 1], fac["x"].ravel(order="F"), fac["mu_lo"].ravel(order="F"), fac["mu_hi"].ravel(order="F"), fac["nu"]

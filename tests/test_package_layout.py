@@ -1,4 +1,4 @@
-"""The package's shape: no import cycles, no private names imported across modules, small modules.
+"""The package's shape: no import cycles, no private names used across modules, small modules.
 
 The import graph is read from the source files with ``ast`` (every ``import`` statement,
 also those inside functions, except ``if TYPE_CHECKING:`` blocks), so a cycle fails
@@ -156,6 +156,109 @@ def test_no_private_name_imported_from_another_module():
                 if n.startswith("_") and n != "__version__"
             ]
     assert not bad, "private names imported across modules:\n" + "\n".join(bad)
+
+
+def _module_aliases(name: str, tree: ast.AST) -> dict[str, str]:
+    """Local name -> package module, for every name an ``import`` binds to a module of the package.
+
+    ``import casadi_codesign.x.y as z`` binds ``z``; ``import casadi_codesign.x`` binds
+    ``casadi_codesign`` (attribute chains are followed); ``from casadi_codesign.x import y``
+    and ``from . import y`` bind ``y`` when ``y`` is a module.
+    """
+    package = name if name in PACKAGES else name.rpartition(".")[0]
+    aliases: dict[str, str] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name in MODULES:
+                    if alias.asname:
+                        aliases[alias.asname] = alias.name
+                    else:
+                        top = alias.name.split(".")[0]
+                        if top in MODULES:
+                            aliases[top] = top
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            for alias in node.names:
+                if f"{target}.{alias.name}" in MODULES:
+                    aliases[alias.asname or alias.name] = f"{target}.{alias.name}"
+    return aliases
+
+
+def _dotted(node: ast.AST) -> list[str] | None:
+    """``["a", "b", "c"]`` for the expression ``a.b.c``, else None."""
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    if not isinstance(node, ast.Name):
+        return None
+    return [node.id, *reversed(parts)]
+
+
+def _private_attribute_uses(name: str, source: str) -> list[tuple[str, int]]:
+    """``(module._name, line)`` for every use of another package module's private name as ``alias._name``."""
+    tree = ast.parse(source)
+    aliases = _module_aliases(name, tree)
+    found = []
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")):
+            continue
+        chain = _dotted(node.value)
+        if chain is None or chain[0] not in aliases:
+            continue
+        module = aliases[chain[0]]
+        for part in chain[1:]:  # casadi_codesign.cost.problem._x: follow sub-modules
+            if f"{module}.{part}" not in MODULES:
+                module = None
+                break
+            module = f"{module}.{part}"
+        if module is not None and module != name:
+            found.append((f"{module}.{node.attr}", node.lineno))
+    return found
+
+
+def test_no_private_name_used_through_a_module_alias():
+    """No ``alias._name`` where ``alias`` is another package module (``self._x`` and a module's own are fine)."""
+    bad = [
+        f"{path.relative_to(ROOT)}:{line}: {what}"
+        for name, path in MODULES.items()
+        for what, line in _private_attribute_uses(name, path.read_text())
+    ]
+    assert not bad, "private names of other modules used through an alias:\n" + "\n".join(bad)
+
+
+def test_private_attribute_finder_finds_planted_uses():
+    """The check itself can fail: uses through ``import … as``, ``from pkg import module`` and dotted chains."""
+    here = f"{PACKAGE}.formulations.planted"
+    source = (
+        f"import {PACKAGE}.cost.problem\n"
+        f"from {PACKAGE}.cost.codegen import symbolic as cg_sym\n"
+        "from . import ipopt_nlp\n"
+        "from .ipopt_nlp import spacing_constraints\n"
+        "def _own():\n"
+        "    return 1\n"
+        "class A:\n"
+        "    def f(self, problem):\n"
+        "        k = cg_sym._kernels()\n"
+        "        e = ipopt_nlp._Builder\n"
+        f"        c = {PACKAGE}.cost.problem._private\n"
+        "        return self._x, _own(), problem._Q, spacing_constraints, cg_sym.kernels, k, e, c\n"
+    )
+    found = _private_attribute_uses(here, source)
+    assert sorted(found) == [
+        (f"{PACKAGE}.cost.codegen.symbolic._kernels", 9),
+        (f"{PACKAGE}.cost.problem._private", 11),
+        (f"{PACKAGE}.formulations.ipopt_nlp._Builder", 10),
+    ]
+    # A module's own privates through an alias of itself are its own business.
+    own = _private_attribute_uses(f"{PACKAGE}.cost.codegen.symbolic", source)
+    assert [what for what, _ in own] == [f"{PACKAGE}.cost.problem._private"]
 
 
 def test_generated_backends_are_not_imported_with_the_package():

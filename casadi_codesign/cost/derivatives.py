@@ -150,7 +150,7 @@ class SensitivityEngine:
         outs = [ubar, A, B, Bd]
         jacs = [ca.jacobian(ca.vec(z), theta) for z in outs]
         self._linear = ca.Function("linear_model_sensitivity", [theta], outs + jacs)
-        self._Q = problem._Q
+        self._Q = problem.Q
         self._r2 = float(problem.weights.input) ** 2
         self._u_min, self._u_max = problem.u_min, problem.u_max
 
@@ -182,7 +182,7 @@ class SensitivityEngine:
         if controllability_defect(A, B).size:
             raise RiccatiError(
                 f"the control Riccati equation has no stabilizing solution at theta={th.tolist()}: "
-                f"{self.problem._diagnose_uncontrollable(th)}"
+                f"{self.problem.diagnose_uncontrollable(th)}"
             )
         sol = lqr(A, B, self._Q, self._r2 * np.eye(m))
         S1, K = sol.S1, sol.K

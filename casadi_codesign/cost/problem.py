@@ -348,6 +348,16 @@ class Problem(LayoutChecks):
             raise ParameterError("C and D must have orthogonal column blocks (CᵀD = 0)")
 
     @property
+    def Q(self) -> np.ndarray:
+        """LQR state weight ``Q = Cᵀ C`` (12 × 12) of the performance output."""
+        return self._Q
+
+    @property
+    def R(self) -> np.ndarray:
+        """LQR input weight ``R = Dᵀ D`` (4N × 4N) of the performance output."""
+        return self._R
+
+    @property
     def n_inputs(self) -> int:
         return 4 * self.n_modules
 
@@ -385,7 +395,8 @@ class Problem(LayoutChecks):
             )
         return ubar, res
 
-    def _diagnose_uncontrollable(self, th: np.ndarray) -> str:
+    def diagnose_uncontrollable(self, th: np.ndarray) -> str:
+        """Why the layout ``th`` gives no stabilizing LQR gain, in words (for error messages)."""
         M = self.model.wrench_map(th)[0].full()
         U, s, _ = np.linalg.svd(M)
         if s[-1] <= 1e-9 * s[0]:
@@ -410,7 +421,7 @@ class Problem(LayoutChecks):
         except RiccatiError as exc:
             if controllability_defect(A, B).size:
                 raise RiccatiError(
-                    f"the control Riccati equation has no stabilizing solution: {self._diagnose_uncontrollable(th)}"
+                    f"the control Riccati equation has no stabilizing solution: {self.diagnose_uncontrollable(th)}"
                 ) from exc
             raise
         cov = closed_loop_covariance(A - B @ sol.K, Bd)

@@ -316,7 +316,7 @@ class ScenarioEvaluator:
                 f"the rotors cannot balance gravity about the centre of mass (wrench residual {res:.2g})"
             )
         A, B, Bd = (z.full() for z in self.plants.linear(th, ubar, p))
-        sol = lqr(A, B, prob._Q, prob._R)
+        sol = lqr(A, B, prob.Q, prob.R)
         cov = closed_loop_covariance(A - B @ sol.K, Bd)
         Sigma_u = sol.K @ cov.S2 @ sol.K.T
         Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)

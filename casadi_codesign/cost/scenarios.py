@@ -116,7 +116,7 @@ def nominal_pass(problem: Problem, theta) -> NominalPass:
     th = problem.model.check_theta(theta)
     ubar, _ = problem.hover_thrust(th)
     A, B, Bd = (z.full() for z in problem.model.linearization(th, ubar))
-    sol = lqr(A, B, problem._Q, problem._R)
+    sol = lqr(A, B, problem.Q, problem.R)
     cov = closed_loop_covariance(A - B @ sol.K, Bd)
     Sigma_u = sol.K @ cov.S2 @ sol.K.T
     Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
@@ -285,6 +285,6 @@ class RescheduledSensitivityEngine(SensitivityEngine):
         self._cache_size = cache_size
         fn, p = plants.sensitivity_function(), np.asarray(parameters, dtype=float)
         self._linear = lambda th: fn(th, p)
-        self._Q = problem._Q
+        self._Q = problem.Q
         self._r2 = float(problem.weights.input) ** 2
         self._u_min, self._u_max = problem.u_min, problem.u_max

@@ -82,7 +82,20 @@ from ...errors import CodesignError, ParameterError
 from ...vehicle.rigid_body import NX, RigidBodyModel
 from ..margin import SIGMA_FLOOR
 
-__all__ = ["CODEGEN_FORMAT", "SCALAR_OUTPUTS", "CodegenOptions", "CostFunctions", "build_cost_functions"]
+__all__ = [
+    "CODEGEN_FORMAT",
+    "SCALAR_OUTPUTS",
+    "CodegenOptions",
+    "CostFunctions",
+    "build_cost_functions",
+    "frobenius",
+    "kernels",
+    "problem_sx",
+    "riccati_mx",
+    "solve_sx",
+    "symmetrized",
+    "wrench_front_sx",
+]
 
 #: Bump when the generated function changes meaning (part of the cache key).
 CODEGEN_FORMAT = 5
@@ -195,7 +208,7 @@ def _reference_shift(problem, shift: float | None) -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------- SX kernels
-def _solve_sx(M: ca.SX, R: ca.SX) -> ca.SX:
+def solve_sx(M: ca.SX, R: ca.SX) -> ca.SX:
     """``M⁻¹ R`` by Gaussian elimination without pivoting, written out in SX.
 
     Used on ``I + G H`` (eigenvalues ≥ 1) and shifted stable matrices; a failure shows
@@ -224,15 +237,17 @@ def _solve_sx(M: ca.SX, R: ca.SX) -> ca.SX:
     return ca.vertcat(*[ca.horzcat(*row) for row in x])
 
 
-def _sym(X):
+def symmetrized(X):
+    """``(X + Xᵀ) / 2``."""
     return 0.5 * (X + X.T)
 
 
-def _fro(X):
+def frobenius(X):
+    """Frobenius norm of ``X``."""
     return ca.sqrt(ca.sumsqr(X))
 
 
-def _kernels() -> dict[str, ca.Function]:
+def kernels() -> dict[str, ca.Function]:
     """Small fixed-size (12-state) SX kernels called many times by the top-level MX graph.
 
     Keeping each kernel small keeps the generated C compact (it is emitted once and
@@ -258,12 +273,12 @@ def _kernels() -> dict[str, ca.Function]:
         "mtm": ca.Function("k_mtm", [a, b], [ca.mtimes(a.T, b)]),
         "sym_mmt": ca.Function("k_sym_mmt", [a, b], [upper_mirrored(a, b.T)]),
         "sym_mtm": ca.Function("k_sym_mtm", [a, b], [upper_mirrored(a.T, b)]),
-        "solve": ca.Function("k_solve", [a, b], [_solve_sx(a, b)]),
-        "solve2": ca.Function("k_solve2", [a, b2], [_solve_sx(a, b2)]),
+        "solve": ca.Function("k_solve", [a, b], [solve_sx(a, b)]),
+        "solve2": ca.Function("k_solve2", [a, b2], [solve_sx(a, b2)]),
     }
 
 
-def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
+def riccati_mx(k, A, G, Q, gamma: float, iterations: int):
     """SDA (module docstring): returns the Riccati solution X and the relative CARE residual."""
     n = NX
     eye = ca.DM.eye(n)
@@ -273,8 +288,8 @@ def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
     Wi = k["solve"](W, eye)
     AgiT_Q = k["solve"](Ag.T, Q)  # A_γ^{-T} Q, so Q A_γ^{-1} = (A_γ^{-T} Q)^T
     E = eye + 2 * gamma * Wi.T
-    Gk = _sym(2 * gamma * k["mm"](AgiG, Wi))
-    Hk = _sym(2 * gamma * k["mtm"](Wi.T, AgiT_Q.T))
+    Gk = symmetrized(2 * gamma * k["mm"](AgiG, Wi))
+    Hk = symmetrized(2 * gamma * k["mtm"](Wi.T, AgiT_Q.T))
     for _ in range(iterations):
         T = k["solve2"](eye + k["mm"](Gk, Hk), ca.horzcat(E, Gk))
         TE, TG = T[:, :n], T[:, n:]
@@ -282,7 +297,7 @@ def _riccati_mx(k, A, G, Q, gamma: float, iterations: int):
     X = Hk
     AtX = k["mtm"](A, X)
     XGX = k["sym_mtm"](X, k["mm"](G, X))
-    care = _fro(AtX + AtX.T - XGX + Q) / (2 * _fro(AtX) + _fro(XGX) + _fro(Q))
+    care = frobenius(AtX + AtX.T - XGX + Q) / (2 * frobenius(AtX) + frobenius(XGX) + frobenius(Q))
     return X, care
 
 
@@ -295,11 +310,11 @@ def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
     for _ in range(iterations):
         Phi, Y = k["mm"](Phi, Phi), Y + k["sym_mmt"](k["mm"](Phi, Y), Phi)
     AS = k["mm"](Af, Y)
-    lyap = _fro(AS + AS.T + C) / (2 * _fro(AS) + _fro(C))
-    return Y, lyap, _fro(Phi)
+    lyap = frobenius(AS + AS.T + C) / (2 * frobenius(AS) + frobenius(C))
+    return Y, lyap, frobenius(Phi)
 
 
-def _problem_sx(problem) -> ca.Function:
+def problem_sx(problem) -> ca.Function:
     """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX)."""
     model = problem.model
     theta = model.symbols["theta"]
@@ -307,16 +322,16 @@ def _problem_sx(problem) -> ca.Function:
     ex = model.expressions
     M, b = ex["M"], ex["b"]
     ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
-    hover = _fro(ca.mtimes(M, ubar) - b) / _fro(b)
+    hover = frobenius(ca.mtimes(M, ubar) - b) / frobenius(b)
     A = ca.substitute(ex["A"], u, ubar)
     B = ca.substitute(ex["B"], u, ubar)
     Bd = ca.substitute(ex["Bd"], u, ubar)
     r2 = problem.weights.input**2
-    G = _sym(ca.mtimes(B, B.T) / r2)
+    G = symmetrized(ca.mtimes(B, B.T) / r2)
     return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"], ["A", "G", "Bd", "B", "ubar", "hover"])
 
 
-def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
+def wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     r"""θ → (A, G, B_d, B_w, M, ū, hover residual) through the 12×4 wrench Jacobian (size O(N)).
 
     The rotor thrusts enter the dynamics only through the wrench :math:`w = M(\theta) u`
@@ -328,7 +343,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     :math:`u^* = [M_1^{-1} b; 0]` has the hover wrench, :math:`B_w = B(u^*)_{:,1..4}
     M_1^{-1}`, and :math:`G = B_w (M M^T) B_w^T / r^2`.  Nothing of size 12 × 4N is
     formed, so the function grows like the 4N columns of ``M`` and ``ū``
-    (:func:`_problem_sx` writes ``B`` out, 6 × 4N nonzeros feeding a 12 × 12 × 4N
+    (:func:`problem_sx` writes ``B`` out, 6 × 4N nonzeros feeding a 12 × 12 × 4N
     product, and was most of the generated C at N = 64).
 
     ``compact`` (default): the pose of each module (its reach and rod direction, a test
@@ -341,8 +356,8 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     ``front_wrench_core`` (θ, reach, rod_yaw); with ``compact=False``, one SX function of θ.
 
     ``None`` when the model does not have this structure (checked numerically against
-    :func:`_problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
-    caller then uses :func:`_problem_sx`.
+    :func:`problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
+    caller then uses :func:`problem_sx`.
     """
     model = problem.model
     if compact:
@@ -358,11 +373,11 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     A = ca.substitute(ex["A"], u, u_star)
     Bd = ca.substitute(ex["Bd"], u, u_star)
     Bw = ca.mtimes(ca.substitute(ex["B"][:, :4], u, u_star), M1_inv)
-    MMt = _sym(ca.mtimes(M, M.T))
+    MMt = symmetrized(ca.mtimes(M, M.T))
     ubar = ca.mtimes(M.T, ca.solve(MMt, b))
-    hover = _fro(ca.mtimes(M, ubar) - b) / _fro(b)
+    hover = frobenius(ca.mtimes(M, ubar) - b) / frobenius(b)
     r2 = problem.weights.input**2
-    G = _sym(ca.mtimes([Bw, MMt, Bw.T]) / r2)
+    G = symmetrized(ca.mtimes([Bw, MMt, Bw.T]) / r2)
     names = ["A", "G", "Bd", "Bw", "M", "ubar", "hover"]
     outputs = [A, G, Bd, Bw, ca.densify(M), ubar, hover]
     if reach is None:
@@ -373,7 +388,7 @@ def _wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
         r, y = model.pose_function().map(problem.n_modules, "serial")(th.T)
         f = ca.Function("front_wrench", [th], core(th, r.T, y.T), ["theta"], names)
     # The structure is the model's, not assumed: compare with the written-out front.
-    ref = _problem_sx(problem)
+    ref = problem_sx(problem)
     rng = np.random.default_rng(0)
     for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, problem.n_modules)):
         if abs(float(np.linalg.det(M1_eval := model.wrench_map(th)[0].full()[:, :4]))) < 1e-9 * max(
@@ -476,32 +491,32 @@ def build_cost_functions(problem, options: CodegenOptions | None = None, structu
     """Build the symbolic θ → (margin, J*, residuals[, gradient]) functions of ``problem``.
 
     ``structured`` (default) forms ``G`` and the 4N rotor variances through the 12×4
-    wrench Jacobian (:func:`_wrench_front_sx`), which keeps the generated C nearly the
+    wrench Jacobian (:func:`wrench_front_sx`), which keeps the generated C nearly the
     same size for every N; ``False`` (or a model without that structure) writes ``B``
-    out (:func:`_problem_sx`).  Both give the same values to rounding.
+    out (:func:`problem_sx`).  Both give the same values to rounding.
     """
     t0 = time.perf_counter()
     opts = (options or CodegenOptions()).resolve(problem)
     N = problem.n_modules
-    k = _kernels()
-    Q = ca.DM(problem._Q)
+    k = kernels()
+    Q = ca.DM(problem.Q)
     theta = ca.MX.sym("theta", N)
-    wrench = _wrench_front_sx(problem) if structured else None
+    wrench = wrench_front_sx(problem) if structured else None
     if wrench is not None:
         A, G, Bd, Bw, M, ubar, hover = wrench(theta)
         # σ_k² = b_kᵀ P b_k with b_k = B_w m_k: the rotor kernel sees Bwᵀ P Bw (4×4) and m_k.
         left, columns = Bw, M
     else:
-        front = _problem_sx(problem)
+        front = problem_sx(problem)
         A, G, Bd, B, ubar, hover = front(theta)
         rows = sorted({int(r) for r in front.sparsity_out("B").row()})
         left, columns = ca.DM.eye(NX)[:, rows], B[rows, :]
-    X, care = _riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
+    X, care = riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
     S2, lyap, stability = _lyapunov_mx(k, Af, C, opts.shift, opts.lyapunov_iterations)
     P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input**4
-    P_columns = _sym(ca.mtimes([left.T, P, left]))
+    P_columns = symmetrized(ca.mtimes([left.T, P, left]))
     dist, margin, h2, sigma = _margin_mx(problem, P_columns, X, Bd, columns, ubar)
     name = opts.name
     cost = ca.Function(
