@@ -8,7 +8,7 @@ formulations are first repaired to a nearby hover-feasible layout.  The keep-out
 enforced by the NLP's own constraint rows, not by boxing angles (with the normal mount
 one module's allowed angles are the whole circle on a convex outline, and one arc less
 the angles near a notch on a concave one); random starts are drawn where the layout is
-buildable and screened by margin (:func:`.start_windows.screened_starts`).  A builder may skip the free phase
+buildable and screened by margin (:func:`.starts.screened_starts`).  A builder may skip the free phase
 (``free_max_iter = 0``) or cap it; a start whose boxed solve lands where an earlier
 start's did reuses that start's kink moves (the same deterministic computation), and a
 kink move is skipped when the point stays first-order optimal across the kink (the
@@ -37,10 +37,14 @@ from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
 from .nlp_builder import NlpBuilder, StartRejected
-from .start_windows import SCREEN, Cells, screened_starts
+from .start_windows import Cells
+from .starts import buildable_candidates, draw_starts, screened_starts, spread_layouts
 
 __all__ = ["KinkMoves", "LocalResult", "MultiStartSearch", "Solve", "solve_starts"]
 
+
+#: Candidate layouts screened per random start (:func:`.starts.screened_starts`).
+SCREEN = 24
 
 #: Relative margin difference within which two starts "agree" (the ``agree`` stopping rule).
 AGREE_RTOL = 1e-9
@@ -360,8 +364,22 @@ class MultiStartSearch:
             check_radians(theta0, "theta0", hint="convert degrees with numpy.radians")
         first = self.problem.evenly_spaced() if theta0 is None else self.problem.model.check_theta(theta0)
         rng = np.random.default_rng(seed)
-        # The builder scores candidates (its own, faster margin or the scipy path's).
-        start_points = screened_starts(self.problem, starts, rng, first, screen, None, self.builder.screen_scores)
+        draws = draw_starts(self.n, starts, rng, first)
+        candidates = (
+            buildable_candidates(self.problem, (starts - 1) * screen, rng) if starts > 1 else np.zeros((0, self.n))
+        )
+        # The builder scores candidates (its own, faster margin or the scipy path's); from a child
+        # generator, spread layouts where too few candidates are buildable (the draws above stay
+        # those of every other problem).
+        start_points = screened_starts(
+            self.problem,
+            starts,
+            first,
+            candidates,
+            self.builder.screen_scores,
+            fill=lambda: draws[1:],
+            spread=lambda missing: spread_layouts(self.problem, screen * missing, rng.spawn(1)[0]),
+        )
         if theta0 is not None:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points

@@ -31,7 +31,7 @@ returned layout is canonical (sorted, wrapped to :math:`[0, 2\pi)`).
 
 Starts: start 0 is the evenly spaced layout (or ``theta0``).  The others are screened
 (``screen`` > 1, the default): ``(starts - 1) * screen`` seeded uniform draws carried
-onto buildable angles (:func:`.start_windows.buildable_draws`), those with zero
+onto buildable angles (:func:`.starts.buildable_candidates`), those with zero
 keep-out penalty scored by margin in one
 :meth:`.Problem.cost_batch` call (2 threads on the generated backends), and the best
 ones that are buildable and more than ``2 * merge_radius`` apart up to symmetry and
@@ -67,8 +67,7 @@ from casadi_codesign.errors import InfeasibleHover, ParameterError
 from casadi_codesign.search_status import budget_status
 from casadi_codesign.threads import single_threaded_blas
 
-from .start_windows import buildable_draws
-from .starts import LayoutSymmetry, PlanGeometry, draw_starts, screened_starts
+from .starts import LayoutSymmetry, PlanGeometry, batch_margins, buildable_candidates, draw_starts, screened_starts
 
 __all__ = ["solve"]
 
@@ -312,19 +311,16 @@ def _search(
     symmetry = LayoutSymmetry() if custom else LayoutSymmetry.detect(problem, backend, geometry)
     screened = screen > 1 and not custom
     if screened:
-        cands = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, n)))
-        cands = cands[np.all(np.isfinite(cands), axis=1)]
+        cands = buildable_candidates(problem, (starts - 1) * screen, rng)
         start_points = screened_starts(
             problem,
             starts,
-            rng,
             first,
-            screen,
-            backend=backend,
-            threads=2 if backend in ("c", "casadi") else 1,
+            cands,
+            batch_margins(problem, backend, threads=2 if backend in ("c", "casadi") else 1),
+            fill=lambda: draw_starts(n, starts, rng, first)[1:],
             symmetry=symmetry,
             distinct=max(2 * merge_radius, 1e-2),
-            candidates=cands,
         )
     else:
         start_points = draw_starts(n, starts, rng, first)

@@ -1,23 +1,19 @@
-"""Where the multi-start local searches start, and the smooth cells of the IPOPT searches.
+"""The smooth cells of the IPOPT searches, and random draws carried onto the angles a module can take.
 
 :class:`Cells` are the smooth cells of the margin (each module's angle between two
 breakpoints of its mount, :func:`breakpoints`); :func:`buildable_draws` carries random
-draws onto buildable angles; :func:`screened_starts` picks the starts of
-:class:`.ipopt_starts.MultiStartSearch`: start 0 as given, each further one the best of
-``screen`` buildable candidates by margin.
+draws onto buildable angles (the candidates of :func:`.starts.buildable_candidates`,
+screened by :func:`.starts.screened_starts`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from casadi_codesign.cost.problem import Problem, canonical_theta
-from casadi_codesign.errors import CodesignError
+from casadi_codesign.cost.problem import Problem
 from casadi_codesign.vehicle.mount import mount_breakpoints
 
-from .starts import draw_starts, spread_layouts
-
-__all__ = ["SCREEN", "Cells", "breakpoints", "buildable_draws", "screened_starts"]
+__all__ = ["Cells", "breakpoints", "buildable_draws"]
 
 
 def breakpoints(problem: Problem) -> np.ndarray:
@@ -82,89 +78,4 @@ def buildable_draws(problem: Problem, thetas: np.ndarray, samples: int = 3600) -
         out[:, i] = np.where(count > 0, feasible[j] * step, np.nan)
         if clearance > 0:
             allowed &= apart[j]
-    return out
-
-
-def _safe(score, theta) -> float:
-    try:
-        return float(score(theta))
-    except CodesignError:
-        return float("nan")
-
-
-#: Candidate layouts screened per random start (:func:`screened_starts`).
-SCREEN = 24
-
-
-def screened_starts(
-    problem: Problem,
-    starts: int,
-    rng: np.random.Generator,
-    first: np.ndarray,
-    screen: int,
-    score=None,
-    score_many=None,
-) -> list[np.ndarray]:
-    """Start 0 is ``first``; each further start is the best of ``screen`` buildable candidates.
-
-    Candidates are the seeded
-    uniform draws of :mod:`formulations.starts` carried onto buildable angles
-    (:func:`buildable_draws`: uniform over the angles where a module clears the payload);
-    those whose modules are spaced apart are scored by the margin (``score_many(thetas)``
-    when given, else ``score(theta)``, default the closed-form margin on the scipy path)
-    and the best buildable ones not
-    already taken (up to permutation) become the starts.  Without enough buildable
-    candidates, layouts spread by arc length along the module-centre curve
-    (:func:`.starts.spread_layouts`; buildable by construction) are screened the same way,
-    and only then do plain draws fill up.
-    """
-    draws = draw_starts(problem.n_modules, starts, rng, first)
-    out = [draws[0]]
-    if starts == 1:
-        return out
-    # Candidates need not be apart (taken starts are kept apart below): plain seeded draws.
-    candidates = rng.uniform(0.0, 2 * np.pi, ((starts - 1) * screen, problem.n_modules))
-    if score is None:
-
-        def score(th):
-            return problem.cost(th)[0]
-
-    placed = buildable_draws(problem, candidates)
-    placed = np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
-    scored = []
-    if len(placed):
-        if score_many is not None:
-            margins = np.asarray(score_many(placed), dtype=float)
-        else:
-            margins = np.full(len(placed), np.nan)
-            for c, th in enumerate(placed):
-                try:
-                    margins[c] = float(score(th))
-                except CodesignError:
-                    continue
-        scored = [(m, th) for m, th in zip(margins, placed) if np.isfinite(m)]
-    scored.sort(key=lambda c: -c[0])
-
-    def take(scored):
-        for _, th in scored:
-            if len(out) == starts:
-                break
-            if all(np.max(np.abs(np.angle(np.exp(1j * (th - o))))) > 1e-2 for o in out) and problem.buildable(th):
-                out.append(th)
-
-    take(scored)
-    if len(out) < starts:
-        # Too few buildable candidates (modules nearly filling the module-centre curve, where
-        # module-by-module draws run out of room): layouts spread by arc length along the curve,
-        # buildable by construction, screened the same way; from a child generator, so the
-        # draws above are those of every other problem.
-        spread = spread_layouts(problem, screen * (starts - len(out)), rng.spawn(1)[0])
-        spread = np.array([canonical_theta(th) for th in spread]).reshape(-1, problem.n_modules)
-        if len(spread):
-            margins = np.asarray(score_many(spread) if score_many is not None else [_safe(score, th) for th in spread])
-            take(sorted(((m, th) for m, th in zip(margins, spread) if np.isfinite(m)), key=lambda c: -c[0]))
-    for cand in draws[1:]:  # still too few buildable candidates: fill with plain draws
-        if len(out) == starts:
-            break
-        out.append(cand)
     return out

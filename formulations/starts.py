@@ -1,8 +1,10 @@
 """Seeded start layouts shared by the multi-start formulations, and their screening.
 
-:func:`draw_starts` draws seeded uniform layouts; :func:`screened_starts` keeps the
-buildable ones with the best margins, evaluated in one :meth:`.Problem.cost_batch`
-call.  :class:`PlanGeometry` computes module positions and the keep-out penalty of
+:func:`draw_starts` draws seeded uniform layouts and :func:`buildable_candidates`
+uniform ones carried onto buildable angles; :func:`screened_starts`, the one start
+screening of every multi-start formulation, keeps the buildable candidates with the best
+margins (:func:`batch_margins`: one :meth:`.Problem.cost_batch` call, or an IPOPT
+builder's own scores), distinct up to permutation (and symmetry).  :class:`PlanGeometry` computes module positions and the keep-out penalty of
 many layouts at once in numpy (the same formulas as :meth:`.Problem.plan_view` and
 :meth:`.Problem.keepout_penalty`, without a CasADi call per layout).
 :class:`LayoutSymmetry` finds the rotations and reflections of the payload that leave
@@ -24,6 +26,8 @@ from casadi_codesign.vehicle.mount import mount_pose_sx, mount_poses
 __all__ = [
     "LayoutSymmetry",
     "PlanGeometry",
+    "batch_margins",
+    "buildable_candidates",
     "draw_starts",
     "screened_starts",
     "spread_layouts",
@@ -351,59 +355,87 @@ class LayoutSymmetry:
         return np.abs(d).max(axis=-1)
 
 
+def buildable_candidates(problem: Problem, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` seeded uniform draws carried onto buildable angles (:func:`.start_windows.buildable_draws`), canonical.
+
+    Rows where some module had nowhere to go are dropped, so fewer may come back.
+    """
+    from .start_windows import buildable_draws
+
+    placed = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, (count, problem.n_modules)))
+    return np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)
+
+
+def batch_margins(problem: Problem, backend: str = "python", threads: int = 1):
+    """``scores(thetas)`` for :func:`screened_starts`: margins in one :meth:`.Problem.cost_batch` call.
+
+    Layouts whose keep-out penalty (:class:`PlanGeometry`, 10 nm tolerance) does not vanish
+    score NaN without being evaluated.  On ``"c"`` (the mapped generated cost) margins that
+    tie to rounding, such as mirror images, may sort in another order than on the scipy path.
+    """
+    geometry = PlanGeometry(problem)
+
+    def scores(thetas: np.ndarray) -> np.ndarray:
+        out = np.full(len(thetas), np.nan)
+        ok = geometry.penalty(thetas, -BUILDABLE_TOL) <= 0.0 if len(thetas) else np.zeros(0, dtype=bool)
+        if ok.any():
+            out[ok] = problem.cost_batch(thetas[ok], backend=backend, threads=threads).margins
+        return out
+
+    return scores
+
+
 def screened_starts(
     problem: Problem,
     starts: int,
-    rng: np.random.Generator,
     first: np.ndarray,
-    screen: int,
-    project=None,
-    backend: str = "python",
-    threads: int = 1,
+    candidates: np.ndarray,
+    scores,
+    fill,
     symmetry: LayoutSymmetry | None = None,
     distinct: float = 1e-2,
-    candidates: np.ndarray | None = None,
+    spread=None,
 ) -> list[np.ndarray]:
-    """Start 0 is ``first``; each further start is the best of ``screen`` candidates.
+    """Start 0 is ``first``; each further start the best-scored buildable candidate not taken yet.
 
-    Candidates are the seeded uniform draws of :func:`draw_starts` (``1 + (starts - 1)
-    * screen`` of them, the first being ``first``), moved by ``project`` (e.g. into
-    keep-out windows) and made canonical, or the rows of ``candidates`` when given
-    (e.g. :func:`.start_windows.buildable_draws`).  Those whose keep-out penalty
-    (:class:`PlanGeometry`, 10 nm tolerance) vanishes are scored by margin in one
-    :meth:`.Problem.cost_batch` call on ``backend`` with ``threads`` (e.g. ``"c"``: the
-    mapped generated cost; margins that tie to rounding, such as mirror images, may then
-    sort in another order than on the default scipy path); the best ones
-    that are buildable (exact check) and more than ``distinct`` rad from every start
-    already taken (up to permutation, and up to ``symmetry`` when given) become the
-    starts.  Layouts that cannot hover or whose margin is not finite are never
-    picked.  Too few of them: plain draws fill the list.
+    ``candidates`` (rows, rad; e.g. :func:`buildable_candidates`) are scored by
+    ``scores(thetas)`` (margins, NaN where none: e.g. :func:`batch_margins` or a
+    builder's :meth:`~.nlp_builder.NlpBuilder.screen_scores`); best first (ties in
+    candidate order), those that are buildable (exact check) and more than ``distinct``
+    rad from every start taken (angle by angle; with ``symmetry``, up to its transforms
+    and the cyclic shifts of the sorted angles) become the starts.  Too few:
+    ``spread(missing)``, when given, proposes more layouts (e.g. :func:`spread_layouts`),
+    screened the same way; then ``fill()`` (plain draws) fills the list.  Layouts that
+    cannot hover or whose margin is not finite are never picked by score.
     """
-    if candidates is None:
-        draws = draw_starts(problem.n_modules, 1 + (starts - 1) * screen, rng, first)
-        cands = np.array([canonical_theta(project(c) if project is not None else c) for c in draws[1:]])
-    else:
-        cands = np.sort(np.mod(np.asarray(candidates, dtype=float), 2 * np.pi), axis=1)
-        draws = None
     out = [canonical_theta(first)]
     if starts == 1:
         return out
-    if cands.size:
-        pool = cands[PlanGeometry(problem).penalty(cands, -BUILDABLE_TOL) <= 0.0]
-        if len(pool):
-            batch = problem.cost_batch(pool, backend=backend, threads=threads)
-            score = np.where(np.isfinite(batch.margins), batch.margins, -np.inf)
-            orbit = (symmetry or LayoutSymmetry()).orbit
-            taken = [orbit(out[0])]
-            for k in np.argsort(-score, kind="stable"):
-                if len(out) == starts or not np.isfinite(score[k]):
-                    break
-                th = pool[k]
-                if LayoutSymmetry.distance(th, np.vstack(taken)).min() <= distinct or not problem.buildable(th):
-                    continue
-                out.append(th)
-                taken.append(orbit(th))
+
+    def orbit(th):
+        return th[None, :] if symmetry is None else symmetry.orbit(th)
+
+    taken = [orbit(out[0])]
+
+    def take(pool: np.ndarray) -> None:
+        if not len(pool):
+            return
+        score = np.asarray(scores(pool), dtype=float)
+        score = np.where(np.isfinite(score), score, -np.inf)
+        for k in np.argsort(-score, kind="stable"):
+            if len(out) == starts or not np.isfinite(score[k]):
+                break
+            th = pool[k]
+            if LayoutSymmetry.distance(th, np.vstack(taken)).min() <= distinct or not problem.buildable(th):
+                continue
+            out.append(th)
+            taken.append(orbit(th))
+
+    take(np.sort(np.mod(np.asarray(candidates, dtype=float), 2 * np.pi), axis=1))
+    if len(out) < starts and spread is not None:
+        # Too few buildable candidates (modules nearly filling the module-centre curve, where
+        # module-by-module draws run out of room): layouts spread by arc length along the curve.
+        take(np.array([canonical_theta(th) for th in spread(starts - len(out))]).reshape(-1, problem.n_modules))
     if len(out) < starts:  # too few buildable candidates: fill with plain draws
-        draws = draws or draw_starts(problem.n_modules, starts, rng, first)
-        out.extend(draws[1 : 1 + starts - len(out)])
+        out.extend(list(fill())[: starts - len(out)])
     return out

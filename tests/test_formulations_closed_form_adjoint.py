@@ -12,7 +12,7 @@ from casadi_codesign.formulations import ipopt_symbolic
 from casadi_codesign.formulations.closed_form_adjoint import ADJOINT_FROM, keepout_rows
 from casadi_codesign.formulations.comparison import MARGIN_RTOL, rel_diff
 from casadi_codesign.formulations.ipopt_nlp import spacing_constraints
-from casadi_codesign.formulations.start_windows import screened_starts
+from casadi_codesign.formulations.starts import buildable_candidates, draw_starts, screened_starts, spread_layouts
 from casadi_codesign.formulations.symbolic_nlp import SymbolicNLP, resolve_jacobian
 from casadi_codesign.scaling_study import random_buildable_layouts, scaling_payload
 
@@ -131,13 +131,16 @@ def test_adjoint_solve_matches_the_forward_solve():
 def test_starts_are_buildable_when_modules_nearly_fill_the_curve():
     """64 modules on the platform: module-by-module draws run out of room, the spread layouts fill in."""
     problem = _problem("platform64")
+    rng = np.random.default_rng(0)
+    first = problem.evenly_spaced()
     starts = screened_starts(
         problem,
         3,
-        np.random.default_rng(0),
-        problem.evenly_spaced(),
-        4,
-        score_many=lambda thetas: -np.arange(len(thetas), dtype=float),
+        first,
+        buildable_candidates(problem, 2 * 4, rng),
+        lambda thetas: -np.arange(len(thetas), dtype=float),
+        fill=lambda: draw_starts(problem.n_modules, 3, rng, first)[1:],
+        spread=lambda missing: spread_layouts(problem, 4 * missing, rng.spawn(1)[0]),
     )
     assert len(starts) == 3
     n = problem.n_modules

@@ -89,13 +89,27 @@ def test_symmetries_found_leave_the_scipy_cost_unchanged(panel_problems):
 
 
 def test_screened_starts_are_buildable_distinct_and_best_first(panel_problems):
-    from casadi_codesign.formulations.start_windows import buildable_draws
-    from casadi_codesign.formulations.starts import LayoutSymmetry, screened_starts
+    from casadi_codesign.formulations.starts import (
+        LayoutSymmetry,
+        batch_margins,
+        buildable_candidates,
+        draw_starts,
+        screened_starts,
+    )
 
     prob = panel_problems["panel-c"]
     rng = np.random.default_rng(1)
-    cands = buildable_draws(prob, rng.uniform(0.0, 2 * np.pi, (40, prob.n_modules)))
-    starts = screened_starts(prob, 6, rng, prob.evenly_spaced(), 8, backend="casadi", candidates=cands)
+    cands = buildable_candidates(prob, 40, rng)
+    first = prob.evenly_spaced()
+    starts = screened_starts(
+        prob,
+        6,
+        first,
+        cands,
+        batch_margins(prob, "casadi"),
+        fill=lambda: draw_starts(prob.n_modules, 6, rng, first)[1:],
+        symmetry=LayoutSymmetry(),
+    )
     assert len(starts) == 6 and np.array_equal(starts[0], canonical_theta(prob.evenly_spaced()))
     margins = [prob.evaluate(th, backend="python").margin for th in starts[1:]]
     assert all(prob.buildable(th) for th in starts[1:]) and margins == sorted(margins, reverse=True)
