@@ -3,24 +3,20 @@
 :class:`.ipopt_starts.MultiStartSearch` uses a builder only through the hooks of
 :class:`NlpBuilder`, each declared once here with its default:
 
-==========================  ====================================================================
-hook                        what the search does with it
-==========================  ====================================================================
-``engine``                  margins of layouts (``engine(θ).margin``) and ``n_evaluations``
-:meth:`bounds`              variable and row bounds of the NLP (``w = [θ; t; …]``)
-:meth:`make_solver`         the IPOPT solver (main, free phases, capped free phase)
-``ipopt_defaults``          IPOPT options over :data:`.ipopt_nlp.IPOPT_OPTIONS`
-``free_phases``             free phases ``(second_order, max_iter, options)`` of each start
-``free_max_iter``           cap of the single free phase (``0``: none, ``None``: uncapped)
-:meth:`initial`             the NLP start of a layout; raises :class:`StartRejected`
-:meth:`theta_of`, t_of      layout and epigraph variable of a solution ``w``
-:meth:`screen_scores`       margins of start candidates (default: the scipy path)
-``needs_hover_feasible_     whether a start with hover thrust outside the limits is first
-start``                     repaired (:meth:`hover_slack`, :meth:`hover_slack_values`)
-:meth:`lagrangian_gradient` ``∇f + Jᵀλ`` for the kink-move certificate (default: none)
-:meth:`dual_bound`          certified lower bound and duality gap at a solution (default: none)
-``keep_solution``           whether each start's ``w`` is kept in its IPOPT details
-==========================  ====================================================================
+* ``engine``: margins of layouts (``engine(θ).margin``) and the ``n_evaluations`` count;
+* :meth:`NlpBuilder.bounds`: variable and row bounds of the NLP (``w = [θ; t; …]``);
+* :meth:`NlpBuilder.make_solver`: the IPOPT solvers (main, free phases, capped free phase),
+  with ``ipopt_defaults`` over :data:`.ipopt_nlp.IPOPT_OPTIONS`;
+* ``free_phases`` (``(second_order, max_iter, options)`` per phase) and ``free_max_iter``
+  (cap of the single free phase; ``0``: none, ``None``: uncapped);
+* :meth:`NlpBuilder.initial`: the NLP start of a layout, or :class:`StartRejected`;
+* :meth:`NlpBuilder.theta_of`, :meth:`NlpBuilder.t_of`: layout and ``t`` of a solution ``w``;
+* :meth:`NlpBuilder.screen_scores`: margins of start candidates (default: the scipy path);
+* ``needs_hover_feasible_start`` with :meth:`NlpBuilder.hover_slack` and
+  :meth:`NlpBuilder.hover_slack_values`: the hover repair of a start outside the thrust box;
+* :meth:`NlpBuilder.lagrangian_gradient`: ``∇f + Jᵀλ`` for the kink-move certificate (default: none);
+* :meth:`NlpBuilder.dual_bound`: a certified lower bound and duality gap at a solution (default: none);
+* ``keep_solution``: whether each start's ``w`` is kept in its IPOPT details.
 
 :class:`CallbackNlpBuilder` is the base of the builders whose NLP is a CasADi graph
 over Python callbacks (``ipopt-closed-form-callback``, ``ipopt-kkt-callback``, the
