@@ -2,7 +2,7 @@
 
 Per start (:class:`MultiStartSearch`): a free IPOPT solve; unless it lands on a smooth
 KKT point, the same NLP boxed in the result's smooth cell (each module's angle between
-two breakpoints of its mount, :func:`.start_windows.breakpoints`) and moves into
+two breakpoints of its mount, :func:`.smooth_cells.breakpoints`) and moves into
 neighbouring cells while they improve the margin.  Infeasible starts of the ``ipopt-kkt``
 formulations are first repaired to a nearby hover-feasible layout.  The keep-out is
 enforced by the NLP's own constraint rows, not by boxing angles (with the normal mount
@@ -37,7 +37,7 @@ from casadi_codesign.search_status import budget_status
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
 from .nlp_builder import NlpBuilder, StartRejected
-from .start_windows import Cells
+from .smooth_cells import Cells
 from .starts import buildable_candidates, draw_starts, screened_starts, spread_layouts
 
 __all__ = ["KinkMoves", "LocalResult", "MultiStartSearch", "Solve", "solve_starts"]

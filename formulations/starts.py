@@ -356,11 +356,11 @@ class LayoutSymmetry:
 
 
 def buildable_candidates(problem: Problem, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` seeded uniform draws carried onto buildable angles (:func:`.start_windows.buildable_draws`), canonical.
+    """``count`` seeded uniform draws carried onto buildable angles (:func:`.smooth_cells.buildable_draws`), canonical.
 
     Rows where some module had nowhere to go are dropped, so fewer may come back.
     """
-    from .start_windows import buildable_draws
+    from .smooth_cells import buildable_draws
 
     placed = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, (count, problem.n_modules)))
     return np.array([canonical_theta(th) for th in placed if np.all(np.isfinite(th))]).reshape(-1, problem.n_modules)

@@ -49,11 +49,11 @@ def active_constraints(problem: Problem, theta) -> str:
 def best_random(problem: Problem, count: int, seed: int = 0) -> tuple[float, np.ndarray | None]:
     """Best margin of ``count`` seeded random buildable layouts, scored in one ``cost_batch`` call.
 
-    Uniform draws carried onto buildable angles (:func:`~casadi_codesign.formulations.start_windows.buildable_draws`),
+    Uniform draws carried onto buildable angles (:func:`~casadi_codesign.formulations.smooth_cells.buildable_draws`),
     kept when their keep-out penalty vanishes; the best one that is buildable by the exact
     check is returned.
     """
-    from casadi_codesign.formulations.start_windows import buildable_draws
+    from casadi_codesign.formulations.smooth_cells import buildable_draws
     from casadi_codesign.formulations.starts import PlanGeometry
     from casadi_codesign.vehicle.keepout import BUILDABLE_TOL
 
@@ -94,7 +94,7 @@ def qualitative_row(problem: Problem, theta, layouts: int = 4096, seed: int = 0)
     (0: the most equal; "distances ... tend to be equalized"); ``mirror_gap_deg``: how far (deg) the layout is from its mirror image
     ``θ → π − θ`` up to permutation (panel B's notch axis; 0 for a mirror-symmetric layout).
     """
-    from casadi_codesign.formulations.start_windows import buildable_draws
+    from casadi_codesign.formulations.smooth_cells import buildable_draws
 
     rng = np.random.default_rng(seed)
     draws = buildable_draws(problem, rng.uniform(0.0, 2 * np.pi, (layouts, problem.n_modules)))
