@@ -41,6 +41,7 @@ import numpy as np
 
 from .cost.record import DESIGN_FORMAT, canonical_json, file_sha256, problem_record, problem_sha256
 from .errors import CodesignError, DesignFileError
+from .search_status import Status, join_messages, parse_status
 
 __all__ = ["DESIGN_FORMAT", "LoadedDesign", "problem_record", "problem_sha256", "load_design", "rebuild_problem"]
 
@@ -208,6 +209,14 @@ class LoadedDesign:
     theta: np.ndarray
     recorded_margin: float | None
     record: dict
+
+    @property
+    def recorded_status(self) -> tuple[Status, str] | None:
+        """``(status, message)`` the file recorded (files of older versions too: :func:`.parse_status`), or ``None``."""
+        if "status" not in self.record:
+            return None
+        status, detail = parse_status(self.record["status"])
+        return status, join_messages(detail, str(self.record.get("message") or ""))
 
     def check_margin(self, margin: float) -> str | None:
         """A sentence when ``margin`` (recomputed at θ) disagrees with the recorded margin, else ``None``."""

@@ -6,6 +6,7 @@ import json
 
 from casadi_codesign import formulations
 from casadi_codesign.cli import main
+from casadi_codesign.search_status import Status
 from casadi_codesign.study import Study
 
 
@@ -13,14 +14,17 @@ def test_nelder_mead_budget_stopped_starts_are_reported(panel_problems):
     problem = panel_problems["panel-b"]
     cut = formulations.solve(problem, "nelder-mead", starts=2, seed=0, max_evaluations=25, restarts=0)
     full = formulations.solve(problem, "nelder-mead", starts=2, seed=0, restarts=0)
-    assert cut.budget_stopped and cut.status.startswith("budget reached: 2 of 2 starts stopped at max_evaluations=25")
+    assert cut.budget_stopped and cut.status is Status.BUDGET_STOPPED
+    assert cut.message.startswith("2 of 2 starts stopped at max_evaluations=25")
     # each cut start used its whole budget (scipy may overshoot by up to a simplex of N + 1 points)
     assert all(s.budget_stopped and 25 <= s.evaluations <= 25 + problem.n_modules + 2 for s in cut.starts)
     # the full searches converged, needed more than the budget, and the cut search fell short of them
-    assert not full.budget_stopped and full.status == "ok"
+    assert not full.budget_stopped and full.status is Status.OK and full.status == "ok" and full.message == ""
     assert all(not s.budget_stopped and s.evaluations > 25 for s in full.starts)
     assert cut.margin < full.margin
-    assert cut.to_dict(matrices=False)["budget_stopped"] is True
+    record = cut.to_dict(matrices=False)
+    assert record["budget_stopped"] is True and record["status"] == "budget-stopped"
+    assert record["message"] == cut.message
 
 
 def test_cli_summary_and_json_say_budget_reached(tmp_path, capsys):
@@ -47,8 +51,9 @@ def test_cli_summary_and_json_say_budget_reached(tmp_path, capsys):
     )
     captured = capsys.readouterr()
     text = captured.out
-    assert captured.err.strip().startswith("casadi-codesign optimize: budget reached: 1 of 1 starts")
-    assert "status         budget reached: 1 of 1 starts stopped at max_evaluations=20" in text
+    assert captured.err.strip().startswith("casadi-codesign optimize: budget-stopped: 1 of 1 starts")
+    assert "status         budget-stopped\n" in text
+    assert "message        1 of 1 starts stopped at max_evaluations=20" in text
     assert "WARNING        the search ran out of its budget" in text
     data = json.loads(out.read_text())
     assert data["budget_stopped"] is True and data["starts"][0]["budget_stopped"] is True
@@ -67,7 +72,7 @@ def test_study_rows_counts_and_report_separate_budget_stopped_cases(tmp_path, ca
     assert summary.done == 2 and summary.budget_stopped == 1
     rows = study.results().rows()
     assert [r["budget_stopped"] for r in rows] == [True, False]
-    assert rows[0]["solver_status"].startswith("budget reached") and rows[1]["solver_status"] == "ok"
+    assert rows[0]["solver_status"].startswith("budget-stopped: 1 of 1 starts") and rows[1]["solver_status"] == "ok"
     assert rows[0]["evaluations"] >= 20 and rows[1]["evaluations"] > 20
     counts = study.results().counts()
     assert (counts["done"], counts["converged"], counts["budget_stopped"]) == (2, 1, 1)

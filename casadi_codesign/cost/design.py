@@ -1,4 +1,11 @@
-"""Results of a formulation: ``Design`` (the best layout and its evaluation) and ``StartResult``."""
+"""Results of a formulation: ``Design`` (the best layout and its evaluation), ``StartResult`` and ``SearchInfo``.
+
+A design's :attr:`Design.status` is a :class:`~casadi_codesign.search_status.Status` (ok,
+budget-stopped, infeasible, failed) with the detail in :attr:`Design.message`; what a
+formulation recorded about its search (path, starts run, Hessian, generated NLP, the
+fixed-iteration check) is read as the typed :class:`SearchInfo` (:attr:`Design.info`)
+from the JSON keys the formulations write into :attr:`Design.extras`.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +14,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..search_status import is_budget_status
+from ..search_status import Status, join_messages, parse_status
 
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import Evaluation, Problem
 
-__all__ = ["Design", "StartResult", "buildable_status"]
+__all__ = ["Design", "FixedIterationCheck", "NlpBuild", "SearchInfo", "StartResult", "Status", "buildable_status"]
 
 
 @dataclass
@@ -43,12 +50,116 @@ class StartResult:
         }
 
 
-def buildable_status(status: str, evaluation: Evaluation) -> tuple[str, str]:
+@dataclass(frozen=True)
+class NlpBuild:
+    """The generated NLP library a symbolic formulation built or loaded (JSON key ``nlp_library``)."""
+
+    hash: str | None
+    #: Loaded from the cache: nothing was generated or compiled in this run.
+    reused: bool
+    generate_seconds: float | None
+    compile_seconds: float | None
+    library: str | None
+
+    @property
+    def build_seconds(self) -> float:
+        """Generate + compile seconds of its build (also when it came from the cache: its recorded build)."""
+        return (self.generate_seconds or 0.0) + (self.compile_seconds or 0.0)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> NlpBuild:
+        return cls(
+            d.get("hash"),
+            bool(d.get("reused", True)),
+            d.get("generate_seconds"),
+            d.get("compile_seconds"),
+            d.get("library"),
+        )
+
+
+@dataclass(frozen=True)
+class FixedIterationCheck:
+    """The generated NLP's optimum re-checked on the scipy path (JSON key ``fixed_iteration_check``).
+
+    ``record`` is the whole JSON record (per-layout rows, tolerance, seconds).
+    """
+
+    ok: bool
+    margin_relative_difference: float | None
+    care_residual: float | None
+    lyapunov_residual: float | None
+    #: The callback formulation the run was repeated with when the check failed, else ``None``.
+    resolved_with: str | None
+    record: dict = field(default_factory=dict, compare=False, repr=False)
+
+    #: The fields ``bench`` rows carry.
+    SUMMARY = ("ok", "margin_relative_difference", "care_residual", "lyapunov_residual", "resolved_with")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FixedIterationCheck:
+        return cls(
+            bool(d.get("ok")),
+            d.get("margin_relative_difference"),
+            d.get("care_residual"),
+            d.get("lyapunov_residual"),
+            d.get("resolved_with"),
+            d,
+        )
+
+    def summary(self) -> dict:
+        """:data:`SUMMARY` as a dict (a ``bench`` row's ``fixed_iteration_check``)."""
+        return {k: getattr(self, k) for k in self.SUMMARY}
+
+
+@dataclass(frozen=True)
+class SearchInfo:
+    """What a formulation recorded about its search, read from :attr:`Design.extras` by JSON key.
+
+    Formulations write these keys (``optimize --json`` carries them unchanged); ``bench``,
+    the scaling study, studies and the command line read them here, typed.  A key a
+    formulation does not write is ``None``.
+    """
+
+    #: The path that computed values and derivatives ("generated C", "interpreted CasADi", …).
+    path: str | None = None
+    #: Local searches run (fewer than asked when ``agree`` stopped the search).
+    starts_run: int | None = None
+    #: Hessian of the Lagrangian, in words.
+    hessian: str | None = None
+    #: Form of the constraint Jacobian, in words.
+    jacobian: str | None = None
+    #: The generated NLP library.
+    nlp_library: NlpBuild | None = None
+    #: The fixed-iteration check of a generated NLP's optimum.
+    fixed_iteration_check: FixedIterationCheck | None = None
+    #: Seconds building (or loading) the generated NLP before the search.
+    setup_seconds: float | None = None
+    #: Layouts the generated NLP's engine re-evaluated on the scipy path.
+    engine_fallbacks: int | None = None
+
+    @classmethod
+    def from_extras(cls, extras: dict, default_starts_run: int | None = None) -> SearchInfo:
+        lib, chk = extras.get("nlp_library"), extras.get("fixed_iteration_check")
+        starts_run = extras.get("starts_run", default_starts_run)
+        return cls(
+            path=None if extras.get("path") is None else str(extras["path"]),
+            starts_run=None if starts_run is None else int(starts_run),
+            hessian=extras.get("hessian"),
+            jacobian=extras.get("jacobian"),
+            nlp_library=NlpBuild.from_dict(lib) if isinstance(lib, dict) else None,
+            fixed_iteration_check=FixedIterationCheck.from_dict(chk) if isinstance(chk, dict) else None,
+            setup_seconds=extras.get("setup_seconds"),
+            engine_fallbacks=extras.get("engine_fallbacks"),
+        )
+
+
+def buildable_status(status: Status, evaluation: Evaluation) -> tuple[Status, str]:
     """``(status, message)`` of a search result, never ``ok`` while a constraint is violated.
 
     A search whose best layout is not :attr:`Evaluation.feasible` (hover thrust inside
-    the limits, payload clearance and spacing met) gets status ``"infeasible"`` and a
-    message naming the violations and how many modules a greedy placement fits.
+    the limits, payload clearance and spacing met) gets :attr:`Status.INFEASIBLE` and a
+    message naming the violations and how many modules a greedy placement fits; a
+    feasible one keeps ``status`` and an empty message.
     """
     if evaluation.feasible:
         return status, ""
@@ -67,7 +178,7 @@ def buildable_status(status: str, evaluation: Evaluation) -> tuple[str, str]:
     else:
         hint = prob.fit_hint(fits)
         message += hint[0].upper() + hint[1:]
-    return "infeasible", message
+    return Status.INFEASIBLE, message
 
 
 @dataclass
@@ -76,9 +187,13 @@ class Design:
 
     ``theta`` is canonical (wrapped to [0, 2π), sorted); ``evaluation`` was recomputed
     at ``theta`` with the QP backend, so ``evaluation.margin_qp`` checks the closed form.
-    ``status`` starts with ``"ok"`` only when the layout is feasible and buildable
+    ``status`` is :attr:`Status.OK` only when the layout is feasible and buildable
     (:func:`buildable_status`, applied on construction, whatever the formulation);
-    otherwise it is ``"infeasible"`` and ``message`` says why.
+    otherwise :attr:`Status.INFEASIBLE` and ``message`` says why.  A status given (or
+    later assigned) as text, e.g. ``"ok (Solved_To_Acceptable_Level)"``, is read by
+    :func:`~casadi_codesign.search_status.parse_status`: its detail joins ``message``.
+    ``extras`` holds what the formulation recorded, by JSON key; :attr:`info` reads the
+    keys bench and studies use as typed fields.
     """
 
     problem: Problem
@@ -90,7 +205,7 @@ class Design:
     wall_time: float
     seed: int | None
     starts: list[StartResult] = field(default_factory=list)
-    status: str = "ok"
+    status: Status = Status.OK
     extras: dict = field(default_factory=dict)
     message: str = ""
     #: Seconds spent building the cost backend's generated code (C compiled for ``"c"``)
@@ -98,14 +213,25 @@ class Design:
     compile_time: float = 0.0
 
     def __post_init__(self) -> None:
-        status, message = buildable_status(self.status, self.evaluation)
-        self.status = status
-        self.message = message or self.message
+        given, detail = parse_status(self.status)
+        status, infeasible = buildable_status(given, self.evaluation)
+        object.__setattr__(self, "status", status)
+        self.message = infeasible or join_messages(detail, self.message)
+
+    def __setattr__(self, name, value) -> None:
+        # A status assigned as text after construction (e.g. "ok (fixed-iteration check failed: ...)"):
+        # its status, and its detail added to the message.
+        if name == "status" and "message" in self.__dict__ and not isinstance(value, Status):
+            status, detail = parse_status(value)
+            object.__setattr__(self, "status", status)
+            object.__setattr__(self, "message", join_messages(self.message, detail))
+            return
+        object.__setattr__(self, name, value)
 
     @property
     def ok(self) -> bool:
         """The search converged to a feasible, buildable layout."""
-        return self.status.startswith("ok")
+        return self.status is Status.OK
 
     @property
     def margin(self) -> float:
@@ -113,8 +239,13 @@ class Design:
 
     @property
     def budget_stopped(self) -> bool:
-        """Whether the search ran out of its evaluation budget (:func:`~casadi_codesign.search_status.budget_status`)."""
-        return is_budget_status(self.status)
+        """Whether the search ran out of its evaluation budget (:attr:`Status.BUDGET_STOPPED`)."""
+        return self.status is Status.BUDGET_STOPPED
+
+    @property
+    def info(self) -> SearchInfo:
+        """What the formulation recorded about its search, typed (:class:`SearchInfo`)."""
+        return SearchInfo.from_extras(self.extras, default_starts_run=len(self.starts))
 
     @property
     def K(self) -> np.ndarray:
@@ -130,7 +261,7 @@ class Design:
                 "evaluations": self.evaluations,
                 "wall_time": self.wall_time,
                 "seed": self.seed,
-                "status": self.status,
+                "status": self.status.value,
                 "message": self.message,
                 "budget_stopped": self.budget_stopped,
                 "compile_time": self.compile_time,

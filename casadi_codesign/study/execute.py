@@ -25,6 +25,7 @@ from threadpoolctl import threadpool_limits
 
 from .. import interrupts
 from ..errors import CodesignError, ExecutorError
+from ..search_status import status_line
 from .robust_cases import baseline_columns, robust_optimum, worst_case_columns
 
 __all__ = [
@@ -119,7 +120,9 @@ def run_case(task: dict) -> dict:
             payload_clearance=float(ev.payload_clearance),
             buildable=bool(ev.buildable),
             # Two internal margin paths that disagree are said so in the record.
-            solver_status=str(design.status) + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
+            # The status and its message in one text (search_status.parse_status reads it back).
+            solver_status=status_line(design.status, design.message)
+            + ("" if ev.consistent else "; WARNING: " + " ".join(ev.disagreements())),
         )
         if robust_record is not None:
             record.update(robust_record)

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from ..search_status import join_messages
+
 __all__ = [
     "baseline_columns",
     "case_uncertainty",
@@ -96,8 +98,10 @@ def robust_optimum(problem, definition: dict):
     if not rd.converged:
         design = dataclasses.replace(
             design,
-            status=f"{design.status}; exchange not converged in {len(rd.rounds)} "
-            "round(s) (worst case may rise with more rounds)",
+            message=join_messages(
+                design.message,
+                f"exchange not converged in {len(rd.rounds)} round(s) (worst case may rise with more rounds)",
+            ),
         )
     return design, out
 

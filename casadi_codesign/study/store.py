@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import StudyDatabaseError
-from ..search_status import is_budget_status
+from ..search_status import Status, is_budget_status, parse_status
 from .spec import StudySpec, canonical_json
 
 
@@ -350,14 +350,15 @@ class ResultStore:
             out[status] = n
         out["pending"] = total - out["done"] - out["failed"]
         out["total"] = total
-        # Done cases split by how their search ended: converged ("ok ..."), stopped by the
-        # evaluation budget, or otherwise (e.g. "infeasible", "not converged").
+        # Done cases split by how their search ended (search_status.parse_status, which also reads the
+        # sentences older versions stored): converged, stopped by the evaluation budget, or otherwise
+        # (infeasible, failed).
         statuses = [
-            str(st or "")
+            parse_status(st)[0]
             for (st,) in self.connection.execute("SELECT solver_status FROM results WHERE status = 'done'")
         ]
-        out["budget_stopped"] = sum(is_budget_status(st) for st in statuses)
-        out["converged"] = sum(st.startswith("ok") for st in statuses)
+        out["budget_stopped"] = sum(st is Status.BUDGET_STOPPED for st in statuses)
+        out["converged"] = sum(st is Status.OK for st in statuses)
         out["other_done"] = out["done"] - out["budget_stopped"] - out["converged"]
         return out
 
