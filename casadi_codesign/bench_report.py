@@ -16,8 +16,27 @@ from .scaling_study import fmt_seconds, scaling_markdown, scaling_target
 __all__ = ["evaluate_targets", "markdown", "plot", "write_report"]
 
 
-def evaluate_targets(report: dict) -> list[dict]:
-    """The package's performance goals, each with the measured value and ``met`` (None if not measured)."""
+def _converged(row: dict) -> bool:
+    """A measured ``bench`` row whose search converged (status ``ok``, also as stored by older versions)."""
+    from .search_status import Status, parse_status
+
+    return "optimizer_seconds" in row and parse_status(row.get("status", ""))[0] is Status.OK
+
+
+def evaluate_targets(
+    report: dict,
+    *,
+    derivative_free: str = "nelder-mead",
+    reference: str = "ipopt-closed-form",
+    kkt: str = "ipopt-kkt",
+    kkt_twin: str = "ipopt-kkt-callback",
+) -> list[dict]:
+    """The package's performance goals, each with the measured value and ``met`` (None if not measured).
+
+    The goals name four formulations: the derivative-free search whose 16 starts on C must take
+    under a second, the ``reference`` (the default formulation) whose time and margin are
+    measured against the others, and the embedded-KKT NLP against its callback twin.
+    """
     ev = report["evaluation"]
     t = []
 
@@ -42,7 +61,7 @@ def evaluate_targets(report: dict) -> list[dict]:
     rows = [
         r
         for r in report["optimization"]
-        if r.get("backend") == "c" and r.get("formulation") == "nelder-mead" and "optimizer_seconds" in r
+        if r.get("backend") == "c" and r.get("formulation") == derivative_free and "optimizer_seconds" in r
     ]
     t.append(
         {
@@ -53,15 +72,11 @@ def evaluate_targets(report: dict) -> list[dict]:
         }
     )
     ref = report.get("optimization_reference", {}).get("python_seconds_per_evaluation")
-    done = [r for r in report["optimization"] if "optimizer_seconds" in r and r.get("status", "").startswith("ok")]
-    sym = [
-        r
-        for r in done
-        if r["formulation"] == "ipopt-closed-form" and r.get("path") == "generated C" and not r.get("options")
-    ]
+    done = [r for r in report["optimization"] if _converged(r)]
+    sym = [r for r in done if r["formulation"] == reference and r.get("path") == "generated C" and not r.get("options")]
     t.append(
         {
-            "target": "panel-a, 16 starts, ipopt-closed-form on generated C: optimizer time in single scipy "
+            "target": f"panel-a, 16 starts, {reference} on generated C: optimizer time in single scipy "
             "evaluations at most 150",
             "value": sym[0]["optimizer_seconds"] / ref if sym and ref else None,
             "threshold": 150.0,
@@ -72,11 +87,11 @@ def evaluate_targets(report: dict) -> list[dict]:
             },
         }
     )
-    others = [r["best_margin"] for r in done if r["formulation"] != "ipopt-closed-form"]
+    others = [r["best_margin"] for r in done if r["formulation"] != reference]
     best_other = max(others) if others else None
     t.append(
         {
-            "target": "ipopt-closed-form on generated C reaches the best margin of every other formulation "
+            "target": f"{reference} on generated C reaches the best margin of every other formulation "
             "within 1e-6 relative (value: its shortfall, relative)",
             "value": (best_other - sym[0]["best_margin"]) / abs(best_other) if sym and best_other else None,
             "threshold": 1e-6,
@@ -85,28 +100,25 @@ def evaluate_targets(report: dict) -> list[dict]:
     )
     # Any measured row (a budget-stopped start does not change the optimizer time or best margin).
     timed = [r for r in report["optimization"] if "optimizer_seconds" in r]
-    kkt = [
-        r for r in timed if r["formulation"] == "ipopt-kkt" and r.get("path") == "generated C" and not r.get("options")
-    ]
-    kkt_cb = [r for r in timed if r["formulation"] == "ipopt-kkt-callback"]
+    kkt_rows = [r for r in timed if r["formulation"] == kkt and r.get("path") == "generated C" and not r.get("options")]
+    kkt_cb = [r for r in timed if r["formulation"] == kkt_twin]
     t.append(
         {
-            "target": "panel-a, 16 starts, ipopt-kkt on generated C at least 20x faster than ipopt-kkt-callback "
-            "(optimizer time)",
-            "value": kkt_cb[0]["optimizer_seconds"] / kkt[0]["optimizer_seconds"] if kkt and kkt_cb else None,
+            "target": f"panel-a, 16 starts, {kkt} on generated C at least 20x faster than {kkt_twin} (optimizer time)",
+            "value": kkt_cb[0]["optimizer_seconds"] / kkt_rows[0]["optimizer_seconds"] if kkt_rows and kkt_cb else None,
             "threshold": 20.0,
             "absolute": {
-                "ipopt_kkt_seconds": kkt[0]["optimizer_seconds"] if kkt else None,
-                "ipopt_kkt_callback_seconds": kkt_cb[0]["optimizer_seconds"] if kkt_cb else None,
+                f"{kkt.replace('-', '_')}_seconds": kkt_rows[0]["optimizer_seconds"] if kkt_rows else None,
+                f"{kkt_twin.replace('-', '_')}_seconds": kkt_cb[0]["optimizer_seconds"] if kkt_cb else None,
             },
         }
     )
-    cf = [r["best_margin"] for r in timed if r["formulation"] == "ipopt-closed-form"]
+    cf = [r["best_margin"] for r in timed if r["formulation"] == reference]
     t.append(
         {
-            "target": "ipopt-kkt on generated C reaches ipopt-closed-form's margin within 1e-6 relative "
+            "target": f"{kkt} on generated C reaches {reference}'s margin within 1e-6 relative "
             "(value: relative difference)",
-            "value": abs(kkt[0]["best_margin"] - cf[0]) / abs(cf[0]) if kkt and cf else None,
+            "value": abs(kkt_rows[0]["best_margin"] - cf[0]) / abs(cf[0]) if kkt_rows and cf else None,
             "threshold": 1e-6,
             "below_or_equal": True,
         }

@@ -41,7 +41,7 @@ from .scaling_study import (  # noqa: F401  (re-exported: benchmark.run_scaling 
     scaling_target,
 )
 
-__all__ = ["run_benchmark", "run_scaling", "FULL_NS", "QUICK_NS", "BACKENDS", "SCALING_NS"]
+__all__ = ["run_benchmark", "run_scaling", "bench_backends", "FULL_NS", "QUICK_NS", "BACKENDS", "SCALING_NS"]
 
 FULL_NS = (2, 3, 4, 8, 16, 32, 64)
 QUICK_NS = (2, 4, 16, 64)
@@ -193,15 +193,15 @@ def run_benchmark(
         problem = Problem(payload_opt, n_opt)
         opt_backends = [b for b in (("c",) if quick else ("c", "casadi", "python")) if b in backends]
         report["optimization_reference"] = _scipy_evaluation_seconds(problem)
-        for name in formulations.names():
-            if quick and name in SLOW_FORMULATIONS:
+        for spec in formulations.specs():
+            if quick and spec.slow_in_bench:
                 continue
-            for b in _formulation_backends(name, opt_backends):
+            for b in bench_backends(spec, opt_backends):
                 if bar is not None:
-                    bar.set_postfix_str(f"{name} {b}")
-                report["optimization"].append(_optimize_row(problem, name, b, seed))
-                for variant in VARIANTS.get(name, ()):
-                    report["optimization"].append(_optimize_row(problem, name, b, seed, **variant))
+                    bar.set_postfix_str(f"{spec.name} {b}")
+                report["optimization"].append(_optimize_row(problem, spec.name, b, seed))
+                for variant in spec.bench_variants:
+                    report["optimization"].append(_optimize_row(problem, spec.name, b, seed, **variant))
         if bar is not None:
             bar.update()
     if "c" in backends:
@@ -223,20 +223,16 @@ def run_benchmark(
     return report
 
 
-#: Formulations that take minutes on panel-a with 16 starts (ipopt-kkt-callback: about 3 min):
-#: left out of ``--quick`` and run once otherwise.
-SLOW_FORMULATIONS = ("ipopt-kkt-callback",)
+def bench_backends(spec, opt_backends: list[str]) -> list[str]:
+    """Cost backends of a formulation's ``bench`` rows: those of its record's ``bench_backends`` being timed.
 
-
-#: Cost backends on which each formulation's rows are measured (the symbolic IPOPT NLP runs
-#: on generated C or interpreted CasADi; the callback formulation always evaluates the
-#: scipy pipeline, whatever backend is named, so it gets one row).
-def _formulation_backends(name: str, opt_backends: list[str]) -> list[str]:
-    if name in ("ipopt-closed-form", "ipopt-kkt"):
-        return [b for b in opt_backends if b in ("c", "casadi")]
-    if name in ("ipopt-closed-form-callback", "ipopt-kkt-callback"):
-        return ["python"]
-    return opt_backends
+    A formulation whose path does not depend on the backend named (the callback formulations
+    always evaluate the scipy pipeline) gets one row, on its first bench backend, whatever is timed.
+    Formulations whose record says ``slow_in_bench`` are left out of ``--quick`` by the caller.
+    """
+    if len(set(spec.paths.values())) == 1:
+        return list(spec.bench_backends[:1])
+    return [b for b in spec.bench_backends if b in opt_backends]
 
 
 def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
@@ -248,13 +244,6 @@ def _scipy_evaluation_seconds(problem, min_seconds: float = 0.3) -> dict:
         problem.cost(th, "python")
         calls += 1
     return {"python_seconds_per_evaluation": (time.perf_counter() - t0) / calls, "calls": calls}
-
-
-#: Further rows of a formulation with non-default options (measured next to the default row the goals use).
-VARIANTS = {
-    "ipopt-closed-form": ({"hessian": "exact"}, {"agree": 4}),
-    "ipopt-kkt": ({"agree": 4}, {"theta_block": "omitted"}),
-}
 
 
 def _optimize_row(problem, formulation: str, backend: str, seed: int, **options) -> dict:
@@ -277,9 +266,11 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int, **options)
     except (CodesignError, TypeError) as exc:
         row.update({"status": "error", "message": str(exc)})
         return row
+    info = design.info
     row.update(
         {
-            "status": design.status,
+            "status": design.status.value,
+            "message": design.message,
             "wall_time": time.perf_counter() - t0,
             "optimizer_seconds": design.wall_time,
             "evaluations": design.evaluations,
@@ -289,20 +280,14 @@ def _optimize_row(problem, formulation: str, backend: str, seed: int, **options)
             "theta": design.theta.tolist(),
             "fallbacks": (cc.fallbacks - before) if cc else None,
             "path": formulations.path_of(design),
-            "starts_run": design.extras.get("starts_run", len(design.starts)),
-            "hessian": design.extras.get("hessian"),
+            "starts_run": info.starts_run,
+            "hessian": info.hessian,
         }
     )
-    if "fixed_iteration_check" in design.extras:
-        chk = design.extras["fixed_iteration_check"]
-        row["fixed_iteration_check"] = {
-            k: chk[k]
-            for k in ("ok", "margin_relative_difference", "care_residual", "lyapunov_residual", "resolved_with")
-        }
-        lib = design.extras.get("nlp_library")
-        row["nlp_build_seconds"] = (
-            None if lib is None or lib["reused"] else (lib["generate_seconds"] + lib["compile_seconds"])
-        )
+    if info.fixed_iteration_check is not None:
+        row["fixed_iteration_check"] = info.fixed_iteration_check.summary()
+        lib = info.nlp_library
+        row["nlp_build_seconds"] = None if lib is None or lib.reused else lib.build_seconds
     return row
 
 

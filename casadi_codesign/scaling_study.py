@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from .errors import CodesignError
+from .formulations import specs as formulation_specs
 
 __all__ = [
     "QUICK_SCALING_CAPS",
@@ -26,6 +27,8 @@ __all__ = [
     "SCALING_STARTS",
     "SCALING_TARGET_SECONDS",
     "fmt_seconds",
+    "scaling_caps",
+    "scaling_formulations",
     "merge_scaling",
     "random_buildable_layouts",
     "rebaseline_scaling",
@@ -50,34 +53,40 @@ def fmt_seconds(s) -> str:
 #: Module counts of the scaling study (``bench``) and of ``bench --quick``.
 SCALING_NS = (4, 8, 16, 32, 64)
 QUICK_SCALING_NS = (4, 8, 16)
-#: Formulations of the scaling study, in the order of its rows.
-SCALING_FORMULATIONS = ("nelder-mead", "ipopt-closed-form", "ipopt-closed-form-callback", "ipopt-kkt")
+
+
+def scaling_formulations() -> tuple[str, ...]:
+    """Formulations whose record has a scaling row (:attr:`.FormulationSpec.scaling`), in registration order."""
+    return tuple(spec.name for spec in formulation_specs() if spec.scaling is not None)
+
+
+def scaling_caps(quick: bool = False) -> dict[str, tuple[int, str]]:
+    """Largest N of each formulation and why, from the records (``quick``: only the lower ``bench --quick`` caps)."""
+    caps = {}
+    for spec in formulation_specs():
+        row = spec.scaling
+        if row is None:
+            continue
+        cap, reason = (row.quick_cap, row.quick_cap_reason) if quick else (row.cap, row.cap_reason)
+        if cap is not None:
+            caps[spec.name] = (cap, reason)
+    return caps
+
+
+#: Formulations of the scaling study, in the order of its rows (:func:`scaling_formulations`, at import).
+SCALING_FORMULATIONS = scaling_formulations()
 #: Multi-start searches per row of the scaling study.
 SCALING_STARTS = 2
 #: Random buildable layouts scored by ``Problem.cost_batch`` for the baseline of each N.
 SCALING_BASELINE_LAYOUTS = 64
-#: Largest N each formulation is run at, and why: rows beyond are skipped with the reason.
-SCALING_CAPS = {
-    "ipopt-kkt": (
-        16,
-        "the embedded-KKT NLP grows with the 8N facets' primals and duals: its generated C "
-        "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1",
-    ),
-    "ipopt-closed-form-callback": (
-        8,
-        "a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
-        "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N",
-    ),
-}
-
-
+#: Largest N each formulation is run at, and why: rows beyond are skipped with the reason
+#: (the records' :attr:`.ScalingRow.cap`).
+SCALING_CAPS = scaling_caps()
 #: Caps of ``bench --quick`` where lower than :data:`SCALING_CAPS` (its study stops at N = 16).
-QUICK_SCALING_CAPS = {
-    "ipopt-kkt": (8, "bench --quick: its N = 16 row takes about 10 minutes (450 s NLP build, 129 s search on 2 cores)"),
-}
+QUICK_SCALING_CAPS = scaling_caps(quick=True)
 
 
-#: From this N on, the scaling study compiles ipopt-closed-form's generated NLP at ``-O0``; ``None``:
+#: From this N on, the scaling study compiles the generated NLPs (formulations with ``codegen``) at ``-O0``; ``None``:
 #: never, every N runs the package's default flags (``-O1`` for the NLP).  With the adjoint
 #: Jacobian and the per-module kernels (:mod:`casadi_codesign.formulations.closed_form_adjoint`)
 #: the default build of the 24-gon platform's NLP takes about 13 s at N = 64 (3.6 MB of C) on a
@@ -138,7 +147,8 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     """One formulation at one N: times (search, build, whole call), evaluations, margin, checks, path."""
     from . import formulations
 
-    backend = {"nelder-mead": "c", "ipopt-closed-form": "c"}.get(formulation, "python")
+    spec = formulations.get(formulation)
+    backend = spec.scaling.backend if spec.scaling is not None else spec.default_backend
     row = {
         "formulation": formulation,
         "modules": problem.n_modules,
@@ -148,7 +158,8 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
     }
     extra = {}
     if (
-        formulation == "ipopt-closed-form"
+        spec.codegen is not None
+        and "codegen_options" in spec.option_names()
         and SCALING_NLP_O0_FROM is not None
         and problem.n_modules >= SCALING_NLP_O0_FROM
     ):
@@ -164,19 +175,19 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
         return row
     wall = time.perf_counter() - t0
     report = problem.clearance_report(design.theta)
-    lib = design.extras.get("nlp_library") or {}
+    info = design.info
+    lib = info.nlp_library
     row.update(
         {
             "load_average_end": _load_average(),
-            "status": design.status,
+            "status": design.status.value,
+            "message": design.message,
             "path": formulations.path_of(design) + (" (NLP at -O0)" if extra else ""),
             "optimizer_seconds": design.wall_time,
             "build_seconds": design.compile_time,
-            "nlp_compiled": None if not lib else not lib.get("reused", True),
+            "nlp_compiled": None if lib is None else not lib.reused,
             # Generate + compile of the NLP library, also when it came from the cache (its recorded build).
-            "nlp_build_seconds": None
-            if not lib
-            else (lib.get("generate_seconds") or 0.0) + (lib.get("compile_seconds") or 0.0),
+            "nlp_build_seconds": None if lib is None else lib.build_seconds,
             "wall_seconds": wall,
             "evaluations": design.evaluations,
             "margin": design.margin,
@@ -188,18 +199,17 @@ def _scaling_row(problem, formulation: str, seed: int, starts: int) -> dict:
             "theta": design.theta.tolist(),
         }
     )
-    chk = design.extras.get("fixed_iteration_check")
-    if chk:
-        row["fixed_iteration_check_ok"] = bool(chk.get("ok"))
-    if design.extras.get("jacobian"):
-        row["jacobian"] = design.extras["jacobian"]
+    if info.fixed_iteration_check is not None:
+        row["fixed_iteration_check_ok"] = info.fixed_iteration_check.ok
+    if info.jacobian:
+        row["jacobian"] = info.jacobian
     return row
 
 
 def run_scaling(
     ns=None,
     quick: bool = False,
-    formulations=SCALING_FORMULATIONS,
+    formulations=None,
     seed: int = 0,
     starts: int = SCALING_STARTS,
     baseline_layouts: int = SCALING_BASELINE_LAYOUTS,
@@ -238,6 +248,7 @@ def run_scaling(
     from .cost.problem import Problem
 
     ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
+    formulations = scaling_formulations() if formulations is None else tuple(formulations)
     caps = ({**SCALING_CAPS, **QUICK_SCALING_CAPS} if quick else SCALING_CAPS) if caps is None else caps
     out = {
         "measured": True,
@@ -350,7 +361,7 @@ def merge_scaling(result: dict, other: dict) -> dict:
             continue  # a measured row of this run is kept
         rows = [x for x in rows if x not in same]
         rows.append({**r, "earlier_run": True})
-    order = {name: i for i, name in enumerate(SCALING_FORMULATIONS)}
+    order = {name: i for i, name in enumerate(scaling_formulations())}
     merged["rows"] = sorted(rows, key=lambda r: (r["modules"], order.get(r["formulation"], 99)))
     both = {**other["per_n"], **result["per_n"]}
     merged["per_n"] = {k: both[k] for k in sorted(both, key=int)}
@@ -372,9 +383,9 @@ def merge_scaling(result: dict, other: dict) -> dict:
 SCALING_TARGET_SECONDS = 120.0
 
 
-def scaling_target(scaling: dict | None) -> dict:
-    """The N = 64 goal: ipopt-closed-form reaches a buildable optimum at least as good as the random baseline,
-    in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included).
+def scaling_target(scaling: dict | None, formulation: str = "ipopt-closed-form") -> dict:
+    """The N = 64 goal: ``formulation`` (the default one) reaches a buildable optimum at least as good as the
+    random baseline, in at most :data:`SCALING_TARGET_SECONDS` for the whole run (compile included).
 
     The whole run is the ``formulations.solve`` call (building and compiling its generated NLP,
     the multi-start search, the fixed-iteration check and the final evaluation); when the NLP
@@ -383,7 +394,7 @@ def scaling_target(scaling: dict | None) -> dict:
     reported apart, as ``cost_build_seconds``.
     """
     row = {
-        "target": "N=64 (platform): ipopt-closed-form reaches a buildable optimum with margin at least the best "
+        "target": f"N=64 (platform): {formulation} reaches a buildable optimum with margin at least the best "
         "of 64 random buildable layouts (cost_batch), whole run incl. compile within 120 s "
         "(value: seconds of the whole run)",
         "value": None,
@@ -392,7 +403,7 @@ def scaling_target(scaling: dict | None) -> dict:
     }
     if not scaling or not scaling.get("measured"):
         return row
-    rows = [r for r in scaling["rows"] if r["formulation"] == "ipopt-closed-form" and r["modules"] == 64]
+    rows = [r for r in scaling["rows"] if r["formulation"] == formulation and r["modules"] == 64]
     base = scaling["per_n"].get("64", {}).get("baseline", {})
     if rows and "wall_seconds" not in rows[0] and rows[0].get("wall_seconds_lower_bound"):
         # A run stopped before it finished: the time is a lower bound, the goal is not met if it exceeds the budget.

@@ -10,7 +10,7 @@ Agreement (every formulation checking the others) means both:
 
 A formulation that raises, returns a layout that is not buildable (modules overlapping
 each other or the payload, :mod:`casadi_codesign.vehicle.keepout`), or reports a non-"ok"
-status counts as disagreeing.
+status (:class:`~casadi_codesign.search_status.Status`) counts as disagreeing.
 """
 
 from __future__ import annotations
@@ -25,9 +25,11 @@ from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.cost.tolerances import SPACING_TOLERANCE
 from casadi_codesign.errors import CodesignError
+from casadi_codesign.search_status import status_line
 from casadi_codesign.threads import single_threaded_blas
 
-from . import FORMULATIONS, path_of, solve
+from . import names as formulation_names
+from . import path_of, solve
 
 __all__ = [
     "MARGIN_RTOL",
@@ -86,9 +88,18 @@ class FormulationRun:
 
     @property
     def status(self) -> str:
-        if self.design is None:
-            return f"error: {self.error}"
-        return self.design.status
+        """The design's status value (``ok``, ``budget-stopped``, …), or ``error`` when the formulation raised."""
+        return "error" if self.design is None else self.design.status.value
+
+    @property
+    def message(self) -> str:
+        """The design's message, or the error."""
+        return str(self.error) if self.design is None else self.design.message
+
+    @property
+    def status_text(self) -> str:
+        """Status and message in one text (:func:`~casadi_codesign.search_status.status_line`)."""
+        return status_line(self.design.status, self.message) if self.design is not None else f"error: {self.error}"
 
     def to_dict(self) -> dict:
         d = self.design
@@ -101,6 +112,7 @@ class FormulationRun:
             "wall_time": self.wall_time,
             "path": None if d is None else path_of(d),
             "status": self.status,
+            "message": self.message,
             "spacing_violation": None if d is None else d.problem.spacing_violation(d.theta),
             "payload_clearance": None if d is None else d.evaluation.payload_clearance,
             "buildable": None if d is None else d.evaluation.buildable,
@@ -133,8 +145,8 @@ class Comparison:
             if r.design is None:
                 out.append(f"{r.formulation} failed: {r.error}")
                 continue
-            if not r.design.status.startswith("ok"):
-                out.append(f"{r.formulation} status {r.design.status!r}")
+            if not r.design.ok:
+                out.append(f"{r.formulation} status {r.status_text!r}")
             if r.design.problem.spacing_violation(r.design.theta) > SPACING_TOLERANCE:
                 out.append(f"{r.formulation} returned overlapping modules")
             for v in r.design.evaluation.clearance.violations:
@@ -177,7 +189,7 @@ class Comparison:
             theta = "" if d is None else ", ".join(f"{a:.3f}" for a in np.degrees(d.theta))
             lines.append(
                 f"{r.formulation:<26} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
-                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {'' if d is None else path_of(d):<20} {r.status}"
+                f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {'' if d is None else path_of(d):<20} {r.status_text}"
             )
             if theta:
                 lines.append(f"{'':<26}   θ = [{theta}]")
@@ -242,7 +254,8 @@ def compare_formulations(
     ``options`` maps a formulation name to extra keyword arguments for it;
     ``baseline_layouts`` random layouts (0: none) make the random-search baseline row.
     """
-    names = list(FORMULATIONS) if formulations is None else list(formulations)
+    registered = formulation_names()
+    names = registered if formulations is None else list(formulations)
     runs = []
     for name in names:
         t0 = time.perf_counter()
@@ -253,7 +266,7 @@ def compare_formulations(
                 )
             error = None
         except CodesignError as exc:
-            if name not in FORMULATIONS:
+            if name not in registered:
                 raise
             design, error = None, str(exc)
         run = FormulationRun(name, design, error, time.perf_counter() - t0)

@@ -122,12 +122,15 @@ Multi-start and status
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.threads import single_threaded_blas
 
 from .ipopt_nlp import DUAL_BOX, IPOPT_OPTIONS, SUCCESS_STATUSES
 from .ipopt_starts import solve_starts
+from .spec import INT, Budget, FormulationSpec, Option, ScalingRow
 
 __all__ = ["solve_closed_form", "solve_kkt", "SUCCESS_STATUSES", "IPOPT_OPTIONS", "DUAL_BOX"]
 
@@ -154,3 +157,48 @@ def solve_kkt(problem: Problem, **options) -> Design:
     Options as :func:`solve_closed_form`.
     """
     return _solve("ipopt-kkt-callback", problem, **options)
+
+
+# --------------------------------------------------------------------------- declared records
+#: Options of both callback formulations (:func:`.ipopt_starts.solve_starts`) besides the common ones.
+_OPTIONS = (
+    Option("max_iter", INT, None, "IPOPT iterations of each local search (default 500)"),
+    Option("ipopt_options", (dict,), None, "IPOPT options merged over IPOPT_OPTIONS"),
+    Option("screen", INT, 24, "random candidates screened by margin per start"),
+    Option("agree", INT, None, "stop once this many converged starts reach the best margin (None: every start)"),
+    Option("builder_factory", (Callable,), None, "builder_factory(problem) -> NLP builder instead of the registered"),
+)
+#: Every cost backend is accepted and recorded; the NLP always evaluates the scipy pipeline.
+_PATHS = {b: "python callback" for b in ("python", "c", "casadi", "qp")}
+
+SPEC_CLOSED_FORM = FormulationSpec(
+    name="ipopt-closed-form-callback",
+    solve=solve_closed_form,
+    summary="multi-start IPOPT on the closed-form epigraph, scipy pipeline in Python callbacks",
+    paths=_PATHS,
+    options=_OPTIONS,
+    budget=Budget("max_iter", "IPOPT iterations", "500"),
+    bench_backends=("python",),
+    supports_robust=True,
+    twin="ipopt-closed-form",
+    scaling=ScalingRow(
+        backend="python",
+        cap=8,
+        cap_reason="a 144 x 144 Kronecker LU in Python per layout plus N sensitivities: "
+        "36 s at N = 4 with 2 starts on a loaded machine, growing faster than N",
+    ),
+    plot_style=("#7d5ba6", "^"),
+    default_backend="python",
+)
+SPEC_KKT = FormulationSpec(
+    name="ipopt-kkt-callback",
+    solve=solve_kkt,
+    summary="multi-start IPOPT with the facet QPs embedded by stationarity and weak duality, Python callbacks",
+    paths=_PATHS,
+    options=_OPTIONS,
+    budget=Budget("max_iter", "IPOPT iterations", "500"),
+    bench_backends=("python",),
+    twin="ipopt-kkt",
+    slow_in_bench=True,
+    default_backend="python",
+)

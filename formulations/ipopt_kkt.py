@@ -36,6 +36,7 @@ Measured (panel-a, 16 starts, every start run, seed 0, a shared 2-core machine)
 from __future__ import annotations
 
 import time
+from os import PathLike
 from pathlib import Path
 
 import casadi as ca
@@ -48,6 +49,7 @@ from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
 
 from .ipopt_nlp import BUILDERS, DUAL_BOX
+from .spec import INT, Budget, FormulationSpec, Option, ScalingRow
 from .symbolic_kkt import KKTNLP, facet_solution, kkt_library, make_nlpsol, row_bounds
 
 __all__ = ["FREE_PHASES", "IPOPT_DEFAULTS", "THETA_BLOCKS", "solve"]
@@ -389,3 +391,41 @@ def solve(
         lambda: solve_kkt(problem, backend=backend, **options),
         finish=facets,
     )
+
+
+# --------------------------------------------------------------------------- declared record
+def _codegen(problem, options, out_dir, force) -> dict:
+    """Generate and compile this formulation's NLP next to the cost (``codegen --formulation``)."""
+    return kkt_library(problem, options, out_dir=out_dir, force=force)
+
+
+SPEC = FormulationSpec(
+    name="ipopt-kkt",
+    solve=solve,
+    summary="multi-start IPOPT with the facet QPs embedded by their KKT conditions, generated C",
+    paths={"c": "generated C", "casadi": "interpreted CasADi", "python": "generated C", "qp": "generated C"},
+    options=(
+        Option("max_iter", INT, None, "IPOPT iterations of each local search (default 500)"),
+        Option("ipopt_options", (dict,), None, "IPOPT options merged over the package's"),
+        Option("screen", INT, 24, "random candidates screened by margin per start"),
+        Option("codegen_options", (CodegenOptions,), None, "doubling shift and iteration counts of the NLP"),
+        Option("out_dir", (str, PathLike), None, "directory of the generated NLP (default: the cache)"),
+        Option("agree", INT, None, "stop once this many converged starts reach the best margin (None: every start)"),
+        Option("theta_block", (str,), "differenced", f"θθ block of the Hessian: {', '.join(THETA_BLOCKS)}"),
+    ),
+    budget=Budget("max_iter", "IPOPT iterations", "500"),
+    bench_backends=("c", "casadi"),
+    codegen=_codegen,
+    twin="ipopt-kkt-callback",
+    bench_variants=({"agree": 4}, {"theta_block": "omitted"}),
+    scaling=ScalingRow(
+        backend="python",
+        cap=16,
+        cap_reason="the embedded-KKT NLP grows with the 8N facets' primals and duals: its generated C "
+        "built in 26 s at N = 4, 95 s at N = 8 and 450 s at N = 16 (search 129 s) on 2 cores at load 1",
+        quick_cap=8,
+        quick_cap_reason="bench --quick: its N = 16 row takes about 10 minutes (450 s NLP build, 129 s search "
+        "on 2 cores)",
+    ),
+    plot_style=("#5a8f29", "D"),
+)

@@ -71,6 +71,7 @@ Fixed iterations, checked
 from __future__ import annotations
 
 import time
+from os import PathLike
 from pathlib import Path
 
 import casadi as ca
@@ -81,6 +82,7 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import BackendError, CodesignError, ParameterError
 
 from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
+from .spec import INT, Budget, FormulationSpec, Option, ScalingRow
 from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
 __all__ = [
@@ -511,3 +513,36 @@ def checked_result(design, builder, info: dict, check: dict, t0: float, name: st
 
 #: Public name of the residual-checked search engine (shared with ``ipopt-kkt``, :mod:`.ipopt_kkt`).
 GraphEngine = _Engine
+
+
+# --------------------------------------------------------------------------- declared record
+def _codegen(problem, options, out_dir, force) -> dict:
+    """Generate and compile this formulation's NLP next to the cost (``codegen --formulation``)."""
+    return nlp_library(problem, formulation="ipopt-closed-form", options=options, out_dir=out_dir, force=force)
+
+
+SPEC = FormulationSpec(
+    name="ipopt-closed-form",
+    solve=solve,
+    summary="multi-start IPOPT on the symbolic closed-form epigraph, generated C (the default)",
+    paths={"c": PATHS["c"], "casadi": PATHS["casadi"], "python": PATHS["c"], "qp": PATHS["c"]},
+    options=(
+        Option("max_iter", INT, None, "IPOPT iterations of each local search (default 500)"),
+        Option("ipopt_options", (dict,), None, "IPOPT options merged over the package's"),
+        Option("screen", INT, 24, "random candidates screened by margin per start"),
+        Option("form", (str,), "sqrt", f"form of the margin rows: {', '.join(ROW_FORMS)}"),
+        Option("codegen_options", (CodegenOptions,), None, "doubling shift and iteration counts of the NLP"),
+        Option("out_dir", (str, PathLike), None, "directory of the generated NLP (default: the cache)"),
+        Option("hessian", (str,), "lbfgs", "Hessian of the Lagrangian: lbfgs (IPOPT's L-BFGS) or exact"),
+        Option("agree", INT, AGREE, "stop once this many converged starts reach the best margin (None: every start)"),
+        Option("jacobian", (str,), "auto", f"constraint Jacobian: {', '.join(JACOBIANS)}"),
+    ),
+    budget=Budget("max_iter", "IPOPT iterations", "500"),
+    bench_backends=("c", "casadi"),
+    supports_hessian=True,
+    codegen=_codegen,
+    twin="ipopt-closed-form-callback",
+    bench_variants=({"hessian": "exact"}, {"agree": 4}),
+    scaling=ScalingRow(backend="c"),
+    plot_style=("#b03a2e", "s"),
+)

@@ -55,6 +55,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
+from collections.abc import Callable
 
 import numpy as np
 import scipy.optimize
@@ -64,9 +65,10 @@ from casadi_codesign.cost.callbacks import CostCallback
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import InfeasibleHover, ParameterError
-from casadi_codesign.search_status import budget_status
+from casadi_codesign.search_status import Status, budget_message
 from casadi_codesign.threads import single_threaded_blas
 
+from .spec import INT, REAL, Budget, FormulationSpec, Option, ScalingRow
 from .start_windows import buildable_draws
 from .starts import LayoutSymmetry, PlanGeometry, draw_starts, screened_starts
 
@@ -166,7 +168,7 @@ def solve(
     max_evaluations : int, optional
         Evaluation budget of each local search (each restart of a start gets it anew;
         default ``400 N``).  A search that runs out of it is marked ``budget_stopped``
-        and the design's status then starts with ``"budget reached"``.
+        and the design's status is then ``budget-stopped`` (the message says how many).
     progress : bool
         Show a progress bar over starts on stderr.
 
@@ -431,11 +433,15 @@ def _search(
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
-    status = budget_status(results, best, f"max_evaluations={budget}") or (
-        "ok" if any(r.success for r in results) else "not converged"
-    )
+    stopped = budget_message(results, best, f"max_evaluations={budget}")
     if not math.isfinite(best.margin):
-        status = "failed"
+        status, message = Status.FAILED, "no start reached a layout that can hover"
+    elif stopped:
+        status, message = Status.BUDGET_STOPPED, stopped
+    elif any(r.success for r in results):
+        status, message = Status.OK, ""
+    else:
+        status, message = Status.FAILED, "not converged"
     design = Design(
         problem=problem,
         theta=best.theta,
@@ -447,6 +453,7 @@ def _search(
         seed=seed,
         starts=results,
         status=status,
+        message=message,
     )
     design.extras["nelder_mead"] = {
         "symmetries": [{"sign": s, "offset_rad": o} for s, o in symmetry.transforms],
@@ -484,3 +491,34 @@ def _pin_stage(problem, geometry, objective, descend, x, best_fun, res, nit):
             x[idx], x[free] = values, z
             best_fun, res = fun_z, res_z
     return x, best_fun, res, nit
+
+
+# --------------------------------------------------------------------------- declared record
+SPEC = FormulationSpec(
+    name="nelder-mead",
+    solve=solve,
+    summary="the paper's derivative-free multi-start Nelder–Mead with an exact keep-out penalty",
+    paths={
+        "python": "python (scipy)",
+        "qp": "python (scipy + QPs)",
+        "casadi": "interpreted CasADi",
+        "c": "generated C",
+    },
+    options=(
+        Option("max_evaluations", INT, None, "cost evaluations of each local search (default 400 x modules)"),
+        Option("initial_step", REAL, 0.4, "edge of the initial simplex, rad"),
+        Option("xatol", REAL, 1e-7, "simplex size (rad) at which a search stops"),
+        Option("fatol", REAL, 1e-10, "objective spread at which a search stops"),
+        Option("restarts", INT, 4, "fresh simplices from a search's best point while it improves"),
+        Option("screen", INT, SCREEN, "buildable candidates scored per random start (1: plain uniform starts)"),
+        Option("merge_radius", REAL, MERGE_RADIUS, "distance (rad) to an earlier optimum that stops a search"),
+        Option("objective_wrapper", (Callable,), None, "f(theta, margin) -> objective instead of the penalized one"),
+        Option("margin_function", (Callable,), None, "f(theta) -> margin searched instead of the problem's"),
+    ),
+    budget=Budget("max_evaluations", "cost evaluations", "400 x modules"),
+    bench_backends=("c", "casadi", "python"),
+    supports_robust=True,
+    scaling=ScalingRow(backend="c"),
+    plot_style=("#1f5f8b", "o"),
+    default_backend=DEFAULT_BACKEND,
+)

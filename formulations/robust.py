@@ -41,15 +41,25 @@ from casadi_codesign.cost.problem import Problem
 from casadi_codesign.cost.robust import RobustEvaluation, ScenarioEvaluator
 from casadi_codesign.errors import InfeasibleHover, ParameterError, RiccatiError, SolverError
 from casadi_codesign.payload.uncertainty import Uncertainty
+from casadi_codesign.search_status import status_line
 from casadi_codesign.threads import single_threaded_blas
 
-from . import nelder_mead
+from . import nelder_mead, specs
 
-__all__ = ["RobustDesign", "solve_robust", "ROBUST_FORMULATIONS"]
+__all__ = ["RobustDesign", "solve_robust", "robust_names", "ROBUST_DEFAULT", "ROBUST_FORMULATIONS"]
 
-#: Formulations that solve the robust problem: Nelder–Mead on the min over scenarios, and the
-#: IPOPT epigraph over scenarios (:mod:`formulations.robust_ipopt`).
-ROBUST_FORMULATIONS = ("nelder-mead", "ipopt-closed-form-callback")
+#: The formulation of ``optimize --robust``, robust studies and robust sizing unless told otherwise.
+ROBUST_DEFAULT = "nelder-mead"
+
+
+def robust_names() -> tuple[str, ...]:
+    """Formulations whose record says they solve the robust problem (:attr:`.FormulationSpec.supports_robust`):
+    Nelder–Mead on the min over scenarios, and the IPOPT epigraph over scenarios (:mod:`formulations.robust_ipopt`)."""
+    return tuple(s.name for s in specs() if s.supports_robust)
+
+
+#: :func:`robust_names` of the registered formulations, at import.
+ROBUST_FORMULATIONS = robust_names()
 
 
 @dataclass(eq=False)
@@ -113,7 +123,7 @@ def solve_robust(
     problem: Problem,
     uncertainty: Uncertainty,
     gain: str = "fixed",
-    formulation: str = "nelder-mead",
+    formulation: str = ROBUST_DEFAULT,
     starts: int = 4,
     seed: int = 0,
     rounds: int = 4,
@@ -155,11 +165,12 @@ def solve_robust(
     max_iter : int, optional
         Per-solve IPOPT iteration budget (IPOPT formulation).
     """
-    if formulation not in ROBUST_FORMULATIONS:
+    supported = robust_names()
+    if formulation not in supported:
         raise ParameterError(
-            f"--robust supports the formulations {', '.join(ROBUST_FORMULATIONS)}, got {formulation!r}: the "
+            f"--robust supports the formulations {', '.join(supported)}, got {formulation!r}: the "
             "robust epigraph is built from one derivative callback per scenario; use --formulation "
-            "ipopt-closed-form-callback (or nelder-mead)"
+            f"{' or '.join(supported)}"
         )
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ParameterError(f"rounds must be a positive integer, got {rounds!r}")
@@ -242,7 +253,7 @@ def solve_robust(
                 "worst_margin": wc.worst_margin if math.isfinite(wc.worst_margin) else None,
                 "theta": design.theta.tolist(),
                 "evaluations": design.evaluations,
-                "status": design.status,
+                "status": status_line(design.status, design.message),
             }
         )
         if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):

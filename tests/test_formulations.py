@@ -35,7 +35,7 @@ def test_registry_lists_the_three_formulations():
 
 @pytest.mark.wheel
 def test_unknown_formulation_is_one_parameter_error(problem):
-    for call in (lambda: formulations.get_formulation("simplex"), lambda: formulations.solve(problem, "simplex")):
+    for call in (lambda: formulations.get("simplex"), lambda: formulations.solve(problem, "simplex")):
         with pytest.raises(ParameterError, match="unknown formulation 'simplex'; valid formulations: nelder-mead"):
             call()
 

@@ -58,7 +58,7 @@ def register(sub) -> None:
     g.add_argument("--force", action="store_true", help="regenerate and recompile even if the cache matches")
     g.add_argument(
         "--formulation",
-        choices=("ipopt-closed-form", "ipopt-kkt"),
+        choices=codegen_names(),
         default=None,
         help="also generate and compile that formulation's NLP (objective, constraints, Jacobian) "
         "next to the cost, as optimize would on first use (default: the cost only)",
@@ -69,6 +69,13 @@ def register(sub) -> None:
         help="write the artifact record (paths, hash, timings, check) as JSON (default: not written)",
     )
     p.set_defaults(func=cmd_codegen)
+
+
+def codegen_names() -> tuple[str, ...]:
+    """Formulations whose record can generate and compile their NLP (:attr:`.FormulationSpec.codegen`)."""
+    from .. import formulations
+
+    return tuple(spec.name for spec in formulations.specs() if spec.codegen is not None)
 
 
 def compiler_flags(cflags: str | None, portable: bool) -> dict:
@@ -153,14 +160,10 @@ def cmd_codegen(args) -> int:
     ]
     nlp = None
     if args.formulation:
-        from ..formulations.nlp_library import nlp_library
-        from ..formulations.symbolic_kkt import kkt_library
+        from .. import formulations
 
         out = args.out if args.out is None else art.directory
-        if args.formulation == "ipopt-kkt":
-            nlp = kkt_library(problem, opts, out_dir=out, force=args.force)
-        else:
-            nlp = nlp_library(problem, formulation=args.formulation, options=opts, out_dir=out, force=args.force)
+        nlp = formulations.get(args.formulation).codegen(problem, opts, out, args.force)
         how = (
             "reused, unchanged problem"
             if nlp["reused"]

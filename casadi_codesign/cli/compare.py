@@ -49,7 +49,7 @@ def cmd_compare(args) -> int:
     names = None
     if args.formulations:
         names = [s.strip() for s in args.formulations.split(",") if s.strip()]
-        unknown = [s for s in names if s not in formulations.FORMULATIONS]
+        unknown = [s for s in names if s not in formulations.names()]
         if unknown or not names:
             raise ParameterError(
                 f"unknown formulation(s) {', '.join(unknown) or repr(args.formulations)}; "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -23,7 +24,33 @@ from .common import (
 from .uncertainty import add_uncertainty_options
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Wrapped description and options; the epilog (each formulation's options, one a line) as written."""
+
+    def _fill_text(self, text, width, indent):
+        if text.startswith(_EPILOG_HEAD):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+_EPILOG_HEAD = "formulations and their options"
+
+
+def _budget_help(formulations) -> str:
+    """``--budget``: what one unit is for each formulation, from their records."""
+    by_unit: dict[tuple[str, str], list[str]] = {}
+    for spec in formulations.specs():
+        if spec.budget is not None:
+            by_unit.setdefault((spec.budget.unit, spec.budget.default), []).append(spec.name)
+    parts = [f"{unit} for {', '.join(names)} (default {default})" for (unit, default), names in by_unit.items()]
+    return "budget of each local search: " + "; ".join(parts) + "; a search that runs out says so in its status"
+
+
 def register(sub) -> None:
+    from .. import formulations
+    from ..formulations.robust import ROBUST_DEFAULT, robust_names
+
+    hessian = [s.name for s in formulations.specs() if s.supports_hessian]
     p = sub.add_parser(
         "optimize",
         help="find the buildable layout with the largest saturation margin",
@@ -33,16 +60,18 @@ def register(sub) -> None:
         "found one or the search ran out of its budget (the result is still printed "
         "and written), 2 on bad input. --json writes a "
         "design file that evaluate, simulate, codegen and compare read with --design.",
+        epilog=f"{_EPILOG_HEAD} (Python API: formulations.solve(problem, name, **options)):\n"
+        + formulations.options_help(),
+        formatter_class=_HelpFormatter,
     )
     add_problem_options(p, with_backend=False, with_design=False)
-    from .. import formulations
 
     s = p.add_argument_group("search")
     s.add_argument(
         "--formulation",
         default=None,
         help=f"solver formulation: {', '.join(formulations.names())} (default {formulations.DEFAULT}; "
-        "nelder-mead with --robust)",
+        f"{ROBUST_DEFAULT} with --robust)",
     )
     s.add_argument("--starts", type=count_arg, default=8, help="number of multi-start local searches (default 8)")
     s.add_argument(
@@ -50,16 +79,14 @@ def register(sub) -> None:
         type=count_arg,
         default=None,
         metavar="N",
-        help="budget of each local search: cost evaluations for nelder-mead (default 400 x modules), "
-        "IPOPT iterations for the ipopt formulations (default 500); a search that runs out says "
-        "so in its status",
+        help=_budget_help(formulations),
     )
     s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     s.add_argument(
         "--hessian",
         choices=("lbfgs", "exact"),
         default=None,
-        help="Hessian of the Lagrangian for ipopt-closed-form: IPOPT's L-BFGS approximation (default) or "
+        help=f"Hessian of the Lagrangian for {', '.join(hessian)}: IPOPT's L-BFGS approximation (default) or "
         "exact second derivatives (its generated NLP takes longer to build)",
     )
     add_backend_option(s)
@@ -76,9 +103,8 @@ def register(sub) -> None:
         "--robust",
         action="store_true",
         help="maximise the worst-case margin over the uncertain payload and report it next to the "
-        "nominal optimum under the same uncertainty (--formulation nelder-mead, the default "
-        "here, or ipopt-closed-form-callback: an epigraph over the scenarios with exact "
-        "derivatives, both gains)",
+        f"nominal optimum under the same uncertainty (--formulation {' or '.join(robust_names())}; "
+        f"default {ROBUST_DEFAULT})",
     )
     s.add_argument(
         "--robust-rounds",
@@ -90,13 +116,27 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_optimize)
 
 
-def _hessian_option(args) -> dict:
-    """``{"hessian": ...}`` for ipopt-closed-form when ``--hessian`` is given; refused for others."""
+def _hessian_option(args, spec) -> dict:
+    """``{"hessian": ...}`` when ``--hessian`` is given to a formulation whose record supports it; refused for others."""
     if args.hessian is None:
         return {}
-    if args.formulation != "ipopt-closed-form":
-        raise ParameterError(f"--hessian applies to ipopt-closed-form only, not {args.formulation}; drop --hessian")
+    if not spec.supports_hessian:
+        from .. import formulations
+
+        which = ", ".join(s.name for s in formulations.specs() if s.supports_hessian)
+        raise ParameterError(f"--hessian applies to {which} only, not {spec.name}; drop --hessian")
     return {"hessian": args.hessian}
+
+
+def _budget_option(args, spec) -> dict:
+    """``{budget option: N}`` for ``--budget N`` (the option the formulation's record names)."""
+    if args.budget is None:
+        return {}
+    if args.budget < 1:
+        raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
+    if spec.budget is None:
+        raise ParameterError(f"formulation {spec.name} has no per-search budget; drop --budget")
+    return {spec.budget.option: args.budget}
 
 
 def cmd_optimize(args) -> int:
@@ -111,16 +151,14 @@ def cmd_optimize(args) -> int:
         name = problem.payload.name + ("-robust-layout" if args.robust else "")
         check_outputs(args, ("json",), extra={"the default layout plot": default_plot_path(name)})
     if args.robust:
+        from ..formulations.robust import ROBUST_DEFAULT
+
         if args.hessian is not None:
-            raise ParameterError("--hessian applies to ipopt-closed-form, not to --robust; drop --hessian")
-        args.formulation = args.formulation or "nelder-mead"
+            raise ParameterError("--hessian does not apply to --robust; drop --hessian")
+        args.formulation = args.formulation or ROBUST_DEFAULT
         return cmd_optimize_robust(args, problem)
     args.formulation = args.formulation or formulations.DEFAULT
-    budget = {}
-    if args.budget is not None:
-        if args.budget < 1:
-            raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
-        budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
+    spec = formulations.get(args.formulation)
     design = formulations.solve(
         problem,
         args.formulation,
@@ -128,8 +166,8 @@ def cmd_optimize(args) -> int:
         seed=args.seed,
         backend=args.backend,
         progress=not args.quiet,
-        **budget,
-        **_hessian_option(args),
+        **_budget_option(args, spec),
+        **_hessian_option(args, spec),
     )
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
@@ -169,14 +207,15 @@ def cmd_optimize(args) -> int:
 
 def _built_code(design) -> str:
     """What was generated (or loaded) before the search: the formulation's NLP or the cost."""
-    nlp = (design.extras or {}).get("nlp_library")
+    nlp = design.info.nlp_library
     if nlp is not None:
-        return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.get("reused") else "")
+        return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.reused else "")
     return f"the {design.backend} cost's generated code"
 
 
 def cmd_optimize_robust(args, problem) -> int:
     """``optimize --robust``: robust and nominal optimum under the same uncertainty."""
+    from .. import formulations
     from ..cost.robust import robust_summary_lines
     from ..formulations.robust import solve_robust
     from ..plots.layout import plot_layout
@@ -188,11 +227,7 @@ def cmd_optimize_robust(args, problem) -> int:
             "--robust needs an uncertainty: --mass-range, --com-radius/--com-box, --inertia-scale, "
             "or an [uncertainty] table in the payload TOML"
         )
-    budget = {}
-    if args.budget is not None:
-        if args.budget < 1:
-            raise ParameterError(f"--budget must be a positive integer, got {args.budget}")
-        budget = {"max_evaluations" if args.formulation == "nelder-mead" else "max_iter": args.budget}
+    budget = _budget_option(args, formulations.get(args.formulation))
     rd = solve_robust(
         problem,
         unc,

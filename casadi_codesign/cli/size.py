@@ -17,6 +17,7 @@ from .uncertainty import add_uncertainty_options, check_count
 
 def register(sub) -> None:
     from .. import formulations
+    from ..formulations.robust import ROBUST_DEFAULT
 
     s = sub.add_parser(
         "size",
@@ -47,7 +48,7 @@ def register(sub) -> None:
         "--formulation",
         default="ipopt-closed-form-callback",
         help=f"optimiser: {', '.join(formulations.names())} (default ipopt-closed-form-callback: one problem "
-        "per module count, so no NLP is compiled for each; robust sizing uses nelder-mead)",
+        f"per module count, so no NLP is compiled for each; robust sizing uses {ROBUST_DEFAULT})",
     )
     s.add_argument("--starts", type=int, default=4, help="starts of the optimisation at the nominal mass (default 4)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")

@@ -6,12 +6,13 @@ from .layout import pyplot, save_figure
 
 __all__ = ["plot_scaling"]
 
-_STYLE = {
-    "nelder-mead": ("#1f5f8b", "o"),
-    "ipopt-closed-form": ("#b03a2e", "s"),
-    "ipopt-closed-form-callback": ("#7d5ba6", "^"),
-    "ipopt-kkt": ("#5a8f29", "D"),
-}
+
+def _style(name: str) -> tuple[str, str]:
+    """Colour and marker of a formulation's line: its record's :attr:`.FormulationSpec.plot_style`."""
+    from ..formulations import FORMULATIONS
+
+    spec = FORMULATIONS.get(name)
+    return spec.plot_style if spec is not None else ("#444444", "x")
 
 
 def plot_scaling(scaling: dict, path) -> object:
@@ -27,7 +28,7 @@ def plot_scaling(scaling: dict, path) -> object:
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10.5, 4.2))
     names = list(dict.fromkeys(r["formulation"] for r in scaling["rows"]))
     for name in names:
-        color, marker = _STYLE.get(name, ("#444444", "x"))
+        color, marker = _style(name)
         rows = sorted(
             (r for r in scaling["rows"] if r["formulation"] == name and "optimizer_seconds" in r),
             key=lambda r: r["modules"],

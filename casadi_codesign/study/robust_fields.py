@@ -68,13 +68,13 @@ def robust_block(merged: dict, mass: float, path: str | None) -> dict | None:
             f"{mass:g} kg: give mass_scale = [0.8, 1.2] (factors on each case's mass) or widen the range",
         )
     if mode == "optimize":
-        from ..formulations.robust import ROBUST_FORMULATIONS
+        from ..formulations.robust import ROBUST_DEFAULT, robust_names
 
-        if merged["formulation"] not in ROBUST_FORMULATIONS:
+        if merged["formulation"] not in robust_names():
             raise FieldError(
                 "formulation",
-                f"robust = 'optimize' runs with formulation {' or '.join(map(repr, ROBUST_FORMULATIONS))}, got "
-                f'{merged["formulation"]!r}: set formulation = "{ROBUST_FORMULATIONS[0]}" (or another of '
+                f"robust = 'optimize' runs with formulation {' or '.join(map(repr, robust_names()))}, got "
+                f'{merged["formulation"]!r}: set formulation = "{ROBUST_DEFAULT}" (or another of '
                 "those) for the robust cases",
             )
         if merged["options"]:

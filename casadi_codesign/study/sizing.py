@@ -55,7 +55,7 @@ from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.geometry import PAYLOAD_MASS_RANGE, Payload
 from ..payload.uncertainty import Uncertainty
 from ..vehicle.thrust_module import GRAVITY, ThrustModule
-from .sizing_search import SCREENED, SEEDS, best_margin, is_kept, local_search, quiet, seeded_search
+from .sizing_search import LOCAL_DEFAULT, SCREENED, SEEDS, best_margin, is_kept, local_search, quiet, seeded_search
 
 __all__ = ["SizingRow", "SizingResult", "size", "best_margin"]
 
@@ -211,8 +211,10 @@ def size(
     base = dict(problem_options or {})
     scale = 1.0 / math.sqrt(noise_intensity)
     if uncertainty is not None:
+        from ..formulations.robust import ROBUST_DEFAULT
+
         uncertainty.check_nominal(payload)
-        formulation = "nelder-mead"
+        formulation = ROBUST_DEFAULT
     result = SizingResult(
         payload.name,
         payload.mass,
@@ -276,7 +278,7 @@ def size(
             robust = {**(robust_options or {}), "max_evaluations": BISECTION_EVALUATIONS * n}
             out = best_margin(
                 prob,
-                "nelder-mead",
+                LOCAL_DEFAULT,
                 bisection_starts,
                 seed,
                 unc,

@@ -16,7 +16,22 @@ from ..cost.problem import Problem
 from ..errors import InfeasibleHover, RiccatiError, SolverError
 from ..payload.uncertainty import Uncertainty
 
-__all__ = ["SCREENED", "SEEDS", "SEED_EVALUATIONS", "best_margin", "is_kept", "local_search", "quiet", "seeded_search"]
+__all__ = [
+    "LOCAL_DEFAULT",
+    "SCREENED",
+    "SEEDS",
+    "SEED_EVALUATIONS",
+    "best_margin",
+    "is_kept",
+    "local_search",
+    "quiet",
+    "seeded_search",
+]
+
+#: Formulation of the local searches from seeds and of the mass bisection, and of the fallback when an
+#: IPOPT formulation finds no feasible start: derivative-free, with the options ``max_evaluations`` and
+#: ``restarts`` these searches set.
+LOCAL_DEFAULT = "nelder-mead"
 
 #: Random buildable layouts screened by ``cost_batch`` for the fresh starts of each row.
 SCREENED = 48
@@ -54,17 +69,17 @@ def best_margin(
                 try:
                     design = formulations.solve(problem, formulation, **opts)
                 except SolverError:
-                    if formulation == "nelder-mead":
+                    if formulation == LOCAL_DEFAULT:
                         raise
                     # IPOPT found no feasible start (tight spacing): the derivative-free search instead.
-                    design = formulations.solve(problem, "nelder-mead", starts=starts, seed=seed)
+                    design = formulations.solve(problem, LOCAL_DEFAULT, starts=starts, seed=seed)
             if not design.evaluation.buildable:  # a layout that breaks keep-out or spacing meets no level
                 return -math.inf, None, design.evaluations
             return design.margin, design.theta, design.evaluations
         ropts = dict(robust_options or {})
         if theta0 is not None:
             ropts["nominal"] = formulations.solve(
-                problem, "nelder-mead", starts=starts, seed=seed, theta0=theta0, **(options or {})
+                problem, LOCAL_DEFAULT, starts=starts, seed=seed, theta0=theta0, **(options or {})
             )
         rd = solve_robust(problem, uncertainty, gain, starts=starts, seed=seed, **ropts)
         if not rd.robust.evaluation.buildable:
@@ -80,7 +95,7 @@ def local_search(problem: Problem, theta0, seed: int, options: dict | None = Non
     from .. import formulations
 
     try:
-        return formulations.solve(problem, "nelder-mead", starts=1, seed=seed, theta0=theta0, **(options or {}))
+        return formulations.solve(problem, LOCAL_DEFAULT, starts=1, seed=seed, theta0=theta0, **(options or {}))
     except (InfeasibleHover, RiccatiError, SolverError):
         return None
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import inspect
 import itertools
 import json
 import re
@@ -38,7 +37,7 @@ from typing import Any
 
 import tomllib
 
-from ..errors import CodesignError, PayloadFileError, StudyFileError
+from ..errors import CodesignError, ParameterError, PayloadFileError, StudyFileError
 from .fields import CASE_FIELDS, FIELD_DEFAULTS, check_int, check_str
 from .robust_fields import FieldError, robust_block
 
@@ -299,24 +298,14 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
 
 
 def _check_options_signature(src: _Source, definition: dict, where: str, index: int | None) -> None:
+    """Refuse options the formulation's record does not declare (:meth:`.FormulationSpec.check_options`)."""
     from .. import formulations
 
-    fn = formulations.FORMULATIONS[definition["formulation"]]
+    spec = formulations.get(definition["formulation"])
     try:
-        params = inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return
-    unknown = sorted(set(definition["options"]) - set(params))
-    if unknown:
-        valid = [p for p in params if p not in ("problem", "starts", "seed", "backend", "progress")]
-        raise src.error(
-            f"formulation {definition['formulation']!r} has no option(s) {unknown}; valid options: {valid}",
-            where,
-            index,
-            "options",
-        )
+        spec.check_options(definition["options"])
+    except ParameterError as exc:
+        raise src.error(str(exc), where, index, "options") from None
 
 
 def parse_study(data: dict, path: Path | None = None, text: str = "", base_dir: Path | None = None) -> StudySpec:
