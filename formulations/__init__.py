@@ -11,7 +11,8 @@ All share one :class:`casadi_codesign.cost.Problem` and return one
 :class:`casadi_codesign.cost.Design`, so they can be run on the same problem and
 compared (:mod:`.comparison`).  :mod:`.nelder_mead` is the paper's derivative-free
 multi-start search, :mod:`.ipopt_epigraph` the two IPOPT epigraph formulations,
-:mod:`.starts` the seeded start layouts they share.  docs/adding-a-formulation.md says how to add one.
+:mod:`.differential_evolution` the global baseline and :mod:`.starts` the seeded start
+layouts they share.  docs/adding-a-formulation.md says how to add one.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import ParameterError
 
-from . import ipopt_epigraph, ipopt_kkt, ipopt_symbolic, nelder_mead
+from . import differential_evolution, ipopt_epigraph, ipopt_kkt, ipopt_symbolic, nelder_mead
 from .spec import FormulationSpec
 
 __all__ = [
@@ -55,6 +56,7 @@ for _spec in (
     ipopt_kkt.SPEC,
     ipopt_epigraph.SPEC_CLOSED_FORM,
     ipopt_epigraph.SPEC_KKT,
+    differential_evolution.SPEC,
 ):
     register(_spec)
 

@@ -96,6 +96,7 @@ def test_wrong_option_types_and_backends_are_refused_before_any_search(problem):
         ("nelder-mead", {"xatol": True}, "must be float"),
         ("ipopt-closed-form", {"ipopt_options": [1]}, "must be dict or None"),
         ("ipopt-kkt-callback", {"agree": 1.5}, "must be int or None"),
+        ("differential-evolution", {"backend": "qp"}, "runs on the backends c, casadi, python, not 'qp'"),
     ]
     for name, options, message in cases:
         with pytest.raises(ParameterError, match=message):
