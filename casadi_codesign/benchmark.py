@@ -19,14 +19,13 @@ import time
 
 import numpy as np
 
+from . import scaling_study
 from .bench_report import evaluate_targets
 from .cost.backends import backend_names, get_backend
 from .errors import CodesignError
 from .scaling_study import (  # noqa: F401  (re-exported: benchmark.run_scaling etc.)
     QUICK_SCALING_NS,
     SCALING_BASELINE_LAYOUTS,
-    SCALING_CAPS,
-    SCALING_FORMULATIONS,
     SCALING_NLP_O0_FROM,
     SCALING_NS,
     SCALING_STARTS,
@@ -47,6 +46,13 @@ FULL_NS = (2, 3, 4, 8, 16, 32, 64)
 QUICK_NS = (2, 4, 16, 64)
 #: Backends timed by default: every registered cost backend.
 BACKENDS = tuple(backend_names())
+
+
+def __getattr__(name: str):
+    # SCALING_FORMULATIONS and SCALING_CAPS come from the formulations' records on first use.
+    if name in ("SCALING_FORMULATIONS", "SCALING_CAPS", "QUICK_SCALING_CAPS"):
+        return getattr(scaling_study, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _layouts(problem, count: int, rng: np.random.Generator) -> list[np.ndarray]:

@@ -14,14 +14,10 @@ import time
 import numpy as np
 
 from .errors import CodesignError
-from .formulations import specs as formulation_specs
 
 __all__ = [
-    "QUICK_SCALING_CAPS",
     "QUICK_SCALING_NS",
     "SCALING_BASELINE_LAYOUTS",
-    "SCALING_CAPS",
-    "SCALING_FORMULATIONS",
     "SCALING_NLP_O0_FROM",
     "SCALING_NS",
     "SCALING_STARTS",
@@ -55,15 +51,23 @@ SCALING_NS = (4, 8, 16, 32, 64)
 QUICK_SCALING_NS = (4, 8, 16)
 
 
+def _specs():
+    # Imported on first use: importing the command line (which imports this module) must not
+    # load the formulations and the code generator they import.
+    from .formulations import specs
+
+    return specs()
+
+
 def scaling_formulations() -> tuple[str, ...]:
     """Formulations whose record has a scaling row (:attr:`.FormulationSpec.scaling`), in registration order."""
-    return tuple(spec.name for spec in formulation_specs() if spec.scaling is not None)
+    return tuple(spec.name for spec in _specs() if spec.scaling is not None)
 
 
 def scaling_caps(quick: bool = False) -> dict[str, tuple[int, str]]:
     """Largest N of each formulation and why, from the records (``quick``: only the lower ``bench --quick`` caps)."""
     caps = {}
-    for spec in formulation_specs():
+    for spec in _specs():
         row = spec.scaling
         if row is None:
             continue
@@ -73,17 +77,32 @@ def scaling_caps(quick: bool = False) -> dict[str, tuple[int, str]]:
     return caps
 
 
-#: Formulations of the scaling study, in the order of its rows (:func:`scaling_formulations`, at import).
-SCALING_FORMULATIONS = scaling_formulations()
 #: Multi-start searches per row of the scaling study.
 SCALING_STARTS = 2
 #: Random buildable layouts scored by ``Problem.cost_batch`` for the baseline of each N.
 SCALING_BASELINE_LAYOUTS = 64
-#: Largest N each formulation is run at, and why: rows beyond are skipped with the reason
-#: (the records' :attr:`.ScalingRow.cap`).
-SCALING_CAPS = scaling_caps()
-#: Caps of ``bench --quick`` where lower than :data:`SCALING_CAPS` (its study stops at N = 16).
-QUICK_SCALING_CAPS = scaling_caps(quick=True)
+
+#: Module attributes computed from the records on first use (PEP 562), so that importing this
+#: module loads no formulation: ``SCALING_FORMULATIONS`` (the rows' order), ``SCALING_CAPS``
+#: (largest N of each formulation and why, :attr:`.ScalingRow.cap`) and ``QUICK_SCALING_CAPS``
+#: (the lower caps of ``bench --quick``).  Once read they are plain attributes (a test may replace them).
+_FROM_RECORDS = {
+    "SCALING_FORMULATIONS": scaling_formulations,
+    "SCALING_CAPS": scaling_caps,
+    "QUICK_SCALING_CAPS": lambda: scaling_caps(quick=True),
+}
+
+
+def __getattr__(name: str):
+    if name in _FROM_RECORDS:
+        value = globals()[name] = _FROM_RECORDS[name]()
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _module_value(name: str):
+    """A :data:`_FROM_RECORDS` attribute: the module's own (possibly replaced) value, computed on first use."""
+    return globals()[name] if name in globals() else __getattr__(name)
 
 
 #: From this N on, the scaling study compiles the generated NLPs (formulations with ``codegen``) at ``-O0``; ``None``:
@@ -249,7 +268,9 @@ def run_scaling(
 
     ns = tuple(ns or (QUICK_SCALING_NS if quick else SCALING_NS))
     formulations = scaling_formulations() if formulations is None else tuple(formulations)
-    caps = ({**SCALING_CAPS, **QUICK_SCALING_CAPS} if quick else SCALING_CAPS) if caps is None else caps
+    if caps is None:
+        full = _module_value("SCALING_CAPS")
+        caps = {**full, **_module_value("QUICK_SCALING_CAPS")} if quick else full
     out = {
         "measured": True,
         "payload": "platform (mass scaled with N: 30 kg x N / 64)" if payload is None else "custom",

@@ -112,12 +112,12 @@ Multi-start and status
     module clears the payload and the modules already placed, scored by the margin.  Every start's IPOPT
     ``return_status`` is recorded; only ``Solve_Succeeded`` /
     ``Solved_To_Acceptable_Level`` starts count.  When none converges, the best
-    buildable point is returned with a ``RuntimeWarning`` and ``Design.status`` naming
+    buildable point is returned with a ``RuntimeWarning`` and ``Design.message`` naming
     the statuses; when no start reached a buildable point, the best one is returned
     with status ``infeasible`` (:func:`casadi_codesign.cost.design.buildable_status`);
     when not even one can hover, :class:`~casadi_codesign.errors.SolverError` is raised.
     A start that ends with ``Maximum_Iterations_Exceeded`` (or a time limit) is
-    ``budget_stopped``, and the status then starts with ``"budget reached"``.
+    ``budget_stopped``, and the status is then ``budget-stopped``.
 """
 
 from __future__ import annotations

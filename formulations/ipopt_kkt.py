@@ -343,7 +343,7 @@ def solve(
     agree : int or None
         Stop the multi-start search once this many converged starts reached the best
         margin so far (1e-9 relative); ``None`` (default) runs every start.  The starts
-        run are in ``extras["starts_run"]`` and a stop is named in ``status``.
+        run are in ``extras["starts_run"]`` and a stop is named in ``message``.
     theta_block : {"differenced", "omitted"}
         The θθ block of the Lagrangian's Hessian: forward differences of the exact
         Jacobian (default) or omitted (:data:`THETA_BLOCKS`); ``extras["hessian"]`` says which.

@@ -403,7 +403,7 @@ def solve(
     agree : int or None
         Stop the multi-start search once this many converged starts reached the best
         margin so far (1e-9 relative); ``None`` (default, :data:`AGREE`) runs every start.
-        The starts run are in ``extras["starts_run"]`` and a stop is named in ``status``.
+        The starts run are in ``extras["starts_run"]`` and a stop is named in ``message``.
     jacobian : {"auto", "forward", "adjoint"}
         Form of the constraint Jacobian (:data:`JACOBIANS`): N forward directions, or 10
         adjoint solves with per-module kernels (:mod:`.closed_form_adjoint`; L-BFGS only),

@@ -114,9 +114,9 @@ def test_ipopt_not_converging_is_reported_with_a_warning():
     problem = Problem(payload, n)
     with pytest.warns(RuntimeWarning, match="did not converge"):
         d = formulations.solve(problem, "ipopt-closed-form", starts=2, max_iter=2, backend="casadi")
-    assert d.status.startswith("budget reached: 2 of 2 starts stopped at max_iter=2")
+    assert d.status == "budget-stopped" and d.message.startswith("2 of 2 starts stopped at max_iter=2")
     assert d.budget_stopped
-    assert "not converged" in d.status and "Maximum_Iterations_Exceeded" in d.status
+    assert "not converged" in d.message and "Maximum_Iterations_Exceeded" in d.message
     assert not any(s.success for s in d.starts)
     assert problem.spacing_violation(d.theta) <= SPACING_TOLERANCE
 

@@ -85,7 +85,7 @@ def test_exact_hessian_reaches_the_lbfgs_optimum_and_agree_stops_the_starts():
     # which is the evenly spaced one, as in the single-start run above.
     stopped = formulations.solve(problem, "ipopt-closed-form", agree=1, **{**kw, "starts": 3})
     assert stopped.extras["starts_run"] == 1 and len(stopped.starts) == 1
-    assert "stopped after 1 of 3 starts" in stopped.status and stopped.status.startswith("ok")
+    assert "stopped after 1 of 3 starts" in stopped.message and stopped.status == "ok"
     assert np.array_equal(stopped.theta, lbfgs.theta) and stopped.margin == lbfgs.margin
     with pytest.raises(ParameterError, match="agree must be a positive integer"):
         formulations.solve(problem, "ipopt-closed-form", agree=0, **kw)
@@ -169,7 +169,7 @@ def test_non_converged_doubling_is_caught():
     assert not check["ok"]
     assert check["resolved_with"] == "ipopt-closed-form-callback"
     assert check["care_residual"] > crude.tolerance
-    assert "fixed-iteration check failed" in d.status
+    assert "fixed-iteration check failed" in d.message
     ref = formulations.solve(problem, "ipopt-closed-form-callback", starts=1, check_backend="python")
     assert rel_diff([d.margin, ref.margin]) <= MARGIN_RTOL
 

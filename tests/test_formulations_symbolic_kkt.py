@@ -241,7 +241,7 @@ def test_non_converged_doubling_is_caught(panel_c):
     assert not check["ok"] and check["failed_starts"] == [0]
     assert check["resolved_with"] == "ipopt-kkt-callback"
     assert check["care_residual"] > crude.tolerance
-    assert "fixed-iteration check failed" in d.status
+    assert "fixed-iteration check failed" in d.message
     assert formulations.path_of(d) == "python callback (after a failed fixed-iteration check)"
     # The design returned is the callback formulation's: its margin is the scipy pipeline's at θ*.
     assert d.starts[0].success and d.evaluation.feasible
