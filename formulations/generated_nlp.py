@@ -22,6 +22,7 @@ import numpy as np
 
 from casadi_codesign.cost.problem import canonical_theta
 from casadi_codesign.errors import BackendError, CodesignError
+from casadi_codesign.search_status import join_messages
 
 from .nlp_builder import NlpBuilder
 
@@ -305,7 +306,7 @@ def checked_result(
     """``design`` of formulation ``name`` with its ``info`` extras, build time and check time (started at ``t0``).
 
     When the fixed-iteration ``check`` failed, the design of ``fallback_solve()`` (the
-    callback formulation ``fallback_name``) instead, saying so in its status and path.
+    callback formulation ``fallback_name``) instead, saying so in its message and path.
     """
     if builder.no_compiler:
         info["no_compiler"] = builder.no_compiler
@@ -321,7 +322,7 @@ def checked_result(
     check["resolved_with"] = fallback_name
     fallback.extras.update({**info, "path": "python callback (after a failed fixed-iteration check)"})
     fallback.formulation = name
-    fallback.status = f"{fallback.status} (fixed-iteration check failed: re-solved with {fallback_name})"
+    fallback.message = join_messages(fallback.message, f"fixed-iteration check failed: re-solved with {fallback_name}")
     fallback.wall_time = time.perf_counter() - t0
     fallback.compile_time = builder.setup_seconds
     return fallback

@@ -33,7 +33,7 @@ from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.cost.design import Design, StartResult
 from casadi_codesign.cost.problem import Problem, canonical_theta
 from casadi_codesign.errors import CodesignError, ParameterError, SolverError
-from casadi_codesign.search_status import budget_status
+from casadi_codesign.search_status import Status, budget_message, join_messages
 
 from .ipopt_nlp import BUDGET_STATUSES, BUILDERS, SUCCESS_STATUSES, check_options, nlp_options, spacing_constraints
 from .nlp_builder import NlpBuilder, StartRejected
@@ -491,13 +491,13 @@ def solve_starts(
         return np.isfinite(r.margin) and problem.buildable(r.theta)
 
     converged = [i for i, r in enumerate(results) if r.success and feasible(r)]
-    status = "ok"
+    status, notes = Status.OK, []
     if converged:
         pool = converged
     else:
         pool = [i for i, r in enumerate(results) if feasible(r)]
         statuses = sorted({r.message for r in results})
-        status = f"not converged (IPOPT: {', '.join(statuses)})"
+        status, notes = Status.FAILED, [f"not converged (IPOPT: {', '.join(statuses)})"]
         if not pool:
             # No buildable point: return the best finite one; Design reports it as infeasible.
             pool = [i for i, r in enumerate(results) if np.isfinite(r.margin)]
@@ -515,14 +515,15 @@ def solve_starts(
             )
     best_i = max(pool, key=lambda i: results[i].margin)
     best = results[best_i]
-    if status == "ok" and best.message != "Solve_Succeeded":
-        status = f"ok ({best.message})"
-    if search.stopped_after is not None and status.startswith("ok"):
-        status += f" (stopped after {search.stopped_after} of {starts} starts: {agree} reached the best margin)"
+    if status is Status.OK and best.message != "Solve_Succeeded":
+        notes.append(best.message)
+    if search.stopped_after is not None and status is Status.OK:
+        notes.append(f"stopped after {search.stopped_after} of {starts} starts: {agree} reached the best margin")
     ipopt_max_iter = nlp_options(max_iter, ipopt_options, search.builder.ipopt_defaults)["ipopt"]["max_iter"]
-    budget = budget_status(results, best, f"max_iter={ipopt_max_iter}")
+    budget = budget_message(results, best, f"max_iter={ipopt_max_iter}")
     if budget:
-        status = budget if status.startswith("ok") else f"{budget}; {status}"
+        # Budget-stopped whether or not the other starts converged; a non-convergence stays in the message.
+        status, notes = Status.BUDGET_STOPPED, [budget, *notes]
     wall = time.perf_counter() - t_start
     evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}
@@ -546,5 +547,6 @@ def solve_starts(
         seed=seed,
         starts=results,
         status=status,
+        message=join_messages(*notes),
         extras=extras,
     )
