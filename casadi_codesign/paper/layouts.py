@@ -130,15 +130,19 @@ def _panel_c(problem):
 SUBOPTIMAL_RULES = {"panel-a": _panel_a, "panel-b": _panel_b, "panel-c": _panel_c}
 
 
-def choose_layouts(args, reading: str) -> dict:
-    """Optimal and sub-optimal layouts of every panel under one disturbance reading."""
+def choose_layouts(args, reading: str, formulation: str = "nelder-mead") -> dict:
+    """Optimal and sub-optimal layouts of every panel under one disturbance reading.
+
+    The optimal layouts come from ``formulation``, by default the paper's derivative-free
+    multi-start search (its Sec. IV).
+    """
     out = {}
     for name in PANELS:
         payload, n = load_payload(name)
         problem = Problem(payload, n, disturbance=reading)
         t0 = time.perf_counter()
         design = formulations.solve(
-            problem, "nelder-mead", starts=args.starts, seed=args.seed, max_evaluations=args.max_evaluations
+            problem, formulation, starts=args.starts, seed=args.seed, max_evaluations=args.max_evaluations
         )
         wall = time.perf_counter() - t0
         opt = design.evaluation
