@@ -1,6 +1,7 @@
 """Simulation of a designed closed loop: disturbance models, references, simulators, metrics, Monte Carlo checks.
 
-:mod:`.disturbances` models wind (through drag) and a mass added in flight;
+:mod:`.disturbances` models wind (through drag) and a mass added in flight; :mod:`.actuators` the motor
+lag, command delay and state-estimate noise of real vehicles (off by default);
 :mod:`.references` the tracked references and the options of a run; :mod:`.noise` the
 white-noise intensity and its exact discretisation; :mod:`.simulators` runs the
 nonlinear rigid-body model (RK4) and the linear model under the LQR (or any) gain;
@@ -9,6 +10,7 @@ nonlinear rigid-body model (RK4) and the linear model under the LQR (or any) gai
 design against many seeded runs.
 """
 
+from .actuators import TYPICAL_ESTIMATE_NOISE, ActuatorDynamics
 from .disturbances import AIR_DENSITY, AddedMass, Wind
 from .metrics import added_mass_metrics, steady_offset, step_metrics, tracking_metrics
 from .monte_carlo import CovarianceCheck, SaturationPrediction, covariance_check, predicted_saturation
@@ -27,6 +29,8 @@ from .simulators import RMSE_CHANNELS, ClosedLoop, LinearSimulation, SimulationR
 
 __all__ = [
     "AIR_DENSITY",
+    "TYPICAL_ESTIMATE_NOISE",
+    "ActuatorDynamics",
     "NOMINAL_INTENSITY",
     "NOMINAL_INTENSITY_UNIT",
     "nominal_intensity",

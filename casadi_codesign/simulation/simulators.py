@@ -47,6 +47,11 @@ the *plant* has the new mass, centre of mass and inertia (a second
 ``RigidBodyModel`` whose payload includes the point mass); the controller keeps the
 gain and feedforward of the original design, as in the paper's experiment.
 
+Lags
+----
+``ClosedLoop(..., actuators=ActuatorDynamics(...))`` adds a first-order motor thrust lag, a transport
+delay on the commands and state-estimate noise (:mod:`.actuators`); without it (the default) none of them.
+
 Divergence
 ----------
 A run stops with ``status="diverged"`` when the state becomes non-finite, roll or
@@ -67,6 +72,7 @@ from ..checks import check_seed
 from ..control.lqr import closed_loop_covariance, integral_closed_loop
 from ..errors import ParameterError
 from ..vehicle.rigid_body import NX, RigidBodyModel, rotation_matrix
+from .actuators import ActuatorDynamics, actuated_step_function
 from .arguments import finite_number
 from .disturbances import AddedMass, Wind
 from .memory import check_memory
@@ -229,9 +235,14 @@ class ClosedLoop:
         Label of the gain in the results (``"lqr"``, ``"lqi"``, ``"hinf"``, ...).
     integral : LQISolution, optional
         Integral action (:func:`casadi_codesign.control.lqi_design_gain`), in place of ``gain``.
+    actuators : ActuatorDynamics, optional
+        Motor lag, command delay and state-estimate noise (:mod:`.actuators`); none by default.
     """
 
-    def __init__(self, evaluation, gain=None, controller: str | None = None, integral=None):
+    def __init__(self, evaluation, gain=None, controller: str | None = None, integral=None, actuators=None):
+        if actuators is not None and not isinstance(actuators, ActuatorDynamics):
+            raise ParameterError(f"actuators must be an ActuatorDynamics or None, got {actuators!r}")
+        self.actuators = actuators
         self.evaluation = evaluation
         self.problem = evaluation.problem
         self.theta = np.asarray(evaluation.theta, dtype=float)
@@ -285,25 +296,8 @@ class ClosedLoop:
             self._plants[key] = _Plant(noise, physical)
         return self._plants[key]
 
-    def step_function(self, period: float, substeps: int, wind: Wind | None, added: AddedMass | None) -> ca.Function:
-        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period
-        (``x`` followed by the integrator states with integral action)."""
-        key = (period, substeps, wind, None if added is None else (added.mass, added.position))
-        if key in self._steps:
-            return self._steps[key]
-        plant = self._plant(added)
-        u_min, u_max = self.problem.u_min, self.problem.u_max
-        n_i = len(self.integrated)
-        xa = ca.SX.sym("x", NX + n_i)
-        x, xi = xa[:NX], xa[NX:]
-        x_ref = ca.SX.sym("x_ref", NX)
-        noise = ca.SX.sym("noise", 6, substeps)
-        v_wind = ca.SX.sym("v_wind", 3)
-        err = x - x_ref
-        yaw_err = ca.atan2(ca.sin(err[8]), ca.cos(err[8]))
-        err = ca.vertcat(err[0:8], yaw_err, err[9:12])
-        u_cmd = ca.DM(self.ubar) - ca.mtimes(ca.DM(self.K), err) - ca.mtimes(ca.DM(self.K_integral), xi)
-        u = ca.fmin(ca.fmax(u_cmd, u_min), u_max)
+    def _rhs(self, plant: _Plant, wind: Wind | None, u, v_wind):
+        """The plant's ``rhs(x, d)`` under thrust ``u``: rigid body, noise ``d`` and, with ``wind``, drag."""
         theta = ca.DM(self.theta)
         zero6 = ca.DM.zeros(6)
 
@@ -319,6 +313,31 @@ class ClosedLoop:
                 )
             return xdot
 
+        return rhs
+
+    def step_function(self, period: float, substeps: int, wind: Wind | None, added: AddedMass | None) -> ca.Function:
+        """CasADi ``(x, x_ref, noise 6×substeps, wind 3) -> (x_next, u_cmd, u_applied)`` over one period
+        (``x`` followed by the integrator states with integral action)."""
+        key = (period, substeps, wind, None if added is None else (added.mass, added.position))
+        if key in self._steps:
+            return self._steps[key]
+        plant = self._plant(added)
+        if self.actuators is not None:
+            self._steps[key] = actuated_step_function(self, plant, period, substeps, wind, self._rhs)
+            return self._steps[key]
+        u_min, u_max = self.problem.u_min, self.problem.u_max
+        n_i = len(self.integrated)
+        xa = ca.SX.sym("x", NX + n_i)
+        x, xi = xa[:NX], xa[NX:]
+        x_ref = ca.SX.sym("x_ref", NX)
+        noise = ca.SX.sym("noise", 6, substeps)
+        v_wind = ca.SX.sym("v_wind", 3)
+        err = x - x_ref
+        yaw_err = ca.atan2(ca.sin(err[8]), ca.cos(err[8]))
+        err = ca.vertcat(err[0:8], yaw_err, err[9:12])
+        u_cmd = ca.DM(self.ubar) - ca.mtimes(ca.DM(self.K), err) - ca.mtimes(ca.DM(self.K_integral), xi)
+        u = ca.fmin(ca.fmax(u_cmd, u_min), u_max)
+        rhs = self._rhs(plant, wind, u, v_wind)
         h = period / substeps
         xs = x
         for j in range(substeps):
@@ -367,6 +386,10 @@ class ClosedLoop:
             attach = min(n, int(math.ceil(opt.added_mass.time / dt - 1e-9)))
         x = ref[0].copy() if initial_state is None else np.asarray(initial_state, dtype=float).reshape(NX).copy()
         x = np.concatenate([x, np.zeros(len(self.integrated))])  # integrators start at zero
+        if self.actuators is not None:
+            x = np.concatenate([x, self.actuators.initial_state(self.ubar, dt)])
+            estimate_rng = np.random.default_rng(np.random.SeedSequence(opt.seed).spawn(3)[2])
+            noise = np.vstack([noise, self.actuators.estimate_samples(n, sub, estimate_rng)])
         n_u = self.problem.n_inputs
         X = np.empty((n + 1, NX))
         Uc = np.empty((n, n_u))
