@@ -6,7 +6,7 @@ findings table: every claim the paper makes about its experiments, the paper's
 statement, the value predicted by the linear model's covariance S2 where it applies,
 the simulated value with its standard error across independent seeds, and a verdict),
 one CSV per table, PNG figures and ``results.json`` (``findings``, ``sensitivity``,
-``layouts`` and every table).  The default run takes about a quarter of an hour on two cores
+``layouts``, ``calibration``, ``identified_suboptimal``, ``lags`` and every table).  The default run takes about a quarter of an hour on two cores
 (see the timings at the top of ``report.md``); ``--quick`` about two minutes, and its
 numbers are not for comparison.
 
@@ -18,19 +18,21 @@ Choices (see ``report.md`` for the numbers):
   accelerations, the paper's literal ``B_d(4,1) = … = 1``) is reported beside it.
   Each reading has its own optimal layouts.
 * **Layouts.**  Optimal: ``formulations.solve(problem, "nelder-mead", starts, seed)``.
-  Sub-optimal (the paper's layout figure is empty, so these are rules, not fits):
-  every sub-optimal layout is buildable (rotor keep-out and spacing, where the package
-  checks them).  Panel A: of the two symmetric candidates "modules at the corners" and
-  "modules at the edge midpoints", the one with the smaller margin (the other is the
-  optimum or next to it).  Panel B, the paper's "symmetric layout": the buildable
-  layout mirror-symmetric about the notch axis (one module on the axis, at 90° or 270°,
-  the other two at ± 60°…175° from it, 5° steps) with the largest margin, i.e. the
-  best a designer restricted to symmetric layouts could do.  Panel C: the buildable
-  evenly spaced layout whose first angle is closest to 45°.  The sensitivity section
-  shows how the predicted improvements change with these choices.
+  Sub-optimal (the paper's layout figure is empty): first by rule, every one buildable
+  (rotor keep-out and spacing).  Panel A: of the two symmetric candidates "modules at
+  the corners" and "modules at the edge midpoints", the one with the smaller margin.
+  Panel B, the paper's "symmetric layout": the buildable layout mirror-symmetric about
+  the notch axis (one module at 90° or 270°, the other two at ± 60°…175°, 5° steps)
+  with the largest margin.  Panel C: the buildable evenly spaced layout whose first
+  angle is closest to 45°.  Then, for A and B, the layout identified from Table II's
+  sub-optimal column (below) replaces the rule's where it matches clearly better; the
+  report says which.
 * **Noise.**  White noise ``W = s I`` at the package's nominal intensity for the
-  reading (``casadi_codesign.simulation.NOMINAL_INTENSITY``); not fitted to the paper's
-  RMSE.  Predicted % improvements are ratios of S2 entries, independent of ``s``.
+  reading (``casadi_codesign.simulation.NOMINAL_INTENSITY``) in the flights.  Beside
+  it, a diagonal intensity fitted by non-negative least squares to the optimal
+  layouts' absolute RMSEs of Table II (and III), which predicts the sub-optimal column
+  out of sample, and with which the sub-optimal layouts are identified
+  (``casadi_codesign.paper.calibration``, ``casadi_codesign.paper.identify``).
 * **Controllers** at 200 Hz, zero-order hold, rotors clipped; RK4 at the same step.
   ``lqr``: the design's H2 gain (hover, circle, the step).  ``lqi``: the same weights
   plus integrators on x, y, z and yaw (``casadi_codesign.control.lqi_design_gain``),
@@ -43,8 +45,12 @@ Choices (see ``report.md`` for the numbers):
   ``results.json``).  The step and added-mass experiments are noise-free, so their
   numbers are deterministic (standard error 0); the added mass is also flown with noise
   over the seeds to count divergences.
-* **H2 vs H∞** (panel B, optimal layout): γ* by γ-iteration, H∞ gains at 1.01, 1.1 and
-  1.5 γ*; ten-minute hovers at the nominal noise, several seeds.
+* **H2 vs H∞** (panel B, optimal layout): γ* by γ-iteration, with its closed form
+  1/(κ√(4N)); H∞ gains at 1.01, 1.1 and 1.5 γ* with the LQR's weights, and one with
+  position and attitude weights of its own; ten-minute hovers at the nominal noise.
+  The paper gives neither weights nor γ: those claims are "not testable as specified".
+* **Lags.**  The claims beyond the model rerun with a motor lag, a command delay and
+  state-estimate noise (``casadi_codesign.simulation.ActuatorDynamics``).
 """
 
 from __future__ import annotations

@@ -10,10 +10,16 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from casadi_codesign.control.hinf import hinf_design_gain
+from casadi_codesign.control.hinf import hinf_design_gain, hinf_state_feedback
 from casadi_codesign.paper.cases import CHANNELS, MAIN, READINGS, STATE_INDEX
 from casadi_codesign.paper.findings import Findings
-from casadi_codesign.paper.hinf_comparison import HINF_FACTORS, hinf_experiment
+from casadi_codesign.paper.hinf_comparison import (
+    HINF_FACTORS,
+    OWN_WEIGHTS,
+    gamma_closed_form,
+    hinf_experiment,
+    own_weights,
+)
 from casadi_codesign.paper.layouts import CORNERS, EVEN_C, MIDPOINTS, choose_layouts
 from casadi_codesign.paper.options import parse
 from casadi_codesign.paper.report import Report
@@ -86,6 +92,10 @@ def test_hinf_table_prints_the_lyapunov_prediction_and_rmse_near_it(setting):
         K = hinf_design_gain(ev, factor)[1].K
         S = scipy.linalg.solve_continuous_lyapunov(ev.A - ev.B @ K, -W * ev.Bd @ ev.Bd.T)
         expected[f"H∞ {factor:g} γ*"] = np.sqrt(np.diag(S))
+    Q, R = own_weights(ev)
+    K = hinf_state_feedback(ev.A, ev.B, ev.Bd, Q, R, gamma=OWN_WEIGHTS["factor"] * own_gamma(ev, Q, R)).K
+    S = scipy.linalg.solve_continuous_lyapunov(ev.A - ev.B @ K, -W * ev.Bd @ ev.Bd.T)
+    expected["H∞ own weights"] = np.sqrt(np.diag(S))
     assert set(rows) == set(expected)
     for label, rms in expected.items():
         for c in CHANNELS:
@@ -108,7 +118,46 @@ def test_hinf_table_prints_the_lyapunov_prediction_and_rmse_near_it(setting):
         for c in CHANNELS
     ]
     assert finding["simulated"] == pytest.approx(min(reductions), rel=1e-9)
-    assert finding["verdict"] == ("agrees" if min(reductions) >= 50 else "disagrees")
+    # The paper gives neither weights nor γ: every H∞ claim is "not testable as specified", γ* stated.
+    hinf_findings = [f for f in findings.rows if f["claim"].startswith("H2 vs H∞")]
+    assert len(hinf_findings) == len(HINF_FACTORS)
+    assert all(f["verdict"] == "not testable as specified" for f in hinf_findings)
+    assert all(f"{gamma_closed_form(ev.problem):.6g}" in f["reason"] for f in hinf_findings)
+    # H2 cost tr((Q + KᵀRK) S2) at unit intensity: the LQR's is its J*, the least of every gain's.
+    prob = ev.problem
+    C, D = prob.weights.C(prob.n_inputs), prob.weights.D(prob.n_inputs)
+    S2 = _lqr_S2(ev)
+    assert float(rows["H2 (LQR)"]["H2 cost"]) == pytest.approx(
+        np.trace((C.T @ C + ev.K.T @ D.T @ D @ ev.K) @ S2), rel=1e-3
+    )
+    assert all(float(r["H2 cost"]) >= float(rows["H2 (LQR)"]["H2 cost"]) for r in rows.values())
+
+
+def own_gamma(ev, Q, R) -> float:
+    """The least γ of the own-weights H∞ problem, by bisection on the Hamiltonian's imaginary-axis eigenvalues
+    of the closed loop of each trial (scipy only): the smallest γ for which a stabilising solution exists."""
+    from casadi_codesign.control.hinf import hinf_riccati
+
+    lo, hi = 1.0, 1000.0
+    for _ in range(60):
+        mid = np.sqrt(lo * hi)
+        X, _ = hinf_riccati(ev.A, ev.B, ev.Bd, Q, R, mid)
+        lo, hi = (lo, mid) if X is not None else (mid, hi)
+    return hi
+
+
+def test_gamma_star_is_the_cost_of_cancelling_the_yaw_torque(setting):
+    """γ* = 1/(κ√(4N)) with the LQR's weights, on both panels' optima: the package's γ-iteration finds it."""
+    _, lays, _ = setting
+    for name in ("panel-a", "panel-b"):
+        ev = lays[MAIN][name]["opt"]
+        prob = ev.problem
+        closed = 1.0 / (prob.module.yaw_drag * np.sqrt(4 * prob.n_modules))
+        assert gamma_closed_form(prob) == pytest.approx(closed, rel=1e-12)
+        best, _ = hinf_design_gain(ev, 1.0, rtol=1e-7)
+        assert best.gamma == pytest.approx(closed, rel=1e-5), name
+        assert best.gamma >= closed * (1 - 1e-9), name  # no γ below the yaw bound is feasible
+    assert 1.0 / (0.016 * np.sqrt(12)) == pytest.approx(18.0422, rel=1e-4)
 
 
 def test_step_table_prints_the_overshoot_of_the_linear_model(setting):

@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 
 from casadi_codesign.paper.cases import PAPER_HOVER
-from casadi_codesign.paper.findings import Findings, verdict_direction, verdict_improvement
+from casadi_codesign.paper.findings import (
+    VERDICTS,
+    Findings,
+    beyond_unless_agrees,
+    verdict_direction,
+    verdict_improvement,
+)
 
 
 @pytest.mark.parametrize(
@@ -18,8 +24,8 @@ from casadi_codesign.paper.findings import Findings, verdict_direction, verdict_
         (30.0, -15.0, 2.0, "disagrees", "opposite sign"),
         (30.0, 4.0, 2.0, "disagrees", "no significant difference"),  # exactly 2 SE is not significant
         (PAPER_HOVER["panel-a"]["yaw"][2], 1.0, 2.0, "agrees", "the paper's is small too"),
-        (30.0, None, None, "cannot be tested", "diverged"),
-        (30.0, 25.0, None, "cannot be tested", "single seed"),
+        (30.0, None, None, "disagrees", "diverged"),
+        (30.0, 25.0, None, "not testable as specified", "single seed"),
     ],
 )
 def test_improvement_verdicts(paper, sim, se, verdict, because):
@@ -31,6 +37,11 @@ def test_improvement_verdicts(paper, sim, se, verdict, because):
 def test_z_without_a_predicted_effect_says_the_difference_is_nonlinear():
     _, reason = verdict_improvement(5.5, 3.0, 1.0, predicted=0.1, channel="z")
     assert "predicts no effect" in reason
+    # A contrary z result where the linear model predicts nothing is beyond the model, not a contradiction.
+    v, reason = verdict_improvement(30.0, -5.0, 1.0, predicted=0.1, channel="z")
+    assert v == "beyond the model" and "which the model does not have" in reason
+    assert verdict_improvement(30.0, -5.0, 1.0, predicted=3.0, channel="z")[0] == "disagrees"
+    assert verdict_improvement(4.0, 1.0, 1.0, predicted=0.1, channel="z")[0] == "agrees"
     _, reason = verdict_improvement(5.5, 3.0, 1.0, predicted=3.0, channel="z")
     assert "predicts no effect" not in reason
     _, reason = verdict_improvement(5.5, 3.0, 1.0, predicted=0.1, channel="x")
@@ -45,7 +56,7 @@ def test_z_without_a_predicted_effect_says_the_difference_is_nonlinear():
         (-1.0, 0.4, 1.0, "disagrees"),  # opposite
         (0.6, 0.0, 100.0, "agrees"),  # deterministic: beyond 0.5 % of the scale
         (0.4, 0.0, 100.0, "disagrees"),  # within 0.5 % of the scale
-        (None, 0.0, 1.0, "cannot be tested"),
+        (None, 0.0, 1.0, "disagrees"),
     ],
 )
 def test_direction_verdicts(value, se, scale, verdict):
@@ -83,7 +94,14 @@ def test_findings_rows_and_their_markdown_table():
     assert rows[0]["stderr_below_tenth_of_effect"] is True  # 2.0 < 48 / 10
     assert rows[3]["stderr_below_tenth_of_effect"] is False  # 0.2 > 0.3 / 10
     assert "stderr_below_tenth_of_effect" not in rows[2]
-    assert f.counts() == {"agrees": 1, "disagrees": 3}
+    assert f.counts() == {
+        "agrees": 1,
+        "agrees in direction only": 0,
+        "disagrees": 3,
+        "not testable as specified": 0,
+        "beyond the model": 0,
+    }
+    assert list(f.counts()) == list(VERDICTS)
     lines = f.markdown().splitlines()
     assert len(lines) == 2 + len(rows)
     assert _cells(lines[0])[0] == "#" and len(_cells(lines[0])) == 8
@@ -94,3 +112,12 @@ def test_findings_rows_and_their_markdown_table():
     assert second[3] == "—" and "(noise-free)" in second[4] and second[5] == "—"
     assert second[6] == "**disagrees**"
     assert third[4] == "1 of 4 runs diverged" and third[5] == "0"
+
+
+def test_beyond_the_model_replaces_only_a_contradiction():
+    assert beyond_unless_agrees(("disagrees", "no difference"), "motor lag") == (
+        "beyond the model",
+        "no difference; needs motor lag, which the model does not have",
+    )
+    for kept in (("agrees", "x"), ("agrees in direction only", "y"), ("not testable as specified", "z")):
+        assert beyond_unless_agrees(kept, "motor lag") == kept

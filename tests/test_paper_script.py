@@ -100,7 +100,7 @@ def test_smoke_writes_its_files_into_out_and_nowhere_else(smoke):
     report = (out / "report.md").read_text()
     figures = set(re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report))
     tables = set(re.findall(r"\(`([\w-]+\.csv)`\)", report))
-    assert len(figures) >= 10 and len(tables) >= 13
+    assert len(figures) >= 10 and len(tables) >= 20
     # Exactly what the report refers to, plus the report and its data: no temporary or stray files.
     assert {p.name for p in out.iterdir()} == figures | tables | {"report.md", "results.json"}
 
@@ -121,6 +121,13 @@ def test_smoke_writes_every_table_and_figure(smoke):
         "hinf_reduction",
         "validation",
         "saturation_long",
+        "calibration_fit",
+        "calibration_prediction",
+        "identified_suboptimal",
+        "calibration_wind_fit",
+        "calibration_wind_prediction",
+        "hinf_own_weights",
+        "lags",
     ]
     for name in tables:
         rows = list(csv.reader((out / f"{name}.csv").open()))
@@ -230,3 +237,113 @@ def test_standard_errors_come_from_independent_seeds(smoke):
         )
     )
     assert run.rmse()["x"] == pytest.approx(sub[-1], rel=1e-9)
+
+
+def _own_contributions(ev) -> np.ndarray:
+    """Variance of each axis (rows: x, y, z, yaw, pitch, roll) per disturbance column of B_d at unit intensity,
+    from scipy's CARE and Lyapunov solvers."""
+    prob = ev.problem
+    C, D = prob.weights.C(prob.n_inputs), prob.weights.D(prob.n_inputs)
+    Q, R = C.T @ C, D.T @ D
+    X = scipy.linalg.solve_continuous_are(ev.A, ev.B, Q, R)
+    Af = ev.A - ev.B @ np.linalg.solve(R, ev.B.T @ X)
+    rows = [STATE_INDEX[c] for c in ("x", "y", "z", "yaw", "pitch", "roll")]
+    out = np.zeros((6, 6))
+    for j in range(6):
+        S = scipy.linalg.solve_continuous_lyapunov(Af, -np.outer(ev.Bd[:, j], ev.Bd[:, j]))
+        out[:, j] = np.diag(S)[rows]
+    return out
+
+
+def test_calibration_is_recomputed_by_an_independent_nnls(smoke):
+    """results.json's fitted intensities: scipy.optimize.nnls on the exported S2 contributions (relative rows),
+    and the contributions themselves from the layouts' matrices."""
+    import scipy.optimize
+
+    _, data = smoke
+    cal = data["calibration"]
+    axes, disturbances = cal["rows"], cal["columns"]
+    assert axes == ["x", "y", "z", "yaw", "pitch", "roll"] and disturbances == ["fx", "fy", "fz", "tx", "ty", "tz"]
+    contributions = {n: {k: np.array(v) for k, v in cal["contributions"][n].items()} for n in ("panel-a", "panel-b")}
+    paper_opt = {n: np.array([cal["paper_optimal"][n][c] for c in axes]) for n in ("panel-a", "panel-b")}
+    for name in ("panel-a", "panel-b"):
+        entry = cal[name]
+        assert set(entry) >= {"intensity", "residuals", "predicted_suboptimal", "paper_suboptimal"}
+        C, r = contributions[name]["opt"], paper_opt[name]
+        w, _ = scipy.optimize.nnls(C / r[:, None] ** 2, np.ones(6))
+        got = np.array([entry["intensity"][d] for d in disturbances])
+        assert np.allclose(got, w, rtol=1e-9, atol=1e-12), name
+        assert np.all(got >= 0)
+        pred_opt = np.sqrt(C @ w)
+        for i, c in enumerate(axes):
+            assert entry["residuals"][c] == pytest.approx(pred_opt[i] / r[i] - 1, rel=1e-9, abs=1e-12)
+        pred_sub = np.sqrt(contributions[name]["sub"] @ w)
+        assert [entry["predicted_suboptimal"][c] for c in axes] == pytest.approx(pred_sub, rel=1e-9)
+        assert entry["paper_suboptimal"]["x"] == {"panel-a": 0.284, "panel-b": 0.320}[name]
+        # The exported contributions are those of the layouts (recomputed with scipy from the matrices).
+        payload, n = load_payload(name)
+        problem = Problem(payload, n, disturbance="physical")
+        lay = data["layouts"][name]
+        opt_ev = problem.evaluate(lay["optimal"])
+        assert np.allclose(_own_contributions(opt_ev), C, rtol=1e-6, atol=1e-14)
+        sub_theta = np.radians(cal["suboptimal_theta_deg"][name])
+        assert np.allclose(
+            _own_contributions(problem.evaluate(sub_theta)), contributions[name]["sub"], rtol=1e-6, atol=1e-14
+        )
+    # Jointly, with the floors: 12 rows, the floors' columns ones on position (x, y, z) or attitude rows.
+    floor = np.array([[1.0, 0.0] if c in ("x", "y", "z") else [0.0, 1.0] for c in axes])
+    M = np.vstack(
+        [np.hstack([contributions[n]["opt"], floor]) / paper_opt[n][:, None] ** 2 for n in ("panel-a", "panel-b")]
+    )
+    x, _ = scipy.optimize.nnls(M, np.ones(12))
+    joint = cal["joint_with_floor"]
+    assert [joint["intensity"][d] for d in disturbances] + list(joint["floor"].values()) == pytest.approx(
+        x, rel=1e-9, abs=1e-12
+    )
+
+
+def test_identified_suboptimal_layouts_are_exported_with_their_fit(smoke):
+    _, data = smoke
+    ident = data["identified_suboptimal"]
+    intensity = data["calibration"]
+    for name in ("panel-a", "panel-b"):
+        found = ident[name]
+        best, rule = found["best"], found["rule"]
+        assert best["buildable"] and best["score"] <= rule["score"] + 1e-12
+        paper_sub = np.array([intensity[name]["paper_suboptimal"][c] for c in ("x", "y", "z", "yaw", "pitch", "roll")])
+        payload, n = load_payload(name)
+        ev = Problem(payload, n, disturbance="physical").evaluate(np.radians(best["theta_deg"]))
+        w = np.array(list(intensity[name]["intensity"].values()))
+        pred = np.sqrt(_own_contributions(ev) @ w)
+        assert np.sqrt(np.mean(np.log(pred / paper_sub) ** 2)) == pytest.approx(best["score"], rel=1e-6)
+        # Used as the sub-optimal layout exactly when clearly better, and then it is the one flown.
+        flown = np.degrees(data["layouts"][name]["suboptimal"]) % 360
+        if found["used"]:
+            assert best["score"] < 0.75 * rule["score"]
+            assert np.allclose(np.sort(flown), np.sort(np.asarray(best["theta_deg"]) % 360), atol=1e-9)
+    # Panel B's is mirror-symmetric about the notch axis, as the paper says.
+    axis, a, b = ident["panel-b"]["best"]["theta_deg"]
+    assert axis in (90.0, 270.0) and (a - axis) % 360 == pytest.approx((axis - b) % 360)
+
+
+def test_the_report_opens_with_the_verdict_counts_and_the_lags_rerun(smoke):
+    out, data = smoke
+    lines = (out / "report.md").read_text().splitlines()
+    counts = {}
+    for f in data["findings"]:
+        counts[f["verdict"]] = counts.get(f["verdict"], 0) + 1
+    opening = lines[4]
+    assert opening.startswith(f"**Verdicts of the {len(data['findings'])} claims:**")
+    for verdict in ("agrees", "agrees in direction only", "disagrees", "not testable as specified", "beyond the model"):
+        assert f"{verdict} {counts.get(verdict, 0)}" in opening
+    assert set(counts) <= {
+        "agrees",
+        "agrees in direction only",
+        "disagrees",
+        "not testable as specified",
+        "beyond the model",
+    }
+    lags = data["lags"]
+    assert len(lags["rows"]) == 2 * 6
+    assert lags["changed"] == [r for r in lags["rows"] if r["without_lags"] not in (r["with_lags"], "—")]
+    assert f"{len(lags['changed'])} verdict(s) change" in opening

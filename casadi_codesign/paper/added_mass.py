@@ -7,10 +7,10 @@ import numpy as np
 from ..simulation import added_mass_metrics, default_added_mass_position, scenario_options
 from .cases import ADDED_MASS_FRACTION, MAIN, READINGS
 from .figures import side_by_side
-from .findings import verdict_direction
+from .findings import AGREES, DISAGREES, beyond_unless_agrees, verdict_direction
 from .flights import loop_for, nominal_intensity
 
-__all__ = ["added_mass_experiment", "added_mass_position", "nearest_module"]
+__all__ = ["FAILURE_EFFECTS", "added_mass_experiment", "added_mass_position", "nearest_module"]
 
 ADDED_MASS_HEADER = [
     "reading",
@@ -30,6 +30,11 @@ ADDED_MASS_HEADER = [
     "min Mahalanobis after",
     "diverged with noise",
 ]
+#: What a layout's failure to re-stabilise (or to withstand the wind) needs beyond the model.
+FAILURE_EFFECTS = (
+    "disturbances beyond white noise and the drag model (the flight space's recirculation, the magnet's "
+    "impact), motor lag, command delays and estimate noise (rerun with the lags below)"
+)
 #: The metrics compared as "S-opt. − Opt." (the optimal better when positive): key, claim, unit.
 COMPARED = (
     ("peak_attitude_deviation_deg", "lower attitude oscillation (peak roll/pitch, S-opt. − Opt.)", " °"),
@@ -131,13 +136,16 @@ def _ratio_verdict(ratio: float) -> tuple[str, str]:
 def _metric_findings(findings, p, ms, mo) -> None:
     for metric, claim, unit in COMPARED:
         if ms.get(metric) is None or mo.get(metric) is None:
+            only_sub = ms.get(metric) is None and mo.get(metric) is not None
             findings.add(
                 f"Added mass {p} (LQI): {claim}",
                 "optimal better",
                 None,
                 None,
                 None,
-                ("cannot be tested", "the metric is undefined (no recovery)"),
+                (AGREES, "the sub-optimal does not recover within the run, the optimal does")
+                if only_sub
+                else (DISAGREES, "the metric is undefined for the optimal (no recovery within the run)"),
                 unit,
             )
             continue
@@ -203,9 +211,12 @@ def _panel_findings(findings, res, name) -> None:
             None,
             f"{n_div} of {len(noisy_s)} runs diverged",
             None,
-            ("agrees", "most runs diverge")
-            if n_div > len(noisy_s) / 2
-            else ("disagrees", "the sub-optimal layout recovers in this model"),
+            beyond_unless_agrees(
+                ("agrees", "most runs diverge")
+                if n_div > len(noisy_s) / 2
+                else ("disagrees", "the sub-optimal layout recovers in this model"),
+                FAILURE_EFFECTS,
+            ),
         )
 
 

@@ -1,4 +1,10 @@
-"""The findings table: each claim of the paper with its verdict (agrees, agrees in direction only, disagrees).
+"""The findings table: each claim of the paper with its verdict, one of :data:`VERDICTS`.
+
+* **agrees**, **agrees in direction only**, **disagrees**: the package tested the claim (the model and the
+  simulation have what the test needs) and the result has the paper's sign and size, only its sign, or not;
+* **not testable as specified**: the paper leaves out what the test needs (the reason says what);
+* **beyond the model**: the claim rests on an effect the model does not have (the reason says which), so a
+  contrary result is no contradiction; :func:`beyond_unless_agrees` turns a "disagrees" into it.
 
 A claim about a % improvement is judged on the simulated value and its standard error
 (:func:`verdict_improvement`); a claim that one layout is worse by some amount on the
@@ -13,7 +19,31 @@ import numpy as np
 from .cases import DECOUPLED_PP
 from .report import md_table, pm
 
-__all__ = ["Findings", "verdict_direction", "verdict_improvement"]
+__all__ = [
+    "AGREES",
+    "BEYOND",
+    "DIRECTION",
+    "DISAGREES",
+    "NOT_TESTABLE",
+    "VERDICTS",
+    "Findings",
+    "beyond_unless_agrees",
+    "verdict_direction",
+    "verdict_improvement",
+]
+
+AGREES, DIRECTION, DISAGREES = "agrees", "agrees in direction only", "disagrees"
+NOT_TESTABLE, BEYOND = "not testable as specified", "beyond the model"
+#: Every verdict, in the order the report counts them.
+VERDICTS = (AGREES, DIRECTION, DISAGREES, NOT_TESTABLE, BEYOND)
+
+
+def beyond_unless_agrees(verdict: tuple[str, str], effect: str) -> tuple[str, str]:
+    """``verdict`` unless it is "disagrees": then "beyond the model", naming the missing ``effect``."""
+    v, reason = verdict
+    if v != DISAGREES:
+        return v, reason
+    return BEYOND, f"{reason}; needs {effect}, which the model does not have"
 
 
 def verdict_improvement(paper, sim, se, predicted=None, channel="z"):
@@ -24,14 +54,15 @@ def verdict_improvement(paper, sim, se, predicted=None, channel="z"):
             "; the linear model predicts no effect (z does not see θ with the centre of mass at O): the "
             "simulated difference is nonlinear (thrust tilt)"
         )
+        return beyond_unless_agrees((v, reason), "a coupling of height to the layout (rotor-payload aerodynamics)")
     return v, reason
 
 
 def _verdict_improvement(paper, sim, se):
     if sim is None:
-        return "cannot be tested", "runs diverged"
+        return DISAGREES, "runs diverged in the simulation, where the paper flew them"
     if se is None:
-        return "cannot be tested", "a single seed gives no standard error"
+        return NOT_TESTABLE, "this run: a single seed gives no standard error"
     if abs(sim) <= 2 * se:
         if abs(paper) < 5:
             return "agrees", f"no significant difference ({sim:.1f} within 2 SE), the paper's is small too"
@@ -51,7 +82,7 @@ def verdict_direction(expect_positive: bool, value, se, scale=1.0, what=""):
     are the same to the accuracy of the simulation and the metric.
     """
     if value is None:
-        return "cannot be tested", "runs diverged or the metric is undefined"
+        return DISAGREES, "runs diverged or the metric is undefined (no recovery) in the simulation"
     bound = 2 * se if se else 5e-3 * abs(scale)
     if abs(value) <= bound:
         return "disagrees", f"no difference{what} ({value:.3g} within ±{bound:.2g})"
@@ -92,8 +123,8 @@ class Findings:
         return row
 
     def counts(self) -> dict[str, int]:
-        """Number of findings per verdict."""
-        counts: dict[str, int] = {}
+        """Number of findings per verdict, every verdict of :data:`VERDICTS` in order (zeros included)."""
+        counts = dict.fromkeys(VERDICTS, 0)
         for r in self.rows:
             counts[r["verdict"]] = counts.get(r["verdict"], 0) + 1
         return counts

@@ -3,7 +3,8 @@
 The sub-optimal rules (the paper's layout figure is empty, so these are rules, not fits) are
 described in the docstring of ``scripts/reproduce_paper.py``: panel A the smaller-margin of
 corners and edge midpoints, panel B the best buildable mirror-symmetric layout, panel C the
-evenly spaced layout from 45° moved to clear the payload.
+evenly spaced layout from 45° moved to clear the payload.  :mod:`.out_of_sample` may then replace
+A's and B's by the layout identified from the paper's sub-optimal column (:mod:`.identify`).
 """
 
 from __future__ import annotations

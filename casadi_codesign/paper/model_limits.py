@@ -52,12 +52,15 @@ def model_limits(lays, runs) -> str:
         "removed and the remaining differences are the layouts'.",
         f"* **Panel B's sub-optimal layout in wind**: it saturates {fmt(b_sat, 2)} of the controller steps with LQI "
         f"yet {b_div} of {len(runs[MAIN][('wind', 'panel-b', 'sub')]['status'])} runs diverge; the paper's failure "
-        "in all five trials needs more than the modelled drag (larger gusts, the flight space's recirculation, "
-        "delays, estimation noise), which the model does not have.",
-        f"* **Absolute RMSE values** are not comparable: the noise intensity (W = {W:g} I) is a modelling choice, "
-        "not fitted to the flights, and the flights include estimation noise and delays.",
-        "* **H2 vs H∞**: the claim compares controllers under the same white noise, which the model has, so it is "
-        "tested directly (findings above, per γ with its saturation fraction).",
+        "in all five trials needs more than the modelled drag (larger gusts, the flight space's recirculation), "
+        "and the motor lag, delay and estimate noise of the last section do not supply it unless a verdict "
+        "there changes.",
+        f"* **Absolute RMSE values**: at the nominal noise (W = {W:g} I, a modelling choice) the predicted RMSEs "
+        "are far below Table II's; the calibrated section fits a diagonal intensity to the optimal layouts' "
+        "absolute RMSEs and predicts the sub-optimal column from it, the out-of-sample test of the linear model.",
+        "* **H2 vs H∞**: the paper gives neither the H∞ weights nor γ, so the claim is not testable as specified; "
+        "with the LQR's weights γ* = 1/(κ√(4N)) and every H∞ gain only redesigns yaw (H∞ section), and an H∞ "
+        "design with weights of its own is reported beside it.",
         "",
     ]
     return "\n".join(lines) + "\n"

@@ -56,6 +56,8 @@ def _budgets(args) -> None:
     args.cov_runs_nonlinear = 10 if q else 40
     args.cov_duration = 40.0 if q else 100.0
     args.sat_runs = 4 if q else 20
+    args.lag_runs = 2 if args.smoke else 4 if q else 8
+    args.identify_samples = 100 if args.smoke else 1000 if q else 3000
     args.sat_duration = 30.0 if q else 100.0
     if args.smoke:
         args.max_evaluations = args.max_evaluations or 30

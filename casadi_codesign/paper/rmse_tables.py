@@ -12,9 +12,10 @@ import math
 import numpy as np
 
 from ..simulation.monte_carlo import predicted_saturation
+from .added_mass import FAILURE_EFFECTS
 from .cases import CHANNELS, MAIN, PAPER_HOVER, PAPER_WIND, READINGS, UNITS
 from .figures import side_by_side
-from .findings import verdict_direction, verdict_improvement
+from .findings import beyond_unless_agrees, verdict_direction, verdict_improvement
 from .flights import channel_values, loop_for, nominal_intensity
 from .report import pm
 from .statistics import mean_se, paired_improvement, predicted_improvement
@@ -150,9 +151,12 @@ def _wind_failure_findings(findings, runs) -> None:
             None,
             f"{n_div} of {len(st)} runs diverged (optimal: {n_opt})",
             None,
-            ("agrees", "most runs diverge")
-            if n_div > len(st) / 2
-            else ("disagrees", "the sub-optimal layout survives the wind in this model"),
+            beyond_unless_agrees(
+                ("agrees", "most runs diverge")
+                if n_div > len(st) / 2
+                else ("disagrees", "the sub-optimal layout survives the wind in this model"),
+                FAILURE_EFFECTS,
+            ),
             unit_reading=None if ustat is None else f"{_diverged(ustat)} of {len(ustat)}",
         )
 

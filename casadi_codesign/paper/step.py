@@ -7,10 +7,10 @@ import numpy as np
 from ..simulation import scenario_options, step_metrics
 from .cases import MAIN, READINGS
 from .figures import step_figure
-from .findings import verdict_direction
+from .findings import beyond_unless_agrees, verdict_direction
 from .flights import loop_for
 
-__all__ = ["horizontal_mode", "step_experiment"]
+__all__ = ["SAME_DAMPING", "horizontal_mode", "step_experiment", "step_verdict"]
 
 STEP_HEADER = [
     "reading",
@@ -44,7 +44,22 @@ def horizontal_mode(ev) -> tuple[float, float]:
     return float(abs(mode)), float(-mode.real / abs(mode))
 
 
-def _step_findings(findings, res) -> None:
+#: Below this difference of damping ratio the linear x loops of the two layouts respond alike.
+SAME_DAMPING = 0.01
+
+
+def step_verdict(verdict, same_damping: bool):
+    """A step verdict: "beyond the model" for a contrary result where the linear loops have the same damping."""
+    if not same_damping:
+        return verdict
+    return beyond_unless_agrees(
+        verdict,
+        "a layout-dependent damping, which the linear x loop does not have (both layouts' x modes have the "
+        "same damping ratio): motor lag or command delays acting on layouts of different bandwidth",
+    )
+
+
+def _step_findings(findings, res, same_damping: bool) -> None:
     for controller in ("lqr", "lqi"):
         (_, ms), (_, mo) = res[(MAIN, controller, "sub")], res[(MAIN, controller, "opt")]
         (_, ums), (_, umo) = res[("unit", controller, "sub")], res[("unit", controller, "opt")]
@@ -55,7 +70,9 @@ def _step_findings(findings, res) -> None:
             None,
             d,
             0.0,
-            verdict_direction(True, d, 0.0, max(ms["overshoot_percent"], mo["overshoot_percent"])),
+            step_verdict(
+                verdict_direction(True, d, 0.0, max(ms["overshoot_percent"], mo["overshoot_percent"])), same_damping
+            ),
             " pp",
             unit_reading=(ums["overshoot_percent"] - umo["overshoot_percent"], 0.0),
         )
@@ -72,7 +89,9 @@ def _step_findings(findings, res) -> None:
                 None,
                 d,
                 0.0,
-                verdict_direction(True, d, 0.0, max(ms["settling_time"], mo["settling_time"])),
+                step_verdict(
+                    verdict_direction(True, d, 0.0, max(ms["settling_time"], mo["settling_time"])), same_damping
+                ),
                 " s",
                 unit_reading=ud,
             )
@@ -111,7 +130,8 @@ def step_experiment(args, report, lays, findings):
         "no seed dependence). Settling: last entry into the ±5 % band; rise: 10–90 %.",
     )
     report.table("step", STEP_HEADER, rows)
-    _step_findings(findings, res)
+    (_, z_sub), (_, z_opt) = (horizontal_mode(lays[MAIN]["panel-a"][key]) for key in ("sub", "opt"))
+    _step_findings(findings, res, abs(z_sub - z_opt) < SAME_DAMPING)
     step_figure(res, report.out / "step_panel-a.png")
     report.figure(
         "step_panel-a.png",

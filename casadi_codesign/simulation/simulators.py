@@ -105,7 +105,7 @@ class SimulationResult:
     mahalanobis : ndarray, shape (n,)
         :func:`mahalanobis_to_saturation` of the commanded thrust with the controller's
         predicted per-rotor standard deviations at intensity
-        ``options.mahalanobis_intensity`` (``W = s I``, default the nominal 0.01), so at
+        ``options.mahalanobis_intensity`` (``W = s I``, default the nominal intensity), so at
         hover it equals the design margin divided by ``√s``.
     status : str
         ``"ok"`` or ``"diverged"``.
