@@ -316,10 +316,19 @@ def test_identified_suboptimal_layouts_are_exported_with_their_fit(smoke):
         w = np.array(list(intensity[name]["intensity"].values()))
         pred = np.sqrt(_own_contributions(ev) @ w)
         assert np.sqrt(np.mean(np.log(pred / paper_sub) ** 2)) == pytest.approx(best["score"], rel=1e-6)
-        # Used as the sub-optimal layout exactly when clearly better, and then it is the one flown.
+        # Its score at the isotropic intensity the layouts are flown at, recomputed.
+        w_flown = np.full(6, found["flight_intensity"])
+        pred_flown = np.sqrt(_own_contributions(ev) @ w_flown)
+        assert np.sqrt(np.mean(np.log(pred_flown / paper_sub) ** 2)) == pytest.approx(
+            best["score_at_flight_intensity"], rel=1e-6
+        )
+        # Used as the sub-optimal layout exactly when clearly better at both intensities, and then it is flown.
+        clearly = best["score"] < 0.75 * rule["score"] and (
+            best["score_at_flight_intensity"] < 0.75 * rule["score_at_flight_intensity"]
+        )
+        assert found["used"] == clearly
         flown = np.degrees(data["layouts"][name]["suboptimal"]) % 360
         if found["used"]:
-            assert best["score"] < 0.75 * rule["score"]
             assert np.allclose(np.sort(flown), np.sort(np.asarray(best["theta_deg"]) % 360), atol=1e-9)
     # Panel B's is mirror-symmetric about the notch axis, as the paper says.
     axis, a, b = ident["panel-b"]["best"]["theta_deg"]

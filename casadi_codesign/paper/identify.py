@@ -8,7 +8,9 @@ which a module clears the payload, every one of them a candidate (the paper says
 axis (the paper's "symmetric layout": one module at 90° or 270°, the others at ± 1°…179°) and, labelled
 non-symmetric, seeded random layouts.  Buildable and unbuildable candidates are both scored and labelled; the
 identified layout is the best buildable one of the family the paper describes.  It replaces the rule's layout
-when its score is below :data:`CLEARLY_BETTER` times the rule's.
+when its score is below :data:`CLEARLY_BETTER` times the rule's both at the fitted intensity and at the
+intensity the flights use (the layouts are flown at the nominal isotropic noise, so a layout that matches only
+under the fitted noise would be compared at another noise than it was chosen for).
 """
 
 from __future__ import annotations
@@ -93,12 +95,16 @@ def _public(entry: dict | None) -> dict | None:
     return None if entry is None else {k: v for k, v in entry.items() if k != "evaluation"}
 
 
-def identify_suboptimal(name: str, lay: dict, intensity: dict, samples: int = 2000, seed: int = 0) -> dict:
+def identify_suboptimal(
+    name: str, lay: dict, intensity: dict, samples: int = 2000, seed: int = 0, flight_intensity: float | None = None
+) -> dict:
     """The best-matching sub-optimal layout of one panel, beside the rule's layout.
 
     ``lay`` is the panel's entry of :func:`.layouts.choose_layouts`, ``intensity`` the fitted {fx … tz}.
     Returns ``best`` (buildable, of the paper's family), ``best_unbuildable`` and ``best_general`` (labelled),
-    ``rule`` (the rule's layout scored the same way), ``used`` (whether ``best`` replaces the rule's layout),
+    ``rule`` (the rule's layout scored the same way), ``used`` (whether ``best`` replaces the rule's layout:
+    clearly better at ``intensity`` and, when ``flight_intensity`` (the isotropic intensity the layouts are flown
+    at) is given, clearly better at it too; ``score_at_flight_intensity`` of both records it),
     the improvement MAE of each against the paper's printed %, and ``evaluation`` (of ``best``, not exported).
     """
     problem = lay["problem"]
@@ -136,7 +142,19 @@ def identify_suboptimal(name: str, lay: dict, intensity: dict, samples: int = 20
             out[key]["predicted_improvement"] = dict(
                 zip(CHANNELS, map(float, 100 * (1 - opt_pred / np.array(list(e["predicted"].values())))))
             )
-    out["used"] = bool(best is not None and best["score"] < CLEARLY_BETTER * rule["score"])
+    used = best is not None and best["score"] < CLEARLY_BETTER * rule["score"]
+    if flight_intensity is not None:
+        flown = [float(flight_intensity)] * len(w)
+        at_flight = {
+            key: _scored(problem, {e["label"]: e["theta_deg"]}, flown, paper_sub)[0]["score"]
+            for key, e in (("best", best), ("rule", rule))
+            if e is not None
+        }
+        for key, value in at_flight.items():
+            out[key]["score_at_flight_intensity"] = value
+        out["flight_intensity"] = float(flight_intensity)
+        used = used and at_flight["best"] < CLEARLY_BETTER * at_flight["rule"]
+    out["used"] = bool(used)
     out["family"] = main
     out["candidates_scored"] = {fam: len(v) for fam, v in scored.items()}
     out["candidates_buildable"] = {fam: sum(e["buildable"] for e in v) for fam, v in scored.items()}

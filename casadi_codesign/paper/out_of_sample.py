@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from .calibration import DISTURBANCES, FLOORS, calibrate
 from .cases import CHANNELS, MAIN, READINGS
+from .flights import nominal_intensity
 from .identify import CLEARLY_BETTER, identify_suboptimal
 from .layouts import buildability
 from .report import log
@@ -26,7 +27,14 @@ def calibrate_and_identify(args, lays) -> dict:
         wind = calibrate(lay, "wind")
         ident = {}
         for name in ("panel-a", "panel-b"):
-            found = identify_suboptimal(name, lay[name], cal[name]["intensity"], args.identify_samples, args.seed)
+            found = identify_suboptimal(
+                name,
+                lay[name],
+                cal[name]["intensity"],
+                args.identify_samples,
+                args.seed,
+                flight_intensity=nominal_intensity(reading),
+            )
             ev = found.pop("evaluation")
             ident[name] = found
             if found["used"]:
@@ -163,7 +171,7 @@ def calibration_section(report, result: dict) -> None:
         "log(predicted/paper) over the six axes (the candidates and families in `casadi_codesign.paper.identify`; "
         "panel B among mirror-symmetric layouts, as the paper says; unbuildable and non-symmetric ones labelled). "
         f"The identified layout is flown as the sub-optimal one when its score is below {CLEARLY_BETTER:g} times "
-        "the rule's: "
+        "the rule's both at the fitted intensity and at the nominal intensity the layouts are flown at: "
         + (", ".join(used) + " (from here on its Table II agreement is partly a fit, not a test)" if used else "none")
         + ". MAE: of the predicted % improvements against the paper's.",
     )
