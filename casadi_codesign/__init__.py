@@ -44,6 +44,8 @@ _EXPORTS = {
         "errors",
     ),
     **dict.fromkeys(("Payload", "load_payload", "preset", "preset_names"), "payload"),
+    **dict.fromkeys(("LayoutBatchChecks", "check_layouts", "random_buildable_layouts"), "cost.layout_batch"),
+    **dict.fromkeys(("LoadedDesign", "load_design"), "design_file"),
     **dict.fromkeys(("RigidBodyModel", "ThrustModule"), "vehicle"),
 }
 
@@ -75,6 +77,8 @@ __all__ = [
     "Evaluation",
     "GeometryError",
     "InfeasibleHover",
+    "LayoutBatchChecks",
+    "LoadedDesign",
     "ParameterError",
     "Payload",
     "PayloadFileError",
@@ -85,7 +89,10 @@ __all__ = [
     "ThrustModule",
     "Weights",
     "canonical_theta",
+    "check_layouts",
+    "load_design",
     "load_payload",
     "preset",
     "preset_names",
+    "random_buildable_layouts",
 ]

@@ -5,8 +5,9 @@
 everything needed to rebuild the :class:`~casadi_codesign.pipeline.Problem`:
 
 ``payload``
-    ``{"preset": NAME}``, ``{"path": ABSOLUTE PATH, "sha256": HEX}`` (payload TOML or
-    mesh file, hashed by content), or ``{"polygon": [[x, y], ...], "thickness": m,
+    ``{"preset": NAME}``, ``{"path": ABSOLUTE PATH, "sha256": HEX, "content_sha256": HEX}``
+    (payload TOML or mesh file: the SHA-256 of its bytes and of its parsed content,
+    :func:`~casadi_codesign.cost.record.payload_content_sha256`), or ``{"polygon": [[x, y], ...], "thickness": m,
     "name": ...}`` for a payload built in Python from its outline.
 ``payload_mass``
     kg, applied with :meth:`Payload.with_mass` (so a mass override is kept).
@@ -17,17 +18,26 @@ everything needed to rebuild the :class:`~casadi_codesign.pipeline.Problem`:
     SHA-256 of its canonical JSON.
 
 :func:`load_design` rebuilds the problem and refuses (:class:`DesignFileError`) a
-payload file whose content changed since the design was written, or a rebuilt problem
+payload file whose parsed content changed since the design was written (a comment or
+reformatting of the payload TOML changes the bytes but not the parsed tables, and is
+accepted; design files of versions that recorded no ``content_sha256`` compare the
+bytes), or a rebuilt problem
 whose description differs from the recorded one beyond :data:`DESCRIPTION_RTOL` (e.g.
 a preset changed between package versions), naming what differs.  It also recomputes the margin at the recorded θ and
 reports any disagreement with the recorded margin.
 
+Index conventions: indices in the JSON are 0-based and named so (``binding_rotor_index``,
+rotor ``k`` of module ``k // 4``); text and plots number modules and rotors from 1
+("module 3 rotor 2").  Files of earlier versions (``binding_rotor`` only) still load.
+
 Quick use::
 
-    from casadi_codesign.design_file import load_design
+    from casadi_codesign import load_design
 
-    loaded = load_design("b.json")          # written by `casadi-codesign optimize --json b.json`
+    design.save("b.json")                   # or `casadi-codesign optimize --json b.json`
+    loaded = load_design("b.json")
     ev = loaded.problem.evaluate(loaded.theta)
+    again = loaded.design()                 # the Design, re-evaluated at the recorded θ
 """
 
 from __future__ import annotations
@@ -39,7 +49,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .cost.record import DESIGN_FORMAT, canonical_json, file_sha256, problem_record, problem_sha256
+from .cost.record import (
+    DESIGN_FORMAT,
+    canonical_json,
+    file_sha256,
+    payload_content_sha256,
+    problem_record,
+    problem_sha256,
+)
 from .errors import CodesignError, DesignFileError
 from .search_status import Status, join_messages, parse_status
 
@@ -156,7 +173,10 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
                     "(restore it, or optimize again with the payload you have)"
                 )
             digest = file_sha256(path)
-            if digest != entry.get("sha256"):
+            same_content = entry.get("content_sha256") is not None and (
+                payload_content_sha256(path) == entry["content_sha256"]
+            )
+            if digest != entry.get("sha256") and not same_content:
                 raise DesignFileError(
                     f"{where}: payload file {str(path)!r} changed since the design was written (SHA-256 "
                     f"{digest[:12]}…, recorded {str(entry.get('sha256'))[:12]}…); the recorded θ is not a design "
@@ -200,6 +220,23 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
     return problem
 
 
+#: Keys :meth:`Design.to_dict` writes besides the evaluation's and the formulation's extras.
+_DESIGN_KEYS = (
+    "formulation",
+    "backend",
+    "evaluations",
+    "wall_time",
+    "seed",
+    "status",
+    "message",
+    "budget_stopped",
+    "compile_time",
+    "starts",
+    "binding_rotor",
+    "binding_rotor_index",
+)
+
+
 @dataclass
 class LoadedDesign:
     """A design file read back: the rebuilt problem, θ (rad) and what the file recorded."""
@@ -218,6 +255,48 @@ class LoadedDesign:
         status, detail = parse_status(self.record["status"])
         return status, join_messages(detail, str(self.record.get("message") or ""))
 
+    def design(self):
+        """The :class:`~casadi_codesign.cost.design.Design` the file records, re-evaluated at its θ.
+
+        The evaluation is recomputed (QP backend, as formulations do); formulation,
+        backend, evaluations, times, seed, starts, status, message and the formulation's
+        extra keys are the recorded ones.  A file written by ``evaluate --json`` (no
+        search) gives formulation ``"evaluate"`` and zero evaluations.
+        """
+        from .cost.design import Design, StartResult
+
+        rec = self.record
+        evaluation = self.problem.evaluate(self.theta, backend="qp", wrap=True)
+        starts = [
+            StartResult(
+                theta0=np.asarray(s["theta0"], dtype=float),
+                theta=np.asarray(s["theta"], dtype=float),
+                margin=float(s["margin"]),
+                evaluations=int(s["evaluations"]),
+                iterations=int(s["iterations"]),
+                success=bool(s["success"]),
+                message=str(s["message"]),
+                budget_stopped=bool(s.get("budget_stopped", False)),
+            )
+            for s in rec.get("starts") or []
+        ]
+        own = set(evaluation.to_dict(matrices=True)) | set(_DESIGN_KEYS)
+        return Design(
+            problem=self.problem,
+            theta=self.theta,
+            evaluation=evaluation,
+            formulation=str(rec.get("formulation", "evaluate")),
+            backend=str(rec.get("backend", "python")),
+            evaluations=int(rec.get("evaluations", 0)),
+            wall_time=float(rec.get("wall_time", 0.0)),
+            seed=rec.get("seed"),
+            starts=starts,
+            status=rec.get("status", "ok"),
+            extras={k: v for k, v in rec.items() if k not in own},
+            message=str(rec.get("message") or ""),
+            compile_time=float(rec.get("compile_time", 0.0)),
+        )
+
     def check_margin(self, margin: float) -> str | None:
         """A sentence when ``margin`` (recomputed at θ) disagrees with the recorded margin, else ``None``."""
         rec = self.recorded_margin
@@ -232,7 +311,11 @@ class LoadedDesign:
 
 
 def load_design(path: str | Path) -> LoadedDesign:
-    """Read a design file written by ``optimize --json`` or ``evaluate --json``.
+    """Read a design file written by :meth:`Design.save`, ``optimize --json`` or ``evaluate --json``.
+
+    Returns a :class:`LoadedDesign`: the rebuilt ``problem``, ``theta`` (rad), the
+    recorded margin and the whole ``record``; :meth:`LoadedDesign.design` gives the
+    :class:`~casadi_codesign.cost.design.Design` back.
 
     Raises
     ------

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from .cost.layout_batch import random_buildable_layouts
 from .errors import CodesignError
 
 __all__ = [
@@ -133,14 +134,6 @@ def scaling_payload(n_modules: int):
         name="platform",
         source=f"preset:platform, mass scaled to {n_modules} modules ({mass:.4g} kg)",
     )
-
-
-def random_buildable_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
-    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count: modules spread by
-    arc length along the module-centre curve (:func:`casadi_codesign.formulations.starts.spread_layouts`)."""
-    from .formulations.starts import spread_layouts
-
-    return spread_layouts(problem, count, rng, attempts)
 
 
 def _scaling_baseline(problem, layouts: int, seed: int) -> dict:

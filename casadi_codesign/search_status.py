@@ -16,6 +16,7 @@ from enum import Enum
 
 __all__ = [
     "BUDGET_STATUS",
+    "OK_MESSAGE",
     "Status",
     "budget_message",
     "budget_status",
@@ -24,6 +25,13 @@ __all__ = [
     "parse_status",
     "status_line",
 ]
+
+
+#: The message of a search that converged to a feasible, buildable layout and said nothing more
+#: (``Design.message``); :func:`status_line` leaves it out, so stored statuses read ``"ok"``.
+OK_MESSAGE = (
+    "converged to a feasible, buildable layout (hover thrust within the rotor limits, keep-out and spacing met)"
+)
 
 
 class Status(str, Enum):
@@ -110,9 +118,12 @@ def parse_status(text) -> tuple[Status, str]:
 
 
 def status_line(status, message: str = "") -> str:
-    """``"<status>"`` or ``"<status>: <message>"``: one text that :func:`parse_status` reads back."""
+    """``"<status>"`` or ``"<status>: <message>"``: one text that :func:`parse_status` reads back.
+
+    :data:`OK_MESSAGE` is left out (it says no more than ``ok``).
+    """
     status = parse_status(status)[0] if not isinstance(status, Status) else status
-    return f"{status.value}: {message}" if message else status.value
+    return f"{status.value}: {message}" if message and message != OK_MESSAGE else status.value
 
 
 def budget_message(starts: list, best, budget: str) -> str | None:

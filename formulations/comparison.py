@@ -220,13 +220,13 @@ def random_search_baseline(problem: Problem, layouts: int = 64, seed: int = 0, b
     draws = []
     for _ in range(200 * layouts):
         th = rng.uniform(0.0, 2 * np.pi, problem.n_modules)
-        if problem.spacing_violation(th) == 0.0 and problem.buildable(th):
+        if problem.spacing_violation(th) == 0.0 and problem.buildable(th, wrap=True):
             draws.append(th)
             if len(draws) == layouts:
                 break
     if not draws:
         return {"layouts": 0, "best_margin": float("nan"), "theta": None, "seed": seed, "seconds": 0.0, "path": backend}
-    batch = problem.cost_batch(np.array(draws), backend=backend)
+    batch = problem.cost_batch(np.array(draws), backend=backend, wrap=True)
     i = int(np.nanargmax(batch.margins)) if np.any(np.isfinite(batch.margins)) else 0
     paths = {"casadi": "interpreted CasADi", "c": "generated C", "python": "python (scipy)"}
     return {
@@ -274,7 +274,7 @@ def compare_formulations(
             with single_threaded_blas():
                 for backend in sorted(backend_names()):
                     try:
-                        run.backend_margins[backend] = float(problem.cost(design.theta, backend)[0])
+                        run.backend_margins[backend] = float(problem.cost(design.theta, backend, wrap=True)[0])
                     except CodesignError as exc:
                         run.backend_margins[backend] = float("nan")
                         run.error = f"backend {backend}: {exc}"

@@ -66,7 +66,7 @@ def _objective(problem: Problem, backend: str, counter: list):
     def f(x: np.ndarray) -> np.ndarray:
         thetas = np.atleast_2d(np.asarray(x, dtype=float).T)
         counter[0] += thetas.shape[0]
-        batch = problem.cost_batch(thetas, backend=backend)
+        batch = problem.cost_batch(thetas, backend=backend, wrap=True)
         margins = np.where(np.isfinite(batch.margins), batch.margins, -HOVER_OBJECTIVE)
         penalty = np.array([problem.keepout_penalty(th) for th in thetas])
         return -margins + PENALTY * penalty
@@ -156,7 +156,7 @@ def solve(
             disp=progress,
         )
     evolved = canonical_theta(res.x)
-    evolved_margin = -float(res.fun) if problem.buildable(evolved) else -math.inf
+    evolved_margin = -float(res.fun) if problem.buildable(evolved, wrap=True) else -math.inf
     seeds = _distinct_best(res.population, res.population_energies, starts) if polish else []
     polished = [_polish(problem, th, seed, backend, check_backend) for th in seeds]
     evaluations = counter[0] + sum(d.evaluations for d in polished if d is not None)
@@ -168,7 +168,7 @@ def solve(
         path = f"{_batch_path(backend)}, then {LOCAL.name} on {LOCAL.path(_polish_backend(backend))}"
     elif math.isfinite(evolved_margin) or np.isfinite(res.fun):
         theta = evolved
-        evaluation = problem.evaluate(theta, backend=check_backend or backend)
+        evaluation = problem.evaluate(theta, backend=check_backend or backend, wrap=True)
         status = Status.OK if res.success else Status.BUDGET_STOPPED
         message = "" if res.success else f"evolution stopped at maxiter={maxiter} generations: {res.message}"
         if polish:

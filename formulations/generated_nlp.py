@@ -95,7 +95,7 @@ class GraphEngine:
             if not self.converged({nm: float(col[c]) for nm, col in zip(names, cols)}):
                 self.fallbacks += 1
                 try:
-                    margins[c] = self.problem.evaluate(thetas[c], backend="python").margin
+                    margins[c] = self.problem.evaluate(thetas[c], backend="python", wrap=True).margin
                 except CodesignError:
                     margins[c] = np.nan
         return margins
@@ -106,7 +106,7 @@ class GraphEngine:
         if self.converged(vals):
             return SimpleNamespace(margin=vals["margin"])
         self.fallbacks += 1
-        return SimpleNamespace(margin=self.problem.evaluate(theta, backend="python").margin)
+        return SimpleNamespace(margin=self.problem.evaluate(theta, backend="python", wrap=True).margin)
 
 
 class CountedSolver:
@@ -198,7 +198,7 @@ def fixed_iteration_check(problem, builder: GeneratedNlpBuilder, design, toleran
         else:
             vals = builder.engine.raw(r.theta)
             try:
-                ev = problem.evaluate(r.theta, backend="python")
+                ev = problem.evaluate(r.theta, backend="python", wrap=True)
                 ref = ev.margin
                 rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
             except CodesignError:

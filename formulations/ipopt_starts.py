@@ -195,7 +195,7 @@ class MultiStartSearch:
     def buildable(self, theta) -> bool:
         key = np.asarray(theta, dtype=float).tobytes()
         if key not in self._buildable:
-            self._buildable[key] = self.problem.buildable(theta)
+            self._buildable[key] = self.problem.buildable(theta, wrap=True)
             if len(self._buildable) > 256:
                 self._buildable.pop(next(iter(self._buildable)))
         return self._buildable[key]
@@ -247,7 +247,7 @@ class MultiStartSearch:
         )
         status = str(self.repair.stats().get("return_status"))
         th1 = sol["x"].full().ravel()[: self.n]
-        if not self.margin_at(th1) > 0 or not self.problem.buildable(th1):
+        if not self.margin_at(th1) > 0 or not self.problem.buildable(th1, wrap=True):
             raise StartRejected(f"start infeasible (hover or keep-out) and its repair failed (IPOPT: {status})")
         return th1
 
@@ -259,7 +259,9 @@ class MultiStartSearch:
         th0 = np.asarray(th0, dtype=float)
         self.repaired_starts.append(False)
         self.polish_reused.append(False)
-        if self.builder.needs_hover_feasible_start and (not self.margin_at(th0) > 0 or not self.problem.buildable(th0)):
+        if self.builder.needs_hover_feasible_start and (
+            not self.margin_at(th0) > 0 or not self.problem.buildable(th0, wrap=True)
+        ):
             th0 = self.repaired(th0)
             self.repaired_starts[-1] = True
         outcomes = [self.descend(th0, fs) for fs in self.free_solvers]
@@ -488,7 +490,7 @@ def solve_starts(
     results, extras_per_start = search.search(starts, seed, theta0, progress, screen, agree)
 
     def feasible(r):
-        return np.isfinite(r.margin) and problem.buildable(r.theta)
+        return np.isfinite(r.margin) and problem.buildable(r.theta, wrap=True)
 
     converged = [i for i, r in enumerate(results) if r.success and feasible(r)]
     status, notes = Status.OK, []
@@ -525,7 +527,7 @@ def solve_starts(
         # Budget-stopped whether or not the other starts converged; a non-convergence stays in the message.
         status, notes = Status.BUDGET_STOPPED, [budget, *notes]
     wall = time.perf_counter() - t_start
-    evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
+    evaluation = problem.evaluate(best.theta, backend=check_backend or backend, wrap=True)
     extras = {"ipopt": extras_per_start[best_i], "ipopt_statuses": [r.message for r in results]}
     extras["starts_run"] = len(results)
     extras["kink_moves_certified"] = search.moves_certified

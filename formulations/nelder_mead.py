@@ -416,7 +416,9 @@ def _search(
             StartResult(
                 theta0=theta0,
                 theta=canonical_theta(x),
-                margin=float(margin_function(x) if margin_function is not None else problem.cost(x, backend)[0]),
+                margin=float(
+                    margin_function(x) if margin_function is not None else problem.cost(x, backend, wrap=True)[0]
+                ),
                 evaluations=n_evaluations() - before,
                 iterations=nit,
                 success=success,
@@ -425,10 +427,10 @@ def _search(
             )
         )
     own = [r for i, r in enumerate(results) if i not in merged_into]
-    feasible = [r for r in own if problem.buildable(r.theta)] or own
+    feasible = [r for r in own if problem.buildable(r.theta, wrap=True)] or own
     best = max(feasible, key=lambda r: r.margin)
     wall = time.perf_counter() - t0
-    evaluation = problem.evaluate(best.theta, backend=check_backend or backend)
+    evaluation = problem.evaluate(best.theta, backend=check_backend or backend, wrap=True)
     stopped = budget_message(results, best, f"max_evaluations={budget}")
     if not math.isfinite(best.margin):
         status, message = Status.FAILED, "no start reached a layout that can hover"

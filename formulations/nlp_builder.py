@@ -133,7 +133,7 @@ class NlpBuilder(abc.ABC):
         out = np.full(len(thetas), np.nan)
         for c, th in enumerate(thetas):
             try:
-                out[c] = float(self.problem.cost(th)[0])
+                out[c] = float(self.problem.cost(th, wrap=True)[0])
             except CodesignError:
                 continue
         return out

@@ -78,7 +78,7 @@ def spread_layouts(problem, count: int, rng: np.random.Generator, attempts: int 
         gaps = arc_gap + arc_slack * rng.dirichlet(np.ones(n))
         s_mod = np.mod(rng.uniform(0.0, s_curve[-1]) + np.cumsum(gaps), s_curve[-1])
         theta = np.interp(s_mod, s_curve, phi_curve)
-        if problem.buildable(theta):
+        if problem.buildable(theta, wrap=True):
             out.append(theta)
             if len(out) == count:
                 return np.array(out)
@@ -122,7 +122,7 @@ def spread_layouts(problem, count: int, rng: np.random.Generator, attempts: int 
         if ks is None:
             continue
         theta = ok_phi[ks]
-        if problem.buildable(theta):
+        if problem.buildable(theta, wrap=True):
             out.append(theta)
             if len(out) == count:
                 break
@@ -311,7 +311,7 @@ class LayoutSymmetry:
 
         def values(th):
             try:
-                m, j = problem.cost(th, backend)
+                m, j = problem.cost(th, backend, wrap=True)
             except CodesignError:
                 return None
             return np.array([m, j, float(geometry.penalty(th)[0])])
@@ -379,7 +379,7 @@ def batch_margins(problem: Problem, backend: str = "python", threads: int = 1):
         out = np.full(len(thetas), np.nan)
         ok = geometry.penalty(thetas, -BUILDABLE_TOL) <= 0.0 if len(thetas) else np.zeros(0, dtype=bool)
         if ok.any():
-            out[ok] = problem.cost_batch(thetas[ok], backend=backend, threads=threads).margins
+            out[ok] = problem.cost_batch(thetas[ok], backend=backend, threads=threads, wrap=True).margins
         return out
 
     return scores
@@ -426,7 +426,7 @@ def screened_starts(
             if len(out) == starts or not np.isfinite(score[k]):
                 break
             th = pool[k]
-            if LayoutSymmetry.distance(th, np.vstack(taken)).min() <= distinct or not problem.buildable(th):
+            if LayoutSymmetry.distance(th, np.vstack(taken)).min() <= distinct or not problem.buildable(th, wrap=True):
                 continue
             out.append(th)
             taken.append(orbit(th))

@@ -97,7 +97,7 @@ def test_printed_angles_retype_to_the_same_buildable_layout(tmp_path, capsys):
     text = capsys.readouterr().out
     deg = re.search(r"angles \[deg\]\s+(\S+)", text).group(1)
     rad = re.search(r"angles \[rad\]\s+(\S+)", text).group(1)
-    margin = float(re.search(r"margin\s+([0-9.]+) \(closed form\)", text).group(1))
+    margin = float(re.search(r"margin\s+([0-9.]+) std devs at unit intensity", text).group(1))
     recorded = json.loads((tmp_path / "o.json").read_text())["margin_closed_form"]
     for option, value in (("--theta-deg", deg), ("--theta", rad)):
         out = tmp_path / f"e{option}.json"

@@ -6,6 +6,7 @@ import json
 
 from casadi_codesign import formulations
 from casadi_codesign.cli import main
+from casadi_codesign.cost.design import OK_MESSAGE
 from casadi_codesign.search_status import Status
 from casadi_codesign.study import Study
 
@@ -19,7 +20,7 @@ def test_nelder_mead_budget_stopped_starts_are_reported(panel_problems):
     # each cut start used its whole budget (scipy may overshoot by up to a simplex of N + 1 points)
     assert all(s.budget_stopped and 25 <= s.evaluations <= 25 + problem.n_modules + 2 for s in cut.starts)
     # the full searches converged, needed more than the budget, and the cut search fell short of them
-    assert not full.budget_stopped and full.status is Status.OK and full.status == "ok" and full.message == ""
+    assert not full.budget_stopped and full.status is Status.OK and full.status == "ok" and full.message == OK_MESSAGE
     assert all(not s.budget_stopped and s.evaluations > 25 for s in full.starts)
     assert cut.margin < full.margin
     record = cut.to_dict(matrices=False)

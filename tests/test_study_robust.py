@@ -290,8 +290,8 @@ def test_random_buildable_layouts_and_screening_against_scipy():
     from casadi_codesign.study.layouts import random_buildable_layouts, screen_layouts
 
     problem = Problem(load_payload("panel-c")[0], 3)
-    layouts, draws = random_buildable_layouts(problem, 6, np.random.default_rng(3))
-    assert layouts.shape == (6, 3) and draws >= 6
+    layouts = random_buildable_layouts(problem, 6, np.random.default_rng(3))
+    assert layouts.shape == (6, 3)
     for th in layouts[:2]:  # buildable by the independent disk-and-arm geometry
         data = json.loads(
             json.dumps(problem.evaluate(th).to_dict(matrices=True), default=lambda o: np.asarray(o).tolist())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from ..checks import (
 from ..errors import CodesignError, OutputError, ParameterError
 from ..vehicle.mount import MOUNTS
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
-from ..vehicle.thrust_module import ORIENTATIONS
+from ..vehicle.thrust_module import ORIENTATIONS, rotor_label
 
 #: ``dest`` of every option that defines the problem (refused next to ``--design``).
 PROBLEM_OPTIONS = (
@@ -384,6 +385,33 @@ def layout_angle_texts(ev) -> tuple[str, str]:
     return retypable_angles(ev.theta, same)
 
 
+def margin_lines(ev) -> list[str]:
+    """The margin at unit intensity (closed form, 8N QPs) and at the nominal intensity ``W``, each labelled."""
+    from ..simulation.noise import nominal_intensity
+
+    w = nominal_intensity(ev.problem.disturbance)
+    qp = f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else ""
+    return [
+        f"  margin         {ev.margin_closed_form:.6f} std devs at unit intensity W = I (closed form){qp}",
+        f"  margin at W    {ev.margin_closed_form / math.sqrt(w):.6f} std devs at the nominal W = {w:g} I "
+        f"({ev.problem.disturbance} disturbance; margins scale as 1/sqrt(W))",
+    ]
+
+
+def clearance_text(clearance: float, prob) -> str:
+    """The payload clearance in words that match its sign (m in, text in mm)."""
+    gap = 1000 * prob.module.rotor_gap
+    mm = 1000 * clearance
+    if mm >= 0:
+        return f"payload clearance {mm:.1f} mm to spare beyond the {gap:.0f} mm rotor gap"
+    if mm + gap >= 0:
+        return (
+            f"payload clearance {mm:.1f} mm: a module disk comes within {mm + gap:.1f} mm of the payload, "
+            f"inside the {gap:.0f} mm rotor gap"
+        )
+    return f"payload clearance {mm:.1f} mm: a module disk overlaps the payload by {-(mm + gap):.1f} mm"
+
+
 def summary_lines(ev, header: str) -> list[str]:
     """The printed summary of an evaluation (``optimize`` and ``evaluate``): one line per quantity."""
     prob = ev.problem
@@ -395,17 +423,18 @@ def summary_lines(ev, header: str) -> list[str]:
     deg_text, rad_text = layout_angle_texts(ev)
     lines.append("  angles [deg]   " + deg_text)
     lines.append("  angles [rad]   " + rad_text)
-    lines.append(
-        f"  margin         {ev.margin_closed_form:.6f} (closed form)"
-        + (f", {ev.margin_qp:.6f} (8N QPs)" if ev.margin_qp is not None else "")
-    )
+    lines.extend(margin_lines(ev))
     gen = getattr(ev, "generated", None)
     if gen is not None:
         lines.append(
-            f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} (generated code"
-            + (", scipy fallback)" if gen.fallback else f"), J* {gen.h2_cost:.6g}")
+            f"  {'margin (' + ev.backend + ')':<15}{gen.margin:.6f} std devs at unit intensity (generated code"
+            + (
+                ", scipy fallback)"
+                if gen.fallback
+                else f"), J* {gen.h2_cost:.6g} [weighted output, per unit intensity]"
+            )
         )
-    lines.append(f"  H2 cost J*     {ev.h2_cost:.6g}")
+    lines.append(f"  H2 cost J*     {ev.h2_cost:.6g} [weighted output, per unit intensity]")
     why = [
         w
         for w, bad in (
@@ -416,7 +445,7 @@ def summary_lines(ev, header: str) -> list[str]:
     ]
     lines.append(
         f"  feasible       {'yes' if ev.feasible else 'NO: ' + ', '.join(why)}"
-        f"; binding rotor {ev.closed_form.rotor + 1} ({ev.closed_form.bound} limit)"
+        f"; binding rotor: {rotor_label(ev.closed_form.rotor)} ({ev.closed_form.bound} limit)"
     )
     share = ev.binding_variance_share()
     lines.append(
@@ -424,10 +453,7 @@ def summary_lines(ev, header: str) -> list[str]:
         + ", ".join(f"{k} {100 * v:.1f}%" for k, v in share.items())
         + " (share of the binding rotor's thrust variance per disturbance axis)"
     )
-    lines.append(
-        f"  buildable      {'yes' if ev.buildable else 'NO'}; payload clearance "
-        f"{1000 * ev.payload_clearance:.1f} mm (beyond the {1000 * prob.module.rotor_gap:.0f} mm rotor gap)"
-    )
+    lines.append(f"  buildable      {'yes' if ev.buildable else 'NO'}; {clearance_text(ev.payload_clearance, prob)}")
     lines.append(
         f"  spacing        min centre distance {prob.module_distances(ev.theta).min():.3f} m "
         f"(clearance {prob.clearance:.3f} m)"
@@ -440,7 +466,7 @@ def summary_lines(ev, header: str) -> list[str]:
         u = ev.ubar[4 * i : 4 * i + 4]
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
     res = ev.residuals()
-    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
+    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()) + " (relative)")
     for note in prob.payload.cleaning:
         lines.append(f"  outline        {note}")
     for warning in ev.disagreements():

@@ -170,13 +170,20 @@ def cmd_optimize(args) -> int:
         **_hessian_option(args, spec),
     )
     ev = design.evaluation
-    lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
+    lines = summary_lines(
+        ev, f"optimized layout ({design.formulation}, {plural(args.starts, 'start')}, seed {args.seed})"
+    )
     compiled = (
         f" (plus {design.compile_time:.1f} s building {_built_code(design)} before it)"
         if design.compile_time >= 0.05
         else ""
     )
-    lines.append(f"  search         {design.evaluations} cost evaluations in {design.wall_time:.2f} s{compiled}")
+    lines.append(
+        f"  search         {plural(design.evaluations, 'cost evaluation')} in {design.wall_time:.2f} s{compiled}"
+    )
+    note = backend_note(args, spec)
+    if note:
+        lines.append(note)
     lines.append(f"  status         {design.status}")
     others = [n for n in formulations.names() if n != design.formulation]
     lines.append(
@@ -206,11 +213,36 @@ def cmd_optimize(args) -> int:
 
 
 def _built_code(design) -> str:
-    """What was generated (or loaded) before the search: the formulation's NLP or the cost."""
+    """What was generated (or loaded) before the search: the formulation's NLP, the cost's code, its functions."""
+    from ..cost.backends import get_backend
+
     nlp = design.info.nlp_library
     if nlp is not None:
         return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.reused else "")
-    return f"the {design.backend} cost's generated code"
+    if getattr(get_backend(design.backend), "compiled", None) is not None:
+        return f"the {design.backend} cost's generated code and the search's CasADi functions"
+    return "the search's CasADi functions (keep-out penalty)"
+
+
+def plural(count: int, word: str) -> str:
+    """``"1 start"``, ``"8 starts"``."""
+    return f"{count} {word}" if count == 1 else f"{count} {word}s"
+
+
+def backend_note(args, spec) -> str | None:
+    """What ``--backend`` changed for formulation ``spec`` (a line), or ``None`` when it was not given."""
+    from ..cost.backends import DEFAULT_BACKEND
+
+    if args.backend == DEFAULT_BACKEND or args.backend not in spec.paths:
+        return None
+    given, default = spec.paths[args.backend], spec.paths.get(DEFAULT_BACKEND)
+    if given == default:
+        return (
+            f"  backend        --backend {args.backend} changed nothing in the search: {spec.name} computes through "
+            f"{given} with backend {DEFAULT_BACKEND} too"
+            + (" (its own generated NLP)" if spec.codegen is not None else "")
+        )
+    return f"  backend        --backend {args.backend}: the search computed through {given} (default: {default})"
 
 
 def cmd_optimize_robust(args, problem) -> int:
@@ -243,7 +275,7 @@ def cmd_optimize_robust(args, problem) -> int:
     )
     lines = summary_lines(
         rd.robust.evaluation,
-        f"robust layout ({rd.robust.formulation}, {args.starts} starts, seed {args.seed}, {args.gain} gain)",
+        f"robust layout ({rd.robust.formulation}, {plural(args.starts, 'start')}, seed {args.seed}, {args.gain} gain)",
     )
     lines += robust_summary_lines(rd.robust_evaluation, "  robust layout under the uncertain payload")
     lines.append("  nominal optimum angles [deg] " + ", ".join(f"{a:.2f}" for a in np.degrees(rd.nominal.theta)))

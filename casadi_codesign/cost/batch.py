@@ -20,8 +20,11 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..angles import RADIAN_LIMIT, check_radians
 from ..errors import CodesignError, ParameterError
+from .layout_batch import check_layouts
 
 __all__ = ["BatchResult", "cost_batch"]
 
@@ -45,6 +48,12 @@ class BatchResult:
     threads : int
     seconds : float
         Wall time of the whole batch.
+    buildable : numpy.ndarray of bool, shape (M,)
+        Payload clearance and spacing both hold (:meth:`.Problem.buildable`, vectorised:
+        :func:`.layout_batch.check_layouts`).  A margin is computed for every layout that
+        can hover, buildable or not.
+    payload_clearance, spacing_clearance : numpy.ndarray, shape (M,)
+        Metres; negative where violated (:class:`.layout_batch.LayoutBatchChecks`).
     """
 
     margins: np.ndarray
@@ -53,6 +62,9 @@ class BatchResult:
     backend: str
     threads: int
     seconds: float
+    buildable: np.ndarray | None = None
+    payload_clearance: np.ndarray | None = None
+    spacing_clearance: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -62,7 +74,24 @@ class BatchResult:
             "backend": self.backend,
             "threads": self.threads,
             "seconds": self.seconds,
+            "buildable": None if self.buildable is None else self.buildable.tolist(),
+            "payload_clearance": None if self.payload_clearance is None else self.payload_clearance.tolist(),
+            "spacing_clearance": None if self.spacing_clearance is None else self.spacing_clearance.tolist(),
         }
+
+
+def _layouts(problem, thetas, wrap: bool) -> np.ndarray:
+    """``thetas`` as a finite (M, N) float array of radians, or :class:`ParameterError`."""
+    th = np.asarray(thetas, dtype=float)
+    if th.ndim == 1:
+        th = th[None, :]
+    if th.ndim != 2 or th.shape[1] != problem.n_modules or not np.all(np.isfinite(th)):
+        raise ParameterError(
+            f"thetas must be finite, shape (M, {problem.n_modules}) in radians; got shape {np.shape(thetas)}"
+        )
+    if not wrap and th.size and np.abs(th).max() > RADIAN_LIMIT:
+        check_radians(th, "thetas", hint="convert degrees with numpy.radians, or pass wrap=True")
+    return th
 
 
 _MAPPED: dict = {}
@@ -101,8 +130,10 @@ def _mapped(fn: ca.Function, k: int, threads: int) -> ca.Function:
     return hit[1]
 
 
-def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) -> BatchResult:
-    """Margins, J* and statuses of many layouts (see the module docstring).
+def cost_batch(
+    problem, thetas: ArrayLike, backend: str = "c", threads: int | None = None, *, wrap: bool = False
+) -> BatchResult:
+    """Margins, J*, statuses and buildability of many layouts (see the module docstring).
 
     Parameters
     ----------
@@ -114,18 +145,15 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
         Threads evaluating the generated cost (default 1): the batch entry point of the
         C library on ``"c"``, CasADi's thread map on ``"casadi"``; ignored by the other
         backends.  Two threads need a second free core to gain anything.
+    wrap : bool
+        Accept angles beyond one turn on purpose; by default any ``|θ| > 2π`` is refused
+        as degrees given as radians (:meth:`.Problem.check_theta`).
     """
     from .backends import COST_BACKENDS
 
     if backend not in COST_BACKENDS:
         raise ParameterError(f"unknown cost backend {backend!r}; valid backends: {sorted(COST_BACKENDS)}")
-    th = np.asarray(thetas, dtype=float)
-    if th.ndim == 1:
-        th = th[None, :]
-    if th.ndim != 2 or th.shape[1] != problem.n_modules or not np.all(np.isfinite(th)):
-        raise ParameterError(
-            f"thetas must be finite, shape (M, {problem.n_modules}) in radians; got shape {np.shape(thetas)}"
-        )
+    th = _layouts(problem, thetas, wrap)
     threads = 1 if threads is None else threads
     if isinstance(threads, (bool, np.bool_)) or not isinstance(threads, (int, np.integer)) or threads < 1:
         raise ParameterError(f"threads must be a positive integer, got {threads!r}")
@@ -137,7 +165,7 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
 
     def scipy_value(i, fallback):
         try:
-            margins[i], h2[i] = problem.cost(th[i], "python")
+            margins[i], h2[i] = problem.cost(th[i], "python", wrap=True)
             statuses[i] = "fallback" if fallback else "ok"
         except CodesignError as exc:
             statuses[i] = f"error: {exc}"
@@ -165,7 +193,18 @@ def cost_batch(problem, thetas, backend: str = "c", threads: int | None = None) 
     else:
         for i in range(m):
             try:
-                margins[i], h2[i] = problem.cost(th[i], backend)
+                margins[i], h2[i] = problem.cost(th[i], backend, wrap=True)
             except CodesignError as exc:
                 statuses[i] = f"error: {exc}"
-    return BatchResult(margins, h2, statuses, backend, threads, time.perf_counter() - t0)
+    checks = check_layouts(problem, th)
+    return BatchResult(
+        margins,
+        h2,
+        statuses,
+        backend,
+        threads,
+        time.perf_counter() - t0,
+        checks.buildable,
+        checks.payload_clearance,
+        checks.spacing_clearance,
+    )

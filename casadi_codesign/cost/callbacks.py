@@ -83,7 +83,7 @@ class CostCallback(ErrorForwardingCallback):
         self.n_evaluations += 1
         theta = np.asarray(arg[0]).ravel()
         try:
-            margin, h2 = self.problem.cost(theta, self.backend)
+            margin, h2 = self.problem.cost(theta, self.backend, wrap=True)
         except CodesignError as exc:
             self.last_error = exc
             raise

@@ -10,16 +10,26 @@ from the JSON keys the formulations write into :attr:`Design.extras`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..search_status import Status, join_messages, parse_status
+from ..search_status import OK_MESSAGE, Status, join_messages, parse_status
 
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import Evaluation, Problem
 
-__all__ = ["Design", "FixedIterationCheck", "NlpBuild", "SearchInfo", "StartResult", "Status", "buildable_status"]
+__all__ = [
+    "OK_MESSAGE",
+    "Design",
+    "FixedIterationCheck",
+    "NlpBuild",
+    "SearchInfo",
+    "StartResult",
+    "Status",
+    "buildable_status",
+]
 
 
 @dataclass
@@ -181,7 +191,11 @@ def buildable_status(status: Status, evaluation: Evaluation) -> tuple[Status, st
     return Status.INFEASIBLE, message
 
 
-@dataclass
+def _fmt_angles(values) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in values) + "]"
+
+
+@dataclass(repr=False)
 class Design:
     """Result of a formulation: the best layout with every intermediate of its evaluation.
 
@@ -189,7 +203,10 @@ class Design:
     at ``theta`` with the QP backend, so ``evaluation.margin_qp`` checks the closed form.
     ``status`` is :attr:`Status.OK` only when the layout is feasible and buildable
     (:func:`buildable_status`, applied on construction, whatever the formulation);
-    otherwise :attr:`Status.INFEASIBLE` and ``message`` says why.  A status given as text
+    otherwise :attr:`Status.INFEASIBLE` and ``message`` says why (an ok design with nothing
+    more to say has :data:`OK_MESSAGE`).  ``repr(design)`` is a one-screen summary, like
+    scipy's ``OptimizeResult``; :meth:`save` writes the design file that
+    :func:`casadi_codesign.load_design` reads back.  A status given as text
     on construction (design files and study rows of earlier versions), e.g. ``"ok (Solved_To_Acceptable_Level)"``, is read by
     :func:`~casadi_codesign.search_status.parse_status`: its detail joins ``message``.
     ``extras`` holds what the formulation recorded, by JSON key; :attr:`info` reads the
@@ -216,7 +233,7 @@ class Design:
         given, detail = parse_status(self.status)
         status, infeasible = buildable_status(given, self.evaluation)
         object.__setattr__(self, "status", status)
-        self.message = infeasible or join_messages(detail, self.message)
+        self.message = infeasible or join_messages(detail, self.message) or (OK_MESSAGE if status is Status.OK else "")
 
     def __setattr__(self, name, value) -> None:
         # After construction a status is a Status; its words go in ``message`` (text is read
@@ -224,6 +241,44 @@ class Design:
         if name == "status" and "message" in self.__dict__ and not isinstance(value, Status):
             raise TypeError(f"Design.status must be a Status, got {value!r}; put the detail in Design.message")
         object.__setattr__(self, name, value)
+
+    def __repr__(self) -> str:
+        """One screen: status, message, θ (rad and degrees), margins, formulation, path, evaluations, times."""
+        from ..simulation.noise import nominal_intensity
+
+        ev, prob = self.evaluation, self.problem
+        w = nominal_intensity(prob.disturbance)
+        info = self.info
+        rows = [
+            ("status", str(self.status)),
+            ("message", self.message),
+            ("payload", f"{prob.payload.name}, {prob.n_modules} modules, {prob.disturbance} disturbance"),
+            ("theta", f"{_fmt_angles(self.theta)} rad"),
+            ("theta_deg", f"{_fmt_angles(np.degrees(self.theta))} deg"),
+            ("margin", f"{self.margin:.6g} std devs at unit intensity; {self.margin / np.sqrt(w):.6g} at W = {w:g}"),
+            ("h2_cost", f"{ev.h2_cost:.6g}"),
+            ("feasible", f"{ev.feasible} (payload clearance {ev.payload_clearance * 1000:.1f} mm)"),
+            ("formulation", self.formulation),
+            ("path", info.path or "-"),
+            ("backend", self.backend),
+            ("evaluations", str(self.evaluations)),
+            ("wall_time", f"{self.wall_time:.3g} s search, {self.compile_time:.3g} s building generated code"),
+            ("seed", str(self.seed)),
+        ]
+        width = max(len(k) for k, _ in rows)
+        return "Design(\n" + "\n".join(f"  {k.rjust(width)}: {v}" for k, v in rows) + "\n)"
+
+    def save(self, path) -> Path:
+        """Write the design file (``optimize --json``'s JSON) to ``path`` atomically; returns the file written.
+
+        The output policy of :mod:`casadi_codesign.files` applies (regular files only,
+        links written through, permissions kept).  :func:`casadi_codesign.load_design`
+        reads it back (:meth:`~casadi_codesign.design_file.LoadedDesign.design` rebuilds
+        the ``Design``).
+        """
+        from ..files import write_json_atomic
+
+        return write_json_atomic(path, self.to_dict())
 
     @property
     def ok(self) -> bool:

@@ -11,7 +11,9 @@ placement that shows how many modules do fit.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..angles import check_radians
 from ..errors import ParameterError
 from ..vehicle.keepout import ClearanceReport, clearance_report, keepout_penalty, part_clearances
 from ..vehicle.mount import MountPoses, mount_poses
@@ -21,6 +23,27 @@ __all__ = ["LayoutChecks"]
 
 class LayoutChecks:
     """Layout geometry methods of ``Problem`` (needs ``payload``, ``module``, ``model``, ``n_modules``, ``clearance``)."""
+
+    def check_theta(self, theta: ArrayLike, wrap: bool = False) -> np.ndarray:
+        """``theta`` as N float radians, refusing angles beyond one turn unless ``wrap``.
+
+        Like ``--theta`` on the command line, any ``|θ| > 2π`` (plus 1 mrad) raises
+        :class:`ParameterError`: such values are almost always degrees given as radians
+        (``np.radians`` converts them).  ``wrap=True`` accepts angles of any number of
+        turns on purpose (up to the model's ±16-turn sanity limit); they are read modulo
+        2π, since the layout is periodic in each angle.  The returned array holds the
+        values as given.
+        """
+        if not wrap and np.asarray(theta).dtype.kind in "iuf":
+            values = np.asarray(theta, dtype=float).reshape(-1)
+            if values.size and np.all(np.isfinite(values)):
+                check_radians(
+                    values,
+                    "theta",
+                    hint="convert degrees with numpy.radians, or pass wrap=True to give angles beyond one turn on "
+                    "purpose",
+                )
+        return self.model.check_theta(theta)
 
     def mount_poses(self, phi) -> MountPoses:
         """Poses of one module at each angle ``phi`` (rad): centres, rod directions, attachment points (:mod:`.mount`)."""
@@ -89,18 +112,21 @@ class LayoutChecks:
             pen += float(np.clip(self.clearance + buffer - dist, 0.0, None).sum())
         return pen
 
-    def clearance_report(self, theta) -> ClearanceReport:
-        """Exact keep-out check of a layout (payload clearance, spacing, violations; :mod:`.keepout`)."""
-        centres, rotors = self.plan_view(theta)
+    def clearance_report(self, theta: ArrayLike, wrap: bool = False) -> ClearanceReport:
+        """Exact keep-out check of a layout (payload clearance, spacing, violations; :mod:`.keepout`).
+
+        ``theta`` in radians within one turn unless ``wrap`` (:meth:`check_theta`).
+        """
+        centres, rotors = self.plan_view(self.check_theta(theta, wrap))
         return clearance_report(self.payload.outline, centres, rotors, self.module, self.clearance)
 
-    def payload_clearance(self, theta) -> float:
+    def payload_clearance(self, theta: ArrayLike, wrap: bool = False) -> float:
         """Least module-disk-to-outline distance minus the rotor gap, m (negative: overlap)."""
-        return self.clearance_report(theta).payload_clearance
+        return self.clearance_report(theta, wrap).payload_clearance
 
-    def buildable(self, theta) -> bool:
-        """Payload clearance and spacing both hold for ``theta``."""
-        return self.clearance_report(theta).buildable
+    def buildable(self, theta: ArrayLike, wrap: bool = False) -> bool:
+        """Payload clearance and spacing both hold for ``theta`` (radians; see :meth:`check_theta`)."""
+        return self.clearance_report(theta, wrap).buildable
 
     def single_module_clearance(self, phi) -> tuple[np.ndarray, np.ndarray]:
         """Module centres (k, 2) and payload clearances (k,) of one module at each angle ``phi`` (rad).

@@ -22,13 +22,14 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control.lqr import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
 from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.geometry import Payload
 from ..vehicle.keepout import ClearanceReport, clearance_report
 from ..vehicle.rigid_body import RigidBodyModel
-from ..vehicle.thrust_module import ThrustModule
+from ..vehicle.thrust_module import ThrustModule, rotor_label
 from .backends import DEFAULT_BACKEND, GeneratedResult, get_backend
 from .batch import cost_batch as _cost_batch
 from .layout_checks import LayoutChecks
@@ -239,6 +240,10 @@ class Evaluation:
             "payload_clearance": self.payload_clearance,
             "spacing_clearance": self.clearance.to_dict()["spacing_clearance"],
             "violations": [v.to_dict() for v in self.clearance.violations],
+            # 0-based index into the 4N rotors (rotor k % 4 of module k // 4); "binding_rotor" is the
+            # same index under its name of earlier versions, kept for one version.
+            "binding_rotor_index": self.closed_form.rotor,
+            "binding_rotor_label": rotor_label(self.closed_form.rotor),
             "binding_rotor": self.closed_form.rotor,
             "binding_bound": self.closed_form.bound,
             "binding_variance_share": self.binding_variance_share(),
@@ -409,11 +414,16 @@ class Problem(LayoutChecks):
             return f"the rotors cannot produce {axis} (wrench map rank {int((s > 1e-9 * s[0]).sum())} < 4){hint}"
         return "(A, B) is not stabilizable"
 
-    def evaluate(self, theta, backend: str = DEFAULT_BACKEND) -> Evaluation:
-        """Run the pipeline for one layout ``theta`` (radians, length N) with a cost backend."""
+    def evaluate(self, theta: ArrayLike, backend: str = DEFAULT_BACKEND, *, wrap: bool = False) -> Evaluation:
+        """Run the pipeline for one layout ``theta`` (radians, length N) with a cost backend.
+
+        Any ``|θ| > 2π`` is refused (:class:`ParameterError`; degrees given as radians,
+        the command line's ``--theta`` check) unless ``wrap=True``, which accepts angles
+        beyond one turn on purpose (:meth:`check_theta`).
+        """
         t0 = time.perf_counter()
         backend_impl = get_backend(backend)
-        th = self.model.check_theta(theta)
+        th = self.check_theta(theta, wrap)
         ubar, hover_res = self.hover_thrust(th)
         A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
         try:
@@ -458,16 +468,19 @@ class Problem(LayoutChecks):
             generated=generated,
         )
 
-    def cost(self, theta, backend: str = DEFAULT_BACKEND) -> tuple[float, float]:
+    def cost(self, theta: ArrayLike, backend: str = DEFAULT_BACKEND, *, wrap: bool = False) -> tuple[float, float]:
         """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`.
 
         Backends with a fast path (the generated ``"casadi"`` and ``"c"`` costs) skip the
-        scipy pipeline here.
+        scipy pipeline here.  ``theta`` as in :meth:`evaluate` (searches, whose iterates
+        may leave one turn, pass ``wrap=True``).
         """
+        if not wrap:
+            self.check_theta(theta)
         fast = get_backend(backend).cost(self, theta)
         if fast is not None:
             return fast
-        ev = self.evaluate(theta, backend)
+        ev = self.evaluate(theta, backend, wrap=True)
         return ev.margin, ev.h2_cost
 
     cost_batch = _cost_batch  # margins, J*, statuses of many layouts: batch.cost_batch(self, thetas, ...)

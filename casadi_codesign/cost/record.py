@@ -12,7 +12,14 @@ import hashlib
 import json
 from pathlib import Path
 
-__all__ = ["DESIGN_FORMAT", "canonical_json", "file_sha256", "problem_record", "problem_sha256"]
+__all__ = [
+    "DESIGN_FORMAT",
+    "canonical_json",
+    "file_sha256",
+    "payload_content_sha256",
+    "problem_record",
+    "problem_sha256",
+]
 
 #: Value of ``problem["format"]``; another format is refused with the version found.
 DESIGN_FORMAT = "casadi-codesign problem 1"
@@ -35,6 +42,23 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def payload_content_sha256(path: Path) -> str:
+    """SHA-256 of a payload file's parsed content: a TOML file's tables as canonical JSON, other files' bytes.
+
+    Comments, spacing and key order of a TOML file do not change it; any value does.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".toml":
+        import tomllib
+
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+            return file_sha256(path)
+        return hashlib.sha256(canonical_json(data).encode()).hexdigest()
+    return file_sha256(path)
+
+
 def _payload_entry(payload) -> dict:
     source = str(payload.source)
     if source.startswith("preset:"):
@@ -43,10 +67,10 @@ def _payload_entry(payload) -> dict:
         return {"polygon": payload.outline.tolist(), "thickness": payload.thickness, "name": payload.name}
     path = Path(source).resolve()
     try:
-        digest = file_sha256(path)
+        digest, content = file_sha256(path), payload_content_sha256(path)
     except OSError:
-        digest = None  # the file is gone: the record says so and load_design refuses it
-    return {"path": str(path), "sha256": digest}
+        digest = content = None  # the file is gone: the record says so and load_design refuses it
+    return {"path": str(path), "sha256": digest, "content_sha256": content}
 
 
 def problem_record(problem) -> dict:

@@ -50,6 +50,7 @@ from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.uncertainty import Scenario, Uncertainty, perturbed_payload
 from ..threads import single_threaded_blas
 from ..vehicle.rigid_body import RigidBodyModel
+from ..vehicle.thrust_module import rotor_label
 from .derivatives import SensitivityEngine
 from .margin import closed_form_margin
 from .problem import Evaluation, Problem
@@ -107,6 +108,8 @@ class ScenarioResult:
     thrust : ndarray (4N,) or None
         Steady-state thrust ``u_ss`` (fixed) or hover thrust (rescheduled), N.
     binding_rotor : int or None
+        0-based index of the binding rotor (JSON ``binding_rotor_index``; ``binding_rotor``
+        too, for one version).
     equilibrium_residual : float
         ``|M u_ss - b_s| / |b_s|`` (fixed gain; 0 for rescheduled).
     lyapunov_residual : float
@@ -129,6 +132,7 @@ class ScenarioResult:
                 "margin": _json_margin(self.margin),
                 "stable": self.stable,
                 "status": self.status,
+                "binding_rotor_index": self.binding_rotor,
                 "binding_rotor": self.binding_rotor,
             }
         )
@@ -479,7 +483,7 @@ def robust_summary_lines(rob: RobustEvaluation, header: str = "uncertain payload
     lines.append(
         f"  binding        mass {sc.mass:.4f} kg, com offset ({sc.com_offset[0]:+.4f}, "
         f"{sc.com_offset[1]:+.4f}) m, inertia x{sc.inertia_scale:.3f}"
-        + (f", rotor {rob.worst.binding_rotor + 1}" if rob.worst.binding_rotor is not None else "")
+        + (f", {rotor_label(rob.worst.binding_rotor)}" if rob.worst.binding_rotor is not None else "")
     )
     if rob.dense_worst is not None:
         gap = (

@@ -3,7 +3,8 @@
 A module's payload clearance depends on its own angle only
 (:meth:`~casadi_codesign.cost.Problem.single_module_clearance`), so the angles where one
 module may go are known before any layout is drawn; layouts are drawn over those angles
-and kept when they are buildable (spacing and payload keep-out, checked exactly).
+and kept when they are buildable (spacing and payload keep-out, checked exactly); random buildable layouts are those of
+:func:`casadi_codesign.random_buildable_layouts` (:mod:`casadi_codesign.cost.layout_batch`).
 Candidates are scored in one :meth:`~casadi_codesign.cost.Problem.cost_batch` call, with
 each layout's status kept.
 """
@@ -11,6 +12,8 @@ each layout's status kept.
 from __future__ import annotations
 
 import numpy as np
+
+from ..cost.layout_batch import random_buildable_layouts
 
 __all__ = ["allowed_angles", "insertion_layouts", "random_buildable_layouts", "screen_layouts"]
 
@@ -26,28 +29,6 @@ def allowed_angles(problem, samples: int = ANGLE_GRID) -> np.ndarray:
 
 def _buildable(problem, theta) -> bool:
     return problem.spacing_violation(theta) == 0.0 and bool(problem.buildable(theta))
-
-
-def random_buildable_layouts(problem, count: int, rng: np.random.Generator, max_draws: int | None = None):
-    """Up to ``count`` random buildable layouts ``(M, N)`` and the number of draws made.
-
-    Each angle is uniform over :func:`allowed_angles` (jittered within its grid cell);
-    a layout is kept when spacing and payload keep-out hold exactly.  At most
-    ``max_draws`` (default ``200 * count``) layouts are drawn.
-    """
-    n = problem.n_modules
-    allowed = allowed_angles(problem)
-    cell = 2 * np.pi / ANGLE_GRID
-    max_draws = 200 * count if max_draws is None else max_draws
-    out, draws = [], 0
-    if allowed.size == 0:
-        return np.zeros((0, n)), 0
-    while draws < max_draws and len(out) < count:
-        draws += 1
-        th = np.mod(rng.choice(allowed, n) + rng.uniform(-0.5 * cell, 0.5 * cell, n), 2 * np.pi)
-        if _buildable(problem, th):
-            out.append(th)
-    return np.array(out).reshape(-1, n), draws
 
 
 def insertion_layouts(problem, theta, samples: int = 720) -> np.ndarray:

@@ -107,14 +107,12 @@ def robust_optimum(problem, definition: dict):
 
 
 def baseline_columns(problem, definition: dict) -> dict:
-    """Random-search baseline of a case: seeded uniform random buildable layouts scored by one
+    """Random-search baseline of a case: seeded random buildable layouts scored by one
     :meth:`~casadi_codesign.cost.Problem.cost_batch` call.
 
-    Each module angle is drawn with ``numpy.random.default_rng(seed)`` uniformly over the
-    angles where one module clears the payload (a 2048-point grid of
-    :meth:`~casadi_codesign.cost.Problem.single_module_clearance`, jittered within its
-    cell), and a layout is kept when it is buildable (spacing and payload keep-out,
-    checked exactly), up to ``200 * layouts`` draws.  Every
+    The layouts are :func:`casadi_codesign.random_buildable_layouts` with
+    ``numpy.random.default_rng(seed)`` (modules spread by arc length along the
+    module-centre curve, each layout checked buildable exactly).  Every
     scored layout keeps its status from ``cost_batch`` (``ok``, ``fallback``: the
     generated code's residuals failed and the value is scipy's, ``error: ...``: no
     value); the best margin is taken over layouts with a value only.
@@ -122,7 +120,7 @@ def baseline_columns(problem, definition: dict) -> dict:
     from .layouts import random_buildable_layouts
 
     b = definition["baseline"]
-    draws, _ = random_buildable_layouts(problem, b["layouts"], np.random.default_rng(definition["seed"]))
+    draws = random_buildable_layouts(problem, b["layouts"], np.random.default_rng(definition["seed"]))
     out = {
         "requested": b["layouts"],
         "layouts": len(draws),

@@ -28,7 +28,7 @@ Every row therefore keeps the best buildable layout of three searches:
   added at every allowed angle (:func:`.layouts.insertion_layouts`, scored by one
   :meth:`~casadi_codesign.cost.Problem.cost_batch` call);
 * Nelder–Mead from the best :data:`.sizing_search.SEEDS` of :data:`.sizing_search.SCREENED` random buildable layouts
-  (:func:`.layouts.random_buildable_layouts`, scored by ``cost_batch``; with fewer than
+  (:func:`casadi_codesign.random_buildable_layouts`, scored by ``cost_batch``; with fewer than
   ``seeds`` of them, as at many modules, the greedy placement along the outline joins them).
 
 A search whose layout is not buildable (keep-out or spacing broken) counts as no layout,

@@ -134,7 +134,7 @@ def seeded_search(
     if previous_theta is not None and len(previous_theta) == problem.n_modules - 1:
         groups["insertion"] = insertion_layouts(problem, previous_theta)
     if screened:
-        layouts = random_buildable_layouts(problem, screened, np.random.default_rng(seed))[0]
+        layouts = random_buildable_layouts(problem, screened, seed)
         if len(layouts) < seeds:
             # Many modules: random draws rarely fit them all; the greedy placement along the outline does.
             fits, greedy = problem.greedy_fit()

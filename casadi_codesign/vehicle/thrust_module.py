@@ -46,7 +46,18 @@ import numpy as np
 from ..errors import ParameterError
 from .mount import MOUNTS
 
-__all__ = ["ThrustModule", "GRAVITY", "ORIENTATIONS"]
+__all__ = ["ThrustModule", "GRAVITY", "ORIENTATIONS", "rotor_label"]
+
+
+def rotor_label(k: int) -> str:
+    """``"module 3 rotor 2"`` for the 0-based rotor index ``k`` (rotor ``k`` is rotor ``k % 4`` of module ``k // 4``).
+
+    People see modules and rotors numbered from 1 (text, plots, legends); JSON keeps
+    0-based indices in keys named ``*_index``.
+    """
+    k = int(k)
+    return f"module {k // 4 + 1} rotor {k % 4 + 1}"
+
 
 #: Standard gravity, m/s² (the paper's g = [0, 0, -9.81]).
 GRAVITY = 9.81

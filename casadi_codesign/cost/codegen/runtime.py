@@ -167,7 +167,7 @@ class CompiledCost:
                 RuntimeWarning,
                 stacklevel=3,
             )
-        return self.problem.evaluate(th, backend="python")
+        return self.problem.evaluate(th, backend="python", wrap=True)
 
     def cost(self, theta) -> tuple[float, float]:
         """``(margin, J*)``: the fast path used by :meth:`.Problem.cost`."""
