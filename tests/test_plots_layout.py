@@ -59,3 +59,34 @@ def test_keepout_violations_are_drawn_red_with_their_values(panel_problems):
     assert "NOT BUILDABLE" in ax.get_title() and ax.title.get_color() == "red"
     assert any("keep-out" in h.get_label() for h in handles)
     plt.close(fig)
+
+
+def test_every_rotor_is_numbered_on_the_layout_plot_beside_its_disk(tmp_path):
+    """ "module 3 rotor 2" of the text is found on the plot: each rotor's number 1-4 is a text by its disk."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from casadi_codesign import Problem, load_payload
+    from casadi_codesign.plots.layout import draw_layout
+
+    payload, _ = load_payload("panel-c")
+    problem = Problem(payload, 3)
+    ev = problem.evaluate([0.4, 2.5, 4.4])
+    fig, ax = plt.subplots()
+    draw_layout(ax, ev)
+    texts = [t for t in ax.texts if t.get_gid() and t.get_gid().startswith("rotor-label-")]
+    rotors = ev.rotor_positions[:2].T
+    radius = problem.module.propeller_diameter / 2
+    assert len(texts) == problem.n_inputs
+    for k in range(len(rotors)):
+        (label,) = [t for t in texts if t.get_gid() == f"rotor-label-{k}"]
+        assert label.get_text() == str(k % 4 + 1)
+        # inside its own disk, and nearer to it than to any other rotor
+        xy = np.asarray(label.xy)
+        dist = np.linalg.norm(rotors - xy, axis=1)
+        assert dist[k] <= radius and int(np.argmin(dist)) == k
+    module_labels = [t.get_text().split("\n")[0] for t in ax.texts if t.get_text().startswith("module ")]
+    assert module_labels == [f"module {i + 1}" for i in range(problem.n_modules)]
+    plt.close(fig)

@@ -42,6 +42,8 @@ def save_figure(fig, path: str | Path) -> Path:
 SPIN_COLOURS = {1: "#1f77b4", -1: "#2ca02c"}
 #: Font size of the per-rotor hover-thrust labels, pt.
 THRUST_FONT = 8
+#: Font size of the rotor numbers (1–4 within each module), pt.
+ROTOR_FONT = 7
 #: Colour of keep-out violations and their values.
 VIOLATION_COLOUR = "red"
 
@@ -57,20 +59,34 @@ def layout_title(evaluation) -> str:
         if report is None
         else (f", clearance {1000 * report.payload_clearance:.0f} mm" + ("" if report.buildable else " NOT BUILDABLE"))
     )
-    return f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ{status}"
+    return f"{prob.payload.name}, N={prob.n_modules}: margin {evaluation.margin_closed_form:.4f} σ (unit intensity){status}"
 
 
-def draw_layout(ax, evaluation, title: str | None = None) -> list:
+#: Font sizes (pt) of :func:`draw_layout`: full-size figures, and ``compact`` panels of a
+#: gallery printed at two-column width (about 3.4 in per panel).
+FONTS = {
+    False: {"module": 8, "rotor": ROTOR_FONT, "violation": 8, "title": 9, "ticks": 9},
+    True: {"module": 6.5, "rotor": 5.5, "violation": 6.5, "title": 7.5, "ticks": 7},
+}
+
+
+def draw_layout(ax, evaluation, title: str | None = None, compact: bool = False) -> list:
     """Draw one layout on a matplotlib axis (payload frame, metres).
 
-    Rotor disks coloured by spin (:data:`SPIN_COLOURS`) with their hover thrust in N,
-    module labels (index and angle) outside the module on its ray from O, the
+    Rotor disks coloured by spin (:data:`SPIN_COLOURS`) with their hover thrust in N and
+    their number 1–4 within the module at the disk's outer edge (so "module 3 rotor 2" of
+    the text and the simulation legends is found on the plot; each number's text has
+    ``gid="rotor-label-K"``, ``K`` the 0-based rotor index), module labels (number and
+    angle) outside the module on its ray from O, the
     reference point O and the centre of mass; the title gives the margin in σ and the
     payload clearance.  What violates the keep-out is drawn red with its value: rotor
     disks or hubs over the payload (or inside its gap) hatched, with how far in (mm);
     modules closer than the clearance joined by a dashed red line with the shortfall.
 
-    Returns the legend handles (spin directions, O, centre of mass, violations).
+    ``compact=True`` draws a gallery panel: smaller text (:data:`FONTS`) and no
+    hover-thrust labels.
+
+    Returns the legend handles (rotor numbers, spin directions, O, centre of mass, violations).
     """
     import matplotlib.patches as mpatches
 
@@ -92,9 +108,10 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
                 bad_parts[key] = min(bad_parts.get(key, 0.0), v.clearance)
             else:
                 bad_pairs.append((v.module - 1, v.other - 1, v.clearance))
+    fonts = FONTS[bool(compact)]
     violation_style = {
         "color": VIOLATION_COLOUR,
-        "fontsize": 8,
+        "fontsize": fonts["violation"],
         "fontweight": "bold",
         "zorder": 9,
         "bbox": {"boxstyle": "round,pad=0.15", "fc": "white", "ec": VIOLATION_COLOUR, "alpha": 0.9},
@@ -135,6 +152,22 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
                     va="center",
                     **violation_style,
                 )
+            # the rotor's number within its module, at the disk's outer edge along the arm
+            arm = (r - c) / max(float(np.linalg.norm(r - c)), 1e-12)
+            ax.annotate(
+                f"{j + 1}",
+                r + 0.8 * (mod.propeller_diameter / 2) * arm,
+                ha="center",
+                va="center",
+                fontsize=fonts["rotor"],
+                fontweight="bold",
+                color=colour,
+                zorder=8,
+                gid=f"rotor-label-{k}",
+                bbox={"boxstyle": "circle,pad=0.12", "fc": "white", "ec": colour, "lw": 0.8},
+            )
+            if compact:
+                continue
             ax.annotate(
                 f"{evaluation.ubar[k]:.2f} N",
                 r,
@@ -169,7 +202,7 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
         ax.annotate(
             f"module {i + 1}\n{np.degrees(evaluation.theta[i]):.1f}°",
             at,
-            fontsize=8,
+            fontsize=fonts["module"],
             zorder=8,
             ha="left" if ray[0] > 0.35 else "right" if ray[0] < -0.35 else "center",
             va="bottom" if ray[1] > 0.35 else "top" if ray[1] < -0.35 else "center",
@@ -193,6 +226,8 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
             **violation_style,
         )
     handles = [
+        mpatches.Patch(fc="white", ec="#555", label="1–4: rotor number within its module (module 3 rotor 2 …)"),
+    ] + [
         mpatches.Patch(
             fc=SPIN_COLOURS[sign],
             alpha=0.4,
@@ -227,9 +262,12 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    ax.tick_params(labelsize=fonts["ticks"])
+    ax.xaxis.label.set_size(fonts["ticks"])
+    ax.yaxis.label.set_size(fonts["ticks"])
     ax.set_title(
         title or layout_title(evaluation),
-        fontsize=9,
+        fontsize=fonts["title"],
         color="black" if report is None or report.buildable else VIOLATION_COLOUR,
     )
     ext = max(np.abs(rotors).max() + mod.propeller_diameter, label_ext)
@@ -239,8 +277,28 @@ def draw_layout(ax, evaluation, title: str | None = None) -> list:
 
 
 def plot_layout(evaluation, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG of the layout (see :func:`draw_layout`): payload, rods, rotors (blue/green by spin, hover
-    thrust in N), centre of mass, keep-out violations in red with their values; the legend sits below the axes.
+    """Write a figure of one layout (see :func:`draw_layout`) and return the file written.
+
+    Payload outline, rods, module labels (number and angle), rotors (blue/green by spin,
+    numbered 1–4 within their module, hover thrust in N), the reference point and the
+    centre of mass; keep-out violations in red with their values; the legend sits below
+    the axes.
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+        ``Problem.evaluate(theta)`` (or ``design.evaluation``).
+    path : str or Path
+        Output file; its suffix picks the format (``.png``, ``.pdf``, ``.svg``).  Written
+        atomically (:func:`save_figure`, the output policy of :mod:`casadi_codesign.files`).
+    title : str, optional
+        Replaces the default title (:func:`layout_title`: payload, N, margin, clearance).
+
+    Example::
+
+        from casadi_codesign.plots import plot_layout
+
+        plot_layout(design.evaluation, "layout.png")
     """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 7.8))

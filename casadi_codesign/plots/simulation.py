@@ -7,9 +7,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ..vehicle.thrust_module import rotor_label
 from .layout import pyplot, save_figure
 
 __all__ = ["plot_run", "plot_runs", "run_conditions", "saturating_rotor"]
+
+
+#: Roll, pitch, yaw in the attitude panel: red, purple, teal, none of them near the grey
+#: dotted zero line (yaw used to be brown, next to a black zero line it was hard to tell apart).
+ATTITUDE_COLOURS = ("#d62728", "#7b3fb5", "#17a2b8")
+#: The zero-error reference lines of the position and attitude panels.
+REFERENCE_COLOUR = "#777777"
 
 
 def run_conditions(result) -> str:
@@ -78,7 +86,7 @@ def plot_runs(results: dict, path: str | Path, title: str = "") -> Path:
         e = r.error
         for j, (name, c) in enumerate(zip(("x", "y", "z"), ("C0", "C1", "C2"))):
             axes[0].plot(r.time, e[:, j], ls, color=c, lw=1, label=f"{name}{suffix}")
-        for j, (name, c) in enumerate(zip(("roll", "pitch", "yaw"), ("C3", "C4", "C5"))):
+        for j, (name, c) in enumerate(zip(("roll", "pitch", "yaw"), ATTITUDE_COLOURS)):
             axes[1].plot(r.time, np.degrees(e[:, 6 + j]), ls, color=c, lw=1, label=f"{name}{suffix}")
         colour = run_colours[i % len(run_colours)]
         u = r.thrust_command
@@ -91,9 +99,7 @@ def plot_runs(results: dict, path: str | Path, title: str = "") -> Path:
                 if frac > 0
                 else f"closest to a limit ({slack:.2f} N)"
             )
-            axes[2].plot(
-                r.time, u[:, k], ls, color=colour, lw=1.6, label=f"rotor {k + 1} (module {k // 4 + 1}){suffix}: {what}"
-            )
+            axes[2].plot(r.time, u[:, k], ls, color=colour, lw=1.6, label=f"{rotor_label(k)}{suffix}: {what}")
             axes[2].plot([], [], ls, color=colour, lw=0.5, alpha=0.5, label=f"all {n_rot} rotors{suffix}")
         axes[3].plot(
             r.time, r.mahalanobis, ls, color=colour if len(results) > 1 else "k", lw=1, label=f"least distance{suffix}"
@@ -103,7 +109,7 @@ def plot_runs(results: dict, path: str | Path, title: str = "") -> Path:
     axes[2].axhline(first.u_max, color="r", ls="--", lw=1, label=f"upper limit u_h = {first.u_max:g} N")
     axes[2].axhline(first.u_min, color="darkorange", ls="--", lw=1, label=f"lower limit u_l = {first.u_min:g} N")
     for ax, what in ((axes[0], "reference (zero error)"), (axes[1], "reference (zero error)")):
-        ax.axhline(0.0, color="k", lw=0.6, label=what)
+        ax.axhline(0.0, color=REFERENCE_COLOUR, ls=":", lw=0.9, label=what)
     axes[3].axhline(0.0, color="r", lw=0.8, label="saturation facet (distance 0)")
     seen = set()
     for t, label, colour, ls in events:

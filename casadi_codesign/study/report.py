@@ -122,16 +122,30 @@ def _best_per_group(rows: list[dict]) -> list[dict]:
     return [best[k] for k in sorted(best)]
 
 
+#: Width (inches) of ``layouts.png``: both columns of a two-column paper.
+GALLERY_WIDTH = 7.0
+#: Panels per row of ``layouts.png``.
+GALLERY_COLUMNS = 2
+
+
 def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str]]:
     from ..plots.layout import draw_layout, save_figure
     from .execute import build_case_problem
     from .spec import load_base_payload
 
     shown = best[:_GALLERY_MAX]
-    cols = min(4, max(1, len(shown)))
+    cols = min(GALLERY_COLUMNS, max(1, len(shown)))
     nrows = max(1, math.ceil(len(shown) / cols))
-    # constrained layout keeps titles, tick labels and axis labels of neighbouring panels apart
-    fig, axes = plt.subplots(nrows, cols, figsize=(4.6 * cols, 4.9 * nrows), squeeze=False, layout="constrained")
+    # Sized to be printed at two-column width (GALLERY_WIDTH inches) with legible text; constrained
+    # layout keeps titles, tick labels and axis labels of neighbouring panels apart.
+    fig, axes = plt.subplots(
+        nrows,
+        cols,
+        figsize=(GALLERY_WIDTH, GALLERY_WIDTH / cols * 1.08 * nrows + 0.5),
+        squeeze=False,
+        layout="constrained",
+    )
+    handles = []
     notes = []
     if len(best) > len(shown):
         notes.append(f"layouts.png shows the first {len(shown)} of {len(best)} payload and module-count groups")
@@ -152,11 +166,12 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
                 f"{row['margin']:.6g} (payload file or package changed since the run?)"
             )
         stopped = "  [budget reached]" if row.get("budget_stopped") else ""
-        draw_layout(
+        handles = draw_layout(
             ax,
             ev,
-            title=f"{d['payload']}, N={d['modules']}, m={d['mass']:.3g} kg\n"
-            f"margin {row['margin']:.4f} σ{stopped}\ncase {row['key'][:8]}",
+            title=f"{payload.name}, N={d['modules']}, m={d['mass']:.3g} kg\n"
+            f"margin {row['margin']:.4f} σ at unit intensity{stopped}\ncase {row['key'][:8]}",
+            compact=True,
         )
         if stopped:
             ax.title.set_color("#b00000")
@@ -168,6 +183,8 @@ def _gallery(plt, results, best: list[dict], path: Path) -> tuple[Path, list[str
     if not shown:
         axes[0][0].text(0.5, 0.5, "no finished case", ha="center", va="center")
         axes[0][0].axis("off")
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=7, frameon=False)
     return save_figure(fig, path), notes
 
 
