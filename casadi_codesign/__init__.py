@@ -44,7 +44,8 @@ _EXPORTS = {
         "errors",
     ),
     **dict.fromkeys(("Payload", "load_payload", "preset", "preset_names"), "payload"),
-    **dict.fromkeys(("LayoutBatchChecks", "check_layouts", "random_buildable_layouts"), "cost.layout_batch"),
+    **dict.fromkeys(("LayoutBatchChecks", "check_layouts"), "cost.layout_batch"),
+    "random_buildable_layouts": "study.layouts",
     **dict.fromkeys(("LoadedDesign", "load_design"), "design_file"),
     **dict.fromkeys(("RigidBodyModel", "ThrustModule"), "vehicle"),
 }

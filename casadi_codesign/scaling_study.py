@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from .cost.layout_batch import random_buildable_layouts
 from .errors import CodesignError
+from .study.layouts import random_buildable_layouts
 
 __all__ = [
     "QUICK_SCALING_NS",

@@ -42,8 +42,10 @@ def test_cli_run_status_export_report_roundtrip(tmp_path, capsys):
     assert main(["study", "export", str(study_file), "--csv", str(tmp_path / "out.csv")]) == 0
     with open(tmp_path / "out.csv", newline="") as fh:
         exported = list(csv.DictReader(fh))
+    # headers carry units in brackets ("mass [kg]"); read the rows by plain column name
+    assert [h.split(" [")[0] for h in exported[0]] == list(EXPORT_COLUMNS)
+    exported = [{k.split(" [")[0]: v for k, v in e.items()} for e in exported]
     assert [e["key"] for e in exported] == [r["key"] for r in rows]
-    assert list(exported[0]) == list(EXPORT_COLUMNS)
     for e, r in zip(exported, rows):
         assert e["status"] == r["status"]
         if r["status"] == "done":

@@ -466,7 +466,7 @@ def summary_lines(ev, header: str) -> list[str]:
         u = ev.ubar[4 * i : 4 * i + 4]
         lines.append(f"  hover thrust {i + 1:<2d} " + " ".join(f"{v:6.3f}" for v in u) + " N")
     res = ev.residuals()
-    lines.append("  residuals      " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()) + " (relative)")
+    lines.append("  residuals [relative]  " + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
     for note in prob.payload.cleaning:
         lines.append(f"  outline        {note}")
     for warning in ev.disagreements():

@@ -296,16 +296,18 @@ def _write_csv(path, result) -> str:
     import io
 
     from ..files import atomic_write_bytes
+    from ..simulation.metrics import STATE_UNITS
     from ..vehicle.rigid_body import STATE_NAMES
 
     n_u = result.thrust_command.shape[1]
+    states = [f"{s} [{u}]" for s, u in zip(STATE_NAMES, STATE_UNITS)]
     header = (
-        ["t"]
-        + list(STATE_NAMES)
-        + [f"ref_{s}" for s in STATE_NAMES]
-        + [f"u_cmd_{k + 1}" for k in range(n_u)]
-        + [f"u_{k + 1}" for k in range(n_u)]
-        + ["mahalanobis"]
+        ["t [s]"]
+        + states
+        + [f"ref_{s}" for s in states]
+        + [f"u_cmd_{k + 1} [N]" for k in range(n_u)]
+        + [f"u_{k + 1} [N]" for k in range(n_u)]
+        + ["mahalanobis [std devs]"]
     )
     data = np.column_stack(
         [result.time, result.state, result.reference, result.thrust_command, result.thrust_applied, result.mahalanobis]
@@ -338,19 +340,25 @@ def _metric_lines(record: dict, result) -> list[str]:
         + ", ".join(f"{k} {rm[k]:.4f} rad" for k in ("roll", "pitch", "yaw")),
         f"  saturation     {100 * result.saturation_fraction:.2f} % of steps with a rotor outside its limits "
         f"({predicted})",
-        f"  Mahalanobis    min {result.min_mahalanobis:.4f} over time, in standard deviations at intensity "
-        f"{result.options.mahalanobis_intensity:g} (hover value {record['hover_mahalanobis']:.4f})",
+        f"  Mahalanobis    min {result.min_mahalanobis:.4f} std devs over time at intensity "
+        f"W = {result.options.mahalanobis_intensity:g} I (hover value {record['hover_mahalanobis']:.4f} std devs)",
     ]
 
 
 def cmd_simulate(args) -> int:
+    from ..simulation.metrics import METRIC_UNITS
+
     evaluation, result, record = run_from_args(args)
     lines = [
         f"simulation: {args.scenario}, {record['payload']}, {record['modules']} modules, controller {record['controller']}, "
         f"seed {args.seed}",
         "  angles [deg]   " + ", ".join(f"{a:.2f}" for a in np.degrees(evaluation.theta)),
         *([f"  design file    {record['design_file']}"] + record["design_note"] if "design_file" in record else []),
-        f"  design margin  {record['design_margin']:.6f} (closed form)",
+        f"  design margin  {record['design_margin']:.6f} std devs at unit intensity W = I (closed form); "
+        f"{record['design_margin'] / math.sqrt(record['noise_intensity']):.6f} std devs at the run's "
+        f"W = {record['noise_intensity']:g} I"
+        if record["noise_intensity"] > 0
+        else f"  design margin  {record['design_margin']:.6f} std devs at unit intensity W = I (closed form)",
         f"  status         {result.status}" + (f" ({result.message})" if result.message else ""),
         f"  simulated      {record['duration']:.2f} s, {record['samples']} controller steps",
         *_metric_lines(record, result),
@@ -360,7 +368,8 @@ def cmd_simulate(args) -> int:
             lines.append(
                 f"  {key:<14} "
                 + ", ".join(
-                    f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                    (f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}")
+                    + (f" {METRIC_UNITS[k]}" if k in METRIC_UNITS and v is not None else "")
                     for k, v in record[key].items()
                     if not isinstance(v, list)
                 )

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from ..checks import check_distinct_paths
+from ..errors import ParameterError
 from .common import check_outputs, count_arg, write_json_output, write_outputs
 
 
@@ -83,10 +84,15 @@ def register(sub) -> None:
         default=None,
         help="SQLite file of the study (default: [study] database, else the study file with .sqlite)",
     )
-    fmt = e.add_mutually_exclusive_group(required=True)
+    fmt = e.add_mutually_exclusive_group()
     fmt.add_argument("--csv", metavar="PATH", help="CSV file to write")
     fmt.add_argument("--parquet", metavar="PATH", help="Parquet file to write (needs pandas and pyarrow)")
-    e.add_argument("--json", metavar="PATH", help="write what was exported as JSON (default: not written)")
+    e.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write what was exported as JSON; alone (no --csv/--parquet), the rows themselves "
+        "(one object per case, 0-based indices, SI units)",
+    )
     e.set_defaults(func=cmd_export)
 
     rp = ssub.add_parser(
@@ -237,8 +243,16 @@ def cmd_status(args) -> int:
 
 def cmd_export(args) -> int:
     check_outputs(args, ("json", "csv", "parquet"), inputs=("file", "database"))
+    if args.csv is None and args.parquet is None and args.json is None:
+        raise ParameterError("study export needs --csv PATH, --parquet PATH or --json PATH (the rows as JSON)")
     results, _ = _open(args)
     try:
+        if args.csv is None and args.parquet is None:
+            check_distinct_paths({"--json": args.json}, {"the study database": results.path})
+            c = results.counts()
+            print(f"exported {c['total']} cases of study {results.name} as JSON")
+            _write_json(args, {"study": results.name, "counts": c, "rows": results.rows()})
+            return 0
         csv = args.csv is not None
         target = args.csv if csv else args.parquet
         check_distinct_paths(

@@ -1,4 +1,4 @@
-"""Buildability of many layouts at once, and random buildable layouts.
+"""Buildability of many layouts at once.
 
 :func:`check_layouts` is the vectorised counterpart of :meth:`.Problem.clearance_report`
 for an (M, N) array of layouts: a module's payload clearance depends on its own angle
@@ -7,7 +7,8 @@ call, and the spacing of every pair of modules of every layout in one numpy expr
 :meth:`.Problem.cost_batch` returns these arrays with the margins
 (:class:`~casadi_codesign.cost.batch.BatchResult`).
 
-:func:`random_buildable_layouts` draws seeded random layouts that are buildable.
+:func:`casadi_codesign.random_buildable_layouts` (:mod:`casadi_codesign.study.layouts`)
+draws seeded random layouts that are buildable.
 
 Quick use::
 
@@ -28,7 +29,7 @@ from numpy.typing import ArrayLike
 
 from ..vehicle.keepout import BUILDABLE_TOL
 
-__all__ = ["LayoutBatchChecks", "check_layouts", "random_buildable_layouts"]
+__all__ = ["LayoutBatchChecks", "check_layouts"]
 
 
 @dataclass(frozen=True)
@@ -69,38 +70,3 @@ def check_layouts(problem, thetas: ArrayLike) -> LayoutBatchChecks:
         spacing = np.full(m, np.inf)
     buildable = (payload >= -BUILDABLE_TOL) & (spacing >= -BUILDABLE_TOL)
     return LayoutBatchChecks(payload, spacing, buildable)
-
-
-def random_buildable_layouts(
-    problem, count: int, seed: int | np.random.Generator | None = None, attempts: int = 200
-) -> np.ndarray:
-    """Up to ``count`` seeded random buildable layouts of ``problem``, radians, shape (k, N), k ≤ count.
-
-    The modules are spread by arc length along the module-centre curve (a uniform
-    offset plus gaps of at least the spacing clearance, the rest of the curve split
-    uniformly), so crowded problems (64 modules on the platform) still get layouts;
-    where that rarely clears the payload they are placed going round the curve like
-    :meth:`.Problem.greedy_fit`.  Every layout returned is :meth:`.Problem.buildable`
-    (checked exactly).  Fewer than ``count`` come back only when ``attempts × count``
-    draws did not find them.
-
-    Parameters
-    ----------
-    problem : Problem
-    count : int
-        Layouts wanted.
-    seed : int, numpy.random.Generator or None
-        As ``numpy.random.default_rng`` takes it: the same seed gives the same layouts.
-    attempts : int
-        Draws per layout wanted before giving up.
-    """
-    from ..errors import ParameterError
-    from ..formulations.starts import spread_layouts
-
-    if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
-        raise ParameterError(f"count must be a non-negative integer number of layouts, got {count!r}")
-    if count == 0:
-        return np.zeros((0, problem.n_modules))
-    return np.asarray(spread_layouts(problem, int(count), np.random.default_rng(seed), attempts)).reshape(
-        -1, problem.n_modules
-    )

@@ -9,7 +9,38 @@ from .arguments import finite_number
 from .references import Circle, Step
 from .simulators import SimulationResult
 
-__all__ = ["added_mass_metrics", "steady_offset", "step_metrics", "tracking_metrics"]
+__all__ = ["METRIC_UNITS", "STATE_UNITS", "added_mass_metrics", "steady_offset", "step_metrics", "tracking_metrics"]
+
+#: Unit of each metric of :func:`step_metrics`, :func:`added_mass_metrics` and
+#: :func:`tracking_metrics` (printed after the value by ``simulate``).
+METRIC_UNITS = {
+    "steady_offset": "m",
+    "steady_offset_xyz": "m",
+    "overshoot_percent": "%",
+    "settling_time": "s",
+    "rise_time": "s",
+    "band": "relative",
+    "added_mass": "kg",
+    "position": "m",
+    "peak_position_deviation": "m",
+    "peak_attitude_deviation_deg": "deg",
+    "steady_state_offset": "m",
+    "recovery_time": "s",
+    "module_thrust_after": "N",
+    "module_thrust_spread_after": "N",
+    "peak_module_thrust": "N",
+    "module_thrust_spread_before": "N",
+    "min_mahalanobis_after": "std devs at the run's W",
+    "rms_error": "m",
+    "max_error": "m",
+    "rms_error_after_ramp": "m",
+    "rms_horizontal_error_after_ramp": "m",
+    "mean_radius_after_ramp": "m",
+    "reference_radius": "m",
+}
+
+#: Units of the twelve states (:data:`casadi_codesign.vehicle.rigid_body.STATE_NAMES`).
+STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad", "rad", "rad/s", "rad/s", "rad/s")
 
 
 def steady_offset(result: SimulationResult, fraction: float = 0.1) -> dict:

@@ -36,6 +36,8 @@ __all__ = [
     "CASE_FIELDS",
     "EXECUTORS",
     "EXPORT_COLUMNS",
+    "EXPORT_UNITS",
+    "export_header",
     "Case",
     "RunSummary",
     "Study",
@@ -88,6 +90,38 @@ EXPORT_COLUMNS = (
     "definition",
 )
 _JSON_EXPORT = ("theta", "K", "binding_scenario", "robust", "baseline", "definition")
+
+#: Unit of each numeric column of :data:`EXPORT_COLUMNS`; the CSV header names the column
+#: with its unit in brackets (``mass [kg]``).  Margins are standard deviations at unit
+#: intensity (W = I); ``count`` columns are whole numbers.
+EXPORT_UNITS = {
+    "idx": "count",
+    "modules": "count",
+    "mass": "kg",
+    "thrust_min": "N",
+    "thrust_max": "N",
+    "starts": "count",
+    "seed": "count",
+    "margin": "std devs at W=I",
+    "margin_qp": "std devs at W=I",
+    "h2_cost": "weighted output per unit intensity",
+    "spacing_violation": "m",
+    "total_mass": "kg",
+    "evaluations": "count",
+    "wall_time": "s",
+    "theta": "rad",
+    "K": "SI: N per state unit",
+    "payload_clearance": "m",
+    "nominal_margin": "std devs at W=I",
+    "worst_margin": "std devs at W=I",
+    "baseline_margin": "std devs at W=I",
+}
+
+
+def export_header(column: str) -> str:
+    """The CSV header of an :data:`EXPORT_COLUMNS` column: ``"mass [kg]"``, or the name alone for text columns."""
+    unit = EXPORT_UNITS.get(column)
+    return f"{column} [{unit}]" if unit else column
 
 
 @dataclass
@@ -350,7 +384,11 @@ class StudyResults:
         return pd.DataFrame(self.rows(), columns=list(EXPORT_COLUMNS))
 
     def export(self, path: str | Path, format: str | None = None) -> Path:
-        """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically."""
+        """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically.
+
+        CSV headers carry their units (:func:`export_header`); Parquet columns keep the
+        plain names of :data:`EXPORT_COLUMNS` (their units are :data:`EXPORT_UNITS`).
+        """
         from ..files import atomic_write_bytes
 
         if path is None or not os.fspath(path):
@@ -366,10 +404,10 @@ class StudyResults:
         ]
         if fmt == "csv":
             buf = _io.StringIO()
-            writer = csv.DictWriter(buf, fieldnames=list(EXPORT_COLUMNS), lineterminator="\n")
-            writer.writeheader()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow([export_header(c) for c in EXPORT_COLUMNS])
             for r in flat:
-                writer.writerow({k: _csv_value(v) for k, v in r.items()})
+                writer.writerow([_csv_value(r[c]) for c in EXPORT_COLUMNS])
             data = buf.getvalue().encode()
         else:
             try:

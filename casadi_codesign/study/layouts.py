@@ -3,8 +3,8 @@
 A module's payload clearance depends on its own angle only
 (:meth:`~casadi_codesign.cost.Problem.single_module_clearance`), so the angles where one
 module may go are known before any layout is drawn; layouts are drawn over those angles
-and kept when they are buildable (spacing and payload keep-out, checked exactly); random buildable layouts are those of
-:func:`casadi_codesign.random_buildable_layouts` (:mod:`casadi_codesign.cost.layout_batch`).
+and kept when they are buildable (spacing and payload keep-out, checked exactly); :func:`random_buildable_layouts` (also ``casadi_codesign.random_buildable_layouts``) draws
+seeded random buildable layouts by arc length along the module-centre curve.
 Candidates are scored in one :meth:`~casadi_codesign.cost.Problem.cost_batch` call, with
 each layout's status kept.
 """
@@ -12,8 +12,6 @@ each layout's status kept.
 from __future__ import annotations
 
 import numpy as np
-
-from ..cost.layout_batch import random_buildable_layouts
 
 __all__ = ["allowed_angles", "insertion_layouts", "random_buildable_layouts", "screen_layouts"]
 
@@ -29,6 +27,41 @@ def allowed_angles(problem, samples: int = ANGLE_GRID) -> np.ndarray:
 
 def _buildable(problem, theta) -> bool:
     return problem.spacing_violation(theta) == 0.0 and bool(problem.buildable(theta))
+
+
+def random_buildable_layouts(
+    problem, count: int, seed: int | np.random.Generator | None = None, attempts: int = 200
+) -> np.ndarray:
+    """Up to ``count`` seeded random buildable layouts of ``problem``, radians, shape (k, N), k ≤ count.
+
+    The modules are spread by arc length along the module-centre curve (a uniform
+    offset plus gaps of at least the spacing clearance, the rest of the curve split
+    uniformly), so crowded problems (64 modules on the platform) still get layouts;
+    where that rarely clears the payload they are placed going round the curve like
+    :meth:`.Problem.greedy_fit`.  Every layout returned is :meth:`.Problem.buildable`
+    (checked exactly).  Fewer than ``count`` come back only when ``attempts × count``
+    draws did not find them.
+
+    Parameters
+    ----------
+    problem : Problem
+    count : int
+        Layouts wanted.
+    seed : int, numpy.random.Generator or None
+        As ``numpy.random.default_rng`` takes it: the same seed gives the same layouts.
+    attempts : int
+        Draws per layout wanted before giving up.
+    """
+    from ..errors import ParameterError
+    from ..formulations.starts import spread_layouts
+
+    if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
+        raise ParameterError(f"count must be a non-negative integer number of layouts, got {count!r}")
+    if count == 0:
+        return np.zeros((0, problem.n_modules))
+    return np.asarray(spread_layouts(problem, int(count), np.random.default_rng(seed), attempts)).reshape(
+        -1, problem.n_modules
+    )
 
 
 def insertion_layouts(problem, theta, samples: int = 720) -> np.ndarray:
