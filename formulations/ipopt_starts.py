@@ -388,7 +388,7 @@ class MultiStartSearch:
         if progress:
             from tqdm import tqdm
 
-            iterator = tqdm(start_points, desc=self.kind, unit="start", leave=False)
+            iterator = tqdm(start_points, desc=self.kind, unit="start", leave=False, disable=None)
         results: list[StartResult] = []
         extras_per_start = []
         for th0 in iterator:

@@ -335,7 +335,7 @@ def _search(
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False)
+        iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False, disable=None)
 
     def merge_check(merged):
         """Callback stopping a search whose best point is within ``merge_radius`` of a known optimum."""

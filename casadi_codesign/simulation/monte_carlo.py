@@ -183,7 +183,7 @@ def covariance_check(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n, desc="covariance check", unit="step", leave=False, mininterval=0.5)
+        bar = tqdm(total=n, desc="covariance check", unit="step", leave=False, disable=None, mininterval=0.5)
     k = 0
     while k < n:
         noise = L @ rng.standard_normal((6, m * runs))

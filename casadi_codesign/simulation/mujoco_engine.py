@@ -223,7 +223,7 @@ class MujocoClosedLoop(ClosedLoop):
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=n, desc="simulate (MuJoCo)", unit="step", leave=False, mininterval=0.5)
+            bar = tqdm(total=n, desc="simulate (MuJoCo)", unit="step", leave=False, disable=None, mininterval=0.5)
         try:
             for k in range(n):
                 if k == attach and opt.added_mass is not None:

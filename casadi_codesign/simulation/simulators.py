@@ -379,7 +379,7 @@ class ClosedLoop:
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=n, desc="simulate", unit="step", leave=False, mininterval=0.5)
+            bar = tqdm(total=n, desc="simulate", unit="step", leave=False, disable=None, mininterval=0.5)
         try:
             for lo, hi in bounds:
                 if hi <= lo or status != "ok":

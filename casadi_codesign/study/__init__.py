@@ -303,7 +303,7 @@ class Study:
                 initial=total - len(todo),
                 desc=self.name,
                 unit="case",
-                disable=not progress,
+                disable=None if progress else True,  # bars only on a terminal
                 dynamic_ncols=True,
             )
             failed_before = store.counts()["failed"] if not retry_failed else 0
