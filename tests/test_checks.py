@@ -87,10 +87,12 @@ def test_api_refuses_non_finite_and_absurd_angles(panel_problems, bad):
         prob.evaluate(theta)
 
 
-def test_api_accepts_a_few_turns(panel_problems):
+def test_api_accepts_a_few_turns_only_with_wrap(panel_problems):
     prob = panel_problems["panel-a"]
     base = prob.evaluate(prob.evenly_spaced())
-    turned = prob.evaluate(prob.evenly_spaced() + 6 * 2 * np.pi)  # six turns: the same layout
+    with pytest.raises(ParameterError, match="wrap=True"):  # beyond one turn: degrees by mistake?
+        prob.evaluate(prob.evenly_spaced() + 6 * 2 * np.pi)
+    turned = prob.evaluate(prob.evenly_spaced() + 6 * 2 * np.pi, wrap=True)  # six turns: the same layout
     assert abs(turned.margin - base.margin) <= 1e-9 * abs(base.margin)
 
 
