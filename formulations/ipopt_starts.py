@@ -386,9 +386,9 @@ class MultiStartSearch:
             start_points[0] = np.asarray(first, dtype=float)  # keep the user's start as given
         iterator = start_points
         if progress:
-            from tqdm import tqdm
+            from ..progress import progress as progress_of
 
-            iterator = tqdm(start_points, desc=self.kind, unit="start", leave=False, disable=None)
+            iterator = progress_of(start_points, self.kind, "start")
         results: list[StartResult] = []
         extras_per_start = []
         for th0 in iterator:

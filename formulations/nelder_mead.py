@@ -333,9 +333,9 @@ def _search(
     results: list[StartResult] = []
     iterator = list(enumerate(start_points))
     if progress:
-        from tqdm import tqdm
+        from ..progress import progress as progress_of
 
-        iterator = tqdm(iterator, desc="nelder-mead", unit="start", leave=False, disable=None)
+        iterator = progress_of(iterator, "nelder-mead", "start")
 
     def merge_check(merged):
         """Callback stopping a search whose best point is within ``merge_radius`` of a known optimum."""

@@ -50,7 +50,7 @@ def test_adjoint_and_forward_jacobians_agree_and_match_finite_differences(case, 
     rng = np.random.default_rng(11)
     for _ in range(2):
         theta = _layout(problem, rng)
-        x = np.r_[theta, 0.3 * problem.evaluate(theta).margin]
+        x = np.r_[theta, 0.3 * problem.evaluate(theta, wrap=True).margin]  # evenly spaced: past 2π at N > 8
         g_f, J_f = (z.full() for z in forward.functions["nlp_jac_g"](x, []))
         g_a, J_a = (z.full() for z in adjoint.functions["nlp_jac_g"](x, []))
         assert np.abs(g_a - g_f).max() <= 1e-12 * np.abs(g_f).max()
@@ -65,7 +65,7 @@ def test_adjoint_and_forward_jacobians_agree_and_match_finite_differences(case, 
         assert np.abs(J_a[:rows] - fd[:rows]).max() <= 1e-6 * np.abs(J_a[:rows]).max()
         assert np.abs(J_a[:rows, :n]).max() > 1e-2  # the angle columns are not vanishing
         # Margin and residuals of both graphs against the scipy pipeline.
-        ref = problem.evaluate(theta, backend="python").margin
+        ref = problem.evaluate(theta, backend="python", wrap=True).margin
         for nlp in (forward, adjoint):
             vals = nlp.check_at(theta)
             assert abs(vals["margin"] - ref) <= 1e-9 * abs(ref)

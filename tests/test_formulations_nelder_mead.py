@@ -78,7 +78,7 @@ def test_symmetries_found_leave_the_scipy_cost_unchanged(panel_problems):
         th = rng.uniform(0, 2 * np.pi, prob.n_modules)
         ref = prob.evaluate(th, backend="python")
         for s, o in sym.transforms:
-            ev = prob.evaluate(s * th + o, backend="python")
+            ev = prob.evaluate(s * th + o, backend="python", wrap=True)
             assert abs(ev.margin - ref.margin) <= 1e-9 * abs(ref.margin)
             assert abs(ev.h2_cost - ref.h2_cost) <= 1e-9 * ref.h2_cost
     # panel-b is not symmetric under a quarter turn: that transform must not be accepted.

@@ -27,7 +27,7 @@ def _problem(vertices, mass, n, key):
 
 
 def _margin(prob, theta):
-    ev = prob.evaluate(theta)
+    ev = prob.evaluate(theta, wrap=True)  # rotated layouts may leave one turn
     return ev.margin_closed_form, ev.h2_cost
 
 

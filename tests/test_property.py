@@ -31,7 +31,7 @@ def test_random_layouts_finite_or_infeasible(name, n, raw):
     except CodesignError as exc:  # e.g. too heavy for n modules: refused up front with a message
         assert str(exc)
         return
-    ev = prob.evaluate(np.array(raw[:n]))
+    ev = prob.evaluate(np.array(raw[:n]), wrap=True)  # any number of turns, on purpose
     assert math.isfinite(ev.margin) and math.isfinite(ev.h2_cost)
     if ev.hover_feasible:
         assert ev.margin >= 0

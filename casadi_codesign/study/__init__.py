@@ -22,11 +22,13 @@ import io as _io
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import StudyDatabaseError, StudyFileError
+from ..progress import on_terminal, stage_line
 from ..search_status import is_budget_status
 from .execute import EXECUTORS, make_executor, refuse_start_while_importing_main, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
@@ -322,6 +324,19 @@ class Study:
                 )
             cancel = False
             counts = store.counts()
+            if progress and not on_terminal():  # a log gets one line for the finished run instead of a bar
+                print(
+                    stage_line(
+                        self.name,
+                        total - len(todo) + done + failed,
+                        total,
+                        "case",
+                        time.perf_counter() - t0,
+                        f"failed {failed_before + failed}" + (f", budget-stopped {stopped}" if stopped else ""),
+                    ),
+                    file=sys.stderr,
+                    flush=True,
+                )
         finally:
             if bar is not None:
                 bar.close()
