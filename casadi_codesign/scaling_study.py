@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from .errors import CodesignError
+from .study.layouts import random_buildable_layouts
 
 __all__ = [
     "QUICK_SCALING_NS",
@@ -133,14 +134,6 @@ def scaling_payload(n_modules: int):
         name="platform",
         source=f"preset:platform, mass scaled to {n_modules} modules ({mass:.4g} kg)",
     )
-
-
-def random_buildable_layouts(problem, count: int, rng: np.random.Generator, attempts: int = 200) -> np.ndarray:
-    """Up to ``count`` seeded random buildable layouts (rad), shape (k, N), k ≤ count: modules spread by
-    arc length along the module-centre curve (:func:`casadi_codesign.formulations.starts.spread_layouts`)."""
-    from .formulations.starts import spread_layouts
-
-    return spread_layouts(problem, count, rng, attempts)
 
 
 def _scaling_baseline(problem, layouts: int, seed: int) -> dict:

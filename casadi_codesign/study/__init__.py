@@ -22,11 +22,13 @@ import io as _io
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import StudyDatabaseError, StudyFileError
+from ..progress import on_terminal, stage_line
 from ..search_status import is_budget_status
 from .execute import EXECUTORS, make_executor, refuse_start_while_importing_main, run_case
 from .spec import CASE_FIELDS, Case, StudySpec, load_study_file, parse_study
@@ -36,6 +38,8 @@ __all__ = [
     "CASE_FIELDS",
     "EXECUTORS",
     "EXPORT_COLUMNS",
+    "EXPORT_UNITS",
+    "export_header",
     "Case",
     "RunSummary",
     "Study",
@@ -88,6 +92,38 @@ EXPORT_COLUMNS = (
     "definition",
 )
 _JSON_EXPORT = ("theta", "K", "binding_scenario", "robust", "baseline", "definition")
+
+#: Unit of each numeric column of :data:`EXPORT_COLUMNS`; the CSV header names the column
+#: with its unit in brackets (``mass [kg]``).  Margins are standard deviations at unit
+#: intensity (W = I); ``count`` columns are whole numbers.
+EXPORT_UNITS = {
+    "idx": "count",
+    "modules": "count",
+    "mass": "kg",
+    "thrust_min": "N",
+    "thrust_max": "N",
+    "starts": "count",
+    "seed": "count",
+    "margin": "std devs at W=I",
+    "margin_qp": "std devs at W=I",
+    "h2_cost": "weighted output per unit intensity",
+    "spacing_violation": "m",
+    "total_mass": "kg",
+    "evaluations": "count",
+    "wall_time": "s",
+    "theta": "rad",
+    "K": "SI: N per state unit",
+    "payload_clearance": "m",
+    "nominal_margin": "std devs at W=I",
+    "worst_margin": "std devs at W=I",
+    "baseline_margin": "std devs at W=I",
+}
+
+
+def export_header(column: str) -> str:
+    """The CSV header of an :data:`EXPORT_COLUMNS` column: ``"mass [kg]"``, or the name alone for text columns."""
+    unit = EXPORT_UNITS.get(column)
+    return f"{column} [{unit}]" if unit else column
 
 
 @dataclass
@@ -269,7 +305,7 @@ class Study:
                 initial=total - len(todo),
                 desc=self.name,
                 unit="case",
-                disable=not progress,
+                disable=None if progress else True,  # bars only on a terminal
                 dynamic_ncols=True,
             )
             failed_before = store.counts()["failed"] if not retry_failed else 0
@@ -288,6 +324,19 @@ class Study:
                 )
             cancel = False
             counts = store.counts()
+            if progress and not on_terminal():  # a log gets one line for the finished run instead of a bar
+                print(
+                    stage_line(
+                        self.name,
+                        total - len(todo) + done + failed,
+                        total,
+                        "case",
+                        time.perf_counter() - t0,
+                        f"failed {failed_before + failed}" + (f", budget-stopped {stopped}" if stopped else ""),
+                    ),
+                    file=sys.stderr,
+                    flush=True,
+                )
         finally:
             if bar is not None:
                 bar.close()
@@ -350,7 +399,11 @@ class StudyResults:
         return pd.DataFrame(self.rows(), columns=list(EXPORT_COLUMNS))
 
     def export(self, path: str | Path, format: str | None = None) -> Path:
-        """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically."""
+        """Write one row per case as CSV or Parquet (by ``format`` or the suffix), atomically.
+
+        CSV headers carry their units (:func:`export_header`); Parquet columns keep the
+        plain names of :data:`EXPORT_COLUMNS` (their units are :data:`EXPORT_UNITS`).
+        """
         from ..files import atomic_write_bytes
 
         if path is None or not os.fspath(path):
@@ -366,10 +419,10 @@ class StudyResults:
         ]
         if fmt == "csv":
             buf = _io.StringIO()
-            writer = csv.DictWriter(buf, fieldnames=list(EXPORT_COLUMNS), lineterminator="\n")
-            writer.writeheader()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow([export_header(c) for c in EXPORT_COLUMNS])
             for r in flat:
-                writer.writerow({k: _csv_value(v) for k, v in r.items()})
+                writer.writerow([_csv_value(r[c]) for c in EXPORT_COLUMNS])
             data = buf.getvalue().encode()
         else:
             try:

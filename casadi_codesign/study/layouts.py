@@ -3,7 +3,8 @@
 A module's payload clearance depends on its own angle only
 (:meth:`~casadi_codesign.cost.Problem.single_module_clearance`), so the angles where one
 module may go are known before any layout is drawn; layouts are drawn over those angles
-and kept when they are buildable (spacing and payload keep-out, checked exactly).
+and kept when they are buildable (spacing and payload keep-out, checked exactly); :func:`random_buildable_layouts` (also ``casadi_codesign.random_buildable_layouts``) draws
+seeded random buildable layouts by arc length along the module-centre curve.
 Candidates are scored in one :meth:`~casadi_codesign.cost.Problem.cost_batch` call, with
 each layout's status kept.
 """
@@ -28,26 +29,39 @@ def _buildable(problem, theta) -> bool:
     return problem.spacing_violation(theta) == 0.0 and bool(problem.buildable(theta))
 
 
-def random_buildable_layouts(problem, count: int, rng: np.random.Generator, max_draws: int | None = None):
-    """Up to ``count`` random buildable layouts ``(M, N)`` and the number of draws made.
+def random_buildable_layouts(
+    problem, count: int, seed: int | np.random.Generator | None = None, attempts: int = 200
+) -> np.ndarray:
+    """Up to ``count`` seeded random buildable layouts of ``problem``, radians, shape (k, N), k ≤ count.
 
-    Each angle is uniform over :func:`allowed_angles` (jittered within its grid cell);
-    a layout is kept when spacing and payload keep-out hold exactly.  At most
-    ``max_draws`` (default ``200 * count``) layouts are drawn.
+    The modules are spread by arc length along the module-centre curve (a uniform
+    offset plus gaps of at least the spacing clearance, the rest of the curve split
+    uniformly), so crowded problems (64 modules on the platform) still get layouts;
+    where that rarely clears the payload they are placed going round the curve like
+    :meth:`.Problem.greedy_fit`.  Every layout returned is :meth:`.Problem.buildable`
+    (checked exactly).  Fewer than ``count`` come back only when ``attempts × count``
+    draws did not find them.
+
+    Parameters
+    ----------
+    problem : Problem
+    count : int
+        Layouts wanted.
+    seed : int, numpy.random.Generator or None
+        As ``numpy.random.default_rng`` takes it: the same seed gives the same layouts.
+    attempts : int
+        Draws per layout wanted before giving up.
     """
-    n = problem.n_modules
-    allowed = allowed_angles(problem)
-    cell = 2 * np.pi / ANGLE_GRID
-    max_draws = 200 * count if max_draws is None else max_draws
-    out, draws = [], 0
-    if allowed.size == 0:
-        return np.zeros((0, n)), 0
-    while draws < max_draws and len(out) < count:
-        draws += 1
-        th = np.mod(rng.choice(allowed, n) + rng.uniform(-0.5 * cell, 0.5 * cell, n), 2 * np.pi)
-        if _buildable(problem, th):
-            out.append(th)
-    return np.array(out).reshape(-1, n), draws
+    from ..errors import ParameterError
+    from ..formulations.starts import spread_layouts
+
+    if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
+        raise ParameterError(f"count must be a non-negative integer number of layouts, got {count!r}")
+    if count == 0:
+        return np.zeros((0, problem.n_modules))
+    return np.asarray(spread_layouts(problem, int(count), np.random.default_rng(seed), attempts)).reshape(
+        -1, problem.n_modules
+    )
 
 
 def insertion_layouts(problem, theta, samples: int = 720) -> np.ndarray:
