@@ -57,6 +57,18 @@ def test_wrapped_angles_give_the_layout_modulo_one_turn(problem):
     assert math.isclose(problem.payload_clearance(th), problem.payload_clearance(th - 2 * np.pi, wrap=True))
 
 
+@pytest.mark.parametrize("n", [2, 8, 9, 16, 64])
+def test_evenly_spaced_layout_is_within_one_turn_and_evenly_spaced(n):
+    """The reference layout passes the one-turn check as it is, at every N, and is still N equal steps."""
+    payload, _ = load_payload("panel-a", mass=0.5)
+    p = Problem(payload, n, clearance=0.0)
+    theta = p.evenly_spaced()
+    assert np.all(theta >= 0) and np.all(theta <= 2 * math.pi)
+    p.check_theta(theta)  # raises if any angle were beyond one turn
+    steps = np.diff(np.sort(theta))
+    assert np.allclose(np.append(steps, 2 * math.pi - np.ptp(theta)), 2 * math.pi / n, atol=1e-12)
+
+
 def test_repr_is_one_screen_summary(design):
     text = repr(design)
     lines = text.splitlines()

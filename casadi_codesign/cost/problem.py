@@ -486,5 +486,10 @@ class Problem(LayoutChecks):
     cost_batch = _cost_batch  # margins, J*, statuses of many layouts: batch.cost_batch(self, thetas, ...)
 
     def evenly_spaced(self, offset: float = math.pi / 4) -> np.ndarray:
-        """Modules at equal angles starting at ``offset`` rad: a simple reference layout."""
-        return offset + 2 * np.pi * np.arange(self.n_modules) / self.n_modules
+        """Modules at equal angles starting at ``offset`` rad: a simple reference layout.
+
+        Module ``k`` is at ``offset + 2πk/N``, less one turn where that passes 2π (from
+        N = 9 with the default offset), so the layout passes :meth:`check_theta` as it is.
+        """
+        theta = offset + 2 * np.pi * np.arange(self.n_modules) / self.n_modules
+        return np.where(theta > 2 * np.pi, theta - 2 * np.pi, theta)
