@@ -110,6 +110,8 @@ class FormulationRun:
             "theta_deg": None if d is None else np.degrees(d.theta).tolist(),
             "evaluations": None if d is None else d.evaluations,
             "wall_time": self.wall_time,
+            "build_time": None if d is None else d.compile_time,
+            "search_time": None if d is None else d.wall_time,
             "path": None if d is None else path_of(d),
             "status": self.status,
             "message": self.message,
@@ -180,7 +182,8 @@ class Comparison:
 
     def table(self) -> str:
         head = (
-            f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'wall [s]':>9} {'backends':>9}  "
+            f"{'formulation':<26} {'best margin':>14} {'evals':>7} {'build [s]':>9} {'search [s]':>10} "
+            f"{'wall [s]':>9} {'backends':>9}  "
             f"{'path':<20} status / θ [deg]"
         )
         lines = [head, "-" * len(head)]
@@ -189,6 +192,7 @@ class Comparison:
             theta = "" if d is None else ", ".join(f"{a:.3f}" for a in np.degrees(d.theta))
             lines.append(
                 f"{r.formulation:<26} {r.margin:>14.10f} {'' if d is None else d.evaluations:>7} "
+                f"{'' if d is None else f'{d.compile_time:.2f}':>9} {'' if d is None else f'{d.wall_time:.2f}':>10} "
                 f"{r.wall_time:>9.2f} {r.backend_spread:>9.1e}  {'' if d is None else path_of(d):<20} {r.status_text}"
             )
             if theta:
@@ -196,7 +200,8 @@ class Comparison:
         b = self.baseline
         if b:
             lines.append(
-                f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {b['seconds']:>9.2f} "
+                f"{'random search':<26} {b['best_margin']:>14.10f} {b['layouts']:>7} {'':>9} {b['seconds']:>10.2f} "
+                f"{b['seconds']:>9.2f} "
                 f"{'':>9}  {b['path']:<20} best of {b['layouts']} random buildable layouts "
                 f"(Problem.cost_batch, seed {b['seed']})"
             )

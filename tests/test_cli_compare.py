@@ -37,6 +37,9 @@ def test_compare_prints_the_table_and_writes_json(tmp_path, capsys):
         assert set(r["backend_margins"]) >= {"python", "qp"}
         assert len(r["theta"]) == 3 and len(r["module_centres"]) == 3
         assert r["evaluations"] > 0 and r["wall_time"] > 0
+        # Build (generated code) and search are reported apart; together they fit in the run's wall time.
+        assert r["build_time"] >= 0 and r["search_time"] > 0
+        assert r["build_time"] + r["search_time"] <= r["wall_time"] * (1 + 1e-9) + 1e-6
     m = [r["margin"] for r in data["runs"]]
     base = data["random_search_baseline"]
     assert base["layouts"] > 0 and base["theta"] is not None
