@@ -250,7 +250,7 @@ def cmd_optimize_robust(args, problem) -> int:
     from .. import formulations
     from ..cost.robust import robust_summary_lines
     from ..formulations.robust import solve_robust
-    from ..plots.layout import plot_layout
+    from ..plots.layout import layout_title, plot_layout
     from .uncertainty import check_count, uncertainty_from_args
 
     unc = uncertainty_from_args(args, problem)
@@ -300,7 +300,11 @@ def cmd_optimize_robust(args, problem) -> int:
     outputs = []
     if not args.no_plot:
         plot_path = args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
-        outputs.append(("layout plot", lambda: plot_layout(rd.robust.evaluation, plot_path)))
+        # The title gives the worst case over the uncertain payload beside the nominal margin.
+        title = f"{layout_title(rd.robust.evaluation)}\nrobust layout: worst case {fmt(r.worst_margin)} σ " + (
+            f"over the uncertain payload (nominal optimum's worst case {fmt(n.worst_margin)} σ)"
+        )
+        outputs.append(("layout plot", lambda: plot_layout(rd.robust.evaluation, plot_path, title=title)))
     if args.json is not None:
         outputs.append(("json", lambda: write_json_output(args, rd.to_dict(matrices=True))))
     write_outputs(outputs)

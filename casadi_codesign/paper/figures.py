@@ -40,7 +40,12 @@ def layouts_figure(lay: dict, marks: dict, path: Path) -> Path:
             if name in marks:
                 pos = marks[name]
                 axes[i, j].plot(pos[0], pos[1], "x", color="red", ms=14, mew=3, zorder=9, label="added mass")
-            axes[i, j].legend(loc="lower left", fontsize=6, framealpha=0.8)
+    # One legend for the figure, below the panels: a legend inside an axes covers a module's label.
+    seen: dict = {}
+    for ax in axes.flat:
+        for handle, text in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(text, handle)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=len(seen), fontsize=9, frameon=False)
     fig.suptitle(
         f"Layouts under the {MAIN} disturbance reading (top: optimal, bottom: sub-optimal); rotor labels: "
         "hover thrust in N; red cross: where the mass is added",
@@ -116,8 +121,11 @@ def circle_figure(res: dict, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def hinf_figure(labels: list[str], recs: dict, path: Path) -> Path:
-    """RMSE per axis (mean ± SE) and saturation fraction of each controller's hover record ``recs[label]``."""
+def hinf_figure(labels: list[str], recs: dict, path: Path, title: str = "") -> Path:
+    """RMSE per axis (mean ± SE) and saturation fraction of each controller's hover record ``recs[label]``.
+
+    ``title`` (e.g. the layout and γ* with its closed form) heads the figure.
+    """
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": [3, 1]}, layout="constrained")
     width = 0.8 / len(labels)
@@ -155,6 +163,8 @@ def hinf_figure(labels: list[str], recs: dict, path: Path) -> Path:
     axes[1].set_xticks(range(len(labels)), [c.replace(" (LQR)", "") for c in labels], rotation=30, fontsize=7)
     axes[1].set_ylabel("saturation fraction")
     axes[1].grid(alpha=0.3, axis="y")
+    if title:
+        fig.suptitle(title, fontsize=10)
     return save_figure(fig, path)
 
 

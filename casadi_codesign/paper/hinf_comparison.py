@@ -207,7 +207,13 @@ def hinf_experiment(args, report, lays, findings):
         "rows": rows,
         "reduction_rows": ratio_rows,
     }
-    hinf_figure([c[0] for c in controllers], recs, report.out / "hinf.png")
+    hinf_figure(
+        [c[0] for c in controllers],
+        recs,
+        report.out / "hinf.png",
+        title=f"Panel B optimal: H2 (LQR) and H∞ at multiples of γ* = {best.gamma:.4g} (closed form 1/(κ√(4N)) = "
+        f"{closed:.4g}) with the LQR's weights, and H∞ with weights of its own (γ* = {own['gamma_star']:.4g})",
+    )
     report.figure(
         "hinf.png",
         "Panel B optimal: RMSE per axis (mean ± SE) of H2 and the H∞ gains, and the fraction "
