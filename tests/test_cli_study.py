@@ -95,3 +95,20 @@ def test_quick_example_from_readme(tmp_path):
     assert counts["budget_stopped"] == 0  # the example's budget is enough for every search to converge
     assert main(["study", "report", str(db), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "summary.md").exists()
+
+
+def test_report_labels_name_the_payload_not_its_file(tmp_path):
+    """A payload file's own name labels the report (``L-plate``, not ``lplate.toml``); a vanished file keeps its spec."""
+    from casadi_codesign.study.report import _label_payloads
+
+    toml = tmp_path / "lplate.toml"
+    toml.write_text(
+        '[payload]\nname = "L-plate"\nvertices = [[0, 0], [0.5, 0], [0.5, 0.4], [0, 0.4]]\nthickness = 0.01\nmass = 0.8\n'
+    )
+    rows = [
+        {"payload": "lplate.toml", "payload_path": str(toml)},
+        {"payload": "panel-b", "payload_path": None},
+        {"payload": "gone.toml", "payload_path": str(tmp_path / "gone.toml")},
+    ]
+    _label_payloads(rows)
+    assert [r["payload_label"] for r in rows] == ["L-plate", "panel-b", "gone.toml"]

@@ -59,6 +59,22 @@ def _varying(rows: list[dict], exclude: str) -> list[str]:
     return [f for f in SWEEP_FIELDS if f != exclude and len({r[f] for r in rows}) > 1]
 
 
+def _label_payloads(rows: list[dict]) -> None:
+    """``row["payload_label"]``: the payload's own name (a file's ``name``, not ``lplate.toml``), else its spec."""
+    from ..errors import CodesignError
+    from .spec import load_base_payload
+
+    names: dict = {}
+    for r in rows:
+        key = (r["payload"], r.get("payload_path"))
+        if key not in names:
+            try:
+                names[key] = load_base_payload(*key)[0].name
+            except (CodesignError, OSError):
+                names[key] = r["payload"]  # file gone or changed since the run: its spec, as stored
+        r["payload_label"] = names[key]
+
+
 def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path) -> tuple[Path | None, str | None]:
     """The plot of margin against ``x_field``, one panel per payload whose cases span two or more values.
 
@@ -103,7 +119,7 @@ def _plot_against(plt, rows: list[dict], x_field: str, x_label: str, path: Path)
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel(x_label)
         ax.set_ylabel("saturation margin (closed form)")
-        ax.set_title(payload)
+        ax.set_title(prs[0].get("payload_label", payload))
         ax.grid(alpha=0.3)
         if len(series) > 1 or fields:
             ax.legend(fontsize=7)
@@ -224,7 +240,10 @@ def _robust_plot(plt, rows: list[dict], path: Path) -> Path:
             ax.annotate("-inf", (x[i], 0.0), ha="center", va="bottom", fontsize=8, color="#b00000")
     ax.set_xticks(
         x,
-        [f"{r['payload']}\nN={r['modules']} {r['mass']:.3g} kg\n{r['robust_mode']}, {r['gain']}" for r in rows],
+        [
+            f"{r.get('payload_label', r['payload'])}\nN={r['modules']} {r['mass']:.3g} kg\n{r['robust_mode']}, {r['gain']}"
+            for r in rows
+        ],
         fontsize=7,
     )
     ax.axhline(0.0, color="k", lw=0.6)
@@ -256,7 +275,8 @@ def _robust_lines(rows: list[dict]) -> list[str]:
         nom = (r.get("robust") or {}).get("nominal_optimum") or {}
         other = _margin_text(nom.get("worst_margin")) if nom else "-"
         lines.append(
-            f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['robust_mode']} | {r['gain']} | "
+            f"| {r.get('payload_label', r['payload'])} | {r['modules']} | {r['mass']:.4g} | {r['robust_mode']} | "
+            f"{r['gain']} | "
             f"{_margin_text(r['nominal_margin'])} | {_margin_text(r['worst_margin'])} | "
             f"{_scenario_text(r['binding_scenario'])} | {other} | {'yes' if r['buildable'] else 'no'} | "
             f"`{r['key']}` |"
@@ -288,7 +308,8 @@ def _baseline_lines(rows: list[dict]) -> list[str]:
         else:
             verdict = "**search below the baseline**"
         lines.append(
-            f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
+            f"| `{r['key']}` | {r.get('payload_label', r['payload'])} | {r['modules']} | {r['mass']:.4g} | "
+            f"{r['margin']:.5f} | "
             f"{'-' if best is None else f'{best:.5f}'} | {b['layouts']} of {b['requested']} ({statuses}) | {verdict} |"
         )
     return lines
@@ -306,6 +327,7 @@ def write_report(results, folder: Path) -> dict:
     plan_paths = {r["key"]: r for r in results.definition.get("cases", [])}
     for r in rows:
         r["payload_path"] = plan_paths.get(r["key"], {}).get("payload_path")
+    _label_payloads(rows)
     counts = results.counts()
     done = [r for r in rows if r["status"] == "done" and _finite(r["margin"])]
     failed = [r for r in rows if r["status"] == "failed"]
@@ -358,7 +380,7 @@ def write_report(results, folder: Path) -> dict:
             clear += " (not buildable)"
         status = "**budget reached** (may fall short of the best layout)" if r["budget_stopped"] else r["solver_status"]
         lines.append(
-            f"| {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
+            f"| {r.get('payload_label', r['payload'])} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | {qp} | "
             f"{r['h2_cost']:.4g} | {clear} | {theta} | {status} | `{r['key']}` |"
         )
     if not best:
@@ -377,7 +399,8 @@ def write_report(results, folder: Path) -> dict:
         ]
         for r in stopped:
             lines.append(
-                f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {r['margin']:.5f} | "
+                f"| `{r['key']}` | {r.get('payload_label', r['payload'])} | {r['modules']} | {r['mass']:.4g} | "
+                f"{r['margin']:.5f} | "
                 f"{r['solver_status']} |"
             )
     else:
@@ -387,7 +410,9 @@ def write_report(results, folder: Path) -> dict:
         lines += ["| key | payload | N | mass [kg] | error |", "|---|---|---|---|---|"]
         for r in failed:
             msg = (r["error"] or "").replace("|", "\\|").replace("\n", " ")
-            lines.append(f"| `{r['key']}` | {r['payload']} | {r['modules']} | {r['mass']:.4g} | {msg} |")
+            lines.append(
+                f"| `{r['key']}` | {r.get('payload_label', r['payload'])} | {r['modules']} | {r['mass']:.4g} | {msg} |"
+            )
     else:
         lines.append("None.")
     if notes:
