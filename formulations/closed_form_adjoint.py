@@ -65,6 +65,7 @@ import casadi as ca
 import numpy as np
 
 from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.numbers import Numbers, graph_numbers, number_vector
 from casadi_codesign.vehicle.keepout import keepout_constraints
 from casadi_codesign.vehicle.rigid_body import NX
 
@@ -130,7 +131,10 @@ class ReachFront:
     def __init__(self, problem, form: str = "sqrt"):
         n = problem.n_modules
         model = problem.model
-        ex = model.reach_parametric()
+        # The problem's numbers are the parameters p of every function but the pose kernel (shape only).
+        num = Numbers.symbols()
+        pn = num.p
+        ex = model.numbers_parametric(num.model)["reach"]
         theta, rho, psi, u = ex["theta"], ex["reach"], ex["rod_yaw"], ex["u"]
         angle = ca.SX.sym("angle")
         r_expr, y_expr = model.pose(angle)
@@ -151,14 +155,14 @@ class ReachFront:
         MMt = cg_sym.symmetrized(ca.mtimes(M, M.T))
         v = ca.solve(MMt, b)
         hover = cg_sym.frobenius(ca.mtimes(MMt, v) - b) / cg_sym.frobenius(b)
-        r2 = problem.weights.input**2
+        r2 = num.r**2
         G = cg_sym.symmetrized(ca.mtimes([Bw, MMt, Bw.T]) / r2)
         names = ["A", "G", "Bd", "Bw", "M", "v", "hover"]
         self.front = ca.Function(
             "front_reach",
-            [theta, rho, psi],
+            [theta, rho, psi, pn],
             [A, G, Bd, Bw, ca.densify(M), v, hover],
-            ["theta", "reach", "rod_yaw"],
+            ["theta", "reach", "rod_yaw", "p"],
             names,
         )
         WA, WG, WC = (ca.SX.sym(f"w{c}", NX, NX) for c in "AGC")
@@ -166,17 +170,17 @@ class ReachFront:
         phi = ca.dot(WA, A) + ca.dot(WG, G) + ca.dot(WC, ca.mtimes(Bd, Bd.T)) + ca.dot(WBw, Bw)
         self.front_gradient = ca.Function(
             "front_reach_grad",
-            [theta, rho, psi, WA, WG, WC, WBw],
+            [theta, rho, psi, WA, WG, WC, WBw, pn],
             [ca.gradient(phi, theta), ca.gradient(phi, rho), ca.gradient(phi, psi)],
-            ["theta", "reach", "rod_yaw", "w_A", "w_G", "w_C", "w_Bw"],
+            ["theta", "reach", "rod_yaw", "w_A", "w_G", "w_C", "w_Bw", "p"],
             ["d_theta", "d_reach", "d_rod_yaw"],
         )
         # dv = (M Mᵀ)⁻¹ (db − d(M Mᵀ) v): db here, d(M Mᵀ) v module by module (rows kernel), the solve in MX.
         self.b_jacobian = ca.Function(
             "b_jac",
-            [theta, rho, psi],
+            [theta, rho, psi, pn],
             [ca.jacobian(b, theta), ca.jacobian(b, rho), ca.jacobian(b, psi)],
-            ["theta", "reach", "rod_yaw"],
+            ["theta", "reach", "rod_yaw", "p"],
             ["d_theta", "d_reach", "d_rod_yaw"],
         )
         S4, R4 = ca.SX.sym("S", 4, 4), ca.SX.sym("R", 4, n)
@@ -186,15 +190,16 @@ class ReachFront:
         rho_i, drho_i = ca.SX.sym("reach_i"), ca.SX.sym("d_reach_i")
         psi_i, dpsi_i = ca.SX.sym("rod_yaw_i"), ca.SX.sym("d_rod_yaw_i")
         h, vv, t = ca.SX.sym("h", 10), ca.SX.sym("v", 4), ca.SX.sym("t")
-        m_cols = ca.Function("m_cols", [theta, rho, psi], [M[:, :4]])(
+        m_cols = ca.Function("m_cols", [theta, rho, psi, pn], [M[:, :4]])(
             ca.vertcat(angle, ca.SX.zeros(n - 1)),
             ca.vertcat(rho_i, ca.SX.zeros(n - 1)),
             ca.vertcat(psi_i, ca.SX.zeros(n - 1)),
+            pn,
         )
         Hs = _sym_from_entries(h)
         ubar = ca.mtimes(m_cols.T, vv)
         sig2 = ca.sum1(m_cols * ca.mtimes(Hs, m_cols)).T
-        lower, upper = ubar - problem.u_min, problem.u_max - ubar
+        lower, upper = ubar - num.u_min, num.u_max - ubar
         slack = ca.vec(ca.horzcat(lower, upper).T)
         sig2_rows = ca.vec(ca.horzcat(sig2, sig2).T)
         if form == "squared":
@@ -207,9 +212,9 @@ class ReachFront:
         outs = (d_angle, ca.jacobian(rows, ca.vertcat(h, vv)).T, ca.jacobian(rows, t), d_mmv)
         self.rows = ca.Function(
             "k_module_rows",
-            [angle, rho_i, drho_i, psi_i, dpsi_i, h, vv, t],
+            [angle, rho_i, drho_i, psi_i, dpsi_i, h, vv, t, pn],
             [rows, *(ca.densify(z) for z in outs)],
-            ["angle", "reach", "d_reach", "rod_yaw", "d_rod_yaw", "h", "v", "t"],
+            ["angle", "reach", "d_reach", "rod_yaw", "d_rod_yaw", "h", "v", "t", "p"],
             ["rows", "d_angle", "d_globals_T", "d_t", "d_mmv"],
         )
         self.n_rows = rows.shape[0]
@@ -225,12 +230,13 @@ class ReachFront:
         n = problem.n_modules
         rf = ReachFront(problem, form)  # a singular first mixer gives non-finite values: refused below
         ref = cg_sym.problem_sx(problem)
+        p = number_vector(problem, 1.0)  # the shift does not enter the front
         rng = np.random.default_rng(1)
         for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, n)):
             poses = [rf.reach(a) for a in th]
             rho = np.array([float(p[0]) for p in poses])
             psi = np.array([float(p[2]) for p in poses])
-            got = dict(zip(rf.front.name_out(), (o.full() for o in rf.front(th, rho, psi))))
+            got = dict(zip(rf.front.name_out(), (o.full() for o in rf.front(th, rho, psi, p))))
             want = dict(zip(ref.name_out(), (o.full() for o in ref(th))))
             pairs = [
                 (got["A"], want["A"]),
@@ -245,29 +251,32 @@ class ReachFront:
         return rf
 
 
-def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smith):
+def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smith, numbers=None):
     r"""Margin rows, their Jacobian in ``[θ; t]`` and the check outputs, with the adjoint Jacobian (MX).
 
     ``k`` are the SX kernels of the generated cost, ``doubling_core`` and ``smith`` the
-    doubling solves and the Smith series of :mod:`.symbolic_nlp`.  Returns ``(rows,
-    jacobian, margin, care, lyap, stability, hover)``.
+    doubling solves and the Smith series of :mod:`.symbolic_nlp`; ``numbers`` (MX
+    :class:`~casadi_codesign.cost.codegen.numbers.Numbers`) the problem's numbers as
+    parameters (default: its values).  Returns ``(rows, jacobian, margin, care, lyap,
+    stability, hover)``.
     """
     n = problem.n_modules
-    gamma = opts.shift
-    r4 = problem.weights.input**4
+    if numbers is None:
+        numbers = Numbers(ca.DM(number_vector(problem, opts.shift)))
+    Q, r, u_min, u_max, gamma = graph_numbers(problem, opts.shift, numbers)
+    pn = numbers.p
+    r4 = r**4
     rho, drho, psi, dpsi = rf.reach.map(n, "serial")(theta.T)  # (1, N) each
     rho_c, psi_c = rho.T, psi.T
-    A, G, Bd, Bw, M, v, hover = rf.front(theta, rho_c, psi_c)
+    A, G, Bd, Bw, M, v, hover = rf.front(theta, rho_c, psi_c, pn)
     C = ca.mtimes(Bd, Bd.T)
-    X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(
-        k, A, G, ca.DM(problem.Q), C, opts
-    )
+    X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts, gamma)
     P = k["sym_mtm"](X, S2X) / r4
     PBw = ca.mtimes(P, Bw)
     H = ca.mtimes(Bw.T, PBw)
     H = (H + H.T) / 2
     h = ca.vertcat(*[H[a, b] for a, b in H_ENTRIES])
-    rows, d_angle, d_gT, d_t, d_mmv = rf.rows.map(n, "serial")(theta.T, rho, drho, psi, dpsi, h, v, t)
+    rows, d_angle, d_gT, d_t, d_mmv = rf.rows.map(n, "serial")(theta.T, rho, drho, psi, dpsi, h, v, t, pn)
     r = rf.n_rows
     # Adjoint solves, one per entry of H (module docstring).
     weights = {"A": [], "G": [], "C": [], "Bw": []}
@@ -286,10 +295,10 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
         weights["Bw"].append(2 * ca.mtimes(PBw, E))
     n_h = len(H_ENTRIES)
     g_theta, g_rho, g_psi = rf.front_gradient.map(n_h, "serial")(
-        theta, rho_c, psi_c, *(ca.horzcat(*weights[c]) for c in ("A", "G", "C", "Bw"))
+        theta, rho_c, psi_c, *(ca.horzcat(*weights[c]) for c in ("A", "G", "C", "Bw")), pn
     )
     Dh = (g_theta + g_rho * ca.repmat(drho.T, 1, n_h) + g_psi * ca.repmat(dpsi.T, 1, n_h)).T  # (10, N)
-    b_theta, b_rho, b_psi = rf.b_jacobian(theta, rho_c, psi_c)
+    b_theta, b_rho, b_psi = rf.b_jacobian(theta, rho_c, psi_c, pn)
     MMt = ca.mtimes(M, M.T)
     db = b_theta + b_rho * ca.repmat(drho, 4, 1) + b_psi * ca.repmat(dpsi, 4, 1)
     Dv = rf.solve4((MMt + MMt.T) / 2, db - d_mmv)  # (4, N)
@@ -303,7 +312,7 @@ def adjoint_rows(problem, rf: ReachFront, k, theta, t, opts, doubling_core, smit
         g, J = g[perm], J[perm, :]
     ubar = ca.mtimes(M.T, v)
     sigma = ca.sqrt(ca.fmax(ca.sum1(M * ca.mtimes(H, M)).T, 0))
-    lower, upper = ubar - problem.u_min, problem.u_max - ubar
+    lower, upper = ubar - u_min, u_max - ubar
     dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
     return g, J, ca.mmin(dist), care, lyap, stability, hover
 

@@ -51,16 +51,18 @@ class GraphEngine:
     path (counted in :attr:`fallbacks`).
     """
 
-    def __init__(self, problem, check, tolerance: float):
+    def __init__(self, problem, check, tolerance: float, parameter: np.ndarray | None = None):
         self.problem = problem
         self._check = check
+        #: The value of the check function's parameter ``p`` (the problem's numbers; empty: none).
+        self.parameter = np.zeros(0) if parameter is None else np.asarray(parameter, dtype=float)
         self._tol = tolerance
         self.n_evaluations = 0
         self.fallbacks = 0
         self._mapped = None
 
     def raw(self, theta) -> dict:
-        out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
+        out = self._check(np.r_[np.asarray(theta, dtype=float), 0.0], self.parameter)
         return dict(
             zip(
                 ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),
@@ -86,7 +88,7 @@ class GraphEngine:
             return np.zeros(0)
         if self._mapped is None or self._mapped[0] != k:
             self._mapped = (k, self._check.map(k))
-        out = self._mapped[1](np.column_stack([thetas, np.zeros(k)]).T, np.zeros((0, k)))
+        out = self._mapped[1](np.column_stack([thetas, np.zeros(k)]).T, np.tile(self.parameter[:, None], (1, k)))
         cols = [np.asarray(v.full()).ravel() for v in out]
         names = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
         margins = cols[0].copy()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.numbers import Numbers
 from casadi_codesign.vehicle.rigid_body import NX
 
 __all__ = ["CareDirection", "care_direction", "doubling_core", "front_with_jacobians", "smith_series"]
@@ -45,7 +46,7 @@ def smith_series(k, Mg, phis, W, gamma: float, transpose: bool):
     return Y
 
 
-def doubling_core(k, A, G, Q, C, opts):
+def doubling_core(k, A, G, Q, C, opts, gamma=None):
     """The doubling solves of the generated cost on one layout's matrices, as MX.
 
     The CARE solution ``X`` by structure-preserving doubling (residual ``care``), the
@@ -53,8 +54,9 @@ def doubling_core(k, A, G, Q, C, opts):
     ``ric_phis`` and ``lyap_phis`` of them; ``stability`` the norm of the Lyapunov count's),
     the Lyapunov solution ``S2`` by the Smith series (residual ``lyap``) and ``S2 X``.
     Returns ``(X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X)``.
+    ``gamma`` (optional, MX): the shift as a parameter of the graph instead of ``opts.shift``.
     """
-    gamma = opts.shift
+    gamma = opts.shift if gamma is None else gamma
     eye = ca.DM.eye(NX)
     X, care = cg_sym.riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
@@ -71,17 +73,21 @@ def doubling_core(k, A, G, Q, C, opts):
     return X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X
 
 
-def front_with_jacobians(problem) -> ca.Function:
+def front_with_jacobians(problem, parametric: bool = False) -> ca.Function:
     """θ → A, G, B, ū, C = B_d B_dᵀ, hover residual and the Jacobians of A, B, ū, C in θ (SX).
 
     The Jacobian of ``G = B Bᵀ / r²`` is formed from that of ``B`` by the caller (a third of
-    the generated code otherwise).
+    the generated code otherwise).  ``parametric``: ``(θ, p)`` → the same, with the problem's
+    numbers the parameters ``p`` (:mod:`casadi_codesign.cost.codegen.numbers`).
     """
     theta = ca.SX.sym("theta", problem.n_modules)
-    A, G, Bd, B, ubar, hover = cg_sym.problem_sx(problem)(theta)
+    numbers = Numbers.symbols() if parametric else None
+    front = cg_sym.problem_sx(problem, numbers)
+    inputs = [theta] if numbers is None else [theta, numbers.p]
+    A, G, Bd, B, ubar, hover = front(*inputs)
     C = ca.mtimes(Bd, Bd.T)
     jacs = [ca.jacobian(ca.vec(z), theta) for z in (A, B, ubar, C)]
-    return ca.Function("front_jac", [theta], [A, G, B, ubar, C, hover, *jacs])
+    return ca.Function("front_jac", inputs, [A, G, B, ubar, C, hover, *jacs])
 
 
 @dataclass(frozen=True)

@@ -78,12 +78,13 @@ import casadi as ca
 import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen.numbers import number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import ParameterError
 
 from .generated_nlp import CHECK_TOLERANCE, PATHS, GeneratedNlpBuilder, GraphEngine, search_and_check
 from .nlp_builder import NlpBounds
-from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
+from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library, parametric_nlp
 from .spec import INT, Budget, FormulationSpec, Option, ScalingRow
 from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
@@ -170,7 +171,10 @@ class _SymbolicBuilder(GeneratedNlpBuilder):
             check, n_g = self.nlp.check, self.nlp.lbg.size
             self.jacobian = self.nlp.jacobian
         self.n_g = n_g
-        self.engine = GraphEngine(problem, check, self.options.tolerance)
+        # The problem's numbers, passed at every call of the (parametric) NLP: one library per shape.
+        if parametric_nlp("ipopt-closed-form", hessian):
+            self.parameter = number_vector(problem, self.options.shift)
+        self.engine = GraphEngine(problem, check, self.options.tolerance, self.parameter)
         self.setup_seconds = time.perf_counter() - t0
 
     def bounds(self) -> NlpBounds:

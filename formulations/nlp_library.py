@@ -21,15 +21,17 @@ import casadi as ca
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.artifacts import read_metadata, verify_artifacts
+from casadi_codesign.cost.codegen.numbers import shape_hash, shape_record
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
-__all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
+__all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library", "parametric_nlp"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
-#: 4: SHA-256 of the source and the library recorded and verified before reuse).
-NLP_FORMAT = 4
+#: 4: SHA-256 of the source and the library recorded and verified before reuse; 5: the L-BFGS
+#: closed-form NLP takes the problem's numbers as its parameter p, keyed by the shape alone).
+NLP_FORMAT = 5
 
 
 #: Options of the generated NLP's IPOPT solver: L-BFGS Hessian (module docstring).
@@ -51,9 +53,10 @@ def _nlp_key(
 ) -> str:
     import hashlib
 
-    base = cg_build.problem_hash(problem, options)
+    parametric = parametric_nlp(formulation, hessian)
+    base = shape_hash(problem, options) if parametric else cg_build.problem_hash(problem, options)
     key = {
-        "cost": base,
+        ("shape" if parametric else "cost"): base,
         "formulation": formulation,
         "form": form,
         "nlp_format": NLP_FORMAT,
@@ -65,6 +68,15 @@ def _nlp_key(
         key["jacobian"] = jacobian
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def parametric_nlp(formulation: str, hessian: str) -> bool:
+    """Whether the generated NLP takes the problem's numbers as its parameter ``p`` (compiled once per shape).
+
+    The L-BFGS NLP of ``ipopt-closed-form`` (:class:`.symbolic_nlp.SymbolicNLP`); the exact
+    Hessian and ``ipopt-kkt`` keep the numbers as constants, keyed by the whole problem.
+    """
+    return formulation == "ipopt-closed-form" and hessian == "lbfgs"
 
 
 #: Number of NLP compilations done by this process (tests check the cache with it).
@@ -170,6 +182,8 @@ def nlp_library(
             "jacobian": jacobian,
             "options": asdict(opts),
             "problem": problem.describe(),
+            "parametric": parametric_nlp(formulation, hessian),
+            "shape": shape_record(problem),
             "compiled": False,
             "generate_seconds": gen_s,
             "source": source.name,

@@ -12,6 +12,7 @@ import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.numbers import Numbers, graph_numbers, number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.errors import ParameterError
 from casadi_codesign.vehicle.rigid_body import NX
@@ -184,16 +185,22 @@ class SymbolicNLP:
         n = problem.n_modules
         k = cg_sym.kernels()
         x = ca.MX.sym("x", n + 1)
-        p = ca.MX.sym("p", 0, 1)
+        # The L-BFGS NLP takes the problem's numbers as its parameter p (compiled once per shape,
+        # casadi_codesign.cost.codegen.numbers); the exact Hessian keeps them as constants.
+        self.parametric = hessian == "lbfgs"
+        numbers = Numbers.symbols(ca.MX) if self.parametric else None
+        p = numbers.p if numbers is not None else ca.MX.sym("p", 0, 1)
+        #: The value of ``p`` for this problem (empty for the exact Hessian).
+        self.parameter = number_vector(problem, opts.shift) if self.parametric else np.zeros(0)
         theta, t = x[:n], x[n]
         lam_f = ca.MX.sym("lam_f")
         if self.jacobian == "adjoint":
             margin_rows, J_rows, margin, care, lyap, stability, hover = adjoint_rows(
-                problem, reach_front, k, theta, t, opts, doubling_core, smith_series
+                problem, reach_front, k, theta, t, opts, doubling_core, smith_series, numbers
             )
         else:
             margin_rows, J_rows, margin, care, lyap, stability, hover, hess_data = self._forward_rows(
-                problem, k, theta, t, opts, form
+                problem, k, theta, t, opts, form, numbers
             )
         if hessian == "lbfgs":
             # One per-module kernel mapped over the modules (closed_form_adjoint.keepout_rows).
@@ -219,7 +226,7 @@ class SymbolicNLP:
             "nlp_grad": ca.Function(
                 "nlp_grad",
                 [x, p, lam_f, lam_g],
-                [f, g, lam_f * grad_f + ca.mtimes(jac.T, lam_g), ca.MX(0, 1)],
+                [f, g, lam_f * grad_f + ca.mtimes(jac.T, lam_g), ca.MX(p.shape[0], 1)],
                 ["x", "p", "lam_f", "lam_g"],
                 ["f", "g", "grad_gamma_x", "grad_gamma_p"],
             ),
@@ -244,25 +251,25 @@ class SymbolicNLP:
         self.build_seconds = time.perf_counter() - t0
 
     @staticmethod
-    def _forward_rows(problem, k, theta, t, opts, form):
+    def _forward_rows(problem, k, theta, t, opts, form, numbers=None):
         """Margin rows, their Jacobian by N forward directions (class docstring) and the check outputs.
 
         Returns ``(rows, jacobian, margin, care, lyap, stability, hover, hessian_data)``, the
-        last the first-order pieces the exact Hessian reuses.
+        last the first-order pieces the exact Hessian reuses.  ``numbers`` (MX
+        :class:`~casadi_codesign.cost.codegen.numbers.Numbers`): the problem's numbers as parameters.
         """
-        gamma = opts.shift
+        Q, r, u_min, u_max, gamma = graph_numbers(problem, opts.shift, numbers)
         n = problem.n_modules
         m = 4 * n
-        fj = front_with_jacobians(problem)
-        Q = ca.DM(problem.Q)
-        r4 = problem.weights.input**4
-        A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
-        r2 = problem.weights.input**2
-        X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts)
+        fj = front_with_jacobians(problem, parametric=numbers is not None)
+        r4 = r**4
+        A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta) if numbers is None else fj(theta, numbers.p)
+        r2 = r**2
+        X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts, gamma)
         P = k["sym_mtm"](X, S2X) / r4
         PB = ca.mtimes(P, B)
         sigma2 = ca.sum1(B * PB).T  # (4N)
-        lower, upper = ubar - problem.u_min, problem.u_max - ubar
+        lower, upper = ubar - u_min, u_max - ubar
         # Facet order of MarginResult.facet_distances: rotor k lower, rotor k upper.
         slack = ca.vec(ca.horzcat(lower, upper).T)
         sig2_rows = ca.vec(ca.horzcat(sigma2, sigma2).T)
@@ -315,14 +322,15 @@ class SymbolicNLP:
 
     def check_at(self, theta) -> dict:
         """This graph's margin and residuals at the layout ``theta`` (rad)."""
-        out = self.check(np.r_[np.asarray(theta, dtype=float), 0.0], np.zeros(0))
+        out = self.check(np.r_[np.asarray(theta, dtype=float), 0.0], self.parameter)
         return dict(zip(self.check.name_out(), (float(v) for v in out)))
 
     def solver(self, name: str, options: dict) -> ca.Function:
-        """``nlpsol`` on CasADi's virtual machine (no compiler needed)."""
+        """``nlpsol`` on CasADi's virtual machine (no compiler needed); its parameter ``p`` is :attr:`parameter`'s."""
         fns = self.functions
         x = ca.MX.sym("x", self.n_modules + 1)
-        nlp = {"x": x, "f": fns["nlp_f"](x, ca.DM(0, 1)), "g": fns["nlp_g"](x, ca.DM(0, 1))}
+        p = ca.MX.sym("p", self.parameter.size)
+        nlp = {"x": x, "p": p, "f": fns["nlp_f"](x, p), "g": fns["nlp_g"](x, p)}
         opts = dict(options)
         opts.update({"jac_g": fns["nlp_jac_g"], "grad_f": fns["nlp_grad_f"]})
         if "nlp_hess_l" in fns:

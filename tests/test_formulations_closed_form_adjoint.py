@@ -51,15 +51,18 @@ def test_adjoint_and_forward_jacobians_agree_and_match_finite_differences(case, 
     for _ in range(2):
         theta = _layout(problem, rng)
         x = np.r_[theta, 0.3 * problem.evaluate(theta).margin]
-        g_f, J_f = (z.full() for z in forward.functions["nlp_jac_g"](x, []))
-        g_a, J_a = (z.full() for z in adjoint.functions["nlp_jac_g"](x, []))
+        g_f, J_f = (z.full() for z in forward.functions["nlp_jac_g"](x, forward.parameter))
+        g_a, J_a = (z.full() for z in adjoint.functions["nlp_jac_g"](x, adjoint.parameter))
         assert np.abs(g_a - g_f).max() <= 1e-12 * np.abs(g_f).max()
         assert np.abs(J_a - J_f).max() <= 1e-9 * np.abs(J_f).max()
         # Central differences of the adjoint NLP's own rows.
         h = 1e-6
         g = adjoint.functions["nlp_g"]
         fd = np.column_stack(
-            [(g(x + h * e, []).full() - g(x - h * e, []).full()).ravel() / (2 * h) for e in np.eye(n + 1)]
+            [
+                (g(x + h * e, adjoint.parameter).full() - g(x - h * e, adjoint.parameter).full()).ravel() / (2 * h)
+                for e in np.eye(n + 1)
+            ]
         )
         rows = 8 * n if form == "sqrt" else 16 * n
         assert np.abs(J_a[:rows] - fd[:rows]).max() <= 1e-6 * np.abs(J_a[:rows]).max()
@@ -72,7 +75,7 @@ def test_adjoint_and_forward_jacobians_agree_and_match_finite_differences(case, 
             assert vals["care_residual"] <= 1e-9 and vals["lyapunov_residual"] <= 1e-9
     # The Lagrangian gradient of the adjoint NLP is Jᵀλ − e_t.
     lam = rng.normal(size=g_a.size)
-    grad = adjoint.functions["nlp_grad"](x, [], 1.0, lam)[2].full().ravel()
+    grad = adjoint.functions["nlp_grad"](x, adjoint.parameter, 1.0, lam)[2].full().ravel()
     assert np.allclose(grad, J_a.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-10)
 
 
@@ -82,7 +85,7 @@ def test_adjoint_jacobian_on_32_modules():
     forward, adjoint = (SymbolicNLP(problem, jacobian=j) for j in ("forward", "adjoint"))
     theta = _layout(problem, np.random.default_rng(2))
     x = np.r_[theta, 1.0]
-    J_f, J_a = (nlp.functions["nlp_jac_g"](x, [])[1].full() for nlp in (forward, adjoint))
+    J_f, J_a = (nlp.functions["nlp_jac_g"](x, nlp.parameter)[1].full() for nlp in (forward, adjoint))
     assert np.abs(J_a - J_f).max() <= 1e-9 * np.abs(J_f).max()
 
 

@@ -20,10 +20,10 @@ from casadi_codesign.vehicle.keepout import disk_centres, disk_radii, edge_dista
 from _polygons import away_from_vertices, random_polygon
 
 
-def _fd_jacobian(fn, x, h=1e-6):
+def _fd_jacobian(fn, x, p, h=1e-6):
     cols = []
     for e in np.eye(x.size):
-        cols.append((fn(x + h * e, []).full() - fn(x - h * e, []).full()).ravel() / (2 * h))
+        cols.append((fn(x + h * e, p).full() - fn(x - h * e, p).full()).ravel() / (2 * h))
     return np.column_stack(cols)
 
 
@@ -35,14 +35,14 @@ def test_constraint_jacobian_matches_finite_differences(form):
     theta = problem.evenly_spaced() + np.array([0.05, -0.1, 0.2])
     assert away_from_vertices(payload, theta, gap=1e-2)
     x = np.r_[theta, 0.2]
-    g, jac = (z.full() for z in nlp.functions["nlp_jac_g"](x, []))
-    assert np.allclose(g.ravel(), nlp.functions["nlp_g"](x, []).full().ravel(), rtol=0, atol=1e-13)
-    fd = _fd_jacobian(nlp.functions["nlp_g"], x)
+    g, jac = (z.full() for z in nlp.functions["nlp_jac_g"](x, nlp.parameter))
+    assert np.allclose(g.ravel(), nlp.functions["nlp_g"](x, nlp.parameter).full().ravel(), rtol=0, atol=1e-13)
+    fd = _fd_jacobian(nlp.functions["nlp_g"], x, nlp.parameter)
     scale = np.abs(jac).max()
     assert np.abs(jac - fd).max() <= 1e-6 * scale
     # The Lagrangian gradient (used by nlpsol for the final multipliers) is Jᵀλ - e_t.
     lam = np.random.default_rng(0).normal(size=g.size)
-    grad = nlp.functions["nlp_grad"](x, [], 1.0, lam)[2].full().ravel()
+    grad = nlp.functions["nlp_grad"](x, nlp.parameter, 1.0, lam)[2].full().ravel()
     assert np.allclose(grad, jac.T @ lam + np.r_[np.zeros(n), -1.0], rtol=1e-12, atol=1e-12)
 
 
@@ -57,12 +57,12 @@ def test_exact_lagrangian_hessian_matches_finite_differences_of_the_exact_gradie
     assert away_from_vertices(payload, theta, gap=1e-2)
     x = np.r_[theta, 0.2]
     lam = rng.uniform(0.1, 1.0, nlp.lbg.size)
-    upper = nlp.functions["nlp_hess_l"](x, [], 1.0, lam).full()
+    upper = nlp.functions["nlp_hess_l"](x, nlp.parameter, 1.0, lam).full()
     assert np.array_equal(upper, np.triu(upper))
     hess = upper + np.triu(upper, 1).T
 
     def grad(z):
-        return nlp.functions["nlp_grad"](z, [], 1.0, lam)[2].full().ravel()
+        return nlp.functions["nlp_grad"](z, nlp.parameter, 1.0, lam)[2].full().ravel()
 
     h = 1e-5
     fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in np.eye(x.size)])
@@ -97,7 +97,7 @@ def test_keepout_rows_are_in_the_nlp_and_match_an_independent_distance():
     problem = Problem(payload, n)
     nlp = ipopt_symbolic.SymbolicNLP(problem)
     theta = problem.evenly_spaced() + np.array([0.05, -0.1, 0.2])
-    g = nlp.functions["nlp_g"](np.r_[theta, 0.2], []).full().ravel()
+    g = nlp.functions["nlp_g"](np.r_[theta, 0.2], nlp.parameter).full().ravel()
     n_edges = payload.outline.shape[0]
     n_pairs = n * (n - 1) // 2
     assert g.size == 8 * n + n_pairs + 5 * n * n_edges

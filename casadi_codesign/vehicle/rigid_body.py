@@ -75,6 +75,8 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q"
 #: beyond a few turns is a unit or input mistake (and far beyond it, cos/sin lose all
 #: precision and degrees overflow).
 MAX_ABS_ANGLE = 32 * np.pi
+#: Size of the number vector of :meth:`RigidBodyModel.numbers_parametric`.
+N_MODEL_NUMBERS = 18
 
 
 def rotation_matrix(rpy):
@@ -149,16 +151,18 @@ class RigidBodyModel:
         return 4 * self.n_modules
 
     # ------------------------------------------------------------------ build
-    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, pose=None) -> dict:
+    def _assemble(self, theta, x, u, d, m_p, com_p, J_p, pose=None, module_numbers=None) -> dict:
         """Geometry, mass properties, wrench map and dynamics for payload mass ``m_p``, centre of mass
         ``com_p`` (3) and inertia ``J_p`` (3x3): numbers (the model's own payload) or CasADi symbols.
 
         ``pose`` (optional): ``(reach, rod_yaw)``, N symbols each: each module centre's distance
         from ``O`` along its ray (m) and its rod's direction (rad); default the mount's
-        expressions of θ (:meth:`pose`, :mod:`.mount`)."""
+        expressions of θ (:meth:`pose`, :mod:`.mount`).  ``module_numbers`` (optional):
+        ``(mass, inertia diagonal (3), yaw drag)`` of the module as CasADi symbols instead of its values."""
         N, mod = self.n_modules, self.module
         centres, rotors, spins, inertias = [], [], [], []
-        Iq = ca.SX(np.diag(mod.inertia))
+        m_q, I_diag, yaw_drag = (mod.mass, mod.inertia, mod.yaw_drag) if module_numbers is None else module_numbers
+        Iq = ca.diag(ca.SX(I_diag)) if module_numbers is not None else ca.SX(np.diag(mod.inertia))
         for i in range(N):
             th = theta[i]
             reach_i, rod_yaw_i = self.pose(th) if pose is None else (pose[0][i], pose[1][i])
@@ -176,7 +180,6 @@ class RigidBodyModel:
         centres_m = ca.horzcat(*centres)
         rotors_m = ca.horzcat(*rotors)
 
-        m_q = mod.mass
         mass = m_p + N * m_q
         com = (m_p * com_p + m_q * ca.sum2(centres_m)) / mass
         dp = com_p - com
@@ -185,7 +188,7 @@ class RigidBodyModel:
             J_c = J_c + Ii + m_q * _skew_outer(centre - com)
 
         spins_v = ca.DM(spins).T
-        M = ca.vertcat(ca.DM.ones(1, 4 * N), rotors_m[1, :], -rotors_m[0, :], mod.yaw_drag * spins_v)
+        M = ca.vertcat(ca.DM.ones(1, 4 * N), rotors_m[1, :], -rotors_m[0, :], yaw_drag * spins_v)
         hover_wrench = mass * self.gravity * ca.vertcat(1, com[1], -com[0], 0)
 
         # Nonlinear dynamics (module docstring).
@@ -284,6 +287,42 @@ class RigidBodyModel:
             out[name] = ca.substitute(ca.jacobian(e["xdot"], var), ca.vertcat(x, d), zero)
         self._parametric = out
         return out
+
+    def numbers_parametric(self, p: ca.SX) -> dict:
+        """The linear model with its numbers the symbols ``p`` (:data:`N_MODEL_NUMBERS`; built once, then cached).
+
+        ``p`` stacks the payload's mass properties (:meth:`payload_parameters`, 13) and the
+        module's mass (kg), inertia diagonal (3, kg·m²) and yaw-drag coefficient (m): what
+        changes the numbers of the generated code but not its shape.  Returns
+        ``{"written": {...}, "reach": {...}}``: the dicts of :attr:`expressions` (with
+        ``theta``, ``u``) and of :meth:`reach_parametric`, in the symbols ``p`` as well.
+        """
+        cached = getattr(self, "_numbers", None)
+        if cached is not None and cached[0] is p:
+            return cached[1]
+        N = self.n_modules
+        theta, reach, rod_yaw = ca.SX.sym("theta", N), ca.SX.sym("reach", N), ca.SX.sym("rod_yaw", N)
+        x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", 4 * N), ca.SX.sym("d", ND)
+        zero = ca.DM.zeros(NX + ND)
+        pay, mod = (p[0], p[1:4], ca.reshape(p[4:13], 3, 3)), (p[13], p[14:17], p[17])
+        out = {}
+        for key, pose in (("written", None), ("reach", (reach, rod_yaw))):
+            e = self._assemble(theta, x, u, d, *pay, pose=pose, module_numbers=mod)
+            part = {"theta": theta, "u": u, "M": e["M"], "b": e["b"]}
+            if pose is not None:
+                part.update({"reach": reach, "rod_yaw": rod_yaw})
+            for name, var in (("A", x), ("B", u), ("Bd", d)):
+                part[name] = ca.substitute(ca.jacobian(e["xdot"], var), ca.vertcat(x, d), zero)
+            out[key] = part
+        self._numbers = (p, out)
+        return out
+
+    def model_numbers(self) -> np.ndarray:
+        """``p`` of :meth:`numbers_parametric` for this model's payload and module."""
+        mod = self.module
+        return np.concatenate(
+            [self.payload_parameters(self.payload), [mod.mass], np.asarray(mod.inertia, float), [mod.yaw_drag]]
+        )
 
     def reach_parametric(self) -> dict:
         """The linear model with each module's pose free symbols (built once, then cached).

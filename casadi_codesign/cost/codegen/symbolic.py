@@ -314,21 +314,30 @@ def _lyapunov_mx(k, Af, C, gamma: float, iterations: int):
     return Y, lyap, frobenius(Phi)
 
 
-def problem_sx(problem) -> ca.Function:
-    """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX)."""
+def problem_sx(problem, numbers=None) -> ca.Function:
+    """θ → (A, G, Bd, B, ū, hover residual): the N-dependent front of the pipeline (SX).
+
+    With ``numbers`` (SX :class:`.numbers.Numbers`): ``(θ, p)`` → the same, the problem's
+    numbers the parameters ``p`` instead of its values.
+    """
     model = problem.model
-    theta = model.symbols["theta"]
-    u = model.symbols["u"]
-    ex = model.expressions
+    if numbers is None:
+        theta, u, ex = model.symbols["theta"], model.symbols["u"], model.expressions
+    else:
+        ex = model.numbers_parametric(numbers.model)["written"]
+        theta, u = ex["theta"], ex["u"]
     M, b = ex["M"], ex["b"]
     ubar = ca.mtimes(M.T, ca.solve(ca.mtimes(M, M.T), b))
     hover = frobenius(ca.mtimes(M, ubar) - b) / frobenius(b)
     A = ca.substitute(ex["A"], u, ubar)
     B = ca.substitute(ex["B"], u, ubar)
     Bd = ca.substitute(ex["Bd"], u, ubar)
-    r2 = problem.weights.input**2
+    r2 = (problem.weights.input if numbers is None else numbers.r) ** 2
     G = symmetrized(ca.mtimes(B, B.T) / r2)
-    return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"], ["A", "G", "Bd", "B", "ubar", "hover"])
+    names = ["A", "G", "Bd", "B", "ubar", "hover"]
+    if numbers is None:
+        return ca.Function("front", [theta], [A, G, Bd, B, ubar, hover], ["theta"], names)
+    return ca.Function("front", [theta, numbers.p], [A, G, Bd, B, ubar, hover], ["theta", "p"], names)
 
 
 def wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:

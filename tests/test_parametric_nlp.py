@@ -1,0 +1,118 @@
+"""The generated NLP of ``ipopt-closed-form`` takes the problem's numbers as parameters: one build per shape.
+
+The parametric graph of one problem, called with the numbers of another of the same shape
+(random payload mass, centre of mass, inertia, module mass and inertia, yaw drag, thrust
+limits, weights), must give that problem's scipy margin and margin rows; the library is
+keyed by the shape alone, so a second mass does not compile again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from casadi_codesign import Problem, formulations, load_payload
+from casadi_codesign.cost import Weights
+from casadi_codesign.cost.codegen import CodegenOptions
+from casadi_codesign.cost.codegen.numbers import N_NUMBERS, number_vector, shape_hash, shape_record
+from casadi_codesign.formulations import nlp_library
+from casadi_codesign.formulations.symbolic_nlp import SymbolicNLP
+from casadi_codesign.payload.geometry import Payload
+
+
+def _draw(problem: Problem, rng) -> Problem:
+    """A problem of the same shape with random numbers (every entry of the number vector moved)."""
+    pay, mod = problem.payload, problem.module
+    A = rng.normal(size=(3, 3))
+    inertia = pay.inertia * rng.uniform(0.7, 1.4) + 1e-4 * (A @ A.T)
+    com = np.r_[rng.uniform(-0.03, 0.03, 2), rng.uniform(-0.01, 0.01)]
+    payload = Payload(
+        pay.name, pay.outline.copy(), pay.mass * rng.uniform(0.7, 1.3), com, inertia, pay.thickness, pay.origin
+    )
+    module = replace(
+        mod,
+        frame_mass=mod.frame_mass * rng.uniform(0.9, 1.1),
+        inertia=tuple(np.asarray(mod.inertia) * rng.uniform(0.8, 1.2, 3)),
+        yaw_drag=mod.yaw_drag * rng.uniform(0.7, 1.3),
+        thrust_min=rng.uniform(0.0, 0.4),
+        thrust_max=mod.thrust_max * rng.uniform(1.0, 1.3),
+    )
+    weights = Weights(
+        position_xy=rng.uniform(0.3, 1.0),
+        position_z=rng.uniform(5, 15),
+        yaw=rng.uniform(20, 80),
+        input=rng.uniform(0.7, 1.5),
+    )
+    return Problem(payload, problem.n_modules, module, weights, problem.disturbance, problem.clearance)
+
+
+def _scipy_rows(problem: Problem, theta, t) -> np.ndarray:
+    """The margin rows ``s − tσ`` (rotor k lower, rotor k upper) from the scipy pipeline."""
+    ev = problem.evaluate(theta, backend="python")
+    sigma = np.sqrt(np.diag(ev.Sigma_u))
+    slack = np.column_stack([ev.ubar - problem.u_min, problem.u_max - ev.ubar]).ravel()
+    return slack - t * np.repeat(sigma, 2)
+
+
+@pytest.mark.parametrize(("preset", "jacobian"), [("panel-a", "forward"), ("panel-b", "adjoint")])
+def test_parametric_nlp_equals_the_scipy_path_at_random_numbers(preset, jacobian):
+    base = Problem(*load_payload(preset))
+    nlp = SymbolicNLP(base, jacobian=jacobian)
+    assert nlp.parametric and nlp.parameter.size == N_NUMBERS and nlp.jacobian == jacobian
+    rng = np.random.default_rng(7)
+    n = base.n_modules
+    for _ in range(3):
+        drawn = _draw(base, rng)
+        assert shape_hash(drawn, nlp.options) == shape_hash(base, nlp.options)
+        p = number_vector(drawn, nlp.options.shift)
+        assert not np.allclose(p, nlp.parameter)
+        theta = base.evenly_spaced() + rng.uniform(-0.15, 0.15, n)
+        out = nlp.functions["nlp_check"](np.r_[theta, 0.0], p)
+        ref = drawn.evaluate(theta, backend="python").margin
+        assert abs(float(out[0]) - ref) <= 1e-9 * abs(ref)
+        assert float(out[1]) <= 1e-9 and float(out[2]) <= 1e-9
+        t = 0.5 * ref
+        g = nlp.functions["nlp_g"](np.r_[theta, t], p).full().ravel()
+        rows = _scipy_rows(drawn, theta, t)
+        assert np.allclose(g[: rows.size], rows, rtol=1e-9, atol=1e-9 * np.abs(rows).max())
+        # The Jacobian is the one of the drawn problem's own graph (numbers as constants there).
+        own = SymbolicNLP(drawn, nlp.options, jacobian=jacobian)
+        x = np.r_[theta, t]
+        J = nlp.functions["nlp_jac_g"](x, p)[1].full()
+        J_own = own.functions["nlp_jac_g"](x, own.parameter)[1].full()
+        assert np.allclose(J, J_own, rtol=1e-9, atol=1e-9 * np.abs(J_own).max())
+
+
+def test_shape_record_leaves_out_numbers_and_keeps_geometry():
+    base = Problem(*load_payload("panel-a"))
+    opts = CodegenOptions().resolve(base)
+    heavier = Problem(base.payload.with_mass(1.3), 4)
+    assert shape_record(heavier) == shape_record(base)
+    assert shape_hash(heavier, opts) == shape_hash(base, opts)
+    other_count = Problem(base.payload, 5)
+    longer_rod = Problem(base.payload, 4, replace(base.module, rod_length=0.3))
+    other_flags = replace(opts, compiler_flags=("-O0",))
+    keys = {shape_hash(p, o) for p, o in ((base, opts), (other_count, opts), (longer_rod, opts), (base, other_flags))}
+    assert len(keys) == 4
+
+
+def test_one_compile_serves_every_mass(tmp_path):
+    base = Problem(*load_payload("panel-c"))
+    opts = CodegenOptions(compiler_flags=("-O0",))
+    before = nlp_library.NLP_COMPILE_COUNT
+    designs = []
+    for mass in (base.payload.mass, base.payload.mass * 1.25):
+        problem = Problem(base.payload.with_mass(mass), base.n_modules)
+        d = formulations.solve(
+            problem, "ipopt-closed-form", starts=2, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+        )
+        designs.append((problem, d))
+    assert nlp_library.NLP_COMPILE_COUNT == before + 1
+    assert designs[1][1].extras["nlp_library"]["reused"]
+    for problem, d in designs:
+        ref = problem.evaluate(d.theta, backend="python").margin
+        assert abs(d.margin - ref) <= 1e-9 * abs(ref)
+        assert d.extras["fixed_iteration_check"]["ok"]
+    assert designs[0][1].margin != designs[1][1].margin
