@@ -301,6 +301,7 @@ SPEC = FormulationSpec(
     budget=Budget("max_iter", "IPOPT iterations", "500"),
     bench_backends=("c", "casadi"),
     supports_hessian=True,
+    supports_robust=True,
     codegen=_codegen,
     twin="ipopt-closed-form-callback",
     bench_variants=({"hessian": "exact"}, {"agree": 4}),

@@ -44,7 +44,7 @@ from casadi_codesign.payload.uncertainty import Uncertainty
 from casadi_codesign.search_status import status_line
 from casadi_codesign.threads import single_threaded_blas
 
-from . import nelder_mead, specs
+from . import ipopt_symbolic, nelder_mead, specs
 
 __all__ = ["RobustDesign", "solve_robust", "robust_names", "ROBUST_DEFAULT", "ROBUST_FORMULATIONS"]
 
@@ -145,9 +145,12 @@ def solve_robust(
     gain : str
         ``"fixed"`` or ``"rescheduled"``.
     formulation : str
-        ``"nelder-mead"`` (min over scenarios, derivative-free) or
+        ``"nelder-mead"`` (min over scenarios, derivative-free),
         ``"ipopt-closed-form-callback"`` (epigraph over scenarios with exact derivatives,
-        :mod:`formulations.robust_ipopt`); the nominal optimum uses the same formulation.
+        :mod:`formulations.robust_ipopt`) or ``"ipopt-closed-form"`` (the nominal optimum on
+        the generated NLP; with ``gain="rescheduled"`` every round on it too, the scenarios
+        as its parameter vectors, :mod:`formulations.robust_generated`; with the fixed gain the
+        rounds are the callback epigraph's); the nominal optimum uses the same formulation.
     starts, seed : int
         Multi-start of every round's search (later rounds also start from the
         previous round's layout).
@@ -178,8 +181,13 @@ def solve_robust(
     evaluator = ScenarioEvaluator(problem, uncertainty, gain)
     nm = {"max_evaluations": max_evaluations, "progress": progress}
     ipopt = formulation != "nelder-mead"
+    # ipopt-closed-form: the generated NLP (one library per shape); with the rescheduled gain every
+    # scenario is a parameter vector of it (formulations.robust_generated).
+    generated = formulation == ipopt_symbolic.SPEC.name
     if nominal is None:
-        if ipopt:
+        if generated:
+            nominal = ipopt_symbolic.solve(problem, starts=starts, seed=seed, max_iter=max_iter, progress=progress)
+        elif ipopt:
             from . import ipopt_epigraph
 
             nominal = ipopt_epigraph.solve_closed_form(
@@ -208,29 +216,20 @@ def solve_robust(
     for k in range(rounds):
         scs = list(scenario_set)
         if ipopt:
-            from .robust_ipopt import solve_round
-
-            cannot = [r for r in evaluator.evaluate_all(theta_start, scs) if r.status.startswith("cannot hover")]
-            if cannot:
-                raise InfeasibleHover(
-                    f"the uncertainty region holds a payload no layout can hover "
-                    f"(mass {cannot[0].scenario.mass:.4g} kg: {cannot[0].status}); narrow the region"
-                )
-            try:
-                design = solve_round(
-                    problem,
-                    evaluator,
-                    scs,
-                    starts=starts,
-                    seed=seed + k,
-                    theta0=theta_start,
-                    max_iter=max_iter,
-                    progress=progress,
-                )
-            except SolverError as exc:
-                # No start has a finite margin under every scenario of the set (e.g. one the nominal
-                # gain cannot stabilise anywhere near): the exchange stops, not converged.
-                info.append({"round": k, "scenarios": len(scs), "status": f"no round result: {exc}"})
+            design = _ipopt_round(
+                problem,
+                evaluator,
+                scs,
+                generated and gain == "rescheduled",
+                info,
+                k,
+                starts,
+                seed,
+                theta_start,
+                max_iter,
+                progress,
+            )
+            if design is None:
                 break
         else:
             design = nelder_mead.solve(
@@ -273,3 +272,37 @@ def solve_robust(
     )
     best_design = replace(best_design, extras={**best_design.extras, "robust": best_wc.to_dict()})
     return RobustDesign(best_design, best_wc, nominal, nominal_wc, info, upper, converged, time.perf_counter() - t0)
+
+
+def _ipopt_round(problem, evaluator, scs, generated, info, k, starts, seed, theta_start, max_iter, progress):
+    """Exchange round ``k`` on the IPOPT epigraph over ``scs``: the generated NLP's (``generated``) or the callbacks'.
+
+    ``None`` (with the reason appended to ``info``) when no start has a finite margin under
+    every scenario of the set.
+    """
+    if generated:
+        from .robust_generated import solve_generated_round as solve_round
+    else:
+        from .robust_ipopt import solve_round
+    cannot = [r for r in evaluator.evaluate_all(theta_start, scs) if r.status.startswith("cannot hover")]
+    if cannot:
+        raise InfeasibleHover(
+            f"the uncertainty region holds a payload no layout can hover "
+            f"(mass {cannot[0].scenario.mass:.4g} kg: {cannot[0].status}); narrow the region"
+        )
+    try:
+        return solve_round(
+            problem,
+            evaluator,
+            scs,
+            starts=starts,
+            seed=seed + k,
+            theta0=theta_start,
+            max_iter=max_iter,
+            progress=progress,
+        )
+    except SolverError as exc:
+        # No start has a finite margin under every scenario of the set (e.g. one the nominal
+        # gain cannot stabilise anywhere near): the exchange stops, not converged.
+        info.append({"round": k, "scenarios": len(scs), "status": f"no round result: {exc}"})
+        return None
