@@ -26,7 +26,20 @@ def breakpoints(problem: Problem) -> np.ndarray:
     normal mount).
     """
     mod = problem.module
-    return mount_breakpoints(problem.payload.outline, mod.rod_length, mod.mount)
+    outline = np.ascontiguousarray(problem.payload.outline, dtype=float)
+    key = (outline.tobytes(), outline.shape, float(mod.rod_length), mod.mount)
+    cached = _BREAKPOINTS.get(key)
+    if cached is None:
+        # They depend on the shape only (outline, rod, mount): computed once per shape, as the NLP is
+        # compiled once (a sizing bisection or a mass sweep solves one shape many times).
+        if len(_BREAKPOINTS) >= 64:
+            _BREAKPOINTS.clear()
+        cached = _BREAKPOINTS[key] = mount_breakpoints(outline, mod.rod_length, mod.mount)
+    return cached.copy()
+
+
+#: Breakpoints by shape (outline bytes and shape, rod length, mount).
+_BREAKPOINTS: dict = {}
 
 
 class Cells:

@@ -139,6 +139,10 @@ class FormulationSpec:
         Its rows of the scaling study (``None``: not in it).
     plot_style : (colour, marker)
         Its line in the scaling plot.
+    compiled_per_shape : bool
+        Its generated code takes the problem's numbers as parameters
+        (:mod:`casadi_codesign.cost.codegen.numbers`): problems of one shape share one build, so
+        bulk work over masses (sizing's bisection, studies) runs it instead of a derivative-free search.
     """
 
     name: str
@@ -156,6 +160,7 @@ class FormulationSpec:
     bench_variants: tuple[Mapping[str, Any], ...] = ()
     scaling: ScalingRow | None = None
     plot_style: tuple[str, str] = ("#444444", "x")
+    compiled_per_shape: bool = False
     #: Default of :attr:`COMMON_OPTIONS`' ``backend`` for this formulation.
     default_backend: str = "c"
     _by_name: dict = field(default=None, init=False, repr=False, compare=False)

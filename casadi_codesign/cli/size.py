@@ -46,9 +46,10 @@ def register(sub) -> None:
     s.add_argument("--min-modules", type=int, default=2, help="smallest module count tried (default 2)")
     s.add_argument(
         "--formulation",
-        default="ipopt-closed-form-callback",
-        help=f"optimiser: {', '.join(formulations.names())} (default ipopt-closed-form-callback: one problem "
-        f"per module count, so no NLP is compiled for each; robust sizing uses {ROBUST_DEFAULT})",
+        default="ipopt-closed-form",
+        help=f"optimiser: {', '.join(formulations.names())} (default ipopt-closed-form: its generated NLP is "
+        "compiled once per module count and reused for every mass of the bisection; robust sizing uses "
+        f"{ROBUST_DEFAULT})",
     )
     s.add_argument("--starts", type=int, default=4, help="starts of the optimisation at the nominal mass (default 4)")
     s.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")

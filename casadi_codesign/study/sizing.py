@@ -23,7 +23,8 @@ of the windows (the pallet's 5-module row once came out at a fifth of its best m
 with many modules the spacing alone splits the layouts the same way.
 Every row therefore keeps the best buildable layout of three searches:
 
-* ``formulation`` with ``starts`` starts (as ``optimize`` would run it);
+* ``formulation`` with ``starts`` starts (as ``optimize`` would run it; default ``ipopt-closed-form``,
+  whose generated NLP is compiled once per module count and called with each mass's numbers);
 * Nelder–Mead from the best :data:`.sizing_search.SEEDS` layouts of the previous row with one module
   added at every allowed angle (:func:`.layouts.insertion_layouts`, scored by one
   :meth:`~casadi_codesign.cost.Problem.cost_batch` call);
@@ -39,7 +40,9 @@ previous row's is marked in its ``note`` with the best margin of the previous la
 plus one module: when even that is lower, no allowed place for the added module keeps
 the previous margin (keep-out near a notch, spacing, the added module's weight off the centre of
 mass); a searched layout below it would be a search failure, which the insertion
-seeds rule out.  Each bisection step searches from the last layout found and, when that
+seeds rule out.  The local searches (from the seeds and in the bisection) are one-start runs of
+``formulation`` when its record says it is compiled once per shape
+(:func:`.sizing_search.local_formulation`), else Nelder–Mead.  Each bisection step searches from the last layout found and, when that
 misses the level, from the previous row's layout at the same mass with one module added.
 """
 
@@ -55,7 +58,17 @@ from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.geometry import PAYLOAD_MASS_RANGE, Payload
 from ..payload.uncertainty import Uncertainty
 from ..vehicle.thrust_module import GRAVITY, ThrustModule
-from .sizing_search import LOCAL_DEFAULT, SCREENED, SEEDS, best_margin, is_kept, local_search, quiet, seeded_search
+from .sizing_search import (
+    LOCAL_DEFAULT,
+    SCREENED,
+    SEEDS,
+    best_margin,
+    is_kept,
+    local_formulation,
+    local_search,
+    quiet,
+    seeded_search,
+)
 
 __all__ = ["SizingRow", "SizingResult", "size", "best_margin"]
 
@@ -151,7 +164,7 @@ def size(
     max_modules: int = 8,
     min_modules: int = 2,
     problem_options: dict | None = None,
-    formulation: str = "ipopt-closed-form-callback",
+    formulation: str = "ipopt-closed-form",
     starts: int = 4,
     seed: int = 0,
     uncertainty: Uncertainty | None = None,
@@ -276,16 +289,17 @@ def size(
             # A local search from the last layout found: the best layout moves little with the mass.
             nm = {"max_evaluations": BISECTION_EVALUATIONS * n, "restarts": 1}
             robust = {**(robust_options or {}), "max_evaluations": BISECTION_EVALUATIONS * n}
+            local, local_options = local_formulation(formulation, nm) if uncertainty is None else (LOCAL_DEFAULT, nm)
             out = best_margin(
                 prob,
-                LOCAL_DEFAULT,
+                local,
                 bisection_starts,
                 seed,
                 unc,
                 gain,
                 theta0=theta_start,
                 robust_options=robust,
-                options=nm,
+                options=local_options,
             )
             if out[0] * scale >= level or uncertainty is not None or previous is None:
                 return out
@@ -298,7 +312,7 @@ def size(
                 seeds_, _ = screen_layouts(prob, insertion_layouts(prob, base_theta), seeds)
                 for th in seeds_:
                     with quiet():
-                        d = local_search(prob, th, seed, nm)
+                        d = local_search(prob, th, seed, nm, formulation if uncertainty is None else LOCAL_DEFAULT)
                     if d is None:
                         continue
                     evaluations += d.evaluations

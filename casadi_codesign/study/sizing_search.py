@@ -23,6 +23,7 @@ __all__ = [
     "SEED_EVALUATIONS",
     "best_margin",
     "is_kept",
+    "local_formulation",
     "local_search",
     "quiet",
     "seeded_search",
@@ -43,7 +44,7 @@ SEED_EVALUATIONS = 200
 
 def best_margin(
     problem: Problem,
-    formulation: str = "ipopt-closed-form-callback",
+    formulation: str = "ipopt-closed-form",
     starts: int = 4,
     seed: int = 0,
     uncertainty: Uncertainty | None = None,
@@ -90,12 +91,27 @@ def best_margin(
         return -math.inf, None, 0
 
 
-def local_search(problem: Problem, theta0, seed: int, options: dict | None = None):
-    """One Nelder–Mead search from ``theta0``: the design, or ``None`` when no layout can hover."""
+def local_formulation(formulation: str, options: dict) -> tuple[str, dict]:
+    """The formulation and options of a local search from one layout (seeds, mass bisection).
+
+    ``formulation`` itself, one start and its own defaults, when its record says its generated
+    code is compiled once per shape (:attr:`.FormulationSpec.compiled_per_shape`: every mass of
+    the bisection reuses the build); else :data:`LOCAL_DEFAULT` with ``options`` (its budget).
+    """
     from .. import formulations
 
+    if formulations.get(formulation).compiled_per_shape:
+        return formulation, {}
+    return LOCAL_DEFAULT, options
+
+
+def local_search(problem: Problem, theta0, seed: int, options: dict | None = None, formulation: str = LOCAL_DEFAULT):
+    """One local search from ``theta0`` (:func:`local_formulation`): the design, or ``None`` when no layout can hover."""
+    from .. import formulations
+
+    name, opts = local_formulation(formulation, options or {})
     try:
-        return formulations.solve(problem, LOCAL_DEFAULT, starts=1, seed=seed, theta0=theta0, **(options or {}))
+        return formulations.solve(problem, name, starts=1, seed=seed, theta0=theta0, **opts)
     except (InfeasibleHover, RiccatiError, SolverError):
         return None
 
@@ -154,7 +170,7 @@ def seeded_search(
         local = {"max_evaluations": SEED_EVALUATIONS * problem.n_modules, "restarts": 1, **(options or {})}
         for th in best_seeds:
             with quiet():
-                d = local_search(problem, th, seed, local)
+                d = local_search(problem, th, seed, local, formulation)
             if d is None:
                 continue
             evaluations += d.evaluations
