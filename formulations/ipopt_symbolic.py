@@ -77,6 +77,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from casadi_codesign.cost.codegen import background as cg_background
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.numbers import number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
@@ -97,6 +98,7 @@ __all__ = [
     "NLP_FORMAT",
     "PATHS",
     "ROW_FORMS",
+    "SymbolicBuilder",
     "SymbolicNLP",
     "build_closed_form_nlp",
     "nlp_compiler_flags",
@@ -119,7 +121,7 @@ JACOBIAN_TEXT = {
 }
 
 
-class _SymbolicBuilder(GeneratedNlpBuilder):
+class SymbolicBuilder(GeneratedNlpBuilder):
     """Builder of :func:`.ipopt_starts.solve_starts` for the symbolic NLP."""
 
     name = "ipopt-closed-form"
@@ -155,12 +157,26 @@ class _SymbolicBuilder(GeneratedNlpBuilder):
         if hessian == "exact":
             self.ipopt_defaults = {"hessian_approximation": "exact"}
         self.options = (options or cg_runtime.DEFAULT_OPTIONS).resolve(problem)
+        # Background mode (the command line's optimize): with nothing cached for this shape, the same NLP
+        # runs interpreted now and its library is compiled in a detached process for the next run.
+        background = out_dir is None and cg_background.compile_mode() == "background"
         self._load(
             path,
             lambda: nlp_library(
-                problem, options=self.options, form=form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
+                problem,
+                options=self.options,
+                form=form,
+                out_dir=out_dir,
+                hessian=hessian,
+                jacobian=jacobian,
+                background=background,
             ),
         )
+        #: The background build started (or found running) for this shape, or None.
+        self.background = None
+        if self.path == "c" and self.library_info.get("pending"):
+            self.background = self.library_info["background"]
+            self.library_info, self.path = None, "casadi"
         if self.path == "c":
             self.jacobian = self.library_info.get("jacobian", "forward")
             loaded = self.external(("nlp_check", "nlp_g"))
@@ -256,9 +272,7 @@ def solve(
 
     check_agree(agree)
     path = "casadi" if backend == "casadi" else "c"
-    builder = _SymbolicBuilder(
-        problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian, jacobian=jacobian
-    )
+    builder = SymbolicBuilder(problem, path, codegen_options, form, out_dir=out_dir, hessian=hessian, jacobian=jacobian)
     return search_and_check(
         problem,
         builder,
@@ -269,6 +283,7 @@ def solve(
         agree=agree,
         options=options,
         info={
+            **({} if builder.background is None else {"background_compile": builder.background}),
             "hessian": "exact (implicit second derivatives)" if hessian == "exact" else "L-BFGS (limited-memory)",
             "jacobian": JACOBIAN_TEXT[builder.jacobian],
             "row_form": form,
@@ -302,6 +317,7 @@ SPEC = FormulationSpec(
     bench_backends=("c", "casadi"),
     supports_hessian=True,
     supports_robust=True,
+    compiled_per_shape=True,
     codegen=_codegen,
     twin="ipopt-closed-form-callback",
     bench_variants=({"hessian": "exact"}, {"agree": 4}),

@@ -26,7 +26,7 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
-__all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library", "parametric_nlp"]
+__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_library", "parametric_nlp"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
 #: 4: SHA-256 of the source and the library recorded and verified before reuse; 5: the L-BFGS
@@ -103,6 +103,7 @@ def nlp_library(
     build=None,
     hessian: str = "lbfgs",
     jacobian: str = "auto",
+    background: bool = False,
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -116,6 +117,10 @@ def nlp_library(
     :data:`.symbolic_nlp.HESSIANS`) to the library, cached under its own key.
     ``jacobian`` is the form of the constraint Jacobian (:func:`.symbolic_nlp.resolve_jacobian`;
     ``"auto"``: adjoint at large N); the one built is the returned ``jacobian``.
+    ``background`` (the cache only): when no verified library is cached, start its build in a
+    detached process (:func:`casadi_codesign.cost.codegen.background.start_build`, one per
+    library whatever the number of callers) and return ``{"pending": True, "hash", "background"}``
+    at once, for the caller to run the interpreted NLP meanwhile.
 
     Raises
     ------
@@ -152,6 +157,20 @@ def nlp_library(
             stacklevel=2,
         )
     compiler = cg_build.find_compiler()
+    if background and out_dir is None and build is None and nlp is None:
+        from casadi_codesign.cost.codegen import background as cg_background
+        from casadi_codesign.cost.record import problem_record
+
+        request = {
+            "problem": problem_record(problem),
+            "formulation": formulation,
+            "options": asdict(opts),
+            "form": form,
+            "hessian": hessian,
+            "jacobian": jacobian,
+        }
+        started = cg_background.start_build(digest, request, "casadi_codesign.formulations.nlp_library")
+        return {"pending": True, "hash": digest, "jacobian": jacobian, "library": None, "background": started}
     print(
         f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
         f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this problem "
@@ -202,3 +221,26 @@ def nlp_library(
         )
         cg_build.install_staged(stage, directory, (source.name, library.name), meta_path, meta)
     return {**meta, "library": str(library), "reused": False}
+
+
+def build_request(request: dict) -> dict:
+    """Build the NLP library of a background build request (:func:`nlp_library` with ``background=True``)."""
+    from casadi_codesign.design_file import rebuild_problem
+
+    problem = rebuild_problem(request["problem"], where="background build request")
+    opts = dict(request["options"])
+    options = CodegenOptions(**{**opts, "compiler_flags": tuple(opts["compiler_flags"])})
+    return nlp_library(
+        problem,
+        formulation=request["formulation"],
+        options=options,
+        form=request["form"],
+        hessian=request["hessian"],
+        jacobian=request["jacobian"],
+    )
+
+
+if __name__ == "__main__":  # the background build process (casadi_codesign.cost.codegen.background)
+    from casadi_codesign.cost.codegen import background as _background
+
+    sys.exit(_background.run_build(sys.argv[1:], build_request))

@@ -101,11 +101,11 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
     free_max_iter = 0  # as the nominal formulation: boxed smooth-cell solves, then kink moves
 
     def __init__(self, problem, scenarios, path: str = "c", codegen_options=None):
-        from .ipopt_symbolic import _SymbolicBuilder
+        from .ipopt_symbolic import SymbolicBuilder
 
         t0 = time.perf_counter()
         self.problem = problem
-        nominal = _SymbolicBuilder(problem, path, codegen_options, "sqrt")  # compiled once per shape
+        nominal = SymbolicBuilder(problem, path, codegen_options, "sqrt")  # compiled once per shape
         self.nominal = nominal
         self.options, self.path = nominal.options, nominal.path
         self.library_info, self.no_compiler = nominal.library_info, nominal.no_compiler

@@ -27,7 +27,7 @@ def panel_a():
 def test_every_builder_follows_the_contract():
     builders = [
         *ipopt_nlp.BUILDERS.values(),
-        ipopt_symbolic._SymbolicBuilder,
+        ipopt_symbolic.SymbolicBuilder,
         ipopt_kkt._KKTSymbolicBuilder,
         robust_ipopt.RobustEpigraph,
     ]

@@ -159,6 +159,10 @@ def cmd_optimize(args) -> int:
         return cmd_optimize_robust(args, problem)
     args.formulation = args.formulation or formulations.DEFAULT
     spec = formulations.get(args.formulation)
+    # A first run never waits for a compiler: interpreted now, compiled in the background for the next run.
+    from ..cost.codegen import background as cg_background
+
+    cg_background.prefer("background")
     design = formulations.solve(
         problem,
         args.formulation,
@@ -183,6 +187,8 @@ def cmd_optimize(args) -> int:
         f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
         f"others: --formulation {'|'.join(others)}"
     )
+    if "background_compile" in design.extras:
+        lines.append(f"  compiled code  {_background_line(design.extras['background_compile'])}")
     if design.message:
         lines.append(f"  message        {design.message}")
     if design.budget_stopped:
@@ -205,9 +211,21 @@ def cmd_optimize(args) -> int:
     return 0
 
 
+def _background_line(bg: dict) -> str:
+    """What the summary says about the background build of a shape with nothing cached yet."""
+    ran = "none cached for this shape yet, so this run used the interpreted NLP; "
+    if bg.get("started"):
+        return ran + f"a compiled version is being built in the background (pid {bg['pid']}, log {bg['log']})"
+    if "another process" in bg.get("reason", ""):
+        return ran + "a compiled version is being built by another process"
+    return ran + f"no compiled version is being built: {bg.get('reason')}"
+
+
 def _built_code(design) -> str:
     """What was generated (or loaded) before the search: the formulation's NLP or the cost."""
     nlp = design.info.nlp_library
+    if nlp is None and "background_compile" in design.extras:
+        return f"the interpreted NLP of {design.formulation}"
     if nlp is not None:
         return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.reused else "")
     return f"the {design.backend} cost's generated code"
