@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
@@ -83,13 +84,47 @@ def parametric_nlp(formulation: str, hessian: str) -> bool:
 NLP_COMPILE_COUNT = 0
 
 
-def estimate_nlp_seconds(problem) -> float:
-    """Rough build time of a generated NLP, s: about 10 s at 4 modules and a 4-vertex outline on 2 cores.
+#: Compile seconds per megabyte of generated NLP source at ``-O1`` when the cache holds no earlier
+#: build to learn from (measured on a shared 2-core machine: panel-a's 1.35 MB in 8.6 s, 5 modules'
+#: 1.53 MB in 14 s, 2 modules' 1.02 MB in 5.5 s).
+SECONDS_PER_MB = 7.0
 
-    It grows with the modules and with the outline's vertices (measured: 28 s for a
-    128-vertex disk section at 4 modules on a busy 2-core machine).
+
+def compile_rate(flags, root: Path | None = None, limit: int = 200) -> tuple[float, int]:
+    """``(seconds per megabyte, builds)``: the median compile rate of the cache's earlier NLP builds with ``flags``.
+
+    Read from the JSON records of the NLPs under ``root`` (default the cache): their
+    ``compile_seconds`` over their source's recorded size.  :data:`SECONDS_PER_MB` and 0
+    builds when there is none.
     """
-    return 10.0 * (problem.n_modules / 4) * (1 + len(problem.payload.outline) / 64)
+    root = cg_build.cache_root() if root is None else Path(root)
+    rates = []
+    try:
+        records = sorted(root.glob("*/codesign_nlp_*.json"))[:limit]
+    except OSError:
+        records = []
+    for path in records:
+        meta, why = read_metadata(path)
+        if why or not meta or not meta.get("compiled") or list(meta.get("compiler", [])[3:-4]) != list(flags):
+            continue
+        size = (meta.get("artifacts") or {}).get(meta.get("source", ""), {}).get("bytes")
+        seconds = meta.get("compile_seconds")
+        if size and seconds and seconds > 0:
+            rates.append(seconds / (size / 1e6))
+    if not rates:
+        return SECONDS_PER_MB, 0
+    return float(np.median(rates)), len(rates)
+
+
+def estimate_nlp_seconds(source_bytes: int, flags, root: Path | None = None) -> tuple[float, int]:
+    """``(seconds, builds)``: the compile time of ``source_bytes`` of generated NLP C with ``flags``.
+
+    Proportional to the size of what is really generated (:func:`compile_rate`: the rate of
+    the earlier builds in the cache, else :data:`SECONDS_PER_MB`); ``builds`` is how many it
+    was learnt from.  Tested against recorded compile times of two sizes.
+    """
+    rate, builds = compile_rate(flags, root)
+    return rate * source_bytes / 1e6, builds
 
 
 def nlp_library(
@@ -171,14 +206,6 @@ def nlp_library(
         }
         started = cg_background.start_build(digest, request, "casadi_codesign.formulations.nlp_library")
         return {"pending": True, "hash": digest, "jacobian": jacobian, "library": None, "background": started}
-    print(
-        f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
-        f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this problem "
-        f"and these options; roughly {estimate_nlp_seconds(problem):.0f} s on 2 cores, more on a busy machine; "
-        f"then cached in {directory})",
-        file=sys.stderr,
-        flush=True,
-    )
     with cg_build.staging(directory, "NLP folder") as stage:
         t0 = time.perf_counter()
         if nlp is None:
@@ -192,6 +219,18 @@ def nlp_library(
             cg.add(fn)
         cg.generate(str(stage) + os.sep)
         gen_s = time.perf_counter() - t0
+        flags = nlp_compiler_flags(opts)
+        source_bytes = (stage / source.name).stat().st_size
+        estimate, builds = estimate_nlp_seconds(source_bytes, flags)
+        learnt = f"from {builds} earlier build(s) in the cache" if builds else "at the default rate"
+        print(
+            f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
+            f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this shape "
+            f"and these options; {source_bytes / 1e6:.2f} MB of C, roughly {estimate:.0f} s {learnt}; "
+            f"then cached in {directory})",
+            file=sys.stderr,
+            flush=True,
+        )
         meta = {
             "hash": digest,
             "formulation": formulation,
@@ -206,8 +245,8 @@ def nlp_library(
             "compiled": False,
             "generate_seconds": gen_s,
             "source": source.name,
+            "estimated_compile_seconds": estimate,
         }
-        flags = nlp_compiler_flags(opts)
         # Under the cost compiler's watchdog: a killed process never leaves the compiler running.
         seconds = cg_build.compile_staged(compiler, flags, stage, library.name, source.name, directory, "NLP")
         NLP_COMPILE_COUNT += 1
