@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bench_compile_once import compile_once_targets
 from .scaling_study import fmt_seconds, scaling_markdown, scaling_target
 
 __all__ = ["evaluate_targets", "markdown", "plot", "write_report"]
@@ -142,6 +143,7 @@ def evaluate_targets(
                 "below": True,
             }
         )
+    t += compile_once_targets(report.get("compile_once"))
     for row in t:
         v = row["value"]
         if v is None:

@@ -105,6 +105,7 @@ def run_benchmark(
     progress: bool = True,
     payload: str = "panel-a",
     scaling: bool | None = None,
+    compile_once: bool | None = None,
 ) -> dict:
     """Measure and return the report (JSON-ready dict; see module docstring).
 
@@ -122,6 +123,10 @@ def run_benchmark(
     scaling : bool, optional
         Also run the scaling study (:func:`run_scaling`: every formulation at N = 4 … 64,
         or up to 16 with ``quick``, on the platform); default: as ``optimization``.
+    compile_once : bool, optional
+        Also measure the ``compile_once`` rows (:mod:`casadi_codesign.bench_compile_once`: first
+        command, mass sweep, robust design, sizing; several minutes); default: ``optimization``
+        and not ``quick``.
     """
     from . import formulations
     from .cost.codegen import runtime as codegen
@@ -223,6 +228,14 @@ def run_benchmark(
         report["scaling"] = run_scaling(quick=quick, seed=seed, progress=say)
     else:
         report["scaling"] = {"measured": False, "reason": "not requested (--no-scaling or --no-optimization)"}
+    if compile_once is None:
+        compile_once = optimization and not quick
+    if compile_once:
+        from .bench_compile_once import run_compile_once
+
+        report["compile_once"] = run_compile_once(
+            progress=None if bar is None else (lambda text: bar.set_postfix_str(text))
+        )
     if bar is not None:
         bar.close()
     report["targets"] = evaluate_targets(report)

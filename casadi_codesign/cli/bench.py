@@ -34,6 +34,12 @@ def register(sub) -> None:
         help="skip the scaling study (every formulation at N = 4, 8, 16, 32, 64 on the platform "
         "preset, 2 starts; N up to 16 with --quick; tens of minutes in full)",
     )
+    b.add_argument(
+        "--no-compile-once",
+        action="store_true",
+        help="skip the compile_once rows (first command with an empty cache, mass sweep, robust design and "
+        "sizing on the generated NLP against their earlier paths; several minutes; skipped with --quick)",
+    )
     b.add_argument("--seed", type=seed_arg, default=0, help="seed of the perturbed layouts (default 0)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_bench)
@@ -67,6 +73,7 @@ def cmd_bench(args) -> int:
         seed=args.seed,
         progress=not args.quiet,
         scaling=not (args.no_optimization or args.no_scaling),
+        compile_once=False if (args.no_compile_once or args.no_optimization or args.quick) else None,
     )
     to_stdout = args.json == STDOUT_PATH
     paths = write_report(report, args.out, None if to_stdout else args.json)

@@ -21,7 +21,8 @@ Watchdog
     staging folder and kills the compiler's process group
     (:mod:`casadi_codesign.interrupts`, :mod:`.artifacts`); ``kill -9`` leaves a staging
     folder whose lock nobody holds, which the next build removes.  Its output goes to
-    ``<cache>/background/<hash>.log``.
+    ``<cache>/background/<hash>.log``.  It runs at a lower priority (:data:`NICE`), so the
+    interpreted run of the command that started it is not slowed by the compiler.
 
 ``$CASADI_CODESIGN_COMPILE`` (``wait`` or ``background``) overrides the mode of every command.
 """
@@ -44,6 +45,8 @@ __all__ = ["MODES", "TIMEOUT", "build_running", "compile_mode", "prefer", "run_b
 MODES = ("wait", "background")
 #: Seconds after which a background build stops itself (``$CASADI_CODESIGN_BACKGROUND_TIMEOUT``).
 TIMEOUT = 1800.0
+#: Niceness added to the build process and its compiler: the interpreted run goes first.
+NICE = 10
 #: Number of background builds started by this process (tests check the lock with it).
 STARTED = 0
 
@@ -154,6 +157,10 @@ def run_build(argv: list[str], build) -> int:
     from casadi_codesign import interrupts
 
     request = json.loads(Path(argv[0]).read_text())
+    try:
+        os.nice(NICE)  # the command that started it (interpreted, meanwhile) keeps the processors first
+    except OSError:
+        pass
     signal.signal(signal.SIGALRM, _stop)
     signal.setitimer(signal.ITIMER_REAL, _timeout())
     try:
