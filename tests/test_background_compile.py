@@ -66,7 +66,7 @@ def test_sigterm_and_the_watchdog_leave_nothing_partial(cache, monkeypatch):
     os.kill(info["background"]["pid"], signal.SIGTERM)
     _wait(info["hash"])
     assert not _stages(cache) and not list(cache.rglob("*.so"))
-    assert "Interrupted" in Path(info["background"]["log"]).read_text()
+    assert "stopped by SIGTERM; nothing was installed" in Path(info["background"]["log"]).read_text()
     # The watchdog: a build that outlives its time stops itself, the same way.
     monkeypatch.setenv("CASADI_CODESIGN_BACKGROUND_TIMEOUT", "1.5")
     info = nlp_library.nlp_library(problem, options=opts, background=True)
@@ -94,3 +94,9 @@ def test_bad_compile_mode_names_the_variable(monkeypatch):
     monkeypatch.setenv("CASADI_CODESIGN_COMPILE", "later")
     with pytest.raises(Exception, match="CASADI_CODESIGN_COMPILE must be one of wait, background"):
         bg.compile_mode()
+
+
+def test_optimize_leaves_the_process_compile_mode_as_it_was(cache, tmp_path):
+    assert bg.compile_mode() == "wait"
+    assert main(["optimize", "--payload", "panel-c", "--starts", "1", "--no-plot", "--quiet"]) == 0
+    assert bg.compile_mode() == "wait"  # the Python API still waits for its compiler afterwards

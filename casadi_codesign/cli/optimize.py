@@ -162,17 +162,17 @@ def cmd_optimize(args) -> int:
     # A first run never waits for a compiler: interpreted now, compiled in the background for the next run.
     from ..cost.codegen import background as cg_background
 
-    cg_background.prefer("background")
-    design = formulations.solve(
-        problem,
-        args.formulation,
-        starts=args.starts,
-        seed=args.seed,
-        backend=args.backend,
-        progress=not args.quiet,
-        **_budget_option(args, spec),
-        **_hessian_option(args, spec),
-    )
+    with cg_background.preferred("background"):
+        design = formulations.solve(
+            problem,
+            args.formulation,
+            starts=args.starts,
+            seed=args.seed,
+            backend=args.backend,
+            progress=not args.quiet,
+            **_budget_option(args, spec),
+            **_hessian_option(args, spec),
+        )
     ev = design.evaluation
     lines = summary_lines(ev, f"optimized layout ({design.formulation}, {args.starts} starts, seed {args.seed})")
     compiled = (

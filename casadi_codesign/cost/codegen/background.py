@@ -18,8 +18,8 @@ One build per shape
 Watchdog
     The build process stops itself after :data:`TIMEOUT` seconds
     (``$CASADI_CODESIGN_BACKGROUND_TIMEOUT``); like Ctrl-C or SIGTERM, that removes its
-    staging folder and kills the compiler's process group
-    (:mod:`casadi_codesign.interrupts`, :mod:`.artifacts`); ``kill -9`` leaves a staging
+    staging folder and kills the compiler's process group (the exit handlers of
+    :mod:`.artifacts`, run by the signal handler before it exits); ``kill -9`` leaves a staging
     folder whose lock nobody holds, which the next build removes.  Its output goes to
     ``<cache>/background/<hash>.log``.  It runs at a lower priority (:data:`NICE`), so the
     interpreted run of the command that started it is not slowed by the compiler.
@@ -35,11 +35,12 @@ import os
 import signal
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from ...errors import ParameterError
 
-__all__ = ["MODES", "TIMEOUT", "build_running", "compile_mode", "prefer", "run_build", "start_build"]
+__all__ = ["MODES", "TIMEOUT", "build_running", "compile_mode", "prefer", "preferred", "run_build", "start_build"]
 
 #: Compile modes: wait for the compiler, or run interpreted and compile in the background.
 MODES = ("wait", "background")
@@ -59,6 +60,17 @@ def prefer(mode: str) -> None:
     if mode not in MODES:
         raise ParameterError(f"compile mode must be one of {MODES}, got {mode!r}")
     _preferred = mode
+
+
+@contextmanager
+def preferred(mode: str):
+    """:func:`prefer` ``mode`` within the block (a command's run), the previous preference restored after."""
+    before = _preferred
+    prefer(mode)
+    try:
+        yield
+    finally:
+        prefer(before)
 
 
 def compile_mode() -> str:
@@ -149,24 +161,33 @@ def start_build(digest: str, request: dict, module: str) -> dict:
 
 
 def _stop(signum, frame):
-    raise TimeoutError(f"background build stopped by its watchdog after {_timeout():.0f} s")
+    """Stop the build now: its staging folder and compiler go (the exit handlers of :mod:`.artifacts`), then exit.
+
+    Not an exception: one raised inside a CasADi call can be turned into a warning there and lost.
+    """
+    import atexit
+
+    why = "its watchdog" if signum == signal.SIGALRM else signal.Signals(signum).name
+    print(f"casadi-codesign background build stopped by {why}; nothing was installed", flush=True)
+    atexit._run_exitfuncs()
+    os._exit(124 if signum == signal.SIGALRM else 128 + signum)
 
 
 def run_build(argv: list[str], build) -> int:
     """The build process: ``REQUEST.json LOCK_FD``, ``build(request)`` under the watchdog; holds the lock until it exits."""
-    from casadi_codesign import interrupts
-
     request = json.loads(Path(argv[0]).read_text())
+    # Stop signals stop the build whatever its starter ignored or blocked (both survive exec).
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
+        signal.signal(sig, _stop)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGALRM})
     try:
         os.nice(NICE)  # the command that started it (interpreted, meanwhile) keeps the processors first
     except OSError:
         pass
-    signal.signal(signal.SIGALRM, _stop)
     signal.setitimer(signal.ITIMER_REAL, _timeout())
     try:
-        with interrupts.signals_stop():  # SIGINT/SIGTERM raise: the staging folder and the compiler go too
-            meta = build(request)
-    except BaseException as exc:  # logged for the user; staging and the compiler are cleaned up on the way out
+        meta = build(request)
+    except Exception as exc:  # logged for the user; staging and the compiler are cleaned up on the way out
         print(f"casadi-codesign background build failed: {type(exc).__name__}: {exc}", flush=True)
         return 1
     finally:
