@@ -17,19 +17,22 @@ from dataclasses import asdict
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from casadi_codesign.cost.codegen import build as cg_build
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen.artifacts import read_metadata, verify_artifacts
+from casadi_codesign.cost.codegen.numbers import shape_hash, shape_record
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
-__all__ = ["NLP_FORMAT", "nlp_compiler_flags", "nlp_library"]
+__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_library", "parametric_nlp"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
-#: 4: SHA-256 of the source and the library recorded and verified before reuse).
-NLP_FORMAT = 4
+#: 4: SHA-256 of the source and the library recorded and verified before reuse; 5: the L-BFGS
+#: closed-form NLP takes the problem's numbers as its parameter p, keyed by the shape alone).
+NLP_FORMAT = 5
 
 
 #: Options of the generated NLP's IPOPT solver: L-BFGS Hessian (module docstring).
@@ -51,9 +54,10 @@ def _nlp_key(
 ) -> str:
     import hashlib
 
-    base = cg_build.problem_hash(problem, options)
+    parametric = parametric_nlp(formulation, hessian)
+    base = shape_hash(problem, options) if parametric else cg_build.problem_hash(problem, options)
     key = {
-        "cost": base,
+        ("shape" if parametric else "cost"): base,
         "formulation": formulation,
         "form": form,
         "nlp_format": NLP_FORMAT,
@@ -67,17 +71,60 @@ def _nlp_key(
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def parametric_nlp(formulation: str, hessian: str) -> bool:
+    """Whether the generated NLP takes the problem's numbers as its parameter ``p`` (compiled once per shape).
+
+    The L-BFGS NLP of ``ipopt-closed-form`` (:class:`.symbolic_nlp.SymbolicNLP`); the exact
+    Hessian and ``ipopt-kkt`` keep the numbers as constants, keyed by the whole problem.
+    """
+    return formulation == "ipopt-closed-form" and hessian == "lbfgs"
+
+
 #: Number of NLP compilations done by this process (tests check the cache with it).
 NLP_COMPILE_COUNT = 0
 
 
-def estimate_nlp_seconds(problem) -> float:
-    """Rough build time of a generated NLP, s: about 10 s at 4 modules and a 4-vertex outline on 2 cores.
+#: Compile seconds per megabyte of generated NLP source at ``-O1`` when the cache holds no earlier
+#: build to learn from (measured on a shared 2-core machine: panel-a's 1.35 MB in 8.6 s, 5 modules'
+#: 1.53 MB in 14 s, 2 modules' 1.02 MB in 5.5 s).
+SECONDS_PER_MB = 7.0
 
-    It grows with the modules and with the outline's vertices (measured: 28 s for a
-    128-vertex disk section at 4 modules on a busy 2-core machine).
+
+def compile_rate(flags, root: Path | None = None, limit: int = 200) -> tuple[float, int]:
+    """``(seconds per megabyte, builds)``: the median compile rate of the cache's earlier NLP builds with ``flags``.
+
+    Read from the JSON records of the NLPs under ``root`` (default the cache): their
+    ``compile_seconds`` over their source's recorded size.  :data:`SECONDS_PER_MB` and 0
+    builds when there is none.
     """
-    return 10.0 * (problem.n_modules / 4) * (1 + len(problem.payload.outline) / 64)
+    root = cg_build.cache_root() if root is None else Path(root)
+    rates = []
+    try:
+        records = sorted(root.glob("*/codesign_nlp_*.json"))[:limit]
+    except OSError:
+        records = []
+    for path in records:
+        meta, why = read_metadata(path)
+        if why or not meta or not meta.get("compiled") or list(meta.get("compiler", [])[3:-4]) != list(flags):
+            continue
+        size = (meta.get("artifacts") or {}).get(meta.get("source", ""), {}).get("bytes")
+        seconds = meta.get("compile_seconds")
+        if size and seconds and seconds > 0:
+            rates.append(seconds / (size / 1e6))
+    if not rates:
+        return SECONDS_PER_MB, 0
+    return float(np.median(rates)), len(rates)
+
+
+def estimate_nlp_seconds(source_bytes: int, flags, root: Path | None = None) -> tuple[float, int]:
+    """``(seconds, builds)``: the compile time of ``source_bytes`` of generated NLP C with ``flags``.
+
+    Proportional to the size of what is really generated (:func:`compile_rate`: the rate of
+    the earlier builds in the cache, else :data:`SECONDS_PER_MB`); ``builds`` is how many it
+    was learnt from.  Tested against recorded compile times of two sizes.
+    """
+    rate, builds = compile_rate(flags, root)
+    return rate * source_bytes / 1e6, builds
 
 
 def nlp_library(
@@ -91,6 +138,7 @@ def nlp_library(
     build=None,
     hessian: str = "lbfgs",
     jacobian: str = "auto",
+    background: bool = False,
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -104,6 +152,10 @@ def nlp_library(
     :data:`.symbolic_nlp.HESSIANS`) to the library, cached under its own key.
     ``jacobian`` is the form of the constraint Jacobian (:func:`.symbolic_nlp.resolve_jacobian`;
     ``"auto"``: adjoint at large N); the one built is the returned ``jacobian``.
+    ``background`` (the cache only): when no verified library is cached, start its build in a
+    detached process (:func:`casadi_codesign.cost.codegen.background.start_build`, one per
+    library whatever the number of callers) and return ``{"pending": True, "hash", "background"}``
+    at once, for the caller to run the interpreted NLP meanwhile.
 
     Raises
     ------
@@ -140,14 +192,20 @@ def nlp_library(
             stacklevel=2,
         )
     compiler = cg_build.find_compiler()
-    print(
-        f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
-        f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this problem "
-        f"and these options; roughly {estimate_nlp_seconds(problem):.0f} s on 2 cores, more on a busy machine; "
-        f"then cached in {directory})",
-        file=sys.stderr,
-        flush=True,
-    )
+    if background and out_dir is None and build is None and nlp is None:
+        from casadi_codesign.cost.codegen import background as cg_background
+        from casadi_codesign.cost.record import problem_record
+
+        request = {
+            "problem": problem_record(problem),
+            "formulation": formulation,
+            "options": asdict(opts),
+            "form": form,
+            "hessian": hessian,
+            "jacobian": jacobian,
+        }
+        started = cg_background.start_build(digest, request, "casadi_codesign.formulations.nlp_library")
+        return {"pending": True, "hash": digest, "jacobian": jacobian, "library": None, "background": started}
     with cg_build.staging(directory, "NLP folder") as stage:
         t0 = time.perf_counter()
         if nlp is None:
@@ -161,6 +219,18 @@ def nlp_library(
             cg.add(fn)
         cg.generate(str(stage) + os.sep)
         gen_s = time.perf_counter() - t0
+        flags = nlp_compiler_flags(opts)
+        source_bytes = (stage / source.name).stat().st_size
+        estimate, builds = estimate_nlp_seconds(source_bytes, flags)
+        learnt = f"from {builds} earlier build(s) in the cache" if builds else "at the default rate"
+        print(
+            f"casadi-codesign: compiling the generated NLP of {formulation} for {problem.payload.name}, "
+            f"{problem.n_modules} modules, {len(problem.payload.outline)}-vertex outline (first use of this shape "
+            f"and these options; {source_bytes / 1e6:.2f} MB of C, roughly {estimate:.0f} s {learnt}; "
+            f"then cached in {directory})",
+            file=sys.stderr,
+            flush=True,
+        )
         meta = {
             "hash": digest,
             "formulation": formulation,
@@ -170,11 +240,13 @@ def nlp_library(
             "jacobian": jacobian,
             "options": asdict(opts),
             "problem": problem.describe(),
+            "parametric": parametric_nlp(formulation, hessian),
+            "shape": shape_record(problem),
             "compiled": False,
             "generate_seconds": gen_s,
             "source": source.name,
+            "estimated_compile_seconds": estimate,
         }
-        flags = nlp_compiler_flags(opts)
         # Under the cost compiler's watchdog: a killed process never leaves the compiler running.
         seconds = cg_build.compile_staged(compiler, flags, stage, library.name, source.name, directory, "NLP")
         NLP_COMPILE_COUNT += 1
@@ -188,3 +260,26 @@ def nlp_library(
         )
         cg_build.install_staged(stage, directory, (source.name, library.name), meta_path, meta)
     return {**meta, "library": str(library), "reused": False}
+
+
+def build_request(request: dict) -> dict:
+    """Build the NLP library of a background build request (:func:`nlp_library` with ``background=True``)."""
+    from casadi_codesign.design_file import rebuild_problem
+
+    problem = rebuild_problem(request["problem"], where="background build request")
+    opts = dict(request["options"])
+    options = CodegenOptions(**{**opts, "compiler_flags": tuple(opts["compiler_flags"])})
+    return nlp_library(
+        problem,
+        formulation=request["formulation"],
+        options=options,
+        form=request["form"],
+        hessian=request["hessian"],
+        jacobian=request["jacobian"],
+    )
+
+
+if __name__ == "__main__":  # the background build process (casadi_codesign.cost.codegen.background)
+    from casadi_codesign.cost.codegen import background as _background
+
+    sys.exit(_background.run_build(sys.argv[1:], build_request))

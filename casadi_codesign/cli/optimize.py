@@ -159,16 +159,20 @@ def cmd_optimize(args) -> int:
         return cmd_optimize_robust(args, problem)
     args.formulation = args.formulation or formulations.DEFAULT
     spec = formulations.get(args.formulation)
-    design = formulations.solve(
-        problem,
-        args.formulation,
-        starts=args.starts,
-        seed=args.seed,
-        backend=args.backend,
-        progress=not args.quiet,
-        **_budget_option(args, spec),
-        **_hessian_option(args, spec),
-    )
+    # A first run never waits for a compiler: interpreted now, compiled in the background for the next run.
+    from ..cost.codegen import background as cg_background
+
+    with cg_background.preferred("background"):
+        design = formulations.solve(
+            problem,
+            args.formulation,
+            starts=args.starts,
+            seed=args.seed,
+            backend=args.backend,
+            progress=not args.quiet,
+            **_budget_option(args, spec),
+            **_hessian_option(args, spec),
+        )
     ev = design.evaluation
     lines = summary_lines(
         ev, f"optimized layout ({design.formulation}, {plural(args.starts, 'start')}, seed {args.seed})"
@@ -190,6 +194,8 @@ def cmd_optimize(args) -> int:
         f"  formulation    {design.formulation} ({formulations.path_of(design)}); "
         f"others: --formulation {'|'.join(others)}"
     )
+    if "background_compile" in design.extras:
+        lines.append(f"  compiled code  {_background_line(design.extras['background_compile'])}")
     if design.message:
         lines.append(f"  message        {design.message}")
     if design.budget_stopped:
@@ -212,11 +218,23 @@ def cmd_optimize(args) -> int:
     return 0
 
 
+def _background_line(bg: dict) -> str:
+    """What the summary says about the background build of a shape with nothing cached yet."""
+    ran = "none cached for this shape yet, so this run used the interpreted NLP; "
+    if bg.get("started"):
+        return ran + f"a compiled version is being built in the background (pid {bg['pid']}, log {bg['log']})"
+    if "another process" in bg.get("reason", ""):
+        return ran + "a compiled version is being built by another process"
+    return ran + f"no compiled version is being built: {bg.get('reason')}"
+
+
 def _built_code(design) -> str:
     """What was generated (or loaded) before the search: the formulation's NLP, the cost's code, its functions."""
     from ..cost.backends import get_backend
 
     nlp = design.info.nlp_library
+    if nlp is None and "background_compile" in design.extras:
+        return f"the interpreted NLP of {design.formulation}"
     if nlp is not None:
         return f"the generated NLP of {design.formulation}" + (" (cached: loading only)" if nlp.reused else "")
     if getattr(get_backend(design.backend), "compiled", None) is not None:
