@@ -164,7 +164,7 @@ def run_benchmark(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(tasks) + (1 if optimization else 0), desc="bench", unit="case", leave=False)
+        bar = tqdm(total=len(tasks) + (1 if optimization else 0), desc="bench", unit="case", leave=False, disable=None)
     for n in ns:
         problem = Problem(pay, n, clearance=0.0)
         layouts = _layouts(problem, n_layouts, rng)

@@ -239,9 +239,10 @@ def size(
     )
     modules = range(min_modules, max_modules + 1)
     if progress:
-        from tqdm import tqdm
+        from ..progress import progress as staged
 
-        modules = tqdm(modules, desc="size", unit="N", leave=False)
+        # A bar on a terminal; in a log, a start line and a line when the sizing loop ends.
+        modules = staged(modules, desc="size", unit="module count")
     for n in modules:
         try:
             problem = _problem(payload, n, base)
