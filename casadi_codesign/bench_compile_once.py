@@ -31,7 +31,15 @@ from pathlib import Path
 
 __all__ = ["compile_once_targets", "run_compile_once"]
 
+
 #: Payload masses of the mass sweep (kg), 16 cases.
+def _generated_and_callback() -> tuple[str, str]:
+    """The default formulation (compiled once per shape) and its callback twin, from the records."""
+    from .formulations import DEFAULT, get
+
+    return DEFAULT, get(DEFAULT).twin
+
+
 SWEEP_MASSES = tuple(0.8 + 0.04 * k for k in range(16))
 
 
@@ -103,12 +111,12 @@ def _mass_sweep(tmp: Path) -> dict:
         t0 = time.perf_counter()
         paths = set()
         for mass in SWEEP_MASSES:
-            d = formulations.solve(Problem(payload.with_mass(mass), n), "ipopt-closed-form")
+            d = formulations.solve(Problem(payload.with_mass(mass), n), _generated_and_callback()[0])
             paths.add(d.extras.get("path"))
         total = time.perf_counter() - t0
         compiles = nlp_library.NLP_COMPILE_COUNT - compiles
         t1 = time.perf_counter()
-        formulations.solve(Problem(payload.with_mass(SWEEP_MASSES[7]), n), "ipopt-closed-form")
+        formulations.solve(Problem(payload.with_mass(SWEEP_MASSES[7]), n), _generated_and_callback()[0])
         warm = time.perf_counter() - t1
     finally:
         if old is None:
@@ -128,9 +136,10 @@ def _mass_sweep(tmp: Path) -> dict:
 def _robust(tmp: Path) -> dict:
     base = ["optimize", "--payload", "panel-b", "--robust", "--mass-range", "0.568,0.852", "--com-radius", "0.05"]
     base += ["--starts", "4", "--gain", "rescheduled", "--no-plot"]
-    gen_s, gen = _cli([*base, "--formulation", "ipopt-closed-form"], tmp / "robust", tmp / "robust-gen.json", "wait")
-    cb_s, cb = _cli([*base, "--formulation", "ipopt-closed-form-callback"], tmp / "robust", tmp / "robust-cb.json")
-    warm_s, _ = _cli([*base, "--formulation", "ipopt-closed-form"], tmp / "robust", tmp / "robust-warm.json", "wait")
+    generated, callback = _generated_and_callback()
+    gen_s, gen = _cli([*base, "--formulation", generated], tmp / "robust", tmp / "robust-gen.json", "wait")
+    cb_s, cb = _cli([*base, "--formulation", callback], tmp / "robust", tmp / "robust-cb.json")
+    warm_s, _ = _cli([*base, "--formulation", generated], tmp / "robust", tmp / "robust-warm.json", "wait")
     a, b = gen["robust"]["worst_margin"], cb["robust"]["worst_margin"]
     return {
         "generated_seconds": gen_s,
@@ -150,7 +159,7 @@ def _robust(tmp: Path) -> dict:
 def _size(tmp: Path) -> dict:
     args = ["size", "--payload", "panel-a", "--max-modules", "5", "--target-margin", "2.5", "--no-plot"]
     new_s, new = _cli(args, tmp / "size", tmp / "size-new.json", "wait")
-    old_s, old = _cli([*args, "--formulation", "ipopt-closed-form-callback"], tmp / "size-old", tmp / "size-old.json")
+    old_s, old = _cli([*args, "--formulation", _generated_and_callback()[1]], tmp / "size-old", tmp / "size-old.json")
     warm_s, _ = _cli(args, tmp / "size", tmp / "size-warm.json", "wait")
 
     def table(d):
@@ -217,7 +226,7 @@ def compile_once_targets(measured: dict | None) -> list[dict]:
         },
         {
             "target": "compile_once: size panel-a, 5 modules, target 2.5 at least 10x faster than with "
-            f"ipopt-closed-form-callback, same table ({size.get('new_formulation', '?')}, empty cache)",
+            f"{_generated_and_callback()[1]}, same table ({size.get('new_formulation', '?')}, empty cache)",
             "value": size.get("speedup"),
             "threshold": 10.0,
             "quality_met": None if not size else size["same_table"],
