@@ -1,6 +1,7 @@
 """Sizing: module counts, max payload mass, hover limit; consistency with optimize."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -40,7 +41,7 @@ def _best(payload, n, mass=None, starts=4):
     return formulations.solve(prob, "nelder-mead", starts=starts, screen=1).margin
 
 
-def test_size_is_consistent_with_optimize_quick(tmp_path, target):
+def test_size_is_consistent_with_optimize_quick(tmp_path, target, capsys):
     """Default-run variant: Nelder-Mead sizing, coarse bisection, N = 3 checked against optimize."""
     out = tmp_path / "size.json"
     assert (
@@ -73,6 +74,12 @@ def test_size_is_consistent_with_optimize_quick(tmp_path, target):
         )
         == 0
     )
+    # The printed table's columns carry their units (the module count is a count).
+    printed = capsys.readouterr().out.splitlines()
+    header = next(line for line in printed if line.startswith("  modules"))
+    columns = re.split(r"\s{2,}", header.strip())
+    assert columns[0] == "modules" and all(re.search(r"\[[^\]]+\]$", c) for c in columns[1:]), header
+    assert " σ " in printed[0] and "W = " in printed[0], printed[0]
     d = _strict_json(out)
     rows = {r["modules"]: r for r in d["rows"]}
     assert d["smallest_modules"] == 3 and rows[2]["margin"] < target <= rows[3]["margin"]

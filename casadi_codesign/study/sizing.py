@@ -409,10 +409,10 @@ def sizing_lines(result: SizingResult) -> list[str]:
     """The sizing table as text."""
     robust = "" if result.uncertainty is None else f", worst case ({result.gain} gain)"
     lines = [
-        f"sizing {result.payload} ({result.payload_mass:.3f} kg): target margin {result.target_margin:g} "
-        f"at noise intensity {result.noise_intensity:g}{robust}, {result.formulation}"
+        f"sizing {result.payload} ({result.payload_mass:.3f} kg): target margin {result.target_margin:g} σ "
+        f"(std devs) at noise intensity W = {result.noise_intensity:g} I{robust}, {result.formulation}"
     ]
-    lines.append("  modules  margin     max_mass [kg]  hover_limit [kg]  angles [deg]")
+    lines.append("  modules  margin [σ]  max_mass [kg]  hover_limit [kg]  angles [deg]")
     for r in result.rows:
         mg = f"{r.margin:9.4f}" if r.margin is not None else "     none"
         mm = f"{r.max_mass:13.3f}" if r.max_mass is not None else "         none"
