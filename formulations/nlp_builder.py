@@ -39,7 +39,15 @@ from casadi_codesign.cost.derivatives import SensitivityCallback
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.errors import CodesignError
 
-__all__ = ["CallbackNlpBuilder", "DualBound", "NlpBounds", "NlpBuilder", "StartRejected", "SymbolicNlp"]
+__all__ = [
+    "CallbackNlpBuilder",
+    "DualBound",
+    "NlpBounds",
+    "NlpBuilder",
+    "StartRejected",
+    "SymbolicNlp",
+    "epigraph_start",
+]
 
 
 class StartRejected(CodesignError):
@@ -192,3 +200,17 @@ class CallbackNlpBuilder(NlpBuilder, abstract=True):
         else:
             nlp = self.build(second_order)
         return ca.nlpsol(name, "ipopt", {"x": nlp.x, "f": nlp.f, "g": nlp.g}, options)
+
+
+def epigraph_start(engine, theta0) -> np.ndarray:
+    """``(θ0, t0)`` of a worst-case epigraph over scenarios: ``t0`` just below the least margin at ``θ0``.
+
+    Raises :class:`StartRejected` where a scenario has no margin (``engine(θ0)`` fails or is not finite).
+    """
+    try:
+        m = engine(theta0).margin
+    except CodesignError as exc:
+        raise StartRejected(f"start rejected: {exc}") from exc
+    if not np.isfinite(m):
+        raise StartRejected("start rejected: a scenario has no margin there")
+    return np.concatenate([theta0, [m - 1e-3 * abs(m)]])

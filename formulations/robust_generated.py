@@ -32,7 +32,7 @@ from casadi_codesign.errors import CodesignError
 from casadi_codesign.threads import single_threaded_blas
 
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
-from .nlp_builder import NlpBounds, StartRejected
+from .nlp_builder import NlpBounds, epigraph_start
 
 __all__ = ["GeneratedRobustEpigraph", "solve_generated_round"]
 
@@ -157,13 +157,7 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
         return CountedSolver(solver, self.engine)
 
     def initial(self, theta0):
-        try:
-            m = self.engine(theta0).margin
-        except CodesignError as exc:
-            raise StartRejected(f"start rejected: {exc}") from exc
-        if not np.isfinite(m):
-            raise StartRejected("start rejected: a scenario has no margin there")
-        return np.concatenate([theta0, [m - 1e-3 * abs(m)]])
+        return epigraph_start(self.engine, theta0)
 
     def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
         """``∇f + Jᵀλ_g`` of the robust epigraph at ``w``."""

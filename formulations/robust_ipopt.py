@@ -33,13 +33,12 @@ from casadi_codesign.cost.derivatives import SensitivityCallback
 from casadi_codesign.cost.design import Design
 from casadi_codesign.cost.problem import Problem
 from casadi_codesign.cost.robust import ScenarioEvaluator
-from casadi_codesign.errors import CodesignError
 from casadi_codesign.payload.uncertainty import Scenario
 from casadi_codesign.threads import single_threaded_blas
 
 from .ipopt_nlp import spacing_constraints
 from .ipopt_starts import solve_starts
-from .nlp_builder import CallbackNlpBuilder, NlpBounds, StartRejected, SymbolicNlp
+from .nlp_builder import CallbackNlpBuilder, NlpBounds, SymbolicNlp, epigraph_start
 
 __all__ = ["ROBUST_IPOPT", "RobustEpigraph", "solve_round"]
 
@@ -96,13 +95,7 @@ class RobustEpigraph(CallbackNlpBuilder):
         return SymbolicNlp(w, -t, g, bounds)
 
     def initial(self, theta0):
-        try:
-            m = self.engine(theta0).margin
-        except CodesignError as exc:
-            raise StartRejected(f"start rejected: {exc}") from exc
-        if not np.isfinite(m):
-            raise StartRejected("start rejected: a scenario has no margin there")
-        return np.concatenate([theta0, [m - 1e-3 * abs(m)]])
+        return epigraph_start(self.engine, theta0)
 
 
 def solve_round(

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import BackendError, ParameterError
 from ..vehicle.rigid_body import NX, RigidBodyModel
 from .memory import check_memory
-from .noise import mahalanobis_to_saturation, noise_factor
+from .noise import noise_factor
 from .references import SimulationOptions
 from .simulators import ClosedLoop, SimulationResult
 
@@ -250,25 +250,7 @@ class MujocoClosedLoop(ClosedLoop):
         finally:
             if bar is not None:
                 bar.close()
-        cmd = Uc[:done]
-        return SimulationResult(
-            time=t[:done],
-            state=X[:done],
-            reference=ref[:done],
-            thrust_command=cmd,
-            thrust_applied=Ua[:done],
-            mahalanobis=mahalanobis_to_saturation(
-                cmd, self.sigma_unit * math.sqrt(opt.mahalanobis_intensity), self.problem.u_min, self.problem.u_max
-            ),
-            status=status,
-            message=message,
-            options=opt,
-            controller=self.controller,
-            u_min=self.problem.u_min,
-            u_max=self.problem.u_max,
-            predicted_covariance=self.predicted_covariance(opt.noise_intensity),
-            diverged_at=diverged_at,
-        )
+        return self.result(t, X, ref, Uc, Ua, done, status, message, opt, diverged_at)
 
 
 def closed_loop_class(engine: str):

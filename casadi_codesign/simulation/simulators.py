@@ -296,6 +296,29 @@ class ClosedLoop:
             self._plants[key] = _Plant(noise, physical)
         return self._plants[key]
 
+    def result(self, t, X, ref, Uc, Ua, done, status, message, opt, diverged_at, wind_v=None) -> SimulationResult:
+        """The :class:`SimulationResult` of the first ``done`` controller periods of a run (any engine)."""
+        cmd = Uc[:done]
+        return SimulationResult(
+            time=t[:done],
+            state=X[:done],
+            reference=ref[:done],
+            thrust_command=cmd,
+            thrust_applied=Ua[:done],
+            mahalanobis=mahalanobis_to_saturation(
+                cmd, self.sigma_unit * math.sqrt(opt.mahalanobis_intensity), self.problem.u_min, self.problem.u_max
+            ),
+            status=status,
+            message=message,
+            options=opt,
+            controller=self.controller,
+            u_min=self.problem.u_min,
+            u_max=self.problem.u_max,
+            predicted_covariance=self.predicted_covariance(opt.noise_intensity),
+            diverged_at=diverged_at,
+            wind_velocity=None if wind_v is None else wind_v[:done],
+        )
+
     def _rhs(self, plant: _Plant, wind: Wind | None, u, v_wind):
         """The plant's ``rhs(x, d)`` under thrust ``u``: rigid body, noise ``d`` and, with ``wind``, drag."""
         theta = ca.DM(self.theta)
@@ -440,25 +463,8 @@ class ClosedLoop:
                 bar.close()
         if status == "ok":
             done = n
-        cmd = Uc[:done]
-        return SimulationResult(
-            time=t[:done],
-            state=X[:done],
-            reference=ref[:done],
-            thrust_command=cmd,
-            thrust_applied=Ua[:done],
-            mahalanobis=mahalanobis_to_saturation(
-                cmd, self.sigma_unit * math.sqrt(opt.mahalanobis_intensity), self.problem.u_min, self.problem.u_max
-            ),
-            status=status,
-            message=message,
-            options=opt,
-            controller=self.controller,
-            u_min=self.problem.u_min,
-            u_max=self.problem.u_max,
-            predicted_covariance=self.predicted_covariance(opt.noise_intensity),
-            diverged_at=diverged_at,
-            wind_velocity=wind_v[:done] if opt.wind is not None else None,
+        return self.result(
+            t, X, ref, Uc, Ua, done, status, message, opt, diverged_at, wind_v if opt.wind is not None else None
         )
 
     def _accum(self, step: ca.Function, m: int) -> ca.Function:
