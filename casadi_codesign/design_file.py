@@ -12,7 +12,9 @@ everything needed to rebuild the :class:`~casadi_codesign.pipeline.Problem`:
 ``payload_mass``
     kg, applied with :meth:`Payload.with_mass` (so a mass override is kept).
 ``modules``, ``module`` (every :class:`ThrustModule` field, SI units), ``weights``
-(every :class:`Weights` field), ``disturbance``, ``clearance`` (m).
+(every :class:`Weights` field), ``disturbance``, ``clearance`` (m), ``actuation`` (how the
+controller's commands reach the rotors, :mod:`~casadi_codesign.vehicle.actuation`; files
+without it are ``"rotors"``).
 ``problem_sha256``, ``description``
     :meth:`Problem.describe` (payload outline, mass and inertia included) and the
     SHA-256 of its canonical JSON.
@@ -198,6 +200,8 @@ def rebuild_problem(record: dict, base_dir: str | Path | None = None, where: str
             weights=weights,
             disturbance=record["disturbance"],
             clearance=record["clearance"],
+            # design files written before the actuation option were computed with every rotor commanded
+            actuation=record.get("actuation", "rotors"),
         )
     except DesignFileError:
         raise

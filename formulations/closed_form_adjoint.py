@@ -69,7 +69,7 @@ from casadi_codesign.cost.codegen.numbers import Numbers, graph_numbers, number_
 from casadi_codesign.vehicle.keepout import keepout_constraints
 from casadi_codesign.vehicle.rigid_body import NX
 
-__all__ = ["ADJOINT_FROM", "JACOBIANS", "H_ENTRIES", "ReachFront", "adjoint_rows", "keepout_rows"]
+__all__ = ["ADJOINT_FROM", "COUPLED_ACTUATIONS", "JACOBIANS", "H_ENTRIES", "ReachFront", "adjoint_rows", "keepout_rows"]
 
 #: Forms of the constraint Jacobian of :class:`.symbolic_nlp.SymbolicNLP`: ``"forward"`` (N
 #: directions), ``"adjoint"`` (10 adjoint solves, this module), or ``"auto"``.
@@ -78,6 +78,9 @@ JACOBIANS = ("auto", "forward", "adjoint")
 #: ``"auto"`` picks the adjoint Jacobian from this many modules on (L-BFGS Hessian and a model
 #: with the wrench structure): 10 adjoint pairs of Smith series replace N forward pairs.
 ADJOINT_FROM = 11
+#: Actuation modes whose commanded wrench map ``M P`` couples the modules (a shared torque
+#: command, :mod:`casadi_codesign.vehicle.actuation`): the forward Jacobian serves them.
+COUPLED_ACTUATIONS = ("module-thrust", "module-collective")
 
 #: The 10 entries ``(a, b)``, ``a ≤ b``, of the symmetric 4 × 4 ``H = B_wᵀ P B_w``, in the order of ``h``.
 H_ENTRIES = tuple((a, a) for a in range(4)) + tuple((a, b) for a in range(4) for b in range(a + 1, 4))
@@ -225,9 +228,14 @@ class ReachFront:
         """The front of ``problem``, or ``None`` when its model does not have the wrench structure.
 
         Checked numerically against the written-out front (:func:`.problem_sx`) at two
-        layouts, relative 1e-9: ``A``, ``G``, ``B_d``, ``B = B_w M`` and ``ū = Mᵀ v``.
+        layouts, relative 1e-9: ``A``, ``G``, ``B_d``, ``B = B_w M`` and ``ū = Mᵀ v``.  ``None``
+        also under an actuation whose commands couple the modules (:data:`COUPLED_ACTUATIONS`).
         """
         n = problem.n_modules
+        if problem.actuation in COUPLED_ACTUATIONS:
+            # M P couples the modules (a shared torque command): module i's columns are not one
+            # expression of its own angle, which the per-module rows kernel assumes.
+            return None
         rf = ReachFront(problem, form)  # a singular first mixer gives non-finite values: refused below
         ref = cg_sym.problem_sx(problem)
         p = number_vector(problem, 1.0)  # the shift does not enter the front

@@ -19,6 +19,7 @@ from ..checks import (
     safe_slug,
 )
 from ..errors import CodesignError, OutputError, ParameterError
+from ..vehicle.actuation import ACTUATIONS
 from ..vehicle.mount import MOUNTS
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 from ..vehicle.thrust_module import ORIENTATIONS, rotor_label
@@ -37,6 +38,7 @@ PROBLEM_OPTIONS = (
     "yaw_drag",
     "orientation",
     "mount",
+    "actuation",
 )
 
 
@@ -229,6 +231,15 @@ def add_problem_options(
         "parallel curve at the rod length, rod square to the edge (from the vertex at a corner); "
         "ray = rod along the ray from the payload's centroid, rod length beyond the outline",
     )
+    g.add_argument(
+        "--actuation",
+        choices=ACTUATIONS,
+        default=None,
+        help="how the controller's commands reach the rotors (default rotors: every rotor commanded, the "
+        "paper's controller); module-thrust = a collective thrust per module plus one shared body torque "
+        "(stock autopilots); module-wrench = thrust and torque per module; module-collective = "
+        "collective thrusts and a shared yaw torque only",
+    )
     if with_backend:
         add_backend_option(p)
 
@@ -315,8 +326,10 @@ def problem_and_theta(args, need_theta: bool = True):
             if v is not None
         }
         module = replace(ThrustModule(), **overrides) if overrides else ThrustModule()
-        disturbance = {} if args.disturbance is None else {"disturbance": args.disturbance}
-        problem = Problem(payload, n, module=module, clearance=args.clearance, **disturbance)
+        extra = {} if args.disturbance is None else {"disturbance": args.disturbance}
+        if getattr(args, "actuation", None) is not None:
+            extra["actuation"] = args.actuation
+        problem = Problem(payload, n, module=module, clearance=args.clearance, **extra)
     theta = None
     if getattr(args, "theta", None) is not None:
         theta = parse_theta(args.theta)
@@ -420,6 +433,9 @@ def summary_lines(ev, header: str) -> list[str]:
         f"  payload        {prob.payload.name} ({prob.payload.mass:.3f} kg), {prob.n_modules} modules, "
         f"total mass {ev.mass:.3f} kg"
     )
+    if prob.actuation != "rotors":
+        m = ev.command_gain.shape[0]
+        lines.append(f"  actuation      {prob.actuation}: {m} commands v, rotor thrusts u = G v (LQR designed on B G)")
     deg_text, rad_text = layout_angle_texts(ev)
     lines.append("  angles [deg]   " + deg_text)
     lines.append("  angles [rad]   " + rad_text)

@@ -33,6 +33,14 @@ def register(sub) -> None:
     s.add_argument(
         "--formulations", default=None, help=f"comma-separated subset (default all: {','.join(formulations.names())})"
     )
+    s.add_argument(
+        "--actuations",
+        metavar="MODE,...",
+        default=None,
+        help="compare actuation modes instead of formulations, e.g. rotors,module-thrust,module-collective: "
+        "one formulation (--formulations NAME, default the package's) under each mode, the first mode's "
+        "optimum flown with every other, module-wrench checked equal to rotors",
+    )
     s.add_argument("--starts", type=count_arg, default=4, help="multi-start local searches per formulation (default 4)")
     s.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts (default 0)")
     o = p.add_argument_group("output")
@@ -59,6 +67,8 @@ def cmd_compare(args) -> int:
         raise ParameterError(f"--starts must be a positive integer, got {args.starts}")
     check_outputs(args, ("json",))
     problem, _, loaded = problem_and_theta(args, need_theta=False)
+    if args.actuations is not None:
+        return _compare_actuations(args, problem, names)
     result = compare_formulations(problem, names, starts=args.starts, seed=args.seed, progress=not args.quiet)
     print(
         f"compare: payload {problem.payload.name}, {problem.n_modules} modules, clearance {problem.clearance:.3f} m, "
@@ -80,3 +90,25 @@ def cmd_compare(args) -> int:
     if args.json is not None:
         write_outputs([("json", lambda: write_json_output(args, record))])
     return 0 if result.agree else 1
+
+
+def _compare_actuations(args, problem, names) -> int:
+    from casadi_codesign.formulations.actuation_comparison import compare_actuations
+
+    from .. import formulations
+
+    modes = [s.strip() for s in args.actuations.split(",") if s.strip()]
+    if names is not None and len(names) != 1:
+        raise ParameterError(f"--actuations runs one formulation; give --formulations NAME, got {args.formulations!r}")
+    formulation = names[0] if names else formulations.DEFAULT
+    result = compare_actuations(
+        problem, modes, formulation=formulation, starts=args.starts, seed=args.seed, progress=not args.quiet
+    )
+    print(
+        f"compare actuations: payload {problem.payload.name}, {problem.n_modules} modules, {formulation}, "
+        f"{args.starts} starts, seed {args.seed}"
+    )
+    print(result.table())
+    if args.json is not None:
+        write_outputs([("json", lambda: write_json_output(args, result.to_dict()))])
+    return 0 if result.ok else 1

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -27,6 +28,7 @@ from numpy.typing import ArrayLike
 from ..control.lqr import CovarianceSolution, LQRSolution, closed_loop_covariance, controllability_defect, lqr
 from ..errors import InfeasibleHover, ParameterError, RiccatiError
 from ..payload.geometry import Payload
+from ..vehicle.actuation import DEFAULT_ACTUATION, check_actuation, command_names
 from ..vehicle.keepout import ClearanceReport, clearance_report
 from ..vehicle.rigid_body import RigidBodyModel
 from ..vehicle.thrust_module import ThrustModule, rotor_label
@@ -89,10 +91,24 @@ class Evaluation:
     seconds: float = 0.0
     #: Result of a generated-cost backend (``"casadi"``, ``"c"``; :class:`.codegen.CostResult`).
     generated: GeneratedResult | None = None
+    #: ``G`` (4N × m): rotor thrusts from the controller's commands, ``u = G v``; ``None`` under
+    #: ``"rotors"`` (:mod:`casadi_codesign.vehicle.actuation`).  ``lqr`` is then the Riccati
+    #: solution in ``v`` (``B_v = B G``, ``R_v = Gᵀ R G``).
+    allocation: np.ndarray | None = None
 
     @property
     def K(self) -> np.ndarray:
+        """The rotor-thrust gain (4N × 12), ``u' = -K x'``: ``G K_v`` under an allocation."""
+        return self.lqr.K if self.allocation is None else self.allocation @ self.lqr.K
+
+    @property
+    def command_gain(self) -> np.ndarray:
+        """The gain of the controller's own commands ``v`` (m × 12): ``K`` itself under ``"rotors"``."""
         return self.lqr.K
+
+    @property
+    def actuation(self) -> str:
+        return self.problem.actuation
 
     @property
     def S1(self) -> np.ndarray:
@@ -251,6 +267,7 @@ class Evaluation:
             "com": self.com.tolist(),
             "module_centres": self.module_centres[:2].T.tolist(),
             "mount": prob.module.mount,
+            "actuation": prob.actuation,
             "attachment_points": poses.feet.tolist(),
             "rod_directions": poses.rod_yaw.tolist(),
             "rod_length": prob.module.rod_length,
@@ -289,7 +306,24 @@ class Evaluation:
                 "u_min": [prob.module.thrust_min] * n_u,
                 "u_max": [prob.module.thrust_max] * n_u,
             }
+            if self.allocation is not None:
+                d["matrices"]["allocation"] = self.allocation.tolist()
+                d["matrices"]["command_gain"] = self.command_gain.tolist()
+                d["matrices"]["commands"] = command_names(prob.actuation, prob.n_modules)
         return d
+
+
+class LqrDesign(NamedTuple):
+    """:meth:`Problem.lqr_design`: ``ubar, hover_residual, A, B, Bd, lqr, K`` (rotor gain) and ``allocation``."""
+
+    ubar: np.ndarray
+    hover_residual: float
+    A: np.ndarray
+    B: np.ndarray
+    Bd: np.ndarray
+    lqr: LQRSolution
+    K: np.ndarray
+    allocation: np.ndarray | None
 
 
 @dataclass(eq=False)
@@ -309,11 +343,16 @@ class Problem(LayoutChecks):
     weights: Weights = field(default_factory=Weights)
     disturbance: str = "physical"
     clearance: float | None = None
+    #: How the controller's commands reach the rotors (:mod:`casadi_codesign.vehicle.actuation`).
+    actuation: str = DEFAULT_ACTUATION
 
     def __post_init__(self) -> None:
         if not isinstance(self.payload, Payload):
             raise ParameterError(f"payload must be a Payload, got {type(self.payload).__name__}")
-        self.model = RigidBodyModel(self.payload, self.module, self.n_modules, self.disturbance)
+        check_actuation(self.actuation)
+        self.model = RigidBodyModel(
+            self.payload, self.module, self.n_modules, self.disturbance, actuation=self.actuation
+        )
         self.n_modules = self.model.n_modules
         if self.clearance is None:
             self.clearance = 2.0 * self.module.footprint_radius + self.module.rotor_gap
@@ -375,8 +414,12 @@ class Problem(LayoutChecks):
         return self.module.thrust_max
 
     def describe(self) -> dict:
-        """Everything that defines the problem, JSON-ready (used for hashing and records)."""
-        return {
+        """Everything that defines the problem, JSON-ready (used for hashing and records).
+
+        ``actuation`` appears only when it is not ``"rotors"``, so problems, caches and
+        design files of versions without the option keep their hashes.
+        """
+        d = {
             "payload": self.payload.describe(),
             "modules": self.n_modules,
             "module": self.module.describe(),
@@ -384,14 +427,35 @@ class Problem(LayoutChecks):
             "disturbance": self.disturbance,
             "clearance": self.clearance,
         }
+        if self.actuation != DEFAULT_ACTUATION:
+            d["actuation"] = self.actuation
+        return d
 
     # ------------------------------------------------------------------ pipeline
+    def allocation(self, theta) -> np.ndarray | None:
+        """``G(θ)`` (4N × m), rotor thrusts from the controller's commands; ``None`` under ``"rotors"``."""
+        if self.model.allocation is None:
+            return None
+        return self.model.allocation(self.model.check_theta(theta)).full()
+
     def hover_thrust(self, theta) -> tuple[np.ndarray, float]:
-        """Minimum-norm hover thrust ``ū`` (N) and its relative wrench residual."""
+        """Minimum-norm hover thrust ``ū`` (N) and its relative wrench residual.
+
+        Under an allocation ``G``: the least-norm rotor thrust ``ū = G v̄`` the commands can
+        give, :math:`\bar v = \arg\\min \\|Gv\\|` subject to :math:`M G v = b`, solved in ``v``
+        (:mod:`casadi_codesign.vehicle.actuation`).
+        """
         th = self.model.check_theta(theta)
-        M, b = self.model.wrench_map(th)
+        M, b = self.model.rotor_wrench_map(th)
         M, b = M.full(), b.full().ravel()
-        ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
+        G = self.allocation(th)
+        if G is None:
+            ubar, *_ = np.linalg.lstsq(M, b, rcond=None)
+        else:
+            L = np.linalg.cholesky(G.T @ G)  # v = L⁻ᵀ w: min |w| subject to (M G L⁻ᵀ) w = b
+            Mw = np.linalg.solve(L, (M @ G).T).T
+            w, *_ = np.linalg.lstsq(Mw, b, rcond=None)
+            ubar = G @ np.linalg.solve(L.T, w)
         res = float(np.linalg.norm(M @ ubar - b) / np.linalg.norm(b))
         if res > HOVER_TOLERANCE:
             raise InfeasibleHover(
@@ -402,7 +466,7 @@ class Problem(LayoutChecks):
 
     def diagnose_uncontrollable(self, th: np.ndarray) -> str:
         """Why the layout ``th`` gives no stabilizing LQR gain, in words (for error messages)."""
-        M = self.model.wrench_map(th)[0].full()
+        M = self.model.wrench_map(th)[0].full()  # the commanded wrench map: what the controller can reach
         U, s, _ = np.linalg.svd(M)
         if s[-1] <= 1e-9 * s[0]:
             axis = _WRENCH_AXES[int(np.argmax(np.abs(U[:, -1])))]
@@ -424,21 +488,13 @@ class Problem(LayoutChecks):
         t0 = time.perf_counter()
         backend_impl = get_backend(backend)
         th = self.check_theta(theta, wrap)
-        ubar, hover_res = self.hover_thrust(th)
-        A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
-        try:
-            sol = lqr(A, B, self._Q, self._R)
-        except RiccatiError as exc:
-            if controllability_defect(A, B).size:
-                raise RiccatiError(
-                    f"the control Riccati equation has no stabilizing solution: {self.diagnose_uncontrollable(th)}"
-                ) from exc
-            raise
-        cov = closed_loop_covariance(A - B @ sol.K, Bd)
-        Sigma_u = sol.K @ cov.S2 @ sol.K.T
+        design = self.lqr_design(th)
+        ubar, hover_res, A, B, Bd, sol, K, _ = design
+        cov = closed_loop_covariance(A - B @ K, Bd)
+        Sigma_u = K @ cov.S2 @ K.T
         Sigma_u = 0.5 * (Sigma_u + Sigma_u.T)
         closed = closed_form_margin(ubar, Sigma_u, self.u_min, self.u_max)
-        qp = backend_impl.margin(ubar, sol.K, cov.S2, self.u_min, self.u_max)
+        qp = backend_impl.margin(ubar, K, cov.S2, self.u_min, self.u_max)
         # Generated-cost backends (codegen) evaluate theta themselves; the scipy values stay alongside.
         generated = backend_impl.evaluate(self, th)
         centres, rotors, com, J_c, _ = self.model.geometry(th)
@@ -466,7 +522,31 @@ class Problem(LayoutChecks):
             clearance=report,
             seconds=time.perf_counter() - t0,
             generated=generated,
+            allocation=design.allocation,
         )
+
+    def lqr_design(self, theta) -> LqrDesign:
+        """Hover thrust, linear model and LQR gain of a layout (steps 2–3 of the pipeline), scipy.
+
+        Under an allocation ``G`` the Riccati equation is solved in the commands ``v``:
+        ``B_v = B G``, ``R_v = Gᵀ R G``, and ``K = G K_v`` (:mod:`casadi_codesign.vehicle.actuation`).
+        Raises :class:`InfeasibleHover`, or :class:`RiccatiError` saying why no gain stabilizes.
+        """
+        th = self.model.check_theta(theta)
+        ubar, hover_res = self.hover_thrust(th)
+        A, B, Bd = (z.full() for z in self.model.linearization(th, ubar))
+        G = self.allocation(th)
+        Bv, Rv = (B, self._R) if G is None else (B @ G, G.T @ self._R @ G)
+        try:
+            sol = lqr(A, Bv, self._Q, Rv)
+        except RiccatiError as exc:
+            if controllability_defect(A, Bv).size:
+                raise RiccatiError(
+                    f"the control Riccati equation has no stabilizing solution: {self.diagnose_uncontrollable(th)}"
+                ) from exc
+            raise
+        K = sol.K if G is None else G @ sol.K
+        return LqrDesign(ubar, hover_res, A, B, Bd, sol, K, G)
 
     def cost(self, theta: ArrayLike, backend: str = DEFAULT_BACKEND, *, wrap: bool = False) -> tuple[float, float]:
         """``(margin, J*)`` of a layout: the two outputs of :class:`CostCallback`.

@@ -84,6 +84,7 @@ def problem_record(problem) -> dict:
         "weights": dataclasses.asdict(problem.weights),
         "disturbance": problem.disturbance,
         "clearance": problem.clearance,
+        "actuation": problem.actuation,
         "problem_sha256": problem_sha256(problem),
         "description": problem.describe(),
     }

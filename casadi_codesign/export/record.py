@@ -14,6 +14,7 @@ import numpy as np
 from ..cost.record import problem_record
 from ..files import to_jsonable
 from ..simulation.noise import nominal_intensity
+from ..vehicle.actuation import command_names
 from ..vehicle.rigid_body import STATE_NAMES
 from .assembly import Assembly, assembly_of
 
@@ -91,6 +92,25 @@ def _units() -> dict:
     }
 
 
+def _actuation_entry(evaluation) -> dict:
+    """How the controller's commands reach the rotors (:mod:`casadi_codesign.vehicle.actuation`)."""
+    prob = evaluation.problem
+    entry = {"mode": prob.actuation, "commands": command_names(prob.actuation, prob.n_modules)}
+    if evaluation.allocation is None:
+        entry["meaning"] = "the controller commands every rotor thrust: v = u, K_v = K"
+        return entry
+    entry.update(
+        {
+            "meaning": "rotor thrusts u = G v from the controller's commands v; the LQR was designed on B G "
+            "with R_v = G^T R G, and K = G K_v",
+            "rotors_from_commands": evaluation.allocation,
+            "command_gain": evaluation.command_gain,
+            "command_hover": np.linalg.lstsq(evaluation.allocation, evaluation.ubar, rcond=None)[0],
+        }
+    )
+    return entry
+
+
 def design_record(evaluation, source: dict | None = None) -> dict:
     """The export record of an evaluated layout (module docstring; fields in docs/export.md).
 
@@ -98,7 +118,7 @@ def design_record(evaluation, source: dict | None = None) -> dict:
     """
     prob = evaluation.problem
     asm = assembly_of(evaluation)
-    M, b = (z.full() for z in prob.model.wrench_map(asm.theta))
+    M, b = (z.full() for z in prob.model.rotor_wrench_map(asm.theta))
     mixer = np.linalg.pinv(M)
     s_nominal = nominal_intensity(prob.disturbance)
     sigma = np.sqrt(np.clip(np.diag(evaluation.Sigma_u), 0.0, None))
@@ -158,6 +178,7 @@ def design_record(evaluation, source: dict | None = None) -> dict:
             "hover_wrench": b.ravel(),
             "rotors_from_wrench": mixer,
         },
+        "actuation": _actuation_entry(evaluation),
         "linear_model": {"A": evaluation.A, "B": evaluation.B, "Bd": evaluation.Bd},
         "noise": {
             "disturbance_model": prob.disturbance,

@@ -41,6 +41,7 @@ __all__ = [
 def build_case_problem(definition: dict, payload):
     """The :class:`~casadi_codesign.cost.Problem` of a case (``payload`` before its mass is applied)."""
     from ..cost.problem import Problem, Weights
+    from ..vehicle.actuation import DEFAULT_ACTUATION
     from ..vehicle.thrust_module import ThrustModule
 
     module = ThrustModule(**{k: tuple(v) if isinstance(v, list) else v for k, v in definition["module"].items()})
@@ -54,6 +55,7 @@ def build_case_problem(definition: dict, payload):
         weights=Weights(**weights),
         disturbance=definition["disturbance"],
         clearance=definition["clearance"],
+        actuation=definition.get("actuation", DEFAULT_ACTUATION),
     )
 
 

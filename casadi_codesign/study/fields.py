@@ -7,6 +7,7 @@ import dataclasses
 import math
 from typing import Any
 
+from ..vehicle.actuation import ACTUATIONS
 from ..vehicle.mount import MOUNTS
 from ..vehicle.rigid_body import DISTURBANCE_MODELS
 
@@ -239,6 +240,11 @@ CASE_FIELDS: dict[str, tuple] = {
     "module": (_check_module, "other ThrustModule parameters, e.g. { rod_length = 0.3 }"),
     "weights": (_check_weights, "H2 weights { position_xy, position_z, yaw, input }"),
     "disturbance": (_check_disturbance, "physical or unit"),
+    "actuation": (
+        _check_choice(ACTUATIONS),
+        "how the controller's commands reach the rotors: rotors (default), module-thrust, module-wrench "
+        "or module-collective (casadi_codesign.vehicle.actuation)",
+    ),
     "clearance": (lambda v, w: _check_float(v, w, nonneg=True), "least module-centre distance, m"),
     "formulation": (_check_formulation, "name in casadi_codesign.formulations.FORMULATIONS"),
     "backend": (_check_backend, "cost backend in casadi_codesign.cost.COST_BACKENDS"),

@@ -38,6 +38,7 @@ from typing import Any
 import tomllib
 
 from ..errors import CodesignError, ParameterError, PayloadFileError, StudyFileError
+from ..vehicle.actuation import DEFAULT_ACTUATION
 from .fields import CASE_FIELDS, FIELD_DEFAULTS, check_int, check_str
 from .robust_fields import FieldError, robust_block
 
@@ -281,6 +282,9 @@ def _expand_one(fields: dict, base_dir: Path, study_seed: int, cache: dict) -> t
         "starts": merged["starts"],
         "options": merged["options"],
     }
+    if merged.get("actuation", DEFAULT_ACTUATION) != DEFAULT_ACTUATION:
+        # written only when not the default, so studies of versions without it keep their case keys
+        definition["actuation"] = merged["actuation"]
     robust = robust_block(merged, definition["mass"], path)
     if robust is not None:
         definition["robust"] = robust

@@ -62,6 +62,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..payload.geometry import Payload
+from .actuation import DEFAULT_ACTUATION, Allocation, check_actuation
 from .mount import mount_function, mount_pose_sx
 from .thrust_module import GRAVITY, ThrustModule
 
@@ -124,9 +125,16 @@ class RigidBodyModel:
     Attributes (CasADi functions, all built once)
     ---------------------------------------------
     geometry : Function ``theta -> (module_centres 3xN, rotor_positions 3x4N, com 3x1, inertia_com 3x3, mass)``
-    wrench_map : Function ``theta -> (M 4x4N, b 4x1)``: ``M u`` is [total thrust; torque about O], ``b`` the hover wrench.
-    linearization : Function ``(theta, u) -> (A 12x12, B 12x4N, Bd 12x6)`` at ``x = 0, d = 0``.
-    dynamics : Function ``(x, u, d, theta) -> xdot``: the nonlinear model.
+    wrench_map : Function ``theta -> (M 4x4N, b 4x1)``: ``M u`` is [total thrust; torque about O] of the
+        rotor thrusts the controller commands, ``b`` the hover wrench.  Under an ``actuation`` other than
+        ``"rotors"`` this is ``M P`` (:mod:`.actuation`): the commanded wrench map.
+    rotor_wrench_map : Function ``theta -> (M 4x4N, b 4x1)``: the rotors' own wrench map (any actuation).
+    linearization : Function ``(theta, u) -> (A 12x12, B 12x4N, Bd 12x6)`` at ``x = 0, d = 0``; ``B`` is
+        ``B P`` under an actuation other than ``"rotors"`` (the input matrix of the commandable thrusts).
+    allocation : Function ``theta -> G (4N x m)`` (``None`` under ``"rotors"``): rotor thrusts ``u = G v``
+        from the controller's commands ``v`` (:mod:`.actuation`).
+    dynamics : Function ``(x, u, d, theta) -> xdot``: the nonlinear model of the rotor thrusts ``u``
+        (physical: any actuation).
     """
 
     payload: Payload
@@ -134,6 +142,7 @@ class RigidBodyModel:
     n_modules: int
     disturbance: str = "physical"
     gravity: float = GRAVITY
+    actuation: str = DEFAULT_ACTUATION
     theta: ca.SX = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -144,6 +153,7 @@ class RigidBodyModel:
         self.n_modules = int(self.n_modules)
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ParameterError(f"disturbance model must be one of {DISTURBANCE_MODELS}, got {self.disturbance!r}")
+        check_actuation(self.actuation)
         self._build()
 
     @property
@@ -160,7 +170,7 @@ class RigidBodyModel:
         expressions of θ (:meth:`pose`, :mod:`.mount`).  ``module_numbers`` (optional):
         ``(mass, inertia diagonal (3), yaw drag)`` of the module as CasADi symbols instead of its values."""
         N, mod = self.n_modules, self.module
-        centres, rotors, spins, inertias = [], [], [], []
+        centres, rotors, spins, inertias, offsets = [], [], [], [], []
         m_q, I_diag, yaw_drag = (mod.mass, mod.inertia, mod.yaw_drag) if module_numbers is None else module_numbers
         Iq = ca.diag(ca.SX(I_diag)) if module_numbers is not None else ca.SX(np.diag(mod.inertia))
         for i in range(N):
@@ -172,10 +182,11 @@ class RigidBodyModel:
             Rz = ca.vertcat(ca.horzcat(cy, -sy, 0), ca.horzcat(sy, cy, 0), ca.horzcat(0, 0, 1))
             inertias.append(ca.mtimes([Rz, Iq, Rz.T]))
             centres.append(centre)
+            offsets.append([])
             for alpha, s in zip(mod.rotor_angles, mod.spin):
-                rotors.append(
-                    centre + ca.vertcat(mod.arm_length * ca.cos(yaw + alpha), mod.arm_length * ca.sin(yaw + alpha), 0)
-                )
+                dx, dy = mod.arm_length * ca.cos(yaw + alpha), mod.arm_length * ca.sin(yaw + alpha)
+                rotors.append(centre + ca.vertcat(dx, dy, 0))
+                offsets[-1].append((dx, dy))
                 spins.append(s)
         centres_m = ca.horzcat(*centres)
         rotors_m = ca.horzcat(*rotors)
@@ -190,29 +201,38 @@ class RigidBodyModel:
         spins_v = ca.DM(spins).T
         M = ca.vertcat(ca.DM.ones(1, 4 * N), rotors_m[1, :], -rotors_m[0, :], yaw_drag * spins_v)
         hover_wrench = mass * self.gravity * ca.vertcat(1, com[1], -com[0], 0)
+        allocation = None
+        M_cmd = M
+        if self.actuation != "rotors":
+            allocation = Allocation(self.actuation, offsets, yaw_drag, mod.spin)
+            M_cmd = allocation.project(M)
 
-        # Nonlinear dynamics (module docstring).
-        v, rpy, omega = x[3:6], x[6:9], x[9:12]
-        R = rotation_matrix(rpy)
-        wrench = ca.mtimes(M, u)
-        f_d, t_d = d[0:3], d[3:6]
-        F_b = ca.vertcat(0, 0, wrench[0])
-        tau_O = wrench[1:4]
-        if self.disturbance == "physical":
-            F_b = F_b + ca.mtimes(R.T, f_d)
-            tau_O = tau_O + t_d
-        gravity_b = ca.mtimes(R.T, ca.DM([0, 0, -self.gravity]))
-        omega_dot = ca.solve(J_c, tau_O - ca.cross(com, F_b) - ca.cross(omega, ca.mtimes(J_c, omega)))
-        acc_b = F_b / mass + gravity_b - ca.cross(omega_dot, com) - ca.cross(omega, ca.cross(omega, com))
-        p_ddot = ca.mtimes(R, acc_b)
-        if self.disturbance == "unit":
-            p_ddot = p_ddot + f_d
-            omega_dot = omega_dot + t_d
-        xdot = ca.vertcat(v, p_ddot, _euler_rates(rpy, omega), omega_dot)
+        def rigid_body(wrench):  # nonlinear dynamics under a wrench about O (module docstring)
+            v, rpy, omega = x[3:6], x[6:9], x[9:12]
+            R = rotation_matrix(rpy)
+            f_d, t_d = d[0:3], d[3:6]
+            F_b = ca.vertcat(0, 0, wrench[0])
+            tau_O = wrench[1:4]
+            if self.disturbance == "physical":
+                F_b = F_b + ca.mtimes(R.T, f_d)
+                tau_O = tau_O + t_d
+            gravity_b = ca.mtimes(R.T, ca.DM([0, 0, -self.gravity]))
+            omega_dot = ca.solve(J_c, tau_O - ca.cross(com, F_b) - ca.cross(omega, ca.mtimes(J_c, omega)))
+            acc_b = F_b / mass + gravity_b - ca.cross(omega_dot, com) - ca.cross(omega, ca.cross(omega, com))
+            p_ddot = ca.mtimes(R, acc_b)
+            if self.disturbance == "unit":
+                p_ddot = p_ddot + f_d
+                omega_dot = omega_dot + t_d
+            return ca.vertcat(v, p_ddot, _euler_rates(rpy, omega), omega_dot)
 
+        # The linear model is of the commanded thrusts (M P u); the plant's own dynamics of the rotors' (M u).
+        xdot = rigid_body(ca.mtimes(M_cmd, u))
         return {
             "xdot": xdot,
-            "M": M,
+            "xdot_rotors": xdot if allocation is None else rigid_body(ca.mtimes(M, u)),
+            "allocation": allocation,
+            "M_rotors": M,
+            "M": M_cmd,
             "b": hover_wrench,
             "centres": centres_m,
             "rotors": rotors_m,
@@ -234,12 +254,24 @@ class RigidBodyModel:
         xdot, M, hover_wrench, centres_m, rotors_m = e["xdot"], e["M"], e["b"], e["centres"], e["rotors"]
         com, J_c, mass, spins = e["com"], e["inertia_com"], e["mass"], e["spins"]
 
-        self.dynamics = ca.Function("dynamics", [x, u, d, theta], [xdot], ["x", "u", "d", "theta"], ["xdot"])
+        self.dynamics = ca.Function(
+            "dynamics", [x, u, d, theta], [e["xdot_rotors"]], ["x", "u", "d", "theta"], ["xdot"]
+        )
         A = ca.substitute(ca.jacobian(xdot, x), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         B = ca.substitute(ca.jacobian(xdot, u), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         Bd = ca.substitute(ca.jacobian(xdot, d), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         self.linearization = ca.Function("linearization", [theta, u], [A, B, Bd], ["theta", "u"], ["A", "B", "Bd"])
         self.wrench_map = ca.Function("wrench_map", [theta], [M, hover_wrench], ["theta"], ["M", "b"])
+        self.rotor_wrench_map = (
+            self.wrench_map
+            if e["allocation"] is None
+            else ca.Function("rotor_wrench_map", [theta], [e["M_rotors"], hover_wrench], ["theta"], ["M", "b"])
+        )
+        self.allocation = (
+            None
+            if e["allocation"] is None
+            else ca.Function("allocation", [theta], [e["allocation"].G], ["theta"], ["G"])
+        )
         self.geometry = ca.Function(
             "geometry",
             [theta],

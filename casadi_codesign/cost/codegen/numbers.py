@@ -7,7 +7,7 @@ shape (the cache key, :func:`shape_record`)
     the payload outline (and its cleaning), the module count, the module's geometry
     (arm length, propeller, rod length, mount, mount height, orientation, yaw offset,
     spin directions, rotor gap), the keep-out clearance, the disturbance model, the
-    formulation and its options, the doubling iteration counts and the compiler flags;
+    actuation mode (when not ``"rotors"``), the formulation and its options, the doubling iteration counts and the compiler flags;
 
 numbers (``p``, :func:`number_vector`, :data:`NUMBER_LAYOUT`)
     the payload's mass, centre of mass and inertia, the module's mass, inertia and
@@ -62,6 +62,7 @@ def shape_record(problem) -> dict:
         "module": {k: v for k, v in d["module"].items() if k not in _MODULE_NUMBERS},
         "disturbance": d["disturbance"],
         "clearance": d["clearance"],
+        **({"actuation": d["actuation"]} if "actuation" in d else {}),
     }
 
 
