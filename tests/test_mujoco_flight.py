@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 from casadi_codesign import Problem, load_payload
-from casadi_codesign.errors import BackendError, ParameterError
-from casadi_codesign.simulation import ClosedLoop, SimulationOptions, Step, Wind, scenario_options
+from casadi_codesign.errors import BackendError
+from casadi_codesign.simulation import ClosedLoop, SimulationOptions, Step, scenario_options
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -184,9 +184,17 @@ def test_disturbance_wrench_equals_the_package_model(disturbance):
         np.testing.assert_allclose(plant.data.qacc[3:6], xdot[9:12], rtol=0, atol=1e-9)
 
 
-def test_wind_is_refused(loops):
-    with pytest.raises(ParameterError, match="wind"):
-        loops[1].run(SimulationOptions(duration=1.0, wind=Wind(speed=1.0)))
+def test_wind_matches_the_package_simulator(loops, panel_a):
+    """The wind scenario (mean wind, gusts, nominal noise): the package's gusts and drag applied in MuJoCo."""
+    opts = scenario_options("wind", panel_a, duration=20.0)
+    a, b = _both(loops, opts)
+    np.testing.assert_array_equal(a.wind_velocity, b.wind_velocity)
+    reach = np.max(np.abs(a.state[:, 0:3]))
+    assert reach > 0.2  # the wind blows the assembly off its station, it does not just jitter
+    assert np.max(np.abs(a.state[:, 0:3] - b.state[:, 0:3])) <= 0.005 * reach
+    late = a.time >= 10.0
+    mean_a, mean_b = a.state[late, 0:3].mean(0), b.state[late, 0:3].mean(0)
+    np.testing.assert_allclose(mean_b, mean_a, rtol=0, atol=0.005 * reach)
 
 
 def test_missing_mujoco_is_a_backend_error(panel_a, monkeypatch):
@@ -214,7 +222,3 @@ def test_cli_simulate_engine_mujoco(tmp_path, capsys):
     assert out["mujoco"]["engine"] == "mujoco" and out["package"]["engine"] == "package"
     for key in ("x", "y", "z", "pitch"):
         assert abs(out["mujoco"]["rmse"][key] - out["package"]["rmse"][key]) <= 1e-6
-    wind = ["simulate", "--payload", "panel-a", "--theta-deg", "0,90,180,270", "--scenario", "wind"]
-    capsys.readouterr()
-    assert main([*wind, "--engine", "mujoco", "--quiet"]) == 2
-    assert "wind" in capsys.readouterr().err

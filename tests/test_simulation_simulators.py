@@ -27,7 +27,7 @@ from casadi_codesign.simulation import (
     van_loan,
 )
 from casadi_codesign.simulation.monte_carlo import covariance_check, predicted_saturation
-from casadi_codesign.simulation.simulators import _drag_wrench
+from casadi_codesign.simulation.simulators import drag_wrench
 
 PANEL_A_OPT = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
 
@@ -195,11 +195,11 @@ def test_same_seed_same_run_and_wind_keeps_the_noise(panel_a):
 
 
 # ---------------------------------------------------------------------- physics pieces
-def test_drag_wrench_at_hover_matches_hand_computation(panel_a):
+def testdrag_wrench_at_hover_matches_hand_computation(panel_a):
     prob = panel_a.problem
     wind = Wind()
     x = ca.DM.zeros(12)
-    f, t = _drag_wrench(prob.model, panel_a.theta, wind, x, ca.DM(panel_a.ubar), ca.DM([1.0, 0.0, 0.0]))
+    f, t = drag_wrench(prob.model, panel_a.theta, wind, x, ca.DM(panel_a.ubar), ca.DM([1.0, 0.0, 0.0]))
     f, t = np.asarray(ca.evalf(f)).ravel(), np.asarray(ca.evalf(t)).ravel()
     pay = prob.payload
     width_y = np.ptp(pay.outline[:, 1])

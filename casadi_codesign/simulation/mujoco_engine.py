@@ -22,7 +22,10 @@ RK4, instead of the package's CasADi model.  Everything else is the package simu
 Differences that remain: MuJoCo integrates the attitude as a quaternion, the package as Euler
 angles (both RK4 at the same step, so trajectories agree to the integration error), and the
 disturbance torque is held constant in world axes over a step (the package: in body axes),
-a difference of order ``h·|ω|`` of a noise sample.  Wind drag is not modelled here.
+a difference of order ``h·|ω|`` of a noise sample.  Wind: the package's gust sequence for the
+same seed and its drag model (:func:`.simulators.drag_function`: bluff-body drag of payload and
+modules, rotor drag), evaluated at the state at the start of each integration step and held
+over it (the package evaluates it at every Runge–Kutta stage).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from ..vehicle.rigid_body import NX, RigidBodyModel
 from .memory import check_memory
 from .noise import noise_factor
 from .references import SimulationOptions
-from .simulators import ClosedLoop, SimulationResult
+from .simulators import ClosedLoop, SimulationResult, drag_function
 
 __all__ = [
     "ENGINES",
@@ -132,8 +135,12 @@ class _Plant:
             rpy[2] = previous_yaw + math.remainder(rpy[2] - previous_yaw, 2 * math.pi)
         return np.concatenate([d.qpos[0:3], d.qvel[0:3], rpy, d.qvel[3:6]])
 
-    def apply_disturbance(self, dist: np.ndarray) -> None:
-        """Set ``xfrc_applied`` (world force and torque at the centre of mass) for ``d = [f_d, t_d]``."""
+    def apply_disturbance(self, dist: np.ndarray, physical: np.ndarray | None = None) -> None:
+        """Set ``xfrc_applied`` (world force and torque at the centre of mass) for ``d = [f_d, t_d]``.
+
+        ``physical`` (optional): one more wrench in the ``"physical"`` channel whatever the
+        disturbance model, a world force at ``O`` and a body torque about it (the wind drag).
+        """
         R = np.empty(9)
         self.mujoco.mju_quat2Mat(R, self.data.qpos[3:7])
         R = R.reshape(3, 3)
@@ -145,6 +152,9 @@ class _Plant:
         else:
             force = f_d
             torque = R @ t_d + _cross(-lever, f_d)
+        if physical is not None:
+            force = force + physical[0:3]
+            torque = torque + R @ physical[3:6] + _cross(-lever, physical[0:3])
         self.data.xfrc_applied[self.body, 0:3] = force
         self.data.xfrc_applied[self.body, 3:6] = torque
 
@@ -190,11 +200,6 @@ class MujocoClosedLoop(ClosedLoop):
     ) -> SimulationResult:
         """Fly one run in MuJoCo (see the module docstring); the records of :meth:`ClosedLoop.run`."""
         opt = options or SimulationOptions()
-        if opt.wind is not None:
-            raise ParameterError(
-                "the MuJoCo engine does not model wind drag: fly the wind scenario with the package's engine "
-                "(--engine package), or leave out --wind-speed"
-            )
         check_memory(
             opt.memory_estimate(self.problem.n_inputs),
             f"{opt.steps:,} controller steps ({opt.duration:g} s at {1 / opt.control_period:g} Hz)",
@@ -205,9 +210,13 @@ class MujocoClosedLoop(ClosedLoop):
         t = np.arange(n) * dt
         ref = opt.reference.states(np.append(t, n * dt))
         # The package simulator's noise sequence for this seed (ClosedLoop.run): the same draws.
-        noise_seq, _ = np.random.SeedSequence(opt.seed).spawn(2)
+        noise_seq, gust_seq = np.random.SeedSequence(opt.seed).spawn(2)
         L = noise_factor(opt.noise_intensity) / math.sqrt(h)
         noise = np.random.default_rng(noise_seq).standard_normal((n * sub, 6)) @ L.T
+        wind_v, drag = None, None
+        if opt.wind is not None:  # the package's gust sequence and drag model, applied at each step's start
+            wind_v = opt.wind.sample(n, dt, np.random.default_rng(gust_seq))
+            drag = drag_function(self.problem.model, self.theta, opt.wind)
         attach = n
         if opt.added_mass is not None:
             attach = min(n, int(math.ceil(opt.added_mass.time / dt - 1e-9)))
@@ -232,7 +241,12 @@ class MujocoClosedLoop(ClosedLoop):
                 Uc[k], Ua[k], xi = self._command(x, ref[k], xi, dt)
                 plant.data.ctrl[:] = Ua[k]
                 for j in range(sub):
-                    plant.apply_disturbance(noise[k * sub + j])
+                    extra = None
+                    if drag is not None:
+                        x_now = x if j == 0 else plant.state(x[8])
+                        f_w, t_w = drag(x_now, Ua[k], wind_v[k])
+                        extra = np.concatenate([f_w.full().ravel(), t_w.full().ravel()])
+                    plant.apply_disturbance(noise[k * sub + j], extra)
                     self.mujoco.mj_step(plant.model, plant.data)
                 x = plant.state(x[8])
                 X[k + 1] = x
@@ -250,7 +264,7 @@ class MujocoClosedLoop(ClosedLoop):
         finally:
             if bar is not None:
                 bar.close()
-        return self.result(t, X, ref, Uc, Ua, done, status, message, opt, diverged_at)
+        return self.result(t, X, ref, Uc, Ua, done, status, message, opt, diverged_at, wind_v)
 
 
 def closed_loop_class(engine: str):

@@ -80,7 +80,16 @@ from .noise import intensity_matrix, mahalanobis_to_saturation, noise_factor, va
 from .references import SimulationOptions
 from .summary import run_summary
 
-__all__ = ["RMSE_CHANNELS", "ClosedLoop", "LinearSimulation", "SimulationResult", "simulate", "simulate_linear"]
+__all__ = [
+    "RMSE_CHANNELS",
+    "ClosedLoop",
+    "LinearSimulation",
+    "SimulationResult",
+    "drag_function",
+    "drag_wrench",
+    "simulate",
+    "simulate_linear",
+]
 
 #: Index of each RMSE channel in the state.
 RMSE_CHANNELS = {"x": 0, "y": 1, "z": 2, "roll": 6, "pitch": 7, "yaw": 8}
@@ -180,7 +189,20 @@ class SimulationResult:
 
 
 # ---------------------------------------------------------------------- the closed loop
-def _drag_wrench(model: RigidBodyModel, theta: np.ndarray, wind: Wind, x, u, v_wind):
+def drag_function(model: RigidBodyModel, theta: np.ndarray, wind: Wind) -> ca.Function:
+    """``(x, u, v_wind) → (force, torque)``: the drag of :func:`drag_wrench` as one CasADi function.
+
+    ``x`` the 12 states, ``u`` the applied rotor thrusts (N), ``v_wind`` the wind velocity
+    (world, m/s); the force is in world axes at ``O`` (N), the torque in body axes about
+    ``O`` (N·m): the ``"physical"`` disturbance channel.  Used by engines that apply the
+    drag themselves (:mod:`.mujoco_engine`).
+    """
+    x, u, v = ca.SX.sym("x", NX), ca.SX.sym("u", model.n_inputs), ca.SX.sym("v_wind", 3)
+    f, t = drag_wrench(model, theta, wind, x, u, v)
+    return ca.Function("drag", [x, u, v], [f, t], ["x", "u", "v_wind"], ["force", "torque"])
+
+
+def drag_wrench(model: RigidBodyModel, theta: np.ndarray, wind: Wind, x, u, v_wind):
     """Symbolic drag force (world, N) at ``O`` and torque (body, N·m) about ``O``."""
     pay = model.payload
     centres, rotors = (z.full() for z in model.geometry(theta)[:2])
@@ -327,7 +349,7 @@ class ClosedLoop:
         def rhs(xs, d):
             xdot = plant.noise_model.dynamics(xs, u, d, theta)
             if wind is not None:
-                f_w, t_w = _drag_wrench(plant.physical_model, self.theta, wind, xs, u, v_wind)
+                f_w, t_w = drag_wrench(plant.physical_model, self.theta, wind, xs, u, v_wind)
                 w = ca.vertcat(f_w, t_w)
                 xdot = (
                     xdot
