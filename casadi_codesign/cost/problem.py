@@ -63,6 +63,9 @@ def canonical_theta(theta) -> np.ndarray:
 class Evaluation:
     """Every intermediate of one pass of the pipeline for one layout (SI units).
 
+    ``B`` is the input matrix of the rotor thrusts the controller can command (``B P`` under
+    an actuation other than ``"rotors"``, :mod:`casadi_codesign.vehicle.actuation`; ``P G = G``
+    so ``B G`` is the same with either); ``K``, ``ubar`` and ``Sigma_u`` are rotor thrusts'.
     ``margin`` is the backend's value; ``margin_closed_form`` is always present and
     ``margin_qp`` when the QP backend ran.  ``hover_feasible`` is ``False`` when the
     hover thrust leaves the box (the margin is then negative, never clipped);
@@ -329,6 +332,11 @@ class LqrDesign(NamedTuple):
 @dataclass(eq=False)
 class Problem(LayoutChecks):
     """One co-design problem: a payload, N modules of one type, weights, a disturbance model.
+
+    ``actuation`` says what the controller commands (:mod:`casadi_codesign.vehicle.actuation`):
+    every rotor (``"rotors"``, the default), a collective thrust per module and a shared
+    torque (``"module-thrust"``), a thrust and torque per module (``"module-wrench"``), or
+    collective thrusts and a shared yaw torque (``"module-collective"``).
 
     Raises
     ------
