@@ -106,10 +106,11 @@ def test_pipeline_equals_an_independent_computation_in_the_commands(problems, pr
         assert ev.residuals()["hover"] < 1e-12 and ev.residuals()["care"] < 1e-10
 
 
-@pytest.mark.parametrize("preset", ["panel-a", "panel-b"])
-def test_module_wrench_equals_rotors(problems, preset):
+@pytest.mark.parametrize("preset", ["panel-a", "panel-b", "panel-c", "pallet"])
+def test_module_wrench_equals_rotors(preset):
     """An invertible mixer per module changes nothing: margin, J*, K, ū to 1e-10."""
-    rot, wre = problems[preset]["rotors"], problems[preset]["module-wrench"]
+    payload, n = load_payload(preset)
+    rot, wre = Problem(payload, n), Problem(payload, n, actuation="module-wrench")
     for th in _layouts(rot, seed=5):
         a, b = rot.evaluate(th), wre.evaluate(th)
         assert abs(a.margin - b.margin) <= 1e-10 * abs(a.margin)
