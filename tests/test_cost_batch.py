@@ -115,16 +115,27 @@ def test_c_batch_function_direct(fast_c):
     from casadi_codesign.cost import codegen
 
     problem = Problem(load_payload("panel-a")[0], 2, clearance=0.0)
-    fn = codegen.compiled_cost(problem, "c").cost_function
+    cc = codegen.compiled_cost(problem, "c")
+    fn = cc.cost_function
     thetas = np.random.default_rng(3).uniform(0, 2 * np.pi, (9, 2))
-    out, errors = fn.batch(thetas[:, ::-1][:, ::-1], threads=2, chunk=2)  # a non-contiguous view
+    out, errors = cc.batch(thetas[:, ::-1][:, ::-1], threads=2, chunk=2)  # a non-contiguous view
     assert errors == 0 and out.shape == (9, 6)
     for th, row in zip(thetas, out):
         assert np.array_equal(row, [float(v[0]) for v in fn(th)[:6]])
-    empty, errors = fn.batch(np.zeros((0, 2)), threads=2)
+    # Another problem of the shape: the same library with its own numbers p, per layout and in the batch.
+    heavier = Problem(problem.payload.with_mass(1.4), 2, clearance=0.0)
+    other = codegen.compiled_cost(heavier, "c")
+    assert other.artifact.hash == cc.artifact.hash and other.artifact.reused
+    rows, _ = other.batch(thetas, threads=2, chunk=2)
+    for th, row, first in zip(thetas, rows, out):
+        assert np.array_equal(row, [float(v[0]) for v in other.cost_function(th)[:6]])
+        assert row[0] != first[0]
+    empty, errors = cc.batch(np.zeros((0, 2)), threads=2)
     assert empty.shape == (0, 6) and errors == 0
     with pytest.raises(BackendError, match=r"shape \(M, 2\)"):
-        fn.batch(np.zeros((3, 3)))
+        cc.batch(np.zeros((3, 3)))
+    with pytest.raises(BackendError, match="takes 166 numbers p, got 3"):
+        fn.batch(thetas, np.zeros(3))
 
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork")

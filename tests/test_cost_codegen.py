@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from casadi_codesign import (
 )
 from casadi_codesign.cost import codegen
 from casadi_codesign.cost.codegen import CodegenOptions, build, runtime
+from casadi_codesign.cost.codegen.numbers import number_vector
 
 #: Fast compiles for tests (speed of the library is measured in benchmarks/, not here).
 FAST = {"compiler_flags": ("-O0",)}
@@ -119,11 +121,11 @@ def test_generated_c_gradient(panel, tmp_path):
     np.testing.assert_allclose(gc.margin_gradient, fd, rtol=1e-5)
     # ctypes path and casadi.external path of the same library agree exactly.
     ext_cost, _, _ = c.artifact.load()
-    out = ext_cost(theta)
+    out = ext_cost(theta, c.parameter)
     assert float(out[0]) == c.evaluate(theta).margin
 
 
-def test_cache_reuses_unchanged_and_rebuilds_changed(panel, tmp_path):
+def test_cache_is_keyed_by_shape_and_a_new_mass_reuses_the_library(panel, tmp_path):
     problem = Problem(panel, 2, clearance=0.0)
     opts = CodegenOptions(**FAST)
     out = tmp_path / "lib"
@@ -139,19 +141,27 @@ def test_cache_reuses_unchanged_and_rebuilds_changed(panel, tmp_path):
     assert build.COMPILE_COUNT == count
     assert again.library.stat().st_mtime_ns == mtime
 
+    # Another mass is the same shape: the same library, called with the heavier problem's numbers.
     heavier = Problem(panel.with_mass(1.5), 2, clearance=0.0)
-    changed = codegen.generate_library(heavier, out_dir=out, options=opts)
+    same = codegen.generate_library(heavier, out_dir=out, options=opts)
+    assert same.reused and same.hash == first.hash and build.COMPILE_COUNT == count
+    fn, grad, spacing = same.load_direct()
+    cc = codegen.CompiledCost(heavier, fn, grad, same.options, "c", artifact=same, spacing=spacing)
+    theta = np.array([0.5, 3.9])
+    assert rel(cc.cost(theta)[0], heavier.evaluate(theta).margin_closed_form) <= RTOL
+    assert rel(cc.cost(theta)[0], problem.evaluate(theta).margin_closed_form) > 1e-3  # not the first problem's
+
+    # Another shape (module count) is another library.
+    wider = Problem(panel, 3, clearance=0.0)
+    changed = codegen.generate_library(wider, out_dir=tmp_path / "lib3", options=opts)
     assert not changed.reused and changed.hash != first.hash
     assert build.COMPILE_COUNT == count + 1
     assert json.loads(changed.metadata.read_text())["hash"] == changed.hash
-    # The rebuilt library computes the changed problem.
-    fn, grad, spacing = changed.load_direct()
-    cc = codegen.CompiledCost(heavier, fn, grad, changed.options, "c", artifact=changed, spacing=spacing)
-    theta = np.array([0.5, 3.9])
-    assert rel(cc.cost(theta)[0], heavier.evaluate(theta).margin_closed_form) <= RTOL
 
-    # Options are part of the key.
-    assert codegen.problem_hash(problem, CodegenOptions(riccati_iterations=8, **FAST).resolve(problem)) != first.hash
+    # Options are part of the key, the shift is not (it is one of the numbers).
+    resolved = opts.resolve(problem)
+    assert codegen.library_hash(problem, CodegenOptions(riccati_iterations=8, **FAST).resolve(problem)) != first.hash
+    assert codegen.library_hash(problem, replace(resolved, shift=2 * resolved.shift)) == first.hash
 
 
 def test_missing_compiler_is_a_clear_error(panel, tmp_path, monkeypatch):
@@ -352,7 +362,7 @@ def test_wrench_front_equals_the_written_out_front(name, n):
     )
     rng = np.random.default_rng(7)
     for theta in _random_layouts(n, 3, rng):
-        a, b = ([np.asarray(v.full()).ravel() for v in f.cost(theta)] for f in pair)
+        a, b = ([np.asarray(v.full()).ravel() for v in f.cost(theta, f.numbers)] for f in pair)
         for x, y in zip(a, b):
             finite = np.isfinite(y)
             assert np.array_equal(finite, np.isfinite(x))
@@ -493,7 +503,8 @@ def test_out_folder_reuses_and_fills_the_cache(panel, tmp_path, monkeypatch):
         fourth = codegen.export_library(problem, tmp_path / "b", options=opts)
     assert build.COMPILE_COUNT == count + 1 and not fourth.verify()
     cost, _, _ = codegen.load_exported(problem, tmp_path / "b", options=opts)[1]
-    assert rel(float(cost(np.array([0.5, 3.9]))[0][0]), problem.evaluate([0.5, 3.9]).margin_closed_form) <= RTOL
+    p = number_vector(problem, opts.resolve(problem).shift)
+    assert rel(float(cost(np.array([0.5, 3.9]), p)[0][0]), problem.evaluate([0.5, 3.9]).margin_closed_form) <= RTOL
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
     args = ("codegen", "--payload", "panel-a", "--modules", "2", "--cflags=-O0", "--clearance", "0")

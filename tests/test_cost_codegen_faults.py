@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casadi_codesign import Problem, load_payload
+from casadi_codesign import Problem, ThrustModule, load_payload
 from casadi_codesign.cli import main
 from casadi_codesign.cost import codegen
 from casadi_codesign.cost.codegen import CacheIntegrityError, CodegenOptions, build, runtime
@@ -73,7 +73,7 @@ def dlopen_calls(monkeypatch):
 def _cached_artifact(problem, folder):
     """The artifact record for ``folder`` without building (what generate_library checks)."""
     opts = FAST.resolve(problem)
-    digest = codegen.problem_hash(problem, opts)
+    digest = codegen.library_hash(problem, opts)
     return codegen.CodegenArtifact(
         folder,
         folder / "codesign_cost.c",
@@ -158,7 +158,7 @@ def test_corrupted_cache_is_detected_before_loading(copy, dlopen_calls, fault):
 def test_library_of_another_problem_with_matching_hashes_is_caught_after_loading(copy, payload, dlopen_calls):
     """The library's own problem hash catches a file whose metadata was made to match."""
     problem, folder = copy
-    other = Problem(payload.with_mass(1.2), 2, clearance=0.0)
+    other = Problem(payload, 2, ThrustModule(rod_length=0.3), clearance=0.0)  # another shape
     art = _cached_artifact(other, folder)
     meta = json.loads((folder / "metadata.json").read_text())
     meta["hash"] = art.hash
@@ -172,7 +172,9 @@ def test_library_of_another_problem_with_matching_hashes_is_caught_after_loading
 
 def test_folder_of_another_problem_is_refused_before_loading(copy, payload, dlopen_calls):
     _, folder = copy  # holds the build of the 1.02 kg panel, metadata included
-    art = _cached_artifact(Problem(payload.with_mass(1.3), 2, clearance=0.0), folder)
+    # The heavier panel is the same shape, so the same library; longer rods are another shape.
+    assert _cached_artifact(Problem(payload.with_mass(1.3), 2, clearance=0.0), folder).verify() == ""
+    art = _cached_artifact(Problem(payload, 2, ThrustModule(rod_length=0.3), clearance=0.0), folder)
     assert "belongs to another problem" in art.verify()
     with pytest.raises(CacheIntegrityError, match="another problem"):
         art.load_direct()
@@ -185,8 +187,9 @@ def test_library_of_another_problem_under_this_key_is_rebuilt_once(copy, payload
     It was loaded once in this process, so this also checks that the rebuilt file at
     the same path is really loaded (not the handle of the first one).
     """
-    _, folder = copy  # holds the library of the 1.02 kg panel
-    heavier = Problem(payload.with_mass(1.3), 2, clearance=0.0)
+    _, folder = copy  # holds the library of the panel with the default rods
+    # Another shape (longer rods; a new mass alone is the same library):
+    heavier = Problem(payload.with_mass(1.3), 2, ThrustModule(rod_length=0.3), clearance=0.0)
     meta = json.loads((folder / "metadata.json").read_text())
     meta["hash"] = _cached_artifact(heavier, folder).hash
     (folder / "metadata.json").write_text(json.dumps(meta))
@@ -213,7 +216,7 @@ def test_cli_evaluate_with_corrupted_c_backend_rebuilds_and_says_so(built, tmp_p
     problem, folder = built
     monkeypatch.setattr(runtime, "DEFAULT_OPTIONS", FAST)
     monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path / "cache"))
-    key = tmp_path / "cache" / codegen.problem_hash(problem, FAST.resolve(problem))[:16]
+    key = tmp_path / "cache" / codegen.library_hash(problem, FAST.resolve(problem))[:16]
     shutil.copytree(folder, key)
     _truncate(key)
     theta = "0.4,3.5"

@@ -4,8 +4,9 @@ On the ``"c"`` backend the layouts go through the library's batch entry point
 (``<name>_batch``, :class:`.codegen.ctypes_call.BatchFunction`): a C loop over layouts,
 run on chunks of the batch by ``threads`` Python threads at once (ctypes releases the
 GIL; each thread takes the next chunk when it is done, so a core that is busy with other
-work takes fewer).  It is the same compiled function as a single call, so the values are
-the same to the bit.  On ``"casadi"`` the cost function is evaluated by
+work takes fewer).  It is the same compiled function as a single call, with the problem's numbers ``p``
+(:mod:`.codegen.numbers`) passed once for the batch, so the values are the same to the
+bit and one library serves every problem of a shape.  On ``"casadi"`` the cost function is evaluated by
 ``casadi.Function.map`` (``"thread"`` parallelization with ``threads > 1``), in chunks of
 :data:`CHUNK` layouts with the mapped functions kept between calls.  On both, each
 layout's residuals are checked as in :class:`.codegen.CompiledCost` (vectorised) and a
@@ -94,22 +95,6 @@ def _layouts(problem, thetas, wrap: bool) -> np.ndarray:
     return th
 
 
-_MAPPED: dict = {}
-
-
-def _generated_function(problem, backend: str) -> tuple[ca.Function, object]:
-    from .codegen import compiled_cost
-
-    cc = compiled_cost(problem, backend)
-    if backend == "casadi":
-        return cc.cost_function, cc
-    art = cc.artifact
-    key = (str(art.library), art.options.name)
-    if key not in _MAPPED:
-        _MAPPED[key] = ca.external(art.options.name, str(art.library))
-    return _MAPPED[key], cc
-
-
 #: Most layouts per call of the mapped function (``"casadi"``): long batches run in chunks
 #: of this size, so the mapped functions (one per chunk size and thread count, built once
 #: and kept) and their work memory stay small.  Also the largest chunk a thread of the
@@ -174,14 +159,17 @@ def cost_batch(
         from .codegen import compiled_cost
 
         cc = compiled_cost(problem, "c")
-        out, _ = cc.cost_function.batch(th, threads=threads, chunk=CHUNK)  # error rows are NaN: fall back
+        out, _ = cc.batch(th, threads=threads, chunk=CHUNK)  # error rows are NaN: fall back
         margin, cost, care, lyap, stab, hover = out.T
     elif backend == "casadi" and m > 0:
-        fn, cc = _generated_function(problem, backend)
+        from .codegen import compiled_cost
+
+        cc = compiled_cost(problem, "casadi")
+        fn, p = cc.cost_function.function, cc.cost_function.parameter  # the function of (θ, p) and p
         vals = np.empty((6, m))
         for lo in range(0, m, CHUNK):
             k = min(CHUNK, m - lo)
-            out = _mapped(fn, k, threads)(th[lo : lo + k].T)
+            out = _mapped(fn, k, threads)(th[lo : lo + k].T, p)  # p is the same for every layout
             for r, v in enumerate(out[:6]):
                 vals[r, lo : lo + k] = np.asarray(v.full() if hasattr(v, "full") else v, dtype=float).reshape(-1)
         margin, cost, care, lyap, stab, hover = vals

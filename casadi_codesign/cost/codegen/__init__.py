@@ -1,8 +1,10 @@
 """The generated cost θ → (margin, J*, residuals[, gradient]) in CasADi operations, compiled to C.
 
 :mod:`.symbolic` writes the map with CasADi operations only (doubling Riccati and
-Lyapunov solvers; the maths is in its docstring); :mod:`.build` generates C, compiles
-it and caches the library by a hash of the problem; :mod:`.runtime` loads and runs it,
+Lyapunov solvers; the maths is in its docstring), the problem's numbers an input ``p``
+(:mod:`.numbers`: what is shape, what is numbers); :mod:`.build` generates C, compiles
+it and caches the library by a hash of the shape alone (:mod:`.c_api`: the C around
+the functions, the default numbers among it); :mod:`.runtime` loads and runs it,
 checking residuals on every call, and provides the ``"casadi"`` and ``"c"`` backends;
 :mod:`.clearance` writes the payload clearance of a layout for the same library;
 :mod:`.ctypes_call` calls the compiled functions without CasADi's overhead;
@@ -19,6 +21,7 @@ from .build import (
     find_compiler,
     generate_library,
     is_portable,
+    library_hash,
     load_verified,
     problem_hash,
 )
@@ -43,6 +46,7 @@ __all__ = [
     "find_compiler",
     "generate_library",
     "is_portable",
+    "library_hash",
     "load_exported",
     "load_verified",
     "problem_hash",

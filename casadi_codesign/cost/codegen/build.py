@@ -2,8 +2,8 @@
 
 Staged like acados: make consistent → generate C (``casadi.CodeGenerator``) → write
 metadata → compile → load; :func:`generate_library` reuses a build whose every artefact
-matches the SHA-256 recorded in its metadata for :func:`problem_hash` of the problem and
-options, and :func:`load_verified` loads it only after verifying it (see
+matches the SHA-256 recorded in its metadata for :func:`library_hash` of the problem's
+shape and the options (the numbers are the library's input ``p``), and :func:`load_verified` loads it only after verifying it (see
 :mod:`.artifacts`), rebuilding once on any mismatch.
 """
 
@@ -29,7 +29,6 @@ from ...errors import BackendError
 from ...files import write_json_atomic
 from .artifacts import (
     disk_full_error,
-    embedded_hash_source,
     make_stage,
     read_embedded_hash,
     read_metadata,
@@ -39,8 +38,9 @@ from .artifacts import (
     sha256_file,
     verify_artifacts,
 )
+from .c_api import append_c_api, hash_function
 from .clearance import payload_clearance_function
-from .ctypes_call import batch_header, batch_source
+from .numbers import N_NUMBERS, number_record, shape_hash, shape_record
 from .symbolic import (
     CODEGEN_FORMAT,
     N_COST_OUTPUTS,
@@ -62,6 +62,7 @@ __all__ = [
     "generate_library",
     "install_staged",
     "is_portable",
+    "library_hash",
     "library_suffix",
     "load_verified",
     "located_artifact",
@@ -73,12 +74,27 @@ __all__ = [
 #: Bump when the C written around the generated functions changes (part of the cache
 #: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
 #: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`); 2: ``<name>_payload_clearance``
-#: (:mod:`.clearance`); 3: the header declares those two inside ``extern "C"`` for C++.
-LIBRARY_FORMAT = 3
+#: (:mod:`.clearance`); 3: the header declares those two inside ``extern "C"`` for C++; 4: the
+#: numbers ``p`` are an input of the cost (and of ``<name>_batch``), ``<name>_default_numbers``.
+LIBRARY_FORMAT = 4
+
+
+def library_hash(problem, options: CodegenOptions) -> str:
+    """The cache key of the generated cost's library: :func:`.numbers.shape_hash` (the shape alone).
+
+    The library takes the problem's numbers as its input ``p``, so every problem of one
+    shape (payload outline, module count and geometry, clearance, disturbance model, the
+    resolved options but the shift, ...) shares it: a new payload mass, centre of mass,
+    inertia or thrust limit is not a new compile.
+    """
+    return shape_hash(problem, options)
 
 
 def problem_hash(problem, options: CodegenOptions) -> str:
-    """SHA-256 of everything that defines the generated code.
+    """SHA-256 of everything that defines a problem's generated code when its numbers are constants.
+
+    The key of the generated NLPs that are not parametric (``ipopt-kkt``, the exact
+    Hessian); the generated cost is keyed by :func:`library_hash`.
 
     The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
     included), the CasADi version, the formats of the generated functions and of the
@@ -105,8 +121,8 @@ COMPILE_COUNT = 0
 
 
 def _hash_function(options: CodegenOptions) -> str:
-    """Name of the C function that returns the problem hash the library was generated for."""
-    return f"{options.name}_problem_hash"
+    """Name of the C function that returns the hash the library was generated for (:func:`.c_api.hash_function`)."""
+    return hash_function(options.name)
 
 
 def _output_shapes(function: ca.Function) -> list[dict]:
@@ -205,6 +221,8 @@ class CodegenArtifact:
         The cost's :class:`.ctypes_call.GeneratedFunction` carries the library's batch
         entry point as its ``batch`` attribute (:class:`.ctypes_call.BatchFunction`) and
         ``<name>_payload_clearance`` (:mod:`.clearance`) as its ``payload_clearance``.
+        The cost and the gradient take ``(θ, p)``: hold a problem's numbers ``p`` with
+        :meth:`.ctypes_call.GeneratedFunction.bind` (:class:`.runtime.CompiledCost` does).
 
         Every artefact is verified before loading and the library's own problem hash
         after (:class:`CacheIntegrityError` otherwise; :func:`compiled_cost` rebuilds).
@@ -215,7 +233,9 @@ class CodegenArtifact:
         name = self.options.name
         cost = GeneratedFunction(lib, name)
         try:
-            cost.batch = BatchFunction(lib, name, cost.nnz_in[0])
+            if cost.n_in != 2 or cost.nnz_in[1] != N_NUMBERS:
+                raise BackendError(f"{name} takes {cost.nnz_in[1:]} numbers, this version passes {N_NUMBERS}")
+            cost.batch = BatchFunction(lib, name, cost.nnz_in[0], N_NUMBERS)
         except BackendError as exc:
             raise CacheIntegrityError(f"{self.library} is stale ({exc})") from None
         grad = GeneratedFunction(lib, f"{name}_grad") if self.options.gradient else None
@@ -402,15 +422,18 @@ def generate_library(
     force: bool = False,
     _reason: str = "",
 ) -> CodegenArtifact:
-    """Generate C for the cost of ``problem``, compile it, and return the files.
+    """Generate C for the cost of ``problem``'s shape, compile it, and return the files.
 
-    Stages (acados-style): resolve the options → hash → if ``out_dir`` holds a build
-    with this hash whose every artefact matches the SHA-256 recorded in
+    Stages (acados-style): resolve the options → hash (:func:`library_hash`, the shape
+    alone: the library takes the numbers as its input ``p``) → if ``out_dir`` holds a
+    build with this hash whose every artefact matches the SHA-256 recorded in
     ``metadata.json``, reuse it → otherwise (saying why, when a build was there)
-    generate ``<name>.c``/``<name>.h`` with the problem hash compiled in
-    (``<name>_problem_hash()``) and compile ``lib<name>`` in a private staging folder
-    → move the files in with ``os.replace`` → write ``metadata.json`` with the hash of
-    every artefact last.
+    generate ``<name>.c``/``<name>.h`` with the hash compiled in
+    (``<name>_problem_hash()``) and the problem's numbers as ``<name>_default_numbers()``
+    (:mod:`.c_api`), and compile ``lib<name>`` in a private staging folder → move the
+    files in with ``os.replace`` → write ``metadata.json`` (the problem first built for,
+    its shape, the layout and values of ``p`` under ``numbers``, and the hash of every
+    artefact) last.
 
     Parameters
     ----------
@@ -427,7 +450,7 @@ def generate_library(
     """
     global COMPILE_COUNT
     opts = (options or CodegenOptions()).resolve(problem)
-    digest = problem_hash(problem, opts)
+    digest = library_hash(problem, opts)
     directory = Path(out_dir) if out_dir is not None else cache_root() / digest[:16]
     if directory.exists() and not directory.is_dir():
         raise BackendError(f"the artifact folder {str(directory)!r} is a file; give a folder (codegen --out DIR)")
@@ -447,7 +470,7 @@ def generate_library(
     compiler = find_compiler()  # fail before spending time on generation
     print(
         f"casadi-codesign: compiling the generated cost for {problem.payload.name}, {problem.n_modules} modules "
-        f"(first use of this problem and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
+        f"(first use of this shape and these options; roughly {estimate_build_seconds(problem.n_modules):.0f} s, "
         f"then cached in {directory})",
         file=sys.stderr,
         flush=True,
@@ -460,16 +483,9 @@ def generate_library(
         for f in functions:
             cg.add(f)
         cg.generate(str(stage) + os.sep)
-        cost = fns.cost
-        with open(stage / source.name, "a") as fh:
-            fh.write(embedded_hash_source(_hash_function(opts), digest))
-            fh.write(batch_source(name, problem.n_modules, cost.sz_arg(), cost.sz_res(), cost.n_out()))
-        with open(stage / header.name, "a") as fh:
-            # After CasADi's extern "C" block has closed: C++ callers need a block of their own.
-            fh.write('\n#ifdef __cplusplus\nextern "C" {\n#endif\n')
-            fh.write(f"\nconst char *{_hash_function(opts)}(void);\n")
-            fh.write(batch_header(name))
-            fh.write('\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n')
+        numbers = number_record(problem, opts.shift)
+        first = f"{problem.payload.name}, payload {problem.payload.mass:.6g} kg, {problem.n_modules} modules"
+        append_c_api(stage, name, digest, fns.cost, problem.n_modules, numbers, first)
         art.generate_seconds = time.perf_counter() - t0
         flags = opts.compiler_flags
         art.compile_seconds = compile_staged(compiler, flags, stage, library.name, source.name, directory, "cost")
@@ -481,8 +497,16 @@ def generate_library(
             "library_format": LIBRARY_FORMAT,
             "options": asdict(opts),
             "problem": problem.describe(),
-            "functions": [f.name() for f in functions] + [_hash_function(opts), f"{name}_batch"],
-            "inputs": {"theta": f"{problem.n_modules} attachment angles, rad"},
+            "parametric": True,
+            "shape": shape_record(problem),
+            "numbers": numbers,
+            "functions": [f.name() for f in functions]
+            + [_hash_function(opts), f"{name}_batch", f"{name}_default_numbers"],
+            "inputs": {
+                "theta": f"{problem.n_modules} attachment angles, rad",
+                "p": f"{N_NUMBERS} numbers of the problem (cost and gradient), in the order and units of "
+                "numbers.layout; numbers.values: those of the problem above, also <name>_default_numbers()",
+            },
             "outputs": [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
             "function_outputs": {f.name(): _output_shapes(f) for f in functions},
             "compiled": True,

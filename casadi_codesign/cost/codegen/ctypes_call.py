@@ -5,8 +5,10 @@ microseconds per call; for a cost evaluated hundreds of thousands of times the
 generated function is called here directly (the CasADi C API: ``<name>_work``,
 ``<name>_sparsity_in/out``, ``<name>_checkout``, ``<name>(arg, res, iw, w, mem)``).
 
-Many layouts go through ``<name>_batch`` (:func:`batch_source`, compiled into the same
-library): a C loop over layouts, called by :class:`BatchFunction` on chunks of the
+The cost takes the problem's numbers ``p`` as its second input (:mod:`.numbers`): a
+caller holds them with :meth:`GeneratedFunction.bind` and passes θ alone.  Many layouts
+go through ``<name>_batch`` (:func:`batch_source`, compiled into the same library): a C
+loop over layouts with one ``p``, called by :class:`BatchFunction` on chunks of the
 batch from several Python threads at once.  ctypes releases the GIL during the call,
 each thread has its own work vectors and checked-out memory, and threads take the
 next chunk when they finish one, so a core that is busy with other work takes fewer.
@@ -34,11 +36,15 @@ class GeneratedFunction:
     """A generated function ``name`` of shared library ``lib`` with dense inputs and outputs.
 
     Calling it with numpy arrays returns a list of 1-D float arrays (column-major
-    nonzeros, i.e. the flattened dense outputs for the vectors and scalars used here).
+    nonzeros, i.e. the flattened dense outputs for the vectors and scalars used here):
+    its own buffers, overwritten by the next call.  Inputs held by :meth:`bind` (the
+    numbers ``p`` of one problem) are not passed again: a call gives the leading ones.
     """
 
     def __init__(self, lib: ctypes.CDLL, name: str):
         self.name = name
+        self._lib = lib
+        self._needed = None  # leading inputs a call must give (None: all of them)
         try:
             fn = getattr(lib, name)
             work = getattr(lib, f"{name}_work")
@@ -91,7 +97,29 @@ class GeneratedFunction:
             raise BackendError(f"{self.name} {kind} {i} is sparse ({nnz} of {nrow}x{ncol}); only dense supported")
         return nnz
 
+    def bind(self, index: int, value) -> GeneratedFunction:
+        """A copy of this function (same library, buffers of its own) with input ``index`` held at ``value``.
+
+        Only a trailing input may be held (input 1, the numbers ``p``, of the cost): calls of
+        the copy give the inputs before it.  The copy keeps this one's ``batch`` and
+        ``payload_clearance`` attributes.
+        """
+        if not 0 < index == self.n_in - 1:
+            raise BackendError(f"{self.name}: only its last input ({self.n_in - 1}) can be held, not input {index}")
+        x = np.asarray(value, dtype=float).ravel(order="F")
+        if x.size != self.nnz_in[index]:
+            raise BackendError(f"{self.name} input {index} takes {self.nnz_in[index]} numbers, got {x.size}")
+        copy = GeneratedFunction(self._lib, self.name)
+        copy._in[index][:] = x
+        copy._needed = index
+        for attr in ("batch", "payload_clearance"):
+            if hasattr(self, attr):
+                setattr(copy, attr, getattr(self, attr))
+        return copy
+
     def __call__(self, *inputs) -> list[np.ndarray]:
+        if len(inputs) < (self.n_in if self._needed is None else self._needed):
+            raise BackendError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
         for buf, x in zip(self._in, inputs):
             buf[:] = np.ravel(x, order="F")
         if self._fn(*self._ptrs, self._mem) != 0:
@@ -107,28 +135,31 @@ BATCH_OUTPUTS = 6
 def batch_source(name: str, n_modules: int, sz_arg: int, sz_res: int, n_out: int) -> str:
     """C code of ``<name>_batch``, appended to the generated source of ``<name>``.
 
-    ``casadi_int <name>_batch(const casadi_real *theta, casadi_int n, casadi_real *out,
-    casadi_int *iw, casadi_real *w, int mem)`` evaluates ``<name>`` at the ``n`` layouts
-    ``theta`` (row-major ``n × n_modules``) and writes the first :data:`BATCH_OUTPUTS`
-    outputs of each to ``out`` (row-major ``n × 6``); the other outputs are not stored.
-    ``iw``, ``w`` and ``mem`` are one caller's work vectors (``<name>_work``) and memory
-    (``<name>_checkout``), so calls with distinct ones may run concurrently.  A layout
-    whose evaluation reports an error gets NaN in its row; the return value counts them.
-    ``sz_arg``/``sz_res`` are the function's pointer-array sizes (``Function.sz_arg()``).
+    ``casadi_int <name>_batch(const casadi_real *theta, casadi_int n, const casadi_real *p,
+    casadi_real *out, casadi_int *iw, casadi_real *w, int mem)`` evaluates ``<name>`` at the
+    ``n`` layouts ``theta`` (row-major ``n × n_modules``) with the numbers ``p`` (one problem's,
+    :mod:`.numbers`) and writes the first :data:`BATCH_OUTPUTS` outputs of each to ``out``
+    (row-major ``n × 6``); the other outputs are not stored.  ``iw``, ``w`` and ``mem`` are
+    one caller's work vectors (``<name>_work``) and memory (``<name>_checkout``), so calls
+    with distinct ones may run concurrently.  A layout whose evaluation reports an error gets
+    NaN in its row; the return value counts them.  ``sz_arg``/``sz_res`` are the function's
+    pointer-array sizes (``Function.sz_arg()``, at least 2: θ and ``p``).
     """
-    if not name.isidentifier() or min(n_modules, sz_arg, sz_res, n_out - BATCH_OUTPUTS + 1) < 1:
+    if not name.isidentifier() or min(n_modules, sz_arg - 1, sz_res, n_out - BATCH_OUTPUTS + 1) < 1:
         raise ValueError(f"bad batch entry point for {name!r} ({n_modules}, {sz_arg}, {sz_res}, {n_out})")
     return f"""
-/* {name}_batch: {name} at n layouts (theta: n x {n_modules}, row-major); the first
-   {BATCH_OUTPUTS} outputs of each layout to out (n x {BATCH_OUTPUTS}, row-major), NaN where an
-   evaluation reports an error; returns how many did.  iw, w, mem: this caller's own. */
-CASADI_SYMBOL_EXPORT casadi_int {name}_batch(const casadi_real* theta, casadi_int n, casadi_real* out,
-                                         casadi_int* iw, casadi_real* w, int mem) {{
+/* {name}_batch: {name} at n layouts (theta: n x {n_modules}, row-major) with the numbers p
+   ({name}_N_NUMBERS reals, see {name}.h); the first {BATCH_OUTPUTS} outputs of each layout to out
+   (n x {BATCH_OUTPUTS}, row-major), NaN where an evaluation reports an error; returns how many did.
+   iw, w, mem: this caller's own. */
+CASADI_SYMBOL_EXPORT casadi_int {name}_batch(const casadi_real* theta, casadi_int n, const casadi_real* p,
+                                         casadi_real* out, casadi_int* iw, casadi_real* w, int mem) {{
   const casadi_real* arg[{sz_arg}];
   casadi_real* res[{sz_res}];
   casadi_int i, k, failed = 0;
   for (k = 0; k < {sz_arg}; ++k) arg[k] = 0;
   for (k = 0; k < {sz_res}; ++k) res[k] = 0;
+  arg[1] = p;
   for (i = 0; i < n; ++i) {{
     arg[0] = theta + i * {n_modules};
     for (k = 0; k < {BATCH_OUTPUTS}; ++k) res[k] = out + i * {BATCH_OUTPUTS} + k;
@@ -145,7 +176,10 @@ CASADI_SYMBOL_EXPORT casadi_int {name}_batch(const casadi_real* theta, casadi_in
 
 def batch_header(name: str) -> str:
     """The declaration of ``<name>_batch`` for the generated header."""
-    args = "const casadi_real* theta, casadi_int n, casadi_real* out, casadi_int* iw, casadi_real* w, int mem"
+    args = (
+        "const casadi_real* theta, casadi_int n, const casadi_real* p, casadi_real* out, casadi_int* iw, "
+        "casadi_real* w, int mem"
+    )
     return f"\ncasadi_int {name}_batch({args});\n"
 
 
@@ -197,15 +231,18 @@ class BatchFunction:
         The generated function (``<name>``, ``<name>_batch``, ``<name>_work``, ...).
     n_modules : int
         Layout length N.
+    n_numbers : int
+        Length of the numbers ``p`` (:data:`.numbers.N_NUMBERS`).
 
     Each thread that runs a chunk uses a workspace (work vectors and a memory index from
     ``<name>_checkout``) of its own, kept for the life of this object and reused, as
     :class:`GeneratedFunction` keeps its one.
     """
 
-    def __init__(self, lib: ctypes.CDLL, name: str, n_modules: int):
+    def __init__(self, lib: ctypes.CDLL, name: str, n_modules: int, n_numbers: int):
         self.name = name
         self.n_modules = n_modules
+        self.n_numbers = n_numbers
         try:
             fn = getattr(lib, f"{name}_batch")
             work = getattr(lib, f"{name}_work")
@@ -220,7 +257,7 @@ class BatchFunction:
         self._sz_iw, self._sz_w = int(sz[2].value), int(sz[3].value)
         self._checkout.restype = ctypes.c_int
         fn.restype = _c_int
-        fn.argtypes = [ctypes.c_void_p, _c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        fn.argtypes = [ctypes.c_void_p, _c_int, ctypes.c_void_p] + [ctypes.c_void_p] * 3 + [ctypes.c_int]
         self._fn = fn
         self._free: list[_Workspace] = []
         self._lock = threading.Lock()
@@ -235,8 +272,13 @@ class BatchFunction:
         with self._lock:
             self._free.append(ws)
 
-    def __call__(self, thetas: np.ndarray, threads: int = 1, chunk: int = 256) -> tuple[np.ndarray, int]:
+    def __call__(
+        self, thetas: np.ndarray, numbers: np.ndarray, threads: int = 1, chunk: int = 256
+    ) -> tuple[np.ndarray, int]:
         """``(outputs, errors)``: the ``(M, 6)`` scalar outputs of the layouts ``thetas`` (M × N, rad).
+
+        ``numbers`` is the ``p`` of the problem (:func:`.numbers.number_vector`), the same
+        for every layout.
 
         With ``threads > 1`` the batch is cut into chunks of at most ``chunk`` layouts
         (about 16 per thread, so that the threads finish together even when one core
@@ -246,13 +288,16 @@ class BatchFunction:
         th = np.ascontiguousarray(thetas, dtype=float)
         if th.ndim != 2 or th.shape[1] != self.n_modules:
             raise BackendError(f"{self.name}_batch takes layouts of shape (M, {self.n_modules}), got {th.shape}")
+        p = np.ascontiguousarray(numbers, dtype=float).ravel()
+        if p.size != self.n_numbers:
+            raise BackendError(f"{self.name}_batch takes {self.n_numbers} numbers p, got {p.size}")
         m = th.shape[0]
         out = np.empty((m, BATCH_OUTPUTS))
         if m == 0:
             return out, 0
         threads = max(1, min(int(threads), m))
         size = m if threads == 1 else max(1, min(int(chunk), math.ceil(m / (16 * threads))))
-        th_ptr, out_ptr = th.ctypes.data, out.ctypes.data
+        th_ptr, out_ptr, p_ptr = th.ctypes.data, out.ctypes.data, p.ctypes.data
         row_in, row_out = 8 * self.n_modules, 8 * BATCH_OUTPUTS
         starts = iter(range(0, m, size))  # next() on a range iterator is atomic under the GIL
         fn = self._fn
@@ -263,7 +308,7 @@ class BatchFunction:
             try:
                 for lo in starts:
                     k = min(size, m - lo)
-                    errors += fn(th_ptr + lo * row_in, k, out_ptr + lo * row_out, ws.iw_ptr, ws.w_ptr, ws.mem)
+                    errors += fn(th_ptr + lo * row_in, k, p_ptr, out_ptr + lo * row_out, ws.iw_ptr, ws.w_ptr, ws.mem)
             finally:
                 self._give_back(ws)
             return errors

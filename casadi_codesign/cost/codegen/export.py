@@ -1,8 +1,9 @@
 """The generated cost in a folder of the caller's (``codegen --out DIR``), through the cache.
 
 A library asked for in a folder of its own is built in the cache, like every other
-(:func:`.build.generate_library`), and copied out: generating the same problem into two
-folders, or into a folder after ``optimize`` used it, compiles once.  When the folder
+(:func:`.build.generate_library`), and copied out: generating the same problem, or another
+of its shape (:func:`.build.library_hash`: another payload mass, ...), into two folders, or
+into a folder after ``optimize`` used it, compiles once.  When the folder
 already holds the build (every artefact verified against its ``metadata.json``), it is
 used as it is, and copied into the cache if the cache lacks it.
 """
@@ -19,9 +20,9 @@ from .build import (
     CodegenArtifact,
     cache_root,
     generate_library,
+    library_hash,
     load_rebuilding_once,
     located_artifact,
-    problem_hash,
 )
 from .symbolic import CodegenOptions
 
@@ -46,7 +47,7 @@ def export_library(
     if folder.exists() and not folder.is_dir():
         raise BackendError(f"the artifact folder {str(folder)!r} is a file; give a folder (codegen --out DIR)")
     opts = (options or CodegenOptions()).resolve(problem)
-    digest = problem_hash(problem, opts)
+    digest = library_hash(problem, opts)
     cache = cache_root() / digest[:16]
     here = located_artifact(folder, digest, opts)
     why = "" if force else here.verify()

@@ -1,13 +1,18 @@
 r"""The shape/number split of a problem: what fixes the generated code, and what is passed to it at each call.
 
-A generated NLP (:mod:`formulations.nlp_library`) is compiled once per **shape** and
-called with the **numbers** as its parameter vector ``p``:
+The generated cost (:mod:`.symbolic`: the library of the ``"c"`` backend, of
+``casadi-codesign codegen`` and of :meth:`.Problem.cost_batch`, and the functions of the
+``"casadi"`` backend) and the generated NLP of ``ipopt-closed-form``
+(:mod:`formulations.nlp_library`) are built once per **shape** and called with the
+**numbers** as their parameter vector ``p``:
 
 shape (the cache key, :func:`shape_record`)
     the payload outline (and its cleaning), the module count, the module's geometry
     (arm length, propeller, rod length, mount, mount height, orientation, yaw offset,
     spin directions, rotor gap), the keep-out clearance, the disturbance model, the
-    formulation and its options, the doubling iteration counts and the compiler flags;
+    formulation and its options, the doubling iteration counts and the compiler flags,
+    and every entry of :meth:`.Problem.describe` that is not a number
+    (:data:`NUMBER_FIELDS`; an entry a later version adds lands here by itself);
 
 numbers (``p``, :func:`number_vector`, :data:`NUMBER_LAYOUT`)
     the payload's mass, centre of mass and inertia, the module's mass, inertia and
@@ -30,7 +35,17 @@ import numpy as np
 
 from ...vehicle.rigid_body import N_MODEL_NUMBERS, NX
 
-__all__ = ["NUMBER_LAYOUT", "N_NUMBERS", "Numbers", "graph_numbers", "number_vector", "shape_hash", "shape_record"]
+__all__ = [
+    "NUMBER_FIELDS",
+    "NUMBER_LAYOUT",
+    "N_NUMBERS",
+    "Numbers",
+    "graph_numbers",
+    "number_record",
+    "number_vector",
+    "shape_hash",
+    "shape_record",
+]
 
 #: The entries of ``p``, in order: (name, size, unit).
 NUMBER_LAYOUT = (
@@ -51,18 +66,39 @@ N_NUMBERS = sum(size for _, size, _ in NUMBER_LAYOUT)
 
 _PAYLOAD_NUMBERS = ("name", "source", "mass", "com", "inertia", "thickness", "area")
 _MODULE_NUMBERS = ("frame_mass", "battery_mass", "mass", "inertia", "yaw_drag", "thrust_min", "thrust_max")
+#: The entries of :meth:`.Problem.describe` that are numbers of ``p`` (or do not change the
+#: code: the payload's name and source), by top-level key; ``None``: the whole entry.  Every
+#: other entry, including any a later version adds to ``describe()``, is part of the shape.
+NUMBER_FIELDS = {"payload": _PAYLOAD_NUMBERS, "module": _MODULE_NUMBERS, "weights": None}
 
 
 def shape_record(problem) -> dict:
-    """:meth:`.Problem.describe` without its numbers (module docstring): what the generated code's shape depends on."""
-    d = problem.describe()
-    return {
-        "payload": {k: v for k, v in d["payload"].items() if k not in _PAYLOAD_NUMBERS},
-        "modules": d["modules"],
-        "module": {k: v for k, v in d["module"].items() if k not in _MODULE_NUMBERS},
-        "disturbance": d["disturbance"],
-        "clearance": d["clearance"],
-    }
+    """:meth:`.Problem.describe` without its numbers (:data:`NUMBER_FIELDS`): what the generated code's shape depends on.
+
+    Derived by removing the numbers, not by listing the shape, so that an entry
+    :meth:`.Problem.describe` gains (a new kind of module, an actuation mode) keys the
+    code by itself.
+    """
+    shape = {}
+    for key, value in problem.describe().items():
+        if key not in NUMBER_FIELDS:
+            shape[key] = value
+        elif NUMBER_FIELDS[key] is not None:
+            shape[key] = {k: v for k, v in value.items() if k not in NUMBER_FIELDS[key]}
+    return shape
+
+
+def number_record(problem, shift: float) -> dict:
+    """``p`` of ``problem`` with its layout, JSON-ready: what a library's metadata and header record.
+
+    ``{"layout": [{"name", "offset", "size", "unit"}, ...], "values": [...]}`` in the order
+    of :data:`NUMBER_LAYOUT`.
+    """
+    layout, offset = [], 0
+    for name, size, unit in NUMBER_LAYOUT:
+        layout.append({"name": name, "offset": offset, "size": size, "unit": unit})
+        offset += size
+    return {"layout": layout, "values": number_vector(problem, shift).tolist()}
 
 
 def number_vector(problem, shift: float) -> np.ndarray:

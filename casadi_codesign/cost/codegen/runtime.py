@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import warnings
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import casadi as ca
@@ -21,8 +21,9 @@ import numpy as np
 from ...errors import BackendError
 from ..margin import MarginResult
 from ..tolerances import HOVER_TOLERANCE
-from .build import CodegenArtifact, load_verified
+from .build import CodegenArtifact, library_hash, load_verified
 from .clearance import payload_clearance_function
+from .numbers import number_vector
 from .symbolic import CodegenOptions, build_cost_functions
 
 __all__ = ["DEFAULT_OPTIONS", "CompiledCost", "CostResult", "GeneratedBackend", "compiled_cost"]
@@ -82,17 +83,25 @@ class CostResult:
 class CompiledCost:
     """A problem's generated cost, callable from Python (the ``casadi`` or ``c`` backend).
 
+    The functions are those of the problem's shape (:mod:`.numbers`): they take the
+    numbers ``p`` as their second input, and every call passes this problem's
+    (:attr:`parameter`), so one library or one set of CasADi functions serves every
+    problem of a shape.
+
     Parameters
     ----------
     problem : Problem
-    cost, gradient : casadi.Function
+    cost, gradient : casadi.Function or ctypes_call.GeneratedFunction
         Either the symbolic functions (``backend="casadi"``, CasADi's virtual machine)
-        or the ones loaded from the compiled library (``backend="c"``).
+        or the ones loaded from the compiled library (``backend="c"``), both of (θ, p).
     options : CodegenOptions
-        Resolved options (the tolerance is read from here).
+        Options resolved for ``problem`` (the tolerance is read from here, the shift
+        of ``p`` too).
 
     Attributes
     ----------
+    parameter : numpy.ndarray
+        ``p`` of the problem (:func:`.numbers.number_vector` with the resolved shift).
     calls, fallbacks : int
         Evaluations so far and how many of them fell back to the scipy path.
     """
@@ -110,8 +119,11 @@ class CompiledCost:
     ):
         self._problem_ref = weakref.ref(problem)
         self.n_modules = problem.n_modules
-        self.cost_function = cost
-        self.gradient_function = gradient
+        self.parameter = number_vector(problem, options.shift)
+        #: The cost as called (θ alone; the numbers held), and the function it calls: the
+        #: library's GeneratedFunction bound to ``parameter``, or the CasADi function of (θ, p).
+        self.cost_function = _with_numbers(cost, self.parameter)
+        self.gradient_function = _with_numbers(gradient, self.parameter)
         self.spacing_function = spacing
         self.payload_clearance_function = payload_clearance
         self.options = options
@@ -293,26 +305,85 @@ class CompiledCost:
             h2_gradient=gh,
         )
 
+    def batch(self, thetas: np.ndarray, threads: int = 1, chunk: int = 256) -> tuple[np.ndarray, int]:
+        """The library's ``<name>_batch`` at ``thetas`` (M × N) with this problem's numbers (``"c"`` only).
+
+        See :class:`.ctypes_call.BatchFunction`: ``(outputs (M, 6), errors)``, not residual-checked.
+        """
+        batch = getattr(self.cost_function, "batch", None)
+        if batch is None:
+            raise BackendError(f"the {self.backend!r} generated cost has no batch entry point (the 'c' backend has)")
+        return batch(thetas, self.parameter, threads=threads, chunk=chunk)
+
     # The pipeline's margin-backend signature: no extra margin computation.
     def __call__(self, ubar, K, S2, u_min, u_max):
         return None
 
 
+def _with_numbers(fn, p: np.ndarray):
+    """``fn`` of (θ, p) as a function of θ with ``p`` held (None stays None)."""
+    if fn is None:
+        return None
+    if hasattr(fn, "bind"):  # ctypes_call.GeneratedFunction: p written once into its own input buffer
+        return fn.bind(1, p)
+    return _HeldNumbers(fn, p)
+
+
+class _HeldNumbers:
+    """A CasADi function of (θ, p) called with θ alone; ``function`` is the function itself (for ``map``)."""
+
+    def __init__(self, function: ca.Function, p: np.ndarray):
+        self.function = function
+        self.parameter = ca.DM(p)
+
+    def __call__(self, theta):
+        return self.function(theta, self.parameter)
+
+
 # --------------------------------------------------------------------------- backends
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: Functions of each shape built or loaded in this process: ``(backend, hash, out_dir, options
+#: without the shift) → (artifact or None, functions)``, shared by the problems of that shape.
+_SHAPES: dict = {}
+_SHAPES_LIMIT = 64
 
 
 #: Options used when none are given (``Problem.evaluate(theta, backend="c")`` and friends).
 DEFAULT_OPTIONS = CodegenOptions()
 
 
+def _shape_functions(problem, backend: str, opts: CodegenOptions, out_dir):
+    """``(artifact, (cost, gradient, spacing, payload clearance), reused)`` of ``problem``'s shape.
+
+    Built (``"casadi"``) or compiled and loaded (``"c"``) once per shape in this process;
+    ``reused`` is whether this call took them from an earlier problem of the shape.
+    """
+    key = (backend, library_hash(problem, opts), None if out_dir is None else str(out_dir), replace(opts, shift=None))
+    hit = _SHAPES.get(key)
+    if hit is not None:
+        return (*hit, True)
+    if backend == "casadi":
+        fns = build_cost_functions(problem, opts)
+        entry = (None, (fns.cost, fns.gradient, fns.spacing, payload_clearance_function(problem, opts.name)))
+    else:
+        art, (cost, grad, spacing) = load_verified(problem, out_dir=out_dir, options=opts)
+        entry = (art, (cost, grad, spacing, cost.payload_clearance))
+    if len(_SHAPES) >= _SHAPES_LIMIT:
+        _SHAPES.clear()
+    _SHAPES[key] = entry
+    return (*entry, False)
+
+
 def compiled_cost(
     problem, backend: str = "c", options: CodegenOptions | None = None, out_dir: str | Path | None = None
 ) -> CompiledCost:
-    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per problem.
+    """The generated cost of ``problem`` on ``backend`` (``"casadi"`` or ``"c"``), built once per shape.
 
-    ``options`` default to :data:`DEFAULT_OPTIONS`; the C library is taken from the
-    cache when it holds one for this problem and these options.
+    ``options`` default to :data:`DEFAULT_OPTIONS`.  The functions are those of the
+    problem's shape (:func:`.build.library_hash`): built or loaded once per shape in this
+    process, the C library taken from the cache when it holds one for this shape and these
+    options, and called with this problem's numbers.  ``artifact.reused`` is true when
+    this problem did not compile.
     """
     if backend not in ("casadi", "c"):
         raise BackendError(f"generated costs run on the 'casadi' or 'c' backend, not {backend!r}")
@@ -321,24 +392,11 @@ def compiled_cost(
     key = (backend, options, None if out_dir is None else str(out_dir))
     if key in per_problem:
         return per_problem[key]
-    if backend == "casadi":
-        fns = build_cost_functions(problem, options)
-        clearance = payload_clearance_function(problem, fns.options.name)
-        cc = CompiledCost(
-            problem, fns.cost, fns.gradient, fns.options, "casadi", spacing=fns.spacing, payload_clearance=clearance
-        )
-    else:
-        art, (cost, grad, spacing) = load_verified(problem, out_dir=out_dir, options=options)
-        cc = CompiledCost(
-            problem,
-            cost,
-            grad,
-            art.options,
-            "c",
-            artifact=art,
-            spacing=spacing,
-            payload_clearance=cost.payload_clearance,
-        )
+    opts = options.resolve(problem)
+    art, (cost, grad, spacing, clearance), shared = _shape_functions(problem, backend, opts, out_dir)
+    if art is not None:
+        art = replace(art, options=opts, reused=art.reused or shared, extra=dict(art.extra))
+    cc = CompiledCost(problem, cost, grad, opts, backend, artifact=art, spacing=spacing, payload_clearance=clearance)
     per_problem[key] = cc
     return cc
 

@@ -81,6 +81,7 @@ import numpy as np
 from ...errors import CodesignError, ParameterError
 from ...vehicle.rigid_body import NX, RigidBodyModel
 from ..margin import SIGMA_FLOOR
+from .numbers import N_NUMBERS, Numbers, graph_numbers, number_vector
 
 __all__ = [
     "CODEGEN_FORMAT",
@@ -97,8 +98,9 @@ __all__ = [
     "wrench_front_sx",
 ]
 
-#: Bump when the generated function changes meaning (part of the cache key).
-CODEGEN_FORMAT = 5
+#: Bump when the generated function changes meaning (part of the cache key; 6: the problem's
+#: numbers are the input ``p``, :mod:`.numbers`).
+CODEGEN_FORMAT = 6
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin",
@@ -340,7 +342,7 @@ def problem_sx(problem, numbers=None) -> ca.Function:
     return ca.Function("front", [theta, numbers.p], [A, G, Bd, B, ubar, hover], ["theta", "p"], names)
 
 
-def wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
+def wrench_front_sx(problem, compact: bool = True, numbers=None) -> ca.Function | None:
     r"""θ → (A, G, B_d, B_w, M, ū, hover residual) through the 12×4 wrench Jacobian (size O(N)).
 
     The rotor thrusts enter the dynamics only through the wrench :math:`w = M(\theta) u`
@@ -364,12 +366,20 @@ def wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     compile.  The result is then an MX function calling the kernel map and the SX core
     ``front_wrench_core`` (θ, reach, rod_yaw); with ``compact=False``, one SX function of θ.
 
+    With ``numbers`` (SX :class:`.numbers.Numbers`) every function takes the problem's
+    numbers as a last input ``p`` instead of their values (the pose kernel, geometry
+    only, does not).
+
     ``None`` when the model does not have this structure (checked numerically against
-    :func:`problem_sx` at two layouts, relative 1e-9) or the mixer is singular; the
-    caller then uses :func:`problem_sx`.
+    :func:`problem_sx` at two layouts, relative 1e-9, at the problem's own numbers) or
+    the mixer is singular; the caller then uses :func:`problem_sx`.
     """
     model = problem.model
-    if compact:
+    if numbers is not None:
+        ex = model.numbers_parametric(numbers.model)["reach" if compact else "written"]
+        theta, u = ex["theta"], ex["u"]
+        reach, rod_yaw = (ex["reach"], ex["rod_yaw"]) if compact else (None, None)
+    elif compact:
         ex = model.reach_parametric()
         theta, reach, rod_yaw, u = ex["theta"], ex["reach"], ex["rod_yaw"], ex["u"]
     else:
@@ -385,26 +395,35 @@ def wrench_front_sx(problem, compact: bool = True) -> ca.Function | None:
     MMt = symmetrized(ca.mtimes(M, M.T))
     ubar = ca.mtimes(M.T, ca.solve(MMt, b))
     hover = frobenius(ca.mtimes(M, ubar) - b) / frobenius(b)
-    r2 = problem.weights.input**2
+    r2 = (problem.weights.input if numbers is None else numbers.r) ** 2
     G = symmetrized(ca.mtimes([Bw, MMt, Bw.T]) / r2)
     names = ["A", "G", "Bd", "Bw", "M", "ubar", "hover"]
     outputs = [A, G, Bd, Bw, ca.densify(M), ubar, hover]
+    extra, extra_names = ([], []) if numbers is None else ([numbers.p], ["p"])
     if reach is None:
-        f = ca.Function("front_wrench", [theta], outputs, ["theta"], names)
+        f = ca.Function("front_wrench", [theta, *extra], outputs, ["theta", *extra_names], names)
     else:
-        core = ca.Function("front_wrench_core", [theta, reach, rod_yaw], outputs, ["theta", "reach", "rod_yaw"], names)
+        core = ca.Function(
+            "front_wrench_core",
+            [theta, reach, rod_yaw, *extra],
+            outputs,
+            ["theta", "reach", "rod_yaw", *extra_names],
+            names,
+        )
         th = ca.MX.sym("theta", problem.n_modules)
+        p = [ca.MX.sym("p", numbers.p.shape[0])] if numbers is not None else []
         r, y = model.pose_function().map(problem.n_modules, "serial")(th.T)
-        f = ca.Function("front_wrench", [th], core(th, r.T, y.T), ["theta"], names)
+        f = ca.Function("front_wrench", [th, *p], core(th, r.T, y.T, *p), ["theta", *extra_names], names)
     # The structure is the model's, not assumed: compare with the written-out front.
     ref = problem_sx(problem)
+    own = [] if numbers is None else [number_vector(problem, 1.0)]  # the shift does not enter the front
     rng = np.random.default_rng(0)
     for th in (problem.evenly_spaced(), problem.evenly_spaced() + rng.uniform(-0.3, 0.3, problem.n_modules)):
         if abs(float(np.linalg.det(M1_eval := model.wrench_map(th)[0].full()[:, :4]))) < 1e-9 * max(
             1.0, float(np.abs(M1_eval).max()) ** 4
         ):
             return None
-        got = dict(zip(names, (o.full() for o in f(th))))
+        got = dict(zip(names, (o.full() for o in f(th, *own))))
         want = dict(zip(ref.name_out(), (o.full() for o in ref(th))))
         pairs = [
             ("A", got["A"], want["A"]),
@@ -442,8 +461,8 @@ def _spacing_sx(problem, name: str) -> ca.Function:
     return ca.Function(f"{name}_spacing", [theta], [ca.sum2(overlap)], ["theta"], ["spacing_violation"])
 
 
-def _rotor_kernel(problem, n_rows: int) -> ca.Function:
-    """One rotor's two facet distances and σ: ``(P_c, c_k, ū_k) → (d_lower, d_upper, σ_k)`` (SX).
+def _rotor_kernel(n_rows: int) -> ca.Function:
+    """One rotor's two facet distances and σ: ``(P_c, c_k, ū_k, u_min, u_max) → (d_lower, d_upper, σ_k)`` (SX).
 
     ``σ_k² = c_kᵀ P_c c_k``: ``c_k`` is the rotor's column of ``M`` and ``P_c = B_wᵀ P B_w``
     (structured front), or its column of ``B`` on the structurally nonzero rows and ``P``
@@ -451,25 +470,26 @@ def _rotor_kernel(problem, n_rows: int) -> ca.Function:
     """
     P = ca.SX.sym("P", n_rows, n_rows)
     c = ca.SX.sym("c", n_rows)
-    u = ca.SX.sym("u")
+    u, lo, hi = ca.SX.sym("u"), ca.SX.sym("u_min"), ca.SX.sym("u_max")
     sigma = ca.sqrt(ca.fmax(ca.dot(c, ca.mtimes(P, c)), 0))
     dist = [
         ca.if_else(sigma > SIGMA_FLOOR, slack / sigma, ca.if_else(slack >= 0, ca.inf, -ca.inf))
-        for slack in (u - problem.u_min, problem.u_max - u)
+        for slack in (u - lo, hi - u)
     ]
-    return ca.Function("k_rotor_facets", [P, c, u], [*dist, sigma])
+    return ca.Function("k_rotor_facets", [P, c, u, lo, hi], [*dist, sigma])
 
 
-def _margin_mx(problem, P_columns, X, Bd, columns, ubar):
+def _margin_mx(problem, P_columns, X, Bd, columns, ubar, u_min, u_max):
     """Facet distances (8N), margin, J*, σ (4N) (MX).
 
     ``σ_k² = c_kᵀ P_c c_k`` for the k-th column ``c_k`` of ``columns`` (see
     :func:`_rotor_kernel`); one per-rotor kernel mapped over the 4N rotors, so the
     generated C holds one copy of it whatever N.  Facets are ordered like
-    :attr:`.MarginResult.facet_distances` (rotor k lower, rotor k upper).
+    :attr:`.MarginResult.facet_distances` (rotor k lower, rotor k upper).  The thrust
+    limits ``u_min``, ``u_max`` (N) are the same for every rotor (broadcast by the map).
     """
-    rotor = _rotor_kernel(problem, columns.shape[0]).map(problem.n_inputs, "serial")
-    lower, upper, sigma = rotor(P_columns, columns, ubar.T)
+    rotor = _rotor_kernel(columns.shape[0]).map(problem.n_inputs, "serial")
+    lower, upper, sigma = rotor(P_columns, columns, ubar.T, u_min, u_max)
     dist = ca.vec(ca.vertcat(lower, upper))
     h2 = ca.trace(ca.mtimes([Bd.T, X, Bd]))
     return dist, ca.mmin(dist), h2, sigma.T
@@ -479,11 +499,16 @@ def _margin_mx(problem, P_columns, X, Bd, columns, ubar):
 class CostFunctions:
     """The CasADi functions of the code-generatable cost.
 
-    ``cost``: θ (N) → margin, h2_cost, care_residual, lyapunov_residual,
+    ``cost``: (θ (N), p) → margin, h2_cost, care_residual, lyapunov_residual,
     stability_defect, hover_residual, facet_distances (8N, ordered like
-    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N).
-    ``spacing``: θ → spacing violation (m, :meth:`.Problem.spacing_violation`).
-    ``gradient`` (optional): θ → margin, h2_cost, margin_gradient (N), h2_gradient (N).
+    :attr:`.MarginResult.facet_distances`), ubar (4N), sigma (4N); ``p`` the problem's
+    numbers (:data:`.numbers.NUMBER_LAYOUT`, :func:`.numbers.number_vector`).
+    ``spacing``: θ → spacing violation (m, :meth:`.Problem.spacing_violation`; geometry
+    only, no ``p``).
+    ``gradient`` (optional): (θ, p) → margin, h2_cost, margin_gradient (N), h2_gradient (N),
+    then the four residuals.
+    ``numbers``: ``p`` of the problem the functions were built for (any problem of the
+    same shape, :func:`.numbers.shape_hash`, may pass its own).
     """
 
     cost: ca.Function
@@ -491,14 +516,19 @@ class CostFunctions:
     spacing: ca.Function
     options: CodegenOptions
     build_seconds: float = 0.0
+    numbers: np.ndarray | None = None
 
     def functions(self) -> list[ca.Function]:
         return [f for f in (self.cost, self.gradient, self.spacing) if f is not None]
 
 
 def build_cost_functions(problem, options: CodegenOptions | None = None, structured: bool = True) -> CostFunctions:
-    """Build the symbolic θ → (margin, J*, residuals[, gradient]) functions of ``problem``.
+    """Build the symbolic (θ, p) → (margin, J*, residuals[, gradient]) functions of ``problem``'s shape.
 
+    The numbers of the problem (payload and module mass properties, yaw drag, thrust
+    limits, weights and the doubling shift γ: :mod:`.numbers`) are the input ``p``, so the
+    functions serve every problem of the same shape (:func:`.numbers.shape_hash`), each
+    called with its own ``number_vector(problem, options.resolve(problem).shift)``.
     ``structured`` (default) forms ``G`` and the 4N rotor variances through the 12×4
     wrench Jacobian (:func:`wrench_front_sx`), which keeps the generated C nearly the
     same size for every N; ``False`` (or a model without that structure) writes ``B``
@@ -508,40 +538,42 @@ def build_cost_functions(problem, options: CodegenOptions | None = None, structu
     opts = (options or CodegenOptions()).resolve(problem)
     N = problem.n_modules
     k = kernels()
-    Q = ca.DM(problem.Q)
+    sx_numbers = Numbers.symbols(ca.SX)
     theta = ca.MX.sym("theta", N)
-    wrench = wrench_front_sx(problem) if structured else None
+    p = ca.MX.sym("p", N_NUMBERS)
+    Q, r, u_min, u_max, gamma = graph_numbers(problem, opts.shift, Numbers(p))
+    wrench = wrench_front_sx(problem, numbers=sx_numbers) if structured else None
     if wrench is not None:
-        A, G, Bd, Bw, M, ubar, hover = wrench(theta)
+        A, G, Bd, Bw, M, ubar, hover = wrench(theta, p)
         # σ_k² = b_kᵀ P b_k with b_k = B_w m_k: the rotor kernel sees Bwᵀ P Bw (4×4) and m_k.
         left, columns = Bw, M
     else:
-        front = problem_sx(problem)
-        A, G, Bd, B, ubar, hover = front(theta)
+        front = problem_sx(problem, sx_numbers)
+        A, G, Bd, B, ubar, hover = front(theta, p)
         rows = sorted({int(r) for r in front.sparsity_out("B").row()})
         left, columns = ca.DM.eye(NX)[:, rows], B[rows, :]
-    X, care = riccati_mx(k, A, G, Q, opts.shift, opts.riccati_iterations)
+    X, care = riccati_mx(k, A, G, Q, gamma, opts.riccati_iterations)
     Af = A - k["mm"](G, X)
     C = ca.mtimes(Bd, Bd.T)
-    S2, lyap, stability = _lyapunov_mx(k, Af, C, opts.shift, opts.lyapunov_iterations)
-    P = k["sym_mtm"](X, k["mm"](S2, X)) / problem.weights.input**4
+    S2, lyap, stability = _lyapunov_mx(k, Af, C, gamma, opts.lyapunov_iterations)
+    P = k["sym_mtm"](X, k["mm"](S2, X)) / r**4
     P_columns = symmetrized(ca.mtimes([left.T, P, left]))
-    dist, margin, h2, sigma = _margin_mx(problem, P_columns, X, Bd, columns, ubar)
+    dist, margin, h2, sigma = _margin_mx(problem, P_columns, X, Bd, columns, ubar, u_min, u_max)
     name = opts.name
     cost = ca.Function(
         name,
-        [theta],
+        [theta, p],
         [margin, h2, care, lyap, stability, hover, dist, ubar, sigma],
-        ["theta"],
+        ["theta", "p"],
         [*SCALAR_OUTPUTS, "facet_distances", "ubar", "sigma"],
     )
     grad = None
     if opts.gradient:
         grad = ca.Function(
             f"{name}_grad",
-            [theta],
+            [theta, p],
             [margin, h2, ca.gradient(margin, theta), ca.gradient(h2, theta), care, lyap, stability, hover],
-            ["theta"],
+            ["theta", "p"],
             [
                 "margin",
                 "h2_cost",
@@ -553,4 +585,5 @@ def build_cost_functions(problem, options: CodegenOptions | None = None, structu
                 "hover_residual",
             ],
         )
-    return CostFunctions(cost, grad, _spacing_sx(problem, name), opts, time.perf_counter() - t0)
+    numbers = number_vector(problem, opts.shift)
+    return CostFunctions(cost, grad, _spacing_sx(problem, name), opts, time.perf_counter() - t0, numbers)
