@@ -1,7 +1,11 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from casadi_codesign import Problem, load_payload
+from casadi_codesign.cost import Weights
+from casadi_codesign.payload.geometry import Payload
 
 
 @pytest.fixture(scope="session")
@@ -26,3 +30,29 @@ def random_feasible_theta(problem, rng, tries=10_000):
         if problem.spacing_violation(th) == 0.0:
             return th
     raise RuntimeError("no spacing-feasible layout found")
+
+
+def draw_numbers(problem: Problem, rng) -> Problem:
+    """A problem of the same shape with random numbers (every entry of the number vector moved)."""
+    pay, mod = problem.payload, problem.module
+    A = rng.normal(size=(3, 3))
+    inertia = pay.inertia * rng.uniform(0.7, 1.4) + 1e-4 * (A @ A.T)
+    com = np.r_[rng.uniform(-0.03, 0.03, 2), rng.uniform(-0.01, 0.01)]
+    payload = Payload(
+        pay.name, pay.outline.copy(), pay.mass * rng.uniform(0.7, 1.3), com, inertia, pay.thickness, pay.origin
+    )
+    module = replace(
+        mod,
+        frame_mass=mod.frame_mass * rng.uniform(0.9, 1.1),
+        inertia=tuple(np.asarray(mod.inertia) * rng.uniform(0.8, 1.2, 3)),
+        yaw_drag=mod.yaw_drag * rng.uniform(0.7, 1.3),
+        thrust_min=rng.uniform(0.0, 0.4),
+        thrust_max=mod.thrust_max * rng.uniform(1.0, 1.3),
+    )
+    weights = Weights(
+        position_xy=rng.uniform(0.3, 1.0),
+        position_z=rng.uniform(5, 15),
+        yaw=rng.uniform(20, 80),
+        input=rng.uniform(0.7, 1.5),
+    )
+    return Problem(payload, problem.n_modules, module, weights, problem.disturbance, problem.clearance)

@@ -21,6 +21,8 @@ from casadi_codesign import Problem, load_payload
 from casadi_codesign.cli.main import build_parser
 from casadi_codesign.cost import codegen
 from casadi_codesign.cost.codegen import CodegenOptions
+from casadi_codesign.cost.codegen.c_api import write_numbers_header
+from casadi_codesign.cost.codegen.numbers import number_record
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "generated-code.md"
@@ -53,6 +55,8 @@ def demo(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CASADI_CODESIGN_CACHE", str(cache))
         art = codegen.generate_library(problem, out_dir=folder / "gen", options=CodegenOptions(compiler_flags=("-O0",)))
+    # What codegen --out writes beside the library: this problem's numbers p.
+    write_numbers_header(art.directory, art.options.name, number_record(problem, art.options.shift), "the demo")
     blocks = _page_blocks()
     for lang, name in PROGRAMS.items():
         (code,) = blocks[lang]
@@ -122,6 +126,20 @@ def test_doc_example_prints_the_python_numbers(demo, lang):
         kinds.add((report.payload_clearance >= 0, problem.spacing_violation(theta) > 0))
     # buildable, rotor over the payload, modules too close: every branch of the programs ran
     assert {(True, False), (False, False), (True, True)} <= kinds
+
+
+def test_cpp_example_evaluates_a_heavier_payload_with_the_same_library(demo):
+    """The C++ program's third evaluation (mass and inertia × 1.25 in p): scipy's numbers of that problem to 1e-9."""
+    problem, _, folder = demo
+    heavier = Problem(problem.payload.with_mass(1.25 * problem.payload.mass), problem.n_modules)
+    for theta in _layouts(problem)[:4]:
+        got = _run(folder, "cost_demo_cpp", theta)
+        assert float(got["heavier_mass"]) == pytest.approx(heavier.payload.mass, rel=1e-15)
+        ref = heavier.evaluate(theta, backend="python")
+        assert got["heavier_converged"] == "1"
+        assert abs(float(got["heavier_margin"]) - ref.margin_closed_form) <= 1e-9 * abs(ref.margin_closed_form)
+        assert abs(float(got["heavier_h2_cost"]) - ref.h2_cost) <= 1e-9 * abs(ref.h2_cost)
+        assert abs(float(got["heavier_margin"]) - float(got["margin"])) > 1e-3 * abs(ref.margin_closed_form)
 
 
 def test_header_declares_every_function_for_cplusplus(demo):

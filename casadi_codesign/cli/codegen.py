@@ -1,4 +1,4 @@
-"""``casadi-codesign codegen``: generated C for the cost θ → (margin, J*), compiled and cached."""
+"""``casadi-codesign codegen``: generated C for the cost θ, p → (margin, J*), compiled and cached by shape."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def register(sub) -> None:
         help="generate and compile C for the cost theta -> margin, J*",
         description="Write C source and header for the cost of one problem (theta -> margin, J*, residuals"
         "[, gradient]) and compile it into a shared library with the system C compiler. "
-        "An unchanged problem (same hash) is not recompiled. The default flags tune the library to this "
+        "The library is keyed by the problem's shape (outline, module count and geometry, clearance, "
+        "disturbance model, options): its numbers (masses, inertias, thrust limits, weights) are its input p, "
+        "so a problem of an unchanged shape is not recompiled. The default flags tune the library to this "
         "CPU (-march=native on x86-64); --portable builds one that runs on other machines. The library is checked against scipy "
         "at the evenly spaced layout, or at the design's theta with --design FILE.json.",
     )
@@ -30,7 +32,8 @@ def register(sub) -> None:
         "--out",
         metavar="DIR",
         help="directory of the artifacts, copied from the cache (compiled into it first if it lacks "
-        "them; default: the cache itself, $CASADI_CODESIGN_CACHE or ~/.cache/casadi-codesign/<hash>)",
+        "them; default: the cache itself, $CASADI_CODESIGN_CACHE or ~/.cache/casadi-codesign/<hash>), "
+        "and <name>_numbers.h, this problem's numbers p for a C program",
     )
     g.add_argument("--gradient", action="store_true", help="also generate <name>_grad (dmargin/dtheta, dJ*/dtheta)")
     g.add_argument(
@@ -110,6 +113,8 @@ def cmd_codegen(args) -> int:
     import platform
 
     from ..cost import codegen
+    from ..cost.codegen.c_api import problem_line, write_numbers_header
+    from ..cost.codegen.numbers import number_record
 
     check_outputs(args, ("json",), ("out",))
     problem, _, loaded = problem_and_theta(args, need_theta=False)
@@ -128,6 +133,10 @@ def cmd_codegen(args) -> int:
     cost = codegen.CompiledCost(
         problem, fn, grad, art.options, "c", artifact=art, spacing=spacing, payload_clearance=fn.payload_clearance
     )
+    numbers = number_record(problem, art.options.shift)
+    numbers_header = None
+    if args.out is not None:  # this problem's p beside the library, which serves every problem of its shape
+        numbers_header = write_numbers_header(art.directory, art.options.name, numbers, problem_line(problem))
     at = loaded.theta if loaded is not None else problem.evenly_spaced()
     where = "the design file's layout" if loaded is not None else "the evenly spaced layout"
     check = cost.evaluate(at)
@@ -136,7 +145,7 @@ def cmd_codegen(args) -> int:
     o = art.options
     lines = [
         f"generated cost for {problem.payload.name}, {problem.n_modules} modules "
-        f"({'reused, unchanged problem' if art.reused else f'generated in {art.generate_seconds:.2f} s, compiled in {art.compile_seconds:.2f} s'})",
+        f"({'reused: same shape, not recompiled' if art.reused else f'generated in {art.generate_seconds:.2f} s, compiled in {art.compile_seconds:.2f} s'})",
         *([f"  rebuilt        {art.rebuilt}"] if art.rebuilt else []),
         *([f"  cache          {cache_line(art.extra['cache'])}"] if "cache" in art.extra else []),
         f"  source         {art.source}",
@@ -144,6 +153,14 @@ def cmd_codegen(args) -> int:
         f"  library        {art.library}",
         f"  metadata       {art.metadata}",
         f"  hash           {art.hash[:16]}",
+        f"  numbers        p: {cost.parameter.size} numbers of this problem (payload mass p[0] = "
+        f"{cost.parameter[0]:.6g} kg, ...), input 1 of {o.name}; order and units in {art.header.name} and "
+        f"metadata.json (numbers); "
+        + (
+            f"this problem's in {numbers_header}"
+            if numbers_header is not None
+            else f"the library's defaults (the problem it was first built for) from {o.name}_default_numbers()"
+        ),
         f"  method         SDA Riccati {o.riccati_iterations} steps, Smith Lyapunov {o.lyapunov_iterations} steps, "
         f"shift {o.shift:.4g} 1/s",
         f"  flags          {' '.join(o.compiler_flags)} ("
@@ -177,6 +194,8 @@ def cmd_codegen(args) -> int:
             rec["cache"] = art.extra["cache"]
         if nlp is not None:
             rec["nlp"] = nlp
+        rec["numbers"] = numbers
+        rec["numbers_header"] = None if numbers_header is None else str(numbers_header)
         rec["check"] = {
             "theta": at.tolist(),
             "margin_c": check.margin,

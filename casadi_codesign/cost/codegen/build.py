@@ -38,8 +38,9 @@ from .artifacts import (
     sha256_file,
     verify_artifacts,
 )
-from .c_api import append_c_api, hash_function
+from .c_api import append_c_api, hash_function, problem_line
 from .clearance import payload_clearance_function
+from .formats import LIBRARY_FORMAT
 from .numbers import N_NUMBERS, number_record, shape_hash, shape_record
 from .symbolic import (
     CODEGEN_FORMAT,
@@ -71,12 +72,6 @@ __all__ = [
 ]
 
 # --------------------------------------------------------------------------- hashing, cache
-#: Bump when the C written around the generated functions changes (part of the cache
-#: key, like ``CODEGEN_FORMAT`` for the functions themselves).  1: ``<name>_problem_hash``
-#: and ``<name>_batch`` (:func:`.ctypes_call.batch_source`); 2: ``<name>_payload_clearance``
-#: (:mod:`.clearance`); 3: the header declares those two inside ``extern "C"`` for C++; 4: the
-#: numbers ``p`` are an input of the cost (and of ``<name>_batch``), ``<name>_default_numbers``.
-LIBRARY_FORMAT = 4
 
 
 def library_hash(problem, options: CodegenOptions) -> str:
@@ -484,8 +479,7 @@ def generate_library(
             cg.add(f)
         cg.generate(str(stage) + os.sep)
         numbers = number_record(problem, opts.shift)
-        first = f"{problem.payload.name}, payload {problem.payload.mass:.6g} kg, {problem.n_modules} modules"
-        append_c_api(stage, name, digest, fns.cost, problem.n_modules, numbers, first)
+        append_c_api(stage, name, digest, fns.cost, problem.n_modules, numbers, problem_line(problem))
         art.generate_seconds = time.perf_counter() - t0
         flags = opts.compiler_flags
         art.compile_seconds = compile_staged(compiler, flags, stage, library.name, source.name, directory, "cost")

@@ -34,6 +34,8 @@ import casadi as ca
 import numpy as np
 
 from ...vehicle.rigid_body import N_MODEL_NUMBERS, NX
+from .formats import CODEGEN_FORMAT, LIBRARY_FORMAT
+from .toolchain import is_portable
 
 __all__ = [
     "NUMBER_FIELDS",
@@ -168,9 +170,6 @@ def shape_hash(problem, options) -> str:
     import json
     import platform
     from dataclasses import asdict, replace
-
-    from .build import LIBRARY_FORMAT, is_portable
-    from .symbolic import CODEGEN_FORMAT
 
     key = {
         "shape": shape_record(problem),

@@ -81,6 +81,7 @@ import numpy as np
 from ...errors import CodesignError, ParameterError
 from ...vehicle.rigid_body import NX, RigidBodyModel
 from ..margin import SIGMA_FLOOR
+from .formats import CODEGEN_FORMAT
 from .numbers import N_NUMBERS, Numbers, graph_numbers, number_vector
 
 __all__ = [
@@ -98,9 +99,6 @@ __all__ = [
     "wrench_front_sx",
 ]
 
-#: Bump when the generated function changes meaning (part of the cache key; 6: the problem's
-#: numbers are the input ``p``, :mod:`.numbers`).
-CODEGEN_FORMAT = 6
 #: Names of the scalar outputs of the cost function, in order.
 SCALAR_OUTPUTS = (
     "margin",
