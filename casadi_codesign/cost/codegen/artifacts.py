@@ -5,8 +5,8 @@ every artefact, its SHA-256 and size (:func:`record_artifacts`).  Before a file 
 folder is used, and above all before a shared library is loaded (``dlopen`` runs
 code), every recorded artefact is hashed again (:func:`verify_artifacts`); any
 mismatch (truncated, zeroed, replaced, missing) is a reason to rebuild, never to load.
-A compiled library also carries the hash of the problem it was generated for
-(:func:`embedded_hash_source`), checked after loading (:func:`read_embedded_hash`), so
+A compiled library also carries the hash it was generated for (its problem's shape,
+:func:`embedded_hash_source`), checked after loading (:func:`read_embedded_hash`), so
 a library of another problem under this key is caught even with matching metadata.
 Any new kind of artefact is covered by recording it.
 
@@ -147,7 +147,7 @@ def embedded_hash_source(function: str, digest: str) -> str:
     if not function.isidentifier() or not all(c in "0123456789abcdef" for c in digest):
         raise ValueError(f"bad embedded-hash function {function!r} or digest {digest!r}")
     return (
-        "\n/* Hash of the problem this library was generated for (checked after loading). */\n"
+        "\n/* The hash (cache key) this library was generated for, checked after loading. */\n"
         f'const char *{function}(void) {{ return "{digest}"; }}\n'
     )
 

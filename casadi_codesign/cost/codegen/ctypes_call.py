@@ -109,9 +109,14 @@ class GeneratedFunction:
         x = np.asarray(value, dtype=float).ravel(order="F")
         if x.size != self.nnz_in[index]:
             raise BackendError(f"{self.name} input {index} takes {self.nnz_in[index]} numbers, got {x.size}")
-        copy = GeneratedFunction(self._lib, self.name)
+        copy = self.copy()
         copy._in[index][:] = x
         copy._needed = index
+        return copy
+
+    def copy(self) -> GeneratedFunction:
+        """This function with buffers of its own (same library; ``batch`` and ``payload_clearance`` kept)."""
+        copy = GeneratedFunction(self._lib, self.name)
         for attr in ("batch", "payload_clearance"):
             if hasattr(self, attr):
                 setattr(copy, attr, getattr(self, attr))

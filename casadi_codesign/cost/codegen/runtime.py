@@ -21,7 +21,7 @@ import numpy as np
 from ...errors import BackendError
 from ..margin import MarginResult
 from ..tolerances import HOVER_TOLERANCE
-from .build import CodegenArtifact, library_hash, load_verified
+from .build import CodegenArtifact, cache_root, library_hash, load_verified
 from .clearance import payload_clearance_function
 from .numbers import number_vector
 from .symbolic import CodegenOptions, build_cost_functions
@@ -119,13 +119,15 @@ class CompiledCost:
     ):
         self._problem_ref = weakref.ref(problem)
         self.n_modules = problem.n_modules
+        options = options.resolve(problem)  # a no-op for resolved options; p needs the shift
         self.parameter = number_vector(problem, options.shift)
         #: The cost as called (θ alone; the numbers held), and the function it calls: the
         #: library's GeneratedFunction bound to ``parameter``, or the CasADi function of (θ, p).
         self.cost_function = _with_numbers(cost, self.parameter)
         self.gradient_function = _with_numbers(gradient, self.parameter)
-        self.spacing_function = spacing
-        self.payload_clearance_function = payload_clearance
+        # Buffers of this cost's own: the shape's functions are shared by every problem of it.
+        self.spacing_function = _own(spacing)
+        self.payload_clearance_function = _own(payload_clearance)
         self.options = options
         self.backend = backend
         self.artifact = artifact
@@ -329,6 +331,11 @@ def _with_numbers(fn, p: np.ndarray):
     return _HeldNumbers(fn, p)
 
 
+def _own(fn):
+    """``fn`` with output buffers of its own (a library's GeneratedFunction), else ``fn``."""
+    return fn.copy() if hasattr(fn, "copy") and hasattr(fn, "bind") else fn
+
+
 class _HeldNumbers:
     """A CasADi function of (θ, p) called with θ alone; ``function`` is the function itself (for ``map``)."""
 
@@ -342,8 +349,8 @@ class _HeldNumbers:
 
 # --------------------------------------------------------------------------- backends
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-#: Functions of each shape built or loaded in this process: ``(backend, hash, out_dir, options
-#: without the shift) → (artifact or None, functions)``, shared by the problems of that shape.
+#: Functions of each shape built or loaded in this process: ``(backend, hash, library folder,
+#: options without the shift) → (artifact or None, functions)``, shared by the problems of that shape.
 _SHAPES: dict = {}
 _SHAPES_LIMIT = 64
 
@@ -358,7 +365,9 @@ def _shape_functions(problem, backend: str, opts: CodegenOptions, out_dir):
     Built (``"casadi"``) or compiled and loaded (``"c"``) once per shape in this process;
     ``reused`` is whether this call took them from an earlier problem of the shape.
     """
-    key = (backend, library_hash(problem, opts), None if out_dir is None else str(out_dir), replace(opts, shift=None))
+    # The library's folder is part of the key (a cache folder switched by $CASADI_CODESIGN_CACHE is read anew).
+    folder = str(out_dir if out_dir is not None else cache_root()) if backend == "c" else None
+    key = (backend, library_hash(problem, opts), folder, replace(opts, shift=None))
     hit = _SHAPES.get(key)
     if hit is not None:
         return (*hit, True)

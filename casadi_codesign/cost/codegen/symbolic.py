@@ -4,8 +4,10 @@ The scipy pipeline (:meth:`.Problem.evaluate`) cannot be turned into C: the Ricc
 and Lyapunov solvers are LAPACK Schur methods.  This module writes the same map with
 CasADi operations only (products, sums, divisions, square roots, ``fmin``), so that
 ``casadi.CodeGenerator`` emits plain C for it, which is compiled into a shared library,
-cached by a hash of the problem and loaded back with ``casadi.external`` (staged like
-acados: make consistent → generate → write metadata → compile → load).
+cached by a hash of the problem's shape and loaded back (staged like acados: make
+consistent → generate → write metadata → compile → load).  The problem's numbers (masses,
+inertias, thrust limits, weights, the doubling shift: :mod:`.numbers`) are the function's
+second input ``p``, so one library serves every problem of a shape.
 
 Structure that is exploited
 ---------------------------
@@ -50,8 +52,9 @@ spectral radius of :math:`\Phi` is the same ρ.  :math:`\|\Phi_k\|_F \to 0` if a
 
 Choices
 -------
-``γ`` and the iteration counts are fixed when the function is built (they are part of
-the cache key): by default γ is the geometric mean of the smallest and largest
+The iteration counts are fixed when the function is built (they are part of the cache
+key); ``γ`` is an entry of ``p``, chosen for each problem when it is resolved
+(:meth:`CodegenOptions.resolve`), so problems of one shape share the library: by default γ is the geometric mean of the smallest and largest
 closed-loop eigenvalue magnitudes at the evenly spaced reference layout (computed with
 scipy), and the iteration count is the least ``k`` (at least 3) with
 :math:`\bar\rho^{\,2^{k+1}} \le 10^{-12}` for :math:`\bar\rho = \rho_\text{ref} +
