@@ -108,7 +108,10 @@ class GeneratedFunction:
             raise BackendError(f"{self.name}: only its last input ({self.n_in - 1}) can be held, not input {index}")
         x = np.asarray(value, dtype=float).ravel(order="F")
         if x.size != self.nnz_in[index]:
-            raise BackendError(f"{self.name} input {index} takes {self.nnz_in[index]} numbers, got {x.size}")
+            raise BackendError(
+                f"{self.name} input {index} takes {self.nnz_in[index]} numbers, got {x.size}: pass "
+                "casadi_codesign.cost.codegen.numbers.number_vector(problem, shift)"
+            )
         copy = self.copy()
         copy._in[index][:] = x
         copy._needed = index
@@ -124,7 +127,10 @@ class GeneratedFunction:
 
     def __call__(self, *inputs) -> list[np.ndarray]:
         if len(inputs) < (self.n_in if self._needed is None else self._needed):
-            raise BackendError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
+            raise BackendError(
+                f"{self.name} takes {self.n_in} inputs, got {len(inputs)}: pass the problem's numbers p too "
+                "(numbers.number_vector), hold them with bind(1, p), or call it through CompiledCost"
+            )
         for buf, x in zip(self._in, inputs):
             buf[:] = np.ravel(x, order="F")
         if self._fn(*self._ptrs, self._mem) != 0:
@@ -295,7 +301,10 @@ class BatchFunction:
             raise BackendError(f"{self.name}_batch takes layouts of shape (M, {self.n_modules}), got {th.shape}")
         p = np.ascontiguousarray(numbers, dtype=float).ravel()
         if p.size != self.n_numbers:
-            raise BackendError(f"{self.name}_batch takes {self.n_numbers} numbers p, got {p.size}")
+            raise BackendError(
+                f"{self.name}_batch takes {self.n_numbers} numbers p, got {p.size}: pass "
+                "casadi_codesign.cost.codegen.numbers.number_vector(problem, shift) (CompiledCost.batch does)"
+            )
         m = th.shape[0]
         out = np.empty((m, BATCH_OUTPUTS))
         if m == 0:

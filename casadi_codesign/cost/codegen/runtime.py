@@ -5,6 +5,9 @@ and the hover residual of every call; a layout that fails them is re-evaluated o
 scipy path of the problem (``"python"`` backend), counted in :attr:`CompiledCost.fallbacks`.
 :class:`GeneratedBackend` is the :class:`~casadi_codesign.cost.backends.CostBackend` of
 the ``"casadi"`` and ``"c"`` backends, which the registry creates on first lookup.
+The functions are built (``"casadi"``) or compiled and loaded (``"c"``) once per shape of
+problem (:mod:`.numbers`) and called with each problem's numbers ``p``
+(:attr:`CompiledCost.parameter`).
 """
 
 from __future__ import annotations
