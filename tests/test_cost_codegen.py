@@ -284,8 +284,16 @@ def test_codegen_command_writes_and_reuses(tmp_path, monkeypatch):
     rec = json.loads((tmp_path / "c.json").read_text())
     assert rec["reused"] is False
     assert rel(rec["check"]["margin_c"], rec["check"]["margin_python"]) <= RTOL
-    r2 = _cli("codegen", "--payload", "panel-b", "--out", str(out), "--cflags=-O0", env=env)
-    assert r2.returncode == 0 and "reused" in r2.stdout
+    # Another mass is the same shape: not recompiled; its numbers beside the library, its check against scipy.
+    args = ("codegen", "--payload", "panel-b", "--mass", "0.75", "--out", str(out), "--cflags=-O0")
+    r2 = _cli(*args, "--json", str(tmp_path / "c2.json"), env=env)
+    assert r2.returncode == 0 and "reused: same shape" in r2.stdout
+    rec2 = json.loads((tmp_path / "c2.json").read_text())
+    assert rec2["hash"] == rec["hash"] and rec2["reused"] is True and rec2["numbers"]["values"][0] == 0.75
+    assert rel(rec2["check"]["margin_c"], rec2["check"]["margin_python"]) <= RTOL
+    assert rel(rec2["check"]["margin_c"], rec["check"]["margin_c"]) > 1e-3
+    header = (out / "codesign_cost_numbers.h").read_text()
+    assert rec2["numbers_header"] == str(out / "codesign_cost_numbers.h") and "{\n  0.75, " in header
     r3 = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "casadi", env=env)
     assert r3.returncode == 0 and "margin (casadi)" in r3.stdout
     bad = _cli("evaluate", "--payload", "panel-b", "--theta", "1.5708,3.4,6.02", "--backend", "fortran", env=env)
