@@ -78,10 +78,7 @@ def buildable_draws(problem: Problem, thetas: np.ndarray, samples: int = 3600) -
     out = np.full((k, n), np.nan)
     if feasible.size == 0:
         return out
-    if clearance > 0:
-        c = centres[feasible]
-        d2 = (c[:, None, 0] - c[None, :, 0]) ** 2 + (c[:, None, 1] - c[None, :, 1]) ** 2
-        apart = d2 >= clearance**2  # which feasible samples are clearance apart
+    cx, cy = centres[feasible, 0], centres[feasible, 1]
     allowed = np.ones((k, feasible.size), dtype=bool)
     for i in range(n):
         count = allowed.sum(axis=1)
@@ -89,6 +86,7 @@ def buildable_draws(problem: Problem, thetas: np.ndarray, samples: int = 3600) -
         # Column of the (pick + 1)-th allowed sample of each row.
         j = np.argmax(np.cumsum(allowed, axis=1, dtype=np.int32) > pick[:, None], axis=1)
         out[:, i] = np.where(count > 0, feasible[j] * step, np.nan)
-        if clearance > 0:
-            allowed &= apart[j]
+        if clearance > 0 and i + 1 < n:
+            # The samples clearance apart from each row's pick: K × F distances, not all F² pairs.
+            allowed &= (cx[j, None] - cx[None, :]) ** 2 + (cy[j, None] - cy[None, :]) ** 2 >= clearance**2
     return out
