@@ -70,13 +70,26 @@ def insertion_layouts(problem, theta, samples: int = 720) -> np.ndarray:
     The added module goes at each allowed angle of a ``samples``-point grid; layouts
     that break spacing or keep-out are left out.  Shape ``(M, N)``, sorted angles.
     """
+    from ..cost.layout_batch import check_layouts
+    from ..vehicle.keepout import BUILDABLE_TOL
+
     theta = np.mod(np.asarray(theta, dtype=float), 2 * np.pi)
-    out = []
-    for phi in allowed_angles(problem, samples):
-        lay = np.sort(np.append(theta, phi))
-        if _buildable(problem, lay):
-            out.append(lay)
-    return np.array(out).reshape(-1, problem.n_modules)
+    phis = allowed_angles(problem, samples)
+    layouts = np.sort(np.column_stack([np.tile(theta, (phis.size, 1)), phis]), axis=1)
+    # Every candidate checked at once (cost.layout_batch); those within MARGIN of a limit again exactly,
+    # one by one, so the layouts kept are those of the exact check of each.
+    batch = check_layouts(problem, layouts)
+    clear_in = (batch.spacing_clearance > _MARGIN) & (batch.payload_clearance > -BUILDABLE_TOL + _MARGIN)
+    clear_out = (batch.spacing_clearance < -_MARGIN) | (batch.payload_clearance < -BUILDABLE_TOL - _MARGIN)
+    keep = clear_in.copy()
+    for k in np.flatnonzero(~clear_in & ~clear_out):
+        keep[k] = _buildable(problem, layouts[k])
+    return layouts[keep].reshape(-1, problem.n_modules)
+
+
+#: Distance (m) from a keep-out limit within which the batch check of :func:`insertion_layouts` defers to the
+#: exact one (the two agree to rounding, about 1e-15 m).
+_MARGIN = 1e-9
 
 
 def screen_layouts(problem, layouts, keep: int, backend: str = "python"):
