@@ -17,6 +17,7 @@ from ..errors import InfeasibleHover, RiccatiError, SolverError
 from ..payload.uncertainty import Uncertainty
 
 __all__ = [
+    "CHECK_BACKEND",
     "LOCAL_DEFAULT",
     "SCREENED",
     "SEEDS",
@@ -33,6 +34,10 @@ __all__ = [
 #: IPOPT formulation finds no feasible start: derivative-free, with the options ``max_evaluations`` and
 #: ``restarts`` these searches set.
 LOCAL_DEFAULT = "nelder-mead"
+
+#: Backend re-evaluating each search's layout: the scipy path's closed form (the table's margins); the
+#: formulations' default, the QP backend, adds the paper's 8N QPs, which no row or bisection step reads.
+CHECK_BACKEND = "python"
 
 #: Random buildable layouts screened by ``cost_batch`` for the fresh starts of each row.
 SCREENED = 48
@@ -63,7 +68,7 @@ def best_margin(
 
     try:
         if uncertainty is None:
-            opts = {"starts": starts, "seed": seed, **(options or {})}
+            opts = {"starts": starts, "seed": seed, "check_backend": CHECK_BACKEND, **(options or {})}
             if theta0 is not None:
                 opts["theta0"] = theta0
             with quiet():
@@ -73,7 +78,9 @@ def best_margin(
                     if formulation == LOCAL_DEFAULT:
                         raise
                     # IPOPT found no feasible start (tight spacing): the derivative-free search instead.
-                    design = formulations.solve(problem, LOCAL_DEFAULT, starts=starts, seed=seed)
+                    design = formulations.solve(
+                        problem, LOCAL_DEFAULT, starts=starts, seed=seed, check_backend=CHECK_BACKEND
+                    )
             if not design.evaluation.buildable:  # a layout that breaks keep-out or spacing meets no level
                 return -math.inf, None, design.evaluations
             return design.margin, design.theta, design.evaluations
@@ -111,7 +118,9 @@ def local_search(problem: Problem, theta0, seed: int, options: dict | None = Non
 
     name, opts = local_formulation(formulation, options or {})
     try:
-        return formulations.solve(problem, name, starts=1, seed=seed, theta0=theta0, **opts)
+        return formulations.solve(
+            problem, name, starts=1, seed=seed, theta0=theta0, **{"check_backend": CHECK_BACKEND, **opts}
+        )
     except (InfeasibleHover, RiccatiError, SolverError):
         return None
 

@@ -223,9 +223,30 @@ def mount_pose_sx(angle, outline: np.ndarray, rod: float, mount: str = "normal")
     ``ρ`` (m) is the centre's distance from ``O`` along the ray, ``ψ`` (rad) the rod's
     direction.  Piecewise: each piece's expression with ``if_else`` selecting the
     outermost crossing, so CasADi's AD differentiates the piece that holds the centre.
+    The expressions are written once per outline, rod and mount (:func:`mount_function`,
+    cached) and replayed on an ``SX`` ``angle``: the same operations, without writing them out again
+    for every module of every model (a sizing bisection builds one model per mass).
     """
     check_mount(mount)
     outline = np.asarray(outline, dtype=float)
+    if not isinstance(angle, ca.SX):
+        return _pose_expressions(angle, outline, rod, mount)
+    key = (outline.tobytes(), outline.shape, float(rod), mount)
+    fn = _POSE_FUNCTIONS.get(key)
+    if fn is None:
+        if len(_POSE_FUNCTIONS) >= 64:
+            _POSE_FUNCTIONS.clear()
+        fn = _POSE_FUNCTIONS[key] = mount_function(outline, rod, mount)
+    reach, yaw = fn(angle)
+    return reach, yaw
+
+
+#: :func:`mount_function` by outline (bytes and shape), rod length and mount.
+_POSE_FUNCTIONS: dict = {}
+
+
+def _pose_expressions(angle, outline: np.ndarray, rod: float, mount: str):
+    """The expressions of :func:`mount_pose_sx`, written out on ``angle``."""
     dx, dy = ca.cos(angle), ca.sin(angle)
     if mount == "ray":
         e = np.roll(outline, -1, axis=0) - outline
@@ -253,8 +274,9 @@ def mount_function(outline: np.ndarray, rod: float, mount: str = "normal") -> ca
 
     The model's own expression (written once; generated code maps it over the modules).
     """
+    check_mount(mount)
     angle = ca.SX.sym("angle")
-    reach, yaw = mount_pose_sx(angle, outline, rod, mount)
+    reach, yaw = _pose_expressions(angle, np.asarray(outline, dtype=float), rod, mount)
     return ca.Function("k_mount", [angle], [reach, yaw], ["angle"], ["reach", "rod_yaw"])
 
 
