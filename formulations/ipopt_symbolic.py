@@ -183,7 +183,9 @@ class SymbolicBuilder(GeneratedNlpBuilder):
             check, n_g = loaded["nlp_check"], loaded["nlp_g"].size1_out(0)
             self.nlp = None
         else:
-            self.nlp = SymbolicNLP(problem, self.options, form=form, hessian=hessian, jacobian=jacobian)
+            self.nlp = SymbolicNLP(
+                problem, self.options, form=form, hessian=hessian, jacobian=jacobian, interpreted=True
+            )
             check, n_g = self.nlp.check, self.nlp.lbg.size
             self.jacobian = self.nlp.jacobian
         self.n_g = n_g

@@ -22,7 +22,15 @@ from .implicit_care import care_direction, doubling_core, front_with_jacobians, 
 from .ipopt_nlp import spacing_constraints
 from .kkt_facets import facet_matrix
 
-__all__ = ["HESSIANS", "JACOBIANS", "ROW_FORMS", "SymbolicNLP", "build_closed_form_nlp", "resolve_jacobian"]
+__all__ = [
+    "HESSIANS",
+    "JACOBIANS",
+    "ROW_FORMS",
+    "SymbolicNLP",
+    "build_closed_form_nlp",
+    "interpreted_kernels",
+    "resolve_jacobian",
+]
 
 #: Hessians of the Lagrangian: IPOPT's L-BFGS approximation, or exact second derivatives
 #: (:func:`_exact_lagrangian_hessian`, ``nlp_hess_l`` in the generated NLP).
@@ -129,6 +137,32 @@ def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> c
     return ca.vertcat(ca.horzcat(H, h_t), ca.horzcat(h_t.T, ca.MX(1, 1)))
 
 
+def interpreted_kernels() -> dict:
+    """The kernels of :func:`.codegen.symbolic.kernels` for the graph on CasADi's virtual machine.
+
+    The products (``mm``, ``mtm``, ``sym_mmt``, ``sym_mtm``) become MX matrix products,
+    which the virtual machine runs as one compiled loop each instead of some 3,500 SX
+    instructions; they sum in the same order as the SX kernels (the mirrored ones take
+    the upper triangle, as :func:`.codegen.symbolic.kernels` does), so the values are the
+    same.  The solves stay the SX kernels (elimination without pivoting).  The generated C
+    keeps the SX kernels: small loop-free functions compile fastest.
+    """
+
+    def mirrored(P):
+        return ca.triu(P) + ca.triu(P, False).T
+
+    k = dict(cg_sym.kernels())
+    k.update(
+        {
+            "mm": lambda a, b: ca.mtimes(a, b),
+            "mtm": lambda a, b: ca.mtimes(a.T, b),
+            "sym_mmt": lambda a, b: mirrored(ca.mtimes(a, b.T)),
+            "sym_mtm": lambda a, b: mirrored(ca.mtimes(a.T, b)),
+        }
+    )
+    return k
+
+
 class SymbolicNLP:
     r"""The closed-form epigraph NLP of one problem as CasADi functions (module docstring).
 
@@ -159,6 +193,10 @@ class SymbolicNLP:
         module spacing and payload keep-out (:func:`.ipopt_nlp.spacing_constraints`), all ``≥ 0``.
     options : CodegenOptions
         The resolved doubling options (shift, iteration counts).
+
+    ``interpreted=True`` builds the graph for CasADi's virtual machine
+    (:func:`interpreted_kernels`: the same values, several times faster there); the default
+    is the graph that is generated as C.
     """
 
     def __init__(
@@ -168,6 +206,7 @@ class SymbolicNLP:
         form: str = "sqrt",
         hessian: str = "lbfgs",
         jacobian: str = "auto",
+        interpreted: bool = False,
     ):
         if form not in ROW_FORMS:
             raise ParameterError(f"row form must be one of {ROW_FORMS}, got {form!r}")
@@ -183,7 +222,7 @@ class SymbolicNLP:
         opts = self.options
         self.jacobian, reach_front = resolve_jacobian(problem, hessian, jacobian, form)
         n = problem.n_modules
-        k = cg_sym.kernels()
+        k = interpreted_kernels() if interpreted else cg_sym.kernels()
         x = ca.MX.sym("x", n + 1)
         # The L-BFGS NLP takes the problem's numbers as its parameter p (compiled once per shape,
         # casadi_codesign.cost.codegen.numbers); the exact Hessian keeps them as constants.
