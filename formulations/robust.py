@@ -44,7 +44,7 @@ from casadi_codesign.payload.uncertainty import Uncertainty
 from casadi_codesign.search_status import status_line
 from casadi_codesign.threads import single_threaded_blas
 
-from . import ipopt_symbolic, nelder_mead, specs
+from . import ipopt_symbolic, nelder_mead, path_of, specs
 
 __all__ = ["RobustDesign", "solve_robust", "robust_names", "ROBUST_DEFAULT", "ROBUST_FORMULATIONS"]
 
@@ -78,7 +78,9 @@ class RobustDesign:
         Worst case of the nominal optimum over the same region.
     rounds : list of dict
         Per exchange round: scenario set size, set value (upper bound), worst case at
-        the round's layout (lower bound).
+        the round's layout (lower bound), and the ``path`` its search ran on (generated C
+        for ``ipopt-closed-form`` with the rescheduled gain, python callback with the fixed
+        gain; JSON ``exchange.rounds``, beside ``exchange.nominal_path``).
     upper_bound : float
         Least set value over the rounds: no layout the search can find has a worst case
         above it (for a converged local search).
@@ -102,6 +104,7 @@ class RobustDesign:
             "robust": self.nominal_evaluation.to_dict(),
         }
         d["exchange"] = {
+            "nominal_path": path_of(self.nominal),
             "rounds": self.rounds,
             "upper_bound": self.upper_bound if math.isfinite(self.upper_bound) else None,
             "converged": self.converged,
@@ -253,6 +256,7 @@ def solve_robust(
                 "theta": design.theta.tolist(),
                 "evaluations": design.evaluations,
                 "status": status_line(design.status, design.message),
+                "path": path_of(design),
             }
         )
         if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):

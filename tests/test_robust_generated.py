@@ -63,3 +63,7 @@ def test_robust_ipopt_closed_form_matches_the_callback_epigraph(tmp_path, monkey
     check = ScenarioEvaluator(problem, unc, "rescheduled").worst_case(gen.robust.theta)
     assert a <= check.worst_margin + 1e-12 and abs(check.worst_margin - a) <= 1e-6 * abs(a)
     assert gen.nominal.extras["path"] == "generated C"
+    # Each round says what it ran on: the generated library here, the callbacks for the reference.
+    assert gen.rounds and all(r["path"].startswith("generated C") for r in gen.rounds)
+    assert all(r["path"] == "python callback" for r in ref.rounds)
+    assert gen.to_dict()["exchange"]["nominal_path"] == "generated C"
