@@ -44,6 +44,8 @@ seeds rule out.  The local searches (from the seeds and in the bisection) are on
 ``formulation`` when its record says it is compiled once per shape
 (:func:`.sizing_search.local_formulation`), else Nelder–Mead.  Each bisection step searches from the last layout found and, when that
 misses the level, from the previous row's layout at the same mass with one module added.
+Every search's layout is re-evaluated on the scipy path (:data:`.sizing_search.CHECK_BACKEND`):
+the table holds closed-form margins, and the QP check of ``optimize`` would add 8N QPs per step.
 """
 
 from __future__ import annotations
