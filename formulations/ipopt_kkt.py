@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
+from casadi_codesign.cost.codegen.numbers import number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.errors import CodesignError, ParameterError
@@ -133,12 +134,14 @@ class _KKTSymbolicBuilder(GeneratedNlpBuilder):
             self.functions = self.nlp.functions
             n_g = self.nlp.lbg.size
         self.lbg, self.ubg = row_bounds(self.sizes, n_g)
-        self.engine = GraphEngine(problem, self.functions["nlp_check"], self.options.tolerance)
+        #: The problem's numbers (the parametric library's p after the dual scale; one library per shape).
+        self.numbers = number_vector(problem, self.options.shift)
+        self.engine = GraphEngine(problem, self.functions["nlp_check"], self.options.tolerance, self.numbers)
         # The scipy pipeline: hover repair of infeasible starts, dual bound and facet values at optima.
         self.sensitivity_engine = SensitivityEngine(problem)
         # Duals are NLP variables in units of the hyperplane dual 2 (u_h − u_l) / σ_min² (as the callback's).
         self.dual_scale = dual_scale(problem, self.sensitivity_engine)
-        self.parameter = np.array([self.dual_scale])
+        self.parameter = np.r_[self.dual_scale, self.numbers]
         self._slack_fn = None
         self.setup_seconds = time.perf_counter() - t0
 
@@ -184,7 +187,7 @@ class _KKTSymbolicBuilder(GeneratedNlpBuilder):
 
     def _front(self, theta):
         """ū, K, P, σ at θ from the graph, or the scipy pipeline when its residuals fail."""
-        out = self.functions["kkt_front"](np.asarray(theta, dtype=float))
+        out = self.functions["kkt_front"](np.asarray(theta, dtype=float), self.numbers)
         vals = dict(
             zip(
                 ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual"),

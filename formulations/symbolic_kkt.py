@@ -3,7 +3,8 @@ r"""``ipopt-kkt``: the facet QPs embedded by their KKT conditions, as CasADi fun
 The NLP is that of :mod:`.ipopt_epigraph` (``ipopt-kkt-callback``, where the maths is):
 variables ``w = [θ (N); t; v_0; …; v_{8N−1}]`` with, per facet ``j``,
 ``v_j = [x_j (12); μ^lo_j, μ^hi_j (4N each, ≥ 0); ν_j]`` (duals in units of the
-hyperplane dual scale, the NLP parameter ``p``), constraints stationarity :math:`2 x_j + S_2 K^T \lambda_j = 0`,
+hyperplane dual scale, the first entry of the NLP parameter ``p``; the rest of ``p`` are the
+problem's numbers, so the library is compiled once per shape), constraints stationarity :math:`2 x_j + S_2 K^T \lambda_j = 0`,
 the dual-function bound :math:`t^2 \le q_j`, the hover thrust inside the rotor limits,
 module spacing and the payload keep-out rows, objective ``max t``.  Here it is written
 as CasADi functions of ``w`` with ``S_2`` and ``K`` symbolic, generated as one C file,
@@ -39,42 +40,47 @@ import numpy as np
 
 from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.numbers import N_NUMBERS, Numbers, graph_numbers
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.vehicle.rigid_body import NX
 
 from .implicit_care import care_direction, doubling_core, front_with_jacobians
-from .kkt_facets import facet_bounds, facet_matrix
+from .kkt_facets import facet_matrix
 
 __all__ = ["FD_STEP", "KKT_FORMAT", "KKTNLP", "facet_solution", "kkt_library", "make_nlpsol", "row_bounds"]
 
 #: Forward-difference step (rad) of the θθ Hessian block (module docstring).
 FD_STEP = 1e-7
 #: Version of the generated KKT NLP (part of its cache key through the library's form name).
-KKT_FORMAT = 3
+KKT_FORMAT = 4
 
 
 def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]:
-    """``kkt_front``: θ → ū, K, P, σ, margin, residuals; ``kkt_front_jac``: θ → z, dz/dθ (MX on SX kernels)."""
+    """``kkt_front``: (θ, p) → ū, K, P, σ, margin, residuals; ``kkt_front_jac``: (θ, p) → z, dz/dθ (MX on SX kernels).
+
+    ``p`` are the problem's numbers (:mod:`casadi_codesign.cost.codegen.numbers`): the graph is
+    one per shape.
+    """
     n = problem.n_modules
-    gamma = opts.shift
     k = cg_sym.kernels()
-    fj = front_with_jacobians(problem)
-    Q = ca.DM(problem.Q)
-    r2 = problem.weights.input**2
+    fj = front_with_jacobians(problem, parametric=True)
+    numbers = Numbers.symbols(ca.MX)
+    Q, r, u_min, u_max, gamma = graph_numbers(problem, opts.shift, numbers)
+    r2 = r**2
     theta = ca.MX.sym("theta", n)
-    A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta)
-    X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts)
+    A, G, B, ubar, C, hover, JA, JB, Ju, JC = fj(theta, numbers.p)
+    X, care, Af, Mg, phis, stability, ric_phis, lyap_phis, S2, lyap, S2X = doubling_core(k, A, G, Q, C, opts, gamma)
     K = ca.mtimes(B.T, X) / r2  # (4N, 12): K = R⁻¹ Bᵀ S1
     P = ca.mtimes(S2X, B) / r2  # (12, 4N): P = S2 Kᵀ
     sigma2 = ca.sum1(K.T * P).T
     sigma = ca.sqrt(ca.fmax(sigma2, 0))
-    lower, upper = ubar - problem.u_min, problem.u_max - ubar
+    lower, upper = ubar - u_min, u_max - ubar
     margin = ca.mmin(ca.vertcat(lower / sigma, upper / sigma))
     front = ca.Function(
         "kkt_front",
-        [theta],
+        [theta, numbers.p],
         [ubar, K, P, sigma, margin, care, lyap, stability, hover],
-        ["theta"],
+        ["theta", "p"],
         [
             "ubar",
             "K",
@@ -96,7 +102,7 @@ def _kkt_front(problem, opts: CodegenOptions) -> tuple[ca.Function, ca.Function]
         dP.append(ca.vec((ca.mtimes(dS2, dXB) + ca.mtimes(S2, ca.mtimes(dX, B)) + ca.mtimes(S2X, dB)) / r2))
     z = ca.vertcat(ubar, ca.vec(K), ca.vec(P))
     dz = ca.vertcat(Ju, ca.horzcat(*dK), ca.horzcat(*dP))
-    front_jac = ca.Function("kkt_front_jac", [theta], [z, dz], ["theta"], ["z", "dz"])
+    front_jac = ca.Function("kkt_front_jac", [theta, numbers.p], [z, dz], ["theta", "p"], ["z", "dz"])
     return front, front_jac
 
 
@@ -108,9 +114,10 @@ class KKTNLP:
     functions : dict of casadi.Function
         ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l`` (θθ block by
         forward differences), ``nlp_hess_l_zero`` (θθ block of the pipeline omitted),
-        with ``nlpsol``'s signatures, ``x = w`` and ``p = [dual scale]``;
-        ``nlp_check`` ``([θ; t], [])`` → margin and residuals, as ``ipopt-closed-form``'s;
-        ``kkt_front`` θ → ū, K, P, σ, margin, residuals.
+        with ``nlpsol``'s signatures, ``x = w`` and ``p = [dual scale; numbers]`` (the
+        problem's numbers, :mod:`casadi_codesign.cost.codegen.numbers`: compiled once per shape);
+        ``nlp_check`` ``([θ; t], numbers)`` → margin and residuals, as ``ipopt-closed-form``'s;
+        ``kkt_front`` (θ, numbers) → ū, K, P, σ, margin, residuals.
     lbg, ubg : numpy.ndarray
         Stationarity rows (``= 0``, 12 per facet), then ``q_j − t² ≥ 0`` (8N), hover
         thrust inside the limits (8N), spacing and keep-out rows (``≥ 0``).
@@ -143,12 +150,13 @@ class KKTNLP:
         e_s = ca.SX.sym("e", m)  # e_k of the facet's rotor
         b_s = ca.SX.sym("b")  # the facet's thrust limit u_a
         ds = ca.SX.sym("dual_scale")
+        lo_s, hi_s = ca.SX.sym("u_min"), ca.SX.sym("u_max")  # the thrust limits (numbers of the shape)
         lam = ds * (mlo_s - mhi_s + nu_s * e_s)
         stationarity = 2 * x_s + ca.mtimes(P_s, lam)
         q = (
             0.5 * ca.dot(lam, ca.mtimes(K_s, x_s))
-            + ds * ca.dot(ubar_s - problem.u_max, mhi_s)
-            + ds * ca.dot(problem.u_min - ubar_s, mlo_s)
+            + ds * ca.dot(ubar_s - hi_s, mhi_s)
+            + ds * ca.dot(lo_s - ubar_s, mlo_s)
             + ds * nu_s * (b_s - ca.dot(e_s, ubar_s))
         )
         rows = ca.vertcat(stationarity, q - t_s**2)
@@ -156,7 +164,7 @@ class KKTNLP:
         dz_s = ca.SX.sym("dz", z_s.shape[0], n)
         lam_s = ca.SX.sym("lam", n_fr)
         phi = ca.dot(lam_s, rows)
-        args = [z_s, v_s, t_s, e_s, b_s, ds]
+        args = [z_s, v_s, t_s, e_s, b_s, ds, lo_s, hi_s]
         J_v_block = ca.jacobian(rows, v_s)
         H_vv_block = ca.triu(ca.hessian(phi, v_s)[0])
         facet_rows = ca.Function("kkt_facet_rows", args, [rows]).map(nf)
@@ -174,8 +182,7 @@ class KKTNLP:
         # Block-diagonal facet blocks: the mapped output's nonzeros are already in their CCS order.
         sp_jv = ca.diagcat(*[ca.DM(J_v_block.sparsity(), 1.0)] * nf).sparsity()
         sp_hvv = ca.diagcat(*[ca.DM(H_vv_block.sparsity(), 1.0)] * nf).sparsity()
-        # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper
-        E_dm, b_dm = ca.DM(facet_matrix(m)), ca.DM(facet_bounds(problem)).T
+        # E[:, j] = e_k(j); facet j = 2k + a, a = 0 lower, 1 upper (facet_bounds' order)
         # ---- spacing and payload keep-out (θ only, exact to second order)
         th_s = ca.SX.sym("theta", n)
         sp = spacing_constraints(problem, th_s)
@@ -189,22 +196,30 @@ class KKTNLP:
         nv = nvj * nf
         nw = n + 1 + nv
         x = ca.MX.sym("x", nw)
-        p = ca.MX.sym("p", 1)
+        # p = [dual scale; the problem's numbers]: one graph (and one library) per shape.
+        p = ca.MX.sym("p", 1 + N_NUMBERS)
+        numbers = Numbers(p[1:])
+        pn = numbers.p
+        u_min, u_max = numbers.u_min, numbers.u_max
+        ds_p = p[0]
+        E_dm = ca.DM(facet_matrix(m))
+        b_dm = ca.repmat(ca.vertcat(u_min, u_max), m, 1).T
         theta, t = x[:n], x[n]
         V = ca.reshape(x[n + 1 :], nvj, nf)
         n_sp = sp.shape[0]
         n_rows = n_fr * nf
-        vals = front(theta)
+        vals = front(theta, pn)
         ubar_v = vals[0]
         z_val = ca.vertcat(ubar_v, ca.vec(vals[1]), ca.vec(vals[2]))
         spacing, spacing_jac = spacing_fn(theta)
 
         def hover_rows(ub):
-            return ca.vertcat(ub - problem.u_min, problem.u_max - ub)
+            return ca.vertcat(ub - u_min, u_max - ub)
 
-        g = ca.vertcat(ca.vec(facet_rows(z_val, V, t, E_dm, b_dm, p)), hover_rows(ubar_v), spacing)
-        z, dz = front_jac(theta)
-        rows_j, J_tt, J_v = facet_jac(z, V, t, E_dm, b_dm, p, dz)
+        fargs = (E_dm, b_dm, ds_p, u_min, u_max)
+        g = ca.vertcat(ca.vec(facet_rows(z_val, V, t, *fargs)), hover_rows(ubar_v), spacing)
+        z, dz = front_jac(theta, pn)
+        rows_j, J_tt, J_v = facet_jac(z, V, t, *fargs, dz)
         dubar = dz[:m, :]
         jac = ca.vertcat(
             ca.horzcat(J_tt.T, ca.sparsity_cast(J_v, sp_jv)),
@@ -222,7 +237,7 @@ class KKTNLP:
         lam_spacing = lam_g[n_rows + 2 * m :]
 
         def hessian(fd: bool) -> ca.MX:
-            Hvv, Htv, C, htt = facet_hess(z, V, t, E_dm, b_dm, p, lam_rows, dz)
+            Hvv, Htv, C, htt = facet_hess(z, V, t, *fargs, lam_rows, dz)
             c = ca.sum2(C)  # ∂(λᵀg)/∂z of the facet rows, plus the hover rows' (affine in ū)
             c = c + ca.vertcat(lam_hover[:m] - lam_hover[m:], ca.DM.zeros(z.shape[0] - m))
             Hthth = spacing_hess(theta, lam_spacing)
@@ -232,7 +247,7 @@ class KKTNLP:
                 for i in range(n):
                     e = np.zeros(n)
                     e[i] = FD_STEP
-                    cols.append((ca.mtimes(front_jac(theta + e)[1].T, c) - base) / FD_STEP)
+                    cols.append((ca.mtimes(front_jac(theta + e, pn)[1].T, c) - base) / FD_STEP)
                 D = ca.horzcat(*cols)
                 Hthth = Hthth + 0.5 * (D + D.T)
             return ca.blockcat(
@@ -243,8 +258,9 @@ class KKTNLP:
                 ]
             )
 
-        # Gradient of the Lagrangian (nlpsol's final multipliers), from the Jacobian.
-        grad_p = ca.sum2(facet_dp(z, V, t, E_dm, b_dm, p, lam_rows))
+        # Gradient of the Lagrangian (nlpsol's final multipliers), from the Jacobian.  In p: the
+        # dual scale's entry; the numbers' entries are not formed (zero; the package reads no lam_p).
+        grad_p = ca.vertcat(ca.sum2(facet_dp(z, V, t, *fargs, lam_rows)), ca.MX(N_NUMBERS, 1))
         nlp_grad = ca.Function(
             "nlp_grad",
             [x, p, lam_f, lam_g],
@@ -268,8 +284,8 @@ class KKTNLP:
         self.functions["nlp_grad"] = nlp_grad
         self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
         xc = ca.MX.sym("x", n + 1)
-        pc = ca.MX.sym("p", 0, 1)
-        outs = front(xc[:n])
+        pc = ca.MX.sym("p", N_NUMBERS)
+        outs = front(xc[:n], pc)
         self.functions["nlp_check"] = ca.Function(
             "nlp_check",
             [xc, pc],
@@ -293,7 +309,7 @@ def make_nlpsol(functions: dict, n_w: int, name: str, options: dict, hessian: st
     ``hessian``: ``"nlp_hess_l"``, ``"nlp_hess_l_zero"`` or ``None`` (IPOPT's L-BFGS).
     """
     x = ca.MX.sym("x", n_w)
-    p = ca.MX.sym("p", 1)
+    p = ca.MX.sym("p", 1 + N_NUMBERS)
     nlp = {"x": x, "p": p, "f": functions["nlp_f"](x, p), "g": functions["nlp_g"](x, p)}
     opts = dict(options)
     opts.update({"jac_g": functions["nlp_jac_g"], "grad_f": functions["nlp_grad_f"]})

@@ -10,6 +10,7 @@ import pytest
 from test_vehicle_keepout import as_json, assert_buildable_from_json
 
 from casadi_codesign import Problem, ThrustModule, formulations, load_payload
+from casadi_codesign.cost.codegen.numbers import number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.derivatives import SensitivityEngine
 from casadi_codesign.formulations import symbolic_kkt
@@ -40,6 +41,11 @@ def _test_point(problem, nlp, rng):
     return theta, np.r_[theta, 0.2, V.ravel(order="F")]
 
 
+def _p(problem, nlp, dual_scale):
+    """The NLP parameter: the dual scale, then the problem's numbers."""
+    return np.r_[dual_scale, number_vector(problem, nlp.options.shift)]
+
+
 def test_rows_equal_the_callback_formulation(panel_c, panel_c_nlp):
     """Same NLP rows as the independently written callback version (facet-major vs variable-major layout)."""
     nlp = panel_c_nlp
@@ -53,7 +59,7 @@ def test_rows_equal_the_callback_formulation(panel_c, panel_c_nlp):
         w[: n + 1], fac["x"].ravel(order="F"), fac["mu_lo"].ravel(order="F"), fac["mu_hi"].ravel(order="F"), fac["nu"]
     ]
     ref = ca.Function("g", [wx], [g_cb])(w_cb).full().ravel()
-    g = nlp.functions["nlp_g"](w, cb.dual_scale).full().ravel()
+    g = nlp.functions["nlp_g"](w, _p(panel_c, nlp, cb.dual_scale)).full().ravel()
     facet = g[: 13 * nf].reshape(nf, 13)
     assert np.allclose(facet[:, :12].T, ref[: 12 * nf].reshape(12, nf, order="F"), rtol=0, atol=1e-10)
     assert np.allclose(facet[:, 12], ref[12 * nf : 13 * nf], rtol=1e-10, atol=1e-10)
@@ -70,11 +76,12 @@ def test_constraint_jacobian_and_hessian_match_finite_differences(panel_c, panel
     rng = np.random.default_rng(1)
     _theta, w = _test_point(panel_c, nlp, rng)
     scale = 3.0
+    p = _p(panel_c, nlp, scale)
 
     def g(x):
-        return fns["nlp_g"](x, scale).full().ravel()
+        return fns["nlp_g"](x, p).full().ravel()
 
-    g0, jac = (z.full() for z in fns["nlp_jac_g"](w, scale))
+    g0, jac = (z.full() for z in fns["nlp_jac_g"](w, p))
     assert np.allclose(g0.ravel(), g(w), rtol=0, atol=1e-12)
     cols = [*range(n + 1), *rng.choice(np.arange(n + 1, w.size), 16, replace=False)]
     h = 1e-6
@@ -86,15 +93,15 @@ def test_constraint_jacobian_and_hessian_match_finite_differences(panel_c, panel
     lam = rng.normal(size=g0.size)
 
     def grad_lagrangian(x):
-        return fns["nlp_jac_g"](x, scale)[1].full().T @ lam
+        return fns["nlp_jac_g"](x, p)[1].full().T @ lam
 
     # nlpsol's Lagrangian gradient is Jᵀλ − e_t; its parameter part is ∂(λᵀg)/∂p.
-    out = fns["nlp_grad"](w, scale, 1.0, lam)
+    out = fns["nlp_grad"](w, p, 1.0, lam)
     e_t = np.zeros(w.size)
     e_t[n] = -1.0
     assert np.allclose(out[2].full().ravel(), jac.T @ lam + e_t, rtol=1e-12, atol=1e-12)
-    dp = (lam @ g(w) - lam @ fns["nlp_g"](w, scale * (1 - 1e-6)).full().ravel()) / (scale * 1e-6)
-    assert abs(float(out[3]) - dp) <= 1e-5 * abs(dp)
+    dp = (lam @ g(w) - lam @ fns["nlp_g"](w, _p(panel_c, nlp, scale * (1 - 1e-6))).full().ravel()) / (scale * 1e-6)
+    assert abs(float(out[3][0]) - dp) <= 1e-5 * abs(dp)
     # Hessian of the Lagrangian (upper triangle): exact facet and cross blocks, θθ by differences.
     h = 1e-5
     fd_cols = {}
@@ -103,7 +110,7 @@ def test_constraint_jacobian_and_hessian_match_finite_differences(panel_c, panel
         e[c] = h
         fd_cols[c] = (grad_lagrangian(w + e) - grad_lagrangian(w - e)) / (2 * h)
     for name, theta_tol in (("nlp_hess_l", 1e-4), ("nlp_hess_l_zero", None)):
-        H = fns[name](w, scale, 1.0, lam)
+        H = fns[name](w, p, 1.0, lam)
         assert H.sparsity().is_triu()
         H = H.full()
         H = H + np.triu(H, 1).T
@@ -116,7 +123,7 @@ def test_constraint_jacobian_and_hessian_match_finite_differences(panel_c, panel
 
 def test_graph_values_match_the_scipy_pipeline(panel_c, panel_c_nlp):
     theta = panel_c.evenly_spaced() + np.array([0.05, -0.1, 0.2])
-    out = panel_c_nlp.functions["kkt_front"](theta)
+    out = panel_c_nlp.functions["kkt_front"](theta, number_vector(panel_c, panel_c_nlp.options.shift))
     s = SensitivityEngine(panel_c)(theta)
     assert np.allclose(out[0].full().ravel(), s.ubar, rtol=1e-12, atol=1e-12)
     assert np.allclose(out[1].full(), s.K, rtol=0, atol=1e-9 * np.abs(s.K).max())

@@ -116,3 +116,55 @@ def test_one_compile_serves_every_mass(tmp_path):
         assert abs(d.margin - ref) <= 1e-9 * abs(ref)
         assert d.extras["fixed_iteration_check"]["ok"]
     assert designs[0][1].margin != designs[1][1].margin
+
+
+def test_kkt_nlp_takes_the_numbers_too():
+    """ipopt-kkt's NLP: p = [dual scale; numbers]; its front and rows are the drawn problem's own graph's."""
+    from casadi_codesign.formulations.symbolic_kkt import KKTNLP
+
+    base = Problem(*load_payload("panel-b"))
+    nlp = KKTNLP(base)
+    rng = np.random.default_rng(11)
+    n = base.n_modules
+    for _ in range(2):
+        drawn = _draw(base, rng)
+        numbers = number_vector(drawn, nlp.options.shift)
+        theta = base.evenly_spaced() + rng.uniform(-0.15, 0.15, n)
+        ev = drawn.evaluate(theta, backend="python")
+        front = dict(zip(nlp.functions["kkt_front"].name_out(), nlp.functions["kkt_front"](theta, numbers)))
+        assert abs(float(front["margin"]) - ev.margin) <= 1e-9 * abs(ev.margin)
+        assert np.allclose(front["ubar"].full().ravel(), ev.ubar, rtol=1e-10)
+        assert np.allclose(front["K"].full(), ev.K, rtol=1e-8, atol=1e-8 * np.abs(ev.K).max())
+        check = nlp.functions["nlp_check"](np.r_[theta, 0.0], numbers)
+        assert abs(float(check[0]) - ev.margin) <= 1e-9 * abs(ev.margin)
+        # every row and the Jacobian at a random w equal those of the drawn problem's own graph
+        own = KKTNLP(drawn, nlp.options)
+        w = np.r_[theta, 0.5 * ev.margin, rng.normal(size=nlp.n_w - n - 1)]
+        p = np.r_[3.7, numbers]
+        g, g_own = (f.functions["nlp_g"](w, p).full().ravel() for f in (nlp, own))
+        assert np.allclose(g, g_own, rtol=1e-10, atol=1e-10 * np.abs(g_own).max())
+        J, J_own = (f.functions["nlp_jac_g"](w, p)[1].full() for f in (nlp, own))
+        assert np.allclose(J, J_own, rtol=1e-9, atol=1e-9 * np.abs(J_own).max())
+
+
+def test_one_kkt_compile_serves_two_masses(tmp_path):
+    base = Problem(*load_payload("panel-b"))
+    opts = CodegenOptions(compiler_flags=("-O0",))
+    before = nlp_library.NLP_COMPILE_COUNT
+    designs = []
+    for mass in (base.payload.mass, base.payload.mass * 1.2):
+        problem = Problem(base.payload.with_mass(mass), base.n_modules)
+        d = formulations.solve(
+            problem, "ipopt-kkt", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+        )
+        designs.append((problem, d))
+    assert nlp_library.NLP_COMPILE_COUNT == before + 1
+    assert designs[1][1].extras["nlp_library"]["reused"]
+    from casadi_codesign.formulations.symbolic_kkt import kkt_library
+
+    meta = kkt_library(designs[1][0], opts, out_dir=tmp_path)
+    assert meta["reused"] and meta["parametric"] and nlp_library.NLP_COMPILE_COUNT == before + 1
+    for problem, d in designs:
+        ref = problem.evaluate(d.theta, backend="python").margin
+        assert abs(d.margin - ref) <= 1e-9 * abs(ref)
+    assert designs[0][1].margin != designs[1][1].margin
