@@ -74,12 +74,11 @@ def _nlp_key(
 def parametric_nlp(formulation: str, hessian: str) -> bool:
     """Whether the generated NLP takes the problem's numbers as its parameter ``p`` (compiled once per shape).
 
-    The L-BFGS NLP of ``ipopt-closed-form`` (:class:`.symbolic_nlp.SymbolicNLP`) and the KKT
-    NLP of ``ipopt-kkt`` (:class:`.symbolic_kkt.KKTNLP`, ``p = [dual scale; numbers]``); the
-    exact Hessian of ``ipopt-closed-form`` keeps the numbers as constants, keyed by the whole
-    problem.
+    The NLPs of ``ipopt-closed-form`` (:class:`.symbolic_nlp.SymbolicNLP`, L-BFGS or exact
+    Hessian) and of ``ipopt-kkt`` (:class:`.symbolic_kkt.KKTNLP`, ``p = [dual scale; numbers]``):
+    every generated NLP.  ``hessian`` is kept for the callers that name it.
     """
-    return (formulation == "ipopt-closed-form" and hessian == "lbfgs") or formulation == "ipopt-kkt"
+    return formulation in ("ipopt-closed-form", "ipopt-kkt")
 
 
 #: Number of NLP compilations done by this process (tests check the cache with it).

@@ -34,23 +34,25 @@ ROW_FORMS = ("sqrt", "squared")
 
 
 def _front_hessian(problem) -> ca.Function:
-    """``(θ, W_A, W_G, W_C, W_B, ν)`` → ``∇²_θ [⟨W_A, A⟩ + ⟨W_G, G⟩ + ⟨W_C, C⟩ + ⟨W_B, B⟩ + νᵀū]`` (SX).
+    """``(θ, W_A, W_G, W_C, W_B, ν, p)`` → ``∇²_θ [⟨W_A, A⟩ + ⟨W_G, G⟩ + ⟨W_C, C⟩ + ⟨W_B, B⟩ + νᵀū]`` (SX).
 
     The second derivatives of the model contracted with weight matrices, so that no
-    N × N array of 12 × 12 matrices is formed.
+    N × N array of 12 × 12 matrices is formed; ``p`` the problem's numbers
+    (:mod:`casadi_codesign.cost.codegen.numbers`).
     """
     n = problem.n_modules
     theta = ca.SX.sym("theta", n)
-    A, G, Bd, B, ubar, _ = cg_sym.problem_sx(problem)(theta)
+    numbers = Numbers.symbols(ca.SX)
+    A, G, Bd, B, ubar, _ = cg_sym.problem_sx(problem, numbers)(theta, numbers.p)
     C = ca.mtimes(Bd, Bd.T)
     WA, WG, WC = (ca.SX.sym(f"w{c}", NX, NX) for c in "AGC")
     WB = ca.SX.sym("wB", NX, 4 * n)
     nu = ca.SX.sym("nu", 4 * n)
     phi = ca.dot(WA, A) + ca.dot(WG, G) + ca.dot(WC, C) + ca.dot(WB, B) + ca.dot(nu, ubar)
-    return ca.Function("front_hess", [theta, WA, WG, WC, WB, nu], [ca.hessian(phi, theta)[0]])
+    return ca.Function("front_hess", [theta, WA, WG, WC, WB, nu, numbers.p], [ca.hessian(phi, theta)[0]])
 
 
-def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> ca.MX:
+def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z, p) -> ca.MX:
     r"""Exact Hessian of ``λᵀ g`` in ``x = [θ; t]`` for the ``"sqrt"`` rows (class docstring).
 
     With :math:`\mu_k` the sum and :math:`\nu_k` the difference of rotor k's two facet
@@ -91,7 +93,7 @@ def _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, z) -> c
     W_A = 2 * ca.mtimes(X, Gam) + 2 * ca.mtimes(Lam, S2)
     W_G = -ca.mtimes(X, ca.mtimes(Gam, X)) - (LS2X + LS2X.T)
     W_B = 2 * ca.mtimes(P, Bw)
-    H = _front_hessian(problem)(theta, W_A, W_G, Lam, W_B, nu)
+    H = _front_hessian(problem)(theta, W_A, W_G, Lam, W_B, nu, p)
     if sp_sx.shape[0]:
         lam_sx = ca.SX.sym("lam_sp", sp_sx.shape[0])
         sp_h = ca.Function("spacing_hess", [th_sx, lam_sx], [ca.hessian(ca.dot(lam_sx, sp_sx), th_sx)[0]])
@@ -185,13 +187,13 @@ class SymbolicNLP:
         n = problem.n_modules
         k = cg_sym.kernels()
         x = ca.MX.sym("x", n + 1)
-        # The L-BFGS NLP takes the problem's numbers as its parameter p (compiled once per shape,
-        # casadi_codesign.cost.codegen.numbers); the exact Hessian keeps them as constants.
-        self.parametric = hessian == "lbfgs"
-        numbers = Numbers.symbols(ca.MX) if self.parametric else None
-        p = numbers.p if numbers is not None else ca.MX.sym("p", 0, 1)
-        #: The value of ``p`` for this problem (empty for the exact Hessian).
-        self.parameter = number_vector(problem, opts.shift) if self.parametric else np.zeros(0)
+        # The NLP takes the problem's numbers as its parameter p (compiled once per shape,
+        # casadi_codesign.cost.codegen.numbers), with either Hessian.
+        self.parametric = True
+        numbers = Numbers.symbols(ca.MX)
+        p = numbers.p
+        #: The value of ``p`` for this problem.
+        self.parameter = number_vector(problem, opts.shift)
         theta, t = x[:n], x[n]
         lam_f = ca.MX.sym("lam_f")
         if self.jacobian == "adjoint":
@@ -233,7 +235,7 @@ class SymbolicNLP:
         }
         self.functions["nlp"] = ca.Function("nlp", [x, p], [f, g], ["x", "p"], ["f", "g"])
         if hessian == "exact":
-            H = _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, hess_data)
+            H = _exact_lagrangian_hessian(problem, k, th_sx, sp_sx, theta, t, lam_g, hess_data, p)
             self.functions["nlp_hess_l"] = ca.Function(
                 "nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
             )

@@ -168,3 +168,24 @@ def test_one_kkt_compile_serves_two_masses(tmp_path):
         ref = problem.evaluate(d.theta, backend="python").margin
         assert abs(d.margin - ref) <= 1e-9 * abs(ref)
     assert designs[0][1].margin != designs[1][1].margin
+
+
+def test_exact_hessian_nlp_takes_the_numbers():
+    """The exact-Hessian NLP is parametric too: at another problem's numbers, its Hessian is that problem's."""
+    base = Problem(*load_payload("panel-c"))
+    nlp = SymbolicNLP(base, hessian="exact")
+    rng = np.random.default_rng(5)
+    drawn = _draw(base, rng)
+    own = SymbolicNLP(drawn, nlp.options, hessian="exact")
+    p = number_vector(drawn, nlp.options.shift)
+    theta = base.evenly_spaced() + rng.uniform(-0.15, 0.15, base.n_modules)
+    ref = drawn.evaluate(theta, backend="python").margin
+    x = np.r_[theta, 0.5 * ref]
+    assert abs(float(nlp.functions["nlp_check"](x, p)[0]) - ref) <= 1e-9 * abs(ref)
+    lam = rng.uniform(0.0, 1.0, nlp.lbg.size)
+    H, H_own = (f.functions["nlp_hess_l"](x, p, 1.0, lam).full() for f in (nlp, own))
+    assert np.abs(H).max() > 0
+    assert np.allclose(H, H_own, rtol=1e-9, atol=1e-9 * np.abs(H_own).max())
+    # and it differs from the Hessian at the base problem's own numbers (the numbers matter)
+    H_base = nlp.functions["nlp_hess_l"](x, nlp.parameter, 1.0, lam).full()
+    assert not np.allclose(H, H_base, rtol=1e-6, atol=0)
