@@ -101,7 +101,7 @@ def test_kkt_nlp_takes_the_numbers_too():
     rng = np.random.default_rng(11)
     n = base.n_modules
     for _ in range(2):
-        drawn = _draw(base, rng)
+        drawn = draw_numbers(base, rng)
         numbers = number_vector(drawn, nlp.options.shift)
         theta = base.evenly_spaced() + rng.uniform(-0.15, 0.15, n)
         ev = drawn.evaluate(theta, backend="python")
@@ -149,7 +149,7 @@ def test_exact_hessian_nlp_takes_the_numbers():
     base = Problem(*load_payload("panel-c"))
     nlp = SymbolicNLP(base, hessian="exact")
     rng = np.random.default_rng(5)
-    drawn = _draw(base, rng)
+    drawn = draw_numbers(base, rng)
     own = SymbolicNLP(drawn, nlp.options, hessian="exact")
     p = number_vector(drawn, nlp.options.shift)
     theta = base.evenly_spaced() + rng.uniform(-0.15, 0.15, base.n_modules)
