@@ -27,7 +27,7 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
-__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_library", "parametric_nlp"]
+__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_key", "nlp_library", "parametric_nlp"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
 #: 4: SHA-256 of the source and the library recorded and verified before reuse; 5: the L-BFGS
@@ -49,7 +49,7 @@ def nlp_compiler_flags(options: CodegenOptions) -> tuple:
     return tuple("-O1" if f == "-O3" else f for f in options.compiler_flags)
 
 
-def _nlp_key(
+def nlp_key(
     problem, options: CodegenOptions, formulation: str, form: str, hessian: str = "lbfgs", jacobian: str = "forward"
 ) -> str:
     import hashlib
@@ -169,7 +169,7 @@ def nlp_library(
         jacobian = resolve_jacobian(problem, hessian, jacobian, form)[0]
     else:
         jacobian = "forward"  # another formulation's NLP (its builder decides; the key is as before)
-    digest = _nlp_key(problem, opts, formulation, form, hessian, jacobian)
+    digest = nlp_key(problem, opts, formulation, form, hessian, jacobian)
     directory = Path(out_dir) if out_dir is not None else cg_build.cache_root() / digest[:16]
     stem = (
         "codesign_nlp_"

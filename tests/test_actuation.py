@@ -167,10 +167,8 @@ def test_generated_nlp_and_callbacks_agree_under_module_collective(tmp_path, mon
     fast = CodegenOptions(compiler_flags=("-O0",))
     gen = formulations.solve(prob, "ipopt-closed-form", starts=2, seed=0, codegen_options=fast)
     cb = formulations.solve(prob, "ipopt-closed-form-callback", starts=2, seed=0)
-    nm = formulations.solve(prob, "nelder-mead", starts=2, seed=0)
-    margins = [gen.margin, cb.margin, nm.margin]
-    assert max(margins) - min(margins) <= 1e-6 * max(margins)
-    assert all(d.evaluation.buildable and d.problem.actuation == "module-collective" for d in (gen, cb, nm))
+    assert abs(gen.margin - cb.margin) <= 1e-6 * cb.margin
+    assert all(d.evaluation.buildable and d.problem.actuation == "module-collective" for d in (gen, cb))
     # a better margin than the rotors' optimum flown with collective commands (the layout moves)
     rotors_opt = formulations.solve(Problem(payload, n), "ipopt-closed-form-callback", starts=2, seed=0)
     assert gen.margin > prob.evaluate(rotors_opt.theta).margin

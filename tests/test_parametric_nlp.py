@@ -121,6 +121,23 @@ def test_kkt_nlp_takes_the_numbers_too():
         assert np.allclose(J, J_own, rtol=1e-9, atol=1e-9 * np.abs(J_own).max())
 
 
+def test_kkt_library_key_is_the_shape():
+    """Two payload masses share the ipopt-kkt library's key; another module count does not (no compile here)."""
+    from casadi_codesign.formulations.symbolic_kkt import KKT_FORMAT
+
+    base = Problem(*load_payload("panel-b"))
+    opts = CodegenOptions(compiler_flags=("-O0",)).resolve(base)
+    form = f"v{KKT_FORMAT}"
+    heavier = Problem(base.payload.with_mass(base.payload.mass * 1.2), base.n_modules)
+    more = Problem(base.payload, base.n_modules + 1)
+    assert nlp_library.parametric_nlp("ipopt-kkt", "lbfgs")
+    key = nlp_library.nlp_key(base, opts, "ipopt-kkt", form)
+    assert nlp_library.nlp_key(heavier, opts, "ipopt-kkt", form) == key
+    assert nlp_library.nlp_key(more, opts, "ipopt-kkt", form) != key
+    assert nlp_library.nlp_key(base, opts, "ipopt-closed-form", form) != key
+
+
+@pytest.mark.slow
 def test_one_kkt_compile_serves_two_masses(tmp_path):
     base = Problem(*load_payload("panel-b"))
     opts = CodegenOptions(compiler_flags=("-O0",))
