@@ -365,27 +365,29 @@ def kill_group():
         os.killpg(proc.pid, signal.SIGKILL)
     except OSError:
         pass
-def stop(*_):
+def stop():
     kill_group()
     proc.wait()
     shutil.rmtree(stage, ignore_errors=True)
     os._exit(125)
-signal.signal(signal.SIGTERM, stop)
-signal.signal(signal.SIGHUP, stop)
+# The handlers only take note: stop() waits for the compiler, and a wait inside a handler that
+# interrupted proc.wait(timeout) would block on the wait lock that call holds.
+requested = []
+signal.signal(signal.SIGTERM, lambda *_: requested.append(1))
+signal.signal(signal.SIGHUP, lambda *_: requested.append(1))
 try:
     import ctypes
     ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG (Linux)
 except Exception:
     pass
-if os.getppid() != parent:
-    stop()
 while True:
+    if requested or os.getppid() != parent:
+        stop()
     try:
         rc = proc.wait(timeout=0.05)
         break
     except subprocess.TimeoutExpired:
-        if os.getppid() != parent:
-            stop()
+        pass
 kill_group()
 sys.exit(rc)
 """
