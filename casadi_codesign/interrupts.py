@@ -83,7 +83,10 @@ def _inside_foreign_callback(frame) -> bool:
 
     An exception raised in a ``__del__`` (CasADi's objects have one) is printed and
     ignored; raising in Python code that an f2py routine of scipy called back makes
-    the routine print its own failure lines ("capi_return is NULL") first.
+    the routine print its own failure lines ("capi_return is NULL") first; raising
+    inside CasADi's SWIG wrappers (``casadi.py``, whose conversions run Python code for
+    compiled code) can lose the exception and hand the caller ``None`` for a result
+    (seen as an ``AttributeError`` traceback from a cost callback).
     """
     import sys
 
@@ -91,9 +94,10 @@ def _inside_foreign_callback(frame) -> bool:
         return False
     if frame.f_code.co_name == "__del__":
         return True
-    scipy = sys.modules.get("scipy")
-    root = getattr(scipy, "__path__", None)
-    return bool(root) and frame.f_code.co_filename.startswith(tuple(root))
+    roots = []
+    for name in ("scipy", "casadi"):
+        roots += list(getattr(sys.modules.get(name), "__path__", None) or [])
+    return bool(roots) and frame.f_code.co_filename.startswith(tuple(roots))
 
 
 def _deliver_again(signum: int) -> None:

@@ -159,7 +159,7 @@ def test_signal_while_the_package_loads_is_one_line(tmp_path):
 @pytest.mark.parametrize("formulation", ["ipopt-closed-form-callback", "ipopt-kkt-callback", "ipopt-kkt"])
 def test_ipopt_formulations_stop_within_a_second(tmp_path, formulation):
     proc = subprocess.Popen(
-        _command("optimize", "--formulation", formulation, "--starts", "6", "--no-plot"),
+        _command("optimize", "--formulation", formulation, "--starts", "64", "--no-plot"),
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
