@@ -3,8 +3,8 @@ r"""``ipopt-closed-form``: the reduced epigraph as CasADi functions in generated
 The reduced epigraph of :mod:`.ipopt_epigraph` (maximize ``t`` over the layout θ and
 ``t``) is written as CasADi functions of ``x = [θ; t]`` (objective, constraints and the
 constraint Jacobian, with the signatures ``nlpsol`` loads), generated as one C file,
-compiled, cached by the hash of :func:`casadi_codesign.cost.codegen.problem_hash` plus
-this module's format, and loaded back with ``nlpsol("ipopt", <library>)``.  Without a C
+compiled, cached by the problem's shape (:func:`casadi_codesign.cost.codegen.numbers.shape_hash`,
+the numbers are its parameter ``p``) plus this module's format, and loaded back with ``nlpsol("ipopt", <library>)``.  Without a C
 compiler (or with ``backend="casadi"``) the same functions run on CasADi's virtual
 machine.  The callback formulation ``ipopt-closed-form-callback`` solves the same NLP
 with the scipy pipeline and is its independent cross-check.
@@ -85,7 +85,7 @@ from casadi_codesign.errors import ParameterError
 
 from .generated_nlp import CHECK_TOLERANCE, PATHS, GeneratedNlpBuilder, GraphEngine, search_and_check
 from .nlp_builder import NlpBounds
-from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library, parametric_nlp
+from .nlp_library import NLP_FORMAT, nlp_compiler_flags, nlp_library
 from .spec import INT, Budget, FormulationSpec, Option, ScalingRow
 from .symbolic_nlp import HESSIANS, JACOBIANS, ROW_FORMS, SymbolicNLP, build_closed_form_nlp
 
@@ -190,8 +190,7 @@ class SymbolicBuilder(GeneratedNlpBuilder):
             self.jacobian = self.nlp.jacobian
         self.n_g = n_g
         # The problem's numbers, passed at every call of the (parametric) NLP: one library per shape.
-        if parametric_nlp("ipopt-closed-form", hessian):
-            self.parameter = number_vector(problem, self.options.shift)
+        self.parameter = number_vector(problem, self.options.shift)
         self.engine = GraphEngine(problem, check, self.options.tolerance, self.parameter)
         self.setup_seconds = time.perf_counter() - t0
 

@@ -27,7 +27,7 @@ from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 
 from .symbolic_nlp import SymbolicNLP, resolve_jacobian
 
-__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_key", "nlp_library", "parametric_nlp"]
+__all__ = ["NLP_FORMAT", "build_request", "nlp_compiler_flags", "nlp_key", "nlp_library"]
 
 #: Bump when the generated NLP changes meaning (part of the cache key; 3: payload keep-out rows;
 #: 4: SHA-256 of the source and the library recorded and verified before reuse; 5: the L-BFGS
@@ -54,10 +54,8 @@ def nlp_key(
 ) -> str:
     import hashlib
 
-    parametric = parametric_nlp(formulation, hessian)
-    base = shape_hash(problem, options) if parametric else cg_build.problem_hash(problem, options)
     key = {
-        ("shape" if parametric else "cost"): base,
+        "shape": shape_hash(problem, options),
         "formulation": formulation,
         "form": form,
         "nlp_format": NLP_FORMAT,
@@ -69,16 +67,6 @@ def nlp_key(
         key["jacobian"] = jacobian
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def parametric_nlp(formulation: str, hessian: str) -> bool:
-    """Whether the generated NLP takes the problem's numbers as its parameter ``p`` (compiled once per shape).
-
-    The NLPs of ``ipopt-closed-form`` (:class:`.symbolic_nlp.SymbolicNLP`, L-BFGS or exact
-    Hessian) and of ``ipopt-kkt`` (:class:`.symbolic_kkt.KKTNLP`, ``p = [dual scale; numbers]``):
-    every generated NLP.  ``hessian`` is kept for the callers that name it.
-    """
-    return formulation in ("ipopt-closed-form", "ipopt-kkt")
 
 
 #: Number of NLP compilations done by this process (tests check the cache with it).
@@ -241,7 +229,7 @@ def nlp_library(
             "jacobian": jacobian,
             "options": asdict(opts),
             "problem": problem.describe(),
-            "parametric": parametric_nlp(formulation, hessian),
+            "parametric": True,  # every generated NLP takes the problem's numbers as its p
             "shape": shape_record(problem),
             "compiled": False,
             "generate_seconds": gen_s,

@@ -228,7 +228,6 @@ class SymbolicNLP:
         x = ca.MX.sym("x", n + 1)
         # The NLP takes the problem's numbers as its parameter p (compiled once per shape,
         # casadi_codesign.cost.codegen.numbers), with either Hessian.
-        self.parametric = True
         numbers = Numbers.symbols(ca.MX)
         p = numbers.p
         #: The value of ``p`` for this problem.

@@ -34,7 +34,7 @@ def _scipy_rows(problem: Problem, theta, t) -> np.ndarray:
 def test_parametric_nlp_equals_the_scipy_path_at_random_numbers(preset, jacobian):
     base = Problem(*load_payload(preset))
     nlp = SymbolicNLP(base, jacobian=jacobian)
-    assert nlp.parametric and nlp.parameter.size == N_NUMBERS and nlp.jacobian == jacobian
+    assert nlp.parameter.size == N_NUMBERS and nlp.jacobian == jacobian
     rng = np.random.default_rng(7)
     n = base.n_modules
     for _ in range(3):
@@ -72,15 +72,20 @@ def test_shape_record_leaves_out_numbers_and_keeps_geometry():
     assert len(keys) == 4
 
 
-def test_one_compile_serves_every_mass(tmp_path):
-    base = Problem(*load_payload("panel-c"))
+def _two_masses(tmp_path, preset: str, formulation: str, factor: float, starts: int):
+    """Solve ``preset`` at its mass and ``factor`` times it with -O0 libraries in ``tmp_path``.
+
+    Checks one compile for both and each margin against the scipy path; returns the
+    (problem, design) pairs and the compile count before.
+    """
+    base = Problem(*load_payload(preset))
     opts = CodegenOptions(compiler_flags=("-O0",))
     before = nlp_library.NLP_COMPILE_COUNT
     designs = []
-    for mass in (base.payload.mass, base.payload.mass * 1.25):
+    for mass in (base.payload.mass, base.payload.mass * factor):
         problem = Problem(base.payload.with_mass(mass), base.n_modules)
         d = formulations.solve(
-            problem, "ipopt-closed-form", starts=2, codegen_options=opts, out_dir=tmp_path, check_backend="python"
+            problem, formulation, starts=starts, codegen_options=opts, out_dir=tmp_path, check_backend="python"
         )
         designs.append((problem, d))
     assert nlp_library.NLP_COMPILE_COUNT == before + 1
@@ -88,8 +93,13 @@ def test_one_compile_serves_every_mass(tmp_path):
     for problem, d in designs:
         ref = problem.evaluate(d.theta, backend="python").margin
         assert abs(d.margin - ref) <= 1e-9 * abs(ref)
-        assert d.extras["fixed_iteration_check"]["ok"]
     assert designs[0][1].margin != designs[1][1].margin
+    return designs, opts, before
+
+
+def test_one_compile_serves_every_mass(tmp_path):
+    designs, _, _ = _two_masses(tmp_path, "panel-c", "ipopt-closed-form", 1.25, starts=2)
+    assert all(d.extras["fixed_iteration_check"]["ok"] for _, d in designs)
 
 
 def test_kkt_nlp_takes_the_numbers_too():
@@ -130,7 +140,6 @@ def test_kkt_library_key_is_the_shape():
     form = f"v{KKT_FORMAT}"
     heavier = Problem(base.payload.with_mass(base.payload.mass * 1.2), base.n_modules)
     more = Problem(base.payload, base.n_modules + 1)
-    assert nlp_library.parametric_nlp("ipopt-kkt", "lbfgs")
     key = nlp_library.nlp_key(base, opts, "ipopt-kkt", form)
     assert nlp_library.nlp_key(heavier, opts, "ipopt-kkt", form) == key
     assert nlp_library.nlp_key(more, opts, "ipopt-kkt", form) != key
@@ -139,26 +148,11 @@ def test_kkt_library_key_is_the_shape():
 
 @pytest.mark.slow
 def test_one_kkt_compile_serves_two_masses(tmp_path):
-    base = Problem(*load_payload("panel-b"))
-    opts = CodegenOptions(compiler_flags=("-O0",))
-    before = nlp_library.NLP_COMPILE_COUNT
-    designs = []
-    for mass in (base.payload.mass, base.payload.mass * 1.2):
-        problem = Problem(base.payload.with_mass(mass), base.n_modules)
-        d = formulations.solve(
-            problem, "ipopt-kkt", starts=1, codegen_options=opts, out_dir=tmp_path, check_backend="python"
-        )
-        designs.append((problem, d))
-    assert nlp_library.NLP_COMPILE_COUNT == before + 1
-    assert designs[1][1].extras["nlp_library"]["reused"]
     from casadi_codesign.formulations.symbolic_kkt import kkt_library
 
+    designs, opts, before = _two_masses(tmp_path, "panel-b", "ipopt-kkt", 1.2, starts=1)
     meta = kkt_library(designs[1][0], opts, out_dir=tmp_path)
     assert meta["reused"] and meta["parametric"] and nlp_library.NLP_COMPILE_COUNT == before + 1
-    for problem, d in designs:
-        ref = problem.evaluate(d.theta, backend="python").margin
-        assert abs(d.margin - ref) <= 1e-9 * abs(ref)
-    assert designs[0][1].margin != designs[1][1].margin
 
 
 def test_exact_hessian_nlp_takes_the_numbers():

@@ -229,7 +229,7 @@ class RigidBodyModel:
         xdot = rigid_body(ca.mtimes(M_cmd, u))
         return {
             "xdot": xdot,
-            "xdot_rotors": xdot if allocation is None else rigid_body(ca.mtimes(M, u)),
+            "rigid_body": rigid_body,  # wrench -> xdot: the plant's own dynamics of the rotors' M u (_build)
             "allocation": allocation,
             "M_rotors": M,
             "M": M_cmd,
@@ -255,7 +255,11 @@ class RigidBodyModel:
         com, J_c, mass, spins = e["com"], e["inertia_com"], e["mass"], e["spins"]
 
         self.dynamics = ca.Function(
-            "dynamics", [x, u, d, theta], [e["xdot_rotors"]], ["x", "u", "d", "theta"], ["xdot"]
+            "dynamics",
+            [x, u, d, theta],
+            [xdot if e["allocation"] is None else e["rigid_body"](ca.mtimes(e["M_rotors"], u))],
+            ["x", "u", "d", "theta"],
+            ["xdot"],
         )
         A = ca.substitute(ca.jacobian(xdot, x), ca.vertcat(x, d), ca.DM.zeros(NX + ND))
         B = ca.substitute(ca.jacobian(xdot, u), ca.vertcat(x, d), ca.DM.zeros(NX + ND))

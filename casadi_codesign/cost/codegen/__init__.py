@@ -23,7 +23,6 @@ from .build import (
     is_portable,
     library_hash,
     load_verified,
-    problem_hash,
 )
 from .export import export_library, load_exported
 from .runtime import DEFAULT_OPTIONS, CompiledCost, CostResult, GeneratedBackend, compiled_cost
@@ -49,5 +48,4 @@ __all__ = [
     "library_hash",
     "load_exported",
     "load_verified",
-    "problem_hash",
 ]

@@ -10,7 +10,6 @@ shape and the options (the numbers are the library's input ``p``), and :func:`lo
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import math
 import os
@@ -67,7 +66,6 @@ __all__ = [
     "library_suffix",
     "load_verified",
     "located_artifact",
-    "problem_hash",
     "staging",
 ]
 
@@ -83,32 +81,6 @@ def library_hash(problem, options: CodegenOptions) -> str:
     inertia or thrust limit is not a new compile.
     """
     return shape_hash(problem, options)
-
-
-def problem_hash(problem, options: CodegenOptions) -> str:
-    """SHA-256 of everything that defines a problem's generated code when its numbers are constants.
-
-    The key of the generated NLPs that are not parametric (``ipopt-kkt``, the exact
-    Hessian); the generated cost is keyed by :func:`library_hash`.
-
-    The problem (:meth:`.Problem.describe`), the resolved options (compiler flags
-    included), the CasADi version, the formats of the generated functions and of the
-    C around them (:data:`LIBRARY_FORMAT`) and the machine
-    architecture (and the host name for builds tuned to this CPU, :func:`is_portable`).
-    """
-    key = {
-        "problem": problem.describe(),
-        "options": asdict(options),
-        "casadi": ca.__version__,
-        "format": CODEGEN_FORMAT,
-        "library_format": LIBRARY_FORMAT,
-        "machine": platform.machine(),
-    }
-    if not is_portable(options.compiler_flags):
-        # A library tuned for this CPU must not be loaded on another host sharing the cache.
-        key["host"] = platform.node()
-    text = json.dumps(key, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 #: Number of compilations done by this process (tests check the cache with it).

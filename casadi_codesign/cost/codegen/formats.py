@@ -1,4 +1,4 @@
-"""The format numbers of the generated code, part of every cache key (:func:`.numbers.shape_hash`, :func:`.build.problem_hash`).
+"""The format numbers of the generated code, part of every cache key (:func:`.numbers.shape_hash`).
 
 Kept apart so that the keys can be computed without importing the code that uses them.
 """

@@ -163,9 +163,10 @@ def graph_numbers(problem, shift: float, numbers: Numbers | None):
 def shape_hash(problem, options) -> str:
     """SHA-256 of the shape of ``problem``'s generated code (:func:`shape_record`) under the resolved ``options``.
 
-    The key of :func:`.build.problem_hash` with the problem's numbers and the doubling shift
-    left out (they are the runtime parameters ``p``): problems that differ only in numbers
-    share it.
+    The problem's description with its numbers and the doubling shift left out (they are
+    the runtime parameters ``p``), the options, the CasADi version, the code formats and the
+    machine: problems that differ only in numbers share it.  The key of every generated
+    library (the cost's and the NLPs').
     """
     import hashlib
     import json
