@@ -298,6 +298,11 @@ def _codegen(problem, options, out_dir, force) -> dict:
     return nlp_library(problem, formulation="ipopt-closed-form", options=options, out_dir=out_dir, force=force)
 
 
+def _screen(problem):
+    """Margins of many layouts on this formulation's NLP graph (the library its search loads)."""
+    return SymbolicBuilder(problem, "c", None, "sqrt").screen_scores
+
+
 SPEC = FormulationSpec(
     name="ipopt-closed-form",
     solve=solve,
@@ -319,6 +324,7 @@ SPEC = FormulationSpec(
     supports_hessian=True,
     supports_robust=True,
     compiled_per_shape=True,
+    screen=_screen,
     codegen=_codegen,
     twin="ipopt-closed-form-callback",
     bench_variants=({"hessian": "exact"}, {"agree": 4}),

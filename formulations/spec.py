@@ -143,6 +143,11 @@ class FormulationSpec:
         Its generated code takes the problem's numbers as parameters
         (:mod:`casadi_codesign.cost.codegen.numbers`): problems of one shape share one build, so
         bulk work over masses (sizing's bisection, studies) runs it instead of a derivative-free search.
+    screen : callable or None
+        ``screen(problem) -> score`` with ``score(thetas)`` the margins of many layouts (K × N, rad;
+        NaN where a layout has no value) on the formulation's own generated graph, residual-checked
+        (:class:`.generated_nlp.GraphEngine`): bulk screening of candidate layouts (sizing's seeds)
+        then runs on the code its search runs on.  ``None``: screening runs on the scipy pipeline.
     """
 
     name: str
@@ -161,6 +166,7 @@ class FormulationSpec:
     scaling: ScalingRow | None = None
     plot_style: tuple[str, str] = ("#444444", "x")
     compiled_per_shape: bool = False
+    screen: Callable[[Any], Callable[[Any], Any]] | None = None
     #: Default of :attr:`COMMON_OPTIONS`' ``backend`` for this formulation.
     default_backend: str = "c"
     _by_name: dict = field(default=None, init=False, repr=False, compare=False)

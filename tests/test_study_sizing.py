@@ -223,3 +223,36 @@ def test_layout_capacity_hover_limit_is_the_thrust_limit_at_panel_a_corners():
     above = Problem(payload.with_mass(m * (1 + 1e-4)), 4).evaluate(corners).margin_closed_form / 0.1
     below = Problem(payload.with_mass(m), 4).evaluate(corners).margin_closed_form / 0.1
     assert below >= 2.5 > above
+
+
+def test_screening_on_the_formulations_own_graph_matches_scipy(monkeypatch):
+    """Sizing screens its seeds on the default formulation's NLP graph: same margins and seeds as the scipy path.
+
+    The graph is the formulation's own (its record's ``screen``), run interpreted here so that
+    nothing is compiled; the reference is each layout's scipy evaluation.
+    """
+    from casadi_codesign.formulations import DEFAULT, ipopt_symbolic
+    from casadi_codesign.study import sizing_search
+    from casadi_codesign.study.layouts import Screening, random_buildable_layouts, screen_layouts
+
+    built = []
+    original = ipopt_symbolic.SymbolicBuilder
+
+    def interpreted(problem, path, *args, **kwargs):
+        built.append(path)
+        return original(problem, "casadi", *args, **kwargs)
+
+    monkeypatch.setattr(ipopt_symbolic, "SymbolicBuilder", interpreted)
+    problem = Problem(load_payload("panel-c")[0], 3)
+    layouts = random_buildable_layouts(problem, 8, np.random.default_rng(5))
+    score = sizing_search.screen_score(problem, DEFAULT)
+    assert built == ["c"]  # the formulation asks for its generated library
+    kept, record = screen_layouts(problem, layouts, 3, score=score)
+    scipy_margins = np.array([problem.evaluate(th, backend="python").margin for th in layouts])
+    assert isinstance(record, Screening) and record.statuses == ["ok"] * 8
+    assert np.allclose(record.margins, scipy_margins, rtol=1e-9, atol=0)
+    assert np.array_equal(kept, layouts[np.argsort(-scipy_margins)[:3]])
+    kept_scipy, _ = screen_layouts(problem, layouts, 3)
+    assert np.array_equal(kept, kept_scipy)
+    # A formulation without generated code screens on the scipy path.
+    assert sizing_search.screen_score(problem, "nelder-mead") is None

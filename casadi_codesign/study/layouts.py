@@ -5,15 +5,18 @@ A module's payload clearance depends on its own angle only
 module may go are known before any layout is drawn; layouts are drawn over those angles
 and kept when they are buildable (spacing and payload keep-out, checked exactly); :func:`random_buildable_layouts` (also ``casadi_codesign.random_buildable_layouts``) draws
 seeded random buildable layouts by arc length along the module-centre curve.
-Candidates are scored in one :meth:`~casadi_codesign.cost.Problem.cost_batch` call, with
-each layout's status kept.
+Candidates are scored in one call, with each layout's status kept: on the code the search
+runs on when its formulation declares a screen (the generated NLP's graph mapped over them),
+else in one :meth:`~casadi_codesign.cost.Problem.cost_batch` call.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["allowed_angles", "insertion_layouts", "random_buildable_layouts", "screen_layouts"]
+__all__ = ["Screening", "allowed_angles", "insertion_layouts", "random_buildable_layouts", "screen_layouts"]
 
 #: Angle grid of the single-module keep-out map.
 ANGLE_GRID = 2048
@@ -92,15 +95,41 @@ def insertion_layouts(problem, theta, samples: int = 720) -> np.ndarray:
 _MARGIN = 1e-9
 
 
-def screen_layouts(problem, layouts, keep: int, backend: str = "python"):
-    """The ``keep`` best of ``layouts`` by margin, and the :class:`~casadi_codesign.cost.batch.BatchResult`.
+def screen_layouts(problem, layouts, keep: int, backend: str = "python", score=None):
+    """The ``keep`` best of ``layouts`` by margin, and the record of the margins (``margins``, ``statuses``).
 
-    Layouts without a value (status ``error``) are never kept.
+    ``score`` (``thetas -> margins``, NaN where a layout has no value; e.g. a formulation's
+    :attr:`~casadi_codesign.formulations.spec.FormulationSpec.screen`) scores them on its own
+    code and the record is a :class:`Screening`; without it they are scored by
+    :meth:`.Problem.cost_batch` on ``backend`` and the record is its
+    :class:`~casadi_codesign.cost.batch.BatchResult`.  Layouts without a value (status
+    ``error``) are never kept.
     """
     layouts = np.asarray(layouts, dtype=float)
     if layouts.shape[0] == 0:
         return layouts, None
-    batch = problem.cost_batch(layouts, backend=backend)
+    if score is None:
+        batch = problem.cost_batch(layouts, backend=backend)
+    else:
+        margins = np.asarray(score(layouts), dtype=float).reshape(-1)
+        statuses = ["ok" if np.isfinite(m) else "error: no margin (cannot hover or uncontrollable)" for m in margins]
+        batch = Screening(margins, statuses)
     valid = np.flatnonzero(np.isfinite(batch.margins))
     order = valid[np.argsort(-batch.margins[valid])][:keep]
     return layouts[order], batch
+
+
+@dataclass
+class Screening:
+    """Margins of screened layouts scored on a formulation's own code (:func:`screen_layouts`).
+
+    Attributes
+    ----------
+    margins : numpy.ndarray, shape (M,)
+        Closed-form margins (standard deviations at unit intensity; NaN: no value).
+    statuses : list of str
+        ``"ok"`` or ``"error: ..."`` per layout, as :class:`~casadi_codesign.cost.batch.BatchResult`'s.
+    """
+
+    margins: np.ndarray
+    statuses: list

@@ -69,6 +69,7 @@ from .sizing_search import (
     local_formulation,
     local_search,
     quiet,
+    screen_score,
     seeded_search,
 )
 
@@ -311,8 +312,9 @@ def size(
 
             evaluations = out[2]
             best = out
+            score = screen_score(prob, formulation)
             for base_theta in {tuple(t) for t in (previous.theta, previous.bases.get(label)) if t is not None}:
-                seeds_, _ = screen_layouts(prob, insertion_layouts(prob, base_theta), seeds)
+                seeds_, _ = screen_layouts(prob, insertion_layouts(prob, base_theta), seeds, score=score)
                 for th in seeds_:
                     with quiet():
                         d = local_search(prob, th, seed, nm, formulation if uncertainty is None else LOCAL_DEFAULT)

@@ -27,6 +27,7 @@ __all__ = [
     "local_formulation",
     "local_search",
     "quiet",
+    "screen_score",
     "seeded_search",
 ]
 
@@ -39,7 +40,8 @@ LOCAL_DEFAULT = "nelder-mead"
 #: formulations' default, the QP backend, adds the paper's 8N QPs, which no row or bisection step reads.
 CHECK_BACKEND = "python"
 
-#: Random buildable layouts screened by ``cost_batch`` for the fresh starts of each row.
+#: Random buildable layouts screened for the fresh starts of each row (on the formulation's own generated graph
+#: when its record declares a ``screen``, else by ``cost_batch`` on the scipy path).
 SCREENED = 48
 #: Seeds kept from each screening (insertions into the previous row's layout, random layouts).
 SEEDS = 2
@@ -125,6 +127,14 @@ def local_search(problem: Problem, theta0, seed: int, options: dict | None = Non
         return None
 
 
+def screen_score(problem: Problem, formulation: str):
+    """Scores of screened layouts on ``formulation``'s own code (its record's ``screen``), or ``None``: scipy."""
+    from .. import formulations
+
+    screen = formulations.get(formulation).screen
+    return None if screen is None else screen(problem)
+
+
 def is_kept(design) -> bool:
     return design is not None and bool(design.evaluation.buildable) and math.isfinite(design.margin)
 
@@ -166,8 +176,9 @@ def seeded_search(
             if fits >= problem.n_modules:
                 layouts = np.vstack([layouts, np.sort(greedy[: problem.n_modules])])
         groups["screened"] = layouts
+    score = screen_score(problem, formulation) if groups else None
     for name, layouts in groups.items():
-        best_seeds, batch = screen_layouts(problem, layouts, seeds)
+        best_seeds, batch = screen_layouts(problem, layouts, seeds, score=score)
         info[f"{name}_layouts"] = int(len(layouts))
         if batch is not None:
             info[f"{name}_statuses"] = {
