@@ -303,6 +303,11 @@ def _screen(problem):
     return SymbolicBuilder(problem, "c", None, "sqrt").screen_scores
 
 
+def _build_ahead(problem) -> dict:
+    """Start the detached build of the NLP library this formulation's default search loads (nothing when cached)."""
+    return nlp_library(problem, formulation="ipopt-closed-form", form="sqrt", background=True)
+
+
 SPEC = FormulationSpec(
     name="ipopt-closed-form",
     solve=solve,
@@ -325,6 +330,7 @@ SPEC = FormulationSpec(
     supports_robust=True,
     compiled_per_shape=True,
     screen=_screen,
+    build_ahead=_build_ahead,
     codegen=_codegen,
     twin="ipopt-closed-form-callback",
     bench_variants=({"hessian": "exact"}, {"agree": 4}),

@@ -144,7 +144,9 @@ def nlp_library(
     ``background`` (the cache only): when no verified library is cached, start its build in a
     detached process (:func:`casadi_codesign.cost.codegen.background.start_build`, one per
     library whatever the number of callers) and return ``{"pending": True, "hash", "background"}``
-    at once, for the caller to run the interpreted NLP meanwhile.
+    at once, for the caller to run the interpreted NLP meanwhile.  Without ``background``, a
+    detached build of the same library under way is waited for and its result loaded
+    (:func:`casadi_codesign.cost.codegen.background.wait_for`) instead of compiling it twice.
 
     Raises
     ------
@@ -195,6 +197,14 @@ def nlp_library(
         }
         started = cg_background.start_build(digest, request, "casadi_codesign.formulations.nlp_library")
         return {"pending": True, "hash": digest, "jacobian": jacobian, "library": None, "background": started}
+    if out_dir is None and build is None and nlp is None and not force:
+        from casadi_codesign.cost.codegen import background as cg_background
+
+        # A detached build of this very library is under way: its result, not a second compile.
+        if cg_background.wait_for(digest) and meta_path.exists():
+            meta, why = read_metadata(meta_path)
+            if not (why or verify_artifacts(directory, meta, digest, required=(source.name, library.name))):
+                return {"jacobian": "forward", **meta, "library": str(library), "reused": True}
     with cg_build.staging(directory, "NLP folder") as stage:
         t0 = time.perf_counter()
         if nlp is None:

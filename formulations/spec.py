@@ -148,6 +148,11 @@ class FormulationSpec:
         NaN where a layout has no value) on the formulation's own generated graph, residual-checked
         (:class:`.generated_nlp.GraphEngine`): bulk screening of candidate layouts (sizing's seeds)
         then runs on the code its search runs on.  ``None``: screening runs on the scipy pipeline.
+    build_ahead : callable or None
+        ``build_ahead(problem) -> dict``: start building its generated code for ``problem`` in a
+        detached process unless it is cached (:mod:`casadi_codesign.cost.codegen.background`), for
+        bulk work that will need it soon (sizing's later module counts build while the first is
+        searched); a later search of that shape waits for the build instead of compiling again.
     """
 
     name: str
@@ -167,6 +172,7 @@ class FormulationSpec:
     plot_style: tuple[str, str] = ("#444444", "x")
     compiled_per_shape: bool = False
     screen: Callable[[Any], Callable[[Any], Any]] | None = None
+    build_ahead: Callable[[Any], dict] | None = None
     #: Default of :attr:`COMMON_OPTIONS`' ``backend`` for this formulation.
     default_backend: str = "c"
     _by_name: dict = field(default=None, init=False, repr=False, compare=False)

@@ -100,3 +100,59 @@ def test_optimize_leaves_the_process_compile_mode_as_it_was(cache, tmp_path):
     assert bg.compile_mode() == "wait"
     assert main(["optimize", "--payload", "panel-c", "--starts", "1", "--no-plot", "--quiet"]) == 0
     assert bg.compile_mode() == "wait"  # the Python API still waits for its compiler afterwards
+
+
+def test_wait_for_blocks_while_a_build_holds_the_lock_and_not_inside_the_build(cache):
+    import fcntl
+    import subprocess
+    import sys
+
+    digest = "ab" * 32
+    assert bg.wait_for(digest) is False  # no lock file: nothing to wait for
+    lock, _, _ = bg._paths(digest)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    lock.touch()
+    assert bg.wait_for(digest) is False  # a lock file nobody holds (a finished build)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl,sys,time;f=open(sys.argv[1]);fcntl.flock(f,fcntl.LOCK_EX);"
+            "print('held',flush=True);time.sleep(1.5)",
+            str(lock),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert holder.stdout.readline().strip() == "held"
+    t0 = time.monotonic()
+    assert bg.wait_for(digest) is True
+    assert time.monotonic() - t0 > 0.5 and holder.wait(timeout=10) == 0
+    fd = os.open(lock, os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # held here: a build process never waits for its own lock
+    try:
+        bg._in_build = True
+        assert bg.wait_for(digest) is False
+    finally:
+        bg._in_build = False
+        os.close(fd)
+
+
+def test_sizing_builds_later_module_counts_ahead_and_their_search_waits_for_the_build(cache, monkeypatch, capsys):
+    from casadi_codesign.formulations import DEFAULT, ipopt_symbolic
+    from casadi_codesign.study import sizing
+
+    # The default formulation's record starts the build; -O0 here to keep the test short.
+    monkeypatch.setattr(ipopt_symbolic, "nlp_library", lambda p, **kw: nlp_library.nlp_library(p, options=OPTS, **kw))
+    payload, _ = load_payload("panel-c")
+    started, compiled = bg.STARTED, nlp_library.NLP_COMPILE_COUNT
+    assert sizing._build_ahead(payload, [3], {}, "nelder-mead") == []  # no generated code: nothing to build
+    assert sizing._build_ahead(payload, [3], {}, DEFAULT) == [3] and bg.STARTED == started + 1
+    assert sizing._build_ahead(payload, [3], {}, DEFAULT) == []  # one build per shape, whatever the callers
+    problem = Problem(payload, 3)
+    meta = nlp_library.nlp_library(problem, options=OPTS)  # wait mode: the build under way, not a second compile
+    assert meta["reused"] and nlp_library.NLP_COMPILE_COUNT == compiled
+    # The build process starts Python and writes the graph before compiling: still under way at the call.
+    assert "waiting for the build of this generated NLP already under way" in capsys.readouterr().err
+    assert not bg.build_running(meta["hash"]) and Path(meta["library"]).exists()
+    assert not _stages(cache)

@@ -25,12 +25,17 @@ Every row therefore keeps the best buildable layout of three searches:
 
 * ``formulation`` with ``starts`` starts (as ``optimize`` would run it; default ``ipopt-closed-form``,
   whose generated NLP is compiled once per module count and called with each mass's numbers);
-* Nelder–Mead from the best :data:`.sizing_search.SEEDS` layouts of the previous row with one module
-  added at every allowed angle (:func:`.layouts.insertion_layouts`, scored by one
-  :meth:`~casadi_codesign.cost.Problem.cost_batch` call);
-* Nelder–Mead from the best :data:`.sizing_search.SEEDS` of :data:`.sizing_search.SCREENED` random buildable layouts
-  (:func:`casadi_codesign.random_buildable_layouts`, scored by ``cost_batch``; with fewer than
-  ``seeds`` of them, as at many modules, the greedy placement along the outline joins them).
+* local searches from the best :data:`.sizing_search.SEEDS` layouts of the previous row with one module
+  added at every allowed angle (:func:`.layouts.insertion_layouts`);
+* local searches from the best :data:`.sizing_search.SEEDS` of :data:`.sizing_search.SCREENED` random buildable
+  layouts (:func:`casadi_codesign.random_buildable_layouts`; with fewer than ``seeds`` of them, as at
+  many modules, the greedy placement along the outline joins them).
+
+Both candidate sets are scored in one call each: on the formulation's own NLP graph when its
+record declares a ``screen`` (the default's), else by :meth:`~casadi_codesign.cost.Problem.cost_batch`
+on the scipy path.  When the formulation's code is compiled once per shape and its record declares
+``build_ahead``, the libraries of the later module counts are built in background processes
+while the first count is searched (:func:`_build_ahead`), and each row waits for its own build.
 
 A search whose layout is not buildable (keep-out or spacing broken) counts as no layout,
 in the rows and in every bisection step.
@@ -160,6 +165,33 @@ def _problem(payload: Payload, n: int, base: dict) -> Problem:
     return Problem(payload, n, **base)
 
 
+def _build_ahead(payload: Payload, counts, base: dict, formulation: str) -> list[int]:
+    """Start the detached builds of ``formulation``'s generated code for the module counts ``counts``.
+
+    Only for a formulation whose record declares ``build_ahead`` (code compiled once per shape):
+    while the first count is searched (its build in the foreground), the later counts' libraries
+    build in background processes (:mod:`casadi_codesign.cost.codegen.background`), and each
+    row's search waits for its own build instead of compiling it again.  Counts whose problem
+    cannot be built, or that cannot be compiled here, are left to the row.  Returns the counts
+    whose build was started.
+    """
+    from .. import formulations
+    from ..errors import CodesignError
+
+    ahead = formulations.get(formulation).build_ahead
+    started = []
+    if ahead is None:
+        return started
+    for n in counts:
+        try:
+            info = ahead(_problem(payload, n, base))
+        except CodesignError:  # cannot hover, does not fit, no compiler: the row says so itself
+            continue
+        if (info.get("background") or {}).get("started"):
+            started.append(n)
+    return started
+
+
 def size(
     payload: Payload,
     target_margin: float,
@@ -241,6 +273,8 @@ def size(
         formulation=formulation,
     )
     modules = range(min_modules, max_modules + 1)
+    if uncertainty is None:
+        _build_ahead(payload, modules[1:], base, formulation)
     if progress:
         from ..progress import progress as staged
 

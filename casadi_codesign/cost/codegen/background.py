@@ -24,6 +24,11 @@ Watchdog
     ``<cache>/background/<hash>.log``.  It runs at a lower priority (:data:`NICE`), so the
     interpreted run of the command that started it is not slowed by the compiler.
 
+Waiting instead of compiling twice
+    A command in ``wait`` mode that needs a library whose background build is under way
+    (started by an earlier command, or ahead of time by ``size`` for its later module counts)
+    waits for that build (:func:`wait_for`) and loads its result.
+
 ``$CASADI_CODESIGN_COMPILE`` (``wait`` or ``background``) overrides the mode of every command.
 """
 
@@ -40,7 +45,17 @@ from pathlib import Path
 
 from ...errors import ParameterError
 
-__all__ = ["MODES", "TIMEOUT", "build_running", "compile_mode", "prefer", "preferred", "run_build", "start_build"]
+__all__ = [
+    "MODES",
+    "TIMEOUT",
+    "build_running",
+    "compile_mode",
+    "prefer",
+    "preferred",
+    "run_build",
+    "start_build",
+    "wait_for",
+]
 
 #: Compile modes: wait for the compiler, or run interpreted and compile in the background.
 MODES = ("wait", "background")
@@ -52,6 +67,8 @@ NICE = 10
 STARTED = 0
 
 _preferred = "wait"
+#: True in a build process (:func:`run_build`): it holds its own library's lock, so it never waits for it.
+_in_build = False
 
 
 def prefer(mode: str) -> None:
@@ -120,6 +137,36 @@ def build_running(digest: str) -> bool:
     return False
 
 
+def wait_for(digest: str) -> bool:
+    """Block until no background build of ``digest`` holds its lock; whether one did (and was waited for).
+
+    A command that needs the library now (``wait`` mode) waits for the build under way instead of
+    compiling the same code a second time; the build's own watchdog (:data:`TIMEOUT`) bounds the
+    wait, and Ctrl-C interrupts it as any other wait.
+    """
+    if _in_build:
+        return False
+    lock, _, log = _paths(digest)
+    try:
+        fd = os.open(lock, os.O_RDWR)
+    except OSError:
+        return False
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(
+                f"casadi-codesign: waiting for the build of this generated NLP already under way (log: {log})",
+                file=sys.stderr,
+                flush=True,
+            )
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            return True
+        return False
+    finally:
+        os.close(fd)  # closing releases the lock taken here
+
+
 def start_build(digest: str, request: dict, module: str) -> dict:
     """Start the detached build of ``request`` (module docstring) unless one holds the lock of ``digest``.
 
@@ -175,6 +222,8 @@ def _stop(signum, frame):
 
 def run_build(argv: list[str], build) -> int:
     """The build process: ``REQUEST.json LOCK_FD``, ``build(request)`` under the watchdog; holds the lock until it exits."""
+    global _in_build
+    _in_build = True
     request = json.loads(Path(argv[0]).read_text())
     # Stop signals stop the build whatever its starter ignored or blocked (both survive exec).
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
