@@ -48,6 +48,7 @@ _EXPORTS = {
     "random_buildable_layouts": "study.layouts",
     **dict.fromkeys(("LoadedDesign", "load_design"), "design_file"),
     **dict.fromkeys(("RigidBodyModel", "ThrustModule"), "vehicle"),
+    "ACTUATIONS": "vehicle.actuation",
 }
 
 #: Sub-packages reachable as attributes (``casadi_codesign.cost``) before they are imported.
@@ -69,6 +70,7 @@ def __dir__():
 
 
 __all__ = [
+    "ACTUATIONS",
     "BackendError",
     "CodesignError",
     "COST_BACKENDS",
