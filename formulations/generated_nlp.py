@@ -97,10 +97,14 @@ class GraphEngine:
             if not self.converged({nm: float(col[c]) for nm, col in zip(names, cols)}):
                 self.fallbacks += 1
                 try:
-                    margins[c] = self.problem.evaluate(thetas[c], backend="python", wrap=True).margin
+                    margins[c] = self.reference_margin(thetas[c])
                 except CodesignError:
                     margins[c] = np.nan
         return margins
+
+    def reference_margin(self, theta) -> float:
+        """The scipy path's margin at ``theta``: what a layout whose residuals fail the check gets."""
+        return self.problem.evaluate(theta, backend="python", wrap=True).margin
 
     def __call__(self, theta):
         self.n_evaluations += 1
@@ -108,7 +112,7 @@ class GraphEngine:
         if self.converged(vals):
             return SimpleNamespace(margin=vals["margin"])
         self.fallbacks += 1
-        return SimpleNamespace(margin=self.problem.evaluate(theta, backend="python", wrap=True).margin)
+        return SimpleNamespace(margin=self.reference_margin(theta))
 
 
 class CountedSolver:

@@ -50,8 +50,19 @@ def nlp_compiler_flags(options: CodegenOptions) -> tuple:
 
 
 def nlp_key(
-    problem, options: CodegenOptions, formulation: str, form: str, hessian: str = "lbfgs", jacobian: str = "forward"
+    problem,
+    options: CodegenOptions,
+    formulation: str,
+    form: str,
+    hessian: str = "lbfgs",
+    jacobian: str = "forward",
+    build_format: int | None = None,
 ) -> str:
+    """The cache key of a generated NLP library: the shape, the formulation and its form, the formats, the flags.
+
+    ``build_format``: the format of a library built by another module's ``build`` (bumped by
+    that module when its functions change meaning); ``None`` for the NLPs of this module.
+    """
     import hashlib
 
     key = {
@@ -65,6 +76,8 @@ def nlp_key(
         key["hessian"] = hessian
     if jacobian != "forward":  # forward-Jacobian libraries keep the key they had before adjoint ones existed
         key["jacobian"] = jacobian
+    if build_format is not None:
+        key["build_format"] = build_format
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -128,6 +141,8 @@ def nlp_library(
     hessian: str = "lbfgs",
     jacobian: str = "auto",
     background: bool = False,
+    background_module: str | None = None,
+    build_format: int | None = None,
 ) -> dict:
     """Generate C for the NLP functions, compile it, cache it; return its metadata.
 
@@ -144,7 +159,10 @@ def nlp_library(
     ``background`` (the cache only): when no verified library is cached, start its build in a
     detached process (:func:`casadi_codesign.cost.codegen.background.start_build`, one per
     library whatever the number of callers) and return ``{"pending": True, "hash", "background"}``
-    at once, for the caller to run the interpreted NLP meanwhile.
+    at once, for the caller to run the interpreted NLP meanwhile.  With ``build``, a background
+    build needs ``background_module``: the module whose ``__main__`` rebuilds the request
+    (:func:`casadi_codesign.cost.codegen.background.run_build`), and ``build_format``
+    (:func:`nlp_key`) keys it by the format of what ``build`` makes.
 
     Raises
     ------
@@ -157,7 +175,7 @@ def nlp_library(
         jacobian = resolve_jacobian(problem, hessian, jacobian, form)[0]
     else:
         jacobian = "forward"  # another formulation's NLP (its builder decides; the key is as before)
-    digest = nlp_key(problem, opts, formulation, form, hessian, jacobian)
+    digest = nlp_key(problem, opts, formulation, form, hessian, jacobian, build_format)
     directory = Path(out_dir) if out_dir is not None else cg_build.cache_root() / digest[:16]
     stem = (
         "codesign_nlp_"
@@ -181,7 +199,7 @@ def nlp_library(
             stacklevel=2,
         )
     compiler = cg_build.find_compiler()
-    if background and out_dir is None and build is None and nlp is None:
+    if background and out_dir is None and nlp is None and (build is None or background_module):
         from casadi_codesign.cost.codegen import background as cg_background
         from casadi_codesign.cost.record import problem_record
 
@@ -193,7 +211,8 @@ def nlp_library(
             "hessian": hessian,
             "jacobian": jacobian,
         }
-        started = cg_background.start_build(digest, request, "casadi_codesign.formulations.nlp_library")
+        module = background_module or "casadi_codesign.formulations.nlp_library"
+        started = cg_background.start_build(digest, request, module)
         return {"pending": True, "hash": digest, "jacobian": jacobian, "library": None, "background": started}
     with cg_build.staging(directory, "NLP folder") as stage:
         t0 = time.perf_counter()

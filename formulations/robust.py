@@ -79,8 +79,9 @@ class RobustDesign:
     rounds : list of dict
         Per exchange round: scenario set size, set value (upper bound), worst case at
         the round's layout (lower bound), and the ``path`` its search ran on (generated C
-        for ``ipopt-closed-form`` with the rescheduled gain, python callback with the fixed
-        gain; JSON ``exchange.rounds``, beside ``exchange.nominal_path``).
+        for ``ipopt-closed-form`` with either gain, interpreted CasADi while its library is
+        compiled in the background, python callback for ``ipopt-closed-form-callback`` or
+        after a failed scenario check; JSON ``exchange.rounds``, beside ``exchange.nominal_path``).
     upper_bound : float
         Least set value over the rounds: no layout the search can find has a worst case
         above it (for a converged local search).
@@ -185,7 +186,8 @@ def solve_robust(
     nm = {"max_evaluations": max_evaluations, "progress": progress}
     ipopt = formulation != "nelder-mead"
     # ipopt-closed-form: the generated NLP (one library per shape); with the rescheduled gain every
-    # scenario is a parameter vector of it (formulations.robust_generated).
+    # scenario is a parameter vector of it (formulations.robust_generated), with the fixed gain of
+    # the fixed-gain rows' library, nominal and scenario numbers (formulations.robust_fixed_generated).
     generated = formulation == ipopt_symbolic.SPEC.name
     if nominal is None:
         if generated:
@@ -223,7 +225,7 @@ def solve_robust(
                 problem,
                 evaluator,
                 scs,
-                generated and gain == "rescheduled",
+                (gain if generated else None),
                 info,
                 k,
                 starts,
@@ -279,13 +281,17 @@ def solve_robust(
 
 
 def _ipopt_round(problem, evaluator, scs, generated, info, k, starts, seed, theta_start, max_iter, progress):
-    """Exchange round ``k`` on the IPOPT epigraph over ``scs``: the generated NLP's (``generated``) or the callbacks'.
+    """Exchange round ``k`` on the IPOPT epigraph over ``scs``: the generated rows of gain ``generated``
+    (:mod:`.robust_generated` for ``"rescheduled"``, :mod:`.robust_fixed_generated` for ``"fixed"``),
+    or the callbacks' (``generated`` None).
 
     ``None`` (with the reason appended to ``info``) when no start has a finite margin under
     every scenario of the set.
     """
-    if generated:
+    if generated == "rescheduled":
         from .robust_generated import solve_generated_round as solve_round
+    elif generated == "fixed":
+        from .robust_fixed_generated import solve_fixed_gain_round as solve_round
     else:
         from .robust_ipopt import solve_round
     cannot = [r for r in evaluator.evaluate_all(theta_start, scs) if r.status.startswith("cannot hover")]
