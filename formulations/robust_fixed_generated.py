@@ -7,40 +7,52 @@ designed at the nominal payload, so its margin rows depend on two number vectors
 CasADi graph of ``x = [θ; t]`` and ``p = [p_0; p_s]`` (``2 × N_NUMBERS``), generated as C
 and compiled once per shape (:func:`.nlp_library.nlp_library`, formulation
 :data:`FORMULATION`, its own cache key); every scenario of every round is a parameter
-vector of it.  The graph (wrench front :func:`~casadi_codesign.cost.codegen.symbolic.wrench_front_sx`,
-``B = B_w M``, 12 × 12 everywhere except the 4N columns of ``M``):
+vector of it.  The graph (the model's commanded ``A, B, B_d`` at the least-norm hover
+thrust, :func:`.implicit_care.front_with_jacobians`, so every actuation mode: ``M P``,
+``B P``; 12 × 12 everywhere except the 4N columns of ``B``):
 
-* nominal: hover :math:`\bar u = M_0^T (M_0 M_0^T)^{-1} b_0`, Riccati :math:`X` by the
-  doubling of :func:`~casadi_codesign.cost.codegen.symbolic.riccati_mx` (shift and
-  iteration count of the nominal library), :math:`K = M_0^T B_{w,0}^T X / r^2`;
-* scenario: :math:`A_s, B_{w,s}, M_s, B_{d,s}` at its least-norm hover
-  :math:`\bar u_s`, :math:`A_f = A_s - B_{w,s} (M_s M_0^T) B_{w,0}^T X / r^2`,
-  :math:`x_{ss} = -A_f^{-1} B_{w,s} M_s (\bar u - \bar u_s)` (a pivoted 12 × 12 solve),
-  :math:`u_{ss} = \bar u - K x_{ss}`, :math:`S_2` of
-  :math:`A_f S_2 + S_2 A_f^T + B_{d,s} B_{d,s}^T = 0` by Cayley + Smith doubling
-  (:func:`~casadi_codesign.cost.codegen.symbolic._lyapunov_mx`), and
-  :math:`\sigma_k^2 = (K S_2 K^T)_{kk} = m_{0,k}^T B_{w,0}^T X S_2 X B_{w,0} m_{0,k} / r^4`;
+* nominal (at :math:`p_0`): hover :math:`\bar u`, Riccati :math:`X` by the doubling of
+  :func:`~casadi_codesign.cost.codegen.symbolic.riccati_mx` (shift and iteration count of
+  the nominal library), :math:`K = B_0^T X / r^2`;
+* scenario (at :math:`p_s`): :math:`A_s, B_s, B_{d,s}` at its least-norm hover
+  :math:`\bar u_s`, :math:`A_f = A_s - B_s K`,
+  :math:`x_{ss} = -A_f^{-1} B_s (\bar u - \bar u_s)` (:math:`A_f^{-1}` by a QR kernel:
+  :math:`A_f` may have zero diagonal entries), :math:`u_{ss} = \bar u - K x_{ss}`,
+  :math:`S_2` of :math:`A_f S_2 + S_2 A_f^T + B_{d,s} B_{d,s}^T = 0` by Cayley + Smith
+  doubling (shift of :math:`p_s`, the nominal library's iteration count), and
+  :math:`\sigma_k^2 = (K S_2 K^T)_{kk} = b_{0,k}^T X S_2 X b_{0,k} / r^4`;
 * rows (``"sqrt"`` form, 8N, facet order of :attr:`.MarginResult.facet_distances`):
   :math:`(u_{ss,k} - u_l) - t\sigma_k` and :math:`(u_h - u_{ss,k}) - t\sigma_k`.
 
-Their Jacobian in ``x`` is CasADi's forward AD through the graph (N + 1 directions).  The
-check function outputs the scenario margin (min over facets of slack/σ), the nominal CARE
-residual, the scenario's Lyapunov residual and stability defect (the Smith factor's
-norm, which tends to 0 if and only if :math:`A_f` is Hurwitz) and the worse of the two
-hover residuals; a scenario whose stability defect is 1 or more (the nominal gain does not
-stabilise it: the closed loop is not certified) has ``NaN`` rows and margin, which IPOPT
-treats as an evaluation error and steps back from, and margins seen by the search are residual-checked,
-with the scipy path (:func:`casadi_codesign.cost.robust.fixed_gain_scenario`, ``-inf`` when
-unstable) as fallback.
+Their Jacobian in ``x`` is written out by the implicit-function theorem, one direction
+θ_i at a time, with the Cayley factors already formed (no derivative through a doubling
+step, as :mod:`.implicit_care` for the nominal NLP): :math:`dX` from the nominal CARE,
+:math:`dK = (dB_0^T X + B_0^T dX)/r^2`, :math:`dA_f = dA_s - dB_s K - B_s dK`,
+:math:`dx_{ss} = -A_f^{-1}(dB_s(\bar u - \bar u_s) + B_s(d\bar u - d\bar u_s) + dA_f x_{ss})`,
+:math:`du_{ss} = d\bar u - dK x_{ss} - K dx_{ss}`, :math:`dS_2` from the scenario's Lyapunov
+equation, then :math:`d\sigma_k^2`; the ``t`` column is :math:`-\sigma`.  (CasADi's forward
+AD through the doubling gives the same Jacobian, but its C was four times the size, 5.5 MB
+against 1.3 MB for panel-b, compiled in 31 s against 9 s at ``-O1``, and ran 2.7 times slower.)
+
+The check function outputs the scenario margin (min over facets of slack/σ), the nominal
+CARE residual, the scenario's Lyapunov residual and stability defect (the norm of the last
+Smith factor, which tends to 0 if and only if :math:`A_f` is Hurwitz) and the worse of the
+two hover residuals.  A scenario whose stability defect is 1 or more (the nominal gain
+does not stabilise it, or too slowly for the fixed iterations: the closed loop is not
+certified) has ``NaN`` rows, Jacobian and margin, which IPOPT treats as an evaluation error
+and steps back from; margins seen by the search are residual-checked, with the scipy path
+(:meth:`~casadi_codesign.cost.robust.ScenarioEvaluator.evaluate`, the
+:func:`~casadi_codesign.cost.robust.fixed_gain_scenario` margin, ``-inf`` when unstable)
+as fallback.
 
 :func:`solve_fixed_gain_round` runs one exchange round on these rows (keep-out rows from the
 nominal library, as :mod:`.robust_generated`), recomputes every scenario's margin at the
 optimum on the scipy path, and repeats the round on the callback epigraph
 (:func:`.robust_ipopt.solve_round`) when they disagree beyond :data:`.generated_nlp.CHECK_TOLERANCE`.
-When the library is not compiled yet (a background build under way, or no compiler), the
-same functions run interpreted (``path`` "interpreted CasADi").  The model must have the
-wrench structure (:func:`~casadi_codesign.cost.codegen.symbolic.wrench_front_sx`); one that
-does not keeps the callback round.
+When the library is not compiled yet, the same functions run interpreted (``path``
+"interpreted CasADi") and, in background mode (``optimize``'s default), the library is
+built in a detached process for the next command; without a C compiler they run
+interpreted too.
 """
 
 from __future__ import annotations
@@ -52,15 +64,17 @@ import casadi as ca
 import numpy as np
 
 from casadi_codesign.cost.codegen import background as cg_background
-from casadi_codesign.cost.codegen import runtime as cg_runtime
 from casadi_codesign.cost.codegen import symbolic as cg_sym
-from casadi_codesign.cost.codegen.numbers import N_NUMBERS, Numbers, graph_numbers, number_vector, shape_hash
+from casadi_codesign.cost.codegen.numbers import N_NUMBERS, Numbers, graph_numbers, number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.robust import scenario_problem
 from casadi_codesign.errors import CodesignError
 from casadi_codesign.threads import single_threaded_blas
+from casadi_codesign.vehicle.rigid_body import NX
 
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
+from .implicit_care import front_with_jacobians, smith_series
+from .kkt_facets import facet_matrix
 from .nlp_builder import NlpBounds, epigraph_start
 from .nlp_library import nlp_key, nlp_library
 from .robust_generated import _LeastGraphMargin, _RobustRows
@@ -74,25 +88,99 @@ __all__ = [
     "FixedGainRows",
     "fixed_gain_key",
     "fixed_gain_library",
-    "has_wrench_structure",
     "solve_fixed_gain_round",
 ]
 
 #: The formulation name of the fixed-gain scenario library (its cache key and file stem).
 FORMULATION = "ipopt-closed-form-fixed-gain"
 #: Format of the library's functions (part of its cache key: bump when they change meaning).
-FIXED_GAIN_FORMAT = 1
+FIXED_GAIN_FORMAT = 2
 #: The module whose ``__main__`` builds the library in the background.
 _BACKGROUND_MODULE = "casadi_codesign.formulations.robust_fixed_generated"
 #: Names of the check function's outputs (those of :class:`.generated_nlp.GraphEngine`).
 CHECK_OUTPUTS = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
 
 
-def _solve_kernel() -> ca.Function:
-    """``(A, v) → A⁻¹ v`` for a 12 × 12 ``A`` and a vector (SX, CasADi's QR: ``A_f`` may have zero diagonal entries)."""
-    a = ca.SX.sym("a", cg_sym.NX, cg_sym.NX)
-    v = ca.SX.sym("v", cg_sym.NX)
-    return ca.Function("k_solve_vec", [a, v], [ca.solve(a, v)])
+def _qr_solve_kernel() -> ca.Function:
+    """``(A, B) → A⁻¹ B`` for 12 × 12 ``A`` and ``B`` (SX, CasADi's QR: ``A_f`` may have zero diagonal entries)."""
+    a = ca.SX.sym("a", NX, NX)
+    b = ca.SX.sym("b", NX, NX)
+    return ca.Function("k_solve_qr", [a, b], [ca.solve(a, b)])
+
+
+def _implicit_rows(problem, opts, k, theta, t, p0, ps):
+    """Rows, their Jacobian (implicit first derivatives, N directions), check outputs and values (MX)."""
+    n = problem.n_modules
+    m = 4 * n
+    eye = ca.DM.eye(NX)
+    Q, r, u_min, u_max, gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
+    gamma_s = Numbers(ps).shift
+    r2, r4 = r**2, r**4
+    fj = front_with_jacobians(problem, parametric=True)
+    A0, G0, B0, ubar, _C0, hover0, JA0, JB0, Ju0, _JC0 = fj(theta, p0)
+    As, _Gs, Bs, ubar_s, Cs, hover_s, JAs, JBs, Jus, JCs = fj(theta, ps)
+    # Nominal CARE and gain K = B0ᵀ X / r²; the Cayley factors of its closed loop for dX.
+    X, care = cg_sym.riccati_mx(k, A0, G0, Q, gamma0, opts.riccati_iterations)
+    Af0 = A0 - k["mm"](G0, X)
+    Mg0 = k["solve"](Af0 - gamma0 * eye, eye)
+    phis0 = [eye + 2 * gamma0 * Mg0]
+    for _ in range(opts.riccati_iterations - 1):
+        phis0.append(k["mm"](phis0[-1], phis0[-1]))
+    K = ca.mtimes(B0.T, X) / r2  # 4N × 12
+    # Scenario closed loop, steady state, Lyapunov equation.
+    Af = As - ca.mtimes(Bs, K)
+    Af_inv = _qr_solve_kernel()(Af, eye)
+    du = ubar - ubar_s
+    v = ca.mtimes(Bs, du)
+    x_ss = -ca.mtimes(Af_inv, v)
+    u_ss = ubar - ca.mtimes(K, x_ss)
+    Mg = k["solve"](Af - gamma_s * eye, eye)
+    phis = [eye + 2 * gamma_s * Mg]
+    for _ in range(opts.lyapunov_iterations):
+        phis.append(k["mm"](phis[-1], phis[-1]))
+    stability = cg_sym.frobenius(phis[opts.lyapunov_iterations])
+    lyap_phis = phis[: opts.lyapunov_iterations]
+    S2 = smith_series(k, Mg, lyap_phis, Cs, gamma_s, transpose=False)
+    AS = k["mm"](Af, S2)
+    lyap = cg_sym.frobenius(AS + AS.T + Cs) / (2 * cg_sym.frobenius(AS) + cg_sym.frobenius(Cs))
+    S2X = k["mm"](S2, X)
+    P = k["sym_mtm"](X, S2X) / r4  # X S2 X / r⁴: Σ_u = B0ᵀ P B0
+    sigma2 = ca.sum1(B0 * ca.mtimes(P, B0)).T  # (4N)
+    # Implicit first derivatives, one θ direction at a time.
+    du_ss, dsig2 = [], []
+    for i in range(n):
+        dA0 = ca.reshape(JA0[:, i], NX, NX)
+        dB0 = ca.reshape(JB0[:, i], NX, m)
+        dBBt = ca.mtimes(dB0, B0.T)
+        dG0 = (dBBt + dBBt.T) / r2
+        dAtX = k["mtm"](dA0, X)
+        dX = smith_series(k, Mg0, phis0, dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG0, X)), gamma0, transpose=True)
+        dK = (ca.mtimes(dB0.T, X) + ca.mtimes(B0.T, dX)) / r2
+        dAs = ca.reshape(JAs[:, i], NX, NX)
+        dBs = ca.reshape(JBs[:, i], NX, m)
+        dAf = dAs - ca.mtimes(dBs, K) - ca.mtimes(Bs, dK)
+        dv = ca.mtimes(dBs, du) + ca.mtimes(Bs, Ju0[:, i] - Jus[:, i])
+        dx_ss = -ca.mtimes(Af_inv, dv + ca.mtimes(dAf, x_ss))
+        du_ss.append(Ju0[:, i] - ca.mtimes(dK, x_ss) - ca.mtimes(K, dx_ss))
+        dAS = k["mm"](dAf, S2)
+        dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + ca.reshape(JCs[:, i], NX, NX), gamma_s, transpose=False)
+        T1 = k["mtm"](dX, S2X)
+        dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
+        dsig2.append(2 * ca.sum1(B0 * ca.mtimes(P, dB0)).T + ca.sum1(B0 * ca.mtimes(dP, B0)).T)
+    du_ss, dsig2 = ca.horzcat(*du_ss), ca.horzcat(*dsig2)  # (4N, N)
+    lower, upper = u_ss - u_min, u_max - u_ss
+    slack = ca.vec(ca.horzcat(lower, upper).T)
+    sigma_rows = ca.sqrt(ca.vec(ca.horzcat(sigma2, sigma2).T))
+    E = facet_matrix(m).T  # facet j -> rotor j // 2
+    sign = np.tile([1.0, -1.0], m)[:, None]
+    dslack = ca.mtimes(ca.DM(E * sign), du_ss)
+    dsig2_rows = ca.mtimes(ca.DM(E), dsig2)
+    rows = slack - t * sigma_rows
+    J = ca.horzcat(dslack - t * dsig2_rows / (2 * sigma_rows), -sigma_rows)
+    sigma = ca.sqrt(ca.fmax(sigma2, 0))
+    dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
+    hover = ca.fmax(hover0, hover_s)
+    return rows, J, ca.mmin(dist), care, lyap, stability, hover, u_ss, sigma, x_ss, dist
 
 
 class FixedGainRows:
@@ -103,97 +191,47 @@ class FixedGainRows:
     functions : dict of casadi.Function
         ``fixed_gain_g`` ``(x, p) → g`` (8N), ``fixed_gain_jac_g`` ``(x, p) → (g, jac_g_x)``,
         ``fixed_gain_check`` ``(x, p) →`` :data:`CHECK_OUTPUTS` and ``fixed_gain_values``
-        ``(x, p) → (u_ss, sigma, x_ss, facet_distances, equilibrium_residual)``, with
-        ``x = [θ (rad); t]`` and ``p = [p_0; p_s]``.
+        ``(x, p) → (u_ss, sigma, x_ss, facet_distances)``, with ``x = [θ (rad); t]`` and
+        ``p = [p_0; p_s]``.
     options : CodegenOptions
         The resolved doubling options (those of the nominal library).
 
-    ``None`` from :meth:`build` when the model has no wrench structure.
+    ``interpreted=True`` builds the graph for CasADi's virtual machine
+    (:func:`.symbolic_nlp.interpreted_kernels`, the same values).
     """
 
-    def __init__(self, problem, options: CodegenOptions, interpreted: bool = False, front=None):
+    def __init__(self, problem, options: CodegenOptions, interpreted: bool = False):
         t0 = time.perf_counter()
         self.options = opts = options.resolve(problem)
         n = problem.n_modules
         k = interpreted_kernels() if interpreted else cg_sym.kernels()
-        if front is None:
-            front = cg_sym.wrench_front_sx(problem, numbers=Numbers.symbols(ca.SX))
-        if front is None:
-            raise CodesignError("the model has no wrench structure (B = B_w M): no generated fixed-gain rows")
-        solve_vec = _solve_kernel()
         x = ca.MX.sym("x", n + 1)
         p = ca.MX.sym("p", 2 * N_NUMBERS)
         theta, t = x[:n], x[n]
-        p0, ps = p[:N_NUMBERS], p[N_NUMBERS:]
-        Q, r, u_min, u_max, gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
-        gamma_s = Numbers(ps).shift
-        A0, G0, _Bd0, Bw0, M0, ubar, hover0 = front(theta, p0)
-        X, care = cg_sym.riccati_mx(k, A0, G0, Q, gamma0, opts.riccati_iterations)
-        As, _Gs, Bds, Bws, Ms, ubar_s, hover_s = front(theta, ps)
-        L = ca.mtimes(Bw0.T, X) / r**2  # 4 × 12: K = M0ᵀ L
-        Af = As - ca.mtimes([Bws, ca.mtimes(Ms, M0.T), L])
-        w = ca.mtimes(Ms, ubar - ubar_s)  # 4: M_s (ū − ū_s)
-        x_ss = -solve_vec(Af, ca.mtimes(Bws, w))
-        u_ss = ubar - ca.mtimes(M0.T, ca.mtimes(L, x_ss))
-        C = ca.mtimes(Bds, Bds.T)
-        S2, lyap, stability = cg_sym._lyapunov_mx(k, Af, C, gamma_s, opts.lyapunov_iterations)
-        P = k["sym_mtm"](X, k["mm"](S2, X)) / r**4
-        P_columns = cg_sym.symmetrized(ca.mtimes([Bw0.T, P, Bw0]))
-        dist, margin, _, sigma = cg_sym._margin_mx(problem, P_columns, X, Bds, M0, u_ss, u_min, u_max)
-        slack = ca.vec(ca.horzcat(u_ss - u_min, u_max - u_ss).T)
-        sigma_rows = ca.vec(ca.horzcat(sigma, sigma).T)
+        rows, J, margin, care, lyap, stability, hover, u_ss, sigma, x_ss, dist = _implicit_rows(
+            problem, opts, k, theta, t, p[:N_NUMBERS], p[N_NUMBERS:]
+        )
         # Not certified stable (‖Φ‖ ≥ 1: the nominal gain does not stabilise the scenario, or too
-        # slowly for the fixed iterations): NaN rows, an evaluation error for IPOPT.
+        # slowly for the fixed iterations): NaN rows and margin, an evaluation error for IPOPT.
         guard = ca.if_else(stability < 1, 0, np.nan)
-        g = slack - t * sigma_rows + guard
-        margin, dist = margin + guard, dist + guard
-        J = ca.jacobian(g, x)
-        hover = ca.fmax(hover0, hover_s)
-        eq = cg_sym.frobenius(ca.mtimes(Ms, u_ss - ubar_s)) / cg_sym.frobenius(ca.mtimes(Ms, ubar_s))
+        g, margin, dist = rows + guard, margin + guard, dist + guard
         xp, xpn = [x, p], ["x", "p"]
         self.functions = {
             "fixed_gain_g": ca.Function("fixed_gain_g", xp, [g], xpn, ["g"]),
-            "fixed_gain_jac_g": ca.Function("fixed_gain_jac_g", xp, [g, J], xpn, ["g", "jac_g_x"]),
+            "fixed_gain_jac_g": ca.Function("fixed_gain_jac_g", xp, [g, J + guard], xpn, ["g", "jac_g_x"]),
             "fixed_gain_check": ca.Function(
                 "fixed_gain_check", xp, [margin, care, lyap, stability, hover], xpn, list(CHECK_OUTPUTS)
             ),
             "fixed_gain_values": ca.Function(
-                "fixed_gain_values",
-                xp,
-                [u_ss, sigma, x_ss, dist, eq],
-                xpn,
-                ["u_ss", "sigma", "x_ss", "facet_distances", "equilibrium_residual"],
+                "fixed_gain_values", xp, [u_ss, sigma, x_ss, dist], xpn, ["u_ss", "sigma", "x_ss", "facet_distances"]
             ),
         }
         self.n_modules = n
         self.build_seconds = time.perf_counter() - t0
 
-    @staticmethod
-    def build(problem, options: CodegenOptions, interpreted: bool = False) -> FixedGainRows | None:
-        """:class:`FixedGainRows` of ``problem``'s shape, or ``None`` when its model has no wrench structure."""
-        front = cg_sym.wrench_front_sx(problem, numbers=Numbers.symbols(ca.SX))
-        if front is None:
-            return None
-        return FixedGainRows(problem, options, interpreted=interpreted, front=front)
-
-
-#: Whether a shape's model has the wrench structure, by :func:`~casadi_codesign.cost.codegen.numbers.shape_hash`.
-_STRUCTURED: dict[str, bool] = {}
-
-
-def has_wrench_structure(problem, options: CodegenOptions) -> bool:
-    """Whether ``problem``'s model has the wrench front the rows are built on (checked once per shape)."""
-    key = shape_hash(problem, options.resolve(problem))
-    if key not in _STRUCTURED:
-        _STRUCTURED[key] = cg_sym.wrench_front_sx(problem, numbers=Numbers.symbols(ca.SX)) is not None
-    return _STRUCTURED[key]
-
 
 def _build_for_library(problem, options):
-    rows = FixedGainRows.build(problem, options)
-    if rows is None:
-        raise CodesignError("the model has no wrench structure (B = B_w M): no generated fixed-gain rows")
-    return rows
+    return FixedGainRows(problem, options)
 
 
 def fixed_gain_key(problem, options: CodegenOptions) -> str:
@@ -247,8 +285,7 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
     """Builder of :func:`.ipopt_starts.solve_starts` for the fixed-gain robust epigraph over ``scenarios``.
 
     ``path`` ``"c"``: the compiled library, or the same functions interpreted while it is built
-    in the background (or without a compiler); ``"casadi"``: interpreted.  Raises :class:`~casadi_codesign.errors.CodesignError`
-    when the model has no wrench structure.
+    in the background (or without a compiler); ``"casadi"``: interpreted.
     """
 
     name = "ipopt-closed-form"
@@ -261,8 +298,6 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
         t0 = time.perf_counter()
         self.problem = problem
         self.evaluator = evaluator
-        if not has_wrench_structure(problem, codegen_options or cg_runtime.DEFAULT_OPTIONS):
-            raise CodesignError("the model has no wrench structure (B = B_w M): no generated fixed-gain rows")
         nominal = SymbolicBuilder(problem, path, codegen_options, "sqrt")  # keep-out rows; compiled once per shape
         self.nominal = nominal
         self.options = nominal.options
@@ -285,9 +320,7 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
             fns = self.external(("fixed_gain_g", "fixed_gain_jac_g", "fixed_gain_check"))
             self.rows = None
         else:
-            self.rows = FixedGainRows.build(problem, self.options, interpreted=True)
-            if self.rows is None:
-                raise CodesignError("the model has no wrench structure (B = B_w M): no generated fixed-gain rows")
+            self.rows = FixedGainRows(problem, self.options, interpreted=True)
             fns = self.rows.functions
         self.values = None if self.rows is None else self.rows.functions["fixed_gain_values"]
         if nominal.path == "c":
@@ -372,30 +405,15 @@ def solve_fixed_gain_round(
 ):
     """One exchange round on the generated fixed-gain robust epigraph (module docstring).
 
-    The callback round (:func:`.robust_ipopt.solve_round`) when the model has no wrench
-    structure or the round's scenario check fails.  Returns the round's Design, its score
-    the least scenario margin, with ``extras["scenario_set_margin"]``, ``extras["path"]``
-    and ``extras["scenario_check"]``.
+    The callback round (:func:`.robust_ipopt.solve_round`) when the round's scenario check
+    fails.  Returns the round's Design, its score the least scenario margin, with
+    ``extras["scenario_set_margin"]``, ``extras["path"]`` and ``extras["scenario_check"]``
+    (and ``extras["background_compile"]`` when the library's build was started or found running).
     """
     from .ipopt_starts import solve_starts
     from .robust_ipopt import solve_round
 
-    def callback(why: str | None, check=None):
-        design = solve_round(
-            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
-        )
-        if why:
-            design.extras["path"] = f"python callback ({why})"
-        if check is not None:
-            design.extras["scenario_check"] = check
-        return design
-
-    try:
-        builder = FixedGainRobustEpigraph(problem, evaluator, scenarios, path=path)
-    except CodesignError as exc:
-        if "wrench structure" not in str(exc):
-            raise
-        return callback(None)
+    builder = FixedGainRobustEpigraph(problem, evaluator, scenarios, path=path)
     with single_threaded_blas():
         design = solve_starts(
             "ipopt-closed-form",
@@ -409,7 +427,11 @@ def solve_fixed_gain_round(
         )
     check = builder.scenario_check(design.theta)
     if not check["ok"]:
-        return callback("after a failed scenario check", check)
+        fallback = solve_round(
+            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
+        )
+        fallback.extras.update({"path": "python callback (after a failed scenario check)", "scenario_check": check})
+        return fallback
     design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
     design.extras["scenario_set_size"] = len(scenarios)
     design.extras["path"] = PATHS[builder.path] + " (one library, scenarios as parameter vectors)"

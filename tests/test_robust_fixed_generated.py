@@ -16,7 +16,7 @@ from casadi_codesign.cost.codegen import runtime
 from casadi_codesign.cost.codegen.numbers import number_vector
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.robust import ScenarioEvaluator, fixed_gain_scenario, scenario_problem
-from casadi_codesign.formulations import nlp_library, path_of
+from casadi_codesign.formulations import nlp_library
 from casadi_codesign.formulations import robust_fixed_generated as rfg
 from casadi_codesign.payload.uncertainty import Scenario, Uncertainty
 
@@ -163,14 +163,34 @@ def test_background_mode_runs_the_rows_interpreted_and_starts_their_build(tmp_pa
     assert len(started) == 2  # and the nominal NLP's
 
 
-@pytest.mark.filterwarnings("ignore:ipopt-closed-form-callback. IPOPT did not converge:RuntimeWarning")
-def test_a_model_without_the_wrench_structure_keeps_the_callback_round():
-    """module-collective has no 12 × 4 wrench front: its rounds stay on the callback epigraph."""
+@pytest.mark.parametrize("actuation", ["module-thrust", "module-collective"])
+def test_fixed_gain_rows_under_other_actuation_modes(actuation):
+    """The commanded wrench map M P: the rows' margin is the scipy fixed-gain margin in every actuation mode."""
     from casadi_codesign import Problem, load_payload
 
     payload, n = load_payload("panel-b")
-    problem = Problem(payload, n, actuation="module-collective")
-    assert not rfg.has_wrench_structure(problem, runtime.DEFAULT_OPTIONS)
-    evaluator = ScenarioEvaluator(problem, Uncertainty(mass=(0.8 * payload.mass, payload.mass)), "fixed")
-    design = rfg.solve_fixed_gain_round(problem, evaluator, [Scenario(payload.mass)], starts=1, max_iter=5)
-    assert path_of(design) == "python callback"
+    problem = Problem(payload, n, actuation=actuation)
+    opts = runtime.DEFAULT_OPTIONS.resolve(problem)
+    check = rfg.FixedGainRows(problem, opts, interpreted=True).functions["fixed_gain_check"]
+    evaluator = ScenarioEvaluator(problem, _region(payload), "fixed")
+    theta = problem.evenly_spaced() + np.array([0.2, -0.1, 0.15])
+    sc = Scenario(1.1 * payload.mass, (0.02, -0.03), 1.1)
+    ref = evaluator.evaluate(theta, sc)
+    p = np.r_[number_vector(problem, opts.shift), number_vector(scenario_problem(problem, sc), opts.shift)]
+    margin = float(check(np.r_[theta, 0.0], p)[0])
+    assert ref.stable and abs(margin - ref.margin) <= 1e-9 * abs(ref.margin)
+
+
+@pytest.mark.filterwarnings("ignore:ipopt-closed-form.*IPOPT did not converge:RuntimeWarning")
+def test_a_failed_scenario_check_repeats_the_round_on_the_callback_epigraph(monkeypatch, panel_problems):
+    """A round whose optimum disagrees with the scipy path is solved again on the callback epigraph (short budget)."""
+    problem = panel_problems["panel-b"]
+    m = problem.payload.mass
+    evaluator = ScenarioEvaluator(problem, Uncertainty(mass=(0.8 * m, 1.2 * m)), "fixed")
+    failed = {"tolerance": 1e-6, "scenarios": 2, "margin_relative_difference": 1.0, "ok": False}
+    monkeypatch.setattr(rfg.FixedGainRobustEpigraph, "scenario_check", lambda self, theta: failed)
+    scenarios = [Scenario(m), Scenario(1.2 * m)]
+    design = rfg.solve_fixed_gain_round(problem, evaluator, scenarios, starts=1, max_iter=10, path="casadi")
+    assert design.extras["path"] == "python callback (after a failed scenario check)"
+    assert design.extras["scenario_check"] is failed
+    assert design.extras["scenario_set_margin"] == pytest.approx(evaluator.min_margin(design.theta, scenarios))
