@@ -11,7 +11,8 @@
   radius, 4 starts, the default fixed gain) with ``ipopt-closed-form`` (empty cache: its build
   counted; again with it cached) against ``ipopt-closed-form-callback``, their worst-case
   margins and the path of the nominal optimum and of every exchange round (with the fixed
-  gain only the nominal optimum is generated); under ``rescheduled`` the same with
+  gain the rounds run on the fixed-gain scenario rows' own library,
+  :mod:`formulations.robust_fixed_generated`); under ``rescheduled`` the same with
   ``--gain rescheduled``, where every round runs on the generated library;
 * ``size``: ``size --payload panel-a --max-modules 5 --target-margin 2.5`` with the default
   (``ipopt-closed-form``, empty cache; again with its libraries cached) against the callback

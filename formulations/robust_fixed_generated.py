@@ -77,7 +77,7 @@ from .implicit_care import front_with_jacobians, smith_series
 from .kkt_facets import facet_matrix
 from .nlp_builder import NlpBounds, epigraph_start
 from .nlp_library import nlp_key, nlp_library
-from .robust_generated import _LeastGraphMargin, _RobustRows
+from .robust_generated import LeastGraphMargin, RobustRows
 from .symbolic_nlp import interpreted_kernels
 
 __all__ = [
@@ -334,7 +334,7 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
         ]
         self.columns = columns
         tol = self.options.tolerance
-        self.engine = _LeastGraphMargin(
+        self.engine = LeastGraphMargin(
             [FixedGainEngine(evaluator, sc, fns["fixed_gain_check"], tol, c) for sc, c in zip(self.scenarios, columns)]
         )
         n = problem.n_modules
@@ -361,7 +361,7 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
         )
         self.parameter = np.concatenate(columns)
         self.n_g = self._g.size1_out(0)
-        self._rows = _RobustRows(self._g, self._jac, self.parameter, n + 1)
+        self._rows = RobustRows(self._g, self._jac, self.parameter, n + 1)
         self.setup_seconds = time.perf_counter() - t0
 
     def bounds(self) -> NlpBounds:

@@ -1,5 +1,9 @@
 r"""The robust epigraph of ``ipopt-closed-form`` on its generated NLP: every scenario a parameter vector of one library.
 
+This module is the rescheduled gain's; the fixed gain's rounds (the nominal gain flying each
+scenario's plant, a graph of the nominal and the scenario's numbers) run on a library of their
+own, :mod:`.robust_fixed_generated`, built the same way and checked the same way.
+
 With the rescheduled gain a scenario is the nominal problem of its payload
 (:func:`casadi_codesign.cost.robust.scenario_problem`), so its margin rows are the rows
 of the parametric closed-form NLP (:class:`.symbolic_nlp.SymbolicNLP`) called with that
@@ -34,10 +38,10 @@ from casadi_codesign.threads import single_threaded_blas
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
 from .nlp_builder import NlpBounds, epigraph_start
 
-__all__ = ["GeneratedRobustEpigraph", "solve_generated_round"]
+__all__ = ["GeneratedRobustEpigraph", "LeastGraphMargin", "RobustRows", "solve_generated_round"]
 
 
-class _LeastGraphMargin:
+class LeastGraphMargin:
     """``engine(θ).margin`` and ``engine.margins(θs)``: the least scenario margin of the graphs."""
 
     def __init__(self, engines: list[GraphEngine]):
@@ -57,7 +61,7 @@ class _LeastGraphMargin:
         return np.min(np.vstack([e.margins(thetas) for e in self.engines]), axis=0)
 
 
-class _RobustRows(ca.Callback):
+class RobustRows(ca.Callback):
     """``x → g`` of the robust epigraph at fixed scenario numbers, its Jacobian the library's ``nlp_jac_g`` per scenario.
 
     The library's functions carry no derivatives of their own; as a callback with a Jacobian,
@@ -118,7 +122,7 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
         else:
             fns = nominal.nlp.functions
         tol = self.options.tolerance
-        self.engine = _LeastGraphMargin(
+        self.engine = LeastGraphMargin(
             [GraphEngine(p, fns["nlp_check"], tol, c) for p, c in zip(self.problems, columns)]
         )
         n = problem.n_modules
@@ -143,7 +147,7 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
             ["g", "jac_g_x"],
         )
         self.n_g = self._g.size1_out(0)
-        self._rows = _RobustRows(self._g, self._jac, self.parameter, n + 1)
+        self._rows = RobustRows(self._g, self._jac, self.parameter, n + 1)
         self.setup_seconds = time.perf_counter() - t0
 
     def bounds(self) -> NlpBounds:
