@@ -80,8 +80,10 @@ class RobustDesign:
         Per exchange round: scenario set size, set value (upper bound), worst case at
         the round's layout (lower bound), and the ``path`` its search ran on (generated C
         for ``ipopt-closed-form`` with either gain, interpreted CasADi while its library is
-        compiled in the background, python callback for ``ipopt-closed-form-callback`` or
-        after a failed scenario check; JSON ``exchange.rounds``, beside ``exchange.nominal_path``).
+        compiled in the background, python callback for ``ipopt-closed-form-callback``, after a
+        failed scenario check, or with the fixed gain from
+        :data:`.robust_fixed_generated.GENERATED_BELOW` modules on; JSON ``exchange.rounds``,
+        beside ``exchange.nominal_path``).
     upper_bound : float
         Least set value over the rounds: no layout the search can find has a worst case
         above it (for a converged local search).

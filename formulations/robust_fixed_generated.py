@@ -49,6 +49,7 @@ as fallback.
 nominal library, as :mod:`.robust_generated`), recomputes every scenario's margin at the
 optimum on the scipy path, and repeats the round on the callback epigraph
 (:func:`.robust_ipopt.solve_round`) when they disagree beyond :data:`.generated_nlp.CHECK_TOLERANCE`.
+From :data:`GENERATED_BELOW` modules on the rounds stay on the callback epigraph.
 When the library is not compiled yet, the same functions run interpreted (``path``
 "interpreted CasADi") and, in background mode (``optimize``'s default), the library is
 built in a detached process for the next command; without a C compiler they run
@@ -72,6 +73,7 @@ from casadi_codesign.errors import CodesignError
 from casadi_codesign.threads import single_threaded_blas
 from casadi_codesign.vehicle.rigid_body import NX
 
+from .closed_form_adjoint import ADJOINT_FROM
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
 from .implicit_care import front_with_jacobians, smith_series
 from .kkt_facets import facet_matrix
@@ -86,6 +88,7 @@ __all__ = [
     "FixedGainEngine",
     "FixedGainRobustEpigraph",
     "FixedGainRows",
+    "GENERATED_BELOW",
     "fixed_gain_key",
     "fixed_gain_library",
     "solve_fixed_gain_round",
@@ -97,6 +100,11 @@ FORMULATION = "ipopt-closed-form-fixed-gain"
 FIXED_GAIN_FORMAT = 2
 #: The module whose ``__main__`` builds the library in the background.
 _BACKGROUND_MODULE = "casadi_codesign.formulations.robust_fixed_generated"
+#: Below this many modules the rounds run on the generated rows (:data:`.closed_form_adjoint.ADJOINT_FROM`,
+#: where the nominal NLP turns to its adjoint form); from it on, on the callback epigraph.  The rows'
+#: front writes ``B`` and its θ-Jacobian out, so their C grows quickly with N on many-edged outlines
+#: (the 24-gon platform: 3.3 MB at 8 modules, 15.7 MB at 16, 37.8 MB at 32; panel-b's 3: 1.3 MB).
+GENERATED_BELOW = ADJOINT_FROM
 #: Names of the check function's outputs (those of :class:`.generated_nlp.GraphEngine`).
 CHECK_OUTPUTS = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
 
@@ -406,13 +414,22 @@ def solve_fixed_gain_round(
     """One exchange round on the generated fixed-gain robust epigraph (module docstring).
 
     The callback round (:func:`.robust_ipopt.solve_round`) when the round's scenario check
-    fails.  Returns the round's Design, its score the least scenario margin, with
+    fails, or from :data:`GENERATED_BELOW` modules on.  Returns the round's Design, its score the least scenario margin, with
     ``extras["scenario_set_margin"]``, ``extras["path"]`` and ``extras["scenario_check"]``
     (and ``extras["background_compile"]`` when the library's build was started or found running).
     """
     from .ipopt_starts import solve_starts
     from .robust_ipopt import solve_round
 
+    def callback(why: str):
+        design = solve_round(
+            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
+        )
+        design.extras["path"] = f"python callback ({why})"
+        return design
+
+    if problem.n_modules >= GENERATED_BELOW:
+        return callback(f"the fixed-gain rows are generated below {GENERATED_BELOW} modules")
     builder = FixedGainRobustEpigraph(problem, evaluator, scenarios, path=path)
     with single_threaded_blas():
         design = solve_starts(
@@ -427,10 +444,8 @@ def solve_fixed_gain_round(
         )
     check = builder.scenario_check(design.theta)
     if not check["ok"]:
-        fallback = solve_round(
-            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
-        )
-        fallback.extras.update({"path": "python callback (after a failed scenario check)", "scenario_check": check})
+        fallback = callback("after a failed scenario check")
+        fallback.extras["scenario_check"] = check
         return fallback
     design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
     design.extras["scenario_set_size"] = len(scenarios)

@@ -194,3 +194,14 @@ def test_a_failed_scenario_check_repeats_the_round_on_the_callback_epigraph(monk
     assert design.extras["path"] == "python callback (after a failed scenario check)"
     assert design.extras["scenario_check"] is failed
     assert design.extras["scenario_set_margin"] == pytest.approx(evaluator.min_margin(design.theta, scenarios))
+
+
+@pytest.mark.filterwarnings("ignore:ipopt-closed-form.*IPOPT did not converge:RuntimeWarning")
+def test_many_modules_keep_the_callback_round(monkeypatch, panel_problems):
+    """From GENERATED_BELOW modules on (the rows' C grows fast with N) the round is the callback epigraph's."""
+    monkeypatch.setattr(rfg, "GENERATED_BELOW", 3)
+    problem = panel_problems["panel-b"]
+    m = problem.payload.mass
+    evaluator = ScenarioEvaluator(problem, Uncertainty(mass=(0.8 * m, 1.2 * m)), "fixed")
+    design = rfg.solve_fixed_gain_round(problem, evaluator, [Scenario(m)], starts=1, max_iter=5)
+    assert design.extras["path"] == "python callback (the fixed-gain rows are generated below 3 modules)"
