@@ -1,0 +1,461 @@
+r"""The robust epigraph of ``ipopt-closed-form`` with the fixed gain, generated: one library per shape.
+
+With the fixed gain (:mod:`casadi_codesign.cost.robust`) a scenario is flown by the gain
+designed at the nominal payload, so its margin rows depend on two number vectors
+(:func:`casadi_codesign.cost.codegen.numbers.number_vector`): the nominal numbers
+:math:`p_0` and the scenario's :math:`p_s`.  :class:`FixedGainRows` writes them as one
+CasADi graph of ``x = [θ; t]`` and ``p = [p_0; p_s]`` (``2 × N_NUMBERS``), generated as C
+and compiled once per shape (:func:`.nlp_library.nlp_library`, formulation
+:data:`FORMULATION`, its own cache key); every scenario of every round is a parameter
+vector of it.  The graph (the model's commanded ``A, B, B_d`` at the least-norm hover
+thrust, :func:`.implicit_care.front_with_jacobians`, so every actuation mode: ``M P``,
+``B P``; 12 × 12 everywhere except the 4N columns of ``B``):
+
+* nominal (at :math:`p_0`): hover :math:`\bar u`, Riccati :math:`X` by the doubling of
+  :func:`~casadi_codesign.cost.codegen.symbolic.riccati_mx` (shift and iteration count of
+  the nominal library), :math:`K = B_0^T X / r^2`;
+* scenario (at :math:`p_s`): :math:`A_s, B_s, B_{d,s}` at its least-norm hover
+  :math:`\bar u_s`, :math:`A_f = A_s - B_s K`,
+  :math:`x_{ss} = -A_f^{-1} B_s (\bar u - \bar u_s)` (:math:`A_f^{-1}` by a QR kernel:
+  :math:`A_f` may have zero diagonal entries), :math:`u_{ss} = \bar u - K x_{ss}`,
+  :math:`S_2` of :math:`A_f S_2 + S_2 A_f^T + B_{d,s} B_{d,s}^T = 0` by Cayley + Smith
+  doubling (shift of :math:`p_s`, the nominal library's iteration count), and
+  :math:`\sigma_k^2 = (K S_2 K^T)_{kk} = b_{0,k}^T X S_2 X b_{0,k} / r^4`;
+* rows (``"sqrt"`` form, 8N, facet order of :attr:`.MarginResult.facet_distances`):
+  :math:`(u_{ss,k} - u_l) - t\sigma_k` and :math:`(u_h - u_{ss,k}) - t\sigma_k`.
+
+Their Jacobian in ``x`` is written out by the implicit-function theorem, one direction
+θ_i at a time, with the Cayley factors already formed (no derivative through a doubling
+step, as :mod:`.implicit_care` for the nominal NLP): :math:`dX` from the nominal CARE,
+:math:`dK = (dB_0^T X + B_0^T dX)/r^2`, :math:`dA_f = dA_s - dB_s K - B_s dK`,
+:math:`dx_{ss} = -A_f^{-1}(dB_s(\bar u - \bar u_s) + B_s(d\bar u - d\bar u_s) + dA_f x_{ss})`,
+:math:`du_{ss} = d\bar u - dK x_{ss} - K dx_{ss}`, :math:`dS_2` from the scenario's Lyapunov
+equation, then :math:`d\sigma_k^2`; the ``t`` column is :math:`-\sigma`.  (CasADi's forward
+AD through the doubling gives the same Jacobian, but its C was four times the size, 5.5 MB
+against 1.3 MB for panel-b, compiled in 31 s against 9 s at ``-O1``, and ran 2.7 times slower.)
+
+The check function outputs the scenario margin (min over facets of slack/σ), the nominal
+CARE residual, the scenario's Lyapunov residual and stability defect (the norm of the last
+Smith factor, which tends to 0 if and only if :math:`A_f` is Hurwitz) and the worse of the
+two hover residuals.  A scenario whose stability defect is 1 or more (the nominal gain
+does not stabilise it, or too slowly for the fixed iterations: the closed loop is not
+certified) has ``NaN`` rows, Jacobian and margin, which IPOPT treats as an evaluation error
+and steps back from; margins seen by the search are residual-checked, with the scipy path
+(:meth:`~casadi_codesign.cost.robust.ScenarioEvaluator.evaluate`, the
+:func:`~casadi_codesign.cost.robust.fixed_gain_scenario` margin, ``-inf`` when unstable)
+as fallback.
+
+:func:`solve_fixed_gain_round` runs one exchange round on these rows (keep-out rows from the
+nominal library, as :mod:`.robust_generated`), recomputes every scenario's margin at the
+optimum on the scipy path, and repeats the round on the callback epigraph
+(:func:`.robust_ipopt.solve_round`) when they disagree beyond :data:`.generated_nlp.CHECK_TOLERANCE`.
+From :data:`GENERATED_BELOW` modules on the rounds stay on the callback epigraph.
+When the library is not compiled yet, the same functions run interpreted (``path``
+"interpreted CasADi") and, in background mode (``optimize``'s default), the library is
+built in a detached process for the next command; without a C compiler they run
+interpreted too.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+
+from casadi_codesign.cost.codegen import background as cg_background
+from casadi_codesign.cost.codegen import symbolic as cg_sym
+from casadi_codesign.cost.codegen.numbers import N_NUMBERS, Numbers, graph_numbers, number_vector
+from casadi_codesign.cost.codegen.symbolic import CodegenOptions
+from casadi_codesign.cost.robust import scenario_problem
+from casadi_codesign.errors import CodesignError
+from casadi_codesign.threads import single_threaded_blas
+from casadi_codesign.vehicle.rigid_body import NX
+
+from .closed_form_adjoint import ADJOINT_FROM
+from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
+from .implicit_care import front_with_jacobians, smith_series
+from .kkt_facets import facet_matrix
+from .nlp_builder import NlpBounds, epigraph_start
+from .nlp_library import nlp_key, nlp_library
+from .robust_generated import LeastGraphMargin, RobustRows
+from .symbolic_nlp import interpreted_kernels
+
+__all__ = [
+    "FIXED_GAIN_FORMAT",
+    "FORMULATION",
+    "FixedGainEngine",
+    "FixedGainRobustEpigraph",
+    "FixedGainRows",
+    "GENERATED_BELOW",
+    "fixed_gain_key",
+    "fixed_gain_library",
+    "solve_fixed_gain_round",
+]
+
+#: The formulation name of the fixed-gain scenario library (its cache key and file stem).
+FORMULATION = "ipopt-closed-form-fixed-gain"
+#: Format of the library's functions (part of its cache key: bump when they change meaning).
+FIXED_GAIN_FORMAT = 2
+#: The module whose ``__main__`` builds the library in the background.
+_BACKGROUND_MODULE = "casadi_codesign.formulations.robust_fixed_generated"
+#: Below this many modules the rounds run on the generated rows (:data:`.closed_form_adjoint.ADJOINT_FROM`,
+#: where the nominal NLP turns to its adjoint form); from it on, on the callback epigraph.  The rows'
+#: front writes ``B`` and its θ-Jacobian out, so their C grows quickly with N on many-edged outlines
+#: (the 24-gon platform: 3.3 MB at 8 modules, 15.7 MB at 16, 37.8 MB at 32; panel-b's 3: 1.3 MB).
+GENERATED_BELOW = ADJOINT_FROM
+#: Names of the check function's outputs (those of :class:`.generated_nlp.GraphEngine`).
+CHECK_OUTPUTS = ("margin", "care_residual", "lyapunov_residual", "stability_defect", "hover_residual")
+
+
+def _qr_solve_kernel() -> ca.Function:
+    """``(A, B) → A⁻¹ B`` for 12 × 12 ``A`` and ``B`` (SX, CasADi's QR: ``A_f`` may have zero diagonal entries)."""
+    a = ca.SX.sym("a", NX, NX)
+    b = ca.SX.sym("b", NX, NX)
+    return ca.Function("k_solve_qr", [a, b], [ca.solve(a, b)])
+
+
+def _implicit_rows(problem, opts, k, theta, t, p0, ps):
+    """Rows, their Jacobian (implicit first derivatives, N directions), check outputs and values (MX)."""
+    n = problem.n_modules
+    m = 4 * n
+    eye = ca.DM.eye(NX)
+    Q, r, u_min, u_max, gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
+    gamma_s = Numbers(ps).shift
+    r2, r4 = r**2, r**4
+    fj = front_with_jacobians(problem, parametric=True)
+    A0, G0, B0, ubar, _C0, hover0, JA0, JB0, Ju0, _JC0 = fj(theta, p0)
+    As, _Gs, Bs, ubar_s, Cs, hover_s, JAs, JBs, Jus, JCs = fj(theta, ps)
+    # Nominal CARE and gain K = B0ᵀ X / r²; the Cayley factors of its closed loop for dX.
+    X, care = cg_sym.riccati_mx(k, A0, G0, Q, gamma0, opts.riccati_iterations)
+    Af0 = A0 - k["mm"](G0, X)
+    Mg0 = k["solve"](Af0 - gamma0 * eye, eye)
+    phis0 = [eye + 2 * gamma0 * Mg0]
+    for _ in range(opts.riccati_iterations - 1):
+        phis0.append(k["mm"](phis0[-1], phis0[-1]))
+    K = ca.mtimes(B0.T, X) / r2  # 4N × 12
+    # Scenario closed loop, steady state, Lyapunov equation.
+    Af = As - ca.mtimes(Bs, K)
+    Af_inv = _qr_solve_kernel()(Af, eye)
+    du = ubar - ubar_s
+    v = ca.mtimes(Bs, du)
+    x_ss = -ca.mtimes(Af_inv, v)
+    u_ss = ubar - ca.mtimes(K, x_ss)
+    Mg = k["solve"](Af - gamma_s * eye, eye)
+    phis = [eye + 2 * gamma_s * Mg]
+    for _ in range(opts.lyapunov_iterations):
+        phis.append(k["mm"](phis[-1], phis[-1]))
+    stability = cg_sym.frobenius(phis[opts.lyapunov_iterations])
+    lyap_phis = phis[: opts.lyapunov_iterations]
+    S2 = smith_series(k, Mg, lyap_phis, Cs, gamma_s, transpose=False)
+    AS = k["mm"](Af, S2)
+    lyap = cg_sym.frobenius(AS + AS.T + Cs) / (2 * cg_sym.frobenius(AS) + cg_sym.frobenius(Cs))
+    S2X = k["mm"](S2, X)
+    P = k["sym_mtm"](X, S2X) / r4  # X S2 X / r⁴: Σ_u = B0ᵀ P B0
+    sigma2 = ca.sum1(B0 * ca.mtimes(P, B0)).T  # (4N)
+    # Implicit first derivatives, one θ direction at a time.
+    du_ss, dsig2 = [], []
+    for i in range(n):
+        dA0 = ca.reshape(JA0[:, i], NX, NX)
+        dB0 = ca.reshape(JB0[:, i], NX, m)
+        dBBt = ca.mtimes(dB0, B0.T)
+        dG0 = (dBBt + dBBt.T) / r2
+        dAtX = k["mtm"](dA0, X)
+        dX = smith_series(k, Mg0, phis0, dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG0, X)), gamma0, transpose=True)
+        dK = (ca.mtimes(dB0.T, X) + ca.mtimes(B0.T, dX)) / r2
+        dAs = ca.reshape(JAs[:, i], NX, NX)
+        dBs = ca.reshape(JBs[:, i], NX, m)
+        dAf = dAs - ca.mtimes(dBs, K) - ca.mtimes(Bs, dK)
+        dv = ca.mtimes(dBs, du) + ca.mtimes(Bs, Ju0[:, i] - Jus[:, i])
+        dx_ss = -ca.mtimes(Af_inv, dv + ca.mtimes(dAf, x_ss))
+        du_ss.append(Ju0[:, i] - ca.mtimes(dK, x_ss) - ca.mtimes(K, dx_ss))
+        dAS = k["mm"](dAf, S2)
+        dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + ca.reshape(JCs[:, i], NX, NX), gamma_s, transpose=False)
+        T1 = k["mtm"](dX, S2X)
+        dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
+        dsig2.append(2 * ca.sum1(B0 * ca.mtimes(P, dB0)).T + ca.sum1(B0 * ca.mtimes(dP, B0)).T)
+    du_ss, dsig2 = ca.horzcat(*du_ss), ca.horzcat(*dsig2)  # (4N, N)
+    lower, upper = u_ss - u_min, u_max - u_ss
+    slack = ca.vec(ca.horzcat(lower, upper).T)
+    sigma_rows = ca.sqrt(ca.vec(ca.horzcat(sigma2, sigma2).T))
+    E = facet_matrix(m).T  # facet j -> rotor j // 2
+    sign = np.tile([1.0, -1.0], m)[:, None]
+    dslack = ca.mtimes(ca.DM(E * sign), du_ss)
+    dsig2_rows = ca.mtimes(ca.DM(E), dsig2)
+    rows = slack - t * sigma_rows
+    J = ca.horzcat(dslack - t * dsig2_rows / (2 * sigma_rows), -sigma_rows)
+    sigma = ca.sqrt(ca.fmax(sigma2, 0))
+    dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
+    hover = ca.fmax(hover0, hover_s)
+    return rows, J, ca.mmin(dist), care, lyap, stability, hover, u_ss, sigma, x_ss, dist
+
+
+class FixedGainRows:
+    """The fixed-gain scenario rows of one shape as CasADi functions (module docstring).
+
+    Attributes
+    ----------
+    functions : dict of casadi.Function
+        ``fixed_gain_g`` ``(x, p) → g`` (8N), ``fixed_gain_jac_g`` ``(x, p) → (g, jac_g_x)``,
+        ``fixed_gain_check`` ``(x, p) →`` :data:`CHECK_OUTPUTS` and ``fixed_gain_values``
+        ``(x, p) → (u_ss, sigma, x_ss, facet_distances)``, with ``x = [θ (rad); t]`` and
+        ``p = [p_0; p_s]``.
+    options : CodegenOptions
+        The resolved doubling options (those of the nominal library).
+
+    ``interpreted=True`` builds the graph for CasADi's virtual machine
+    (:func:`.symbolic_nlp.interpreted_kernels`, the same values).
+    """
+
+    def __init__(self, problem, options: CodegenOptions, interpreted: bool = False):
+        t0 = time.perf_counter()
+        self.options = opts = options.resolve(problem)
+        n = problem.n_modules
+        k = interpreted_kernels() if interpreted else cg_sym.kernels()
+        x = ca.MX.sym("x", n + 1)
+        p = ca.MX.sym("p", 2 * N_NUMBERS)
+        theta, t = x[:n], x[n]
+        rows, J, margin, care, lyap, stability, hover, u_ss, sigma, x_ss, dist = _implicit_rows(
+            problem, opts, k, theta, t, p[:N_NUMBERS], p[N_NUMBERS:]
+        )
+        # Not certified stable (‖Φ‖ ≥ 1: the nominal gain does not stabilise the scenario, or too
+        # slowly for the fixed iterations): NaN rows and margin, an evaluation error for IPOPT.
+        guard = ca.if_else(stability < 1, 0, np.nan)
+        g, margin, dist = rows + guard, margin + guard, dist + guard
+        xp, xpn = [x, p], ["x", "p"]
+        self.functions = {
+            "fixed_gain_g": ca.Function("fixed_gain_g", xp, [g], xpn, ["g"]),
+            "fixed_gain_jac_g": ca.Function("fixed_gain_jac_g", xp, [g, J + guard], xpn, ["g", "jac_g_x"]),
+            "fixed_gain_check": ca.Function(
+                "fixed_gain_check", xp, [margin, care, lyap, stability, hover], xpn, list(CHECK_OUTPUTS)
+            ),
+            "fixed_gain_values": ca.Function(
+                "fixed_gain_values", xp, [u_ss, sigma, x_ss, dist], xpn, ["u_ss", "sigma", "x_ss", "facet_distances"]
+            ),
+        }
+        self.n_modules = n
+        self.build_seconds = time.perf_counter() - t0
+
+
+def _build_for_library(problem, options):
+    return FixedGainRows(problem, options)
+
+
+def fixed_gain_key(problem, options: CodegenOptions) -> str:
+    """The cache key of the fixed-gain library of ``problem``'s shape (:func:`.nlp_library.nlp_key`)."""
+    return nlp_key(problem, options.resolve(problem), FORMULATION, "sqrt", build_format=FIXED_GAIN_FORMAT)
+
+
+def fixed_gain_library(problem, options: CodegenOptions, background: bool = False, force: bool = False) -> dict:
+    """The compiled fixed-gain rows of ``problem``'s shape (:func:`.nlp_library.nlp_library`'s metadata).
+
+    Keyed by the shape and :data:`FORMULATION`; ``background``: when nothing is cached, start
+    the build in a detached process and return ``{"pending": True, ...}`` at once.
+    """
+    return nlp_library(
+        problem,
+        formulation=FORMULATION,
+        options=options,
+        build=_build_for_library,
+        background=background,
+        background_module=_BACKGROUND_MODULE,
+        build_format=FIXED_GAIN_FORMAT,
+        force=force,
+    )
+
+
+def build_request(request: dict) -> dict:
+    """Build the library of a background build request (:func:`fixed_gain_library` with ``background=True``)."""
+    from casadi_codesign.design_file import rebuild_problem
+
+    problem = rebuild_problem(request["problem"], where="background build request")
+    opts = dict(request["options"])
+    options = CodegenOptions(**{**opts, "compiler_flags": tuple(opts["compiler_flags"])})
+    return fixed_gain_library(problem, options)
+
+
+class FixedGainEngine(GraphEngine):
+    """:class:`.generated_nlp.GraphEngine` of one fixed-gain scenario: its fallback is the scipy fixed-gain margin."""
+
+    def __init__(self, evaluator, scenario, check, tolerance, parameter):
+        super().__init__(evaluator.problem, check, tolerance, parameter)
+        self.evaluator, self.scenario = evaluator, scenario
+
+    def reference_margin(self, theta) -> float:
+        try:
+            return float(self.evaluator.evaluate(theta, self.scenario).margin)
+        except CodesignError:
+            return -np.inf
+
+
+class FixedGainRobustEpigraph(GeneratedNlpBuilder):
+    """Builder of :func:`.ipopt_starts.solve_starts` for the fixed-gain robust epigraph over ``scenarios``.
+
+    ``path`` ``"c"``: the compiled library, or the same functions interpreted while it is built
+    in the background (or without a compiler); ``"casadi"``: interpreted.
+    """
+
+    name = "ipopt-closed-form"
+    ipopt_defaults = {"hessian_approximation": "limited-memory"}
+    free_max_iter = 0  # as the nominal formulation: boxed smooth-cell solves, then kink moves
+
+    def __init__(self, problem, evaluator, scenarios, path: str = "c", codegen_options=None):
+        from .ipopt_symbolic import SymbolicBuilder
+
+        t0 = time.perf_counter()
+        self.problem = problem
+        self.evaluator = evaluator
+        nominal = SymbolicBuilder(problem, path, codegen_options, "sqrt")  # keep-out rows; compiled once per shape
+        self.nominal = nominal
+        self.options = nominal.options
+        self.scenarios = list(scenarios)
+        self.background = None
+        self.library_info = None
+        self.path = path
+        self.no_compiler = nominal.no_compiler
+        if nominal.no_compiler:
+            self.path = "casadi"
+        if self.path == "c":
+            # Its own library (keyed by the shape and FORMULATION), built in the background like the
+            # nominal one in background mode: meanwhile the same functions run interpreted.
+            background = cg_background.compile_mode() == "background"
+            self._load("c", lambda: fixed_gain_library(problem, self.options, background=background))
+            if self.path == "c" and self.library_info.get("pending"):
+                self.background = self.library_info["background"]
+                self.library_info, self.path = None, "casadi"
+        if self.path == "c":
+            fns = self.external(("fixed_gain_g", "fixed_gain_jac_g", "fixed_gain_check"))
+            self.rows = None
+        else:
+            self.rows = FixedGainRows(problem, self.options, interpreted=True)
+            fns = self.rows.functions
+        self.values = None if self.rows is None else self.rows.functions["fixed_gain_values"]
+        if nominal.path == "c":
+            keep = nominal.external(("nlp_g", "nlp_jac_g"))
+        else:
+            keep = nominal.nlp.functions
+        p0 = number_vector(problem, self.options.shift)
+        columns = [
+            np.concatenate([p0, number_vector(scenario_problem(problem, sc), self.options.shift)])
+            for sc in self.scenarios
+        ]
+        self.columns = columns
+        tol = self.options.tolerance
+        self.engine = LeastGraphMargin(
+            [FixedGainEngine(evaluator, sc, fns["fixed_gain_check"], tol, c) for sc, c in zip(self.scenarios, columns)]
+        )
+        n = problem.n_modules
+        m = 8 * n
+        x = ca.MX.sym("x", n + 1)
+        P = ca.MX.sym("p", 2 * N_NUMBERS * len(columns))
+        rows, jac_rows, values = [], [], []
+        for s in range(len(columns)):
+            p_s = P[s * 2 * N_NUMBERS : (s + 1) * 2 * N_NUMBERS]
+            g_s, J_s = fns["fixed_gain_jac_g"](x, p_s)
+            rows.append(g_s)
+            jac_rows.append(J_s)
+            values.append(fns["fixed_gain_g"](x, p_s))
+        P0 = P[:N_NUMBERS]
+        keep_g = keep["nlp_g"](x, P0)[m:]
+        g_keep, J_keep = keep["nlp_jac_g"](x, P0)
+        self._g = ca.Function("robust_fixed_g", [x, P], [ca.vertcat(*values, keep_g)])
+        self._jac = ca.Function(
+            "robust_fixed_jac_g",
+            [x, P],
+            [ca.vertcat(*rows, g_keep[m:]), ca.vertcat(*jac_rows, J_keep[m:, :])],
+            ["x", "p"],
+            ["g", "jac_g_x"],
+        )
+        self.parameter = np.concatenate(columns)
+        self.n_g = self._g.size1_out(0)
+        self._rows = RobustRows(self._g, self._jac, self.parameter, n + 1)
+        self.setup_seconds = time.perf_counter() - t0
+
+    def bounds(self) -> NlpBounds:
+        n = self.problem.n_modules
+        return NlpBounds(np.zeros(self.n_g), np.full(self.n_g, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
+
+    def make_solver(self, name: str, options: dict, second_order: str | None = None):
+        n = self.problem.n_modules
+        x = ca.MX.sym("x", n + 1)
+        solver = ca.nlpsol(name, "ipopt", {"x": x, "f": -x[n], "g": self._rows(x)}, options)
+        return CountedSolver(solver, self.engine)
+
+    def initial(self, theta0):
+        return epigraph_start(self.engine, theta0)
+
+    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
+        """``∇f + Jᵀλ_g`` of the robust epigraph at ``w``."""
+        J = self._jac(w, self.parameter)[1].full()
+        self.engine.n_evaluations += 1
+        return np.r_[np.zeros(self.problem.n_modules), -1.0] + J.T @ np.asarray(lam_g, dtype=float)
+
+    def scenario_check(self, theta, tolerance: float = CHECK_TOLERANCE) -> dict:
+        """Every scenario's graph margin at ``theta`` against its scipy fixed-gain margin (the round's check)."""
+        worst, ok = 0.0, True
+        for engine in self.engine.engines:
+            vals = engine.raw(theta)
+            ref = engine.reference_margin(theta)
+            if np.isfinite(ref):
+                rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
+                good = engine.converged(vals)
+            else:
+                # The scipy path finds no margin (unstable): the graph must not certify one.
+                rel, good = (0.0, True) if not engine.converged(vals) else (float("inf"), False)
+            worst = max(worst, rel)
+            ok = ok and rel <= tolerance and good
+        return {"tolerance": tolerance, "scenarios": len(self.scenarios), "margin_relative_difference": worst, "ok": ok}
+
+
+def solve_fixed_gain_round(
+    problem, evaluator, scenarios, starts: int = 4, seed: int = 0, theta0=None, max_iter=None, progress=False, path="c"
+):
+    """One exchange round on the generated fixed-gain robust epigraph (module docstring).
+
+    The callback round (:func:`.robust_ipopt.solve_round`) when the round's scenario check
+    fails, or from :data:`GENERATED_BELOW` modules on.  Returns the round's Design, its score the least scenario margin, with
+    ``extras["scenario_set_margin"]``, ``extras["path"]`` and ``extras["scenario_check"]``
+    (and ``extras["background_compile"]`` when the library's build was started or found running).
+    """
+    from .ipopt_starts import solve_starts
+    from .robust_ipopt import solve_round
+
+    def callback(why: str):
+        design = solve_round(
+            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
+        )
+        design.extras["path"] = f"python callback ({why})"
+        return design
+
+    if problem.n_modules >= GENERATED_BELOW:
+        return callback(f"the fixed-gain rows are generated below {GENERATED_BELOW} modules")
+    builder = FixedGainRobustEpigraph(problem, evaluator, scenarios, path=path)
+    with single_threaded_blas():
+        design = solve_starts(
+            "ipopt-closed-form",
+            problem,
+            starts=starts,
+            seed=seed,
+            theta0=theta0,
+            max_iter=max_iter,
+            progress=progress,
+            builder_factory=lambda _problem: builder,
+        )
+    check = builder.scenario_check(design.theta)
+    if not check["ok"]:
+        fallback = callback("after a failed scenario check")
+        fallback.extras["scenario_check"] = check
+        return fallback
+    design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
+    design.extras["scenario_set_size"] = len(scenarios)
+    design.extras["path"] = PATHS[builder.path] + " (one library, scenarios as parameter vectors)"
+    design.extras["scenario_check"] = check
+    if builder.background is not None:
+        design.extras["background_compile"] = builder.background
+    design.compile_time = builder.setup_seconds
+    return design
+
+
+if __name__ == "__main__":  # the background build process (casadi_codesign.cost.codegen.background)
+    sys.exit(cg_background.run_build(sys.argv[1:], build_request))
