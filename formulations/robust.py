@@ -261,6 +261,11 @@ def solve_robust(
                 "evaluations": design.evaluations,
                 "status": status_line(design.status, design.message),
                 "path": path_of(design),
+                **(
+                    {"background_compile": design.extras["background_compile"]}
+                    if "background_compile" in design.extras
+                    else {}
+                ),
             }
         )
         if wc.worst_margin >= set_value - tol * max(1.0, abs(set_value)) or not math.isfinite(set_value):

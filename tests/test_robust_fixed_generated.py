@@ -205,3 +205,28 @@ def test_many_modules_keep_the_callback_round(monkeypatch, panel_problems):
     evaluator = ScenarioEvaluator(problem, Uncertainty(mass=(0.8 * m, 1.2 * m)), "fixed")
     design = rfg.solve_fixed_gain_round(problem, evaluator, [Scenario(m)], starts=1, max_iter=5)
     assert design.extras["path"] == "python callback (the fixed-gain rows are generated below 3 modules)"
+
+
+def test_robust_optimize_never_waits_for_a_compiler(tmp_path, monkeypatch, capsys):
+    """``optimize --robust`` with nothing cached: interpreted now, both libraries' builds started, and the summary says so."""
+    monkeypatch.setenv("CASADI_CODESIGN_CACHE", str(tmp_path))
+    monkeypatch.delenv("CASADI_CODESIGN_COMPILE", raising=False)  # the command's own mode
+    started = []
+
+    def start_build(digest, request, module):
+        started.append(request["formulation"])
+        return {"started": True, "pid": 1, "log": f"{digest[:16]}.log", "reason": ""}
+
+    monkeypatch.setattr(cg_background, "start_build", start_build)
+    compiled = nlp_library.NLP_COMPILE_COUNT
+    args = ["optimize", "--payload", "panel-b", "--robust", "--mass-range", "0.568,0.852", "--com-radius", "0.05"]
+    args += ["--starts", "1", "--robust-rounds", "1", "--no-refine", "--no-plot", "--quiet"]
+    assert main([*args, "--formulation", "ipopt-closed-form", "--json", str(tmp_path / "r.json")]) == 0
+    out = capsys.readouterr().out
+    assert nlp_library.NLP_COMPILE_COUNT == compiled  # nothing compiled in this process
+    assert sorted(set(started)) == ["ipopt-closed-form", rfg.FORMULATION]
+    assert "paths          nominal optimum: interpreted CasADi; exchange rounds: interpreted CasADi" in out
+    assert out.count("a compiled version is being built in the background") == 2  # one line per library
+    d = json.loads((tmp_path / "r.json").read_text())
+    assert d["exchange"]["nominal_path"] == "interpreted CasADi"
+    assert d["exchange"]["rounds"][0]["background_compile"]["started"]

@@ -278,19 +278,23 @@ def cmd_optimize_robust(args, problem) -> int:
             "or an [uncertainty] table in the payload TOML"
         )
     budget = _budget_option(args, formulations.get(args.formulation))
-    rd = solve_robust(
-        problem,
-        unc,
-        args.gain,
-        formulation=args.formulation,
-        **budget,
-        starts=args.starts,
-        seed=args.seed,
-        rounds=args.robust_rounds,
-        refine=not args.no_refine,
-        samples=check_count("--scenario-samples", args.scenario_samples),
-        progress=not args.quiet,
-    )
+    from ..cost.codegen import background as cg_background
+
+    # As the nominal optimize: nothing waits for a compiler; what is not cached runs interpreted now.
+    with cg_background.preferred("background"):
+        rd = solve_robust(
+            problem,
+            unc,
+            args.gain,
+            formulation=args.formulation,
+            **budget,
+            starts=args.starts,
+            seed=args.seed,
+            rounds=args.robust_rounds,
+            refine=not args.no_refine,
+            samples=check_count("--scenario-samples", args.scenario_samples),
+            progress=not args.quiet,
+        )
     lines = summary_lines(
         rd.robust.evaluation,
         f"robust layout ({rd.robust.formulation}, {plural(args.starts, 'start')}, seed {args.seed}, {args.gain} gain)",
@@ -311,6 +315,17 @@ def cmd_optimize_robust(args, problem) -> int:
         f"  exchange       {len(rd.rounds)} round(s), scenario-set bound {fmt(rd.upper_bound)}, "
         f"{'converged' if rd.converged else 'NOT converged (raise --robust-rounds)'}, {rd.wall_time:.1f} s"
     )
+    round_paths = list(dict.fromkeys(r["path"] for r in rd.rounds if r.get("path")))
+    lines.append(
+        f"  paths          nominal optimum: {formulations.path_of(rd.nominal)}; "
+        f"exchange rounds: {'; '.join(round_paths) or 'none'}"
+    )
+    builds = [rd.nominal.extras.get("background_compile")] + [r.get("background_compile") for r in rd.rounds]
+    seen = set()
+    for bg in builds:  # one line per library: the round that started its build, not the later ones
+        if bg and (bg.get("log") or bg.get("reason")) not in seen:
+            seen.add(bg.get("log") or bg.get("reason"))
+            lines.append(f"  compiled code  {_background_line(bg)}")
     last = rd.rounds[-1].get("status", "") if rd.rounds else ""
     if last.startswith("no round result"):
         lines.append(f"  WARNING        exchange stopped: {last}")
