@@ -112,7 +112,7 @@ def test_robust_fixed_gain_generated_matches_the_callback_epigraph(tmp_path, mon
     monkeypatch.setenv("CASADI_CODESIGN_COMPILE", "wait")
     monkeypatch.setattr(runtime, "DEFAULT_OPTIONS", FAST)
     args = ["optimize", "--payload", "panel-b", "--robust", "--mass-range", "0.568,0.852", "--com-radius", "0.05"]
-    args += ["--starts", "4", "--no-plot", "--quiet"]
+    args += ["--starts", "1", "--no-plot", "--quiet"]
     before = nlp_library.NLP_COMPILE_COUNT
     out = {}
     for f in ("ipopt-closed-form", "ipopt-closed-form-callback"):
@@ -126,6 +126,10 @@ def test_robust_fixed_gain_generated_matches_the_callback_epigraph(tmp_path, mon
     assert abs(a - b) <= 1e-6 * abs(b)
     rounds = gen["exchange"]["rounds"]
     assert rounds and all(r["path"].startswith("generated C") for r in rounds)
+    # The first round solves the same epigraph (same scenario set, same start) on both paths: same optimum.
+    first, first_ref = rounds[0], ref["exchange"]["rounds"][0]
+    assert first["scenarios"] == first_ref["scenarios"]
+    assert abs(first["set_value"] - first_ref["set_value"]) <= 1e-6 * abs(first_ref["set_value"])
     assert all(r["path"] == "python callback" for r in ref["exchange"]["rounds"])
     # Another payload mass, the same shape: the same key, the cached library, no compile.
     from casadi_codesign import Problem, load_payload
