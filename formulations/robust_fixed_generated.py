@@ -45,8 +45,8 @@ and steps back from; margins seen by the search are residual-checked, with the s
 :func:`~casadi_codesign.cost.robust.fixed_gain_scenario` margin, ``-inf`` when unstable)
 as fallback.
 
-:func:`solve_fixed_gain_round` runs one exchange round on these rows (keep-out rows from the
-nominal library, as :mod:`.robust_generated`), recomputes every scenario's margin at the
+:func:`solve_fixed_gain_round` runs one exchange round on these rows (keep-out rows as
+:mod:`.robust_generated`'s, :func:`.robust_generated.keepout_block`), recomputes every scenario's margin at the
 optimum on the scipy path, and repeats the round on the callback epigraph
 (:func:`.robust_ipopt.solve_round`) when they disagree beyond :data:`.generated_nlp.CHECK_TOLERANCE`.
 From :data:`GENERATED_BELOW` modules on the rounds stay on the callback epigraph.
@@ -79,7 +79,7 @@ from .implicit_care import front_with_jacobians, smith_series
 from .kkt_facets import facet_matrix
 from .nlp_builder import NlpBounds, epigraph_start
 from .nlp_library import nlp_key, nlp_library
-from .robust_generated import LeastGraphMargin, RobustRows
+from .robust_generated import LeastGraphMargin, RobustRows, keepout_block
 from .symbolic_nlp import interpreted_kernels
 
 __all__ = [
@@ -306,7 +306,9 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
         t0 = time.perf_counter()
         self.problem = problem
         self.evaluator = evaluator
-        nominal = SymbolicBuilder(problem, path, codegen_options, "sqrt")  # keep-out rows; compiled once per shape
+        nominal = SymbolicBuilder(
+            problem, path, codegen_options, "sqrt"
+        )  # its doubling options; compiled once per shape
         self.nominal = nominal
         self.options = nominal.options
         self.scenarios = list(scenarios)
@@ -331,10 +333,6 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
             self.rows = FixedGainRows(problem, self.options, interpreted=True)
             fns = self.rows.functions
         self.values = None if self.rows is None else self.rows.functions["fixed_gain_values"]
-        if nominal.path == "c":
-            keep = nominal.external(("nlp_g", "nlp_jac_g"))
-        else:
-            keep = nominal.nlp.functions
         p0 = number_vector(problem, self.options.shift)
         columns = [
             np.concatenate([p0, number_vector(scenario_problem(problem, sc), self.options.shift)])
@@ -346,7 +344,6 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
             [FixedGainEngine(evaluator, sc, fns["fixed_gain_check"], tol, c) for sc, c in zip(self.scenarios, columns)]
         )
         n = problem.n_modules
-        m = 8 * n
         x = ca.MX.sym("x", n + 1)
         P = ca.MX.sym("p", 2 * N_NUMBERS * len(columns))
         rows, jac_rows, values = [], [], []
@@ -356,14 +353,12 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
             rows.append(g_s)
             jac_rows.append(J_s)
             values.append(fns["fixed_gain_g"](x, p_s))
-        P0 = P[:N_NUMBERS]
-        keep_g = keep["nlp_g"](x, P0)[m:]
-        g_keep, J_keep = keep["nlp_jac_g"](x, P0)
-        self._g = ca.Function("robust_fixed_g", [x, P], [ca.vertcat(*values, keep_g)])
+        g_keep, J_keep = keepout_block(problem, x)
+        self._g = ca.Function("robust_fixed_g", [x, P], [ca.vertcat(*values, g_keep)])
         self._jac = ca.Function(
             "robust_fixed_jac_g",
             [x, P],
-            [ca.vertcat(*rows, g_keep[m:]), ca.vertcat(*jac_rows, J_keep[m:, :])],
+            [ca.vertcat(*rows, g_keep), ca.vertcat(*jac_rows, J_keep)],
             ["x", "p"],
             ["g", "jac_g_x"],
         )

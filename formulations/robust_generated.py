@@ -14,7 +14,8 @@ exchange round solves
           \;\text{for every facet } j \text{ of every scenario } s, \quad \text{keep-out rows},
 
 whose rows and Jacobian are the library's ``nlp_g`` and ``nlp_jac_g`` evaluated once per
-scenario (the keep-out rows, which do not depend on the numbers, once): the library is
+scenario's margin rows (the keep-out rows, which do not depend on the numbers, once, from the
+NLP's own per-module kernel: :func:`keepout_block`): the library is
 compiled once per shape, and the scenario set of every round reuses it.  Margins seen by
 the search are each scenario's residual-checked ``nlp_check`` (:class:`.generated_nlp.GraphEngine`).
 At the round's optimum every scenario's margin is recomputed on the scipy path; a
@@ -38,7 +39,22 @@ from casadi_codesign.threads import single_threaded_blas
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
 from .nlp_builder import NlpBounds, epigraph_start
 
-__all__ = ["GeneratedRobustEpigraph", "LeastGraphMargin", "RobustRows", "solve_generated_round"]
+__all__ = ["GeneratedRobustEpigraph", "LeastGraphMargin", "RobustRows", "keepout_block", "solve_generated_round"]
+
+
+def keepout_block(problem, x):
+    """The keep-out rows of the robust epigraph at ``x = [θ; t]`` and their Jacobian in ``x`` (MX).
+
+    The nominal NLP's own rows (:func:`.closed_form_adjoint.keepout_rows`: module spacing and
+    payload keep-out, one per-module kernel mapped over the modules; they do not depend on the
+    problem's numbers), formed once per call instead of through a whole evaluation of the
+    nominal NLP's Jacobian (panel-b: 48 µs against 316 µs).
+    """
+    from .closed_form_adjoint import keepout_rows
+
+    n = problem.n_modules
+    g, J = keepout_rows(problem, x[:n])
+    return g, ca.horzcat(J, ca.MX(J.shape[0], 1))
 
 
 class LeastGraphMargin:
@@ -136,13 +152,12 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
             rows.append(g_s[:m])
             jac_rows.append(J_s[:m, :])
             values.append(fns["nlp_g"](x, p_s)[:m])
-        keep_g = fns["nlp_g"](x, P[:N_NUMBERS])[m:]
-        g_keep, J_keep = fns["nlp_jac_g"](x, P[:N_NUMBERS])
-        self._g = ca.Function("robust_g", [x, P], [ca.vertcat(*values, keep_g)])
+        g_keep, J_keep = keepout_block(problem, x)
+        self._g = ca.Function("robust_g", [x, P], [ca.vertcat(*values, g_keep)])
         self._jac = ca.Function(
             "robust_jac_g",
             [x, P],
-            [ca.vertcat(*rows, g_keep[m:]), ca.vertcat(*jac_rows, J_keep[m:, :])],
+            [ca.vertcat(*rows, g_keep), ca.vertcat(*jac_rows, J_keep)],
             ["x", "p"],
             ["g", "jac_g_x"],
         )

@@ -33,6 +33,15 @@ def test_robust_rows_are_each_scenarios_scipy_rows():
         assert np.allclose(g[8 * n * s : 8 * n * (s + 1)], rows, rtol=1e-9, atol=1e-12)
     margins = [scenario_problem(problem, sc).evaluate(theta, backend="python").margin for sc in scenarios]
     assert abs(builder.engine(theta).margin - min(margins)) <= 1e-9 * abs(min(margins))
+    # The keep-out rows after them: the nominal NLP's documented rows, written out here.
+    import casadi as ca
+
+    from casadi_codesign.formulations.ipopt_nlp import spacing_constraints
+
+    th = ca.MX.sym("theta", n)
+    keep = ca.Function("keep", [th], [spacing_constraints(problem, th)])(theta).full().ravel()
+    assert keep.size > 0 and g.size == 8 * n * len(scenarios) + keep.size
+    assert np.allclose(g[8 * n * len(scenarios) :], keep, rtol=1e-12, atol=1e-12)
     # The Jacobian is that of the rows (central differences).
     x = np.r_[theta, t]
     J = builder._jac(x, builder.parameter)[1].full()
