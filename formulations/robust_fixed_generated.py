@@ -34,6 +34,15 @@ equation, then :math:`d\sigma_k^2`; the ``t`` column is :math:`-\sigma`.  (CasAD
 AD through the doubling gives the same Jacobian, but its C was four times the size, 5.5 MB
 against 1.3 MB for panel-b, compiled in 31 s against 9 s at ``-O1``, and ran 2.7 times slower.)
 
+The library holds the graph in two parts: the nominal part ``fixed_gain_nominal`` of
+``(θ, p_0)`` (``X``, ``K``, ``ū``, ``B_0``, the CARE and hover residuals, and with them ``dX``,
+``dK``, ``dū``, ``dB_0``; ``fixed_gain_nominal_values`` without the derivatives) and the
+scenario part ``fixed_gain_scenario_*`` of ``(x, p, nominal part)``; a round's epigraph
+evaluates the nominal part once per call and the scenario part per scenario (panel-b, five
+scenarios: the nominal part was about 70 % of one scenario's rows and Jacobian).
+``fixed_gain_g``, ``fixed_gain_jac_g``, ``fixed_gain_check`` and ``fixed_gain_values`` of
+``(x, p)`` compose the two for one scenario.
+
 The check function outputs the scenario margin (min over facets of slack/σ), the nominal
 CARE residual, the scenario's Lyapunov residual and stability defect (the norm of the last
 Smith factor, which tends to 0 if and only if :math:`A_f` is Hurwitz) and the worse of the
@@ -97,7 +106,7 @@ __all__ = [
 #: The formulation name of the fixed-gain scenario library (its cache key and file stem).
 FORMULATION = "ipopt-closed-form-fixed-gain"
 #: Format of the library's functions (part of its cache key: bump when they change meaning).
-FIXED_GAIN_FORMAT = 2
+FIXED_GAIN_FORMAT = 3  # 3: the nominal part its own function, shared by the scenarios of a round
 #: The module whose ``__main__`` builds the library in the background.
 _BACKGROUND_MODULE = "casadi_codesign.formulations.robust_fixed_generated"
 #: Below this many modules the rounds run on the generated rows (:data:`.closed_form_adjoint.ADJOINT_FROM`,
@@ -116,17 +125,27 @@ def _qr_solve_kernel() -> ca.Function:
     return ca.Function("k_solve_qr", [a, b], [ca.solve(a, b)])
 
 
-def _implicit_rows(problem, opts, k, theta, t, p0, ps):
-    """Rows, their Jacobian (implicit first derivatives, N directions), check outputs and values (MX)."""
+#: Names of the nominal part's outputs (:func:`_nominal_part`), inputs of the scenario part.
+NOMINAL_VALUES = ("X", "K", "ubar", "B0", "care", "hover")
+NOMINAL_DERIVATIVES = ("dX", "dK", "dubar", "dB0")
+
+
+def _nominal_part(problem, opts, k, fj, theta, p0):
+    """The nominal payload's part of the rows (MX), shared by every scenario: values and θ-derivatives.
+
+    ``fj`` is the model's front with its θ-Jacobians (:func:`.implicit_care.front_with_jacobians`),
+    one function for both parts, so the generated C holds it once.
+
+    Values: the Riccati solution ``X``, the gain ``K = B0ᵀX/r²``, the hover thrust ``ū``,
+    ``B0``, the CARE residual and the hover residual.  Derivatives, one θ direction per block:
+    ``dX`` (12 × 12N), ``dK`` (4N × 12N), ``dū`` (4N × N) and ``dB0`` (12·4N × N, column-major).
+    """
     n = problem.n_modules
     m = 4 * n
     eye = ca.DM.eye(NX)
-    Q, r, u_min, u_max, gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
-    gamma_s = Numbers(ps).shift
-    r2, r4 = r**2, r**4
-    fj = front_with_jacobians(problem, parametric=True)
+    Q, r, _u_min, _u_max, gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
+    r2 = r**2
     A0, G0, B0, ubar, _C0, hover0, JA0, JB0, Ju0, _JC0 = fj(theta, p0)
-    As, _Gs, Bs, ubar_s, Cs, hover_s, JAs, JBs, Jus, JCs = fj(theta, ps)
     # Nominal CARE and gain K = B0ᵀ X / r²; the Cayley factors of its closed loop for dX.
     X, care = cg_sym.riccati_mx(k, A0, G0, Q, gamma0, opts.riccati_iterations)
     Af0 = A0 - k["mm"](G0, X)
@@ -135,6 +154,31 @@ def _implicit_rows(problem, opts, k, theta, t, p0, ps):
     for _ in range(opts.riccati_iterations - 1):
         phis0.append(k["mm"](phis0[-1], phis0[-1]))
     K = ca.mtimes(B0.T, X) / r2  # 4N × 12
+    dXs, dKs = [], []
+    for i in range(n):
+        dA0 = ca.reshape(JA0[:, i], NX, NX)
+        dB0 = ca.reshape(JB0[:, i], NX, m)
+        dBBt = ca.mtimes(dB0, B0.T)
+        dG0 = (dBBt + dBBt.T) / r2
+        dAtX = k["mtm"](dA0, X)
+        dX = smith_series(k, Mg0, phis0, dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG0, X)), gamma0, transpose=True)
+        dXs.append(dX)
+        dKs.append((ca.mtimes(dB0.T, X) + ca.mtimes(B0.T, dX)) / r2)
+    values = {"X": X, "K": K, "ubar": ubar, "B0": B0, "care": care, "hover": hover0}
+    derivatives = {"dX": ca.horzcat(*dXs), "dK": ca.horzcat(*dKs), "dubar": Ju0, "dB0": JB0}
+    return values, derivatives
+
+
+def _scenario_part(problem, opts, k, fj, theta, t, p0, ps, nom, dnom=None):
+    """Rows, their Jacobian (when ``dnom``), check outputs and values of one scenario (MX), given the nominal part."""
+    n = problem.n_modules
+    m = 4 * n
+    eye = ca.DM.eye(NX)
+    _Q, r, u_min, u_max, _gamma0 = graph_numbers(problem, opts.shift, Numbers(p0))
+    gamma_s = Numbers(ps).shift
+    r4 = r**4
+    X, K, ubar, B0 = nom["X"], nom["K"], nom["ubar"], nom["B0"]
+    As, _Gs, Bs, ubar_s, Cs, hover_s, JAs, JBs, Jus, JCs = fj(theta, ps)
     # Scenario closed loop, steady state, Lyapunov equation.
     Af = As - ca.mtimes(Bs, K)
     Af_inv = _qr_solve_kernel()(Af, eye)
@@ -154,41 +198,40 @@ def _implicit_rows(problem, opts, k, theta, t, p0, ps):
     S2X = k["mm"](S2, X)
     P = k["sym_mtm"](X, S2X) / r4  # X S2 X / r⁴: Σ_u = B0ᵀ P B0
     sigma2 = ca.sum1(B0 * ca.mtimes(P, B0)).T  # (4N)
-    # Implicit first derivatives, one θ direction at a time.
-    du_ss, dsig2 = [], []
-    for i in range(n):
-        dA0 = ca.reshape(JA0[:, i], NX, NX)
-        dB0 = ca.reshape(JB0[:, i], NX, m)
-        dBBt = ca.mtimes(dB0, B0.T)
-        dG0 = (dBBt + dBBt.T) / r2
-        dAtX = k["mtm"](dA0, X)
-        dX = smith_series(k, Mg0, phis0, dAtX + dAtX.T - k["sym_mtm"](X, k["mm"](dG0, X)), gamma0, transpose=True)
-        dK = (ca.mtimes(dB0.T, X) + ca.mtimes(B0.T, dX)) / r2
-        dAs = ca.reshape(JAs[:, i], NX, NX)
-        dBs = ca.reshape(JBs[:, i], NX, m)
-        dAf = dAs - ca.mtimes(dBs, K) - ca.mtimes(Bs, dK)
-        dv = ca.mtimes(dBs, du) + ca.mtimes(Bs, Ju0[:, i] - Jus[:, i])
-        dx_ss = -ca.mtimes(Af_inv, dv + ca.mtimes(dAf, x_ss))
-        du_ss.append(Ju0[:, i] - ca.mtimes(dK, x_ss) - ca.mtimes(K, dx_ss))
-        dAS = k["mm"](dAf, S2)
-        dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + ca.reshape(JCs[:, i], NX, NX), gamma_s, transpose=False)
-        T1 = k["mtm"](dX, S2X)
-        dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
-        dsig2.append(2 * ca.sum1(B0 * ca.mtimes(P, dB0)).T + ca.sum1(B0 * ca.mtimes(dP, B0)).T)
-    du_ss, dsig2 = ca.horzcat(*du_ss), ca.horzcat(*dsig2)  # (4N, N)
     lower, upper = u_ss - u_min, u_max - u_ss
     slack = ca.vec(ca.horzcat(lower, upper).T)
     sigma_rows = ca.sqrt(ca.vec(ca.horzcat(sigma2, sigma2).T))
-    E = facet_matrix(m).T  # facet j -> rotor j // 2
-    sign = np.tile([1.0, -1.0], m)[:, None]
-    dslack = ca.mtimes(ca.DM(E * sign), du_ss)
-    dsig2_rows = ca.mtimes(ca.DM(E), dsig2)
     rows = slack - t * sigma_rows
-    J = ca.horzcat(dslack - t * dsig2_rows / (2 * sigma_rows), -sigma_rows)
+    J = None
+    if dnom is not None:
+        # Implicit first derivatives, one θ direction at a time.
+        du_ss, dsig2 = [], []
+        for i in range(n):
+            dX = dnom["dX"][:, i * NX : (i + 1) * NX]
+            dK = dnom["dK"][:, i * NX : (i + 1) * NX]
+            dub = dnom["dubar"][:, i]
+            dB0 = ca.reshape(dnom["dB0"][:, i], NX, m)
+            dAs = ca.reshape(JAs[:, i], NX, NX)
+            dBs = ca.reshape(JBs[:, i], NX, m)
+            dAf = dAs - ca.mtimes(dBs, K) - ca.mtimes(Bs, dK)
+            dv = ca.mtimes(dBs, du) + ca.mtimes(Bs, dub - Jus[:, i])
+            dx_ss = -ca.mtimes(Af_inv, dv + ca.mtimes(dAf, x_ss))
+            du_ss.append(dub - ca.mtimes(dK, x_ss) - ca.mtimes(K, dx_ss))
+            dAS = k["mm"](dAf, S2)
+            dS2 = smith_series(k, Mg, lyap_phis, dAS + dAS.T + ca.reshape(JCs[:, i], NX, NX), gamma_s, transpose=False)
+            T1 = k["mtm"](dX, S2X)
+            dP = (T1 + T1.T + k["sym_mtm"](X, k["mm"](dS2, X))) / r4
+            dsig2.append(2 * ca.sum1(B0 * ca.mtimes(P, dB0)).T + ca.sum1(B0 * ca.mtimes(dP, B0)).T)
+        du_ss, dsig2 = ca.horzcat(*du_ss), ca.horzcat(*dsig2)  # (4N, N)
+        E = facet_matrix(m).T  # facet j -> rotor j // 2
+        sign = np.tile([1.0, -1.0], m)[:, None]
+        dslack = ca.mtimes(ca.DM(E * sign), du_ss)
+        dsig2_rows = ca.mtimes(ca.DM(E), dsig2)
+        J = ca.horzcat(dslack - t * dsig2_rows / (2 * sigma_rows), -sigma_rows)
     sigma = ca.sqrt(ca.fmax(sigma2, 0))
     dist = ca.vec(ca.horzcat(lower / sigma, upper / sigma).T)
-    hover = ca.fmax(hover0, hover_s)
-    return rows, J, ca.mmin(dist), care, lyap, stability, hover, u_ss, sigma, x_ss, dist
+    hover = ca.fmax(nom["hover"], hover_s)
+    return rows, J, ca.mmin(dist), nom["care"], lyap, stability, hover, u_ss, sigma, x_ss, dist
 
 
 class FixedGainRows:
@@ -213,25 +256,71 @@ class FixedGainRows:
         self.options = opts = options.resolve(problem)
         n = problem.n_modules
         k = interpreted_kernels() if interpreted else cg_sym.kernels()
-        x = ca.MX.sym("x", n + 1)
-        p = ca.MX.sym("p", 2 * N_NUMBERS)
-        theta, t = x[:n], x[n]
-        rows, J, margin, care, lyap, stability, hover, u_ss, sigma, x_ss, dist = _implicit_rows(
-            problem, opts, k, theta, t, p[:N_NUMBERS], p[N_NUMBERS:]
+        # The nominal part, a function of (θ, p_0) shared by every scenario of a round.
+        th, p0 = ca.MX.sym("theta", n), ca.MX.sym("p0", N_NUMBERS)
+        # The model's front and its θ-Jacobians (one function, called at p_0 and at p_s).
+        fj = front_with_jacobians(problem, parametric=True)
+        nom, dnom = _nominal_part(problem, opts, k, fj, th, p0)
+        nominal = ca.Function(
+            "fixed_gain_nominal",
+            [th, p0],
+            [nom[v] for v in NOMINAL_VALUES] + [dnom[v] for v in NOMINAL_DERIVATIVES],
+            ["theta", "p0"],
+            [*NOMINAL_VALUES, *NOMINAL_DERIVATIVES],
+        )
+        nominal_values = ca.Function(
+            "fixed_gain_nominal_values",
+            [th, p0],
+            [nom[v] for v in NOMINAL_VALUES],
+            ["theta", "p0"],
+            list(NOMINAL_VALUES),
+        )
+        # One scenario's part, the nominal part as inputs.
+        x, p = ca.MX.sym("x", n + 1), ca.MX.sym("p", 2 * N_NUMBERS)
+        nom_in = {v: ca.MX.sym(v, nominal.sparsity_out(v)) for v in NOMINAL_VALUES}
+        dnom_in = {v: ca.MX.sym(v, nominal.sparsity_out(v)) for v in NOMINAL_DERIVATIVES}
+        rows, J, margin, care, lyap, stability, hover, u_ss, sigma, x_ss, dist = _scenario_part(
+            problem, opts, k, fj, x[:n], x[n], p[:N_NUMBERS], p[N_NUMBERS:], nom_in, dnom_in
         )
         # Not certified stable (‖Φ‖ ≥ 1: the nominal gain does not stabilise the scenario, or too
         # slowly for the fixed iterations): NaN rows and margin, an evaluation error for IPOPT.
         guard = ca.if_else(stability < 1, 0, np.nan)
-        g, margin, dist = rows + guard, margin + guard, dist + guard
+        ins, names = [x, p, *nom_in.values()], ["x", "p", *NOMINAL_VALUES]
+        d_ins, d_names = list(dnom_in.values()), list(NOMINAL_DERIVATIVES)
+        value_names = ["u_ss", "sigma", "x_ss", "facet_distances"]
+        scenario = {
+            "fixed_gain_scenario_g": ca.Function("fixed_gain_scenario_g", ins, [rows + guard], names, ["g"]),
+            "fixed_gain_scenario_jac_g": ca.Function(
+                "fixed_gain_scenario_jac_g", ins + d_ins, [rows + guard, J + guard], names + d_names, ["g", "jac_g_x"]
+            ),
+            "fixed_gain_scenario_check": ca.Function(
+                "fixed_gain_scenario_check",
+                ins,
+                [margin + guard, care, lyap, stability, hover],
+                names,
+                list(CHECK_OUTPUTS),
+            ),
+            "fixed_gain_scenario_values": ca.Function(
+                "fixed_gain_scenario_values", ins, [u_ss, sigma, x_ss, dist + guard], names, value_names
+            ),
+        }
+        # One scenario on its own: (x, p = [p_0; p_s]).
         xp, xpn = [x, p], ["x", "p"]
+        nv = nominal_values(x[:n], p[:N_NUMBERS])
+        full = nominal(x[:n], p[:N_NUMBERS])
         self.functions = {
-            "fixed_gain_g": ca.Function("fixed_gain_g", xp, [g], xpn, ["g"]),
-            "fixed_gain_jac_g": ca.Function("fixed_gain_jac_g", xp, [g, J + guard], xpn, ["g", "jac_g_x"]),
+            "fixed_gain_nominal": nominal,
+            "fixed_gain_nominal_values": nominal_values,
+            **scenario,
+            "fixed_gain_g": ca.Function("fixed_gain_g", xp, [scenario["fixed_gain_scenario_g"](x, p, *nv)], xpn, ["g"]),
+            "fixed_gain_jac_g": ca.Function(
+                "fixed_gain_jac_g", xp, list(scenario["fixed_gain_scenario_jac_g"](x, p, *full)), xpn, ["g", "jac_g_x"]
+            ),
             "fixed_gain_check": ca.Function(
-                "fixed_gain_check", xp, [margin, care, lyap, stability, hover], xpn, list(CHECK_OUTPUTS)
+                "fixed_gain_check", xp, list(scenario["fixed_gain_scenario_check"](x, p, *nv)), xpn, list(CHECK_OUTPUTS)
             ),
             "fixed_gain_values": ca.Function(
-                "fixed_gain_values", xp, [u_ss, sigma, x_ss, dist], xpn, ["u_ss", "sigma", "x_ss", "facet_distances"]
+                "fixed_gain_values", xp, list(scenario["fixed_gain_scenario_values"](x, p, *nv)), xpn, value_names
             ),
         }
         self.n_modules = n
@@ -327,7 +416,15 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
                 self.background = self.library_info["background"]
                 self.library_info, self.path = None, "casadi"
         if self.path == "c":
-            fns = self.external(("fixed_gain_g", "fixed_gain_jac_g", "fixed_gain_check"))
+            fns = self.external(
+                (
+                    "fixed_gain_check",
+                    "fixed_gain_nominal",
+                    "fixed_gain_nominal_values",
+                    "fixed_gain_scenario_g",
+                    "fixed_gain_scenario_jac_g",
+                )
+            )
             self.rows = None
         else:
             self.rows = FixedGainRows(problem, self.options, interpreted=True)
@@ -347,12 +444,15 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
         x = ca.MX.sym("x", n + 1)
         P = ca.MX.sym("p", 2 * N_NUMBERS * len(columns))
         rows, jac_rows, values = [], [], []
+        # The nominal part once per call (the nominal numbers lead every scenario's column), then each scenario's.
+        nominal = fns["fixed_gain_nominal"](x[:n], P[:N_NUMBERS])
+        nominal_values = fns["fixed_gain_nominal_values"](x[:n], P[:N_NUMBERS])
         for s in range(len(columns)):
             p_s = P[s * 2 * N_NUMBERS : (s + 1) * 2 * N_NUMBERS]
-            g_s, J_s = fns["fixed_gain_jac_g"](x, p_s)
+            g_s, J_s = fns["fixed_gain_scenario_jac_g"](x, p_s, *nominal)
             rows.append(g_s)
             jac_rows.append(J_s)
-            values.append(fns["fixed_gain_g"](x, p_s))
+            values.append(fns["fixed_gain_scenario_g"](x, p_s, *nominal_values))
         g_keep, J_keep = keepout_block(problem, x)
         self._g = ca.Function("robust_fixed_g", [x, P], [ca.vertcat(*values, g_keep)])
         self._jac = ca.Function(

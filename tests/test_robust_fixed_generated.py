@@ -234,3 +234,31 @@ def test_robust_optimize_never_waits_for_a_compiler(tmp_path, monkeypatch, capsy
     d = json.loads((tmp_path / "r.json").read_text())
     assert d["exchange"]["nominal_path"] == "interpreted CasADi"
     assert d["exchange"]["rounds"][0]["background_compile"]["started"]
+
+
+def test_the_round_epigraph_shares_the_nominal_part_and_keeps_each_scenarios_rows(panel_problems):
+    """A round's rows (nominal part once, then each scenario's) equal each scenario's own rows; Jacobian = differences."""
+    problem = panel_problems["panel-b"]
+    m = problem.payload.mass
+    evaluator = ScenarioEvaluator(problem, _region(problem.payload), "fixed")
+    scenarios = [Scenario(m), Scenario(1.15 * m, (0.03, -0.02)), Scenario(0.85 * m, (-0.01, 0.04), 1.1)]
+    builder = rfg.FixedGainRobustEpigraph(problem, evaluator, scenarios, path="casadi")
+    n = problem.n_modules
+    x = np.r_[problem.evenly_spaced() + np.array([0.1, -0.2, 0.05]), 0.1]
+    g = builder._g(x, builder.parameter).full().ravel()
+    own = builder.rows.functions["fixed_gain_g"]
+    for s, column in enumerate(builder.columns):
+        assert np.allclose(g[8 * n * s : 8 * n * (s + 1)], own(x, column).full().ravel(), rtol=1e-12, atol=1e-14)
+    # The least scenario margin the search sees is the scipy path's (fixed gain, each scenario).
+    ref = min(evaluator.evaluate(x[:n], sc).margin for sc in scenarios)
+    assert abs(builder.engine(x[:n]).margin - ref) <= 1e-9 * abs(ref)
+    J = builder._jac(x, builder.parameter)[1].full()
+    h = 1e-6
+    fd = np.column_stack(
+        [
+            (builder._g(x + h * e, builder.parameter).full() - builder._g(x - h * e, builder.parameter).full()).ravel()
+            / (2 * h)
+            for e in np.eye(n + 1)
+        ]
+    )
+    assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
