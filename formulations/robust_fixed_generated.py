@@ -79,16 +79,14 @@ from casadi_codesign.cost.codegen.numbers import N_NUMBERS, Numbers, graph_numbe
 from casadi_codesign.cost.codegen.symbolic import CodegenOptions
 from casadi_codesign.cost.robust import scenario_problem
 from casadi_codesign.errors import CodesignError
-from casadi_codesign.threads import single_threaded_blas
 from casadi_codesign.vehicle.rigid_body import NX
 
 from .closed_form_adjoint import ADJOINT_FROM
-from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
+from .generated_nlp import GraphEngine
 from .implicit_care import front_with_jacobians, smith_series
 from .kkt_facets import facet_matrix
-from .nlp_builder import NlpBounds, epigraph_start
 from .nlp_library import nlp_key, nlp_library
-from .robust_generated import LeastGraphMargin, RobustRows, keepout_block
+from .robust_generated import LeastGraphMargin, RobustEpigraphBuilder, callback_round, run_round
 from .symbolic_nlp import interpreted_kernels
 
 __all__ = [
@@ -378,16 +376,12 @@ class FixedGainEngine(GraphEngine):
             return -np.inf
 
 
-class FixedGainRobustEpigraph(GeneratedNlpBuilder):
+class FixedGainRobustEpigraph(RobustEpigraphBuilder):
     """Builder of :func:`.ipopt_starts.solve_starts` for the fixed-gain robust epigraph over ``scenarios``.
 
     ``path`` ``"c"``: the compiled library, or the same functions interpreted while it is built
     in the background (or without a compiler); ``"casadi"``: interpreted.
     """
-
-    name = "ipopt-closed-form"
-    ipopt_defaults = {"hessian_approximation": "limited-memory"}
-    free_max_iter = 0  # as the nominal formulation: boxed smooth-cell solves, then kink moves
 
     def __init__(self, problem, evaluator, scenarios, path: str = "c", codegen_options=None):
         from .ipopt_symbolic import SymbolicBuilder
@@ -453,54 +447,16 @@ class FixedGainRobustEpigraph(GeneratedNlpBuilder):
             rows.append(g_s)
             jac_rows.append(J_s)
             values.append(fns["fixed_gain_scenario_g"](x, p_s, *nominal_values))
-        g_keep, J_keep = keepout_block(problem, x)
-        self._g = ca.Function("robust_fixed_g", [x, P], [ca.vertcat(*values, g_keep)])
-        self._jac = ca.Function(
-            "robust_fixed_jac_g",
-            [x, P],
-            [ca.vertcat(*rows, g_keep), ca.vertcat(*jac_rows, J_keep)],
-            ["x", "p"],
-            ["g", "jac_g_x"],
-        )
         self.parameter = np.concatenate(columns)
-        self.n_g = self._g.size1_out(0)
-        self._rows = RobustRows(self._g, self._jac, self.parameter, n + 1)
+        self._assemble("robust_fixed", x, P, values, rows, jac_rows)
         self.setup_seconds = time.perf_counter() - t0
 
-    def bounds(self) -> NlpBounds:
-        n = self.problem.n_modules
-        return NlpBounds(np.zeros(self.n_g), np.full(self.n_g, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
-
-    def make_solver(self, name: str, options: dict, second_order: str | None = None):
-        n = self.problem.n_modules
-        x = ca.MX.sym("x", n + 1)
-        solver = ca.nlpsol(name, "ipopt", {"x": x, "f": -x[n], "g": self._rows(x)}, options)
-        return CountedSolver(solver, self.engine)
-
-    def initial(self, theta0):
-        return epigraph_start(self.engine, theta0)
-
-    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
-        """``∇f + Jᵀλ_g`` of the robust epigraph at ``w``."""
-        J = self._jac(w, self.parameter)[1].full()
-        self.engine.n_evaluations += 1
-        return np.r_[np.zeros(self.problem.n_modules), -1.0] + J.T @ np.asarray(lam_g, dtype=float)
-
-    def scenario_check(self, theta, tolerance: float = CHECK_TOLERANCE) -> dict:
-        """Every scenario's graph margin at ``theta`` against its scipy fixed-gain margin (the round's check)."""
-        worst, ok = 0.0, True
-        for engine in self.engine.engines:
-            vals = engine.raw(theta)
-            ref = engine.reference_margin(theta)
-            if np.isfinite(ref):
-                rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
-                good = engine.converged(vals)
-            else:
-                # The scipy path finds no margin (unstable): the graph must not certify one.
-                rel, good = (0.0, True) if not engine.converged(vals) else (float("inf"), False)
-            worst = max(worst, rel)
-            ok = ok and rel <= tolerance and good
-        return {"tolerance": tolerance, "scenarios": len(self.scenarios), "margin_relative_difference": worst, "ok": ok}
+    def _compare(self, s: int, engine, vals: dict, theta) -> tuple[float, bool]:
+        ref = engine.reference_margin(theta)
+        if np.isfinite(ref):
+            return abs(vals["margin"] - ref) / max(abs(ref), 1e-12), engine.converged(vals)
+        # The scipy path finds no margin (unstable): the graph must not certify one.
+        return (0.0, True) if not engine.converged(vals) else (float("inf"), False)
 
 
 def solve_fixed_gain_round(
@@ -513,43 +469,12 @@ def solve_fixed_gain_round(
     ``extras["scenario_set_margin"]``, ``extras["path"]`` and ``extras["scenario_check"]``
     (and ``extras["background_compile"]`` when the library's build was started or found running).
     """
-    from .ipopt_starts import solve_starts
-    from .robust_ipopt import solve_round
-
-    def callback(why: str):
-        design = solve_round(
-            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
-        )
-        design.extras["path"] = f"python callback ({why})"
-        return design
-
+    search = {"starts": starts, "seed": seed, "theta0": theta0, "max_iter": max_iter, "progress": progress}
+    callback = callback_round(problem, evaluator, scenarios, **search)
     if problem.n_modules >= GENERATED_BELOW:
         return callback(f"the fixed-gain rows are generated below {GENERATED_BELOW} modules")
     builder = FixedGainRobustEpigraph(problem, evaluator, scenarios, path=path)
-    with single_threaded_blas():
-        design = solve_starts(
-            "ipopt-closed-form",
-            problem,
-            starts=starts,
-            seed=seed,
-            theta0=theta0,
-            max_iter=max_iter,
-            progress=progress,
-            builder_factory=lambda _problem: builder,
-        )
-    check = builder.scenario_check(design.theta)
-    if not check["ok"]:
-        fallback = callback("after a failed scenario check")
-        fallback.extras["scenario_check"] = check
-        return fallback
-    design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
-    design.extras["scenario_set_size"] = len(scenarios)
-    design.extras["path"] = PATHS[builder.path] + " (one library, scenarios as parameter vectors)"
-    design.extras["scenario_check"] = check
-    if builder.background is not None:
-        design.extras["background_compile"] = builder.background
-    design.compile_time = builder.setup_seconds
-    return design
+    return run_round(builder, problem, evaluator, scenarios, callback, **search)
 
 
 if __name__ == "__main__":  # the background build process (casadi_codesign.cost.codegen.background)

@@ -34,12 +34,20 @@ import numpy as np
 from casadi_codesign.cost.codegen.numbers import N_NUMBERS, number_vector
 from casadi_codesign.cost.robust import scenario_problem
 from casadi_codesign.errors import CodesignError
-from casadi_codesign.threads import single_threaded_blas
 
 from .generated_nlp import CHECK_TOLERANCE, PATHS, CountedSolver, GeneratedNlpBuilder, GraphEngine
 from .nlp_builder import NlpBounds, epigraph_start
 
-__all__ = ["GeneratedRobustEpigraph", "LeastGraphMargin", "RobustRows", "keepout_block", "solve_generated_round"]
+__all__ = [
+    "GeneratedRobustEpigraph",
+    "LeastGraphMargin",
+    "RobustEpigraphBuilder",
+    "RobustRows",
+    "callback_round",
+    "keepout_block",
+    "run_round",
+    "solve_generated_round",
+]
 
 
 def keepout_block(problem, x):
@@ -113,12 +121,108 @@ class RobustRows(ca.Callback):
         return ca.Function(name, [x, out], [ca.densify(self._jf(x, self._p)[1])], inames, onames, opts)
 
 
-class GeneratedRobustEpigraph(GeneratedNlpBuilder):
-    """Builder of :func:`.ipopt_starts.solve_starts` for the robust epigraph over ``scenarios`` (module docstring)."""
+class RobustEpigraphBuilder(GeneratedNlpBuilder, abstract=True):
+    """What the generated robust epigraphs share: every scenario's rows, then the keep-out rows, as one IPOPT NLP.
+
+    A subclass sets ``problem``, ``parameter`` (every scenario's column of numbers), ``engine``
+    (a :class:`LeastGraphMargin`) and ``path``, calls :meth:`_assemble` with the scenario rows,
+    and says in :meth:`_compare` how one scenario's graph margin is checked against the scipy path.
+    """
 
     name = "ipopt-closed-form"
     ipopt_defaults = {"hessian_approximation": "limited-memory"}
     free_max_iter = 0  # as the nominal formulation: boxed smooth-cell solves, then kink moves
+    #: The build started (or found running) for a library not yet compiled, or None.
+    background = None
+
+    def _assemble(self, name: str, x, P, values, rows, jac_rows) -> None:
+        """``_g``, ``_jac`` and the rows callback of the epigraph: the scenario rows, then :func:`keepout_block`."""
+        g_keep, J_keep = keepout_block(self.problem, x)
+        self._g = ca.Function(f"{name}_g", [x, P], [ca.vertcat(*values, g_keep)])
+        self._jac = ca.Function(
+            f"{name}_jac_g",
+            [x, P],
+            [ca.vertcat(*rows, g_keep), ca.vertcat(*jac_rows, J_keep)],
+            ["x", "p"],
+            ["g", "jac_g_x"],
+        )
+        self.n_g = self._g.size1_out(0)
+        self._rows = RobustRows(self._g, self._jac, self.parameter, self.problem.n_modules + 1)
+
+    def bounds(self) -> NlpBounds:
+        n = self.problem.n_modules
+        return NlpBounds(np.zeros(self.n_g), np.full(self.n_g, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
+
+    def make_solver(self, name: str, options: dict, second_order: str | None = None):
+        n = self.problem.n_modules
+        x = ca.MX.sym("x", n + 1)
+        solver = ca.nlpsol(name, "ipopt", {"x": x, "f": -x[n], "g": self._rows(x)}, options)
+        return CountedSolver(solver, self.engine)
+
+    def initial(self, theta0):
+        return epigraph_start(self.engine, theta0)
+
+    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
+        """``∇f + Jᵀλ_g`` of the robust epigraph at ``w``."""
+        J = self._jac(w, self.parameter)[1].full()
+        self.engine.n_evaluations += 1
+        return np.r_[np.zeros(self.problem.n_modules), -1.0] + J.T @ np.asarray(lam_g, dtype=float)
+
+    def _compare(self, s: int, engine, vals: dict, theta) -> tuple[float, bool]:
+        """``(relative difference, converged)`` of scenario ``s``'s graph values ``vals`` against the scipy path."""
+        raise NotImplementedError
+
+    def scenario_check(self, theta, tolerance: float = CHECK_TOLERANCE) -> dict:
+        """Every scenario's graph margin at ``theta`` against its scipy margin (the round's check)."""
+        worst, ok = 0.0, True
+        for s, engine in enumerate(self.engine.engines):
+            vals = engine.raw(theta)
+            rel, good = self._compare(s, engine, vals, theta)
+            worst = max(worst, rel)
+            ok = ok and rel <= tolerance and good
+        n = len(self.engine.engines)
+        return {"tolerance": tolerance, "scenarios": n, "margin_relative_difference": worst, "ok": ok}
+
+
+def run_round(builder: RobustEpigraphBuilder, problem, evaluator, scenarios, callback, **search) -> object:
+    """One exchange round on ``builder``'s generated epigraph, checked; ``callback(why)`` when the check fails.
+
+    ``search``: ``starts``, ``seed``, ``theta0``, ``max_iter``, ``progress``.  The design's extras
+    get ``scenario_set_margin`` (scipy), ``scenario_set_size``, ``path``, ``scenario_check`` and, when
+    a library's build was started or found running, ``background_compile``.
+    """
+    from .robust_ipopt import search_round
+
+    design = search_round("ipopt-closed-form", builder, problem, **search)
+    check = builder.scenario_check(design.theta)
+    if not check["ok"]:
+        fallback = callback("after a failed scenario check")
+        fallback.extras["scenario_check"] = check
+        return fallback
+    design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
+    design.extras["scenario_set_size"] = len(scenarios)
+    design.extras["path"] = PATHS[builder.path] + " (one library, scenarios as parameter vectors)"
+    design.extras["scenario_check"] = check
+    if builder.background is not None:
+        design.extras["background_compile"] = builder.background
+    design.compile_time = builder.setup_seconds
+    return design
+
+
+def callback_round(problem, evaluator, scenarios, **search):
+    """``why -> Design``: the round on the callback epigraph (:func:`.robust_ipopt.solve_round`), its path saying why."""
+    from .robust_ipopt import solve_round
+
+    def run(why: str):
+        design = solve_round(problem, evaluator, scenarios, **search)
+        design.extras["path"] = f"python callback ({why})"
+        return design
+
+    return run
+
+
+class GeneratedRobustEpigraph(RobustEpigraphBuilder):
+    """Builder of :func:`.ipopt_starts.solve_starts` for the robust epigraph over ``scenarios`` (module docstring)."""
 
     def __init__(self, problem, scenarios, path: str = "c", codegen_options=None):
         from .ipopt_symbolic import SymbolicBuilder
@@ -152,51 +256,15 @@ class GeneratedRobustEpigraph(GeneratedNlpBuilder):
             rows.append(g_s[:m])
             jac_rows.append(J_s[:m, :])
             values.append(fns["nlp_g"](x, p_s)[:m])
-        g_keep, J_keep = keepout_block(problem, x)
-        self._g = ca.Function("robust_g", [x, P], [ca.vertcat(*values, g_keep)])
-        self._jac = ca.Function(
-            "robust_jac_g",
-            [x, P],
-            [ca.vertcat(*rows, g_keep), ca.vertcat(*jac_rows, J_keep)],
-            ["x", "p"],
-            ["g", "jac_g_x"],
-        )
-        self.n_g = self._g.size1_out(0)
-        self._rows = RobustRows(self._g, self._jac, self.parameter, n + 1)
+        self._assemble("robust", x, P, values, rows, jac_rows)
         self.setup_seconds = time.perf_counter() - t0
 
-    def bounds(self) -> NlpBounds:
-        n = self.problem.n_modules
-        return NlpBounds(np.zeros(self.n_g), np.full(self.n_g, np.inf), np.full(n + 1, -np.inf), np.full(n + 1, np.inf))
-
-    def make_solver(self, name: str, options: dict, second_order: str | None = None):
-        n = self.problem.n_modules
-        x = ca.MX.sym("x", n + 1)
-        solver = ca.nlpsol(name, "ipopt", {"x": x, "f": -x[n], "g": self._rows(x)}, options)
-        return CountedSolver(solver, self.engine)
-
-    def initial(self, theta0):
-        return epigraph_start(self.engine, theta0)
-
-    def lagrangian_gradient(self, w, lam_g) -> np.ndarray:
-        """``∇f + Jᵀλ_g`` of the robust epigraph at ``w``."""
-        J = self._jac(w, self.parameter)[1].full()
-        self.engine.n_evaluations += 1
-        return np.r_[np.zeros(self.problem.n_modules), -1.0] + J.T @ np.asarray(lam_g, dtype=float)
-
-    def scenario_check(self, theta, tolerance: float = CHECK_TOLERANCE) -> dict:
-        """Every scenario's graph margin at ``theta`` against its scipy margin (the round's fixed-iteration check)."""
-        worst, ok = 0.0, True
-        for problem, engine in zip(self.problems, self.engine.engines):
-            vals = engine.raw(theta)
-            try:
-                ref = problem.evaluate(theta, backend="python").margin
-                rel = abs(vals["margin"] - ref) / max(abs(ref), 1e-12)
-            except CodesignError:
-                rel = float("inf")
-            worst = max(worst, rel)
-            ok = ok and rel <= tolerance and engine.converged(vals)
-        return {"tolerance": tolerance, "scenarios": len(self.problems), "margin_relative_difference": worst, "ok": ok}
+    def _compare(self, s: int, engine, vals: dict, theta) -> tuple[float, bool]:
+        try:
+            ref = self.problems[s].evaluate(theta, backend="python").margin
+        except CodesignError:
+            return float("inf"), engine.converged(vals)
+        return abs(vals["margin"] - ref) / max(abs(ref), 1e-12), engine.converged(vals)
 
 
 def solve_generated_round(
@@ -207,31 +275,8 @@ def solve_generated_round(
     Returns the round's Design, its score the least scenario margin, with
     ``extras["scenario_set_margin"]``, ``extras["path"]`` and ``extras["scenario_check"]``.
     """
-    from .ipopt_starts import solve_starts
-    from .robust_ipopt import solve_round
-
+    search = {"starts": starts, "seed": seed, "theta0": theta0, "max_iter": max_iter, "progress": progress}
     builder = GeneratedRobustEpigraph(problem, scenarios, path=path)
-    with single_threaded_blas():
-        design = solve_starts(
-            "ipopt-closed-form",
-            problem,
-            starts=starts,
-            seed=seed,
-            theta0=theta0,
-            max_iter=max_iter,
-            progress=progress,
-            builder_factory=lambda _problem: builder,
-        )
-    check = builder.scenario_check(design.theta)
-    if not check["ok"]:
-        fallback = solve_round(
-            problem, evaluator, scenarios, starts=starts, seed=seed, theta0=theta0, max_iter=max_iter, progress=progress
-        )
-        fallback.extras.update({"path": "python callback (after a failed scenario check)", "scenario_check": check})
-        return fallback
-    design.extras["scenario_set_margin"] = evaluator.min_margin(design.theta, scenarios)
-    design.extras["scenario_set_size"] = len(scenarios)
-    design.extras["path"] = PATHS[builder.path] + " (one library, scenarios as parameter vectors)"
-    design.extras["scenario_check"] = check
-    design.compile_time = builder.setup_seconds
-    return design
+    return run_round(
+        builder, problem, evaluator, scenarios, callback_round(problem, evaluator, scenarios, **search), **search
+    )

@@ -40,7 +40,7 @@ from .ipopt_nlp import spacing_constraints
 from .ipopt_starts import solve_starts
 from .nlp_builder import CallbackNlpBuilder, NlpBounds, SymbolicNlp, epigraph_start
 
-__all__ = ["ROBUST_IPOPT", "RobustEpigraph", "solve_round"]
+__all__ = ["ROBUST_IPOPT", "RobustEpigraph", "search_round", "solve_round"]
 
 #: The IPOPT formulation whose robust epigraph is built (scenario rows are callbacks).
 ROBUST_IPOPT = "ipopt-closed-form-callback"
@@ -98,6 +98,21 @@ class RobustEpigraph(CallbackNlpBuilder):
         return epigraph_start(self.engine, theta0)
 
 
+def search_round(name: str, builder, problem, starts, seed, theta0, max_iter, progress) -> Design:
+    """The multi-start search of one exchange round on ``builder``'s epigraph (:func:`.ipopt_starts.solve_starts`)."""
+    with single_threaded_blas():
+        return solve_starts(
+            name,
+            problem,
+            starts=starts,
+            seed=seed,
+            theta0=theta0,
+            max_iter=max_iter,
+            progress=progress,
+            builder_factory=lambda _problem: builder,
+        )
+
+
 def solve_round(
     problem: Problem,
     evaluator: ScenarioEvaluator,
@@ -114,17 +129,7 @@ def solve_round(
     ``Design.extras["scenario_set_margin"]`` the least margin over ``scenarios``.
     """
     builder = RobustEpigraph(problem, evaluator, scenarios)
-    with single_threaded_blas():
-        design = solve_starts(
-            ROBUST_IPOPT,
-            problem,
-            starts=starts,
-            seed=seed,
-            theta0=theta0,
-            max_iter=max_iter,
-            progress=progress,
-            builder_factory=lambda _problem: builder,
-        )
+    design = search_round(ROBUST_IPOPT, builder, problem, starts, seed, theta0, max_iter, progress)
     design.extras["scenario_set_margin"] = builder.engine(design.theta).margin
     design.extras["scenario_set_size"] = len(scenarios)
     return design
