@@ -56,3 +56,10 @@ def draw_numbers(problem: Problem, rng) -> Problem:
         input=rng.uniform(0.7, 1.5),
     )
     return Problem(payload, problem.n_modules, module, weights, problem.disturbance, problem.clearance)
+
+
+def central_differences(fn, x, h: float = 1e-6) -> np.ndarray:
+    """Jacobian of ``fn`` (x -> CasADi DM or array) at ``x`` by central differences, one column per entry of ``x``."""
+    x = np.asarray(x, dtype=float)
+    cols = [(np.asarray(fn(x + h * e)).ravel() - np.asarray(fn(x - h * e)).ravel()) / (2 * h) for e in np.eye(x.size)]
+    return np.column_stack(cols)

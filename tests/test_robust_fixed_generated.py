@@ -20,6 +20,8 @@ from casadi_codesign.formulations import nlp_library
 from casadi_codesign.formulations import robust_fixed_generated as rfg
 from casadi_codesign.payload.uncertainty import Scenario, Uncertainty
 
+from conftest import central_differences
+
 FAST = CodegenOptions(compiler_flags=("-O0",))
 
 
@@ -72,13 +74,7 @@ def test_fixed_gain_rows_are_the_scipy_fixed_gain_scenario(panel_problems, name)
         np.testing.assert_allclose(g, slack - t * np.repeat(sigma, 2), rtol=1e-9, atol=1e-12)
         assert abs(np.min(slack / np.repeat(sigma, 2)) - ref.margin) <= 1e-9 * abs(ref.margin)
         J = fns["fixed_gain_jac_g"](x, p)[1].full()
-        h = 1e-6
-        fd = np.column_stack(
-            [
-                (fns["fixed_gain_g"](x + h * e, p) - fns["fixed_gain_g"](x - h * e, p)).full().ravel() / (2 * h)
-                for e in np.eye(n + 1)
-            ]
-        )
+        fd = central_differences(lambda y, p=p: fns["fixed_gain_g"](y, p).full(), x)
         assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
 
 
@@ -253,12 +249,5 @@ def test_the_round_epigraph_shares_the_nominal_part_and_keeps_each_scenarios_row
     ref = min(evaluator.evaluate(x[:n], sc).margin for sc in scenarios)
     assert abs(builder.engine(x[:n]).margin - ref) <= 1e-9 * abs(ref)
     J = builder._jac(x, builder.parameter)[1].full()
-    h = 1e-6
-    fd = np.column_stack(
-        [
-            (builder._g(x + h * e, builder.parameter).full() - builder._g(x - h * e, builder.parameter).full()).ravel()
-            / (2 * h)
-            for e in np.eye(n + 1)
-        ]
-    )
+    fd = central_differences(lambda y: builder._g(y, builder.parameter).full(), x)
     assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()

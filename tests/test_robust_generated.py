@@ -11,6 +11,8 @@ from casadi_codesign.formulations.robust import solve_robust
 from casadi_codesign.formulations.robust_generated import GeneratedRobustEpigraph
 from casadi_codesign.payload.uncertainty import Scenario, Uncertainty
 
+from conftest import central_differences
+
 
 def _region(payload):
     return Uncertainty(mass=(0.8 * payload.mass, 1.2 * payload.mass), com_radius=0.05)
@@ -45,14 +47,7 @@ def test_robust_rows_are_each_scenarios_scipy_rows():
     # The Jacobian is that of the rows (central differences).
     x = np.r_[theta, t]
     J = builder._jac(x, builder.parameter)[1].full()
-    h = 1e-6
-    fd = np.column_stack(
-        [
-            (builder._g(x + h * e, builder.parameter).full() - builder._g(x - h * e, builder.parameter).full()).ravel()
-            / (2 * h)
-            for e in np.eye(n + 1)
-        ]
-    )
+    fd = central_differences(lambda y: builder._g(y, builder.parameter).full(), x)
     assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
 
 
