@@ -144,27 +144,20 @@ def wait_for(digest: str) -> bool:
     compiling the same code a second time; the build's own watchdog (:data:`TIMEOUT`) bounds the
     wait, and Ctrl-C interrupts it as any other wait.
     """
-    if _in_build:
+    if _in_build or not build_running(digest):
         return False
     lock, _, log = _paths(digest)
+    print(
+        f"casadi-codesign: waiting for the build of this generated NLP already under way (log: {log})",
+        file=sys.stderr,
+        flush=True,
+    )
+    fd = os.open(lock, os.O_RDWR)
     try:
-        fd = os.open(lock, os.O_RDWR)
-    except OSError:
-        return False
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(
-                f"casadi-codesign: waiting for the build of this generated NLP already under way (log: {log})",
-                file=sys.stderr,
-                flush=True,
-            )
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            return True
-        return False
+        fcntl.flock(fd, fcntl.LOCK_EX)  # granted once the build process exits
     finally:
         os.close(fd)  # closing releases the lock taken here
+    return True
 
 
 def start_build(digest: str, request: dict, module: str) -> dict:
