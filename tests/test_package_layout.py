@@ -332,3 +332,13 @@ def test_formulations_import_under_the_package_name():
         Path(__import__(PACKAGE).__file__).resolve().parent / "formulations",
     }
     assert set(formulations.names()) >= {"nelder-mead", "ipopt-closed-form", "ipopt-kkt"}
+
+
+def test_every_top_level_name_resolves():
+    """Each name of ``casadi_codesign.__all__`` is importable from the package (the lazy exports included)."""
+    import casadi_codesign
+    from casadi_codesign.vehicle.actuation import ACTUATIONS
+
+    for name in casadi_codesign.__all__:
+        assert getattr(casadi_codesign, name) is not None, name
+    assert casadi_codesign.ACTUATIONS is ACTUATIONS and "module-collective" in casadi_codesign.ACTUATIONS
