@@ -220,9 +220,11 @@ def test_robust_optimize_never_waits_for_a_compiler(tmp_path, monkeypatch, capsy
     monkeypatch.setattr(cg_background, "start_build", start_build)
     compiled = nlp_library.NLP_COMPILE_COUNT
     args = ["optimize", "--payload", "panel-b", "--robust", "--mass-range", "0.568,0.852", "--com-radius", "0.05"]
-    args += ["--starts", "1", "--robust-rounds", "1", "--no-refine", "--no-plot", "--quiet"]
+    args += ["--starts", "1", "--robust-rounds", "1", "--no-refine", "--quiet"]
+    monkeypatch.chdir(tmp_path)  # the default layout plot goes to the working directory
     assert main([*args, "--formulation", "ipopt-closed-form", "--json", str(tmp_path / "r.json")]) == 0
     out = capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["panel-b-robust-layout.png"]
     assert nlp_library.NLP_COMPILE_COUNT == compiled  # nothing compiled in this process
     assert sorted(set(started)) == ["ipopt-closed-form", rfg.FORMULATION]
     assert "paths          nominal optimum: interpreted CasADi; exchange rounds: interpreted CasADi" in out

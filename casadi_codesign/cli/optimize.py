@@ -148,7 +148,7 @@ def cmd_optimize(args) -> int:
         check_output_file(default_plot_path("payload"), "default layout plot (--plot, or --no-plot)")
     problem = build_problem(args)
     if not args.no_plot and args.plot is None:
-        name = problem.payload.name + ("-robust-layout" if args.robust else "")
+        name = problem.payload.name + ("-robust" if args.robust else "")
         check_outputs(args, ("json",), extra={"the default layout plot": default_plot_path(name)})
     if args.robust:
         from ..formulations.robust import ROBUST_DEFAULT
@@ -332,7 +332,7 @@ def cmd_optimize_robust(args, problem) -> int:
     print("\n".join(lines))
     outputs = []
     if not args.no_plot:
-        plot_path = args.plot or default_plot_path(f"{problem.payload.name}-robust-layout")
+        plot_path = args.plot or default_plot_path(f"{problem.payload.name}-robust")
         # The title gives the worst case over the uncertain payload beside the nominal margin.
         title = f"{layout_title(rd.robust.evaluation)}\nrobust layout: worst case {fmt(r.worst_margin)} σ " + (
             f"over the uncertain payload (nominal optimum's worst case {fmt(n.worst_margin)} σ)"
